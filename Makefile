@@ -1,0 +1,26 @@
+# The README's commands, one target each.
+PY ?= python3
+VENV ?= .venv
+BIN = $(VENV)/bin
+
+.PHONY: setup demo test lint bench
+
+$(BIN)/python:
+	$(PY) -m venv $(VENV)
+	$(BIN)/pip install -q --upgrade pip
+	$(BIN)/pip install -q torch==2.13.0
+
+setup: $(BIN)/python
+	$(BIN)/pip install -q -e '.[dev]'
+
+demo: setup
+	$(BIN)/rotorloc sim field --out out/field.png
+
+test: setup
+	$(BIN)/python -m pytest -q
+
+lint: setup
+	$(BIN)/ruff check sim models companion tests benchmarks
+
+bench: setup
+	$(BIN)/python benchmarks/bench_forward.py

@@ -1,0 +1,1 @@
+"""What runs on the drone's companion computer: MAVLink link, capture, localizer loop."""

@@ -1,0 +1,1 @@
+"""Learning and estimation: localizers, aggregation, evaluation."""

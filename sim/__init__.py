@@ -1,0 +1,1 @@
+"""The physics and the simulated world: forward model, rooms, sources, modulation, mock FC."""
