@@ -1,0 +1,210 @@
+"""Convex polygonal rooms and their image sources (paper §III-C).
+
+A wall i runs from vertex i to vertex i+1 (counter-clockwise), with an amplitude
+reflection coefficient γ_i. The image of a point across wall i is the affine map
+x ↦ (I − 2 n nᵀ) x + 2 (v·n) n, with n the wall's outward unit normal and v a vertex on
+it; an order-n image is the composition along a sequence of walls with no wall twice
+in a row, and carries the gain Π γ. An image contributes to a receiver only if the
+path, traced back from the receiver, meets every wall of its sequence on the wall's
+segment (`path_visible`). Non-convex rooms are refused: the straight segments between
+reflections would need occlusion tests that are not implemented.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+
+
+@dataclass(frozen=True)
+class ImageMap:
+    """One image source map: x_image = matrix @ x + offset, gain Π γ over `walls`."""
+
+    walls: tuple[int, ...]
+    matrix: tuple[tuple[float, float], tuple[float, float]]
+    offset: tuple[float, float]
+    gain: float
+
+    @property
+    def order(self) -> int:
+        return len(self.walls)
+
+
+@dataclass(frozen=True)
+class Room:
+    vertices_m: tuple[tuple[float, float], ...]
+    reflection: tuple[float, ...]  # amplitude reflection coefficient γ per wall
+    max_order: int = 1
+    name: str = "room"
+
+    def __post_init__(self) -> None:
+        v = self.vertices_m
+        if len(v) < 3:
+            raise ValueError(f"room {self.name!r}: a polygon needs at least 3 vertices, got {len(v)}")
+        for i, p in enumerate(v):
+            if len(p) != 2 or not all(math.isfinite(c) for c in p):
+                raise ValueError(f"room {self.name!r}: vertex {i} = {p!r} must be two finite numbers (x, y) in m")
+        area2 = sum(v[i][0] * v[(i + 1) % len(v)][1] - v[(i + 1) % len(v)][0] * v[i][1] for i in range(len(v)))
+        if area2 < 0:  # store counter-clockwise; keep each wall's γ with its wall
+            verts = tuple(reversed(v))
+            n = len(v)
+            refl = self.reflection
+            if len(refl) == n:
+                # reversed wall j runs from old vertex n-1-j to n-2-j, i.e. old wall n-2-j (mod n)
+                refl = tuple(refl[(n - 2 - j) % n] for j in range(n))
+            object.__setattr__(self, "vertices_m", verts)
+            object.__setattr__(self, "reflection", refl)
+            v = verts
+        elif area2 == 0:
+            raise ValueError(f"room {self.name!r}: polygon has zero area")
+        n = len(v)
+        if len(self.reflection) != n:
+            raise ValueError(
+                f"room {self.name!r}: {len(self.reflection)} reflection coefficients for {n} walls; give one γ per wall"
+            )
+        for i, g in enumerate(self.reflection):
+            if not (0.0 <= g <= 1.0):
+                raise ValueError(f"room {self.name!r}: reflection[{i}] = {g}: amplitude γ must be in [0, 1]")
+        for i in range(n):
+            a, b, c = v[i], v[(i + 1) % n], v[(i + 2) % n]
+            cross = (b[0] - a[0]) * (c[1] - b[1]) - (b[1] - a[1]) * (c[0] - b[0])
+            if cross <= 0:
+                raise ValueError(
+                    f"room {self.name!r}: polygon is not convex at vertex {(i + 1) % n} {b}; "
+                    "image-source visibility is only implemented for convex rooms"
+                )
+        if not (isinstance(self.max_order, int) and self.max_order >= 0):
+            raise ValueError(f"room {self.name!r}: max_order = {self.max_order!r} must be an integer ≥ 0")
+
+    # ---- constructors: the paper's robustness rooms -------------------------------------
+    @classmethod
+    def rectangle(cls, width_m: float = 5.0, height_m: float = 5.0, gamma: float = 0.5, max_order: int = 1,
+                  origin_m: tuple[float, float] = (0.0, 0.0), name: str = "rectangle") -> Room:
+        x0, y0 = origin_m
+        verts = ((x0, y0), (x0 + width_m, y0), (x0 + width_m, y0 + height_m), (x0, y0 + height_m))
+        return cls(verts, (gamma,) * 4, max_order, name)
+
+    @classmethod
+    def scaled(cls, area_factor: float, side_m: float = 5.0, gamma: float = 0.5, max_order: int = 1) -> Room:
+        """Square of area `area_factor`·side², scaled about the nominal room's centre."""
+        s = side_m * math.sqrt(area_factor)
+        c = side_m / 2
+        return cls.rectangle(s, s, gamma, max_order, (c - s / 2, c - s / 2), f"scaled x{area_factor:g}")
+
+    @classmethod
+    def aspect(cls, ratio: float, side_m: float = 5.0, gamma: float = 0.5, max_order: int = 1) -> Room:
+        """Rectangle of width/height = ratio at the nominal area, about the nominal centre."""
+        w, h = side_m * math.sqrt(ratio), side_m / math.sqrt(ratio)
+        c = side_m / 2
+        return cls.rectangle(w, h, gamma, max_order, (c - w / 2, c - h / 2), f"aspect {ratio:g}")
+
+    @classmethod
+    def sheared(cls, angle_deg: float, side_m: float = 5.0, gamma: float = 0.5, max_order: int = 1) -> Room:
+        """Parallelogram: the square sheared by (x, y) ↦ (x + (y − c) tan θ, y), area kept, about the centre."""
+        t = math.tan(math.radians(angle_deg))
+        c = side_m / 2
+        verts = tuple((x + (y - c) * t, y) for x, y in ((0, 0), (side_m, 0), (side_m, side_m), (0, side_m)))
+        return cls(verts, (gamma,) * 4, max_order, f"sheared {angle_deg:g} deg")
+
+    # ---- geometry ------------------------------------------------------------------------
+    @property
+    def n_walls(self) -> int:
+        return len(self.vertices_m)
+
+    @property
+    def is_rectangle(self) -> bool:
+        v = self.vertices_m
+        if len(v) != 4:
+            return False
+        for i in range(4):
+            a, b, c = v[i], v[(i + 1) % 4], v[(i + 2) % 4]
+            if abs((b[0] - a[0]) * (c[0] - b[0]) + (b[1] - a[1]) * (c[1] - b[1])) > 1e-12:
+                return False
+        return True
+
+    @property
+    def area_m2(self) -> float:
+        v = self.vertices_m
+        return 0.5 * sum(v[i][0] * v[(i + 1) % len(v)][1] - v[(i + 1) % len(v)][0] * v[i][1] for i in range(len(v)))
+
+    def walls(self) -> list[tuple[tuple[float, float], tuple[float, float], tuple[float, float]]]:
+        """(start, end, outward unit normal) per wall."""
+        out = []
+        v = self.vertices_m
+        for i in range(len(v)):
+            a, b = v[i], v[(i + 1) % len(v)]
+            dx, dy = b[0] - a[0], b[1] - a[1]
+            length = math.hypot(dx, dy)
+            out.append((a, b, (dy / length, -dx / length)))
+        return out
+
+    def image_maps(self) -> list[ImageMap]:
+        """All image maps up to `max_order`, the identity (direct path) first."""
+        walls = self.walls()
+        maps = [ImageMap((), ((1.0, 0.0), (0.0, 1.0)), (0.0, 0.0), 1.0)]
+        frontier = [maps[0]]
+        for _ in range(self.max_order):
+            nxt = []
+            for m in frontier:
+                for w, (a, _, n) in enumerate(walls):
+                    if m.walls and m.walls[-1] == w:
+                        continue
+                    # reflection R x + t with R = I − 2nnᵀ, t = 2 (a·n) n; compose after m
+                    r = ((1 - 2 * n[0] * n[0], -2 * n[0] * n[1]), (-2 * n[0] * n[1], 1 - 2 * n[1] * n[1]))
+                    an = a[0] * n[0] + a[1] * n[1]
+                    t = (2 * an * n[0], 2 * an * n[1])
+                    mm, mo = m.matrix, m.offset
+                    mat = tuple(tuple(sum(r[i][k] * mm[k][j] for k in range(2)) for j in range(2)) for i in range(2))
+                    off = tuple(sum(r[i][k] * mo[k] for k in range(2)) + t[i] for i in range(2))
+                    nxt.append(ImageMap(m.walls + (w,), mat, off, m.gain * self.reflection[w]))
+            maps.extend(nxt)
+            frontier = nxt
+        return maps
+
+    def contains(self, points: torch.Tensor, margin_m: float = 0.0) -> torch.Tensor:
+        """True where points (..., 2) lie inside the room at least `margin_m` from every wall."""
+        inside = torch.ones(points.shape[:-1], dtype=torch.bool, device=points.device)
+        for a, _, n in self.walls():
+            dist_in = -((points[..., 0] - a[0]) * n[0] + (points[..., 1] - a[1]) * n[1])
+            inside &= dist_in > margin_m
+        return inside
+
+    def path_visible(self, image: ImageMap, sources: torch.Tensor, receivers: torch.Tensor) -> torch.Tensor:
+        """Whether the reflected path of `image` from each source to each receiver exists.
+
+        sources (..., S, 2) real positions (not images), receivers (..., M, 2) → (..., S, M) bool.
+        Traced back from the receiver: the segment to the current image meets the last wall
+        of the sequence on its segment, that point becomes the new receiver, and so on.
+        """
+        shape = torch.broadcast_shapes(sources.shape[:-2], receivers.shape[:-2])
+        src = sources.expand(*shape, *sources.shape[-2:])[..., :, None, :]
+        rcv = receivers.expand(*shape, *receivers.shape[-2:])[..., None, :, :]
+        ok = torch.ones(torch.broadcast_shapes(src.shape[:-1], rcv.shape[:-1]), dtype=torch.bool, device=src.device)
+        if image.order == 0:
+            return ok
+        walls = self.walls()
+        # images after each prefix of the wall sequence
+        prefix_maps = [m for m in self.image_maps() if m.walls == image.walls[: m.order] and m.order <= image.order]
+        by_order = {m.order: m for m in prefix_maps}
+        point = rcv
+        for k in range(image.order, 0, -1):
+            m = by_order[k]
+            mat = torch.tensor(m.matrix, dtype=src.dtype, device=src.device)
+            off = torch.tensor(m.offset, dtype=src.dtype, device=src.device)
+            img = src @ mat.T + off
+            a, b, n = walls[image.walls[k - 1]]
+            a_t = torch.tensor(a, dtype=src.dtype, device=src.device)
+            b_t = torch.tensor(b, dtype=src.dtype, device=src.device)
+            n_t = torch.tensor(n, dtype=src.dtype, device=src.device)
+            s_p = ((point - a_t) * n_t).sum(-1)  # < 0: receiver side (inside)
+            s_i = ((img - a_t) * n_t).sum(-1)  # > 0: image behind the wall
+            ok &= (s_p < 0) & (s_i > 0)
+            u = s_p / (s_p - s_i).clamp_min(1e-300)
+            hit = point + u[..., None] * (img - point)
+            wall_vec = b_t - a_t
+            w = ((hit - a_t) * wall_vec).sum(-1) / (wall_vec * wall_vec).sum()
+            ok &= (w >= 0) & (w <= 1)
+            point = hit
+        return ok

@@ -1,0 +1,104 @@
+"""A complete simulated setup — drone, microphones, room, source model, medium — and its
+pre-computed tensors (one home for the geometry every synthesis path uses)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import torch
+
+from sim.constants import PERIOD_REVS, SAMPLES_PER_REV, SPEED_OF_SOUND_M_S
+from sim.geometry import CLOCKWISE, Drone, MicArray
+from sim.room import ImageMap, Room
+from sim.sources import SourceModel, default_source_model
+
+
+@dataclass(frozen=True)
+class Scene:
+    drone: Drone = field(default_factory=Drone)
+    mics: MicArray = field(default_factory=MicArray)
+    room: Room = field(default_factory=Room.rectangle)
+    sources: SourceModel = field(default_factory=default_source_model)
+    speed_of_sound_m_s: float = SPEED_OF_SOUND_M_S
+    samples_per_rev: int = SAMPLES_PER_REV
+    period_revs: int = PERIOD_REVS
+
+    def __post_init__(self) -> None:
+        if not (self.speed_of_sound_m_s > 0 and math.isfinite(self.speed_of_sound_m_s)):
+            raise ValueError(f"speed_of_sound_m_s = {self.speed_of_sound_m_s}: must be a positive number")
+        for h in self.sources.harmonics:
+            q = 2 * h * self.period_revs
+            if abs(q - round(q)) > 1e-9:
+                raise ValueError(
+                    f"harmonic {h} × blade-pass is not periodic over {self.period_revs} revolutions "
+                    f"(2·h·period_revs = {q} is not an integer)"
+                )
+
+    @property
+    def model_rate_hz(self) -> float:
+        """f_s: `samples_per_rev` samples per nominal revolution."""
+        return self.samples_per_rev * self.drone.shaft_rate_rad_s / (2 * math.pi)
+
+    @property
+    def period_s(self) -> float:
+        """T_p: the modulation (and signal) period."""
+        return self.period_revs * 2 * math.pi / self.drone.shaft_rate_rad_s
+
+    @property
+    def period_samples(self) -> int:
+        return self.samples_per_rev * self.period_revs
+
+    def tensors(self, dtype: torch.dtype = torch.float32, device=None) -> SceneTensors:
+        return SceneTensors.build(self, dtype, device)
+
+
+@dataclass
+class SceneTensors:
+    scene: Scene
+    src_body: torch.Tensor  # (R, S, 2) source positions in the body frame
+    centre_body: torch.Tensor  # (R, 2)
+    amp: torch.Tensor  # (S, H) complex α e^{iψ}
+    omega_h: torch.Tensor  # (H,) angular frequency 2hΩ of each harmonic, rad/s
+    bin_h: torch.Tensor  # (H,) long: harmonic frequency in units of 1/T_p
+    mics_body: torch.Tensor  # (M, 2)
+    image_maps: list[ImageMap]
+    img_matrix: torch.Tensor  # (P, 2, 2)
+    img_offset: torch.Tensor  # (P, 2)
+    img_gain: torch.Tensor  # (P,)
+    all_visible: bool  # True when every image path is valid for interior points
+
+    @classmethod
+    def build(cls, scene: Scene, dtype: torch.dtype, device) -> SceneTensors:
+        cdtype = torch.complex64 if dtype == torch.float32 else torch.complex128
+        src = scene.sources
+        pos_ccw = torch.as_tensor(src.positions_m, dtype=dtype, device=device)
+        pos_cw = torch.as_tensor(src.mirrored_positions(), dtype=dtype, device=device)
+        centres = scene.drone.centres(dtype, device)
+        src_body = torch.stack(
+            [centres[r] + (pos_cw if s == CLOCKWISE else pos_ccw) for r, s in enumerate(scene.drone.spin)]
+        )
+        h = torch.tensor(src.harmonics, dtype=dtype, device=device)
+        maps = scene.room.image_maps()
+        return cls(
+            scene=scene,
+            src_body=src_body,
+            centre_body=centres,
+            amp=src.complex_amplitude(cdtype, device),
+            omega_h=2 * h * scene.drone.shaft_rate_rad_s,
+            bin_h=torch.round(2 * h * scene.period_revs).long(),
+            mics_body=scene.mics.positions(dtype, device),
+            image_maps=maps,
+            img_matrix=torch.tensor([m.matrix for m in maps], dtype=dtype, device=device),
+            img_offset=torch.tensor([m.offset for m in maps], dtype=dtype, device=device),
+            img_gain=torch.tensor([m.gain for m in maps], dtype=dtype, device=device),
+            all_visible=scene.room.is_rectangle and scene.room.max_order <= 1,
+        )
+
+    @property
+    def dtype(self) -> torch.dtype:
+        return self.src_body.dtype
+
+    @property
+    def cdtype(self) -> torch.dtype:
+        return self.amp.dtype

@@ -1,0 +1,255 @@
+"""Microphone signals of the drone in the room: the exact reference and the fast path.
+
+The physics (paper §III, with the modulation at the emission time). Rotor r's sources
+follow its shaft angle θ_r(t) = Ω t + φ_r(t); a path of length d carries the emission at
+t − d/c, so
+
+    p_m(t) = Σ_{r,p,s,h} g_{rpsm} α_sh cos(2h θ_r(t − d_{rpsm}/c) + ψ_sh),
+    g = Π γ / (4π d).
+
+Reference (`synthesize_reference`): that sum, sample by sample, chunked over sources.
+
+Fast path (`synthesize`), exact up to stated tolerances. Write E_rh(t) = exp(i 2h θ_r(t)).
+φ_r is T_p-periodic and so is exp(i 2h φ_r), with Fourier coefficients c_rhn (an FFT of its
+samples on the period grid), and 2hΩ = 2π q_h / T_p with q_h = 2h·period_revs, so
+
+    E_rh(t − τ) = Σ_n c_rhn exp(i 2π (q_h + n)(t − τ) / T_p).
+
+Every pose's signal is thus a T_p-periodic sum of the bins q = q_h + n, with amplitudes
+B_rhnm = Σ_{p,s} W_rpsmh exp(−i 2π n τ / T_p), W = g α e^{iψ} e^{−i 2hΩ τ}. With
+τ = τ̄ + δ (τ̄ the delay from the rotor-centre image, |δ| ≤ ring radius / c),
+exp(−i 2π n δ / T_p) = Σ_j (−i 2π n δ / T_p)^j / j!, so B needs only the moments
+Σ_s W δ^j — J of them, J chosen so that the Taylor remainder is below `taylor_tol`.
+The band |n| ≤ n_b is chosen so that the discarded energy of c is below `band_tol`.
+The signal is then one inverse FFT of length N = samples per period.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import torch
+
+from sim.propagation import paths
+from sim.scene import Scene, SceneTensors
+
+DEFAULT_BAND_TOL = 1e-9
+DEFAULT_TAYLOR_TOL = 1e-9
+
+
+def _as_tensors(scene: Scene | SceneTensors, dtype=torch.float32, device=None) -> SceneTensors:
+    return scene if isinstance(scene, SceneTensors) else scene.tensors(dtype, device)
+
+
+def check_phases(phases: torch.Tensor | None, st: SceneTensors, batch: int) -> torch.Tensor | None:
+    """φ samples on the period grid: (R, N) or (B, R, N), radians, finite."""
+    if phases is None:
+        return None
+    n_rot, n_grid = st.src_body.shape[0], st.scene.period_samples
+    if phases.dim() not in (2, 3) or phases.shape[-2:] != (n_rot, n_grid):
+        raise ValueError(
+            f"rotor phases must have shape (R, N) or (B, R, N) = (…, {n_rot}, {n_grid}) "
+            f"samples over one period; got {tuple(phases.shape)}"
+        )
+    if phases.dim() == 3 and phases.shape[0] not in (1, batch):
+        raise ValueError(f"rotor phases batch {phases.shape[0]} does not match {batch} poses")
+    if not torch.isfinite(phases).all():
+        raise ValueError("rotor phases contain NaN or inf")
+    return phases
+
+
+def modulation_coefficients(phases: torch.Tensor, st: SceneTensors, band_tol: float = DEFAULT_BAND_TOL):
+    """c_rhn: Fourier coefficients of exp(i 2h φ_r) over one period, (…, R, H, 2n_b+1), and n."""
+    n_grid = phases.shape[-1]
+    h2 = (2 * torch.as_tensor(st.scene.sources.harmonics, dtype=phases.dtype, device=phases.device))
+    z = torch.exp(1j * h2[:, None] * phases[..., None, :].to(st.dtype))  # (…, R, H, N)
+    c = torch.fft.fft(z, dim=-1) / n_grid
+    power = (c.detach().abs() ** 2).reshape(-1, n_grid).sum(0)  # over everything but the bin
+    freq = torch.fft.fftfreq(n_grid, 1.0 / n_grid, device=phases.device).abs()
+    total = power.sum()
+    band_tol = max(band_tol, 10 * torch.finfo(st.dtype).eps)
+    nb = 0
+    for cand in range(0, n_grid // 2):
+        if power[freq > cand].sum() <= band_tol**2 * total:
+            nb = cand
+            break
+    else:
+        raise ValueError("rotor phase modulation is too fast for the period grid (exp(i2hφ) is not band-limited)")
+    n = torch.arange(-nb, nb + 1, device=phases.device)
+    return c[..., n % n_grid], n
+
+
+def spectrum(
+    scene: Scene | SceneTensors,
+    poses: torch.Tensor,
+    phases: torch.Tensor | None = None,
+    receivers: torch.Tensor | None = None,
+    band_tol: float = DEFAULT_BAND_TOL,
+    taylor_tol: float = DEFAULT_TAYLOR_TOL,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Complex amplitudes P (B, M, Q) of the signal's frequency bins q (Q,), in units of 1/T_p.
+
+    p_m(t) = Re Σ_q P_mq exp(i 2π q t / T_p).
+    """
+    st = _as_tensors(scene)
+    pa = paths(st, poses, receivers)
+    batch = pa.dist.shape[0]
+    phases = check_phases(phases, st, batch)
+    c_speed = st.scene.speed_of_sound_m_s
+    tau = pa.dist / c_speed  # (B, R, P, S, M)
+    w = pa.gain.to(st.cdtype)[..., None] * st.amp[None, None, None, :, None, :] * torch.exp(
+        -1j * st.omega_h * tau[..., None]
+    )  # (B, R, P, S, M, H)
+    if phases is None:
+        amp = w.sum(dim=(1, 2, 3))  # (B, M, H)
+        return amp, st.bin_h
+    coef, n = modulation_coefficients(phases, st, band_tol)  # (…, R, H, Nb)
+    if coef.dim() == 3:
+        coef = coef[None]
+    period = st.scene.period_s
+    delta = tau - pa.centre_dist[:, :, :, None, :] / c_speed  # (B, R, P, S, M)
+    x_max = 2 * math.pi * int(n.abs().max()) * float(delta.detach().abs().max()) / period
+    n_terms = 1
+    taylor_tol = max(taylor_tol, torch.finfo(st.dtype).eps)
+    while x_max**n_terms / math.factorial(n_terms) > taylor_tol:
+        n_terms += 1
+    moments = []
+    acc = w
+    for j in range(n_terms):
+        if j:
+            acc = acc * delta[..., None].to(st.cdtype)
+        moments.append(acc.sum(3))  # (B, R, P, M, H)
+    mom = torch.stack(moments, -1)  # (B, R, P, M, H, J)
+    x = (-2j * math.pi / period) * n.to(st.dtype).to(st.cdtype)  # (Nb,)
+    taylor = torch.stack([x**j / math.factorial(j) if j else torch.ones_like(x) for j in range(n_terms)], -1)
+    centre_phase = torch.exp(
+        -2j * math.pi * n.to(st.dtype) * (pa.centre_dist[..., None] / c_speed / period)
+    )  # (B, R, P, M, Nb)
+    bamp = torch.einsum("brpmn,nj,brpmhj->brmhn", centre_phase, taylor, mom)  # (B, R, M, H, Nb)
+    amp = torch.einsum("brhn,brmhn->bmhn", coef.expand(batch, *coef.shape[1:]), bamp)
+    bins = st.bin_h[:, None] + n[None, :]  # (H, Nb)
+    return amp.reshape(batch, amp.shape[1], -1), bins.reshape(-1)
+
+
+def render(amp: torch.Tensor, bins: torch.Tensor, st: SceneTensors, n_samples: int, t0_s=0.0) -> torch.Tensor:
+    """Model-rate samples p[k] = Re Σ_q P_q exp(i 2π q (t0 + k/f_s)/T_p), (B, M, n_samples)."""
+    n_grid = st.scene.period_samples
+    t0 = torch.as_tensor(t0_s, dtype=st.dtype, device=amp.device).reshape(-1, 1, 1)
+    amp = amp * torch.exp(2j * math.pi * bins.to(st.dtype) * t0 / st.scene.period_s)
+    x = torch.zeros(*amp.shape[:-1], n_grid, dtype=amp.dtype, device=amp.device)
+    x = x.index_add(-1, bins % n_grid, amp)
+    per = (torch.fft.ifft(x, dim=-1) * n_grid).real  # (B, M, N)
+    reps = -(-n_samples // n_grid)
+    return per.repeat(1, 1, reps)[..., :n_samples] if reps > 1 else per[..., :n_samples]
+
+
+def render_at(amp: torch.Tensor, bins: torch.Tensor, st: SceneTensors, t_s: torch.Tensor) -> torch.Tensor:
+    """Samples at arbitrary times t_s (T,) seconds — exact band-limited synthesis at any rate."""
+    basis = torch.exp(2j * math.pi * bins.to(st.dtype)[:, None] * t_s.to(st.dtype)[None, :] / st.scene.period_s)
+    return (amp @ basis.to(amp.dtype)).real
+
+
+def synthesize(
+    scene: Scene | SceneTensors,
+    poses: torch.Tensor,
+    phases: torch.Tensor | None = None,
+    n_samples: int | None = None,
+    t0_s: float | torch.Tensor = 0.0,
+    chunk: int = 64,
+    band_tol: float = DEFAULT_BAND_TOL,
+    taylor_tol: float = DEFAULT_TAYLOR_TOL,
+) -> torch.Tensor:
+    """Fast path: microphone signals (B, M, n_samples) at the model rate for poses (B, 3).
+
+    phases: rotor phase φ samples on the period grid, (R, N) or (B, R, N); None = nominal.
+    Differentiable with respect to `phases` and `poses`. Chunked over poses.
+    """
+    from sim.constants import WINDOW_SAMPLES
+
+    st = _as_tensors(scene)
+    n_samples = WINDOW_SAMPLES if n_samples is None else n_samples
+    poses = torch.as_tensor(poses, dtype=st.dtype)
+    poses = poses[None] if poses.dim() == 1 else poses
+    t0 = torch.as_tensor(t0_s, dtype=st.dtype).reshape(-1)
+    out = []
+    for i in range(0, poses.shape[0], chunk):
+        ph = phases
+        if phases is not None and phases.dim() == 3 and phases.shape[0] > 1:
+            ph = phases[i : i + chunk]
+        amp, bins = spectrum(st, poses[i : i + chunk], ph, band_tol=band_tol, taylor_tol=taylor_tol)
+        t0_chunk = t0 if t0.numel() == 1 else t0[i : i + chunk]
+        out.append(render(amp, bins, st, n_samples, t0_chunk))
+    return torch.cat(out)
+
+
+def trig_phase_fn(phases: torch.Tensor, period_s: float, tol: float = 1e-13) -> Callable[[torch.Tensor], torch.Tensor]:
+    """φ_r(t) at arbitrary times by trigonometric interpolation of its period samples (R, N).
+
+    Exact for band-limited φ (every plan in the cosine basis). The returned function maps
+    t of shape (R, …) to φ of the same shape.
+    """
+    n_grid = phases.shape[-1]
+    coef = torch.fft.fft(phases.to(torch.float64), dim=-1) / n_grid  # (R, N)
+    power = coef.abs() ** 2
+    freq = torch.fft.fftfreq(n_grid, 1.0 / n_grid)
+    nb = n_grid // 2 - 1
+    for cand in range(n_grid // 2):
+        if power[:, freq.abs() > cand].sum() <= tol**2 * power.sum().clamp_min(1e-300):
+            nb = cand
+            break
+    n = torch.arange(-nb, nb + 1)
+    cn = coef[:, n % n_grid]  # (R, Nb)
+
+    def phi(t: torch.Tensor) -> torch.Tensor:
+        ang = 2 * math.pi * t.to(torch.float64)[..., None] * n.to(torch.float64) / period_s
+        shape = (cn.shape[0],) + (1,) * (t.dim() - 1) + (cn.shape[1],)
+        return (cn.reshape(shape) * torch.exp(1j * ang)).sum(-1).real.to(phases.dtype)
+
+    return phi
+
+
+def synthesize_reference(
+    scene: Scene,
+    poses: torch.Tensor,
+    phases: torch.Tensor | None = None,
+    n_samples: int | None = None,
+    t0_s: float = 0.0,
+    chunk_sources: int = 16,
+    dtype: torch.dtype = torch.float64,
+) -> torch.Tensor:
+    """Exact reference: the direct sum over rotors, images, sources, harmonics and samples.
+
+    Each source's emission is evaluated at its own retarded time t − d/c, with the rotor
+    phase φ_r there (trigonometric interpolation of the period samples). (B, M, n_samples).
+    """
+    from sim.constants import WINDOW_SAMPLES
+
+    st = scene.tensors(dtype)
+    n_samples = WINDOW_SAMPLES if n_samples is None else n_samples
+    pa = paths(st, torch.as_tensor(poses, dtype=dtype))
+    batch, n_rot, n_img, n_src, n_mic = pa.dist.shape
+    t = t0_s + torch.arange(n_samples, dtype=dtype) / scene.model_rate_hz
+    omega = scene.drone.shaft_rate_rad_s
+    phi_fn = None
+    if phases is not None:
+        phases = check_phases(phases, st, batch)
+        if phases.dim() == 3:
+            raise ValueError("the reference takes one modulation (R, N) for the whole batch")
+        phi_fn = trig_phase_fn(phases, scene.period_s)
+    harm = torch.as_tensor(scene.sources.harmonics, dtype=dtype)
+    alpha = torch.as_tensor(scene.sources.amplitude, dtype=dtype)
+    psi = torch.as_tensor(scene.sources.phase_rad, dtype=dtype)
+    out = torch.zeros(batch, n_mic, n_samples, dtype=dtype)
+    for s0 in range(0, n_src, chunk_sources):
+        sl = slice(s0, s0 + chunk_sources)
+        te = t - pa.dist[:, :, :, sl, :, None] / scene.speed_of_sound_m_s  # (B, R, P, Sc, M, T)
+        theta = omega * te
+        if phi_fn is not None:
+            theta = theta + phi_fn(te.movedim(1, 0)).movedim(0, 1)
+        g = pa.gain[:, :, :, sl, :, None]
+        for k, h in enumerate(harm):
+            a = alpha[sl, k][None, None, None, :, None, None]
+            ps = psi[sl, k][None, None, None, :, None, None]
+            out += (g * a * torch.cos(2 * h * theta + ps)).sum(dim=(1, 2, 3))
+    return out
