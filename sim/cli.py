@@ -32,6 +32,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     ds.add_argument("--merge", action="store_true", help="merge finished shards into --out and exit")
     ds.add_argument("--dtype", choices=["float32", "float64"], default="float32")
     ds.set_defaults(handler=_dataset)
+    from sim.modulation_cli import register as _register_modulation; _register_modulation(ss)  # noqa: E702, I001
 
 
 def _field(args: argparse.Namespace) -> int:
