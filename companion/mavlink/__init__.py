@@ -1,0 +1,1 @@
+"""The companion's MAVLink link to the flight controller (pymavlink, project dialect)."""

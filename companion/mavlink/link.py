@@ -1,0 +1,393 @@
+"""The companion's link to the flight controller: pymavlink over UDP or serial, asyncio.
+
+One task per concern (STYLE.md): heartbeat out (HEARTBEAT as MAV_TYPE_ONBOARD_CONTROLLER),
+TIMESYNC exchanges, link supervision (FC heartbeat lost → reconnect with back-off); the
+receive side is a reader callback on the connection's file descriptor. Only messages from
+the configured flight controller (system id, component id) are delivered; others are
+counted and dropped. Optional MAVLink 2 signing with the key from a file; outgoing
+application messages pass a token bucket (link-maintenance messages bypass it so that an
+over-eager producer cannot make the FC declare the companion lost).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import time
+from collections.abc import AsyncIterator, Callable
+from dataclasses import dataclass, field
+from types import ModuleType
+from typing import Any
+
+from companion.mavlink.rate_limit import TokenBucket
+from companion.mavlink.signing import read_signing_key
+from companion.mavlink.timesync import ClockMapper
+from companion.mavlink.urls import parse_url
+from sim.mavlink_dialect import load_dialect
+
+MAV_COMP_ID_AUTOPILOT1 = 1
+MAV_COMP_ID_ONBOARD_COMPUTER = 191
+_MAINTENANCE = {"HEARTBEAT", "TIMESYNC"}
+
+
+@dataclass
+class LinkConfig:
+    """Where the flight controller is and how to talk to it."""
+
+    url: str  # udpout://127.0.0.1:14580, udpin://0.0.0.0:14540, serial:///dev/ttyS2:921600
+    fc_system_id: int = 1  # MAV_SYS_ID of the flight controller
+    fc_component_id: int = MAV_COMP_ID_AUTOPILOT1
+    system_id: int = 1  # the companion is part of the same vehicle (PX4 companion guide)
+    component_id: int = MAV_COMP_ID_ONBOARD_COMPUTER
+    baud: int = 921600  # serial only; PX4 SER_TEL2_BAUD
+    heartbeat_rate_hz: float = 1.0  # MAVLink heartbeat microservice: 1 Hz
+    timesync_rate_hz: float = 2.0
+    link_timeout_s: float = 3.0  # no FC heartbeat this long → lost (MAVLink: 3-5 missed)
+    reconnect_backoff_s: tuple[float, float] = (0.2, 5.0)  # first and largest retry delay
+    max_send_rate_hz: float = 200.0
+    send_burst: int = 20
+    signing_key_file: str | None = None
+    signing_link_id: int = 0
+    queue_size: int = 256  # per subscription; oldest dropped when full
+
+    def __post_init__(self) -> None:
+        parse_url(self.url)
+        for name in ("fc_system_id", "system_id"):
+            if not 1 <= getattr(self, name) <= 255:
+                raise ValueError(f"{name} must be 1..255, got {getattr(self, name)}")
+        for name in ("fc_component_id", "component_id"):
+            if not 1 <= getattr(self, name) <= 255:
+                raise ValueError(f"{name} must be 1..255, got {getattr(self, name)}")
+        for name in ("heartbeat_rate_hz", "timesync_rate_hz", "link_timeout_s"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+
+
+@dataclass
+class LinkStats:
+    received: int = 0  # delivered messages from the flight controller
+    foreign: int = 0  # valid messages from any other system/component, dropped
+    bad_frames: int = 0  # pymavlink BAD_DATA: CRC errors, garbage, bad/missing signatures
+    sent: int = 0
+    rate_limited: int = 0  # application messages refused by the token bucket
+    reconnects: int = 0
+    io_errors: int = 0
+    by_type: dict[str, int] = field(default_factory=dict)
+
+
+class Subscription:
+    """Queue of received messages of some types; async-iterable; `close()` to stop."""
+
+    def __init__(self, link: FlightControllerLink, types: frozenset[str] | None, maxsize: int):
+        self._link = link
+        self.types = types
+        self.queue: asyncio.Queue[Any] = asyncio.Queue(maxsize)
+        self.dropped = 0
+
+    def _offer(self, msg: Any) -> None:
+        if self.queue.full():
+            self.queue.get_nowait()
+            self.dropped += 1
+        self.queue.put_nowait(msg)
+
+    async def get(self, timeout_s: float | None = None) -> Any:
+        return await asyncio.wait_for(self.queue.get(), timeout_s)
+
+    def close(self) -> None:
+        self._link._subs.discard(self)
+
+    def __enter__(self) -> Subscription:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def __aiter__(self) -> AsyncIterator[Any]:
+        return self
+
+    async def __anext__(self) -> Any:
+        return await self.queue.get()
+
+
+class FlightControllerLink:
+    """`async with FlightControllerLink(LinkConfig(url)) as link:` … `link.send(msg)`."""
+
+    def __init__(
+        self,
+        config: LinkConfig,
+        dialect: ModuleType | None = None,
+        clock: Callable[[], float] = time.monotonic,
+    ):
+        self.config = config
+        self.dialect = dialect or load_dialect()
+        self.stats = LinkStats()
+        self.clock_map = ClockMapper()
+        self._clock = clock
+        self._url = parse_url(config.url)
+        self._key = read_signing_key(config.signing_key_file) if config.signing_key_file else None
+        self._bucket = TokenBucket(config.max_send_rate_hz, config.send_burst, clock)
+        self._conn: Any = None
+        self._subs: set[Subscription] = set()
+        self._tasks: list[asyncio.Task] = []
+        self._timesync_pending: dict[int, float] = {}
+        self._last_fc_heartbeat: float | None = None
+        self._connected = asyncio.Event()
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self.last_heartbeat: Any = None
+
+    # --- lifecycle -------------------------------------------------------------------------
+
+    async def start(self) -> None:
+        self._loop = asyncio.get_running_loop()
+        self._open()
+        self._tasks = [
+            asyncio.create_task(self._heartbeat_loop(), name="link-heartbeat"),
+            asyncio.create_task(self._timesync_loop(), name="link-timesync"),
+            asyncio.create_task(self._supervise_loop(), name="link-supervise"),
+        ]
+
+    async def close(self) -> None:
+        for t in self._tasks:
+            t.cancel()
+        for t in self._tasks:
+            with contextlib.suppress(asyncio.CancelledError):
+                await t
+        self._tasks = []
+        self._close_conn()
+
+    async def __aenter__(self) -> FlightControllerLink:
+        await self.start()
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.close()
+
+    def _open(self) -> None:
+        from pymavlink import mavutil
+
+        load_dialect()  # make sure mavutil builds its parser from the project dialect
+        kwargs: dict[str, Any] = dict(
+            source_system=self.config.system_id,
+            source_component=self.config.component_id,
+            autoreconnect=False,
+        )
+        if self._url.kind == "serial":
+            kwargs["baud"] = self._url.baud or self.config.baud
+        conn = mavutil.mavlink_connection(self._url.device, **kwargs)
+        conn.mav = self.dialect.MAVLink(
+            conn, srcSystem=self.config.system_id, srcComponent=self.config.component_id
+        )
+        conn.mav.robust_parsing = True
+        if self._key is not None:
+            # MAVLink 2 signing: sign everything we send, accept only correctly signed frames.
+            conn.setup_signing(
+                self._key,
+                sign_outgoing=True,
+                allow_unsigned_callback=None,
+                initial_timestamp=_signing_timestamp(),
+                link_id=self.config.signing_link_id,
+            )
+        self._conn = conn
+        assert self._loop is not None
+        self._loop.add_reader(conn.fd, self._on_readable)
+
+    def _close_conn(self) -> None:
+        conn, self._conn = self._conn, None
+        if conn is None:
+            return
+        if self._loop is not None:
+            with contextlib.suppress(Exception):
+                self._loop.remove_reader(conn.fd)
+        with contextlib.suppress(Exception):
+            conn.close()
+
+    # --- state -----------------------------------------------------------------------------
+
+    @property
+    def mav(self) -> Any:
+        """The pymavlink MAVLink object: `link.mav.<message>_encode(...)` builds messages."""
+        if self._conn is None:
+            raise RuntimeError("link is not open")
+        return self._conn.mav
+
+    @property
+    def connected(self) -> bool:
+        return self._connected.is_set()
+
+    async def wait_connected(self, timeout_s: float) -> None:
+        try:
+            await asyncio.wait_for(self._connected.wait(), timeout_s)
+        except TimeoutError:
+            raise TimeoutError(
+                f"no HEARTBEAT from flight controller {self.config.fc_system_id}/"
+                f"{self.config.fc_component_id} on {self.config.url} within {timeout_s} s"
+            ) from None
+
+    # --- receive ---------------------------------------------------------------------------
+
+    def subscribe(self, *types: str, maxsize: int | None = None) -> Subscription:
+        """Messages of `types` (all when empty) from the flight controller from now on."""
+        sub = Subscription(self, frozenset(types) or None, maxsize or self.config.queue_size)
+        self._subs.add(sub)
+        return sub
+
+    async def recv(
+        self, msg_type: str, timeout_s: float, predicate: Callable[[Any], bool] | None = None
+    ) -> Any:
+        """The next `msg_type` from the FC matching `predicate`; TimeoutError otherwise."""
+        with self.subscribe(msg_type) as sub:
+            deadline = self._clock() + timeout_s
+            while True:
+                left = deadline - self._clock()
+                if left <= 0:
+                    raise TimeoutError(
+                        f"no {msg_type} from the flight controller within {timeout_s} s"
+                    )
+                try:
+                    msg = await sub.get(left)
+                except TimeoutError:
+                    continue
+                if predicate is None or predicate(msg):
+                    return msg
+
+    def _on_readable(self) -> None:
+        conn = self._conn
+        if conn is None:
+            return
+        for _ in range(256):  # bounded per callback; the loop calls again if more is queued
+            try:
+                msg = conn.recv_msg()
+            except OSError:
+                self.stats.io_errors += 1
+                self._drop_connection()
+                return
+            except Exception:  # a parser bug must not kill the link
+                self.stats.bad_frames += 1
+                continue
+            if msg is None:
+                return
+            self._dispatch(msg)
+
+    def _dispatch(self, msg: Any) -> None:
+        mtype = msg.get_type()
+        if mtype in ("BAD_DATA", "BAD_SIGNATURE") or mtype.startswith("UNKNOWN_"):
+            self.stats.bad_frames += 1
+            return
+        if (msg.get_srcSystem(), msg.get_srcComponent()) != (
+            self.config.fc_system_id,
+            self.config.fc_component_id,
+        ):
+            self.stats.foreign += 1
+            return
+        self.stats.received += 1
+        self.stats.by_type[mtype] = self.stats.by_type.get(mtype, 0) + 1
+        if mtype == "HEARTBEAT":
+            self._last_fc_heartbeat = self._clock()
+            self.last_heartbeat = msg
+            self._connected.set()
+        elif mtype == "TIMESYNC":
+            self._on_timesync(msg)
+        for sub in list(self._subs):
+            if sub.types is None or mtype in sub.types:
+                sub._offer(msg)
+
+    def _on_timesync(self, msg: Any) -> None:
+        now = self._clock()
+        if msg.tc1 == 0:  # the FC syncs to us: answer with our clock (MAVLink timesync protocol)
+            self._send(self.mav.timesync_encode(int(now * 1e9), msg.ts1), bypass=True)
+            return
+        sent = self._timesync_pending.pop(int(msg.ts1), None)
+        if sent is not None:
+            self.clock_map.add_exchange(sent, msg.tc1 * 1e-9, now)
+
+    # --- send ------------------------------------------------------------------------------
+
+    def send(self, msg: Any) -> bool:
+        """Send now if the rate limit allows; False (and counted) if refused or link down."""
+        if msg.get_type() not in _MAINTENANCE and not self._bucket.try_take():
+            self.stats.rate_limited += 1
+            return False
+        return self._send(msg, bypass=True)
+
+    async def send_wait(self, msg: Any) -> bool:
+        """Send, waiting for the rate limit instead of refusing."""
+        while not self._bucket.try_take():
+            await asyncio.sleep(self._bucket.wait_time_s())
+        return self._send(msg, bypass=True)
+
+    def _send(self, msg: Any, bypass: bool) -> bool:
+        conn = self._conn
+        if conn is None:
+            return False
+        try:
+            conn.mav.send(msg)
+        except OSError:
+            self.stats.io_errors += 1
+            self._drop_connection()
+            return False
+        self.stats.sent += 1
+        return True
+
+    # --- tasks -----------------------------------------------------------------------------
+
+    async def _heartbeat_loop(self) -> None:
+        d = self.dialect
+        period = 1.0 / self.config.heartbeat_rate_hz
+        while True:
+            if self._conn is not None:
+                self._send(
+                    self.mav.heartbeat_encode(
+                        d.MAV_TYPE_ONBOARD_CONTROLLER,
+                        d.MAV_AUTOPILOT_INVALID,
+                        0,
+                        0,
+                        d.MAV_STATE_ACTIVE,
+                    ),
+                    bypass=True,
+                )
+            await asyncio.sleep(period)
+
+    async def _timesync_loop(self) -> None:
+        period = 1.0 / self.config.timesync_rate_hz
+        while True:
+            if self._conn is not None:
+                now = self._clock()
+                ts1 = int(now * 1e9)
+                self._timesync_pending[ts1] = now
+                if len(self._timesync_pending) > 32:  # answers that never came
+                    for k in sorted(self._timesync_pending)[:-32]:
+                        del self._timesync_pending[k]
+                self._send(self.mav.timesync_encode(0, ts1), bypass=True)
+            await asyncio.sleep(period)
+
+    async def _supervise_loop(self) -> None:
+        first, largest = self.config.reconnect_backoff_s
+        backoff = first
+        while True:
+            await asyncio.sleep(min(0.1, self.config.link_timeout_s / 4))
+            if self._conn is None:
+                await asyncio.sleep(backoff)
+                backoff = min(largest, backoff * 2)
+                try:
+                    self._open()
+                except OSError:
+                    self.stats.io_errors += 1
+                    continue
+                self.stats.reconnects += 1
+                continue
+            backoff = first
+            last = self._last_fc_heartbeat
+            if last is not None and self._clock() - last > self.config.link_timeout_s:
+                self._connected.clear()
+                self._last_fc_heartbeat = None
+                if self._url.kind != "udpin":  # a listener just waits; others reopen
+                    self._drop_connection()
+
+    def _drop_connection(self) -> None:
+        self._connected.clear()
+        self._close_conn()
+
+
+def _signing_timestamp() -> int:
+    # MAVLink signing timestamp: 10 µs units since 2015-01-01 00:00:00 UTC.
+    return int((time.time() - 1420070400) * 1e5)

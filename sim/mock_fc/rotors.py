@@ -1,0 +1,85 @@
+"""Four rotors whose shaft angles follow the commanded phase through the shaft-angle loop.
+
+Rotor r turns along its own spin through θ_r(t) = ∫ Ω_b,r dt + φ_r(t), with Ω_b,r the base
+rate (Ω nominal, Ω_c of the running plan, sim.limits) and φ_r the *realized* phase: the
+response of the shaft-angle control loop (sim.phase_loop.ShaftAngleLoop, with its
+tracking error and coloured noise) to the commanded phase of phase_command.py.
+The bank is stepped at the loop's fixed rate by world time, and keeps a short history so
+that anything reading the world (telemetry now, the simulated microphones next) sees one
+consistent state.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from sim.constants import HOVER_SHAFT_RATE_RAD_S
+from sim.mock_fc.phase_command import PhaseCommand
+
+
+@dataclass(frozen=True)
+class RotorState:
+    t: float  # world time (s)
+    angle_rad: np.ndarray  # (R,) θ_r, unwrapped
+    rate_rad_s: np.ndarray  # (R,) dθ_r/dt
+    phase_rad: np.ndarray  # (R,) realized φ_r relative to the nominal angle Ω t
+    phase_cmd_rad: np.ndarray  # (R,) commanded φ_r
+
+
+class RotorBank:
+    def __init__(
+        self,
+        command: PhaseCommand,
+        base_rate: Callable[[float], np.ndarray],
+        dt_s: float = 1e-3,
+        noise_std_rad: float = 0.002,
+        seed: int = 0,
+        history_s: float = 2.0,
+        nominal_rate_rad_s: float = HOVER_SHAFT_RATE_RAD_S,
+    ):
+        from sim.phase_loop import ShaftAngleLoop
+
+        self.command = command
+        self.base_rate = base_rate
+        self.dt_s = dt_s
+        self.nominal_rate_rad_s = nominal_rate_rad_s
+        n = command.n_rotors
+        self.loop = ShaftAngleLoop(n_rotors=n, dt_s=dt_s, noise_std_rad=noise_std_rad, seed=seed)
+        self._t = 0.0
+        self._base_angle = np.zeros(n)  # ∫ Ω_b dt
+        self._phase = np.zeros(n)
+        self._prev_phase = np.zeros(n)
+        self._cmd = np.zeros(n)
+        self.history: deque[RotorState] = deque(maxlen=max(1, int(history_s / dt_s)))
+
+    @property
+    def t(self) -> float:
+        return self._t
+
+    def advance_to(self, t: float) -> None:
+        """Step the loop at dt_s until world time reaches t (at most 1 s per call, in bulk)."""
+        n_steps = int(math.floor((t - self._t) / self.dt_s + 1e-9))
+        if n_steps <= 0:
+            return
+        n_steps = min(n_steps, int(round(1.0 / self.dt_s)))
+        times = self._t + self.dt_s * np.arange(1, n_steps + 1)
+        cmd, _ = self.command.at(times)  # (R, n)
+        for i in range(n_steps):
+            self._prev_phase = self._phase
+            self._phase = np.asarray(self.loop.step(cmd[:, i]), dtype=np.float64)
+            self._base_angle = self._base_angle + self.base_rate(times[i]) * self.dt_s
+            self._cmd = cmd[:, i]
+            self._t = float(times[i])
+            self.history.append(self.state())
+
+    def state(self) -> RotorState:
+        angle = self._base_angle + self._phase
+        rate = self.base_rate(self._t) + (self._phase - self._prev_phase) / self.dt_s
+        return RotorState(
+            self._t, angle, rate, angle - self.nominal_rate_rad_s * self._t, self._cmd.copy()
+        )

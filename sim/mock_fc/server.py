@@ -1,0 +1,464 @@
+"""MockFlightController: PX4's MAVLink behaviour over UDP on top of the simulated world.
+
+Transport: one UDP socket bound to (host, port); every peer that sends a valid frame
+becomes a destination (like PX4's UDP links learning their partner), plus fixed `udpout`
+targets. Each peer has its own parser (MAVLink 2, robust: garbage becomes BAD_DATA and is
+counted, never raised). Served: HEARTBEAT, the telemetry streams, COMMAND_LONG/INT
+(REQUEST_MESSAGE for AUTOPILOT_VERSION and HOME_POSITION, SET_MESSAGE_INTERVAL), the
+parameter protocol with PX4's bytewise INT32 encoding, TIMESYNC, the project's plan
+messages, and a VISION_POSITION_ESTIMATE sink.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+from dataclasses import dataclass, field
+from typing import Any
+
+from sim.limits import PhysicalLimits
+from sim.mavlink_dialect import load_dialect
+from sim.mavlink_dialect.params_wire import decode_param_value, encode_param_value, param_id_str
+from sim.mavlink_dialect.plan_wire import PlanChunk
+from sim.mavlink_dialect.signing import configure_signing
+from sim.mock_fc import telemetry as tm
+from sim.mock_fc.clock import WorldClock
+from sim.mock_fc.flight import DEFAULT_SCRIPT, FlightScript
+from sim.mock_fc.params import ParamTable
+from sim.mock_fc.plan_contract import PlanContract
+from sim.mock_fc.rotors import RotorBank
+from sim.mock_fc.vision_sink import VisionSink
+
+DEFAULT_RATES_HZ = {  # PX4 "onboard" mode stream rates, roughly; ESC_STATUS 10 Hz (PX4)
+    "HEARTBEAT": 1.0,
+    "ATTITUDE": 50.0,
+    "ATTITUDE_QUATERNION": 50.0,
+    "LOCAL_POSITION_NED": 30.0,
+    "ESC_STATUS": 10.0,
+    "ESC_INFO": 1.0,
+    "ROTORLOC_ROTOR_PHASE": 50.0,
+    "SYS_STATUS": 1.0,
+}
+PEER_TIMEOUT_S = 10.0
+
+
+@dataclass
+class MockFcConfig:
+    host: str = "127.0.0.1"
+    port: int = 0  # 0: an ephemeral port, see MockFlightController.port
+    udpout: list[tuple[str, int]] = field(default_factory=list)  # fixed destinations
+    system_id: int = 1
+    component_id: int = 1  # MAV_COMP_ID_AUTOPILOT1
+    rates_hz: dict[str, float] = field(default_factory=lambda: dict(DEFAULT_RATES_HZ))
+    flight_script: str = DEFAULT_SCRIPT
+    fc_drift_ppm: float = 0.0
+    fc_boot_offset_s: float = 5.0
+    loop_dt_s: float = 1e-3  # shaft-angle loop step
+    phase_noise_std_rad: float = 0.002
+    seed: int = 0
+    signing_key: bytes | None = None
+    limits: PhysicalLimits = field(default_factory=PhysicalLimits)
+
+
+@dataclass
+class MockStats:
+    received: int = 0
+    bad_frames: int = 0
+    wrong_target: int = 0
+    sent: int = 0
+    commands: dict[int, int] = field(default_factory=dict)
+
+
+class _Collector:
+    def __init__(self) -> None:
+        self.buf = b""
+
+    def write(self, b: bytes) -> None:
+        self.buf = bytes(b)
+
+
+class MockFlightController(asyncio.DatagramProtocol):
+    """`async with MockFlightController(MockFcConfig()) as fc:` … `fc.port`."""
+
+    def __init__(self, config: MockFcConfig | None = None, clock: WorldClock | None = None):
+        self.config = cfg = config or MockFcConfig()
+        self.d = load_dialect()
+        self.clock = clock or WorldClock(
+            fc_drift_ppm=cfg.fc_drift_ppm, fc_boot_offset_s=cfg.fc_boot_offset_s
+        )
+        self.flight = FlightScript(cfg.flight_script)
+        self.params = ParamTable()
+        self.params.get("MAV_SYS_ID").value = cfg.system_id
+        self.contract = PlanContract(
+            cfg.limits,
+            len(cfg.limits.spin),
+            float(self.params.value("RLC_WDOG_TMO")),
+            float(self.params.value("RLC_START_MAX")),
+            bool(self.params.value("RLC_EN")),
+        )
+        self.rotors = RotorBank(
+            self.contract.command, self._base_rate, cfg.loop_dt_s, cfg.phase_noise_std_rad, cfg.seed
+        )
+        self.sink = VisionSink(self.clock, self.flight)
+        self.stats = MockStats()
+        self.rates_hz = dict(cfg.rates_hz)
+        self._out = _Collector()
+        self.mav = self.d.MAVLink(self._out, srcSystem=cfg.system_id, srcComponent=cfg.component_id)
+        self._parsers: dict[tuple[str, int], Any] = {}
+        self._peers: dict[tuple[str, int], float] = {}
+        self._transport: asyncio.DatagramTransport | None = None
+        self._tasks: list[asyncio.Task] = []
+        self._esc_counter = 0
+        if cfg.signing_key is not None:
+            self._setup_signing(self.mav, cfg.signing_key)
+
+    # --- lifecycle --------------------------------------------------------------------------
+
+    async def start(self) -> None:
+        loop = asyncio.get_running_loop()
+        self._transport, _ = await loop.create_datagram_endpoint(
+            lambda: self, local_addr=(self.config.host, self.config.port)
+        )
+        self._tasks = [
+            asyncio.create_task(self._physics_loop(), name="mock-physics"),
+            asyncio.create_task(self._stream_loop(), name="mock-streams"),
+        ]
+
+    async def close(self) -> None:
+        for t in self._tasks:
+            t.cancel()
+        for t in self._tasks:
+            with contextlib.suppress(asyncio.CancelledError):
+                await t
+        if self._transport is not None:
+            self._transport.close()
+            self._transport = None
+
+    async def __aenter__(self) -> MockFlightController:
+        await self.start()
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.close()
+
+    @property
+    def port(self) -> int:
+        assert self._transport is not None, "start() first"
+        return self._transport.get_extra_info("sockname")[1]
+
+    # --- world ------------------------------------------------------------------------------
+
+    def _base_rate(self, t: float) -> Any:
+        if self.contract.state(t) == "ACTIVE":
+            return self.contract.hover_rate_rad_s
+        return self.contract.hover_rate_rad_s * 0 + self.config.limits.shaft_rate_rad_s
+
+    def _boot_ms(self) -> int:
+        return int(self.clock.fc_time_s() * 1e3) & 0xFFFFFFFF
+
+    async def _physics_loop(self) -> None:
+        while True:
+            t = self.clock.now()
+            self.rotors.advance_to(t)
+            ack = self.contract.tick(t)
+            if ack is not None:
+                ack.time_usec = self.clock.fc_time_us(t)
+                self.send(ack.encode(self.mav, self.d))
+            await asyncio.sleep(0.005)
+
+    # --- transport --------------------------------------------------------------------------
+
+    def send(self, msg: Any, addr: tuple[str, int] | None = None) -> None:
+        if self._transport is None:
+            return
+        self.mav.send(msg)
+        buf = self._out.buf
+        now = self.clock.now()
+        dests = (
+            [addr]
+            if addr
+            else [p for p, seen in self._peers.items() if now - seen < PEER_TIMEOUT_S]
+        )
+        for dest in dests + ([] if addr else list(self.config.udpout)):
+            self._transport.sendto(buf, dest)
+            self.stats.sent += 1
+
+    def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
+        parser = self._parsers.get(addr)
+        if parser is None:
+            parser = self._parsers[addr] = self.d.MAVLink(
+                None, srcSystem=self.config.system_id, srcComponent=self.config.component_id
+            )
+            parser.robust_parsing = True
+            if self.config.signing_key is not None:
+                self._setup_signing(parser, self.config.signing_key)
+        try:
+            msgs = parser.parse_buffer(data) or []
+        except Exception:  # pymavlink raised despite robust parsing: count, never crash
+            self.stats.bad_frames += 1
+            return
+        for msg in msgs:
+            if msg.get_type() == "BAD_DATA" or msg.get_type().startswith("UNKNOWN_"):
+                self.stats.bad_frames += 1
+                continue
+            self.stats.received += 1
+            self._peers[addr] = self.clock.now()
+            try:
+                self._handle(msg, addr)
+            except Exception:  # a malformed but CRC-valid message must not stop the FC
+                self.stats.bad_frames += 1
+
+    @staticmethod
+    def _setup_signing(mav: Any, key: bytes) -> None:
+        configure_signing(mav, key, sign_outgoing=True)
+
+    # --- dispatch ---------------------------------------------------------------------------
+
+    def _for_us(self, msg: Any) -> bool:
+        ts = getattr(msg, "target_system", 0)
+        tc = getattr(msg, "target_component", 0)
+        ok = ts in (0, self.config.system_id) and tc in (0, self.config.component_id)
+        if not ok:
+            self.stats.wrong_target += 1
+        return ok
+
+    def _handle(self, msg: Any, addr: tuple[str, int]) -> None:
+        mtype = msg.get_type()
+        sender = (msg.get_srcSystem(), msg.get_srcComponent())
+        t = self.clock.now()
+        self.contract.on_traffic(sender, t)
+        if mtype == "TIMESYNC":
+            if msg.tc1 == 0:
+                self.send(
+                    self.mav.timesync_encode(int(self.clock.fc_time_s(t) * 1e9), msg.ts1), addr
+                )
+            return
+        if mtype == "VISION_POSITION_ESTIMATE":
+            self.sink.record(msg, t)
+            return
+        if not self._for_us(msg) and mtype not in ("HEARTBEAT",):
+            return
+        handler = {
+            "COMMAND_LONG": self._on_command,
+            "COMMAND_INT": self._on_command,
+            "PARAM_REQUEST_LIST": self._on_param_list,
+            "PARAM_REQUEST_READ": self._on_param_read,
+            "PARAM_SET": self._on_param_set,
+            "ROTORLOC_PHASE_PLAN_ROTOR": self._on_plan_rotor,
+            "ROTORLOC_PHASE_PLAN_ACTIVATE": self._on_plan_activate,
+            "ROTORLOC_PHASE_PLAN_STOP": self._on_plan_stop,
+        }.get(mtype)
+        if handler is not None:
+            handler(msg, addr, sender)
+
+    # --- commands (MAV_CMD) -----------------------------------------------------------------
+
+    def _ack(self, cmd: int, result: int, addr: tuple[str, int], sender: tuple[int, int]) -> None:
+        self.send(self.mav.command_ack_encode(cmd, result, 0, 0, sender[0], sender[1]), addr)
+
+    def _on_command(self, msg: Any, addr: tuple[str, int], sender: tuple[int, int]) -> None:
+        d = self.d
+        cmd = int(msg.command)
+        self.stats.commands[cmd] = self.stats.commands.get(cmd, 0) + 1
+        p1 = msg.param1
+        if cmd == d.MAV_CMD_REQUEST_MESSAGE:
+            reply = self._one_shot(int(p1))
+            self._ack(
+                cmd,
+                d.MAV_RESULT_ACCEPTED if reply is not None else d.MAV_RESULT_DENIED,
+                addr,
+                sender,
+            )
+            if reply is not None:
+                self.send(reply, addr)
+        elif cmd == d.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+            self._ack(cmd, d.MAV_RESULT_ACCEPTED, addr, sender)
+            self.send(self._autopilot_version(), addr)
+        elif cmd == d.MAV_CMD_SET_MESSAGE_INTERVAL:
+            ok = self._set_interval(int(p1), float(msg.param2))
+            self._ack(cmd, d.MAV_RESULT_ACCEPTED if ok else d.MAV_RESULT_DENIED, addr, sender)
+        else:
+            self._ack(cmd, d.MAV_RESULT_UNSUPPORTED, addr, sender)
+
+    def _set_interval(self, msg_id: int, interval_us: float) -> bool:
+        """MAV_CMD_SET_MESSAGE_INTERVAL: −1 disables, 0 restores the default, else µs."""
+        name = self._name_of(msg_id)
+        if name is None or name not in DEFAULT_RATES_HZ:
+            return False
+        if interval_us < 0:
+            self.rates_hz[name] = 0.0
+        elif interval_us == 0:
+            self.rates_hz[name] = DEFAULT_RATES_HZ[name]
+        else:
+            self.rates_hz[name] = 1e6 / interval_us
+        return True
+
+    def _name_of(self, msg_id: int) -> str | None:
+        cls = self.d.mavlink_map.get(msg_id)
+        return None if cls is None else cls.msgname
+
+    def _one_shot(self, msg_id: int) -> Any:
+        d = self.d
+        if msg_id == d.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+            return self._autopilot_version()
+        if msg_id == d.MAVLINK_MSG_ID_HOME_POSITION:
+            # Indoors, no GNSS: home is the local origin; lat/lon of a nominal datum.
+            return self.mav.home_position_encode(
+                0, 0, 0, 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, self.clock.fc_time_us()
+            )
+        name = self._name_of(msg_id)
+        if name in DEFAULT_RATES_HZ:
+            return self._build(name)
+        return None
+
+    def _autopilot_version(self) -> Any:
+        d = self.d
+        caps = (
+            d.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+            | d.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+            | d.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+            | d.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+            | d.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+        )
+        sw = (1 << 24) | (15 << 16) | (0 << 8) | 255  # 1.15.0 official, PX4 encoding
+        return self.mav.autopilot_version_encode(
+            caps,
+            sw,
+            0,
+            0,
+            0,
+            [0] * 8,
+            [0] * 8,
+            [0] * 8,
+            0x26AC,
+            0x0032,
+            0x524F544F524C4F43,
+            [0] * 18,
+        )
+
+    # --- parameter protocol ------------------------------------------------------------------
+
+    def _param_value(self, i: int) -> Any:
+        p = self.params.by_index(i)
+        return self.mav.param_value_encode(
+            p.name.encode("ascii"),
+            encode_param_value(p.value, p.param_type),
+            p.param_type,
+            len(self.params),
+            i,
+        )
+
+    def _on_param_list(self, msg: Any, addr: tuple[str, int], sender: tuple[int, int]) -> None:
+        for i in range(len(self.params)):
+            self.send(self._param_value(i), addr)
+
+    def _on_param_read(self, msg: Any, addr: tuple[str, int], sender: tuple[int, int]) -> None:
+        name = param_id_str(msg.param_id)
+        if msg.param_index >= 0:
+            if msg.param_index < len(self.params):
+                self.send(self._param_value(int(msg.param_index)), addr)
+        elif name in self.params:
+            self.send(self._param_value(self.params.index_of(name)), addr)
+        # PX4 stays silent for unknown names; the requester times out.
+
+    def _on_param_set(self, msg: Any, addr: tuple[str, int], sender: tuple[int, int]) -> None:
+        name = param_id_str(msg.param_id)
+        if name not in self.params:
+            return
+        p = self.params.get(name)
+        try:
+            self.params.set(
+                name, decode_param_value(msg.param_value, p.param_type), int(msg.param_type)
+            )
+        except ValueError as exc:
+            self.send(
+                self.mav.statustext_encode(
+                    self.d.MAV_SEVERITY_ERROR, f"param: {exc}"[:50].encode()
+                ),
+                addr,
+            )
+        self.contract.watchdog_s = float(self.params.value("RLC_WDOG_TMO"))
+        self.contract.start_max_s = float(self.params.value("RLC_START_MAX"))
+        self.contract.enabled = bool(self.params.value("RLC_EN"))
+        # PX4 answers a PARAM_SET with the (possibly unchanged) value, to everyone.
+        self.send(self._param_value(self.params.index_of(name)))
+
+    # --- plan contract ------------------------------------------------------------------------
+
+    def _send_ack(self, ack: Any, addr: tuple[str, int]) -> None:
+        if not ack.time_usec:
+            ack.time_usec = self.clock.fc_time_us()
+        self.send(ack.encode(self.mav, self.d), addr)
+
+    def _on_plan_rotor(self, msg: Any, addr: tuple[str, int], sender: tuple[int, int]) -> None:
+        self._send_ack(self.contract.on_chunk(PlanChunk.from_message(msg), sender), addr)
+
+    def _on_plan_activate(self, msg: Any, addr: tuple[str, int], sender: tuple[int, int]) -> None:
+        t = self.clock.now()
+        self.rotors.advance_to(t)
+        ack = self.contract.on_activate(
+            msg, sender, t, self.clock.fc_time_s(t), self.clock.world_time_of_fc
+        )
+        self._send_ack(ack, addr)
+
+    def _on_plan_stop(self, msg: Any, addr: tuple[str, int], sender: tuple[int, int]) -> None:
+        t = self.clock.now()
+        self.rotors.advance_to(t)
+        self._send_ack(self.contract.on_stop(msg, sender, t), addr)
+
+    # --- streams ------------------------------------------------------------------------------
+
+    def _build(self, name: str) -> Any:
+        t = self.clock.now()
+        pose = self.flight.pose(t)
+        boot_ms = self._boot_ms()
+        time_us = self.clock.fc_time_us(t)
+        if name == "HEARTBEAT":
+            return tm.heartbeat(self.mav, self.d)
+        if name == "ATTITUDE":
+            return tm.attitude(self.mav, pose, boot_ms)
+        if name == "ATTITUDE_QUATERNION":
+            return tm.attitude_quaternion(self.mav, pose, boot_ms)
+        if name == "LOCAL_POSITION_NED":
+            return tm.local_position_ned(self.mav, pose, boot_ms)
+        if name == "SYS_STATUS":
+            sensors = self.d.MAV_SYS_STATUS_SENSOR_3D_GYRO | self.d.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+            return self.mav.sys_status_encode(
+                sensors, sensors, sensors, 200, 22200, 4800, 80, 0, 0, 0, 0, 0, 0
+            )
+        state = self.rotors.state()
+        time_us = self.clock.fc_time_us(state.t)
+        if name == "ESC_STATUS":
+            return tm.esc_status(self.mav, state.rate_rad_s, time_us)
+        if name == "ESC_INFO":
+            self._esc_counter += 1
+            return tm.esc_info(self.mav, self._esc_counter, time_us)
+        if name == "ROTORLOC_ROTOR_PHASE":
+            c = self.contract
+            plan_time = (
+                (state.t - c.command.t_start) % c.command.period_s
+                if c.state(state.t) == "ACTIVE"
+                else 0.0
+            )
+            return tm.rotor_phase(
+                self.mav, self.d, state, time_us, c.active_plan_id, c.state(state.t), plan_time
+            )
+        raise KeyError(name)
+
+    async def _stream_loop(self) -> None:
+        next_due = {name: 0.0 for name in self.rates_hz}
+        while True:
+            now = self.clock.now()
+            self.rotors.advance_to(now)
+            for name, rate in self.rates_hz.items():
+                if rate <= 0:
+                    continue
+                due = next_due.get(name, 0.0)
+                if now >= due:
+                    self.send(self._build(name))
+                    # Keep the cadence; skip missed slots rather than bursting.
+                    next_due[name] = max(due + 1.0 / rate, now)
+            soonest = min(
+                (next_due.get(n, now) for n, r in self.rates_hz.items() if r > 0), default=now + 0.1
+            )
+            await asyncio.sleep(min(max(soonest - self.clock.now(), 0.0005), 0.05))
