@@ -16,8 +16,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     field.add_argument("--x", type=float, default=None, help="body x in m (default: room centre)")
     field.add_argument("--y", type=float, default=None, help="body y in m (default: room centre)")
     field.add_argument("--azimuth-deg", type=float, default=0.0)
-    field.add_argument("--times-ms", type=str, default="0,0.5,1.0", help="comma-separated times in ms for the room panels")
-    field.add_argument("--resolution-m", type=float, default=0.025)
+    field.add_argument("--times-ms", type=str, default="0,5,10", help="comma-separated times in ms for the room panels")
+    field.add_argument("--resolution-m", type=float, default=0.04)
     field.set_defaults(handler=_field)
 
     ds = ss.add_parser("dataset", help="write the paper's pose grid to HDF5 (sharded, resumable)")
