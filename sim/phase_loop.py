@@ -10,7 +10,7 @@ input (ESC/commutation ripple, rad/s) and angle-sensor noise n (encoder, rad):
     T(s)   = L/(1 + L) = (b₁ s + b₀) / (s² + (a₀ + b₁) s + b₀)        (L = C P)
     S_d(s) = P/(1 + L) = (s + a₀) / (s² + (a₀ + b₁) s + b₀)
 
-Poles −0.797 and −250.2 rad/s, zero −0.8: T is close to a first-order low-pass with a
+Poles −0.799 and −250.2 rad/s, zero −0.8: T is close to a first-order low-pass with a
 250 rad/s (40 Hz) bandwidth, so the fast-sine preset (k = 10, 184 rad/s) is realized at
 |T| ≈ 0.81 and 37° late. Both noise paths are low-pass too: the phase noise is coloured.
 
