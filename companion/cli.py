@@ -13,6 +13,8 @@ import sys
 # Modules with a `register(subparsers)` function adding top-level subcommands.
 REGISTRARS = [
     "sim.cli",
+    "sim.mock_fc.cli",
+    "companion.params_cli",
 ]
 
 

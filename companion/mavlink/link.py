@@ -20,10 +20,10 @@ from types import ModuleType
 from typing import Any
 
 from companion.mavlink.rate_limit import TokenBucket
-from companion.mavlink.signing import read_signing_key
 from companion.mavlink.timesync import ClockMapper
 from companion.mavlink.urls import parse_url
 from sim.mavlink_dialect import load_dialect
+from sim.mavlink_dialect.signing import read_signing_key, signing_timestamp
 
 MAV_COMP_ID_AUTOPILOT1 = 1
 MAV_COMP_ID_ONBOARD_COMPUTER = 191
@@ -184,7 +184,7 @@ class FlightControllerLink:
                 self._key,
                 sign_outgoing=True,
                 allow_unsigned_callback=None,
-                initial_timestamp=_signing_timestamp(),
+                initial_timestamp=signing_timestamp(),
                 link_id=self.config.signing_link_id,
             )
         self._conn = conn
@@ -209,6 +209,18 @@ class FlightControllerLink:
         if self._conn is None:
             raise RuntimeError("link is not open")
         return self._conn.mav
+
+    @property
+    def local_udp_port(self) -> int | None:
+        """Our UDP port (bound at the first send for udpout), None for serial or before."""
+        port = getattr(self._conn, "port", None)
+        if port is None or not hasattr(port, "getsockname"):
+            return None
+        return port.getsockname()[1] or None
+
+    def now(self) -> float:
+        """Local time (s) on the clock the link stamps with (TIMESYNC maps FC time onto it)."""
+        return self._clock()
 
     @property
     def connected(self) -> bool:
@@ -386,8 +398,3 @@ class FlightControllerLink:
     def _drop_connection(self) -> None:
         self._connected.clear()
         self._close_conn()
-
-
-def _signing_timestamp() -> int:
-    # MAVLink signing timestamp: 10 µs units since 2015-01-01 00:00:00 UTC.
-    return int((time.time() - 1420070400) * 1e5)

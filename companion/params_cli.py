@@ -1,0 +1,73 @@
+"""`rotorloc params apply|verify FILE`: PX4 parameters from a QGC .params file over MAVLink."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    params = sub.add_parser(
+        "params", help="apply or verify PX4 parameters (QGC .params) over MAVLink"
+    )
+    ps = params.add_subparsers(dest="params_command", metavar="PARAMS_COMMAND")
+    ps.required = True
+    for name, help_ in (
+        ("apply", "set every parameter in FILE and check the echoed values"),
+        ("verify", "read every parameter in FILE and report differences"),
+    ):
+        p = ps.add_parser(name, help=help_)
+        p.add_argument("file", help="QGroundControl .params file (firmware_params/*.params)")
+        p.add_argument(
+            "--url",
+            default="udpout://127.0.0.1:14580",
+            help="link URL: udpout://HOST:PORT, udpin://HOST:PORT, serial:///dev/ttyX:BAUD",
+        )
+        p.add_argument(
+            "--fc-sysid",
+            type=int,
+            default=None,
+            help="flight controller system id (default: the file's Vehicle-Id)",
+        )
+        p.add_argument("--fc-compid", type=int, default=1)
+        p.add_argument("--signing-key", default=None, help="MAVLink 2 signing key file")
+        p.add_argument(
+            "--timeout", type=float, default=5.0, help="seconds to wait for the FC heartbeat"
+        )
+        p.set_defaults(handler=_run, params_mode=name)
+
+
+def _run(args: argparse.Namespace) -> int:
+    import asyncio
+
+    return asyncio.run(_run_async(args))
+
+
+async def _run_async(args: argparse.Namespace) -> int:
+    from companion.mavlink.link import FlightControllerLink, LinkConfig
+    from companion.mavlink.params import ParamClient, read_params_file
+    from sim.mavlink_dialect.params_wire import PARAM_TYPE_NAMES
+
+    entries = read_params_file(args.file)
+    sysid = args.fc_sysid if args.fc_sysid is not None else entries[0].vehicle_id
+    cfg = LinkConfig(
+        args.url,
+        fc_system_id=sysid,
+        fc_component_id=args.fc_compid,
+        signing_key_file=args.signing_key,
+    )
+    async with FlightControllerLink(cfg) as link:
+        await link.wait_connected(args.timeout)
+        client = ParamClient(link)
+        results = await (
+            client.apply(entries) if args.params_mode == "apply" else client.verify(entries)
+        )
+    bad = 0
+    for e, r in zip(entries, results, strict=True):
+        bad += not r.ok
+        actual = "—" if r.actual is None else r.actual
+        print(
+            f"{r.status:8s} {r.name:16s} want {r.wanted!s:>10} ({PARAM_TYPE_NAMES[e.param_type]}) "
+            f"have {actual!s:>10}"
+        )
+    print(f"{args.params_mode}: {len(results) - bad}/{len(results)} parameters as in {args.file}")
+    return 0 if bad == 0 else 1
