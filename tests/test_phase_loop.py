@@ -37,8 +37,6 @@ def test_discrete_step_response_matches_the_transfer_function() -> None:
     _, expected = scipy.signal.step(([250.0, 200.0], [1.0, 251.0, 200.0]), T=half_steps)
     np.testing.assert_allclose(realized, expected[1::2], atol=1.5e-3)
     assert abs(1.0 - realized[int(0.02 * MODEL_RATE_HZ)]) < 0.01  # within 1 % after 20 ms
-        0.9943, abs=2e-3
-    )  # 5 time constants
 
 
 @pytest.mark.parametrize("harmonic", [1, 3, 10])
