@@ -201,7 +201,7 @@ class Room:
             s_p = ((point - a_t) * n_t).sum(-1)  # < 0: receiver side (inside)
             s_i = ((img - a_t) * n_t).sum(-1)  # > 0: image behind the wall
             ok &= (s_p < 0) & (s_i > 0)
-            u = s_p / (s_p - s_i).clamp_min(1e-300)
+            u = s_p / (s_p - s_i).clamp_max(-1e-300)  # < 0 on every valid path
             hit = point + u[..., None] * (img - point)
             wall_vec = b_t - a_t
             w = ((hit - a_t) * wall_vec).sum(-1) / (wall_vec * wall_vec).sum()

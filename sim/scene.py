@@ -79,7 +79,7 @@ class SceneTensors:
             [centres[r] + (pos_cw if s == CLOCKWISE else pos_ccw) for r, s in enumerate(scene.drone.spin)]
         )
         h = torch.tensor(src.harmonics, dtype=dtype, device=device)
-        maps = scene.room.image_maps()
+        maps = [m for m in scene.room.image_maps() if m.gain > 0]  # a γ = 0 path adds nothing
         return cls(
             scene=scene,
             src_body=src_body,

@@ -109,19 +109,22 @@ def spectrum(
         coef = coef[None]
     period = st.scene.period_s
     delta = tau - pa.centre_dist[:, :, :, None, :] / c_speed  # (B, R, P, S, M)
-    x_max = 2 * math.pi * int(n.abs().max()) * float(delta.detach().abs().max()) / period
+    # moments of δ/δ_max and Taylor terms of (−i 2π n δ_max / T_p): both stay O(1) in float32
+    delta_max = max(float(delta.detach().abs().max()), 1e-30)
+    x_max = 2 * math.pi * int(n.abs().max()) * delta_max / period
     n_terms = 1
     taylor_tol = max(taylor_tol, torch.finfo(st.dtype).eps)
     while x_max**n_terms / math.factorial(n_terms) > taylor_tol:
         n_terms += 1
     moments = []
     acc = w
+    rel_delta = (delta / delta_max)[..., None].to(st.cdtype)
     for j in range(n_terms):
         if j:
-            acc = acc * delta[..., None].to(st.cdtype)
+            acc = acc * rel_delta
         moments.append(acc.sum(3))  # (B, R, P, M, H)
     mom = torch.stack(moments, -1)  # (B, R, P, M, H, J)
-    x = (-2j * math.pi / period) * n.to(st.dtype).to(st.cdtype)  # (Nb,)
+    x = (-2j * math.pi * delta_max / period) * n.to(st.dtype).to(st.cdtype)  # (Nb,)
     taylor = torch.stack([x**j / math.factorial(j) if j else torch.ones_like(x) for j in range(n_terms)], -1)
     centre_phase = torch.exp(
         -2j * math.pi * n.to(st.dtype) * (pa.centre_dist[..., None] / c_speed / period)
