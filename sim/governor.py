@@ -3,9 +3,9 @@
 `govern(plan, limits)` returns a plan that `sim.limits.check_plan` accepts:
 
 1. a feasible plan is returned as is (the same object, report.changed = False);
-2. non-numbers are replaced by the nominal: a rotor with a NaN/inf coefficient flies the
-   unmodulated hover (β_r = 0), a NaN/inf offset becomes 0, an unusable period becomes
-   the nominal T_p;
+2. harmonics beyond `limits.max_harmonics` are dropped, and non-numbers are replaced by
+   the nominal: a rotor with a NaN/inf coefficient flies the unmodulated hover (β_r = 0),
+   a NaN/inf offset becomes 0, an unusable period becomes the nominal T_p;
 3. each rotor r is scaled, β_r → s_r β_r, by the largest s_r ∈ [0, 1] that satisfies that
    rotor's own limits (rate, motor range, acceleration, slew, thrust correction) —
    scaling keeps the waveform's shape and timing and only lowers its depth;
@@ -163,6 +163,12 @@ def govern(
 
     actions: list[str] = []
     beta = plan.beta.copy()
+    if plan.n_harmonics > limits.max_harmonics:
+        beta = beta[:, : limits.max_harmonics].copy()
+        actions.append(
+            f"{plan.n_harmonics} harmonics: kept the first {limits.max_harmonics} "
+            "(limits.max_harmonics)"
+        )
     offset = plan.offset_rad.copy()
     period = plan.period_s
     if not (math.isfinite(period) and period > 0):

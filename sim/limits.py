@@ -67,6 +67,7 @@ class PhysicalLimits:
     max_yaw_imbalance_fraction: float = 0.10  # peak |Σ s_r ω_r²| / Σ ω_r²
     spin: tuple[int, ...] = Drone().spin  # +1 counter-clockwise, −1 clockwise, per rotor
     check_grid_samples: int = 2048  # per period, for the hard checks
+    max_harmonics: int = 64  # K a plan may have; bounds the check's cost for any input
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -102,9 +103,10 @@ class PhysicalLimits:
                 f"{abs(sum(self.spin)) / len(self.spin):g} > max_yaw_imbalance_fraction; "
                 f"use as many clockwise as counter-clockwise rotors or raise the limit"
             )
-        if not isinstance(self.check_grid_samples, int):
+        if not (isinstance(self.check_grid_samples, int) and isinstance(self.max_harmonics, int)):
             raise ValueError(
-                f"limits.check_grid_samples must be an integer, got {self.check_grid_samples!r}"
+                f"limits.check_grid_samples and max_harmonics must be integers, got "
+                f"{self.check_grid_samples!r} and {self.max_harmonics!r}"
             )
 
     @property
@@ -146,12 +148,16 @@ class PhysicalLimits:
 class LimitViolation:
     """One broken limit: `code` for machines, `reason` for people."""
 
-    code: str  # non_finite | rotor_count | shaft_rate | motor_rpm_low | motor_rpm_high |
-    #            phase_accel | motor_slew | mean_thrust | yaw_balance
+    code: str  # rotor_count | harmonic_count | non_finite | shaft_rate | motor_rpm_low |
+    #            motor_rpm_high | phase_accel | motor_slew | mean_thrust | yaw_balance
     reason: str
     rotor: int | None = None
     value: float = math.nan
     limit: float = math.nan
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "value", float(self.value))
+        object.__setattr__(self, "limit", float(self.limit))
 
 
 @dataclass(frozen=True)
@@ -196,6 +202,16 @@ def check_plan(plan: PhasePlan, limits: PhysicalLimits | None = None) -> list[Li
                 "(one spin each)",
                 value=plan.n_rotors,
                 limit=len(limits.spin),
+            )
+        ]
+    if plan.n_harmonics > limits.max_harmonics:
+        return [
+            LimitViolation(
+                "harmonic_count",
+                f"plan has {plan.n_harmonics} harmonics; at most {limits.max_harmonics} "
+                "are allowed",
+                value=plan.n_harmonics,
+                limit=limits.max_harmonics,
             )
         ]
     for what, values in (("beta", plan.beta), ("offset_rad", plan.offset_rad)):

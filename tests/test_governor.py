@@ -94,6 +94,16 @@ def test_nan_rotor_flies_unmodulated_and_the_rest_is_kept() -> None:
     assert "rotor 2: β has NaN/inf" in report.summary()
 
 
+def test_excess_harmonics_are_dropped() -> None:
+    beta = np.zeros((4, 80))
+    beta[:, 0] = 1.0
+    beta[:, 70] = np.nan
+    out, report = govern(PhasePlan(beta), LIMITS)
+    assert out.beta.shape == (4, 64)
+    np.testing.assert_array_equal(out.beta[:, 0], 1.0)
+    assert "80 harmonics: kept the first 64" in report.summary()
+
+
 def test_rotor_count_mismatch_is_an_error() -> None:
     with pytest.raises(ValueError, match="plan for 3 rotors with limits for 4"):
         govern(PhasePlan(np.zeros((3, 10))), LIMITS)

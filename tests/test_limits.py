@@ -128,6 +128,11 @@ def test_bad_numbers_are_violations_not_exceptions(beta_value, offset_value, per
     assert all(v.reason for v in violations)
 
 
+def test_too_many_harmonics_is_a_violation_before_any_grid_is_built() -> None:
+    violations = check_plan(PhasePlan(np.zeros((4, 100_000))))
+    assert [(v.code, v.value, v.limit) for v in violations] == [("harmonic_count", 1e5, 64.0)]
+
+
 def test_rotor_count_mismatch_is_a_violation() -> None:
     violations = check_plan(PhasePlan(np.zeros((3, 10))))
     assert [v.code for v in violations] == ["rotor_count"]
