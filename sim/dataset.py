@@ -49,7 +49,7 @@ def pose_grid(scene: Scene, spec: GridSpec) -> np.ndarray:
     xs, ys = np.linspace(lo[0], hi[0], spec.n_side), np.linspace(lo[1], hi[1], spec.n_side)
     gx, gy = np.meshgrid(xs, ys, indexing="ij")
     pos = np.stack([gx.ravel(), gy.ravel()], -1)
-    pos = pos[scene.room.contains(torch.tensor(pos), margin_m=spec.margin_m).numpy()]
+    pos = pos[scene.room.contains(torch.tensor(pos), margin_m=spec.margin_m - 1e-9).numpy()]  # keep the border
     az = 2 * np.pi * np.arange(spec.n_azimuth) / spec.n_azimuth
     poses = np.concatenate([np.repeat(pos, len(az), 0), np.tile(az, len(pos))[:, None]], -1)
     return poses
@@ -203,6 +203,11 @@ def modulation_phases(name: str, scene: Scene) -> torch.Tensor | None:
     """Rotor phase samples (R, N) for a modulation preset name or plan file; None = constant."""
     if name in ("constant", "none"):
         return None
-    from sim import modulation
+    from sim.phase_plan import PhasePlan
+    from sim.presets import PRESETS, preset
 
-    return modulation.resolve_phases(name, scene.period_samples)
+    if name in PRESETS:
+        return preset(name).phase_samples(scene.period_samples)
+    if Path(name).exists():
+        return PhasePlan.load(name).phase_samples(scene.period_samples)
+    raise ValueError(f"modulation {name!r} is neither a preset ({', '.join(sorted(PRESETS))}) nor a plan file")
