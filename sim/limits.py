@@ -44,6 +44,7 @@ from sim.modulation import accel_samples, hover_rate, rate_samples
 
 if TYPE_CHECKING:
     from sim.phase_plan import PhasePlan
+    from sim.waveform import Modulation
 
 RPM_PER_RAD_S = 60.0 / (2.0 * math.pi)
 MIN_SAMPLES_PER_HARMONIC_CYCLE = 64
@@ -170,19 +171,37 @@ class PlanKinematics:
     yaw_imbalance: np.ndarray  # (n,) |Σ s ω²| / Σ ω²
 
 
+def _kinematics(
+    hover: np.ndarray, phase_rate: np.ndarray, accel: np.ndarray, limits: PhysicalLimits
+) -> PlanKinematics:
+    with np.errstate(all="ignore"):
+        base = np.where(np.isfinite(hover), hover, limits.shaft_rate_rad_s)
+        rate = base[:, None] + phase_rate
+        spin = np.asarray(limits.spin, dtype=np.float64)[: rate.shape[0], None]
+        squares = rate**2
+        yaw = np.abs((spin * squares).sum(0)) / squares.sum(0)
+    return PlanKinematics(hover, rate, accel, yaw)
+
+
 def plan_kinematics(plan: PhasePlan, limits: PhysicalLimits) -> PlanKinematics:
-    """Shaft rate, acceleration and yaw imbalance of a plan on the check grid."""
+    """Shaft rate, acceleration and yaw imbalance of a plan on the check grid (closed forms)."""
     n = max(limits.check_grid_samples, MIN_SAMPLES_PER_HARMONIC_CYCLE * plan.n_harmonics)
     beta = torch.from_numpy(plan.beta.copy())
     with np.errstate(all="ignore"):
         hover = hover_rate(beta, limits.shaft_rate_rad_s).numpy()
-        base = np.where(np.isfinite(hover), hover, limits.shaft_rate_rad_s)
-        rate = base[:, None] + rate_samples(beta, n, plan.period_s).numpy()
+        phase_rate = rate_samples(beta, n, plan.period_s).numpy()
         accel = accel_samples(beta, n, plan.period_s).numpy()
-        spin = np.asarray(limits.spin, dtype=np.float64)[: plan.n_rotors, None]
-        squares = rate**2
-        yaw = np.abs((spin * squares).sum(0)) / squares.sum(0)
-    return PlanKinematics(hover, rate, accel, yaw)
+    return _kinematics(hover, phase_rate, accel, limits)
+
+
+def waveform_kinematics(modulation: Modulation, limits: PhysicalLimits) -> PlanKinematics:
+    """The same for any sampled modulation; Ω_c from the grid mean of φ̇² (Parseval)."""
+    n = limits.check_grid_samples
+    with np.errstate(all="ignore"):
+        phase_rate = modulation.rate_samples(n).double().numpy()
+        accel = modulation.accel_samples(n).double().numpy()
+        hover = np.sqrt(limits.shaft_rate_rad_s**2 - np.mean(phase_rate**2, axis=1))
+    return _kinematics(hover, phase_rate, accel, limits)
 
 
 def _peak(values: np.ndarray) -> float:
@@ -236,9 +255,38 @@ def check_plan(plan: PhasePlan, limits: PhysicalLimits | None = None) -> list[Li
     if out:
         return out
 
-    kin = plan_kinematics(plan, limits)
+    return _kinematic_violations(plan_kinematics(plan, limits), limits)
+
+
+def check_waveform(
+    modulation: Modulation, limits: PhysicalLimits | None = None
+) -> list[LimitViolation]:
+    """`check_plan` for an explicit waveform (e.g. `sim.waveform.SampledModulation`)."""
+    limits = limits or PhysicalLimits()
+    if modulation.n_rotors != len(limits.spin):
+        return [
+            LimitViolation(
+                "rotor_count",
+                f"waveform has {modulation.n_rotors} rotors but the limits describe "
+                f"{len(limits.spin)} (one spin each)",
+                value=modulation.n_rotors,
+                limit=len(limits.spin),
+            )
+        ]
+    samples = modulation.phase_samples(limits.check_grid_samples).numpy()
+    bad_rotors = np.flatnonzero(~np.all(np.isfinite(samples), axis=1))
+    if bad_rotors.size:
+        return [
+            LimitViolation("non_finite", f"rotor {r}: waveform contains NaN or inf", rotor=int(r))
+            for r in bad_rotors
+        ]
+    return _kinematic_violations(waveform_kinematics(modulation, limits), limits)
+
+
+def _kinematic_violations(kin: PlanKinematics, limits: PhysicalLimits) -> list[LimitViolation]:
+    out: list[LimitViolation] = []
     low, high = limits.rate_range_rad_s
-    for r in range(plan.n_rotors):
+    for r in range(kin.rate_rad_s.shape[0]):
         rate = kin.rate_rad_s[r]
         finite = bool(np.all(np.isfinite(rate)))
         top = float(np.max(rate)) if finite else math.inf
@@ -352,6 +400,8 @@ __all__ = [
     "PlanKinematics",
     "plan_kinematics",
     "check_plan",
+    "waveform_kinematics",
+    "check_waveform",
     "PenaltyConfig",
     "PenaltyTerms",
     "velocity_penalty",

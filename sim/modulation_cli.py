@@ -30,7 +30,7 @@ def register(sim_subparsers: argparse._SubParsersAction) -> None:
 
 
 def _modulation(args: argparse.Namespace) -> int:
-    from sim.limits import PhysicalLimits, check_plan
+    from sim.limits import PhysicalLimits, check_plan, check_waveform
     from sim.modulation_plot import ModulationPlotConfig, plot_modulations
     from sim.phase_plan import PhasePlan
     from sim.presets import PRESETS, preset
@@ -48,11 +48,12 @@ def _modulation(args: argparse.Namespace) -> int:
         line = f"{mod.name}: peak |φ̇| {rate:.4g} rad/s, peak |φ̈| {accel:.4g} rad/s²"
         if isinstance(mod, PhasePlan):
             violations = check_plan(mod, mod.limits or PhysicalLimits())
-            line += ", feasible" if not violations else ""
-            for v in violations:
-                line += f"\n  {v.code}: {v.reason}"
         else:
-            line += " (explicit waveform: not a plan, limits not checked)"
+            violations = check_waveform(mod, PhysicalLimits())
+            line += " (explicit waveform)"
+        line += ", feasible" if not violations else ""
+        for v in violations:
+            line += f"\n  {v.code}: {v.reason}"
         print(line)
 
     if args.save is not None:

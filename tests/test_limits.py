@@ -17,6 +17,7 @@ from sim.limits import (
     PhysicalLimits,
     acceleration_penalty,
     check_plan,
+    check_waveform,
     physical_penalty,
     thrust_kernel,
     thrust_penalty,
@@ -24,6 +25,7 @@ from sim.limits import (
 )
 from sim.phase_plan import PhasePlan
 from sim.presets import preset
+from sim.waveform import SampledModulation
 
 K_OMEGA = 2 * math.pi / PERIOD_S  # rad/s per harmonic index
 
@@ -45,6 +47,19 @@ def test_paper_presets_satisfy_every_default_limit(name: str) -> None:
     # Paper §VIII-D: "All learned, handcrafted, and constant modulations fully satisfied the
     # physical constraints."
     assert check_plan(preset(name)) == []
+
+
+def test_explicit_waveform_is_checked_like_the_plan_it_samples() -> None:
+    # A sampled copy of an infeasible plan breaks the same limits with the same values.
+    plan = plan_with(10, 15.0)  # ESC slew only
+    sampled = SampledModulation(plan.phase_samples(1024).numpy())
+    from_plan, from_samples = check_plan(plan), check_waveform(sampled)
+    assert [v.code for v in from_samples] == [v.code for v in from_plan] == ["motor_slew"] * 4
+    for a, b in zip(from_plan, from_samples, strict=True):
+        assert b.value == pytest.approx(a.value, rel=1e-9)
+    assert check_waveform(preset("offset_quadrature")) == []
+    broken = SampledModulation(np.where(np.arange(1024) == 5, np.nan, 0.0)[None].repeat(4, 0))
+    assert {v.code for v in check_waveform(broken)} == {"non_finite"}
 
 
 def test_mean_thrust_limit_sits_where_the_hover_correction_reaches_two_percent() -> None:
