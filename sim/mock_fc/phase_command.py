@@ -3,8 +3,9 @@
 Modes, all continuous in φ (so the shaft-angle loop never sees a phase step):
 
 - hold:   φ_cmd = φ_h                                      (nominal rate: φ̇ = 0)
-- ramp:   from φ_h at t_a to φ_h + Δ at the plan start t_s, raised cosine
-          φ_h + Δ(1 − cos(π u))/2, u = (t − t_a)/(t_s − t_a); peak φ̈ = Δπ²/(2(t_s−t_a)²)
+- ramp:   from (φ_h, φ̇ = 0) at t_a to the plan's start state (φ_h + Δ, φ̇_plan(0) = Σ_k β_rk)
+          at t_s: the cubic Hermite segment matching both, so φ and φ̇ are continuous; its
+          |φ̈| is largest at an end, and the ramp is made long enough to keep it ≤ α
 - plan:   φ_h + Δ + Σ_k β_rk (T_p/2πk) sin(2πk(t − t_s)/T_p)      (paper eq. 6 with T_p/2πk)
 - brake:  after a stop at t_b with rate v: φ̇ decays to 0 at the acceleration limit α,
           φ = φ_b + v u − ½ sgn(v) α u² for u = t − t_b ≤ |v|/α, then hold.
@@ -23,11 +24,32 @@ import torch
 from sim.modulation import phase, phase_rate
 
 
-def min_ramp_time_s(delta_rad: np.ndarray, accel_limit_rad_s2: float) -> float:
-    """Shortest raised-cosine ramp over Δ within |φ̈| ≤ α: T = π √(|Δ| / (2α))."""
-    return math.pi * math.sqrt(
-        float(np.max(np.abs(delta_rad), initial=0.0)) / (2 * accel_limit_rad_s2)
-    )
+def _hermite_coeffs(
+    delta: np.ndarray, v0: np.ndarray, v1: np.ndarray, span: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """a2, a3 of φ = φ_h + v0 s + a2 s² + a3 s³ from (0, v0) to (Δ, v1) over `span` seconds."""
+    a2 = (3 * delta / span - 2 * v0 - v1) / span
+    a3 = (v0 + v1 - 2 * delta / span) / span**2
+    return a2, a3
+
+
+def ramp_peak_accel(delta: np.ndarray, v0: np.ndarray, v1: np.ndarray, span: float) -> float:
+    """max |φ̈| of the Hermite ramp (φ̈ is linear in time, so an end holds the maximum)."""
+    a2, a3 = _hermite_coeffs(delta, v0, v1, span)
+    return float(np.max(np.maximum(np.abs(2 * a2), np.abs(2 * a2 + 6 * a3 * span)), initial=0.0))
+
+
+def min_ramp_time_s(
+    delta_rad: np.ndarray,
+    v_start_rad_s: np.ndarray,
+    v_end_rad_s: np.ndarray,
+    accel_limit_rad_s2: float,
+) -> float:
+    """Shortest Hermite ramp (0 → Δ, rate v_start → v_end) with |φ̈| ≤ α (5 % steps from 1 ms)."""
+    span = 1e-3
+    while ramp_peak_accel(delta_rad, v_start_rad_s, v_end_rad_s, span) > accel_limit_rad_s2:
+        span *= 1.05
+    return span
 
 
 @dataclass
@@ -43,6 +65,7 @@ class PhaseCommand:
     t_start: float = 0.0
     t_brake: float = 0.0
     brake_rate: np.ndarray | None = None
+    start_rate: np.ndarray | None = None  # φ̇ at activation (non-zero when re-planning)
 
     def __post_init__(self) -> None:
         if self.hold_rad is None:
@@ -64,11 +87,13 @@ class PhaseCommand:
             a = np.sign(v) * self.accel_limit_rad_s2
             return phi + v * uu - 0.5 * a * uu**2, v - a * uu
         # ramp then plan
-        d = self.delta_rad[:, None]
         span = max(self.t_start - self.t_activate, 1e-9)
-        u = np.clip((t - self.t_activate) / span, 0.0, 1.0)[None, :]
-        ramp_phi = phi + d * (1 - np.cos(np.pi * u)) / 2
-        ramp_rate = d * np.pi / (2 * span) * np.sin(np.pi * u)
+        v0 = self.start_rate[:, None]
+        a2, a3 = _hermite_coeffs(self.delta_rad, self.start_rate, self.beta.sum(axis=1), span)
+        sr = np.clip(t - self.t_activate, 0.0, span)[None, :]
+        ramp_phi = phi + v0 * sr + a2[:, None] * sr**2 + a3[:, None] * sr**3
+        ramp_rate = v0 + 2 * a2[:, None] * sr + 3 * a3[:, None] * sr**2
+        d = self.delta_rad[:, None]
         in_plan = t >= self.t_start
         if np.any(in_plan):
             tau = torch.from_numpy(t[in_plan] - self.t_start)
@@ -85,8 +110,8 @@ class PhaseCommand:
         offset_rad: np.ndarray,
         period_s: float,
     ) -> None:
-        phi_now, _ = self.at(np.array([t_now]))
-        self.hold_rad = phi_now[:, 0]
+        phi_now, rate_now = self.at(np.array([t_now]))
+        self.hold_rad, self.start_rate = phi_now[:, 0], rate_now[:, 0]
         self.delta_rad = np.remainder(offset_rad - self.hold_rad + math.pi, 2 * math.pi) - math.pi
         self.beta = np.asarray(beta, dtype=np.float64)
         self.period_s = period_s

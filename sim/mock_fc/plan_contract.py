@@ -200,13 +200,11 @@ class PlanContract:
                 value=v.value,
                 limit=v.limit,
             )
-        delta = (
-            np.remainder(
-                offset - self.command.at(np.array([t_now]))[0][:, 0] + math.pi, 2 * math.pi
-            )
-            - math.pi
+        phi_now, rate_now = self.command.at(np.array([t_now]))
+        delta = np.remainder(offset - phi_now[:, 0] + math.pi, 2 * math.pi) - math.pi
+        ramp_s = min_ramp_time_s(
+            delta, rate_now[:, 0], beta.sum(axis=1), self.limits.max_accel_rad_s2
         )
-        ramp_s = min_ramp_time_s(delta, self.limits.max_accel_rad_s2)
         if msg.start_time_usec == 0:
             t_start = t_now + ramp_s
         else:
