@@ -5,7 +5,8 @@
 1. a feasible plan is returned as is (the same object, report.changed = False);
 2. harmonics beyond `limits.max_harmonics` are dropped, and non-numbers are replaced by
    the nominal: a rotor with a NaN/inf coefficient flies the unmodulated hover (β_r = 0),
-   a NaN/inf offset becomes 0, an unusable period becomes the nominal T_p;
+   a NaN/inf offset becomes 0, a period that is not a number or outside
+   [min_period_s, max_period_s] becomes the nominal T_p;
 3. each rotor r is scaled, β_r → s_r β_r, by the largest s_r ∈ [0, 1] that satisfies that
    rotor's own limits (rate, motor range, acceleration, slew, thrust correction) —
    scaling keeps the waveform's shape and timing and only lowers its depth;
@@ -171,9 +172,10 @@ def govern(
         )
     offset = plan.offset_rad.copy()
     period = plan.period_s
-    if not (math.isfinite(period) and period > 0):
+    if not (math.isfinite(period) and limits.min_period_s <= period <= limits.max_period_s):
         actions.append(
-            f"period_s {period!r} is not a positive finite time: set to nominal {PERIOD_S:.6g} s"
+            f"period_s {period!r} is not a time in [{limits.min_period_s:g}, "
+            f"{limits.max_period_s:g}] s: set to nominal {PERIOD_S:.6g} s"
         )
         period = PERIOD_S
     for r in range(plan.n_rotors):

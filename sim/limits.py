@@ -38,7 +38,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import torch
 
-from sim.constants import HOVER_SHAFT_RATE_RAD_S
+from sim.constants import HOVER_SHAFT_RATE_RAD_S, PERIOD_S
 from sim.geometry import Drone
 from sim.modulation import accel_samples, hover_rate, rate_samples
 
@@ -69,6 +69,11 @@ class PhysicalLimits:
     spin: tuple[int, ...] = Drone().spin  # +1 counter-clockwise, −1 clockwise, per rotor
     check_grid_samples: int = 2048  # per period, for the hard checks
     max_harmonics: int = 64  # K a plan may have; bounds the check's cost for any input
+    # Periods a plan may use. The forward model assumes T_p = 8 revolutions (0.341 s); the
+    # flight controller can fly others, but not ones so short or long that the closed forms
+    # over- or underflow (1e-310 s, 1e308 s).
+    min_period_s: float = 0.05
+    max_period_s: float = 60.0
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -96,6 +101,11 @@ class PhysicalLimits:
         if not self.spin or any(s not in (-1, 1) for s in self.spin):
             raise ValueError(
                 f"limits.spin must be a non-empty tuple of ±1 per rotor, got {self.spin!r}"
+            )
+        if not self.min_period_s < PERIOD_S < self.max_period_s:
+            raise ValueError(
+                f"limits: the nominal period {PERIOD_S:.4g} s must lie inside "
+                f"[min_period_s, max_period_s] = [{self.min_period_s}, {self.max_period_s}] s"
             )
         if abs(sum(self.spin)) / len(self.spin) > self.max_yaw_imbalance_fraction:
             raise ValueError(
@@ -149,8 +159,8 @@ class PhysicalLimits:
 class LimitViolation:
     """One broken limit: `code` for machines, `reason` for people."""
 
-    code: str  # rotor_count | harmonic_count | non_finite | shaft_rate | motor_rpm_low |
-    #            motor_rpm_high | phase_accel | motor_slew | mean_thrust | yaw_balance
+    code: str  # rotor_count | harmonic_count | non_finite | period_range | shaft_rate |
+    #   motor_rpm_low | motor_rpm_high | phase_accel | motor_slew | mean_thrust | yaw_balance
     reason: str
     rotor: int | None = None
     value: float = math.nan
@@ -250,6 +260,18 @@ def check_plan(plan: PhasePlan, limits: PhysicalLimits | None = None) -> list[Li
                 "non_finite",
                 f"period_s = {plan.period_s!r}; it must be a positive finite number of seconds",
                 value=plan.period_s,
+            )
+        )
+    elif not limits.min_period_s <= plan.period_s <= limits.max_period_s:
+        out.append(
+            LimitViolation(
+                "period_range",
+                f"period_s = {plan.period_s:g} s is outside the allowed "
+                f"[{limits.min_period_s:g}, {limits.max_period_s:g}] s",
+                value=plan.period_s,
+                limit=limits.min_period_s
+                if plan.period_s < limits.min_period_s
+                else limits.max_period_s,
             )
         )
     if out:

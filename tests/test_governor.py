@@ -26,7 +26,12 @@ WILD_BETA = arrays(
         ANY_FLOAT, st.floats(-200.0, 200.0), st.sampled_from([0.0, 1e308, -1e308, 5e-324])
     ),
 )
-WILD_PERIOD = st.one_of(st.just(PERIOD_S), ANY_FLOAT, st.floats(1e-3, 10.0))
+WILD_PERIOD = st.one_of(
+    st.just(PERIOD_S),
+    ANY_FLOAT,
+    st.floats(1e-3, 100.0),
+    st.sampled_from([5e-324, 1e-310, 1e-300, 1e300, 1.7e308, 0.05, 60.0]),
+)
 
 
 @pytest.mark.parametrize(
@@ -102,6 +107,16 @@ def test_excess_harmonics_are_dropped() -> None:
     assert out.beta.shape == (4, 64)
     np.testing.assert_array_equal(out.beta[:, 0], 1.0)
     assert "80 harmonics: kept the first 64" in report.summary()
+
+
+@pytest.mark.parametrize("period", [5e-324, 1e-310, 1e-300, 0.01, 100.0, 1e300, 1.7e308])
+def test_extreme_periods_are_replaced_by_the_nominal(period: float) -> None:
+    assert {v.code for v in check_plan(PhasePlan(np.ones((4, 10)), period_s=period))} == {
+        "period_range"
+    }
+    out, report = govern(PhasePlan(np.ones((4, 10)), period_s=period), LIMITS)
+    assert out.period_s == PERIOD_S and check_plan(out, LIMITS) == []
+    assert "set to nominal" in report.summary()
 
 
 def test_rotor_count_mismatch_is_an_error() -> None:

@@ -129,7 +129,9 @@ def test_yaw_balance_catches_counter_rotating_pairs_out_of_step() -> None:
         (0.0, 0.0, np.nan, "non_finite"),
         (0.0, 0.0, -1.0, "non_finite"),
         (1e308, 0.0, PERIOD_S, "mean_thrust"),
-        (-1e200, 0.0, 1e-300, "phase_accel"),
+        (-1e200, 0.0, 1e-300, "period_range"),
+        (-1e200, 0.0, 0.05, "phase_accel"),
+        (1e-300, 0.0, 1e308, "period_range"),
     ],
 )
 def test_bad_numbers_are_violations_not_exceptions(beta_value, offset_value, period, code) -> None:
