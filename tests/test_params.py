@@ -1,0 +1,115 @@
+"""firmware_params/*.params: parsed, applied and verified against the mock over MAVLink."""
+
+from __future__ import annotations
+
+import asyncio
+import sys
+from pathlib import Path
+
+import pytest
+from _mavlink_harness import mock_and_link, run
+
+from companion.mavlink.params import ParamClient, read_params_file
+from sim.mavlink_dialect.params_wire import MAV_PARAM_TYPE_INT32, MAV_PARAM_TYPE_REAL32
+from sim.mock_fc.server import MockFcConfig, MockFlightController
+
+ROOT = Path(__file__).resolve().parents[1]
+PARAM_FILES = sorted((ROOT / "firmware_params").glob("*.params"))
+
+
+def test_every_shipped_params_file_parses_and_is_documented() -> None:
+    assert {p.name for p in PARAM_FILES} >= {
+        "ekf2_vision.params",
+        "companion_link.params",
+        "esc_telemetry.params",
+    }
+    readme = (ROOT / "firmware_params" / "README.md").read_text()
+    for path in PARAM_FILES:
+        for e in read_params_file(path):
+            assert e.name in readme, f"{e.name} of {path.name} is not explained in the README"
+    ekf = {e.name: e for e in read_params_file(ROOT / "firmware_params" / "ekf2_vision.params")}
+    assert (ekf["EKF2_EV_CTRL"].value, ekf["EKF2_EV_CTRL"].param_type) == (1, MAV_PARAM_TYPE_INT32)
+    assert ekf["EKF2_HGT_REF"].value == 0 and ekf["EKF2_GPS_CTRL"].value == 0
+    assert ekf["EKF2_EV_DELAY"].value <= ekf["EKF2_DELAY_MAX"].value
+
+
+@pytest.mark.parametrize(
+    ("text", "match"),
+    [
+        ("1\t1\tEKF2_EV_CTRL\t1\n", "expected 5 tab-separated columns"),
+        ("1\t1\tEKF2_EV_CTRL\t1.5\t6\n", "is not an integer"),
+        ("1\t1\tEKF2_EV_CTRL\t1\t4\n", "PX4 uses 6 .INT32. or 9 .REAL32."),
+        ("1\t1\tTHIS_NAME_IS_TOO_LONG\t1\t6\n", "is not a parameter name"),
+        ("1\t1\tA\t1\t6\n1\t1\tA\t2\t6\n", "already set on line 1"),
+        ("# only a comment\n", "no parameters"),
+    ],
+)
+def test_bad_params_files_name_line_and_problem(tmp_path: Path, text: str, match: str) -> None:
+    p = tmp_path / "x.params"
+    p.write_text(text)
+    with pytest.raises(ValueError, match=match):
+        read_params_file(p)
+
+
+def test_apply_then_verify_against_the_mock_with_px4_integer_encoding() -> None:
+    entries = [e for p in PARAM_FILES for e in read_params_file(p)]
+
+    async def scenario() -> None:
+        async with mock_and_link() as (fc, link):
+            await link.wait_connected(3.0)
+            client = ParamClient(link)
+            before = await client.verify(entries)
+            assert any(r.status == "mismatch" for r in before)  # PX4 defaults differ
+            applied = await client.apply(entries)
+            assert all(r.ok for r in applied), [r for r in applied if not r.ok]
+            after = await client.verify(entries)
+            assert all(r.ok for r in after)
+            # Stored as integers on the FC side, not as float bit patterns.
+            assert fc.params.value("EKF2_EV_CTRL") == 1 and isinstance(
+                fc.params.value("EKF2_EV_CTRL"), int
+            )
+            assert fc.params.value("SER_TEL2_BAUD") == 921600
+            assert fc.params.value("EKF2_EVP_NOISE") == pytest.approx(0.05)
+            # A value the FC refuses is reported, not hidden.
+            assert await client.set("EKF2_EV_CTRL", 99, MAV_PARAM_TYPE_INT32) == (
+                1,
+                MAV_PARAM_TYPE_INT32,
+            )
+            assert await client.read("NO_SUCH_PARAM") is None
+            assert (await client.read("EKF2_EV_DELAY")) == (0.0, MAV_PARAM_TYPE_REAL32)
+
+    run(scenario(), 30)
+
+
+def test_rotorloc_params_cli_apply_and_verify() -> None:
+    path = ROOT / "firmware_params" / "companion_link.params"
+
+    async def cli(fc_port: int, mode: str) -> tuple[int, str]:
+        proc = await asyncio.create_subprocess_exec(
+            sys.executable,
+            "-m",
+            "companion.cli",
+            "params",
+            mode,
+            str(path),
+            "--url",
+            f"udpout://127.0.0.1:{fc_port}",
+            "--timeout",
+            "5",
+            stdout=asyncio.subprocess.PIPE,
+            stderr=asyncio.subprocess.STDOUT,
+            cwd=ROOT,
+        )
+        out, _ = await asyncio.wait_for(proc.communicate(), 60)
+        return proc.returncode or 0, out.decode()
+
+    async def scenario() -> None:
+        async with MockFlightController(MockFcConfig()) as fc:
+            rc, out = await cli(fc.port, "verify")
+            assert rc == 1 and "mismatch MAV_1_CONFIG" in out
+            rc, out = await cli(fc.port, "apply")
+            assert rc == 0 and "apply: 5/5 parameters" in out, out
+            rc, out = await cli(fc.port, "verify")
+            assert rc == 0 and "verify: 5/5" in out, out
+
+    run(scenario(), 90)
