@@ -410,10 +410,12 @@ from sim.penalties import (  # noqa: E402  (re-export; sim.penalties imports Phy
     PenaltyConfig,
     PenaltyTerms,
     acceleration_penalty,
+    mean_thrust_penalty,
     physical_penalty,
     thrust_kernel,
     thrust_penalty,
     velocity_penalty,
+    yaw_penalty,
 )
 
 __all__ = [
@@ -428,6 +430,8 @@ __all__ = [
     "PenaltyTerms",
     "velocity_penalty",
     "acceleration_penalty",
+    "mean_thrust_penalty",
+    "yaw_penalty",
     "thrust_kernel",
     "thrust_penalty",
     "physical_penalty",

@@ -18,10 +18,12 @@ from sim.limits import (
     acceleration_penalty,
     check_plan,
     check_waveform,
+    mean_thrust_penalty,
     physical_penalty,
     thrust_kernel,
     thrust_penalty,
     velocity_penalty,
+    yaw_penalty,
 )
 from sim.phase_plan import PhasePlan
 from sim.presets import preset
@@ -225,3 +227,37 @@ def test_presets_have_no_hinge_penalty() -> None:
     for name in ("slow_sine", "fast_sine", "gradual_frequency"):
         terms = physical_penalty(preset(name).beta_tensor())
         assert terms.velocity.item() == 0.0 and terms.acceleration.item() == 0.0, name
+
+
+def test_mean_thrust_penalty_is_the_excess_mean_square_rate() -> None:
+    boundary = math.sqrt(2 * OMEGA**2 * (1 - 0.98**2))  # hover correction exactly 2 %
+    inside = torch.from_numpy(plan_with(1, 0.999 * boundary).beta)
+    outside = torch.from_numpy(plan_with(1, 1.01 * boundary).beta)
+    assert mean_thrust_penalty(inside).item() == 0.0
+    expected = 4 * 0.5 * boundary**2 * (1.01**2 - 1)
+    assert mean_thrust_penalty(outside).item() == pytest.approx(expected, rel=1e-9)
+
+
+def test_yaw_penalty_agrees_with_the_hard_yaw_check() -> None:
+    limits = PhysicalLimits(max_yaw_imbalance_fraction=0.05)
+    pair = plan_with(1, 10.0, rotors=(0, 3))  # peak imbalance 0.0713 (see above)
+    assert yaw_penalty(torch.from_numpy(pair.beta), limits).item() > 0
+    assert yaw_penalty(torch.from_numpy(plan_with(1, 10.0).beta), limits).item() == 0.0
+    beta = torch.from_numpy(pair.beta).requires_grad_()
+    before = yaw_penalty(beta, limits)
+    before.backward()
+    after = yaw_penalty(beta.detach() - 1e-3 * beta.grad / beta.grad.norm(), limits)
+    assert after.item() < before.item()  # the gradient points out of the violation
+
+
+def test_motor_limits_make_the_velocity_and_accel_hinges_tighter() -> None:
+    beta = torch.from_numpy(plan_with(1, 120.0).beta)  # 147 ± 120 rad/s: below idle
+    assert velocity_penalty(beta).item() == 0.0
+    assert velocity_penalty(beta, use_motor_limits=True).item() > 0
+    fast = torch.from_numpy(plan_with(10, 15.0).beta)  # φ̈ 2765 rad/s²: ESC slew only
+    assert acceleration_penalty(fast).item() == 0.0
+    assert acceleration_penalty(fast, use_motor_limits=True).item() > 0
+    terms = physical_penalty(
+        beta, config=PenaltyConfig(use_motor_limits=True, mean_thrust_weight=1.0)
+    )
+    assert terms.mean_thrust.item() > 0 and terms.yaw.item() == 0.0
