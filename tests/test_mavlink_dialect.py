@@ -102,3 +102,25 @@ def test_no_file_is_written_into_site_packages() -> None:
     load_dialect()
     assert not any(p.name.startswith("rotorloc") for p in (pkg / "dialects" / "v20").iterdir())
     assert os.environ.get("MAVLINK20") == "1"
+
+
+def test_every_limit_code_maps_to_a_dialect_reason() -> None:
+    from sim.mavlink_dialect.plan_wire import LIMIT_CODE_TO_REASON, enum_value
+
+    d = load_dialect()
+    codes = {
+        "rotor_count",
+        "harmonic_count",
+        "non_finite",
+        "period_range",
+        "shaft_rate",
+        "motor_rpm_low",
+        "motor_rpm_high",
+        "phase_accel",
+        "motor_slew",
+        "mean_thrust",
+        "yaw_balance",
+    }  # sim.limits
+    assert codes <= set(LIMIT_CODE_TO_REASON)
+    values = {enum_value(d, "ROTORLOC_PLAN_REASON", r) for r in LIMIT_CODE_TO_REASON.values()}
+    assert len(values) >= len(codes) - 2  # distinct reasons, not one catch-all

@@ -176,6 +176,8 @@ def enum_name(dialect: ModuleType, enum: str, value: int) -> str:
 LIMIT_CODE_TO_REASON = {
     "non_finite": "NOT_FINITE",
     "rotor_count": "ROTOR_COUNT",
+    "harmonic_count": "MALFORMED",
+    "period_range": "PERIOD",
     "shaft_rate": "SHAFT_RATE",
     "motor_rpm_low": "MOTOR_RPM_LOW",
     "motor_rpm_high": "MOTOR_RPM_HIGH",

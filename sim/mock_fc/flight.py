@@ -55,6 +55,22 @@ class Pose:
         return wrap_pi(math.pi / 2 - self.azimuth_rad)
 
 
+def _turned(p: Pose, turn_rad: float) -> Pose:
+    if turn_rad == 0.0:
+        return p
+    return Pose(
+        p.t,
+        p.x_m,
+        p.y_m,
+        p.z_m,
+        p.azimuth_rad + turn_rad,
+        p.vx_m_s,
+        p.vy_m_s,
+        p.vz_m_s,
+        p.yaw_rate_rad_s,
+    )
+
+
 def wrap_pi(a: float) -> float:
     """Wrap to (−π, π]."""
     w = math.remainder(a, 2 * math.pi)
@@ -119,6 +135,9 @@ class FlightScript:
             )
             self._starts.append((*self._starts[0][:3], self._end[3]))
             self.period_s += 4.0
+        # Net turn per repeat: the last segment ends at the start azimuth + 2πn.
+        last = self.segments[-1]
+        self._end_azimuth = last.target[0] if last.kind == "yaw" else self._starts[-1][3]
 
     def _check_inside(self, xy: tuple[float, ...], what: str) -> None:
         inside = bool(
@@ -131,16 +150,20 @@ class FlightScript:
             )
 
     def pose(self, t: float) -> Pose:
+        """True pose at world time t; azimuth is unwrapped across repeats (continuous)."""
         if t < 0:
             raise ValueError(f"world time must be ≥ 0, got {t}")
-        tau = math.fmod(t, self.period_s)
+        cycles = math.floor(t / self.period_s)
+        tau = t - cycles * self.period_s
+        turn = cycles * (self._end_azimuth - self._starts[0][3])
         for seg, start in zip(self.segments, self._starts, strict=True):
             if tau <= seg.duration_s:
-                return self._in_segment(t, seg, start, tau)
+                return _turned(self._in_segment(t, seg, start, tau), turn)
             tau -= seg.duration_s
-        return self._in_segment(
+        last = self._in_segment(
             t, self.segments[-1], self._starts[-1], self.segments[-1].duration_s
         )
+        return _turned(last, turn)
 
     @staticmethod
     def _in_segment(
