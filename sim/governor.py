@@ -54,7 +54,7 @@ class GovernorConfig:
     rounding_shrink_fraction: float = 1e-9
 
 
-@dataclass
+@dataclass(eq=False)
 class GovernorReport:
     """What the governor changed and why."""
 

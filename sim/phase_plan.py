@@ -50,7 +50,7 @@ class PlanFormatError(ValueError):
     """A plan file that cannot be read as a phase plan; the message says where and why."""
 
 
-@dataclass
+@dataclass(eq=False)  # arrays inside: compare fields explicitly, not with ==
 class PhasePlan:
     """β (R, K) in rad/s on a period of `period_s` seconds, plus constant offsets (R,) in rad."""
 

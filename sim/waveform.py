@@ -64,7 +64,7 @@ def _resampled_spectrum(
     return torch.fft.irfft(spectrum, n=n, dim=-1) * (n / n_in)
 
 
-@dataclass
+@dataclass(eq=False)
 class SampledModulation:
     """φ given as samples on the uniform grid over [0, T_p): `samples_rad` (R, N), rad."""
 
