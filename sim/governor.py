@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -101,6 +102,7 @@ class _ScaledRotors:
         return hover[:, None] + amplitude[:, None] * self.rate
 
     def rotor_ok(self, amplitude: np.ndarray) -> bool:
+        """Every rotor-local limit holds (acceleration, slew, speed range, thrust correction)."""
         if np.any(amplitude * self.accel_peak > self.limits.max_accel_rad_s2):
             return False
         rates = self.rates(amplitude)
@@ -110,6 +112,7 @@ class _ScaledRotors:
         return bool(np.all(rates <= high) and np.all(rates >= low))
 
     def yaw_ok(self, amplitude: np.ndarray) -> bool:
+        """The coupled yaw-balance limit holds (and a thrust correction exists)."""
         rates = self.rates(amplitude)
         if rates is None:
             return False
@@ -118,7 +121,9 @@ class _ScaledRotors:
         return bool(np.max(yaw) <= self.limits.max_yaw_imbalance_fraction)
 
 
-def _largest_feasible_scale(feasible, magnitude_hi: float, steps: int) -> float:
+def _largest_feasible_scale(
+    feasible: Callable[[float], bool], magnitude_hi: float, steps: int
+) -> float:
     """Largest λ in [0, magnitude_hi] with feasible(λ), given feasible(0); bisection."""
     if feasible(magnitude_hi):
         return magnitude_hi
