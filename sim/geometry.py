@@ -36,6 +36,7 @@ class Drone:
     rotor_centres_m: tuple[tuple[float, float], ...] = REFERENCE_ROTOR_CENTRES_M
     spin: tuple[int, ...] = (CLOCKWISE, COUNTER_CLOCKWISE, COUNTER_CLOCKWISE, CLOCKWISE)
     shaft_rate_rad_s: float = HOVER_SHAFT_RATE_RAD_S
+    rotor_radius_m: float = 0.2286  # blade tip radius (18-inch rotor): the physical disc
     body_radius_m: float = 0.9144  # keep-out radius for "does the body fit in the room"
 
     def __post_init__(self) -> None:

@@ -17,9 +17,15 @@ from sim.scene import SceneTensors
 
 @dataclass
 class Paths:
-    dist: torch.Tensor  # (B, R, P, S, M) metres
-    gain: torch.Tensor  # (B, R, P, S, M) Π γ · visible / (4π d), 1/m
+    dist: torch.Tensor  # (B, R, P, M, S) metres
+    gain: torch.Tensor  # (B, R, P, M, S) Π γ · visible / (4π d), 1/m
     centre_dist: torch.Tensor  # (B, R, P, M) distance from the rotor-centre image
+
+
+def _distance(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """‖a − b‖ over a last axis of size 2 (explicit: far faster than vector_norm there)."""
+    d = a - b
+    return torch.sqrt(d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1])
 
 
 def world_points(st: SceneTensors, poses: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -31,18 +37,23 @@ def world_points(st: SceneTensors, poses: torch.Tensor) -> tuple[torch.Tensor, t
     return src, centres, mics
 
 
-def check_inside(st: SceneTensors, poses: torch.Tensor, src: torch.Tensor, mics: torch.Tensor) -> None:
-    """Raise if any source point or microphone of a pose lies outside the room."""
+def check_inside(st: SceneTensors, poses: torch.Tensor, centres: torch.Tensor, mics: torch.Tensor) -> None:
+    """Raise if a microphone or a rotor disc (centre + blade tip radius) leaves the room.
+
+    The equivalent point sources on the outer 0.51 m ring are not physical and may reach
+    a little past a wall at the paper's 0.93 m grid margin (rotor centre 0.485 m from the
+    body centre): they are not checked.
+    """
     room = st.scene.room
-    bad_src = ~room.contains(src.reshape(src.shape[0], -1, 2)).all(-1)
+    bad_rotor = ~room.contains(centres, margin_m=st.scene.drone.rotor_radius_m).all(-1)
     bad_mic = ~room.contains(mics).all(-1)
-    bad = bad_src | bad_mic
+    bad = bad_rotor | bad_mic
     if bad.any():
         i = int(torch.nonzero(bad)[0])
-        what = "rotor source ring" if bad_src[i] else "microphone"
+        what = "rotor disc" if bad_rotor[i] else "microphone"
         raise ValueError(
             f"pose {i} {[round(v, 4) for v in poses[i].tolist()]}: a {what} lies outside room "
-            f"{room.name!r}; the whole body (rotor discs and microphones) must be inside"
+            f"{room.name!r}; the body (rotor discs and microphones) must be inside"
         )
 
 
@@ -51,18 +62,27 @@ def paths(st: SceneTensors, poses: torch.Tensor, receivers: torch.Tensor | None 
     poses = check_poses(poses).to(st.dtype)
     src, centres, mics = world_points(st, poses)
     rcv = mics if receivers is None else receivers.to(st.dtype)
-    check_inside(st, poses, src, mics if receivers is None else rcv[:, :0])
+    check_inside(st, poses, centres, mics)
     if receivers is not None and not st.scene.room.contains(rcv).all():
         raise ValueError("a field point lies outside the room")
-    # image positions (B, R, P, S, 2)
-    img = torch.einsum("pij,brsj->brpsi", st.img_matrix, src) + st.img_offset[None, None, :, None, :]
-    img_c = torch.einsum("pij,brj->brpi", st.img_matrix, centres) + st.img_offset[None, None, :, :]
-    dist = torch.linalg.vector_norm(img[..., :, None, :] - rcv[:, None, None, None, :, :], dim=-1)
-    centre_dist = torch.linalg.vector_norm(img_c[..., None, :] - rcv[:, None, None, :, :], dim=-1)
-    gain = st.img_gain[None, None, :, None, None] / (4 * math.pi * dist)
-    if not st.all_visible:
+    b = poses.shape[0]
+    direct = st.img_matrix.shape[0] and receivers is None
+    first = 1 if direct else 0  # the direct path rides on the body: the same for every pose
+    mat, off, gains = st.img_matrix[first:], st.img_offset[first:], st.img_gain[first:]
+    img = torch.einsum("pij,brsj->brpsi", mat, src) + off[None, None, :, None, :]  # (B, R, P', S, 2)
+    img_c = torch.einsum("pij,brj->brpi", mat, centres) + off[None, None, :, :]  # (B, R, P', 2)
+    dist = _distance(img[:, :, :, None, :, :], rcv[:, None, None, :, None, :])  # (B, R, P', M, S)
+    centre_dist = _distance(img_c[..., None, :], rcv[:, None, None, :, :])  # (B, R, P', M)
+    gain = gains[None, None, :, None, None] / (4 * math.pi * dist)
+    if not st.all_visible and len(gains):
         vis = torch.stack(
-            [st.scene.room.path_visible(m, src, rcv[:, None]) for m in st.image_maps], dim=2
-        )  # (B, R, P, S, M)
-        gain = gain * vis.to(gain.dtype)
+            [st.scene.room.path_visible(m, src, rcv[:, None]) for m in st.image_maps[first:]], dim=2
+        )  # (B, R, P', S, M)
+        gain = gain * vis.transpose(-1, -2).to(gain.dtype)
+    if direct:
+        d0 = _distance(st.src_body[:, None, :, :], st.mics_body[None, :, None, :])  # (R, M, S)
+        c0 = _distance(st.centre_body[:, None, :], st.mics_body[None, :, :])  # (R, M)
+        dist = torch.cat([d0.expand(b, *d0.shape)[:, :, None], dist], 2)
+        gain = torch.cat([(1 / (4 * math.pi * d0)).expand(b, *d0.shape)[:, :, None], gain], 2)
+        centre_dist = torch.cat([c0.expand(b, *c0.shape)[:, :, None], centre_dist], 2)
     return Paths(dist=dist, gain=gain, centre_dist=centre_dist)

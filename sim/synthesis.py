@@ -93,22 +93,19 @@ def spectrum(
     p_m(t) = Re Σ_q P_mq exp(i 2π q t / T_p).
     """
     st = _as_tensors(scene)
-    pa = paths(st, poses, receivers)
+    pa = paths(st, poses, receivers)  # (B, R, P, M, S)
     batch = pa.dist.shape[0]
     phases = check_phases(phases, st, batch)
     c_speed = st.scene.speed_of_sound_m_s
-    tau = pa.dist / c_speed  # (B, R, P, S, M)
-    w = pa.gain.to(st.cdtype)[..., None] * st.amp[None, None, None, :, None, :] * torch.exp(
-        -1j * st.omega_h * tau[..., None]
-    )  # (B, R, P, S, M, H)
+    tau = pa.dist / c_speed
     if phases is None:
-        amp = w.sum(dim=(1, 2, 3))  # (B, M, H)
-        return amp, st.bin_h
+        mom = source_moments(st, tau, pa.gain, None, 1)  # (B, R, P, M, H, 1)
+        return mom[..., 0].sum(dim=(1, 2)), st.bin_h  # (B, M, H)
     coef, n = modulation_coefficients(phases, st, band_tol)  # (…, R, H, Nb)
     if coef.dim() == 3:
         coef = coef[None]
     period = st.scene.period_s
-    delta = tau - pa.centre_dist[:, :, :, None, :] / c_speed  # (B, R, P, S, M)
+    delta = tau - pa.centre_dist[..., None] / c_speed  # (B, R, P, M, S)
     # moments of δ/δ_max and Taylor terms of (−i 2π n δ_max / T_p): both stay O(1) in float32
     delta_max = max(float(delta.detach().abs().max()), 1e-30)
     x_max = 2 * math.pi * int(n.abs().max()) * delta_max / period
@@ -116,14 +113,7 @@ def spectrum(
     taylor_tol = max(taylor_tol, torch.finfo(st.dtype).eps)
     while x_max**n_terms / math.factorial(n_terms) > taylor_tol:
         n_terms += 1
-    moments = []
-    acc = w
-    rel_delta = (delta / delta_max)[..., None].to(st.cdtype)
-    for j in range(n_terms):
-        if j:
-            acc = acc * rel_delta
-        moments.append(acc.sum(3))  # (B, R, P, M, H)
-    mom = torch.stack(moments, -1)  # (B, R, P, M, H, J)
+    mom = source_moments(st, tau, pa.gain, delta / delta_max, n_terms)  # (B, R, P, M, H, J)
     x = (-2j * math.pi * delta_max / period) * n.to(st.dtype).to(st.cdtype)  # (Nb,)
     taylor = torch.stack([x**j / math.factorial(j) if j else torch.ones_like(x) for j in range(n_terms)], -1)
     centre_phase = torch.exp(
@@ -133,6 +123,29 @@ def spectrum(
     amp = torch.einsum("brhn,brmhn->bmhn", coef.expand(batch, *coef.shape[1:]), bamp)
     bins = st.bin_h[:, None] + n[None, :]  # (H, Nb)
     return amp.reshape(batch, amp.shape[1], -1), bins.reshape(-1)
+
+
+def source_moments(st: SceneTensors, tau: torch.Tensor, gain: torch.Tensor, rel_delta: torch.Tensor | None,
+                   n_terms: int) -> torch.Tensor:
+    """Σ_s g α_sh e^{iψ_sh} e^{−i ω_h τ_s} (δ_s/δ_max)^j, complex (B, R, P, M, H, J).
+
+    Real arithmetic throughout (cos and sin of ω_h τ, one batched matmul against the
+    powers of δ): complex promotion of the large (…, S) tensors would dominate the cost.
+    """
+    ang = tau[..., None, :] * st.omega_h[:, None]  # (B, R, P, M, H, S)
+    gc, gs = gain[..., None, :] * torch.cos(ang), gain[..., None, :] * torch.sin(ang)
+    ar, ai = st.amp.real.T, st.amp.imag.T  # (H, S)
+    # (g cos − i g sin)(a_r + i a_i)
+    y = torch.cat([gc * ar + gs * ai, gc * ai - gs * ar], -2)  # (B, R, P, M, 2H, S)
+    if n_terms == 1:
+        m = y.sum(-1, keepdim=True)
+    else:
+        powers = [torch.ones_like(rel_delta)]
+        for _ in range(1, n_terms):
+            powers.append(powers[-1] * rel_delta)
+        m = y @ torch.stack(powers, -1)  # (B, R, P, M, 2H, J)
+    n_h = st.amp.shape[1]
+    return torch.complex(m[..., :n_h, :], m[..., n_h:, :])
 
 
 def render(amp: torch.Tensor, bins: torch.Tensor, st: SceneTensors, n_samples: int, t0_s=0.0) -> torch.Tensor:
@@ -231,7 +244,7 @@ def synthesize_reference(
     st = scene.tensors(dtype)
     n_samples = WINDOW_SAMPLES if n_samples is None else n_samples
     pa = paths(st, torch.as_tensor(poses, dtype=dtype))
-    batch, n_rot, n_img, n_src, n_mic = pa.dist.shape
+    batch, n_rot, n_img, n_mic, n_src = pa.dist.shape
     t = t0_s + torch.arange(n_samples, dtype=dtype) / scene.model_rate_hz
     omega = scene.drone.shaft_rate_rad_s
     phi_fn = None
@@ -246,13 +259,13 @@ def synthesize_reference(
     out = torch.zeros(batch, n_mic, n_samples, dtype=dtype)
     for s0 in range(0, n_src, chunk_sources):
         sl = slice(s0, s0 + chunk_sources)
-        te = t - pa.dist[:, :, :, sl, :, None] / scene.speed_of_sound_m_s  # (B, R, P, Sc, M, T)
+        te = t - pa.dist[..., sl, None] / scene.speed_of_sound_m_s  # (B, R, P, M, Sc, T)
         theta = omega * te
         if phi_fn is not None:
             theta = theta + phi_fn(te.movedim(1, 0)).movedim(0, 1)
-        g = pa.gain[:, :, :, sl, :, None]
+        g = pa.gain[..., sl, None]
         for k, h in enumerate(harm):
-            a = alpha[sl, k][None, None, None, :, None, None]
-            ps = psi[sl, k][None, None, None, :, None, None]
-            out += (g * a * torch.cos(2 * h * theta + ps)).sum(dim=(1, 2, 3))
+            a = alpha[sl, k][:, None]
+            ps = psi[sl, k][:, None]
+            out += (g * a * torch.cos(2 * h * theta + ps)).sum(dim=(1, 2, 4))
     return out
