@@ -67,6 +67,7 @@ class MockStats:
     wrong_target: int = 0
     sent: int = 0
     commands: dict[int, int] = field(default_factory=dict)
+    requested_messages: list[int] = field(default_factory=list)  # MAV_CMD_REQUEST_MESSAGE p1
 
 
 class _Collector:
@@ -262,6 +263,7 @@ class MockFlightController(asyncio.DatagramProtocol):
         self.stats.commands[cmd] = self.stats.commands.get(cmd, 0) + 1
         p1 = msg.param1
         if cmd == d.MAV_CMD_REQUEST_MESSAGE:
+            self.stats.requested_messages.append(int(p1))
             reply = self._one_shot(int(p1))
             self._ack(
                 cmd,
