@@ -23,6 +23,7 @@ from companion.mavlink.rate_limit import TokenBucket
 from companion.mavlink.timesync import ClockMapper
 from companion.mavlink.urls import parse_url
 from sim.mavlink_dialect import load_dialect
+from sim.mavlink_dialect.build import discard_partial_frame
 from sim.mavlink_dialect.signing import read_signing_key, signing_timestamp
 
 MAV_COMP_ID_AUTOPILOT1 = 1
@@ -277,6 +278,8 @@ class FlightControllerLink:
                 self.stats.bad_frames += 1
                 continue
             if msg is None:
+                if self._url.kind != "serial" and discard_partial_frame(conn.mav):
+                    self.stats.bad_frames += 1  # a truncated frame at a datagram's end
                 return
             self._dispatch(msg)
 

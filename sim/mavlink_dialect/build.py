@@ -196,3 +196,18 @@ def load_dialect(
             mavutil.mavlink = module
             mavutil.current_dialect = out_py.stem
         return module
+
+
+def discard_partial_frame(mav: object) -> bool:
+    """Drop a half-received frame left in a pymavlink parser; True if there was one.
+
+    Over UDP a MAVLink frame never spans datagrams, so bytes left after a datagram are a
+    truncated or corrupted frame; keeping them would make the parser swallow the start of
+    the next datagram.
+    """
+    if mav.buf_len() == 0:  # type: ignore[attr-defined]
+        return False
+    mav.buf = bytearray()  # type: ignore[attr-defined]
+    mav.buf_index = 0  # type: ignore[attr-defined]
+    mav.expected_length = sys.modules[type(mav).__module__].HEADER_LEN_V1 + 2  # type: ignore[attr-defined]
+    return True

@@ -18,6 +18,7 @@ from typing import Any
 
 from sim.limits import PhysicalLimits
 from sim.mavlink_dialect import load_dialect
+from sim.mavlink_dialect.build import discard_partial_frame
 from sim.mavlink_dialect.params_wire import decode_param_value, encode_param_value, param_id_str
 from sim.mavlink_dialect.plan_wire import PlanChunk
 from sim.mavlink_dialect.signing import configure_signing
@@ -197,7 +198,10 @@ class MockFlightController(asyncio.DatagramProtocol):
             msgs = parser.parse_buffer(data) or []
         except Exception:  # pymavlink raised despite robust parsing: count, never crash
             self.stats.bad_frames += 1
+            discard_partial_frame(parser)
             return
+        if discard_partial_frame(parser):
+            self.stats.bad_frames += 1
         for msg in msgs:
             if msg.get_type() == "BAD_DATA" or msg.get_type().startswith("UNKNOWN_"):
                 self.stats.bad_frames += 1
