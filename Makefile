@@ -10,8 +10,11 @@ $(BIN)/python:
 	$(BIN)/pip install -q --upgrade pip
 	$(BIN)/pip install -q torch==2.13.0
 
+# MAVProxy (router for tests/test_mavlink_mavproxy.py) without its ~900 MB of GUI deps.
 setup: $(BIN)/python
 	$(BIN)/pip install -q -e '.[dev]'
+	$(BIN)/pip install -q pyserial defusedxml pynmeagps
+	$(BIN)/pip install -q --no-deps mavproxy
 
 demo: setup
 	$(BIN)/rotorloc sim field --out out/field.png

@@ -187,3 +187,35 @@ def test_link_config_rejects_bad_values() -> None:
         LinkConfig("udpout://127.0.0.1:1", fc_system_id=0)
     with pytest.raises(ValueError, match="cannot parse link URL"):
         LinkConfig("bogus")
+
+
+def test_vision_estimates_stamped_through_timesync_reach_the_sink_on_time() -> None:
+    window_age_s = 0.1  # the estimate describes the pose this long before it is sent
+
+    async def scenario() -> None:
+        cfg = MockFcConfig(fc_drift_ppm=200.0, flight_script="yaw:360:3;hover:1")
+        async with mock_and_link(cfg, timesync_rate_hz=20.0) as (fc, link):
+            await link.wait_connected(3.0)
+            await asyncio.sleep(0.5)  # a few TIMESYNC exchanges
+            for _ in range(40):
+                fc_sample_s, _sigma = link.clock_map.local_to_fc(link.now() - window_age_s)
+                truth = fc.flight.pose(fc.clock.world_time_of_fc(fc_sample_s))
+                n, e, dn = truth.ned_m
+                msg = link.mav.vision_position_estimate_encode(
+                    int(fc_sample_s * 1e6), n + 0.03, e + 0.04, dn, 0.0, 0.0, truth.yaw_ned_rad
+                )
+                assert link.send(msg)
+                await asyncio.sleep(0.05)
+            await asyncio.sleep(0.1)
+            s = fc.sink.summary()
+            assert s["count"] == 40 and s["stamped_fraction"] == 1.0
+            assert 15.0 < s["rate_hz"] < 21.0
+            assert s["latency_mean_s"] == pytest.approx(
+                window_age_s, abs=0.01
+            )  # + loopback transit
+            assert s["rms_error_xy_m"] == pytest.approx(
+                0.05, abs=0.005
+            )  # stamped at the right time
+            assert max(abs(x.error_yaw_rad) for x in fc.sink.samples) < 0.02
+
+    run(scenario(), 15)
