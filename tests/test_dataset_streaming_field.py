@@ -1,0 +1,115 @@
+"""HDF5 datasets (sharded, resumable, mergeable), streaming audio, field pictures."""
+
+import argparse
+import math
+
+import h5py
+import numpy as np
+import pytest
+import torch
+
+from sim.dataset import GridSpec, PoseDataset, merge_shards, pose_grid, shard_paths, write_shards
+from sim.scene import Scene
+from sim.streaming import MicrophoneStream
+from sim.synthesis import render_at, spectrum, synthesize
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return Scene()
+
+
+def test_paper_grid_has_63x63_positions_in_the_margin_and_64_azimuths(scene):
+    poses = pose_grid(scene, GridSpec())
+    assert poses.shape == (63 * 63 * 64, 3)
+    assert poses[:, 0].min() == pytest.approx(0.93) and poses[:, 0].max() == pytest.approx(4.07)
+    assert len(np.unique(poses[:, 2])) == 64
+
+
+def test_sharded_dataset_resumes_merges_and_reads_back(scene, tmp_path):
+    poses = pose_grid(scene, GridSpec(n_side=3, n_azimuth=2))  # 18 poses
+    out = tmp_path / "grid.h5"
+    # two independent workers, then an "interrupted" shard that must be redone
+    w0 = write_shards(scene, poses, out, shard_size=5, rank=0, world_size=2, progress=False)
+    w1 = write_shards(scene, poses, out, shard_size=5, rank=1, world_size=2, progress=False)
+    assert [p.name for p in w0] == ["shard-00000-of-00004.h5", "shard-00002-of-00004.h5"]
+    assert len(w1) == 2
+    paths = shard_paths(out, 4)
+    mtime = paths[0].stat().st_mtime_ns
+    paths[3].unlink()
+    with pytest.raises(FileNotFoundError, match="1 shard"):
+        merge_shards(out, 4)
+    redo = write_shards(scene, poses, out, shard_size=5, progress=False)
+    assert redo == [paths[3]] and paths[0].stat().st_mtime_ns == mtime  # finished shards untouched
+    merge_shards(out, 4)
+    ds = PoseDataset(out)
+    assert len(ds) == 18
+    sig, pose = ds[7]
+    expect = synthesize(scene.tensors(torch.float32), torch.as_tensor(poses[7:8], dtype=torch.float32))
+    np.testing.assert_allclose(sig.numpy(), expect[0].numpy(), rtol=1e-5, atol=1e-7)
+    np.testing.assert_array_equal(pose.numpy(), poses[7])
+    assert ds.config["room"]["vertices_m"][2] == [5.0, 5.0]
+
+
+def test_reader_refuses_a_foreign_hdf5_file(tmp_path):
+    p = tmp_path / "x.h5"
+    with h5py.File(p, "w") as f:
+        f.create_dataset("a", data=[1])
+    with pytest.raises(ValueError, match="not a rotorloc pose dataset"):
+        PoseDataset(p)
+    (tmp_path / "y.h5").write_text("nope")
+    with pytest.raises(ValueError, match="not a readable HDF5"):
+        PoseDataset(tmp_path / "y.h5")
+
+
+def test_stream_at_the_model_rate_equals_the_window_synthesis(scene):
+    from sim.presets import preset
+
+    ph = preset("gradual_frequency").phase_samples(1024).double()
+    pose = (2.2, 2.8, 0.4)
+    stream = MicrophoneStream(scene, dtype=torch.float64)
+    stream.set_phases(ph)
+    t0 = 3 * scene.period_s + 17 / scene.model_rate_hz
+    block = stream.render(t0, 300, pose)
+    window = synthesize(scene.tensors(torch.float64), torch.tensor([pose], dtype=torch.float64), ph,
+                        n_samples=300, t0_s=t0)
+    np.testing.assert_allclose(block.numpy(), window[0].numpy(), rtol=1e-9, atol=1e-12)
+
+
+def test_moving_pose_stream_is_continuous_across_blocks(scene):
+    stream = MicrophoneStream(scene, rate_hz=48000.0, dtype=torch.float64)
+    poses = [(2.0 + 0.01 * k, 2.5, 0.05 * k) for k in range(4)]  # 0.3 m/s, 1.5 rad/s over 10 ms blocks
+    blocks = [stream.render(k * 480 / 48000.0, 480, poses[k], poses[k + 1]) for k in range(3)]
+    whole = torch.cat(blocks, -1)
+    steps = whole.diff(dim=-1).abs()
+    boundary = steps[:, [479, 959]].max()
+    assert boundary < 3 * steps.median(dim=-1).values.max() + 1e-12  # no jump at block edges
+    # a block ends where the next would start: the end pose's own field at that time
+    t_end = 480 / 48000.0
+    amp, bins = spectrum(scene.tensors(torch.float64), torch.tensor([poses[1]], dtype=torch.float64))
+    at_edge = render_at(amp[0], bins, scene.tensors(torch.float64), torch.tensor([t_end], dtype=torch.float64))
+    np.testing.assert_allclose(blocks[1][:, 0].numpy(), at_edge[:, 0].numpy(), rtol=1e-9, atol=1e-12)
+
+
+def test_field_command_writes_a_png(tmp_path):
+    from sim.field import field_command
+
+    out = tmp_path / "f.png"
+    args = argparse.Namespace(config=None, out=str(out), x=None, y=None, azimuth_deg=30.0,
+                              times_ms="0,5", resolution_m=0.25)
+    assert field_command(args) == 0
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_free_field_pressure_falls_off_as_one_over_distance_far_away(scene):
+    import dataclasses
+
+    from sim.field import field_spectrum
+    from sim.room import Room
+
+    free = dataclasses.replace(scene, room=Room.rectangle(2000, 2000, 0.0, 0, (-1000, -1000)))
+    pts = torch.tensor([[400.0, 0.0], [800.0, 0.0]])
+    amp, bins = field_spectrum(free, torch.tensor([0.0, 0.0, 0.0]), pts)
+    ratio = (amp[0].abs() / amp[1].abs()).numpy()
+    np.testing.assert_allclose(ratio, 2.0, rtol=0.005)
+    assert math.isfinite(float(amp.abs().sum()))
