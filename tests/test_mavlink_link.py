@@ -219,3 +219,37 @@ def test_vision_estimates_stamped_through_timesync_reach_the_sink_on_time() -> N
             assert max(abs(x.error_yaw_rad) for x in fc.sink.samples) < 0.02
 
     run(scenario(), 15)
+
+
+def test_link_over_a_serial_url_through_a_pty() -> None:
+    """serial:///dev/pts/N:921600 — a pseudo-terminal bridged to the mock's UDP port."""
+    import tty
+
+    async def scenario() -> None:
+        async with MockFlightController(MockFcConfig()) as fc:
+            master, slave = os.openpty()
+            tty.setraw(slave)
+            loop = asyncio.get_running_loop()
+
+            class Bridge(asyncio.DatagramProtocol):
+                def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
+                    os.write(master, data)  # FC → serial line
+
+            transport, _ = await loop.create_datagram_endpoint(
+                Bridge, remote_addr=("127.0.0.1", fc.port)
+            )
+            loop.add_reader(master, lambda: transport.sendto(os.read(master, 4096)))  # serial → FC
+            try:
+                cfg = LinkConfig(f"serial://{os.ttyname(slave)}:921600", timesync_rate_hz=10.0)
+                async with FlightControllerLink(cfg) as link:
+                    await link.wait_connected(3.0)
+                    await link.recv("ROTORLOC_ROTOR_PHASE", 2.0)
+                    await asyncio.sleep(0.5)
+                    assert link.clock_map.n_samples > 0  # TIMESYNC round trips over the serial path
+            finally:
+                loop.remove_reader(master)
+                transport.close()
+                os.close(master)
+                os.close(slave)
+
+    run(scenario(), 15)
