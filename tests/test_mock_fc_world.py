@@ -155,3 +155,52 @@ def test_telemetry_rates_follow_set_message_interval() -> None:
             assert fc.stats.commands[d.MAV_CMD_REQUEST_MESSAGE] == 2
 
     run(scenario(), 20)
+
+
+def test_rotorloc_mock_fc_cli_serves_and_reports_the_vision_sink() -> None:
+    import re
+    import sys
+    from pathlib import Path
+
+    from companion.mavlink.link import FlightControllerLink, LinkConfig
+
+    root = Path(__file__).resolve().parents[1]
+
+    async def scenario() -> None:
+        proc = await asyncio.create_subprocess_exec(
+            sys.executable,
+            "-m",
+            "companion.cli",
+            "mock-fc",
+            "--port",
+            "0",
+            "--duration",
+            "3",
+            "--report-every",
+            "0",
+            "--rate",
+            "ESC_STATUS=25",
+            stdout=asyncio.subprocess.PIPE,
+            stderr=asyncio.subprocess.STDOUT,
+            cwd=root,
+        )
+        try:
+            first = (await asyncio.wait_for(proc.stdout.readline(), 20)).decode()
+            m = re.search(r"on udp 127\.0\.0\.1:(\d+)", first)
+            assert m, first
+            async with FlightControllerLink(LinkConfig(f"udpout://127.0.0.1:{m.group(1)}")) as link:
+                await link.wait_connected(3.0)
+                with link.subscribe("ESC_STATUS") as sub:
+                    await asyncio.sleep(1.0)
+                    assert 18 <= sub.queue.qsize() <= 30  # --rate ESC_STATUS=25
+                for _ in range(5):
+                    link.send(link.mav.vision_position_estimate_encode(0, 2.5, 2.5, -1.2, 0, 0, 0))
+            rest = (await asyncio.wait_for(proc.stdout.read(), 20)).decode()
+            assert await proc.wait() == 0
+            assert '"count": 5.0' in rest, rest
+        finally:
+            if proc.returncode is None:
+                proc.kill()
+                await proc.wait()
+
+    run(scenario(), 40)
