@@ -57,8 +57,19 @@ def check_inside(st: SceneTensors, poses: torch.Tensor, centres: torch.Tensor, m
         )
 
 
-def paths(st: SceneTensors, poses: torch.Tensor, receivers: torch.Tensor | None = None) -> Paths:
-    """All propagation paths for poses (B, 3); receivers (B, M, 2) in the room, default the array."""
+def direct_paths(st: SceneTensors) -> Paths:
+    """The direct path of the on-board array, in the body frame: the same for every pose (B = 1)."""
+    d0 = _distance(st.src_body[:, None, :, :], st.mics_body[None, :, None, :])  # (R, M, S)
+    c0 = _distance(st.centre_body[:, None, :], st.mics_body[None, :, :])  # (R, M)
+    return Paths(dist=d0[None, :, None], gain=(1 / (4 * math.pi * d0))[None, :, None], centre_dist=c0[None, :, None])
+
+
+def paths(st: SceneTensors, poses: torch.Tensor, receivers: torch.Tensor | None = None,
+          include_direct: bool = True) -> Paths:
+    """All propagation paths for poses (B, 3); receivers (B, M, 2) in the room, default the array.
+
+    With the on-board array, `include_direct=False` leaves out the direct path (see
+    `direct_paths`), for callers that compute it once."""
     poses = check_poses(poses).to(st.dtype)
     src, centres, mics = world_points(st, poses)
     rcv = mics if receivers is None else receivers.to(st.dtype)
@@ -79,10 +90,9 @@ def paths(st: SceneTensors, poses: torch.Tensor, receivers: torch.Tensor | None 
             [st.scene.room.path_visible(m, src, rcv[:, None]) for m in st.image_maps[first:]], dim=2
         )  # (B, R, P', S, M)
         gain = gain * vis.transpose(-1, -2).to(gain.dtype)
-    if direct:
-        d0 = _distance(st.src_body[:, None, :, :], st.mics_body[None, :, None, :])  # (R, M, S)
-        c0 = _distance(st.centre_body[:, None, :], st.mics_body[None, :, :])  # (R, M)
-        dist = torch.cat([d0.expand(b, *d0.shape)[:, :, None], dist], 2)
-        gain = torch.cat([(1 / (4 * math.pi * d0)).expand(b, *d0.shape)[:, :, None], gain], 2)
-        centre_dist = torch.cat([c0.expand(b, *c0.shape)[:, :, None], centre_dist], 2)
+    if direct and include_direct:
+        dp = direct_paths(st)
+        dist = torch.cat([dp.dist.expand(b, -1, -1, -1, -1), dist], 2)
+        gain = torch.cat([dp.gain.expand(b, -1, -1, -1, -1), gain], 2)
+        centre_dist = torch.cat([dp.centre_dist.expand(b, -1, -1, -1), centre_dist], 2)
     return Paths(dist=dist, gain=gain, centre_dist=centre_dist)

@@ -100,5 +100,31 @@ class SceneTensors:
         return self.src_body.dtype
 
     @property
+    def delta_scale_s(self) -> float:
+        """Bound on |τ_source − τ_rotor centre|: the largest source radius over c."""
+        radius = float(torch.linalg.vector_norm(self.src_body - self.centre_body[:, None], dim=-1).max())
+        return max(radius, 1e-9) / self.scene.speed_of_sound_m_s
+
+    def direct_centre_dist(self) -> torch.Tensor:
+        """(1, R, 1, M) distance from each rotor centre to each microphone (body frame)."""
+        from sim.propagation import direct_paths
+
+        return direct_paths(self).centre_dist
+
+    def direct_moments(self, n_terms: int) -> torch.Tensor:
+        """Source moments of the direct path (1, R, 1, M, H, J), computed once and cached:
+        the microphones ride on the body, so the direct path is the same for every pose."""
+        cache = self.__dict__.setdefault("_direct_moments", {})
+        if n_terms not in cache:
+            from sim.propagation import direct_paths
+            from sim.synthesis import source_moments
+
+            dp = direct_paths(self)
+            tau = dp.dist / self.scene.speed_of_sound_m_s
+            rel = (tau - dp.centre_dist[..., None] / self.scene.speed_of_sound_m_s) / self.delta_scale_s
+            cache[n_terms] = source_moments(self, tau, dp.gain, None if n_terms == 1 else rel, n_terms)
+        return cache[n_terms]
+
+    @property
     def cdtype(self) -> torch.dtype:
         return self.amp.dtype

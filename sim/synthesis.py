@@ -93,36 +93,48 @@ def spectrum(
     p_m(t) = Re Σ_q P_mq exp(i 2π q t / T_p).
     """
     st = _as_tensors(scene)
-    pa = paths(st, poses, receivers)  # (B, R, P, M, S)
+    on_board = receivers is None
+    pa = paths(st, poses, receivers, include_direct=not on_board)  # (B, R, P', M, S)
     batch = pa.dist.shape[0]
     phases = check_phases(phases, st, batch)
     c_speed = st.scene.speed_of_sound_m_s
-    tau = pa.dist / c_speed
+    centre_dist = pa.centre_dist
+    if on_board:  # the direct path rides on the body: its moments are computed once per scene
+        centre_dist = torch.cat([st.direct_centre_dist().expand(batch, -1, -1, -1), centre_dist], 2)
     if phases is None:
-        mom = source_moments(st, tau, pa.gain, None, 1)  # (B, R, P, M, H, 1)
+        mom = _with_direct(st, source_moments(st, pa.dist / c_speed, pa.gain, None, 1), 1, on_board)
         return mom[..., 0].sum(dim=(1, 2)), st.bin_h  # (B, M, H)
     coef, n = modulation_coefficients(phases, st, band_tol)  # (…, R, H, Nb)
     if coef.dim() == 3:
         coef = coef[None]
     period = st.scene.period_s
-    delta = tau - pa.centre_dist[..., None] / c_speed  # (B, R, P, M, S)
-    # moments of δ/δ_max and Taylor terms of (−i 2π n δ_max / T_p): both stay O(1) in float32
-    delta_max = max(float(delta.detach().abs().max()), 1e-30)
+    # |δ| ≤ δ_max = (largest source radius) / c by the triangle inequality; moments of δ/δ_max
+    # and Taylor terms of (−i 2π n δ_max / T_p) both stay O(1) in float32
+    delta_max = st.delta_scale_s
     x_max = 2 * math.pi * int(n.abs().max()) * delta_max / period
     n_terms = 1
     taylor_tol = max(taylor_tol, torch.finfo(st.dtype).eps)
     while x_max**n_terms / math.factorial(n_terms) > taylor_tol:
         n_terms += 1
-    mom = source_moments(st, tau, pa.gain, delta / delta_max, n_terms)  # (B, R, P, M, H, J)
+    tau = pa.dist / c_speed
+    rel_delta = (tau - pa.centre_dist[..., None] / c_speed) / delta_max  # (B, R, P', M, S)
+    mom = _with_direct(st, source_moments(st, tau, pa.gain, rel_delta, n_terms), n_terms, on_board)
     x = (-2j * math.pi * delta_max / period) * n.to(st.dtype).to(st.cdtype)  # (Nb,)
     taylor = torch.stack([x**j / math.factorial(j) if j else torch.ones_like(x) for j in range(n_terms)], -1)
     centre_phase = torch.exp(
-        -2j * math.pi * n.to(st.dtype) * (pa.centre_dist[..., None] / c_speed / period)
+        -2j * math.pi * n.to(st.dtype) * (centre_dist[..., None] / c_speed / period)
     )  # (B, R, P, M, Nb)
     bamp = torch.einsum("brpmn,nj,brpmhj->brmhn", centre_phase, taylor, mom)  # (B, R, M, H, Nb)
     amp = torch.einsum("brhn,brmhn->bmhn", coef.expand(batch, *coef.shape[1:]), bamp)
     bins = st.bin_h[:, None] + n[None, :]  # (H, Nb)
     return amp.reshape(batch, amp.shape[1], -1), bins.reshape(-1)
+
+
+def _with_direct(st: SceneTensors, mom: torch.Tensor, n_terms: int, on_board: bool) -> torch.Tensor:
+    """Prepend the cached direct-path moments (1, R, 1, M, H, J) to image moments (B, R, P', M, H, J)."""
+    if not on_board:
+        return mom
+    return torch.cat([st.direct_moments(n_terms).expand(mom.shape[0], -1, -1, -1, -1, -1), mom], 2)
 
 
 def source_moments(st: SceneTensors, tau: torch.Tensor, gain: torch.Tensor, rel_delta: torch.Tensor | None,
