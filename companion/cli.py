@@ -15,6 +15,7 @@ REGISTRARS = [
     "sim.cli",
     "sim.mock_fc.cli",
     "companion.params_cli",
+    "models.train_cli",
 ]
 
 

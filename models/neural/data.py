@@ -1,0 +1,80 @@
+"""Training data: fresh poses simulated every step, or windows read from an HDF5 dataset."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+
+from models.harness import grid_positions, split_positions
+from sim.scene import Scene
+
+
+def split_grid(
+    scene: Scene, n_side: int, margin_m: float, fractions: tuple, seed: int
+) -> dict[str, np.ndarray]:
+    """{train, val, test}: (P, 2) grid positions, split by position (never by pose)."""
+    grid = grid_positions(scene, n_side, margin_m)
+    return {k: grid[v] for k, v in split_positions(len(grid), fractions, seed).items()}
+
+
+def epoch_generator(seed: int, rank: int, epoch: int) -> torch.Generator:
+    """The data/noise generator of one epoch on one rank: resuming needs no RNG state."""
+    return torch.Generator().manual_seed(seed * 1_000_003 + epoch * 7919 + rank * 104_729 + 1)
+
+
+def sample_poses(
+    positions: np.ndarray, n_positions: int, per_position: int, generator: torch.Generator
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """positions (n·J, 2) drawn from `positions` with J azimuths each: (B, 2), (B,).
+
+    J = 1: azimuths uniform on [0, 2π). J > 1: J equally spaced azimuths with a random
+    offset (the aggregation stage: J windows of one position, paper §VII).
+    """
+    idx = torch.randint(len(positions), (n_positions,), generator=generator)
+    pos = torch.as_tensor(positions, dtype=torch.float32)[idx]  # (n, 2)
+    offset = torch.rand(n_positions, 1, generator=generator) * (2 * math.pi)
+    az = offset + 2 * math.pi * torch.arange(per_position) / per_position  # (n, J)
+    return pos.repeat_interleave(per_position, 0), (az % (2 * math.pi)).reshape(-1)
+
+
+def sample_snr(
+    snr_range: tuple[float, float] | None, n: int, generator: torch.Generator
+) -> float | torch.Tensor:
+    """Per-window SNR (dB) uniform in the range, or inf (no noise)."""
+    if snr_range is None:
+        return math.inf
+    lo, hi = snr_range
+    return lo + (hi - lo) * torch.rand(n, generator=generator)
+
+
+class HDF5Windows:
+    """A `rotorloc sim dataset` file restricted to the training positions (phases fixed)."""
+
+    def __init__(self, path: str, positions: np.ndarray) -> None:
+        from sim.dataset import PoseDataset
+
+        self.data = PoseDataset(path)
+        pos = self.data.poses[:, :2]
+        keep = np.zeros(len(pos), dtype=bool)
+        for p in positions:
+            keep |= np.all(np.abs(pos - p) < 1e-6, axis=1)
+        self.index = np.nonzero(keep)[0]
+        if len(self.index) == 0:
+            raise ValueError(f"{path}: no window lies on a training position of the split")
+        phases = self.data.phases
+        self.phases = (
+            None
+            if phases is None or phases.size == 0
+            else torch.as_tensor(phases, dtype=torch.float32)
+        )
+
+    def batch(
+        self, n: int, generator: torch.Generator
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(signals (n, M, T), positions (n, 2), azimuths (n,)) drawn with replacement."""
+        pick = torch.randint(len(self.index), (n,), generator=generator).numpy()
+        sig, poses = zip(*(self.data[int(self.index[i])] for i in pick), strict=True)
+        poses = torch.stack(poses).float()
+        return torch.stack(sig).float(), poses[:, :2], poses[:, 2]

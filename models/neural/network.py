@@ -1,0 +1,162 @@
+"""The localization network of paper §IV-A and its rotor-phase twin branch (§VI-C).
+
+    signals (B, M, T) ─ STFT → (log-magnitude, phase) per mic ─ + time & mic embeddings
+        ─ Conv3d, kernel = stride (3, 3, 2) ─ Transformer encoder ─────────────┐
+    azimuth α (B,) ─ (cos α, sin α) ─ MLP ─────────────────────────────────────┤ concat
+    phases (B, R, N) ─ STFT → (log-magnitude, phase) per rotor ─ + time & rotor ├─ MLP ─ encoder
+        embeddings ─ Conv3d ─ Transformer encoder ─────────────────────────────┘   ─ mean ─ linear
+                                                                            → (x, y) relative units
+
+The STFT phase enters as (cos, sin): the angle itself jumps by 2π at the branch cut. The
+window is normalised by its RMS over all microphones so the network sees level
+ratios between microphones, not the room's overall gain.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from models.neural.config import NetConfig
+
+FEATURES = 3  # log-magnitude, cos(phase), sin(phase)
+RMS_FLOOR = 1e-8
+
+
+def stft_features(x: torch.Tensor, cfg: NetConfig) -> torch.Tensor:
+    """x (B, C, T) → (B, 3, F, frames, C): log(1 + |X|), cos ∠X, sin ∠X per channel C."""
+    b, c, t = x.shape
+    window = torch.hann_window(cfg.win_length, dtype=x.dtype, device=x.device)
+    spec = torch.stft(
+        x.reshape(b * c, t),
+        cfg.n_fft,
+        cfg.hop,
+        cfg.win_length,
+        window,
+        center=True,
+        return_complex=True,
+    )  # (B·C, F, frames)
+    if cfg.freq_bins is not None:
+        spec = spec[:, : cfg.freq_bins]
+    mag = spec.abs()
+    # ∠X as a unit phasor; where |X| ≈ 0 the phase is undefined and the phasor fades to 0.
+    phasor = spec / (mag + 1e-6)
+    feats = torch.stack([torch.log1p(mag), phasor.real, phasor.imag], 1)  # (B·C, 3, F, frames)
+    f, n_frames = feats.shape[-2:]
+    return feats.reshape(b, c, FEATURES, f, n_frames).permute(0, 2, 3, 4, 1)  # (B, 3, F, frames, C)
+
+
+def stft_shape(cfg: NetConfig, samples: int) -> tuple[int, int]:
+    """(frequency bins kept, frames) of `stft_features` for `samples` input samples."""
+    bins = cfg.n_fft // 2 + 1 if cfg.freq_bins is None else min(cfg.freq_bins, cfg.n_fft // 2 + 1)
+    return bins, 1 + samples // cfg.hop
+
+
+def encoder(cfg: NetConfig, layers: int) -> nn.TransformerEncoder:
+    layer = nn.TransformerEncoderLayer(
+        cfg.d_model, cfg.n_heads, cfg.ff_dim, cfg.dropout, batch_first=True, norm_first=True
+    )
+    return nn.TransformerEncoder(layer, layers, enable_nested_tensor=False)
+
+
+class SpectralBranch(nn.Module):
+    """STFT frames of C channels (mics or rotors) + learned time and channel embeddings,
+    Conv3d with kernel = stride, Transformer encoder → tokens (B, L, d)."""
+
+    def __init__(self, cfg: NetConfig, channels: int, samples: int, layers: int) -> None:
+        super().__init__()
+        self.cfg = cfg
+        bins, frames = stft_shape(cfg, samples)
+        kf, kt, kc = cfg.conv_kernel
+        if bins < kf or frames < kt or channels < kc:
+            raise ValueError(
+                f"STFT grid ({bins} bins, {frames} frames, {channels} channels) is "
+                f"smaller than the Conv3d kernel {cfg.conv_kernel}"
+            )
+        # Embeddings summed to the STFT frames (paper §IV-A): one per frame, one per channel.
+        self.time_embedding = nn.Parameter(torch.zeros(1, FEATURES, bins, frames, 1))
+        self.channel_embedding = nn.Parameter(torch.zeros(1, FEATURES, bins, 1, channels))
+        nn.init.normal_(self.time_embedding, std=0.02)
+        nn.init.normal_(self.channel_embedding, std=0.02)
+        self.conv = nn.Conv3d(FEATURES, cfg.d_model, cfg.conv_kernel, stride=cfg.conv_kernel)
+        self.n_tokens = (bins // kf) * (frames // kt) * (channels // kc)
+        self.encoder = encoder(cfg, layers)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        feats = stft_features(x, self.cfg)  # (B, 3, F, frames, C)
+        feats = feats + self.time_embedding + self.channel_embedding
+        tokens = self.conv(feats)  # (B, d, F/3, frames/3, C/2)
+        tokens = tokens.flatten(2).transpose(1, 2)  # (B, L, d)
+        return self.encoder(tokens)  # (B, L, d)
+
+
+def mlp(sizes: list[int]) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:], strict=True)):
+        layers.append(nn.Linear(a, b))
+        if i < len(sizes) - 2:
+            layers.append(nn.GELU())
+    return nn.Sequential(*layers)
+
+
+class Localizer(nn.Module):
+    """(signals (B, M, T), phases (B, R, N), azimuth (B,)) → position (B, 2) in relative units."""
+
+    def __init__(self, cfg: NetConfig) -> None:
+        super().__init__()
+        self.cfg = cfg
+        self.signal_branch = SpectralBranch(cfg, cfg.n_mics, cfg.signal_samples, cfg.signal_layers)
+        self.phase_branch = (
+            SpectralBranch(cfg, cfg.n_rotors, cfg.phase_samples, cfg.phase_layers)
+            if cfg.use_phase_branch
+            else None
+        )
+        self.azimuth_mlp = mlp([2, *cfg.azimuth_hidden, cfg.d_model])
+        self.fusion_mlp = mlp([cfg.d_model, cfg.ff_dim, cfg.d_model])
+        self.fusion = encoder(cfg, cfg.fusion_layers)
+        self.norm = nn.LayerNorm(cfg.d_model)
+        self.head = nn.Linear(cfg.d_model, 2)
+
+    def forward(
+        self, signals: torch.Tensor, phases: torch.Tensor, azimuth_rad: torch.Tensor
+    ) -> torch.Tensor:
+        cfg = self.cfg
+        if signals.dim() != 3 or signals.shape[1:] != (cfg.n_mics, cfg.signal_samples):
+            raise ValueError(
+                f"signals must be (B, {cfg.n_mics}, {cfg.signal_samples}), "
+                f"got {tuple(signals.shape)}"
+            )
+        rms = signals.square().mean(dim=(1, 2), keepdim=True).sqrt().clamp_min(RMS_FLOOR)
+        tokens = [self.signal_branch(signals / rms)]  # (B, Ls, d)
+        if self.phase_branch is not None:
+            if phases.dim() != 3 or phases.shape[1:] != (cfg.n_rotors, cfg.phase_samples):
+                raise ValueError(
+                    f"phases must be (B, {cfg.n_rotors}, {cfg.phase_samples}), "
+                    f"got {tuple(phases.shape)}"
+                )
+            tokens.append(self.phase_branch(phases))  # (B, Lp, d)
+        az = torch.stack([torch.cos(azimuth_rad), torch.sin(azimuth_rad)], -1).to(signals.dtype)
+        tokens.insert(0, self.azimuth_mlp(az)[:, None, :])  # (B, 1, d)
+        x = torch.cat(tokens, 1)  # (B, 1 + Ls + Lp, d)
+        x = x + self.fusion_mlp(x)
+        x = self.fusion(x)  # (B, L, d)
+        return self.head(self.norm(x.mean(1)))  # (B, 2)
+
+    def to_metres(self, relative: torch.Tensor) -> torch.Tensor:
+        """Relative units (paper) → room-frame metres."""
+        origin = torch.tensor(self.cfg.origin_m, dtype=relative.dtype, device=relative.device)
+        return origin + self.cfg.span_m * relative
+
+    def to_relative(self, position_m: torch.Tensor) -> torch.Tensor:
+        origin = torch.tensor(self.cfg.origin_m, dtype=position_m.dtype, device=position_m.device)
+        return (position_m - origin) / self.cfg.span_m
+
+
+def count_parameters(model: nn.Module) -> int:
+    return sum(p.numel() for p in model.parameters())
+
+
+def describe(cfg: NetConfig) -> str:
+    bins, frames = stft_shape(cfg, cfg.signal_samples)
+    n = count_parameters(Localizer(cfg))
+    return f"STFT {bins}×{frames}, d={cfg.d_model}, {n / 1e6:.2f} M parameters"

@@ -1,0 +1,315 @@
+"""Joint training of the localizer and the phase plan (paper §VI-C) — one explicit loop.
+
+Each step draws fresh poses at training positions, simulates their windows through the
+differentiable forward model from the current plan (so ∂loss/∂β reaches the phases),
+injects phase and sensor noise, and updates the network (always) and the phase rows the
+schedule leaves trainable. Single process or DistributedDataParallel under `torchrun`
+(gloo on CPU, nccl on GPU); the global batch is split across ranks.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.distributed as dist
+from torch import nn
+
+from models.aggregation import geometric_median
+from models.harness import simulate_windows
+from models.neural import checkpoint as ckpt
+from models.neural.config import TrainConfig
+from models.neural.data import HDF5Windows, epoch_generator, sample_poses, sample_snr, split_grid
+from models.neural.network import Localizer
+from models.neural.plan_param import PlanParameter, initial_plan
+from models.neural.schedule import Stage, paper_schedule, phase_lr, stage_at
+from sim.config import load_scene
+from sim.penalties import physical_penalty
+from sim.scene import Scene, SceneTensors
+
+
+class JointModel(nn.Module):
+    """Phase plan → forward model → localizer, as one module (so DDP syncs β too)."""
+
+    def __init__(self, localizer: Localizer, plan: PlanParameter, st: SceneTensors) -> None:
+        super().__init__()
+        self.localizer, self.plan, self.st = localizer, plan, st
+
+    def forward(
+        self,
+        positions: torch.Tensor,
+        azimuths: torch.Tensor,
+        sensor_snr: Any,
+        phase_snr: Any,
+        generator: torch.Generator,
+        train_phases: bool,
+        signals: torch.Tensor | None = None,
+        dataset_phases: torch.Tensor | None = None,
+    ) -> torch.Tensor:
+        """→ predicted positions (B, 2) in relative units."""
+        if signals is None:
+            cmd = self.plan.samples(self.st.scene.period_samples)  # (R, N)
+            cmd = cmd if train_phases else cmd.detach()
+            signals, realized = simulate_windows(
+                self.st, positions, azimuths, cmd, sensor_snr, phase_snr, generator
+            )  # (B, M, T), (B, R, N)
+        else:  # HDF5 windows: the modulation is the dataset's
+            from sim.noise import add_sensor_noise
+            from sim.phase_loop import realize_phase
+
+            cmd = dataset_phases.expand(len(signals), *dataset_phases.shape)
+            realized = realize_phase(cmd, phase_snr, self.st.scene.period_s, generator=generator)
+            if isinstance(sensor_snr, torch.Tensor) or math.isfinite(sensor_snr):
+                signals = add_sensor_noise(signals, sensor_snr, generator)
+        return self.localizer(signals, realized.to(signals.dtype), azimuths)
+
+
+def resolve_config(cfg: TrainConfig, scene: Scene) -> TrainConfig:
+    """Fix the relative-unit frame (origin, span) of the network from the scene's grid."""
+    grid = split_grid(scene, cfg.n_side, cfg.margin_m, cfg.split_fractions, cfg.split_seed)
+    allpos = np.concatenate(list(grid.values()))
+    lo, span = allpos.min(0), float((allpos.max(0) - allpos.min(0)).max())
+    net = dataclasses.replace(
+        cfg.net,
+        origin_m=(float(lo[0]), float(lo[1])),
+        span_m=span,
+        n_rotors=scene.drone.n_rotors,
+        phase_samples=scene.period_samples,
+    )
+    return dataclasses.replace(cfg, net=net)
+
+
+def _dist() -> tuple[int, int]:
+    if int(os.environ.get("WORLD_SIZE", "1")) > 1 and not dist.is_initialized():
+        dist.init_process_group("nccl" if torch.cuda.is_available() else "gloo")
+    if dist.is_initialized():
+        return dist.get_rank(), dist.get_world_size()
+    return 0, 1
+
+
+@torch.no_grad()
+def validate(model: JointModel, positions: np.ndarray, cfg: TrainConfig) -> dict[str, float]:
+    """RMS error (m, relative) on fixed poses of the val positions (noise: range midpoint)."""
+    gen = torch.Generator().manual_seed(cfg.seed + 99)
+    n = min(cfg.val_windows, 4 * len(positions))
+    mid = [
+        None if r is None else torch.full((n,), 0.5 * (r[0] + r[1]))
+        for r in (cfg.sensor_snr_db, cfg.phase_snr_db)
+    ]
+    pos, az = sample_poses(positions, n, 1, gen)
+    err = []
+    for i in range(0, n, 32):
+        s = [math.inf if m is None else m[i : i + 32] for m in mid]
+        pred = model(pos[i : i + 32], az[i : i + 32], s[0], s[1], gen, False)
+        err.append((model.localizer.to_metres(pred) - pos[i : i + 32]).norm(dim=-1))
+    rms = float(torch.cat(err).square().mean().sqrt())
+    return {"val_rms_m": rms, "val_rms_rel": rms / cfg.net.span_m}
+
+
+def _tensors(model: JointModel, opt: torch.optim.Optimizer) -> tuple[dict[str, torch.Tensor], dict]:
+    tensors = {f"model/{k}": v for k, v in model.localizer.state_dict().items()}
+    tensors["plan/beta"] = model.plan.beta.detach()
+    tensors["plan/offset_rad"] = model.plan.offset_rad
+    opt_tensors, opt_meta = ckpt.optimizer_tensors(opt)
+    return {**tensors, **opt_tensors}, opt_meta
+
+
+def build(
+    cfg: TrainConfig, device: str = "cpu"
+) -> tuple[TrainConfig, JointModel, torch.optim.Optimizer, dict]:
+    """Resolved config, model (plan initialised from the preset), Adam with the two paper lrs."""
+    scene = load_scene(cfg.scene)
+    cfg = resolve_config(cfg, scene)
+    torch.manual_seed(cfg.seed)
+    beta, offset = initial_plan(cfg.init_modulation, cfg.net.n_rotors, cfg.n_harmonics)
+    model = JointModel(
+        Localizer(cfg.net),
+        PlanParameter(beta, offset, scene.period_s),
+        scene.tensors(torch.float32, device),
+    ).to(device)
+    opt = torch.optim.Adam(
+        [
+            {"params": list(model.localizer.parameters()), "lr": cfg.network_lr},
+            {"params": [model.plan.beta], "lr": cfg.phase_lr},
+        ]
+    )
+    splits = split_grid(scene, cfg.n_side, cfg.margin_m, cfg.split_fractions, cfg.split_seed)
+    return cfg, model, opt, splits
+
+
+def restore(
+    directory: Path, cfg: TrainConfig, model: JointModel, opt: torch.optim.Optimizer
+) -> dict:
+    """Load a training checkpoint into model and optimizer; its config must equal cfg."""
+    tensors, meta = ckpt.read_checkpoint(directory)
+    ckpt.check_config(meta.get("config", {}), cfg.to_dict(), "training config", str(directory))
+    ckpt.load_module_state(model.localizer, tensors, "model/", str(directory))
+    with torch.no_grad():
+        model.plan.beta.copy_(tensors["plan/beta"])
+        model.plan.offset_rad.copy_(tensors["plan/offset_rad"])
+    ckpt.load_optimizer(opt, tensors, meta["optim"])
+    return meta
+
+
+def _step(
+    model: nn.Module,
+    joint: JointModel,
+    stage: Stage,
+    cfg: TrainConfig,
+    local_batch: int,
+    train_pos: np.ndarray,
+    gen: torch.Generator,
+    hdf5: HDF5Windows | None,
+) -> tuple[torch.Tensor, dict]:
+    j = cfg.aggregate_azimuths if stage.aggregate else 1
+    n_pos = max(1, local_batch // j)
+    sensor = sample_snr(cfg.sensor_snr_db, n_pos * j, gen)
+    phase = sample_snr(cfg.phase_snr_db, n_pos * j, gen)
+    if hdf5 is None:
+        pos, az = sample_poses(train_pos, n_pos, j, gen)
+        pred = model(pos, az, sensor, phase, gen, bool(stage.trainable_rotors))
+    else:
+        sig, pos, az = hdf5.batch(n_pos * j, gen)
+        pred = model(pos, az, sensor, phase, gen, False, sig, hdf5.phases)
+    target = joint.localizer.to_relative(pos)  # (B, 2)
+    if stage.aggregate:  # train through the geometric median (paper §VII)
+        pred, target = (
+            geometric_median(pred.reshape(n_pos, j, 2)),
+            target.reshape(n_pos, j, 2)[:, 0],
+        )
+    mse = (pred - target).square().sum(-1).mean()
+    loss, terms = mse, {"mse_rel2": float(mse.detach())}
+    if stage.trainable_rotors:
+        pen = physical_penalty(joint.plan.beta.double()).total.float()
+        loss = loss + cfg.penalty_scale * pen
+        terms["penalty"] = float(pen.detach())
+    return loss, terms
+
+
+def train(
+    cfg: TrainConfig,
+    out_dir: str | Path,
+    resume: bool = False,
+    progress: bool = True,
+    device: str = "cpu",
+    max_epochs: int | None = None,
+) -> dict[str, Any]:
+    """Run (or resume) the schedule of `cfg` into out_dir; returns the last epoch's metrics.
+
+    `max_epochs` stops early after that many epochs in total (for tests and budgets); the
+    run can then be resumed with `resume=True` and the same config.
+    """
+    from tqdm import tqdm
+
+    rank, world = _dist()
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    out = Path(out_dir)
+    cfg, joint, opt, splits = build(cfg, device)
+    if cfg.batch_size % world:
+        raise ValueError(f"batch_size {cfg.batch_size} is not divisible by the {world} ranks")
+    stages = paper_schedule(cfg)
+    if cfg.source == "hdf5" and any(s.trainable_rotors for s in stages):
+        raise ValueError(
+            "source = 'hdf5' has a fixed modulation: set rotor_cycle_epochs = "
+            "joint_epochs = 0 (phases cannot learn from stored windows)"
+        )
+    hdf5 = HDF5Windows(cfg.dataset_path, splits["train"]) if cfg.source == "hdf5" else None
+    start_epoch, step = 0, 0
+    if resume and (out / ckpt.META).exists():
+        meta = restore(out, cfg, joint, opt)
+        start_epoch, step = meta["epoch"], meta["step"]
+    elif not resume and (out / ckpt.META).exists():
+        raise ValueError(f"{out} already holds a checkpoint: pass --resume, or another --out")
+    model: nn.Module = joint
+    if world > 1:
+        model = nn.parallel.DistributedDataParallel(joint, find_unused_parameters=True)
+    end_epoch = cfg.total_epochs if max_epochs is None else min(cfg.total_epochs, max_epochs)
+    log = out / "metrics.jsonl"
+    if rank == 0:
+        out.mkdir(parents=True, exist_ok=True)
+    metrics: dict[str, Any] = {}
+    for epoch in range(start_epoch, end_epoch):
+        stage, _ = stage_at(stages, epoch)
+        opt.param_groups[1]["lr"] = phase_lr(cfg, stages, epoch)
+        frozen = [r for r in range(cfg.net.n_rotors) if r not in stage.trainable_rotors]
+        gen = epoch_generator(cfg.seed, rank, epoch)
+        t0, sums = time.perf_counter(), {}
+        bar = tqdm(
+            range(cfg.steps_per_epoch),
+            disable=not progress or rank != 0,
+            desc=f"epoch {epoch + 1}/{cfg.total_epochs} {stage.name}",
+            leave=False,
+        )
+        for _ in bar:
+            loss, terms = _step(
+                model, joint, stage, cfg, cfg.batch_size // world, splits["train"], gen, hdf5
+            )
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            beta = joint.plan.beta
+            keep = beta.detach().clone()
+            if beta.grad is not None:
+                beta.grad[frozen] = 0.0
+            opt.step()
+            with torch.no_grad():  # frozen rotors stay exactly put (Adam momentum would move them)
+                beta[frozen] = keep[frozen]
+            step += 1
+            for k, v in terms.items():
+                sums[k] = sums.get(k, 0.0) + v
+            bar.set_postfix(mse=f"{terms['mse_rel2']:.4f}")
+        seconds = time.perf_counter() - t0
+        metrics = {
+            "epoch": epoch + 1,
+            "step": step,
+            "stage": stage.name,
+            "seconds": seconds,
+            "network_lr": opt.param_groups[0]["lr"],
+            "phase_lr": opt.param_groups[1]["lr"],
+            **{k: v / cfg.steps_per_epoch for k, v in sums.items()},
+        }
+        if (epoch + 1) % cfg.val_every_epochs == 0 or epoch + 1 == end_epoch:
+            metrics.update(validate(joint, splits["val"], cfg))
+        if rank == 0:
+            with log.open("a") as f:
+                f.write(json.dumps(metrics) + "\n")
+            if progress:
+                print(json.dumps(metrics), flush=True)
+            if (epoch + 1) % cfg.checkpoint_every_epochs == 0 or epoch + 1 == end_epoch:
+                tensors, opt_meta = _tensors(joint, opt)
+                ckpt.save_checkpoint(
+                    out,
+                    tensors,
+                    {
+                        "config": cfg.to_dict(),
+                        "epoch": epoch + 1,
+                        "step": step,
+                        "stage": stage.name,
+                        "optim": opt_meta,
+                        "metrics": metrics,
+                    },
+                )
+        if dist.is_initialized():
+            dist.barrier()
+    if rank == 0 and end_epoch == cfg.total_epochs:
+        export_plan(joint, cfg, out)
+    return metrics
+
+
+def export_plan(joint: JointModel, cfg: TrainConfig, out: Path) -> Path:
+    """Learned plan → governed (hard limits, `sim.governor`) → out/plan.json + governor report."""
+    from sim.governor import govern
+
+    plan = joint.plan.to_plan(
+        f"learned-{cfg.name}", {"trained_by": "rotorloc train", "config": cfg.name}
+    )
+    governed, report = govern(plan)
+    (out / "governor.txt").write_text(report.summary() + "\n")
+    return governed.save(out / "plan.json")
