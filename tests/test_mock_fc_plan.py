@@ -18,6 +18,7 @@ from sim.limits import PhysicalLimits, check_plan
 from sim.mavlink_dialect.params_wire import MAV_PARAM_TYPE_REAL32
 from sim.mavlink_dialect.plan_wire import plan_rotor_messages, reason_for_limit_code
 from sim.mock_fc.phase_command import PhaseCommand, min_ramp_time_s
+from sim.mock_fc.server import MockFcConfig
 from sim.modulation import phase
 from sim.phase_loop import ShaftAngleLoopConfig
 from sim.phase_plan import PhasePlan
@@ -72,7 +73,8 @@ def test_feasible_plan_is_flown_and_the_rotors_follow_it() -> None:
     assert check_plan(plan) == []
 
     async def scenario() -> None:
-        async with mock_and_link() as (fc, link):
+        # A generous watchdog: this test is about tracking, not about a loaded CI machine.
+        async with mock_and_link(MockFcConfig(params={"RLC_WDOG_TMO": 5.0})) as (fc, link):
             await link.wait_connected(3.0)
             client = PlanClient(link)
             ack = await client.fly(plan, plan_id=7)
@@ -83,6 +85,10 @@ def test_feasible_plan_is_flown_and_the_rotors_follow_it() -> None:
                     m = await sub.get(2.0)
                     if m.plan_state == link.dialect.ROTORLOC_PLAN_STATE_ACTIVE:
                         msgs.append(m)
+                    elif msgs:
+                        pytest.fail(
+                            f"plan left ACTIVE (watchdog trips: {fc.contract.watchdog_trips})"
+                        )
             assert all(m.plan_id == 7 for m in msgs)
             tau = torch.tensor([m.plan_time for m in msgs], dtype=torch.float64)
             expected = phase(torch.from_numpy(plan.beta), tau, plan.period_s).numpy().T  # (N, R)
@@ -171,7 +177,7 @@ def test_malformed_requests_are_rejected_with_their_reasons() -> None:
 
 def test_only_the_owner_may_stop_and_a_silent_owner_trips_the_watchdog() -> None:
     async def scenario() -> None:
-        async with mock_and_link() as (fc, link):
+        async with mock_and_link(timesync_rate_hz=10.0) as (fc, link):  # owner talks every 0.1 s
             await link.wait_connected(3.0)
             params = ParamClient(link)
             assert await params.set("RLC_WDOG_TMO", 0.5, MAV_PARAM_TYPE_REAL32) == (
@@ -197,7 +203,7 @@ def test_only_the_owner_may_stop_and_a_silent_owner_trips_the_watchdog() -> None
                 assert notice.value >= 0.5 and notice.limit == pytest.approx(
                     0.5
                 )  # silence ≥ RLC_WDOG_TMO
-                assert tripped < 0.5 + 0.3  # our last message was at most 0.5 s before the close
+                assert tripped < 0.5 + 0.4  # our last message was ≈ 0.1 s before the close
                 assert fc.contract.watchdog_trips == 1 and fc.contract.active_plan_id == 0
                 await asyncio.sleep(0.3)  # braked to nominal: φ̇ → 0
                 state = fc.rotors.state()

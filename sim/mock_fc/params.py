@@ -8,11 +8,19 @@ firmware module (its contract is in that README).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 from sim.mavlink_dialect.params_wire import MAV_PARAM_TYPE_INT32 as I32
 from sim.mavlink_dialect.params_wire import MAV_PARAM_TYPE_REAL32 as F32
-from sim.mavlink_dialect.params_wire import PARAM_ID_LEN, values_equal
+from sim.mavlink_dialect.params_wire import (
+    PARAM_ID_LEN,
+    decode_param_value,
+    encode_param_value,
+    param_id_str,
+    values_equal,
+)
 
 
 @dataclass
@@ -54,7 +62,7 @@ PX4_DEFAULTS: tuple[Param, ...] = (
     Param("MOT_POLE_COUNT", I32, 14, 2, None),
     # The project's firmware module (firmware_params/README.md)
     Param("RLC_EN", I32, 1, 0, 1),
-    Param("RLC_WDOG_TMO", F32, 1.0, 0.1, 10.0),
+    Param("RLC_WDOG_TMO", F32, 1.5, 0.1, 10.0),
     Param("RLC_START_MAX", F32, 5.0, 0.0, 60.0),
 )
 
@@ -106,3 +114,64 @@ class ParamTable:
         if not values_equal(p.value, value, p.param_type):
             p.value = value
         return p
+
+
+Address = tuple[str, int]
+
+
+class ParamProtocol:
+    """PX4's side of the MAVLink parameter protocol over a ParamTable.
+
+    PARAM_REQUEST_LIST → every PARAM_VALUE; PARAM_REQUEST_READ (by index, or by name when
+    the index is −1) → one PARAM_VALUE, silence for an unknown name; PARAM_SET → the value
+    now held, broadcast (refused values: a STATUSTEXT and the old value).
+    """
+
+    def __init__(
+        self,
+        table: ParamTable,
+        mav: Any,
+        severity_error: int,
+        send: Callable[[Any, Address | None], None],
+        on_change: Callable[[], None],
+    ):
+        self.table, self.mav, self.severity_error = table, mav, severity_error
+        self.send, self.on_change = send, on_change
+
+    def value_message(self, i: int) -> Any:
+        p = self.table.by_index(i)
+        return self.mav.param_value_encode(
+            p.name.encode("ascii"),
+            encode_param_value(p.value, p.param_type),
+            p.param_type,
+            len(self.table),
+            i,
+        )
+
+    def on_list(self, msg: Any, addr: Address, sender: tuple[int, int]) -> None:
+        for i in range(len(self.table)):
+            self.send(self.value_message(i), addr)
+
+    def on_read(self, msg: Any, addr: Address, sender: tuple[int, int]) -> None:
+        name = param_id_str(msg.param_id)
+        if msg.param_index >= 0:
+            if msg.param_index < len(self.table):
+                self.send(self.value_message(int(msg.param_index)), addr)
+        elif name in self.table:
+            self.send(self.value_message(self.table.index_of(name)), addr)
+
+    def on_set(self, msg: Any, addr: Address, sender: tuple[int, int]) -> None:
+        name = param_id_str(msg.param_id)
+        if name not in self.table:
+            return
+        p = self.table.get(name)
+        try:
+            self.table.set(
+                name, decode_param_value(msg.param_value, p.param_type), int(msg.param_type)
+            )
+        except ValueError as exc:
+            self.send(
+                self.mav.statustext_encode(self.severity_error, f"param: {exc}"[:50].encode()), addr
+            )
+        self.on_change()
+        self.send(self.value_message(self.table.index_of(name)), None)

@@ -16,16 +16,17 @@ import contextlib
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
+
 from sim.limits import PhysicalLimits
 from sim.mavlink_dialect import load_dialect
 from sim.mavlink_dialect.build import discard_partial_frame
-from sim.mavlink_dialect.params_wire import decode_param_value, encode_param_value, param_id_str
 from sim.mavlink_dialect.plan_wire import PlanChunk
 from sim.mavlink_dialect.signing import configure_signing
 from sim.mock_fc import telemetry as tm
 from sim.mock_fc.clock import WorldClock
 from sim.mock_fc.flight import DEFAULT_SCRIPT, FlightScript
-from sim.mock_fc.params import ParamTable
+from sim.mock_fc.params import ParamProtocol, ParamTable
 from sim.mock_fc.plan_contract import PlanContract
 from sim.mock_fc.rotors import RotorBank
 from sim.mock_fc.vision_sink import VisionSink
@@ -59,6 +60,7 @@ class MockFcConfig:
     seed: int = 0
     signing_key: bytes | None = None
     limits: PhysicalLimits = field(default_factory=PhysicalLimits)
+    params: dict[str, float | int] = field(default_factory=dict)  # overrides of PX4 defaults
 
 
 @dataclass
@@ -91,6 +93,8 @@ class MockFlightController(asyncio.DatagramProtocol):
         self.flight = FlightScript(cfg.flight_script)
         self.params = ParamTable()
         self.params.get("MAV_SYS_ID").value = cfg.system_id
+        for name, value in cfg.params.items():
+            self.params.set(name, value, self.params.get(name).param_type)
         self.contract = PlanContract(
             cfg.limits,
             len(cfg.limits.spin),
@@ -111,6 +115,9 @@ class MockFlightController(asyncio.DatagramProtocol):
         self._transport: asyncio.DatagramTransport | None = None
         self._tasks: list[asyncio.Task] = []
         self._esc_counter = 0
+        self.param_protocol = ParamProtocol(
+            self.params, self.mav, self.d.MAV_SEVERITY_ERROR, self.send, self._params_changed
+        )
         if cfg.signing_key is not None:
             self._setup_signing(self.mav, cfg.signing_key)
 
@@ -150,10 +157,11 @@ class MockFlightController(asyncio.DatagramProtocol):
 
     # --- world ------------------------------------------------------------------------------
 
-    def _base_rate(self, t: float) -> Any:
+    def _base_rate(self, t: float) -> np.ndarray:
+        """Ω_b per rotor: the plan's corrected hover rate Ω_c while ACTIVE, else nominal Ω."""
         if self.contract.state(t) == "ACTIVE":
             return self.contract.hover_rate_rad_s
-        return self.contract.hover_rate_rad_s * 0 + self.config.limits.shaft_rate_rad_s
+        return np.full(self.contract.n_rotors, self.config.limits.shaft_rate_rad_s)
 
     def _boot_ms(self) -> int:
         return int(self.clock.fc_time_s() * 1e3) & 0xFFFFFFFF
@@ -207,6 +215,9 @@ class MockFlightController(asyncio.DatagramProtocol):
                 self.stats.bad_frames += 1
                 continue
             self.stats.received += 1
+            if addr not in self._peers:  # greet a new peer now rather than at the next 1 Hz beat
+                self._peers[addr] = self.clock.now()
+                self.send(tm.heartbeat(self.mav, self.d), addr)
             self._peers[addr] = self.clock.now()
             try:
                 self._handle(msg, addr)
@@ -246,9 +257,9 @@ class MockFlightController(asyncio.DatagramProtocol):
         handler = {
             "COMMAND_LONG": self._on_command,
             "COMMAND_INT": self._on_command,
-            "PARAM_REQUEST_LIST": self._on_param_list,
-            "PARAM_REQUEST_READ": self._on_param_read,
-            "PARAM_SET": self._on_param_set,
+            "PARAM_REQUEST_LIST": self.param_protocol.on_list,
+            "PARAM_REQUEST_READ": self.param_protocol.on_read,
+            "PARAM_SET": self.param_protocol.on_set,
             "ROTORLOC_PHASE_PLAN_ROTOR": self._on_plan_rotor,
             "ROTORLOC_PHASE_PLAN_ACTIVATE": self._on_plan_activate,
             "ROTORLOC_PHASE_PLAN_STOP": self._on_plan_stop,
@@ -342,52 +353,10 @@ class MockFlightController(asyncio.DatagramProtocol):
             [0] * 18,
         )
 
-    # --- parameter protocol ------------------------------------------------------------------
-
-    def _param_value(self, i: int) -> Any:
-        p = self.params.by_index(i)
-        return self.mav.param_value_encode(
-            p.name.encode("ascii"),
-            encode_param_value(p.value, p.param_type),
-            p.param_type,
-            len(self.params),
-            i,
-        )
-
-    def _on_param_list(self, msg: Any, addr: tuple[str, int], sender: tuple[int, int]) -> None:
-        for i in range(len(self.params)):
-            self.send(self._param_value(i), addr)
-
-    def _on_param_read(self, msg: Any, addr: tuple[str, int], sender: tuple[int, int]) -> None:
-        name = param_id_str(msg.param_id)
-        if msg.param_index >= 0:
-            if msg.param_index < len(self.params):
-                self.send(self._param_value(int(msg.param_index)), addr)
-        elif name in self.params:
-            self.send(self._param_value(self.params.index_of(name)), addr)
-        # PX4 stays silent for unknown names; the requester times out.
-
-    def _on_param_set(self, msg: Any, addr: tuple[str, int], sender: tuple[int, int]) -> None:
-        name = param_id_str(msg.param_id)
-        if name not in self.params:
-            return
-        p = self.params.get(name)
-        try:
-            self.params.set(
-                name, decode_param_value(msg.param_value, p.param_type), int(msg.param_type)
-            )
-        except ValueError as exc:
-            self.send(
-                self.mav.statustext_encode(
-                    self.d.MAV_SEVERITY_ERROR, f"param: {exc}"[:50].encode()
-                ),
-                addr,
-            )
+    def _params_changed(self) -> None:
         self.contract.watchdog_s = float(self.params.value("RLC_WDOG_TMO"))
         self.contract.start_max_s = float(self.params.value("RLC_START_MAX"))
         self.contract.enabled = bool(self.params.value("RLC_EN"))
-        # PX4 answers a PARAM_SET with the (possibly unchanged) value, to everyone.
-        self.send(self._param_value(self.params.index_of(name)))
 
     # --- plan contract ------------------------------------------------------------------------
 
