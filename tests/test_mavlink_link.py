@@ -28,7 +28,7 @@ def test_link_connects_and_receives_fc_telemetry() -> None:
             phase = await link.recv("ROTORLOC_ROTOR_PHASE", 2.0)
             esc = await link.recv("ESC_STATUS", 2.0)
             assert phase.valid == 0b1111 and all(0 <= a < 6.2832 for a in phase.angle)
-            assert all(1300 < rpm < 1520 for rpm in esc.rpm)  # hover 1408 rpm ± phase noise
+            assert all(1380 < rpm < 1440 for rpm in esc.rpm)  # hover 1408 rpm ± phase noise
             assert abs(att.yaw - fc.flight.pose(fc.clock.now()).yaw_ned_rad) < 0.2
             # The FC sees us as an onboard controller.
             await asyncio.sleep(1.1)

@@ -40,6 +40,7 @@ class RotorBank:
         noise_std_rad: float = 0.002,
         seed: int = 0,
         history_s: float = 2.0,
+        rate_window_s: float = 0.01,
         nominal_rate_rad_s: float = HOVER_SHAFT_RATE_RAD_S,
     ):
         from sim.phase_loop import ShaftAngleLoop
@@ -56,6 +57,10 @@ class RotorBank:
         self._prev_phase = np.zeros(n)
         self._cmd = np.zeros(n)
         self.history: deque[RotorState] = deque(maxlen=max(1, int(history_s / dt_s)))
+        # Shaft rate as an ESC measures it: angle advanced over a short window, not the
+        # per-step difference (which would amplify the loop's phase noise by 1/dt).
+        self._rate_lag = max(1, int(round(rate_window_s / dt_s)))
+        self._angles: deque[np.ndarray] = deque(maxlen=self._rate_lag + 1)
 
     @property
     def t(self) -> float:
@@ -75,11 +80,15 @@ class RotorBank:
             self._base_angle = self._base_angle + self.base_rate(times[i]) * self.dt_s
             self._cmd = cmd[:, i]
             self._t = float(times[i])
+            self._angles.append(self._base_angle + self._phase)
             self.history.append(self.state())
 
     def state(self) -> RotorState:
         angle = self._base_angle + self._phase
-        rate = self.base_rate(self._t) + (self._phase - self._prev_phase) / self.dt_s
+        if len(self._angles) > 1:
+            rate = (self._angles[-1] - self._angles[0]) / ((len(self._angles) - 1) * self.dt_s)
+        else:
+            rate = self.base_rate(self._t) + (self._phase - self._prev_phase) / self.dt_s
         return RotorState(
             self._t, angle, rate, angle - self.nominal_rate_rad_s * self._t, self._cmd.copy()
         )
