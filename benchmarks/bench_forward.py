@@ -1,0 +1,167 @@
+"""Forward-model speed, side by side: fast path, exact reference, pyroomacoustics.
+
+    .venv/bin/python benchmarks/bench_forward.py [--quick] [--json out.json]
+
+Reference setup (4 rotors × 256 sources × 4 harmonics, 8 microphones, 1025 samples, first
+order), float32, seeded random poses on the paper's grid. Prints a Markdown table; the
+numbers quoted in benchmarks/RESULTS.md come from this script.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import platform
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from sim.dataset import GridSpec, pose_grid, write_shards
+from sim.modulation import period_grid, phase
+from sim.presets import preset
+from sim.room import Room
+from sim.scene import Scene
+from sim.sources import SourceModel
+from sim.synthesis import render_at, spectrum, synthesize, synthesize_reference
+
+
+def _poses(n: int, seed: int = 0) -> torch.Tensor:
+    grid = pose_grid(Scene(), GridSpec())
+    idx = np.random.default_rng(seed).choice(len(grid), n, replace=False)
+    return torch.as_tensor(grid[idx], dtype=torch.float32)
+
+
+def _rate(fn, n_poses: int, repeat: int = 2) -> float:
+    fn()  # warm-up
+    best = math.inf
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t0)
+    return n_poses / best
+
+
+def _pyroomacoustics_one_pose(scene: Scene, pose: torch.Tensor) -> tuple[float, np.ndarray, int]:
+    """Seconds for one pose (room responses + convolution of every source), its signals, fs."""
+    import pyroomacoustics as pra
+
+    from sim.propagation import world_points
+
+    fs = int(round(scene.model_rate_hz))
+    n = 3 * scene.period_samples
+    pra.constants.set("rir_hpf_enable", False)
+    st = scene.tensors(torch.float64)
+    src, _, mics = world_points(st, pose[None].double())
+    t = np.arange(n) / fs
+    omega = scene.drone.shaft_rate_rad_s
+    alpha, psi = scene.sources.amplitude, scene.sources.phase_rad
+    harm = np.asarray(scene.sources.harmonics)
+    t0 = time.perf_counter()
+    room = pra.ShoeBox([5, 5], fs=fs, materials=pra.Material(1 - 0.5**2), max_order=1)
+    room.set_sound_speed(scene.speed_of_sound_m_s)
+    for r in range(src.shape[1]):
+        for s in range(src.shape[2]):
+            sig = (alpha[s][:, None] * np.cos(2 * harm[:, None] * omega * t[None] + psi[s][:, None])).sum(0)
+            room.add_source(src[0, r, s].numpy(), signal=sig / (4 * math.pi))
+    room.add_microphone_array(mics[0].numpy().T)
+    room.simulate()
+    seconds = time.perf_counter() - t0
+    pra.constants.set("rir_hpf_enable", True)
+    return seconds, room.mic_array.signals, fs
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--quick", action="store_true", help="smaller batches (a smoke run)")
+    ap.add_argument("--json", default=None)
+    ap.add_argument("--grid-poses", type=int, default=4096, help="poses timed for the full-grid estimate")
+    args = ap.parse_args()
+    torch.manual_seed(0)
+    scene = Scene()
+    st = scene.tensors(torch.float32)
+    n = 128 if args.quick else 512
+    poses = _poses(n)
+    res: dict = {"machine": f"{platform.processor() or platform.machine()}, {torch.get_num_threads()} threads",
+                 "date": time.strftime("%Y-%m-%d"), "torch": torch.__version__}
+
+    res["fast_unmodulated_poses_s"] = _rate(lambda: synthesize(st, poses, None, chunk=128), n)
+    for name in ("slow_sine", "gradual_frequency"):
+        ph = preset(name).phase_samples(1024).float()
+        res[f"fast_{name}_poses_s"] = _rate(lambda ph=ph: synthesize(st, poses, ph, chunk=128), n)
+    beta0 = torch.zeros(4, 10)
+    beta0[:, 0] = torch.tensor([40.0, -30.0, 20.0, 35.0])
+    beta0[:, 4] = torch.tensor([5.0, 8.0, -6.0, 4.0])
+
+    def fwd_bwd():
+        beta = beta0.clone().requires_grad_()
+        out = synthesize(st, poses, phase(beta, period_grid(dtype=torch.float32)), chunk=128)
+        out.pow(2).sum().backward()
+
+    res["fast_modulated_fwd_bwd_poses_s"] = _rate(fwd_bwd, n)
+
+    # exact reference and agreement, on the same poses (float64 reference)
+    ph = phase(beta0.double(), period_grid(dtype=torch.float64))
+    k = 2 if args.quick else 4
+    t0 = time.perf_counter()
+    ref = synthesize_reference(scene, poses[:k].double(), ph, n_samples=1025)
+    res["reference_poses_s"] = k / (time.perf_counter() - t0)
+    fast = synthesize(st, poses[:k], ph.float())
+    res["fast_vs_reference_max_rel_err"] = float(((fast.double() - ref).norm(dim=-1) / ref.norm(dim=-1)).max())
+
+    # pyroomacoustics on the same signals (unmodulated: it has no moving sources)
+    sec, pra_sig, fs = _pyroomacoustics_one_pose(scene, poses[0])
+    res["pyroomacoustics_s_per_pose"] = sec
+    res["speedup_vs_pyroomacoustics"] = res["fast_unmodulated_poses_s"] * sec
+    st64 = scene.tensors(torch.float64)
+    amp, bins = spectrum(st64, poses[:1].double())
+    k_idx = np.arange(2 * scene.period_samples, 3 * scene.period_samples - 80)  # steady state, before the source stops
+    ours = render_at(amp[0], bins, st64, torch.as_tensor((k_idx - 40) / fs)).numpy()  # pra's 40-sample delay
+    res["pyroomacoustics_vs_fast_rel_err"] = float(np.linalg.norm(pra_sig[:, k_idx] - ours) / np.linalg.norm(ours))
+
+    # scaling
+    scaling = {}
+    for b in (16, 64, 256):
+        scaling[f"batch_{b}"] = _rate(lambda b=b: synthesize(st, poses[:b], None, chunk=b), b)
+    for order in (0, 1, 2):
+        sto = dataclasses.replace(scene, room=Room.rectangle(5, 5, 0.5, order)).tensors(torch.float32)
+        scaling[f"order_{order}"] = _rate(lambda sto=sto: synthesize(sto, poses[:128], None, chunk=128), 128)
+    for per_ring in (16, 64, 128):
+        src = scene.sources
+        keep = np.concatenate([np.arange(0, 128, 128 // per_ring), 128 + np.arange(0, 128, 128 // per_ring)])
+        sub = SourceModel(src.harmonics, src.positions_m[keep], src.amplitude[keep], src.phase_rad[keep])
+        sts = dataclasses.replace(scene, sources=sub).tensors(torch.float32)
+        scaling[f"sources_{2 * per_ring}"] = _rate(lambda sts=sts: synthesize(sts, poses[:128], None, chunk=128), 128)
+    res["scaling_poses_s"] = scaling
+
+    # the full 254,016-pose grid: timed on a subset, written to HDF5 through the dataset path
+    grid = pose_grid(scene, GridSpec())
+    sub = grid[: (512 if args.quick else args.grid_poses)]
+    t0 = time.perf_counter()
+    with torch.no_grad():
+        synthesize(st, torch.as_tensor(sub, dtype=torch.float32), None, chunk=256)
+    mem_rate = len(sub) / (time.perf_counter() - t0)
+    with tempfile.TemporaryDirectory() as d:
+        t0 = time.perf_counter()
+        write_shards(scene, sub, Path(d) / "g.h5", shard_size=1024, progress=False)
+        h5_rate = len(sub) / (time.perf_counter() - t0)
+    res["grid_in_memory_s_estimate"] = len(grid) / mem_rate
+    res["grid_to_hdf5_s_estimate"] = len(grid) / h5_rate
+
+    print(f"| quantity | value |\n|---|---|")
+    for key, v in res.items():
+        if isinstance(v, dict):
+            for kk, vv in v.items():
+                print(f"| {key}.{kk} | {vv:.4g} |")
+        else:
+            print(f"| {key} | {v:.4g} |" if isinstance(v, float) else f"| {key} | {v} |")
+    if args.json:
+        Path(args.json).write_text(json.dumps(res, indent=2))
+
+
+if __name__ == "__main__":
+    main()
