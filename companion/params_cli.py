@@ -38,8 +38,13 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def _run(args: argparse.Namespace) -> int:
     import asyncio
+    import sys
 
-    return asyncio.run(_run_async(args))
+    try:
+        return asyncio.run(_run_async(args))
+    except TimeoutError as exc:  # no flight controller on the link
+        print(f"rotorloc: error: {exc}", file=sys.stderr)
+        return 2
 
 
 async def _run_async(args: argparse.Namespace) -> int:

@@ -253,3 +253,35 @@ def test_link_over_a_serial_url_through_a_pty() -> None:
                 os.close(slave)
 
     run(scenario(), 15)
+
+
+def test_companion_heartbeat_identifies_an_onboard_controller() -> None:
+    """HEARTBEAT from the companion: MAV_TYPE_ONBOARD_CONTROLLER, no autopilot, compid 191."""
+
+    async def scenario() -> None:
+        d = load_dialect()
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as fake_fc:
+            fake_fc.bind(("127.0.0.1", 0))
+            fake_fc.setblocking(False)
+            cfg = LinkConfig(
+                f"udpout://127.0.0.1:{fake_fc.getsockname()[1]}", heartbeat_rate_hz=5.0
+            )
+            async with FlightControllerLink(cfg):
+                loop = asyncio.get_running_loop()
+                parser = d.MAVLink(None)
+                for _ in range(20):
+                    data = await asyncio.wait_for(loop.sock_recv(fake_fc, 4096), 2.0)
+                    hbs = [
+                        m for m in parser.parse_buffer(data) or [] if m.get_type() == "HEARTBEAT"
+                    ]
+                    if hbs:
+                        break
+                hb = hbs[0]
+                assert (hb.type, hb.autopilot) == (
+                    d.MAV_TYPE_ONBOARD_CONTROLLER,
+                    d.MAV_AUTOPILOT_INVALID,
+                )
+                assert (hb.get_srcSystem(), hb.get_srcComponent()) == (1, 191)
+                assert data[0] == 0xFD  # MAVLink 2 frame (v2 start marker)
+
+    run(scenario(), 10)

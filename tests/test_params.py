@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import socket
 import sys
 from pathlib import Path
 
@@ -113,3 +114,48 @@ def test_rotorloc_params_cli_apply_and_verify() -> None:
             assert rc == 0 and "verify: 5/5" in out, out
 
     run(scenario(), 90)
+
+
+def test_param_set_addressed_to_another_system_is_ignored() -> None:
+    async def scenario() -> None:
+        async with mock_and_link() as (fc, link):
+            await link.wait_connected(3.0)
+            from sim.mavlink_dialect.params_wire import encode_param_value
+
+            wire = encode_param_value(1, MAV_PARAM_TYPE_INT32)
+            link.send(link.mav.param_set_encode(5, 1, b"EKF2_EV_CTRL", wire, MAV_PARAM_TYPE_INT32))
+            await asyncio.sleep(0.3)
+            assert fc.params.value("EKF2_EV_CTRL") == 0 and fc.stats.wrong_target == 1
+            link.send(link.mav.param_set_encode(1, 1, b"EKF2_EV_CTRL", wire, MAV_PARAM_TYPE_INT32))
+            await asyncio.sleep(0.3)
+            assert fc.params.value("EKF2_EV_CTRL") == 1
+
+    run(scenario(), 15)
+
+
+def test_params_cli_without_a_flight_controller_fails_clearly(tmp_path: Path) -> None:
+    import subprocess
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        silent_port = s.getsockname()[1]
+        r = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "companion.cli",
+                "params",
+                "verify",
+                str(ROOT / "firmware_params" / "esc_telemetry.params"),
+                "--url",
+                f"udpout://127.0.0.1:{silent_port}",
+                "--timeout",
+                "1",
+            ],
+            capture_output=True,
+            text=True,
+            cwd=ROOT,
+            timeout=60,
+        )
+    assert r.returncode == 2
+    assert "no HEARTBEAT from flight controller 1/1" in r.stderr

@@ -157,6 +157,13 @@ class MockFlightController(asyncio.DatagramProtocol):
 
     # --- world ------------------------------------------------------------------------------
 
+    def world_snapshot(self) -> tuple[float, Any, Any]:
+        """(world time, true Pose, RotorState) at one instant: what a simulated sensor reads."""
+        t = self.clock.now()
+        self.rotors.advance_to(t)
+        state = self.rotors.state()
+        return state.t, self.flight.pose(state.t), state
+
     def _base_rate(self, t: float) -> np.ndarray:
         """Ω_b per rotor: the plan's corrected hover rate Ω_c while ACTIVE, else nominal Ω."""
         if self.contract.state(t) == "ACTIVE":
