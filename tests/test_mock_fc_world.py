@@ -175,7 +175,7 @@ def test_rotorloc_mock_fc_cli_serves_and_reports_the_vision_sink() -> None:
             "--port",
             "0",
             "--duration",
-            "3",
+            "4",
             "--report-every",
             "0",
             "--rate",
