@@ -210,3 +210,48 @@ def test_only_the_owner_may_stop_and_a_silent_owner_trips_the_watchdog() -> None
                 assert np.allclose(fc.contract.command.at(np.array([state.t]))[1], 0.0)
 
     run(scenario(), 20)
+
+
+def test_plan_is_flown_over_a_lossy_link_thanks_to_retries() -> None:
+    """Every fourth datagram in each direction dropped by a UDP relay: retries win, and a
+    repeated ACTIVATE (its first ACK lost) does not restart the plan."""
+
+    async def scenario() -> None:
+        from sim.mock_fc.server import MockFlightController
+
+        async with MockFlightController(MockFcConfig()) as fc:
+            loop = asyncio.get_running_loop()
+            counts = {"up": 0, "down": 0}
+            link_addr: list[tuple[str, int]] = []
+
+            class Relay(asyncio.DatagramProtocol):
+                def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
+                    up = addr[1] != fc.port
+                    key = "up" if up else "down"
+                    counts[key] += 1
+                    if counts[key] % 4 == 0:
+                        return  # lost
+                    if up:
+                        link_addr[:] = [addr]
+                        relay.sendto(data, ("127.0.0.1", fc.port))
+                    elif link_addr:
+                        relay.sendto(data, link_addr[0])
+
+            relay, _ = await loop.create_datagram_endpoint(Relay, local_addr=("127.0.0.1", 0))
+            try:
+                port = relay.get_extra_info("sockname")[1]
+                cfg = LinkConfig(f"udpout://127.0.0.1:{port}", link_timeout_s=3.0)
+                async with FlightControllerLink(cfg) as link:
+                    await link.wait_connected(5.0)
+                    client = PlanClient(link, ack_timeout_s=0.3, retries=10)
+                    ack = await client.fly(gradual_frequency(), plan_id=31)
+                    assert ack.accepted, ack
+                    starts = fc.contract.command.t_start
+                    again = await client.activate(gradual_frequency(), plan_id=31)
+                    assert again.accepted and again.time_usec == ack.time_usec
+                    assert fc.contract.command.t_start == starts  # not restarted
+                    assert counts["up"] >= 6 and counts["down"] >= 6
+            finally:
+                relay.close()
+
+    run(scenario(), 30)

@@ -99,6 +99,7 @@ class PlanContract:
         self._owner_seen = 0.0
         self.watchdog_trips = 0
         self.rejections: list[Ack] = []
+        self._last_activation: tuple[tuple[int, int], Ack] | None = None
 
     # --- requests ---------------------------------------------------------------------------
 
@@ -151,6 +152,14 @@ class PlanContract:
         plan_id = int(msg.plan_id)
         if not self.enabled:
             return self._reject(plan_id, "ACTIVATE", "DISABLED", "RLC_EN is 0", sender)
+        if (
+            self._last_activation is not None
+            and self.active_plan_id == plan_id
+            and sender == self.owner
+            and self._last_activation[0] == (int(msg.checksum), int(msg.start_time_usec))
+        ):
+            # A retry whose first ACK was lost: answer the same, do not restart the plan.
+            return self._last_activation[1]
         if self.owner is not None and self.active_plan_id and sender != self.owner:
             return self._reject(
                 plan_id,
@@ -226,7 +235,9 @@ class PlanContract:
         self.owner = sender
         self._owner_seen = t_now
         start_fc_us = int(round((fc_now_s + (t_start - t_now)) * 1e6))
-        return Ack(plan_id, "ACTIVATE", "ACCEPTED", target=sender, time_usec=start_fc_us)
+        ack = Ack(plan_id, "ACTIVATE", "ACCEPTED", target=sender, time_usec=start_fc_us)
+        self._last_activation = ((int(msg.checksum), int(msg.start_time_usec)), ack)
+        return ack
 
     def on_stop(self, msg: Any, sender: tuple[int, int], t_now: float) -> Ack:
         plan_id = int(msg.plan_id)
