@@ -297,7 +297,7 @@ class MockFlightController(asyncio.DatagramProtocol):
                 self.send(reply, addr)
         elif cmd == d.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
             self._ack(cmd, d.MAV_RESULT_ACCEPTED, addr, sender)
-            self.send(self._autopilot_version(), addr)
+            self.send(tm.autopilot_version(self.mav, d), addr)
         elif cmd == d.MAV_CMD_SET_MESSAGE_INTERVAL:
             ok = self._set_interval(int(p1), float(msg.param2))
             self._ack(cmd, d.MAV_RESULT_ACCEPTED if ok else d.MAV_RESULT_DENIED, addr, sender)
@@ -324,41 +324,13 @@ class MockFlightController(asyncio.DatagramProtocol):
     def _one_shot(self, msg_id: int) -> Any:
         d = self.d
         if msg_id == d.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
-            return self._autopilot_version()
+            return tm.autopilot_version(self.mav, d)
         if msg_id == d.MAVLINK_MSG_ID_HOME_POSITION:
-            # Indoors, no GNSS: home is the local origin; lat/lon of a nominal datum.
-            return self.mav.home_position_encode(
-                0, 0, 0, 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, self.clock.fc_time_us()
-            )
+            return tm.home_position(self.mav, self.clock.fc_time_us())
         name = self._name_of(msg_id)
         if name in DEFAULT_RATES_HZ:
             return self._build(name)
         return None
-
-    def _autopilot_version(self) -> Any:
-        d = self.d
-        caps = (
-            d.MAV_PROTOCOL_CAPABILITY_MAVLINK2
-            | d.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
-            | d.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-            | d.MAV_PROTOCOL_CAPABILITY_MISSION_INT
-            | d.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
-        )
-        sw = (1 << 24) | (15 << 16) | (0 << 8) | 255  # 1.15.0 official, PX4 encoding
-        return self.mav.autopilot_version_encode(
-            caps,
-            sw,
-            0,
-            0,
-            0,
-            [0] * 8,
-            [0] * 8,
-            [0] * 8,
-            0x26AC,
-            0x0032,
-            0x524F544F524C4F43,
-            [0] * 18,
-        )
 
     def _params_changed(self) -> None:
         self.contract.watchdog_s = float(self.params.value("RLC_WDOG_TMO"))

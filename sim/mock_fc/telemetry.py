@@ -18,6 +18,8 @@ PX4_CUSTOM_MAIN_MODE_POSCTL = 3  # px4_custom_mode.h
 ESC_CONNECTION_TYPE_DSHOT = 5
 ESC_VOLTAGE_V = 22.2  # 6S pack, nominal
 INT16_MAX = 32767
+MOCK_VENDOR_ID, MOCK_PRODUCT_ID = 0x26AC, 0x0032  # AUTOPILOT_VERSION ids PX4 boards report
+MOCK_UID = int.from_bytes(b"ROTORLOC", "big")  # marks the mock in AUTOPILOT_VERSION.uid
 
 
 def _wrap_2pi(a: np.ndarray) -> np.ndarray:
@@ -42,6 +44,39 @@ def heartbeat(mav: Any, d: ModuleType) -> Any:
         base,
         PX4_CUSTOM_MAIN_MODE_POSCTL << 16,
         d.MAV_STATE_ACTIVE,
+    )
+
+
+def autopilot_version(mav: Any, d: ModuleType) -> Any:
+    """AUTOPILOT_VERSION (148) as PX4 1.15 reports it: MAVLink 2, bytewise INT32 params."""
+    caps = (
+        d.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+        | d.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+        | d.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+        | d.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+        | d.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+    )
+    sw = (1 << 24) | (15 << 16) | (0 << 8) | 255  # 1.15.0, FIRMWARE_VERSION_TYPE_OFFICIAL
+    return mav.autopilot_version_encode(
+        caps,
+        sw,
+        0,
+        0,
+        0,
+        [0] * 8,
+        [0] * 8,
+        [0] * 8,
+        MOCK_VENDOR_ID,
+        MOCK_PRODUCT_ID,
+        MOCK_UID,
+        [0] * 18,
+    )
+
+
+def home_position(mav: Any, time_us: int) -> Any:
+    """HOME_POSITION (242): indoors without GNSS, home is the local origin (room corner)."""
+    return mav.home_position_encode(
+        0, 0, 0, 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, time_us
     )
 
 
