@@ -16,6 +16,7 @@ REGISTRARS = [
     "sim.mock_fc.cli",
     "companion.params_cli",
     "models.train_cli",
+    "models.eval_cli",
 ]
 
 

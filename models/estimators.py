@@ -1,0 +1,63 @@
+"""Estimator registry for `rotorloc eval`: a name → a factory building it for a scene.
+
+Other packages add theirs with `register_estimator` (e.g. the neural localizer loading a
+checkpoint from `options["checkpoint"]`); a factory imports its heavy modules lazily.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+from models.harness import Estimator
+from sim.scene import Scene
+
+EstimatorFactory = Callable[[Scene, dict[str, Any]], Estimator]
+
+
+@dataclass(frozen=True)
+class EstimatorEntry:
+    factory: EstimatorFactory
+    description: str
+
+
+ESTIMATORS: dict[str, EstimatorEntry] = {}
+
+
+def register_estimator(name: str, factory: EstimatorFactory, description: str) -> None:
+    """Add `name`; re-registering a name replaces it (so a module can be reloaded)."""
+    ESTIMATORS[name] = EstimatorEntry(factory, description)
+
+
+def build_estimator(name: str, scene: Scene, options: dict[str, Any] | None = None) -> Estimator:
+    """The estimator `name` for a model of `scene` (the scene it *assumes*, not the truth)."""
+    if name not in ESTIMATORS:
+        raise KeyError(f"unknown estimator {name!r}; registered: {', '.join(sorted(ESTIMATORS))}")
+    return ESTIMATORS[name].factory(scene, dict(options or {}))
+
+
+def _ml(scene: Scene, options: dict[str, Any]) -> Estimator:
+    from dataclasses import replace
+
+    from models.physics.ml_estimator import MaximumLikelihoodLocalizer, MLConfig
+
+    return MaximumLikelihoodLocalizer(scene, replace(MLConfig(), **options))
+
+
+register_estimator(
+    "ml", _ml, "maximum likelihood: coarse grid + Levenberg–Marquardt on the forward model"
+)
+
+
+def _neural(scene: Scene, options: dict[str, Any]) -> Estimator:
+    from models.neural.estimator import SHIPPED_DIR, NeuralEstimator
+
+    return NeuralEstimator.load(options.get("checkpoint", SHIPPED_DIR))
+
+
+register_estimator(
+    "neural",
+    _neural,
+    "the paper's neural localizer (options: checkpoint = run dir; default: shipped small)",
+)

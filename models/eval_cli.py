@@ -1,0 +1,115 @@
+"""`rotorloc eval …`: every estimator × modulation × SNR on the shared harness, with the bound.
+
+    rotorloc eval table --estimators ml --modulations constant,slow_sine --snr inf,25 \
+        --positions 8 --azimuths 16 --out reports/eval --name reference
+    rotorloc eval bound-maps --modulations constant,slow_sine --snr 25 --out reports/crb
+
+Only argparse at module level; the handlers import the models lazily.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+DEFAULT_MODULATIONS = "constant,slow_sine,fast_sine,gradual_frequency,offset,offset_quadrature"
+
+
+def _csv(text: str) -> list[str]:
+    return [t.strip() for t in text.split(",") if t.strip()]
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    ev = sub.add_parser(
+        "eval", help="evaluate localizers against each other and the Cramér–Rao bound"
+    )
+    es = ev.add_subparsers(dest="eval_command", metavar="EVAL_COMMAND")
+    es.required = True
+
+    tb = es.add_parser(
+        "table", help="estimators × modulations × SNR (single and aggregated) into reports"
+    )
+    tb.add_argument(
+        "--estimators",
+        default="ml",
+        help="comma-separated registered estimators (models.estimators)",
+    )
+    tb.add_argument(
+        "--modulations", default=DEFAULT_MODULATIONS, help="comma-separated presets or plan files"
+    )
+    tb.add_argument(
+        "--snr", default="inf,25", help="comma-separated sensor SNRs in dB (inf = noiseless)"
+    )
+    tb.add_argument(
+        "--phase-snr", type=float, default=float("inf"), help="phase SNR in dB (shaft-angle loop)"
+    )
+    tb.add_argument(
+        "--scenes", default="reference", help="comma-separated setups the windows are simulated in"
+    )
+    tb.add_argument(
+        "--model-scene",
+        default=None,
+        help="setup the estimators assume (default: each true scene; 'reference' = mismatch sweep)",
+    )
+    tb.add_argument(
+        "--positions", type=int, default=8, help="test positions (first N of the test split)"
+    )
+    tb.add_argument("--azimuths", type=int, default=16, help="azimuths per position")
+    tb.add_argument("--grid", type=int, default=63, help="positions per side of the paper's grid")
+    tb.add_argument("--no-bound", action="store_true", help="skip the Cramér–Rao bound columns")
+    tb.add_argument(
+        "--option",
+        action="append",
+        default=[],
+        help="estimator option NAME.KEY=VALUE (e.g. ml.n_starts=2), repeatable",
+    )
+    tb.add_argument("--out", default="reports/eval", help="output folder")
+    tb.add_argument("--name", default="table", help="table file stem")
+    tb.add_argument("--seed", type=int, default=1234, help="noise seed")
+    tb.set_defaults(handler=_table)
+
+    bm = es.add_parser(
+        "bound-maps", help="Cramér–Rao bound maps over the room per modulation (PNG + JSON)"
+    )
+    bm.add_argument("--modulations", default=DEFAULT_MODULATIONS)
+    bm.add_argument("--snr", type=float, default=25.0, help="sensor SNR in dB")
+    bm.add_argument("--scene", default="reference")
+    bm.add_argument("--grid", type=int, default=15, help="positions per side of the map")
+    bm.add_argument(
+        "--azimuths", type=int, default=8, help="azimuths per position (single: their RMS)"
+    )
+    bm.add_argument("--out", default="reports/crb")
+    bm.set_defaults(handler=_bound_maps)
+
+
+def _table(args: argparse.Namespace) -> int:
+    from models.physics.eval_table import TableSpec, run_table
+
+    spec = TableSpec(
+        estimators=_csv(args.estimators),
+        modulations=_csv(args.modulations),
+        snrs_db=[float(s) for s in _csv(args.snr)],
+        phase_snr_db=args.phase_snr,
+        scenes=_csv(args.scenes),
+        model_scene=args.model_scene,
+        positions=args.positions,
+        azimuths=args.azimuths,
+        grid=args.grid,
+        bound=not args.no_bound,
+        options=args.option,
+        out=args.out,
+        name=args.name,
+        seed=args.seed,
+    )
+    for path in run_table(spec):
+        print(path)
+    return 0
+
+
+def _bound_maps(args: argparse.Namespace) -> int:
+    from models.physics.bound_maps import bound_maps_command
+
+    for path in bound_maps_command(
+        _csv(args.modulations), args.snr, args.scene, args.grid, args.azimuths, args.out
+    ):
+        print(path)
+    return 0

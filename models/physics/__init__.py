@@ -1,0 +1,1 @@
+"""Physics-based localization: the likelihood, the Cramér–Rao bound, and their uses."""

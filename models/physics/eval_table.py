@@ -1,0 +1,181 @@
+"""The one table of issue 5: estimators × modulations × SNR × scenes, with the bound alongside.
+
+Each row is one `models.harness.evaluate` run (single windows and the geometric median
+over the azimuths of a position) plus, at finite SNR, the Cramér–Rao bound on the same
+windows (`crb.bound_map`: √mean tr F⁻¹ per window and √mean tr (Σ_j F_j)⁻¹ per position)
+and the efficiency RMS / bound. Written as `<name>.json`, the harness's `<name>.md`, and
+`<name>_full.md` with the scene, bound and speed columns.
+"""
+
+from __future__ import annotations
+
+import ast
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from models.estimators import build_estimator
+from models.harness import EvalConfig, EvalReport, evaluate, write_table
+from models.physics.crb import bound_map
+from sim.config import load_scene
+from sim.dataset import modulation_phases
+
+
+@dataclass
+class TableSpec:
+    estimators: list[str]
+    modulations: list[str]
+    snrs_db: list[float]
+    scenes: list[str] = field(default_factory=lambda: ["reference"])
+    model_scene: str | None = None  # None: every estimator knows the true scene
+    phase_snr_db: float = math.inf
+    positions: int = 8
+    azimuths: int = 16
+    grid: int = 63
+    bound: bool = True
+    options: list[str] = field(default_factory=list)  # "estimator.key=value"
+    out: str = "reports/eval"
+    name: str = "table"
+    seed: int = 1234
+    batch: int = 32
+
+
+def parse_options(items: list[str]) -> dict[str, dict]:
+    """["ml.n_starts=2", …] → {"ml": {"n_starts": 2}} (values as Python literals, else strings)."""
+    out: dict[str, dict] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        est, dot, opt = key.partition(".")
+        if not sep or not dot or not est or not opt:
+            raise ValueError(
+                f"estimator option {item!r} must read NAME.KEY=VALUE, e.g. ml.n_starts=2"
+            )
+        try:
+            parsed = ast.literal_eval(value)
+        except (ValueError, SyntaxError):
+            parsed = value
+        out.setdefault(est, {})[opt] = parsed
+    return out
+
+
+def _bound_columns(report: EvalReport, scene, phases, snr_db: float) -> dict:
+    bm = bound_map(
+        scene,
+        None if phases is None else phases.to(torch.float64),
+        snr_db,
+        report.positions_m,
+        report.azimuths_rad,
+    )
+    return {
+        "crb_single_m": float(np.sqrt(np.mean(bm.rms_single_m**2))),
+        "crb_aggregated_m": float(np.sqrt(np.mean(bm.rms_aggregated_m**2))),
+    }
+
+
+def run_table(spec: TableSpec) -> list[Path]:
+    options = parse_options(spec.options)
+    reports: list[EvalReport] = []
+    bounds: dict[tuple, dict] = {}
+    for scene_name in spec.scenes:
+        scene = load_scene(scene_name)
+        model_scene = scene if spec.model_scene is None else load_scene(spec.model_scene)
+        estimators = [build_estimator(e, model_scene, options.get(e)) for e in spec.estimators]
+        for mod in spec.modulations:
+            phases = modulation_phases(mod, scene)
+            for snr in spec.snrs_db:
+                cfg = EvalConfig(
+                    n_side=spec.grid,
+                    n_azimuths=spec.azimuths,
+                    sensor_snr_db=snr,
+                    phase_snr_db=spec.phase_snr_db,
+                    noise_seed=spec.seed,
+                    max_positions=spec.positions,
+                    batch=spec.batch,
+                )
+                for est in estimators:
+                    rep = evaluate(est, scene, phases, Path(mod).stem, cfg, progress=True)
+                    rep.extra.update(
+                        {"scene": scene_name, "model_scene": spec.model_scene or scene_name}
+                    )
+                    if spec.bound and math.isfinite(snr):
+                        key = (scene_name, mod, snr)
+                        if key not in bounds:
+                            bounds[key] = _bound_columns(rep, scene, phases, snr)
+                        b = bounds[key]
+                        m = rep.metrics()
+                        rep.extra.update(
+                            {
+                                **b,
+                                "efficiency_single": m["rms_single_m"] / b["crb_single_m"],
+                                "efficiency_aggregated": m["rms_aggregated_m"]
+                                / b["crb_aggregated_m"],
+                            }
+                        )
+                    reports.append(rep)
+                    write_table(reports, spec.out, spec.name)
+                    _write_full(reports, Path(spec.out) / f"{spec.name}_full.md", spec)
+    return [
+        Path(spec.out) / f"{spec.name}.json",
+        Path(spec.out) / f"{spec.name}.md",
+        Path(spec.out) / f"{spec.name}_full.md",
+    ]
+
+
+def _cm(v: float | None) -> str:
+    return "—" if v is None or not math.isfinite(v) else f"{100 * v:.3f}"
+
+
+def _x(v: float | None) -> str:
+    return "—" if v is None or not math.isfinite(v) else f"{v:.2f}"
+
+
+def _write_full(reports: list[EvalReport], path: Path, spec: TableSpec) -> None:
+    cols = [
+        "scene",
+        "model",
+        "estimator",
+        "modulation",
+        "SNR dB",
+        "RMS single cm",
+        "bound single cm",
+        "eff. single",
+        "RMS agg. cm",
+        "bound agg. cm",
+        "eff. agg.",
+        "failures",
+        "ms/window",
+    ]
+    head = "| " + " | ".join(cols) + " |"
+    lines = [
+        f"Windows: {spec.positions} test positions × {spec.azimuths} azimuths, phase SNR "
+        f"{spec.phase_snr_db} dB, noise seed {spec.seed}.",
+        "",
+        head,
+        "|" + "---|" * 13,
+    ]
+    for r in reports:
+        m, e = r.metrics(), r.extra
+        cells = [
+            e["scene"],
+            e["model_scene"],
+            r.estimator,
+            r.modulation,
+            r.config["sensor_snr_db"],
+            _cm(m["rms_single_m"]),
+            _cm(e.get("crb_single_m")),
+            _x(e.get("efficiency_single")),
+            _cm(m["rms_aggregated_m"]),
+            _cm(e.get("crb_aggregated_m")),
+            _x(e.get("efficiency_aggregated")),
+            f"{100 * m['failure_rate']:.1f} %",
+            f"{1000 * m['seconds_per_window']:.0f}",
+        ]
+        lines.append("| " + " | ".join(str(c) for c in cells) + " |")
+    path.write_text("\n".join(lines) + "\n")
+    path.with_suffix(".rows.json").write_text(
+        json.dumps([r.summary() for r in reports], indent=2, default=float)
+    )

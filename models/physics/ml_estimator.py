@@ -1,0 +1,243 @@
+"""Maximum-likelihood localization by analysis-by-synthesis (issue 5, estimator 1).
+
+With the room, the drone, the azimuth α and the measured rotor phases known, white
+Gaussian sensor noise makes the maximum-likelihood position the least-squares fit of the
+forward model to the recording in the rfft bins of one period (`spectral_model`):
+
+    θ̂ = argmin_θ C(θ),   C(θ) = (1/N) Σ_{m,u∈U} w_u |X_mu − S_mu(θ, α; c)|²   (m²·Pa² units).
+
+The long wavelengths (2.4–14.6 m) make C multi-modal on a scale of ≈ λ_min/2, so a coarse
+grid (spacing below that, default 0.78 m) picks the basin(s) and Levenberg–Marquardt
+refines them on the forward model (forward-difference Jacobian J = ∂S/∂θ):
+
+    (A + λ diag A) δ = g,   A = (1/N) Σ w Re(Jᴴ J),   g = (1/N) Σ w Re(Jᴴ (X − S)).
+
+The covariance is the inverse Fisher information at the estimate, Σ = σ̂² A⁻¹ (m²), with
+σ̂² the per-sample noise variance read from the rfft bins outside the model's support.
+A window is `ok` only when LM converged and its residual passes a χ² test
+(C ≈ σ̂² D with D = M Σ w_u real degrees of freedom): a wrong basin or a room that does
+not match the model fails it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from enum import IntEnum
+
+import torch
+
+from models.harness import Estimate
+from models.physics.spectral_model import Modulation, SpectralConfig, SpectralModel
+from sim.scene import Scene
+
+
+class FitStatus(IntEnum):
+    CONVERGED = 0
+    MAX_ITERATIONS = 1  # still moving after `max_iterations`
+    STALLED = 2  # λ grew past `lambda_max` with a step still larger than the tolerance
+    RESIDUAL_MISMATCH = 3  # converged, but the residual is inconsistent with the noise (χ² test)
+
+
+@dataclass(frozen=True)
+class MLConfig:
+    grid_spacing_m: float = (
+        0.8  # coarse grid (5 × 5, 0.79 m, in the 5 m room); below λ_min/2 ≈ 1.2 m (h = 3 × f_B)
+    )
+    search_margin_m: float = 0.92  # allowed positions: this far from every wall (mic ring 0.9144 m)
+    n_starts: int = 1  # LM runs from the best `n_starts` grid points
+    max_iterations: int = 30
+    step_tol_m: float = 1e-5  # converged when the Gauss–Newton step is shorter than this
+    step_tol_rel: float = 0.02  # … or than this fraction of the standard error √tr Σ
+    fd_step_m: float = 1e-3  # forward-difference Jacobian step
+    lambda_init: float = 1e-3
+    lambda_factor: float = 4.0
+    lambda_max: float = 1e8
+    chi2_sigmas: float = 6.0  # residual test: C/(σ̂²D) − 1 > chi2_sigmas · √(2/D) fails
+    noise_floor_rel: float = 1e-6  # σ̂ ≥ this × signal RMS (float rounding of noiseless data)
+    spectral: SpectralConfig = field(default_factory=SpectralConfig)
+
+
+@dataclass
+class FitResult:
+    position_m: torch.Tensor  # (B, 2)
+    covariance_m2: torch.Tensor  # (B, 2, 2)
+    status: torch.Tensor  # (B,) FitStatus values
+    cost: torch.Tensor  # (B,) C(θ̂)
+    noise_var: torch.Tensor  # (B,) σ̂² per sample
+    iterations: torch.Tensor  # (B,)
+    evaluations: int  # forward-model poses evaluated per window
+
+
+class MaximumLikelihoodLocalizer:
+    """The `Estimator` of `models.harness`: coarse grid + Levenberg–Marquardt."""
+
+    name = "ml"
+
+    def __init__(self, scene: Scene, cfg: MLConfig = MLConfig()) -> None:
+        self.scene, self.cfg = scene, cfg
+        self.model = SpectralModel(scene, cfg.spectral)
+        self.dtype = cfg.spectral.dtype
+        self.grid = self._coarse_grid()  # (G, 2)
+
+    def _feasible(self, xy: torch.Tensor) -> torch.Tensor:
+        return self.scene.room.contains(xy, margin_m=self.cfg.search_margin_m)
+
+    def _coarse_grid(self) -> torch.Tensor:
+        v = torch.tensor(self.scene.room.vertices_m, dtype=self.dtype)
+        lo, hi = (
+            v.min(0).values + self.cfg.search_margin_m,
+            v.max(0).values - self.cfg.search_margin_m,
+        )
+        n = torch.clamp(torch.ceil((hi - lo) / self.cfg.grid_spacing_m).long() + 1, min=2)
+        gx, gy = torch.meshgrid(
+            torch.linspace(lo[0], hi[0], int(n[0]), dtype=self.dtype),
+            torch.linspace(lo[1], hi[1], int(n[1]), dtype=self.dtype),
+            indexing="ij",
+        )
+        pts = torch.stack([gx.reshape(-1), gy.reshape(-1)], -1)
+        pts = pts[self.scene.room.contains(pts, margin_m=self.cfg.search_margin_m - 1e-6)]
+        if not len(pts):
+            raise ValueError(
+                f"no feasible coarse-grid point in room {self.scene.room.name!r} "
+                f"at search margin {self.cfg.search_margin_m} m"
+            )
+        return pts
+
+    # ---- the likelihood ----------------------------------------------------------------------
+    def _synth(
+        self, xy: torch.Tensor, az: torch.Tensor, mod: Modulation, fold: tuple
+    ) -> torch.Tensor:
+        """S (B, G, M, U) at positions xy (B, G, 2), azimuths az (B,)."""
+        poses = torch.cat([xy, az[:, None, None].expand(*xy.shape[:2], 1)], -1)
+        return self.model.rfft_model(poses, mod, fold)
+
+    def _cost(self, x: torch.Tensor, s: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+        return (w * (x[:, None] - s).abs() ** 2).sum((-2, -1)) / self.model.n_grid
+
+    def _normal_equations(self, x, s0, sx, sy, h, w) -> tuple[torch.Tensor, torch.Tensor]:
+        """A (B, K, 2, 2), g (B, K, 2) from forward differences (steps h (B, K, 2))."""
+        jac = torch.stack(
+            [(sx - s0) / h[..., 0, None, None], (sy - s0) / h[..., 1, None, None]], -1
+        )
+        wj = w[:, None] * jac  # (B, K, M, U, 2)
+        a = torch.einsum("bkmui,bkmuj->bkij", wj.conj(), jac).real / self.model.n_grid
+        g = torch.einsum("bkmui,bkmu->bki", wj.conj(), x[:, None] - s0).real / self.model.n_grid
+        return a, g
+
+    def _fd_steps(self, xy: torch.Tensor) -> torch.Tensor:
+        """Per-axis forward-difference steps (B, K, 2), pointing inward at the boundary."""
+        h = self.cfg.fd_step_m
+        steps = []
+        for i in range(2):
+            e = torch.zeros_like(xy)
+            e[..., i] = h
+            steps.append(torch.where(self._feasible(xy + e), h, -h))
+        return torch.stack(steps, -1).to(xy.dtype)
+
+    # ---- the estimator -------------------------------------------------------------------------
+    def fit(
+        self, signals: torch.Tensor, phases: torch.Tensor, azimuth_rad: torch.Tensor
+    ) -> FitResult:
+        """signals (B, M, T ≥ N), phases (B, R, N) measured, azimuth_rad (B,)."""
+        cfg, dt = self.cfg, self.dtype
+        b = signals.shape[0]
+        if signals.shape[-1] < self.model.n_grid:
+            raise ValueError(
+                f"a window needs at least one period ({self.model.n_grid} samples); "
+                f"got {signals.shape[-1]}"
+            )
+        az = azimuth_rad.to(dt).reshape(b)
+        mod = self.model.modulation(phases.to(dt).expand(b, *phases.shape[-2:]))
+        fold = self.model.support(mod.n)
+        w = fold[3]
+        x, noise_var = self.model.measure(signals, fold[0])
+        power = signals[..., : self.model.n_grid].to(dt).pow(2).mean((-2, -1))
+        noise_var = torch.maximum(noise_var, power * cfg.noise_floor_rel**2)
+
+        # coarse grid: the best n_starts basins per window
+        grid = self.grid.expand(b, *self.grid.shape)
+        cost_grid = self._cost(x, self._synth(grid, az, mod, fold), w)  # (B, G)
+        k = min(cfg.n_starts, grid.shape[1])
+        best = cost_grid.topk(k, dim=1, largest=False).indices
+        xy = torch.gather(grid, 1, best[..., None].expand(b, k, 2)).clone()  # (B, K, 2)
+        evaluations = grid.shape[1]
+
+        s0 = self._synth(xy, az, mod, fold)
+        c0 = self._cost(x, s0, w)
+        lam = torch.full((b, k), cfg.lambda_init, dtype=dt)
+        status = torch.full((b, k), int(FitStatus.MAX_ITERATIONS))
+        iters = torch.zeros(b, k, dtype=torch.long)
+        active = torch.ones(b, k, dtype=torch.bool)
+        a_mat = torch.zeros(b, k, 2, 2, dtype=dt)
+        for _ in range(cfg.max_iterations):
+            ib, ik = torch.nonzero(active, as_tuple=True)
+            if not len(ib):
+                break
+            evaluations += 3 * k
+            xa, s0a, aa = xy[ib, ik][:, None], s0[ib, ik][:, None], az[ib]
+            moda = Modulation(
+                mod.coef[ib] if mod.coef.shape[0] > 1 else mod.coef, mod.n, mod.n_terms
+            )
+            h = self._fd_steps(xa)
+            ex, ey = torch.zeros_like(xa), torch.zeros_like(xa)
+            ex[..., 0], ey[..., 1] = h[..., 0], h[..., 1]
+            sxy = self._synth(torch.cat([xa + ex, xa + ey], 1), aa, moda, fold)
+            a, g = self._normal_equations(x[ib], s0a, sxy[:, :1], sxy[:, 1:], h, w)
+            a_mat[ib, ik] = a[:, 0]
+            damp = a + lam[ib, ik][:, None, None, None] * torch.diag_embed(
+                torch.diagonal(a, dim1=-2, dim2=-1)
+            )
+            step = torch.linalg.solve(damp, g[..., None])[..., 0]  # (Ba, 1, 2)
+            trial = xa + step
+            inside = self._feasible(trial)
+            trial = torch.where(inside[..., None], trial, xa)
+            st_ = self._synth(trial, aa, moda, fold)
+            ct = self._cost(x[ib], st_, w)
+            better = inside & (ct < c0[ib, ik][:, None])
+            bi = better[:, 0]
+            xy[ib[bi], ik[bi]] = trial[bi, 0]
+            s0[ib[bi], ik[bi]] = st_[bi, 0]
+            c0[ib[bi], ik[bi]] = ct[bi, 0]
+            lam[ib, ik] = torch.where(
+                bi, lam[ib, ik] / cfg.lambda_factor, lam[ib, ik] * cfg.lambda_factor
+            )
+            iters[ib, ik] += 1
+            # converged: the undamped Gauss–Newton step from the current point is negligible
+            # (relative to the estimate's own standard error √tr Σ: the forward-difference
+            # Jacobian's O(h) error leaves a spurious step of that relative size)
+            gn_step = torch.linalg.solve(a, g[..., None])[..., 0, :, 0]
+            std = torch.sqrt(
+                noise_var[ib] * torch.linalg.inv(a[:, 0]).diagonal(dim1=-2, dim2=-1).sum(-1)
+            )
+            done = gn_step.norm(dim=-1) < torch.clamp(cfg.step_tol_rel * std, min=cfg.step_tol_m)
+            stalled = ~done & (lam[ib, ik] > cfg.lambda_max)
+            status[ib[done], ik[done]] = int(FitStatus.CONVERGED)
+            status[ib[stalled], ik[stalled]] = int(FitStatus.STALLED)
+            active[ib[done | stalled], ik[done | stalled]] = False
+
+        # the best start per window, its covariance and the χ² test
+        pick = torch.where(status == int(FitStatus.CONVERGED), c0, c0 + math.inf).argmin(1)
+        pick = torch.where(torch.isinf(c0.gather(1, pick[:, None])[:, 0]), c0.argmin(1), pick)
+        rows = torch.arange(b)
+        pos, cost, a_best, stat = (
+            xy[rows, pick],
+            c0[rows, pick],
+            a_mat[rows, pick],
+            status[rows, pick],
+        )
+        dof = self.model.st.mics_body.shape[0] * float(w.sum())
+        excess = cost / (noise_var * dof) - 1
+        mismatch = (stat == int(FitStatus.CONVERGED)) & (
+            excess > cfg.chi2_sigmas * math.sqrt(2 / dof)
+        )
+        stat = torch.where(mismatch, int(FitStatus.RESIDUAL_MISMATCH), stat)
+        cov = noise_var[:, None, None] * torch.linalg.inv(a_best)
+        return FitResult(pos, cov, stat, cost, noise_var, iters[rows, pick], evaluations)
+
+    def estimate(
+        self, signals: torch.Tensor, phases: torch.Tensor, azimuth_rad: torch.Tensor
+    ) -> Estimate:
+        with torch.no_grad():
+            r = self.fit(signals, phases, azimuth_rad)
+        return Estimate(r.position_m, r.covariance_m2, r.status == int(FitStatus.CONVERGED))

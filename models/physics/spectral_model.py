@@ -1,0 +1,152 @@
+"""The forward model in the likelihood's domain: real-FFT bins of one signal period.
+
+A window is T_p-periodic (`sim.synthesis`): p_m(t) = Re Σ_q P_mq exp(i 2π q t / T_p). Its
+first N = samples-per-period samples have the real FFT (unnormalised, as `torch.fft.rfft`)
+
+    S_mu = (N/2) [ Σ_{q ≡ u} P_mq + Σ_{q ≡ −u} P̄_mq ],   u = 0 … N/2,
+
+non-zero only on the support U of folded model bins. White sensor noise of variance σ²
+per sample gives every rfft bin a complex noise of variance N σ², independent across bins,
+so with w_u = 2 (w_u = 1 at u = 0, N/2) the time-domain squared error is
+
+    Σ_k (x_k − s_k)² = (1/N) Σ_{m,u} w_u |X_mu − S_mu|²,
+
+split into the support U (pose-dependent) and the rest (noise only: the σ² estimate).
+
+The pose-dependent part re-uses the forward model's own pieces (`sim.propagation.paths`,
+`sim.synthesis.source_moments`, `sim.synthesis.modulation_coefficients`) and factors
+P = Σ_{r,h,n} c_rhn B_rhnm so that each window's modulation coefficients c (from its
+measured phases) are computed once, however many candidate positions are tried, and the
+direct path (it rides on the body) once per scene.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+
+from sim.propagation import paths
+from sim.scene import Scene, SceneTensors
+from sim.synthesis import modulation_coefficients, source_moments
+
+
+@dataclass(frozen=True)
+class SpectralConfig:
+    band_tol: float = 1e-6  # discarded energy of exp(i2hφ) outside the band (sim.synthesis)
+    taylor_tol: float = 1e-6  # Taylor remainder of exp(−i2πnδ/T_p) over the source ring
+    dtype: torch.dtype = torch.float32
+
+
+@dataclass
+class Modulation:
+    """One batch of windows' modulation: c_rhn (B, R, H, Nb), band n (Nb,), Taylor order J."""
+
+    coef: torch.Tensor
+    n: torch.Tensor
+    n_terms: int
+
+
+class SpectralModel:
+    """S_mu(pose; c) on the rfft support, for candidate poses (B, G, 3) of B windows."""
+
+    def __init__(self, scene: Scene, cfg: SpectralConfig = SpectralConfig()) -> None:
+        self.scene, self.cfg = scene, cfg
+        self.st: SceneTensors = scene.tensors(cfg.dtype)
+        self.n_grid = scene.period_samples
+        ring = (self.st.src_body - self.st.centre_body[:, None, :]).norm(dim=-1).max()
+        self.delta_max_s = float(ring) / scene.speed_of_sound_m_s  # |δ| ≤ ring radius / c
+        self._direct: dict[tuple[int, int], torch.Tensor] = {}
+        self.has_direct = bool(
+            torch.allclose(self.st.img_matrix[0], torch.eye(2, dtype=cfg.dtype))
+            and self.st.img_offset[0].abs().max() == 0
+        )
+
+    # ---- modulation ----------------------------------------------------------------------
+    def modulation(self, phases: torch.Tensor) -> Modulation:
+        """Coefficients of exp(i 2h φ_r) for measured phases (B, R, N) rad."""
+        coef, n = modulation_coefficients(phases.to(self.cfg.dtype), self.st, self.cfg.band_tol)
+        x_max = 2 * math.pi * int(n.abs().max()) * self.delta_max_s / self.scene.period_s
+        n_terms, tol = 1, max(self.cfg.taylor_tol, torch.finfo(self.cfg.dtype).eps)
+        while x_max**n_terms / math.factorial(n_terms) > tol:
+            n_terms += 1
+        return Modulation(coef, n, n_terms)
+
+    def support(
+        self, n: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(u (U,), fold (Q, U) for P, fold_conj (Q, U) for P̄, weights w_u (U,)) for band n."""
+        q = (self.st.bin_h[:, None] + n[None, :]).reshape(-1)  # (Q,)
+        u_pos, u_neg = q % self.n_grid, (-q) % self.n_grid
+        half = self.n_grid // 2
+        u = torch.unique(torch.cat([u_pos[u_pos <= half], u_neg[u_neg <= half]]))
+        fold = (u_pos[:, None] == u[None, :]).to(self.st.cdtype) * (self.n_grid / 2)
+        fold_conj = (u_neg[:, None] == u[None, :]).to(self.st.cdtype) * (self.n_grid / 2)
+        w = torch.where((u == 0) | (u == half), 1.0, 2.0).to(self.cfg.dtype)
+        return u, fold, fold_conj, w
+
+    # ---- pose-dependent part ---------------------------------------------------------------
+    def _bamp(self, poses: torch.Tensor, mod: Modulation, images: slice) -> torch.Tensor:
+        """B_rhnm = Σ_{p,j} e^{−i2πnτ̄/T_p} (−i2πnδ_max/T_p)^j/j! M_rpmhj over `images`.
+
+        (G, R, M, H, Nb) for poses (G, 3).
+        """
+        st, c = self.st, self.scene.speed_of_sound_m_s
+        pa = paths(st, poses)  # (G, R, P, M, S)
+        dist, gain, cdist = (
+            pa.dist[:, :, images],
+            pa.gain[:, :, images],
+            pa.centre_dist[:, :, images],
+        )
+        tau = dist / c
+        delta = tau - cdist[..., None] / c
+        mom = source_moments(
+            st, tau, gain, delta / self.delta_max_s, mod.n_terms
+        )  # (G, R, P, M, H, J)
+        nf = mod.n.to(self.cfg.dtype)
+        x = (-2j * math.pi * self.delta_max_s / self.scene.period_s) * nf.to(st.cdtype)
+        taylor = torch.stack(
+            [x**j / math.factorial(j) if j else torch.ones_like(x) for j in range(mod.n_terms)], -1
+        )  # (Nb, J)
+        centre_phase = torch.exp(-2j * math.pi * nf * (cdist[..., None] / c / self.scene.period_s))
+        return torch.einsum("grpmn,nj,grpmhj->grmhn", centre_phase, taylor, mom)
+
+    def _direct_bamp(self, mod: Modulation) -> torch.Tensor:
+        """The direct path's B (R, M, H, Nb): pose-independent, cached per (band, order)."""
+        key = (int(mod.n.abs().max()), mod.n_terms)
+        if key not in self._direct:
+            centre = torch.tensor(self.scene.room.vertices_m, dtype=self.cfg.dtype).mean(0)
+            pose = torch.cat([centre, torch.zeros(1, dtype=self.cfg.dtype)])[None]
+            self._direct[key] = self._bamp(pose, mod, slice(0, 1))[0]
+        return self._direct[key]
+
+    def amplitudes(self, poses: torch.Tensor, mod: Modulation) -> torch.Tensor:
+        """P (B, G, M, Q) for candidate poses (B, G, 3) and the windows' modulation (B, …)."""
+        b, g = poses.shape[:2]
+        images = slice(1 if self.has_direct else 0, None)
+        bamp = self._bamp(poses.reshape(b * g, 3).to(self.cfg.dtype), mod, images)
+        bamp = bamp.reshape(b, g, *bamp.shape[1:])  # (B, G, R, M, H, Nb)
+        if self.has_direct:
+            bamp = bamp + self._direct_bamp(mod)
+        coef = mod.coef.expand(b, *mod.coef.shape[1:])
+        amp = torch.einsum("brhn,bgrmhn->bgmhn", coef, bamp)
+        return amp.reshape(b, g, amp.shape[2], -1)
+
+    def rfft_model(self, poses: torch.Tensor, mod: Modulation, fold: tuple) -> torch.Tensor:
+        """S (B, G, M, U) on the support (fold = `support(mod.n)`)."""
+        amp = self.amplitudes(poses, mod)
+        return amp @ fold[1] + amp.conj() @ fold[2]
+
+    # ---- measurement -----------------------------------------------------------------------
+    def measure(self, signals: torch.Tensor, u: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(X (B, M, U) on the support, σ̂² (B,) per-sample noise variance from the other bins).
+
+        Off-support bins 0 < u < N/2 hold only noise: E|X_u|² = N σ².
+        """
+        x = torch.fft.rfft(signals[..., : self.n_grid].to(self.cfg.dtype), dim=-1)  # (B, M, N/2+1)
+        off = torch.ones(x.shape[-1], dtype=torch.bool)
+        off[u] = False
+        off[0] = off[-1] = False
+        noise_var = (x[..., off].abs() ** 2).mean(dim=(-2, -1)) / self.n_grid
+        return x[..., u], noise_var
