@@ -1,4 +1,8 @@
-"""`rotorloc params apply|verify FILE`: PX4 parameters from a QGC .params file over MAVLink."""
+"""Talking to the flight controller from the command line.
+
+`rotorloc params apply|verify FILE`: PX4 parameters from a QGC .params file over MAVLink.
+`rotorloc link-status`: what the companion's link sees (rates, clock estimate, errors).
+"""
 
 from __future__ import annotations
 
@@ -34,6 +38,49 @@ def register(sub: argparse._SubParsersAction) -> None:
             "--timeout", type=float, default=5.0, help="seconds to wait for the FC heartbeat"
         )
         p.set_defaults(handler=_run, params_mode=name)
+
+    st = sub.add_parser(
+        "link-status", help="listen to the flight controller: rates, TIMESYNC clock, errors"
+    )
+    st.add_argument(
+        "--url",
+        default="udpout://127.0.0.1:14580",
+        help="link URL: udpout://HOST:PORT, udpin://HOST:PORT, serial:///dev/ttyX:BAUD",
+    )
+    st.add_argument("--fc-sysid", type=int, default=1)
+    st.add_argument("--fc-compid", type=int, default=1)
+    st.add_argument("--signing-key", default=None, help="MAVLink 2 signing key file")
+    st.add_argument(
+        "--seconds", type=float, default=3.0, help="how long to listen after connecting"
+    )
+    st.add_argument(
+        "--timeout", type=float, default=5.0, help="seconds to wait for the FC heartbeat"
+    )
+    st.set_defaults(handler=_status)
+
+
+def _status(args: argparse.Namespace) -> int:
+    import asyncio
+    import json
+    import sys
+
+    from companion.link_status import link_status
+    from companion.mavlink.link import LinkConfig
+
+    cfg = LinkConfig(
+        args.url,
+        fc_system_id=args.fc_sysid,
+        fc_component_id=args.fc_compid,
+        signing_key_file=args.signing_key,
+        timesync_rate_hz=5.0,
+    )
+    try:
+        report = asyncio.run(link_status(cfg, args.seconds, args.timeout))
+    except TimeoutError as exc:
+        print(f"rotorloc: error: {exc}", file=sys.stderr)
+        return 2
+    print(json.dumps(report, indent=1))
+    return 0
 
 
 def _run(args: argparse.Namespace) -> int:

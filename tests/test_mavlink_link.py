@@ -285,3 +285,21 @@ def test_companion_heartbeat_identifies_an_onboard_controller() -> None:
                 assert data[0] == 0xFD  # MAVLink 2 frame (v2 start marker)
 
     run(scenario(), 10)
+
+
+def test_link_status_reports_rates_clock_and_identity() -> None:
+    from companion.link_status import link_status
+
+    async def scenario() -> None:
+        async with MockFlightController(MockFcConfig(fc_drift_ppm=0.0)) as fc:
+            cfg = LinkConfig(f"udpout://127.0.0.1:{fc.port}", timesync_rate_hz=10.0)
+            report = await link_status(cfg, seconds=1.5, connect_timeout_s=3.0)
+        assert (report["autopilot"], report["vehicle_type"]) == (
+            "MAV_AUTOPILOT_PX4",
+            "MAV_TYPE_QUADROTOR",
+        )
+        assert report["rates_hz"]["ATTITUDE"] == pytest.approx(50.0, rel=0.2)
+        assert report["rates_hz"]["ESC_STATUS"] == pytest.approx(10.0, rel=0.3)
+        assert report["clock"]["samples"] >= 10 and report["stats"]["bad_frames"] == 0
+
+    run(scenario(), 15)
