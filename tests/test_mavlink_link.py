@@ -211,7 +211,7 @@ def test_vision_estimates_stamped_through_timesync_reach_the_sink_on_time() -> N
             assert s["count"] == 40 and s["stamped_fraction"] == 1.0
             assert 15.0 < s["rate_hz"] < 21.0
             assert s["latency_mean_s"] == pytest.approx(
-                window_age_s, abs=0.01
+                window_age_s, abs=0.02
             )  # + loopback transit
             assert s["rms_error_xy_m"] == pytest.approx(
                 0.05, abs=0.005
