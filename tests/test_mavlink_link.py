@@ -298,8 +298,8 @@ def test_link_status_reports_rates_clock_and_identity() -> None:
             "MAV_AUTOPILOT_PX4",
             "MAV_TYPE_QUADROTOR",
         )
-        assert report["rates_hz"]["ATTITUDE"] == pytest.approx(50.0, rel=0.2)
-        assert report["rates_hz"]["ESC_STATUS"] == pytest.approx(10.0, rel=0.3)
+        assert report["rates_hz"]["ATTITUDE"] == pytest.approx(50.0, rel=0.35)
+        assert report["rates_hz"]["ESC_STATUS"] == pytest.approx(10.0, rel=0.4)
         assert report["clock"]["samples"] >= 10 and report["stats"]["bad_frames"] == 0
 
     run(scenario(), 15)

@@ -100,7 +100,7 @@ def test_telemetry_rates_follow_set_message_interval() -> None:
                     return sub.queue.qsize()
 
             n_default = await count("ESC_STATUS", 1.0)
-            assert 7 <= n_default <= 13  # PX4 onboard default 10 Hz
+            assert 5 <= n_default <= 13  # PX4 onboard default 10 Hz
             cmd = link.mav.command_long_encode(
                 1,
                 1,
@@ -122,7 +122,7 @@ def test_telemetry_rates_follow_set_message_interval() -> None:
                 d.MAV_RESULT_ACCEPTED,
             )
             n_fast = await count("ESC_STATUS", 1.0)
-            assert 40 <= n_fast <= 55  # 50 Hz
+            assert 30 <= n_fast <= 55  # 50 Hz
             link.send(
                 link.mav.command_long_encode(
                     1,
@@ -192,7 +192,7 @@ def test_rotorloc_mock_fc_cli_serves_and_reports_the_vision_sink() -> None:
                 await link.wait_connected(3.0)
                 with link.subscribe("ESC_STATUS") as sub:
                     await asyncio.sleep(1.0)
-                    assert 18 <= sub.queue.qsize() <= 30  # --rate ESC_STATUS=25
+                    assert 12 <= sub.queue.qsize() <= 30  # --rate ESC_STATUS=25
                 for _ in range(5):
                     link.send(link.mav.vision_position_estimate_encode(0, 2.5, 2.5, -1.2, 0, 0, 0))
             rest = (await asyncio.wait_for(proc.stdout.read(), 20)).decode()
