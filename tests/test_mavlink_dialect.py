@@ -124,3 +124,28 @@ def test_every_limit_code_maps_to_a_dialect_reason() -> None:
     assert codes <= set(LIMIT_CODE_TO_REASON)
     values = {enum_value(d, "ROTORLOC_PLAN_REASON", r) for r in LIMIT_CODE_TO_REASON.values()}
     assert len(values) >= len(codes) - 2  # distinct reasons, not one catch-all
+
+
+def test_esc_payload_layout_is_upstreams_c_struct() -> None:
+    """Wire order = upstream's generated C structs (fields sorted by type size)."""
+    import struct
+
+    d = load_dialect()
+    mav = d.MAVLink(None, srcSystem=1, srcComponent=1)
+    msg = mav.esc_status_encode(
+        4, 123456789, [1400, -1401, 1402, 1403], [22.0, 22.1, 22.2, 22.3], [1.0, 2.0, 3.0, 4.0]
+    )
+    frame = msg.pack(mav)
+    payload = frame[10 : 10 + frame[1]].ljust(57, b"\0")  # MAVLink 2 header is 10 bytes
+    t, *rest = struct.unpack("<Q4i4f4fB", payload)
+    assert t == 123456789 and rest[:4] == [1400, -1401, 1402, 1403] and rest[-1] == 4
+    assert rest[4:8] == pytest.approx([22.0, 22.1, 22.2, 22.3])
+    msg = mav.esc_info_encode(
+        0, 42, 7, 4, 5, 0b1111, [1, 2, 3, 4], [10, 20, 30, 40], [3500, 3600, 3700, 3800]
+    )
+    frame = msg.pack(mav)
+    payload = frame[10 : 10 + frame[1]].ljust(46, b"\0")
+    fields = struct.unpack("<Q4IH4H4h4B", payload)
+    assert fields[0] == 42 and list(fields[1:5]) == [10, 20, 30, 40] and fields[5] == 7
+    assert list(fields[6:10]) == [1, 2, 3, 4] and list(fields[10:14]) == [3500, 3600, 3700, 3800]
+    assert list(fields[14:]) == [0, 4, 5, 0b1111]  # index, count, connection_type, info
