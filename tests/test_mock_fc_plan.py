@@ -15,7 +15,7 @@ from companion.mavlink.link import FlightControllerLink, LinkConfig
 from companion.mavlink.params import ParamClient
 from companion.mavlink.plan_client import PlanClient, PlanError
 from sim.limits import PhysicalLimits, check_plan
-from sim.mavlink_dialect.params_wire import MAV_PARAM_TYPE_REAL32
+from sim.mavlink_dialect.params_wire import MAV_PARAM_TYPE_INT32, MAV_PARAM_TYPE_REAL32
 from sim.mavlink_dialect.plan_wire import plan_rotor_messages, reason_for_limit_code
 from sim.mock_fc.phase_command import PhaseCommand, min_ramp_time_s
 from sim.mock_fc.server import MockFcConfig
@@ -170,6 +170,17 @@ def test_malformed_requests_are_rejected_with_their_reasons() -> None:
             past_us = int((fc.clock.fc_time_s() - 1.0) * 1e6)
             ack = await client.activate(plan, plan_id=6, start_time_fc_us=past_us)
             assert ack.reason == "START_TIME" and ack.value < 0
+            # A plan for a hexacopter on this quadrotor.
+            hexa = PhasePlan(beta=np.zeros((6, 10)), name="hexa")
+            ack = await client.upload(hexa, plan_id=8, precheck=False)
+            assert (ack.reason, ack.value, ack.limit) == ("ROTOR_COUNT", 6.0, 4.0)
+            # Modulation disabled on the FC (RLC_EN = 0).
+            assert await ParamClient(link).set("RLC_EN", 0, MAV_PARAM_TYPE_INT32) == (
+                0,
+                MAV_PARAM_TYPE_INT32,
+            )
+            ack = await client.activate(plan, plan_id=6)
+            assert ack.reason == "DISABLED"
             assert fc.contract.active_plan_id == 0
 
     run(scenario(), 15)

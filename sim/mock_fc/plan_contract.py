@@ -121,6 +121,7 @@ class PlanContract:
                 "ROTOR_COUNT",
                 f"plan has {chunk.n_rotors} rotors, airframe has {self.n_rotors}",
                 sender,
+                rotor=chunk.rotor_index,  # UPLOAD acks always name the chunk they answer
                 value=chunk.n_rotors,
                 limit=self.n_rotors,
             )
