@@ -22,20 +22,17 @@ class NetConfig:
     n_mics: int = 8
     n_rotors: int = 4
     n_fft: int = 128  # 128 samples = one revolution: the source harmonics fall on bins 1, 2, 4, 6
-    hop: int = 32
+    hop: int = 64
     win_length: int = 128
     freq_bins: int | None = 12  # keep the lowest bins (the sound is band-limited); None: all
     conv_kernel: tuple[int, int, int] = (3, 3, 2)  # = stride, over (frequency, frame, mic/rotor)
-    d_model: int = 128  # token width after the Conv3d (paper: 1024)
+    d_model: int = 96  # token width after the Conv3d (paper: 1024)
     n_heads: int = 4
-    ff_dim: int = 256  # Transformer feed-forward width (paper size: 1280, sets ≈ 38 M)
+    ff_dim: int = 192  # Transformer feed-forward width (paper size: 1280, sets ≈ 38 M)
     signal_layers: int = 2  # encoder of the microphone branch
     phase_layers: int = 1  # encoder of the rotor-phase twin branch
-    fusion_layers: int = 2  # encoder after concatenation (paper: 3)
-    azimuth_hidden: tuple[int, ...] = (
-        64,
-        128,
-    )  # MLP (cos α, sin α) → … → d_model (paper: 256, 512)
+    fusion_layers: int = 1  # encoder after concatenation (paper: 3)
+    azimuth_hidden: tuple[int, ...] = (48, 96)  # MLP (cos α, sin α) → … → d (paper: 256, 512)
     dropout: float = 0.0
     use_phase_branch: bool = True
     signal_samples: int = 1025  # window length (model rate)
