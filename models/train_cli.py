@@ -43,10 +43,42 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.set_defaults(handler=train_command)
 
 
+def report_command(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from models.neural.report import write_report
+
+    posthoc = Path(args.posthoc) if args.posthoc else None
+    for path in write_report(
+        Path(args.run),
+        Path(args.out),
+        args.positions,
+        args.azimuths,
+        posthoc,
+        args.sweep_positions,
+        args.sweep_azimuths,
+    ):
+        print(path)
+    return 0
+
+
 def register(subparsers: argparse._SubParsersAction) -> None:
-    add_arguments(
-        subparsers.add_parser("train", help="train the neural localizer and the phase plan")
+    add_arguments(subparsers.add_parser("train", help="train the neural localizer and the phases"))
+    rp = subparsers.add_parser(
+        "train-report", help="evaluation report of a trained neural localizer"
     )
+    rp.add_argument("--run", required=True, help="run directory (checkpoint, plan.json)")
+    rp.add_argument(
+        "--posthoc",
+        default=None,
+        help="run directory of the model before the aggregation stage (post-hoc aggregation row)",
+    )
+    rp.add_argument("--out", required=True, help="report folder")
+    rp.add_argument("--positions", type=int, default=24, help="test positions (first N)")
+    rp.add_argument("--azimuths", type=int, default=64, help="azimuths per position")
+    rp.add_argument("--sweep-positions", type=int, default=8)
+    rp.add_argument("--sweep-azimuths", type=int, default=16)
+    rp.set_defaults(handler=report_command)
 
 
 def main(argv: list[str] | None = None) -> int:

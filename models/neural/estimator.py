@@ -1,0 +1,54 @@
+"""The trained localizer behind the shared harness's `Estimator` protocol (models/harness.py)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+
+from models.harness import Estimate
+from models.neural import checkpoint as ckpt
+from models.neural.config import train_config_from_dict
+from models.neural.network import Localizer
+from sim.phase_plan import PhasePlan
+
+SHIPPED_DIR = Path(__file__).resolve().parent.parent / "data" / "neural_small"
+
+
+class NeuralEstimator:
+    """estimate(signals (B, M, T), phases (B, R, N), azimuth (B,)) → positions in metres."""
+
+    def __init__(self, localizer: Localizer, plan: PhasePlan, name: str = "neural") -> None:
+        self.localizer = localizer.eval()
+        self.plan = plan  # the plan it was trained with (governed if it flew as plan.json)
+        self.name = name
+
+    @torch.no_grad()
+    def estimate(
+        self, signals: torch.Tensor, phases: torch.Tensor, azimuth_rad: torch.Tensor
+    ) -> Estimate:
+        rel = self.localizer(signals.float(), phases.float(), azimuth_rad.float())  # (B, 2)
+        pos = self.localizer.to_metres(rel)
+        return Estimate(pos, None, torch.ones(len(pos), dtype=torch.bool))
+
+    def commanded_phases(self, n: int) -> torch.Tensor:
+        """(R, n) commanded phases of the plan, for simulating its test windows."""
+        return self.plan.phase_samples(n).float()
+
+    @classmethod
+    def load(cls, directory: str | Path = SHIPPED_DIR, name: str | None = None) -> NeuralEstimator:
+        """From a training run directory (checkpoint + optional governed plan.json)."""
+        d = Path(directory)
+        tensors, meta = ckpt.read_checkpoint(d)
+        cfg = train_config_from_dict(meta["config"], str(d / ckpt.META))
+        localizer = Localizer(cfg.net)
+        ckpt.load_module_state(localizer, tensors, "model/", str(d))
+        if (d / "plan.json").exists():
+            plan = PhasePlan.load(d / "plan.json")
+        else:
+            plan = PhasePlan(
+                tensors["plan/beta"].double().numpy(),
+                name=f"learned-{cfg.name}",
+                offset_rad=tensors["plan/offset_rad"].double().numpy(),
+            )
+        return cls(localizer, plan, name or f"neural-{cfg.name}")

@@ -1,0 +1,110 @@
+"""Checkpoints: safetensors + JSON round trip, corruption and mismatch errors, exact resume."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import pytest
+import torch
+from safetensors.torch import load_file
+
+from models.neural.checkpoint import CheckpointError, read_checkpoint
+from models.neural.config import load_train_config
+from models.neural.estimator import NeuralEstimator
+from models.neural.train import train
+
+TINY = load_train_config("configs/train/tiny.toml")
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory):
+    out = tmp_path_factory.mktemp("tiny")
+    train(TINY, out, progress=False, max_epochs=2)
+    return out
+
+
+def test_checkpoint_is_safetensors_and_json_with_the_config(run_dir):
+    tensors, meta = read_checkpoint(run_dir)
+    assert meta["epoch"] == 2 and meta["step"] == 2
+    assert meta["config"]["name"] == "tiny"
+    assert tensors["plan/beta"].shape == (4, TINY.n_harmonics)
+    assert any(k.startswith("optim/") for k in tensors)
+    head = (run_dir / "checkpoint.safetensors").read_bytes()[:8]
+    assert head[:2] != b"\x80\x04"  # not a pickle: an 8-byte little-endian header length
+    assert int.from_bytes(head, "little") < 10_000_000
+
+
+def test_estimator_round_trip_reproduces_the_network(run_dir):
+    est = NeuralEstimator.load(run_dir)
+    weights = load_file(str(run_dir / "checkpoint.safetensors"))
+    for k, v in est.localizer.state_dict().items():
+        torch.testing.assert_close(v, weights[f"model/{k}"], rtol=0, atol=0)
+    out = est.estimate(torch.randn(2, 8, 1025), torch.zeros(2, 4, 1024), torch.zeros(2))
+    assert out.position_m.shape == (2, 2) and out.ok.all()
+
+
+def test_corrupt_checkpoint_is_reported_not_loaded(run_dir, tmp_path):
+    import shutil
+
+    bad = tmp_path / "bad"
+    shutil.copytree(run_dir, bad)
+    data = bytearray((bad / "checkpoint.safetensors").read_bytes())
+    data[-10] ^= 0xFF
+    (bad / "checkpoint.safetensors").write_bytes(bytes(data))
+    with pytest.raises(CheckpointError, match="corrupt: SHA-256"):
+        read_checkpoint(bad)
+    (bad / "checkpoint.json").write_text("{not json")
+    with pytest.raises(CheckpointError, match="not valid JSON"):
+        read_checkpoint(bad)
+    (bad / "checkpoint.safetensors").unlink()
+    with pytest.raises(CheckpointError, match="checkpoint.safetensors is missing"):
+        read_checkpoint(bad)
+
+
+def test_resume_with_a_different_config_names_the_field(run_dir, tmp_path):
+    import shutil
+
+    other = tmp_path / "other"
+    shutil.copytree(run_dir, other)
+    changed = dataclasses.replace(TINY, batch_size=6)
+    with pytest.raises(CheckpointError, match="batch_size: checkpoint 4 ≠ expected 6"):
+        train(changed, other, resume=True, progress=False, max_epochs=3)
+
+
+def test_checkpoint_with_mismatched_network_is_an_error(run_dir, tmp_path):
+    import shutil
+
+    other = tmp_path / "net"
+    shutil.copytree(run_dir, other)
+    meta = json.loads((other / "checkpoint.json").read_text())
+    meta["config"]["net"]["d_model"] = 64
+    (other / "checkpoint.json").write_text(json.dumps(meta))
+    with pytest.raises(CheckpointError, match="does not fit the network"):
+        NeuralEstimator.load(other)
+
+
+def test_refuses_to_overwrite_a_run_without_resume(run_dir):
+    with pytest.raises(ValueError, match="already holds a checkpoint"):
+        train(TINY, run_dir, progress=False, max_epochs=1)
+
+
+def test_resume_equals_an_uninterrupted_run(run_dir, tmp_path):
+    split = tmp_path / "split"
+    train(TINY, split, progress=False, max_epochs=1)
+    train(TINY, split, resume=True, progress=False, max_epochs=2)
+    a = load_file(str(run_dir / "checkpoint.safetensors"))
+    b = load_file(str(split / "checkpoint.safetensors"))
+    assert a.keys() == b.keys()
+    for k in a:
+        torch.testing.assert_close(a[k], b[k], rtol=0, atol=0, msg=k)
+
+
+def test_single_rotor_stages_move_only_their_rotor(run_dir):
+    from models.neural.plan_param import initial_plan
+
+    beta0 = torch.as_tensor(initial_plan(TINY.init_modulation, 4, TINY.n_harmonics)[0]).float()
+    beta = load_file(str(run_dir / "checkpoint.safetensors"))["plan/beta"]
+    moved = (beta - beta0).abs().sum(1)  # (R,) after epochs rotor0, rotor1
+    assert moved[0] > 0 and moved[1] > 0  # the gradient reached the phase plan
+    assert moved[2] == 0 and moved[3] == 0  # frozen rotors exactly unchanged

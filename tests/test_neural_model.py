@@ -1,0 +1,108 @@
+"""The neural localizer: shapes, parameter counts, configs, input errors (paper §IV-A)."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from models.neural.config import (
+    NET_PRESETS,
+    NetConfig,
+    load_train_config,
+    train_config_from_dict,
+)
+from models.neural.network import Localizer, count_parameters, stft_features, stft_shape
+
+
+def test_paper_network_has_about_38_million_parameters():
+    n = count_parameters(Localizer(NET_PRESETS["paper"]))
+    assert 36e6 < n < 40e6, n
+
+
+def test_small_network_is_under_two_million_parameters_and_20_mb():
+    n = count_parameters(Localizer(NET_PRESETS["small"]))
+    assert 0.3e6 < n < 2e6
+    assert 4 * n < 20e6  # float32 weights fit the 20 MB shipping limit
+
+
+def test_stft_harmonics_land_on_their_bins():
+    # n_fft = 128 samples = one revolution: the blade-pass harmonic (2 per rev) is bin 2.
+    cfg = NET_PRESETS["small"]
+    t = torch.arange(1025, dtype=torch.float32)
+    x = torch.cos(2 * math.pi * 2 * t / 128)[None, None, :]  # (1, 1, T)
+    feats = stft_features(x, cfg)  # (1, 3, F, frames, 1)
+    assert feats.shape == (1, 3, *stft_shape(cfg, 1025), 1)
+    mag = feats[0, 0, :, 5, 0]
+    assert int(mag.argmax()) == 2
+
+
+def test_token_counts_follow_the_conv3d_stride():
+    cfg = NET_PRESETS["paper"]
+    model = Localizer(cfg)
+    bins, frames = stft_shape(cfg, 1025)
+    assert (bins, frames) == (201, 11)  # n_fft 400, hop 100 (the authors' code)
+    assert model.signal_branch.n_tokens == (201 // 3) * (11 // 3) * (8 // 2)
+    assert model.phase_branch.n_tokens == (201 // 3) * (11 // 3) * (4 // 2)
+
+
+def test_forward_shapes_and_gradient_reaches_phases():
+    model = Localizer(NET_PRESETS["tiny"])
+    sig = torch.randn(3, 8, 1025)
+    ph = (0.1 * torch.randn(3, 4, 1024)).requires_grad_()
+    out = model(sig, ph, torch.rand(3))
+    assert out.shape == (3, 2)
+    out.sum().backward()
+    assert ph.grad is not None and ph.grad.abs().sum() > 0
+
+
+def test_output_is_invariant_to_signal_gain():
+    model = Localizer(NET_PRESETS["tiny"]).eval()
+    sig, ph, az = torch.randn(2, 8, 1025), torch.zeros(2, 4, 1024), torch.rand(2)
+    with torch.no_grad():
+        louder = model(7.0 * sig, ph, az)
+        torch.testing.assert_close(model(sig, ph, az), louder, rtol=1e-4, atol=1e-5)
+
+
+def test_azimuth_changes_the_output():
+    model = Localizer(NET_PRESETS["tiny"]).eval()
+    sig, ph = torch.randn(1, 8, 1025), torch.zeros(1, 4, 1024)
+    with torch.no_grad():
+        east, other = model(sig, ph, torch.tensor([0.0])), model(sig, ph, torch.tensor([2.0]))
+    assert not torch.allclose(east, other)
+
+
+def test_relative_units_round_trip():
+    model = Localizer(NetConfig(origin_m=(0.93, 0.93), span_m=3.14))
+    p = torch.tensor([[0.93, 4.07], [2.5, 2.5]])
+    torch.testing.assert_close(model.to_metres(model.to_relative(p)), p)
+    torch.testing.assert_close(model.to_relative(p)[0], torch.tensor([0.0, 1.0]))
+
+
+def test_wrong_input_shape_is_a_clear_error():
+    model = Localizer(NET_PRESETS["tiny"])
+    with pytest.raises(ValueError, match=r"signals must be \(B, 8, 1025\)"):
+        model(torch.randn(2, 4, 1025), torch.zeros(2, 4, 1024), torch.zeros(2))
+    with pytest.raises(ValueError, match=r"phases must be \(B, 4, 1024\)"):
+        model(torch.randn(2, 8, 1025), torch.zeros(2, 4, 1000), torch.zeros(2))
+
+
+def test_shipped_configs_load(tmp_path):
+    for name in ("small", "small-noisy", "paper", "paper-noisy", "tiny"):
+        cfg = load_train_config(f"configs/train/{name}.toml")
+        assert cfg.name == name
+    noisy = load_train_config("configs/train/small-noisy.toml")
+    assert noisy.sensor_snr_db == (25.0, 35.0) and noisy.phase_snr_db == (15.0, 24.0)
+    assert load_train_config("configs/train/paper.toml").total_epochs == 160
+
+
+def test_config_errors_name_the_key(tmp_path):
+    with pytest.raises(ValueError, match="unknown key.*'batchsize'"):
+        train_config_from_dict({"batchsize": 3})
+    with pytest.raises(ValueError, match="unknown net preset 'huge'"):
+        train_config_from_dict({"net": {"preset": "huge"}})
+    bad = tmp_path / "bad.toml"
+    bad.write_text("name = \n")
+    with pytest.raises(ValueError, match="not valid TOML"):
+        load_train_config(bad)
