@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 import torch
 
 from models.neural.config import load_train_config
@@ -109,3 +111,28 @@ def test_ddp_two_gloo_processes_stay_in_sync(tmp_path):
     assert (tmp_path / "run" / "checkpoint.json").exists()
     meta = json.loads((tmp_path / "run" / "checkpoint.json").read_text())
     assert meta["epoch"] == 2
+
+
+def test_network_trains_from_an_hdf5_dataset_at_training_positions_only(tmp_path):
+    import numpy as np
+
+    from models.neural.data import HDF5Windows
+    from models.neural.train import train
+    from sim.config import load_scene
+    from sim.dataset import merge_shards, write_shards
+
+    _, _, _, splits = build(TINY)
+    poses = np.array([[*splits["train"][0], 0.0], [*splits["train"][1], 1.0],
+                      [*splits["test"][0], 2.0]])
+    path = tmp_path / "d.h5"
+    write_shards(load_scene("reference"), poses, path, shard_size=8, progress=False)
+    merge_shards(path, 1)
+    windows = HDF5Windows(str(path), splits["train"])
+    assert windows.index.tolist() == [0, 1]  # the test position's window is never drawn
+    cfg = dataclasses.replace(TINY, source="hdf5", dataset_path=str(path), rotor_cycle_epochs=0,
+                              joint_epochs=0, aggregate_epochs=0)
+    metrics = train(cfg, tmp_path / "run", progress=False)
+    assert metrics["stage"] == "frozen" and metrics["mse_rel2"] > 0
+    bad = dataclasses.replace(cfg, joint_epochs=1)
+    with pytest.raises(ValueError, match="phases cannot learn from stored windows"):
+        train(bad, tmp_path / "run2", progress=False)
