@@ -15,6 +15,8 @@ REGISTRARS = [
     "sim.cli",
     "sim.mock_fc.cli",
     "companion.params_cli",
+    "companion.companion_cli",
+    "companion.demo_cli",
     "models.train_cli",
     "models.eval_cli",
 ]

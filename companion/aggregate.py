@@ -1,0 +1,79 @@
+"""Aggregation of recent single-window estimates into one fix (paper §VII), with a
+covariance and a health flag.
+
+The fix is the geometric median (`models.aggregation`) of the estimates of the last
+windows (at most `max_windows`, none older than `max_age_s`): robust to the odd window at
+an unfavourable azimuth. Covariance: the scatter of the windows about the median, over the
+number of windows (the median's standard error, ×π/2 for the median's efficiency),
+floored by the single-window σ² / n. Healthy when there are enough windows, they span
+enough azimuths, and their RMS spread is below `max_spread_m`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from companion.config import LocalizerConfig
+from models.aggregation import geometric_median
+
+
+@dataclass(frozen=True)
+class Fix:
+    fc_s: float  # FC time of the newest window's centre: the estimate's timestamp
+    position_m: np.ndarray  # (2,) room frame
+    covariance_m2: np.ndarray  # (2, 2)
+    n_windows: int
+    azimuth_spread_rad: float
+    spread_m: float
+    healthy: bool
+    reason: str
+
+
+def azimuth_spread(az: np.ndarray) -> float:
+    """Smallest arc (rad) holding every azimuth."""
+    if len(az) < 2:
+        return 0.0
+    a = np.sort(np.remainder(az, 2 * math.pi))
+    gaps = np.diff(np.concatenate([a, [a[0] + 2 * math.pi]]))
+    return float(2 * math.pi - gaps.max())
+
+
+class Aggregator:
+    def __init__(self, cfg: LocalizerConfig):
+        self.cfg = cfg
+        self._items: deque[tuple[float, np.ndarray, float]] = deque(
+            maxlen=cfg.aggregate_max_windows
+        )
+
+    def clear(self) -> None:
+        self._items.clear()
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+    def add(self, fc_s: float, position_m: np.ndarray, azimuth_rad: float) -> Fix:
+        self._items.append((fc_s, np.asarray(position_m, dtype=np.float64), azimuth_rad))
+        while self._items and fc_s - self._items[0][0] > self.cfg.aggregate_max_age_s:
+            self._items.popleft()
+        pts = np.stack([p for _, p, _ in self._items])  # (J, 2)
+        az = np.array([a for _, _, a in self._items])
+        med = geometric_median(torch.as_tensor(pts)).numpy() if len(pts) > 1 else pts[0]
+        d = pts - med
+        n = len(pts)
+        spread = float(np.sqrt(np.mean(np.sum(d**2, axis=1))))
+        cov = (math.pi / 2) * (d.T @ d) / max(n - 1, 1) / n
+        cov = cov + np.eye(2) * self.cfg.single_window_sigma_m**2 / n
+        arc = azimuth_spread(az)
+        reason = ""
+        if n < self.cfg.aggregate_min_windows:
+            reason = f"{n} of {self.cfg.aggregate_min_windows} windows"
+        elif arc < math.radians(self.cfg.min_azimuth_spread_deg):
+            reason = f"azimuth spread {math.degrees(arc):.0f}° < {self.cfg.min_azimuth_spread_deg}°"
+        elif spread > self.cfg.max_spread_m:
+            reason = f"windows disagree ({spread:.2f} m spread)"
+        return Fix(fc_s, med, cov, n, arc, spread, not reason, reason)

@@ -1,0 +1,231 @@
+"""Microphone capture: PortAudio (sounddevice) or an in-process source, into an AudioRing.
+
+Both sources have one interface — `start(ring)`, `stop()`, `name` — so the daemon does not
+know which one runs. PortAudio calls `_callback` on its own thread: the block is copied
+into the ring with its ADC time mapped to the host monotonic clock (PortAudio's stream
+clock is CLOCK_MONOTONIC for ALSA but stream-relative for JACK, so the offset between the
+two is tracked as the median of `monotonic() − currentTime` over recent callbacks).
+`capture_task` supervises: no audio for `stall_timeout_s` → the device is lost: the ring
+gets a gap, `on_lost` runs (the daemon stops the modulation), and the stream is reopened
+with back-off until audio flows again (`on_back`).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import os
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from typing import Any, Protocol
+
+import numpy as np
+
+from companion.config import AudioConfig
+from companion.ring import AudioRing
+
+log = logging.getLogger("rotorloc.capture")
+
+
+class AudioSource(Protocol):
+    name: str
+
+    def start(self, ring: AudioRing) -> None: ...
+
+    def stop(self) -> None: ...
+
+
+def import_sounddevice(alsa_config: str | None = None) -> Any:
+    """sounddevice, with ALSA_CONFIG_PATH set first (it is read when PortAudio loads)."""
+    if alsa_config:
+        os.environ["ALSA_CONFIG_PATH"] = f"/usr/share/alsa/alsa.conf:{alsa_config}"
+    try:
+        import sounddevice as sd
+    except OSError as exc:  # the wheel needs the system PortAudio (Debian libportaudio2)
+        raise RuntimeError(
+            f"PortAudio not available ({exc}); apt-get install libportaudio2"
+        ) from None
+    return sd
+
+
+def find_device(
+    sd: Any, device: str | int | None, host_api: str | None, channels: int
+) -> int | None:
+    """Index of the input device matching name substring / index and host API."""
+    if isinstance(device, int):
+        return device
+    apis = sd.query_hostapis()
+    candidates = []
+    for i, d in enumerate(sd.query_devices()):
+        api = apis[d["hostapi"]]["name"]
+        if host_api and host_api.lower() not in api.lower():
+            continue
+        if device and device.lower() not in d["name"].lower():
+            continue
+        if d["max_input_channels"] >= channels:
+            candidates.append(i)
+    if not candidates:
+        if device is None and host_api is None:
+            return None
+        names = [
+            f"{d['name']} ({apis[d['hostapi']]['name']}, {d['max_input_channels']} in)"
+            for d in sd.query_devices()
+        ]
+        raise RuntimeError(
+            f"audio.device {device!r} (host API {host_api!r}) with ≥ {channels} input channels "
+            f"not found; devices: {'; '.join(names)}"
+        )
+    return candidates[0]
+
+
+class PortAudioSource:
+    """sounddevice.InputStream in callback mode (blocking reads are broken on JACK)."""
+
+    def __init__(self, cfg: AudioConfig):
+        self.cfg = cfg
+        self.name = "portaudio"
+        self._stream: Any = None
+        self._map = np.asarray(cfg.channel_map)
+        self._offsets: deque[float] = deque(maxlen=64)
+        self._offset_s = 0.0
+        self.callbacks = 0
+
+    def start(self, ring: AudioRing) -> None:
+        sd = import_sounddevice(self.cfg.alsa_config)
+        n_ch = int(self._map.max()) + 1
+        dev = find_device(sd, self.cfg.device, self.cfg.host_api, n_ch)
+        self._ring = ring
+        self._stream = sd.InputStream(
+            device=dev,
+            channels=n_ch,
+            samplerate=self.cfg.rate_hz,
+            blocksize=self.cfg.block_frames,
+            dtype="float32",
+            callback=self._callback,
+        )
+        self._stream.start()
+        info = sd.query_devices(self._stream.device)
+        self.name = f"portaudio:{info['name']}"
+
+    def _callback(self, indata: np.ndarray, frames: int, t: Any, status: Any) -> None:
+        now = time.monotonic()
+        self.callbacks += 1
+        self._offsets.append(now - t.currentTime)
+        if self.callbacks % 16 == 1:
+            self._offset_s = float(np.median(self._offsets))
+        adc = (
+            t.inputBufferAdcTime
+            if t.inputBufferAdcTime > 0
+            else t.currentTime - frames / self.cfg.rate_hz
+        )
+        self._ring.write(
+            indata[:, self._map], adc + self._offset_s, bool(status.input_overflow), now
+        )
+
+    def stop(self) -> None:
+        stream, self._stream = self._stream, None
+        if stream is not None:
+            with contextlib.suppress(Exception):
+                stream.abort()
+            with contextlib.suppress(Exception):
+                stream.close()
+
+
+class InProcessSource:
+    """A paced thread calling `render(host_time_s, n) -> (n, channels)`: the last-resort
+    simulated device, same interface as PortAudioSource. An exception in `render` ends
+    the thread (the device is gone), as a real device disappearing ends its callbacks."""
+
+    def __init__(
+        self,
+        render: Callable[[float, int], np.ndarray],
+        rate_hz: float,
+        block_frames: int,
+        channel_map: list[int] | None = None,
+    ):
+        self.render = render
+        self.rate_hz = rate_hz
+        self.block_frames = block_frames
+        self.channel_map = None if channel_map is None else np.asarray(channel_map)
+        self.name = "inprocess"
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    def start(self, ring: AudioRing) -> None:
+        self._stop.clear()
+        self._thread = threading.Thread(
+            target=self._run, args=(ring,), name="inprocess-audio", daemon=True
+        )
+        self._thread.start()
+
+    def _run(self, ring: AudioRing) -> None:
+        dt = self.block_frames / self.rate_hz
+        t_block = time.monotonic()
+        while not self._stop.is_set():
+            wait = t_block + dt - time.monotonic()  # a block is delivered once fully captured
+            if wait > 0 and self._stop.wait(wait):
+                return
+            try:
+                block = np.asarray(self.render(t_block, self.block_frames), dtype=np.float32)
+            except Exception as exc:
+                log.warning("in-process audio source failed: %s", exc)
+                return
+            if self.channel_map is not None:
+                block = block[:, self.channel_map]
+            ring.write(block, t_block, False, time.monotonic())
+            t_block += dt
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+            self._thread = None
+
+
+async def capture_task(
+    source: AudioSource,
+    ring: AudioRing,
+    cfg: AudioConfig,
+    on_lost: Callable[[str], Any],
+    on_back: Callable[[], Any],
+) -> None:
+    """Run the source; reopen it when audio stops. Cancel to stop (the source is closed)."""
+    lost = False
+    try:
+        while True:
+            try:
+                source.start(ring)
+            except Exception as exc:  # PortAudioError, device missing
+                if not lost:
+                    lost = True
+                    await _maybe_await(on_lost(f"audio device unavailable: {exc}"))
+                log.warning("audio open failed: %s", exc)
+                await asyncio.sleep(cfg.reopen_backoff_s)
+                continue
+            opened = time.monotonic()
+            while True:
+                await asyncio.sleep(min(0.1, cfg.stall_timeout_s / 4))
+                last = ring.stats.last_write_host_s
+                ref = opened if not np.isfinite(last) or last < opened else last
+                stalled = time.monotonic() - ref > cfg.stall_timeout_s
+                if not stalled and lost and np.isfinite(last) and last >= opened:
+                    lost = False
+                    await _maybe_await(on_back())
+                if stalled:
+                    break
+            source.stop()
+            ring.mark_gap()
+            if not lost:
+                lost = True
+                await _maybe_await(on_lost(f"no audio for {cfg.stall_timeout_s} s"))
+            await asyncio.sleep(cfg.reopen_backoff_s)
+    finally:
+        source.stop()
+
+
+async def _maybe_await(x: Any) -> None:
+    if asyncio.iscoroutine(x):
+        await x

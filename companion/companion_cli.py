@@ -1,0 +1,57 @@
+"""`rotorloc companion --config companion.toml`: the daemon that runs on the drone."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("companion", help="run the companion daemon (capture, localize, publish)")
+    p.add_argument(
+        "--config", required=True, help="companion TOML file (see companion/data/companion.toml)"
+    )
+    p.add_argument(
+        "--view",
+        choices=["none", "spawn", "web", "save"],
+        default=None,
+        help="live view (overrides view.mode)",
+    )
+    p.add_argument("--view-file", default=None, help=".rrd file for --view save")
+    p.set_defaults(handler=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    import asyncio
+    import sys
+
+    from companion.config import ConfigError, load_config, validate
+    from companion.estimator import EstimatorLoadError
+    from companion.logs import setup_logging
+
+    try:
+        cfg = load_config(args.config)
+        if args.view is not None:
+            cfg.view.mode = args.view
+            cfg.view.path = args.view_file or cfg.view.path
+            validate(cfg)
+    except ConfigError as exc:
+        print(f"rotorloc companion: config error: {exc}", file=sys.stderr)
+        return 2
+    setup_logging(cfg.log.level, cfg.log.json)
+
+    async def main() -> int:
+        from companion.daemon import Companion
+
+        view = None
+        if cfg.view.mode != "none":
+            from companion.liveview import LiveView
+            from sim.config import load_scene
+
+            view = LiveView.from_config(cfg.view, load_scene(cfg.localizer.scene))
+        return await Companion(cfg, view=view).run()
+
+    try:
+        return asyncio.run(main())
+    except EstimatorLoadError as exc:
+        print(f"rotorloc companion: {exc}", file=sys.stderr)
+        return 3

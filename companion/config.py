@@ -1,0 +1,255 @@
+"""The companion's configuration: one TOML file, one dataclass per section.
+
+Every key is checked against its dataclass: an unknown key, a wrong type or a value out of
+range raises `ConfigError` naming the field as `section.key` (e.g. `audio.rate_hz`). The
+example with every default is `companion/data/companion.toml`.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+import types
+import typing
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+from companion.mavlink.link import LinkConfig
+
+
+class ConfigError(ValueError):
+    """A configuration value that cannot be used; the message names `section.key`."""
+
+
+@dataclass
+class AudioConfig:
+    source: str = "portaudio"  # "portaudio" (sounddevice) | "inprocess" (simulation only)
+    device: str | int | None = None  # PortAudio device name (substring) or index; None: default
+    host_api: str | None = None  # e.g. "JACK", "ALSA": restrict the device search to it
+    channel_map: list[int] = field(default_factory=lambda: list(range(8)))  # mic m ← channel
+    rate_hz: float = 48000.0  # device rate; resampled to the model rate
+    block_frames: int = 1024
+    ring_seconds: float = 8.0
+    alsa_config: str | None = None  # ALSA_CONFIG_PATH set before PortAudio loads (tests)
+    stall_timeout_s: float = 1.0  # no audio this long → device lost, reopen
+    reopen_backoff_s: float = 0.5
+    gap_tolerance_frames: int = 64  # timestamp jump beyond this → a gap
+
+
+@dataclass
+class ModulationConfig:
+    plan: str = "preset:slow_sine"  # "preset:NAME" or a plan file (sim.phase_plan JSON)
+    enabled: bool = True
+    require_armed: bool = True
+    min_altitude_m: float = 0.3  # allowed band of height above the local origin
+    max_altitude_m: float = 3.0
+    max_speed_m_s: float = 0.5  # "hovering": horizontal speed below this
+    telemetry_timeout_s: float = 0.5  # rotor phase telemetry older than this → fault
+    start_lead_s: float = 0.3  # plan start at least this far in the future (FC time)
+    retry_after_fault_s: float = 2.0  # wait this long after a fault before modulating again
+    plan_id: int = 1
+
+
+@dataclass
+class LocalizerConfig:
+    estimator: str = "physics"  # name in models.estimators
+    checkpoint: str | None = None  # for estimators that load weights
+    scene: str = "reference"  # sim.config.load_scene name or TOML path (geometry, model rate)
+    aggregate_max_age_s: float = 4.0  # aggregate windows this recent
+    aggregate_min_windows: int = 3
+    aggregate_max_windows: int = 16
+    min_azimuth_spread_deg: float = 0.0  # health: require windows spanning this many degrees
+    max_spread_m: float = 0.5  # health: robust spread of the aggregated windows
+    single_window_sigma_m: float = 0.15  # floor of the per-window standard deviation
+    max_yaw_rate_deg_s: float = 60.0  # windows turning faster than this are discarded
+    alignment_tolerance_s: float = 0.002  # audio-to-telemetry alignment the windows accept
+
+
+@dataclass
+class PublishConfig:
+    room_x_heading_deg: float = 90.0  # heading (clockwise from north) of the room's +x axis
+    origin_ned_m: list[float] = field(default_factory=lambda: [0.0, 0.0])  # room (0,0) in NED
+    statustext: bool = True
+    z_variance_m2: float = 100.0  # vertical: not estimated (EKF2_EV_CTRL = 1, horizontal)
+
+
+@dataclass
+class LogConfig:
+    level: str = "INFO"
+    json: bool = True
+
+
+@dataclass
+class ViewConfig:
+    mode: str = "none"  # none | spawn | web | save
+    path: str | None = None  # the .rrd for mode = "save"
+    web_port: int = 9090
+    audio_every: int = 4  # log the waveforms of every n-th window
+
+
+@dataclass
+class CompanionConfig:
+    link: LinkConfig
+    audio: AudioConfig = field(default_factory=AudioConfig)
+    modulation: ModulationConfig = field(default_factory=ModulationConfig)
+    localizer: LocalizerConfig = field(default_factory=LocalizerConfig)
+    publish: PublishConfig = field(default_factory=PublishConfig)
+    log: LogConfig = field(default_factory=LogConfig)
+    view: ViewConfig = field(default_factory=ViewConfig)
+
+
+_SECTIONS = {
+    "link": LinkConfig,
+    "audio": AudioConfig,
+    "modulation": ModulationConfig,
+    "localizer": LocalizerConfig,
+    "publish": PublishConfig,
+    "log": LogConfig,
+    "view": ViewConfig,
+}
+
+
+def _check_type(value: Any, hint: Any, where: str) -> Any:
+    origin = typing.get_origin(hint)
+    if origin in (typing.Union, types.UnionType):
+        errors = []
+        for arm in typing.get_args(hint):
+            if arm is type(None):
+                continue
+            try:
+                return _check_type(value, arm, where)
+            except ConfigError as exc:
+                errors.append(str(exc))
+        raise ConfigError(errors[-1] if errors else f"{where}: unexpected value {value!r}")
+    if origin in (list, tuple):
+        if not isinstance(value, list | tuple):
+            raise ConfigError(f"{where}: expected an array, got {value!r}")
+        args = typing.get_args(hint)
+        item = args[0] if args else Any
+        out = [_check_type(v, item, f"{where}[{i}]") for i, v in enumerate(value)]
+        return tuple(out) if origin is tuple else out
+    if hint is Any:
+        return value
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ConfigError(f"{where}: expected a number, got {value!r}")
+        return float(value)
+    if hint is int and (isinstance(value, bool) or not isinstance(value, int)):
+        raise ConfigError(f"{where}: expected an integer, got {value!r}")
+    if hint is bool and not isinstance(value, bool):
+        raise ConfigError(f"{where}: expected true or false, got {value!r}")
+    if hint is str and not isinstance(value, str):
+        raise ConfigError(f"{where}: expected a string, got {value!r}")
+    return value
+
+
+def _build(cls: type, data: Any, section: str) -> Any:
+    if not isinstance(data, dict):
+        raise ConfigError(f"[{section}]: expected a table, got {data!r}")
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in fields(cls)}
+    unknown = sorted(set(data) - names)
+    if unknown:
+        raise ConfigError(
+            f"{section}.{unknown[0]}: unknown key (known: {', '.join(sorted(names))})"
+        )
+    kwargs = {k: _check_type(v, hints[k], f"{section}.{k}") for k, v in data.items()}
+    try:
+        return cls(**kwargs)
+    except TypeError as exc:
+        raise ConfigError(f"[{section}]: {exc}") from None
+    except ValueError as exc:
+        msg = str(exc)
+        raise ConfigError(msg if msg.startswith(section) else f"{section}.{msg}") from None
+
+
+def _positive(section: str, obj: Any, *names: str) -> None:
+    for n in names:
+        v = getattr(obj, n)
+        if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+            raise ConfigError(f"{section}.{n} must be a positive number, got {v!r}")
+
+
+def validate(cfg: CompanionConfig) -> CompanionConfig:
+    """Cross-field and range checks; raises ConfigError naming the field."""
+    a = cfg.audio
+    if a.source not in ("portaudio", "inprocess"):
+        raise ConfigError(f"audio.source must be 'portaudio' or 'inprocess', got {a.source!r}")
+    _positive("audio", a, "rate_hz", "block_frames", "ring_seconds", "stall_timeout_s")
+    if not a.channel_map or min(a.channel_map) < 0 or len(set(a.channel_map)) != len(a.channel_map):
+        raise ConfigError(
+            f"audio.channel_map must list distinct channel indices ≥ 0, got {a.channel_map}"
+        )
+    m = cfg.modulation
+    _positive("modulation", m, "telemetry_timeout_s", "start_lead_s")
+    if not m.min_altitude_m < m.max_altitude_m:
+        raise ConfigError(
+            f"modulation.min_altitude_m ({m.min_altitude_m}) must be below "
+            f"modulation.max_altitude_m ({m.max_altitude_m})"
+        )
+    if not (m.plan.startswith("preset:") or m.plan.endswith(".json")):
+        raise ConfigError(
+            f"modulation.plan must be 'preset:NAME' or a plan .json file, got {m.plan!r}"
+        )
+    if not 1 <= m.plan_id <= 65535:
+        raise ConfigError(f"modulation.plan_id must be 1..65535, got {m.plan_id}")
+    loc = cfg.localizer
+    _positive(
+        "localizer",
+        loc,
+        "aggregate_max_age_s",
+        "aggregate_min_windows",
+        "aggregate_max_windows",
+        "single_window_sigma_m",
+        "max_spread_m",
+    )
+    if loc.aggregate_min_windows > loc.aggregate_max_windows:
+        raise ConfigError(
+            "localizer.aggregate_min_windows must be ≤ localizer.aggregate_max_windows"
+        )
+    if len(cfg.publish.origin_ned_m) != 2:
+        raise ConfigError(
+            f"publish.origin_ned_m must be [north, east], got {cfg.publish.origin_ned_m}"
+        )
+    if cfg.log.level.upper() not in ("DEBUG", "INFO", "WARNING", "ERROR"):
+        raise ConfigError(f"log.level must be DEBUG, INFO, WARNING or ERROR, got {cfg.log.level!r}")
+    v = cfg.view
+    if v.mode not in ("none", "spawn", "web", "save"):
+        raise ConfigError(f"view.mode must be none, spawn, web or save, got {v.mode!r}")
+    if v.mode == "save" and not v.path:
+        raise ConfigError("view.path is required when view.mode = 'save'")
+    return cfg
+
+
+def config_from_dict(data: dict[str, Any], base_dir: Path | None = None) -> CompanionConfig:
+    """Build and validate; relative file paths are taken relative to `base_dir`."""
+    unknown = sorted(set(data) - set(_SECTIONS))
+    if unknown:
+        raise ConfigError(f"[{unknown[0]}]: unknown section (known: {', '.join(_SECTIONS)})")
+    if "link" not in data or "url" not in data.get("link", {}):
+        raise ConfigError('link.url is required, e.g. url = "udpout://127.0.0.1:14580"')
+    parts = {name: _build(cls, data.get(name, {}), name) for name, cls in _SECTIONS.items()}
+    cfg = CompanionConfig(**parts)
+    if base_dir is not None:
+
+        def rel(p: str | None) -> str | None:
+            return None if p is None or Path(p).is_absolute() else str(base_dir / p)
+
+        if cfg.modulation.plan.endswith(".json"):
+            cfg.modulation.plan = rel(cfg.modulation.plan) or cfg.modulation.plan
+        if cfg.localizer.checkpoint:
+            cfg.localizer.checkpoint = rel(cfg.localizer.checkpoint)
+    return validate(cfg)
+
+
+def load_config(path: str | Path) -> CompanionConfig:
+    """Read and validate a companion TOML file."""
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise FileNotFoundError(f"companion config not found: {path}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+    return config_from_dict(data, path.parent)

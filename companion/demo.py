@@ -1,0 +1,158 @@
+"""`rotorloc demo`: the simulated flight loop around the unmodified companion.
+
+The world (sim.demo.world: true flight, mock flight controller over UDP on 127.0.0.1, the
+microphones from the forward model on the same clock) feeds the companion through a real
+audio path when one is available — a JACK server with the dummy backend and PortAudio's
+JACK host API (sim.demo.jack_audio) — or else the in-process source (same interface as a
+PortAudio device). The companion is the daemon of `rotorloc companion`, built from the same
+config dataclasses. At the end the flight controller's vision sink says what arrived:
+RMS horizontal error against the true pose at each estimate's timestamp, rate, latency.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from companion.capture import InProcessSource
+from companion.config import (
+    AudioConfig,
+    CompanionConfig,
+    LocalizerConfig,
+    LogConfig,
+    ModulationConfig,
+    ViewConfig,
+    validate,
+)
+from companion.daemon import Companion
+from companion.mavlink.link import LinkConfig
+from sim.demo.world import SimWorld, WorldConfig
+
+INPROCESS_BLOCK = 4096  # frames per rendered block (85 ms): the forward model's cost is per block
+DEMO_SCRIPT = "hover:3;yaw:90:20;hover:2;move:1.8,3.0,1.2:4;hover:2;yaw:-30:20;hover:2"
+
+
+@dataclass
+class DemoOptions:
+    duration_s: float = 60.0
+    flight_script: str = DEMO_SCRIPT
+    audio: str = "auto"  # auto | jack | inprocess
+    view: str = "save"  # none | spawn | web | save
+    rrd: str = "out/demo.rrd"
+    estimator: str = "physics"
+    checkpoint: str | None = None
+    plan: str = "preset:slow_sine"
+    noise_std: float = 0.05  # per 48 kHz sample: ≈ 20 dB SNR at the model rate
+    log_level: str = "WARNING"
+
+
+def demo_config(port: int, opts: DemoOptions, audio: AudioConfig) -> CompanionConfig:
+    return validate(
+        CompanionConfig(
+            link=LinkConfig(url=f"udpout://127.0.0.1:{port}"),
+            audio=audio,
+            modulation=ModulationConfig(plan=opts.plan, max_speed_m_s=0.05),
+            localizer=LocalizerConfig(estimator=opts.estimator, checkpoint=opts.checkpoint),
+            log=LogConfig(level=opts.log_level),
+            view=ViewConfig(mode=opts.view, path=opts.rrd if opts.view == "save" else None),
+        )
+    )
+
+
+def summarize(world: SimWorld, comp: Companion, wall_s: float, audio_name: str) -> dict[str, Any]:
+    sink = world.fc.sink.summary()
+    s = comp.localizer.stats
+    lat = sorted(s.latency_s)
+    est = sorted(s.estimate_s)
+    return {
+        "audio_path": audio_name,
+        "estimator": getattr(comp.estimator, "name", "?"),
+        "flight_s": round(wall_s, 1),
+        "estimates_published": int(sink.get("count", 0)),
+        "rms_error_xy_m": sink.get("rms_error_xy_m", math.nan),
+        "estimate_rate_hz": sink.get("rate_hz", math.nan),
+        "latency_fc_mean_s": sink.get("latency_mean_s", math.nan),  # stamp → arrival at the FC
+        "latency_fc_p95_s": sink.get("latency_p95_s", math.nan),
+        "latency_audio_end_to_sent_median_s": lat[len(lat) // 2] if lat else math.nan,
+        "estimator_s_median": est[len(est) // 2] if est else math.nan,
+        "windows": s.windows,
+        "windows_rejected": dict(s.rejected),
+        "audio_gaps": comp.ring.stats.gaps,
+        "plan_stops": comp.commander.stops_sent,
+        "fc_plan_state_at_end": world.fc.contract.state(world.clock.now()),
+    }
+
+
+async def run_demo(opts: DemoOptions, view: Any = None) -> dict[str, Any]:
+    from companion.logs import setup_logging
+
+    setup_logging(opts.log_level)
+    world = SimWorld(WorldConfig(flight_script=opts.flight_script, noise_std=opts.noise_std))
+    jack = None
+    async with world:
+        audio_name = "inprocess"
+        audio = AudioConfig(source="inprocess", block_frames=INPROCESS_BLOCK)
+        source = None
+        if opts.audio in ("auto", "jack"):
+            from sim.demo.jack_audio import JackWorldAudio, jack_unavailable
+
+            why = jack_unavailable()
+            if why is None:
+                jack = JackWorldAudio(world.render_host, world.mics.st.mics_body.shape[0])
+                jack.start()
+                audio = AudioConfig(
+                    source="portaudio",
+                    host_api="JACK",
+                    device=None,
+                    block_frames=jack.period_frames,
+                )
+                audio_name = "jack-dummy+portaudio"
+            elif opts.audio == "jack":
+                raise RuntimeError(f"--audio jack: {why}")
+        cfg = demo_config(world.fc.port, opts, audio)
+        if audio.source == "inprocess":
+            source = InProcessSource(world.render_host, audio.rate_hz, audio.block_frames)
+        if view is None and opts.view != "none":
+            from companion.liveview import LiveView
+
+            view = LiveView.from_config(
+                cfg.view, world.scene, truth=world.fc.flight.pose, world_time=world.world_time
+            )
+        comp = Companion(cfg, audio_source=source, view=view)
+        t0 = time.monotonic()
+        task = asyncio.create_task(comp.run(install_signals=False))
+        try:
+            while time.monotonic() - t0 < opts.duration_s and not task.done():
+                await asyncio.sleep(0.2)
+        finally:
+            comp.stop_event.set()
+            with contextlib.suppress(Exception):
+                await asyncio.wait_for(task, 10.0)
+            if jack is not None:
+                jack.stop()
+        await asyncio.sleep(0.1)
+        return summarize(world, comp, time.monotonic() - t0, audio_name)
+
+
+def print_summary(summary: dict[str, Any], rrd: str | None) -> None:
+    print("rotorloc demo: simulated flight in the 5 m room, companion in the loop")
+    for k, v in summary.items():
+        print(f"  {k:36s} {v:.4g}" if isinstance(v, float) else f"  {k:36s} {v}")
+    if rrd:
+        print(f"  live view recording                  {rrd}  (rerun {rrd})")
+
+
+def main(opts: DemoOptions) -> int:
+    if opts.view == "save":
+        Path(opts.rrd).parent.mkdir(parents=True, exist_ok=True)
+    summary = asyncio.run(run_demo(opts))
+    print_summary(summary, opts.rrd if opts.view == "save" else None)
+    Path("out").mkdir(exist_ok=True)
+    Path("out/demo_summary.json").write_text(json.dumps(summary, indent=2, default=str))
+    return 0 if summary["estimates_published"] > 0 else 1

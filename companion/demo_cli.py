@@ -1,0 +1,40 @@
+"""`rotorloc demo`: the simulated flight loop — the README's first command."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("demo", help="fly the simulated drone with the companion in the loop")
+    p.add_argument("--duration", type=float, default=60.0, help="seconds of flight (default 60)")
+    p.add_argument(
+        "--audio",
+        choices=["auto", "jack", "inprocess"],
+        default="auto",
+        help="audio path: JACK dummy + PortAudio when available, else in-process",
+    )
+    p.add_argument("--view", choices=["none", "spawn", "web", "save"], default="save")
+    p.add_argument("--view-file", default="out/demo.rrd", help=".rrd written with --view save")
+    p.add_argument("--estimator", default="physics", help="localizer.estimator (physics, neural)")
+    p.add_argument("--checkpoint", default=None)
+    p.add_argument("--plan", default="preset:slow_sine", help="preset:NAME or a plan .json")
+    p.add_argument("--script", default=None, help="flight script (sim.mock_fc.flight)")
+    p.set_defaults(handler=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from companion.demo import DEMO_SCRIPT, DemoOptions, main
+
+    return main(
+        DemoOptions(
+            duration_s=args.duration,
+            flight_script=args.script or DEMO_SCRIPT,
+            audio=args.audio,
+            view=args.view,
+            rrd=args.view_file,
+            estimator=args.estimator,
+            checkpoint=args.checkpoint,
+            plan=args.plan,
+        )
+    )

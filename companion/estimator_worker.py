@@ -1,0 +1,105 @@
+"""The estimator in its own process, so that a slow localizer (seconds per window on the
+physics-based one) never holds the interpreter lock the link, the telemetry and the
+commander need. One worker; each window is sent as numpy arrays, the answer is
+(position (2,), ok, the measured audio-to-telemetry offset). torch in the worker uses one
+thread (two cores are shared)."""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import multiprocessing
+from concurrent.futures import ProcessPoolExecutor
+from typing import Any
+
+import numpy as np
+
+_ESTIMATOR: Any = None
+_TENSORS: Any = None
+Result = tuple[np.ndarray, bool, float]  # position (2,), ok, alignment offset δ̂ (s) or NaN
+
+
+def _init(name: str, scene: str, checkpoint: str | None) -> None:
+    global _ESTIMATOR, _TENSORS
+    import torch
+
+    from companion.estimator import load_estimator
+    from sim.config import load_scene
+
+    torch.set_num_threads(1)
+    sc = load_scene(scene)
+    _ESTIMATOR = load_estimator(name, sc, checkpoint)
+    _TENSORS = sc.tensors(torch.float64)
+    warm_up(_ESTIMATOR, sc)
+
+
+def warm_up(est: Any, scene: Any) -> None:
+    """One estimate on a synthesized window, so the first real window is not seconds late."""
+    import torch
+
+    from sim.synthesis import synthesize
+
+    c = np.asarray(scene.room.vertices_m).mean(0)
+    sig = synthesize(scene.tensors(torch.float32), torch.tensor([[c[0], c[1], 0.0]]))
+    est.estimate(sig, torch.zeros(1, scene.drone.n_rotors, scene.period_samples), torch.zeros(1))
+
+
+def run_window(
+    est: Any, st: Any, signals: np.ndarray, phases: np.ndarray, azimuth_rad: float
+) -> Result:
+    """Estimate, then measure the alignment at the estimate (companion.alignment)."""
+    import torch
+
+    from companion.alignment import measure_offset
+
+    out = est.estimate(
+        torch.as_tensor(signals, dtype=torch.float32)[None],
+        torch.as_tensor(phases, dtype=torch.float32)[None],
+        torch.tensor([azimuth_rad], dtype=torch.float32),
+    )
+    pos = out.position_m[0].detach().double().numpy()
+    delta = math.nan
+    if st is not None and np.all(np.isfinite(pos)):
+        delta = measure_offset(
+            st, signals, phases, float(pos[0]), float(pos[1]), azimuth_rad, st.scene.model_rate_hz
+        )
+    return pos, bool(out.ok[0]), delta
+
+
+def _estimate(signals: np.ndarray, phases: np.ndarray, azimuth_rad: float) -> Result:
+    return run_window(_ESTIMATOR, _TENSORS, signals, phases, azimuth_rad)
+
+
+class ProcessEstimator:
+    """`await worker.estimate(signals (M, T), phases (R, N), azimuth)` in a worker process."""
+
+    def __init__(self, name: str, scene: str, checkpoint: str | None):
+        self.name = name
+        ctx = multiprocessing.get_context("spawn")
+        self._pool = ProcessPoolExecutor(
+            1, mp_context=ctx, initializer=_init, initargs=(name, scene, checkpoint)
+        )
+
+    async def estimate(self, signals: np.ndarray, phases: np.ndarray, azimuth_rad: float) -> Result:
+        loop = asyncio.get_running_loop()
+        return await loop.run_in_executor(self._pool, _estimate, signals, phases, azimuth_rad)
+
+    def close(self) -> None:
+        self._pool.shutdown(wait=False, cancel_futures=True)
+
+
+class ThreadEstimator:
+    """The same interface around an estimator object, run in a thread (tests, neural)."""
+
+    def __init__(self, estimator: Any, scene_tensors: Any = None):
+        self.estimator = estimator
+        self.st = scene_tensors  # None: no alignment measurement
+        self.name = getattr(estimator, "name", "estimator")
+
+    async def estimate(self, signals: np.ndarray, phases: np.ndarray, azimuth_rad: float) -> Result:
+        return await asyncio.to_thread(
+            run_window, self.estimator, self.st, signals, phases, azimuth_rad
+        )
+
+    def close(self) -> None:
+        pass

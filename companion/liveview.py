@@ -1,0 +1,166 @@
+"""The rerun live view: microphones, rotor phases, the room map with the estimate, health.
+
+Entities (timeline `fc_time`, FC seconds of each window's start):
+- `audio/waveform`      the window's microphone signals at the model rate (line strips)
+- `audio/spectrogram`   |STFT| of microphone 0 in dB (image, frequency × time)
+- `rotors/planned/rN`, `rotors/measured/rN`   the window's planned phase (estimator input)
+  and the measured one from telemetry (shaft angle − Ω τ), rad, at each telemetry sample
+- `room/walls`, `room/window`, `room/fix`, `room/uncertainty` (2σ ellipse), `room/truth`
+  (simulation only)
+- `health/healthy`, `health/spread_m`, `health/windows`, `health/log`
+
+`--view save FILE` writes an .rrd; `spawn` starts a native viewer; `web` serves the web
+viewer on 127.0.0.1 only (the rerun CLI with `--bind 127.0.0.1`: the SDK's own servers bind
+every interface).
+"""
+
+from __future__ import annotations
+
+import math
+import shutil
+import subprocess
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from companion.config import ViewConfig
+from sim.scene import Scene
+
+ELLIPSE_POINTS = 64
+SPECTROGRAM_FFT = 128
+
+
+def ellipse(centre: np.ndarray, cov: np.ndarray, n_sigma: float = 2.0) -> np.ndarray:
+    """(K, 2) points of the n-σ ellipse of a 2-D Gaussian."""
+    vals, vecs = np.linalg.eigh(cov)
+    a = np.linspace(0, 2 * math.pi, ELLIPSE_POINTS)
+    circle = np.stack([np.cos(a), np.sin(a)], 1) * n_sigma * np.sqrt(np.maximum(vals, 0))
+    return centre + circle @ vecs.T
+
+
+def spectrogram_db(x: np.ndarray, n_fft: int = SPECTROGRAM_FFT) -> np.ndarray:
+    """(F, T) magnitude in dB, Hann window, hop n_fft/4."""
+    hop = n_fft // 4
+    frames = np.stack([x[i : i + n_fft] for i in range(0, len(x) - n_fft + 1, hop)], 1)
+    mag = np.abs(np.fft.rfft(frames * np.hanning(n_fft)[:, None], axis=0))
+    return 20 * np.log10(mag + 1e-9)
+
+
+class LiveView:
+    def __init__(
+        self,
+        rec: Any,
+        scene: Scene,
+        truth: Callable[[float], Any] | None = None,
+        world_time: Callable[[float], float] | None = None,
+        audio_every: int = 4,
+        server: subprocess.Popen | None = None,
+    ):
+        import rerun as rr
+
+        self.rr = rr
+        self.rec = rec
+        self.scene = scene
+        self.truth = truth
+        self.world_time = world_time
+        self.audio_every = max(1, audio_every)
+        self.server = server
+        self.count = 0
+        walls = np.asarray(scene.room.vertices_m, dtype=np.float32)
+        rec.log("room/walls", rr.LineStrips2D([np.vstack([walls, walls[:1]])]), static=True)
+
+    @classmethod
+    def from_config(
+        cls,
+        cfg: ViewConfig,
+        scene: Scene,
+        truth: Callable[[float], Any] | None = None,
+        world_time: Callable[[float], float] | None = None,
+    ) -> LiveView:
+        import rerun as rr
+
+        rec = rr.RecordingStream("rotorloc")
+        server = None
+        if cfg.mode == "save":
+            rec.save(cfg.path)
+        elif cfg.mode == "spawn":
+            rec.spawn()
+        elif cfg.mode == "web":
+            exe = shutil.which("rerun")
+            if exe is None:
+                raise RuntimeError("view.mode = 'web' needs the rerun CLI (pip install rerun-sdk)")
+            grpc = cfg.web_port + 1
+            server = subprocess.Popen(
+                [
+                    exe,
+                    "--serve-web",
+                    "--bind",
+                    "127.0.0.1",
+                    "--web-viewer-port",
+                    str(cfg.web_port),
+                    "--port",
+                    str(grpc),
+                ],
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+            )
+            time.sleep(1.0)
+            rec.connect_grpc(f"rerun+http://127.0.0.1:{grpc}/proxy")
+        return cls(rec, scene, truth, world_time, cfg.audio_every, server)
+
+    def window(self, w: Any, position_m: np.ndarray, fix: Any, telem: Any) -> None:
+        rr, rec = self.rr, self.rec
+        rec.set_time("fc_time", duration=w.fc_start_s)
+        if self.count % self.audio_every == 0:
+            m, t = w.signals.shape
+            scale = 0.5 / max(float(np.abs(w.signals).max()), 1e-12)
+            k = np.arange(t, dtype=np.float32)
+            strips = [
+                np.stack([k, i + scale * w.signals[i]], 1).astype(np.float32) for i in range(m)
+            ]
+            rec.log("audio/waveform", rr.LineStrips2D(strips))
+            spec = spectrogram_db(w.signals[0])
+            img = np.clip((spec - spec.max() + 80) / 80 * 255, 0, 255).astype(np.uint8)[::-1]
+            rec.log("audio/spectrogram", rr.Image(img))
+        self.count += 1
+        self._phases(w, telem)
+        rec.log("room/window", rr.Points2D([position_m], radii=0.03))
+        rec.log("room/fix", rr.Points2D([fix.position_m], radii=0.06))
+        rec.log("room/uncertainty", rr.LineStrips2D([ellipse(fix.position_m, fix.covariance_m2)]))
+        if self.truth is not None and self.world_time is not None:
+            p = self.truth(max(self.world_time(w.local_start_s), 0.0))
+            rec.log("room/truth", rr.Points2D([[p.x_m, p.y_m]], radii=0.04))
+        rec.log("health/healthy", rr.Scalars(float(fix.healthy)))
+        rec.log("health/spread_m", rr.Scalars(fix.spread_m))
+        rec.log("health/windows", rr.Scalars(float(fix.n_windows)))
+        if fix.reason:
+            rec.log("health/log", rr.TextLog(fix.reason))
+
+    def _phases(self, w: Any, telem: Any) -> None:
+        rr, rec = self.rr, self.rec
+        n_grid = w.phases.shape[1]
+        period = self.scene.period_s
+        omega = self.scene.drone.shaft_rate_rad_s
+        samples = telem.rotor_window(w.fc_start_s, w.fc_start_s + period)
+        for s in samples:
+            tau = s.fc_s - w.fc_start_s
+            rec.set_time("fc_time", duration=s.fc_s)
+            j = min(int(tau / period * n_grid), n_grid - 1)
+            for r in range(w.phases.shape[0]):
+                meas = math.remainder(s.angle_rad[r] - omega * tau, 2 * math.pi)
+                rec.log(f"rotors/measured/r{r}", rr.Scalars(meas))
+                rec.log(
+                    f"rotors/planned/r{r}", rr.Scalars(math.remainder(w.phases[r, j], 2 * math.pi))
+                )
+        rec.set_time("fc_time", duration=w.fc_start_s)
+
+    def close(self) -> None:
+        self.rec.flush()
+        if self.server is not None:
+            self.server.terminate()
+            try:
+                self.server.wait(5)
+            except subprocess.TimeoutExpired:
+                self.server.kill()

@@ -1,0 +1,210 @@
+"""The localizer task: windows of one modulation period → estimator → aggregate → publish.
+
+While the plan runs, each period t_w = t_start + n·T_p (FC time, n ≥ 1: the first period
+lets the loop settle) becomes a window once its audio and telemetry have arrived. Checks,
+each of which discards the window and counts why: audio held and gap-free, finite and not
+silent; TIMESYNC known; yaw known and not turning too fast; rotor telemetry following the
+plan (windows.window_phases). The estimator runs in a worker process (or thread:
+companion.estimator_worker) so the link and the commander are never blocked. A failing
+estimator or NaN audio is a fault: the commander stops the modulation.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from companion.aggregate import Aggregator, Fix
+from companion.commander import ModulationCommander
+from companion.config import CompanionConfig
+from companion.publisher import Publisher, azimuth_from_yaw
+from companion.resample import kernel_half_width_s, resample_at
+from companion.ring import AudioRing
+from companion.telemetry import Telemetry
+from companion.windows import Window, WindowRejected, check_audio, window_phases
+
+log = logging.getLogger("rotorloc.localizer")
+WINDOW_SAMPLES = 1025
+ARRIVAL_MARGIN_S = 0.03  # wait this long past a window's end for late blocks and telemetry
+ALIGNMENT_WINDOWS = 9  # median over this many recent offset measurements
+MAX_ALIGNMENT_S = 1e-3  # beyond this the mapping is broken, not misaligned
+GIVE_UP_S = 2.0  # a window whose data has not come by then is dropped
+
+
+@dataclass
+class LocalizerStats:
+    windows: int = 0
+    estimates: int = 0
+    published: int = 0
+    rejected: Counter = field(default_factory=Counter)
+    latency_s: list[float] = field(default_factory=list)  # audio end → estimate sent (host)
+    estimate_s: list[float] = field(default_factory=list)  # estimator wall time
+    offsets_s: list[float] = field(default_factory=list)  # measured audio-telemetry offsets
+
+
+class LocalizerTask:
+    def __init__(
+        self,
+        cfg: CompanionConfig,
+        link: Any,
+        telem: Telemetry,
+        commander: ModulationCommander,
+        ring: AudioRing,
+        estimator: Any,
+        publisher: Publisher,
+        model_rate_hz: float,
+        view: Any = None,
+    ):
+        self.cfg = cfg
+        self.link = link
+        self.telem = telem
+        self.commander = commander
+        self.ring = ring
+        self.estimator = estimator
+        self.publisher = publisher
+        self.rate = model_rate_hz
+        self.view = view
+        self.aggregator = Aggregator(cfg.localizer)
+        self.stats = LocalizerStats()
+        self.last_fix: Fix | None = None
+        self._plan_start: float | None = None
+        self._next_n = 1
+        self._half = kernel_half_width_s(model_rate_hz)
+        self.alignment_s = 0.0  # correction of the audio sampling times (companion.alignment)
+
+    def _omega(self) -> float:
+        return self.commander.limits.shaft_rate_rad_s
+
+    def _reject(self, why: str) -> None:
+        self.stats.rejected[why.split(" (")[0]] += 1
+        log.debug("window rejected: %s", why)
+
+    async def run(self) -> None:
+        while True:
+            start = self.commander.start_fc_s if self.commander.is_active() else None
+            if start != self._plan_start:
+                self._plan_start, self._next_n = start, 1
+                self.aggregator.clear()
+            if start is None:
+                await asyncio.sleep(0.05)
+                continue
+            period = self.commander.plan.period_s
+            fc_w = start + self._next_n * period
+            fc_end = fc_w + (WINDOW_SAMPLES - 1) / self.rate
+            local_end = self.link.clock_map.fc_to_local(fc_end)[0]
+            wait = local_end + self._half + ARRIVAL_MARGIN_S - time.monotonic()
+            if wait > 0:
+                await asyncio.sleep(min(wait, 0.1))
+                continue
+            if -wait > GIVE_UP_S or (-wait > period and self._newer_complete(fc_w, period)):
+                # Behind (a stall, or the estimator is slower than the windows): skip to
+                # the newest complete window rather than queueing stale ones.
+                behind = int((-wait) / period)
+                self._next_n += max(behind, 1)
+                self._reject("late")
+                continue
+            if not self._audio_arrived(local_end):
+                await asyncio.sleep(0.02)
+                continue
+            self._next_n += 1
+            self.stats.windows += 1
+            try:
+                window = self.build_window(fc_w)
+            except WindowRejected as exc:
+                self._reject(str(exc))
+                if "NaN" in str(exc):
+                    await self.commander.fault(str(exc))
+                continue
+            await self.localize(window, local_end)
+
+    def _alignment(self, delta: float, w: Window) -> None:
+        """Keep the median of recent total offsets (companion.alignment) as the correction."""
+        if not math.isfinite(delta):
+            return
+        self.stats.offsets_s.append(w.alignment_s - delta)
+        recent = self.stats.offsets_s[-ALIGNMENT_WINDOWS:]
+        self.alignment_s = float(np.clip(np.median(recent), -MAX_ALIGNMENT_S, MAX_ALIGNMENT_S))
+
+    def _newer_complete(self, fc_w: float, period: float) -> bool:
+        nxt_end = self.link.clock_map.fc_to_local(fc_w + period + (WINDOW_SAMPLES - 1) / self.rate)[
+            0
+        ]
+        return self._audio_arrived(nxt_end)
+
+    def _audio_arrived(self, local_end: float) -> bool:
+        t_last = self.ring.time_of_frame(self.ring.end_frame)
+        return t_last is not None and t_last >= local_end + self._half + 0.006
+
+    def build_window(self, fc_w: float) -> Window:
+        cmap = self.link.clock_map
+        if cmap.estimate() is None:
+            raise WindowRejected("no TIMESYNC")
+        local_w, sigma = cmap.fc_to_local(fc_w)
+        if sigma > self.cfg.localizer.alignment_tolerance_s:
+            raise WindowRejected(f"clock mapping uncertain (σ {sigma * 1e3:.2f} ms)")
+        period = self.commander.plan.period_s
+        samples = self.telem.rotor_window(fc_w, fc_w + period)
+        phases, resid, d = window_phases(
+            samples, fc_w, self.commander.realized, period, self._omega()
+        )
+        # Rotor-angle domain: one sample per 2π/128 of base angle (windows.py).
+        t_out = (
+            local_w
+            + self.alignment_s
+            + np.arange(WINDOW_SAMPLES) / (self.rate * (1 + d / self._omega()))
+        )
+        f0 = self.ring.frame_of_time(t_out[0] - self._half - 0.005)
+        if f0 is None:
+            raise WindowRejected("no audio")
+        f0 = int(math.floor(f0))
+        n = int(math.ceil((t_out[-1] - t_out[0] + 2 * self._half + 0.01) * self.ring.rate_hz))
+        got = self.ring.read(f0, n)
+        if got is None:
+            raise WindowRejected("audio not held")
+        block, gap = got
+        if gap:
+            raise WindowRejected("audio gap")
+        t_in0 = self.ring.time_of_frame(f0)
+        signals = resample_at(block, self.ring.rate_hz, t_in0, t_out, self.rate)  # (M, T)
+        check_audio(signals)
+        yaw = self.telem.yaw_at(fc_w + 0.5 * period)
+        if yaw is None:
+            raise WindowRejected("no attitude")
+        if abs(math.degrees(yaw[1])) > self.cfg.localizer.max_yaw_rate_deg_s:
+            raise WindowRejected("turning too fast")
+        az = azimuth_from_yaw(yaw[0], self.cfg.publish.room_x_heading_deg)
+        return Window(fc_w, signals, phases, az, yaw[0], local_w, resid, self.alignment_s)
+
+    async def localize(self, w: Window, local_end: float) -> Fix | None:
+        t0 = time.perf_counter()
+        try:
+            est = await self.estimator.estimate(w.signals, w.phases, w.azimuth_rad)
+        except Exception as exc:  # a localizer error is a fault, never a crash
+            log.error("estimator failed: %s", exc)
+            self._reject("estimator error")
+            await self.commander.fault(f"localizer error: {exc}"[:80])
+            return None
+        self.stats.estimate_s.append(time.perf_counter() - t0)
+        pos, ok, delta = est
+        self._alignment(delta, w)
+        if not ok or not np.all(np.isfinite(pos)):
+            self._reject("estimator not ok")
+            return None
+        self.stats.estimates += 1
+        fc_mid = w.fc_start_s + 0.5 * (WINDOW_SAMPLES - 1) / self.rate
+        fix = self.aggregator.add(fc_mid, pos, w.azimuth_rad)
+        self.last_fix = fix
+        down = self.telem.position_ned[2] if self.telem.position_ned else 0.0
+        if self.publisher.vision(fix, w.yaw_ned_rad, down):
+            self.stats.published += 1
+            self.stats.latency_s.append(time.monotonic() - local_end)
+        if self.view is not None:
+            self.view.window(w, pos, fix, self.telem)
+        return fix

@@ -1,0 +1,204 @@
+"""What the flight controller tells the companion, checked and kept on one clock.
+
+`telemetry_task` consumes the link's messages: ROTORLOC_ROTOR_PHASE (the project dialect:
+shaft angles, rates, realized and commanded phases, plan state; FC time), ESC_STATUS (rpm,
+integrated to angles only as a flagged fallback when the dialect stream is missing),
+ATTITUDE (yaw → azimuth), LOCAL_POSITION_NED (height and speed for the hover condition) and
+HEARTBEAT (armed, mode). Every message time is FC time; `link.clock_map` (TIMESYNC) maps it
+to the host clock the audio is stamped in.
+
+A rotor-phase message is *garbled* when a field is not finite, a rotor is flagged invalid,
+its time goes backwards, or an angle disagrees with the previous angle advanced by the
+reported rate (a jump the motors cannot make). Garbled messages are dropped and counted;
+the last one's time is kept so the commander treats the stream as faulty.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+log = logging.getLogger("rotorloc.telemetry")
+
+MAX_ANGLE_RESIDUAL_RAD = 0.5  # per message at 50 Hz: ≫ loop noise, ≪ a real glitch
+GARBLED_HOLD_S = 1.0  # a garbled message keeps the stream faulty this long
+REANCHOR_S = 0.05  # beyond this gap the rate no longer predicts the angle: start afresh
+
+
+def wrap_pi(a: Any) -> Any:
+    return np.remainder(np.asarray(a) + math.pi, 2 * math.pi) - math.pi
+
+
+@dataclass(frozen=True)
+class RotorSample:
+    fc_s: float  # FC time the fields were latched
+    angle_rad: np.ndarray  # (R,) unwrapped along each spin
+    rate_rad_s: np.ndarray  # (R,)
+    phase_rad: np.ndarray  # (R,) realized φ (wrapped)
+    phase_cmd_rad: np.ndarray  # (R,)
+    plan_id: int
+    plan_state: int
+    plan_time_s: float
+    source: str  # "dialect" | "esc_rpm" (fallback: no phase, angle from integrated rpm)
+
+
+@dataclass
+class TelemetryStats:
+    rotor_messages: int = 0
+    garbled: int = 0
+    esc_fallback: int = 0
+    attitude: int = 0
+
+
+@dataclass
+class Telemetry:
+    """Latest state and short histories, in FC time."""
+
+    history_s: float = 6.0
+    rotors: deque[RotorSample] = field(default_factory=lambda: deque(maxlen=2000))
+    yaw: deque[tuple[float, float, float]] = field(default_factory=lambda: deque(maxlen=2000))
+    armed: bool = False
+    custom_mode: int = 0
+    position_ned: tuple[float, ...] | None = None  # n, e, d, vn, ve, vd
+    last_rotor_local_s: float = -math.inf
+    last_garbled_local_s: float = -math.inf
+    last_reason: str = ""
+    stats: TelemetryStats = field(default_factory=TelemetryStats)
+    _after_garbled: bool = False
+
+    # --- ingest -----------------------------------------------------------------------------
+
+    def on_rotor_phase(self, msg: Any, local_now: float) -> bool:
+        """Check and store one ROTORLOC_ROTOR_PHASE; False (and counted) when garbled."""
+        self.stats.rotor_messages += 1
+        fc_s = msg.time_usec * 1e-6
+        angle = np.asarray(msg.angle, dtype=np.float64)
+        rate = np.asarray(msg.angular_velocity, dtype=np.float64)
+        phase = np.asarray(msg.phase, dtype=np.float64)
+        cmd = np.asarray(msg.phase_cmd, dtype=np.float64)
+        n = len(angle)
+        reason = ""
+        values = np.concatenate([angle, rate, phase, cmd, [msg.plan_time]])
+        if not np.all(np.isfinite(values)):
+            reason = "non-finite field"
+        elif msg.valid & ((1 << n) - 1) != (1 << n) - 1:
+            reason = f"rotor valid bits {msg.valid:#x}"
+        unwrapped = angle
+        if not reason and self.rotors:
+            prev = self.rotors[-1]
+            dt = fc_s - prev.fc_s
+            if dt == 0:
+                return True  # the same latch instant sent twice: nothing new
+            if dt < 0:
+                reason = f"time went backwards by {-dt:.6f} s"
+            elif dt < REANCHOR_S and not self._after_garbled:
+                predicted = prev.angle_rad + 0.5 * (prev.rate_rad_s + rate) * dt
+                resid = wrap_pi(angle - predicted)
+                if np.max(np.abs(resid)) > MAX_ANGLE_RESIDUAL_RAD:
+                    reason = f"angle jump {np.max(np.abs(resid)):.2f} rad against the rate"
+                unwrapped = predicted + resid
+        self._after_garbled = bool(reason)  # the next message re-anchors the unwrapping
+        if reason:
+            self.stats.garbled += 1
+            self.last_garbled_local_s = local_now
+            self.last_reason = f"garbled rotor telemetry: {reason}"
+            if self.stats.garbled & (self.stats.garbled - 1) == 0:  # 1, 2, 4, 8, … : not a flood
+                log.warning("%s (%d so far)", self.last_reason, self.stats.garbled)
+            return False
+        self.rotors.append(
+            RotorSample(
+                fc_s,
+                unwrapped,
+                rate,
+                phase,
+                cmd,
+                int(msg.plan_id),
+                int(msg.plan_state),
+                float(msg.plan_time),
+                "dialect",
+            )
+        )
+        self.last_rotor_local_s = local_now
+        return True
+
+    def on_esc_status(self, msg: Any, local_now: float, dialect_timeout_s: float) -> None:
+        """Fallback: integrate rpm to angles when the dialect stream has been silent."""
+        if local_now - self.last_rotor_local_s < dialect_timeout_s:
+            return
+        fc_s = msg.time_usec * 1e-6
+        rate = np.asarray(msg.rpm, dtype=np.float64) * 2 * math.pi / 60
+        if not np.all(np.isfinite(rate)):
+            return
+        if self.rotors and 0 < fc_s - self.rotors[-1].fc_s < 1.0:
+            prev = self.rotors[-1]
+            angle = prev.angle_rad + 0.5 * (prev.rate_rad_s + rate) * (fc_s - prev.fc_s)
+        else:
+            angle = np.zeros_like(rate)
+        nan = np.full_like(rate, np.nan)
+        self.rotors.append(RotorSample(fc_s, angle, rate, nan, nan, 0, 0, 0.0, "esc_rpm"))
+        self.stats.esc_fallback += 1
+
+    def on_attitude(self, msg: Any) -> None:
+        if math.isfinite(msg.yaw):
+            self.yaw.append((msg.time_boot_ms * 1e-3, float(msg.yaw), float(msg.yawspeed)))
+            self.stats.attitude += 1
+
+    def on_heartbeat(self, msg: Any, dialect: Any) -> None:
+        self.armed = bool(msg.base_mode & dialect.MAV_MODE_FLAG_SAFETY_ARMED)
+        self.custom_mode = int(msg.custom_mode)
+
+    def on_local_position(self, msg: Any) -> None:
+        self.position_ned = (msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz)
+
+    # --- queries ----------------------------------------------------------------------------
+
+    def rotor_fresh(self, local_now: float, timeout_s: float) -> tuple[bool, str]:
+        """Is the dialect rotor stream usable now? (False, why) otherwise."""
+        if local_now - self.last_garbled_local_s < GARBLED_HOLD_S:
+            return False, self.last_reason
+        if not self.rotors or self.rotors[-1].source != "dialect":
+            return False, "no rotor phase telemetry (ROTORLOC_ROTOR_PHASE)"
+        age = local_now - self.last_rotor_local_s
+        if age > timeout_s:
+            return False, f"rotor phase telemetry stale ({age:.2f} s old)"
+        return True, ""
+
+    def rotor_window(self, fc_start: float, fc_end: float) -> list[RotorSample]:
+        return [s for s in self.rotors if fc_start <= s.fc_s <= fc_end and s.source == "dialect"]
+
+    def yaw_at(self, fc_s: float) -> tuple[float, float] | None:
+        """(yaw NED, yaw rate) at FC time by linear interpolation of the unwrapped yaw."""
+        if len(self.yaw) < 2:
+            return None
+        t = np.array([y[0] for y in self.yaw])
+        if not t[0] <= fc_s <= t[-1] + 0.05:
+            return None
+        yaw = np.unwrap(np.array([y[1] for y in self.yaw]))
+        rate = np.array([y[2] for y in self.yaw])
+        return float(wrap_pi(np.interp(fc_s, t, yaw))), float(np.interp(fc_s, t, rate))
+
+
+async def telemetry_task(link: Any, telem: Telemetry, dialect_timeout_s: float) -> None:
+    """Feed `telem` from the link until cancelled."""
+    d = link.dialect
+    types = ("ROTORLOC_ROTOR_PHASE", "ESC_STATUS", "ATTITUDE", "HEARTBEAT", "LOCAL_POSITION_NED")
+    with link.subscribe(*types, maxsize=1024) as sub:
+        async for msg in sub:
+            now = time.monotonic()
+            mtype = msg.get_type()
+            if mtype == "ROTORLOC_ROTOR_PHASE":
+                telem.on_rotor_phase(msg, now)
+            elif mtype == "ATTITUDE":
+                telem.on_attitude(msg)
+            elif mtype == "HEARTBEAT":
+                telem.on_heartbeat(msg, d)
+            elif mtype == "LOCAL_POSITION_NED":
+                telem.on_local_position(msg)
+            elif mtype == "ESC_STATUS":
+                telem.on_esc_status(msg, now, dialect_timeout_s)

@@ -1,0 +1,1 @@
+"""The simulated flight loop of `rotorloc demo`: world clock, mock FC, microphones."""
