@@ -54,7 +54,7 @@ class MLConfig:
     lambda_factor: float = 4.0
     lambda_max: float = 1e8
     chi2_sigmas: float = 6.0  # residual test: C/(σ̂²D) − 1 > chi2_sigmas · √(2/D) fails
-    noise_floor_rel: float = 1e-6  # σ̂ ≥ this × signal RMS (float rounding of noiseless data)
+    noise_floor_rel: float = 1e-5  # σ̂ ≥ this × signal RMS: float32 rounding and band_tol (100 dB)
     spectral: SpectralConfig = field(default_factory=SpectralConfig)
 
 

@@ -27,7 +27,8 @@ from dataclasses import dataclass
 
 import torch
 
-from sim.propagation import paths
+from sim.geometry import check_poses
+from sim.propagation import check_inside, world_points
 from sim.scene import Scene, SceneTensors
 from sim.synthesis import modulation_coefficients, source_moments
 
@@ -37,6 +38,7 @@ class SpectralConfig:
     band_tol: float = 1e-6  # discarded energy of exp(i2hφ) outside the band (sim.synthesis)
     taylor_tol: float = 1e-6  # Taylor remainder of exp(−i2πnδ/T_p) over the source ring
     dtype: torch.dtype = torch.float32
+    pose_chunk: int = 4  # poses per evaluation of the source sums
 
 
 @dataclass
@@ -87,23 +89,46 @@ class SpectralModel:
         return u, fold, fold_conj, w
 
     # ---- pose-dependent part ---------------------------------------------------------------
+    def _image_paths(self, poses: torch.Tensor, images: slice):
+        """(dist, gain, centre_dist) (G, R, P', M, S|·) over the image maps `images`.
+
+        `sim.propagation.paths` restricted to a slice of the image maps: the direct path is
+        cached (`_direct_bamp`), so only the reflected ones are computed per pose.
+        """
+        st = self.st
+        if images == slice(0, 1) and self.has_direct:  # body frame, as sim.propagation does
+            d = st.src_body[:, None, :, :] - st.mics_body[None, :, None, :]  # (R, M, S, 2)
+            dist = torch.sqrt(d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1])[None, :, None]
+            dc = st.centre_body[:, None, :] - st.mics_body[None, :, :]
+            centre_dist = torch.sqrt((dc * dc).sum(-1))[None, :, None]
+            return dist, 1 / (4 * math.pi * dist), centre_dist
+        poses = check_poses(poses).to(st.dtype)
+        src, centres, mics = world_points(st, poses)
+        check_inside(st, poses, centres, mics)
+        mat, off, gains = st.img_matrix[images], st.img_offset[images], st.img_gain[images]
+        img = torch.einsum("pij,grsj->grpsi", mat, src) + off[None, None, :, None, :]
+        img_c = torch.einsum("pij,grj->grpi", mat, centres) + off[None, None, :, :]
+        d = img[:, :, :, None, :, :] - mics[:, None, None, :, None, :]  # (G, R, P', M, S, 2)
+        dist = torch.sqrt(d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1])
+        dc = img_c[..., None, :] - mics[:, None, None, :, :]
+        centre_dist = torch.sqrt(dc[..., 0] * dc[..., 0] + dc[..., 1] * dc[..., 1])
+        gain = gains[None, None, :, None, None] / (4 * math.pi * dist)
+        if not st.all_visible:
+            maps = st.image_maps[images]
+            vis = torch.stack([st.scene.room.path_visible(m, src, mics[:, None]) for m in maps], 2)
+            gain = gain * vis.transpose(-1, -2).to(gain.dtype)  # (G, R, P', M, S)
+        return dist, gain, centre_dist
+
     def _bamp(self, poses: torch.Tensor, mod: Modulation, images: slice) -> torch.Tensor:
         """B_rhnm = Σ_{p,j} e^{−i2πnτ̄/T_p} (−i2πnδ_max/T_p)^j/j! M_rpmhj over `images`.
 
         (G, R, M, H, Nb) for poses (G, 3).
         """
         st, c = self.st, self.scene.speed_of_sound_m_s
-        pa = paths(st, poses)  # (G, R, P, M, S)
-        dist, gain, cdist = (
-            pa.dist[:, :, images],
-            pa.gain[:, :, images],
-            pa.centre_dist[:, :, images],
-        )
+        dist, gain, cdist = self._image_paths(poses, images)
         tau = dist / c
         delta = tau - cdist[..., None] / c
-        mom = source_moments(
-            st, tau, gain, delta / self.delta_max_s, mod.n_terms
-        )  # (G, R, P, M, H, J)
+        mom = source_moments(st, tau, gain, delta / self.delta_max_s, mod.n_terms)  # (G,R,P,M,H,J)
         nf = mod.n.to(self.cfg.dtype)
         x = (-2j * math.pi * self.delta_max_s / self.scene.period_s) * nf.to(st.cdtype)
         taylor = torch.stack(
@@ -116,8 +141,7 @@ class SpectralModel:
         """The direct path's B (R, M, H, Nb): pose-independent, cached per (band, order)."""
         key = (int(mod.n.abs().max()), mod.n_terms)
         if key not in self._direct:
-            centre = torch.tensor(self.scene.room.vertices_m, dtype=self.cfg.dtype).mean(0)
-            pose = torch.cat([centre, torch.zeros(1, dtype=self.cfg.dtype)])[None]
+            pose = torch.zeros(1, 3, dtype=self.cfg.dtype)  # unused: the direct path is pose-free
             self._direct[key] = self._bamp(pose, mod, slice(0, 1))[0]
         return self._direct[key]
 
@@ -125,7 +149,11 @@ class SpectralModel:
         """P (B, G, M, Q) for candidate poses (B, G, 3) and the windows' modulation (B, …)."""
         b, g = poses.shape[:2]
         images = slice(1 if self.has_direct else 0, None)
-        bamp = self._bamp(poses.reshape(b * g, 3).to(self.cfg.dtype), mod, images)
+        flat = poses.reshape(b * g, 3).to(self.cfg.dtype)
+        # small chunks: the (…, S) temporaries stay in cache (≈ 2× faster than one big call)
+        chunk = self.cfg.pose_chunk
+        parts = [self._bamp(flat[i : i + chunk], mod, images) for i in range(0, b * g, chunk)]
+        bamp = torch.cat(parts)
         bamp = bamp.reshape(b, g, *bamp.shape[1:])  # (B, G, R, M, H, Nb)
         if self.has_direct:
             bamp = bamp + self._direct_bamp(mod)

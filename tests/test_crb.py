@@ -1,0 +1,53 @@
+"""The Cramér–Rao bound: Fisher information from the rfft bins equals the time-domain one."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+
+from models.physics.crb import CRBConfig, bound_map, fisher_information, information_per_noise
+from models.physics.spectral_model import SpectralModel
+from sim.presets import preset
+from sim.scene import Scene
+from sim.synthesis import synthesize
+
+SCENE = Scene()
+
+
+def _phases(name: str) -> torch.Tensor:
+    return torch.as_tensor(preset(name).phase_samples(SCENE.period_samples), dtype=torch.float64)
+
+
+def test_fisher_information_matches_time_domain_jacobian_of_synthesis():
+    st = SCENE.tensors(torch.float64)
+    ph = _phases("gradual_frequency")
+    pose = torch.tensor([1.7, 3.2, 0.7], dtype=torch.float64)
+
+    def signal(xy: torch.Tensor) -> torch.Tensor:
+        return synthesize(st, torch.cat([xy, pose[2:]])[None], ph)[
+            0, :, : SCENE.period_samples
+        ].reshape(-1)
+
+    jac = torch.autograd.functional.jacobian(
+        signal, pose[:2], strategy="forward-mode", vectorize=True
+    )
+    a_time = jac.T @ jac  # Σ_k ∂s ∂sᵀ over one period (σ² F)
+    power_time = signal(pose[:2]).pow(2).mean()
+    a, power = information_per_noise(SpectralModel(SCENE, CRBConfig().spectral), pose[None], ph)
+    torch.testing.assert_close(a[0], a_time, rtol=1e-6, atol=0)
+    torch.testing.assert_close(power[0], power_time, rtol=1e-9, atol=0)
+
+
+def test_bound_falls_tenfold_per_20_db_and_adds_over_identical_windows():
+    model = SpectralModel(SCENE, CRBConfig().spectral)
+    poses = torch.tensor([[2.0, 3.0, 0.3], [3.5, 1.2, 4.0]], dtype=torch.float64)
+    f25, var25 = fisher_information(model, poses, _phases("slow_sine"), 25.0)
+    f45, _ = fisher_information(model, poses, _phases("slow_sine"), 45.0)
+    torch.testing.assert_close(f45, 100 * f25, rtol=1e-9, atol=0)
+    assert (var25 > 0).all()
+    bm = bound_map(SCENE, _phases("slow_sine"), 25.0, np.array([[2.0, 3.0]]), np.zeros(4))
+    assert math.isclose(bm.rms_aggregated_m[0], bm.rms_single_m[0, 0] / 2, rel_tol=1e-9)
+    # the issue's calibration: centimetres per window at 25 dB, well below a decimetre
+    assert 0.005 < bm.rms_single_m[0, 0] < 0.1

@@ -1,0 +1,103 @@
+"""Maximum likelihood by analysis-by-synthesis: exact model, noiseless accuracy, efficiency."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from models.harness import simulate_windows
+from models.physics.crb import CRBConfig, fisher_information
+from models.physics.ml_estimator import FitStatus, MaximumLikelihoodLocalizer, MLConfig
+from models.physics.spectral_model import SpectralConfig, SpectralModel
+from sim.config import load_scene
+from sim.presets import preset
+from sim.scene import Scene
+from sim.synthesis import synthesize
+
+SCENE = Scene()
+
+
+@pytest.fixture(scope="module")
+def localizer() -> MaximumLikelihoodLocalizer:
+    return MaximumLikelihoodLocalizer(SCENE)
+
+
+def _phases(name: str, dtype=torch.float32) -> torch.Tensor:
+    return torch.as_tensor(preset(name).phase_samples(SCENE.period_samples), dtype=dtype)
+
+
+def _windows(n: int, seed: int, snr_db: float, modulation: str = "slow_sine", scene: Scene = SCENE):
+    gen = torch.Generator().manual_seed(seed)
+    pos = 0.95 + 3.1 * torch.rand(n, 2, generator=gen)
+    az = 2 * math.pi * torch.rand(n, generator=gen)
+    sig, ph = simulate_windows(
+        scene.tensors(torch.float32), pos, az, _phases(modulation), snr_db, math.inf, gen
+    )
+    return pos, az, sig, ph
+
+
+def test_rfft_model_equals_the_forward_model_synthesis():
+    ph = _phases("gradual_frequency", torch.float64)
+    poses = torch.tensor([[1.2, 3.1, 0.3], [3.9, 1.0, 2.0]], dtype=torch.float64)
+    sig = synthesize(SCENE.tensors(torch.float64), poses, ph)
+    model = SpectralModel(
+        SCENE, SpectralConfig(band_tol=1e-9, taylor_tol=1e-9, dtype=torch.float64)
+    )
+    mod = model.modulation(ph.expand(2, *ph.shape))
+    fold = model.support(mod.n)
+    s = model.rfft_model(poses[:, None], mod, fold)[:, 0]
+    x, noise_var = model.measure(sig, fold[0])
+    assert float((s - x).abs().max() / x.abs().max()) < 1e-12
+    assert float(noise_var.max()) < 1e-25 * float(sig.pow(2).mean())  # nothing off the support
+
+
+def test_noise_variance_is_read_from_the_bins_off_the_support():
+    model = SpectralModel(SCENE)
+    mod = model.modulation(_phases("slow_sine").expand(3, 4, -1))
+    fold = model.support(mod.n)
+    gen = torch.Generator().manual_seed(5)
+    sigma = torch.tensor([0.01, 0.1, 1.0])
+    noise = torch.randn(3, 8, 1025, generator=gen) * sigma[:, None, None]
+    _, var = model.measure(noise, fold[0])
+    torch.testing.assert_close(var, sigma**2, rtol=0.06, atol=0)
+
+
+def test_noiseless_windows_are_localized_below_a_millimetre(localizer):
+    pos, az, sig, ph = _windows(4, seed=0, snr_db=math.inf, modulation="gradual_frequency")
+    fit = localizer.fit(sig, ph, az)
+    err = (fit.position_m - pos).norm(dim=-1)
+    assert (fit.status == int(FitStatus.CONVERGED)).all(), fit.status
+    assert float(err.max()) < 1e-3
+
+
+def test_errors_at_25_db_match_the_inverse_fisher_covariance(localizer):
+    """Efficiency: the Mahalanobis errors eᵀ F e of an efficient estimator average 2 (χ²₂)."""
+    pos, az, sig, ph = _windows(10, seed=3, snr_db=25.0, modulation="constant")
+    fit = localizer.fit(sig, ph, az)
+    assert (fit.status == int(FitStatus.CONVERGED)).all(), fit.status
+    poses = torch.cat([pos, az[:, None]], -1).double()
+    model = SpectralModel(SCENE, CRBConfig().spectral)
+    fis, _ = fisher_information(model, poses, _phases("constant", torch.float64), 25.0)
+    e = (fit.position_m - pos).double()
+    mahal = torch.einsum("bi,bij,bj->b", e, fis, e)
+    assert 0.45 < float(mahal.mean()) / 2 < 1.7  # 10 windows: ±0.32 at one standard deviation
+    # the estimator's own covariance (σ̂² from the off-support bins) is the same inverse Fisher
+    ratio = torch.linalg.det(fit.covariance_m2.double()) * torch.linalg.det(fis)
+    assert float(ratio.sqrt().min()) > 0.8 and float(ratio.sqrt().max()) < 1.25
+
+
+def test_a_room_unlike_the_model_fails_the_residual_test():
+    localizer = MaximumLikelihoodLocalizer(SCENE, MLConfig(max_iterations=8))
+    wrong = load_scene("gamma-0.95")
+    _, az, sig, ph = _windows(2, seed=7, snr_db=40.0, modulation="constant", scene=wrong)
+    fit = localizer.fit(sig, ph, az)
+    assert (fit.status != int(FitStatus.CONVERGED)).all(), fit.status  # mismatch or no convergence
+    assert (fit.status == int(FitStatus.RESIDUAL_MISMATCH)).any(), fit.status
+    assert not localizer.estimate(sig, ph, az).ok.any()
+
+
+def test_a_window_shorter_than_a_period_is_refused(localizer):
+    with pytest.raises(ValueError, match="at least one period"):
+        localizer.fit(torch.zeros(1, 8, 100), _phases("constant")[None], torch.zeros(1))
