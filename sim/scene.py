@@ -49,8 +49,12 @@ class Scene:
     def period_samples(self) -> int:
         return self.samples_per_rev * self.period_revs
 
-    def tensors(self, dtype: torch.dtype = torch.float32, device=None) -> SceneTensors:
-        return SceneTensors.build(self, dtype, device)
+    def tensors(self, dtype: torch.dtype = torch.float32, device=None, compiled: bool = False) -> SceneTensors:
+        """Pre-computed tensors. `compiled=True` runs the fast path's inner loop through
+        torch.compile (`sim.fast_kernel`): ~30× faster, ~10–20 s to compile once per process."""
+        st = SceneTensors.build(self, dtype, device)
+        st.compiled = compiled
+        return st
 
 
 @dataclass
@@ -67,6 +71,7 @@ class SceneTensors:
     img_offset: torch.Tensor  # (P, 2)
     img_gain: torch.Tensor  # (P,)
     all_visible: bool  # True when every image path is valid for interior points
+    compiled: bool = False  # fast path through torch.compile (sim.fast_kernel)
 
     @classmethod
     def build(cls, scene: Scene, dtype: torch.dtype, device) -> SceneTensors:

@@ -31,6 +31,7 @@ from collections.abc import Callable
 
 import torch
 
+from sim.geometry import check_poses
 from sim.propagation import paths
 from sim.scene import Scene, SceneTensors
 
@@ -93,32 +94,34 @@ def spectrum(
     p_m(t) = Re Σ_q P_mq exp(i 2π q t / T_p).
     """
     st = _as_tensors(scene)
+    poses = check_poses(poses).to(st.dtype)
     on_board = receivers is None
-    pa = paths(st, poses, receivers, include_direct=not on_board)  # (B, R, P', M, S)
-    batch = pa.dist.shape[0]
-    phases = check_phases(phases, st, batch)
     c_speed = st.scene.speed_of_sound_m_s
-    centre_dist = pa.centre_dist
+    coef, n, n_terms = None, None, 1
+    if phases is not None:
+        coef, n = modulation_coefficients(check_phases(phases, st, poses.shape[0]), st, band_tol)  # (…, R, H, Nb)
+        coef = coef[None] if coef.dim() == 3 else coef
+        # |δ| ≤ δ_max = (largest source radius) / c by the triangle inequality; moments of
+        # δ/δ_max and Taylor terms of (−i 2π n δ_max / T_p) both stay O(1) in float32
+        x_max = 2 * math.pi * int(n.abs().max()) * st.delta_scale_s / st.scene.period_s
+        taylor_tol = max(taylor_tol, torch.finfo(st.dtype).eps)
+        while x_max**n_terms / math.factorial(n_terms) > taylor_tol:
+            n_terms += 1
+    if on_board and st.compiled and st.all_visible:
+        mom, centre_dist = _kernel_moments(st, poses, n_terms)
+    else:
+        pa = paths(st, poses, receivers, include_direct=not on_board)  # (B, R, P', M, S)
+        tau = pa.dist / c_speed
+        rel_delta = None if n_terms == 1 else (tau - pa.centre_dist[..., None] / c_speed) / st.delta_scale_s
+        mom, centre_dist = source_moments(st, tau, pa.gain, rel_delta, n_terms), pa.centre_dist
+    batch = mom.shape[0]
     if on_board:  # the direct path rides on the body: its moments are computed once per scene
+        mom = _with_direct(st, mom, n_terms, True)
         centre_dist = torch.cat([st.direct_centre_dist().expand(batch, -1, -1, -1), centre_dist], 2)
     if phases is None:
-        mom = _with_direct(st, source_moments(st, pa.dist / c_speed, pa.gain, None, 1), 1, on_board)
         return mom[..., 0].sum(dim=(1, 2)), st.bin_h  # (B, M, H)
-    coef, n = modulation_coefficients(phases, st, band_tol)  # (…, R, H, Nb)
-    if coef.dim() == 3:
-        coef = coef[None]
     period = st.scene.period_s
-    # |δ| ≤ δ_max = (largest source radius) / c by the triangle inequality; moments of δ/δ_max
-    # and Taylor terms of (−i 2π n δ_max / T_p) both stay O(1) in float32
     delta_max = st.delta_scale_s
-    x_max = 2 * math.pi * int(n.abs().max()) * delta_max / period
-    n_terms = 1
-    taylor_tol = max(taylor_tol, torch.finfo(st.dtype).eps)
-    while x_max**n_terms / math.factorial(n_terms) > taylor_tol:
-        n_terms += 1
-    tau = pa.dist / c_speed
-    rel_delta = (tau - pa.centre_dist[..., None] / c_speed) / delta_max  # (B, R, P', M, S)
-    mom = _with_direct(st, source_moments(st, tau, pa.gain, rel_delta, n_terms), n_terms, on_board)
     x = (-2j * math.pi * delta_max / period) * n.to(st.dtype).to(st.cdtype)  # (Nb,)
     taylor = torch.stack([x**j / math.factorial(j) if j else torch.ones_like(x) for j in range(n_terms)], -1)
     centre_phase = torch.exp(
@@ -128,6 +131,21 @@ def spectrum(
     amp = torch.einsum("brhn,brmhn->bmhn", coef.expand(batch, *coef.shape[1:]), bamp)
     bins = st.bin_h[:, None] + n[None, :]  # (H, Nb)
     return amp.reshape(batch, amp.shape[1], -1), bins.reshape(-1)
+
+
+def _kernel_moments(st: SceneTensors, poses: torch.Tensor, n_terms: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Image moments through the compiled kernel (`sim.fast_kernel`), after the same checks."""
+    from sim.fast_kernel import compiled_image_moments
+    from sim.propagation import check_inside, world_points
+
+    with torch.no_grad():
+        _, centres, mics = world_points(st, poses.detach())
+        check_inside(st, poses, centres, mics)
+    re, im, centre_dist = compiled_image_moments()(
+        poses, st.src_body, st.centre_body, st.mics_body, st.img_matrix[1:], st.img_offset[1:], st.img_gain[1:],
+        st.omega_h, st.amp.real.T.contiguous(), st.amp.imag.T.contiguous(), st.scene.speed_of_sound_m_s,
+        st.delta_scale_s, n_terms)
+    return torch.complex(re, im), centre_dist
 
 
 def _with_direct(st: SceneTensors, mom: torch.Tensor, n_terms: int, on_board: bool) -> torch.Tensor:

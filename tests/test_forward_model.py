@@ -213,3 +213,12 @@ def test_default_source_model_has_the_published_order_of_magnitude():
     published = np.array([0.005, 0.05, 0.006, 0.003])
     assert rms.shape == (4,)
     assert ((rms / published > 1 / 3) & (rms / published < 3)).all(), rms
+
+
+def test_compiled_fast_path_agrees_with_the_eager_one(scene):
+    """`scene.tensors(compiled=True)` runs the inner loop through torch.compile (~10–20 s cold)."""
+    poses = POSES.float()
+    ph = _plan_phases(dtype=torch.float32)
+    eager = synthesize(scene.tensors(torch.float32), poses, ph, n_samples=200)
+    compiled = synthesize(scene.tensors(torch.float32, compiled=True), poses, ph, n_samples=200)
+    assert float((compiled - eager).norm() / eager.norm()) < 1e-5
