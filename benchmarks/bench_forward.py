@@ -37,7 +37,7 @@ def _poses(n: int, seed: int = 0) -> torch.Tensor:
 
 
 def _rate(fn, n_poses: int, repeat: int = 2) -> float:
-    fn()  # warm-up
+    fn()  # warm-up (and, compiled, the compilation for this input's shapes)
     best = math.inf
     for _ in range(repeat):
         t0 = time.perf_counter()
@@ -80,14 +80,15 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="smaller batches (a smoke run)")
     ap.add_argument("--json", default=None)
     ap.add_argument("--grid-poses", type=int, default=4096, help="poses timed for the full-grid estimate")
+    ap.add_argument("--eager", action="store_true", help="without torch.compile (default: compiled)")
     args = ap.parse_args()
     torch.manual_seed(0)
     scene = Scene()
-    st = scene.tensors(torch.float32)
+    st = scene.tensors(torch.float32, compiled=not args.eager)
     n = 128 if args.quick else 512
     poses = _poses(n)
     res: dict = {"machine": f"{platform.processor() or platform.machine()}, {torch.get_num_threads()} threads",
-                 "date": time.strftime("%Y-%m-%d"), "torch": torch.__version__}
+                 "date": time.strftime("%Y-%m-%d"), "torch": torch.__version__, "compiled": not args.eager}
 
     res["fast_unmodulated_poses_s"] = _rate(lambda: synthesize(st, poses, None, chunk=128), n)
     for name in ("slow_sine", "gradual_frequency"):
@@ -128,13 +129,14 @@ def main() -> None:
     for b in (16, 64, 256):
         scaling[f"batch_{b}"] = _rate(lambda b=b: synthesize(st, poses[:b], None, chunk=b), b)
     for order in (0, 1, 2):
-        sto = dataclasses.replace(scene, room=Room.rectangle(5, 5, 0.5, order)).tensors(torch.float32)
+        sto = dataclasses.replace(scene, room=Room.rectangle(5, 5, 0.5, order)).tensors(torch.float32,
+                                                                                        compiled=not args.eager)
         scaling[f"order_{order}"] = _rate(lambda sto=sto: synthesize(sto, poses[:128], None, chunk=128), 128)
     for per_ring in (16, 64, 128):
         src = scene.sources
         keep = np.concatenate([np.arange(0, 128, 128 // per_ring), 128 + np.arange(0, 128, 128 // per_ring)])
         sub = SourceModel(src.harmonics, src.positions_m[keep], src.amplitude[keep], src.phase_rad[keep])
-        sts = dataclasses.replace(scene, sources=sub).tensors(torch.float32)
+        sts = dataclasses.replace(scene, sources=sub).tensors(torch.float32, compiled=not args.eager)
         scaling[f"sources_{2 * per_ring}"] = _rate(lambda sts=sts: synthesize(sts, poses[:128], None, chunk=128), 128)
     res["scaling_poses_s"] = scaling
 
@@ -147,7 +149,7 @@ def main() -> None:
     mem_rate = len(sub) / (time.perf_counter() - t0)
     with tempfile.TemporaryDirectory() as d:
         t0 = time.perf_counter()
-        write_shards(scene, sub, Path(d) / "g.h5", shard_size=1024, progress=False)
+        write_shards(scene, sub, Path(d) / "g.h5", shard_size=1024, progress=False, compiled=not args.eager)
         h5_rate = len(sub) / (time.perf_counter() - t0)
     res["grid_in_memory_s_estimate"] = len(grid) / mem_rate
     res["grid_to_hdf5_s_estimate"] = len(grid) / h5_rate

@@ -31,6 +31,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     ds.add_argument("--world-size", type=int, default=None, help="number of workers (default: $WORLD_SIZE or 1)")
     ds.add_argument("--merge", action="store_true", help="merge finished shards into --out and exit")
     ds.add_argument("--dtype", choices=["float32", "float64"], default="float32")
+    ds.add_argument("--compile", action="store_true", help="torch.compile the synthesis (~3-30x faster, slow start)")
     ds.set_defaults(handler=_dataset)
     from sim.modulation_cli import register as _register_modulation; _register_modulation(ss)  # noqa: E702, I001
 

@@ -83,8 +83,8 @@ def shard_paths(out: Path, n_shards: int) -> list[Path]:
 
 def write_shards(scene: Scene, poses: np.ndarray, out: Path, phases: torch.Tensor | None = None,
                  shard_size: int = 4096, rank: int = 0, world_size: int = 1, dtype=torch.float32,
-                 meta: dict | None = None, progress: bool = True) -> list[Path]:
-    """Write this worker's missing shards; returns the paths it wrote."""
+                 meta: dict | None = None, progress: bool = True, compiled: bool = False) -> list[Path]:
+    """Write this worker's missing shards; returns the paths it wrote (`compiled`: see `Scene.tensors`)."""
     from tqdm import tqdm
 
     if not (0 <= rank < world_size):
@@ -93,7 +93,7 @@ def write_shards(scene: Scene, poses: np.ndarray, out: Path, phases: torch.Tenso
     paths = shard_paths(out, n_shards)
     paths[0].parent.mkdir(parents=True, exist_ok=True)
     mine = [k for k in range(n_shards) if k % world_size == rank and not paths[k].exists()]
-    st = scene.tensors(dtype)
+    st = scene.tensors(dtype, compiled=compiled)
     ph = None if phases is None else phases.to(dtype)
     written = []
     for k in tqdm(mine, desc=f"shards (rank {rank})", disable=not progress, unit="shard"):
@@ -191,7 +191,8 @@ def dataset_command(args: argparse.Namespace) -> int:
     dtype = torch.float32 if args.dtype == "float32" else torch.float64
     meta = {"modulation": args.modulation, "grid": {"n_side": spec.n_side, "n_azimuth": spec.n_azimuth,
             "margin_m": spec.margin_m}, "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
-    written = write_shards(scene, poses, out, phases, args.shard_size, rank, world, dtype, meta)
+    written = write_shards(scene, poses, out, phases, args.shard_size, rank, world, dtype, meta,
+                           compiled=args.compile)
     print(f"rank {rank}/{world}: wrote {len(written)} shard(s) of {n_shards} in {time.perf_counter() - t0:.1f} s")
     if world == 1:
         merge_shards(out, n_shards)
