@@ -83,8 +83,13 @@ def shard_paths(out: Path, n_shards: int) -> list[Path]:
 
 def write_shards(scene: Scene, poses: np.ndarray, out: Path, phases: torch.Tensor | None = None,
                  shard_size: int = 4096, rank: int = 0, world_size: int = 1, dtype=torch.float32,
-                 meta: dict | None = None, progress: bool = True, compiled: bool = False) -> list[Path]:
-    """Write this worker's missing shards; returns the paths it wrote (`compiled`: see `Scene.tensors`)."""
+                 meta: dict | None = None, progress: bool = True, compiled: bool = False,
+                 grid: GridSpec | None = None) -> list[Path]:
+    """Write this worker's missing shards; returns the paths it wrote (`compiled`: see `Scene.tensors`).
+
+    With `grid` (the poses are `pose_grid(scene, grid)`) in a rectangular first-order room,
+    the signals come from `sim.grid_synthesis.GridSynthesizer` (the same sums, separated by wall).
+    """
     from tqdm import tqdm
 
     if not (0 <= rank < world_size):
@@ -95,11 +100,21 @@ def write_shards(scene: Scene, poses: np.ndarray, out: Path, phases: torch.Tenso
     mine = [k for k in range(n_shards) if k % world_size == rank and not paths[k].exists()]
     st = scene.tensors(dtype, compiled=compiled)
     ph = None if phases is None else phases.to(dtype)
+    separable = None
+    if grid is not None and scene.room.is_rectangle and scene.room.max_order == 1 and mine:
+        from sim.grid_synthesis import GridSynthesizer
+
+        xs, ys, az = (np.unique(poses[:, i]) for i in range(3))
+        if len(xs) * len(ys) * len(az) == len(poses):
+            separable = GridSynthesizer(scene, xs, ys, az, ph, dtype, compiled)
     written = []
     for k in tqdm(mine, desc=f"shards (rank {rank})", disable=not progress, unit="shard"):
         sl = slice(k * shard_size, (k + 1) * shard_size)
         with torch.no_grad():
-            sig = synthesize(st, torch.as_tensor(poses[sl], dtype=dtype), ph, chunk=128)
+            if separable is not None:
+                sig = separable.signals(*separable.indices_of(np.arange(len(poses))[sl]))
+            else:
+                sig = synthesize(st, torch.as_tensor(poses[sl], dtype=dtype), ph, chunk=128)
         _write(paths[k], sig.numpy(), poses[sl], None if phases is None else phases.double().numpy(), scene,
                {**(meta or {}), "shard": k, "n_shards": n_shards})
         written.append(paths[k])
@@ -192,7 +207,7 @@ def dataset_command(args: argparse.Namespace) -> int:
     meta = {"modulation": args.modulation, "grid": {"n_side": spec.n_side, "n_azimuth": spec.n_azimuth,
             "margin_m": spec.margin_m}, "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
     written = write_shards(scene, poses, out, phases, args.shard_size, rank, world, dtype, meta,
-                           compiled=args.compile)
+                           compiled=args.compile, grid=spec)
     print(f"rank {rank}/{world}: wrote {len(written)} shard(s) of {n_shards} in {time.perf_counter() - t0:.1f} s")
     if world == 1:
         merge_shards(out, n_shards)

@@ -3,6 +3,7 @@ pre-computed tensors (one home for the geometry every synthesis path uses)."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -72,6 +73,15 @@ class SceneTensors:
     img_gain: torch.Tensor  # (P,)
     all_visible: bool  # True when every image path is valid for interior points
     compiled: bool = False  # fast path through torch.compile (sim.fast_kernel)
+    include_direct: bool = True  # on-board array: add the (cached) direct path
+
+    def with_images(self, keep: list[int], include_direct: bool) -> SceneTensors:
+        """A view with only image maps `keep` (indices ≥ 1 into `image_maps`), for sums that
+        are split by image (`sim.grid_synthesis`); the direct path is added iff `include_direct`."""
+        idx = [0] + list(keep)
+        return dataclasses.replace(
+            self, image_maps=[self.image_maps[i] for i in idx], img_matrix=self.img_matrix[idx],
+            img_offset=self.img_offset[idx], img_gain=self.img_gain[idx], include_direct=include_direct)
 
     @classmethod
     def build(cls, scene: Scene, dtype: torch.dtype, device) -> SceneTensors:

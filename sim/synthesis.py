@@ -115,7 +115,7 @@ def spectrum(
         rel_delta = None if n_terms == 1 else (tau - pa.centre_dist[..., None] / c_speed) / st.delta_scale_s
         mom, centre_dist = source_moments(st, tau, pa.gain, rel_delta, n_terms), pa.centre_dist
     batch = mom.shape[0]
-    if on_board:  # the direct path rides on the body: its moments are computed once per scene
+    if on_board and st.include_direct:  # the direct path rides on the body: moments cached per scene
         mom = _with_direct(st, mom, n_terms, True)
         centre_dist = torch.cat([st.direct_centre_dist().expand(batch, -1, -1, -1), centre_dist], 2)
     if phases is None:

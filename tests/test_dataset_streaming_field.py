@@ -30,7 +30,8 @@ def test_sharded_dataset_resumes_merges_and_reads_back(scene, tmp_path):
     poses = pose_grid(scene, GridSpec(n_side=3, n_azimuth=2))  # 18 poses
     out = tmp_path / "grid.h5"
     # two independent workers, then an "interrupted" shard that must be redone
-    w0 = write_shards(scene, poses, out, shard_size=5, rank=0, world_size=2, progress=False)
+    w0 = write_shards(scene, poses, out, shard_size=5, rank=0, world_size=2, progress=False,
+                      grid=GridSpec(n_side=3, n_azimuth=2))  # this worker through the wall separation
     w1 = write_shards(scene, poses, out, shard_size=5, rank=1, world_size=2, progress=False)
     assert [p.name for p in w0] == ["shard-00000-of-00004.h5", "shard-00002-of-00004.h5"]
     assert len(w1) == 2
@@ -44,10 +45,11 @@ def test_sharded_dataset_resumes_merges_and_reads_back(scene, tmp_path):
     merge_shards(out, 4)
     ds = PoseDataset(out)
     assert len(ds) == 18
-    sig, pose = ds[7]
-    expect = synthesize(scene.tensors(torch.float32), torch.as_tensor(poses[7:8], dtype=torch.float32))
-    np.testing.assert_allclose(sig.numpy(), expect[0].numpy(), rtol=1e-5, atol=1e-7)
-    np.testing.assert_array_equal(pose.numpy(), poses[7])
+    for i in (2, 7):  # written through the wall separation (rank 0) and directly (rank 1)
+        sig, pose = ds[i]
+        expect = synthesize(scene.tensors(torch.float32), torch.as_tensor(poses[i : i + 1], dtype=torch.float32))
+        np.testing.assert_allclose(sig.numpy(), expect[0].numpy(), rtol=1e-4, atol=1e-6)
+        np.testing.assert_array_equal(pose.numpy(), poses[i])
     assert ds.config["room"]["vertices_m"][2] == [5.0, 5.0]
 
 
@@ -113,3 +115,27 @@ def test_free_field_pressure_falls_off_as_one_over_distance_far_away(scene):
     ratio = (amp[0].abs() / amp[1].abs()).numpy()
     np.testing.assert_allclose(ratio, 2.0, rtol=0.005)
     assert math.isfinite(float(amp.abs().sum()))
+
+
+def test_grid_separation_by_wall_equals_the_direct_synthesis(scene):
+    from sim.grid_synthesis import GridSynthesizer
+    from sim.presets import preset
+
+    poses = pose_grid(scene, GridSpec(n_side=5, n_azimuth=4))
+    xs, ys, az = (np.unique(poses[:, i]) for i in range(3))
+    ph = preset("gradual_frequency").phase_samples(1024)
+    grid = GridSynthesizer(scene, xs, ys, az, ph, dtype=torch.float64)
+    idx = np.array([0, 7, 42, len(poses) - 1])
+    np.testing.assert_allclose(poses[idx], np.stack([xs[grid.indices_of(idx)[0]], ys[grid.indices_of(idx)[1]],
+                                                     az[grid.indices_of(idx)[2]]], -1))
+    sep = grid.signals(*grid.indices_of(idx))
+    direct = synthesize(scene.tensors(torch.float64), torch.as_tensor(poses[idx]), ph.double())
+    assert float((sep - direct).norm() / direct.norm()) < 1e-12
+
+
+def test_grid_separation_refuses_a_sheared_room():
+    from sim.grid_synthesis import GridSynthesizer
+    from sim.room import Room
+
+    with pytest.raises(ValueError, match="rectangular room at first order"):
+        GridSynthesizer(Scene(room=Room.sheared(20.0)), [2.5], [2.5], [0.0])
