@@ -22,6 +22,7 @@ import numpy as np
 import torch
 
 from sim.dataset import GridSpec, pose_grid, write_shards
+from sim.grid_synthesis import GridSynthesizer
 from sim.modulation import period_grid, phase
 from sim.presets import preset
 from sim.room import Room
@@ -87,8 +88,12 @@ def main() -> None:
     st = scene.tensors(torch.float32, compiled=not args.eager)
     n = 128 if args.quick else 512
     poses = _poses(n)
-    res: dict = {"machine": f"{platform.processor() or platform.machine()}, {torch.get_num_threads()} threads",
-                 "date": time.strftime("%Y-%m-%d"), "torch": torch.__version__, "compiled": not args.eager}
+    res: dict = {
+        "machine": f"{platform.processor() or platform.machine()}, {torch.get_num_threads()} threads",
+        "date": time.strftime("%Y-%m-%d"),
+        "torch": torch.__version__,
+        "compiled": not args.eager,
+    }
 
     res["fast_unmodulated_poses_s"] = _rate(lambda: synthesize(st, poses, None, chunk=128), n)
     for name in ("slow_sine", "gradual_frequency"):
@@ -129,8 +134,9 @@ def main() -> None:
     for b in (16, 64, 256):
         scaling[f"batch_{b}"] = _rate(lambda b=b: synthesize(st, poses[:b], None, chunk=b), b)
     for order in (0, 1, 2):
-        sto = dataclasses.replace(scene, room=Room.rectangle(5, 5, 0.5, order)).tensors(torch.float32,
-                                                                                        compiled=not args.eager)
+        sto = dataclasses.replace(scene, room=Room.rectangle(5, 5, 0.5, order)).tensors(
+            torch.float32, compiled=not args.eager
+        )
         scaling[f"order_{order}"] = _rate(lambda sto=sto: synthesize(sto, poses[:128], None, chunk=128), 128)
     for per_ring in (16, 64, 128):
         src = scene.sources
@@ -140,21 +146,43 @@ def main() -> None:
         scaling[f"sources_{2 * per_ring}"] = _rate(lambda sts=sts: synthesize(sts, poses[:128], None, chunk=128), 128)
     res["scaling_poses_s"] = scaling
 
-    # the full 254,016-pose grid: timed on a subset, written to HDF5 through the dataset path
-    grid = pose_grid(scene, GridSpec())
-    sub = grid[: (512 if args.quick else args.grid_poses)]
+    # the full 254,016-pose grid: by wall separation (sim.grid_synthesis), timed build + a
+    # subset of the rendering, extrapolated; HDF5 through the dataset writer, a subset of shards
+    spec = GridSpec()
+    grid = pose_grid(scene, spec)
+    xs, ys, az = (np.unique(grid[:, i]) for i in range(3))
     t0 = time.perf_counter()
-    with torch.no_grad():
-        synthesize(st, torch.as_tensor(sub, dtype=torch.float32), None, chunk=256)
-    mem_rate = len(sub) / (time.perf_counter() - t0)
+    sep = GridSynthesizer(scene, xs, ys, az, None, compiled=not args.eager)
+    build = time.perf_counter() - t0
+    n_sub = 4096 if args.quick else 32768
+    t0 = time.perf_counter()
+    for i in range(0, n_sub, 4096):
+        sep.signals(*sep.indices_of(np.arange(i, min(i + 4096, n_sub))))
+    render_rate = n_sub / (time.perf_counter() - t0)
+    res["grid_build_s"] = build
+    res["grid_in_memory_s_estimate"] = build + len(grid) / render_rate
+    shard_size, world = 4096, (16 if not args.quick else 32)
+    n_shards = -(-len(grid) // shard_size)
     with tempfile.TemporaryDirectory() as d:
         t0 = time.perf_counter()
-        write_shards(scene, sub, Path(d) / "g.h5", shard_size=1024, progress=False, compiled=not args.eager)
-        h5_rate = len(sub) / (time.perf_counter() - t0)
-    res["grid_in_memory_s_estimate"] = len(grid) / mem_rate
-    res["grid_to_hdf5_s_estimate"] = len(grid) / h5_rate
+        written = write_shards(
+            scene,
+            grid,
+            Path(d) / "g.h5",
+            shard_size=shard_size,
+            rank=0,
+            world_size=world,
+            progress=False,
+            compiled=not args.eager,
+            grid=spec,
+        )
+        took = time.perf_counter() - t0
+    res["grid_to_hdf5_s_estimate"] = took + (took - build) * (n_shards / len(written) - 1)
+    res["grid_direct_path_poses_s"] = _rate(
+        lambda: synthesize(st, torch.as_tensor(grid[:1024], dtype=torch.float32), None, chunk=256), 1024, repeat=1
+    )
 
-    print(f"| quantity | value |\n|---|---|")
+    print("| quantity | value |\n|---|---|")
     for key, v in res.items():
         if isinstance(v, dict):
             for kk, vv in v.items():

@@ -77,8 +77,11 @@ def split_positions(n_positions: int, fractions=(0.8, 0.1, 0.1), seed: int = 0) 
     perm = np.random.default_rng(seed).permutation(n_positions)
     n_train = int(round(fractions[0] * n_positions))
     n_val = int(round(fractions[1] * n_positions))
-    return {"train": np.sort(perm[:n_train]), "val": np.sort(perm[n_train:n_train + n_val]),
-            "test": np.sort(perm[n_train + n_val:])}
+    return {
+        "train": np.sort(perm[:n_train]),
+        "val": np.sort(perm[n_train : n_train + n_val]),
+        "test": np.sort(perm[n_train + n_val :]),
+    }
 
 
 def simulate_windows(
@@ -144,12 +147,24 @@ class EvalReport:
         }
 
     def summary(self) -> dict:
-        return {"estimator": self.estimator, "modulation": self.modulation, "config": self.config,
-                "span_m": self.span_m, **self.metrics(), **self.extra}
+        return {
+            "estimator": self.estimator,
+            "modulation": self.modulation,
+            "config": self.config,
+            "span_m": self.span_m,
+            **self.metrics(),
+            **self.extra,
+        }
 
     def save_npz(self, path: str | Path) -> None:
-        np.savez(path, positions_m=self.positions_m, azimuths_rad=self.azimuths_rad,
-                 estimates_m=self.estimates_m, ok=self.ok, aggregated_m=self.aggregated_m)
+        np.savez(
+            path,
+            positions_m=self.positions_m,
+            azimuths_rad=self.azimuths_rad,
+            estimates_m=self.estimates_m,
+            ok=self.ok,
+            aggregated_m=self.aggregated_m,
+        )
 
 
 def evaluate(
@@ -198,8 +213,9 @@ def evaluate(
         pts = est[k][ok[k]]
         agg[k] = geometric_median(torch.as_tensor(pts)).numpy() if len(pts) else np.nan
     cfg_dict = {k: (v if not isinstance(v, float) or math.isfinite(v) else "inf") for k, v in asdict(cfg).items()}
-    return EvalReport(estimator.name, modulation_name, cfg_dict, span, positions, az, est, ok, agg,
-                      t_est / max(1, len(pos_all)))
+    return EvalReport(
+        estimator.name, modulation_name, cfg_dict, span, positions, az, est, ok, agg, t_est / max(1, len(pos_all))
+    )
 
 
 def write_table(reports: list[EvalReport], out_dir: str | Path, name: str = "results") -> tuple[Path, Path]:
@@ -208,7 +224,10 @@ def write_table(reports: list[EvalReport], out_dir: str | Path, name: str = "res
     out.mkdir(parents=True, exist_ok=True)
     rows = [r.summary() for r in reports]
     (out / f"{name}.json").write_text(json.dumps(rows, indent=2, default=float))
-    head = "| estimator | modulation | sensor SNR | RMS single (cm) | RMS single (rel) | RMS aggregated (cm) | RMS aggregated (rel) | failures |"
+    head = (
+        "| estimator | modulation | sensor SNR | RMS single (cm) | RMS single (rel) "
+        "| RMS aggregated (cm) | RMS aggregated (rel) | failures |"
+    )
     lines = [head, "|" + "---|" * 8]
     for r in rows:
         lines.append(

@@ -37,7 +37,9 @@ def _resolve(path_or_name: str | Path) -> Path:
     if str(path_or_name) in shipped_setups():
         with resources.as_file(resources.files("sim") / "data" / "setups" / f"{path_or_name}.toml") as q:
             return Path(q)
-    raise FileNotFoundError(f"setup {path_or_name!r}: no such file, and not a shipped setup ({', '.join(shipped_setups())})")
+    raise FileNotFoundError(
+        f"setup {path_or_name!r}: no such file, and not a shipped setup ({', '.join(shipped_setups())})"
+    )
 
 
 def _get(table: dict, key: str, where: str, kind: type | tuple, default: Any = ...):
@@ -61,7 +63,11 @@ def _points(value: Any, where: str) -> tuple[tuple[float, float], ...]:
         raise ConfigError(f"{where}: expected a non-empty list of [x, y] pairs in m")
     out = []
     for i, p in enumerate(value):
-        if not (isinstance(p, list) and len(p) == 2 and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in p)):
+        if not (
+            isinstance(p, list)
+            and len(p) == 2
+            and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in p)
+        ):
             raise ConfigError(f"{where}[{i}]: expected [x, y] (two numbers in m), got {p!r}")
         out.append((float(p[0]), float(p[1])))
     return tuple(out)
@@ -81,7 +87,9 @@ def room_from_table(t: dict, where: str = "room") -> Room:
     try:
         if kind == "rectangle":
             _unknown(t, common | {"width_m", "height_m"}, where)
-            return Room.rectangle(_get(t, "width_m", where, float, 5.0), _get(t, "height_m", where, float, 5.0), gamma, order)
+            return Room.rectangle(
+                _get(t, "width_m", where, float, 5.0), _get(t, "height_m", where, float, 5.0), gamma, order
+            )
         if kind == "scaled":
             _unknown(t, common | {"area_factor", "side_m"}, where)
             return Room.scaled(_get(t, "area_factor", where, float), _get(t, "side_m", where, float, 5.0), gamma, order)
@@ -119,7 +127,9 @@ def scene_from_dict(d: dict, base_dir: Path | None = None) -> Scene:
     ref = Drone()
     try:
         drone = Drone(
-            rotor_centres_m=_points(dt["rotor_centres_m"], "drone.rotor_centres_m") if "rotor_centres_m" in dt else ref.rotor_centres_m,
+            rotor_centres_m=_points(dt["rotor_centres_m"], "drone.rotor_centres_m")
+            if "rotor_centres_m" in dt
+            else ref.rotor_centres_m,
             spin=tuple(_get(dt, "spin", "drone", list, list(ref.spin))),
             shaft_rate_rad_s=_get(dt, "shaft_rate_rad_s", "drone", float, ref.shaft_rate_rad_s),
             rotor_radius_m=_get(dt, "rotor_radius_m", "drone", float, ref.rotor_radius_m),
@@ -138,8 +148,9 @@ def scene_from_dict(d: dict, base_dir: Path | None = None) -> Scene:
         count = _get(mt, "count", "mics", int, 8)
         if count < 1:
             raise ConfigError(f"mics.count: must be ≥ 1, got {count}")
-        mics = MicArray.ring(count, _get(mt, "radius_m", "mics", float, 0.9144),
-                             math.radians(_get(mt, "offset_deg", "mics", float, 0.0)))
+        mics = MicArray.ring(
+            count, _get(mt, "radius_m", "mics", float, 0.9144), math.radians(_get(mt, "offset_deg", "mics", float, 0.0))
+        )
 
     room = room_from_table(d.get("room", {}))
 

@@ -55,15 +55,18 @@ def pose_grid(scene: Scene, spec: GridSpec) -> np.ndarray:
     return poses
 
 
-def _write(path: Path, signals: np.ndarray, poses: np.ndarray, phases: np.ndarray | None,
-           scene: Scene, meta: dict) -> None:
+def _write(
+    path: Path, signals: np.ndarray, poses: np.ndarray, phases: np.ndarray | None, scene: Scene, meta: dict
+) -> None:
     from sim.config import scene_to_dict
 
     tmp = path.with_name(path.name + f".tmp{os.getpid()}")
     with h5py.File(tmp, "w") as f:
         f.create_dataset("signals", data=signals, chunks=(min(256, max(1, len(signals))), *signals.shape[1:]))
         f.create_dataset("poses", data=poses)
-        f.create_dataset("phases", data=np.zeros((scene.drone.n_rotors, scene.period_samples)) if phases is None else phases)
+        f.create_dataset(
+            "phases", data=np.zeros((scene.drone.n_rotors, scene.period_samples)) if phases is None else phases
+        )
         src = f.create_group("source")
         src.create_dataset("positions_m", data=scene.sources.positions_m)
         src.create_dataset("amplitude", data=scene.sources.amplitude)
@@ -81,10 +84,20 @@ def shard_paths(out: Path, n_shards: int) -> list[Path]:
     return [d / f"shard-{k:05d}-of-{n_shards:05d}.h5" for k in range(n_shards)]
 
 
-def write_shards(scene: Scene, poses: np.ndarray, out: Path, phases: torch.Tensor | None = None,
-                 shard_size: int = 4096, rank: int = 0, world_size: int = 1, dtype=torch.float32,
-                 meta: dict | None = None, progress: bool = True, compiled: bool = False,
-                 grid: GridSpec | None = None) -> list[Path]:
+def write_shards(
+    scene: Scene,
+    poses: np.ndarray,
+    out: Path,
+    phases: torch.Tensor | None = None,
+    shard_size: int = 4096,
+    rank: int = 0,
+    world_size: int = 1,
+    dtype=torch.float32,
+    meta: dict | None = None,
+    progress: bool = True,
+    compiled: bool = False,
+    grid: GridSpec | None = None,
+) -> list[Path]:
     """Write this worker's missing shards; returns the paths it wrote (`compiled`: see `Scene.tensors`).
 
     With `grid` (the poses are `pose_grid(scene, grid)`) in a rectangular first-order room,
@@ -115,8 +128,14 @@ def write_shards(scene: Scene, poses: np.ndarray, out: Path, phases: torch.Tenso
                 sig = separable.signals(*separable.indices_of(np.arange(len(poses))[sl]))
             else:
                 sig = synthesize(st, torch.as_tensor(poses[sl], dtype=dtype), ph, chunk=128)
-        _write(paths[k], sig.numpy(), poses[sl], None if phases is None else phases.double().numpy(), scene,
-               {**(meta or {}), "shard": k, "n_shards": n_shards})
+        _write(
+            paths[k],
+            sig.numpy(),
+            poses[sl],
+            None if phases is None else phases.double().numpy(),
+            scene,
+            {**(meta or {}), "shard": k, "n_shards": n_shards},
+        )
         written.append(paths[k])
     return written
 
@@ -169,7 +188,9 @@ class PoseDataset(torch.utils.data.Dataset):
         try:
             with h5py.File(self.path, "r") as f:
                 if f.attrs.get("format") != DATASET_FORMAT:
-                    raise ValueError(f"{self.path}: not a rotorloc pose dataset (format attr {f.attrs.get('format')!r})")
+                    raise ValueError(
+                        f"{self.path}: not a rotorloc pose dataset (format attr {f.attrs.get('format')!r})"
+                    )
                 self.poses = f["poses"][()]
                 self.phases = f["phases"][()]
                 self.config = json.loads(f.attrs["config"])
@@ -204,10 +225,14 @@ def dataset_command(args: argparse.Namespace) -> int:
     phases = modulation_phases(args.modulation, scene)
     t0 = time.perf_counter()
     dtype = torch.float32 if args.dtype == "float32" else torch.float64
-    meta = {"modulation": args.modulation, "grid": {"n_side": spec.n_side, "n_azimuth": spec.n_azimuth,
-            "margin_m": spec.margin_m}, "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
-    written = write_shards(scene, poses, out, phases, args.shard_size, rank, world, dtype, meta,
-                           compiled=args.compile, grid=spec)
+    meta = {
+        "modulation": args.modulation,
+        "grid": {"n_side": spec.n_side, "n_azimuth": spec.n_azimuth, "margin_m": spec.margin_m},
+        "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+    }
+    written = write_shards(
+        scene, poses, out, phases, args.shard_size, rank, world, dtype, meta, compiled=args.compile, grid=spec
+    )
     print(f"rank {rank}/{world}: wrote {len(written)} shard(s) of {n_shards} in {time.perf_counter() - t0:.1f} s")
     if world == 1:
         merge_shards(out, n_shards)

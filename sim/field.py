@@ -68,7 +68,9 @@ def field_command(args: argparse.Namespace) -> int:
     cx, cy = v.mean(0)
     pose = (cx if args.x is None else args.x, cy if args.y is None else args.y, math.radians(args.azimuth_deg))
     times_ms = [float(s) for s in args.times_ms.split(",") if s.strip()]
-    room_free = Room.rectangle(float(np.ptp(v[:, 0])) + 4, float(np.ptp(v[:, 1])) + 4, 0.0, 0, (v[:, 0].min() - 2, v[:, 1].min() - 2))
+    room_free = Room.rectangle(
+        float(np.ptp(v[:, 0])) + 4, float(np.ptp(v[:, 1])) + 4, 0.0, 0, (v[:, 0].min() - 2, v[:, 1].min() - 2)
+    )
     free = dataclasses.replace(scene, room=room_free)
     half = 2.5
     ext = ((pose[0] - half, pose[1] - half), (pose[0] + half, pose[1] + half))
@@ -79,7 +81,7 @@ def field_command(args: argparse.Namespace) -> int:
     ]
     fig, axes = plt.subplots(1, len(panels), figsize=(4.2 * len(panels), 4.4), constrained_layout=True)
     lim = np.nanpercentile(np.abs(f_room), 99)
-    for ax, (title, f, xs, ys, t) in zip(np.atleast_1d(axes), panels):
+    for ax, (title, f, xs, ys, t) in zip(np.atleast_1d(axes), panels, strict=True):
         im = ax.imshow(f, origin="lower", extent=(xs[0], xs[-1], ys[0], ys[-1]), cmap="RdBu_r", vmin=-lim, vmax=lim)
         ax.set_title(f"{title}, t = {t:g} ms")
         ax.set_xlabel("x (m)")
@@ -88,8 +90,10 @@ def field_command(args: argparse.Namespace) -> int:
         ax.plot(poly[:, 0], poly[:, 1], "k-", lw=1)
         ax.set_aspect("equal")
     fig.colorbar(im, ax=axes, shrink=0.8, label="pressure (model units)")
-    fig.suptitle(f"rotor pressure field, pose ({pose[0]:.2f} m, {pose[1]:.2f} m, {args.azimuth_deg:g}°), "
-                 f"γ = {scene.room.reflection[0]:g}, order {scene.room.max_order}")
+    fig.suptitle(
+        f"rotor pressure field, pose ({pose[0]:.2f} m, {pose[1]:.2f} m, {args.azimuth_deg:g}°), "
+        f"γ = {scene.room.reflection[0]:g}, order {scene.room.max_order}"
+    )
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=110)

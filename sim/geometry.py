@@ -66,9 +66,7 @@ class Drone:
 class MicArray:
     """Microphone positions in the body frame, metres (default: 8 on a 0.9144 m circle)."""
 
-    positions_m: tuple[tuple[float, float], ...] = field(
-        default_factory=lambda: MicArray.ring_positions(8, 0.9144)
-    )
+    positions_m: tuple[tuple[float, float], ...] = field(default_factory=lambda: MicArray.ring_positions(8, 0.9144))
 
     def __post_init__(self) -> None:
         if len(self.positions_m) == 0:
@@ -80,7 +78,10 @@ class MicArray:
     @staticmethod
     def ring_positions(n: int, radius_m: float, offset_rad: float = 0.0) -> tuple[tuple[float, float], ...]:
         return tuple(
-            (radius_m * math.cos(offset_rad + 2 * math.pi * k / n), radius_m * math.sin(offset_rad + 2 * math.pi * k / n))
+            (
+                radius_m * math.cos(offset_rad + 2 * math.pi * k / n),
+                radius_m * math.sin(offset_rad + 2 * math.pi * k / n),
+            )
             for k in range(n)
         )
 

@@ -19,9 +19,17 @@ from sim.synthesis import render, spectrum
 
 
 class GridSynthesizer:
-    def __init__(self, scene: Scene, xs: np.ndarray, ys: np.ndarray, azimuths: np.ndarray,
-                 phases: torch.Tensor | None = None, dtype: torch.dtype = torch.float32,
-                 compiled: bool = False, chunk: int = 256):
+    def __init__(
+        self,
+        scene: Scene,
+        xs: np.ndarray,
+        ys: np.ndarray,
+        azimuths: np.ndarray,
+        phases: torch.Tensor | None = None,
+        dtype: torch.dtype = torch.float32,
+        compiled: bool = False,
+        chunk: int = 256,
+    ):
         room = scene.room
         if not (room.is_rectangle and room.max_order == 1):
             raise ValueError(f"grid separation needs a rectangular room at first order; {room.name!r} is not")
@@ -43,8 +51,10 @@ class GridSynthesizer:
                 poses = np.zeros((cc.size, 3))
                 poses[:, axis], poses[:, 1 - axis], poses[:, 2] = cc.ravel(), centre[1 - axis], aa.ravel()
                 st_w = self.st.with_images([p], False)
-                parts = [spectrum(st_w, torch.as_tensor(poses[i:i + chunk], dtype=dtype), ph)[0]
-                         for i in range(0, len(poses), chunk)]
+                parts = [
+                    spectrum(st_w, torch.as_tensor(poses[i : i + chunk], dtype=dtype), ph)[0]
+                    for i in range(0, len(poses), chunk)
+                ]
                 amp = torch.cat(parts).reshape(len(coord), len(self.az), *parts[0].shape[1:])
                 self.walls.append((axis, amp))
 

@@ -64,8 +64,9 @@ def direct_paths(st: SceneTensors) -> Paths:
     return Paths(dist=d0[None, :, None], gain=(1 / (4 * math.pi * d0))[None, :, None], centre_dist=c0[None, :, None])
 
 
-def paths(st: SceneTensors, poses: torch.Tensor, receivers: torch.Tensor | None = None,
-          include_direct: bool = True) -> Paths:
+def paths(
+    st: SceneTensors, poses: torch.Tensor, receivers: torch.Tensor | None = None, include_direct: bool = True
+) -> Paths:
     """All propagation paths for poses (B, 3); receivers (B, M, 2) in the room, default the array.
 
     With the on-board array, `include_direct=False` leaves out the direct path (see

@@ -80,8 +80,15 @@ class Room:
 
     # ---- constructors: the paper's robustness rooms -------------------------------------
     @classmethod
-    def rectangle(cls, width_m: float = 5.0, height_m: float = 5.0, gamma: float = 0.5, max_order: int = 1,
-                  origin_m: tuple[float, float] = (0.0, 0.0), name: str = "rectangle") -> Room:
+    def rectangle(
+        cls,
+        width_m: float = 5.0,
+        height_m: float = 5.0,
+        gamma: float = 0.5,
+        max_order: int = 1,
+        origin_m: tuple[float, float] = (0.0, 0.0),
+        name: str = "rectangle",
+    ) -> Room:
         x0, y0 = origin_m
         verts = ((x0, y0), (x0 + width_m, y0), (x0 + width_m, y0 + height_m), (x0, y0 + height_m))
         return cls(verts, (gamma,) * 4, max_order, name)

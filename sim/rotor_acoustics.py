@@ -101,8 +101,9 @@ def rotor_pressure(observers: np.ndarray, t: np.ndarray, ld: RotorLoading | None
     return out
 
 
-def virtual_recording(ld: RotorLoading | None = None, angles: int = 64, revs: int = 1,
-                      harmonics=HARMONICS) -> tuple[np.ndarray, np.ndarray]:
+def virtual_recording(
+    ld: RotorLoading | None = None, angles: int = 64, revs: int = 1, harmonics=HARMONICS
+) -> tuple[np.ndarray, np.ndarray]:
     """Microphone rings at the recording radii; signals projected onto the model's harmonics."""
     ang = 2 * np.pi * (np.arange(angles) + 0.5) / angles
     mics = np.concatenate([np.stack([r * np.cos(ang), r * np.sin(ang)], -1) for r in RECORDING_RADII_M])
@@ -132,15 +133,25 @@ def main() -> None:
     scale = TARGET_RMS[1] / rms[1]
     model = res.model
     model = type(model)(
-        harmonics=model.harmonics, positions_m=model.positions_m, amplitude=model.amplitude * scale,
-        phase_rad=model.phase_rad, name="rotorloc default (rotating two-blade loading noise)",
-        provenance={**model.provenance, "derivation": "sim.rotor_acoustics", "loading": ld.__dict__,
-                    "level_scale": float(scale)},
+        harmonics=model.harmonics,
+        positions_m=model.positions_m,
+        amplitude=model.amplitude * scale,
+        phase_rad=model.phase_rad,
+        name="rotorloc default (rotating two-blade loading noise)",
+        provenance={
+            **model.provenance,
+            "derivation": "sim.rotor_acoustics",
+            "loading": ld.__dict__,
+            "level_scale": float(scale),
+        },
     )
     out = Path(__file__).parent / "data" / "default_source.npz"
     model.save(out)
     print(f"wrote {out}: relative fit residual {res.relative_residual:.2e}, {res.iterations} L-BFGS evaluations")
-    print("per-harmonic RMS amplitude:", ", ".join(f"h={h:g}: {a:.4f}" for h, a in zip(model.harmonics, model.rms_amplitude())))
+    print(
+        "per-harmonic RMS amplitude:",
+        ", ".join(f"h={h:g}: {a:.4f}" for h, a in zip(model.harmonics, model.rms_amplitude(), strict=True)),
+    )
 
 
 if __name__ == "__main__":

@@ -80,8 +80,13 @@ class SceneTensors:
         are split by image (`sim.grid_synthesis`); the direct path is added iff `include_direct`."""
         idx = [0] + list(keep)
         return dataclasses.replace(
-            self, image_maps=[self.image_maps[i] for i in idx], img_matrix=self.img_matrix[idx],
-            img_offset=self.img_offset[idx], img_gain=self.img_gain[idx], include_direct=include_direct)
+            self,
+            image_maps=[self.image_maps[i] for i in idx],
+            img_matrix=self.img_matrix[idx],
+            img_offset=self.img_offset[idx],
+            img_gain=self.img_gain[idx],
+            include_direct=include_direct,
+        )
 
     @classmethod
     def build(cls, scene: Scene, dtype: torch.dtype, device) -> SceneTensors:

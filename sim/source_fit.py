@@ -67,7 +67,9 @@ def fit_source_model(
     if signals.ndim != 2 or signals.shape[0] != mic_positions.shape[0]:
         raise ValueError(f"signals must be (M, T) with M = {mic_positions.shape[0]} microphones, got {signals.shape}")
     if signals.shape[1] < cfg.samples_per_rev:
-        raise ValueError(f"signals need at least one revolution ({cfg.samples_per_rev} samples), got {signals.shape[1]}")
+        raise ValueError(
+            f"signals need at least one revolution ({cfg.samples_per_rev} samples), got {signals.shape[1]}"
+        )
     if not np.isfinite(signals).all():
         raise ValueError("signals contain NaN or inf")
     g = transfer_matrix(mic_positions, source_positions, cfg)  # (M, S, H)
@@ -81,8 +83,14 @@ def fit_source_model(
     # mean energy of the signal one unit of |A| produces: Σ_t |G|² cos² ≈ |G|² T / 2
     column_energy = float((g.abs() ** 2).sum(0).mean()) * signals.shape[1] / 2
     lam = cfg.ridge * column_energy
-    opt = torch.optim.LBFGS([x], max_iter=cfg.max_iter, tolerance_grad=cfg.tolerance,
-                            tolerance_change=cfg.tolerance, history_size=50, line_search_fn="strong_wolfe")
+    opt = torch.optim.LBFGS(
+        [x],
+        max_iter=cfg.max_iter,
+        tolerance_grad=cfg.tolerance,
+        tolerance_change=cfg.tolerance,
+        history_size=50,
+        line_search_fn="strong_wolfe",
+    )
     steps = [0]
 
     def closure():
@@ -107,14 +115,19 @@ def fit_source_model(
         amplitude=np.abs(a_np),
         phase_rad=np.angle(a_np),
         name="fitted",
-        provenance={"fit": "L-BFGS", "relative_residual": resid, "microphones": int(mic_positions.shape[0]),
-                    "ridge": cfg.ridge},
+        provenance={
+            "fit": "L-BFGS",
+            "relative_residual": resid,
+            "microphones": int(mic_positions.shape[0]),
+            "ridge": cfg.ridge,
+        },
     )
     return FitResult(model=model, relative_residual=resid, iterations=steps[0])
 
 
-def synthesize_free_field(model: SourceModel, mic_positions: np.ndarray, n_samples: int,
-                          cfg: FitConfig | None = None) -> np.ndarray:
+def synthesize_free_field(
+    model: SourceModel, mic_positions: np.ndarray, n_samples: int, cfg: FitConfig | None = None
+) -> np.ndarray:
     """The model's free-field signals at rotor-frame positions (M, 2) → (M, n_samples)."""
     cfg = cfg or FitConfig(harmonics=model.harmonics)
     g = transfer_matrix(mic_positions, model.positions_m, cfg)

@@ -138,7 +138,9 @@ def load_authors_npz(path: str | Path, rotor_tolerance: float = 1e-9) -> SourceM
     data = _open_npz(path)
     for key in ("coeffs", "phi_0", "harmonies"):
         if key not in data:
-            raise ValueError(f"{path}: missing array {key!r}; the authors' file has coeffs, phi_0, harmonies, omega, num_rotors")
+            raise ValueError(
+                f"{path}: missing array {key!r}; the authors' file has coeffs, phi_0, harmonies, omega, num_rotors"
+            )
     coeffs, phi0 = np.asarray(data["coeffs"], float), np.asarray(data["phi_0"], float)
     harmonies = np.atleast_1d(np.asarray(data["harmonies"], float))
     n_rot = int(np.asarray(data.get("num_rotors", 4)))

@@ -63,7 +63,7 @@ def check_phases(phases: torch.Tensor | None, st: SceneTensors, batch: int) -> t
 def modulation_coefficients(phases: torch.Tensor, st: SceneTensors, band_tol: float = DEFAULT_BAND_TOL):
     """c_rhn: Fourier coefficients of exp(i 2h φ_r) over one period, (…, R, H, 2n_b+1), and n."""
     n_grid = phases.shape[-1]
-    h2 = (2 * torch.as_tensor(st.scene.sources.harmonics, dtype=phases.dtype, device=phases.device))
+    h2 = 2 * torch.as_tensor(st.scene.sources.harmonics, dtype=phases.dtype, device=phases.device)
     z = torch.exp(1j * h2[:, None] * phases[..., None, :].to(st.dtype))  # (…, R, H, N)
     c = torch.fft.fft(z, dim=-1) / n_grid
     power = (c.detach().abs() ** 2).reshape(-1, n_grid).sum(0)  # over everything but the bin
@@ -142,9 +142,20 @@ def _kernel_moments(st: SceneTensors, poses: torch.Tensor, n_terms: int) -> tupl
         _, centres, mics = world_points(st, poses.detach())
         check_inside(st, poses, centres, mics)
     re, im, centre_dist = compiled_image_moments()(
-        poses, st.src_body, st.centre_body, st.mics_body, st.img_matrix[1:], st.img_offset[1:], st.img_gain[1:],
-        st.omega_h, st.amp.real.T.contiguous(), st.amp.imag.T.contiguous(), st.scene.speed_of_sound_m_s,
-        st.delta_scale_s, n_terms)
+        poses,
+        st.src_body,
+        st.centre_body,
+        st.mics_body,
+        st.img_matrix[1:],
+        st.img_offset[1:],
+        st.img_gain[1:],
+        st.omega_h,
+        st.amp.real.T.contiguous(),
+        st.amp.imag.T.contiguous(),
+        st.scene.speed_of_sound_m_s,
+        st.delta_scale_s,
+        n_terms,
+    )
     return torch.complex(re, im), centre_dist
 
 
@@ -155,8 +166,9 @@ def _with_direct(st: SceneTensors, mom: torch.Tensor, n_terms: int, on_board: bo
     return torch.cat([st.direct_moments(n_terms).expand(mom.shape[0], -1, -1, -1, -1, -1), mom], 2)
 
 
-def source_moments(st: SceneTensors, tau: torch.Tensor, gain: torch.Tensor, rel_delta: torch.Tensor | None,
-                   n_terms: int) -> torch.Tensor:
+def source_moments(
+    st: SceneTensors, tau: torch.Tensor, gain: torch.Tensor, rel_delta: torch.Tensor | None, n_terms: int
+) -> torch.Tensor:
     """Σ_s g α_sh e^{iψ_sh} e^{−i ω_h τ_s} (δ_s/δ_max)^j, complex (B, R, P, M, H, J).
 
     Real arithmetic throughout (cos and sin of ω_h τ, one batched matmul against the

@@ -30,8 +30,9 @@ def test_sharded_dataset_resumes_merges_and_reads_back(scene, tmp_path):
     poses = pose_grid(scene, GridSpec(n_side=3, n_azimuth=2))  # 18 poses
     out = tmp_path / "grid.h5"
     # two independent workers, then an "interrupted" shard that must be redone
-    w0 = write_shards(scene, poses, out, shard_size=5, rank=0, world_size=2, progress=False,
-                      grid=GridSpec(n_side=3, n_azimuth=2))  # this worker through the wall separation
+    w0 = write_shards(
+        scene, poses, out, shard_size=5, rank=0, world_size=2, progress=False, grid=GridSpec(n_side=3, n_azimuth=2)
+    )  # this worker through the wall separation
     w1 = write_shards(scene, poses, out, shard_size=5, rank=1, world_size=2, progress=False)
     assert [p.name for p in w0] == ["shard-00000-of-00004.h5", "shard-00002-of-00004.h5"]
     assert len(w1) == 2
@@ -73,8 +74,9 @@ def test_stream_at_the_model_rate_equals_the_window_synthesis(scene):
     stream.set_phases(ph)
     t0 = 3 * scene.period_s + 17 / scene.model_rate_hz
     block = stream.render(t0, 300, pose)
-    window = synthesize(scene.tensors(torch.float64), torch.tensor([pose], dtype=torch.float64), ph,
-                        n_samples=300, t0_s=t0)
+    window = synthesize(
+        scene.tensors(torch.float64), torch.tensor([pose], dtype=torch.float64), ph, n_samples=300, t0_s=t0
+    )
     np.testing.assert_allclose(block.numpy(), window[0].numpy(), rtol=1e-9, atol=1e-12)
 
 
@@ -97,8 +99,9 @@ def test_field_command_writes_a_png(tmp_path):
     from sim.field import field_command
 
     out = tmp_path / "f.png"
-    args = argparse.Namespace(config=None, out=str(out), x=None, y=None, azimuth_deg=30.0,
-                              times_ms="0,5", resolution_m=0.25)
+    args = argparse.Namespace(
+        config=None, out=str(out), x=None, y=None, azimuth_deg=30.0, times_ms="0,5", resolution_m=0.25
+    )
     assert field_command(args) == 0
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
@@ -126,8 +129,10 @@ def test_grid_separation_by_wall_equals_the_direct_synthesis(scene):
     ph = preset("gradual_frequency").phase_samples(1024)
     grid = GridSynthesizer(scene, xs, ys, az, ph, dtype=torch.float64)
     idx = np.array([0, 7, 42, len(poses) - 1])
-    np.testing.assert_allclose(poses[idx], np.stack([xs[grid.indices_of(idx)[0]], ys[grid.indices_of(idx)[1]],
-                                                     az[grid.indices_of(idx)[2]]], -1))
+    np.testing.assert_allclose(
+        poses[idx],
+        np.stack([xs[grid.indices_of(idx)[0]], ys[grid.indices_of(idx)[1]], az[grid.indices_of(idx)[2]]], -1),
+    )
     sep = grid.signals(*grid.indices_of(idx))
     direct = synthesize(scene.tensors(torch.float64), torch.as_tensor(poses[idx]), ph.double())
     assert float((sep - direct).norm() / direct.norm()) < 1e-12

@@ -95,8 +95,10 @@ def test_reflection_orders_scale_with_powers_of_gamma():
             assert parts[1][walls] == pytest.approx(gammas[1] ** len(walls))
     # the first-order field is linear in γ: p(γ) = p_direct + γ p_1
     pose = torch.tensor([[2.0, 2.7, 0.5]], dtype=torch.float64)
-    sig = {g: synthesize(Scene(room=Room.rectangle(5, 5, g, 1)).tensors(torch.float64), pose, n_samples=64)
-           for g in (0.0, 0.4, 0.8)}
+    sig = {
+        g: synthesize(Scene(room=Room.rectangle(5, 5, g, 1)).tensors(torch.float64), pose, n_samples=64)
+        for g in (0.0, 0.4, 0.8)
+    }
     np.testing.assert_allclose((sig[0.8] - sig[0.0]).numpy(), 2 * (sig[0.4] - sig[0.0]).numpy(), rtol=1e-9, atol=1e-15)
 
 
@@ -134,12 +136,17 @@ def test_whole_body_rotates_with_azimuth():
 def test_signal_is_periodic_over_the_modulation_period(scene):
     ph = _plan_phases()
     sig = synthesize(scene.tensors(torch.float64), POSES[:1], ph, n_samples=scene.period_samples + 50)
-    np.testing.assert_allclose(sig[..., :50].numpy(), sig[..., scene.period_samples:].numpy(), rtol=1e-10, atol=1e-14)
+    np.testing.assert_allclose(sig[..., :50].numpy(), sig[..., scene.period_samples :].numpy(), rtol=1e-10, atol=1e-14)
 
 
 def test_gradcheck_through_the_modulation_coefficients():
-    model = SourceModel((0.5, 1.0), np.array([[0.2286, 0.0], [0.0, 0.51]]), np.array([[0.01, 0.05], [0.02, 0.03]]),
-                        np.array([[0.1, 0.7], [-0.4, 1.3]]), name="two sources")
+    model = SourceModel(
+        (0.5, 1.0),
+        np.array([[0.2286, 0.0], [0.0, 0.51]]),
+        np.array([[0.01, 0.05], [0.02, 0.03]]),
+        np.array([[0.1, 0.7], [-0.4, 1.3]]),
+        name="two sources",
+    )
     sc = Scene(sources=model, mics=MicArray.ring(2, 0.9144), drone=Drone())
     st = sc.tensors(torch.float64)
     pose = torch.tensor([[2.3, 2.6, 0.9]], dtype=torch.float64)
@@ -162,12 +169,15 @@ def test_gradient_with_respect_to_pose_matches_finite_differences(scene):
     for i in range(3):
         dp = torch.zeros_like(pose)
         dp[0, i] = eps
-        fd = ((synthesize(st, pose.detach() + dp, n_samples=64) * w).sum()
-              - (synthesize(st, pose.detach() - dp, n_samples=64) * w).sum()) / (2 * eps)
+        fd = (
+            (synthesize(st, pose.detach() + dp, n_samples=64) * w).sum()
+            - (synthesize(st, pose.detach() - dp, n_samples=64) * w).sum()
+        ) / (2 * eps)
         assert float(g[0, i]) == pytest.approx(float(fd), rel=1e-5, abs=1e-9)
 
 
 # ---- bad input ----------------------------------------------------------------------------
+
 
 def test_pose_with_body_outside_the_room_is_refused(scene):
     with pytest.raises(ValueError, match="pose 1 .*outside room"):
@@ -203,8 +213,8 @@ def test_non_convex_room_is_refused_with_the_vertex():
 def test_clockwise_polygon_keeps_each_wall_coefficient():
     ccw = Room(((0, 0), (5, 0), (5, 4), (0, 4)), (0.1, 0.2, 0.3, 0.4))
     cw = Room(((0, 0), (0, 4), (5, 4), (5, 0)), (0.4, 0.3, 0.2, 0.1))
-    assert {tuple(map(tuple, [w[0], w[1]])): g for w, g in zip(ccw.walls(), ccw.reflection)} == {
-        tuple(map(tuple, [w[0], w[1]])): g for w, g in zip(cw.walls(), cw.reflection)
+    assert {tuple(map(tuple, [w[0], w[1]])): g for w, g in zip(ccw.walls(), ccw.reflection, strict=True)} == {
+        tuple(map(tuple, [w[0], w[1]])): g for w, g in zip(cw.walls(), cw.reflection, strict=True)
     }
 
 

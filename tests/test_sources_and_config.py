@@ -18,8 +18,16 @@ def _authors_file(path, rng, rotors_identical=True):
     p = np.tile(phi, (1, 4))
     if not rotors_identical:
         c[1, 300] += 0.01
-    np.savez(path, omega=46.9333688, fs=3003.7356, duration=0.5, harmonies=np.array([0.5, 1, 2, 3]),
-             num_rotors=4, coeffs=c, phi_0=p)
+    np.savez(
+        path,
+        omega=46.9333688,
+        fs=3003.7356,
+        duration=0.5,
+        harmonies=np.array([0.5, 1, 2, 3]),
+        num_rotors=4,
+        coeffs=c,
+        phi_0=p,
+    )
     return coeffs, phi
 
 
@@ -28,8 +36,9 @@ def test_authors_npz_layout_maps_columns_to_rings(tmp_path):
     model = load_authors_npz(tmp_path / "p.npz")
     # column j of a rotor block: ring j // 128 at angle 2π (j mod 128) / 128
     j = 128 + 37
-    np.testing.assert_allclose(model.positions_m[j], 0.51 * np.array([math.cos(2 * math.pi * 37 / 128),
-                                                                     math.sin(2 * math.pi * 37 / 128)]))
+    np.testing.assert_allclose(
+        model.positions_m[j], 0.51 * np.array([math.cos(2 * math.pi * 37 / 128), math.sin(2 * math.pi * 37 / 128)])
+    )
     assert model.amplitude[j, 2] == coeffs[2, j] and model.phase_rad[j, 3] == phi[3, j]
     assert model.harmonics == (0.5, 1.0, 2.0, 3.0)
 
@@ -42,13 +51,16 @@ def test_clockwise_mirror_follows_the_authors_127_minus_k_convention():
     np.testing.assert_array_equal(k, 127 - np.arange(128))
 
 
-@pytest.mark.parametrize("damage,match", [
-    ("missing", "missing array 'phi_0'"),
-    ("shape", "coeffs has shape"),
-    ("nan", "non-finite"),
-    ("rotors", "rotor block 1 differs"),
-    ("garbage", "not a readable .npz"),
-])
+@pytest.mark.parametrize(
+    "damage,match",
+    [
+        ("missing", "missing array 'phi_0'"),
+        ("shape", "coeffs has shape"),
+        ("nan", "non-finite"),
+        ("rotors", "rotor block 1 differs"),
+        ("garbage", "not a readable .npz"),
+    ],
+)
 def test_malformed_authors_npz_gets_a_clear_error(tmp_path, damage, match):
     path = tmp_path / "p.npz"
     rng = np.random.default_rng(1)
@@ -72,8 +84,14 @@ def test_malformed_authors_npz_gets_a_clear_error(tmp_path, damage, match):
 
 def test_own_format_round_trips(tmp_path):
     rng = np.random.default_rng(2)
-    m = SourceModel((0.5, 1.0), ring_positions(), rng.uniform(0, 1, (256, 2)), rng.uniform(-3, 3, (256, 2)),
-                    name="x", provenance={"a": 1})
+    m = SourceModel(
+        (0.5, 1.0),
+        ring_positions(),
+        rng.uniform(0, 1, (256, 2)),
+        rng.uniform(-3, 3, (256, 2)),
+        name="x",
+        provenance={"a": 1},
+    )
     m.save(tmp_path / "m.npz")
     back = SourceModel.load(tmp_path / "m.npz")
     np.testing.assert_array_equal(back.amplitude, m.amplitude)
@@ -117,17 +135,20 @@ def test_shipped_setups_load_and_reference_matches_the_paper():
         load_scene(n)
 
 
-@pytest.mark.parametrize("doc,match", [
-    ({"room": {"kind": "hexagon"}}, "room.kind"),
-    ({"room": {"gamma": "high"}}, r"room.gamma: expected float"),
-    ({"room": {"kind": "rectangle", "width": 5}}, r"room: unknown field\(s\) \['width'\]"),
-    ({"mics": {"count": 0}}, "mics.count"),
-    ({"drone": {"spin": [1, 1, 2, 1]}}, r"drone.spin\[2\]"),
-    ({"drone": {"rotor_centres_m": [[0, 0], [1]]}}, r"drone.rotor_centres_m\[1\]"),
-    ({"sources": {"model": "authors_npz", "path": "/nonexistent.npz"}}, "sources.path"),
-    ({"room": {"kind": "polygon", "vertices_m": [[0, 0], [4, 0], [4, 2], [2, 2], [2, 4], [0, 4]]}}, "not convex"),
-    ({"rooms": {}}, r"unknown field\(s\) \['rooms'\]"),
-])
+@pytest.mark.parametrize(
+    "doc,match",
+    [
+        ({"room": {"kind": "hexagon"}}, "room.kind"),
+        ({"room": {"gamma": "high"}}, r"room.gamma: expected float"),
+        ({"room": {"kind": "rectangle", "width": 5}}, r"room: unknown field\(s\) \['width'\]"),
+        ({"mics": {"count": 0}}, "mics.count"),
+        ({"drone": {"spin": [1, 1, 2, 1]}}, r"drone.spin\[2\]"),
+        ({"drone": {"rotor_centres_m": [[0, 0], [1]]}}, r"drone.rotor_centres_m\[1\]"),
+        ({"sources": {"model": "authors_npz", "path": "/nonexistent.npz"}}, "sources.path"),
+        ({"room": {"kind": "polygon", "vertices_m": [[0, 0], [4, 0], [4, 2], [2, 2], [2, 4], [0, 4]]}}, "not convex"),
+        ({"rooms": {}}, r"unknown field\(s\) \['rooms'\]"),
+    ],
+)
 def test_malformed_setup_errors_name_the_field(doc, match):
     with pytest.raises(ConfigError, match=match):
         scene_from_dict(doc)
