@@ -35,6 +35,9 @@ class NetConfig:
     azimuth_hidden: tuple[int, ...] = (48, 96)  # MLP (cos α, sin α) → … → d (paper: 256, 512)
     dropout: float = 0.0
     use_phase_branch: bool = True
+    # Not in the paper, both needed to learn on a CPU budget (see network.py):
+    standardize_inputs: bool = True  # running per-element standardisation of the STFT features
+    body_frame_output: bool = True  # head predicts the body-frame offset, rotated by α
     signal_samples: int = 1025  # window length (model rate)
     phase_samples: int = 1024  # rotor phase samples per period
     # Relative units (paper): position_m = origin_m + span_m · output; set from the scene grid.
@@ -109,10 +112,7 @@ class TrainConfig:
     @property
     def total_epochs(self) -> int:
         return (
-            self.net.n_rotors * self.rotor_cycle_epochs
-            + self.joint_epochs
-            + self.frozen_epochs
-            + self.aggregate_epochs
+            self.net.n_rotors * self.rotor_cycle_epochs + self.joint_epochs + self.frozen_epochs + self.aggregate_epochs
         )
 
     def to_dict(self) -> dict[str, Any]:
@@ -149,9 +149,7 @@ def net_config_from_dict(data: dict[str, Any], where: str = "net") -> NetConfig:
     data = dict(data)
     preset = data.pop("preset", "small")
     if preset not in NET_PRESETS:
-        raise ValueError(
-            f"{where}: unknown net preset {preset!r}; choose one of {sorted(NET_PRESETS)}"
-        )
+        raise ValueError(f"{where}: unknown net preset {preset!r}; choose one of {sorted(NET_PRESETS)}")
     return _build(NetConfig, data, NET_PRESETS[preset], where)
 
 

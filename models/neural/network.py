@@ -59,14 +59,43 @@ def encoder(cfg: NetConfig, layers: int) -> nn.TransformerEncoder:
     return nn.TransformerEncoder(layer, layers, enable_nested_tensor=False)
 
 
+class RunningStandardizer(nn.Module):
+    """(x − μ) / √(σ² + floor²) per element, μ and σ² running averages over training batches.
+
+    The direct sound from the rotors to the ring is the same in every pose (body frame); the
+    position lives in the few-percent changes the wall reflections add. Without removing the
+    common part, those changes are too small for the network to find (a ridge regression on
+    standardised inputs does; the unstandardised network stays at the grid-centre answer).
+    """
+
+    def __init__(self, shape: tuple[int, ...], momentum: float = 0.02, floor: float = 1e-2) -> None:
+        super().__init__()
+        self.momentum, self.floor = momentum, floor
+        self.register_buffer("mean", torch.zeros(shape))
+        self.register_buffer("var", torch.ones(shape))
+        self.register_buffer("batches", torch.zeros((), dtype=torch.long))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if self.training:
+            with torch.no_grad():
+                bm, bv = x.mean(0), x.var(0, unbiased=False)
+                m = 1.0 if int(self.batches) == 0 else self.momentum
+                self.mean += m * (bm - self.mean)
+                self.var += m * (bv - self.var)
+                self.batches += 1
+        return (x - self.mean) / (self.var + self.floor**2).sqrt()
+
+
 class SpectralBranch(nn.Module):
     """STFT frames of C channels (mics or rotors) + learned time and channel embeddings,
     Conv3d with kernel = stride, Transformer encoder → tokens (B, L, d)."""
 
-    def __init__(self, cfg: NetConfig, channels: int, samples: int, layers: int) -> None:
+    def __init__(self, cfg: NetConfig, channels: int, samples: int, layers: int, standardize: bool) -> None:
         super().__init__()
         self.cfg = cfg
         bins, frames = stft_shape(cfg, samples)
+        shape = (FEATURES, bins, frames, channels)
+        self.standardize = RunningStandardizer(shape) if standardize else nn.Identity()
         kf, kt, kc = cfg.conv_kernel
         if bins < kf or frames < kt or channels < kc:
             raise ValueError(
@@ -83,7 +112,7 @@ class SpectralBranch(nn.Module):
         self.encoder = encoder(cfg, layers)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        feats = stft_features(x, self.cfg)  # (B, 3, F, frames, C)
+        feats = self.standardize(stft_features(x, self.cfg))  # (B, 3, F, frames, C)
         feats = feats + self.time_embedding + self.channel_embedding
         tokens = self.conv(feats)  # (B, d, F/3, frames/3, C/2)
         tokens = tokens.flatten(2).transpose(1, 2)  # (B, L, d)
@@ -105,9 +134,12 @@ class Localizer(nn.Module):
     def __init__(self, cfg: NetConfig) -> None:
         super().__init__()
         self.cfg = cfg
-        self.signal_branch = SpectralBranch(cfg, cfg.n_mics, cfg.signal_samples, cfg.signal_layers)
+        self.signal_branch = SpectralBranch(
+            cfg, cfg.n_mics, cfg.signal_samples, cfg.signal_layers, cfg.standardize_inputs
+        )
+        # Not standardised: without phase noise these inputs do not vary between poses.
         self.phase_branch = (
-            SpectralBranch(cfg, cfg.n_rotors, cfg.phase_samples, cfg.phase_layers)
+            SpectralBranch(cfg, cfg.n_rotors, cfg.phase_samples, cfg.phase_layers, False)
             if cfg.use_phase_branch
             else None
         )
@@ -117,30 +149,28 @@ class Localizer(nn.Module):
         self.norm = nn.LayerNorm(cfg.d_model)
         self.head = nn.Linear(cfg.d_model, 2)
 
-    def forward(
-        self, signals: torch.Tensor, phases: torch.Tensor, azimuth_rad: torch.Tensor
-    ) -> torch.Tensor:
+    def forward(self, signals: torch.Tensor, phases: torch.Tensor, azimuth_rad: torch.Tensor) -> torch.Tensor:
         cfg = self.cfg
         if signals.dim() != 3 or signals.shape[1:] != (cfg.n_mics, cfg.signal_samples):
-            raise ValueError(
-                f"signals must be (B, {cfg.n_mics}, {cfg.signal_samples}), "
-                f"got {tuple(signals.shape)}"
-            )
+            raise ValueError(f"signals must be (B, {cfg.n_mics}, {cfg.signal_samples}), got {tuple(signals.shape)}")
         rms = signals.square().mean(dim=(1, 2), keepdim=True).sqrt().clamp_min(RMS_FLOOR)
         tokens = [self.signal_branch(signals / rms)]  # (B, Ls, d)
         if self.phase_branch is not None:
             if phases.dim() != 3 or phases.shape[1:] != (cfg.n_rotors, cfg.phase_samples):
-                raise ValueError(
-                    f"phases must be (B, {cfg.n_rotors}, {cfg.phase_samples}), "
-                    f"got {tuple(phases.shape)}"
-                )
+                raise ValueError(f"phases must be (B, {cfg.n_rotors}, {cfg.phase_samples}), got {tuple(phases.shape)}")
             tokens.append(self.phase_branch(phases))  # (B, Lp, d)
         az = torch.stack([torch.cos(azimuth_rad), torch.sin(azimuth_rad)], -1).to(signals.dtype)
         tokens.insert(0, self.azimuth_mlp(az)[:, None, :])  # (B, 1, d)
         x = torch.cat(tokens, 1)  # (B, 1 + Ls + Lp, d)
         x = x + self.fusion_mlp(x)
         x = self.fusion(x)  # (B, L, d)
-        return self.head(self.norm(x.mean(1)))  # (B, 2)
+        out = self.head(self.norm(x.mean(1)))  # (B, 2)
+        if cfg.body_frame_output:
+            # The head predicts the offset from the grid centre in the body frame, where the
+            # sound field lives; rotating it by the known azimuth gives the room frame.
+            c, s = torch.cos(azimuth_rad).to(out.dtype), torch.sin(azimuth_rad).to(out.dtype)
+            out = 0.5 + torch.stack([c * out[:, 0] - s * out[:, 1], s * out[:, 0] + c * out[:, 1]], -1)
+        return out  # (B, 2) room frame, relative units
 
     def to_metres(self, relative: torch.Tensor) -> torch.Tensor:
         """Relative units (paper) → room-frame metres."""
