@@ -19,40 +19,26 @@ def _csv(text: str) -> list[str]:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    ev = sub.add_parser(
-        "eval", help="evaluate localizers against each other and the Cramér–Rao bound"
-    )
+    ev = sub.add_parser("eval", help="evaluate localizers against each other and the Cramér–Rao bound")
     es = ev.add_subparsers(dest="eval_command", metavar="EVAL_COMMAND")
     es.required = True
 
-    tb = es.add_parser(
-        "table", help="estimators × modulations × SNR (single and aggregated) into reports"
-    )
+    tb = es.add_parser("table", help="estimators × modulations × SNR (single and aggregated) into reports")
     tb.add_argument(
         "--estimators",
         default="ml",
         help="comma-separated registered estimators (models.estimators)",
     )
-    tb.add_argument(
-        "--modulations", default=DEFAULT_MODULATIONS, help="comma-separated presets or plan files"
-    )
-    tb.add_argument(
-        "--snr", default="inf,25", help="comma-separated sensor SNRs in dB (inf = noiseless)"
-    )
-    tb.add_argument(
-        "--phase-snr", type=float, default=float("inf"), help="phase SNR in dB (shaft-angle loop)"
-    )
-    tb.add_argument(
-        "--scenes", default="reference", help="comma-separated setups the windows are simulated in"
-    )
+    tb.add_argument("--modulations", default=DEFAULT_MODULATIONS, help="comma-separated presets or plan files")
+    tb.add_argument("--snr", default="inf,25", help="comma-separated sensor SNRs in dB (inf = noiseless)")
+    tb.add_argument("--phase-snr", type=float, default=float("inf"), help="phase SNR in dB (shaft-angle loop)")
+    tb.add_argument("--scenes", default="reference", help="comma-separated setups the windows are simulated in")
     tb.add_argument(
         "--model-scene",
         default=None,
         help="setup the estimators assume (default: each true scene; 'reference' = mismatch sweep)",
     )
-    tb.add_argument(
-        "--positions", type=int, default=8, help="test positions (first N of the test split)"
-    )
+    tb.add_argument("--positions", type=int, default=8, help="test positions (first N of the test split)")
     tb.add_argument("--azimuths", type=int, default=16, help="azimuths per position")
     tb.add_argument("--grid", type=int, default=63, help="positions per side of the paper's grid")
     tb.add_argument("--no-bound", action="store_true", help="skip the Cramér–Rao bound columns")
@@ -67,18 +53,27 @@ def register(sub: argparse._SubParsersAction) -> None:
     tb.add_argument("--seed", type=int, default=1234, help="noise seed")
     tb.set_defaults(handler=_table)
 
-    bm = es.add_parser(
-        "bound-maps", help="Cramér–Rao bound maps over the room per modulation (PNG + JSON)"
-    )
+    bm = es.add_parser("bound-maps", help="Cramér–Rao bound maps over the room per modulation (PNG + JSON)")
     bm.add_argument("--modulations", default=DEFAULT_MODULATIONS)
     bm.add_argument("--snr", type=float, default=25.0, help="sensor SNR in dB")
     bm.add_argument("--scene", default="reference")
     bm.add_argument("--grid", type=int, default=15, help="positions per side of the map")
-    bm.add_argument(
-        "--azimuths", type=int, default=8, help="azimuths per position (single: their RMS)"
-    )
+    bm.add_argument("--azimuths", type=int, default=8, help="azimuths per position (single: their RMS)")
     bm.add_argument("--out", default="reports/crb")
     bm.set_defaults(handler=_bound_maps)
+
+    sl = es.add_parser("slam", help="joint room-parameter + position fit over several windows")
+    sl.add_argument(
+        "--truth",
+        default="area_factor=1.15,aspect=1.1,shear_rad=0.0873,gamma=0.7",
+        help="true room as KEY=VALUE (area_factor, aspect, shear_rad, gamma)",
+    )
+    sl.add_argument("--windows", type=int, default=8)
+    sl.add_argument("--snr", type=float, default=30.0)
+    sl.add_argument("--modulation", default="slow_sine")
+    sl.add_argument("--seed", type=int, default=0)
+    sl.add_argument("--out", default="reports/eval/slam.md")
+    sl.set_defaults(handler=_slam)
 
 
 def _table(args: argparse.Namespace) -> int:
@@ -108,8 +103,13 @@ def _table(args: argparse.Namespace) -> int:
 def _bound_maps(args: argparse.Namespace) -> int:
     from models.physics.bound_maps import bound_maps_command
 
-    for path in bound_maps_command(
-        _csv(args.modulations), args.snr, args.scene, args.grid, args.azimuths, args.out
-    ):
+    for path in bound_maps_command(_csv(args.modulations), args.snr, args.scene, args.grid, args.azimuths, args.out):
         print(path)
+    return 0
+
+
+def _slam(args: argparse.Namespace) -> int:
+    from models.physics.slam_report import parse_truth, slam_report
+
+    print(slam_report(parse_truth(args.truth), args.windows, args.snr, args.modulation, args.seed, args.out))
     return 0

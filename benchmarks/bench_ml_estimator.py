@@ -1,0 +1,79 @@
+"""Speed of the maximum-likelihood localizer (issue 5 target: ≤ 100 ms per window).
+
+    .venv/bin/python benchmarks/bench_ml_estimator.py [--windows 16] [--modulations a,b]
+
+Reference setup, float32, 25 dB sensor SNR, seeded random poses inside the grid; one batch
+of `--windows` windows per modulation through `MaximumLikelihoodLocalizer.fit`. Reports
+wall time and process CPU time per window (the machine is shared: CPU time is the steadier
+number), forward-model poses evaluated per window, the rate of the forward model alone,
+and the accuracy against the bound on the same windows. Prints a Markdown table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import platform
+import time
+from datetime import UTC, datetime
+
+import torch
+
+from models.harness import simulate_windows
+from models.physics.crb import CRBConfig, fisher_information, rms_bound_m
+from models.physics.ml_estimator import MaximumLikelihoodLocalizer
+from models.physics.spectral_model import SpectralModel
+from sim.presets import preset
+from sim.scene import Scene
+
+
+def _windows(scene: Scene, n: int, modulation: str, snr_db: float, seed: int):
+    gen = torch.Generator().manual_seed(seed)
+    pos = 0.95 + 3.1 * torch.rand(n, 2, generator=gen)
+    az = 2 * math.pi * torch.rand(n, generator=gen)
+    ph = preset(modulation).phase_samples(scene.period_samples)
+    sig, real = simulate_windows(scene.tensors(torch.float32), pos, az, ph.float(), snr_db, math.inf, gen)
+    return pos, az, sig, real, ph
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--windows", type=int, default=16)
+    ap.add_argument("--modulations", default="constant,slow_sine,gradual_frequency,fast_sine")
+    ap.add_argument("--snr", type=float, default=25.0)
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args()
+    scene = Scene()
+    est = MaximumLikelihoodLocalizer(scene)
+    crb_model = SpectralModel(scene, CRBConfig().spectral)
+    load = os.getloadavg()[0]
+    print(f"{datetime.now(UTC):%Y-%m-%d %H:%M} UTC, {platform.machine()}, {os.cpu_count()} cores, "
+          f"torch {torch.__version__}, {torch.get_num_threads()} threads, load average {load:.1f}\n")
+    print("| modulation | windows | wall ms/window | CPU ms/window | poses/window | forward poses/s "
+          "| RMS cm | bound cm | converged |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for mod in args.modulations.split(","):
+        pos, az, sig, real, ph = _windows(scene, args.windows, mod, args.snr, args.seed)
+        est.fit(sig[:2], real[:2], az[:2])  # warm-up: caches the direct path for this band
+        w0, c0 = time.perf_counter(), time.process_time()
+        fit = est.fit(sig, real, az)
+        wall, cpu = time.perf_counter() - w0, time.process_time() - c0
+        mdl = est.model
+        m = mdl.modulation(real)
+        fold = mdl.support(m.n)
+        poses = torch.cat([pos, az[:, None]], -1)[:, None]
+        w1 = time.perf_counter()
+        mdl.rfft_model(poses, m, fold)
+        rate = args.windows / (time.perf_counter() - w1)
+        fis, _ = fisher_information(crb_model, torch.cat([pos, az[:, None]], -1).double(), ph, args.snr)
+        bound = float(rms_bound_m(fis).pow(2).mean().sqrt())
+        rms = float((fit.position_m - pos).norm(dim=-1).pow(2).mean().sqrt())
+        per_window = len(est.grid) + 3 * float(fit.iterations.float().mean())
+        n_ok = int((fit.status == 0).sum())
+        print(f"| {mod} | {args.windows} | {1000 * wall / args.windows:.0f} | {1000 * cpu / args.windows:.0f} "
+              f"| {per_window:.0f} | {rate:.0f} | {100 * rms:.2f} | {100 * bound:.2f} | {n_ok}/{args.windows} |")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,43 @@
+"""Joint room + position estimation recovers a wall reflection the model got wrong."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import pytest
+import torch
+
+from models.harness import simulate_windows
+from models.physics.room_slam import RoomParams, RoomSlam, SlamConfig, room_from_params
+from sim.presets import preset
+from sim.room import Room
+from sim.scene import Scene
+
+
+def test_room_from_params_reproduces_the_shipped_robustness_rooms():
+    for params, room in [
+        (RoomParams(area_factor=0.5), Room.scaled(0.5)),
+        (RoomParams(aspect=2.0), Room.aspect(2.0)),
+        (RoomParams(shear_rad=math.radians(22.5)), Room.sheared(22.5)),
+    ]:
+        got = torch.tensor(room_from_params(params).vertices_m)
+        torch.testing.assert_close(got, torch.tensor(room.vertices_m), rtol=0, atol=1e-12)
+    with pytest.raises(ValueError, match="out of range"):
+        room_from_params(RoomParams(gamma=1.5))
+
+
+def test_joint_fit_recovers_gamma_and_removes_the_position_bias():
+    scene = Scene()
+    truth = RoomParams(gamma=0.7)
+    true_scene = dataclasses.replace(scene, room=room_from_params(truth))
+    gen = torch.Generator().manual_seed(2)
+    pos = 1.5 + 2.0 * torch.rand(3, 2, generator=gen)
+    az = 2 * math.pi * torch.rand(3, generator=gen)
+    ph = preset("constant").phase_samples(scene.period_samples).float()
+    sig, real = simulate_windows(true_scene.tensors(torch.float32), pos, az, ph, 35.0, math.inf, gen)
+    fit = RoomSlam(scene, SlamConfig(estimate=("gamma",), max_iterations=5)).fit(sig, real, az)
+    assert abs(fit.room.gamma - 0.7) < 0.02
+    before = (fit.initial_positions_m - pos).norm(dim=-1).max()
+    after = (fit.positions_m - pos).norm(dim=-1).max()
+    assert after < 0.5 * before and after < 0.02
