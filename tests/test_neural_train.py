@@ -88,7 +88,9 @@ T.build = build
 T.train(load_train_config("configs/train/tiny.toml"), sys.argv[1], progress=False, max_epochs=2)
 import torch.distributed as dist
 joint = built["v"][1]
-state = {k: v.contiguous() for k, v in joint.localizer.state_dict().items()}
+# Parameters only: DDP broadcasts rank 0's buffers (running input statistics) at each
+# forward, so after the last step each rank holds its own last update of them.
+state = {k: v.detach().contiguous() for k, v in joint.localizer.named_parameters()}
 state["beta"] = joint.plan.beta.detach().clone()
 save_file(state, f"{sys.argv[1]}/rank{dist.get_rank()}.safetensors")
 """
