@@ -46,9 +46,7 @@ def azimuth_spread(az: np.ndarray) -> float:
 class Aggregator:
     def __init__(self, cfg: LocalizerConfig):
         self.cfg = cfg
-        self._items: deque[tuple[float, np.ndarray, float]] = deque(
-            maxlen=cfg.aggregate_max_windows
-        )
+        self._items: deque[tuple[float, np.ndarray, float]] = deque(maxlen=cfg.aggregate_max_windows)
 
     def clear(self) -> None:
         self._items.clear()

@@ -7,7 +7,7 @@ clock is CLOCK_MONOTONIC for ALSA but stream-relative for JACK, so the offset be
 two is tracked as the median of `monotonic() − currentTime` over recent callbacks).
 `capture_task` supervises: no audio for `stall_timeout_s` → the device is lost: the ring
 gets a gap, `on_lost` runs (the daemon stops the modulation), and the stream is reopened
-with back-off until audio flows again (`on_back`).
+with back-off until audio flows again (`on_back`, also called when audio first flows).
 """
 
 from __future__ import annotations
@@ -45,15 +45,11 @@ def import_sounddevice(alsa_config: str | None = None) -> Any:
     try:
         import sounddevice as sd
     except OSError as exc:  # the wheel needs the system PortAudio (Debian libportaudio2)
-        raise RuntimeError(
-            f"PortAudio not available ({exc}); apt-get install libportaudio2"
-        ) from None
+        raise RuntimeError(f"PortAudio not available ({exc}); apt-get install libportaudio2") from None
     return sd
 
 
-def find_device(
-    sd: Any, device: str | int | None, host_api: str | None, channels: int
-) -> int | None:
+def find_device(sd: Any, device: str | int | None, host_api: str | None, channels: int) -> int | None:
     """Index of the input device matching name substring / index and host API."""
     if isinstance(device, int):
         return device
@@ -71,8 +67,7 @@ def find_device(
         if device is None and host_api is None:
             return None
         names = [
-            f"{d['name']} ({apis[d['hostapi']]['name']}, {d['max_input_channels']} in)"
-            for d in sd.query_devices()
+            f"{d['name']} ({apis[d['hostapi']]['name']}, {d['max_input_channels']} in)" for d in sd.query_devices()
         ]
         raise RuntimeError(
             f"audio.device {device!r} (host API {host_api!r}) with ≥ {channels} input channels "
@@ -92,6 +87,7 @@ class PortAudioSource:
         self._offsets: deque[float] = deque(maxlen=64)
         self._offset_s = 0.0
         self.callbacks = 0
+        self.dropouts = 0
 
     def start(self, ring: AudioRing) -> None:
         sd = import_sounddevice(self.cfg.alsa_config)
@@ -116,14 +112,11 @@ class PortAudioSource:
         self._offsets.append(now - t.currentTime)
         if self.callbacks % 16 == 1:
             self._offset_s = float(np.median(self._offsets))
-        adc = (
-            t.inputBufferAdcTime
-            if t.inputBufferAdcTime > 0
-            else t.currentTime - frames / self.cfg.rate_hz
-        )
-        self._ring.write(
-            indata[:, self._map], adc + self._offset_s, bool(status.input_overflow), now
-        )
+        adc = t.inputBufferAdcTime if t.inputBufferAdcTime > 0 else t.currentTime - frames / self.cfg.rate_hz
+        # Overflow: frames were lost; underflow: PortAudio filled the block with silence.
+        dropout = bool(status.input_overflow or status.input_underflow)
+        self.dropouts += int(dropout)
+        self._ring.write(indata[:, self._map], adc + self._offset_s, dropout, now)
 
     def stop(self) -> None:
         stream, self._stream = self._stream, None
@@ -156,9 +149,7 @@ class InProcessSource:
 
     def start(self, ring: AudioRing) -> None:
         self._stop.clear()
-        self._thread = threading.Thread(
-            target=self._run, args=(ring,), name="inprocess-audio", daemon=True
-        )
+        self._thread = threading.Thread(target=self._run, args=(ring,), name="inprocess-audio", daemon=True)
         self._thread.start()
 
     def _run(self, ring: AudioRing) -> None:
@@ -193,14 +184,14 @@ async def capture_task(
     on_back: Callable[[], Any],
 ) -> None:
     """Run the source; reopen it when audio stops. Cancel to stop (the source is closed)."""
-    lost = False
+    flowing: bool | None = None  # None: not yet known
     try:
         while True:
             try:
                 source.start(ring)
             except Exception as exc:  # PortAudioError, device missing
-                if not lost:
-                    lost = True
+                if flowing is not False:
+                    flowing = False
                     await _maybe_await(on_lost(f"audio device unavailable: {exc}"))
                 log.warning("audio open failed: %s", exc)
                 await asyncio.sleep(cfg.reopen_backoff_s)
@@ -211,15 +202,15 @@ async def capture_task(
                 last = ring.stats.last_write_host_s
                 ref = opened if not np.isfinite(last) or last < opened else last
                 stalled = time.monotonic() - ref > cfg.stall_timeout_s
-                if not stalled and lost and np.isfinite(last) and last >= opened:
-                    lost = False
+                if not stalled and flowing is not True and np.isfinite(last) and last >= opened:
+                    flowing = True
                     await _maybe_await(on_back())
                 if stalled:
                     break
             source.stop()
             ring.mark_gap()
-            if not lost:
-                lost = True
+            if flowing is not False:
+                flowing = False
                 await _maybe_await(on_lost(f"no audio for {cfg.stall_timeout_s} s"))
             await asyncio.sleep(cfg.reopen_backoff_s)
     finally:

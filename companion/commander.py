@@ -54,6 +54,7 @@ class ModulationCommander:
         cfg: ModulationConfig,
         limits: PhysicalLimits | None = None,
         notify: Callable[[str, str], None] | None = None,
+        audio_ok: Callable[[], bool] = lambda: True,
     ):
         self.link = link
         self.telem = telem
@@ -61,6 +62,7 @@ class ModulationCommander:
         self.limits = limits or PhysicalLimits()
         self.client = PlanClient(link, limits=self.limits)
         self.notify = notify or (lambda severity, text: None)
+        self.audio_ok = audio_ok
         raw = load_plan(cfg.plan)
         self.plan, report = govern(raw, self.limits)
         if report.changed:
@@ -83,6 +85,8 @@ class ModulationCommander:
             return False, "modulation disabled in the config"
         if not self.link.connected:
             return False, "flight controller link lost"
+        if not self.audio_ok():
+            return False, "no audio from the microphones"
         if self.link.clock_map.estimate() is None:
             return False, "no TIMESYNC yet"
         ok, why = self.telem.rotor_fresh(now, self.cfg.telemetry_timeout_s)
@@ -97,8 +101,7 @@ class ModulationCommander:
         if not self.cfg.min_altitude_m <= height <= self.cfg.max_altitude_m:
             return (
                 False,
-                f"height {height:.2f} m outside "
-                f"[{self.cfg.min_altitude_m}, {self.cfg.max_altitude_m}] m",
+                f"height {height:.2f} m outside [{self.cfg.min_altitude_m}, {self.cfg.max_altitude_m}] m",
             )
         speed = math.hypot(pos[3], pos[4])
         if speed > self.cfg.max_speed_m_s:
@@ -125,9 +128,7 @@ class ModulationCommander:
                 if not ack.accepted:
                     raise PlanError(f"upload rejected: {ack.reason} {ack.reason_text}")
                 start_fc = self._index_mark_fc_s()
-                ack = await self.client.activate(
-                    self.plan, self.cfg.plan_id, int(round(start_fc * 1e6))
-                )
+                ack = await self.client.activate(self.plan, self.cfg.plan_id, int(round(start_fc * 1e6)))
                 if not ack.accepted:
                     raise PlanError(f"activation rejected: {ack.reason} {ack.reason_text}")
             except (PlanError, RuntimeError) as exc:
@@ -152,6 +153,8 @@ class ModulationCommander:
         """Rotors back to nominal first (STOP with ack), then record and report the reason."""
         async with self._lock:
             was = self.state
+            if was != "nominal":
+                self.last_fault = reason
             self.state = "nominal"
             self.start_fc_s = None
             if was != "nominal" or self.ever_activated:
@@ -163,7 +166,6 @@ class ModulationCommander:
             if hold:
                 self.hold_until = time.monotonic() + self.cfg.retry_after_fault_s
         if was != "nominal":
-            self.last_fault = reason
             log.warning("modulation stopped: %s", reason)
             self.notify("WARNING", f"rotorloc stop: {reason}"[:50])
 
@@ -193,9 +195,7 @@ class ModulationCommander:
             ok, why = self.conditions(now)
             if self.state == "active":
                 last = self.telem.rotors[-1] if self.telem.rotors else None
-                fc_now = (
-                    self.link.clock_map.local_to_fc(now)[0] if self.link.clock_map.estimate() else 0
-                )
+                fc_now = self.link.clock_map.local_to_fc(now)[0] if self.link.clock_map.estimate() else 0
                 if not ok:
                     await self.stop(why)
                 elif (

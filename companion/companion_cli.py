@@ -7,9 +7,7 @@ import argparse
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("companion", help="run the companion daemon (capture, localize, publish)")
-    p.add_argument(
-        "--config", required=True, help="companion TOML file (see companion/data/companion.toml)"
-    )
+    p.add_argument("--config", required=True, help="companion TOML file (see companion/data/companion.toml)")
     p.add_argument(
         "--view",
         choices=["none", "spawn", "web", "save"],

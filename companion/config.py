@@ -151,9 +151,7 @@ def _build(cls: type, data: Any, section: str) -> Any:
     names = {f.name for f in fields(cls)}
     unknown = sorted(set(data) - names)
     if unknown:
-        raise ConfigError(
-            f"{section}.{unknown[0]}: unknown key (known: {', '.join(sorted(names))})"
-        )
+        raise ConfigError(f"{section}.{unknown[0]}: unknown key (known: {', '.join(sorted(names))})")
     kwargs = {k: _check_type(v, hints[k], f"{section}.{k}") for k, v in data.items()}
     try:
         return cls(**kwargs)
@@ -178,9 +176,7 @@ def validate(cfg: CompanionConfig) -> CompanionConfig:
         raise ConfigError(f"audio.source must be 'portaudio' or 'inprocess', got {a.source!r}")
     _positive("audio", a, "rate_hz", "block_frames", "ring_seconds", "stall_timeout_s")
     if not a.channel_map or min(a.channel_map) < 0 or len(set(a.channel_map)) != len(a.channel_map):
-        raise ConfigError(
-            f"audio.channel_map must list distinct channel indices ≥ 0, got {a.channel_map}"
-        )
+        raise ConfigError(f"audio.channel_map must list distinct channel indices ≥ 0, got {a.channel_map}")
     m = cfg.modulation
     _positive("modulation", m, "telemetry_timeout_s", "start_lead_s")
     if not m.min_altitude_m < m.max_altitude_m:
@@ -189,9 +185,7 @@ def validate(cfg: CompanionConfig) -> CompanionConfig:
             f"modulation.max_altitude_m ({m.max_altitude_m})"
         )
     if not (m.plan.startswith("preset:") or m.plan.endswith(".json")):
-        raise ConfigError(
-            f"modulation.plan must be 'preset:NAME' or a plan .json file, got {m.plan!r}"
-        )
+        raise ConfigError(f"modulation.plan must be 'preset:NAME' or a plan .json file, got {m.plan!r}")
     if not 1 <= m.plan_id <= 65535:
         raise ConfigError(f"modulation.plan_id must be 1..65535, got {m.plan_id}")
     loc = cfg.localizer
@@ -205,13 +199,9 @@ def validate(cfg: CompanionConfig) -> CompanionConfig:
         "max_spread_m",
     )
     if loc.aggregate_min_windows > loc.aggregate_max_windows:
-        raise ConfigError(
-            "localizer.aggregate_min_windows must be ≤ localizer.aggregate_max_windows"
-        )
+        raise ConfigError("localizer.aggregate_min_windows must be ≤ localizer.aggregate_max_windows")
     if len(cfg.publish.origin_ned_m) != 2:
-        raise ConfigError(
-            f"publish.origin_ned_m must be [north, east], got {cfg.publish.origin_ned_m}"
-        )
+        raise ConfigError(f"publish.origin_ned_m must be [north, east], got {cfg.publish.origin_ned_m}")
     if cfg.log.level.upper() not in ("DEBUG", "INFO", "WARNING", "ERROR"):
         raise ConfigError(f"log.level must be DEBUG, INFO, WARNING or ERROR, got {cfg.log.level!r}")
     v = cfg.view

@@ -58,9 +58,7 @@ class Companion:
         self.link = FlightControllerLink(cfg.link)
         self.telem = Telemetry()
         a = cfg.audio
-        self.ring = AudioRing(
-            len(a.channel_map), a.rate_hz, int(a.ring_seconds * a.rate_hz), a.gap_tolerance_frames
-        )
+        self.ring = AudioRing(len(a.channel_map), a.rate_hz, int(a.ring_seconds * a.rate_hz), a.gap_tolerance_frames)
         if audio_source is not None:
             self.source = audio_source
         elif a.source == "inprocess":
@@ -69,7 +67,11 @@ class Companion:
             self.source = PortAudioSource(a)
         self.publisher = Publisher(self.link, cfg.publish)
         self.commander = ModulationCommander(
-            self.link, self.telem, cfg.modulation, notify=self.publisher.status
+            self.link,
+            self.telem,
+            cfg.modulation,
+            notify=self.publisher.status,
+            audio_ok=lambda: self.audio_ok,
         )
         self.view = view
         self.localizer = LocalizerTask(
@@ -149,9 +151,7 @@ class Companion:
                 name="telemetry",
             ),
             asyncio.create_task(
-                capture_task(
-                    self.source, self.ring, self.cfg.audio, self._on_audio_lost, self._on_audio_back
-                ),
+                capture_task(self.source, self.ring, self.cfg.audio, self._on_audio_lost, self._on_audio_back),
                 name="capture",
             ),
             asyncio.create_task(self.commander.run(), name="commander"),

@@ -121,9 +121,7 @@ async def run_demo(opts: DemoOptions, view: Any = None) -> dict[str, Any]:
         if view is None and opts.view != "none":
             from companion.liveview import LiveView
 
-            view = LiveView.from_config(
-                cfg.view, world.scene, truth=world.fc.flight.pose, world_time=world.world_time
-            )
+            view = LiveView.from_config(cfg.view, world.scene, truth=world.fc.flight.pose, world_time=world.world_time)
         comp = Companion(cfg, audio_source=source, view=view)
         t0 = time.monotonic()
         task = asyncio.create_task(comp.run(install_signals=False))

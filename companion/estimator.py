@@ -36,9 +36,5 @@ def load_estimator(name: str, scene: Scene, checkpoint: str | None = None) -> An
             return NeuralEstimator.load(checkpoint or SHIPPED_DIR)
     except (OSError, ValueError, KeyError, RuntimeError) as exc:
         where = f" from {checkpoint}" if checkpoint else ""
-        raise EstimatorLoadError(
-            f"localizer.estimator {name!r}{where} failed to load: {exc}"
-        ) from exc
-    raise EstimatorLoadError(
-        f"localizer.estimator {name!r} is unknown (known: physics, ml, neural)"
-    )
+        raise EstimatorLoadError(f"localizer.estimator {name!r}{where} failed to load: {exc}") from exc
+    raise EstimatorLoadError(f"localizer.estimator {name!r} is unknown (known: physics, ml, neural)")

@@ -44,9 +44,7 @@ def warm_up(est: Any, scene: Any) -> None:
     est.estimate(sig, torch.zeros(1, scene.drone.n_rotors, scene.period_samples), torch.zeros(1))
 
 
-def run_window(
-    est: Any, st: Any, signals: np.ndarray, phases: np.ndarray, azimuth_rad: float
-) -> Result:
+def run_window(est: Any, st: Any, signals: np.ndarray, phases: np.ndarray, azimuth_rad: float) -> Result:
     """Estimate, then measure the alignment at the estimate (companion.alignment)."""
     import torch
 
@@ -60,9 +58,7 @@ def run_window(
     pos = out.position_m[0].detach().double().numpy()
     delta = math.nan
     if st is not None and np.all(np.isfinite(pos)):
-        delta = measure_offset(
-            st, signals, phases, float(pos[0]), float(pos[1]), azimuth_rad, st.scene.model_rate_hz
-        )
+        delta = measure_offset(st, signals, phases, float(pos[0]), float(pos[1]), azimuth_rad, st.scene.model_rate_hz)
     return pos, bool(out.ok[0]), delta
 
 
@@ -76,16 +72,19 @@ class ProcessEstimator:
     def __init__(self, name: str, scene: str, checkpoint: str | None):
         self.name = name
         ctx = multiprocessing.get_context("spawn")
-        self._pool = ProcessPoolExecutor(
-            1, mp_context=ctx, initializer=_init, initargs=(name, scene, checkpoint)
-        )
+        self._pool = ProcessPoolExecutor(1, mp_context=ctx, initializer=_init, initargs=(name, scene, checkpoint))
 
     async def estimate(self, signals: np.ndarray, phases: np.ndarray, azimuth_rad: float) -> Result:
         loop = asyncio.get_running_loop()
         return await loop.run_in_executor(self._pool, _estimate, signals, phases, azimuth_rad)
 
     def close(self) -> None:
+        # A window in flight (seconds on the physics estimator) must not delay the exit:
+        # the worker holds no state worth keeping.
+        procs = list(getattr(self._pool, "_processes", {}).values())
         self._pool.shutdown(wait=False, cancel_futures=True)
+        for p in procs:
+            p.terminate()
 
 
 class ThreadEstimator:
@@ -97,9 +96,7 @@ class ThreadEstimator:
         self.name = getattr(estimator, "name", "estimator")
 
     async def estimate(self, signals: np.ndarray, phases: np.ndarray, azimuth_rad: float) -> Result:
-        return await asyncio.to_thread(
-            run_window, self.estimator, self.st, signals, phases, azimuth_rad
-        )
+        return await asyncio.to_thread(run_window, self.estimator, self.st, signals, phases, azimuth_rad)
 
     def close(self) -> None:
         pass

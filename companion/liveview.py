@@ -117,9 +117,7 @@ class LiveView:
             m, t = w.signals.shape
             scale = 0.5 / max(float(np.abs(w.signals).max()), 1e-12)
             k = np.arange(t, dtype=np.float32)
-            strips = [
-                np.stack([k, i + scale * w.signals[i]], 1).astype(np.float32) for i in range(m)
-            ]
+            strips = [np.stack([k, i + scale * w.signals[i]], 1).astype(np.float32) for i in range(m)]
             rec.log("audio/waveform", rr.LineStrips2D(strips))
             spec = spectrogram_db(w.signals[0])
             img = np.clip((spec - spec.max() + 80) / 80 * 255, 0, 255).astype(np.uint8)[::-1]
@@ -151,13 +149,12 @@ class LiveView:
             for r in range(w.phases.shape[0]):
                 meas = math.remainder(s.angle_rad[r] - omega * tau, 2 * math.pi)
                 rec.log(f"rotors/measured/r{r}", rr.Scalars(meas))
-                rec.log(
-                    f"rotors/planned/r{r}", rr.Scalars(math.remainder(w.phases[r, j], 2 * math.pi))
-                )
+                rec.log(f"rotors/planned/r{r}", rr.Scalars(math.remainder(w.phases[r, j], 2 * math.pi)))
         rec.set_time("fc_time", duration=w.fc_start_s)
 
     def close(self) -> None:
         self.rec.flush()
+        self.rec.disconnect()  # finishes the .rrd (footer) for `save`
         if self.server is not None:
             self.server.terminate()
             try:

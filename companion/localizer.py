@@ -133,9 +133,7 @@ class LocalizerTask:
         self.alignment_s = float(np.clip(np.median(recent), -MAX_ALIGNMENT_S, MAX_ALIGNMENT_S))
 
     def _newer_complete(self, fc_w: float, period: float) -> bool:
-        nxt_end = self.link.clock_map.fc_to_local(fc_w + period + (WINDOW_SAMPLES - 1) / self.rate)[
-            0
-        ]
+        nxt_end = self.link.clock_map.fc_to_local(fc_w + period + (WINDOW_SAMPLES - 1) / self.rate)[0]
         return self._audio_arrived(nxt_end)
 
     def _audio_arrived(self, local_end: float) -> bool:
@@ -151,15 +149,9 @@ class LocalizerTask:
             raise WindowRejected(f"clock mapping uncertain (σ {sigma * 1e3:.2f} ms)")
         period = self.commander.plan.period_s
         samples = self.telem.rotor_window(fc_w, fc_w + period)
-        phases, resid, d = window_phases(
-            samples, fc_w, self.commander.realized, period, self._omega()
-        )
+        phases, resid, d = window_phases(samples, fc_w, self.commander.realized, period, self._omega())
         # Rotor-angle domain: one sample per 2π/128 of base angle (windows.py).
-        t_out = (
-            local_w
-            + self.alignment_s
-            + np.arange(WINDOW_SAMPLES) / (self.rate * (1 + d / self._omega()))
-        )
+        t_out = local_w + self.alignment_s + np.arange(WINDOW_SAMPLES) / (self.rate * (1 + d / self._omega()))
         f0 = self.ring.frame_of_time(t_out[0] - self._half - 0.005)
         if f0 is None:
             raise WindowRejected("no audio")

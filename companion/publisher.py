@@ -35,9 +35,7 @@ def azimuth_from_yaw(yaw_ned_rad: float, heading_deg: float) -> float:
 
 def covariance_urt(cov_ne: np.ndarray, z_var: float) -> list[float]:
     """The 21-element upper-right triangle of the 6×6 pose covariance, row-major."""
-    full = np.diag([0, 0, z_var, UNKNOWN_VARIANCE, UNKNOWN_VARIANCE, UNKNOWN_VARIANCE]).astype(
-        float
-    )
+    full = np.diag([0, 0, z_var, UNKNOWN_VARIANCE, UNKNOWN_VARIANCE, UNKNOWN_VARIANCE]).astype(float)
     full[:2, :2] = cov_ne
     return [float(full[i, j]) for i in range(6) for j in range(i, 6)]
 

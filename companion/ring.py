@@ -31,9 +31,7 @@ class RingStats:
 
 
 class AudioRing:
-    def __init__(
-        self, channels: int, rate_hz: float, capacity_frames: int, gap_tolerance_frames: int = 64
-    ):
+    def __init__(self, channels: int, rate_hz: float, capacity_frames: int, gap_tolerance_frames: int = 64):
         if channels < 1 or capacity_frames < 1:
             raise ValueError("AudioRing needs ≥ 1 channel and ≥ 1 frame of capacity")
         self.channels = channels

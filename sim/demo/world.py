@@ -102,11 +102,7 @@ class WorldMicrophones:
             amp, bins = spectrum(self.st, poses, torch.as_tensor(q, dtype=torch.float32))
         k = torch.arange(n, dtype=torch.float64)
         tau = (t0 - t_ref) + k / self.rate_hz
-        arg = (
-            2
-            * math.pi
-            * torch.remainder(bins.double()[:, None] * tau[None, :] / self.scene.period_s, 1.0)
-        )
+        arg = 2 * math.pi * torch.remainder(bins.double()[:, None] * tau[None, :] / self.scene.period_s, 1.0)
         basis = torch.exp(1j * arg).to(amp.dtype)  # (Q, n)
         y = (amp @ basis).real  # (2, M, n)
         u = (k / n).to(y.dtype)
@@ -130,9 +126,7 @@ class SimWorld:
         self.clock = WorldClock()
         fc_cfg = fc_config or MockFcConfig(flight_script=self.cfg.flight_script)
         self.fc = MockFlightController(fc_cfg, self.clock)
-        self.mics = WorldMicrophones(
-            self.scene, self.fc, self.cfg.audio_rate_hz, self.cfg.noise_std, self.cfg.seed
-        )
+        self.mics = WorldMicrophones(self.scene, self.fc, self.cfg.audio_rate_hz, self.cfg.noise_std, self.cfg.seed)
 
     def world_time(self, host_s: float) -> float:
         return (host_s - self.clock.host_time_of_world(0.0)) * self.clock.rate

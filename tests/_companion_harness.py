@@ -1,0 +1,97 @@
+"""A mock flight controller and an in-process companion on 127.0.0.1 for fault tests."""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from collections.abc import Callable
+
+import numpy as np
+import torch
+
+from companion.capture import InProcessSource
+from companion.config import AudioConfig, CompanionConfig, LocalizerConfig, ModulationConfig
+from companion.daemon import Companion
+from companion.mavlink.link import LinkConfig
+from models.harness import Estimate
+from sim.mock_fc.server import MockFcConfig, MockFlightController
+
+RATE = 8000.0
+BLOCK = 512
+
+
+class FixedEstimator:
+    """Test double for plumbing only: answers the room centre, ok (no localization claimed)."""
+
+    name = "fixed"
+
+    def __init__(self, fail: bool = False):
+        self.fail = fail
+        self.calls = 0
+
+    def estimate(self, signals, phases, azimuth_rad):
+        self.calls += 1
+        if self.fail:
+            raise RuntimeError("estimator exploded")
+        b = signals.shape[0]
+        return Estimate(torch.full((b, 2), 2.5), None, torch.ones(b, dtype=torch.bool))
+
+
+class ToneDevice:
+    """In-process microphones: tones, or NaN, or gone (raises), switchable at run time."""
+
+    def __init__(self):
+        self.mode = "ok"  # ok | nan | gone
+
+    def render(self, host_s: float, n: int) -> np.ndarray:
+        if self.mode == "gone":
+            raise OSError("device unplugged")
+        t = host_s + np.arange(n) / RATE
+        x = 0.1 * np.sin(2 * np.pi * 141.0 * t)[:, None] * np.ones(8)
+        return np.full_like(x, np.nan) if self.mode == "nan" else x
+
+
+def companion_config(port: int) -> CompanionConfig:
+    return CompanionConfig(
+        link=LinkConfig(url=f"udpout://127.0.0.1:{port}", link_timeout_s=1.0, reconnect_backoff_s=(0.1, 0.5)),
+        audio=AudioConfig(
+            source="inprocess", rate_hz=RATE, block_frames=BLOCK, stall_timeout_s=0.4, reopen_backoff_s=0.2
+        ),
+        modulation=ModulationConfig(retry_after_fault_s=0.3),
+        localizer=LocalizerConfig(aggregate_min_windows=1),
+    )
+
+
+def mock_fc(port: int = 0) -> MockFlightController:
+    return MockFlightController(MockFcConfig(port=port, flight_script="hover:600"))
+
+
+def record_stops(fc: MockFlightController) -> list[float]:
+    """Times (monotonic) at which the mock received ROTORLOC_PHASE_PLAN_STOP."""
+    stops: list[float] = []
+    orig = fc._on_plan_stop
+
+    def on_stop(msg, addr, sender):
+        stops.append(time.monotonic())
+        orig(msg, addr, sender)
+
+    fc._on_plan_stop = on_stop
+    return stops
+
+
+def plan_state(fc: MockFlightController) -> str:
+    return fc.contract.state(fc.clock.now())
+
+
+async def wait_until(pred: Callable[[], bool], timeout_s: float, what: str) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not pred():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+        await asyncio.sleep(0.05)
+
+
+def make_companion(fc: MockFlightController, device: ToneDevice, estimator: FixedEstimator | None = None) -> Companion:
+    cfg = companion_config(fc.port)
+    source = InProcessSource(device.render, RATE, BLOCK)
+    return Companion(cfg, audio_source=source, estimator=estimator or FixedEstimator())

@@ -1,0 +1,120 @@
+"""Faults: each one returns the rotors to nominal (a STOP the mock receives) and leaves the
+daemon alive; modulation resumes once the fault clears. Real UDP on 127.0.0.1."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+
+import pytest
+
+from tests._companion_harness import (
+    FixedEstimator,
+    ToneDevice,
+    make_companion,
+    mock_fc,
+    plan_state,
+    record_stops,
+    wait_until,
+)
+
+TIMEOUT_S = 8.0
+
+
+async def _with_companion(body, estimator=None):
+    fc = mock_fc()
+    await fc.start()
+    stops = record_stops(fc)
+    device = ToneDevice()
+    comp = make_companion(fc, device, estimator)
+    task = asyncio.create_task(comp.run(install_signals=False))
+    try:
+        await wait_until(lambda: plan_state(fc) == "ACTIVE", TIMEOUT_S, "modulation to start")
+        fc = await body(fc, comp, device, stops) or fc
+        assert not task.done(), "the daemon died"
+    finally:
+        comp.stop_event.set()
+        with contextlib.suppress(Exception):
+            await asyncio.wait_for(task, 5.0)
+        await fc.close()
+    assert task.result() == 0
+
+
+async def _fault_then_recover(fc, stops, inject, clear, what):
+    n = len(stops)
+    inject()
+    await wait_until(lambda: len(stops) > n and plan_state(fc) == "NOMINAL", TIMEOUT_S, f"a STOP on {what}")
+    clear()
+    await wait_until(lambda: plan_state(fc) == "ACTIVE", TIMEOUT_S, f"modulation after {what}")
+
+
+def test_audio_and_telemetry_faults_return_rotors_to_nominal_and_recover():
+    async def body(fc, comp, device, stops):
+        def set_mode(mode):
+            return lambda: setattr(device, "mode", mode)
+
+        # Audio device gone and back: the outage is a gap in the ring, never spliced.
+        await _fault_then_recover(fc, stops, set_mode("gone"), set_mode("ok"), "audio loss")
+        assert comp.ring.stats.gaps >= 1 and "audio lost" in comp.commander.last_fault
+        # NaN audio: the window is rejected and the modulation stopped.
+        await _fault_then_recover(fc, stops, set_mode("nan"), set_mode("ok"), "NaN audio")
+        assert comp.localizer.stats.rejected["audio contains NaN or inf"] >= 1
+        # Stale rotor telemetry.
+        rates = fc.rates_hz
+        await _fault_then_recover(
+            fc,
+            stops,
+            lambda: rates.__setitem__("ROTORLOC_ROTOR_PHASE", 0.0),
+            lambda: rates.__setitem__("ROTORLOC_ROTOR_PHASE", 50.0),
+            "stale telemetry",
+        )
+        assert "stale" in comp.commander.last_fault
+        # Garbled rotor telemetry: angles that jump against the reported rate.
+        orig, garbling = fc._build, {"on": False}
+
+        def build(name):
+            msg = orig(name)
+            if name == "ROTORLOC_ROTOR_PHASE" and garbling["on"]:
+                msg.angle = [(a + 2.0) % 6.28 for a in msg.angle]
+            return msg
+
+        fc._build = build
+        await _fault_then_recover(
+            fc, stops, lambda: garbling.update(on=True), lambda: garbling.update(on=False), "garbled telemetry"
+        )
+        assert comp.telem.stats.garbled >= 1 and "garbled" in comp.commander.last_fault
+
+    asyncio.run(_with_companion(body))
+
+
+def test_estimates_are_published_in_fc_time_and_a_localizer_error_stops_modulation():
+    est = FixedEstimator()
+
+    async def body(fc, comp, device, stops):
+        await wait_until(lambda: len(fc.sink.samples) >= 2, TIMEOUT_S, "published estimates")
+        s = fc.sink.samples[-1]
+        assert s.stamp_valid  # usec is FC time (TIMESYNC)
+        assert s.ned_m[:2] == pytest.approx((2.5, 2.5), abs=1e-6)  # room centre in NED
+        n = len(stops)
+        est.fail = True
+        await wait_until(
+            lambda: len(stops) > n and plan_state(fc) == "NOMINAL", TIMEOUT_S, "a STOP on a localizer error"
+        )
+        assert "localizer error" in comp.commander.last_fault
+
+    asyncio.run(_with_companion(body, est))
+
+
+def test_flight_controller_killed_and_restarted_mid_flight():
+    async def body(fc, comp, device, stops):
+        port = fc.port
+        await fc.close()
+        await wait_until(lambda: not comp.link.connected, TIMEOUT_S, "link loss")
+        assert comp.commander.state == "nominal"
+        fc2 = mock_fc(port)
+        await fc2.start()
+        await wait_until(lambda: plan_state(fc2) == "ACTIVE", 2 * TIMEOUT_S, "modulation on the restarted FC")
+        assert any("link lost" in e for _, e in comp.events)
+        return fc2
+
+    asyncio.run(_with_companion(body))

@@ -1,0 +1,238 @@
+"""Companion building blocks against closed forms: config errors, ring buffer and gaps,
+resampling, order-tracking fit, telemetry checks, NED publishing, aggregation."""
+
+from __future__ import annotations
+
+import math
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from companion.aggregate import Aggregator, azimuth_spread
+from companion.config import ConfigError, LocalizerConfig, PublishConfig, config_from_dict, load_config
+from companion.publisher import Publisher, azimuth_from_yaw, covariance_urt, room_to_ned_matrix
+from companion.resample import resample_at
+from companion.ring import AudioRing
+from companion.telemetry import RotorSample, Telemetry
+from companion.windows import WindowRejected, check_audio, window_phases
+
+EXAMPLE = "companion/data/companion.toml"
+
+
+# --- config -------------------------------------------------------------------------------
+
+
+def test_example_config_loads_with_documented_defaults():
+    cfg = load_config(EXAMPLE)
+    assert cfg.link.url == "udpout://127.0.0.1:14580"
+    assert cfg.audio.channel_map == list(range(8))
+    assert cfg.modulation.plan == "preset:slow_sine"
+
+
+@pytest.mark.parametrize(
+    "patch, field",
+    [
+        ({"audio": {"rate_hz": -1.0}}, "audio.rate_hz"),
+        ({"audio": {"rate_hz": "fast"}}, "audio.rate_hz"),
+        ({"audio": {"chanel_map": [0]}}, "audio.chanel_map"),
+        ({"modulation": {"min_altitude_m": 5.0}}, "modulation.min_altitude_m"),
+        ({"link": {"url": "udpout://127.0.0.1:1", "fc_system_id": 0}}, "link.fc_system_id"),
+        ({"view": {"mode": "save"}}, "view.path"),
+        ({"bogus": {}}, "bogus"),
+    ],
+)
+def test_config_errors_name_the_field(patch, field):
+    data = {"link": {"url": "udpout://127.0.0.1:14580"}}
+    for section, values in patch.items():
+        data.setdefault(section, {}).update(values)
+    with pytest.raises(ConfigError, match=field.replace(".", r"\.")):
+        config_from_dict(data)
+
+
+def test_config_requires_link_url():
+    with pytest.raises(ConfigError, match=r"link\.url"):
+        config_from_dict({"audio": {}})
+
+
+# --- ring buffer --------------------------------------------------------------------------
+
+
+def test_ring_returns_written_frames_exactly_and_maps_time():
+    ring = AudioRing(2, 1000.0, 4096)
+    for k in range(4):
+        block = np.arange(100 * k, 100 * (k + 1), dtype=np.float32)[:, None] * [1, -1]
+        ring.write(block, 10.0 + 0.1 * k)
+    data, gap = ring.read(50, 300)
+    assert not gap
+    assert np.array_equal(data[:, 0], np.arange(50, 350, dtype=np.float32))
+    assert np.array_equal(data[:, 1], -data[:, 0])
+    assert ring.time_of_frame(250) == pytest.approx(10.25)
+    assert ring.frame_of_time(10.25) == pytest.approx(250)
+
+
+def test_ring_timestamp_jump_is_a_gap_and_overwritten_frames_are_refused():
+    ring = AudioRing(1, 1000.0, 1000, gap_tolerance_frames=5)
+    ring.write(np.zeros((100, 1), np.float32), 0.0)
+    ring.write(np.ones((100, 1), np.float32), 0.150)  # 50 frames missing
+    assert ring.stats.gaps == 1 and ring.stats.gap_frames == 50
+    assert ring.read(0, 100)[1] is False
+    assert ring.read(90, 20)[1] is True  # touches the gap
+    assert ring.read(150, 100)[1] is False  # after the gap, time-consistent
+    assert ring.time_of_frame(150) == pytest.approx(0.150)
+    ring.write(np.ones((900, 1), np.float32), 0.250)
+    assert ring.read(0, 10) is None  # overwritten
+
+
+def test_ring_overflow_flag_marks_the_block():
+    ring = AudioRing(1, 1000.0, 1000)
+    ring.write(np.zeros((10, 1), np.float32), 0.0)
+    ring.write(np.zeros((10, 1), np.float32), 0.010, overflow=True)
+    assert ring.read(0, 10)[1] is False and ring.read(10, 10)[1] is True
+
+
+# --- resampling ---------------------------------------------------------------------------
+
+
+def test_resample_is_exact_for_in_band_tones_and_rejects_aliases():
+    fs_in, fs_out = 48000.0, 3003.7356
+    n = np.arange(48000)
+    t_out = 0.3 + np.arange(1025) / fs_out
+    tone = np.sin(2 * np.pi * 141.0 * n / fs_in)[:, None]
+    y = resample_at(tone, fs_in, 0.0, t_out, fs_out)
+    assert np.max(np.abs(y[0] - np.sin(2 * np.pi * 141.0 * t_out))) < 1e-4
+    # 2000 Hz would alias to 1003.7 Hz at the model rate; the low-pass removes it.
+    alias = np.sin(2 * np.pi * 2000.0 * n / fs_in)[:, None]
+    assert np.max(np.abs(resample_at(alias, fs_in, 0.0, t_out, fs_out))) < 1e-3
+
+
+def test_resample_refuses_output_without_enough_input():
+    with pytest.raises(ValueError, match="input on each side"):
+        resample_at(np.zeros((100, 1)), 48000.0, 0.0, np.array([0.0]), 3000.0)
+
+
+# --- order tracking -----------------------------------------------------------------------
+
+
+def _samples(c, d, period, omega, plan, times, noise=0.0, seed=0):
+    rng = np.random.default_rng(seed)
+    grid = np.arange(plan.shape[1]) * period / plan.shape[1]
+    out = []
+    for t in times:
+        phi = np.array([np.interp(t, grid, p, period=period) for p in plan])
+        theta = omega * t + phi + c + d * t + rng.normal(0, noise, len(c))
+        out.append(RotorSample(t, theta, np.full(len(c), omega), phi, phi, 1, 2, t, "dialect"))
+    return out
+
+
+def test_window_phases_recover_offset_and_rate_and_reject_a_plan_not_followed():
+    period, omega = 0.3409, 147.446
+    grid = np.arange(1024) * period / 1024
+    plan = np.stack([0.3 * np.sin(2 * np.pi * grid / period + r) for r in range(4)])
+    c = np.array([0.1, -2.0, 3.0, 0.5])
+    times = np.arange(0, period, 0.02)
+    ph, rms, d = window_phases(_samples(c, -0.07, period, omega, plan, times, 0.002), 0.0, plan, period, omega)
+    assert d == pytest.approx(-0.07, abs=0.02)
+    assert rms < 0.004
+    expected = plan + (c - 0.07 * period / 2)[:, None] - (-0.07) * period / 2
+    assert np.max(np.abs(np.remainder(ph - expected + np.pi, 2 * np.pi) - np.pi)) < 0.01
+    with pytest.raises(WindowRejected, match="does not follow the plan"):
+        window_phases(_samples(c, 0.0, period, omega, -plan, times), 0.0, plan, period, omega)
+
+
+def test_check_audio_rejects_nan_and_silence():
+    with pytest.raises(WindowRejected, match="NaN"):
+        check_audio(np.array([[0.1, np.nan]]))
+    with pytest.raises(WindowRejected, match="zeros"):
+        check_audio(np.zeros((2, 3)))
+
+
+# --- telemetry ----------------------------------------------------------------------------
+
+
+def _phase_msg(t_us, angle, rate=147.4, valid=0b1111, phase=0.0):
+    return SimpleNamespace(
+        time_usec=t_us,
+        angle=[angle] * 4,
+        angular_velocity=[rate] * 4,
+        phase=[phase] * 4,
+        phase_cmd=[0.0] * 4,
+        plan_id=0,
+        plan_state=0,
+        valid=valid,
+        plan_time=0.0,
+    )
+
+
+def test_telemetry_unwraps_angles_and_flags_garbled_messages():
+    tm = Telemetry()
+    dt = 0.02
+    ang = 0.0
+    for k in range(5):
+        assert tm.on_rotor_phase(_phase_msg(int(k * dt * 1e6), math.remainder(ang, 2 * math.pi) % (2 * math.pi)), 1.0)
+        ang += 147.4 * dt
+    assert tm.rotors[-1].angle_rad[0] == pytest.approx(147.4 * 4 * dt, abs=1e-4)
+    assert tm.rotor_fresh(1.0, 0.5) == (True, "")
+    assert not tm.on_rotor_phase(_phase_msg(int(5 * dt * 1e6), (ang + 1.5) % (2 * math.pi)), 1.1)
+    assert "angle jump" in tm.rotor_fresh(1.1, 0.5)[1]
+    assert not tm.on_rotor_phase(_phase_msg(int(6 * dt * 1e6), float("nan")), 1.2)
+    assert not tm.on_rotor_phase(_phase_msg(int(7 * dt * 1e6), 0.0, valid=0b0111), 1.3)
+    assert tm.stats.garbled == 3
+    ok, why = Telemetry().rotor_fresh(5.0, 0.5)
+    assert not ok and "no rotor phase" in why
+
+
+def test_telemetry_is_stale_after_the_timeout():
+    tm = Telemetry()
+    tm.on_rotor_phase(_phase_msg(0, 0.0), 10.0)
+    ok, why = tm.rotor_fresh(10.6, 0.5)
+    assert not ok and "stale" in why
+
+
+# --- publishing and aggregation -----------------------------------------------------------
+
+
+def test_room_frame_maps_to_north_aligned_ned():
+    rot = room_to_ned_matrix(90.0)  # room +x = east
+    assert np.allclose(rot @ [1, 0], [0, 1]) and np.allclose(rot @ [0, 1], [1, 0])
+    assert azimuth_from_yaw(0.0, 90.0) == pytest.approx(math.pi / 2)  # facing north = +y
+    rot0 = room_to_ned_matrix(0.0)  # room +x = north, +y = west
+    assert np.allclose(rot0 @ [0, 1], [0, -1])
+
+
+class _FakeLink:
+    def __init__(self):
+        from sim.mavlink_dialect import load_dialect
+
+        self.dialect = load_dialect()
+        self.mav = self.dialect.MAVLink(None)
+        self.sent = []
+
+    def send(self, msg):
+        self.sent.append(msg)
+        return True
+
+
+def test_publisher_sends_rotated_position_and_covariance_and_refuses_unhealthy_fixes():
+    link = _FakeLink()
+    pub = Publisher(link, PublishConfig())
+    agg = Aggregator(LocalizerConfig(aggregate_min_windows=2))
+    f1 = agg.add(10.0, np.array([1.0, 2.0]), 0.0)
+    assert not f1.healthy and not pub.vision(f1, 0.0, -1.2)
+    f2 = agg.add(10.3, np.array([1.02, 2.0]), 0.5)
+    assert f2.healthy and pub.vision(f2, 0.3, -1.2)
+    msg = link.sent[-1]
+    assert (msg.x, msg.y) == pytest.approx((2.0, 1.01), abs=1e-3)  # north = room y
+    assert msg.usec == 10_300_000 and msg.z == pytest.approx(-1.2)
+    cov = f2.covariance_m2
+    assert msg.covariance[0] == pytest.approx(cov[1, 1]) and msg.covariance[6] == pytest.approx(cov[0, 0])
+    assert len(covariance_urt(np.eye(2), 1.0)) == 21
+
+
+def test_aggregator_median_resists_an_outlier_and_reports_spread():
+    agg = Aggregator(LocalizerConfig(aggregate_min_windows=3, max_spread_m=0.5))
+    for k, p in enumerate([[2.0, 2.0], [2.02, 2.0], [2.0, 2.02], [4.0, 4.0]]):
+        fix = agg.add(float(k), np.array(p), 0.3 * k)
+    assert np.linalg.norm(fix.position_m - [2.01, 2.01]) < 0.05
+    assert fix.spread_m > 0.5 and not fix.healthy and "disagree" in fix.reason
+    assert azimuth_spread(np.array([0.1, 6.2])) == pytest.approx(2 * math.pi - 6.1)

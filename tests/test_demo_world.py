@@ -1,0 +1,84 @@
+"""The simulated world's microphones agree with the forward model, through the companion's
+own resampling and order tracking (the demo's audio path is physics, not a second model)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+
+from companion.alignment import measure_offset
+from companion.resample import kernel_half_width_s, resample_at
+from companion.telemetry import RotorSample
+from companion.windows import window_phases
+from sim.demo.world import SimWorld
+from sim.governor import govern
+from sim.phase_loop import realize_phase
+from sim.presets import preset
+from sim.synthesis import synthesize
+
+RATE = 48000.0
+BLOCK = 4096
+
+
+def _capture(world: SimWorld, t_w: float, d: float = 0.0) -> np.ndarray:
+    """Render in device-sized blocks, resample onto the (angle-domain) window times."""
+    sc = world.scene
+    fs = sc.model_rate_hz
+    half = kernel_half_width_s(fs)
+    t0 = t_w - half - 0.01
+    n = int((sc.period_s + 2 * half + 0.03) * RATE)
+    x = np.concatenate([world.mics.render(t0 + i * BLOCK / RATE, BLOCK).T for i in range(n // BLOCK + 1)])[:n]
+    omega = sc.drone.shaft_rate_rad_s
+    return resample_at(x, RATE, t0, t_w + np.arange(1025) / (fs * (1 + d / omega)), fs)
+
+
+def test_world_audio_at_nominal_matches_synthesis():
+    world = SimWorld()
+    t_w = 2 * world.scene.period_s  # a whole number of revolutions: rotor angle 0
+    pose = world.mics.pose(t_w)
+    ref = synthesize(world.scene.tensors(torch.float64), torch.tensor([pose], dtype=torch.float64))[0]
+    y = _capture(world, t_w)
+    assert np.max(np.abs(y - ref.numpy())) / ref.abs().max().item() < 1e-4
+
+
+def test_world_audio_in_a_plan_matches_synthesis_with_the_tracked_phases():
+    world = SimWorld()
+    sc, fc = world.scene, world.fc
+    plan, _ = govern(preset("slow_sine"))
+    t_start = 20 / (sc.drone.shaft_rate_rad_s / (2 * math.pi))
+    fc.rotors.advance_to(0.5)
+    fc.contract.command.activate(0.5, t_start, plan.beta, plan.offset_rad, plan.period_s)
+    fc.contract.hover_rate_rad_s = plan.hover_rate_rad_s(fc.config.limits.shaft_rate_rad_s)
+    t_w = t_start + 3 * sc.period_s
+    for t in np.arange(0.6, t_w + 0.5, 0.5):
+        fc.rotors.advance_to(t)
+    hist = [s for s in fc.rotors.history if t_w - 0.01 <= s.t <= t_w + sc.period_s]
+    samples = [
+        RotorSample(s.t, s.angle_rad, s.rate_rad_s, s.phase_rad, s.phase_cmd_rad, 1, 2, 0.0, "dialect")
+        for s in hist[::20]
+    ]  # 50 Hz telemetry
+    realized = realize_phase(plan.phase_samples(1024).double(), math.inf, plan.period_s).numpy()
+    omega = sc.drone.shaft_rate_rad_s
+    phases, rms, d = window_phases(samples, t_w, realized, sc.period_s, omega)
+    assert rms < 0.01 and d < -0.03  # the plan's hover-rate correction is seen
+    pose = world.mics.pose(t_w)
+    ref = synthesize(sc.tensors(torch.float64), torch.tensor([pose], dtype=torch.float64), torch.as_tensor(phases))[
+        0
+    ].numpy()
+    err_angle = np.max(np.abs(_capture(world, t_w, d) - ref)) / np.abs(ref).max()
+    err_time = np.max(np.abs(_capture(world, t_w, 0.0) - ref)) / np.abs(ref).max()
+    assert err_angle < 0.03  # order tracking: one period of the plan in the window
+    assert err_time > 2 * err_angle  # plain time-domain sampling is measurably worse
+
+
+def test_alignment_measurement_recovers_a_known_clock_offset():
+    world = SimWorld()
+    st = world.scene.tensors(torch.float64)
+    plan, _ = govern(preset("slow_sine"))
+    ph = realize_phase(plan.phase_samples(1024).double(), math.inf, plan.period_s)
+    pose = (2.1, 2.9, 0.7)
+    x = synthesize(st, torch.tensor([pose], dtype=torch.float64), ph, t0_s=120e-6)[0].numpy()
+    delta = measure_offset(st, x, ph.numpy(), *pose, world.scene.model_rate_hz)
+    assert abs(delta - 120e-6) < 3e-6
