@@ -95,6 +95,8 @@ def test_shipped_configs_load(tmp_path):
     noisy = load_train_config("configs/train/small-noisy.toml")
     assert noisy.sensor_snr_db == (25.0, 35.0) and noisy.phase_snr_db == (15.0, 24.0)
     assert load_train_config("configs/train/paper.toml").total_epochs == 160
+    fixed = load_train_config("configs/train/small-fixed.toml")
+    assert fixed.rotor_cycle_epochs == fixed.joint_epochs == 0
 
 
 def test_config_errors_name_the_key(tmp_path):
