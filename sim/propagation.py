@@ -71,7 +71,7 @@ def paths(
 
     With the on-board array, `include_direct=False` leaves out the direct path (see
     `direct_paths`), for callers that compute it once."""
-    poses = check_poses(poses).to(st.dtype)
+    poses = check_poses(poses).to(device=st.src_body.device, dtype=st.dtype)
     src, centres, mics = world_points(st, poses)
     rcv = mics if receivers is None else receivers.to(st.dtype)
     check_inside(st, poses, centres, mics)

@@ -57,7 +57,7 @@ def check_phases(phases: torch.Tensor | None, st: SceneTensors, batch: int) -> t
         raise ValueError(f"rotor phases batch {phases.shape[0]} does not match {batch} poses")
     if not torch.isfinite(phases).all():
         raise ValueError("rotor phases contain NaN or inf")
-    return phases
+    return phases.to(st.src_body.device)
 
 
 def modulation_coefficients(phases: torch.Tensor, st: SceneTensors, band_tol: float = DEFAULT_BAND_TOL):
@@ -94,7 +94,7 @@ def spectrum(
     p_m(t) = Re Σ_q P_mq exp(i 2π q t / T_p).
     """
     st = _as_tensors(scene)
-    poses = check_poses(poses).to(st.dtype)
+    poses = check_poses(poses).to(device=st.src_body.device, dtype=st.dtype)
     on_board = receivers is None
     c_speed = st.scene.speed_of_sound_m_s
     coef, n, n_terms = None, None, 1
@@ -227,9 +227,9 @@ def synthesize(
 
     st = _as_tensors(scene)
     n_samples = WINDOW_SAMPLES if n_samples is None else n_samples
-    poses = torch.as_tensor(poses, dtype=st.dtype)
+    poses = torch.as_tensor(poses, dtype=st.dtype, device=st.src_body.device)
     poses = poses[None] if poses.dim() == 1 else poses
-    t0 = torch.as_tensor(t0_s, dtype=st.dtype).reshape(-1)
+    t0 = torch.as_tensor(t0_s, dtype=st.dtype, device=st.src_body.device).reshape(-1)
     out = []
     for i in range(0, poses.shape[0], chunk):
         ph = phases
