@@ -62,6 +62,16 @@ def register(sub: argparse._SubParsersAction) -> None:
     bm.add_argument("--out", default="reports/crb")
     bm.set_defaults(handler=_bound_maps)
 
+    ds = es.add_parser("design", help="modulation minimising the Cramér–Rao bound under the hard limits")
+    ds.add_argument("--snr", type=float, default=25.0)
+    ds.add_argument("--objective", choices=["mean", "worst"], default="mean")
+    ds.add_argument("--steps", type=int, default=20)
+    ds.add_argument("--grid", type=int, default=3, help="design positions per side")
+    ds.add_argument("--azimuths", type=int, default=2, help="design azimuths per position")
+    ds.add_argument("--compare", default=DEFAULT_MODULATIONS, help="modulations to compare with")
+    ds.add_argument("--out", default="reports/design")
+    ds.set_defaults(handler=_design)
+
     sl = es.add_parser("slam", help="joint room-parameter + position fit over several windows")
     sl.add_argument(
         "--truth",
@@ -112,4 +122,14 @@ def _slam(args: argparse.Namespace) -> int:
     from models.physics.slam_report import parse_truth, slam_report
 
     print(slam_report(parse_truth(args.truth), args.windows, args.snr, args.modulation, args.seed, args.out))
+    return 0
+
+
+def _design(args: argparse.Namespace) -> int:
+    from models.physics.design_report import design_report
+
+    for path in design_report(
+        args.snr, args.objective, args.steps, args.grid, args.azimuths, _csv(args.compare), args.out
+    ):
+        print(path)
     return 0

@@ -75,9 +75,7 @@ class SpectralModel:
             n_terms += 1
         return Modulation(coef, n, n_terms)
 
-    def support(
-        self, n: torch.Tensor
-    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    def support(self, n: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         """(u (U,), fold (Q, U) for P, fold_conj (Q, U) for P̄, weights w_u (U,)) for band n."""
         q = (self.st.bin_h[:, None] + n[None, :]).reshape(-1)  # (Q,)
         u_pos, u_neg = q % self.n_grid, (-q) % self.n_grid
@@ -145,8 +143,8 @@ class SpectralModel:
             self._direct[key] = self._bamp(pose, mod, slice(0, 1))[0]
         return self._direct[key]
 
-    def amplitudes(self, poses: torch.Tensor, mod: Modulation) -> torch.Tensor:
-        """P (B, G, M, Q) for candidate poses (B, G, 3) and the windows' modulation (B, …)."""
+    def rotor_amplitudes(self, poses: torch.Tensor, mod: Modulation) -> torch.Tensor:
+        """Each rotor's P (B, G, R, M, Q) for candidate poses (B, G, 3) and modulation (B, …)."""
         b, g = poses.shape[:2]
         images = slice(1 if self.has_direct else 0, None)
         flat = poses.reshape(b * g, 3).to(self.cfg.dtype)
@@ -158,8 +156,12 @@ class SpectralModel:
         if self.has_direct:
             bamp = bamp + self._direct_bamp(mod)
         coef = mod.coef.expand(b, *mod.coef.shape[1:])
-        amp = torch.einsum("brhn,bgrmhn->bgmhn", coef, bamp)
-        return amp.reshape(b, g, amp.shape[2], -1)
+        amp = torch.einsum("brhn,bgrmhn->bgrmhn", coef, bamp)
+        return amp.reshape(*amp.shape[:4], -1)
+
+    def amplitudes(self, poses: torch.Tensor, mod: Modulation) -> torch.Tensor:
+        """P (B, G, M, Q) for candidate poses (B, G, 3) and the windows' modulation (B, …)."""
+        return self.rotor_amplitudes(poses, mod).sum(2)
 
     def rfft_model(self, poses: torch.Tensor, mod: Modulation, fold: tuple) -> torch.Tensor:
         """S (B, G, M, U) on the support (fold = `support(mod.n)`)."""
