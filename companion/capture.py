@@ -28,6 +28,7 @@ from companion.config import AudioConfig
 from companion.ring import AudioRing
 
 log = logging.getLogger("rotorloc.capture")
+WARMUP_CALLBACKS = 32
 
 
 class AudioSource(Protocol):
@@ -85,7 +86,8 @@ class PortAudioSource:
         self._stream: Any = None
         self._map = np.asarray(cfg.channel_map)
         self._offsets: deque[float] = deque(maxlen=64)
-        self._offset_s = 0.0
+        self._bases: deque[float] = deque(maxlen=64)
+        self._frames = 0
         self.callbacks = 0
         self.dropouts = 0
 
@@ -94,6 +96,10 @@ class PortAudioSource:
         n_ch = int(self._map.max()) + 1
         dev = find_device(sd, self.cfg.device, self.cfg.host_api, n_ch)
         self._ring = ring
+        self._offsets.clear()
+        self._bases.clear()
+        self._frames = 0
+        self.callbacks = 0
         self._stream = sd.InputStream(
             device=dev,
             channels=n_ch,
@@ -109,14 +115,23 @@ class PortAudioSource:
     def _callback(self, indata: np.ndarray, frames: int, t: Any, status: Any) -> None:
         now = time.monotonic()
         self.callbacks += 1
-        self._offsets.append(now - t.currentTime)
-        if self.callbacks % 16 == 1:
-            self._offset_s = float(np.median(self._offsets))
+        # Host time of the stream's frame 0. PortAudio's ADC times jitter by ~3 ms on JACK's
+        # dummy backend (the cycle start is when the server woke), while the frames
+        # themselves are contiguous; so the stamp is base + frames/rate with the base the
+        # median of recent (ADC time − frames/rate). Frames really lost move the base for
+        # good, the median follows within a few blocks and the ring sees the jump as a gap.
         adc = t.inputBufferAdcTime if t.inputBufferAdcTime > 0 else t.currentTime - frames / self.cfg.rate_hz
+        self._offsets.append(now - t.currentTime)  # PortAudio clock → host clock
+        self._bases.append(adc - self._frames / self.cfg.rate_hz)
+        base = float(np.median(self._offsets)) + float(np.median(self._bases))
+        stamp = base + self._frames / self.cfg.rate_hz
+        self._frames += frames
         # Overflow: frames were lost; underflow: PortAudio filled the block with silence.
         dropout = bool(status.input_overflow or status.input_underflow)
         self.dropouts += int(dropout)
-        self._ring.write(indata[:, self._map], adc + self._offset_s, dropout, now)
+        # Blocks stamped while the medians settle are marked, not used.
+        warm = self.callbacks <= WARMUP_CALLBACKS
+        self._ring.write(indata[:, self._map], stamp, dropout or warm, now)
 
     def stop(self) -> None:
         stream, self._stream = self._stream, None

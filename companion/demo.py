@@ -15,6 +15,8 @@ import asyncio
 import contextlib
 import json
 import math
+import signal
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -35,6 +37,7 @@ from companion.mavlink.link import LinkConfig
 from sim.demo.world import SimWorld, WorldConfig
 
 INPROCESS_BLOCK = 4096  # frames per rendered block (85 ms): the forward model's cost is per block
+JACK_PERIOD = 4096  # frames per JACK cycle: long enough to ride out GIL stalls of this process
 DEMO_SCRIPT = "hover:3;yaw:90:20;hover:2;move:1.8,3.0,1.2:4;hover:2;yaw:-30:20;hover:2"
 
 
@@ -42,7 +45,7 @@ DEMO_SCRIPT = "hover:3;yaw:90:20;hover:2;move:1.8,3.0,1.2:4;hover:2;yaw:-30:20;h
 class DemoOptions:
     duration_s: float = 60.0
     flight_script: str = DEMO_SCRIPT
-    audio: str = "auto"  # auto | jack | inprocess
+    audio: str = "inprocess"  # inprocess | jack (JACK dummy server + companion process)
     view: str = "save"  # none | spawn | web | save
     rrd: str = "out/demo.rrd"
     estimator: str = "physics"
@@ -66,27 +69,106 @@ def demo_config(port: int, opts: DemoOptions, audio: AudioConfig) -> CompanionCo
 
 
 def summarize(world: SimWorld, comp: Companion, wall_s: float, audio_name: str) -> dict[str, Any]:
-    sink = world.fc.sink.summary()
     s = comp.localizer.stats
     lat = sorted(s.latency_s)
     est = sorted(s.estimate_s)
+    summary = _sink_summary(world, wall_s, audio_name)
+    summary.update(
+        {
+            "estimator": getattr(comp.estimator, "name", "?"),
+            "latency_audio_end_to_sent_median_s": lat[len(lat) // 2] if lat else math.nan,
+            "estimator_s_median": est[len(est) // 2] if est else math.nan,
+            "windows": s.windows,
+            "windows_rejected": dict(s.rejected),
+            "audio_gaps": comp.ring.stats.gaps,
+            "audio_alignment_us": round(comp.localizer.alignment_s * 1e6, 1),
+            "plan_stops": comp.commander.stops_sent,
+        }
+    )
+    return summary
+
+
+COMPANION_TOML = """# written by rotorloc demo: the companion process of the JACK path
+[link]
+url = "udpout://127.0.0.1:{port}"
+[audio]
+host_api = "JACK"
+block_frames = {block}
+[modulation]
+plan = "{plan}"
+max_speed_m_s = 0.05
+[localizer]
+estimator = "{estimator}"
+{checkpoint}
+[log]
+level = "INFO"
+[view]
+mode = "{view}"
+{view_path}
+"""
+
+
+def _sink_summary(world: SimWorld, wall_s: float, audio_name: str) -> dict[str, Any]:
+    sink = world.fc.sink.summary()
     return {
         "audio_path": audio_name,
-        "estimator": getattr(comp.estimator, "name", "?"),
         "flight_s": round(wall_s, 1),
         "estimates_published": int(sink.get("count", 0)),
         "rms_error_xy_m": sink.get("rms_error_xy_m", math.nan),
         "estimate_rate_hz": sink.get("rate_hz", math.nan),
         "latency_fc_mean_s": sink.get("latency_mean_s", math.nan),  # stamp → arrival at the FC
         "latency_fc_p95_s": sink.get("latency_p95_s", math.nan),
-        "latency_audio_end_to_sent_median_s": lat[len(lat) // 2] if lat else math.nan,
-        "estimator_s_median": est[len(est) // 2] if est else math.nan,
-        "windows": s.windows,
-        "windows_rejected": dict(s.rejected),
-        "audio_gaps": comp.ring.stats.gaps,
-        "plan_stops": comp.commander.stops_sent,
         "fc_plan_state_at_end": world.fc.contract.state(world.clock.now()),
     }
+
+
+async def _run_companion_process(world: SimWorld, opts: DemoOptions, block: int) -> dict[str, Any]:
+    """The unmodified daemon as its own process (`rotorloc companion --config`), on JACK."""
+    out = Path("out")
+    out.mkdir(exist_ok=True)
+    cfg_path = out / "demo_companion.toml"
+    cfg_path.write_text(
+        COMPANION_TOML.format(
+            port=world.fc.port,
+            block=block,
+            plan=opts.plan,
+            estimator=opts.estimator,
+            checkpoint=f'checkpoint = "{opts.checkpoint}"' if opts.checkpoint else "",
+            view="save" if opts.view == "save" else "none",
+            view_path=f'path = "{Path(opts.rrd).resolve()}"' if opts.view == "save" else "",
+        )
+    )
+    proc = await asyncio.create_subprocess_exec(
+        sys.executable, "-m", "companion.cli", "companion", "--config", str(cfg_path), stderr=asyncio.subprocess.PIPE
+    )
+    health: dict[str, Any] = {}
+
+    async def read_logs() -> None:
+        assert proc.stderr is not None
+        async for line in proc.stderr:
+            with contextlib.suppress(ValueError):
+                rec = json.loads(line)
+                if rec.get("msg") == "health":
+                    health.update(rec)
+
+    reader = asyncio.create_task(read_logs())
+    t0 = time.monotonic()
+    try:
+        while time.monotonic() - t0 < opts.duration_s and proc.returncode is None:
+            await asyncio.sleep(0.2)
+    finally:
+        if proc.returncode is None:
+            proc.send_signal(signal.SIGTERM)
+        try:
+            await asyncio.wait_for(proc.wait(), 15.0)
+        except TimeoutError:
+            proc.kill()
+            await proc.wait()
+        reader.cancel()
+    summary = _sink_summary(world, time.monotonic() - t0, "jack-dummy+portaudio (companion process)")
+    summary.update({k: health.get(k) for k in ("windows", "estimates", "rejected", "audio_gaps")})
+    summary["companion_exit_code"] = proc.returncode
+    return summary
 
 
 async def run_demo(opts: DemoOptions, view: Any = None) -> dict[str, Any]:
@@ -94,30 +176,25 @@ async def run_demo(opts: DemoOptions, view: Any = None) -> dict[str, Any]:
 
     setup_logging(opts.log_level)
     world = SimWorld(WorldConfig(flight_script=opts.flight_script, noise_std=opts.noise_std))
-    jack = None
+    world.fc.sink.max_age_s = 5.0  # accept late stamps so that their latency is measured
     async with world:
-        audio_name = "inprocess"
-        audio = AudioConfig(source="inprocess", block_frames=INPROCESS_BLOCK)
-        source = None
-        if opts.audio in ("auto", "jack"):
+        if opts.audio == "jack":
             from sim.demo.jack_audio import JackWorldAudio, jack_unavailable
 
             why = jack_unavailable()
-            if why is None:
-                jack = JackWorldAudio(world.render_host, world.mics.st.mics_body.shape[0])
-                jack.start()
-                audio = AudioConfig(
-                    source="portaudio",
-                    host_api="JACK",
-                    device=None,
-                    block_frames=jack.period_frames,
-                )
-                audio_name = "jack-dummy+portaudio"
-            elif opts.audio == "jack":
+            if why is not None:
                 raise RuntimeError(f"--audio jack: {why}")
+            jack = JackWorldAudio(world.render_host, world.mics.st.mics_body.shape[0], period_frames=JACK_PERIOD)
+            jack.start()
+            try:
+                summary = await _run_companion_process(world, opts, jack.period_frames)
+            finally:
+                jack.stop()
+            summary["world_underruns"] = jack.underruns
+            return summary
+        audio = AudioConfig(source="inprocess", block_frames=INPROCESS_BLOCK)
         cfg = demo_config(world.fc.port, opts, audio)
-        if audio.source == "inprocess":
-            source = InProcessSource(world.render_host, audio.rate_hz, audio.block_frames)
+        source = InProcessSource(world.render_host, audio.rate_hz, audio.block_frames)
         if view is None and opts.view != "none":
             from companion.liveview import LiveView
 
@@ -132,10 +209,8 @@ async def run_demo(opts: DemoOptions, view: Any = None) -> dict[str, Any]:
             comp.stop_event.set()
             with contextlib.suppress(Exception):
                 await asyncio.wait_for(task, 10.0)
-            if jack is not None:
-                jack.stop()
         await asyncio.sleep(0.1)
-        return summarize(world, comp, time.monotonic() - t0, audio_name)
+        return summarize(world, comp, time.monotonic() - t0, "inprocess")
 
 
 def print_summary(summary: dict[str, Any], rrd: str | None) -> None:
