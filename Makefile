@@ -15,9 +15,10 @@ setup: $(BIN)/python
 	$(BIN)/pip install -q -e '.[dev]'
 	$(BIN)/pip install -q pyserial defusedxml pynmeagps
 	$(BIN)/pip install -q --no-deps mavproxy
+	$(BIN)/pip install -q JACK-Client  # rotorloc demo --audio jack (Debian jackd2)
 
 demo: setup
-	$(BIN)/rotorloc sim field --out out/field.png
+	$(BIN)/rotorloc demo
 
 test: setup
 	$(BIN)/python -m pytest -q
@@ -27,3 +28,4 @@ lint: setup
 
 bench: setup
 	$(BIN)/python benchmarks/bench_forward.py
+	$(BIN)/python benchmarks/bench_companion.py
