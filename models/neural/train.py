@@ -99,16 +99,16 @@ def validate(model: JointModel, positions: np.ndarray, cfg: TrainConfig) -> dict
     """RMS error (m, relative) on fixed poses of the val positions (noise: range midpoint)."""
     gen = torch.Generator().manual_seed(cfg.seed + 99)
     n = min(cfg.val_windows, 4 * len(positions))
-    mid = [
-        None if r is None else torch.full((n,), 0.5 * (r[0] + r[1]))
-        for r in (cfg.sensor_snr_db, cfg.phase_snr_db)
-    ]
+    mid = [None if r is None else torch.full((n,), 0.5 * (r[0] + r[1])) for r in (cfg.sensor_snr_db, cfg.phase_snr_db)]
     pos, az = sample_poses(positions, n, 1, gen)
+    was_training = model.training
+    model.eval()  # frozen input statistics: validation windows must not move them
     err = []
     for i in range(0, n, 32):
         s = [math.inf if m is None else m[i : i + 32] for m in mid]
         pred = model(pos[i : i + 32], az[i : i + 32], s[0], s[1], gen, False)
         err.append((model.localizer.to_metres(pred) - pos[i : i + 32]).norm(dim=-1))
+    model.train(was_training)
     rms = float(torch.cat(err).square().mean().sqrt())
     return {"val_rms_m": rms, "val_rms_rel": rms / cfg.net.span_m}
 
@@ -121,9 +121,7 @@ def _tensors(model: JointModel, opt: torch.optim.Optimizer) -> tuple[dict[str, t
     return {**tensors, **opt_tensors}, opt_meta
 
 
-def build(
-    cfg: TrainConfig, device: str = "cpu"
-) -> tuple[TrainConfig, JointModel, torch.optim.Optimizer, dict]:
+def build(cfg: TrainConfig, device: str = "cpu") -> tuple[TrainConfig, JointModel, torch.optim.Optimizer, dict]:
     """Resolved config, model (plan initialised from the preset), Adam with the two paper lrs."""
     scene = load_scene(cfg.scene)
     cfg = resolve_config(cfg, scene)
@@ -144,9 +142,7 @@ def build(
     return cfg, model, opt, splits
 
 
-def restore(
-    directory: Path, cfg: TrainConfig, model: JointModel, opt: torch.optim.Optimizer
-) -> dict:
+def restore(directory: Path, cfg: TrainConfig, model: JointModel, opt: torch.optim.Optimizer) -> dict:
     """Load a training checkpoint into model and optimizer; its config must equal cfg."""
     tensors, meta = ckpt.read_checkpoint(directory)
     ckpt.check_config(meta.get("config", {}), cfg.to_dict(), "training config", str(directory))
@@ -240,6 +236,9 @@ def train(
         stage, _ = stage_at(stages, epoch)
         opt.param_groups[1]["lr"] = phase_lr(cfg, stages, epoch)
         frozen = [r for r in range(cfg.net.n_rotors) if r not in stage.trainable_rotors]
+        joint.train()
+        # Aggregation batches hold few positions: their input statistics are not the data's.
+        joint.localizer.signal_branch.standardize.train(not stage.aggregate)
         gen = epoch_generator(cfg.seed, rank, epoch)
         t0, sums = time.perf_counter(), {}
         bar = tqdm(
@@ -249,9 +248,7 @@ def train(
             leave=False,
         )
         for _ in bar:
-            loss, terms = _step(
-                model, joint, stage, cfg, cfg.batch_size // world, splits["train"], gen, hdf5
-            )
+            loss, terms = _step(model, joint, stage, cfg, cfg.batch_size // world, splits["train"], gen, hdf5)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             beta = joint.plan.beta
@@ -307,9 +304,7 @@ def export_plan(joint: JointModel, cfg: TrainConfig, out: Path) -> Path:
     """Learned plan → governed (hard limits, `sim.governor`) → out/plan.json + governor report."""
     from sim.governor import govern
 
-    plan = joint.plan.to_plan(
-        f"learned-{cfg.name}", {"trained_by": "rotorloc train", "config": cfg.name}
-    )
+    plan = joint.plan.to_plan(f"learned-{cfg.name}", {"trained_by": "rotorloc train", "config": cfg.name})
     governed, report = govern(plan)
     (out / "governor.txt").write_text(report.summary() + "\n")
     return governed.save(out / "plan.json")
