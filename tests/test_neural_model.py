@@ -108,3 +108,18 @@ def test_config_errors_name_the_key(tmp_path):
     bad.write_text("name = \n")
     with pytest.raises(ValueError, match="not valid TOML"):
         load_train_config(bad)
+
+
+def test_running_standardizer_learns_statistics_in_training_only():
+    from models.neural.network import RunningStandardizer
+
+    std = RunningStandardizer((3,))
+    x = torch.tensor([[1.0, 10.0, -5.0], [3.0, 30.0, -5.0]])
+    out = std(x)  # first batch: statistics taken whole
+    torch.testing.assert_close(std.mean, torch.tensor([2.0, 20.0, -5.0]))
+    torch.testing.assert_close(out[:, 0], torch.tensor([-1.0, 1.0]), atol=1e-3, rtol=0)
+    assert float(out[:, 2].abs().max()) == 0.0  # constant inputs: floored, not divided by 0
+    std.eval()
+    before = std.mean.clone()
+    std(x + 100.0)
+    torch.testing.assert_close(std.mean, before)
