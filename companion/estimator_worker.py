@@ -62,6 +62,10 @@ def run_window(est: Any, st: Any, signals: np.ndarray, phases: np.ndarray, azimu
     return pos, bool(out.ok[0]), delta
 
 
+def _ping() -> bool:
+    return _ESTIMATOR is not None
+
+
 def _estimate(signals: np.ndarray, phases: np.ndarray, azimuth_rad: float) -> Result:
     return run_window(_ESTIMATOR, _TENSORS, signals, phases, azimuth_rad)
 
@@ -72,7 +76,10 @@ class ProcessEstimator:
     def __init__(self, name: str, scene: str, checkpoint: str | None):
         self.name = name
         ctx = multiprocessing.get_context("spawn")
-        self._pool = ProcessPoolExecutor(1, mp_context=ctx, initializer=_init, initargs=(name, scene, checkpoint))
+        self._pool = ProcessPoolExecutor(
+            1, mp_context=ctx, initializer=_init, initargs=(name, scene, checkpoint)
+        )
+        self._pool.submit(_ping)  # start the worker (load, warm-up) now, not at the first window
 
     async def estimate(self, signals: np.ndarray, phases: np.ndarray, azimuth_rad: float) -> Result:
         loop = asyncio.get_running_loop()
