@@ -19,8 +19,10 @@ from __future__ import annotations
 import math
 import shutil
 import subprocess
+import sys
 import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -88,7 +90,8 @@ class LiveView:
         elif cfg.mode == "spawn":
             rec.spawn()
         elif cfg.mode == "web":
-            exe = shutil.which("rerun")
+            beside = Path(sys.executable).parent / "rerun"  # the venv's CLI, PATH or not
+            exe = str(beside) if beside.exists() else shutil.which("rerun")
             if exe is None:
                 raise RuntimeError("view.mode = 'web' needs the rerun CLI (pip install rerun-sdk)")
             grpc = cfg.web_port + 1
