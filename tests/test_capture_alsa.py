@@ -18,13 +18,13 @@ import pytest
 pytestmark = pytest.mark.skipif(ctypes.util.find_library("portaudio") is None, reason="needs Debian libportaudio2")
 
 CHANNELS = 8
-FRAMES = 48000
+FRAMES = 96000
 CHANNEL_MAP = [3, 1, 2, 0, 7, 6, 5, 4]
 
 SCRIPT = textwrap.dedent("""
     import json, sys, time
     import numpy as np
-    from companion.capture import PortAudioSource
+    from companion.capture import WARMUP_CALLBACKS, PortAudioSource
     from companion.config import AudioConfig
     from companion.ring import AudioRing
     args = json.loads(sys.argv[1])
@@ -39,7 +39,9 @@ SCRIPT = textwrap.dedent("""
     while ring.end_frame < args["frames"] and time.monotonic() < deadline:
         time.sleep(0.01)
     src.stop()
-    data, gap = ring.read(0, args["frames"])
+    data, _ = ring.read(0, args["frames"])
+    warm = WARMUP_CALLBACKS * 1024  # stamped while the clock medians settle: flagged
+    gap = ring.read(warm, args["frames"] - warm)[1]
     first = ring.end_frame
     ring.mark_gap()  # the stream is opened again: a discontinuity
     src.start(ring)
@@ -66,12 +68,12 @@ def test_alsa_file_capture_is_bit_exact_in_channel_order_with_gaps_seen(tmp_path
         'pcm.cap8 { type plug slave { pcm "f" format FLOAT_LE rate 48000 channels 8 } }\n'
     )
     out = tmp_path / "captured.npy"
-    args = {"map": CHANNEL_MAP, "asoundrc": str(asoundrc), "frames": FRAMES // 2, "out": str(out)}
+    args = {"map": CHANNEL_MAP, "asoundrc": str(asoundrc), "frames": FRAMES - 4096, "out": str(out)}
     proc = subprocess.run([sys.executable, "-c", SCRIPT, json.dumps(args)], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0, proc.stderr[-2000:]
     report = json.loads(proc.stdout.strip().splitlines()[-1])
     got = np.load(out)
-    assert got.shape == (FRAMES // 2, CHANNELS)
-    assert np.array_equal(got, signal[: FRAMES // 2, CHANNEL_MAP])  # bit-exact, mic m ← map[m]
+    assert got.shape == (FRAMES - 4096, CHANNELS)
+    assert np.array_equal(got, signal[: FRAMES - 4096, CHANNEL_MAP])  # bit-exact, mic m ← map[m]
     assert not report["gap_in_first"] and report["dropouts"] == 0  # no dropped frames
     assert report["gap_across"]  # the reopened stream is a gap, never spliced silently
