@@ -1,12 +1,12 @@
 """`rotorloc demo`: the simulated flight loop around the unmodified companion.
 
 The world (sim.demo.world: true flight, mock flight controller over UDP on 127.0.0.1, the
-microphones from the forward model on the same clock) feeds the companion through a real
-audio path when one is available — a JACK server with the dummy backend and PortAudio's
-JACK host API (sim.demo.jack_audio) — or else the in-process source (same interface as a
-PortAudio device). The companion is the daemon of `rotorloc companion`, built from the same
-config dataclasses. At the end the flight controller's vision sink says what arrived:
-RMS horizontal error against the true pose at each estimate's timestamp, rate, latency.
+microphones from the forward model on the same clock) feeds the companion through one of
+two audio paths: the in-process source (default: same interface as a PortAudio device,
+the daemon in this process), or `--audio jack` — a JACK server with the dummy backend
+(sim.demo.jack_audio) read through PortAudio's JACK host API by `rotorloc companion` run as
+its own process. At the end the flight controller's vision sink says what arrived: RMS
+horizontal error against the true pose at each estimate's timestamp, rate, latency.
 """
 
 from __future__ import annotations

@@ -10,9 +10,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--duration", type=float, default=60.0, help="seconds of flight (default 60)")
     p.add_argument(
         "--audio",
-        choices=["auto", "jack", "inprocess"],
-        default="auto",
-        help="audio path: JACK dummy + PortAudio when available, else in-process",
+        choices=["inprocess", "jack"],
+        default="inprocess",
+        help="in-process device (default), or a JACK dummy server + PortAudio with the "
+        "companion as its own process",
     )
     p.add_argument("--view", choices=["none", "spawn", "web", "save"], default="save")
     p.add_argument("--view-file", default="out/demo.rrd", help=".rrd written with --view save")
