@@ -69,7 +69,7 @@ def main() -> None:
         fis, _ = fisher_information(crb_model, torch.cat([pos, az[:, None]], -1).double(), ph, args.snr)
         bound = float(rms_bound_m(fis).pow(2).mean().sqrt())
         rms = float((fit.position_m - pos).norm(dim=-1).pow(2).mean().sqrt())
-        per_window = len(est.grid) + 3 * float(fit.iterations.float().mean())
+        per_window = fit.evaluations
         n_ok = int((fit.status == 0).sum())
         print(f"| {mod} | {args.windows} | {1000 * wall / args.windows:.0f} | {1000 * cpu / args.windows:.0f} "
               f"| {per_window:.0f} | {rate:.0f} | {100 * rms:.2f} | {100 * bound:.2f} | {n_ok}/{args.windows} |")

@@ -94,7 +94,7 @@ def test_a_room_unlike_the_model_fails_the_residual_test():
     _, az, sig, ph = _windows(2, seed=7, snr_db=40.0, modulation="constant", scene=wrong)
     fit = localizer.fit(sig, ph, az)
     assert (fit.status != int(FitStatus.CONVERGED)).all(), fit.status  # mismatch or no convergence
-    assert (fit.status == int(FitStatus.RESIDUAL_MISMATCH)).any(), fit.status
+    assert (fit.residual_ratio > 2).all(), fit.residual_ratio  # χ²: far more residual than noise
     assert not localizer.estimate(sig, ph, az).ok.any()
 
 

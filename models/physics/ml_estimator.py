@@ -41,18 +41,19 @@ class FitStatus(IntEnum):
 
 @dataclass(frozen=True)
 class MLConfig:
-    grid_spacing_m: float = (
-        0.8  # coarse grid (5 × 5, 0.79 m, in the 5 m room); below λ_min/2 ≈ 1.2 m (h = 3 × f_B)
-    )
+    grid_spacing_m: float = 0.8  # coarse grid (5 × 5, 0.79 m, in the 5 m room); below λ_min/2 ≈ 1.2 m (h = 3 × f_B)
     search_margin_m: float = 0.92  # allowed positions: this far from every wall (mic ring 0.9144 m)
     n_starts: int = 1  # LM runs from the best `n_starts` grid points
+    separable_grid: bool = True  # rectangle, first order: the grid from per-axis evaluations
+    separable_spacing_m: float = 0.4  # its spacing (9 × 9 in the 5 m room, ≈ 9 pose evaluations)
     max_iterations: int = 30
     step_tol_m: float = 1e-5  # converged when the Gauss–Newton step is shorter than this
     step_tol_rel: float = 0.02  # … or than this fraction of the standard error √tr Σ
-    fd_step_m: float = 1e-3  # forward-difference Jacobian step
+    stall_accept_rel: float = 0.25  # λ capped with a step below this × √tr Σ: converged
+    fd_step_m: float = 1e-3  # forward-difference Jacobian step (float32: smaller is noisier)
     lambda_init: float = 1e-3
     lambda_factor: float = 4.0
-    lambda_max: float = 1e8
+    lambda_max: float = 1e3
     chi2_sigmas: float = 6.0  # residual test: C/(σ̂²D) − 1 > chi2_sigmas · √(2/D) fails
     noise_floor_rel: float = 1e-5  # σ̂ ≥ this × signal RMS: float32 rounding and band_tol (100 dB)
     spectral: SpectralConfig = field(default_factory=SpectralConfig)
@@ -66,7 +67,8 @@ class FitResult:
     cost: torch.Tensor  # (B,) C(θ̂)
     noise_var: torch.Tensor  # (B,) σ̂² per sample
     iterations: torch.Tensor  # (B,)
-    evaluations: int  # forward-model poses evaluated per window
+    evaluations: float  # forward-model poses per window, mean (grid + 3 per LM iteration)
+    residual_ratio: torch.Tensor  # (B,) C / (σ̂² D): ≈ 1 when the model explains the window
 
 
 class MaximumLikelihoodLocalizer:
@@ -105,21 +107,19 @@ class MaximumLikelihoodLocalizer:
         return pts
 
     # ---- the likelihood ----------------------------------------------------------------------
-    def _synth(
-        self, xy: torch.Tensor, az: torch.Tensor, mod: Modulation, fold: tuple
-    ) -> torch.Tensor:
+    def _synth(self, xy: torch.Tensor, az: torch.Tensor, mod: Modulation, fold: tuple) -> torch.Tensor:
         """S (B, G, M, U) at positions xy (B, G, 2), azimuths az (B,)."""
         poses = torch.cat([xy, az[:, None, None].expand(*xy.shape[:2], 1)], -1)
         return self.model.rfft_model(poses, mod, fold)
 
     def _cost(self, x: torch.Tensor, s: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
-        return (w * (x[:, None] - s).abs() ** 2).sum((-2, -1)) / self.model.n_grid
+        # summed in float64: near the optimum a step changes C by ≈ 1e-5 of itself
+        r2 = (x[:, None] - s).abs().double() ** 2
+        return (w.double() * r2).sum((-2, -1)) / self.model.n_grid
 
     def _normal_equations(self, x, s0, sx, sy, h, w) -> tuple[torch.Tensor, torch.Tensor]:
         """A (B, K, 2, 2), g (B, K, 2) from forward differences (steps h (B, K, 2))."""
-        jac = torch.stack(
-            [(sx - s0) / h[..., 0, None, None], (sy - s0) / h[..., 1, None, None]], -1
-        )
+        jac = torch.stack([(sx - s0) / h[..., 0, None, None], (sy - s0) / h[..., 1, None, None]], -1)
         wj = w[:, None] * jac  # (B, K, M, U, 2)
         a = torch.einsum("bkmui,bkmuj->bkij", wj.conj(), jac).real / self.model.n_grid
         g = torch.einsum("bkmui,bkmu->bki", wj.conj(), x[:, None] - s0).real / self.model.n_grid
@@ -135,17 +135,58 @@ class MaximumLikelihoodLocalizer:
             steps.append(torch.where(self._feasible(xy + e), h, -h))
         return torch.stack(steps, -1).to(xy.dtype)
 
+    def _separable_grid(self, x, az, mod, fold, w, sep) -> tuple[torch.Tensor, torch.Tensor, float]:
+        """Coarse costs on an n_x × n_y grid from n_x + n_y half-pose evaluations.
+
+        S(x_i, y_j) = D + A_i + B_j (direct, x-wall and y-wall images), so with R = X − D
+        C_ij = (1/N) Σ w |R − A_i − B_j|² expands into inner products of A, B and R.
+        """
+        b, dt, sp = x.shape[0], self.dtype, self.cfg.separable_spacing_m
+        v = torch.tensor(self.scene.room.vertices_m, dtype=dt)
+        lo, hi = v.min(0).values + self.cfg.search_margin_m, v.max(0).values - self.cfg.search_margin_m
+        n = torch.clamp(torch.ceil((hi - lo) / sp).long() + 1, min=2)
+        xs = torch.linspace(lo[0], hi[0], int(n[0]), dtype=dt)
+        ys = torch.linspace(lo[1], hi[1], int(n[1]), dtype=dt)
+        mid = (lo + hi) / 2
+
+        def poses(vx: torch.Tensor, vy: torch.Tensor) -> torch.Tensor:
+            xy = torch.stack(torch.broadcast_tensors(vx, vy), -1).expand(b, -1, 2)
+            return torch.cat([xy, az[:, None, None].expand(b, xy.shape[1], 1)], -1)
+
+        model = self.model
+        d = model.rfft_model(poses(mid[0:1], mid[1:2]), mod, fold, images=[], direct=True)[:, 0]
+        a = model.rfft_model(poses(xs, mid[1].expand(len(xs))), mod, fold, images=sep[0], direct=False)
+        bb = model.rfft_model(poses(mid[0].expand(len(ys)), ys), mod, fold, images=sep[1], direct=False)
+        r = (x - d)[:, None]  # (B, 1, M, U)
+
+        def inner(p: torch.Tensor, q: torch.Tensor) -> torch.Tensor:  # (B, I, M, U), (B, J, M, U)
+            return torch.einsum("bimu,bjmu->bij", (w * p).conj(), q).real
+
+        cost = (
+            inner(r, r)[:, :, :1]
+            + (inner(a, a).diagonal(dim1=1, dim2=2))[:, :, None]
+            + (inner(bb, bb).diagonal(dim1=1, dim2=2))[:, None, :]
+            - 2 * inner(a, r)
+            - 2 * inner(r, bb)
+            + 2 * inner(a, bb)
+        ) / model.n_grid  # (B, n_x, n_y)
+        gx, gy = torch.meshgrid(xs, ys, indexing="ij")
+        grid = torch.stack([gx.reshape(-1), gy.reshape(-1)], -1)
+        cost = cost.reshape(b, -1)
+        bad = ~self.scene.room.contains(grid, margin_m=self.cfg.search_margin_m - 1e-6)
+        cost[:, bad] = math.inf
+        n_img = len(model.st.image_maps) - 1
+        half = (len(xs) * len(sep[0]) + len(ys) * len(sep[1])) / n_img  # in whole-pose units
+        return grid.expand(b, *grid.shape), cost, half
+
     # ---- the estimator -------------------------------------------------------------------------
-    def fit(
-        self, signals: torch.Tensor, phases: torch.Tensor, azimuth_rad: torch.Tensor
-    ) -> FitResult:
+    def fit(self, signals: torch.Tensor, phases: torch.Tensor, azimuth_rad: torch.Tensor) -> FitResult:
         """signals (B, M, T ≥ N), phases (B, R, N) measured, azimuth_rad (B,)."""
         cfg, dt = self.cfg, self.dtype
         b = signals.shape[0]
         if signals.shape[-1] < self.model.n_grid:
             raise ValueError(
-                f"a window needs at least one period ({self.model.n_grid} samples); "
-                f"got {signals.shape[-1]}"
+                f"a window needs at least one period ({self.model.n_grid} samples); got {signals.shape[-1]}"
             )
         az = azimuth_rad.to(dt).reshape(b)
         mod = self.model.modulation(phases.to(dt).expand(b, *phases.shape[-2:]))
@@ -156,12 +197,16 @@ class MaximumLikelihoodLocalizer:
         noise_var = torch.maximum(noise_var, power * cfg.noise_floor_rel**2)
 
         # coarse grid: the best n_starts basins per window
-        grid = self.grid.expand(b, *self.grid.shape)
-        cost_grid = self._cost(x, self._synth(grid, az, mod, fold), w)  # (B, G)
+        sep = self.model.separable_images() if cfg.separable_grid else None
+        if sep is None:
+            grid = self.grid.expand(b, *self.grid.shape)
+            cost_grid = self._cost(x, self._synth(grid, az, mod, fold), w)  # (B, G)
+            evaluations = grid.shape[1]
+        else:
+            grid, cost_grid, evaluations = self._separable_grid(x, az, mod, fold, w, sep)
         k = min(cfg.n_starts, grid.shape[1])
         best = cost_grid.topk(k, dim=1, largest=False).indices
         xy = torch.gather(grid, 1, best[..., None].expand(b, k, 2)).clone()  # (B, K, 2)
-        evaluations = grid.shape[1]
 
         s0 = self._synth(xy, az, mod, fold)
         c0 = self._cost(x, s0, w)
@@ -174,20 +219,15 @@ class MaximumLikelihoodLocalizer:
             ib, ik = torch.nonzero(active, as_tuple=True)
             if not len(ib):
                 break
-            evaluations += 3 * k
             xa, s0a, aa = xy[ib, ik][:, None], s0[ib, ik][:, None], az[ib]
-            moda = Modulation(
-                mod.coef[ib] if mod.coef.shape[0] > 1 else mod.coef, mod.n, mod.n_terms
-            )
+            moda = Modulation(mod.coef[ib] if mod.coef.shape[0] > 1 else mod.coef, mod.n, mod.n_terms)
             h = self._fd_steps(xa)
             ex, ey = torch.zeros_like(xa), torch.zeros_like(xa)
             ex[..., 0], ey[..., 1] = h[..., 0], h[..., 1]
             sxy = self._synth(torch.cat([xa + ex, xa + ey], 1), aa, moda, fold)
             a, g = self._normal_equations(x[ib], s0a, sxy[:, :1], sxy[:, 1:], h, w)
             a_mat[ib, ik] = a[:, 0]
-            damp = a + lam[ib, ik][:, None, None, None] * torch.diag_embed(
-                torch.diagonal(a, dim1=-2, dim2=-1)
-            )
+            damp = a + lam[ib, ik][:, None, None, None] * torch.diag_embed(torch.diagonal(a, dim1=-2, dim2=-1))
             step = torch.linalg.solve(damp, g[..., None])[..., 0]  # (Ba, 1, 2)
             trial = xa + step
             inside = self._feasible(trial)
@@ -199,19 +239,19 @@ class MaximumLikelihoodLocalizer:
             xy[ib[bi], ik[bi]] = trial[bi, 0]
             s0[ib[bi], ik[bi]] = st_[bi, 0]
             c0[ib[bi], ik[bi]] = ct[bi, 0]
-            lam[ib, ik] = torch.where(
-                bi, lam[ib, ik] / cfg.lambda_factor, lam[ib, ik] * cfg.lambda_factor
-            )
+            lam[ib, ik] = torch.where(bi, lam[ib, ik] / cfg.lambda_factor, lam[ib, ik] * cfg.lambda_factor)
             iters[ib, ik] += 1
             # converged: the undamped Gauss–Newton step from the current point is negligible
             # (relative to the estimate's own standard error √tr Σ: the forward-difference
             # Jacobian's O(h) error leaves a spurious step of that relative size)
             gn_step = torch.linalg.solve(a, g[..., None])[..., 0, :, 0]
-            std = torch.sqrt(
-                noise_var[ib] * torch.linalg.inv(a[:, 0]).diagonal(dim1=-2, dim2=-1).sum(-1)
-            )
+            std = torch.sqrt(noise_var[ib] * torch.linalg.inv(a[:, 0]).diagonal(dim1=-2, dim2=-1).sum(-1))
             done = gn_step.norm(dim=-1) < torch.clamp(cfg.step_tol_rel * std, min=cfg.step_tol_m)
-            stalled = ~done & (lam[ib, ik] > cfg.lambda_max)
+            # no descent left (λ at its cap): a minimum to within the forward-difference
+            # Jacobian's accuracy if the remaining step is small against the standard error
+            capped = ~done & (lam[ib, ik] > cfg.lambda_max)
+            done = done | (capped & (gn_step.norm(dim=-1) < cfg.stall_accept_rel * std))
+            stalled = capped & ~done
             status[ib[done], ik[done]] = int(FitStatus.CONVERGED)
             status[ib[stalled], ik[stalled]] = int(FitStatus.STALLED)
             active[ib[done | stalled], ik[done | stalled]] = False
@@ -228,16 +268,13 @@ class MaximumLikelihoodLocalizer:
         )
         dof = self.model.st.mics_body.shape[0] * float(w.sum())
         excess = cost / (noise_var * dof) - 1
-        mismatch = (stat == int(FitStatus.CONVERGED)) & (
-            excess > cfg.chi2_sigmas * math.sqrt(2 / dof)
-        )
+        mismatch = (stat == int(FitStatus.CONVERGED)) & (excess > cfg.chi2_sigmas * math.sqrt(2 / dof))
         stat = torch.where(mismatch, int(FitStatus.RESIDUAL_MISMATCH), stat)
         cov = noise_var[:, None, None] * torch.linalg.inv(a_best)
-        return FitResult(pos, cov, stat, cost, noise_var, iters[rows, pick], evaluations)
+        evaluations = float(evaluations) + 3 * float(iters.float().sum(1).mean())
+        return FitResult(pos, cov, stat, cost, noise_var, iters[rows, pick], evaluations, excess + 1)
 
-    def estimate(
-        self, signals: torch.Tensor, phases: torch.Tensor, azimuth_rad: torch.Tensor
-    ) -> Estimate:
+    def estimate(self, signals: torch.Tensor, phases: torch.Tensor, azimuth_rad: torch.Tensor) -> Estimate:
         with torch.no_grad():
             r = self.fit(signals, phases, azimuth_rad)
         return Estimate(r.position_m, r.covariance_m2, r.status == int(FitStatus.CONVERGED))

@@ -87,7 +87,7 @@ class SpectralModel:
         return u, fold, fold_conj, w
 
     # ---- pose-dependent part ---------------------------------------------------------------
-    def _image_paths(self, poses: torch.Tensor, images: slice):
+    def _image_paths(self, poses: torch.Tensor, images: slice | list[int]):
         """(dist, gain, centre_dist) (G, R, P', M, S|·) over the image maps `images`.
 
         `sim.propagation.paths` restricted to a slice of the image maps: the direct path is
@@ -103,7 +103,8 @@ class SpectralModel:
         poses = check_poses(poses).to(st.dtype)
         src, centres, mics = world_points(st, poses)
         check_inside(st, poses, centres, mics)
-        mat, off, gains = st.img_matrix[images], st.img_offset[images], st.img_gain[images]
+        idx = list(range(len(st.image_maps)))[images] if isinstance(images, slice) else images
+        mat, off, gains = st.img_matrix[idx], st.img_offset[idx], st.img_gain[idx]
         img = torch.einsum("pij,grsj->grpsi", mat, src) + off[None, None, :, None, :]
         img_c = torch.einsum("pij,grj->grpi", mat, centres) + off[None, None, :, :]
         d = img[:, :, :, None, :, :] - mics[:, None, None, :, None, :]  # (G, R, P', M, S, 2)
@@ -112,12 +113,12 @@ class SpectralModel:
         centre_dist = torch.sqrt(dc[..., 0] * dc[..., 0] + dc[..., 1] * dc[..., 1])
         gain = gains[None, None, :, None, None] / (4 * math.pi * dist)
         if not st.all_visible:
-            maps = st.image_maps[images]
+            maps = [st.image_maps[i] for i in idx]
             vis = torch.stack([st.scene.room.path_visible(m, src, mics[:, None]) for m in maps], 2)
             gain = gain * vis.transpose(-1, -2).to(gain.dtype)  # (G, R, P', M, S)
         return dist, gain, centre_dist
 
-    def _bamp(self, poses: torch.Tensor, mod: Modulation, images: slice) -> torch.Tensor:
+    def _bamp(self, poses: torch.Tensor, mod: Modulation, images: slice | list[int]) -> torch.Tensor:
         """B_rhnm = Σ_{p,j} e^{−i2πnτ̄/T_p} (−i2πnδ_max/T_p)^j/j! M_rpmhj over `images`.
 
         (G, R, M, H, Nb) for poses (G, 3).
@@ -143,29 +144,63 @@ class SpectralModel:
             self._direct[key] = self._bamp(pose, mod, slice(0, 1))[0]
         return self._direct[key]
 
-    def rotor_amplitudes(self, poses: torch.Tensor, mod: Modulation) -> torch.Tensor:
-        """Each rotor's P (B, G, R, M, Q) for candidate poses (B, G, 3) and modulation (B, …)."""
+    def separable_images(self) -> tuple[list[int], list[int]] | None:
+        """(x-wall, y-wall) image indices when S = direct + f(x, α) + g(y, α), else None.
+
+        In an axis-aligned rectangle at first order every path is visible and the image in
+        a wall x = const moves with x only (the microphones and sources shift together in y).
+        """
+        st = self.st
+        if not (self.has_direct and st.all_visible and self.scene.room.max_order == 1):
+            return None
+        xs, ys = [], []
+        for i, m in enumerate(st.image_maps[1:], start=1):
+            if m.matrix == ((-1.0, 0.0), (0.0, 1.0)):
+                xs.append(i)
+            elif m.matrix == ((1.0, 0.0), (0.0, -1.0)):
+                ys.append(i)
+            else:
+                return None
+        return xs, ys
+
+    def rotor_amplitudes(
+        self, poses: torch.Tensor, mod: Modulation, images: list[int] | None = None, direct: bool = True
+    ) -> torch.Tensor:
+        """Each rotor's P (B, G, R, M, Q) for candidate poses (B, G, 3) and modulation (B, …).
+
+        `images`/`direct` restrict the sum to some reflected images (default all) and the
+        direct path.
+        """
         b, g = poses.shape[:2]
-        images = slice(1 if self.has_direct else 0, None)
+        if images is None:
+            images = list(range(1 if self.has_direct else 0, len(self.st.image_maps)))
+        direct = direct and self.has_direct
         flat = poses.reshape(b * g, 3).to(self.cfg.dtype)
         # small chunks: the (…, S) temporaries stay in cache (≈ 2× faster than one big call)
         chunk = self.cfg.pose_chunk
-        parts = [self._bamp(flat[i : i + chunk], mod, images) for i in range(0, b * g, chunk)]
-        bamp = torch.cat(parts)
+        if images:
+            parts = [self._bamp(flat[i : i + chunk], mod, images) for i in range(0, b * g, chunk)]
+            bamp = torch.cat(parts)
+        else:
+            bamp = self._direct_bamp(mod).expand(b * g, *self._direct_bamp(mod).shape) * 0
         bamp = bamp.reshape(b, g, *bamp.shape[1:])  # (B, G, R, M, H, Nb)
-        if self.has_direct:
+        if direct:
             bamp = bamp + self._direct_bamp(mod)
         coef = mod.coef.expand(b, *mod.coef.shape[1:])
         amp = torch.einsum("brhn,bgrmhn->bgrmhn", coef, bamp)
         return amp.reshape(*amp.shape[:4], -1)
 
-    def amplitudes(self, poses: torch.Tensor, mod: Modulation) -> torch.Tensor:
+    def amplitudes(
+        self, poses: torch.Tensor, mod: Modulation, images: list[int] | None = None, direct: bool = True
+    ) -> torch.Tensor:
         """P (B, G, M, Q) for candidate poses (B, G, 3) and the windows' modulation (B, …)."""
-        return self.rotor_amplitudes(poses, mod).sum(2)
+        return self.rotor_amplitudes(poses, mod, images, direct).sum(2)
 
-    def rfft_model(self, poses: torch.Tensor, mod: Modulation, fold: tuple) -> torch.Tensor:
+    def rfft_model(
+        self, poses: torch.Tensor, mod: Modulation, fold: tuple, images: list[int] | None = None, direct: bool = True
+    ) -> torch.Tensor:
         """S (B, G, M, U) on the support (fold = `support(mod.n)`)."""
-        amp = self.amplitudes(poses, mod)
+        amp = self.amplitudes(poses, mod, images, direct)
         return amp @ fold[1] + amp.conj() @ fold[2]
 
     # ---- measurement -----------------------------------------------------------------------
