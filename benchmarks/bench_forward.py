@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from sim.dataset import GridSpec, pose_grid, write_shards
+from sim.dataset import GridSpec, _write, pose_grid
 from sim.grid_synthesis import GridSynthesizer
 from sim.modulation import period_grid, phase
 from sim.presets import preset
@@ -161,23 +161,13 @@ def main() -> None:
     render_rate = n_sub / (time.perf_counter() - t0)
     res["grid_build_s"] = build
     res["grid_in_memory_s_estimate"] = build + len(grid) / render_rate
-    shard_size, world = 4096, (16 if not args.quick else 32)
-    n_shards = -(-len(grid) // shard_size)
+    # HDF5: the writer's own format and chunking, timed on one rendered shard
+    shard = sep.signals(*sep.indices_of(np.arange(4096))).numpy()
     with tempfile.TemporaryDirectory() as d:
         t0 = time.perf_counter()
-        written = write_shards(
-            scene,
-            grid,
-            Path(d) / "g.h5",
-            shard_size=shard_size,
-            rank=0,
-            world_size=world,
-            progress=False,
-            compiled=not args.eager,
-            grid=spec,
-        )
-        took = time.perf_counter() - t0
-    res["grid_to_hdf5_s_estimate"] = took + (took - build) * (n_shards / len(written) - 1)
+        _write(Path(d) / "s.h5", shard, grid[:4096], None, scene, {})
+        write_rate = 4096 / (time.perf_counter() - t0)
+    res["grid_to_hdf5_s_estimate"] = res["grid_in_memory_s_estimate"] + len(grid) / write_rate
     res["grid_direct_path_poses_s"] = _rate(
         lambda: synthesize(st, torch.as_tensor(grid[:1024], dtype=torch.float32), None, chunk=256), 1024, repeat=1
     )

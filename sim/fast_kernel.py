@@ -72,5 +72,12 @@ def compiled_image_moments():
     """`image_moments` through torch.compile (compiled once per process, ~10–20 s cold)."""
     global _compiled
     if _compiled is None:
+        import torch._dynamo
+
+        # one graph per Taylor order, image count and source count in use; past the default
+        # limit of 8 dynamo would silently fall back to eager
+        for knob in ("recompile_limit", "cache_size_limit"):
+            if hasattr(torch._dynamo.config, knob):
+                setattr(torch._dynamo.config, knob, max(64, getattr(torch._dynamo.config, knob)))
         _compiled = torch.compile(image_moments, dynamic=True)
     return _compiled

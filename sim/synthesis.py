@@ -107,7 +107,7 @@ def spectrum(
         taylor_tol = max(taylor_tol, torch.finfo(st.dtype).eps)
         while x_max**n_terms / math.factorial(n_terms) > taylor_tol:
             n_terms += 1
-    if on_board and st.compiled and st.all_visible:
+    if on_board and st.compiled and st.all_visible and st.img_matrix.shape[0] > 1:
         mom, centre_dist = _kernel_moments(st, poses, n_terms)
     else:
         pa = paths(st, poses, receivers, include_direct=not on_board)  # (B, R, P', M, S)
