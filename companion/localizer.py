@@ -15,7 +15,7 @@ import asyncio
 import logging
 import math
 import time
-from collections import Counter
+from collections import Counter, deque
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -35,7 +35,8 @@ WINDOW_SAMPLES = 1025
 ARRIVAL_MARGIN_S = 0.03  # wait this long past a window's end for late blocks and telemetry
 ALIGNMENT_WINDOWS = 9  # median over this many recent offset measurements
 MAX_ALIGNMENT_S = 1e-3  # beyond this the mapping is broken, not misaligned
-GIVE_UP_S = 2.0  # a window whose data has not come by then is dropped
+GIVE_UP_S = 2.0
+HISTORY = 4096  # samples kept of each statistic  # a window whose data has not come by then is dropped
 
 
 @dataclass
@@ -44,9 +45,10 @@ class LocalizerStats:
     estimates: int = 0
     published: int = 0
     rejected: Counter = field(default_factory=Counter)
-    latency_s: list[float] = field(default_factory=list)  # audio end → estimate sent (host)
-    estimate_s: list[float] = field(default_factory=list)  # estimator wall time
-    offsets_s: list[float] = field(default_factory=list)  # measured audio-telemetry offsets
+    # Recent values only (bounded: a long flight must not grow the daemon's memory).
+    latency_s: deque[float] = field(default_factory=lambda: deque(maxlen=HISTORY))  # audio end → sent
+    estimate_s: deque[float] = field(default_factory=lambda: deque(maxlen=HISTORY))  # estimator time
+    offsets_s: deque[float] = field(default_factory=lambda: deque(maxlen=HISTORY))  # δ̂ measured
 
 
 class LocalizerTask:
@@ -129,7 +131,7 @@ class LocalizerTask:
         if not math.isfinite(delta):
             return
         self.stats.offsets_s.append(w.alignment_s - delta)
-        recent = self.stats.offsets_s[-ALIGNMENT_WINDOWS:]
+        recent = list(self.stats.offsets_s)[-ALIGNMENT_WINDOWS:]
         self.alignment_s = float(np.clip(np.median(recent), -MAX_ALIGNMENT_S, MAX_ALIGNMENT_S))
 
     def _newer_complete(self, fc_w: float, period: float) -> bool:

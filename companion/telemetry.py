@@ -162,9 +162,11 @@ class Telemetry:
         """Is the dialect rotor stream usable now? (False, why) otherwise."""
         if local_now - self.last_garbled_local_s < GARBLED_HOLD_S:
             return False, self.last_reason
-        if not self.rotors or self.rotors[-1].source != "dialect":
+        if not self.rotors:
             return False, "no rotor phase telemetry (ROTORLOC_ROTOR_PHASE)"
         age = local_now - self.last_rotor_local_s
+        if self.rotors[-1].source != "dialect":
+            return False, f"rotor phase telemetry stale ({age:.2f} s old; ESC rpm fallback only)"
         if age > timeout_s:
             return False, f"rotor phase telemetry stale ({age:.2f} s old)"
         return True, ""

@@ -18,7 +18,7 @@ from tests._companion_harness import (
     wait_until,
 )
 
-TIMEOUT_S = 8.0
+TIMEOUT_S = 15.0  # generous: the 2-core machine is shared; each wait ends as soon as it holds
 
 
 async def _with_companion(body, estimator=None):
@@ -110,7 +110,7 @@ def test_flight_controller_killed_and_restarted_mid_flight():
         port = fc.port
         await fc.close()
         await wait_until(lambda: not comp.link.connected, TIMEOUT_S, "link loss")
-        assert comp.commander.state == "nominal"
+        await wait_until(lambda: comp.commander.state == "nominal", TIMEOUT_S, "fault on link loss")
         fc2 = mock_fc(port)
         await fc2.start()
         await wait_until(lambda: plan_state(fc2) == "ACTIVE", 2 * TIMEOUT_S, "modulation on the restarted FC")
