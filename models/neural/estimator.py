@@ -12,7 +12,9 @@ from models.neural.config import train_config_from_dict
 from models.neural.network import Localizer
 from sim.phase_plan import PhasePlan
 
-SHIPPED_DIR = Path(__file__).resolve().parent.parent / "data" / "neural_small"
+# The shipped default: `small` after its network-only stage (best single windows); the
+# model trained on through the aggregation is `data/neural_small` (best aggregated).
+SHIPPED_DIR = Path(__file__).resolve().parent.parent / "data" / "neural_small_posthoc"
 
 
 class NeuralEstimator:

@@ -18,7 +18,14 @@ from pathlib import Path
 
 import numpy as np
 
-from models.harness import EvalConfig, EvalReport, evaluate, write_table
+from models.harness import (
+    EvalConfig,
+    EvalReport,
+    evaluate,
+    grid_positions,
+    split_positions,
+    write_table,
+)
 from models.neural.estimator import NeuralEstimator
 from sim.config import load_scene
 
@@ -32,8 +39,16 @@ SNR_SWEEP_DB = [5.0, 15.0, 25.0, 35.0, math.inf]
 
 
 def _eval(est: NeuralEstimator, scene_name: str, cfg: EvalConfig) -> EvalReport:
+    """`cfg.max_positions` test positions spread evenly over the test split (not its first N,
+    which all lie along one wall: the split is sorted)."""
     scene = load_scene(scene_name)
-    report = evaluate(est, scene, est.commanded_phases(scene.period_samples), est.plan.name, cfg)
+    grid = grid_positions(scene, cfg.n_side, cfg.margin_m)
+    test = grid[split_positions(len(grid), cfg.split_fractions, cfg.split_seed)["test"]]
+    n = len(test) if cfg.max_positions is None else min(cfg.max_positions, len(test))
+    positions = test[np.linspace(0, len(test) - 1, n).round().astype(int)]
+    cfg = dataclasses.replace(cfg, max_positions=None)
+    phases = est.commanded_phases(scene.period_samples)
+    report = evaluate(est, scene, phases, est.plan.name, cfg, positions=positions)
     report.extra["scene"] = scene_name
     return report
 
@@ -69,8 +84,7 @@ def error_map(reports: dict[str, EvalReport], path: Path) -> Path:
         ax.scatter(*rep.aggregated_m.T, s=8, c="tab:red", label="geometric median")
         m = rep.metrics()
         ax.set_title(
-            f"{title}\nRMS single {100 * m['rms_single_m']:.1f} cm, "
-            f"aggregated {100 * m['rms_aggregated_m']:.1f} cm",
+            f"{title}\nRMS single {100 * m['rms_single_m']:.1f} cm, aggregated {100 * m['rms_aggregated_m']:.1f} cm",
             fontsize=9,
         )
         ax.set_xlim(0, 5)
@@ -98,9 +112,7 @@ def robustness(est: NeuralEstimator, cfg: EvalConfig, out: Path) -> dict[str, li
         sweep: [(s, s, cfg) for s in scenes] for sweep, scenes in SCENE_SWEEPS.items()
     }
     for key in ("sensor_snr_db", "phase_snr_db"):
-        settings[key] = [
-            (f"{v:g}", "reference", dataclasses.replace(cfg, **{key: v})) for v in SNR_SWEEP_DB
-        ]
+        settings[key] = [(f"{v:g}", "reference", dataclasses.replace(cfg, **{key: v})) for v in SNR_SWEEP_DB]
     rows: list[EvalReport] = []
     skipped: dict[str, list[str]] = {}
     fig, axes = plt.subplots(2, 3, figsize=(12, 7))
@@ -164,7 +176,7 @@ def write_report(
     write_table(list(main.values()), out, "main")
     paths = [out / "main.json", out / "main.md", error_map(main, out / "error_map.png")]
     sweep_cfg = EvalConfig(n_azimuths=sweep_azimuths, max_positions=sweep_positions)
-    skipped = robustness(est, sweep_cfg, out)
+    skipped = robustness(ph if posthoc is not None else est, sweep_cfg, out)
     paths += [out / "robustness.json", out / "robustness.md", out / "robustness.png"]
     meta = {
         "run": str(run),
