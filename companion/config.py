@@ -224,10 +224,10 @@ def config_from_dict(data: dict[str, Any], base_dir: Path | None = None) -> Comp
     if base_dir is not None:
 
         def rel(p: str | None) -> str | None:
-            return None if p is None or Path(p).is_absolute() else str(base_dir / p)
+            return p if p is None or Path(p).is_absolute() else str(base_dir / p)
 
         if cfg.modulation.plan.endswith(".json"):
-            cfg.modulation.plan = rel(cfg.modulation.plan) or cfg.modulation.plan
+            cfg.modulation.plan = rel(cfg.modulation.plan)
         if cfg.localizer.checkpoint:
             cfg.localizer.checkpoint = rel(cfg.localizer.checkpoint)
     return validate(cfg)

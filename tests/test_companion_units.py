@@ -236,3 +236,13 @@ def test_aggregator_median_resists_an_outlier_and_reports_spread():
     assert np.linalg.norm(fix.position_m - [2.01, 2.01]) < 0.05
     assert fix.spread_m > 0.5 and not fix.healthy and "disagree" in fix.reason
     assert azimuth_spread(np.array([0.1, 6.2])) == pytest.approx(2 * math.pi - 6.1)
+
+
+def test_config_file_paths_resolve_relative_to_the_config_and_keep_absolute_ones(tmp_path):
+    cfg_file = tmp_path / "c.toml"
+    cfg_file.write_text(
+        '[link]\nurl = "udpout://127.0.0.1:1"\n[localizer]\ncheckpoint = "ck"\n[modulation]\nplan = "/abs/plan.json"\n'
+    )
+    cfg = load_config(cfg_file)
+    assert cfg.localizer.checkpoint == str(tmp_path / "ck")
+    assert cfg.modulation.plan == "/abs/plan.json"
