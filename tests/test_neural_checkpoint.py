@@ -108,3 +108,23 @@ def test_single_rotor_stages_move_only_their_rotor(run_dir):
     moved = (beta - beta0).abs().sum(1)  # (R,) after epochs rotor0, rotor1
     assert moved[0] > 0 and moved[1] > 0  # the gradient reached the phase plan
     assert moved[2] == 0 and moved[3] == 0  # frozen rotors exactly unchanged
+
+
+def test_shipped_small_checkpoint_localizes_unseen_positions():
+    import math
+
+    from models.harness import EvalConfig, evaluate
+    from models.neural.estimator import SHIPPED_DIR
+    from sim.limits import check_plan
+    from sim.scene import Scene
+
+    size = sum(p.stat().st_size for p in SHIPPED_DIR.parent.rglob("*") if p.is_file())
+    assert size <= 20e6
+    est = NeuralEstimator.load()
+    assert check_plan(est.plan) == []  # what ships satisfies the hard limits
+    cfg = EvalConfig(n_azimuths=8, max_positions=3)
+    scene = Scene()
+    report = evaluate(est, scene, est.commanded_phases(scene.period_samples), "learned", cfg)
+    # Test positions only; the grid-centre answer scores ≈ 1.27 m RMS.
+    assert report.metrics()["rms_single_m"] < 0.5
+    assert math.isfinite(report.metrics()["rms_aggregated_m"])
