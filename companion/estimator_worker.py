@@ -7,6 +7,7 @@ thread (two cores are shared)."""
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import math
 import multiprocessing
 from concurrent.futures import ProcessPoolExecutor
@@ -16,6 +17,7 @@ import numpy as np
 
 _ESTIMATOR: Any = None
 _TENSORS: Any = None
+ROOM_MARGIN_M = 0.9144  # the microphone ring's radius: the body must fit inside the walls
 Result = tuple[np.ndarray, bool, float]  # position (2,), ok, alignment offset δ̂ (s) or NaN
 
 
@@ -57,7 +59,14 @@ def run_window(est: Any, st: Any, signals: np.ndarray, phases: np.ndarray, azimu
     )
     pos = out.position_m[0].detach().double().numpy()
     delta = math.nan
-    if st is not None and np.all(np.isfinite(pos)):
+    if st is None:
+        return pos, bool(out.ok[0]), delta
+    inside = bool(np.all(np.isfinite(pos))) and bool(
+        st.scene.room.contains(torch.as_tensor(pos[None]), margin_m=ROOM_MARGIN_M)[0]
+    )
+    if not inside:
+        return pos, False, delta  # outside the room (with the body's margin): not a fix
+    with contextlib.suppress(ValueError):  # the model refuses the pose: no measurement
         delta = measure_offset(st, signals, phases, float(pos[0]), float(pos[1]), azimuth_rad, st.scene.model_rate_hz)
     return pos, bool(out.ok[0]), delta
 
@@ -76,9 +85,7 @@ class ProcessEstimator:
     def __init__(self, name: str, scene: str, checkpoint: str | None):
         self.name = name
         ctx = multiprocessing.get_context("spawn")
-        self._pool = ProcessPoolExecutor(
-            1, mp_context=ctx, initializer=_init, initargs=(name, scene, checkpoint)
-        )
+        self._pool = ProcessPoolExecutor(1, mp_context=ctx, initializer=_init, initargs=(name, scene, checkpoint))
         self._pool.submit(_ping)  # start the worker (load, warm-up) now, not at the first window
 
     async def estimate(self, signals: np.ndarray, phases: np.ndarray, azimuth_rad: float) -> Result:

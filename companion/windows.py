@@ -73,7 +73,10 @@ def window_phases(
     if not math.isfinite(rms) or rms > max_residual_rad:
         raise WindowRejected(f"rotor telemetry does not follow the plan (residual {rms:.3f} rad)")
     d = float(np.mean(coef[1]))
-    phases = plan_realized + (coef[0] + (coef[1] - d) * 0.5 * period_s)[:, None]
+    # c_r is defined mod 2π (the sound is 2π-periodic in each shaft angle); a learned
+    # estimator saw c = 0 at training, so it gets the representative nearest to 0.
+    const = wrap_pi(coef[0] + (coef[1] - d) * 0.5 * period_s)
+    phases = plan_realized + const[:, None]
     return phases, rms, d
 
 
