@@ -37,6 +37,7 @@ from sim.scene import Scene, SceneTensors
 
 DEFAULT_BAND_TOL = 1e-9
 DEFAULT_TAYLOR_TOL = 1e-9
+MAX_BAND = 128  # cap on the modulation sidebands, in bins of 1/T_p (see modulation_coefficients)
 
 
 def _as_tensors(scene: Scene | SceneTensors, dtype=torch.float32, device=None) -> SceneTensors:
@@ -60,23 +61,30 @@ def check_phases(phases: torch.Tensor | None, st: SceneTensors, batch: int) -> t
     return phases.to(st.src_body.device)
 
 
-def modulation_coefficients(phases: torch.Tensor, st: SceneTensors, band_tol: float = DEFAULT_BAND_TOL):
-    """c_rhn: Fourier coefficients of exp(i 2h φ_r) over one period, (…, R, H, 2n_b+1), and n."""
+def modulation_coefficients(
+    phases: torch.Tensor, st: SceneTensors, band_tol: float = DEFAULT_BAND_TOL, max_band: int = MAX_BAND
+):
+    """c_rhn: Fourier coefficients of exp(i 2h φ_r) over one period, (…, R, H, 2n_b+1), and n.
+
+    n_b is the smallest band holding all but `band_tol`² of the energy, capped at `max_band`
+    bins (±375 Hz around each harmonic by default). Smooth plans never reach the cap (the
+    strongest plan the hard limits allow needs ≈ 60); broadband phase noise on the period
+    grid — the shaft-angle loop's noise at low phase SNR — does, and is thereby low-passed
+    at the cap, which a real rotor's inertia does long before.
+    """
     n_grid = phases.shape[-1]
     h2 = 2 * torch.as_tensor(st.scene.sources.harmonics, dtype=phases.dtype, device=phases.device)
     z = torch.exp(1j * h2[:, None] * phases[..., None, :].to(st.dtype))  # (…, R, H, N)
     c = torch.fft.fft(z, dim=-1) / n_grid
     power = (c.detach().abs() ** 2).reshape(-1, n_grid).sum(0)  # over everything but the bin
     freq = torch.fft.fftfreq(n_grid, 1.0 / n_grid, device=phases.device).abs()
-    total = power.sum()
     band_tol = max(band_tol, 10 * torch.finfo(st.dtype).eps)
-    nb = 0
-    for cand in range(0, n_grid // 2):
-        if power[freq > cand].sum() <= band_tol**2 * total:
-            nb = cand
-            break
-    else:
-        raise ValueError("rotor phase modulation is too fast for the period grid (exp(i2hφ) is not band-limited)")
+    # energy outside ±nb for every nb at once: tail[nb] = Σ_{|n| > nb} power
+    by_freq = torch.zeros(n_grid // 2 + 1, dtype=power.dtype, device=power.device).index_add_(0, freq.long(), power)
+    tail = by_freq.flip(0).cumsum(0).flip(0)[1:]  # tail[k] = energy at |n| > k
+    ok = torch.nonzero(tail <= band_tol**2 * power.sum())
+    nb = int(ok[0]) if len(ok) else n_grid // 2 - 1
+    nb = min(nb, max_band, n_grid // 2 - 1)
     n = torch.arange(-nb, nb + 1, device=phases.device)
     return c[..., n % n_grid], n
 
@@ -123,7 +131,10 @@ def spectrum(
     period = st.scene.period_s
     delta_max = st.delta_scale_s
     x = (-2j * math.pi * delta_max / period) * n.to(st.dtype).to(st.cdtype)  # (Nb,)
-    taylor = torch.stack([x**j / math.factorial(j) if j else torch.ones_like(x) for j in range(n_terms)], -1)
+    terms = [torch.ones_like(x)]
+    for j in range(1, n_terms):
+        terms.append(terms[-1] * x / j)  # x^j / j!
+    taylor = torch.stack(terms, -1)  # (Nb, J)
     centre_phase = torch.exp(
         -2j * math.pi * n.to(st.dtype) * (centre_dist[..., None] / c_speed / period)
     )  # (B, R, P, M, Nb)

@@ -232,3 +232,19 @@ def test_compiled_fast_path_agrees_with_the_eager_one(scene):
     eager = synthesize(scene.tensors(torch.float32), poses, ph, n_samples=200)
     compiled = synthesize(scene.tensors(torch.float32, compiled=True), poses, ph, n_samples=200)
     assert float((compiled - eager).norm() / eager.norm()) < 1e-5
+
+
+def test_phases_through_the_noisy_shaft_angle_loop_are_synthesized(scene):
+    """Broadband loop noise (5 and 20 dB phase SNR): the sidebands are capped, not refused."""
+    from sim.phase_loop import realize_phase
+
+    cmd = _plan_phases()[None]
+    st = scene.tensors(torch.float64)
+    clean = synthesize(st, POSES[:1], cmd, n_samples=64)
+    rel = {}
+    for snr in (5.0, 20.0):
+        noisy = realize_phase(cmd, snr, scene.period_s, generator=torch.Generator().manual_seed(0))
+        sig = synthesize(st, POSES[:1], noisy, n_samples=64)
+        assert torch.isfinite(sig).all()
+        rel[snr] = float((sig - clean).norm() / clean.norm())
+    assert 1e-3 < rel[20.0] < 0.5 and rel[5.0] > 2 * rel[20.0]
