@@ -10,7 +10,6 @@ and the efficiency RMS / bound. Written as `<name>.json`, the harness's `<name>.
 from __future__ import annotations
 
 import ast
-import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -176,6 +175,3 @@ def _write_full(reports: list[EvalReport], path: Path, spec: TableSpec) -> None:
         ]
         lines.append("| " + " | ".join(str(c) for c in cells) + " |")
     path.write_text("\n".join(lines) + "\n")
-    path.with_suffix(".rows.json").write_text(
-        json.dumps([r.summary() for r in reports], indent=2, default=float)
-    )
