@@ -120,11 +120,18 @@ def main() -> None:
     res["fast_vs_reference_max_rel_err"] = float(((fast.double() - ref).norm(dim=-1) / ref.norm(dim=-1)).max())
 
     # pyroomacoustics on the same signals (unmodulated: it has no moving sources)
-    sec, pra_sig, fs = _pyroomacoustics_one_pose(scene, poses[0])
+    # pyroomacoustics refuses sources outside the room: take the first pose whose equivalent
+    # sources (the outer ring reaches 0.995 m from the body centre) are all inside
+    from sim.propagation import world_points
+
+    src_w, _, _ = world_points(scene.tensors(torch.float64), poses.double())
+    inside = scene.room.contains(src_w.reshape(len(poses), -1, 2)).all(-1)
+    pra_pose = poses[int(torch.nonzero(inside)[0])]
+    sec, pra_sig, fs = _pyroomacoustics_one_pose(scene, pra_pose)
     res["pyroomacoustics_s_per_pose"] = sec
     res["speedup_vs_pyroomacoustics"] = res["fast_unmodulated_poses_s"] * sec
     st64 = scene.tensors(torch.float64)
-    amp, bins = spectrum(st64, poses[:1].double())
+    amp, bins = spectrum(st64, pra_pose[None].double())
     k_idx = np.arange(2 * scene.period_samples, 3 * scene.period_samples - 80)  # steady state, before the source stops
     ours = render_at(amp[0], bins, st64, torch.as_tensor((k_idx - 40) / fs)).numpy()  # pra's 40-sample delay
     res["pyroomacoustics_vs_fast_rel_err"] = float(np.linalg.norm(pra_sig[:, k_idx] - ours) / np.linalg.norm(ours))
