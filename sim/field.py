@@ -15,13 +15,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from sim.scene import Scene
+from sim.scene import Scene, SceneTensors
 from sim.synthesis import spectrum
 
 
-def field_spectrum(scene: Scene, pose: torch.Tensor, points: torch.Tensor, chunk: int = 400):
+def field_spectrum(scene: Scene | SceneTensors, pose: torch.Tensor, points: torch.Tensor, chunk: int = 400):
     """Bin amplitudes (P, Q) at world points (P, 2) for one pose (3,), nominal phases."""
-    st = scene.tensors(torch.float32)
+    st = scene if isinstance(scene, SceneTensors) else scene.tensors(torch.float32)
     amps = []
     bins = None
     for i in range(0, points.shape[0], chunk):
@@ -47,7 +47,7 @@ def pressure_field(scene: Scene, pose, times_s, resolution_m: float = 0.025, ext
     near = (torch.cdist(pts, centres[0]) < outer).any(-1)
     keep = scene.room.contains(pts, margin_m=1e-6) & ~near
     field = np.full((len(times_s), pts.shape[0]), np.nan)
-    amp, bins = field_spectrum(scene, pose, pts[keep])
+    amp, bins = field_spectrum(st, pose, pts[keep])
     t = torch.as_tensor(times_s, dtype=torch.float32)
     basis = torch.exp(2j * math.pi * bins.float()[:, None] * t[None, :] / scene.period_s)
     field[:, keep.numpy()] = (amp @ basis).real.T.numpy()

@@ -125,21 +125,26 @@ class SceneTensors:
         radius = float(torch.linalg.vector_norm(self.src_body - self.centre_body[:, None], dim=-1).max())
         return max(radius, 1e-9) / self.scene.speed_of_sound_m_s
 
+    def direct_paths(self):
+        """The on-board array's direct path (`sim.propagation.direct_paths`), computed once."""
+        if "_direct_paths" not in self.__dict__:
+            from sim.propagation import direct_paths
+
+            self.__dict__["_direct_paths"] = direct_paths(self)
+        return self.__dict__["_direct_paths"]
+
     def direct_centre_dist(self) -> torch.Tensor:
         """(1, R, 1, M) distance from each rotor centre to each microphone (body frame)."""
-        from sim.propagation import direct_paths
-
-        return direct_paths(self).centre_dist
+        return self.direct_paths().centre_dist
 
     def direct_moments(self, n_terms: int) -> torch.Tensor:
         """Source moments of the direct path (1, R, 1, M, H, J), computed once and cached:
         the microphones ride on the body, so the direct path is the same for every pose."""
         cache = self.__dict__.setdefault("_direct_moments", {})
         if n_terms not in cache:
-            from sim.propagation import direct_paths
             from sim.synthesis import source_moments
 
-            dp = direct_paths(self)
+            dp = self.direct_paths()
             tau = dp.dist / self.scene.speed_of_sound_m_s
             rel = (tau - dp.centre_dist[..., None] / self.scene.speed_of_sound_m_s) / self.delta_scale_s
             cache[n_terms] = source_moments(self, tau, dp.gain, None if n_terms == 1 else rel, n_terms)

@@ -61,6 +61,19 @@ def check_phases(phases: torch.Tensor | None, st: SceneTensors, batch: int) -> t
     return phases.to(st.src_body.device)
 
 
+def band_limit(power: torch.Tensor, tol: float) -> int:
+    """Smallest n_b such that the FFT bins |n| > n_b hold at most tol² of the energy.
+
+    power (N,) per FFT bin (numpy order); N/2 − 1 when no band short of Nyquist does.
+    """
+    n_grid = power.shape[-1]
+    freq = torch.fft.fftfreq(n_grid, 1.0 / n_grid, device=power.device).abs().long()
+    by_freq = torch.zeros(n_grid // 2 + 1, dtype=power.dtype, device=power.device).index_add_(0, freq, power)
+    tail = by_freq.flip(0).cumsum(0).flip(0)[1:]  # tail[k] = energy at |n| > k
+    ok = torch.nonzero(tail <= tol**2 * power.sum())
+    return min(int(ok[0]) if len(ok) else n_grid // 2 - 1, n_grid // 2 - 1)
+
+
 def modulation_coefficients(
     phases: torch.Tensor, st: SceneTensors, band_tol: float = DEFAULT_BAND_TOL, max_band: int = MAX_BAND
 ):
@@ -77,14 +90,7 @@ def modulation_coefficients(
     z = torch.exp(1j * h2[:, None] * phases[..., None, :].to(st.dtype))  # (…, R, H, N)
     c = torch.fft.fft(z, dim=-1) / n_grid
     power = (c.detach().abs() ** 2).reshape(-1, n_grid).sum(0)  # over everything but the bin
-    freq = torch.fft.fftfreq(n_grid, 1.0 / n_grid, device=phases.device).abs()
-    band_tol = max(band_tol, 10 * torch.finfo(st.dtype).eps)
-    # energy outside ±nb for every nb at once: tail[nb] = Σ_{|n| > nb} power
-    by_freq = torch.zeros(n_grid // 2 + 1, dtype=power.dtype, device=power.device).index_add_(0, freq.long(), power)
-    tail = by_freq.flip(0).cumsum(0).flip(0)[1:]  # tail[k] = energy at |n| > k
-    ok = torch.nonzero(tail <= band_tol**2 * power.sum())
-    nb = int(ok[0]) if len(ok) else n_grid // 2 - 1
-    nb = min(nb, max_band, n_grid // 2 - 1)
+    nb = min(band_limit(power, max(band_tol, 10 * torch.finfo(st.dtype).eps)), max_band)
     n = torch.arange(-nb, nb + 1, device=phases.device)
     return c[..., n % n_grid], n
 
@@ -260,13 +266,7 @@ def trig_phase_fn(phases: torch.Tensor, period_s: float, tol: float = 1e-13) -> 
     """
     n_grid = phases.shape[-1]
     coef = torch.fft.fft(phases.to(torch.float64), dim=-1) / n_grid  # (R, N)
-    power = coef.abs() ** 2
-    freq = torch.fft.fftfreq(n_grid, 1.0 / n_grid)
-    nb = n_grid // 2 - 1
-    for cand in range(n_grid // 2):
-        if power[:, freq.abs() > cand].sum() <= tol**2 * power.sum().clamp_min(1e-300):
-            nb = cand
-            break
+    nb = band_limit((coef.abs() ** 2).sum(0), tol)
     n = torch.arange(-nb, nb + 1)
     cn = coef[:, n % n_grid]  # (R, Nb)
 
