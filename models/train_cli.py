@@ -62,6 +62,36 @@ def report_command(args: argparse.Namespace) -> int:
     return 0
 
 
+def compare_command(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from models.harness import EvalConfig
+    from models.neural.report import compare_modulations
+
+    runs = {}
+    for item in args.run:
+        label, sep, path = item.partition("=")
+        if not sep:
+            raise ValueError(f"--run {item!r}: expected LABEL=DIR (e.g. learned=runs/small-e20)")
+        runs[label] = Path(path)
+    cfg = EvalConfig(n_azimuths=args.azimuths, max_positions=args.positions)
+    for path in compare_modulations(runs, Path(args.out), cfg, args.name):
+        print(path)
+    return 0
+
+
+def bound_command(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from models.harness import EvalConfig
+    from models.neural.report import bound_ratio
+
+    cfg = EvalConfig(n_azimuths=args.azimuths, max_positions=args.positions, sensor_snr_db=args.snr_db)
+    for path in bound_ratio(Path(args.run), Path(args.out), cfg, args.name):
+        print(path)
+    return 0
+
+
 def register(subparsers: argparse._SubParsersAction) -> None:
     add_arguments(subparsers.add_parser("train", help="train the neural localizer and the phases"))
     rp = subparsers.add_parser(
@@ -79,6 +109,23 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     rp.add_argument("--sweep-positions", type=int, default=8)
     rp.add_argument("--sweep-azimuths", type=int, default=16)
     rp.set_defaults(handler=report_command)
+    cp = subparsers.add_parser(
+        "train-compare", help="neural localizers of different modulations on the same test windows (Fig. 6)"
+    )
+    cp.add_argument("--run", action="append", required=True, help="LABEL=DIR, repeated; 'learned' is the reference")
+    cp.add_argument("--out", required=True, help="report folder")
+    cp.add_argument("--name", default="fig6", help="file stem of the table and figure")
+    cp.add_argument("--positions", type=int, default=24, help="test positions (spread over the test split)")
+    cp.add_argument("--azimuths", type=int, default=32, help="azimuths per position")
+    cp.set_defaults(handler=compare_command)
+    bp = subparsers.add_parser("train-bound", help="neural RMS over the Cramér–Rao bound on the same windows")
+    bp.add_argument("--run", required=True, help="run directory")
+    bp.add_argument("--out", required=True, help="report folder")
+    bp.add_argument("--name", default="bound", help="file stem")
+    bp.add_argument("--snr-db", type=float, default=25.0, help="sensor SNR of the windows and the bound")
+    bp.add_argument("--positions", type=int, default=12)
+    bp.add_argument("--azimuths", type=int, default=16)
+    bp.set_defaults(handler=bound_command)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -93,10 +93,17 @@ def test_shipped_configs_load(tmp_path):
         cfg = load_train_config(f"configs/train/{name}.toml")
         assert cfg.name == name
     noisy = load_train_config("configs/train/small-noisy.toml")
-    assert noisy.sensor_snr_db == (25.0, 35.0) and noisy.phase_snr_db == (15.0, 24.0)
+    assert noisy.sensor_snr_db == (15.0, 35.0) and noisy.phase_snr_db == (15.0, 24.0)
     assert load_train_config("configs/train/paper.toml").total_epochs == 160
     fixed = load_train_config("configs/train/small-fixed.toml")
     assert fixed.rotor_cycle_epochs == fixed.joint_epochs == 0
+    small = load_train_config("configs/train/small.toml")
+    for m in ("constant", "slow_sine", "fast_sine", "gradual_frequency", "offset"):
+        cfg = load_train_config(f"configs/train/fig6/small-fixed-{m}.toml")
+        assert cfg.init_modulation == m and cfg.name == f"small-fixed-{m}"
+        # Fig. 6: the same budget as the learned entry (small stopped at this epoch)
+        assert cfg.total_epochs * cfg.steps_per_epoch == 12 * small.steps_per_epoch
+        assert cfg.net == small.net and cfg.random_rotor_offsets == small.random_rotor_offsets
 
 
 def test_config_errors_name_the_key(tmp_path):

@@ -35,6 +35,19 @@ class NetConfig:
     azimuth_hidden: tuple[int, ...] = (48, 96)  # MLP (cos α, sin α) → … → d (paper: 256, 512)
     dropout: float = 0.0
     use_phase_branch: bool = True
+    # How the rotor phases enter their branch. () — the paper: the STFT of φ_r in radians.
+    # (k, …): the STFT of cos kφ_r and sin kφ_r for each k (2R·len(k) channels, (cos, sin)
+    # pairs adjacent so that the Conv3d's channel stride 2 takes one pair). The sound depends
+    # on φ only through exp(i 2h φ), 2h = 1, 2, 4, 6 (sim.constants.HARMONICS), and a measured
+    # rotor constant is known only mod 2π: radians put a 2π jump where the physics has none.
+    phase_harmonics: tuple[int, ...] = ()
+    # Remove the rotors' common constant exactly before the network (network.align_common):
+    # c̄ = circular mean over rotors of (measured − plan) phase; the signal's band around
+    # each source harmonic 2h is rotated by e^{−i2h c̄} and c̄ taken off the phases. The
+    # network then sees only the rotors' constants relative to each other. Needs the plan.
+    align_common_offset: bool = False
+    source_orders: tuple[int, ...] = (1, 2, 4, 6)  # 2h of sim.constants.HARMONICS
+    period_revs: int = 8  # revolutions per period: harmonic 2h sits on bin 2h·period_revs
     # Not in the paper, both needed to learn on a CPU budget (see network.py):
     standardize_inputs: bool = True  # running per-element standardisation of the STFT features
     body_frame_output: bool = True  # head predicts the body-frame offset, rotated by α
@@ -103,6 +116,14 @@ class TrainConfig:
     penalty_scale: float = 1e-4  # × the paper-weighted ℓ_phys: β in rad/s makes it O(10²)
     sensor_snr_db: tuple[float, float] | None = None  # uniform range per window; None = none
     phase_snr_db: tuple[float, float] | None = None
+    # Add a per-rotor constant uniform on [−π, π) to every window's phases (simulated and seen):
+    # real shaft angles are not aligned, and the companion measures each rotor's constant.
+    random_rotor_offsets: bool = False
+    # …as a common constant U[−π, π) plus per-rotor U[−spread, spread] (π: independent rotors)
+    rotor_offset_spread_rad: float = math.pi
+    # Start from another run's network and phase plan (not its optimizer): a run directory,
+    # relative to the working directory. Its network config must equal `net`.
+    init_from: str | None = None
     seed: int = 0
     val_windows: int = 128  # validation windows (fixed poses of the val positions)
     val_every_epochs: int = 1

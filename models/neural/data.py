@@ -8,7 +8,10 @@ import numpy as np
 import torch
 
 from models.harness import grid_positions, split_positions
-from sim.scene import Scene
+from sim.noise import add_sensor_noise
+from sim.phase_loop import realize_phase
+from sim.scene import Scene, SceneTensors
+from sim.synthesis import synthesize
 
 
 def split_grid(
@@ -78,3 +81,39 @@ class HDF5Windows:
         sig, poses = zip(*(self.data[int(self.index[i])] for i in pick), strict=True)
         poses = torch.stack(poses).float()
         return torch.stack(sig).float(), poses[:, :2], poses[:, 2]
+
+
+def rotor_offsets(
+    n: int, n_rotors: int, generator: torch.Generator, dtype=torch.float32, spread_rad: float = math.pi
+) -> torch.Tensor:
+    """(n, R, 1) per-window rotor constants: a common U[−π, π) plus per-rotor U[−spread,
+    spread] (spread π: every rotor uniform on the circle). The shafts' angles are not aligned,
+    and the sound is 2π-periodic in each (its lowest source harmonic is the shaft rate, 2h = 1)."""
+    common = (2 * torch.rand(n, 1, 1, generator=generator, dtype=dtype) - 1) * math.pi
+    own = (2 * torch.rand(n, n_rotors, 1, generator=generator, dtype=dtype) - 1) * spread_rad
+    return common + own
+
+
+def simulate_offset_windows(
+    st: SceneTensors,
+    positions: torch.Tensor,
+    azimuths: torch.Tensor,
+    commanded: torch.Tensor,
+    offsets: torch.Tensor,
+    sensor_snr_db: float | torch.Tensor = math.inf,
+    phase_snr_db: float | torch.Tensor = math.inf,
+    generator: torch.Generator | None = None,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """`models.harness.simulate_windows` with per-window rotor constants (B, R, 1) added to
+    the realized phases: after the shaft-angle loop, so that the phase SNR (defined on the
+    commanded modulation) means the same with and without them. (B, M, T), (B, R, N)."""
+    b = positions.shape[0]
+    cmd = commanded.to(st.dtype)
+    cmd = cmd.expand(b, *cmd.shape[-2:]) if cmd.dim() == 2 else cmd
+    realized = realize_phase(cmd, phase_snr_db, st.scene.period_s, generator=generator)
+    realized = realized + offsets.to(st.dtype)
+    poses = torch.cat([positions.to(st.dtype), azimuths.to(st.dtype)[:, None]], -1)
+    signals = synthesize(st, poses, realized)
+    if not (isinstance(sensor_snr_db, float) and math.isinf(sensor_snr_db)):
+        signals = add_sensor_noise(signals, sensor_snr_db, generator)
+    return signals, realized

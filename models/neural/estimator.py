@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import torch
@@ -20,18 +21,39 @@ SHIPPED_DIR = Path(__file__).resolve().parent.parent / "data" / "neural_small_po
 class NeuralEstimator:
     """estimate(signals (B, M, T), phases (B, R, N), azimuth (B,)) → positions in metres."""
 
-    def __init__(self, localizer: Localizer, plan: PhasePlan, name: str = "neural") -> None:
+    def __init__(
+        self,
+        localizer: Localizer,
+        plan: PhasePlan,
+        name: str = "neural",
+        random_offsets: bool = False,
+        offset_spread_rad: float = math.pi,
+    ) -> None:
         self.localizer = localizer.eval()
         self.plan = plan  # the plan it was trained with (governed if it flew as plan.json)
         self.name = name
+        # Trained with arbitrary per-rotor constants (as the companion measures them): test so.
+        self.random_offsets = random_offsets
+        self.offset_spread_rad = offset_spread_rad  # per-rotor spread about the common constant
+        self._reference: torch.Tensor | None = None
 
     @torch.no_grad()
     def estimate(
         self, signals: torch.Tensor, phases: torch.Tensor, azimuth_rad: torch.Tensor
     ) -> Estimate:
-        rel = self.localizer(signals.float(), phases.float(), azimuth_rad.float())  # (B, 2)
+        ref = self.reference_phases() if self.localizer.cfg.align_common_offset else None
+        rel = self.localizer(signals.float(), phases.float(), azimuth_rad.float(), ref)  # (B, 2)
         pos = self.localizer.to_metres(rel)
         return Estimate(pos, None, torch.ones(len(pos), dtype=torch.bool))
+
+    def reference_phases(self) -> torch.Tensor:
+        """(R, N) the plan's noise-free realized phases: what the rotors run, up to constants."""
+        if self._reference is None:
+            from sim.phase_loop import realize_phase
+
+            n = self.localizer.cfg.phase_samples
+            self._reference = realize_phase(self.plan.phase_samples(n), math.inf, self.plan.period_s).float()
+        return self._reference
 
     def commanded_phases(self, n: int) -> torch.Tensor:
         """(R, n) commanded phases of the plan, for simulating its test windows."""
@@ -53,4 +75,6 @@ class NeuralEstimator:
                 name=f"learned-{cfg.name}",
                 offset_rad=tensors["plan/offset_rad"].double().numpy(),
             )
-        return cls(localizer, plan, name or f"neural-{cfg.name}")
+        return cls(
+            localizer, plan, name or f"neural-{cfg.name}", cfg.random_rotor_offsets, cfg.rotor_offset_spread_rad
+        )

@@ -52,6 +52,38 @@ def stft_shape(cfg: NetConfig, samples: int) -> tuple[int, int]:
     return bins, 1 + samples // cfg.hop
 
 
+def phase_channels(phases: torch.Tensor, harmonics: tuple[int, ...]) -> torch.Tensor:
+    """phases (B, R, N) rad → the phase branch's channels: the radians themselves when
+    `harmonics` is empty (paper), else (B, R·2K, N) = cos kφ_r, sin kφ_r, pairs adjacent."""
+    if not harmonics:
+        return phases
+    k = torch.as_tensor(harmonics, dtype=phases.dtype, device=phases.device)
+    arg = phases[:, :, None, :] * k[:, None]  # (B, R, K, N)
+    pairs = torch.stack([torch.cos(arg), torch.sin(arg)], 3)  # (B, R, K, 2, N)
+    return pairs.reshape(phases.shape[0], -1, phases.shape[-1])
+
+
+def common_offset(phases: torch.Tensor, reference: torch.Tensor) -> torch.Tensor:
+    """(B,) circular mean over rotors of each rotor's constant (measured − reference), rad."""
+    d = phases - reference.to(phases.dtype)  # (B, R, N)
+    c = torch.atan2(torch.sin(d).mean(-1), torch.cos(d).mean(-1))  # (B, R)
+    return torch.atan2(torch.sin(c).sum(-1), torch.cos(c).sum(-1))
+
+
+def rotate_harmonics(signals: torch.Tensor, angle: torch.Tensor, cfg: NetConfig) -> torch.Tensor:
+    """Each bin of the period-periodic window multiplied by e^{−i·2h·angle} of its nearest
+    source harmonic 2h (bin 2h·period_revs): the sound of shaft angles θ_r − angle, exact
+    while the harmonics' modulation bands do not overlap. signals (B, M, T), angle (B,)."""
+    n, t = cfg.phase_samples, signals.shape[-1]
+    spec = torch.fft.rfft(signals[..., :n], dim=-1)  # (B, M, n/2+1)
+    orders = torch.as_tensor(cfg.source_orders, dtype=signals.dtype, device=signals.device)
+    q = torch.arange(spec.shape[-1], device=signals.device, dtype=signals.dtype)
+    nearest = (q[:, None] - orders[None] * cfg.period_revs).abs().argmin(-1)  # (Q,)
+    rot = torch.polar(torch.ones_like(angle)[:, None], -orders[nearest][None] * angle[:, None])  # (B, Q)
+    out = torch.fft.irfft(spec * rot[:, None, :], n=n, dim=-1)
+    return out[..., torch.arange(t, device=signals.device) % n]
+
+
 def encoder(cfg: NetConfig, layers: int) -> nn.TransformerEncoder:
     layer = nn.TransformerEncoderLayer(
         cfg.d_model, cfg.n_heads, cfg.ff_dim, cfg.dropout, batch_first=True, norm_first=True
@@ -137,9 +169,17 @@ class Localizer(nn.Module):
         self.signal_branch = SpectralBranch(
             cfg, cfg.n_mics, cfg.signal_samples, cfg.signal_layers, cfg.standardize_inputs
         )
-        # Not standardised: without phase noise these inputs do not vary between poses.
+        # Radians (paper) are not standardised: without phase noise they do not vary between
+        # poses. Phasors are (they vary with the rotors' constants).
+        phase_channels = cfg.n_rotors * (2 * len(cfg.phase_harmonics) if cfg.phase_harmonics else 1)
         self.phase_branch = (
-            SpectralBranch(cfg, cfg.n_rotors, cfg.phase_samples, cfg.phase_layers, False)
+            SpectralBranch(
+                cfg,
+                phase_channels,
+                cfg.phase_samples,
+                cfg.phase_layers,
+                cfg.standardize_inputs and bool(cfg.phase_harmonics),
+            )
             if cfg.use_phase_branch
             else None
         )
@@ -149,16 +189,30 @@ class Localizer(nn.Module):
         self.norm = nn.LayerNorm(cfg.d_model)
         self.head = nn.Linear(cfg.d_model, 2)
 
-    def forward(self, signals: torch.Tensor, phases: torch.Tensor, azimuth_rad: torch.Tensor) -> torch.Tensor:
+    def forward(
+        self,
+        signals: torch.Tensor,
+        phases: torch.Tensor,
+        azimuth_rad: torch.Tensor,
+        reference_phases: torch.Tensor | None = None,
+    ) -> torch.Tensor:
+        """reference_phases (R, N): the plan's noise-free realized phases, needed (and only
+        used) with `align_common_offset`."""
         cfg = self.cfg
         if signals.dim() != 3 or signals.shape[1:] != (cfg.n_mics, cfg.signal_samples):
             raise ValueError(f"signals must be (B, {cfg.n_mics}, {cfg.signal_samples}), got {tuple(signals.shape)}")
+        if cfg.align_common_offset:
+            if reference_phases is None:
+                raise ValueError("align_common_offset: pass the plan's realized phases (reference_phases)")
+            c = common_offset(phases, reference_phases)  # (B,)
+            signals = rotate_harmonics(signals, c.to(signals.dtype), cfg)
+            phases = phases - c[:, None, None].to(phases.dtype)
         rms = signals.square().mean(dim=(1, 2), keepdim=True).sqrt().clamp_min(RMS_FLOOR)
         tokens = [self.signal_branch(signals / rms)]  # (B, Ls, d)
         if self.phase_branch is not None:
             if phases.dim() != 3 or phases.shape[1:] != (cfg.n_rotors, cfg.phase_samples):
                 raise ValueError(f"phases must be (B, {cfg.n_rotors}, {cfg.phase_samples}), got {tuple(phases.shape)}")
-            tokens.append(self.phase_branch(phases))  # (B, Lp, d)
+            tokens.append(self.phase_branch(phase_channels(phases, cfg.phase_harmonics)))  # (B, Lp, d)
         az = torch.stack([torch.cos(azimuth_rad), torch.sin(azimuth_rad)], -1).to(signals.dtype)
         tokens.insert(0, self.azimuth_mlp(az)[:, None, :])  # (B, 1, d)
         x = torch.cat(tokens, 1)  # (B, 1 + Ls + Lp, d)

@@ -14,18 +14,24 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import time
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
+import torch
 
+from models.aggregation import geometric_median
 from models.harness import (
     EvalConfig,
     EvalReport,
     evaluate,
     grid_positions,
+    position_span_m,
     split_positions,
     write_table,
 )
+from models.neural.data import rotor_offsets, simulate_offset_windows
 from models.neural.estimator import NeuralEstimator
 from sim.config import load_scene
 
@@ -36,19 +42,76 @@ SCENE_SWEEPS = {
     "gamma": ["gamma-0.05", "reference", "gamma-0.95"],
 }
 SNR_SWEEP_DB = [5.0, 15.0, 25.0, 35.0, math.inf]
+SPREAD_SWEEP_RAD = [0.0, 0.05, 0.1, 0.25, 0.5]  # per-rotor constants about their common one
 
 
-def _eval(est: NeuralEstimator, scene_name: str, cfg: EvalConfig) -> EvalReport:
+OFFSET_SEED = 4321  # the test windows' rotor constants (same for every model and modulation)
+
+
+def test_positions(scene, cfg: EvalConfig) -> np.ndarray:
     """`cfg.max_positions` test positions spread evenly over the test split (not its first N,
     which all lie along one wall: the split is sorted)."""
-    scene = load_scene(scene_name)
     grid = grid_positions(scene, cfg.n_side, cfg.margin_m)
     test = grid[split_positions(len(grid), cfg.split_fractions, cfg.split_seed)["test"]]
     n = len(test) if cfg.max_positions is None else min(cfg.max_positions, len(test))
-    positions = test[np.linspace(0, len(test) - 1, n).round().astype(int)]
-    cfg = dataclasses.replace(cfg, max_positions=None)
-    phases = est.commanded_phases(scene.period_samples)
-    report = evaluate(est, scene, phases, est.plan.name, cfg, positions=positions)
+    return test[np.linspace(0, len(test) - 1, n).round().astype(int)]
+
+
+def test_offsets(n_windows: int, n_rotors: int, spread_rad: float = math.pi) -> torch.Tensor:
+    """(n, R, 1) rotor constants of the test windows (`data.rotor_offsets`: common U[−π, π)
+    plus per-rotor U[−spread, spread]), fixed by OFFSET_SEED."""
+    gen = torch.Generator().manual_seed(OFFSET_SEED)
+    return rotor_offsets(n_windows, n_rotors, gen, torch.float64, spread_rad)
+
+
+def evaluate_neural(
+    est: NeuralEstimator, scene, cfg: EvalConfig, positions: np.ndarray, spread_rad: float | None = None
+) -> tuple[EvalReport, torch.Tensor | None]:
+    """`models.harness.evaluate` (same windows, noise and aggregation) with, for a model
+    trained so, per-window rotor constants (`test_offsets`) — the companion's situation —
+    of the per-rotor spread it was trained with unless `spread_rad` says otherwise.
+    Returns the report and the constants (P·J, R, 1), or None."""
+    if not est.random_offsets:
+        cfg = dataclasses.replace(cfg, max_positions=None)
+        phases = est.commanded_phases(scene.period_samples)
+        return evaluate(est, scene, phases, est.plan.name, cfg, positions=positions), None
+    az = 2 * np.pi * np.arange(cfg.n_azimuths) / cfg.n_azimuths
+    pos_all, az_all = np.repeat(positions, len(az), 0), np.tile(az, len(positions))
+    st = scene.tensors(torch.float32)
+    cmd = est.commanded_phases(scene.period_samples)  # (R, N)
+    spread = est.offset_spread_rad if spread_rad is None else spread_rad
+    offsets = test_offsets(len(pos_all), cmd.shape[0], spread)
+    gen = torch.Generator().manual_seed(cfg.noise_seed)
+    est_m, ok, t_est = np.zeros((len(pos_all), 2)), np.zeros(len(pos_all), dtype=bool), 0.0
+    for i in range(0, len(pos_all), cfg.batch):
+        p = torch.as_tensor(pos_all[i : i + cfg.batch], dtype=torch.float32)
+        a = torch.as_tensor(az_all[i : i + cfg.batch], dtype=torch.float32)
+        with torch.no_grad():
+            sig, ph = simulate_offset_windows(
+                st, p, a, cmd, offsets[i : i + cfg.batch], cfg.sensor_snr_db, cfg.phase_snr_db, gen
+            )
+        t0 = time.perf_counter()
+        out = est.estimate(sig, ph, a)
+        t_est += time.perf_counter() - t0
+        est_m[i : i + cfg.batch] = out.position_m.double().numpy()
+        ok[i : i + cfg.batch] = out.ok.numpy() & np.isfinite(est_m[i : i + cfg.batch]).all(1)
+    est_m, ok = est_m.reshape(len(positions), len(az), 2), ok.reshape(len(positions), len(az))
+    agg = np.full((len(positions), 2), np.nan)
+    for k in range(len(positions)):
+        if ok[k].any():
+            agg[k] = geometric_median(torch.as_tensor(est_m[k][ok[k]])).numpy()
+    cfg_dict = {k: (v if not isinstance(v, float) or math.isfinite(v) else "inf") for k, v in asdict(cfg).items()}
+    cfg_dict["rotor_offsets"] = f"common U[-pi, pi) + per-rotor U[-{spread:g}, {spread:g}], seed {OFFSET_SEED}"
+    span = position_span_m(grid_positions(scene, cfg.n_side, cfg.margin_m))
+    report = EvalReport(
+        est.name, est.plan.name, cfg_dict, span, positions, az, est_m, ok, agg, t_est / max(1, len(pos_all))
+    )
+    return report, offsets
+
+
+def _eval(est: NeuralEstimator, scene_name: str, cfg: EvalConfig, spread_rad: float | None = None) -> EvalReport:
+    scene = load_scene(scene_name)
+    report, _ = evaluate_neural(est, scene, cfg, test_positions(scene, cfg), spread_rad)
     report.extra["scene"] = scene_name
     return report
 
@@ -108,19 +171,23 @@ def robustness(est: NeuralEstimator, cfg: EvalConfig, out: Path) -> dict[str, li
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    settings: dict[str, list[tuple[str, str, EvalConfig]]] = {
-        sweep: [(s, s, cfg) for s in scenes] for sweep, scenes in SCENE_SWEEPS.items()
+    settings: dict[str, list[tuple[str, str, EvalConfig, float | None]]] = {
+        sweep: [(s, s, cfg, None) for s in scenes] for sweep, scenes in SCENE_SWEEPS.items()
     }
     for key in ("sensor_snr_db", "phase_snr_db"):
-        settings[key] = [(f"{v:g}", "reference", dataclasses.replace(cfg, **{key: v})) for v in SNR_SWEEP_DB]
+        settings[key] = [(f"{v:g}", "reference", dataclasses.replace(cfg, **{key: v}), None) for v in SNR_SWEEP_DB]
+    if est.random_offsets:  # not in the paper: the rotors' constants drift apart in flight
+        settings["rotor_spread_rad"] = [(f"{v:g}", "reference", cfg, v) for v in SPREAD_SWEEP_RAD]
     rows: list[EvalReport] = []
     skipped: dict[str, list[str]] = {}
-    fig, axes = plt.subplots(2, 3, figsize=(12, 7))
-    for ax, (sweep, items) in zip(axes.flat, settings.items(), strict=True):
+    fig, axes = plt.subplots(2, 4, figsize=(15, 7))
+    for ax in axes.flat[len(settings) :]:
+        ax.set_visible(False)
+    for ax, (sweep, items) in zip(axes.flat, settings.items(), strict=False):
         labels, single, agg = [], [], []
-        for label, scene, c in items:
+        for label, scene, c, spread in items:
             try:
-                rep = _eval(est, scene, c)
+                rep = _eval(est, scene, c, spread)
             except ValueError as exc:
                 skipped.setdefault(sweep, []).append(f"{label}: {exc}")
                 single.append(math.nan)
@@ -190,3 +257,117 @@ def write_report(
     }
     (out / "report.json").write_text(json.dumps(meta, indent=1, default=float))
     return [*paths, out / "report.json"]
+
+
+def compare_modulations(runs: dict[str, Path], out: Path, cfg: EvalConfig, name: str = "fig6") -> list[Path]:
+    """Paper Fig. 6: one model per modulation (same budget), same test windows each.
+
+    `runs` maps a label to a run directory; the label "learned" is the jointly trained plan.
+    Writes `<name>.{json,md,png}` with the ratio of the best hand-crafted RMS to the learned.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out.mkdir(parents=True, exist_ok=True)
+    reports = {}
+    for label, run in runs.items():
+        est = NeuralEstimator.load(run, name=f"neural-small ({label})")
+        rep = _eval(est, "reference", cfg)
+        rep.extra.update(run=str(run), label=label, epoch=_epoch(run))
+        reports[label] = rep
+    write_table(list(reports.values()), out, name)
+    metrics = {k: r.metrics() for k, r in reports.items()}
+    hand = {k: m for k, m in metrics.items() if k != "learned"}
+    summary: dict = {"positions": cfg.max_positions, "azimuths": cfg.n_azimuths, "rows": metrics}
+    lines = [
+        "| modulation | RMS single (cm) | RMS aggregated (cm) | single ÷ learned | aggregated ÷ learned |",
+        "|---|---|---|---|---|",
+    ]
+    learned = metrics.get("learned")
+    for k, m in metrics.items():
+        rs = m["rms_single_m"] / learned["rms_single_m"] if learned else math.nan
+        ra = m["rms_aggregated_m"] / learned["rms_aggregated_m"] if learned else math.nan
+        lines.append(
+            f"| {k} | {100 * m['rms_single_m']:.1f} | {100 * m['rms_aggregated_m']:.1f} | {rs:.2f} | {ra:.2f} |"
+        )
+    if learned and hand:
+        for key in ("rms_single_m", "rms_aggregated_m"):
+            best = min(hand, key=lambda k: hand[k][key])
+            summary[f"best_hand_crafted_{key}"] = best
+            summary[f"ratio_best_hand_crafted_to_learned_{key}"] = hand[best][key] / learned[key]
+        lines.append("")
+        lines.append(
+            f"Best hand-crafted ÷ learned: single {summary['ratio_best_hand_crafted_to_learned_rms_single_m']:.2f}× "
+            f"({summary['best_hand_crafted_rms_single_m']}), aggregated "
+            f"{summary['ratio_best_hand_crafted_to_learned_rms_aggregated_m']:.2f}× "
+            f"({summary['best_hand_crafted_rms_aggregated_m']}); paper: ≥ 2.7×."
+        )
+    (out / f"{name}_summary.json").write_text(json.dumps(summary, indent=1, default=float))
+    (out / f"{name}.md").write_text("\n".join(lines) + "\n")
+    fig, ax = plt.subplots(figsize=(7, 4))
+    x = np.arange(len(metrics))
+    ax.bar(x - 0.2, [100 * m["rms_single_m"] for m in metrics.values()], 0.4, label="single window")
+    ax.bar(x + 0.2, [100 * m["rms_aggregated_m"] for m in metrics.values()], 0.4, label="aggregated")
+    ax.set_xticks(x, list(metrics), rotation=20, fontsize=8)
+    ax.set_ylabel("RMS error (cm)")
+    ax.set_title(f"small, same budget per modulation: {cfg.max_positions} test positions × {cfg.n_azimuths}")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out / f"{name}.png", dpi=110)
+    plt.close(fig)
+    return [out / f"{name}.json", out / f"{name}.md", out / f"{name}_summary.json", out / f"{name}.png"]
+
+
+def _epoch(run: Path) -> int | None:
+    meta = json.loads((run / "checkpoint.json").read_text())
+    return meta.get("epoch")
+
+
+def bound_ratio(run: Path, out: Path, cfg: EvalConfig, name: str = "bound") -> list[Path]:
+    """RMS of the model over the Cramér–Rao bound (models.physics.crb) on the same windows:
+    same positions, azimuths, rotor constants and sensor SNR (`cfg.sensor_snr_db`, finite),
+    single windows and aggregated over the azimuths."""
+    from models.physics.crb import CRBConfig, bound_map
+    from models.physics.spectral_model import SpectralConfig
+    from sim.phase_loop import realize_phase
+
+    # band_tol 1e-6 (the bound agrees with 1e-7 to 1e-9 relative): at the default 1e-9 a
+    # learned plan's band reaches the ±128 cap and spectral_model's Taylor terms overflow
+    # (x**j / math.factorial(j) with j ≥ 21: the int does not fit int64).
+    crb_cfg = CRBConfig(spectral=SpectralConfig(band_tol=1e-6, taylor_tol=1e-9, dtype=torch.float64))
+
+    if not math.isfinite(cfg.sensor_snr_db):
+        raise ValueError("the bound needs a finite sensor SNR (--bound-snr-db)")
+    out.mkdir(parents=True, exist_ok=True)
+    est = NeuralEstimator.load(run)
+    scene = load_scene("reference")
+    positions = test_positions(scene, cfg)
+    rep, offsets = evaluate_neural(est, scene, cfg, positions)
+    cmd = realize_phase(est.commanded_phases(scene.period_samples).double(), math.inf, scene.period_s)
+    phases = cmd if offsets is None else cmd[None] + offsets  # (R, N) or (P·J, R, N)
+    bm = bound_map(scene, phases, cfg.sensor_snr_db, rep.positions_m, rep.azimuths_rad, crb_cfg)
+    m, b = rep.metrics(), bm.summary()
+    row = {
+        "run": str(run),
+        "estimator": est.name,
+        "sensor_snr_db": cfg.sensor_snr_db,
+        "positions": len(positions),
+        "azimuths": cfg.n_azimuths,
+        "rms_single_m": m["rms_single_m"],
+        "crb_single_m": b["rms_single_m"],
+        "ratio_single": m["rms_single_m"] / b["rms_single_m"],
+        "rms_aggregated_m": m["rms_aggregated_m"],
+        "crb_aggregated_m": b["rms_aggregated_m"],
+        "ratio_aggregated": m["rms_aggregated_m"] / b["rms_aggregated_m"],
+    }
+    (out / f"{name}.json").write_text(json.dumps(row, indent=1, default=float))
+    (out / f"{name}.md").write_text(
+        "| sensor SNR | RMS single (cm) | bound single (cm) | ratio | RMS aggregated (cm) | bound aggregated (cm) "
+        "| ratio |\n|---|---|---|---|---|---|---|\n"
+        f"| {cfg.sensor_snr_db:g} dB | {100 * row['rms_single_m']:.2f} | {100 * row['crb_single_m']:.2f} "
+        f"| {row['ratio_single']:.1f} | {100 * row['rms_aggregated_m']:.2f} | {100 * row['crb_aggregated_m']:.2f} "
+        f"| {row['ratio_aggregated']:.1f} |\n"
+    )
+    return [out / f"{name}.json", out / f"{name}.md"]

@@ -26,7 +26,15 @@ from models.aggregation import geometric_median
 from models.harness import simulate_windows
 from models.neural import checkpoint as ckpt
 from models.neural.config import TrainConfig
-from models.neural.data import HDF5Windows, epoch_generator, sample_poses, sample_snr, split_grid
+from models.neural.data import (
+    HDF5Windows,
+    epoch_generator,
+    rotor_offsets,
+    sample_poses,
+    sample_snr,
+    simulate_offset_windows,
+    split_grid,
+)
 from models.neural.network import Localizer
 from models.neural.plan_param import PlanParameter, initial_plan
 from models.neural.schedule import Stage, paper_schedule, phase_lr, stage_at
@@ -38,9 +46,18 @@ from sim.scene import Scene, SceneTensors
 class JointModel(nn.Module):
     """Phase plan → forward model → localizer, as one module (so DDP syncs β too)."""
 
-    def __init__(self, localizer: Localizer, plan: PlanParameter, st: SceneTensors) -> None:
+    def __init__(
+        self,
+        localizer: Localizer,
+        plan: PlanParameter,
+        st: SceneTensors,
+        random_offsets: bool = False,
+        offset_spread: float = math.pi,
+    ) -> None:
         super().__init__()
         self.localizer, self.plan, self.st = localizer, plan, st
+        self.random_offsets = random_offsets  # per-window rotor constants (companion)
+        self.offset_spread = offset_spread
 
     def forward(
         self,
@@ -57,9 +74,15 @@ class JointModel(nn.Module):
         if signals is None:
             cmd = self.plan.samples(self.st.scene.period_samples)  # (R, N)
             cmd = cmd if train_phases else cmd.detach()
-            signals, realized = simulate_windows(
-                self.st, positions, azimuths, cmd, sensor_snr, phase_snr, generator
-            )  # (B, M, T), (B, R, N)
+            if self.random_offsets:  # the shafts' constants are arbitrary: (B, R, 1) added
+                off = rotor_offsets(len(positions), cmd.shape[0], generator, cmd.dtype, self.offset_spread)
+                signals, realized = simulate_offset_windows(
+                    self.st, positions, azimuths, cmd, off, sensor_snr, phase_snr, generator
+                )
+            else:
+                signals, realized = simulate_windows(
+                    self.st, positions, azimuths, cmd, sensor_snr, phase_snr, generator
+                )  # (B, M, T), (B, R, N)
         else:  # HDF5 windows: the modulation is the dataset's
             from sim.noise import add_sensor_noise
             from sim.phase_loop import realize_phase
@@ -68,7 +91,17 @@ class JointModel(nn.Module):
             realized = realize_phase(cmd, phase_snr, self.st.scene.period_s, generator=generator)
             if isinstance(sensor_snr, torch.Tensor) or math.isfinite(sensor_snr):
                 signals = add_sensor_noise(signals, sensor_snr, generator)
-        return self.localizer(signals, realized.to(signals.dtype), azimuths)
+        ref = None
+        if self.localizer.cfg.align_common_offset:  # the plan as flown, without noise or constants
+            ref = realize_phase_ref(self.plan.samples(self.st.scene.period_samples).detach(), self.st.scene.period_s)
+        return self.localizer(signals, realized.to(signals.dtype), azimuths, ref)
+
+
+def realize_phase_ref(commanded: torch.Tensor, period_s: float) -> torch.Tensor:
+    """The shaft-angle loop's noise-free steady state of a commanded plan (R, N)."""
+    from sim.phase_loop import realize_phase
+
+    return realize_phase(commanded, math.inf, period_s)
 
 
 def resolve_config(cfg: TrainConfig, scene: Scene) -> TrainConfig:
@@ -131,6 +164,8 @@ def build(cfg: TrainConfig, device: str = "cpu") -> tuple[TrainConfig, JointMode
         Localizer(cfg.net),
         PlanParameter(beta, offset, scene.period_s),
         scene.tensors(torch.float32, device),
+        cfg.random_rotor_offsets,
+        cfg.rotor_offset_spread_rad,
     ).to(device)
     opt = torch.optim.Adam(
         [
@@ -152,6 +187,18 @@ def restore(directory: Path, cfg: TrainConfig, model: JointModel, opt: torch.opt
         model.plan.offset_rad.copy_(tensors["plan/offset_rad"])
     ckpt.load_optimizer(opt, tensors, meta["optim"])
     return meta
+
+
+def initialize_from(directory: Path, cfg: TrainConfig, model: JointModel) -> None:
+    """Network weights (input statistics included) and plan of another run; its network
+    config must equal cfg.net (the optimizer starts afresh)."""
+    tensors, meta = ckpt.read_checkpoint(directory)
+    stored = meta.get("config", {}).get("net", {})
+    ckpt.check_config(stored, cfg.to_dict()["net"], "network config", str(directory))
+    ckpt.load_module_state(model.localizer, tensors, "model/", str(directory))
+    with torch.no_grad():
+        model.plan.beta.copy_(tensors["plan/beta"])
+        model.plan.offset_rad.copy_(tensors["plan/offset_rad"])
 
 
 def _step(
@@ -217,6 +264,8 @@ def train(
             "source = 'hdf5' has a fixed modulation: set rotor_cycle_epochs = "
             "joint_epochs = 0 (phases cannot learn from stored windows)"
         )
+    if cfg.source == "hdf5" and cfg.random_rotor_offsets:
+        raise ValueError("source = 'hdf5' holds fixed rotor constants: random_rotor_offsets needs 'simulate'")
     hdf5 = HDF5Windows(cfg.dataset_path, splits["train"]) if cfg.source == "hdf5" else None
     start_epoch, step = 0, 0
     if resume and (out / ckpt.META).exists():
@@ -224,6 +273,8 @@ def train(
         start_epoch, step = meta["epoch"], meta["step"]
     elif not resume and (out / ckpt.META).exists():
         raise ValueError(f"{out} already holds a checkpoint: pass --resume, or another --out")
+    elif cfg.init_from:
+        initialize_from(Path(cfg.init_from), cfg, joint)
     model: nn.Module = joint
     if world > 1:
         model = nn.parallel.DistributedDataParallel(joint, find_unused_parameters=True)
@@ -239,6 +290,8 @@ def train(
         joint.train()
         # Aggregation batches hold few positions: their input statistics are not the data's.
         joint.localizer.signal_branch.standardize.train(not stage.aggregate)
+        if joint.localizer.phase_branch is not None:
+            joint.localizer.phase_branch.standardize.train(not stage.aggregate)
         gen = epoch_generator(cfg.seed, rank, epoch)
         t0, sums = time.perf_counter(), {}
         bar = tqdm(
