@@ -3,6 +3,7 @@
     rotorloc eval table --estimators ml --modulations constant,slow_sine --snr inf,25 \
         --positions 8 --azimuths 16 --out reports/eval --name reference
     rotorloc eval bound-maps --modulations constant,slow_sine --snr 25 --out reports/crb
+    rotorloc eval efficiency --modulations slow_sine --snr 10,25,60 --windows 192
 
 Only argparse at module level; the handlers import the models lazily.
 """
@@ -72,6 +73,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     ds.add_argument("--out", default="reports/design")
     ds.set_defaults(handler=_design)
 
+    ef = es.add_parser("efficiency", help="ML localizer vs the bound: CI, outliers, search failures vs SNR")
+    ef.add_argument("--modulations", default="slow_sine,gradual_frequency")
+    ef.add_argument("--snr", default="10,20,30,40,60", help="comma-separated sensor SNRs in dB")
+    ef.add_argument("--windows", type=int, default=192, help="seeded random poses per modulation")
+    ef.add_argument("--seed", type=int, default=0)
+    ef.add_argument("--out", default="reports/eval/efficiency")
+    ef.set_defaults(handler=_efficiency)
+
     sl = es.add_parser("slam", help="joint room-parameter + position fit over several windows")
     sl.add_argument(
         "--truth",
@@ -114,6 +123,24 @@ def _bound_maps(args: argparse.Namespace) -> int:
     from models.physics.bound_maps import bound_maps_command
 
     for path in bound_maps_command(_csv(args.modulations), args.snr, args.scene, args.grid, args.azimuths, args.out):
+        print(path)
+    return 0
+
+
+def _efficiency(args: argparse.Namespace) -> int:
+    import sys
+
+    from models.physics.efficiency import HEADER, EfficiencySpec, efficiency_sweep, write_report
+
+    spec = EfficiencySpec(
+        modulations=tuple(_csv(args.modulations)),
+        snrs_db=tuple(float(s) for s in _csv(args.snr)),
+        windows=args.windows,
+        seed=args.seed,
+    )
+    print(HEADER, flush=True)
+    rows = efficiency_sweep(spec)
+    for path in write_report(rows, spec, args.out, "rotorloc " + " ".join(sys.argv[1:])):
         print(path)
     return 0
 

@@ -49,7 +49,8 @@ def test_rfft_model_equals_the_forward_model_synthesis():
     fold = model.support(mod.n)
     s = model.rfft_model(poses[:, None], mod, fold)[:, 0]
     x, noise_var = model.measure(sig, fold[0])
-    assert float((s - x).abs().max() / x.abs().max()) < 1e-12
+    # 1e-8 (160 dB): the synthesis may sum the sources through a tabulated radiation
+    assert float((s - x).abs().max() / x.abs().max()) < 1e-8
     assert float(noise_var.max()) < 1e-25 * float(sig.pow(2).mean())  # nothing off the support
 
 

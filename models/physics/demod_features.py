@@ -67,13 +67,17 @@ class RotorDemodulator:
         """b (B, R, M, H) complex from signals (B, M, T ≥ N) and measured phases (B, R, N)."""
         g, u = self.design(phases)
         x, _ = self.model.measure(signals, u)  # (B, M, U)
+        return self.solve(x, g, phases.shape[-2])
+
+    def solve(self, x: torch.Tensor, g: torch.Tensor, n_rot: int) -> torch.Tensor:
+        """b (B, R, M, H) from the rfft bins X (B, M, U) on the support of `design`'s G."""
         rhs = torch.cat([x.real, x.imag], -1).transpose(-1, -2)  # (B, 2U, M)
         gram = g.transpose(-1, -2) @ g
         lam = self.cfg.ridge_rel * torch.linalg.matrix_norm(g, ord=2) ** 2
         sol = torch.linalg.solve(
             gram + lam[:, None, None] * torch.eye(gram.shape[-1], dtype=g.dtype), g.transpose(-1, -2) @ rhs
         )  # (B, 2RH, M)
-        n_rot, n_h = phases.shape[-2], self.model.st.bin_h.shape[0]
+        n_h = self.model.st.bin_h.shape[0]
         half = n_rot * n_h
         b = torch.complex(sol[:, :half], sol[:, half:])  # (B, RH, M)
         return b.reshape(b.shape[0], n_rot, n_h, -1).permute(0, 1, 3, 2)  # (B, R, M, H)

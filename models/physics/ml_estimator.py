@@ -42,14 +42,24 @@ class FitStatus(IntEnum):
 @dataclass(frozen=True)
 class MLConfig:
     grid_spacing_m: float = 0.8  # coarse grid (5 × 5, 0.79 m, in the 5 m room); below λ_min/2 ≈ 1.2 m (h = 3 × f_B)
-    search_margin_m: float = 0.92  # allowed positions: this far from every wall (mic ring 0.9144 m)
-    n_starts: int = 1  # LM runs from the best `n_starts` grid points
+    search_margin_m: float = 0.93  # allowed positions: the paper's grid margin (mic ring 0.9144 m)
+    grid_margin_m: float = 1.0  # coarse-grid starts: this far from every wall. Nearer, the
+    # equivalent sources (0.995 m from the body centre) cross the wall and their images pass
+    # through a microphone: a 1/d spike in the forward model (≈ 25× the cost at 4.07 m in the
+    # 5 m room) that a start beyond it cannot cross
+    n_starts: int = 3  # LM runs from the best `n_starts` grid minima at least `start_separation_m` apart
+    start_separation_m: float = 0.6  # ≈ λ_min/4: neighbouring points of one basin are one start
+    wall_restart_m: tuple[float, ...] = (0.935, 0.945, 0.955, 0.97)  # see `_wall_restarts`
+    race_chi2: float = 50.0  # a start whose cost exceeds the best start's by this × σ̂² stops
     separable_grid: bool = True  # rectangle, first order: the grid from per-axis evaluations
     separable_spacing_m: float = 0.4  # its spacing (9 × 9 in the 5 m room, ≈ 9 pose evaluations)
     max_iterations: int = 30
     step_tol_m: float = 1e-5  # converged when the Gauss–Newton step is shorter than this
     step_tol_rel: float = 0.02  # … or than this fraction of the standard error √tr Σ
     stall_accept_rel: float = 0.25  # λ capped with a step below this × √tr Σ: converged
+    decrease_tol_chi2: float = 0.02  # … or an accepted step lowered C by < this × σ̂² (and the
+    # step is below stall_accept_rel × √tr Σ): the slow crawl of Gauss–Newton along a curved
+    # valley at low SNR, where what is left is far below the estimate's own spread
     fd_step_m: float = 1e-3  # forward-difference Jacobian step (float32: smaller is noisier)
     lambda_init: float = 1e-3
     lambda_factor: float = 4.0
@@ -88,8 +98,8 @@ class MaximumLikelihoodLocalizer:
     def _coarse_grid(self) -> torch.Tensor:
         v = torch.tensor(self.scene.room.vertices_m, dtype=self.dtype)
         lo, hi = (
-            v.min(0).values + self.cfg.search_margin_m,
-            v.max(0).values - self.cfg.search_margin_m,
+            v.min(0).values + self.cfg.grid_margin_m,
+            v.max(0).values - self.cfg.grid_margin_m,
         )
         n = torch.clamp(torch.ceil((hi - lo) / self.cfg.grid_spacing_m).long() + 1, min=2)
         gx, gy = torch.meshgrid(
@@ -98,11 +108,11 @@ class MaximumLikelihoodLocalizer:
             indexing="ij",
         )
         pts = torch.stack([gx.reshape(-1), gy.reshape(-1)], -1)
-        pts = pts[self.scene.room.contains(pts, margin_m=self.cfg.search_margin_m - 1e-6)]
+        pts = pts[self.scene.room.contains(pts, margin_m=self.cfg.grid_margin_m - 1e-6)]
         if not len(pts):
             raise ValueError(
                 f"no feasible coarse-grid point in room {self.scene.room.name!r} "
-                f"at search margin {self.cfg.search_margin_m} m"
+                f"at grid margin {self.cfg.grid_margin_m} m"
             )
         return pts
 
@@ -125,6 +135,47 @@ class MaximumLikelihoodLocalizer:
         g = torch.einsum("bkmui,bkmu->bki", wj.conj(), x[:, None] - s0).real / self.model.n_grid
         return a, g
 
+    def _distinct_starts(self, grid: torch.Tensor, cost: torch.Tensor, k: int) -> torch.Tensor:
+        """The k lowest-cost grid points (B, k, 2), each ≥ `start_separation_m` from those before.
+
+        Where fewer distinct points exist the last one is repeated (a duplicate start ends
+        where its twin does)."""
+        cost = cost.clone()
+        starts = []
+        for _ in range(k):
+            j = cost.argmin(1)  # (B,)
+            p = grid[torch.arange(grid.shape[0]), j]  # (B, 2)
+            if starts:
+                p = torch.where(torch.isinf(cost.min(1).values)[:, None], starts[-1], p)
+            starts.append(p)
+            near = (grid - p[:, None]).norm(dim=-1) < self.cfg.start_separation_m
+            cost = torch.where(near, torch.inf, cost)
+        return torch.stack(starts, 1).clone()
+
+    def _project(self, xy: torch.Tensor) -> torch.Tensor:
+        """Clamp to the allowed box (exact for a rectangle: a step past a wall slides along it)."""
+        v = torch.tensor(self.scene.room.vertices_m, dtype=xy.dtype)
+        eps = 1e-6
+        lo = v.min(0).values + self.cfg.search_margin_m + eps
+        hi = v.max(0).values - self.cfg.search_margin_m - eps
+        return torch.minimum(torch.maximum(xy, lo), hi)
+
+    def _wall_restarts(self, xy: torch.Tensor) -> torch.Tensor:
+        """Starts (B, K, 2) at wall distances `wall_restart_m` along the nearest wall's normal.
+
+        The equivalent sources reach 0.995 m from the body centre: within ≈ 0.955 m of a wall
+        the image of a source passes through a microphone where their body-frame offsets
+        mirror, a 1/d ridge parallel to the wall that Levenberg–Marquardt cannot cross. A fit
+        that fails near a wall is restarted on both sides of those ridges."""
+        walls = self.scene.room.walls()
+        a = torch.tensor([w[0] for w in walls], dtype=xy.dtype)  # (W, 2)
+        n = torch.tensor([w[2] for w in walls], dtype=xy.dtype)  # (W, 2) outward
+        dist_in = -((xy[:, None, :] - a) * n).sum(-1)  # (B, W)
+        j = dist_in.argmin(1)
+        d = torch.tensor(self.cfg.wall_restart_m, dtype=xy.dtype)  # (K,)
+        shift = (dist_in.gather(1, j[:, None]) - d[None, :])[..., None] * n[j][:, None, :]  # (B, K, 2)
+        return xy[:, None, :] + shift
+
     def _fd_steps(self, xy: torch.Tensor) -> torch.Tensor:
         """Per-axis forward-difference steps (B, K, 2), pointing inward at the boundary."""
         h = self.cfg.fd_step_m
@@ -143,7 +194,7 @@ class MaximumLikelihoodLocalizer:
         """
         b, dt, sp = x.shape[0], self.dtype, self.cfg.separable_spacing_m
         v = torch.tensor(self.scene.room.vertices_m, dtype=dt)
-        lo, hi = v.min(0).values + self.cfg.search_margin_m, v.max(0).values - self.cfg.search_margin_m
+        lo, hi = v.min(0).values + self.cfg.grid_margin_m, v.max(0).values - self.cfg.grid_margin_m
         n = torch.clamp(torch.ceil((hi - lo) / sp).long() + 1, min=2)
         xs = torch.linspace(lo[0], hi[0], int(n[0]), dtype=dt)
         ys = torch.linspace(lo[1], hi[1], int(n[1]), dtype=dt)
@@ -173,15 +224,25 @@ class MaximumLikelihoodLocalizer:
         gx, gy = torch.meshgrid(xs, ys, indexing="ij")
         grid = torch.stack([gx.reshape(-1), gy.reshape(-1)], -1)
         cost = cost.reshape(b, -1)
-        bad = ~self.scene.room.contains(grid, margin_m=self.cfg.search_margin_m - 1e-6)
+        bad = ~self.scene.room.contains(grid, margin_m=self.cfg.grid_margin_m - 1e-6)
         cost[:, bad] = math.inf
         n_img = len(model.st.image_maps) - 1
         half = (len(xs) * len(sep[0]) + len(ys) * len(sep[1])) / n_img  # in whole-pose units
         return grid.expand(b, *grid.shape), cost, half
 
     # ---- the estimator -------------------------------------------------------------------------
-    def fit(self, signals: torch.Tensor, phases: torch.Tensor, azimuth_rad: torch.Tensor) -> FitResult:
-        """signals (B, M, T ≥ N), phases (B, R, N) measured, azimuth_rad (B,)."""
+    def fit(
+        self,
+        signals: torch.Tensor,
+        phases: torch.Tensor,
+        azimuth_rad: torch.Tensor,
+        initial_m: torch.Tensor | None = None,
+    ) -> FitResult:
+        """signals (B, M, T ≥ N), phases (B, R, N) measured, azimuth_rad (B,).
+
+        `initial_m` (B, K, 2) replaces the coarse grid by K given starts (e.g. the truth,
+        to separate wrong basins from the local efficiency of the refinement).
+        """
         cfg, dt = self.cfg, self.dtype
         b = signals.shape[0]
         if signals.shape[-1] < self.model.n_grid:
@@ -198,15 +259,21 @@ class MaximumLikelihoodLocalizer:
 
         # coarse grid: the best n_starts basins per window
         sep = self.model.separable_images() if cfg.separable_grid else None
-        if sep is None:
+        if initial_m is not None:
+            grid = initial_m.to(dt).reshape(b, -1, 2)
+            cost_grid = torch.zeros(b, grid.shape[1], dtype=torch.float64)
+            evaluations = 0.0
+        elif sep is None:
             grid = self.grid.expand(b, *self.grid.shape)
             cost_grid = self._cost(x, self._synth(grid, az, mod, fold), w)  # (B, G)
             evaluations = grid.shape[1]
         else:
             grid, cost_grid, evaluations = self._separable_grid(x, az, mod, fold, w, sep)
-        k = min(cfg.n_starts, grid.shape[1])
-        best = cost_grid.topk(k, dim=1, largest=False).indices
-        xy = torch.gather(grid, 1, best[..., None].expand(b, k, 2)).clone()  # (B, K, 2)
+        if initial_m is not None:
+            xy = grid.clone()
+        else:
+            xy = self._distinct_starts(grid, cost_grid, min(cfg.n_starts, grid.shape[1]))
+        k = xy.shape[1]
 
         s0 = self._synth(xy, az, mod, fold)
         c0 = self._cost(x, s0, w)
@@ -229,13 +296,14 @@ class MaximumLikelihoodLocalizer:
             a_mat[ib, ik] = a[:, 0]
             damp = a + lam[ib, ik][:, None, None, None] * torch.diag_embed(torch.diagonal(a, dim1=-2, dim2=-1))
             step = torch.linalg.solve(damp, g[..., None])[..., 0]  # (Ba, 1, 2)
-            trial = xa + step
+            trial = self._project(xa + step)
             inside = self._feasible(trial)
             trial = torch.where(inside[..., None], trial, xa)
             st_ = self._synth(trial, aa, moda, fold)
             ct = self._cost(x[ib], st_, w)
             better = inside & (ct < c0[ib, ik][:, None])
             bi = better[:, 0]
+            decrease = torch.where(bi, (c0[ib, ik] - ct[:, 0]) / noise_var[ib], math.inf)
             xy[ib[bi], ik[bi]] = trial[bi, 0]
             s0[ib[bi], ik[bi]] = st_[bi, 0]
             c0[ib[bi], ik[bi]] = ct[bi, 0]
@@ -250,15 +318,19 @@ class MaximumLikelihoodLocalizer:
             # no descent left (λ at its cap): a minimum to within the forward-difference
             # Jacobian's accuracy if the remaining step is small against the standard error
             capped = ~done & (lam[ib, ik] > cfg.lambda_max)
-            done = done | (capped & (gn_step.norm(dim=-1) < cfg.stall_accept_rel * std))
+            small = gn_step.norm(dim=-1) < cfg.stall_accept_rel * std
+            done = done | (capped & small) | (small & (decrease < cfg.decrease_tol_chi2))
             stalled = capped & ~done
             status[ib[done], ik[done]] = int(FitStatus.CONVERGED)
             status[ib[stalled], ik[stalled]] = int(FitStatus.STALLED)
             active[ib[done | stalled], ik[done | stalled]] = False
+            # race: a start in a basin already worse than the best by race_chi2 stops there
+            behind = (c0 - c0.min(1, keepdim=True).values) / noise_var[:, None] > cfg.race_chi2
+            active &= ~behind
 
-        # the best start per window, its covariance and the χ² test
-        pick = torch.where(status == int(FitStatus.CONVERGED), c0, c0 + math.inf).argmin(1)
-        pick = torch.where(torch.isinf(c0.gather(1, pick[:, None])[:, 0]), c0.argmin(1), pick)
+        # the best start per window (the maximum-likelihood basin, converged or not: a
+        # converged start in a worse basin is not the estimate), its covariance, the χ² test
+        pick = c0.argmin(1)
         rows = torch.arange(b)
         pos, cost, a_best, stat = (
             xy[rows, pick],
@@ -272,7 +344,29 @@ class MaximumLikelihoodLocalizer:
         stat = torch.where(mismatch, int(FitStatus.RESIDUAL_MISMATCH), stat)
         cov = noise_var[:, None, None] * torch.linalg.inv(a_best)
         evaluations = float(evaluations) + 3 * float(iters.float().sum(1).mean())
-        return FitResult(pos, cov, stat, cost, noise_var, iters[rows, pick], evaluations, excess + 1)
+        result = FitResult(pos, cov, stat, cost, noise_var, iters[rows, pick], evaluations, excess + 1)
+        if initial_m is None and cfg.wall_restart_m:
+            result = self._restart_near_walls(result, signals, phases, azimuth_rad)
+        return result
+
+    def _restart_near_walls(self, r: FitResult, signals, phases, azimuth_rad) -> FitResult:
+        """Refit the windows that ended near a wall from `_wall_restarts`; keep the better fit.
+
+        (All of them, not only the refused: a fit stuck behind a ridge can pass the χ² test
+        at low SNR.)"""
+        v = torch.tensor(self.scene.room.vertices_m, dtype=r.position_m.dtype)
+        near = ~self.scene.room.contains(r.position_m, margin_m=max(self.cfg.wall_restart_m) + 0.02)
+        redo = torch.nonzero(near)[:, 0]
+        if not len(redo) or not len(v):
+            return r
+        ph = phases.expand(signals.shape[0], *phases.shape[-2:])[redo]
+        again = self.fit(signals[redo], ph, azimuth_rad.reshape(-1)[redo], self._wall_restarts(r.position_m[redo]))
+        better = again.cost < r.cost[redo]
+        idx = redo[better]
+        for name in ("position_m", "covariance_m2", "status", "cost", "noise_var", "iterations", "residual_ratio"):
+            getattr(r, name)[idx] = getattr(again, name)[better].to(getattr(r, name).dtype)
+        r.evaluations += again.evaluations * len(redo) / signals.shape[0]
+        return r
 
     def estimate(self, signals: torch.Tensor, phases: torch.Tensor, azimuth_rad: torch.Tensor) -> Estimate:
         with torch.no_grad():

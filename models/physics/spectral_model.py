@@ -13,7 +13,8 @@ so with w_u = 2 (w_u = 1 at u = 0, N/2) the time-domain squared error is
 
 split into the support U (pose-dependent) and the rest (noise only: the σ² estimate).
 
-The pose-dependent part re-uses the forward model's own pieces (`sim.propagation.paths`,
+The pose-dependent part re-uses the forward model's own pieces (`sim.propagation.paths`
+over `SceneTensors.with_images` views,
 `sim.synthesis.source_moments`, `sim.synthesis.modulation_coefficients`) and factors
 P = Σ_{r,h,n} c_rhn B_rhnm so that each window's modulation coefficients c (from its
 measured phases) are computed once, however many candidate positions are tried, and the
@@ -27,8 +28,7 @@ from dataclasses import dataclass
 
 import torch
 
-from sim.geometry import check_poses
-from sim.propagation import check_inside, world_points
+from sim.propagation import paths
 from sim.scene import Scene, SceneTensors
 from sim.synthesis import modulation_coefficients, source_moments
 
@@ -60,10 +60,13 @@ class SpectralModel:
         ring = (self.st.src_body - self.st.centre_body[:, None, :]).norm(dim=-1).max()
         self.delta_max_s = float(ring) / scene.speed_of_sound_m_s  # |δ| ≤ ring radius / c
         self._direct: dict[tuple[int, int], torch.Tensor] = {}
+        self._views: dict[tuple[int, ...], SceneTensors] = {}  # `with_images` views per image subset
         self.has_direct = bool(
             torch.allclose(self.st.img_matrix[0], torch.eye(2, dtype=cfg.dtype))
             and self.st.img_offset[0].abs().max() == 0
         )
+        if not self.has_direct:
+            raise ValueError("the scene's first image map must be the direct path (identity, no offset)")
 
     # ---- modulation ----------------------------------------------------------------------
     def modulation(self, phases: torch.Tensor) -> Modulation:
@@ -87,39 +90,21 @@ class SpectralModel:
         return u, fold, fold_conj, w
 
     # ---- pose-dependent part ---------------------------------------------------------------
-    def _image_paths(self, poses: torch.Tensor, images: slice | list[int]):
-        """(dist, gain, centre_dist) (G, R, P', M, S|·) over the image maps `images`.
+    def _image_paths(self, poses: torch.Tensor, images: list[int] | None):
+        """(dist, gain, centre_dist) (G, R, P', M, S|·) over the reflected image maps `images`
+        (indices ≥ 1), or the direct path (1, R, 1, M, ·) for `images=None`: `sim.propagation`'s
+        paths over a `SceneTensors.with_images` view (the direct path computed once per scene)."""
+        if images is None:
+            dp = self.st.direct_paths()
+            return dp.dist, dp.gain, dp.centre_dist
+        key = tuple(images)
+        if key not in self._views:
+            self._views[key] = self.st.with_images(list(images), include_direct=False)
+        pa = paths(self._views[key], poses, include_direct=False)
+        return pa.dist, pa.gain, pa.centre_dist
 
-        `sim.propagation.paths` restricted to a slice of the image maps: the direct path is
-        cached (`_direct_bamp`), so only the reflected ones are computed per pose.
-        """
-        st = self.st
-        if images == slice(0, 1) and self.has_direct:  # body frame, as sim.propagation does
-            d = st.src_body[:, None, :, :] - st.mics_body[None, :, None, :]  # (R, M, S, 2)
-            dist = torch.sqrt(d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1])[None, :, None]
-            dc = st.centre_body[:, None, :] - st.mics_body[None, :, :]
-            centre_dist = torch.sqrt((dc * dc).sum(-1))[None, :, None]
-            return dist, 1 / (4 * math.pi * dist), centre_dist
-        poses = check_poses(poses).to(st.dtype)
-        src, centres, mics = world_points(st, poses)
-        check_inside(st, poses, centres, mics)
-        idx = list(range(len(st.image_maps)))[images] if isinstance(images, slice) else images
-        mat, off, gains = st.img_matrix[idx], st.img_offset[idx], st.img_gain[idx]
-        img = torch.einsum("pij,grsj->grpsi", mat, src) + off[None, None, :, None, :]
-        img_c = torch.einsum("pij,grj->grpi", mat, centres) + off[None, None, :, :]
-        d = img[:, :, :, None, :, :] - mics[:, None, None, :, None, :]  # (G, R, P', M, S, 2)
-        dist = torch.sqrt(d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1])
-        dc = img_c[..., None, :] - mics[:, None, None, :, :]
-        centre_dist = torch.sqrt(dc[..., 0] * dc[..., 0] + dc[..., 1] * dc[..., 1])
-        gain = gains[None, None, :, None, None] / (4 * math.pi * dist)
-        if not st.all_visible:
-            maps = [st.image_maps[i] for i in idx]
-            vis = torch.stack([st.scene.room.path_visible(m, src, mics[:, None]) for m in maps], 2)
-            gain = gain * vis.transpose(-1, -2).to(gain.dtype)  # (G, R, P', M, S)
-        return dist, gain, centre_dist
-
-    def _bamp(self, poses: torch.Tensor, mod: Modulation, images: slice | list[int]) -> torch.Tensor:
-        """B_rhnm = Σ_{p,j} e^{−i2πnτ̄/T_p} (−i2πnδ_max/T_p)^j/j! M_rpmhj over `images`.
+    def _bamp(self, poses: torch.Tensor, mod: Modulation, images: list[int] | None) -> torch.Tensor:
+        """B_rhnm = Σ_{p,j} e^{−i2πnτ̄/T_p} (−i2πnδ_max/T_p)^j/j! M_rpmhj over `images` (None: direct).
 
         (G, R, M, H, Nb) for poses (G, 3).
         """
@@ -141,7 +126,7 @@ class SpectralModel:
         key = (int(mod.n.abs().max()), mod.n_terms)
         if key not in self._direct:
             pose = torch.zeros(1, 3, dtype=self.cfg.dtype)  # unused: the direct path is pose-free
-            self._direct[key] = self._bamp(pose, mod, slice(0, 1))[0]
+            self._direct[key] = self._bamp(pose, mod, None)[0]
         return self._direct[key]
 
     def separable_images(self) -> tuple[list[int], list[int]] | None:
@@ -173,8 +158,7 @@ class SpectralModel:
         """
         b, g = poses.shape[:2]
         if images is None:
-            images = list(range(1 if self.has_direct else 0, len(self.st.image_maps)))
-        direct = direct and self.has_direct
+            images = list(range(1, len(self.st.image_maps)))
         flat = poses.reshape(b * g, 3).to(self.cfg.dtype)
         # small chunks: the (…, S) temporaries stay in cache (≈ 2× faster than one big call)
         chunk = self.cfg.pose_chunk
