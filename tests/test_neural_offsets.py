@@ -69,3 +69,16 @@ def test_rotor_offsets_are_a_common_constant_plus_a_bounded_spread():
     assert off.shape == (4000, 4, 1)
     assert spread.abs().max() <= 1.0 and spread.abs().max() > 0.3
     assert off[:, 0].min() < -math.pi + 0.5 and off[:, 0].max() > math.pi - 0.5  # common: the circle
+
+
+def test_equalized_plan_has_one_hover_rate_for_all_rotors():
+    from models.neural.plan_param import equalize_rates_
+    from sim.modulation import hover_rate
+
+    beta = torch.tensor([[6.4, 0.2, -0.1], [5.9, -0.2, -0.4], [6.7, 0.0, -0.2], [0.0, 0.0, 0.0]], dtype=torch.float64)
+    before = hover_rate(beta[:3], 147.4)
+    assert before.max() - before.min() > 0.01  # rad/s: 0.6 rad of drift between rotors a minute
+    equalize_rates_(beta)
+    rates = hover_rate(beta[:3], 147.4)
+    torch.testing.assert_close(rates, rates.mean().expand(3))
+    assert beta[3].abs().sum() == 0  # an unmodulated rotor stays unmodulated

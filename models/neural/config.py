@@ -121,6 +121,9 @@ class TrainConfig:
     random_rotor_offsets: bool = False
     # …as a common constant U[−π, π) plus per-rotor U[−spread, spread] (π: independent rotors)
     rotor_offset_spread_rad: float = math.pi
+    # Keep Σ_k β_rk² equal over rotors (plan_param.equalize_rates_): one hover-rate
+    # correction for all rotors, so that their constants do not drift apart in flight.
+    equal_rotor_rates: bool = False
     # Start from another run's network and phase plan (not its optimizer): a run directory,
     # relative to the working directory. Its network config must equal `net`.
     init_from: str | None = None

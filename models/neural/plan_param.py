@@ -51,3 +51,16 @@ class PlanParameter(nn.Module):
             provenance,
             self.offset_rad.cpu().double().numpy().copy(),
         )
+
+
+@torch.no_grad()
+def equalize_rates_(beta: torch.Tensor) -> None:
+    """Scale each rotor's β (R, K) in place to the rotors' mean Σ_k β_rk².
+
+    The hover-rate correction Ω_c,r = √(Ω² − ½ Σ_k β_rk²) (sim.modulation.hover_rate) then
+    is the same for every rotor, so the rotors' shaft angles do not drift apart while the
+    plan runs (unequal Ω_c,r drift them apart by (Ω_c,r − Ω_c,r') t: 0.4 rad in a minute).
+    """
+    ms = beta.square().sum(-1)  # (R,)
+    scale = torch.where(ms > 0, (ms.mean() / ms.clamp_min(1e-30)).sqrt(), torch.ones_like(ms))
+    beta.mul_(scale[:, None])

@@ -36,7 +36,7 @@ from models.neural.data import (
     split_grid,
 )
 from models.neural.network import Localizer
-from models.neural.plan_param import PlanParameter, initial_plan
+from models.neural.plan_param import PlanParameter, equalize_rates_, initial_plan
 from models.neural.schedule import Stage, paper_schedule, phase_lr, stage_at
 from sim.config import load_scene
 from sim.penalties import physical_penalty
@@ -292,6 +292,8 @@ def train(
         joint.localizer.signal_branch.standardize.train(not stage.aggregate)
         if joint.localizer.phase_branch is not None:
             joint.localizer.phase_branch.standardize.train(not stage.aggregate)
+        if cfg.equal_rotor_rates:
+            equalize_rates_(joint.plan.beta)
         gen = epoch_generator(cfg.seed, rank, epoch)
         t0, sums = time.perf_counter(), {}
         bar = tqdm(
@@ -311,6 +313,8 @@ def train(
             opt.step()
             with torch.no_grad():  # frozen rotors stay exactly put (Adam momentum would move them)
                 beta[frozen] = keep[frozen]
+            if cfg.equal_rotor_rates and stage.trainable_rotors:
+                equalize_rates_(beta)
             step += 1
             for k, v in terms.items():
                 sums[k] = sums.get(k, 0.0) + v
