@@ -45,9 +45,7 @@ def _ml(scene: Scene, options: dict[str, Any]) -> Estimator:
     return MaximumLikelihoodLocalizer(scene, replace(MLConfig(), **options))
 
 
-register_estimator(
-    "ml", _ml, "maximum likelihood: coarse grid + Levenberg–Marquardt on the forward model"
-)
+register_estimator("ml", _ml, "maximum likelihood: coarse grid + Levenberg–Marquardt on the forward model")
 
 
 def _neural(scene: Scene, options: dict[str, Any]) -> Estimator:
@@ -60,4 +58,17 @@ register_estimator(
     "neural",
     _neural,
     "the paper's neural localizer (options: checkpoint = run dir; default: shipped small)",
+)
+
+
+def _demod_net(scene: Scene, options: dict[str, Any]) -> Estimator:
+    from models.physics.demod_net import SHIPPED_DIR, DemodNetEstimator
+
+    return DemodNetEstimator.load(options.get("checkpoint", SHIPPED_DIR), scene)
+
+
+register_estimator(
+    "demod-net",
+    _demod_net,
+    "small MLP on the rotor-separable (demodulated) features (options: checkpoint = model dir)",
 )

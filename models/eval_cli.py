@@ -81,6 +81,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     ef.add_argument("--out", default="reports/eval/efficiency")
     ef.set_defaults(handler=_efficiency)
 
+    dn = es.add_parser("demod-train", help="train the small network on the rotor-separable features")
+    dn.add_argument("--modulation", default="offset_quadrature", help="a modulation that separates the rotors")
+    dn.add_argument("--windows", type=int, default=65536, help="training windows")
+    dn.add_argument("--epochs", type=int, default=60)
+    dn.add_argument("--out", default="models/physics/demod_net")
+    dn.set_defaults(handler=_demod_train)
+
     sl = es.add_parser("slam", help="joint room-parameter + position fit over several windows")
     sl.add_argument(
         "--truth",
@@ -142,6 +149,22 @@ def _efficiency(args: argparse.Namespace) -> int:
     rows = efficiency_sweep(spec)
     for path in write_report(rows, spec, args.out, "rotorloc " + " ".join(sys.argv[1:])):
         print(path)
+    return 0
+
+
+def _demod_train(args: argparse.Namespace) -> int:
+    import torch
+
+    from models.physics.demod_net import DemodNetConfig, save, train_demod_net
+
+    torch.set_num_threads(1)
+    cfg = DemodNetConfig(modulation=args.modulation, train_windows=args.windows, epochs=args.epochs)
+    net, summary = train_demod_net(cfg, log=lambda m: print(m, flush=True))
+    print(save(net, cfg, summary, args.out))
+    print(
+        f"{summary['parameters']} parameters; simulate {summary['simulate_seconds']:.0f} s, "
+        f"train {summary['train_seconds']:.0f} s"
+    )
     return 0
 
 

@@ -70,6 +70,17 @@ def position_span_m(positions: np.ndarray) -> float:
     return float((positions.max(0) - positions.min(0)).max())
 
 
+def spread_test_positions(
+    scene: Scene, n: int | None, n_side: int = 63, margin_m: float = 0.93, fractions=(0.8, 0.1, 0.1), seed: int = 0
+) -> np.ndarray:
+    """n test positions spread evenly over the (sorted) test split, not its first n (which all
+    lie along one wall); None = all of them."""
+    grid = grid_positions(scene, n_side, margin_m)
+    test = grid[split_positions(len(grid), fractions, seed)["test"]]
+    n = len(test) if n is None else min(n, len(test))
+    return test[np.linspace(0, len(test) - 1, n).round().astype(int)]
+
+
 def split_positions(n_positions: int, fractions=(0.8, 0.1, 0.1), seed: int = 0) -> dict[str, np.ndarray]:
     """Disjoint index sets {train, val, test} over positions (never over poses)."""
     if abs(sum(fractions) - 1) > 1e-9 or min(fractions) < 0:

@@ -32,9 +32,7 @@ def _windows(n: int, seed: int, snr_db: float, modulation: str = "slow_sine", sc
     gen = torch.Generator().manual_seed(seed)
     pos = 0.95 + 3.1 * torch.rand(n, 2, generator=gen)
     az = 2 * math.pi * torch.rand(n, generator=gen)
-    sig, ph = simulate_windows(
-        scene.tensors(torch.float32), pos, az, _phases(modulation), snr_db, math.inf, gen
-    )
+    sig, ph = simulate_windows(scene.tensors(torch.float32), pos, az, _phases(modulation), snr_db, math.inf, gen)
     return pos, az, sig, ph
 
 
@@ -42,9 +40,7 @@ def test_rfft_model_equals_the_forward_model_synthesis():
     ph = _phases("gradual_frequency", torch.float64)
     poses = torch.tensor([[1.2, 3.1, 0.3], [3.9, 1.0, 2.0]], dtype=torch.float64)
     sig = synthesize(SCENE.tensors(torch.float64), poses, ph)
-    model = SpectralModel(
-        SCENE, SpectralConfig(band_tol=1e-9, taylor_tol=1e-9, dtype=torch.float64)
-    )
+    model = SpectralModel(SCENE, SpectralConfig(band_tol=1e-9, taylor_tol=1e-9, dtype=torch.float64))
     mod = model.modulation(ph.expand(2, *ph.shape))
     fold = model.support(mod.n)
     s = model.rfft_model(poses[:, None], mod, fold)[:, 0]
@@ -102,3 +98,15 @@ def test_a_room_unlike_the_model_fails_the_residual_test():
 def test_a_window_shorter_than_a_period_is_refused(localizer):
     with pytest.raises(ValueError, match="at least one period"):
         localizer.fit(torch.zeros(1, 8, 100), _phases("constant")[None], torch.zeros(1))
+
+
+def test_windows_on_the_edge_of_the_allowed_grid_converge_in_their_basin(localizer):
+    """Grid positions 0.93 m from a wall lie among the ridges where equivalent-source images
+    pass through microphones, and half their noise draws put the optimum outside the box."""
+    pos = torch.tensor([[0.93, 1.0819], [4.07, 3.1584]]).repeat_interleave(4, 0)
+    az = torch.arange(4.0).repeat(2) * math.pi / 2
+    gen = torch.Generator().manual_seed(1)
+    sig, ph = simulate_windows(SCENE.tensors(torch.float32), pos, az, _phases("slow_sine"), 25.0, math.inf, gen)
+    fit = localizer.fit(sig, ph, az)
+    assert (fit.status == int(FitStatus.CONVERGED)).all(), fit.status
+    assert float((fit.position_m - pos).norm(dim=-1).max()) < 0.15  # bound ≈ 3 cm: no wrong basin

@@ -18,7 +18,7 @@ import numpy as np
 import torch
 
 from models.estimators import build_estimator
-from models.harness import EvalConfig, EvalReport, evaluate, write_table
+from models.harness import EvalConfig, EvalReport, evaluate, spread_test_positions, write_table
 from models.physics.crb import bound_map
 from sim.config import load_scene
 from sim.dataset import modulation_phases
@@ -50,9 +50,7 @@ def parse_options(items: list[str]) -> dict[str, dict]:
         key, sep, value = item.partition("=")
         est, dot, opt = key.partition(".")
         if not sep or not dot or not est or not opt:
-            raise ValueError(
-                f"estimator option {item!r} must read NAME.KEY=VALUE, e.g. ml.n_starts=2"
-            )
+            raise ValueError(f"estimator option {item!r} must read NAME.KEY=VALUE, e.g. ml.n_starts=2")
         try:
             parsed = ast.literal_eval(value)
         except (ValueError, SyntaxError):
@@ -62,6 +60,8 @@ def parse_options(items: list[str]) -> dict[str, dict]:
 
 
 def _bound_columns(report: EvalReport, scene, phases, snr_db: float) -> dict:
+    """The bound on the report's windows: √mean tr F⁻¹ over the accepted windows (the ones
+    the RMS is over) and √mean tr (Σ_j F_j)⁻¹ over the positions with an aggregate."""
     bm = bound_map(
         scene,
         None if phases is None else phases.to(torch.float64),
@@ -69,13 +69,37 @@ def _bound_columns(report: EvalReport, scene, phases, snr_db: float) -> dict:
         report.positions_m,
         report.azimuths_rad,
     )
+    ok, has = report.ok, report.ok.any(1)
     return {
-        "crb_single_m": float(np.sqrt(np.mean(bm.rms_single_m**2))),
-        "crb_aggregated_m": float(np.sqrt(np.mean(bm.rms_aggregated_m**2))),
+        "crb_single_m": float(np.sqrt(np.mean(bm.rms_single_m[ok] ** 2))) if ok.any() else math.nan,
+        "crb_aggregated_m": float(np.sqrt(np.mean(bm.rms_aggregated_m[has] ** 2))) if has.any() else math.nan,
     }
 
 
+class _OnWindowsOf:
+    """Another estimator run on a neural localizer's own windows (its plan and, if it was
+    trained so, per-window rotor constants: `models.neural.report.evaluate_neural`)."""
+
+    def __init__(self, est, neural) -> None:
+        self.est, self.name = est, est.name
+        self.plan, self.random_offsets = neural.plan, neural.random_offsets
+        self.commanded_phases = neural.commanded_phases
+
+    def estimate(self, signals, phases, azimuth_rad):
+        return self.est.estimate(signals, phases, azimuth_rad)
+
+
+def _runs_on(est, modulation: str, plan_owner) -> bool:
+    """A trained estimator runs only on the modulation it was trained with."""
+    if hasattr(est, "plan") and hasattr(est, "random_offsets"):  # neural: its own plan only
+        return plan_owner is est
+    own = getattr(est, "modulation", None)
+    return own is None or (plan_owner is None and Path(modulation).stem == own)
+
+
 def run_table(spec: TableSpec) -> list[Path]:
+    """Rows: scene × modulation × SNR × estimator. The modulation `own` stands for each neural
+    estimator's learned plan (every other estimator is then run on the same windows)."""
     options = parse_options(spec.options)
     reports: list[EvalReport] = []
     bounds: dict[tuple, dict] = {}
@@ -83,8 +107,14 @@ def run_table(spec: TableSpec) -> list[Path]:
         scene = load_scene(scene_name)
         model_scene = scene if spec.model_scene is None else load_scene(spec.model_scene)
         estimators = [build_estimator(e, model_scene, options.get(e)) for e in spec.estimators]
+        mods: list[tuple[str, object]] = []
         for mod in spec.modulations:
-            phases = modulation_phases(mod, scene)
+            if mod == "own":
+                mods += [(e.plan.name, e) for e in estimators if hasattr(e, "plan") and hasattr(e, "random_offsets")]
+            else:
+                mods.append((mod, None))
+        positions = spread_test_positions(scene, spec.positions, spec.grid)
+        for mod, owner in mods:
             for snr in spec.snrs_db:
                 cfg = EvalConfig(
                     n_side=spec.grid,
@@ -92,26 +122,34 @@ def run_table(spec: TableSpec) -> list[Path]:
                     sensor_snr_db=snr,
                     phase_snr_db=spec.phase_snr_db,
                     noise_seed=spec.seed,
-                    max_positions=spec.positions,
                     batch=spec.batch,
                 )
                 for est in estimators:
-                    rep = evaluate(est, scene, phases, Path(mod).stem, cfg, progress=True)
-                    rep.extra.update(
-                        {"scene": scene_name, "model_scene": spec.model_scene or scene_name}
-                    )
+                    if not _runs_on(est, mod, owner):
+                        continue
+                    if owner is None:
+                        phases = modulation_phases(mod, scene)
+                        rep = evaluate(est, scene, phases, Path(mod).stem, cfg, positions=positions, progress=True)
+                        window_phases = phases
+                    else:
+                        from models.neural.report import evaluate_neural
+
+                        runner = est if est is owner else _OnWindowsOf(est, owner)
+                        rep, offsets = evaluate_neural(runner, scene, cfg, positions)
+                        rep.estimator, rep.modulation = est.name, mod
+                        phases = owner.commanded_phases(scene.period_samples).double()
+                        window_phases = phases if offsets is None else phases[None] + offsets
+                    rep.extra.update({"scene": scene_name, "model_scene": spec.model_scene or scene_name})
                     if spec.bound and math.isfinite(snr):
-                        key = (scene_name, mod, snr)
-                        if key not in bounds:
-                            bounds[key] = _bound_columns(rep, scene, phases, snr)
+                        key = (scene_name, mod, snr, est.name)
+                        bounds[key] = _bound_columns(rep, scene, window_phases, snr)
                         b = bounds[key]
                         m = rep.metrics()
                         rep.extra.update(
                             {
                                 **b,
                                 "efficiency_single": m["rms_single_m"] / b["crb_single_m"],
-                                "efficiency_aggregated": m["rms_aggregated_m"]
-                                / b["crb_aggregated_m"],
+                                "efficiency_aggregated": m["rms_aggregated_m"] / b["crb_aggregated_m"],
                             }
                         )
                     reports.append(rep)
@@ -150,7 +188,8 @@ def _write_full(reports: list[EvalReport], path: Path, spec: TableSpec) -> None:
     ]
     head = "| " + " | ".join(cols) + " |"
     lines = [
-        f"Windows: {spec.positions} test positions × {spec.azimuths} azimuths, phase SNR "
+        f"Windows: {spec.positions} test positions (spread over the test split) × {spec.azimuths} "
+        f"azimuths, phase SNR "
         f"{spec.phase_snr_db} dB, noise seed {spec.seed}.",
         "",
         head,

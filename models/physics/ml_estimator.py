@@ -50,6 +50,7 @@ class MLConfig:
     n_starts: int = 3  # LM runs from the best `n_starts` grid minima at least `start_separation_m` apart
     start_separation_m: float = 0.6  # ≈ λ_min/4: neighbouring points of one basin are one start
     wall_restart_m: tuple[float, ...] = (0.935, 0.945, 0.955, 0.97)  # see `_wall_restarts`
+    retry_starts: int = 9  # a refused window is refitted from grid minima n_starts+1 … retry_starts
     race_chi2: float = 50.0  # a start whose cost exceeds the best start's by this × σ̂² stops
     separable_grid: bool = True  # rectangle, first order: the grid from per-axis evaluations
     separable_spacing_m: float = 0.4  # its spacing (9 × 9 in the 5 m room, ≈ 9 pose evaluations)
@@ -152,12 +153,15 @@ class MaximumLikelihoodLocalizer:
             cost = torch.where(near, torch.inf, cost)
         return torch.stack(starts, 1).clone()
 
+    def _box(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """(lo, hi) (2,) of the allowed box, 1 µm inside the search margin."""
+        v = torch.tensor(self.scene.room.vertices_m, dtype=self.dtype)
+        eps = 1e-6
+        return v.min(0).values + self.cfg.search_margin_m + eps, v.max(0).values - self.cfg.search_margin_m - eps
+
     def _project(self, xy: torch.Tensor) -> torch.Tensor:
         """Clamp to the allowed box (exact for a rectangle: a step past a wall slides along it)."""
-        v = torch.tensor(self.scene.room.vertices_m, dtype=xy.dtype)
-        eps = 1e-6
-        lo = v.min(0).values + self.cfg.search_margin_m + eps
-        hi = v.max(0).values - self.cfg.search_margin_m - eps
+        lo, hi = self._box()
         return torch.minimum(torch.maximum(xy, lo), hi)
 
     def _wall_restarts(self, xy: torch.Tensor) -> torch.Tensor:
@@ -313,6 +317,13 @@ class MaximumLikelihoodLocalizer:
             # (relative to the estimate's own standard error √tr Σ: the forward-difference
             # Jacobian's O(h) error leaves a spurious step of that relative size)
             gn_step = torch.linalg.solve(a, g[..., None])[..., 0, :, 0]
+            # at a wall of the allowed box only the inward part of the step is left to take
+            # (the constrained optimum of a window whose unconstrained one lies outside)
+            lo, hi = self._box()
+            at = xy[ib, ik]
+            gn_step = torch.where(
+                ((at <= lo + 2e-6) & (gn_step < 0)) | ((at >= hi - 2e-6) & (gn_step > 0)), 0.0, gn_step
+            )
             std = torch.sqrt(noise_var[ib] * torch.linalg.inv(a[:, 0]).diagonal(dim1=-2, dim2=-1).sum(-1))
             done = gn_step.norm(dim=-1) < torch.clamp(cfg.step_tol_rel * std, min=cfg.step_tol_m)
             # no descent left (λ at its cap): a minimum to within the forward-difference
@@ -347,26 +358,34 @@ class MaximumLikelihoodLocalizer:
         result = FitResult(pos, cov, stat, cost, noise_var, iters[rows, pick], evaluations, excess + 1)
         if initial_m is None and cfg.wall_restart_m:
             result = self._restart_near_walls(result, signals, phases, azimuth_rad)
+        if initial_m is None and cfg.retry_starts > cfg.n_starts:
+            redo = torch.nonzero(result.status != int(FitStatus.CONVERGED))[:, 0]
+            if len(redo):
+                starts = self._distinct_starts(grid[redo], cost_grid[redo], cfg.retry_starts)[:, cfg.n_starts :]
+                result = self._keep_better(result, redo, signals, phases, azimuth_rad, starts)
         return result
 
-    def _restart_near_walls(self, r: FitResult, signals, phases, azimuth_rad) -> FitResult:
-        """Refit the windows that ended near a wall from `_wall_restarts`; keep the better fit.
-
-        (All of them, not only the refused: a fit stuck behind a ridge can pass the χ² test
-        at low SNR.)"""
-        v = torch.tensor(self.scene.room.vertices_m, dtype=r.position_m.dtype)
-        near = ~self.scene.room.contains(r.position_m, margin_m=max(self.cfg.wall_restart_m) + 0.02)
-        redo = torch.nonzero(near)[:, 0]
-        if not len(redo) or not len(v):
-            return r
+    def _keep_better(self, r: FitResult, redo, signals, phases, azimuth_rad, starts) -> FitResult:
+        """Refit windows `redo` from `starts` (len(redo), K, 2); keep each window's lower cost."""
         ph = phases.expand(signals.shape[0], *phases.shape[-2:])[redo]
-        again = self.fit(signals[redo], ph, azimuth_rad.reshape(-1)[redo], self._wall_restarts(r.position_m[redo]))
+        again = self.fit(signals[redo], ph, azimuth_rad.reshape(-1)[redo], starts)
         better = again.cost < r.cost[redo]
         idx = redo[better]
         for name in ("position_m", "covariance_m2", "status", "cost", "noise_var", "iterations", "residual_ratio"):
             getattr(r, name)[idx] = getattr(again, name)[better].to(getattr(r, name).dtype)
         r.evaluations += again.evaluations * len(redo) / signals.shape[0]
         return r
+
+    def _restart_near_walls(self, r: FitResult, signals, phases, azimuth_rad) -> FitResult:
+        """Refit the windows that ended near a wall from `_wall_restarts`; keep the better fit.
+
+        (All of them, not only the refused: a fit stuck behind a ridge can pass the χ² test
+        at low SNR.)"""
+        near = ~self.scene.room.contains(r.position_m, margin_m=max(self.cfg.wall_restart_m) + 0.02)
+        redo = torch.nonzero(near)[:, 0]
+        if not len(redo):
+            return r
+        return self._keep_better(r, redo, signals, phases, azimuth_rad, self._wall_restarts(r.position_m[redo]))
 
     def estimate(self, signals: torch.Tensor, phases: torch.Tensor, azimuth_rad: torch.Tensor) -> Estimate:
         with torch.no_grad():

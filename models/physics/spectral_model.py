@@ -115,9 +115,10 @@ class SpectralModel:
         mom = source_moments(st, tau, gain, delta / self.delta_max_s, mod.n_terms)  # (G,R,P,M,H,J)
         nf = mod.n.to(self.cfg.dtype)
         x = (-2j * math.pi * self.delta_max_s / self.scene.period_s) * nf.to(st.cdtype)
-        taylor = torch.stack(
-            [x**j / math.factorial(j) if j else torch.ones_like(x) for j in range(mod.n_terms)], -1
-        )  # (Nb, J)
+        terms = [torch.ones_like(x)]
+        for j in range(1, mod.n_terms):
+            terms.append(terms[-1] * x / j)  # x^j / j! by recurrence (j! overflows int64 at j = 21)
+        taylor = torch.stack(terms, -1)  # (Nb, J)
         centre_phase = torch.exp(-2j * math.pi * nf * (cdist[..., None] / c / self.scene.period_s))
         return torch.einsum("grpmn,nj,grpmhj->grmhn", centre_phase, taylor, mom)
 
