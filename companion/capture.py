@@ -29,6 +29,7 @@ from companion.ring import AudioRing
 
 log = logging.getLogger("rotorloc.capture")
 WARMUP_CALLBACKS = 32
+REANCHOR_BLOCKS = 3
 
 
 class AudioSource(Protocol):
@@ -90,6 +91,8 @@ class PortAudioSource:
         self._frames = 0
         self.callbacks = 0
         self.dropouts = 0
+        self.reanchors = 0
+        self._off_median = 0
 
     def start(self, ring: AudioRing) -> None:
         sd = import_sounddevice(self.cfg.alsa_config)
@@ -98,6 +101,7 @@ class PortAudioSource:
         self._ring = ring
         self._offsets.clear()
         self._bases.clear()
+        self._off_median = 0
         self._frames = 0
         self.callbacks = 0
         self._stream = sd.InputStream(
@@ -121,8 +125,29 @@ class PortAudioSource:
         # median of recent (ADC time − frames/rate). Frames really lost move the base for
         # good, the median follows within a few blocks and the ring sees the jump as a gap.
         adc = t.inputBufferAdcTime if t.inputBufferAdcTime > 0 else t.currentTime - frames / self.cfg.rate_hz
-        self._offsets.append(now - t.currentTime)  # PortAudio clock → host clock
-        self._bases.append(adc - self._frames / self.cfg.rate_hz)
+        # PortAudio clock → host clock. Not `now − t.currentTime`: `now` is read after the
+        # interpreter lock was taken, which on a loaded machine is ~0.5 ms after PortAudio
+        # read its clock (every stamp late by that, measured on JACK); the stream clock read
+        # between two host clock readings is bracketed to a few µs.
+        offset = self._clock_offset()
+        if offset is not None:
+            self._offsets.append(offset)
+        elif not self._offsets:  # nothing better yet (the block is marked as settling)
+            self._offsets.append(now - t.currentTime)
+        b = adc - self._frames / self.cfg.rate_hz
+        self._bases.append(b)
+        # A real jump (frames lost, or the server's clock re-anchored after an xrun) moves
+        # every later base: after REANCHOR_BLOCKS consecutive blocks off the median by more
+        # than the gap tolerance, the median restarts from them (at once, not after half
+        # the deque: the blocks in between would be stamped with the old base).
+        off = abs(b - float(np.median(self._bases))) * self.cfg.rate_hz > self.cfg.gap_tolerance_frames
+        self._off_median = self._off_median + 1 if off else 0
+        if self._off_median >= REANCHOR_BLOCKS:
+            recent = list(self._bases)[-REANCHOR_BLOCKS:]
+            self._bases.clear()
+            self._bases.extend(recent)
+            self._off_median = 0
+            self.reanchors += 1
         base = float(np.median(self._offsets)) + float(np.median(self._bases))
         stamp = base + self._frames / self.cfg.rate_hz
         self._frames += frames
@@ -131,7 +156,18 @@ class PortAudioSource:
         self.dropouts += int(dropout)
         # Blocks stamped while the medians settle are marked, not used.
         warm = self.callbacks <= WARMUP_CALLBACKS
-        self._ring.write(indata[:, self._map], stamp, dropout or warm, now)
+        self._ring.write(indata[:, self._map], stamp, dropout, now, settling=warm)
+
+    def _clock_offset(self) -> float | None:
+        """host monotonic − PortAudio stream time, from a reading bracketed by two host
+        clock readings (None when the bracket is wider than 100 µs: preempted)."""
+        stream = self._stream
+        if stream is None:
+            return None
+        a = time.monotonic()
+        st = stream.time
+        b = time.monotonic()
+        return 0.5 * (a + b) - st if b - a < 1e-4 and st > 0 else None
 
     def stop(self) -> None:
         stream, self._stream = self._stream, None

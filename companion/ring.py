@@ -27,6 +27,7 @@ class RingStats:
     gaps: int = 0  # discontinuities and overflows
     gap_frames: int = 0  # frames lost in discontinuities
     overflows: int = 0  # blocks PortAudio flagged input_overflow
+    settling: int = 0  # blocks stamped while the capture clock settled (unusable, not gaps)
     last_write_host_s: float = float("nan")
 
 
@@ -53,8 +54,11 @@ class AudioRing:
         adc_time_s: float,
         overflow: bool = False,
         host_now_s: float = float("nan"),
+        settling: bool = False,
     ) -> None:
-        """Append (n, channels) frames captured from ADC time `adc_time_s` (host seconds)."""
+        """Append (n, channels) frames captured from ADC time `adc_time_s` (host seconds).
+        `settling`: the stamp is not trusted yet (kept out of every window, like a gap, but
+        counted apart: a stream's first blocks are not a fault)."""
         n = block.shape[0]
         with self._lock:
             if self._stamps:
@@ -71,6 +75,9 @@ class AudioRing:
                 self._gaps.append((start, start + n))
                 self.stats.gaps += 1
                 self.stats.overflows += 1
+            elif settling:
+                self._gaps.append((start, start + n))
+                self.stats.settling += 1
             idx = (start + np.arange(n)) % self.capacity
             self._buf[idx] = block
             self._stamps.append((start, float(adc_time_s)))

@@ -91,6 +91,14 @@ def test_ring_overflow_flag_marks_the_block():
     assert ring.read(0, 10)[1] is False and ring.read(10, 10)[1] is True
 
 
+def test_ring_settling_blocks_are_kept_out_of_windows_but_not_counted_as_gaps():
+    ring = AudioRing(1, 1000.0, 1000)
+    ring.write(np.zeros((10, 1), np.float32), 0.0, settling=True)
+    ring.write(np.zeros((10, 1), np.float32), 0.010)
+    assert ring.read(0, 10)[1] is True and ring.read(10, 10)[1] is False
+    assert ring.stats.gaps == 0 and ring.stats.settling == 1
+
+
 # --- resampling ---------------------------------------------------------------------------
 
 
