@@ -36,16 +36,20 @@ def run(args: argparse.Namespace) -> int:
         print(f"rotorloc companion: config error: {exc}", file=sys.stderr)
         return 2
     setup_logging(cfg.log.level, cfg.log.json)
+    import torch
+
+    torch.set_num_threads(1)  # small ops only here (the estimator has its own process)
 
     async def main() -> int:
         from companion.daemon import Companion
 
         view = None
         if cfg.view.mode != "none":
-            from companion.liveview import LiveView
+            from companion.liveview import ViewProcess
             from sim.config import load_scene
 
-            view = LiveView.from_config(cfg.view, load_scene(cfg.localizer.scene))
+            # Its own process: rerun must not hold this one's interpreter lock (capture).
+            view = ViewProcess(cfg.view, cfg.localizer.scene, load_scene(cfg.localizer.scene).period_s)
         return await Companion(cfg, view=view).run()
 
     try:

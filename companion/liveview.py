@@ -164,3 +164,61 @@ class LiveView:
                 self.server.wait(5)
             except subprocess.TimeoutExpired:
                 self.server.kill()
+
+
+class _WindowTelemetry:
+    """The rotor samples of one window, standing in for Telemetry in the view process."""
+
+    def __init__(self, samples: list):
+        self.samples = samples
+
+    def rotor_window(self, t0: float, t1: float) -> list:
+        return self.samples
+
+
+def _view_main(cfg: ViewConfig, scene_name: str, queue: Any) -> None:
+    from sim.config import load_scene
+
+    view = LiveView.from_config(cfg, load_scene(scene_name))
+    try:
+        while (item := queue.get()) is not None:
+            w, position_m, fix, samples = item
+            view.window(w, position_m, fix, _WindowTelemetry(samples))
+    finally:
+        view.close()
+
+
+class ViewProcess:
+    """The live view in a process of its own, same interface as LiveView for the daemon.
+
+    Logging a window into rerun holds the interpreter lock for long stretches (the SDK's
+    calls); in the daemon's process that delayed the capture callback past a JACK cycle
+    (an xrun, then every window across it discarded as a gap, measured). Here the daemon
+    only puts the window's arrays on a bounded queue and never waits: when the view falls
+    behind, windows are dropped from the view (counted), never from the localizer."""
+
+    def __init__(self, cfg: ViewConfig, scene_name: str, period_s: float, max_queued: int = 8):
+        import multiprocessing
+
+        self.period_s = period_s
+        ctx = multiprocessing.get_context("spawn")
+        self._queue = ctx.Queue(max_queued)
+        self._proc = ctx.Process(target=_view_main, args=(cfg, scene_name, self._queue), name="rotorloc-view")
+        self._proc.start()
+        self.dropped = 0
+
+    def window(self, w: Any, position_m: np.ndarray, fix: Any, telem: Any) -> None:
+        samples = telem.rotor_window(w.fc_start_s, w.fc_start_s + self.period_s)
+        try:
+            self._queue.put_nowait((w, np.asarray(position_m), fix, list(samples)))
+        except Exception:  # queue.Full: the view is behind
+            self.dropped += 1
+
+    def close(self) -> None:
+        try:
+            self._queue.put(None, timeout=2.0)
+        except Exception:
+            pass
+        self._proc.join(10.0)  # the .rrd footer is written on close
+        if self._proc.is_alive():
+            self._proc.terminate()
