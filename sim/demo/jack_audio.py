@@ -1,14 +1,29 @@
 """The simulated microphones as a sound card: a JACK server with the dummy backend, and a
 JACK client that plays the world's microphone signals into PortAudio's input ports.
 
-`jackd --no-realtime -d dummy` paces the graph like a real interface (ECOSYSTEM.md); the
-companion opens it through PortAudio's JACK host API like any device. Frame f of the
-graph is captured at host time t₀ + f/rate (t₀ tracked from JACK's frame clock against the
-host's monotonic clock), so a producer thread renders the world at exactly that time, a
-fixed lead ahead, and the process callback only copies. Ports of any new capturing client (PortAudio's, also after the
-companion reopens its device) are connected to the world's outputs by a watcher thread.
-PortAudio must be terminated before the server stops (`stop` takes care of the order only
-for the server it started; see ECOSYSTEM.md).
+`jackd -d dummy` paces the graph like a real interface (ECOSYSTEM.md); the companion
+opens it through PortAudio's JACK host API like any device. Frame f of the graph is
+captured at host time t₀ + f/rate (t₀ tracked from JACK's frame clock against the host's
+monotonic clock), so a producer thread renders the world at exactly that time, a fixed
+lead ahead, and the process callback only copies. Ports of any new capturing client
+(PortAudio's, also after the companion reopens its device) are connected to the world's
+outputs by a watcher thread. PortAudio must be terminated before the server stops
+(`stop` takes care of the order only for the server it started; see ECOSYSTEM.md).
+
+What made it hold on the loaded 2-core VM (each measured, benchmarks/RESULTS.md):
+- a server of our own: the name carries this process id (a server left by a crashed run
+  once took every later run's clients, under its own settings);
+- the producer follows the graph's own cycle frame, not only JACK's estimated frame
+  clock (after an xrun that estimate ran 30 s ahead and the producer rendered frames that
+  were never played: silence for the rest of the run), and restarts behind a jump;
+- the world's frame → host mapping is read where PortAudio reads it (at a cycle's start)
+  and shifted by the point in the cycle where our callback hands over, since PortAudio
+  stamps a buffer from the frame clock when *its* callback starts (−0.5 ms → −0.07 ms);
+- blocks the forward model renders in ≈ 10–30 ms (sim.demo.world's time table), so
+  the producer keeps its lead;
+- `-R` (SCHED_FIFO) where this process may use it, `--no-realtime` otherwise; sync mode
+  (`-S`): the driver waits for both clients every cycle. xruns, silence played and
+  render times are counted and reported.
 """
 
 from __future__ import annotations
@@ -19,13 +34,20 @@ import shutil
 import subprocess
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 
 import numpy as np
 
-SERVER_NAME = "rotorloc-demo"
-LEAD_S = 0.25  # render this far ahead of the graph
-CHUNK = 4096  # frames per rendered block
+SERVER_NAME = "rotorloc-demo"  # + this process id: never a stale server of an earlier run
+# Render this far ahead of the graph: a few chunks plus their render time, and less than
+# the commander's plan start lead (0.3 s) plus the one period the localizer skips.
+LEAD_S = 0.4
+# Frames per rendered block. Each block holds the rotors' phase constant at its middle, so
+# the plan's hover-rate correction (−0.07 rad/s on slow_sine) is a phase error of up to
+# half a block: 16384-frame blocks (cheaper per frame) left nearly every window failing
+# the estimator, 4096 matched the in-process path (benchmarks/RESULTS.md).
+CHUNK = 4096
 
 
 def jack_unavailable() -> str | None:
@@ -41,6 +63,23 @@ def jack_unavailable() -> str | None:
     return None
 
 
+def realtime_permitted() -> bool:
+    """Whether this process may use SCHED_FIFO (tried on a throwaway thread)."""
+    ok: list[bool] = []
+
+    def probe() -> None:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))  # this thread only
+            ok.append(True)
+        except (OSError, AttributeError):
+            ok.append(False)
+
+    t = threading.Thread(target=probe)
+    t.start()
+    t.join()
+    return ok[0]
+
+
 class JackWorldAudio:
     def __init__(
         self,
@@ -48,14 +87,21 @@ class JackWorldAudio:
         channels: int,
         rate_hz: int = 48000,
         period_frames: int = 1024,
-        server: str = SERVER_NAME,
+        server: str | None = None,
+        realtime: bool | None = None,
     ):
         self.render_host = render_host
         self.channels = channels
         self.rate_hz = rate_hz
         self.period_frames = period_frames
-        self.server = server
-        self.underruns = 0
+        self.server = server or f"{SERVER_NAME}-{os.getpid()}"
+        self.realtime = realtime_permitted() if realtime is None else realtime
+        self.underruns = 0  # cycles played as silence (the producer was behind)
+        self.xruns = 0  # reported by the server
+        self.skips = 0  # the graph's frame clock jumped past everything rendered
+        self.render_s: deque[float] = deque(maxlen=1024)  # wall time per rendered chunk
+        self._cycle_frame: int | None = None  # first frame of the last cycle played
+        self._handoff: deque[int] = deque(maxlen=64)  # frames into the cycle when we return
         self._buf = np.zeros((4 * rate_hz, channels), dtype=np.float32)
         self._valid_from = 0
         self._valid_to = 0  # frames [valid_from, valid_to) are rendered
@@ -64,7 +110,7 @@ class JackWorldAudio:
         self._threads: list[threading.Thread] = []
         self._jackd: subprocess.Popen | None = None
         self.client = None
-        self._offsets: list[float] = []
+        self._offsets: deque[float] = deque(maxlen=64)
         self._t0 = 0.0
 
     def start(self, timeout_s: float = 10.0) -> None:
@@ -76,7 +122,7 @@ class JackWorldAudio:
                 "jackd",
                 "-n",
                 self.server,
-                "--no-realtime",
+                "-R" if self.realtime else "--no-realtime",
                 "-S",
                 "-t",
                 "5000",
@@ -96,16 +142,17 @@ class JackWorldAudio:
         )
         deadline = time.monotonic() + timeout_s
         while True:
+            if self._jackd.poll() is not None or time.monotonic() > deadline:
+                self.stop()
+                raise RuntimeError(f"jackd (dummy backend, server {self.server!r}) did not start")
             try:
                 self.client = jack.Client("rotorloc-world", no_start_server=True, servername=self.server)
                 break
             except jack.JackOpenError:
-                if time.monotonic() > deadline or self._jackd.poll() is not None:
-                    self.stop()
-                    raise RuntimeError("jackd (dummy backend) did not start") from None
                 time.sleep(0.1)
         self.outports = [self.client.outports.register(f"mic_{m}") for m in range(self.channels)]
         self.client.set_process_callback(self._process)
+        self.client.set_xrun_callback(self._xrun)
         for _ in range(16):
             self._sync_clock()
         start = self.client.frame_time + int(LEAD_S * self.rate_hz)
@@ -117,23 +164,34 @@ class JackWorldAudio:
             t.start()
             self._threads.append(t)
 
-    def _sync_clock(self) -> None:
+    def _sync_clock(self, in_cycle: bool = False) -> None:
         """Host time of frame 0: JACK's frame clock against time.monotonic (the wrapper has
-        no jack_frames_to_time); the median of recent readings rejects preempted ones."""
+        no jack_frames_to_time). Read where PortAudio reads it — at the start of a cycle,
+        in the process callback — so that whatever bias JACK's clock estimate has there is
+        the companion's too (read from another thread the two disagreed by ≈ 0.4 ms); the
+        median of recent readings rejects preempted ones."""
         self._offsets.append(time.monotonic() - self.client.frame_time / self.rate_hz)
-        self._offsets = self._offsets[-64:]
-        self._t0 = float(np.median(self._offsets))
+        if not in_cycle:
+            self._t0 = float(np.median(self._offsets))
 
     def _host_time(self, frame: int) -> float:
-        # As with a real interface, the buffer a cycle delivers was recorded during the
-        # period before it (PortAudio stamps it inputBufferAdcTime = cycle time − period).
-        return self._t0 + (frame - self.period_frames) / self.rate_hz
+        """Host capture time of a frame as the companion will stamp it. As with a real
+        interface, the buffer a cycle delivers was recorded during the period before it;
+        PortAudio's JACK host API stamps it inputBufferAdcTime = (frame clock when *its*
+        callback starts) − period, and its callback starts when ours returns (sync mode,
+        our ports feed it) — so the stamp is later than the cycle start by the median
+        hand-off point measured in our callback (≈ 0.3 ms under load; left out, every
+        window was misaligned by that)."""
+        handoff = float(np.median(self._handoff)) if self._handoff else 0.0
+        return self._t0 + (frame - self.period_frames + handoff) / self.rate_hz
 
     def _render_until(self, frame: int) -> None:
         while self._valid_to < frame and not self._stop.is_set():
             f0 = self._valid_to
             host = self._host_time(f0)
+            t_r = time.perf_counter()
             block = np.asarray(self.render_host(host, CHUNK), dtype=np.float32)  # (n, M)
+            self.render_s.append(time.perf_counter() - t_r)
             idx = (f0 + np.arange(CHUNK)) % len(self._buf)
             with self._lock:
                 self._buf[idx] = block
@@ -141,13 +199,30 @@ class JackWorldAudio:
                 self._valid_from = max(self._valid_from, self._valid_to - len(self._buf) + CHUNK)
 
     def _producer(self) -> None:
+        lead = int(LEAD_S * self.rate_hz)
         while not self._stop.is_set():
-            self._sync_clock()
-            self._render_until(self.client.frame_time + int(LEAD_S * self.rate_hz))
+            if self._cycle_frame is not None:
+                self._t0 = float(np.median(self._offsets))
+            now = self.client.frame_time
+            cycle = self._cycle_frame
+            if cycle is not None:
+                now = min(now, cycle + 2 * self.period_frames)  # the estimate can run away
+                if cycle >= self._valid_to:  # the graph jumped past what we rendered
+                    with self._lock:
+                        self._valid_from = self._valid_to = cycle + self.period_frames
+                    self.skips += 1
+            self._render_until(now + lead)
             self._stop.wait(0.01)
+
+    def _xrun(self, delay_usecs: float) -> None:
+        self.xruns += 1
 
     def _process(self, frames: int) -> None:
         f0 = self.client.last_frame_time
+        if self._cycle_frame is None:
+            self._offsets.clear()  # from now on, readings at cycle starts only
+        self._cycle_frame = f0
+        self._sync_clock(in_cycle=True)
         with self._lock:
             ok = self._valid_from <= f0 and f0 + frames <= self._valid_to
             if ok:
@@ -156,9 +231,11 @@ class JackWorldAudio:
             self.underruns += 1
             for p in self.outports:
                 p.get_array()[:] = 0.0
+            self._handoff.append(self.client.frames_since_cycle_start)
             return
         for m, p in enumerate(self.outports):
             p.get_array()[:] = data[:, m]
+        self._handoff.append(self.client.frames_since_cycle_start)
 
     def _watcher(self) -> None:
         ours = {p.name for p in self.outports}

@@ -62,6 +62,7 @@ class WorldMicrophones:
         self._rng = np.random.default_rng(seed)
         self._ss_key: tuple | None = None
         self._ss: np.ndarray | None = None
+        self._tables: dict[tuple, torch.Tensor] = {}
 
     def _steady_state(self, beta: np.ndarray, period_s: float) -> np.ndarray:
         key = (beta.tobytes(), period_s)
@@ -89,6 +90,30 @@ class WorldMicrophones:
         k = state.angle_rad + state.rate_rad_s * (t_blk - state.t) - self.omega * t_blk
         return np.repeat(np.remainder(k, 2 * math.pi)[:, None], self.n_grid, axis=1), 0.0
 
+    def _time_table(self, bins: torch.Tensor, n: int, dtype: torch.dtype) -> torch.Tensor:
+        """(Q, n) exp(i2π b k / (rate T_p)), cached for the last few (bins, n)."""
+        key = (bins.cpu().numpy().tobytes(), n, dtype)
+        table = self._tables.pop(key, None)
+        if table is None:
+            k = torch.arange(n, dtype=torch.float64)
+            arg = torch.remainder(bins.double()[:, None] * k[None, :] / (self.rate_hz * self.scene.period_s), 1.0)
+            table = torch.exp(2j * math.pi * arg).to(dtype)
+        self._tables[key] = table  # most recent last
+        while len(self._tables) > 4:
+            self._tables.pop(next(iter(self._tables)))
+        return table
+
+    def warm_up(self, beta: np.ndarray, period_s: float) -> None:
+        """Render one modulated block of this plan now: the forward model's first call for a
+        modulation costs seconds (measured 2.1–6 s, its caches are per scene and per band of
+        the phase), which in flight would stall the microphones once the plan starts."""
+        ss = self._steady_state(np.asarray(beta, dtype=np.float64), period_s)
+        x, y, az = self.pose(0.0)
+        poses = torch.tensor([[x, y, az], [x, y, az]], dtype=torch.float32)
+        with torch.no_grad():
+            spectrum(self.st, poses, torch.as_tensor(ss, dtype=torch.float32))
+            spectrum(self.st, poses, torch.zeros_like(torch.as_tensor(ss, dtype=torch.float32)))
+
     def pose(self, t: float) -> tuple[float, float, float]:
         p = self.fc.flight.pose(max(t, 0.0))
         return p.x_m, p.y_m, p.azimuth_rad
@@ -100,11 +125,12 @@ class WorldMicrophones:
         poses = torch.tensor([self.pose(t0), self.pose(t1)], dtype=torch.float32)
         with torch.no_grad():
             amp, bins = spectrum(self.st, poses, torch.as_tensor(q, dtype=torch.float32))
+        # exp(i2π b τ/T_p) at τ = τ₀ + k/rate splits into a factor per bin for the block's
+        # start and a table in k kept across blocks: one matmul per block instead of
+        # Q × n complex exponentials (those were most of the cost once the spectrum got fast).
+        start = torch.remainder(bins.double() * (t0 - t_ref) / self.scene.period_s, 1.0)
+        y = ((amp * torch.exp(2j * math.pi * start).to(amp.dtype)) @ self._time_table(bins, n, amp.dtype)).real
         k = torch.arange(n, dtype=torch.float64)
-        tau = (t0 - t_ref) + k / self.rate_hz
-        arg = 2 * math.pi * torch.remainder(bins.double()[:, None] * tau[None, :] / self.scene.period_s, 1.0)
-        basis = torch.exp(1j * arg).to(amp.dtype)  # (Q, n)
-        y = (amp @ basis).real  # (2, M, n)
         u = (k / n).to(y.dtype)
         out = ((1 - u) * y[0] + u * y[1]).numpy()
         if self.noise_std > 0:
