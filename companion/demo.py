@@ -1,12 +1,19 @@
 """`rotorloc demo`: the simulated flight loop around the unmodified companion.
 
 The world (sim.demo.world: true flight, mock flight controller over UDP on 127.0.0.1, the
-microphones from the forward model on the same clock) feeds the companion through one of
-two audio paths: the in-process source (default: same interface as a PortAudio device,
-the daemon in this process), or `--audio jack` — a JACK server with the dummy backend
-(sim.demo.jack_audio) read through PortAudio's JACK host API by `rotorloc companion` run as
-its own process. At the end the flight controller's vision sink says what arrived: RMS
-horizontal error against the true pose at each estimate's timestamp, rate, latency.
+microphones from the forward model on the same clock) feeds the companion through a real
+audio path where this machine has one: `--audio auto` (default) takes a JACK server with
+the dummy backend (sim.demo.jack_audio) read through PortAudio's JACK host API by
+`rotorloc companion` run as its own process, and falls back — saying why — to the
+in-process source (same interface as a PortAudio device, the daemon in this process)
+only when jackd, PortAudio or JACK-Client is missing or the server does not start.
+`--audio jack` insists on JACK, `--audio inprocess` skips it. At the end the flight
+controller's vision sink says what arrived: RMS horizontal error against the true pose at
+each estimate's timestamp, rate, latency.
+
+torch runs on one thread in this process (and in the companion's): the world renders
+small batches, and two intra-op threads on two shared cores stall each other (a 4096-frame
+block took 10–900 ms with two threads, 8–70 ms with one, at load ≈ 7).
 """
 
 from __future__ import annotations
@@ -22,7 +29,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+import torch
+
 from companion.capture import InProcessSource
+from companion.commander import load_plan
 from companion.config import (
     AudioConfig,
     CompanionConfig,
@@ -45,7 +56,7 @@ DEMO_SCRIPT = "hover:3;yaw:90:20;hover:2;move:1.8,3.0,1.2:4;hover:2;yaw:-30:20;h
 class DemoOptions:
     duration_s: float = 60.0
     flight_script: str = DEMO_SCRIPT
-    audio: str = "inprocess"  # inprocess | jack (JACK dummy server + companion process)
+    audio: str = "auto"  # auto (jack where available) | jack | inprocess
     view: str = "save"  # none | spawn | web | save
     rrd: str = "out/demo.rrd"
     estimator: str = "physics"
@@ -134,7 +145,7 @@ async def _run_companion_process(world: SimWorld, opts: DemoOptions, block: int)
             plan=opts.plan,
             estimator=opts.estimator,
             checkpoint=f'checkpoint = "{opts.checkpoint}"' if opts.checkpoint else "",
-            view="save" if opts.view == "save" else "none",
+            view=opts.view,
             view_path=f'path = "{Path(opts.rrd).resolve()}"' if opts.view == "save" else "",
         )
     )
@@ -171,27 +182,67 @@ async def _run_companion_process(world: SimWorld, opts: DemoOptions, block: int)
     return summary
 
 
+def jack_or_why(audio: str) -> str | None:
+    """None when the JACK path is to be used, else why not (`--audio jack` raises instead)."""
+    if audio == "inprocess":
+        return "--audio inprocess"
+    from sim.demo.jack_audio import jack_unavailable
+
+    why = jack_unavailable()
+    if why is not None and audio == "jack":
+        raise RuntimeError(f"--audio jack: {why}")
+    return why
+
+
+def _fallback(why: str) -> None:
+    print(f"rotorloc demo: JACK audio path unavailable ({why}); using the in-process source", file=sys.stderr)
+
+
 async def run_demo(opts: DemoOptions, view: Any = None) -> dict[str, Any]:
     from companion.logs import setup_logging
 
     setup_logging(opts.log_level)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        return await _run_demo(opts, view)
+    finally:
+        torch.set_num_threads(threads)
+
+
+async def _run_demo(opts: DemoOptions, view: Any) -> dict[str, Any]:
+    why = jack_or_why(opts.audio)
     world = SimWorld(WorldConfig(flight_script=opts.flight_script, noise_std=opts.noise_std))
     world.fc.sink.max_age_s = 5.0  # accept late stamps so that their latency is measured
+    plan = load_plan(opts.plan)
+    world.mics.warm_up(np.asarray(plan.beta, dtype=np.float64), plan.period_s)  # before the clock runs
     async with world:
-        if opts.audio == "jack":
-            from sim.demo.jack_audio import JackWorldAudio, jack_unavailable
+        if why is None:
+            from sim.demo.jack_audio import JackWorldAudio
 
-            why = jack_unavailable()
-            if why is not None:
-                raise RuntimeError(f"--audio jack: {why}")
             jack = JackWorldAudio(world.render_host, world.mics.st.mics_body.shape[0], period_frames=JACK_PERIOD)
-            jack.start()
             try:
-                summary = await _run_companion_process(world, opts, jack.period_frames)
-            finally:
-                jack.stop()
-            summary["world_underruns"] = jack.underruns
-            return summary
+                jack.start()
+            except Exception as exc:  # the server or its client did not come up
+                if opts.audio == "jack":
+                    raise
+                why = f"{type(exc).__name__}: {exc}"
+            else:
+                try:
+                    summary = await _run_companion_process(world, opts, jack.period_frames)
+                finally:
+                    jack.stop()
+                summary.update(
+                    {
+                        "jack_realtime": jack.realtime,
+                        "jack_xruns": jack.xruns,
+                        "world_underruns": jack.underruns,
+                        "world_render_ms_median_p95": _median_p95_ms(jack.render_s),
+                    }
+                )
+                return summary
+        if opts.audio != "inprocess":
+            _fallback(why or "?")
         audio = AudioConfig(source="inprocess", block_frames=INPROCESS_BLOCK)
         cfg = demo_config(world.fc.port, opts, audio)
         source = InProcessSource(world.render_host, audio.rate_hz, audio.block_frames)
@@ -211,6 +262,11 @@ async def run_demo(opts: DemoOptions, view: Any = None) -> dict[str, Any]:
                 await asyncio.wait_for(task, 10.0)
         await asyncio.sleep(0.1)
         return summarize(world, comp, time.monotonic() - t0, "inprocess")
+
+
+def _median_p95_ms(xs: Any) -> list[float]:
+    v = sorted(xs)
+    return [round(1e3 * v[len(v) // 2], 1), round(1e3 * v[int(0.95 * (len(v) - 1))], 1)] if v else []
 
 
 def print_summary(summary: dict[str, Any], rrd: str | None) -> None:

@@ -10,15 +10,21 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--duration", type=float, default=60.0, help="seconds of flight (default 60)")
     p.add_argument(
         "--audio",
-        choices=["inprocess", "jack"],
-        default="inprocess",
-        help="in-process device (default), or a JACK dummy server + PortAudio with the "
-        "companion as its own process",
+        choices=["auto", "jack", "inprocess"],
+        default="auto",
+        help="auto (default): a JACK dummy server + PortAudio with the companion as its own "
+        "process where jackd, PortAudio and JACK-Client are present, else the in-process "
+        "source (said on stderr); jack: JACK or fail; inprocess: the last-resort source",
     )
     p.add_argument("--view", choices=["none", "spawn", "web", "save"], default="save")
     p.add_argument("--view-file", default="out/demo.rrd", help=".rrd written with --view save")
-    p.add_argument("--estimator", default="physics", help="localizer.estimator (physics, neural)")
-    p.add_argument("--checkpoint", default=None)
+    p.add_argument(
+        "--estimator",
+        default="physics",
+        help="localizer.estimator: physics (maximum likelihood, default) or neural (the shipped "
+        "checkpoint models/data/neural_small unless --checkpoint)",
+    )
+    p.add_argument("--checkpoint", default=None, help="checkpoint directory for --estimator neural")
     p.add_argument("--plan", default="preset:slow_sine", help="preset:NAME or a plan .json")
     p.add_argument("--script", default=None, help="flight script (sim.mock_fc.flight)")
     p.set_defaults(handler=run)

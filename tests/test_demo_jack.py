@@ -1,0 +1,37 @@
+"""`rotorloc demo` through the real audio path: a JACK server with the dummy backend, the
+companion as its own process reading it through PortAudio's JACK host API, its live view
+in a process of its own. It localizes, the server keeps time, and the rotors end at
+nominal. (On a machine loaded far beyond its two cores the world itself falls behind real
+time; benchmarks/RESULTS.md has the numbers by load.)
+
+Skipped where jackd, PortAudio or JACK-Client is missing (`.ci/run` installs them)."""
+
+from __future__ import annotations
+
+import asyncio
+
+import pytest
+
+from companion.demo import DemoOptions, run_demo
+from sim.demo.jack_audio import jack_unavailable
+
+pytestmark = [
+    pytest.mark.slow,
+    pytest.mark.skipif(jack_unavailable() is not None, reason=f"JACK path: {jack_unavailable()}"),
+]
+
+
+def test_demo_through_jack_and_portaudio_localizes(tmp_path):
+    opts = DemoOptions(duration_s=45.0, flight_script="move:1.8,3.1,1.2:2;hover:600", audio="jack",
+                       view="save", rrd=str(tmp_path / "demo.rrd"))
+    s = asyncio.run(run_demo(opts))
+    assert s["audio_path"].startswith("jack-dummy+portaudio"), s
+    assert s["companion_exit_code"] == 0, s
+    assert s["fc_plan_state_at_end"] == "NOMINAL", s  # the SIGTERM stop reached the FC
+    assert s["estimates_published"] >= 1, str(s)
+    assert s["rms_error_xy_m"] < 0.15, str(s)
+    assert s["jack_xruns"] <= 2, str(s)
+    from rerun.chunk import RrdReader
+
+    paths = {c.entity_path for c in RrdReader(opts.rrd).stream()}
+    assert {"/room/fix", "/audio/waveform"} <= paths
