@@ -50,6 +50,29 @@ def spectrogram_db(x: np.ndarray, n_fft: int = SPECTROGRAM_FFT) -> np.ndarray:
     return 20 * np.log10(mag + 1e-9)
 
 
+def blueprint() -> Any:
+    """One view per kind of data. Without it the viewer's heuristics put the waveforms
+    (sample index × channel) and the room (metres) in one 2-D view at the root, where the
+    room was a speck (seen in headless Chromium, benchmarks/RESULTS.md)."""
+    import rerun.blueprint as rrb
+
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Spatial2DView(origin="/room", name="room: estimate, 2σ ellipse, truth"),
+            rrb.Vertical(
+                rrb.Spatial2DView(origin="/audio/waveform", name="microphones"),
+                rrb.Spatial2DView(origin="/audio/spectrogram", name="spectrogram (mic 0)"),
+            ),
+            rrb.Vertical(
+                rrb.TimeSeriesView(origin="/rotors", name="rotor phases: planned vs measured"),
+                rrb.TimeSeriesView(origin="/health", name="health"),
+                rrb.TextLogView(origin="/health/log", name="log"),
+            ),
+        ),
+        collapse_panels=True,
+    )
+
+
 class LiveView:
     def __init__(
         self,
@@ -72,6 +95,7 @@ class LiveView:
         self.count = 0
         walls = np.asarray(scene.room.vertices_m, dtype=np.float32)
         rec.log("room/walls", rr.LineStrips2D([np.vstack([walls, walls[:1]])]), static=True)
+        rec.send_blueprint(blueprint())
 
     @classmethod
     def from_config(
