@@ -151,6 +151,11 @@ class EvalReport:
             "rms_aggregated_m": agg,
             "rms_aggregated_rel": agg / self.span_m,
             "median_single_m": float(np.median(err[self.ok])) if self.ok.any() else math.nan,
+            # every window with a finite estimate, refused ones included (what a mismatched
+            # model-based estimator would have reported without its residual test)
+            "rms_single_all_m": float(np.sqrt(np.mean(err[np.isfinite(err)] ** 2)))
+            if np.isfinite(err).any()
+            else math.nan,
             "failure_rate": float(1 - self.ok.mean()),
             "windows": int(self.ok.size),
             "positions": int(len(self.positions_m)),

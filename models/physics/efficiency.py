@@ -15,9 +15,10 @@ each over the accepted windows (status `ok`), with a bootstrap 95 % interval ove
 The same windows are fitted again with LM started at the truth ("oracle start"): it finds
 the optimum of the true basin. A window whose grid-start optimum is worse than that by more
 than one unit of χ² is a search failure (a better basin existed and the search missed it);
-an outlier whose grid-start optimum is *better* than the true basin's is the likelihood's
-own (its global maximum lies in another basin: the threshold effect that no estimator
-escapes, since the data favour the wrong place).
+an outlier whose grid-start optimum is not worse than that (the oracle start found no better
+point, or walked to the same far one) is the likelihood's own: its maximum lies in another
+basin — the threshold effect, which a better search cannot remove (the data favour the
+wrong place).
 """
 
 from __future__ import annotations
@@ -149,8 +150,8 @@ def efficiency_sweep(spec: EfficiencySpec, cfg: MLConfig | None = None, scene: S
             # the grid's optimum is worse than the true basin's by more than one unit of χ²:
             # a better basin existed and the search missed it
             row["search_failures"] = int((chi2["grid"] - chi2["oracle"] > 1.0).sum())
-            row["ml_outliers_beating_truth_basin"] = int(
-                sum(chi2["grid"][i] < chi2["oracle"][i] for i in row["grid"]["outliers_all"])
+            row["likelihood_outliers"] = int(
+                sum(chi2["grid"][i] - chi2["oracle"][i] <= 1.0 for i in row["grid"]["outliers_all"])
             )
             rows.append(row)
             print(_line(row), flush=True)
@@ -168,14 +169,14 @@ def _line(r: dict) -> str:
         f"| {r['modulation']} | {r['snr_db']:.0f} | {r['windows']} | {100 * g['bound_median_m']:.3f} "
         f"| {_ci(g, 'efficiency')} | {_ci(g, 'normalised')} | {_ci(g, 'inlier_normalised')} "
         f"| {100 * g['outlier_fraction']:.1f} % | {100 * g['refused_fraction']:.1f} % "
-        f"| {r['search_failures']} | {r['ml_outliers_beating_truth_basin']} "
+        f"| {r['search_failures']} | {r['likelihood_outliers']} "
         f"| {o['efficiency']:.2f} | {100 * o['outlier_fraction']:.1f} % | {g['cpu_ms_per_window']:.0f} |"
     )
 
 
 HEADER = (
     "| modulation | SNR dB | windows | bound median cm | efficiency [95 % CI] | √(mean eᵀFe/2) [CI] "
-    "| inliers √(eᵀFe/2) [CI] | outliers | refused | search failures | outliers the data favour "
+    "| inliers √(eᵀFe/2) [CI] | outliers | refused | search failures | likelihood's own outliers "
     "| oracle-start eff. | oracle outliers | CPU ms/window |\n|" + "---|" * 14
 )
 

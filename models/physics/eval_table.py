@@ -178,6 +178,7 @@ def _write_full(reports: list[EvalReport], path: Path, spec: TableSpec) -> None:
         "modulation",
         "SNR dB",
         "RMS single cm",
+        "RMS all cm",
         "bound single cm",
         "eff. single",
         "RMS agg. cm",
@@ -190,10 +191,12 @@ def _write_full(reports: list[EvalReport], path: Path, spec: TableSpec) -> None:
     lines = [
         f"Windows: {spec.positions} test positions (spread over the test split) × {spec.azimuths} "
         f"azimuths, phase SNR "
-        f"{spec.phase_snr_db} dB, noise seed {spec.seed}.",
+        f"{spec.phase_snr_db} dB, noise seed {spec.seed}. RMS single: the accepted windows; RMS all: "
+        "every window, refused ones included; bound and efficiency over the accepted windows; "
+        "aggregated: geometric median over the azimuths of a position.",
         "",
         head,
-        "|" + "---|" * 13,
+        "|" + "---|" * 14,
     ]
     for r in reports:
         m, e = r.metrics(), r.extra
@@ -204,6 +207,7 @@ def _write_full(reports: list[EvalReport], path: Path, spec: TableSpec) -> None:
             r.modulation,
             r.config["sensor_snr_db"],
             _cm(m["rms_single_m"]),
+            _cm(m["rms_single_all_m"]),
             _cm(e.get("crb_single_m")),
             _x(e.get("efficiency_single")),
             _cm(m["rms_aggregated_m"]),
