@@ -65,13 +65,12 @@ def image_moments(
     return torch.stack(re, -1), torch.stack(im, -1), centre_dist
 
 
-_compiled = None
+_compiled: dict = {}
 
 
-def compiled_image_moments():
-    """`image_moments` through torch.compile (compiled once per process, ~10–20 s cold)."""
-    global _compiled
-    if _compiled is None:
+def compiled(fn):
+    """`fn` through torch.compile (Inductor), compiled once per process (~10–20 s cold)."""
+    if fn not in _compiled:
         import torch._dynamo
 
         # one graph per Taylor order, image count and source count in use; past the default
@@ -79,5 +78,10 @@ def compiled_image_moments():
         for knob in ("recompile_limit", "cache_size_limit"):
             if hasattr(torch._dynamo.config, knob):
                 setattr(torch._dynamo.config, knob, max(64, getattr(torch._dynamo.config, knob)))
-        _compiled = torch.compile(image_moments, dynamic=True)
-    return _compiled
+        _compiled[fn] = torch.compile(fn, dynamic=True)
+    return _compiled[fn]
+
+
+def compiled_image_moments():
+    """`image_moments` through torch.compile."""
+    return compiled(image_moments)

@@ -50,12 +50,23 @@ class Scene:
     def period_samples(self) -> int:
         return self.samples_per_rev * self.period_revs
 
-    def tensors(self, dtype: torch.dtype = torch.float32, device=None, compiled: bool = False) -> SceneTensors:
-        """Pre-computed tensors. `compiled=True` runs the fast path's inner loop through
-        torch.compile (`sim.fast_kernel`): ~30× faster, ~10–20 s to compile once per process."""
+    def tensors(
+        self, dtype: torch.dtype = torch.float32, device=None, compiled: bool = False, tabulated: bool = True
+    ) -> SceneTensors:
+        """Pre-computed tensors.
+
+        `tabulated=True` (default) reads the image paths' source sums from each rotor's
+        tabulated radiation pattern (`sim.radiation_table`, built on first use) wherever every
+        image path is visible and the poses need no gradient; otherwise the sum runs over the
+        sources, eagerly or, with `compiled=True`, through torch.compile (`sim.fast_kernel`,
+        ~10–20 s to compile once per process)."""
         st = SceneTensors.build(self, dtype, device)
         st.compiled = compiled
+        st.tabulated = tabulated
         return st
+
+
+_SHARED_CACHES = ("_direct_moments", "_radiation_tables", "_direct_bins")
 
 
 @dataclass
@@ -73,13 +84,14 @@ class SceneTensors:
     img_gain: torch.Tensor  # (P,)
     all_visible: bool  # True when every image path is valid for interior points
     compiled: bool = False  # fast path through torch.compile (sim.fast_kernel)
+    tabulated: bool = True  # image moments from the rotors' tabulated radiation (sim.radiation_table)
     include_direct: bool = True  # on-board array: add the (cached) direct path
 
     def with_images(self, keep: list[int], include_direct: bool) -> SceneTensors:
         """A view with only image maps `keep` (indices ≥ 1 into `image_maps`), for sums that
         are split by image (`sim.grid_synthesis`); the direct path is added iff `include_direct`."""
         idx = [0] + list(keep)
-        return dataclasses.replace(
+        view = dataclasses.replace(
             self,
             image_maps=[self.image_maps[i] for i in idx],
             img_matrix=self.img_matrix[idx],
@@ -87,6 +99,9 @@ class SceneTensors:
             img_gain=self.img_gain[idx],
             include_direct=include_direct,
         )
+        for cache in _SHARED_CACHES:  # they depend on the drone and its sources, not on the images
+            view.__dict__[cache] = self.__dict__.setdefault(cache, {})
+        return view
 
     @classmethod
     def build(cls, scene: Scene, dtype: torch.dtype, device) -> SceneTensors:
@@ -149,6 +164,36 @@ class SceneTensors:
             rel = (tau - dp.centre_dist[..., None] / self.scene.speed_of_sound_m_s) / self.delta_scale_s
             cache[n_terms] = source_moments(self, tau, dp.gain, None if n_terms == 1 else rel, n_terms)
         return cache[n_terms]
+
+    def radiation_table(self, n_terms: int):
+        """Each rotor layout's radiation pattern up to Taylor order `n_terms` (`sim.radiation_table`),
+        built on first use and cached (a table of more orders serves fewer)."""
+        cache = self.__dict__.setdefault("_radiation_tables", {})
+        if n_terms not in cache:
+            from sim.radiation_table import RadiationTable
+
+            cache[n_terms] = RadiationTable.build(
+                self.src_body,
+                self.centre_body,
+                self.amp,
+                self.omega_h,
+                self.scene.speed_of_sound_m_s,
+                self.delta_scale_s,
+                n_terms,
+                dtype=self.dtype,
+            )
+        return cache[n_terms]
+
+    def direct_bin_amplitudes(self, n: torch.Tensor, n_terms: int) -> torch.Tensor:
+        """The direct path's share of the modulated bin amplitudes (1, R, M, H, Nb), cached per band."""
+        from sim.synthesis import as_planes, bin_amplitudes
+
+        cache = self.__dict__.setdefault("_direct_bins", {})
+        key = (int(n.abs().max()), n_terms)
+        if key not in cache:
+            mom = as_planes(self.direct_moments(n_terms))
+            cache[key] = bin_amplitudes(self, mom, self.direct_centre_dist(), n, n_terms)
+        return cache[key]
 
     @property
     def cdtype(self) -> torch.dtype:

@@ -22,6 +22,13 @@ exp(−i 2π n δ / T_p) = Σ_j (−i 2π n δ / T_p)^j / j!, so B needs only th
 Σ_s W δ^j — J of them, J chosen so that the Taylor remainder is below `taylor_tol`.
 The band |n| ≤ n_b is chosen so that the discarded energy of c is below `band_tol`.
 The signal is then one inverse FFT of length N = samples per period.
+
+The moments of the image paths come from each rotor's tabulated radiation pattern
+(`sim.radiation_table`: 16 table reads per rotor, image and microphone instead of a sum over
+its 256 sources; ≤ 4e-6 of the largest moment in float32, listeners inside 1.5 ring radii
+summed exactly) wherever every image path is visible and the poses need no gradient; else
+the sum over sources runs eagerly or compiled (`sim.fast_kernel`). The direct path rides on
+the body and is computed once per scene.
 """
 
 from __future__ import annotations
@@ -121,33 +128,107 @@ def spectrum(
         taylor_tol = max(taylor_tol, torch.finfo(st.dtype).eps)
         while x_max**n_terms / math.factorial(n_terms) > taylor_tol:
             n_terms += 1
-    if on_board and st.compiled and st.all_visible and st.img_matrix.shape[0] > 1:
-        mom, centre_dist = _kernel_moments(st, poses, n_terms)
+    has_images = st.img_matrix.shape[0] > 1
+    if on_board and st.all_visible and has_images and st.tabulated and not poses.requires_grad:
+        mom, centre_dist = _table_moments(st, poses, n_terms)  # planes (B, R, P', M, H, 2, J)
     else:
-        pa = paths(st, poses, receivers, include_direct=not on_board)  # (B, R, P', M, S)
-        tau = pa.dist / c_speed
-        rel_delta = None if n_terms == 1 else (tau - pa.centre_dist[..., None] / c_speed) / st.delta_scale_s
-        mom, centre_dist = source_moments(st, tau, pa.gain, rel_delta, n_terms), pa.centre_dist
+        if on_board and st.compiled and st.all_visible and has_images:
+            mom, centre_dist = _kernel_moments(st, poses, n_terms)
+        else:
+            pa = paths(st, poses, receivers, include_direct=not on_board)  # (B, R, P', M, S)
+            tau = pa.dist / c_speed
+            rel_delta = None if n_terms == 1 else (tau - pa.centre_dist[..., None] / c_speed) / st.delta_scale_s
+            mom, centre_dist = source_moments(st, tau, pa.gain, rel_delta, n_terms), pa.centre_dist
+        mom = as_planes(mom)
     batch = mom.shape[0]
-    if on_board and st.include_direct:  # the direct path rides on the body: moments cached per scene
-        mom = _with_direct(st, mom, n_terms, True)
-        centre_dist = torch.cat([st.direct_centre_dist().expand(batch, -1, -1, -1), centre_dist], 2)
+    direct = on_board and st.include_direct  # the direct path rides on the body: cached per scene
     if phases is None:
-        return mom[..., 0].sum(dim=(1, 2)), st.bin_h  # (B, M, H)
-    period = st.scene.period_s
-    delta_max = st.delta_scale_s
-    x = (-2j * math.pi * delta_max / period) * n.to(st.dtype).to(st.cdtype)  # (Nb,)
-    terms = [torch.ones_like(x)]
-    for j in range(1, n_terms):
-        terms.append(terms[-1] * x / j)  # x^j / j!
-    taylor = torch.stack(terms, -1)  # (Nb, J)
-    centre_phase = torch.exp(
-        -2j * math.pi * n.to(st.dtype) * (centre_dist[..., None] / c_speed / period)
-    )  # (B, R, P, M, Nb)
-    bamp = torch.einsum("brpmn,nj,brpmhj->brmhn", centre_phase, taylor, mom)  # (B, R, M, H, Nb)
+        amp = mom[..., 0].sum(dim=(1, 2))  # (B, M, H, 2)
+        if direct:
+            amp = amp + as_planes(st.direct_moments(1))[..., 0].sum(dim=(1, 2))
+        return torch.complex(amp[..., 0], amp[..., 1]), st.bin_h
+    bamp = bin_amplitudes(st, mom, centre_dist, n, n_terms)  # (B, R, M, H, Nb)
+    if direct:
+        bamp = bamp + st.direct_bin_amplitudes(n, n_terms)
     amp = torch.einsum("brhn,brmhn->bmhn", coef.expand(batch, *coef.shape[1:]), bamp)
     bins = st.bin_h[:, None] + n[None, :]  # (H, Nb)
     return amp.reshape(batch, amp.shape[1], -1), bins.reshape(-1)
+
+
+def as_planes(mom: torch.Tensor) -> torch.Tensor:
+    """Complex moments (…, H, J) as real planes (…, H, 2, J): the layout `bin_amplitudes` takes."""
+    return torch.stack([mom.real, mom.imag], -2)
+
+
+def bin_amplitudes(
+    st: SceneTensors, mom: torch.Tensor, centre_dist: torch.Tensor, n: torch.Tensor, n_terms: int
+) -> torch.Tensor:
+    """B_rmhn = Σ_p exp(−i 2π n τ̄/T_p) Σ_j (−i 2π n δ_max/T_p)^j / j! · m_rpmhj, (B, R, M, H, Nb).
+
+    mom: the moments as real planes (B, R, P, M, H, 2, J). With x_n = 2π n δ_max/T_p and
+    (−i)^j = a_j − i b_j, the sum over j is one real matrix product of [Re m | Im m] with
+    [[A, −B], [B, A]], A_jn = a_j x_n^j/j!, B_jn = b_j x_n^j/j!; the rest runs in real
+    arithmetic (complex temporaries of this size would dominate the cost).
+    """
+    x = (2 * math.pi * st.delta_scale_s / st.scene.period_s) * n.to(st.dtype)  # (Nb,)
+    powers = [torch.ones_like(x)]
+    for j in range(1, n_terms):
+        powers.append(powers[-1] * x / j)  # x^j / j!
+    taylor = torch.stack(powers)  # (J, Nb)
+    jj = torch.arange(n_terms, device=x.device)
+    a = torch.tensor([1.0, 0.0, -1.0, 0.0], dtype=x.dtype, device=x.device)[jj % 4, None] * taylor
+    b = torch.tensor([0.0, 1.0, 0.0, -1.0], dtype=x.dtype, device=x.device)[jj % 4, None] * taylor
+    weights = torch.cat([torch.cat([a, -b], 1), torch.cat([b, a], 1)], 0)  # (2J, 2Nb)
+    shape = mom.shape
+    g = (mom.reshape(-1, 2 * n_terms) @ weights).reshape(*shape[:-2], 2, len(n))  # (B, R, P, M, H, 2, Nb)
+    g_re, g_im = g[..., 0, :], g[..., 1, :]
+    angle = (-2 * math.pi / (st.scene.speed_of_sound_m_s * st.scene.period_s)) * centre_dist[..., None] * n.to(st.dtype)
+    c_re, c_im = torch.cos(angle)[..., None, :], torch.sin(angle)[..., None, :]  # (B, R, P, M, 1, Nb)
+    t_re = (g_re * c_re - g_im * c_im).sum(2)
+    t_im = (g_re * c_im + g_im * c_re).sum(2)
+    return torch.complex(t_re, t_im)
+
+
+def _table_moments(st: SceneTensors, poses: torch.Tensor, n_terms: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Image moments as real planes (B, R, P', M, H, 2, J) and rotor-centre distances (B, R, P', M)
+    from the rotors' tabulated radiation (`sim.radiation_table`); listeners inside the table's
+    radius (a microphone and a rotor both near one wall) are summed exactly."""
+    from sim.fast_kernel import compiled
+    from sim.propagation import check_inside, world_points
+    from sim.radiation_table import carry, image_moments, listeners, ring_sum
+
+    table = st.radiation_table(n_terms)  # a source model too rough to tabulate raises here, saying so
+    _, centres, mics = world_points(st, poses)
+    check_inside(st, poses, centres, mics)
+    geometry, moments = (compiled(listeners), compiled(image_moments)) if st.compiled else (listeners, image_moments)
+    rho, phi, vx, vy = geometry(poses, st.mics_body, st.centre_body, st.img_matrix[1:], st.img_offset[1:])
+    gain = st.img_gain[1:]
+    mom = moments(
+        table.values,
+        table.rho0_m,
+        table.layout_of_rotor.to(poses.device),
+        rho,
+        phi,
+        gain,
+        st.omega_h,
+        st.scene.speed_of_sound_m_s,
+    )
+    near = torch.nonzero(rho < table.rho0_m)  # (K, 4) indices (b, r, p, m)
+    if len(near):
+        rel_src = (st.src_body - st.centre_body[:, None]).to(torch.float64)  # (R, S, 2)
+        b, r, p, m = near.unbind(-1)
+        v = torch.stack([vx[b, r, p, m], vy[b, r, p, m]], -1)
+        f = torch.zeros(len(near), *mom.shape[-3:], dtype=mom.dtype, device=mom.device)
+        for k in range(rel_src.shape[0]):
+            sel = r == k
+            if sel.any():
+                exact = ring_sum(
+                    rel_src[k], st.amp, st.omega_h, v[sel], st.scene.speed_of_sound_m_s, st.delta_scale_s, n_terms
+                )
+                f[sel] = as_planes(exact).to(mom.dtype)
+        exact_mom = carry(f, rho[b, r, p, m], gain[p], st.omega_h, st.scene.speed_of_sound_m_s)
+        mom = mom.index_put((b, r, p, m), exact_mom)
+    return mom, rho
 
 
 def _kernel_moments(st: SceneTensors, poses: torch.Tensor, n_terms: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -176,13 +257,6 @@ def _kernel_moments(st: SceneTensors, poses: torch.Tensor, n_terms: int) -> tupl
     return torch.complex(re, im), centre_dist
 
 
-def _with_direct(st: SceneTensors, mom: torch.Tensor, n_terms: int, on_board: bool) -> torch.Tensor:
-    """Prepend the cached direct-path moments (1, R, 1, M, H, J) to image moments (B, R, P', M, H, J)."""
-    if not on_board:
-        return mom
-    return torch.cat([st.direct_moments(n_terms).expand(mom.shape[0], -1, -1, -1, -1, -1), mom], 2)
-
-
 def source_moments(
     st: SceneTensors, tau: torch.Tensor, gain: torch.Tensor, rel_delta: torch.Tensor | None, n_terms: int
 ) -> torch.Tensor:
@@ -207,16 +281,34 @@ def source_moments(
     return torch.complex(m[..., :n_h, :], m[..., n_h:, :])
 
 
+SMALL_RENDER_BINS = 16  # up to this many bins a direct cosine sum beats an FFT
+
+
 def render(amp: torch.Tensor, bins: torch.Tensor, st: SceneTensors, n_samples: int, t0_s=0.0) -> torch.Tensor:
-    """Model-rate samples p[k] = Re Σ_q P_q exp(i 2π q (t0 + k/f_s)/T_p), (B, M, n_samples)."""
+    """Model-rate samples p[k] = Re Σ_q P_q exp(i 2π q (t0 + k/f_s)/T_p), (B, M, n_samples).
+
+    A real signal: a bin at −q is the conjugate at +q, folded onto q ≥ 0; then a direct cosine
+    sum for a handful of bins, else one real inverse FFT of the period, tiled."""
     n_grid = st.scene.period_samples
     t0 = torch.as_tensor(t0_s, dtype=st.dtype, device=amp.device).reshape(-1, 1, 1)
-    amp = amp * torch.exp(2j * math.pi * bins.to(st.dtype) * t0 / st.scene.period_s)
-    x = torch.zeros(*amp.shape[:-1], n_grid, dtype=amp.dtype, device=amp.device)
-    x = x.index_add(-1, bins % n_grid, amp)
-    per = (torch.fft.ifft(x, dim=-1) * n_grid).real  # (B, M, N)
-    reps = -(-n_samples // n_grid)
-    return per.repeat(1, 1, reps)[..., :n_samples] if reps > 1 else per[..., :n_samples]
+    if bool((t0 != 0).any()):
+        amp = amp * torch.exp(2j * math.pi * bins.to(st.dtype) * t0 / st.scene.period_s)
+    if bool((bins < 0).any()):
+        amp = torch.where(bins < 0, amp.conj(), amp)
+        bins = bins.abs()
+    if len(bins) <= SMALL_RENDER_BINS:
+        ang = (2 * math.pi / n_grid) * (bins.to(st.dtype)[:, None] * torch.arange(n_samples, device=amp.device))
+        ang = torch.remainder(ang, 2 * math.pi)  # q k reaches 10⁵ rad: reduce before float32 cos/sin
+        return amp.real @ torch.cos(ang) - amp.imag @ torch.sin(ang)
+    if int(bins.max()) >= n_grid // 2:
+        raise ValueError(f"bin {int(bins.max())} is at or past the model rate's Nyquist bin {n_grid // 2}")
+    half = torch.where(bins == 0, 1.0, 0.5).to(st.dtype)  # irfft doubles every bin but DC
+    y = torch.zeros(*amp.shape[:-1], n_grid // 2 + 1, dtype=amp.dtype, device=amp.device)
+    y = y.index_add(-1, bins, amp * half)
+    per = torch.fft.irfft(y, n=n_grid, dim=-1) * n_grid  # (B, M, N)
+    if n_samples <= n_grid:
+        return per[..., :n_samples]
+    return per[..., torch.arange(n_samples, device=amp.device) % n_grid]
 
 
 def render_at(amp: torch.Tensor, bins: torch.Tensor, st: SceneTensors, t_s: torch.Tensor) -> torch.Tensor:

@@ -160,7 +160,9 @@ def test_gradcheck_through_the_modulation_coefficients():
 
 
 def test_gradient_with_respect_to_pose_matches_finite_differences(scene):
-    st = scene.tensors(torch.float64)
+    """Poses that need a gradient take the exact source sum (the tabulated radiation's cubic
+    interpolant is only C⁰ between cells); the finite differences use that sum too."""
+    st = scene.tensors(torch.float64, tabulated=False)
     pose = torch.tensor([[2.2, 2.9, 0.6]], dtype=torch.float64, requires_grad=True)
     w = torch.randn(1, 8, 64, dtype=torch.float64, generator=torch.Generator().manual_seed(1))
     loss = (synthesize(st, pose, n_samples=64) * w).sum()
