@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import dataclasses
 import json
 import math
 import signal
@@ -61,7 +62,7 @@ class DemoOptions:
     rrd: str = "out/demo.rrd"
     estimator: str = "physics"
     checkpoint: str | None = None
-    plan: str = "preset:slow_sine"
+    plan: str | None = None  # None: the neural checkpoint's own plan.json, else preset:slow_sine
     noise_std: float = 0.05  # per 48 kHz sample: ≈ 20 dB SNR at the model rate
     log_level: str = "WARNING"
 
@@ -204,10 +205,27 @@ async def run_demo(opts: DemoOptions, view: Any = None) -> dict[str, Any]:
     setup_logging(opts.log_level)
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
+    opts = dataclasses.replace(opts, plan=resolve_plan(opts))
     try:
-        return await _run_demo(opts, view)
+        summary = await _run_demo(opts, view)
     finally:
         torch.set_num_threads(threads)
+    summary.update({"estimator_config": opts.estimator, "plan": opts.plan})
+    return summary
+
+
+def resolve_plan(opts: DemoOptions) -> str:
+    """The plan to fly: as given, else the one a neural checkpoint was trained with (the
+    network only knows its own modulation), else the physics estimator's slow_sine."""
+    if opts.plan is not None:
+        return opts.plan
+    if opts.estimator == "neural":
+        from models.neural.estimator import SHIPPED_DIR
+
+        plan = Path(opts.checkpoint or SHIPPED_DIR) / "plan.json"
+        if plan.exists():
+            return str(plan.resolve())
+    return "preset:slow_sine"
 
 
 async def _run_demo(opts: DemoOptions, view: Any) -> dict[str, Any]:

@@ -25,7 +25,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         "checkpoint models/data/neural_small unless --checkpoint)",
     )
     p.add_argument("--checkpoint", default=None, help="checkpoint directory for --estimator neural")
-    p.add_argument("--plan", default="preset:slow_sine", help="preset:NAME or a plan .json")
+    p.add_argument(
+        "--plan",
+        default=None,
+        help="preset:NAME or a plan .json (default: slow_sine; with --estimator neural the "
+        "checkpoint's own plan.json)",
+    )
     p.add_argument("--script", default=None, help="flight script (sim.mock_fc.flight)")
     p.set_defaults(handler=run)
 

@@ -82,3 +82,13 @@ def test_alignment_measurement_recovers_a_known_clock_offset():
     x = synthesize(st, torch.tensor([pose], dtype=torch.float64), ph, t0_s=120e-6)[0].numpy()
     delta = measure_offset(st, x, ph.numpy(), *pose, world.scene.model_rate_hz)
     assert abs(delta - 120e-6) < 3e-6
+
+
+def test_demo_flies_the_neural_checkpoints_own_plan_unless_told_otherwise():
+    from companion.demo import DemoOptions, resolve_plan
+    from models.neural.estimator import SHIPPED_DIR
+
+    assert resolve_plan(DemoOptions()) == "preset:slow_sine"
+    neural = resolve_plan(DemoOptions(estimator="neural"))
+    assert neural == str((SHIPPED_DIR / "plan.json").resolve())
+    assert resolve_plan(DemoOptions(estimator="neural", plan="preset:constant")) == "preset:constant"
