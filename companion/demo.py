@@ -6,7 +6,10 @@ audio path where this machine has one: `--audio auto` (default) takes a JACK ser
 the dummy backend (sim.demo.jack_audio) read through PortAudio's JACK host API by
 `rotorloc companion` run as its own process, and falls back — saying why — to the
 in-process source (same interface as a PortAudio device, the daemon in this process)
-only when jackd, PortAudio or JACK-Client is missing or the server does not start.
+when jackd, PortAudio or JACK-Client is missing, the server does not start, or the
+machine is loaded beyond JACK_MAX_LOAD_PER_CORE (measured: there the four real-time
+processes of the JACK path fall behind and the in-process source, which delivers late
+rather than dropping, still localizes).
 `--audio jack` insists on JACK, `--audio inprocess` skips it. At the end the flight
 controller's vision sink says what arrived: RMS horizontal error against the true pose at
 each estimate's timestamp, rate, latency.
@@ -23,6 +26,7 @@ import contextlib
 import dataclasses
 import json
 import math
+import os
 import signal
 import sys
 import time
@@ -50,6 +54,10 @@ from sim.demo.world import SimWorld, WorldConfig
 
 INPROCESS_BLOCK = 4096  # frames per rendered block (85 ms): the forward model's cost is per block
 JACK_PERIOD = 4096  # frames per JACK cycle: long enough to ride out GIL stalls of this process
+# The JACK path is four processes that must keep real time (world, jackd, daemon, estimator);
+# above this load per core it published 0–3 estimates a minute where the in-process source
+# published 25 (benchmarks/RESULTS.md), so `auto` falls back, saying so.
+JACK_MAX_LOAD_PER_CORE = 2.5
 DEMO_SCRIPT = "hover:3;yaw:90:20;hover:2;move:1.8,3.0,1.2:4;hover:2;yaw:-30:20;hover:2"
 
 
@@ -192,11 +200,15 @@ def jack_or_why(audio: str) -> str | None:
     why = jack_unavailable()
     if why is not None and audio == "jack":
         raise RuntimeError(f"--audio jack: {why}")
+    load, cores = os.getloadavg()[0], os.cpu_count() or 1
+    if why is None and audio == "auto" and load > JACK_MAX_LOAD_PER_CORE * cores:
+        limit = JACK_MAX_LOAD_PER_CORE
+        why = f"load average {load:.1f} on {cores} cores (> {limit:g} per core; --audio jack forces it)"
     return why
 
 
 def _fallback(why: str) -> None:
-    print(f"rotorloc demo: JACK audio path unavailable ({why}); using the in-process source", file=sys.stderr)
+    print(f"rotorloc demo: JACK audio path not used ({why}); using the in-process source", file=sys.stderr)
 
 
 async def run_demo(opts: DemoOptions, view: Any = None) -> dict[str, Any]:
