@@ -131,6 +131,7 @@ class Companion:
                             "windows": s.windows,
                             "estimates": s.estimates,
                             "published": s.published,
+                            "tracked": s.tracked,
                             "rejected": dict(s.rejected),
                             "audio_gaps": self.ring.stats.gaps,
                             "garbled": self.telem.stats.garbled,

@@ -99,6 +99,7 @@ def summarize(world: SimWorld, comp: Companion, wall_s: float, audio_name: str) 
             "latency_audio_end_to_sent_median_s": lat[len(lat) // 2] if lat else math.nan,
             "estimator_s_median": est[len(est) // 2] if est else math.nan,
             "windows": s.windows,
+            "estimates_tracked": s.tracked,
             "windows_rejected": dict(s.rejected),
             "audio_gaps": comp.ring.stats.gaps,
             "audio_alignment_us": round(comp.localizer.alignment_s * 1e6, 1),
@@ -186,7 +187,7 @@ async def _run_companion_process(world: SimWorld, opts: DemoOptions, block: int)
             await proc.wait()
         reader.cancel()
     summary = _sink_summary(world, time.monotonic() - t0, "jack-dummy+portaudio (companion process)")
-    summary.update({k: health.get(k) for k in ("windows", "estimates", "rejected", "audio_gaps")})
+    summary.update({k: health.get(k) for k in ("windows", "estimates", "tracked", "rejected", "audio_gaps")})
     summary["companion_exit_code"] = proc.returncode
     return summary
 

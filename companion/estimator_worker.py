@@ -46,17 +46,35 @@ def warm_up(est: Any, scene: Any) -> None:
     est.estimate(sig, torch.zeros(1, scene.drone.n_rotors, scene.period_samples), torch.zeros(1))
 
 
-def run_window(est: Any, st: Any, signals: np.ndarray, phases: np.ndarray, azimuth_rad: float) -> Result:
-    """Estimate, then measure the alignment at the estimate (companion.alignment)."""
+def run_window(
+    est: Any,
+    st: Any,
+    signals: np.ndarray,
+    phases: np.ndarray,
+    azimuth_rad: float,
+    start_m: np.ndarray | None = None,
+) -> Result:
+    """Estimate, then measure the alignment at the estimate (companion.alignment).
+
+    Tracking: with `start_m` (the last accepted position) an estimator that offers
+    `fit(..., initial_m=)` (the physics one) refines from there instead of searching its
+    coarse grid — 2–3× less work (100–235 ms against 250–800 ms a window, same error,
+    benchmarks/RESULTS.md); a fit that does not converge falls back to the full search."""
     import torch
 
     from companion.alignment import measure_offset
 
-    out = est.estimate(
-        torch.as_tensor(signals, dtype=torch.float32)[None],
-        torch.as_tensor(phases, dtype=torch.float32)[None],
-        torch.tensor([azimuth_rad], dtype=torch.float32),
-    )
+    sig = torch.as_tensor(signals, dtype=torch.float32)[None]
+    ph = torch.as_tensor(phases, dtype=torch.float32)[None]
+    az = torch.tensor([azimuth_rad], dtype=torch.float32)
+    out = None
+    if start_m is not None and hasattr(est, "fit"):
+        with torch.no_grad():
+            r = est.fit(sig, ph, az, initial_m=torch.as_tensor(start_m, dtype=torch.float64).reshape(1, 1, 2))
+        if int(r.status[0]) == 0:  # FitStatus.CONVERGED
+            out = _Tracked(r.position_m, torch.ones(1, dtype=torch.bool))
+    if out is None:
+        out = est.estimate(sig, ph, az)
     pos = out.position_m[0].detach().double().numpy()
     delta = math.nan
     if st is None:
@@ -71,12 +89,17 @@ def run_window(est: Any, st: Any, signals: np.ndarray, phases: np.ndarray, azimu
     return pos, bool(out.ok[0]), delta
 
 
+class _Tracked:
+    def __init__(self, position_m: Any, ok: Any):
+        self.position_m, self.ok = position_m, ok
+
+
 def _ping() -> bool:
     return _ESTIMATOR is not None
 
 
-def _estimate(signals: np.ndarray, phases: np.ndarray, azimuth_rad: float) -> Result:
-    return run_window(_ESTIMATOR, _TENSORS, signals, phases, azimuth_rad)
+def _estimate(signals: np.ndarray, phases: np.ndarray, azimuth_rad: float, start_m: np.ndarray | None) -> Result:
+    return run_window(_ESTIMATOR, _TENSORS, signals, phases, azimuth_rad, start_m)
 
 
 class ProcessEstimator:
@@ -88,9 +111,11 @@ class ProcessEstimator:
         self._pool = ProcessPoolExecutor(1, mp_context=ctx, initializer=_init, initargs=(name, scene, checkpoint))
         self._pool.submit(_ping)  # start the worker (load, warm-up) now, not at the first window
 
-    async def estimate(self, signals: np.ndarray, phases: np.ndarray, azimuth_rad: float) -> Result:
+    async def estimate(
+        self, signals: np.ndarray, phases: np.ndarray, azimuth_rad: float, start_m: np.ndarray | None = None
+    ) -> Result:
         loop = asyncio.get_running_loop()
-        return await loop.run_in_executor(self._pool, _estimate, signals, phases, azimuth_rad)
+        return await loop.run_in_executor(self._pool, _estimate, signals, phases, azimuth_rad, start_m)
 
     def close(self) -> None:
         # A window in flight (seconds on the physics estimator) must not delay the exit:
@@ -109,8 +134,10 @@ class ThreadEstimator:
         self.st = scene_tensors  # None: no alignment measurement
         self.name = getattr(estimator, "name", "estimator")
 
-    async def estimate(self, signals: np.ndarray, phases: np.ndarray, azimuth_rad: float) -> Result:
-        return await asyncio.to_thread(run_window, self.estimator, self.st, signals, phases, azimuth_rad)
+    async def estimate(
+        self, signals: np.ndarray, phases: np.ndarray, azimuth_rad: float, start_m: np.ndarray | None = None
+    ) -> Result:
+        return await asyncio.to_thread(run_window, self.estimator, self.st, signals, phases, azimuth_rad, start_m)
 
     def close(self) -> None:
         pass

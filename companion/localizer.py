@@ -44,6 +44,7 @@ class LocalizerStats:
     windows: int = 0
     estimates: int = 0
     published: int = 0
+    tracked: int = 0  # estimates refined from the last one instead of a full search
     rejected: Counter = field(default_factory=Counter)
     # Recent values only (bounded: a long flight must not grow the daemon's memory).
     latency_s: deque[float] = field(default_factory=lambda: deque(maxlen=HISTORY))  # audio end → sent
@@ -76,6 +77,7 @@ class LocalizerTask:
         self.aggregator = Aggregator(cfg.localizer)
         self.stats = LocalizerStats()
         self.last_fix: Fix | None = None
+        self._last_estimate: tuple[float, np.ndarray] | None = None  # (FC time, position)
         self._plan_start: float | None = None
         self._next_n = 1
         self._half = kernel_half_width_s(model_rate_hz)
@@ -94,6 +96,7 @@ class LocalizerTask:
             if start != self._plan_start:
                 self._plan_start, self._next_n = start, 1
                 self.aggregator.clear()
+                self._last_estimate = None
             if start is None:
                 await asyncio.sleep(0.05)
                 continue
@@ -133,6 +136,16 @@ class LocalizerTask:
         self.stats.offsets_s.append(w.alignment_s - delta)
         recent = list(self.stats.offsets_s)[-ALIGNMENT_WINDOWS:]
         self.alignment_s = float(np.clip(np.median(recent), -MAX_ALIGNMENT_S, MAX_ALIGNMENT_S))
+
+    def _track_start(self, fc_w: float) -> np.ndarray | None:
+        """The last single-window estimate if recent enough to refine from (tracking), else
+        None: a full search. Only while the aggregate is healthy, so that one bad window
+        cannot anchor the next ones."""
+        max_age = self.cfg.localizer.track_max_age_s
+        if max_age <= 0 or self._last_estimate is None or self.last_fix is None or not self.last_fix.healthy:
+            return None
+        t, pos = self._last_estimate
+        return pos if 0 < fc_w - t <= max_age else None
 
     def _newer_complete(self, fc_w: float, period: float) -> bool:
         nxt_end = self.link.clock_map.fc_to_local(fc_w + period + (WINDOW_SAMPLES - 1) / self.rate)[0]
@@ -178,8 +191,12 @@ class LocalizerTask:
 
     async def localize(self, w: Window, local_end: float) -> Fix | None:
         t0 = time.perf_counter()
+        start = self._track_start(w.fc_start_s)
         try:
-            est = await self.estimator.estimate(w.signals, w.phases, w.azimuth_rad)
+            if start is None:
+                est = await self.estimator.estimate(w.signals, w.phases, w.azimuth_rad)
+            else:
+                est = await self.estimator.estimate(w.signals, w.phases, w.azimuth_rad, start)
         except Exception as exc:  # a localizer error is a fault, never a crash
             log.error("estimator failed: %s", exc)
             self._reject("estimator error")
@@ -192,6 +209,8 @@ class LocalizerTask:
             self._reject("estimator not ok")
             return None
         self.stats.estimates += 1
+        self.stats.tracked += int(start is not None)
+        self._last_estimate = (w.fc_start_s, np.asarray(pos, dtype=np.float64))
         fc_mid = w.fc_start_s + 0.5 * (WINDOW_SAMPLES - 1) / self.rate
         fix = self.aggregator.add(fc_mid, pos, w.azimuth_rad)
         self.last_fix = fix

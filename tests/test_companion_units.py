@@ -254,3 +254,36 @@ def test_config_file_paths_resolve_relative_to_the_config_and_keep_absolute_ones
     cfg = load_config(cfg_file)
     assert cfg.localizer.checkpoint == str(tmp_path / "ck")
     assert cfg.modulation.plan == "/abs/plan.json"
+
+
+def test_tracking_refines_from_the_last_estimate_and_falls_back_to_the_full_search():
+    import torch
+
+    from companion.estimator_worker import run_window
+
+    class Est:
+        def __init__(self, status):
+            self.status, self.calls = status, []
+
+        def fit(self, signals, phases, azimuth_rad, initial_m=None):
+            self.calls.append(("fit", initial_m.reshape(-1).tolist()))
+            r = type("R", (), {})()
+            r.position_m, r.status = initial_m.reshape(1, 2).float() + 0.01, torch.tensor([self.status])
+            return r
+
+        def estimate(self, signals, phases, azimuth_rad):
+            self.calls.append(("estimate", None))
+            e = type("E", (), {})()
+            e.position_m, e.ok = torch.tensor([[1.0, 1.0]]), torch.tensor([True])
+            return e
+
+    sig, ph = np.zeros((8, 1025), np.float32), np.zeros((4, 1024), np.float32)
+    good = Est(0)
+    pos, ok, _ = run_window(good, None, sig, ph, 0.0, np.array([2.0, 3.0]))
+    assert [c[0] for c in good.calls] == ["fit"] and ok and np.allclose(pos, [2.01, 3.01], atol=1e-6)
+    lost = Est(2)  # stalled: not converged
+    pos, ok, _ = run_window(lost, None, sig, ph, 0.0, np.array([2.0, 3.0]))
+    assert [c[0] for c in lost.calls] == ["fit", "estimate"] and np.allclose(pos, [1.0, 1.0])
+    fresh = Est(0)
+    run_window(fresh, None, sig, ph, 0.0)  # no start: the full search
+    assert [c[0] for c in fresh.calls] == ["estimate"]
