@@ -113,8 +113,9 @@ def test_single_rotor_stages_move_only_their_rotor(run_dir):
 def test_shipped_small_checkpoint_localizes_unseen_positions():
     import math
 
-    from models.harness import EvalConfig, evaluate
+    from models.harness import EvalConfig
     from models.neural.estimator import SHIPPED_DIR
+    from models.neural.report import evaluate_neural, test_positions
     from sim.limits import check_plan
     from sim.scene import Scene
 
@@ -124,7 +125,25 @@ def test_shipped_small_checkpoint_localizes_unseen_positions():
     assert check_plan(est.plan) == []  # what ships satisfies the hard limits
     cfg = EvalConfig(n_azimuths=8, max_positions=3)
     scene = Scene()
-    report = evaluate(est, scene, est.commanded_phases(scene.period_samples), "learned", cfg)
+    assert est.random_offsets  # trained, and here tested, with the rotors' constants unaligned
+    report, offsets = evaluate_neural(est, scene, cfg, test_positions(scene, cfg))  # test split only
+    assert offsets is not None and offsets.std() > 1.0  # common constants all round the circle
     # Test positions only; the grid-centre answer scores ≈ 1.27 m RMS.
     assert report.metrics()["rms_single_m"] < 0.5
     assert math.isfinite(report.metrics()["rms_aggregated_m"])
+
+
+def test_init_from_starts_with_that_runs_network_and_plan(run_dir):
+    from models.neural.train import build, initialize_from
+
+    cfg = dataclasses.replace(TINY, init_from=str(run_dir), rotor_cycle_epochs=0, joint_epochs=0)
+    cfg, joint, _, _ = build(cfg)
+    initialize_from(run_dir, cfg, joint)
+    tensors, _ = read_checkpoint(run_dir)
+    torch.testing.assert_close(joint.plan.beta.detach(), tensors["plan/beta"])
+    for name, value in joint.localizer.state_dict().items():
+        torch.testing.assert_close(value, tensors[f"model/{name}"])
+    other = dataclasses.replace(cfg, net=dataclasses.replace(cfg.net, d_model=48))
+    _, joint2, _, _ = build(other)
+    with pytest.raises(CheckpointError, match="d_model"):
+        initialize_from(run_dir, other, joint2)
