@@ -66,7 +66,8 @@ class MLConfig:
     lambda_factor: float = 4.0
     lambda_max: float = 1e3
     chi2_sigmas: float = 6.0  # residual test: C/(σ̂²D) − 1 > chi2_sigmas · √(2/D) fails
-    noise_floor_rel: float = 1e-5  # σ̂ ≥ this × signal RMS: float32 rounding and band_tol (100 dB)
+    noise_floor_rel: float = 1e-4  # σ̂ ≥ this × signal RMS (80 dB): float32 rounding, band_tol, and
+    # the synthesis' tabulated radiation (residual ≈ 96 dB next to the near-wall ridges)
     spectral: SpectralConfig = field(default_factory=SpectralConfig)
 
 
@@ -329,7 +330,9 @@ class MaximumLikelihoodLocalizer:
             # no descent left (λ at its cap): a minimum to within the forward-difference
             # Jacobian's accuracy if the remaining step is small against the standard error
             capped = ~done & (lam[ib, ik] > cfg.lambda_max)
-            small = gn_step.norm(dim=-1) < cfg.stall_accept_rel * std
+            # (floored at 10 × step_tol_m: noiseless, σ̂ sits at the 100 dB floor and the float32
+            # forward-difference Jacobian leaves steps of a few µm)
+            small = gn_step.norm(dim=-1) < torch.clamp(cfg.stall_accept_rel * std, min=10 * cfg.step_tol_m)
             done = done | (capped & small) | (small & (decrease < cfg.decrease_tol_chi2))
             stalled = capped & ~done
             status[ib[done], ik[done]] = int(FitStatus.CONVERGED)
