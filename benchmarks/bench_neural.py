@@ -1,6 +1,6 @@
 """Speed of the neural localizer: batch-1 inference latency and one training step.
 
-    .venv/bin/python benchmarks/bench_neural.py [--sizes small,paper] [--threads 1]
+    .venv/bin/python benchmarks/bench_neural.py [--sizes small,paper] [--threads 1] [--shipped]
 
 Train step = forward + backward + Adam. "network" times it on windows simulated once;
 "joint" includes simulating fresh windows from the phase plan and back-propagating into
@@ -82,12 +82,27 @@ def bench(size: str, batch: int, repeats: int) -> list[dict]:
     return rows
 
 
+def bench_shipped(repeats: int) -> dict:
+    """The shipped estimator at batch 1, as the companion calls it (alignment included)."""
+    from models.neural.estimator import NeuralEstimator
+    from sim.scene import Scene
+
+    est = NeuralEstimator.load()
+    st = Scene().tensors(torch.float32)
+    pos, az = torch.tensor([[2.0, 2.5]]), torch.tensor([0.7])
+    with torch.no_grad():
+        sig, ph = simulate_windows(st, pos, az, est.commanded_phases(1024))
+    ms = _median_ms(lambda: est.estimate(sig, ph, az), repeats)
+    return {"size": "shipped " + est.name, "what": "estimate batch 1", "ms": ms}
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--sizes", default="small,paper")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--batch", type=int, default=16)
     p.add_argument("--repeats", type=int, default=20)
+    p.add_argument("--shipped", action="store_true", help="only the shipped estimator's batch-1 latency")
     args = p.parse_args()
     torch.set_num_threads(args.threads)
     env = {
@@ -97,6 +112,9 @@ def main() -> None:
         "torch": torch.__version__,
         "load_avg_1min": os.getloadavg()[0],
     }
+    if args.shipped:
+        print(json.dumps({**bench_shipped(args.repeats), **env}), flush=True)
+        return
     for size in args.sizes.split(","):
         batch = args.batch if size != "paper" else min(args.batch, 4)
         repeats = args.repeats if size != "paper" else 3
