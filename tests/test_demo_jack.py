@@ -9,15 +9,20 @@ Skipped where jackd, PortAudio or JACK-Client is missing (`.ci/run` installs the
 from __future__ import annotations
 
 import asyncio
+import os
 
 import pytest
 
-from companion.demo import DemoOptions, run_demo
+from companion.demo import JACK_MAX_LOAD_PER_CORE, DemoOptions, run_demo
 from sim.demo.jack_audio import jack_unavailable
 
+_LOAD = os.getloadavg()[0] / (os.cpu_count() or 1)
 pytestmark = [
     pytest.mark.slow,
     pytest.mark.skipif(jack_unavailable() is not None, reason=f"JACK path: {jack_unavailable()}"),
+    # Four processes that must keep real time: on a machine loaded past what `rotorloc
+    # demo --audio auto` accepts for JACK, it published 0–5 estimates where it needs ≥ 1.
+    pytest.mark.skipif(_LOAD > JACK_MAX_LOAD_PER_CORE, reason=f"load {_LOAD:.1f} per core: not real time"),
 ]
 
 
