@@ -178,22 +178,47 @@ class RadiationTable:
         return lookup(self.values, self.rho0_m, layout, rho, phi)
 
 
-def lookup(values: torch.Tensor, rho0_m: float, layout: torch.Tensor, rho: torch.Tensor, phi: torch.Tensor):
-    """`RadiationTable.lookup` as a pure function of tensors (it is compiled into `image_moments`)."""
-    n_lay, n_u, n_phi = values.shape[:3]
-    n_ch = values.shape[3] * values.shape[4] * values.shape[5]
-    fu = (rho0_m / rho).to(values.dtype).clamp(0, 1) * (n_u - 1)
+def stencil(
+    n_u: int, n_phi: int, rho0_m: float, layout: torch.Tensor, rho: torch.Tensor, phi: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Table rows (L, 16) and Lagrange weights (L, 16) of each listener's 4 × 4-point stencil."""
+    fu = (rho0_m / rho).clamp(0, 1) * (n_u - 1)
     iu = (fu.floor().long() - 1).clamp(0, n_u - 4)  # stencil start: one-sided at the ends
     wu = _lagrange4(fu - iu)  # (L, 4)
-    fp = torch.remainder(phi.to(values.dtype), 2 * math.pi) * (n_phi / (2 * math.pi))
+    fp = torch.remainder(phi, 2 * math.pi) * (n_phi / (2 * math.pi))
     ip = fp.floor().long().clamp(max=n_phi - 1) - 1
     wp = _lagrange4(fp - ip)
     off = torch.arange(4, device=rho.device)
     rows = (layout[:, None, None] * n_u + iu[:, None, None] + off[None, :, None]) * n_phi
     rows = rows + torch.remainder(ip[:, None, None] + off[None, None, :], n_phi)  # (L, 4, 4)
-    taps = values.reshape(-1, n_ch)[rows.reshape(-1)].reshape(-1, 16, n_ch)
-    w = (wu[:, :, None] * wp[:, None, :]).reshape(-1, 16, 1)
-    return (taps * w).sum(1).reshape(-1, *values.shape[3:])
+    return rows.reshape(-1, 16), (wu[:, :, None] * wp[:, None, :]).reshape(-1, 16)
+
+
+def gather_sum(flat: torch.Tensor, rows: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
+    """Σ_t weights[l, t] · flat[rows[l, t]]: (L, C) from table rows flat (N, C). Compiled, one
+    fused loop: eager PyTorch would materialise the (L, 16, C) taps."""
+    return (flat[rows.reshape(-1)].reshape(*rows.shape, flat.shape[-1]) * weights[..., None]).sum(-2)
+
+
+def lookup(
+    values: torch.Tensor, rho0_m: float, layout: torch.Tensor, rho: torch.Tensor, phi: torch.Tensor, fused: bool = False
+) -> torch.Tensor:
+    """`RadiationTable.lookup` on the table tensor; `fused` runs the gather through torch.compile.
+
+    The stencil (a floor of each listener's grid coordinates) is computed apart from the
+    gather: fused into it, Inductor would recompute it for every channel read — and two
+    roundings of one coordinate must not pick two stencils."""
+    n_u, n_phi = values.shape[1:3]
+    rows, weights = stencil(n_u, n_phi, rho0_m, layout, rho.to(values.dtype), phi.to(values.dtype))
+    flat = values.reshape(-1, values[0, 0, 0].numel())
+    if fused:
+        from sim.fast_kernel import compiled
+
+        out = compiled(gather_sum)(flat, rows, weights)
+    else:
+        taps = flat.index_select(0, rows.reshape(-1)).reshape(-1, 16, flat.shape[-1])
+        out = torch.bmm(weights[:, None, :], taps)
+    return out.reshape(-1, *values.shape[3:])
 
 
 def listeners(
@@ -229,14 +254,16 @@ def image_moments(
     img_gain: torch.Tensor,  # (P,)
     omega_h: torch.Tensor,  # (H,)
     speed_of_sound: float,
+    fused: bool = False,
 ) -> torch.Tensor:
-    """Image moments m = γ e^{−iω_h ρ/c}/ρ · F as real planes (B, R, P, M, H, 2, J) from the table.
-
-    ρ and φ come in materialised (not recomputed inside a fused kernel): the interpolation
-    stencil is chosen by a floor, and two roundings of one φ must not pick two stencils."""
+    """Image moments m = γ e^{−iω_h ρ/c}/ρ · F as real planes (B, R, P, M, H, 2, J) from the table."""
     layout = layout_of_rotor[None, :, None, None].expand_as(rho).reshape(-1)
-    f = lookup(values, rho0_m, layout, rho.reshape(-1), phi.reshape(-1))
+    f = lookup(values, rho0_m, layout, rho.reshape(-1), phi.reshape(-1), fused)
     f = f.reshape(*rho.shape, *f.shape[1:])  # (B, R, P, M, H, 2, J)
+    if fused:
+        from sim.fast_kernel import compiled
+
+        return compiled(carry)(f, rho, img_gain[None, None, :, None], omega_h, speed_of_sound)
     return carry(f, rho, img_gain[None, None, :, None], omega_h, speed_of_sound)
 
 

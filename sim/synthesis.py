@@ -179,14 +179,35 @@ def bin_amplitudes(
     a = torch.tensor([1.0, 0.0, -1.0, 0.0], dtype=x.dtype, device=x.device)[jj % 4, None] * taylor
     b = torch.tensor([0.0, 1.0, 0.0, -1.0], dtype=x.dtype, device=x.device)[jj % 4, None] * taylor
     weights = torch.cat([torch.cat([a, -b], 1), torch.cat([b, a], 1)], 0)  # (2J, 2Nb)
+    wavenumber = (-2 * math.pi / (st.scene.speed_of_sound_m_s * st.scene.period_s)) * n.to(st.dtype)  # (Nb,)
+    if st.compiled:
+        from sim.fast_kernel import compiled
+
+        return torch.complex(*compiled(expand_bins)(mom, centre_dist, weights, wavenumber, True))
+    return torch.complex(*expand_bins(mom, centre_dist, weights, wavenumber))
+
+
+def expand_bins(
+    mom: torch.Tensor, centre_dist: torch.Tensor, weights: torch.Tensor, wavenumber: torch.Tensor, fused: bool = False
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The sum of `bin_amplitudes` for weights (2J, 2Nb) and −2πn/(c T_p) (Nb,): real, imaginary (B, R, M, H, Nb).
+
+    `fused` (for torch.compile) writes the product over j as a broadcast reduction, so that
+    Inductor folds it into the loop over images and never stores the (B, R, P, M, H, 2, Nb)
+    intermediate; eagerly that form would materialise 2J times more, so it is a matrix product."""
     shape = mom.shape
-    g = (mom.reshape(-1, 2 * n_terms) @ weights).reshape(*shape[:-2], 2, len(n))  # (B, R, P, M, H, 2, Nb)
+    n_bins = wavenumber.shape[0]
+    if fused:
+        g = (mom.reshape(*shape[:-2], 2 * shape[-1], 1) * weights).sum(-2)
+    else:
+        g = mom.reshape(-1, 2 * shape[-1]) @ weights
+    g = g.reshape(*shape[:-2], 2, n_bins)  # (B, R, P, M, H, 2, Nb)
     g_re, g_im = g[..., 0, :], g[..., 1, :]
-    angle = (-2 * math.pi / (st.scene.speed_of_sound_m_s * st.scene.period_s)) * centre_dist[..., None] * n.to(st.dtype)
+    angle = centre_dist[..., None] * wavenumber
     c_re, c_im = torch.cos(angle)[..., None, :], torch.sin(angle)[..., None, :]  # (B, R, P, M, 1, Nb)
     t_re = (g_re * c_re - g_im * c_im).sum(2)
     t_im = (g_re * c_im + g_im * c_re).sum(2)
-    return torch.complex(t_re, t_im)
+    return t_re, t_im
 
 
 def _table_moments(st: SceneTensors, poses: torch.Tensor, n_terms: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -200,19 +221,12 @@ def _table_moments(st: SceneTensors, poses: torch.Tensor, n_terms: int) -> tuple
     table = st.radiation_table(n_terms)  # a source model too rough to tabulate raises here, saying so
     _, centres, mics = world_points(st, poses)
     check_inside(st, poses, centres, mics)
-    geometry, moments = (compiled(listeners), compiled(image_moments)) if st.compiled else (listeners, image_moments)
+    geometry = compiled(listeners) if st.compiled else listeners
     rho, phi, vx, vy = geometry(poses, st.mics_body, st.centre_body, st.img_matrix[1:], st.img_offset[1:])
     gain = st.img_gain[1:]
-    mom = moments(
-        table.values,
-        table.rho0_m,
-        table.layout_of_rotor.to(poses.device),
-        rho,
-        phi,
-        gain,
-        st.omega_h,
-        st.scene.speed_of_sound_m_s,
-    )
+    layout = table.layout_of_rotor.to(poses.device)
+    c_speed = st.scene.speed_of_sound_m_s
+    mom = image_moments(table.values, table.rho0_m, layout, rho, phi, gain, st.omega_h, c_speed, st.compiled)
     near = torch.nonzero(rho < table.rho0_m)  # (K, 4) indices (b, r, p, m)
     if len(near):
         rel_src = (st.src_body - st.centre_body[:, None]).to(torch.float64)  # (R, S, 2)
@@ -299,7 +313,8 @@ def render(amp: torch.Tensor, bins: torch.Tensor, st: SceneTensors, n_samples: i
     if len(bins) <= SMALL_RENDER_BINS:
         ang = (2 * math.pi / n_grid) * (bins.to(st.dtype)[:, None] * torch.arange(n_samples, device=amp.device))
         ang = torch.remainder(ang, 2 * math.pi)  # q k reaches 10⁵ rad: reduce before float32 cos/sin
-        return amp.real @ torch.cos(ang) - amp.imag @ torch.sin(ang)
+        # one real product writes the output once: [Re P | Im P] @ [cos; −sin]
+        return torch.cat([amp.real, amp.imag], -1) @ torch.cat([torch.cos(ang), -torch.sin(ang)], 0)
     if int(bins.max()) >= n_grid // 2:
         raise ValueError(f"bin {int(bins.max())} is at or past the model rate's Nyquist bin {n_grid // 2}")
     half = torch.where(bins == 0, 1.0, 0.5).to(st.dtype)  # irfft doubles every bin but DC
