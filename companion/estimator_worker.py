@@ -107,6 +107,7 @@ class ProcessEstimator:
 
     def __init__(self, name: str, scene: str, checkpoint: str | None):
         self.name = name
+        self.can_track = name in ("physics", "ml")  # offers fit(initial_m=): run_window
         ctx = multiprocessing.get_context("spawn")
         self._pool = ProcessPoolExecutor(1, mp_context=ctx, initializer=_init, initargs=(name, scene, checkpoint))
         self._pool.submit(_ping)  # start the worker (load, warm-up) now, not at the first window
@@ -133,6 +134,7 @@ class ThreadEstimator:
         self.estimator = estimator
         self.st = scene_tensors  # None: no alignment measurement
         self.name = getattr(estimator, "name", "estimator")
+        self.can_track = hasattr(estimator, "fit")
 
     async def estimate(
         self, signals: np.ndarray, phases: np.ndarray, azimuth_rad: float, start_m: np.ndarray | None = None

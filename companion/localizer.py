@@ -191,7 +191,7 @@ class LocalizerTask:
 
     async def localize(self, w: Window, local_end: float) -> Fix | None:
         t0 = time.perf_counter()
-        start = self._track_start(w.fc_start_s)
+        start = self._track_start(w.fc_start_s) if getattr(self.estimator, "can_track", False) else None
         try:
             if start is None:
                 est = await self.estimator.estimate(w.signals, w.phases, w.azimuth_rad)
