@@ -81,9 +81,10 @@ class _OnWindowsOf:
     trained so, per-window rotor constants: `models.neural.report.evaluate_neural`)."""
 
     def __init__(self, est, neural) -> None:
-        self.est, self.name = est, est.name
-        self.plan, self.random_offsets = neural.plan, neural.random_offsets
-        self.commanded_phases = neural.commanded_phases
+        self.est, self.name, self._neural = est, est.name, neural
+
+    def __getattr__(self, attr: str):  # plan, random_offsets, commanded_phases, … of the neural
+        return getattr(self.__dict__["_neural"], attr)
 
     def estimate(self, signals, phases, azimuth_rad):
         return self.est.estimate(signals, phases, azimuth_rad)

@@ -16,7 +16,13 @@ $EVAL --estimators ml,neural,demod-net --modulations $MODS --snr inf,25 \
 $EVAL --estimators ml,neural --modulations own --snr inf --model-scene reference \
     --option ml.retry_starts=3 --option "ml.wall_restart_m=()" \
     --scenes scaled-0.5,scaled-2.0,aspect-0.5,aspect-2.0,sheared-22.5,sheared-45.0,gamma-0.05,gamma-0.95 \
-    --positions 8 --azimuths 8 --out reports/eval --name robustness_rooms
+    --positions 6 --azimuths 8 --out reports/eval --name robustness_rooms
 # 3. robustness to sensor noise
 $EVAL --estimators ml,neural --modulations own --snr 5,15,25,35 \
     --positions 8 --azimuths 8 --out reports/eval --name robustness_snr
+# 4. the same sweeps for demod-net (the most accurate learned estimator) on its own modulation
+$EVAL --estimators demod-net --modulations offset_quadrature --snr 5,15,25,35 \
+    --positions 8 --azimuths 8 --out reports/eval --name robustness_snr_demod
+$EVAL --estimators demod-net --modulations offset_quadrature --snr inf --no-bound \
+    --scenes scaled-0.5,scaled-2.0,aspect-0.5,aspect-2.0,sheared-22.5,sheared-45.0,gamma-0.05,gamma-0.95 \
+    --positions 6 --azimuths 8 --out reports/eval --name robustness_rooms_demod
