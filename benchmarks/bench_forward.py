@@ -3,7 +3,9 @@
     .venv/bin/python benchmarks/bench_forward.py [--quick] [--json out.json]
 
 Reference setup (4 rotors × 256 sources × 4 harmonics, 8 microphones, 1025 samples, first
-order), float32, seeded random poses on the paper's grid. Prints a Markdown table; the
+order), float32, seeded random poses on the paper's grid. The fast path reads the image paths
+from the tabulated radiation (`sim.radiation_table`); "source_sum" is the same path summing
+over the sources instead (`tabulated=False`), for comparison. Prints a Markdown table; the
 numbers quoted in benchmarks/RESULTS.md come from this script.
 """
 
@@ -95,7 +97,12 @@ def main() -> None:
         "compiled": not args.eager,
     }
 
+    t0 = time.perf_counter()
+    st.radiation_table(1), st.radiation_table(2)
+    res["radiation_tables_build_s"] = time.perf_counter() - t0
     res["fast_unmodulated_poses_s"] = _rate(lambda: synthesize(st, poses, None, chunk=128), n)
+    st_sum = scene.tensors(torch.float32, compiled=not args.eager, tabulated=False)
+    res["source_sum_unmodulated_poses_s"] = _rate(lambda: synthesize(st_sum, poses, None, chunk=128), n)
     for name in ("slow_sine", "gradual_frequency"):
         ph = preset(name).phase_samples(1024).float()
         res[f"fast_{name}_poses_s"] = _rate(lambda ph=ph: synthesize(st, poses, ph, chunk=128), n)
@@ -159,7 +166,7 @@ def main() -> None:
     grid = pose_grid(scene, spec)
     xs, ys, az = (np.unique(grid[:, i]) for i in range(3))
     t0 = time.perf_counter()
-    sep = GridSynthesizer(scene, xs, ys, az, None, compiled=not args.eager)
+    sep = GridSynthesizer(scene, xs, ys, az, None)  # eager: compiling would cost more than it saves here
     build = time.perf_counter() - t0
     n_sub = 4096 if args.quick else 32768
     t0 = time.perf_counter()

@@ -92,7 +92,9 @@ class RadiationTable:
         dtype: torch.dtype = torch.float32,
     ) -> RadiationTable:
         tol = DEFAULT_TABLE_TOL[dtype] if tol is None else tol
-        rel = (src_body - centre_body[:, None]).double()  # (R, S, 2)
+        device = src_body.device  # built on the CPU in float64, then moved
+        rel = (src_body - centre_body[:, None]).double().cpu()  # (R, S, 2)
+        amp, omega_h = amp.cpu(), omega_h.cpu()
         layouts: list[torch.Tensor] = []
         layout_of_rotor = []
         for r in range(rel.shape[0]):
@@ -169,7 +171,8 @@ class RadiationTable:
                 f"{n_u} × {n_phi} grid (error {err:.2g}); use the exact sum (tabulated=False)"
             )
         table.max_error = err
-        table.values = table.values.to(dtype)
+        table.values = table.values.to(device=device, dtype=dtype)
+        table.layout_of_rotor = table.layout_of_rotor.to(device)
         return table
 
     def lookup(self, layout: torch.Tensor, rho: torch.Tensor, phi: torch.Tensor) -> torch.Tensor:

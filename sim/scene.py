@@ -66,6 +66,7 @@ class Scene:
         return st
 
 
+MODULATED_TABLE_TERMS = 16  # Taylor orders tabulated for modulated synthesis (enough for n_b ≲ 90 at 1e-7)
 _SHARED_CACHES = ("_direct_moments", "_radiation_tables", "_direct_bins")
 
 
@@ -167,21 +168,32 @@ class SceneTensors:
 
     def radiation_table(self, n_terms: int):
         """Each rotor layout's radiation pattern up to Taylor order `n_terms` (`sim.radiation_table`),
-        built on first use and cached (a table of more orders serves fewer)."""
+        built on first use and cached. Modulated requests build MODULATED_TABLE_TERMS orders at
+        once (~2 s) and are served by contiguous slices of it: the band of the modulation, and
+        with it the order, changes from one plan or noisy window to the next."""
+        from sim.radiation_table import RadiationTable
+
         cache = self.__dict__.setdefault("_radiation_tables", {})
         if n_terms not in cache:
-            from sim.radiation_table import RadiationTable
-
-            cache[n_terms] = RadiationTable.build(
-                self.src_body,
-                self.centre_body,
-                self.amp,
-                self.omega_h,
-                self.scene.speed_of_sound_m_s,
-                self.delta_scale_s,
-                n_terms,
-                dtype=self.dtype,
-            )
+            bigger = [j for j in cache if j > n_terms]
+            if bigger:
+                src = cache[min(bigger)]
+                cache[n_terms] = dataclasses.replace(
+                    src, values=src.values[..., :n_terms].contiguous(), n_terms=n_terms
+                )
+            else:
+                built = n_terms if n_terms == 1 else max(n_terms, MODULATED_TABLE_TERMS)
+                cache[built] = RadiationTable.build(
+                    self.src_body,
+                    self.centre_body,
+                    self.amp,
+                    self.omega_h,
+                    self.scene.speed_of_sound_m_s,
+                    self.delta_scale_s,
+                    built,
+                    dtype=self.dtype,
+                )
+                return self.radiation_table(n_terms)
         return cache[n_terms]
 
     def direct_bin_amplitudes(self, n: torch.Tensor, n_terms: int) -> torch.Tensor:

@@ -125,7 +125,7 @@ def spectrum(
         # |δ| ≤ δ_max = (largest source radius) / c by the triangle inequality; moments of
         # δ/δ_max and Taylor terms of (−i 2π n δ_max / T_p) both stay O(1) in float32
         x_max = 2 * math.pi * int(n.abs().max()) * st.delta_scale_s / st.scene.period_s
-        taylor_tol = max(taylor_tol, torch.finfo(st.dtype).eps)
+        taylor_tol = max(taylor_tol, 10 * torch.finfo(st.dtype).eps)  # as the band: float32 resolves no finer
         while x_max**n_terms / math.factorial(n_terms) > taylor_tol:
             n_terms += 1
     has_images = st.img_matrix.shape[0] > 1
