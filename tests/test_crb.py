@@ -21,7 +21,9 @@ def _phases(name: str) -> torch.Tensor:
 
 
 def test_fisher_information_matches_time_domain_jacobian_of_synthesis():
-    st = SCENE.tensors(torch.float64)
+    # the exact source sums: forward-mode (dual) poses do not `requires_grad`, so the tabulated
+    # radiation (an approximation, built with random draws that vmap refuses) would be taken
+    st = SCENE.tensors(torch.float64, tabulated=False)
     ph = _phases("gradual_frequency")
     pose = torch.tensor([1.7, 3.2, 0.7], dtype=torch.float64)
 
@@ -30,9 +32,11 @@ def test_fisher_information_matches_time_domain_jacobian_of_synthesis():
             0, :, : SCENE.period_samples
         ].reshape(-1)
 
-    jac = torch.autograd.functional.jacobian(
-        signal, pose[:2], strategy="forward-mode", vectorize=True
-    )
+    # central differences of the time-domain synthesis (float64, h = 1 µm: error ≈ (kh)² ≈ 1e-11);
+    # independent of the autograd modes the synthesis' render supports
+    h = 1e-6
+    eye = torch.eye(2, dtype=torch.float64) * h
+    jac = torch.stack([(signal(pose[:2] + e) - signal(pose[:2] - e)) / (2 * h) for e in eye], -1)
     a_time = jac.T @ jac  # Σ_k ∂s ∂sᵀ over one period (σ² F)
     power_time = signal(pose[:2]).pow(2).mean()
     a, power = information_per_noise(SpectralModel(SCENE, CRBConfig().spectral), pose[None], ph)
