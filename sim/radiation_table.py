@@ -111,9 +111,11 @@ class RadiationTable:
             rho = rho0 / u.clamp(min=1e-7)
             return ring_sum(lay, args[0], args[1], rho[:, None] * torch.stack([phi.cos(), phi.sin()], -1), *args[2:])
 
-        gen = torch.Generator().manual_seed(0)
-        u_test = torch.rand(512, generator=gen, dtype=torch.float64)
-        phi_test = torch.rand(512, generator=gen, dtype=torch.float64) * 2 * math.pi
+        # off-grid test listeners: a 2-D Kronecker (golden-ratio) sequence — well spread, and no
+        # random draw, which torch.func transforms refuse when a table is built inside one
+        k_test = torch.arange(1, 513, dtype=torch.float64)
+        u_test = torch.remainder(k_test * 0.7548776662466927, 1.0)
+        phi_test = torch.remainder(k_test * 0.5698402909980532, 1.0) * 2 * math.pi
         truth = [exact(lay, u_test, phi_test) for lay in layouts]  # (T, H, J) each
         # errors are judged against each harmonic's largest moment: moment j enters the signal
         # multiplied by (2π n δ_max/T_p)^j / j!, so its error matters on the scale of moment 0

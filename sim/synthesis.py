@@ -129,7 +129,7 @@ def spectrum(
         while x_max**n_terms / math.factorial(n_terms) > taylor_tol:
             n_terms += 1
     has_images = st.img_matrix.shape[0] > 1
-    if on_board and st.all_visible and has_images and st.tabulated and not poses.requires_grad:
+    if on_board and st.all_visible and has_images and st.tabulated and not _differentiated(poses):
         mom, centre_dist = _table_moments(st, poses, n_terms)  # planes (B, R, P', M, H, 2, J)
     else:
         if on_board and st.compiled and st.all_visible and has_images:
@@ -153,6 +153,15 @@ def spectrum(
     amp = torch.einsum("brhn,brmhn->bmhn", coef.expand(batch, *coef.shape[1:]), bamp)
     bins = st.bin_h[:, None] + n[None, :]  # (H, Nb)
     return amp.reshape(batch, amp.shape[1], -1), bins.reshape(-1)
+
+
+def _differentiated(poses: torch.Tensor) -> bool:
+    """Whether derivatives with respect to the poses are wanted — by autograd, forward-mode AD or a
+    torch.func transform: they take the exact source sum (the table's interpolant is only C⁰)."""
+    from torch._C._functorch import is_functorch_wrapped_tensor
+    from torch.autograd.forward_ad import unpack_dual
+
+    return poses.requires_grad or is_functorch_wrapped_tensor(poses) or unpack_dual(poses).tangent is not None
 
 
 def as_planes(mom: torch.Tensor) -> torch.Tensor:
@@ -308,7 +317,7 @@ def render(amp: torch.Tensor, bins: torch.Tensor, st: SceneTensors, n_samples: i
     if bool((t0 != 0).any()):
         amp = amp * torch.exp(2j * math.pi * bins.to(st.dtype) * t0 / st.scene.period_s)
     if bool((bins < 0).any()):
-        amp = torch.where(bins < 0, amp.conj(), amp)
+        amp = torch.where(bins < 0, torch.conj_physical(amp), amp)  # a lazy conj view breaks forward-mode AD
         bins = bins.abs()
     if len(bins) <= SMALL_RENDER_BINS:
         ang = (2 * math.pi / n_grid) * (bins.to(st.dtype)[:, None] * torch.arange(n_samples, device=amp.device))

@@ -93,3 +93,30 @@ def test_a_pattern_too_rough_to_tabulate_is_refused_with_the_way_out():
             Scene(sources=model).tensors(torch.float32, tabulated=False), torch.tensor([[2.5, 2.5, 0.0]]), n_samples=16
         )
     ).all()
+
+
+def test_forward_mode_jacobian_in_pose_takes_the_exact_sum(scene):
+    """Dual (forward-mode) poses do not `requires_grad`; they must still skip the table (its
+    interpolant is only C⁰) and give the exact derivative."""
+    st = scene.tensors(torch.float64)
+    pose = torch.tensor([1.7, 3.2, 0.7], dtype=torch.float64)
+    ph = _plan().double()
+
+    def signal(xy):
+        return synthesize(st, torch.cat([xy, pose[2:]])[None], ph, n_samples=64)[0].reshape(-1)
+
+    jac = torch.autograd.functional.jacobian(signal, pose[:2], strategy="forward-mode", vectorize=True)
+    h = 1e-6
+    exact = scene.tensors(torch.float64, tabulated=False)
+    fd_exact = torch.stack(
+        [
+            (
+                synthesize(exact, torch.cat([pose[:2] + e, pose[2:]])[None], ph, n_samples=64)[0].reshape(-1)
+                - synthesize(exact, torch.cat([pose[:2] - e, pose[2:]])[None], ph, n_samples=64)[0].reshape(-1)
+            )
+            / (2 * h)
+            for e in torch.eye(2, dtype=torch.float64) * h
+        ],
+        -1,
+    )
+    assert float((jac - fd_exact).norm() / fd_exact.norm()) < 1e-6
