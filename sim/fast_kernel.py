@@ -78,7 +78,7 @@ def compiled(fn):
         for knob in ("recompile_limit", "cache_size_limit"):
             if hasattr(torch._dynamo.config, knob):
                 setattr(torch._dynamo.config, knob, max(64, getattr(torch._dynamo.config, knob)))
-        _compiled[fn] = torch.compile(fn, dynamic=True)
+        _compiled[fn] = torch.compile(fn, dynamic=None)  # automatic: static until a size changes
     return _compiled[fn]
 
 
