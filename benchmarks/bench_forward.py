@@ -32,6 +32,8 @@ from sim.scene import Scene
 from sim.sources import SourceModel
 from sim.synthesis import render_at, spectrum, synthesize, synthesize_reference
 
+BATCH = 256  # poses per call for the headline rates; "scaling" reports 16, 64 and 256
+
 
 def _poses(n: int, seed: int = 0) -> torch.Tensor:
     grid = pose_grid(Scene(), GridSpec())
@@ -95,24 +97,25 @@ def main() -> None:
         "date": time.strftime("%Y-%m-%d"),
         "torch": torch.__version__,
         "compiled": not args.eager,
+        "batch": BATCH,
     }
 
     t0 = time.perf_counter()
     st.radiation_table(1), st.radiation_table(2)
     res["radiation_tables_build_s"] = time.perf_counter() - t0
-    res["fast_unmodulated_poses_s"] = _rate(lambda: synthesize(st, poses, None, chunk=128), n)
+    res["fast_unmodulated_poses_s"] = _rate(lambda: synthesize(st, poses, None, chunk=BATCH), n)
     st_sum = scene.tensors(torch.float32, compiled=not args.eager, tabulated=False)
-    res["source_sum_unmodulated_poses_s"] = _rate(lambda: synthesize(st_sum, poses, None, chunk=128), n)
+    res["source_sum_unmodulated_poses_s"] = _rate(lambda: synthesize(st_sum, poses, None, chunk=BATCH), n)
     for name in ("slow_sine", "gradual_frequency"):
         ph = preset(name).phase_samples(1024).float()
-        res[f"fast_{name}_poses_s"] = _rate(lambda ph=ph: synthesize(st, poses, ph, chunk=128), n)
+        res[f"fast_{name}_poses_s"] = _rate(lambda ph=ph: synthesize(st, poses, ph, chunk=BATCH), n)
     beta0 = torch.zeros(4, 10)
     beta0[:, 0] = torch.tensor([40.0, -30.0, 20.0, 35.0])
     beta0[:, 4] = torch.tensor([5.0, 8.0, -6.0, 4.0])
 
     def fwd_bwd():
         beta = beta0.clone().requires_grad_()
-        out = synthesize(st, poses, phase(beta, period_grid(dtype=torch.float32)), chunk=128)
+        out = synthesize(st, poses, phase(beta, period_grid(dtype=torch.float32)), chunk=BATCH)
         out.pow(2).sum().backward()
 
     res["fast_modulated_fwd_bwd_poses_s"] = _rate(fwd_bwd, n)

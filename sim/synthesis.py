@@ -330,9 +330,8 @@ def render(amp: torch.Tensor, bins: torch.Tensor, st: SceneTensors, n_samples: i
     y = torch.zeros(*amp.shape[:-1], n_grid // 2 + 1, dtype=amp.dtype, device=amp.device)
     y = y.index_add(-1, bins, amp * half)
     per = torch.fft.irfft(y, n=n_grid, dim=-1) * n_grid  # (B, M, N)
-    if n_samples <= n_grid:
-        return per[..., :n_samples]
-    return per[..., torch.arange(n_samples, device=amp.device) % n_grid]
+    reps, rest = divmod(n_samples, n_grid)
+    return torch.cat([per] * reps + [per[..., :rest]], -1) if reps else per[..., :n_samples]
 
 
 def render_at(amp: torch.Tensor, bins: torch.Tensor, st: SceneTensors, t_s: torch.Tensor) -> torch.Tensor:
