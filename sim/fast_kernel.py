@@ -1,4 +1,6 @@
-"""The fast path's inner loop as one fusable function: image distances and source moments.
+"""torch.compile for the fast path (`compiled`), and the source-sum inner loop as one fusable
+function: image distances and source moments (used with `tabulated=False`; by default the
+image moments come from `sim.radiation_table`).
 
     m_{brpmhj} = Σ_s g α_sh e^{iψ_sh} e^{−i ω_h τ_s} (δ_s / δ_max)^j
 
@@ -8,6 +10,8 @@ the extra delay over the rotor centre's. Written in real arithmetic with reducti
 the sources so that `torch.compile` (Inductor) fuses it into a single loop: eager PyTorch
 materialises a dozen (B, R, P, M, H, S) temporaries and is memory-bound. Only valid where
 every image path is visible (rectangles up to first order; see `SceneTensors.all_visible`).
+Only pure kernels are compiled: a floor-based stencil fused into a gather was recomputed per
+channel read, and two roundings of one coordinate could pick two stencils (`sim.radiation_table`).
 """
 
 from __future__ import annotations
