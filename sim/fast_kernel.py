@@ -84,8 +84,3 @@ def compiled(fn):
                 setattr(torch._dynamo.config, knob, max(64, getattr(torch._dynamo.config, knob)))
         _compiled[fn] = torch.compile(fn, dynamic=None)  # automatic: static until a size changes
     return _compiled[fn]
-
-
-def compiled_image_moments():
-    """`image_moments` through torch.compile."""
-    return compiled(image_moments)

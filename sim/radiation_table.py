@@ -104,12 +104,11 @@ class RadiationTable:
             layout_of_rotor.append(match[0] if match else len(layouts) - 1)
         ring = float(rel.norm(dim=-1).max())
         rho0 = RHO0_OVER_RING * max(ring, 1e-3)
-        args = (amp, omega_h, speed_of_sound, delta_max_s, n_terms)
 
         def exact(lay: torch.Tensor, u: torch.Tensor, phi: torch.Tensor) -> torch.Tensor:
             # u = 0 is the far field: a listener far enough that (ring/ρ)² is below float64 eps
-            rho = rho0 / u.clamp(min=1e-7)
-            return ring_sum(lay, args[0], args[1], rho[:, None] * torch.stack([phi.cos(), phi.sin()], -1), *args[2:])
+            v = (rho0 / u.clamp(min=1e-7))[:, None] * torch.stack([phi.cos(), phi.sin()], -1)
+            return ring_sum(lay, amp, omega_h, v, speed_of_sound, delta_max_s, n_terms)
 
         # off-grid test listeners: a 2-D Kronecker (golden-ratio) sequence — well spread, and no
         # random draw, which torch.func transforms refuse when a table is built inside one
@@ -250,26 +249,18 @@ def listeners(
     return torch.sqrt(vx * vx + vy * vy), torch.atan2(vy, vx), vx, vy
 
 
-def image_moments(
+def pattern_at(
     values: torch.Tensor,  # the table (n_layouts, n_u, n_phi, H, 2, J)
     rho0_m: float,
     layout_of_rotor: torch.Tensor,  # (R,) long
     rho: torch.Tensor,  # (B, R, P, M) from `listeners`
     phi: torch.Tensor,  # (B, R, P, M)
-    img_gain: torch.Tensor,  # (P,)
-    omega_h: torch.Tensor,  # (H,)
-    speed_of_sound: float,
     fused: bool = False,
 ) -> torch.Tensor:
-    """Image moments m = γ e^{−iω_h ρ/c}/ρ · F as real planes (B, R, P, M, H, 2, J) from the table."""
+    """F at every listener of `listeners`, real planes (B, R, P, M, H, 2, J) (`carry` makes moments of it)."""
     layout = layout_of_rotor[None, :, None, None].expand_as(rho).reshape(-1)
     f = lookup(values, rho0_m, layout, rho.reshape(-1), phi.reshape(-1), fused)
-    f = f.reshape(*rho.shape, *f.shape[1:])  # (B, R, P, M, H, 2, J)
-    if fused:
-        from sim.fast_kernel import compiled
-
-        return compiled(carry)(f, rho, img_gain[None, None, :, None], omega_h, speed_of_sound)
-    return carry(f, rho, img_gain[None, None, :, None], omega_h, speed_of_sound)
+    return f.reshape(*rho.shape, *f.shape[1:])
 
 
 def carry(f: torch.Tensor, rho: torch.Tensor, gain: torch.Tensor, omega_h: torch.Tensor, speed_of_sound: float):

@@ -176,12 +176,7 @@ class SceneTensors:
         cache = self.__dict__.setdefault("_radiation_tables", {})
         if n_terms not in cache:
             bigger = [j for j in cache if j > n_terms]
-            if bigger:
-                src = cache[min(bigger)]
-                cache[n_terms] = dataclasses.replace(
-                    src, values=src.values[..., :n_terms].contiguous(), n_terms=n_terms
-                )
-            else:
+            if not bigger:
                 built = n_terms if n_terms == 1 else max(n_terms, MODULATED_TABLE_TERMS)
                 cache[built] = RadiationTable.build(
                     self.src_body,
@@ -193,7 +188,12 @@ class SceneTensors:
                     built,
                     dtype=self.dtype,
                 )
-                return self.radiation_table(n_terms)
+                bigger = [built]
+            if n_terms not in cache:
+                src = cache[min(bigger)]
+                cache[n_terms] = dataclasses.replace(
+                    src, values=src.values[..., :n_terms].contiguous(), n_terms=n_terms
+                )
         return cache[n_terms]
 
     def direct_bin_amplitudes(self, n: torch.Tensor, n_terms: int) -> torch.Tensor:

@@ -124,10 +124,7 @@ def spectrum(
         coef = coef[None] if coef.dim() == 3 else coef
         # |δ| ≤ δ_max = (largest source radius) / c by the triangle inequality; moments of
         # δ/δ_max and Taylor terms of (−i 2π n δ_max / T_p) both stay O(1) in float32
-        x_max = 2 * math.pi * int(n.abs().max()) * st.delta_scale_s / st.scene.period_s
-        taylor_tol = max(taylor_tol, 10 * torch.finfo(st.dtype).eps)  # as the band: float32 resolves no finer
-        while x_max**n_terms / math.factorial(n_terms) > taylor_tol:
-            n_terms += 1
+        n_terms = taylor_order(st, n, max(taylor_tol, 10 * torch.finfo(st.dtype).eps))  # as the band
     has_images = st.img_matrix.shape[0] > 1
     if on_board and st.all_visible and has_images and st.tabulated and not _differentiated(poses):
         mom, centre_dist = _table_moments(st, poses, n_terms)  # planes (B, R, P', M, H, 2, J)
@@ -153,6 +150,16 @@ def spectrum(
     amp = torch.einsum("brhn,brmhn->bmhn", coef.expand(batch, *coef.shape[1:]), bamp)
     bins = st.bin_h[:, None] + n[None, :]  # (H, Nb)
     return amp.reshape(batch, amp.shape[1], -1), bins.reshape(-1)
+
+
+def taylor_order(st: SceneTensors, n: torch.Tensor, tol: float) -> int:
+    """Taylor terms J of exp(−i 2π n δ/T_p) over |δ| ≤ δ_max whose remainder x^J/J! ≤ tol, x = 2π n_b δ_max/T_p."""
+    x_max = 2 * math.pi * int(n.abs().max()) * st.delta_scale_s / st.scene.period_s
+    n_terms, term = 1, x_max
+    while term > tol:  # term = x^J / J! by recurrence (J! overflows a float at J ≈ 170)
+        n_terms += 1
+        term *= x_max / n_terms
+    return n_terms
 
 
 def _differentiated(poses: torch.Tensor) -> bool:
@@ -219,50 +226,51 @@ def expand_bins(
     return t_re, t_im
 
 
-def _table_moments(st: SceneTensors, poses: torch.Tensor, n_terms: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """Image moments as real planes (B, R, P', M, H, 2, J) and rotor-centre distances (B, R, P', M)
-    from the rotors' tabulated radiation (`sim.radiation_table`); listeners inside the table's
-    radius (a microphone and a rotor both near one wall) are summed exactly."""
-    from sim.fast_kernel import compiled
-    from sim.propagation import check_inside, world_points
-    from sim.radiation_table import carry, image_moments, listeners, ring_sum
-
-    table = st.radiation_table(n_terms)  # a source model too rough to tabulate raises here, saying so
-    _, centres, mics = world_points(st, poses)
-    check_inside(st, poses, centres, mics)
-    geometry = compiled(listeners) if st.compiled else listeners
-    rho, phi, vx, vy = geometry(poses, st.mics_body, st.centre_body, st.img_matrix[1:], st.img_offset[1:])
-    gain = st.img_gain[1:]
-    layout = table.layout_of_rotor.to(poses.device)
-    c_speed = st.scene.speed_of_sound_m_s
-    mom = image_moments(table.values, table.rho0_m, layout, rho, phi, gain, st.omega_h, c_speed, st.compiled)
-    near = torch.nonzero(rho < table.rho0_m)  # (K, 4) indices (b, r, p, m)
-    if len(near):
-        rel_src = (st.src_body - st.centre_body[:, None]).to(torch.float64)  # (R, S, 2)
-        b, r, p, m = near.unbind(-1)
-        v = torch.stack([vx[b, r, p, m], vy[b, r, p, m]], -1)
-        f = torch.zeros(len(near), *mom.shape[-3:], dtype=mom.dtype, device=mom.device)
-        for k in range(rel_src.shape[0]):
-            sel = r == k
-            if sel.any():
-                exact = ring_sum(
-                    rel_src[k], st.amp, st.omega_h, v[sel], st.scene.speed_of_sound_m_s, st.delta_scale_s, n_terms
-                )
-                f[sel] = as_planes(exact).to(mom.dtype)
-        exact_mom = carry(f, rho[b, r, p, m], gain[p], st.omega_h, st.scene.speed_of_sound_m_s)
-        mom = mom.index_put((b, r, p, m), exact_mom)
-    return mom, rho
-
-
-def _kernel_moments(st: SceneTensors, poses: torch.Tensor, n_terms: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """Image moments through the compiled kernel (`sim.fast_kernel`), after the same checks."""
-    from sim.fast_kernel import compiled_image_moments
+def _check_body_inside(st: SceneTensors, poses: torch.Tensor) -> None:
+    """`sim.propagation.check_inside` for the paths that do not go through `paths`."""
     from sim.propagation import check_inside, world_points
 
     with torch.no_grad():
         _, centres, mics = world_points(st, poses.detach())
         check_inside(st, poses, centres, mics)
-    re, im, centre_dist = compiled_image_moments()(
+
+
+def _table_moments(st: SceneTensors, poses: torch.Tensor, n_terms: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Image moments as real planes (B, R, P', M, H, 2, J) and rotor-centre distances (B, R, P', M)
+    from the rotors' tabulated radiation (`sim.radiation_table`); listeners inside the table's
+    radius (a microphone and a rotor both near one wall) are summed exactly."""
+    from sim.fast_kernel import compiled
+    from sim.radiation_table import carry, listeners, pattern_at, ring_sum
+
+    table = st.radiation_table(n_terms)  # a source model too rough to tabulate raises here, saying so
+    _check_body_inside(st, poses)
+    geometry, moments = (compiled(listeners), compiled(carry)) if st.compiled else (listeners, carry)
+    rho, phi, vx, vy = geometry(poses, st.mics_body, st.centre_body, st.img_matrix[1:], st.img_offset[1:])
+    f = pattern_at(table.values, table.rho0_m, table.layout_of_rotor.to(poses.device), rho, phi, st.compiled)
+    near = torch.nonzero(rho < table.rho0_m)  # (K, 4) indices (b, r, p, m)
+    if len(near):
+        rel_src = (st.src_body - st.centre_body[:, None]).to(torch.float64)  # (R, S, 2)
+        b, r, p, m = near.unbind(-1)
+        v = torch.stack([vx[b, r, p, m], vy[b, r, p, m]], -1)
+        exact = torch.zeros(len(near), *f.shape[-3:], dtype=f.dtype, device=f.device)
+        for k in range(rel_src.shape[0]):
+            sel = r == k
+            if sel.any():
+                ring = ring_sum(
+                    rel_src[k], st.amp, st.omega_h, v[sel], st.scene.speed_of_sound_m_s, st.delta_scale_s, n_terms
+                )
+                exact[sel] = as_planes(ring).to(f.dtype)
+        f = f.index_put((b, r, p, m), exact)
+    gain = st.img_gain[1:][None, None, :, None]
+    return moments(f, rho, gain, st.omega_h, st.scene.speed_of_sound_m_s), rho
+
+
+def _kernel_moments(st: SceneTensors, poses: torch.Tensor, n_terms: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Image moments through the compiled source-sum kernel (`sim.fast_kernel`), after the same checks."""
+    from sim.fast_kernel import compiled, image_moments
+
+    _check_body_inside(st, poses)
+    re, im, centre_dist = compiled(image_moments)(
         poses,
         st.src_body,
         st.centre_body,
