@@ -23,14 +23,13 @@ direct path (it rides on the body) once per scene.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import torch
 
 from sim.propagation import paths
 from sim.scene import Scene, SceneTensors
-from sim.synthesis import modulation_coefficients, source_moments
+from sim.synthesis import as_planes, bin_amplitudes, modulation_coefficients, source_moments, taylor_order
 
 
 @dataclass(frozen=True)
@@ -57,9 +56,6 @@ class SpectralModel:
         self.scene, self.cfg = scene, cfg
         self.st: SceneTensors = scene.tensors(cfg.dtype)
         self.n_grid = scene.period_samples
-        ring = (self.st.src_body - self.st.centre_body[:, None, :]).norm(dim=-1).max()
-        self.delta_max_s = float(ring) / scene.speed_of_sound_m_s  # |δ| ≤ ring radius / c
-        self._direct: dict[tuple[int, int], torch.Tensor] = {}
         self._views: dict[tuple[int, ...], SceneTensors] = {}  # `with_images` views per image subset
         self.has_direct = bool(
             torch.allclose(self.st.img_matrix[0], torch.eye(2, dtype=cfg.dtype))
@@ -72,10 +68,7 @@ class SpectralModel:
     def modulation(self, phases: torch.Tensor) -> Modulation:
         """Coefficients of exp(i 2h φ_r) for measured phases (B, R, N) rad."""
         coef, n = modulation_coefficients(phases.to(self.cfg.dtype), self.st, self.cfg.band_tol)
-        x_max = 2 * math.pi * int(n.abs().max()) * self.delta_max_s / self.scene.period_s
-        n_terms, tol = 1, max(self.cfg.taylor_tol, torch.finfo(self.cfg.dtype).eps)
-        while x_max**n_terms / math.factorial(n_terms) > tol:
-            n_terms += 1
+        n_terms = taylor_order(self.st, n, max(self.cfg.taylor_tol, torch.finfo(self.cfg.dtype).eps))
         return Modulation(coef, n, n_terms)
 
     def support(self, n: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -90,21 +83,17 @@ class SpectralModel:
         return u, fold, fold_conj, w
 
     # ---- pose-dependent part ---------------------------------------------------------------
-    def _image_paths(self, poses: torch.Tensor, images: list[int] | None):
+    def _image_paths(self, poses: torch.Tensor, images: list[int]):
         """(dist, gain, centre_dist) (G, R, P', M, S|·) over the reflected image maps `images`
-        (indices ≥ 1), or the direct path (1, R, 1, M, ·) for `images=None`: `sim.propagation`'s
-        paths over a `SceneTensors.with_images` view (the direct path computed once per scene)."""
-        if images is None:
-            dp = self.st.direct_paths()
-            return dp.dist, dp.gain, dp.centre_dist
+        (indices ≥ 1): `sim.propagation`'s paths over a `SceneTensors.with_images` view."""
         key = tuple(images)
         if key not in self._views:
             self._views[key] = self.st.with_images(list(images), include_direct=False)
         pa = paths(self._views[key], poses, include_direct=False)
         return pa.dist, pa.gain, pa.centre_dist
 
-    def _bamp(self, poses: torch.Tensor, mod: Modulation, images: list[int] | None) -> torch.Tensor:
-        """B_rhnm = Σ_{p,j} e^{−i2πnτ̄/T_p} (−i2πnδ_max/T_p)^j/j! M_rpmhj over `images` (None: direct).
+    def _bamp(self, poses: torch.Tensor, mod: Modulation, images: list[int]) -> torch.Tensor:
+        """B_rhnm = Σ_{p,j} e^{−i2πnτ̄/T_p} (−i2πnδ_max/T_p)^j/j! M_rpmhj over `images` (`sim.synthesis.bin_amplitudes`).
 
         (G, R, M, H, Nb) for poses (G, 3).
         """
@@ -112,23 +101,12 @@ class SpectralModel:
         dist, gain, cdist = self._image_paths(poses, images)
         tau = dist / c
         delta = tau - cdist[..., None] / c
-        mom = source_moments(st, tau, gain, delta / self.delta_max_s, mod.n_terms)  # (G,R,P,M,H,J)
-        nf = mod.n.to(self.cfg.dtype)
-        x = (-2j * math.pi * self.delta_max_s / self.scene.period_s) * nf.to(st.cdtype)
-        terms = [torch.ones_like(x)]
-        for j in range(1, mod.n_terms):
-            terms.append(terms[-1] * x / j)  # x^j / j! by recurrence (j! overflows int64 at j = 21)
-        taylor = torch.stack(terms, -1)  # (Nb, J)
-        centre_phase = torch.exp(-2j * math.pi * nf * (cdist[..., None] / c / self.scene.period_s))
-        return torch.einsum("grpmn,nj,grpmhj->grmhn", centre_phase, taylor, mom)
+        mom = source_moments(st, tau, gain, delta / st.delta_scale_s, mod.n_terms)  # (G,R,P,M,H,J)
+        return bin_amplitudes(st, as_planes(mom), cdist, mod.n, mod.n_terms)
 
     def _direct_bamp(self, mod: Modulation) -> torch.Tensor:
-        """The direct path's B (R, M, H, Nb): pose-independent, cached per (band, order)."""
-        key = (int(mod.n.abs().max()), mod.n_terms)
-        if key not in self._direct:
-            pose = torch.zeros(1, 3, dtype=self.cfg.dtype)  # unused: the direct path is pose-free
-            self._direct[key] = self._bamp(pose, mod, None)[0]
-        return self._direct[key]
+        """The direct path's B (R, M, H, Nb): pose-independent, cached per (band, order) by the scene."""
+        return self.st.direct_bin_amplitudes(mod.n, mod.n_terms)[0]
 
     def separable_images(self) -> tuple[list[int], list[int]] | None:
         """(x-wall, y-wall) image indices when S = direct + f(x, α) + g(y, α), else None.
