@@ -29,7 +29,8 @@ pytestmark = [
 def test_demo_through_jack_and_portaudio_localizes(tmp_path):
     opts = DemoOptions(duration_s=45.0, flight_script="move:1.8,3.1,1.2:2;hover:600", audio="jack",
                        view="save", rrd=str(tmp_path / "demo.rrd"))
-    s = asyncio.run(run_demo(opts))
+    # a hang (seen once, 09:34 UTC, fresh clone, jackd alive and idle) must fail the test, not stall CI
+    s = asyncio.run(asyncio.wait_for(run_demo(opts), timeout=240))
     assert s["audio_path"].startswith("jack-dummy+portaudio"), s
     assert s["companion_exit_code"] == 0, s
     assert s["fc_plan_state_at_end"] == "NOMINAL", s  # the SIGTERM stop reached the FC
