@@ -78,6 +78,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     ef.add_argument("--snr", default="10,20,30,40,60", help="comma-separated sensor SNRs in dB")
     ef.add_argument("--windows", type=int, default=192, help="seeded random poses per modulation")
     ef.add_argument("--seed", type=int, default=0)
+    ef.add_argument(
+        "--option",
+        action="append",
+        default=[],
+        help="ML option ml.KEY=VALUE (e.g. ml.n_starts=6, ml.separable_spacing_m=0.2), repeatable",
+    )
     ef.add_argument("--out", default="reports/eval/efficiency")
     ef.set_defaults(handler=_efficiency)
 
@@ -136,8 +142,15 @@ def _bound_maps(args: argparse.Namespace) -> int:
 
 def _efficiency(args: argparse.Namespace) -> int:
     import sys
+    from dataclasses import replace
 
     from models.physics.efficiency import HEADER, EfficiencySpec, efficiency_sweep, write_report
+    from models.physics.eval_table import parse_options
+    from models.physics.ml_estimator import MLConfig
+
+    options = parse_options(args.option)
+    if set(options) - {"ml"}:
+        raise SystemExit(f"efficiency fits the ML estimator only; got options for {sorted(set(options) - {'ml'})}")
 
     spec = EfficiencySpec(
         modulations=tuple(_csv(args.modulations)),
@@ -146,7 +159,7 @@ def _efficiency(args: argparse.Namespace) -> int:
         seed=args.seed,
     )
     print(HEADER, flush=True)
-    rows = efficiency_sweep(spec)
+    rows = efficiency_sweep(spec, replace(MLConfig(), **options.get("ml", {})))
     for path in write_report(rows, spec, args.out, "rotorloc " + " ".join(sys.argv[1:])):
         print(path)
     return 0

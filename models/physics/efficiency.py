@@ -95,30 +95,46 @@ def window_statistics(err: np.ndarray, fisher: np.ndarray, ok: np.ndarray, n_boo
     }
 
 
+def sweep_windows(
+    spec: EfficiencySpec, scene: Scene, modulation: str
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """(positions (W, 2), azimuths (W,), commanded phases (R, N)) of the sweep's windows.
+
+    The same seed gives the same poses for every modulation (and for `threshold`)."""
+    st = scene.tensors(torch.float32)
+    v = np.asarray(scene.room.vertices_m)
+    lo, hi = v.min(0) + spec.margin_m, v.max(0) - spec.margin_m
+    ph = modulation_phases(modulation, scene)
+    ph = torch.zeros(st.src_body.shape[0], scene.period_samples) if ph is None else ph
+    gen = torch.Generator().manual_seed(spec.seed)
+    pos = torch.as_tensor(lo, dtype=torch.float32) + torch.as_tensor(hi - lo, dtype=torch.float32) * torch.rand(
+        spec.windows, 2, generator=gen
+    )
+    az = 2 * math.pi * torch.rand(spec.windows, generator=gen)
+    return pos, az, ph
+
+
+def fisher_at_0db(spec: EfficiencySpec, model: SpectralModel, poses: torch.Tensor, ph: torch.Tensor) -> np.ndarray:
+    """F (W, 2, 2) at 0 dB sensor SNR: F(SNR) = F(0 dB) · 10^(SNR/10)."""
+    with torch.no_grad():
+        return torch.cat(
+            [
+                fisher_information(model, poses[i : i + spec.batch], ph.double(), 0.0)[0]
+                for i in range(0, len(poses), spec.batch)
+            ]
+        ).numpy()
+
+
 def efficiency_sweep(spec: EfficiencySpec, cfg: MLConfig | None = None, scene: Scene | None = None) -> list[dict]:
     scene = scene or Scene()
     est = MaximumLikelihoodLocalizer(scene, cfg or MLConfig())
     crb_model = SpectralModel(scene, CRBConfig().spectral)
     st = scene.tensors(torch.float32)
-    v = np.asarray(scene.room.vertices_m)
-    lo, hi = v.min(0) + spec.margin_m, v.max(0) - spec.margin_m
     rows = []
     for mod in spec.modulations:
-        ph = modulation_phases(mod, scene)
-        ph = torch.zeros(st.src_body.shape[0], scene.period_samples) if ph is None else ph
-        gen = torch.Generator().manual_seed(spec.seed)
-        pos = torch.as_tensor(lo, dtype=torch.float32) + torch.as_tensor(hi - lo, dtype=torch.float32) * torch.rand(
-            spec.windows, 2, generator=gen
-        )
-        az = 2 * math.pi * torch.rand(spec.windows, generator=gen)
+        pos, az, ph = sweep_windows(spec, scene, mod)
         poses = torch.cat([pos, az[:, None]], -1).double()
-        with torch.no_grad():
-            f0 = torch.cat(
-                [
-                    fisher_information(crb_model, poses[i : i + spec.batch], ph.double(), 0.0)[0]
-                    for i in range(0, spec.windows, spec.batch)
-                ]
-            ).numpy()  # F at 0 dB: F(SNR) = F(0 dB) · 10^(SNR/10)
+        f0 = fisher_at_0db(spec, crb_model, poses, ph)
         for k, snr in enumerate(spec.snrs_db):
             noise = torch.Generator().manual_seed(spec.seed + 1000 * (k + 1))
             fisher = f0 * 10.0 ** (snr / 10.0)
@@ -145,6 +161,8 @@ def efficiency_sweep(spec: EfficiencySpec, cfg: MLConfig | None = None, scene: S
                 err = np.concatenate(est_xy) - pos.double().numpy()
                 stats = window_statistics(err, fisher, np.concatenate(ok), spec.bootstrap, spec.seed + k)
                 stats["cpu_ms_per_window"] = 1000 * cpu / spec.windows
+                stats["errors_m"] = err.tolist()  # per window, for `threshold` (interval errors)
+                stats["accepted_mask"] = np.concatenate(ok).tolist()
                 row[label] = stats
                 chi2[label] = np.concatenate(cost)
             # the grid's optimum is worse than the true basin's by more than one unit of χ²:
@@ -153,6 +171,7 @@ def efficiency_sweep(spec: EfficiencySpec, cfg: MLConfig | None = None, scene: S
             row["likelihood_outliers"] = int(
                 sum(chi2["grid"][i] - chi2["oracle"][i] <= 1.0 for i in row["grid"]["outliers_all"])
             )
+            row["chi2_grid_minus_oracle"] = (chi2["grid"] - chi2["oracle"]).tolist()
             rows.append(row)
             print(_line(row), flush=True)
     return rows
