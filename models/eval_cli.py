@@ -4,6 +4,7 @@
         --positions 8 --azimuths 16 --out reports/eval --name reference
     rotorloc eval bound-maps --modulations constant,slow_sine --snr 25 --out reports/crb
     rotorloc eval efficiency --modulations slow_sine --snr 10,25,60 --windows 192
+    rotorloc eval threshold reports/eval/efficiency --out reports/eval/threshold
 
 Only argparse at module level; the handlers import the models lazily.
 """
@@ -87,6 +88,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     ef.add_argument("--out", default="reports/eval/efficiency")
     ef.set_defaults(handler=_efficiency)
 
+    th = es.add_parser(
+        "threshold",
+        help="ML error in the threshold region: interval-error (MIE) prediction on efficiency runs' windows",
+    )
+    th.add_argument("efficiency", nargs="+", help="efficiency.json files (or their folders) of `eval efficiency`")
+    th.add_argument("--grid-spacing", type=float, default=0.05, help="ambiguity-surface grid spacing in m")
+    th.add_argument("--out", default="reports/eval/threshold")
+    th.set_defaults(handler=_threshold)
+
     dn = es.add_parser("demod-train", help="train the small network on the rotor-separable features")
     dn.add_argument("--modulation", default="offset_quadrature", help="a modulation that separates the rotors")
     dn.add_argument("--windows", type=int, default=65536, help="training windows")
@@ -161,6 +171,21 @@ def _efficiency(args: argparse.Namespace) -> int:
     print(HEADER, flush=True)
     rows = efficiency_sweep(spec, replace(MLConfig(), **options.get("ml", {})))
     for path in write_report(rows, spec, args.out, "rotorloc " + " ".join(sys.argv[1:])):
+        print(path)
+    return 0
+
+
+def _threshold(args: argparse.Namespace) -> int:
+    import sys
+
+    import torch
+
+    from models.physics.threshold import HEADER, ThresholdConfig, threshold_report
+
+    torch.set_num_threads(1)
+    print(HEADER, flush=True)
+    cfg = ThresholdConfig(grid_spacing_m=args.grid_spacing)
+    for path in threshold_report(args.efficiency, args.out, "rotorloc " + " ".join(sys.argv[1:]), cfg):
         print(path)
     return 0
 

@@ -32,7 +32,7 @@ def test_eval_subcommands_are_registered_on_the_root_cli():
     parser = build_parser()
     args = parser.parse_args(["eval", "table", "--estimators", "ml", "--snr", "inf,25", "--positions", "1"])
     assert args.positions == 1 and callable(args.handler)
-    for sub in (["eval", "bound-maps"], ["eval", "design"], ["eval", "slam"]):
+    for sub in (["eval", "bound-maps"], ["eval", "design"], ["eval", "slam"], ["eval", "threshold", "x.json"]):
         assert callable(parser.parse_args(sub).handler)
 
 

@@ -1,0 +1,353 @@
+"""The ML localizer's error in the threshold region: the method of interval errors (MIE).
+
+The Cramér–Rao bound is local: it describes errors inside the true basin of the
+likelihood. At low SNR the noise can lift another basin — here a wall-image sidelobe of
+the ambiguity surface — above the true one, and the ML estimate jumps there. MIE
+(Van Trees, Detection, Estimation and Modulation Theory I, §2.4; Richmond 2006) predicts
+the resulting MSE from the noiseless problem alone.
+
+For one window with true position θ₀ (azimuth and phases known) the noiseless ambiguity
+surface in the estimator's own units (`ml_estimator`: time-domain squared error over one
+period, summed over the microphones, m²·Pa² → Pa²) is
+
+    d²(θ) = ‖s(θ₀) − s(θ)‖² = (1/N) Σ_{m,u} w_u |S_mu(θ₀) − S_mu(θ)|².
+
+Its local minima θ_k ≠ θ₀ over the allowed box (the box edge included: the estimator is
+box-constrained) are the competing basins. With real white noise n of variance σ² per
+sample, the cost C(θ) = ‖s(θ₀) + n − s(θ)‖² prefers θ_k to θ₀ iff
+‖Δ_k‖² + 2⟨n, Δ_k⟩ < 0 with Δ_k = s(θ₀) − s(θ_k), and ⟨n, Δ_k⟩ ~ N(0, σ² ‖Δ_k‖²), so
+
+    P_k = Q(‖Δ_k‖ / (2σ)) = ½ erfc(‖Δ_k‖ / (2√2 σ))      (real noise, σ² per sample)
+
+(in the rfft domain each bin's complex noise has variance N σ², and the weighted sum
+above gives the same ⟨n, Δ⟩ variance). The predicted MSE of the window is
+
+    MSE ≈ (1 − Σ_k P_k) tr F⁻¹ + Σ_k P_k ‖θ_k − θ₀‖²
+
+(Σ P_k > 1 — the union bound past its use — is renormalised to 1). σ² = P_x 10^(−SNR/10)
+with P_x the window's mean-square signal (`sim.noise`, `crb`). At high SNR every P_k
+vanishes and the prediction is the bound; the union over pairs makes it an approximation,
+neither a bound above nor below.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from scipy.special import erfc, ndtr
+
+from models.physics.crb import CRBConfig
+from models.physics.efficiency import CHI2_2_999, EfficiencySpec, _interval, fisher_at_0db, sweep_windows
+from models.physics.spectral_model import SpectralConfig, SpectralModel
+from sim.scene import Scene
+
+
+@dataclass(frozen=True)
+class ThresholdConfig:
+    grid_spacing_m: float = 0.05  # the ambiguity surface's grid over the allowed box (basins ≈ λ_min/2 ≈ 1.2 m)
+    search_margin_m: float = 0.93  # the estimator's allowed box (`MLConfig.search_margin_m`)
+    true_basin_m: float = 0.15  # local minima nearer the truth than this are its own basin
+    batch: int = 16  # windows per forward-model call
+    spectral: SpectralConfig = SpectralConfig()  # the estimator's likelihood (float32)
+
+
+def pairwise_error_probability(distance_sq: np.ndarray | float, noise_var: np.ndarray | float) -> np.ndarray:
+    """P(C(θ_k) < C(θ₀)) = Q(‖Δ‖/(2σ)) for squared distances ‖Δ‖² (Pa²) and σ² per sample (Pa²)."""
+    d = np.sqrt(np.maximum(np.asarray(distance_sq, dtype=float), 0.0))
+    sigma = np.sqrt(np.asarray(noise_var, dtype=float))
+    return 0.5 * erfc(d / (2 * math.sqrt(2) * sigma))
+
+
+def squared_distance(s0: torch.Tensor, s: torch.Tensor, w: torch.Tensor, n_grid: int) -> torch.Tensor:
+    """(1/N) Σ_{m,u} w_u |S0 − S|² over the last two dims (M, U): the time-domain ‖s0 − s‖²."""
+    return (w * (s0 - s).abs().double() ** 2).sum((-2, -1)) / n_grid
+
+
+@dataclass
+class Competitors:
+    """The noiseless ambiguity surface's other basins, per window (lists of length W)."""
+
+    offsets_m: list[np.ndarray]  # (K_b, 2) θ_k − θ₀
+    distance_sq: list[np.ndarray]  # (K_b,) ‖s(θ₀) − s(θ_k)‖² in Pa²
+    power: np.ndarray  # (W,) mean-square signal P_x in Pa²
+    positions_m: np.ndarray | None = None  # (W, 2) θ₀
+    lines: tuple | None = None  # (x grid (n_x,), d²(x_i, y₀) (W, n_x), y grid (n_y,), d²(x₀, y_j) (W, n_y))
+
+
+class AmbiguitySurface:
+    """d²(θ) over the allowed box for windows of known pose, azimuth and phases."""
+
+    def __init__(self, scene: Scene, cfg: ThresholdConfig = ThresholdConfig()) -> None:
+        self.scene, self.cfg = scene, cfg
+        self.model = SpectralModel(scene, cfg.spectral)
+        v = np.asarray(scene.room.vertices_m)
+        lo, hi = v.min(0) + cfg.search_margin_m + 1e-6, v.max(0) - cfg.search_margin_m - 1e-6
+        n = np.maximum(np.ceil((hi - lo) / cfg.grid_spacing_m).astype(int) + 1, 2)
+        dt = cfg.spectral.dtype
+        self.xs = torch.linspace(float(lo[0]), float(hi[0]), int(n[0]), dtype=dt)
+        self.ys = torch.linspace(float(lo[1]), float(hi[1]), int(n[1]), dtype=dt)
+        gx, gy = torch.meshgrid(self.xs, self.ys, indexing="ij")
+        self.inside = scene.room.contains(torch.stack([gx, gy], -1).reshape(-1, 2), margin_m=cfg.search_margin_m)
+        self.inside = self.inside.reshape(len(self.xs), len(self.ys))
+
+    def surface(
+        self, positions: torch.Tensor, azimuths: torch.Tensor, phases: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, tuple[torch.Tensor, torch.Tensor] | None]:
+        """(d² (B, n_x, n_y) in Pa², P_x (B,), lines) for windows (B, 2), (B,), phases (R, N).
+
+        lines = (d²(x_i, y₀) (B, n_x), d²(x₀, y_j) (B, n_y)): the surface on the axis-parallel
+        lines through the truth (for the Ziv–Zakai bound); None where S is not separable.
+
+        First-order rectangle: S(x, y) = D + A(x) + B(y) (`SpectralModel.separable_images`), so
+        s(θ₀) − s(x_i, y_j) = a_i + b_j and d²_ij = |a_i|² + |b_j|² + 2⟨a_i, b_j⟩ from n_x + n_y
+        half-pose evaluations; otherwise every grid pose is evaluated.
+        """
+        m, dt = self.model, self.cfg.spectral.dtype
+        b = positions.shape[0]
+        mod = m.modulation(phases.to(dt).expand(b, *phases.shape[-2:]))
+        fold = m.support(mod.n)
+        w = fold[3]
+        az = azimuths.to(dt)
+
+        def poses(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:  # (B, G) each → (B, G, 3)
+            return torch.stack([x, y, az[:, None].expand_as(x)], -1)
+
+        p0 = positions.to(dt)
+        s0 = m.rfft_model(poses(p0[:, :1], p0[:, 1:]), mod, fold)  # (B, 1, M, U)
+        power = squared_distance(s0[:, 0], torch.zeros_like(s0[:, 0]), w, m.n_grid) / (
+            m.n_grid * m.st.mics_body.shape[0]
+        )
+        sep = m.separable_images()
+        nx, ny = len(self.xs), len(self.ys)
+        if sep is None:
+            gx, gy = torch.meshgrid(self.xs, self.ys, indexing="ij")
+            g = gx.reshape(-1).expand(b, -1), gy.reshape(-1).expand(b, -1)
+            chunks = [
+                m.rfft_model(poses(g[0][:, i : i + 64], g[1][:, i : i + 64]), mod, fold) for i in range(0, nx * ny, 64)
+            ]
+            d2 = torch.cat([squared_distance(s0, s, w, m.n_grid) for s in chunks], 1)
+            return d2.reshape(b, nx, ny), power, None
+        truth = poses(p0[:, :1], p0[:, 1:])  # (B, 1, 3)
+        a = m.rfft_model(truth, mod, fold, images=sep[0], direct=False) - m.rfft_model(
+            poses(self.xs.expand(b, -1), p0[:, 1:].expand(b, nx)), mod, fold, images=sep[0], direct=False
+        )  # (B, n_x, M, U): A(x₀) − A(x_i), the x-wall images
+        bb = m.rfft_model(truth, mod, fold, images=sep[1], direct=False) - m.rfft_model(
+            poses(p0[:, :1].expand(b, ny), self.ys.expand(b, -1)), mod, fold, images=sep[1], direct=False
+        )  # (B, n_y, M, U): B(y₀) − B(y_j), the y-wall images
+        wa, wb = (w * a).to(torch.complex128), (w * bb).to(torch.complex128)
+        aa = (wa.conj() * a).real.sum((-2, -1))  # (B, n_x)
+        bbn = (wb.conj() * bb).real.sum((-2, -1))  # (B, n_y)
+        ab = torch.einsum("bimu,bjmu->bij", wa.conj(), bb.to(torch.complex128)).real
+        d2 = (aa[:, :, None] + bbn[:, None, :] + 2 * ab) / m.n_grid
+        return d2, power, (aa / m.n_grid, bbn / m.n_grid)
+
+    def competitors(self, positions: torch.Tensor, azimuths: torch.Tensor, phases: torch.Tensor) -> Competitors:
+        """Local minima of d² over the allowed box other than the true basin, per window."""
+        offsets, dists, powers, lx, ly = [], [], [], [], []
+        for i in range(0, positions.shape[0], self.cfg.batch):
+            with torch.no_grad():
+                d2, power, lines = self.surface(
+                    positions[i : i + self.cfg.batch], azimuths[i : i + self.cfg.batch], phases
+                )
+            if lines is not None:
+                lx.append(lines[0].numpy())
+                ly.append(lines[1].numpy())
+            d2 = torch.where(self.inside, d2, torch.inf)
+            padded = torch.nn.functional.pad(d2[:, None], (1, 1, 1, 1), value=math.inf)[:, 0]
+            neigh = (
+                torch.stack(
+                    [
+                        padded[:, 1 + dx : padded.shape[1] - 1 + dx, 1 + dy : padded.shape[2] - 1 + dy]
+                        for dx in (-1, 0, 1)
+                        for dy in (-1, 0, 1)
+                        if (dx, dy) != (0, 0)
+                    ],
+                    0,
+                )
+                .min(0)
+                .values
+            )
+            is_min = (d2 <= neigh) & torch.isfinite(d2)
+            for j in range(d2.shape[0]):
+                ix, iy = torch.nonzero(is_min[j], as_tuple=True)
+                off = torch.stack([self.xs[ix], self.ys[iy]], -1).double() - positions[i + j].double()
+                keep = off.norm(dim=-1) > self.cfg.true_basin_m
+                offsets.append(off[keep].numpy())
+                dists.append(d2[j, ix, iy][keep].numpy())
+            powers.append(power.numpy())
+        lines = (
+            None
+            if not lx
+            else (self.xs.double().numpy(), np.concatenate(lx), self.ys.double().numpy(), np.concatenate(ly))
+        )
+        return Competitors(offsets, dists, np.concatenate(powers), positions.double().numpy(), lines)
+
+
+def interval_error_mse(comp: Competitors, crb_trace_m2: np.ndarray, snr_db: float) -> tuple[np.ndarray, np.ndarray]:
+    """(predicted MSE (W,) in m², outlier probability Σ_k P_k (W,), capped at 1) at `snr_db`."""
+    noise_var = comp.power * 10.0 ** (-snr_db / 10.0)
+    mse, p_out = np.empty(len(crb_trace_m2)), np.empty(len(crb_trace_m2))
+    for i, (off, d2) in enumerate(zip(comp.offsets_m, comp.distance_sq, strict=True)):
+        p = pairwise_error_probability(d2, noise_var[i]) if len(d2) else np.zeros(0)
+        total = p.sum()
+        if total > 1:
+            p, total = p / total, 1.0
+        mse[i] = (1 - total) * crb_trace_m2[i] + (p * (off**2).sum(-1)).sum()
+        p_out[i] = total
+    return mse, p_out
+
+
+def _near_integral(v: np.ndarray) -> np.ndarray:
+    """∫₀^v u Q(u) du = v² Q(v)/2 + (Φ(v) − ½ − v φ(v))/2 (→ ¼ as v → ∞)."""
+    phi = np.exp(-0.5 * v**2) / math.sqrt(2 * math.pi)
+    return 0.5 * v**2 * ndtr(-v) + 0.5 * (ndtr(v) - 0.5 - v * phi)
+
+
+def ziv_zakai(comp: Competitors, info_per_noise: np.ndarray, snr_db: float, near_m: float = 0.1) -> np.ndarray:
+    """Per-window terms z (W,) m² whose mean is a Ziv–Zakai lower bound on the prior-averaged MSE.
+
+    The vector ZZB (Bell, Steinberg, Ephraim & Van Trees 1997, eq. 31) for a uniform prior
+    over the allowed box Θ, with the offsets δ = h e_k along the axes and no valley filling
+    (both only make it weaker, still a bound):
+
+        E‖θ̂ − θ‖² ≥ Σ_k ∫₀^∞ h (1/|Θ|) ∫_{θ, θ+h e_k ∈ Θ} Q(‖s(θ) − s(θ + h e_k)‖ / 2σ) dθ dh,
+
+    Q(d/2σ) the error of the equally likely binary test between θ and θ + h e_k (the pairwise
+    probability above). The windows' poses are uniform over Θ, so the θ-integral is their
+    mean, taken with each window as either end of the pair: z = ½ Σ_k ∫ |t| Q(d(θ₀ + t e_k)/2σ) dt
+    along the line through θ₀ (`AmbiguitySurface.surface`'s lines). Within `near_m` of θ₀
+    d² = A_kk t² (A = σ²F, `crb.information_per_noise`) and the integral is closed-form;
+    beyond, d² is interpolated from the grid. At high SNR z → 1/F_xx + 1/F_yy ≤ tr F⁻¹: the
+    axis-aligned ZZB is the weaker (diagonal) local bound there, but it holds at every SNR.
+    """
+    if comp.lines is None or comp.positions_m is None:
+        raise ValueError("the Ziv–Zakai bound needs the separable surface's lines through the truth")
+    sigma = np.sqrt(comp.power * 10.0 ** (-snr_db / 10.0))[:, None]  # (W, 1)
+    z = np.zeros(len(comp.power))
+    for k, (grid, line) in enumerate(((comp.lines[0], comp.lines[1]), (comp.lines[2], comp.lines[3]))):
+        x0 = comp.positions_m[:, k : k + 1]  # (W, 1)
+        kq = np.sqrt(info_per_noise[:, k, k])[:, None] / (2 * sigma)  # Q(kq |t|) near θ₀
+        c_hi, c_lo = np.minimum(near_m, grid[-1] - x0), np.minimum(near_m, x0 - grid[0])
+        z += (0.5 * (_near_integral(kq * np.maximum(c_hi, 0)) + _near_integral(kq * np.maximum(c_lo, 0))) / kq**2)[:, 0]
+        step = (grid[1] - grid[0]) / 20
+        fine = np.arange(grid[0], grid[-1] + step / 2, step)  # (F,)
+        d2 = np.stack([np.interp(fine, grid, row) for row in line])  # (W, F)
+        t = np.abs(fine[None] - x0)
+        q = 0.5 * erfc(np.sqrt(np.maximum(d2, 0)) / (2 * math.sqrt(2) * sigma))
+        z += 0.5 * (np.where(t >= near_m, t * q, 0.0)).sum(-1) * step
+    return z
+
+
+def threshold_report(
+    efficiency_json: list[str | Path], out: str | Path, command: str, cfg: ThresholdConfig = ThresholdConfig()
+) -> list[Path]:
+    """MIE prediction on the windows of finished `rotorloc eval efficiency` runs, next to their errors."""
+    scene = Scene()
+    surf = AmbiguitySurface(scene, cfg)
+    crb_model = SpectralModel(scene, CRBConfig().spectral)
+    rows = []
+    for path in efficiency_json:
+        path = Path(path)
+        path = path / "efficiency.json" if path.is_dir() else path
+        run = json.loads(path.read_text())
+        spec = EfficiencySpec(**{k: tuple(v) if isinstance(v, list) else v for k, v in run["spec"].items()})
+        cache: dict[str, tuple] = {}
+        for r in run["rows"]:
+            mod = r["modulation"]
+            if mod not in cache:
+                pos, az, ph = sweep_windows(spec, scene, mod)
+                poses = torch.cat([pos, az[:, None]], -1).double()
+                cache[mod] = (surf.competitors(pos, az, ph), fisher_at_0db(spec, crb_model, poses, ph))
+            rows.append(_row(r, *cache[mod], spec))
+            print(_line(rows[-1]), flush=True)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "threshold.json").write_text(json.dumps({"config": repr(cfg), "rows": rows}, indent=2, default=float))
+    text = [
+        f"`{command}`",
+        "",
+        f"load average {os.getloadavg()[0]:.1f} at the end. Definitions: `models/physics/threshold.py`.",
+        "",
+        HEADER,
+        *[_line(r) for r in rows],
+        "",
+    ]
+    (out / "threshold.md").write_text("\n".join(text))
+    return [out / "threshold.json", out / "threshold.md"]
+
+
+def _row(r: dict, comp: Competitors, f0: np.ndarray, spec: EfficiencySpec, landing_m: float = 0.25) -> dict:
+    """One (modulation, SNR) row: the ML errors of an efficiency run against CRB, MIE and ZZB."""
+    snr = r["snr_db"]
+    scale = 10.0 ** (-snr / 10.0)
+    crb = np.trace(np.linalg.inv(f0), axis1=-2, axis2=-1) * scale
+    diag = (1 / f0[:, 0, 0] + 1 / f0[:, 1, 1]) * scale  # the axis-aligned ZZB's high-SNR limit
+    mse, p_out = interval_error_mse(comp, crb, snr)
+    zzb = ziv_zakai(comp, f0 * comp.power[:, None, None], snr)
+    g = r["grid"]
+    ok = np.asarray(g["accepted_mask"], dtype=bool)
+    err = np.asarray(g["errors_m"])
+    rows = np.stack([(err**2).sum(-1), crb, mse, zzb, diag], -1)[ok]
+    rng = np.random.default_rng(spec.seed)
+
+    def vs(col: int):
+        return lambda x: math.sqrt(x[:, 0].sum() / x[:, col].sum())
+
+    # where the observed outliers landed: at a predicted sidelobe (within `landing_m` of a θ_k)?
+    landed = [
+        bool(len(comp.offsets_m[i]) and np.linalg.norm(comp.offsets_m[i] - err[i], axis=-1).min() < landing_m)
+        for i in g["outliers_all"]
+    ]
+    out = {
+        "modulation": r["modulation"],
+        "snr_db": snr,
+        "windows": int(ok.sum()),
+        "rms_m": math.sqrt(rows[:, 0].mean()),
+        "crb_rms_m": math.sqrt(rows[:, 1].mean()),
+        "mie_rms_m": math.sqrt(rows[:, 2].mean()),
+        "zzb_rms_m": math.sqrt(rows[:, 3].mean()),
+        "zzb_high_snr_limit_rms_m": math.sqrt(rows[:, 4].mean()),
+        "mie_over_crb": math.sqrt(rows[:, 2].sum() / rows[:, 1].sum()),
+        "zzb_over_its_limit": math.sqrt(rows[:, 3].sum() / rows[:, 4].sum()),
+        "predicted_outliers": float(p_out[ok].sum()),
+        "observed_outliers": len(g["outliers_all"]),
+        "likelihood_outliers": r["likelihood_outliers"],
+        "outliers_at_a_sidelobe": int(sum(landed)),
+        "competitors_median": float(np.median([len(d) for d in comp.distance_sq])),
+        "mie_mse_m2": mse.tolist(),
+        "zzb_terms_m2": zzb.tolist(),
+        "outlier_probability": p_out.tolist(),
+        "chi2_outlier_threshold": CHI2_2_999,
+    }
+    for name, col in (("crb", 1), ("mie", 2), ("zzb", 3)):
+        out[f"vs_{name}"] = vs(col)(rows)
+        out[f"vs_{name}_ci"] = _interval(rows, vs(col), spec.bootstrap, rng)
+    return out
+
+
+def _ci(r: dict, key: str) -> str:
+    lo, hi = r[f"{key}_ci"]
+    return f"{r[key]:.2f} [{lo:.2f}, {hi:.2f}]"
+
+
+def _line(r: dict) -> str:
+    return (
+        f"| {r['modulation']} | {r['snr_db']:.0f} | {r['windows']} | {100 * r['crb_rms_m']:.3f} "
+        f"| {100 * r['mie_rms_m']:.3f} | {100 * r['zzb_rms_m']:.3f} ({r['zzb_over_its_limit']:.2f}) "
+        f"| {100 * r['rms_m']:.3f} | {_ci(r, 'vs_crb')} | {_ci(r, 'vs_mie')} | {_ci(r, 'vs_zzb')} "
+        f"| {r['predicted_outliers']:.1f} | {r['observed_outliers']} ({r['likelihood_outliers']}) "
+        f"| {r['outliers_at_a_sidelobe']} |"
+    )
+
+
+HEADER = (
+    "| modulation | SNR dB | windows | CRB RMS cm | MIE RMS cm | ZZB RMS cm (÷ its high-SNR limit) | ML RMS cm "
+    "| ML / CRB [95 % CI] | ML / MIE [95 % CI] | ML / ZZB [95 % CI] | predicted outliers Σ P_k "
+    "| observed outliers (likelihood's own) | of those at a predicted sidelobe (< 0.25 m) |\n|" + "---|" * 13
+)
