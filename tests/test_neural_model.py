@@ -104,6 +104,12 @@ def test_shipped_configs_load(tmp_path):
         # Fig. 6: the same budget as the learned entry (small stopped at this epoch)
         assert cfg.total_epochs * cfg.steps_per_epoch == 12 * small.steps_per_epoch
         assert cfg.net == small.net and cfg.random_rotor_offsets == small.random_rotor_offsets
+    learned = load_train_config("configs/train/fig6/small-learned-gradual_frequency.toml")
+    assert learned.total_epochs * learned.steps_per_epoch == 12 * small.steps_per_epoch
+    assert learned.joint_epochs > 0 and learned.init_modulation == "gradual_frequency"
+    fixed_gf = load_train_config("configs/train/fig6/small-fixed-gradual_frequency.toml")
+    same = ("seed", "batch_size", "steps_per_epoch", "network_lr", "net", "rotor_offset_spread_rad")
+    assert all(getattr(learned, k) == getattr(fixed_gf, k) for k in same)
 
 
 def test_config_errors_name_the_key(tmp_path):
@@ -130,3 +136,17 @@ def test_running_standardizer_learns_statistics_in_training_only():
     before = std.mean.clone()
     std(x + 100.0)
     torch.testing.assert_close(std.mean, before)
+
+
+def test_initial_plan_from_a_plan_file_equals_the_preset_it_holds(tmp_path):
+    from models.neural.plan_param import initial_plan
+    from sim.presets import preset
+
+    path = preset("offset").save(tmp_path / "offset.json")
+    beta, offset = initial_plan(f"plan:{path}", 4, 10)
+    ref_beta, ref_offset = initial_plan("offset", 4, 10)
+    torch.testing.assert_close(torch.as_tensor(beta), torch.as_tensor(ref_beta))
+    torch.testing.assert_close(torch.as_tensor(offset), torch.as_tensor(ref_offset))
+    assert abs(offset).max() > 1.0  # offset's r·90° constants came through the file
+    with pytest.raises(FileNotFoundError, match="not found"):
+        initial_plan(f"plan:{tmp_path / 'missing.json'}", 4, 10)

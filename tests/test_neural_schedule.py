@@ -29,3 +29,25 @@ def test_phase_lr_halves_every_20_epochs_from_the_joint_stage():
     assert phase_lr(PAPER, stages, 100) == 1e-3
     assert phase_lr(PAPER, stages, 120) == 5e-4
     assert phase_lr(PAPER, stages, 159) == 1e-3 / 4  # (159 − 100) // 20 = 2 halvings
+
+
+def test_warmup_stage_comes_first_with_the_phases_frozen_and_delays_the_lr_halving():
+    cfg = TrainConfig(warmup_epochs=4, rotor_cycle_epochs=0, joint_epochs=4, frozen_epochs=4, phase_lr_halving_epochs=2)
+    stages = paper_schedule(cfg)
+    assert [(s.name, s.epochs, s.trainable_rotors) for s in stages] == [
+        ("warmup", 4, ()), ("joint", 4, (0, 1, 2, 3)), ("frozen", 4, ()),
+    ]
+    assert cfg.total_epochs == 12
+    assert phase_lr(cfg, stages, 4) == cfg.phase_lr  # the joint stage's first epoch
+    assert phase_lr(cfg, stages, 6) == cfg.phase_lr / 2
+
+
+def test_sensor_snr_curriculum_ramps_down_to_the_target_range():
+    from models.neural.train import sensor_snr_range
+
+    cfg = TrainConfig(sensor_snr_db=(15.0, 30.0), sensor_snr_ramp_epochs=4, sensor_snr_ramp_db=40.0)
+    assert sensor_snr_range(cfg, 0) == (55.0, 70.0)
+    assert sensor_snr_range(cfg, 2) == (35.0, 50.0)
+    assert sensor_snr_range(cfg, 4) == sensor_snr_range(cfg, 9) == (15.0, 30.0)
+    assert sensor_snr_range(TrainConfig(sensor_snr_db=(15.0, 30.0)), 0) == (15.0, 30.0)
+    assert sensor_snr_range(TrainConfig(sensor_snr_ramp_epochs=4, sensor_snr_ramp_db=40.0), 0) is None

@@ -102,6 +102,9 @@ class TrainConfig:
     split_seed: int = 0
     batch_size: int = 50  # global, split across DDP ranks (paper: 50)
     steps_per_epoch: int = 4064  # paper: 0.8 · 254,016 / 50
+    # Not in the paper: the network alone first, on the initial plan, so that the phases'
+    # gradients come from a network that already localizes (0 = the paper's schedule).
+    warmup_epochs: int = 0
     # Paper schedule: 4 × 25 single-rotor epochs, 25 joint, 35 with the phases frozen.
     rotor_cycle_epochs: int = 25
     joint_epochs: int = 25
@@ -116,6 +119,10 @@ class TrainConfig:
     penalty_scale: float = 1e-4  # × the paper-weighted ℓ_phys: β in rad/s makes it O(10²)
     sensor_snr_db: tuple[float, float] | None = None  # uniform range per window; None = none
     phase_snr_db: tuple[float, float] | None = None
+    # Noise curriculum (not in the paper): the sensor-SNR range starts `sensor_snr_ramp_db`
+    # higher and comes down linearly to `sensor_snr_db` over the first `sensor_snr_ramp_epochs`.
+    sensor_snr_ramp_epochs: int = 0
+    sensor_snr_ramp_db: float = 0.0
     # Add a per-rotor constant uniform on [−π, π) to every window's phases (simulated and seen):
     # real shaft angles are not aligned, and the companion measures each rotor's constant.
     random_rotor_offsets: bool = False
@@ -136,7 +143,11 @@ class TrainConfig:
     @property
     def total_epochs(self) -> int:
         return (
-            self.net.n_rotors * self.rotor_cycle_epochs + self.joint_epochs + self.frozen_epochs + self.aggregate_epochs
+            self.warmup_epochs
+            + self.net.n_rotors * self.rotor_cycle_epochs
+            + self.joint_epochs
+            + self.frozen_epochs
+            + self.aggregate_epochs
         )
 
     def to_dict(self) -> dict[str, Any]:

@@ -11,13 +11,15 @@ from sim.phase_plan import PhasePlan
 
 
 def initial_plan(name: str, n_rotors: int, n_harmonics: int) -> tuple[np.ndarray, np.ndarray]:
-    """(β (R, K), offsets (R,)) of a preset (padded/cut to K harmonics), or zeros for "zero"."""
+    """(β (R, K), offsets (R,)) of a preset (padded/cut to K harmonics), of a plan file
+    ("plan:PATH", a `PhasePlan.save` JSON, e.g. reports/design/info_mean_25dB.json), or zeros
+    for "zero"."""
     beta, offset = np.zeros((n_rotors, n_harmonics)), np.zeros(n_rotors)
     if name == "zero":
         return beta, offset
     from sim.presets import preset
 
-    plan = preset(name)
+    plan = PhasePlan.load(name.removeprefix("plan:")) if name.startswith("plan:") else preset(name)
     if not isinstance(plan, PhasePlan):
         raise ValueError(
             f"init_modulation {name!r} is a sampled waveform, not a β plan; "

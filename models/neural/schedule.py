@@ -1,10 +1,11 @@
 """The paper's joint training schedule (§VI-C, §VIII-A) as a list of stages.
 
-Four single-rotor cycles (only rotor r's phases learn, the others are frozen), a joint
-stage (all phases learn), then the phases are frozen and only the network trains; an
-optional last stage trains through the geometric-median aggregation (§VII). The network
-always learns. The phase learning rate halves every `phase_lr_halving_epochs` from the
-joint ("fine-tuning") stage on.
+An optional warm-up (not in the paper: the network alone on the initial plan), four
+single-rotor cycles (only rotor r's phases learn, the others are frozen), a joint stage
+(all phases learn), then the phases are frozen and only the network trains; an optional
+last stage trains through the geometric-median aggregation (§VII). The network always
+learns. The phase learning rate halves every `phase_lr_halving_epochs` from the joint
+("fine-tuning") stage on.
 """
 
 from __future__ import annotations
@@ -25,7 +26,8 @@ class Stage:
 def paper_schedule(cfg: TrainConfig) -> list[Stage]:
     """The stages of `cfg` in order; stages of 0 epochs are dropped."""
     n_rot = cfg.net.n_rotors
-    stages = [Stage(f"rotor{r}", cfg.rotor_cycle_epochs, (r,)) for r in range(n_rot)]
+    stages = [Stage("warmup", cfg.warmup_epochs, ())]  # network only, on the initial plan
+    stages += [Stage(f"rotor{r}", cfg.rotor_cycle_epochs, (r,)) for r in range(n_rot)]
     stages += [
         Stage("joint", cfg.joint_epochs, tuple(range(n_rot))),
         Stage("frozen", cfg.frozen_epochs, ()),

@@ -201,6 +201,15 @@ def initialize_from(directory: Path, cfg: TrainConfig, model: JointModel) -> Non
         model.plan.offset_rad.copy_(tensors["plan/offset_rad"])
 
 
+def sensor_snr_range(cfg: TrainConfig, epoch: int) -> tuple[float, float] | None:
+    """The sensor-SNR range (dB) of `epoch` (0-based): `cfg.sensor_snr_db` raised by
+    `sensor_snr_ramp_db` at epoch 0, linearly less each epoch, reached at `sensor_snr_ramp_epochs`."""
+    if cfg.sensor_snr_db is None or cfg.sensor_snr_ramp_epochs <= 0:
+        return cfg.sensor_snr_db
+    shift = cfg.sensor_snr_ramp_db * max(0.0, 1.0 - epoch / cfg.sensor_snr_ramp_epochs)
+    return (cfg.sensor_snr_db[0] + shift, cfg.sensor_snr_db[1] + shift)
+
+
 def _step(
     model: nn.Module,
     joint: JointModel,
@@ -210,10 +219,11 @@ def _step(
     train_pos: np.ndarray,
     gen: torch.Generator,
     hdf5: HDF5Windows | None,
+    epoch: int = 0,
 ) -> tuple[torch.Tensor, dict]:
     j = cfg.aggregate_azimuths if stage.aggregate else 1
     n_pos = max(1, local_batch // j)
-    sensor = sample_snr(cfg.sensor_snr_db, n_pos * j, gen)
+    sensor = sample_snr(sensor_snr_range(cfg, epoch), n_pos * j, gen)
     phase = sample_snr(cfg.phase_snr_db, n_pos * j, gen)
     if hdf5 is None:
         pos, az = sample_poses(train_pos, n_pos, j, gen)
@@ -295,6 +305,7 @@ def train(
         if cfg.equal_rotor_rates:
             equalize_rates_(joint.plan.beta)
         gen = epoch_generator(cfg.seed, rank, epoch)
+        sensor_range = sensor_snr_range(cfg, epoch)  # logged; _step draws from it
         t0, sums = time.perf_counter(), {}
         bar = tqdm(
             range(cfg.steps_per_epoch),
@@ -303,7 +314,9 @@ def train(
             leave=False,
         )
         for _ in bar:
-            loss, terms = _step(model, joint, stage, cfg, cfg.batch_size // world, splits["train"], gen, hdf5)
+            loss, terms = _step(
+                model, joint, stage, cfg, cfg.batch_size // world, splits["train"], gen, hdf5, epoch
+            )
             opt.zero_grad(set_to_none=True)
             loss.backward()
             beta = joint.plan.beta
@@ -327,6 +340,7 @@ def train(
             "seconds": seconds,
             "network_lr": opt.param_groups[0]["lr"],
             "phase_lr": opt.param_groups[1]["lr"],
+            **({"sensor_snr_db": list(sensor_range)} if sensor_range is not None else {}),
             **{k: v / cfg.steps_per_epoch for k, v in sums.items()},
         }
         if (epoch + 1) % cfg.val_every_epochs == 0 or epoch + 1 == end_epoch:
