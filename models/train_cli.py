@@ -7,6 +7,8 @@ torchrun --nproc_per_node 2 -m models.train_cli --config … --out …   (DDP)
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import math
 import sys
 
 
@@ -16,6 +18,8 @@ def train_command(args: argparse.Namespace) -> int:
     from models.neural.train import train
 
     cfg = load_train_config(args.config)
+    if args.seed is not None:  # another draw of the same run (initial weights, data, noise)
+        cfg = dataclasses.replace(cfg, seed=args.seed)
     try:
         metrics = train(
             cfg,
@@ -39,6 +43,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--resume", action="store_true", help="continue from the checkpoint in --out")
     p.add_argument("--max-epochs", type=int, default=None, help="stop after this many epochs")
     p.add_argument("--device", default="cpu", help="cpu or cuda")
+    p.add_argument("--seed", type=int, default=None, help="override the config's seed")
     p.add_argument("--quiet", action="store_true", help="no progress bar or per-epoch lines")
     p.set_defaults(handler=train_command)
 
@@ -76,6 +81,24 @@ def compare_command(args: argparse.Namespace) -> int:
         runs[label] = Path(path)
     cfg = EvalConfig(n_azimuths=args.azimuths, max_positions=args.positions)
     for path in compare_modulations(runs, Path(args.out), cfg, args.name):
+        print(path)
+    return 0
+
+
+def snr_command(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from models.harness import EvalConfig
+    from models.neural.report import snr_sweep
+
+    runs = {}
+    for item in args.run:
+        label, sep, path = item.partition("=")
+        if not sep:
+            raise ValueError(f"--run {item!r}: expected LABEL=DIR (e.g. noiseless=models/data/neural_small_posthoc)")
+        runs[label] = Path(path)
+    cfg = EvalConfig(n_azimuths=args.azimuths, max_positions=args.positions)
+    for path in snr_sweep(runs, Path(args.out), cfg, args.snr_db, args.name):
         print(path)
     return 0
 
@@ -118,6 +141,20 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     cp.add_argument("--positions", type=int, default=24, help="test positions (spread over the test split)")
     cp.add_argument("--azimuths", type=int, default=32, help="azimuths per position")
     cp.set_defaults(handler=compare_command)
+    sp = subparsers.add_parser("train-snr", help="neural localizers at several sensor SNRs on the same test windows")
+    sp.add_argument("--run", action="append", required=True, help="LABEL=DIR, repeated")
+    sp.add_argument("--out", required=True, help="report folder")
+    sp.add_argument("--name", default="snr_sweep", help="file stem of the table")
+    sp.add_argument(
+        "--snr-db",
+        type=float,
+        nargs="+",
+        default=[5.0, 15.0, 20.0, 25.0, 35.0, math.inf],
+        help="sensor SNRs in dB (inf: noiseless)",
+    )
+    sp.add_argument("--positions", type=int, default=16, help="test positions (spread over the test split)")
+    sp.add_argument("--azimuths", type=int, default=16, help="azimuths per position")
+    sp.set_defaults(handler=snr_command)
     bp = subparsers.add_parser("train-bound", help="neural RMS over the Cramér–Rao bound on the same windows")
     bp.add_argument("--run", required=True, help="run directory")
     bp.add_argument("--out", required=True, help="report folder")

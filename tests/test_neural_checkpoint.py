@@ -147,3 +147,19 @@ def test_init_from_starts_with_that_runs_network_and_plan(run_dir):
     _, joint2, _, _ = build(other)
     with pytest.raises(CheckpointError, match="d_model"):
         initialize_from(run_dir, other, joint2)
+
+
+def test_snr_sweep_evaluates_every_run_at_every_snr_on_the_same_windows(run_dir, tmp_path):
+    import math
+
+    from models.harness import EvalConfig
+    from models.neural.report import snr_sweep
+
+    cfg = EvalConfig(n_azimuths=2, max_positions=2)
+    snr_sweep({"a": run_dir, "b": run_dir}, tmp_path, cfg, [0.0, math.inf])
+    rows = json.loads((tmp_path / "snr_sweep.json").read_text())["rows"]
+    assert list(rows) == ["a", "b"] and list(rows["a"]) == ["0", "inf"]
+    for snr in ("0", "inf"):  # same windows and noise for every run (timings aside)
+        assert rows["a"][snr]["rms_single_m"] == rows["b"][snr]["rms_single_m"]
+    assert rows["a"]["0"]["rms_single_m"] != rows["a"]["inf"]["rms_single_m"]  # the noise was added
+    assert "| a | " in (tmp_path / "snr_sweep.md").read_text()

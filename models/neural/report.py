@@ -320,6 +320,35 @@ def compare_modulations(runs: dict[str, Path], out: Path, cfg: EvalConfig, name:
     return [out / f"{name}.json", out / f"{name}.md", out / f"{name}_summary.json", out / f"{name}.png"]
 
 
+def snr_sweep(
+    runs: dict[str, Path], out: Path, cfg: EvalConfig, snrs_db: list[float], name: str = "snr_sweep"
+) -> list[Path]:
+    """RMS single / aggregated of each run at each sensor SNR, same test windows (positions,
+    azimuths, rotor constants, noise seed) for every run: `<name>.{json,md}`."""
+    out.mkdir(parents=True, exist_ok=True)
+    rows: dict[str, dict[str, dict]] = {}
+    for label, run in runs.items():
+        est = NeuralEstimator.load(run, name=f"neural-small ({label})")
+        rows[label] = {}
+        for snr in snrs_db:
+            rep = _eval(est, "reference", dataclasses.replace(cfg, sensor_snr_db=snr))
+            rows[label][f"{snr:g}"] = rep.metrics()
+    heads = [f"{s:g} dB" if math.isfinite(s) else "noiseless" for s in snrs_db]
+    lines = [
+        "RMS single / aggregated (cm), sensor SNR per column",
+        "",
+        "| model | " + " | ".join(heads) + " |",
+        "|---|" + "---|" * len(heads),
+    ]
+    for label, by_snr in rows.items():
+        cells = [f"{100 * m['rms_single_m']:.1f} / {100 * m['rms_aggregated_m']:.1f}" for m in by_snr.values()]
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    meta = {"positions": cfg.max_positions, "azimuths": cfg.n_azimuths, "runs": {k: str(v) for k, v in runs.items()}}
+    (out / f"{name}.json").write_text(json.dumps({**meta, "rows": rows}, indent=1, default=float))
+    (out / f"{name}.md").write_text("\n".join(lines) + "\n")
+    return [out / f"{name}.json", out / f"{name}.md"]
+
+
 def _epoch(run: Path) -> int | None:
     meta = json.loads((run / "checkpoint.json").read_text())
     return meta.get("epoch")
