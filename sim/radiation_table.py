@@ -198,30 +198,17 @@ def stencil(
     return rows.reshape(-1, 16), (wu[:, :, None] * wp[:, None, :]).reshape(-1, 16)
 
 
-def gather_sum(flat: torch.Tensor, rows: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
-    """Σ_t weights[l, t] · flat[rows[l, t]]: (L, C) from table rows flat (N, C). Compiled, one
-    fused loop: eager PyTorch would materialise the (L, 16, C) taps."""
-    return (flat[rows.reshape(-1)].reshape(*rows.shape, flat.shape[-1]) * weights[..., None]).sum(-2)
+def lookup(values: torch.Tensor, rho0_m: float, layout: torch.Tensor, rho: torch.Tensor, phi: torch.Tensor) -> torch.Tensor:
+    """`RadiationTable.lookup` on the table tensor.
 
-
-def lookup(
-    values: torch.Tensor, rho0_m: float, layout: torch.Tensor, rho: torch.Tensor, phi: torch.Tensor, fused: bool = False
-) -> torch.Tensor:
-    """`RadiationTable.lookup` on the table tensor; `fused` runs the gather through torch.compile.
-
-    The stencil (a floor of each listener's grid coordinates) is computed apart from the
-    gather: fused into it, Inductor would recompute it for every channel read — and two
-    roundings of one coordinate must not pick two stencils."""
+    The stencil (a floor of each listener's grid coordinates) is computed once per listener,
+    then the 16 weighted table rows are summed by `embedding_bag`, ATen's weighted gather-sum,
+    which never materialises the (L, 16, C) taps (stage times: `benchmarks/bench_forward.py
+    --stages`)."""
     n_u, n_phi = values.shape[1:3]
     rows, weights = stencil(n_u, n_phi, rho0_m, layout, rho.to(values.dtype), phi.to(values.dtype))
     flat = values.reshape(-1, values[0, 0, 0].numel())
-    if fused:
-        from sim.fast_kernel import compiled
-
-        out = compiled(gather_sum)(flat, rows, weights)
-    else:
-        taps = flat.index_select(0, rows.reshape(-1)).reshape(-1, 16, flat.shape[-1])
-        out = torch.bmm(weights[:, None, :], taps)
+    out = torch.nn.functional.embedding_bag(rows, flat, per_sample_weights=weights, mode="sum")
     return out.reshape(-1, *values.shape[3:])
 
 
@@ -255,11 +242,10 @@ def pattern_at(
     layout_of_rotor: torch.Tensor,  # (R,) long
     rho: torch.Tensor,  # (B, R, P, M) from `listeners`
     phi: torch.Tensor,  # (B, R, P, M)
-    fused: bool = False,
 ) -> torch.Tensor:
     """F at every listener of `listeners`, real planes (B, R, P, M, H, 2, J) (`carry` makes moments of it)."""
     layout = layout_of_rotor[None, :, None, None].expand_as(rho).reshape(-1)
-    f = lookup(values, rho0_m, layout, rho.reshape(-1), phi.reshape(-1), fused)
+    f = lookup(values, rho0_m, layout, rho.reshape(-1), phi.reshape(-1))
     return f.reshape(*rho.shape, *f.shape[1:])
 
 

@@ -181,49 +181,75 @@ def bin_amplitudes(
 ) -> torch.Tensor:
     """B_rmhn = Σ_p exp(−i 2π n τ̄/T_p) Σ_j (−i 2π n δ_max/T_p)^j / j! · m_rpmhj, (B, R, M, H, Nb).
 
-    mom: the moments as real planes (B, R, P, M, H, 2, J). With x_n = 2π n δ_max/T_p and
-    (−i)^j = a_j − i b_j, the sum over j is one real matrix product of [Re m | Im m] with
-    [[A, −B], [B, A]], A_jn = a_j x_n^j/j!, B_jn = b_j x_n^j/j!; the rest runs in real
-    arithmetic (complex temporaries of this size would dominate the cost).
+    mom: the moments as real planes (B, R, P, M, H, 2, J); n: the symmetric band −n_b … n_b of
+    `modulation_coefficients`. With x = 2π n δ_max/T_p the sum over j splits by parity into an
+    even part E(x) = Σ_{j even} (−1)^{j/2} x^j/j! m_j, the same at ±n, and an odd part
+    O(x) = −i Σ_{j odd} (−1)^{(j−1)/2} x^j/j! m_j, which flips sign; the centre phase's cosine is
+    even in n and its sine odd. So every product is formed once for n ≥ 0 in real arithmetic,
+    J multiply-adds per bin instead of the 4J of a complex product (complex temporaries of this
+    size would dominate the cost), and the bins ±n are a sum and a difference.
     """
-    x = (2 * math.pi * st.delta_scale_s / st.scene.period_s) * n.to(st.dtype)  # (Nb,)
+    n_b = (n.shape[0] - 1) // 2
+    if n.shape[0] != 2 * n_b + 1 or not torch.equal(n.cpu(), torch.arange(-n_b, n_b + 1)):
+        raise ValueError(f"bin_amplitudes takes the symmetric band −n_b … n_b; got {n.tolist()}")
+    k = torch.arange(n_b + 1, device=mom.device).to(st.dtype)  # n ≥ 0
+    x = (2 * math.pi * st.delta_scale_s / st.scene.period_s) * k
     powers = [torch.ones_like(x)]
     for j in range(1, n_terms):
         powers.append(powers[-1] * x / j)  # x^j / j!
-    taylor = torch.stack(powers)  # (J, Nb)
-    jj = torch.arange(n_terms, device=x.device)
-    a = torch.tensor([1.0, 0.0, -1.0, 0.0], dtype=x.dtype, device=x.device)[jj % 4, None] * taylor
-    b = torch.tensor([0.0, 1.0, 0.0, -1.0], dtype=x.dtype, device=x.device)[jj % 4, None] * taylor
-    weights = torch.cat([torch.cat([a, -b], 1), torch.cat([b, a], 1)], 0)  # (2J, 2Nb)
-    wavenumber = (-2 * math.pi / (st.scene.speed_of_sound_m_s * st.scene.period_s)) * n.to(st.dtype)  # (Nb,)
+    sign = torch.tensor([1.0, 1.0, -1.0, -1.0], dtype=x.dtype, device=x.device)  # (−1)^⌊j/2⌋
+    taylor = torch.stack(powers) * sign[torch.arange(n_terms) % 4, None].to(x.device)  # (J, n_b + 1)
+    wavenumber = (-2 * math.pi / (st.scene.speed_of_sound_m_s * st.scene.period_s)) * k
+    even, odd = taylor[0::2].contiguous(), taylor[1::2].contiguous()
     if st.compiled:
         from sim.fast_kernel import compiled
 
-        return torch.complex(*compiled(expand_bins)(mom, centre_dist, weights, wavenumber, True))
-    return torch.complex(*expand_bins(mom, centre_dist, weights, wavenumber))
+        cos, sin = compiled(centre_phases)(centre_dist, wavenumber)
+        # blocks of poses whose (…, H, 2, n_b + 1) intermediates stay in cache: Inductor stores
+        # them between its loops over orders and images (`benchmarks/bench_forward.py --stages`)
+        step = max(1, EXPAND_BLOCK // (mom[0, ..., 0].numel() * len(k)))
+        kernel = compiled(expand_bins)
+        blocks = [slice(i, i + step) for i in range(0, len(mom), step)]
+        parts = [kernel(mom[sl], cos[sl], sin[sl], even, odd, True) for sl in blocks]
+        a, b, c, d = (torch.cat(x) for x in zip(*parts)) if len(parts) > 1 else parts[0]
+    else:
+        a, b, c, d = expand_bins(mom, *centre_phases(centre_dist, wavenumber), even, odd)
+    re = torch.cat([(a - b)[..., 1:].flip(-1), a + b], -1)
+    im = torch.cat([(c - d)[..., 1:].flip(-1), c + d], -1)
+    return torch.complex(re, im)
+
+
+EXPAND_BLOCK = 2**19  # elements of one (…, H, 2, n_b + 1) intermediate of `expand_bins` per call
+
+
+def centre_phases(centre_dist: torch.Tensor, wavenumber: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """cos and sin of the centre delay's phase −2πn τ̄/T_p, (B, R, P, M, n_b + 1)."""
+    angle = centre_dist[..., None] * wavenumber
+    return torch.cos(angle), torch.sin(angle)
 
 
 def expand_bins(
-    mom: torch.Tensor, centre_dist: torch.Tensor, weights: torch.Tensor, wavenumber: torch.Tensor, fused: bool = False
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """The sum of `bin_amplitudes` for weights (2J, 2Nb) and −2πn/(c T_p) (Nb,): real, imaginary (B, R, M, H, Nb).
+    mom: torch.Tensor, cos: torch.Tensor, sin: torch.Tensor, even: torch.Tensor, odd: torch.Tensor, fused: bool = False
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The sums of `bin_amplitudes` for n ≥ 0, each (B, R, M, H, n_b + 1): Re B(±n) = a ± b, Im B(±n) = c ± d.
 
-    `fused` (for torch.compile) writes the product over j as a broadcast reduction, so that
-    Inductor folds it into the loop over images and never stores the (B, R, P, M, H, 2, Nb)
-    intermediate; eagerly that form would materialise 2J times more, so it is a matrix product."""
-    shape = mom.shape
-    n_bins = wavenumber.shape[0]
+    even/odd: the signed Taylor weights of the even and odd orders, (⌈J/2⌉ | ⌊J/2⌋, n_b + 1);
+    cos/sin: `centre_phases`. `fused` (for torch.compile) writes the products over j as
+    broadcast reductions, which Inductor turns into loops; eagerly that form would materialise
+    J/2 times more, so there they are matrix products."""
     if fused:
-        g = (mom.reshape(*shape[:-2], 2 * shape[-1], 1) * weights).sum(-2)
+        ev = (mom[..., 0::2, None] * even).sum(-2)  # (B, R, P, M, H, 2, n_b + 1): E_re, E_im
+        od = (mom[..., 1::2, None] * odd).sum(-2)  # Σ_odd w Re m, Σ_odd w Im m
     else:
-        g = mom.reshape(-1, 2 * shape[-1]) @ weights
-    g = g.reshape(*shape[:-2], 2, n_bins)  # (B, R, P, M, H, 2, Nb)
-    g_re, g_im = g[..., 0, :], g[..., 1, :]
-    angle = centre_dist[..., None] * wavenumber
-    c_re, c_im = torch.cos(angle)[..., None, :], torch.sin(angle)[..., None, :]  # (B, R, P, M, 1, Nb)
-    t_re = (g_re * c_re - g_im * c_im).sum(2)
-    t_im = (g_re * c_im + g_im * c_re).sum(2)
-    return t_re, t_im
+        ev, od = mom[..., 0::2] @ even, mom[..., 1::2] @ odd
+    e_re, e_im = ev[..., 0, :], ev[..., 1, :]
+    o_re, o_im = od[..., 1, :], -od[..., 0, :]  # O = −i Σ_odd w m
+    cos, sin = cos[..., None, :], sin[..., None, :]  # (B, R, P, M, 1, n_b + 1)
+    a = (e_re * cos - o_im * sin).sum(2)
+    b = (o_re * cos - e_im * sin).sum(2)
+    c = (e_im * cos + o_re * sin).sum(2)
+    d = (e_re * sin + o_im * cos).sum(2)
+    return a, b, c, d
 
 
 def _check_body_inside(st: SceneTensors, poses: torch.Tensor) -> None:
@@ -246,7 +272,7 @@ def _table_moments(st: SceneTensors, poses: torch.Tensor, n_terms: int) -> tuple
     _check_body_inside(st, poses)
     geometry, moments = (compiled(listeners), compiled(carry)) if st.compiled else (listeners, carry)
     rho, phi, vx, vy = geometry(poses, st.mics_body, st.centre_body, st.img_matrix[1:], st.img_offset[1:])
-    f = pattern_at(table.values, table.rho0_m, table.layout_of_rotor.to(poses.device), rho, phi, st.compiled)
+    f = pattern_at(table.values, table.rho0_m, table.layout_of_rotor.to(poses.device), rho, phi)
     near = torch.nonzero(rho < table.rho0_m)  # (K, 4) indices (b, r, p, m)
     if len(near):
         rel_src = (st.src_body - st.centre_body[:, None]).to(torch.float64)  # (R, S, 2)
