@@ -1,6 +1,7 @@
 """Forward-model speed, side by side: fast path, exact reference, pyroomacoustics.
 
     .venv/bin/python benchmarks/bench_forward.py [--quick] [--json out.json]
+    .venv/bin/python benchmarks/bench_forward.py --stages   # where a modulated call spends its time
 
 Reference setup (4 rotors × 256 sources × 4 harmonics, 8 microphones, 1025 samples, first
 order), float32, seeded random poses on the paper's grid. The fast path reads the image paths
@@ -80,18 +81,80 @@ def _pyroomacoustics_one_pose(scene: Scene, pose: torch.Tensor) -> tuple[float, 
     return seconds, room.mic_array.signals, fs
 
 
+def _ms(fn, repeat: int = 5) -> float:
+    """Median wall time of fn in ms, after two warm-up calls."""
+    fn(), fn()
+    times = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return 1e3 * float(np.median(times))
+
+
+def stages(st, poses: torch.Tensor, beta0: torch.Tensor) -> dict:
+    """Stage times (ms) of one modulated call on `poses`, and the alternatives the fast path chose against."""
+    import sim.synthesis as syn
+    from sim.radiation_table import listeners, stencil
+
+    ph = phase(beta0, period_grid(dtype=torch.float32))
+    coef, n = syn.modulation_coefficients(ph, st)
+    n_terms = syn.taylor_order(st, n, 10 * torch.finfo(torch.float32).eps)
+    table = st.radiation_table(n_terms)
+    mom, rho = syn._table_moments(st, poses, n_terms)
+    out = {"poses": len(poses), "band n_b": int(n.max()), "taylor terms": n_terms}
+    out["image moments from the table"] = _ms(lambda: syn._table_moments(st, poses, n_terms))
+    geo = listeners(poses, st.mics_body, st.centre_body, st.img_matrix[1:], st.img_offset[1:])
+    layout = table.layout_of_rotor[None, :, None, None].expand_as(geo[0]).reshape(-1)
+    rows, w = stencil(*table.values.shape[1:3], table.rho0_m, layout, geo[0].reshape(-1), geo[1].reshape(-1))
+    flat = table.values.reshape(-1, table.values[0, 0, 0].numel())
+    out["table gather: embedding_bag (used)"] = _ms(
+        lambda: torch.nn.functional.embedding_bag(rows, flat, per_sample_weights=w, mode="sum")
+    )
+    out["table gather: index_select + bmm"] = _ms(
+        lambda: torch.bmm(w[:, None], flat.index_select(0, rows.reshape(-1)).reshape(-1, 16, flat.shape[-1]))
+    )
+    out["bin expansion, blocks of poses (used)"] = _ms(lambda: syn.bin_amplitudes(st, mom, rho, n, n_terms))
+    block = syn.EXPAND_BLOCK
+    try:
+        syn.EXPAND_BLOCK = 1 << 40
+        out["bin expansion, one call"] = _ms(lambda: syn.bin_amplitudes(st, mom, rho, n, n_terms))
+    finally:
+        syn.EXPAND_BLOCK = block
+    out["spectrum (moments + bins + modulation)"] = _ms(lambda: spectrum(st, poses, ph))
+    amp, bins = spectrum(st, poses, ph)
+    out["render"] = _ms(lambda: syn.render(amp, bins, st, 1025))
+
+    def fwd_bwd():
+        beta = beta0.clone().requires_grad_()
+        synthesize(st, poses, phase(beta, period_grid(dtype=torch.float32)), chunk=len(poses)).pow(2).sum().backward()
+
+    out["forward + backward through β"] = _ms(fwd_bwd)
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--quick", action="store_true", help="smaller batches (a smoke run)")
     ap.add_argument("--json", default=None)
     ap.add_argument("--grid-poses", type=int, default=4096, help="poses timed for the full-grid estimate")
     ap.add_argument("--eager", action="store_true", help="without torch.compile (default: compiled)")
+    ap.add_argument("--stages", action="store_true", help="only the stage times of one modulated batch")
     args = ap.parse_args()
     torch.manual_seed(0)
     scene = Scene()
     st = scene.tensors(torch.float32, compiled=not args.eager)
     n = 128 if args.quick else 512
     poses = _poses(n)
+    beta0 = torch.zeros(4, 10)
+    beta0[:, 0] = torch.tensor([40.0, -30.0, 20.0, 35.0])
+    beta0[:, 4] = torch.tensor([5.0, 8.0, -6.0, 4.0])
+    if args.stages:
+        print(f"{platform.processor() or platform.machine()}, {torch.get_num_threads()} threads, {time.strftime('%F %H:%M')}")
+        print("| stage | ms |\n|---|---|")
+        for key, v in stages(st, poses[:BATCH], beta0).items():
+            print(f"| {key} | {v:.4g} |")
+        return
     res: dict = {
         "machine": f"{platform.processor() or platform.machine()}, {torch.get_num_threads()} threads",
         "date": time.strftime("%Y-%m-%d"),
@@ -109,9 +172,6 @@ def main() -> None:
     for name in ("slow_sine", "gradual_frequency"):
         ph = preset(name).phase_samples(1024).float()
         res[f"fast_{name}_poses_s"] = _rate(lambda ph=ph: synthesize(st, poses, ph, chunk=BATCH), n)
-    beta0 = torch.zeros(4, 10)
-    beta0[:, 0] = torch.tensor([40.0, -30.0, 20.0, 35.0])
-    beta0[:, 4] = torch.tensor([5.0, 8.0, -6.0, 4.0])
 
     def fwd_bwd():
         beta = beta0.clone().requires_grad_()
