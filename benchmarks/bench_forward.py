@@ -150,7 +150,8 @@ def main() -> None:
     beta0[:, 0] = torch.tensor([40.0, -30.0, 20.0, 35.0])
     beta0[:, 4] = torch.tensor([5.0, 8.0, -6.0, 4.0])
     if args.stages:
-        print(f"{platform.processor() or platform.machine()}, {torch.get_num_threads()} threads, {time.strftime('%F %H:%M')}")
+        machine = platform.processor() or platform.machine()
+        print(f"{machine}, {torch.get_num_threads()} threads, {time.strftime('%F %H:%M')}")
         print("| stage | ms |\n|---|---|")
         for key, v in stages(st, poses[:BATCH], beta0).items():
             print(f"| {key} | {v:.4g} |")

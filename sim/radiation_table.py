@@ -198,7 +198,9 @@ def stencil(
     return rows.reshape(-1, 16), (wu[:, :, None] * wp[:, None, :]).reshape(-1, 16)
 
 
-def lookup(values: torch.Tensor, rho0_m: float, layout: torch.Tensor, rho: torch.Tensor, phi: torch.Tensor) -> torch.Tensor:
+def lookup(
+    values: torch.Tensor, rho0_m: float, layout: torch.Tensor, rho: torch.Tensor, phi: torch.Tensor
+) -> torch.Tensor:
     """`RadiationTable.lookup` on the table tensor.
 
     The stencil (a floor of each listener's grid coordinates) is computed once per listener,

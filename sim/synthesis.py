@@ -211,7 +211,7 @@ def bin_amplitudes(
         kernel = compiled(expand_bins)
         blocks = [slice(i, i + step) for i in range(0, len(mom), step)]
         parts = [kernel(mom[sl], cos[sl], sin[sl], even, odd, True) for sl in blocks]
-        a, b, c, d = (torch.cat(x) for x in zip(*parts)) if len(parts) > 1 else parts[0]
+        a, b, c, d = (torch.cat(x) for x in zip(*parts, strict=True)) if len(parts) > 1 else parts[0]
     else:
         a, b, c, d = expand_bins(mom, *centre_phases(centre_dist, wavenumber), even, odd)
     re = torch.cat([(a - b)[..., 1:].flip(-1), a + b], -1)

@@ -231,8 +231,8 @@ def test_compiled_fast_path_agrees_with_the_eager_one(scene):
     """`scene.tensors(compiled=True)` runs the inner loop through torch.compile (~10–20 s cold);
     40 distinct poses span several of its blocks of poses (`sim.synthesis.EXPAND_BLOCK`)."""
     gen = torch.Generator().manual_seed(3)
-    poses = torch.cat([POSES, torch.rand(37, 3, dtype=torch.float64, generator=gen) * torch.tensor([3.0, 3.0, 6.0]) + 1.0])
-    poses = poses.float()
+    extra = torch.rand(37, 3, dtype=torch.float64, generator=gen) * torch.tensor([3.0, 3.0, 6.0]) + 1.0
+    poses = torch.cat([POSES, extra]).float()
     ph = _plan_phases(dtype=torch.float32)
     eager = synthesize(scene.tensors(torch.float32), poses, ph, n_samples=200)
     compiled = synthesize(scene.tensors(torch.float32, compiled=True), poses, ph, n_samples=200)
