@@ -91,3 +91,26 @@ def test_ambiguity_surface_is_the_direct_evaluation_and_mie_and_zzb_reach_the_lo
     info = f0 * comp.power[:, None, None]
     assert abs(ziv_zakai(comp, info, 60.0).mean() / (diag0 * 1e-6) - 1) < 0.02
     assert ziv_zakai(comp, info, 10.0).mean() > 1.05 * diag0 * 0.1
+
+
+def test_exhaustive_search_noise_has_the_sensor_variance_and_leaves_the_basin_only_at_low_snr():
+    from models.physics.exhaustive_ml import grid_search_outliers, projected_noise
+    from models.physics.threshold import ThresholdConfig, separable_distance
+
+    scene = Scene()
+    pos, az, ph = sweep_windows(EfficiencySpec(windows=2), scene, "slow_sine")
+    surf = AmbiguitySurface(scene, ThresholdConfig(grid_spacing_m=0.1))
+    with torch.no_grad():
+        a, b, w, _ = surf.differences(pos, az, ph)
+        _, (aa, _) = separable_distance(a, b, w, surf.model.n_grid)
+        na = projected_noise(a, w, surf.model.n_grid, 4000, torch.Generator().manual_seed(1))
+    # ⟨n, a_i⟩ ~ N(0, σ²‖a_i‖²) with σ = 1: 4000 draws give the variance to ±4.5 % (2σ)
+    assert torch.allclose(na.var(1)[aa > 0], aa[aa > 0], rtol=0.1)
+    comp = surf.competitors(pos, az, ph, keep_differences=True)
+    with torch.no_grad():
+        f, _ = fisher_information(
+            SpectralModel(scene, CRBConfig().spectral), torch.cat([pos, az[:, None]], -1).double(), ph.double(), 0.0
+        )
+    got = grid_search_outliers(surf, comp, f.numpy(), [-5.0, 60.0], draws=64)
+    assert got[60.0][0].max() == 0 and got[60.0][1].max() == 0
+    assert got[-5.0][0].mean() > 0.1 and (got[-5.0][1] > 0.05 * got[-5.0][0]).all()  # ≥ 22 cm away

@@ -54,6 +54,8 @@ class ThresholdConfig:
     search_margin_m: float = 0.93  # the estimator's allowed box (`MLConfig.search_margin_m`)
     true_basin_m: float = 0.15  # local minima nearer the truth than this are its own basin
     batch: int = 16  # windows per forward-model call
+    search_draws: int = 128  # noise draws per window of the exhaustive grid-search ML (`exhaustive_ml`)
+    search_max_snr_db: float = 30.0  # above, no draw leaves the true basin (none of 128 × 192 at 30 dB)
     spectral: SpectralConfig = SpectralConfig()  # the estimator's likelihood (float32)
 
 
@@ -69,6 +71,15 @@ def squared_distance(s0: torch.Tensor, s: torch.Tensor, w: torch.Tensor, n_grid:
     return (w * (s0 - s).abs().double() ** 2).sum((-2, -1)) / n_grid
 
 
+def separable_distance(a: torch.Tensor, b: torch.Tensor, w: torch.Tensor, n_grid: int):
+    """(d²_ij = ‖a_i + b_j‖² (B, n_x, n_y), (‖a_i‖² (B, n_x), ‖b_j‖² (B, n_y))) in the rfft weighting."""
+    wa, wb = (w * a).to(torch.complex128), (w * b).to(torch.complex128)
+    aa = (wa.conj() * a).real.sum((-2, -1)) / n_grid
+    bb = (wb.conj() * b).real.sum((-2, -1)) / n_grid
+    ab = torch.einsum("bimu,bjmu->bij", wa.conj(), b.to(torch.complex128)).real / n_grid
+    return aa[:, :, None] + bb[:, None, :] + 2 * ab, (aa, bb)
+
+
 @dataclass
 class Competitors:
     """The noiseless ambiguity surface's other basins, per window (lists of length W)."""
@@ -78,6 +89,7 @@ class Competitors:
     power: np.ndarray  # (W,) mean-square signal P_x in Pa²
     positions_m: np.ndarray | None = None  # (W, 2) θ₀
     lines: tuple | None = None  # (x grid (n_x,), d²(x_i, y₀) (W, n_x), y grid (n_y,), d²(x₀, y_j) (W, n_y))
+    differences: list | None = None  # per batch of windows: `AmbiguitySurface.differences`
 
 
 class AmbiguitySurface:
@@ -96,6 +108,46 @@ class AmbiguitySurface:
         self.inside = scene.room.contains(torch.stack([gx, gy], -1).reshape(-1, 2), margin_m=cfg.search_margin_m)
         self.inside = self.inside.reshape(len(self.xs), len(self.ys))
 
+    def _truth(self, positions: torch.Tensor, azimuths: torch.Tensor, phases: torch.Tensor):
+        """(S(θ₀) (B, 1, M, U), P_x (B,), w_u (U,), synth: xy (G, 2) → S (B, G, M, U))."""
+        m, dt = self.model, self.cfg.spectral.dtype
+        b = positions.shape[0]
+        mod = m.modulation(phases.to(dt).expand(b, *phases.shape[-2:]))
+        self._fold = fold = m.support(mod.n)
+        self._mod = mod
+        az = azimuths.to(dt)
+
+        def synth(xy: torch.Tensor, **kw) -> torch.Tensor:  # xy (B|1, G, 2)
+            xy = xy.to(dt).expand(b, *xy.shape[-2:]) if xy.dim() == 3 else xy.to(dt).expand(b, *xy.shape)
+            return m.rfft_model(torch.cat([xy, az[:, None, None].expand(b, xy.shape[1], 1)], -1), mod, fold, **kw)
+
+        s0 = synth(positions[:, None])
+        n_mic = m.st.mics_body.shape[0]
+        power = squared_distance(s0[:, 0], torch.zeros_like(s0[:, 0]), fold[3], m.n_grid) / (m.n_grid * n_mic)
+        return s0, power, fold[3], synth
+
+    def differences(self, positions: torch.Tensor, azimuths: torch.Tensor, phases: torch.Tensor):
+        """(a (B, n_x, M, U), b (B, n_y, M, U), w_u (U,), P_x (B,)) with s(θ₀) − s(x_i, y_j) = a_i + b_j.
+
+        First-order rectangle only (`SpectralModel.separable_images`): a_i = A(x₀) − A(x_i) over
+        the x-wall images, b_j = B(y₀) − B(y_j) over the y-wall images (the direct path cancels).
+        """
+        sep = self.model.separable_images()
+        if sep is None:
+            raise ValueError("the surface's separable differences need a first-order rectangular room")
+        _, power, w, synth = self._truth(positions, azimuths, phases)
+        p0 = positions
+        nx, ny = len(self.xs), len(self.ys)
+        line_x = torch.stack([self.xs, torch.zeros(nx, dtype=self.xs.dtype)], -1)[None] + torch.stack(
+            [torch.zeros_like(p0[:, 0]), p0[:, 1]], -1
+        )[:, None].to(self.xs.dtype)  # (B, n_x, 2): (x_i, y₀)
+        line_y = torch.stack([torch.zeros(ny, dtype=self.ys.dtype), self.ys], -1)[None] + torch.stack(
+            [p0[:, 0], torch.zeros_like(p0[:, 1])], -1
+        )[:, None].to(self.ys.dtype)  # (B, n_y, 2): (x₀, y_j)
+        a = synth(p0[:, None], images=sep[0], direct=False) - synth(line_x, images=sep[0], direct=False)
+        bb = synth(p0[:, None], images=sep[1], direct=False) - synth(line_y, images=sep[1], direct=False)
+        return a, bb, w, power
+
     def surface(
         self, positions: torch.Tensor, azimuths: torch.Tensor, phases: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor, tuple[torch.Tensor, torch.Tensor] | None]:
@@ -108,53 +160,35 @@ class AmbiguitySurface:
         s(θ₀) − s(x_i, y_j) = a_i + b_j and d²_ij = |a_i|² + |b_j|² + 2⟨a_i, b_j⟩ from n_x + n_y
         half-pose evaluations; otherwise every grid pose is evaluated.
         """
-        m, dt = self.model, self.cfg.spectral.dtype
+        m = self.model
         b = positions.shape[0]
-        mod = m.modulation(phases.to(dt).expand(b, *phases.shape[-2:]))
-        fold = m.support(mod.n)
-        w = fold[3]
-        az = azimuths.to(dt)
-
-        def poses(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:  # (B, G) each → (B, G, 3)
-            return torch.stack([x, y, az[:, None].expand_as(x)], -1)
-
-        p0 = positions.to(dt)
-        s0 = m.rfft_model(poses(p0[:, :1], p0[:, 1:]), mod, fold)  # (B, 1, M, U)
-        power = squared_distance(s0[:, 0], torch.zeros_like(s0[:, 0]), w, m.n_grid) / (
-            m.n_grid * m.st.mics_body.shape[0]
-        )
-        sep = m.separable_images()
-        nx, ny = len(self.xs), len(self.ys)
-        if sep is None:
+        if m.separable_images() is None:
+            s0, power, w, synth = self._truth(positions, azimuths, phases)
             gx, gy = torch.meshgrid(self.xs, self.ys, indexing="ij")
-            g = gx.reshape(-1).expand(b, -1), gy.reshape(-1).expand(b, -1)
-            chunks = [
-                m.rfft_model(poses(g[0][:, i : i + 64], g[1][:, i : i + 64]), mod, fold) for i in range(0, nx * ny, 64)
-            ]
-            d2 = torch.cat([squared_distance(s0, s, w, m.n_grid) for s in chunks], 1)
-            return d2.reshape(b, nx, ny), power, None
-        truth = poses(p0[:, :1], p0[:, 1:])  # (B, 1, 3)
-        a = m.rfft_model(truth, mod, fold, images=sep[0], direct=False) - m.rfft_model(
-            poses(self.xs.expand(b, -1), p0[:, 1:].expand(b, nx)), mod, fold, images=sep[0], direct=False
-        )  # (B, n_x, M, U): A(x₀) − A(x_i), the x-wall images
-        bb = m.rfft_model(truth, mod, fold, images=sep[1], direct=False) - m.rfft_model(
-            poses(p0[:, :1].expand(b, ny), self.ys.expand(b, -1)), mod, fold, images=sep[1], direct=False
-        )  # (B, n_y, M, U): B(y₀) − B(y_j), the y-wall images
-        wa, wb = (w * a).to(torch.complex128), (w * bb).to(torch.complex128)
-        aa = (wa.conj() * a).real.sum((-2, -1))  # (B, n_x)
-        bbn = (wb.conj() * bb).real.sum((-2, -1))  # (B, n_y)
-        ab = torch.einsum("bimu,bjmu->bij", wa.conj(), bb.to(torch.complex128)).real
-        d2 = (aa[:, :, None] + bbn[:, None, :] + 2 * ab) / m.n_grid
-        return d2, power, (aa / m.n_grid, bbn / m.n_grid)
+            g = torch.stack([gx.reshape(-1), gy.reshape(-1)], -1)
+            d2 = torch.cat([squared_distance(s0, synth(g[i : i + 64]), w, m.n_grid) for i in range(0, len(g), 64)], 1)
+            return d2.reshape(b, len(self.xs), len(self.ys)), power, None
+        a, bb, w, power = self.differences(positions, azimuths, phases)
+        d2, lines = separable_distance(a, bb, w, m.n_grid)
+        return d2, power, lines
 
-    def competitors(self, positions: torch.Tensor, azimuths: torch.Tensor, phases: torch.Tensor) -> Competitors:
-        """Local minima of d² over the allowed box other than the true basin, per window."""
-        offsets, dists, powers, lx, ly = [], [], [], [], []
+    def competitors(
+        self, positions: torch.Tensor, azimuths: torch.Tensor, phases: torch.Tensor, keep_differences: bool = False
+    ) -> Competitors:
+        """Local minima of d² over the allowed box other than the true basin, per window.
+
+        `keep_differences` keeps each batch's (a, b, w, P_x) (`differences`) for `exhaustive_ml`."""
+        offsets, dists, powers, lx, ly, kept = [], [], [], [], [], []
         for i in range(0, positions.shape[0], self.cfg.batch):
+            sl = slice(i, i + self.cfg.batch)
             with torch.no_grad():
-                d2, power, lines = self.surface(
-                    positions[i : i + self.cfg.batch], azimuths[i : i + self.cfg.batch], phases
-                )
+                if keep_differences:
+                    diff = self.differences(positions[sl], azimuths[sl], phases)
+                    kept.append(diff)
+                    d2, lines = separable_distance(diff[0], diff[1], diff[2], self.model.n_grid)
+                    power = diff[3]
+                else:
+                    d2, power, lines = self.surface(positions[sl], azimuths[sl], phases)
             if lines is not None:
                 lx.append(lines[0].numpy())
                 ly.append(lines[1].numpy())
@@ -186,7 +220,7 @@ class AmbiguitySurface:
             if not lx
             else (self.xs.double().numpy(), np.concatenate(lx), self.ys.double().numpy(), np.concatenate(ly))
         )
-        return Competitors(offsets, dists, np.concatenate(powers), positions.double().numpy(), lines)
+        return Competitors(offsets, dists, np.concatenate(powers), positions.double().numpy(), lines, kept or None)
 
 
 def interval_error_mse(comp: Competitors, crb_trace_m2: np.ndarray, snr_db: float) -> tuple[np.ndarray, np.ndarray]:
@@ -247,7 +281,7 @@ def ziv_zakai(comp: Competitors, info_per_noise: np.ndarray, snr_db: float, near
 def threshold_report(
     efficiency_json: list[str | Path], out: str | Path, command: str, cfg: ThresholdConfig = ThresholdConfig()
 ) -> list[Path]:
-    """MIE prediction on the windows of finished `rotorloc eval efficiency` runs, next to their errors."""
+    """MIE, grid-search ML and ZZB on the windows of finished `rotorloc eval efficiency` runs, beside their errors."""
     scene = Scene()
     surf = AmbiguitySurface(scene, cfg)
     crb_model = SpectralModel(scene, CRBConfig().spectral)
@@ -263,8 +297,18 @@ def threshold_report(
             if mod not in cache:
                 pos, az, ph = sweep_windows(spec, scene, mod)
                 poses = torch.cat([pos, az[:, None]], -1).double()
-                cache[mod] = (surf.competitors(pos, az, ph), fisher_at_0db(spec, crb_model, poses, ph))
-            rows.append(_row(r, *cache[mod], spec))
+                from models.physics.exhaustive_ml import grid_search_outliers  # (it builds on this module)
+
+                comp = surf.competitors(pos, az, ph, keep_differences=True)
+                f0 = fisher_at_0db(spec, crb_model, poses, ph)
+                snrs = [x["snr_db"] for x in run["rows"] if x["modulation"] == mod]
+                searched = [x for x in snrs if x <= cfg.search_max_snr_db]
+                gml = grid_search_outliers(surf, comp, f0, searched, cfg.search_draws, seed=spec.seed)
+                gml.update({x: None for x in snrs if x not in searched})
+                comp.differences = None
+                cache[mod] = (comp, f0, gml)
+            comp, f0, gml = cache[mod]
+            rows.append(_row(r, comp, f0, gml[r["snr_db"]], spec))
             print(_line(rows[-1]), flush=True)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -282,8 +326,8 @@ def threshold_report(
     return [out / "threshold.json", out / "threshold.md"]
 
 
-def _row(r: dict, comp: Competitors, f0: np.ndarray, spec: EfficiencySpec, landing_m: float = 0.25) -> dict:
-    """One (modulation, SNR) row: the ML errors of an efficiency run against CRB, MIE and ZZB."""
+def _row(r: dict, comp: Competitors, f0: np.ndarray, gml: tuple, spec: EfficiencySpec, landing_m: float = 0.25) -> dict:
+    """One (modulation, SNR) row: the ML errors of an efficiency run against CRB, MIE, grid-search ML, ZZB."""
     snr = r["snr_db"]
     scale = 10.0 ** (-snr / 10.0)
     crb = np.trace(np.linalg.inv(f0), axis1=-2, axis2=-1) * scale
@@ -293,7 +337,10 @@ def _row(r: dict, comp: Competitors, f0: np.ndarray, spec: EfficiencySpec, landi
     g = r["grid"]
     ok = np.asarray(g["accepted_mask"], dtype=bool)
     err = np.asarray(g["errors_m"])
-    rows = np.stack([(err**2).sum(-1), crb, mse, zzb, diag], -1)[ok]
+    if gml is None:  # not searched (above `search_max_snr_db`): the local bound
+        gml = (np.full(len(crb), np.nan), np.zeros(len(crb)))
+    gml_mse = np.where(np.isnan(gml[0]), crb, (1 - gml[0]) * crb + gml[1])  # `exhaustive_ml`
+    rows = np.stack([(err**2).sum(-1), crb, mse, zzb, diag, gml_mse], -1)[ok]
     rng = np.random.default_rng(spec.seed)
 
     def vs(col: int):
@@ -316,6 +363,9 @@ def _row(r: dict, comp: Competitors, f0: np.ndarray, spec: EfficiencySpec, landi
         "mie_over_crb": math.sqrt(rows[:, 2].sum() / rows[:, 1].sum()),
         "zzb_over_its_limit": math.sqrt(rows[:, 3].sum() / rows[:, 4].sum()),
         "predicted_outliers": float(p_out[ok].sum()),
+        "gml_rms_m": math.sqrt(rows[:, 5].mean()),
+        "gml_outliers": float(gml[0][ok].sum()),  # nan: not searched
+        "gml_mse_m2": gml_mse.tolist(),
         "observed_outliers": len(g["outliers_all"]),
         "likelihood_outliers": r["likelihood_outliers"],
         "outliers_at_a_sidelobe": int(sum(landed)),
@@ -325,7 +375,7 @@ def _row(r: dict, comp: Competitors, f0: np.ndarray, spec: EfficiencySpec, landi
         "outlier_probability": p_out.tolist(),
         "chi2_outlier_threshold": CHI2_2_999,
     }
-    for name, col in (("crb", 1), ("mie", 2), ("zzb", 3)):
+    for name, col in (("crb", 1), ("mie", 2), ("zzb", 3), ("gml", 5)):
         out[f"vs_{name}"] = vs(col)(rows)
         out[f"vs_{name}_ci"] = _interval(rows, vs(col), spec.bootstrap, rng)
     return out
@@ -337,17 +387,21 @@ def _ci(r: dict, key: str) -> str:
 
 
 def _line(r: dict) -> str:
+    gml_out = "—" if math.isnan(r["gml_outliers"]) else f"{r['gml_outliers']:.1f}"
     return (
         f"| {r['modulation']} | {r['snr_db']:.0f} | {r['windows']} | {100 * r['crb_rms_m']:.3f} "
-        f"| {100 * r['mie_rms_m']:.3f} | {100 * r['zzb_rms_m']:.3f} ({r['zzb_over_its_limit']:.2f}) "
-        f"| {100 * r['rms_m']:.3f} | {_ci(r, 'vs_crb')} | {_ci(r, 'vs_mie')} | {_ci(r, 'vs_zzb')} "
-        f"| {r['predicted_outliers']:.1f} | {r['observed_outliers']} ({r['likelihood_outliers']}) "
+        f"| {100 * r['zzb_rms_m']:.3f} ({r['zzb_over_its_limit']:.2f}) | {100 * r['mie_rms_m']:.3f} "
+        f"| {100 * r['gml_rms_m']:.3f} | {100 * r['rms_m']:.3f} | {_ci(r, 'vs_crb')} | {_ci(r, 'vs_zzb')} "
+        f"| {_ci(r, 'vs_mie')} | {_ci(r, 'vs_gml')} "
+        f"| {r['predicted_outliers']:.1f} | {gml_out} "
+        f"| {r['observed_outliers']} ({r['likelihood_outliers']}) "
         f"| {r['outliers_at_a_sidelobe']} |"
     )
 
 
 HEADER = (
-    "| modulation | SNR dB | windows | CRB RMS cm | MIE RMS cm | ZZB RMS cm (÷ its high-SNR limit) | ML RMS cm "
-    "| ML / CRB [95 % CI] | ML / MIE [95 % CI] | ML / ZZB [95 % CI] | predicted outliers Σ P_k "
-    "| observed outliers (likelihood's own) | of those at a predicted sidelobe (< 0.25 m) |\n|" + "---|" * 13
+    "| modulation | SNR dB | windows | CRB RMS cm | ZZB RMS cm (÷ its high-SNR limit) | MIE RMS cm "
+    "| grid-search ML RMS cm | ML RMS cm | ML / CRB [95 % CI] | ML / ZZB [95 % CI] | ML / MIE [95 % CI] "
+    "| ML / grid-search ML [95 % CI] | MIE outliers Σ P_k | grid-search ML outliers | observed outliers "
+    "(likelihood's own) | of those at a MIE sidelobe (< 0.25 m) |\n|" + "---|" * 16
 )
