@@ -326,7 +326,7 @@ def threshold_report(
     return [out / "threshold.json", out / "threshold.md"]
 
 
-def _row(r: dict, comp: Competitors, f0: np.ndarray, gml: tuple, spec: EfficiencySpec, landing_m: float = 0.25) -> dict:
+def _row(r: dict, comp: Competitors, f0: np.ndarray, gml: tuple, spec: EfficiencySpec) -> dict:
     """One (modulation, SNR) row: the ML errors of an efficiency run against CRB, MIE, grid-search ML, ZZB."""
     snr = r["snr_db"]
     scale = 10.0 ** (-snr / 10.0)
@@ -346,9 +346,15 @@ def _row(r: dict, comp: Competitors, f0: np.ndarray, gml: tuple, spec: Efficienc
     def vs(col: int):
         return lambda x: math.sqrt(x[:, 0].sum() / x[:, col].sum())
 
-    # where the observed outliers landed: at a predicted sidelobe (within `landing_m` of a θ_k)?
+    # where the observed outliers landed: nearer a predicted sidelobe θ_k than half its distance
+    # from the truth (the noise moves a shallow sidelobe's minimum by tens of cm at 10 dB)
     landed = [
-        bool(len(comp.offsets_m[i]) and np.linalg.norm(comp.offsets_m[i] - err[i], axis=-1).min() < landing_m)
+        bool(
+            len(comp.offsets_m[i])
+            and (
+                np.linalg.norm(comp.offsets_m[i] - err[i], axis=-1) < 0.5 * np.linalg.norm(comp.offsets_m[i], axis=-1)
+            ).any()
+        )
         for i in g["outliers_all"]
     ]
     out = {
@@ -403,5 +409,5 @@ HEADER = (
     "| modulation | SNR dB | windows | CRB RMS cm | ZZB RMS cm (÷ its high-SNR limit) | MIE RMS cm "
     "| grid-search ML RMS cm | ML RMS cm | ML / CRB [95 % CI] | ML / ZZB [95 % CI] | ML / MIE [95 % CI] "
     "| ML / grid-search ML [95 % CI] | MIE outliers Σ P_k | grid-search ML outliers | observed outliers "
-    "(likelihood's own) | of those at a MIE sidelobe (< 0.25 m) |\n|" + "---|" * 16
+    "(likelihood's own) | of those at a MIE sidelobe (nearer it than ½ its offset) |\n|" + "---|" * 16
 )
