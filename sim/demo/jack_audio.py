@@ -109,6 +109,7 @@ class JackWorldAudio:
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
         self._jackd: subprocess.Popen | None = None
+        self._env_server: str | None = None
         self.client = None
         self._offsets: deque[float] = deque(maxlen=64)
         self._t0 = 0.0
@@ -116,7 +117,8 @@ class JackWorldAudio:
     def start(self, timeout_s: float = 10.0) -> None:
         import jack
 
-        os.environ["JACK_DEFAULT_SERVER"] = self.server  # PortAudio connects here too
+        self._env_server = os.environ.get("JACK_DEFAULT_SERVER")
+        os.environ["JACK_DEFAULT_SERVER"] = self.server  # PortAudio connects here too (until stop)
         self._jackd = subprocess.Popen(
             [
                 "jackd",
@@ -279,3 +281,8 @@ class JackWorldAudio:
             except subprocess.TimeoutExpired:
                 self._jackd.kill()
             self._jackd = None
+            if os.environ.get("JACK_DEFAULT_SERVER") == self.server:  # as it was before start
+                if self._env_server is None:
+                    os.environ.pop("JACK_DEFAULT_SERVER", None)
+                else:
+                    os.environ["JACK_DEFAULT_SERVER"] = self._env_server
