@@ -103,9 +103,14 @@ def test_exhaustive_search_noise_has_the_sensor_variance_and_leaves_the_basin_on
     with torch.no_grad():
         a, b, w, _ = surf.differences(pos, az, ph)
         _, (aa, _) = separable_distance(a, b, w, surf.model.n_grid)
-        na = projected_noise(a, w, surf.model.n_grid, 4000, torch.Generator().manual_seed(1))
+        d2, _ = separable_distance(a, b, w, surf.model.n_grid)
+        na, nb = projected_noise([a, b], w, surf.model.n_grid, 4000, torch.Generator().manual_seed(1))
     # ⟨n, a_i⟩ ~ N(0, σ²‖a_i‖²) with σ = 1: 4000 draws give the variance to ±4.5 % (2σ)
     assert torch.allclose(na.var(1)[aa > 0], aa[aa > 0], rtol=0.1)
+    # one noise for both axes: Var⟨n, a_i + b_j⟩ = ‖a_i + b_j‖² (independent draws would drop 2⟨a_i, b_j⟩)
+    ij = (slice(None), slice(None), 3, 17)
+    joint = (na[:, :, :, None] + nb[:, :, None, :])[ij].var(1)
+    assert torch.allclose(joint, d2[:, 3, 17], rtol=0.1)
     comp = surf.competitors(pos, az, ph, keep_differences=True)
     with torch.no_grad():
         f, _ = fisher_information(
@@ -113,4 +118,5 @@ def test_exhaustive_search_noise_has_the_sensor_variance_and_leaves_the_basin_on
         )
     got = grid_search_outliers(surf, comp, f.numpy(), [-5.0, 60.0], draws=64)
     assert got[60.0][0].max() == 0 and got[60.0][1].max() == 0
-    assert got[-5.0][0].mean() > 0.1 and (got[-5.0][1] > 0.05 * got[-5.0][0]).all()  # ≥ 22 cm away
+    p, m = got[-5.0]
+    assert p.mean() > 0.1 and (m[p > 0] > 0.05 * p[p > 0]).all()  # outliers ≥ 22 cm away (RMS)

@@ -28,16 +28,19 @@ from models.physics.threshold import AmbiguitySurface, Competitors, separable_di
 
 
 def projected_noise(
-    a: torch.Tensor, w: torch.Tensor, n_grid: int, draws: int, generator: torch.Generator
-) -> torch.Tensor:
-    """⟨n, a_i⟩ (B, K, I) for unit-variance white noise n (K draws) and differences a (B, I, M, U)."""
-    b, _, m, u = a.shape
+    diffs: list[torch.Tensor], w: torch.Tensor, n_grid: int, draws: int, generator: torch.Generator
+) -> list[torch.Tensor]:
+    """[⟨n, a_i⟩ (B, K, I) for a in diffs (each (B, I, M, U))] for the same K draws of unit white noise n.
+
+    (One noise for all: ⟨n, a_i + b_j⟩ = ⟨n, a_i⟩ + ⟨n, b_j⟩ holds only for the same n.)"""
+    b, _, m, u = diffs[0].shape
     re = torch.randn(b, draws, m, u, generator=generator, dtype=torch.float64)
     im = torch.randn(b, draws, m, u, generator=generator, dtype=torch.float64)
     interior = (w > 1.5).to(torch.float64)  # w_u = 2: complex bins; w_u = 1: real (u = 0, N/2)
     scale = torch.sqrt(n_grid * torch.where(w > 1.5, 0.5, 1.0).to(torch.float64))
     z = torch.complex(re * scale, im * scale * interior)  # E|z|² = N σ² with σ = 1
-    return torch.einsum("bkmu,bimu->bki", (w * z).conj(), a.to(torch.complex128)).real / n_grid
+    wz = (w * z).conj()
+    return [torch.einsum("bkmu,bimu->bki", wz, a.to(torch.complex128)).real / n_grid for a in diffs]
 
 
 def grid_search_outliers(
@@ -64,8 +67,7 @@ def grid_search_outliers(
         i += a.shape[0]
         with torch.no_grad():
             d2, _ = separable_distance(a, bb, w, surf.model.n_grid)  # (B, n_x, n_y)
-            na = projected_noise(a, w, surf.model.n_grid, draws, gen).float()  # (B, K, n_x)
-            nb = projected_noise(bb, w, surf.model.n_grid, draws, gen).float()  # (B, K, n_y)
+            na, nb = (p.float() for p in projected_noise([a, bb], w, surf.model.n_grid, draws, gen))  # (B, K, n_x|n_y)
         d2 = torch.where(surf.inside, d2, torch.inf).float()
         err = grid[None] - torch.as_tensor(comp.positions_m[sl])[:, None]  # (B, G, 2)
         for snr in snrs_db:
