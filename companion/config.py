@@ -87,6 +87,7 @@ class ViewConfig:
     path: str | None = None  # the .rrd for mode = "save"
     web_port: int = 9090
     audio_every: int = 4  # log the waveforms of every n-th window
+    recording_id: str | None = None  # rerun recording id (default: a fresh one); one id merges streams
 
 
 @dataclass

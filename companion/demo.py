@@ -30,6 +30,7 @@ import os
 import signal
 import sys
 import time
+import uuid
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -126,6 +127,7 @@ level = "INFO"
 [view]
 mode = "{view}"
 {view_path}
+recording_id = "{recording_id}"
 """
 
 
@@ -148,6 +150,8 @@ async def _run_companion_process(world: SimWorld, opts: DemoOptions, block: int)
     out = Path("out")
     out.mkdir(exist_ok=True)
     cfg_path = out / "demo_companion.toml"
+    recording_id = f"demo-{uuid.uuid4()}"
+    companion_rrd = out / "demo_companion.rrd"  # merged with the truth into opts.rrd at the end
     cfg_path.write_text(
         COMPANION_TOML.format(
             port=world.fc.port,
@@ -156,7 +160,8 @@ async def _run_companion_process(world: SimWorld, opts: DemoOptions, block: int)
             estimator=opts.estimator,
             checkpoint=f'checkpoint = "{opts.checkpoint}"' if opts.checkpoint else "",
             view=opts.view,
-            view_path=f'path = "{Path(opts.rrd).resolve()}"' if opts.view == "save" else "",
+            view_path=f'path = "{companion_rrd.resolve()}"' if opts.view == "save" else "",
+            recording_id=recording_id,
         )
     )
     proc = await asyncio.create_subprocess_exec(
@@ -173,7 +178,7 @@ async def _run_companion_process(world: SimWorld, opts: DemoOptions, block: int)
                     health.update(rec)
 
     reader = asyncio.create_task(read_logs())
-    t0 = time.monotonic()
+    t0, world_t0 = time.monotonic(), world.clock.now()
     try:
         while time.monotonic() - t0 < opts.duration_s and proc.returncode is None:
             await asyncio.sleep(0.2)
@@ -186,10 +191,29 @@ async def _run_companion_process(world: SimWorld, opts: DemoOptions, block: int)
             proc.kill()
             await proc.wait()
         reader.cancel()
+    if opts.view == "save" and companion_rrd.exists():
+        save_with_truth(world, companion_rrd, Path(opts.rrd), recording_id, world_t0, world.clock.now())
     summary = _sink_summary(world, time.monotonic() - t0, "jack-dummy+portaudio (companion process)")
     summary.update({k: health.get(k) for k in ("windows", "estimates", "tracked", "rejected", "audio_gaps")})
     summary["companion_exit_code"] = proc.returncode
     return summary
+
+
+def save_with_truth(world: SimWorld, recorded: Path, out: Path, recording_id: str, t0: float, t1: float) -> None:
+    """`out`: the companion process's recording (`recorded`, removed) with the flight's true
+    position at 10 Hz on its `fc_time` timeline (`room/truth`), as the in-process view logs it."""
+    import rerun as rr
+
+    rec = rr.RecordingStream("rotorloc", recording_id=recording_id)
+    rec.save(str(out))
+    rec.log_file_from_path(recorded)
+    for t in np.arange(max(t0, 0.0), t1, 0.1):
+        p = world.fc.flight.pose(float(t))
+        rec.set_time("fc_time", duration=world.clock.fc_time_s(float(t)))
+        rec.log("room/truth", rr.Points2D([[p.x_m, p.y_m]], radii=0.04))
+    rec.flush()
+    rec.disconnect()
+    recorded.unlink()
 
 
 def jack_or_why(audio: str) -> str | None:

@@ -107,7 +107,7 @@ class LiveView:
     ) -> LiveView:
         import rerun as rr
 
-        rec = rr.RecordingStream("rotorloc")
+        rec = rr.RecordingStream("rotorloc", recording_id=cfg.recording_id)
         server = None
         if cfg.mode == "save":
             rec.save(cfg.path)

@@ -27,8 +27,13 @@ pytestmark = [
 
 
 def test_demo_through_jack_and_portaudio_localizes(tmp_path):
-    opts = DemoOptions(duration_s=45.0, flight_script="move:1.8,3.1,1.2:2;hover:600", audio="jack",
-                       view="save", rrd=str(tmp_path / "demo.rrd"))
+    opts = DemoOptions(
+        duration_s=45.0,
+        flight_script="move:1.8,3.1,1.2:2;hover:600",
+        audio="jack",
+        view="save",
+        rrd=str(tmp_path / "demo.rrd"),
+    )
     # a hang (seen once, 09:34 UTC, fresh clone, jackd alive and idle) must fail the test, not stall CI
     s = asyncio.run(asyncio.wait_for(run_demo(opts), timeout=240))
     assert s["audio_path"].startswith("jack-dummy+portaudio"), s
@@ -40,4 +45,4 @@ def test_demo_through_jack_and_portaudio_localizes(tmp_path):
     from rerun.chunk import RrdReader
 
     paths = {c.entity_path for c in RrdReader(opts.rrd).stream()}
-    assert {"/room/fix", "/audio/waveform"} <= paths
+    assert {"/room/fix", "/audio/waveform", "/room/truth"} <= paths  # the companion's view + the world's truth
