@@ -180,7 +180,8 @@ def _threshold(args: argparse.Namespace) -> int:
 
     import torch
 
-    from models.physics.threshold import HEADER, ThresholdConfig, threshold_report
+    from models.physics.threshold import ThresholdConfig
+    from models.physics.threshold_report import HEADER, threshold_report
 
     torch.set_num_threads(1)
     print(HEADER, flush=True)

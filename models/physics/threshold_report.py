@@ -1,0 +1,165 @@
+"""`rotorloc eval threshold`: the threshold-region references on an efficiency run's windows.
+
+For each (modulation, SNR) row of a finished `rotorloc eval efficiency` run it rebuilds the
+run's windows from its seed (`efficiency.sweep_windows`) and sets beside the stored ML errors:
+the CRB, the interval-error prediction and the Ziv–Zakai bound (`threshold`), and the
+exhaustive-search ML (`exhaustive_ml`), each as RMS over the accepted windows and as the ratio
+ML / reference with a bootstrap 95 % interval over windows.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from models.physics.crb import CRBConfig
+from models.physics.efficiency import CHI2_2_999, EfficiencySpec, _interval, fisher_at_0db, sweep_windows
+from models.physics.exhaustive_ml import grid_search_outliers
+from models.physics.spectral_model import SpectralModel
+from models.physics.threshold import (
+    AmbiguitySurface,
+    Competitors,
+    ThresholdConfig,
+    interval_error_mse,
+    ziv_zakai,
+)
+from sim.scene import Scene
+
+
+def threshold_report(
+    efficiency_json: list[str | Path], out: str | Path, command: str, cfg: ThresholdConfig | None = None
+) -> list[Path]:
+    """MIE, grid-search ML and ZZB on the windows of finished `rotorloc eval efficiency` runs, beside their errors."""
+    cfg = cfg or ThresholdConfig()
+    scene = Scene()
+    surf = AmbiguitySurface(scene, cfg)
+    crb_model = SpectralModel(scene, CRBConfig().spectral)
+    rows = []
+    for path in efficiency_json:
+        path = Path(path)
+        path = path / "efficiency.json" if path.is_dir() else path
+        run = json.loads(path.read_text())
+        spec = EfficiencySpec(**{k: tuple(v) if isinstance(v, list) else v for k, v in run["spec"].items()})
+        cache: dict[str, tuple] = {}
+        for r in run["rows"]:
+            mod = r["modulation"]
+            if mod not in cache:
+                pos, az, ph = sweep_windows(spec, scene, mod)
+                poses = torch.cat([pos, az[:, None]], -1).double()
+                comp = surf.competitors(pos, az, ph, keep_differences=True)
+                f0 = fisher_at_0db(spec, crb_model, poses, ph)
+                snrs = [x["snr_db"] for x in run["rows"] if x["modulation"] == mod]
+                searched = [x for x in snrs if x <= cfg.search_max_snr_db]
+                gml = grid_search_outliers(surf, comp, f0, searched, cfg.search_draws, seed=spec.seed)
+                gml.update({x: None for x in snrs if x not in searched})
+                comp.differences = None
+                cache[mod] = (comp, f0, gml)
+            comp, f0, gml = cache[mod]
+            rows.append(_row(r, comp, f0, gml[r["snr_db"]], spec))
+            print(_line(rows[-1]), flush=True)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "threshold.json").write_text(json.dumps({"config": repr(cfg), "rows": rows}, indent=2, default=float))
+    text = [
+        f"`{command}`",
+        "",
+        f"load average {os.getloadavg()[0]:.1f} at the end. Definitions: `models/physics/threshold.py`.",
+        "",
+        HEADER,
+        *[_line(r) for r in rows],
+        "",
+    ]
+    (out / "threshold.md").write_text("\n".join(text))
+    return [out / "threshold.json", out / "threshold.md"]
+
+
+def _row(r: dict, comp: Competitors, f0: np.ndarray, gml: tuple, spec: EfficiencySpec) -> dict:
+    """One (modulation, SNR) row: the ML errors of an efficiency run against CRB, MIE, grid-search ML, ZZB."""
+    snr = r["snr_db"]
+    scale = 10.0 ** (-snr / 10.0)
+    crb = np.trace(np.linalg.inv(f0), axis1=-2, axis2=-1) * scale
+    diag = (1 / f0[:, 0, 0] + 1 / f0[:, 1, 1]) * scale  # the axis-aligned ZZB's high-SNR limit
+    mse, p_out = interval_error_mse(comp, crb, snr)
+    zzb = ziv_zakai(comp, f0 * comp.power[:, None, None], snr)
+    g = r["grid"]
+    ok = np.asarray(g["accepted_mask"], dtype=bool)
+    err = np.asarray(g["errors_m"])
+    if gml is None:  # not searched (above `search_max_snr_db`): the local bound
+        gml = (np.full(len(crb), np.nan), np.zeros(len(crb)))
+    gml_mse = np.where(np.isnan(gml[0]), crb, (1 - gml[0]) * crb + gml[1])  # `exhaustive_ml`
+    rows = np.stack([(err**2).sum(-1), crb, mse, zzb, diag, gml_mse], -1)[ok]
+    rng = np.random.default_rng(spec.seed)
+
+    def vs(col: int):
+        return lambda x: math.sqrt(x[:, 0].sum() / x[:, col].sum())
+
+    # where the observed outliers landed: nearer a predicted sidelobe θ_k than half its distance
+    # from the truth (the noise moves a shallow sidelobe's minimum by tens of cm at 10 dB)
+    landed = [
+        bool(
+            len(comp.offsets_m[i])
+            and (
+                np.linalg.norm(comp.offsets_m[i] - err[i], axis=-1) < 0.5 * np.linalg.norm(comp.offsets_m[i], axis=-1)
+            ).any()
+        )
+        for i in g["outliers_all"]
+    ]
+    out = {
+        "modulation": r["modulation"],
+        "snr_db": snr,
+        "windows": int(ok.sum()),
+        "rms_m": math.sqrt(rows[:, 0].mean()),
+        "crb_rms_m": math.sqrt(rows[:, 1].mean()),
+        "mie_rms_m": math.sqrt(rows[:, 2].mean()),
+        "zzb_rms_m": math.sqrt(rows[:, 3].mean()),
+        "zzb_high_snr_limit_rms_m": math.sqrt(rows[:, 4].mean()),
+        "mie_over_crb": math.sqrt(rows[:, 2].sum() / rows[:, 1].sum()),
+        "zzb_over_its_limit": math.sqrt(rows[:, 3].sum() / rows[:, 4].sum()),
+        "predicted_outliers": float(p_out[ok].sum()),
+        "gml_rms_m": math.sqrt(rows[:, 5].mean()),
+        "gml_outliers": float(gml[0][ok].sum()),  # nan: not searched
+        "gml_mse_m2": gml_mse.tolist(),
+        "observed_outliers": len(g["outliers_all"]),
+        "likelihood_outliers": r["likelihood_outliers"],
+        "outliers_at_a_sidelobe": int(sum(landed)),
+        "competitors_median": float(np.median([len(d) for d in comp.distance_sq])),
+        "mie_mse_m2": mse.tolist(),
+        "zzb_terms_m2": zzb.tolist(),
+        "outlier_probability": p_out.tolist(),
+        "chi2_outlier_threshold": CHI2_2_999,
+    }
+    for name, col in (("crb", 1), ("mie", 2), ("zzb", 3), ("gml", 5)):
+        out[f"vs_{name}"] = vs(col)(rows)
+        out[f"vs_{name}_ci"] = _interval(rows, vs(col), spec.bootstrap, rng)
+    return out
+
+
+def _ci(r: dict, key: str) -> str:
+    lo, hi = r[f"{key}_ci"]
+    return f"{r[key]:.2f} [{lo:.2f}, {hi:.2f}]"
+
+
+def _line(r: dict) -> str:
+    gml_out = "—" if math.isnan(r["gml_outliers"]) else f"{r['gml_outliers']:.1f}"
+    return (
+        f"| {r['modulation']} | {r['snr_db']:.0f} | {r['windows']} | {100 * r['crb_rms_m']:.3f} "
+        f"| {100 * r['zzb_rms_m']:.3f} ({r['zzb_over_its_limit']:.2f}) | {100 * r['mie_rms_m']:.3f} "
+        f"| {100 * r['gml_rms_m']:.3f} | {100 * r['rms_m']:.3f} | {_ci(r, 'vs_crb')} | {_ci(r, 'vs_zzb')} "
+        f"| {_ci(r, 'vs_mie')} | {_ci(r, 'vs_gml')} "
+        f"| {r['predicted_outliers']:.1f} | {gml_out} "
+        f"| {r['observed_outliers']} ({r['likelihood_outliers']}) "
+        f"| {r['outliers_at_a_sidelobe']} |"
+    )
+
+
+HEADER = (
+    "| modulation | SNR dB | windows | CRB RMS cm | ZZB RMS cm (÷ its high-SNR limit) | MIE RMS cm "
+    "| grid-search ML RMS cm | ML RMS cm | ML / CRB [95 % CI] | ML / ZZB [95 % CI] | ML / MIE [95 % CI] "
+    "| ML / grid-search ML [95 % CI] | MIE outliers Σ P_k | grid-search ML outliers | observed outliers "
+    "(likelihood's own) | of those at a MIE sidelobe (nearer it than ½ its offset) |\n|" + "---|" * 16
+)
