@@ -1,6 +1,6 @@
 """Speed of the maximum-likelihood localizer (issue 5 target: ≤ 100 ms per window).
 
-    .venv/bin/python benchmarks/bench_ml_estimator.py [--windows 16] [--modulations a,b]
+    .venv/bin/python benchmarks/bench_ml_estimator.py [--windows 16] [--modulations a,b] [--option ml.KEY=VALUE]
 
 Reference setup, float32, 25 dB sensor SNR, seeded random poses inside the grid; one batch
 of `--windows` windows per modulation through `MaximumLikelihoodLocalizer.fit`. Reports
@@ -16,13 +16,15 @@ import math
 import os
 import platform
 import time
+from dataclasses import replace
 from datetime import UTC, datetime
 
 import torch
 
 from models.harness import simulate_windows
 from models.physics.crb import CRBConfig, fisher_information, rms_bound_m
-from models.physics.ml_estimator import MaximumLikelihoodLocalizer
+from models.physics.eval_table import parse_options
+from models.physics.ml_estimator import MaximumLikelihoodLocalizer, MLConfig
 from models.physics.spectral_model import SpectralModel
 from sim.presets import preset
 from sim.scene import Scene
@@ -43,13 +45,16 @@ def main() -> None:
     ap.add_argument("--modulations", default="constant,slow_sine,gradual_frequency,fast_sine")
     ap.add_argument("--snr", type=float, default=25.0)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--option", action="append", default=[], help="ML option ml.KEY=VALUE, repeatable")
     args = ap.parse_args()
     scene = Scene()
-    est = MaximumLikelihoodLocalizer(scene)
+    options = parse_options(args.option).get("ml", {})
+    est = MaximumLikelihoodLocalizer(scene, replace(MLConfig(), **options))
     crb_model = SpectralModel(scene, CRBConfig().spectral)
     load = os.getloadavg()[0]
     print(f"{datetime.now(UTC):%Y-%m-%d %H:%M} UTC, {platform.machine()}, {os.cpu_count()} cores, "
-          f"torch {torch.__version__}, {torch.get_num_threads()} threads, load average {load:.1f}\n")
+          f"torch {torch.__version__}, {torch.get_num_threads()} threads, load average {load:.1f}, "
+          f"options {options or 'default'}\n")
     print("| modulation | windows | wall ms/window | CPU ms/window | poses/window | forward poses/s "
           "| RMS cm | bound cm | converged |")
     print("|---|---|---|---|---|---|---|---|---|")
