@@ -29,6 +29,7 @@ What made it hold on the loaded 2-core VM (each measured, benchmarks/RESULTS.md)
 from __future__ import annotations
 
 import ctypes.util
+import logging
 import os
 import shutil
 import subprocess
@@ -38,6 +39,8 @@ from collections import deque
 from collections.abc import Callable
 
 import numpy as np
+
+log = logging.getLogger(__name__)
 
 SERVER_NAME = "rotorloc-demo"  # + this process id: never a stale server of an earlier run
 # Render this far ahead of the graph: a few chunks plus their render time, and less than
@@ -142,6 +145,9 @@ class JackWorldAudio:
             stdout=subprocess.DEVNULL,
             stderr=subprocess.DEVNULL,
         )
+        # libjack prints every refused connection while the server starts: to the debug log
+        jack.set_error_function(lambda msg: log.debug("libjack: %s", msg))
+        jack.set_info_function(lambda msg: log.debug("libjack: %s", msg))
         deadline = time.monotonic() + timeout_s
         while True:
             if self._jackd.poll() is not None or time.monotonic() > deadline:
@@ -152,6 +158,7 @@ class JackWorldAudio:
                 break
             except jack.JackOpenError:
                 time.sleep(0.1)
+        jack.set_error_function(lambda msg: log.warning("libjack: %s", msg))  # connected: errors count again
         self.outports = [self.client.outports.register(f"mic_{m}") for m in range(self.channels)]
         self.client.set_process_callback(self._process)
         self.client.set_xrun_callback(self._xrun)
