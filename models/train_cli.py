@@ -67,18 +67,26 @@ def report_command(args: argparse.Namespace) -> int:
     return 0
 
 
+def _labelled_runs(items: list[str], example: str) -> dict:
+    """--run LABEL=DIR arguments as {label: Path}."""
+    from pathlib import Path
+
+    runs = {}
+    for item in items:
+        label, sep, path = item.partition("=")
+        if not sep:
+            raise ValueError(f"--run {item!r}: expected LABEL=DIR (e.g. {example})")
+        runs[label] = Path(path)
+    return runs
+
+
 def compare_command(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from models.harness import EvalConfig
     from models.neural.report import compare_modulations
 
-    runs = {}
-    for item in args.run:
-        label, sep, path = item.partition("=")
-        if not sep:
-            raise ValueError(f"--run {item!r}: expected LABEL=DIR (e.g. learned=runs/small-e20)")
-        runs[label] = Path(path)
+    runs = _labelled_runs(args.run, "learned=runs/small-e20")
     cfg = EvalConfig(n_azimuths=args.azimuths, max_positions=args.positions)
     for path in compare_modulations(runs, Path(args.out), cfg, args.name):
         print(path)
@@ -91,12 +99,7 @@ def snr_command(args: argparse.Namespace) -> int:
     from models.harness import EvalConfig
     from models.neural.report import snr_sweep
 
-    runs = {}
-    for item in args.run:
-        label, sep, path = item.partition("=")
-        if not sep:
-            raise ValueError(f"--run {item!r}: expected LABEL=DIR (e.g. noiseless=models/data/neural_small_posthoc)")
-        runs[label] = Path(path)
+    runs = _labelled_runs(args.run, "noiseless=models/data/neural_small_posthoc")
     cfg = EvalConfig(n_azimuths=args.azimuths, max_positions=args.positions)
     for path in snr_sweep(runs, Path(args.out), cfg, args.snr_db, args.name):
         print(path)
