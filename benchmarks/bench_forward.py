@@ -42,8 +42,9 @@ def _poses(n: int, seed: int = 0) -> torch.Tensor:
     return torch.as_tensor(grid[idx], dtype=torch.float32)
 
 
-def _rate(fn, n_poses: int, repeat: int = 2) -> float:
-    fn()  # warm-up (and, compiled, the compilation for this input's shapes)
+def _rate(fn, n_poses: int, repeat: int = 5) -> float:
+    """Poses per second of the fastest of `repeat` calls (this VM's calls vary by ±25 %)."""
+    fn(), fn()  # warm-up (and, compiled, the compilations for this input's shapes)
     best = math.inf
     for _ in range(repeat):
         t0 = time.perf_counter()
