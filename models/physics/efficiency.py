@@ -200,20 +200,21 @@ HEADER = (
 )
 
 
-def write_report(rows: list[dict], spec: EfficiencySpec, out: str | Path, command: str) -> list[Path]:
+def write_table(out: str | Path, name: str, payload: dict, command: str, about: str, header: str, lines: list[str]):
+    """`name`.json (payload) and `name`.md (the command, `about` with the load at the end, the table) in `out`."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "efficiency.json").write_text(json.dumps({"spec": spec.__dict__, "rows": rows}, indent=2, default=float))
-    text = [
-        f"`{command}`",
-        "",
+    (out / f"{name}.json").write_text(json.dumps(payload, indent=2, default=float))
+    about = f"{about}load average {os.getloadavg()[0]:.1f} at the end. Definitions: `models/physics/{name}.py`."
+    (out / f"{name}.md").write_text("\n".join([f"`{command}`", "", about, "", header, *lines, ""]))
+    return [out / f"{name}.json", out / f"{name}.md"]
+
+
+def write_report(rows: list[dict], spec: EfficiencySpec, out: str | Path, command: str) -> list[Path]:
+    about = (
         f"{spec.windows} seeded random poses per modulation (uniform over the allowed square, margin "
         f"{spec.margin_m} m, uniform azimuth), an independent noise draw per SNR; statistics over the accepted "
-        f"windows; load average {os.getloadavg()[0]:.1f} at the end. Definitions: `models/physics/efficiency.py`.",
-        "",
-        HEADER,
-        *[_line(r) for r in rows],
-        "",
-    ]
-    (out / "efficiency.md").write_text("\n".join(text))
-    return [out / "efficiency.json", out / "efficiency.md"]
+        "windows; "
+    )
+    payload = {"spec": spec.__dict__, "rows": rows}
+    return write_table(out, "efficiency", payload, command, about, HEADER, [_line(r) for r in rows])

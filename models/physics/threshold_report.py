@@ -11,14 +11,20 @@ from __future__ import annotations
 
 import json
 import math
-import os
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from models.physics.crb import CRBConfig
-from models.physics.efficiency import CHI2_2_999, EfficiencySpec, _interval, fisher_at_0db, sweep_windows
+from models.physics.efficiency import (
+    CHI2_2_999,
+    EfficiencySpec,
+    _interval,
+    fisher_at_0db,
+    sweep_windows,
+    write_table,
+)
 from models.physics.exhaustive_ml import grid_search_outliers
 from models.physics.spectral_model import SpectralModel
 from models.physics.threshold import (
@@ -62,20 +68,8 @@ def threshold_report(
             comp, f0, gml = cache[mod]
             rows.append(_row(r, comp, f0, gml[r["snr_db"]], spec))
             print(_line(rows[-1]), flush=True)
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "threshold.json").write_text(json.dumps({"config": repr(cfg), "rows": rows}, indent=2, default=float))
-    text = [
-        f"`{command}`",
-        "",
-        f"load average {os.getloadavg()[0]:.1f} at the end. Definitions: `models/physics/threshold.py`.",
-        "",
-        HEADER,
-        *[_line(r) for r in rows],
-        "",
-    ]
-    (out / "threshold.md").write_text("\n".join(text))
-    return [out / "threshold.json", out / "threshold.md"]
+    payload = {"config": repr(cfg), "rows": rows}
+    return write_table(out, "threshold", payload, command, "", HEADER, [_line(r) for r in rows])
 
 
 def _row(r: dict, comp: Competitors, f0: np.ndarray, gml: tuple, spec: EfficiencySpec) -> dict:
