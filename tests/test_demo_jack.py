@@ -44,5 +44,7 @@ def test_demo_through_jack_and_portaudio_localizes(tmp_path):
     assert s["jack_xruns"] <= 2, str(s)
     from rerun.chunk import RrdReader
 
-    paths = {c.entity_path for c in RrdReader(opts.rrd).stream()}
+    reader = RrdReader(opts.rrd)
+    assert len(reader.recordings()) == 1, reader.recordings()  # the truth merged into the companion's recording
+    paths = {c.entity_path for c in reader.stream()}
     assert {"/room/fix", "/audio/waveform", "/room/truth"} <= paths  # the companion's view + the world's truth
