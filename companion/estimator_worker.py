@@ -63,6 +63,7 @@ def run_window(
     import torch
 
     from companion.alignment import measure_offset
+    from models.harness import Estimate
 
     sig = torch.as_tensor(signals, dtype=torch.float32)[None]
     ph = torch.as_tensor(phases, dtype=torch.float32)[None]
@@ -72,7 +73,7 @@ def run_window(
         with torch.no_grad():
             r = est.fit(sig, ph, az, initial_m=torch.as_tensor(start_m, dtype=torch.float64).reshape(1, 1, 2))
         if int(r.status[0]) == 0:  # FitStatus.CONVERGED
-            out = _Tracked(r.position_m, torch.ones(1, dtype=torch.bool))
+            out = Estimate(r.position_m, None, r.status == 0)  # the covariance is not used here
     if out is None:
         out = est.estimate(sig, ph, az)
     pos = out.position_m[0].detach().double().numpy()
@@ -87,11 +88,6 @@ def run_window(
     with contextlib.suppress(ValueError):  # the model refuses the pose: no measurement
         delta = measure_offset(st, signals, phases, float(pos[0]), float(pos[1]), azimuth_rad, st.scene.model_rate_hz)
     return pos, bool(out.ok[0]), delta
-
-
-class _Tracked:
-    def __init__(self, position_m: Any, ok: Any):
-        self.position_m, self.ok = position_m, ok
 
 
 def _ping() -> bool:

@@ -191,12 +191,9 @@ class LocalizerTask:
 
     async def localize(self, w: Window, local_end: float) -> Fix | None:
         t0 = time.perf_counter()
-        start = self._track_start(w.fc_start_s) if getattr(self.estimator, "can_track", False) else None
+        start = self._track_start(w.fc_start_s) if self.estimator.can_track else None
         try:
-            if start is None:
-                est = await self.estimator.estimate(w.signals, w.phases, w.azimuth_rad)
-            else:
-                est = await self.estimator.estimate(w.signals, w.phases, w.azimuth_rad, start)
+            est = await self.estimator.estimate(w.signals, w.phases, w.azimuth_rad, start)
         except Exception as exc:  # a localizer error is a fault, never a crash
             log.error("estimator failed: %s", exc)
             self._reject("estimator error")
