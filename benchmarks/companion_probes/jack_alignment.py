@@ -12,17 +12,8 @@ def render(host, n):
     return np.repeat(t[:, None], 8, 1).astype(np.float32)
 jack = JackWorldAudio(render, 8, period_frames=period)
 jack.start()
-READER = textwrap.dedent(f"""
-import time, json, sys
-import numpy as np
-sys.path.insert(0, {ROOT!r})
-from companion.capture import PortAudioSource
-from companion.config import AudioConfig
-from companion.ring import AudioRing
-ring = AudioRing(8, 48000, 20*48000, 64)
-src = PortAudioSource(AudioConfig(host_api="JACK", block_frames={period}))
-src.start(ring)
-t0 = time.monotonic()
+from _reader import portaudio_reader
+READER = portaudio_reader(ROOT, period, 20, f"""
 out = []
 while time.monotonic() - t0 < {dur}:
     time.sleep(1.0)

@@ -8,16 +8,8 @@ torch.set_num_threads(1)
 from sim.demo.world import SimWorld, WorldConfig
 from sim.demo.jack_audio import JackWorldAudio
 period = int(sys.argv[1]); dur = float(sys.argv[2])
-READER = textwrap.dedent(f"""
-import time, json, sys
-sys.path.insert(0, {ROOT!r})
-from companion.capture import PortAudioSource
-from companion.config import AudioConfig
-from companion.ring import AudioRing
-ring = AudioRing(8, 48000, 8*48000, 64)
-src = PortAudioSource(AudioConfig(host_api="JACK", block_frames={period}))
-src.start(ring)
-t0 = time.monotonic()
+from _reader import portaudio_reader
+READER = portaudio_reader(ROOT, period, 8, f"""
 while time.monotonic() - t0 < {dur}:
     time.sleep(0.5)
 src.stop()
