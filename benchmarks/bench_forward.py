@@ -102,9 +102,9 @@ def stages(st, poses: torch.Tensor, beta0: torch.Tensor) -> dict:
     coef, n = syn.modulation_coefficients(ph, st)
     n_terms = syn.taylor_order(st, n, 10 * torch.finfo(torch.float32).eps)
     table = st.radiation_table(n_terms)
-    mom, rho = syn._table_moments(st, poses, n_terms)
+    mom, rho = syn.table_moments(st, poses, n_terms)
     out = {"poses": len(poses), "band n_b": int(n.max()), "taylor terms": n_terms}
-    out["image moments from the table"] = _ms(lambda: syn._table_moments(st, poses, n_terms))
+    out["image moments from the table"] = _ms(lambda: syn.table_moments(st, poses, n_terms))
     geo = listeners(poses, st.mics_body, st.centre_body, st.img_matrix[1:], st.img_offset[1:])
     layout = table.layout_of_rotor[None, :, None, None].expand_as(geo[0]).reshape(-1)
     rows, w = stencil(*table.values.shape[1:3], table.rho0_m, layout, geo[0].reshape(-1), geo[1].reshape(-1))

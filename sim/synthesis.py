@@ -127,7 +127,7 @@ def spectrum(
         n_terms = taylor_order(st, n, max(taylor_tol, 10 * torch.finfo(st.dtype).eps))  # as the band
     has_images = st.img_matrix.shape[0] > 1
     if on_board and st.all_visible and has_images and st.tabulated and not _differentiated(poses):
-        mom, centre_dist = _table_moments(st, poses, n_terms)  # planes (B, R, P', M, H, 2, J)
+        mom, centre_dist = table_moments(st, poses, n_terms)  # planes (B, R, P', M, H, 2, J)
     else:
         if on_board and st.compiled and st.all_visible and has_images:
             mom, centre_dist = _kernel_moments(st, poses, n_terms)
@@ -261,7 +261,7 @@ def _check_body_inside(st: SceneTensors, poses: torch.Tensor) -> None:
         check_inside(st, poses, centres, mics)
 
 
-def _table_moments(st: SceneTensors, poses: torch.Tensor, n_terms: int) -> tuple[torch.Tensor, torch.Tensor]:
+def table_moments(st: SceneTensors, poses: torch.Tensor, n_terms: int) -> tuple[torch.Tensor, torch.Tensor]:
     """Image moments as real planes (B, R, P', M, H, 2, J) and rotor-centre distances (B, R, P', M)
     from the rotors' tabulated radiation (`sim.radiation_table`); listeners inside the table's
     radius (a microphone and a rotor both near one wall) are summed exactly."""

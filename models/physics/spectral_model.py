@@ -29,7 +29,14 @@ import torch
 
 from sim.propagation import paths
 from sim.scene import Scene, SceneTensors
-from sim.synthesis import as_planes, bin_amplitudes, modulation_coefficients, source_moments, taylor_order
+from sim.synthesis import (
+    as_planes,
+    bin_amplitudes,
+    modulation_coefficients,
+    source_moments,
+    table_moments,
+    taylor_order,
+)
 
 
 @dataclass(frozen=True)
@@ -37,7 +44,11 @@ class SpectralConfig:
     band_tol: float = 1e-6  # discarded energy of exp(i2hφ) outside the band (sim.synthesis)
     taylor_tol: float = 1e-6  # Taylor remainder of exp(−i2πnδ/T_p) over the source ring
     dtype: torch.dtype = torch.float32
-    pose_chunk: int = 4  # poses per evaluation of the source sums
+    pose_chunk: int = 4  # poses per evaluation of the source sums (the (…, S) temporaries stay in cache)
+    tabulated: bool = False  # the image paths' source sums from the rotors' tabulated radiation
+    # (`sim.radiation_table`, as the synthesis reads them: the ML localizer's default) instead
+    # of summed over the sources (exact: the bound's finite differences want a smooth model)
+    table_chunk: int = 256  # poses per evaluation of the tabulated moments (a batched gather: bigger is faster)
 
 
 @dataclass
@@ -83,26 +94,29 @@ class SpectralModel:
         return u, fold, fold_conj, w
 
     # ---- pose-dependent part ---------------------------------------------------------------
-    def _image_paths(self, poses: torch.Tensor, images: list[int]):
-        """(dist, gain, centre_dist) (G, R, P', M, S|·) over the reflected image maps `images`
-        (indices ≥ 1): `sim.propagation`'s paths over a `SceneTensors.with_images` view."""
+    def _view(self, images: list[int]) -> SceneTensors:
+        """`SceneTensors.with_images` over the reflected image maps `images` (indices ≥ 1), cached."""
         key = tuple(images)
         if key not in self._views:
             self._views[key] = self.st.with_images(list(images), include_direct=False)
-        pa = paths(self._views[key], poses, include_direct=False)
-        return pa.dist, pa.gain, pa.centre_dist
+        return self._views[key]
 
     def _bamp(self, poses: torch.Tensor, mod: Modulation, images: list[int]) -> torch.Tensor:
         """B_rhnm = Σ_{p,j} e^{−i2πnτ̄/T_p} (−i2πnδ_max/T_p)^j/j! M_rpmhj over `images` (`sim.synthesis.bin_amplitudes`).
 
-        (G, R, M, H, Nb) for poses (G, 3).
+        (G, R, M, H, Nb) for poses (G, 3). The moments M from the rotors' tabulated radiation
+        (`SpectralConfig.tabulated`, not under autograd), else summed over the sources along
+        `sim.propagation`'s paths.
         """
-        st, c = self.st, self.scene.speed_of_sound_m_s
-        dist, gain, cdist = self._image_paths(poses, images)
-        tau = dist / c
-        delta = tau - cdist[..., None] / c
-        mom = source_moments(st, tau, gain, delta / st.delta_scale_s, mod.n_terms)  # (G,R,P,M,H,J)
-        return bin_amplitudes(st, as_planes(mom), cdist, mod.n, mod.n_terms)
+        st, view = self.st, self._view(images)
+        if self.cfg.tabulated and st.all_visible and not poses.requires_grad:
+            planes, cdist = table_moments(view, poses, mod.n_terms)
+            return bin_amplitudes(st, planes, cdist, mod.n, mod.n_terms)
+        pa = paths(view, poses, include_direct=False)
+        tau = pa.dist / self.scene.speed_of_sound_m_s
+        delta = tau - pa.centre_dist[..., None] / self.scene.speed_of_sound_m_s
+        mom = source_moments(st, tau, pa.gain, delta / st.delta_scale_s, mod.n_terms)  # (G,R,P,M,H,J)
+        return bin_amplitudes(st, as_planes(mom), pa.centre_dist, mod.n, mod.n_terms)
 
     def _direct_bamp(self, mod: Modulation) -> torch.Tensor:
         """The direct path's B (R, M, H, Nb): pose-independent, cached per (band, order) by the scene."""
@@ -139,8 +153,8 @@ class SpectralModel:
         if images is None:
             images = list(range(1, len(self.st.image_maps)))
         flat = poses.reshape(b * g, 3).to(self.cfg.dtype)
-        # small chunks: the (…, S) temporaries stay in cache (≈ 2× faster than one big call)
-        chunk = self.cfg.pose_chunk
+        # summed: small chunks keep the (…, S) temporaries in cache (≈ 2× faster than one big call)
+        chunk = self.cfg.table_chunk if self.cfg.tabulated and self.st.all_visible else self.cfg.pose_chunk
         if images:
             parts = [self._bamp(flat[i : i + chunk], mod, images) for i in range(0, b * g, chunk)]
             bamp = torch.cat(parts)
