@@ -50,6 +50,40 @@ def test_rfft_model_equals_the_forward_model_synthesis():
     assert float(noise_var.max()) < 1e-25 * float(sig.pow(2).mean())  # nothing off the support
 
 
+def test_the_tabulated_model_equals_the_summed_one():
+    ph = _phases("offset_quadrature")
+    # one pose 0.95 m from a wall: a microphone's mirror inside the table's radius (summed exactly)
+    poses = torch.tensor([[[1.2, 3.1, 0.3], [3.9, 1.0, 2.0], [0.95, 2.5, 0.7]]])
+    models = [SpectralModel(SCENE, SpectralConfig(tabulated=t)) for t in (False, True)]
+    mod = models[0].modulation(ph[None])
+    fold = models[0].support(mod.n)
+    exact, table = (m.rfft_model(poses, mod, fold) for m in models)
+    assert 0 < float((table - exact).abs().max() / exact.abs().max()) < 2e-5  # the table's 4e-6, float32
+
+
+def test_the_separable_jacobian_gives_the_same_fit_with_fewer_poses():
+    _, az, sig, ph = _windows(6, seed=11, snr_db=25.0, modulation="gradual_frequency")
+    fits = [MaximumLikelihoodLocalizer(SCENE, MLConfig(separable_jacobian=s)).fit(sig, ph, az) for s in (False, True)]
+    assert float((fits[0].position_m - fits[1].position_m).norm(dim=-1).max()) < 2e-4  # float32 FD Jacobians
+    assert fits[1].evaluations < 0.9 * fits[0].evaluations
+
+
+def test_the_race_does_not_stop_a_start_still_far_from_its_minimum():
+    """Window 15 of the efficiency sweep (offset, 20 dB): the start in the true basin stays
+    > 50 σ̂² behind another for its first iterations (its first steps are rejected); stopping it
+    on its cost alone ends 1.09 m off, in a basin 155 σ̂² worse."""
+    from models.physics.efficiency import EfficiencySpec, sweep_windows
+
+    spec = EfficiencySpec(modulations=("offset",), windows=192)
+    pos, az, ph = sweep_windows(spec, SCENE, "offset")
+    noise = torch.Generator().manual_seed(spec.seed + 2000)  # the sweep's 20 dB draw, first batch
+    sig, real = simulate_windows(SCENE.tensors(torch.float32), pos[:32], az[:32], ph, 20.0, math.inf, noise)
+    w = slice(15, 16)
+    for predicted, (lo, hi) in ((False, (0.8, 1.5)), (True, (0.0, 0.15))):
+        fit = MaximumLikelihoodLocalizer(SCENE, MLConfig(race_predicted=predicted)).fit(sig[w], real[w], az[w])
+        assert lo <= float((fit.position_m[0] - pos[15]).norm()) < hi, predicted
+
+
 def test_noise_variance_is_read_from_the_bins_off_the_support():
     model = SpectralModel(SCENE)
     mod = model.modulation(_phases("slow_sine").expand(3, 4, -1))

@@ -52,9 +52,11 @@ class MLConfig:
     wall_restart_m: tuple[float, ...] = (0.935, 0.945, 0.955, 0.97)  # see `_wall_restarts`
     retry_starts: int = 9  # a refused window is refitted from grid minima n_starts+1 … retry_starts
     race_chi2: float = 50.0  # a start whose cost exceeds the best start's by this × σ̂² stops
+    race_predicted: bool = True  # … its cost less the decrease its Gauss–Newton model still predicts
     separable_grid: bool = True  # rectangle, first order: the grid from per-axis evaluations
     separable_spacing_m: float = 0.4  # its spacing (9 × 9 in the 5 m room, ≈ 9 pose evaluations)
-    max_iterations: int = 30
+    separable_jacobian: bool = True  # … and the Jacobian from the moved wall images only (half a pose)
+    max_iterations: int = 30  # trial steps per start
     step_tol_m: float = 1e-5  # converged when the Gauss–Newton step is shorter than this
     step_tol_rel: float = 0.02  # … or than this fraction of the standard error √tr Σ
     stall_accept_rel: float = 0.25  # λ capped with a step below this × √tr Σ: converged
@@ -68,7 +70,7 @@ class MLConfig:
     chi2_sigmas: float = 6.0  # residual test: C/(σ̂²D) − 1 > chi2_sigmas · √(2/D) fails
     noise_floor_rel: float = 1e-4  # σ̂ ≥ this × signal RMS (80 dB): float32 rounding, band_tol, and
     # the synthesis' tabulated radiation (residual ≈ 96 dB next to the near-wall ridges)
-    spectral: SpectralConfig = field(default_factory=SpectralConfig)
+    spectral: SpectralConfig = field(default_factory=lambda: SpectralConfig(tabulated=True))  # as the synthesis
 
 
 @dataclass
@@ -79,7 +81,7 @@ class FitResult:
     cost: torch.Tensor  # (B,) C(θ̂)
     noise_var: torch.Tensor  # (B,) σ̂² per sample
     iterations: torch.Tensor  # (B,)
-    evaluations: float  # forward-model poses per window, mean (grid + 3 per LM iteration)
+    evaluations: float  # forward-model poses per window, mean (grid, Jacobians, trial steps)
     residual_ratio: torch.Tensor  # (B,) C / (σ̂² D): ≈ 1 when the model explains the window
 
 
@@ -129,9 +131,9 @@ class MaximumLikelihoodLocalizer:
         r2 = (x[:, None] - s).abs().double() ** 2
         return (w.double() * r2).sum((-2, -1)) / self.model.n_grid
 
-    def _normal_equations(self, x, s0, sx, sy, h, w) -> tuple[torch.Tensor, torch.Tensor]:
-        """A (B, K, 2, 2), g (B, K, 2) from forward differences (steps h (B, K, 2))."""
-        jac = torch.stack([(sx - s0) / h[..., 0, None, None], (sy - s0) / h[..., 1, None, None]], -1)
+    def _normal_equations(self, x, s0, dx, dy, h, w) -> tuple[torch.Tensor, torch.Tensor]:
+        """A (B, K, 2, 2), g (B, K, 2) from the forward differences dx, dy of S (steps h (B, K, 2))."""
+        jac = torch.stack([dx / h[..., 0, None, None], dy / h[..., 1, None, None]], -1)
         wj = w[:, None] * jac  # (B, K, M, U, 2)
         a = torch.einsum("bkmui,bkmuj->bkij", wj.conj(), jac).real / self.model.n_grid
         g = torch.einsum("bkmui,bkmu->bki", wj.conj(), x[:, None] - s0).real / self.model.n_grid
@@ -278,69 +280,10 @@ class MaximumLikelihoodLocalizer:
             xy = grid.clone()
         else:
             xy = self._distinct_starts(grid, cost_grid, min(cfg.n_starts, grid.shape[1]))
-        k = xy.shape[1]
-
-        s0 = self._synth(xy, az, mod, fold)
-        c0 = self._cost(x, s0, w)
-        lam = torch.full((b, k), cfg.lambda_init, dtype=dt)
-        status = torch.full((b, k), int(FitStatus.MAX_ITERATIONS))
-        iters = torch.zeros(b, k, dtype=torch.long)
-        active = torch.ones(b, k, dtype=torch.bool)
-        a_mat = torch.zeros(b, k, 2, 2, dtype=dt)
-        for _ in range(cfg.max_iterations):
-            ib, ik = torch.nonzero(active, as_tuple=True)
-            if not len(ib):
-                break
-            xa, s0a, aa = xy[ib, ik][:, None], s0[ib, ik][:, None], az[ib]
-            moda = Modulation(mod.coef[ib] if mod.coef.shape[0] > 1 else mod.coef, mod.n, mod.n_terms)
-            h = self._fd_steps(xa)
-            ex, ey = torch.zeros_like(xa), torch.zeros_like(xa)
-            ex[..., 0], ey[..., 1] = h[..., 0], h[..., 1]
-            sxy = self._synth(torch.cat([xa + ex, xa + ey], 1), aa, moda, fold)
-            a, g = self._normal_equations(x[ib], s0a, sxy[:, :1], sxy[:, 1:], h, w)
-            a_mat[ib, ik] = a[:, 0]
-            damp = a + lam[ib, ik][:, None, None, None] * torch.diag_embed(torch.diagonal(a, dim1=-2, dim2=-1))
-            step = torch.linalg.solve(damp, g[..., None])[..., 0]  # (Ba, 1, 2)
-            trial = self._project(xa + step)
-            inside = self._feasible(trial)
-            trial = torch.where(inside[..., None], trial, xa)
-            st_ = self._synth(trial, aa, moda, fold)
-            ct = self._cost(x[ib], st_, w)
-            better = inside & (ct < c0[ib, ik][:, None])
-            bi = better[:, 0]
-            decrease = torch.where(bi, (c0[ib, ik] - ct[:, 0]) / noise_var[ib], math.inf)
-            xy[ib[bi], ik[bi]] = trial[bi, 0]
-            s0[ib[bi], ik[bi]] = st_[bi, 0]
-            c0[ib[bi], ik[bi]] = ct[bi, 0]
-            lam[ib, ik] = torch.where(bi, lam[ib, ik] / cfg.lambda_factor, lam[ib, ik] * cfg.lambda_factor)
-            iters[ib, ik] += 1
-            # converged: the undamped Gauss–Newton step from the current point is negligible
-            # (relative to the estimate's own standard error √tr Σ: the forward-difference
-            # Jacobian's O(h) error leaves a spurious step of that relative size)
-            gn_step = torch.linalg.solve(a, g[..., None])[..., 0, :, 0]
-            # at a wall of the allowed box only the inward part of the step is left to take
-            # (the constrained optimum of a window whose unconstrained one lies outside)
-            lo, hi = self._box()
-            at = xy[ib, ik]
-            gn_step = torch.where(
-                ((at <= lo + 2e-6) & (gn_step < 0)) | ((at >= hi - 2e-6) & (gn_step > 0)), 0.0, gn_step
-            )
-            std = torch.sqrt(noise_var[ib] * torch.linalg.inv(a[:, 0]).diagonal(dim1=-2, dim2=-1).sum(-1))
-            done = gn_step.norm(dim=-1) < torch.clamp(cfg.step_tol_rel * std, min=cfg.step_tol_m)
-            # no descent left (λ at its cap): a minimum to within the forward-difference
-            # Jacobian's accuracy if the remaining step is small against the standard error
-            capped = ~done & (lam[ib, ik] > cfg.lambda_max)
-            # (floored at 10 × step_tol_m: noiseless, σ̂ sits at the 100 dB floor and the float32
-            # forward-difference Jacobian leaves steps of a few µm)
-            small = gn_step.norm(dim=-1) < torch.clamp(cfg.stall_accept_rel * std, min=10 * cfg.step_tol_m)
-            done = done | (capped & small) | (small & (decrease < cfg.decrease_tol_chi2))
-            stalled = capped & ~done
-            status[ib[done], ik[done]] = int(FitStatus.CONVERGED)
-            status[ib[stalled], ik[stalled]] = int(FitStatus.STALLED)
-            active[ib[done | stalled], ik[done | stalled]] = False
-            # race: a start in a basin already worse than the best by race_chi2 stops there
-            behind = (c0 - c0.min(1, keepdim=True).values) / noise_var[:, None] > cfg.race_chi2
-            active &= ~behind
+        lm_sep = self.model.separable_images() if cfg.separable_jacobian else None
+        lm = _LevenbergMarquardt(self, x, az, mod, fold, noise_var, lm_sep)
+        xy, c0, a_mat, status, iters = lm.run(xy)
+        evaluations = float(evaluations) + lm.poses / b
 
         # the best start per window (the maximum-likelihood basin, converged or not: a
         # converged start in a worse basin is not the estimate), its covariance, the χ² test
@@ -357,7 +300,6 @@ class MaximumLikelihoodLocalizer:
         mismatch = (stat == int(FitStatus.CONVERGED)) & (excess > cfg.chi2_sigmas * math.sqrt(2 / dof))
         stat = torch.where(mismatch, int(FitStatus.RESIDUAL_MISMATCH), stat)
         cov = noise_var[:, None, None] * torch.linalg.inv(a_best)
-        evaluations = float(evaluations) + 3 * float(iters.float().sum(1).mean())
         result = FitResult(pos, cov, stat, cost, noise_var, iters[rows, pick], evaluations, excess + 1)
         if initial_m is None and cfg.wall_restart_m:
             result = self._restart_near_walls(result, signals, phases, azimuth_rad)
@@ -394,3 +336,142 @@ class MaximumLikelihoodLocalizer:
         with torch.no_grad():
             r = self.fit(signals, phases, azimuth_rad)
         return Estimate(r.position_m, r.covariance_m2, r.status == int(FitStatus.CONVERGED))
+
+
+class _LevenbergMarquardt:
+    """Box-constrained Levenberg–Marquardt from K starts per window, raced.
+
+    One iteration per active start: the Jacobian where the point moved (a rejected step
+    leaves it valid: the damping grows and the same normal equations are solved again), the
+    convergence test at the current point, then one damped trial step (one pose). In a
+    first-order rectangle S = D + A(x) + B(y) (`SpectralModel.separable_images`): ∂S/∂x
+    needs only the x-wall images at x + h, ∂S/∂y the y-wall images at y + h — one pose for
+    the Jacobian instead of two.
+    """
+
+    def __init__(self, loc: MaximumLikelihoodLocalizer, x, az, mod: Modulation, fold, noise_var, sep) -> None:
+        self.loc, self.x, self.az, self.mod, self.fold, self.noise_var, self.sep = loc, x, az, mod, fold, noise_var, sep
+        self.w = fold[3]
+        self.poses = 0.0  # forward-model poses evaluated, summed over windows
+        if sep is not None:
+            n_img = len(loc.model.st.image_maps) - 1
+            self.frac = (len(sep[0]) / n_img, len(sep[1]) / n_img)
+            pose = torch.cat([torch.zeros(x.shape[0], 1, 2, dtype=loc.dtype), az[:, None, None]], -1)
+            self.direct = loc.model.rfft_model(pose, mod, fold, images=[], direct=True)  # (B, 1, M, U)
+
+    def _mod(self, ib: torch.Tensor) -> Modulation:
+        m = self.mod
+        return Modulation(m.coef[ib] if m.coef.shape[0] > 1 else m.coef, m.n, m.n_terms)
+
+    def _part(self, xy: torch.Tensor, ib: torch.Tensor, axis: int) -> torch.Tensor:
+        """The axis' wall images' S (Ba, G, M, U) at xy (Ba, G, 2) of windows ib."""
+        poses = torch.cat([xy, self.az[ib][:, None, None].expand(*xy.shape[:2], 1)], -1)
+        self.poses += self.frac[axis] * xy.shape[0] * xy.shape[1]
+        return self.loc.model.rfft_model(poses, self._mod(ib), self.fold, images=self.sep[axis], direct=False)
+
+    def _evaluate(self, xy: torch.Tensor, ib: torch.Tensor):
+        """(S (Ba, G, M, U), its (A, B) parts or None) at xy (Ba, G, 2) of windows ib."""
+        if self.sep is None:
+            self.poses += xy.shape[0] * xy.shape[1]
+            return self.loc._synth(xy, self.az[ib], self._mod(ib), self.fold), None
+        pa, pb = self._part(xy, ib, 0), self._part(xy, ib, 1)
+        return self.direct[ib] + pa + pb, (pa, pb)
+
+    def _jacobian(self, xy, s0, parts, ib):
+        """A, g (Ba, 1, 2, 2), (Ba, 1, 2) at xy (Ba, 1, 2) with S = s0 there."""
+        loc = self.loc
+        h = loc._fd_steps(xy)
+        ex, ey = torch.zeros_like(xy), torch.zeros_like(xy)
+        ex[..., 0], ey[..., 1] = h[..., 0], h[..., 1]
+        if parts is None:
+            self.poses += 2 * xy.shape[0]
+            sxy = loc._synth(torch.cat([xy + ex, xy + ey], 1), self.az[ib], self._mod(ib), self.fold)
+            dx, dy = sxy[:, :1] - s0, sxy[:, 1:] - s0
+        else:
+            dx, dy = self._part(xy + ex, ib, 0) - parts[0], self._part(xy + ey, ib, 1) - parts[1]
+        return loc._normal_equations(self.x[ib], s0, dx, dy, h, self.w)
+
+    def run(self, xy: torch.Tensor):
+        """(positions, costs, normal matrices A, statuses, iterations), each (B, K, …), from starts xy (B, K, 2)."""
+        loc, cfg, nv = self.loc, self.loc.cfg, self.noise_var
+        b, k = xy.shape[:2]
+        dt = loc.dtype
+        rows = torch.arange(b)[:, None].expand(b, k).reshape(-1)
+        s0, parts = self._evaluate(xy.reshape(b * k, 1, 2), rows)
+        s0 = s0.reshape(b, k, *s0.shape[2:])
+        parts = None if parts is None else [p.reshape(b, k, *p.shape[2:]) for p in parts]
+        c0 = loc._cost(self.x, s0, self.w)
+        lam = torch.full((b, k), cfg.lambda_init, dtype=dt)
+        status = torch.full((b, k), int(FitStatus.MAX_ITERATIONS))
+        iters = torch.zeros(b, k, dtype=torch.long)
+        active = torch.ones(b, k, dtype=torch.bool)
+        stale = torch.ones(b, k, dtype=torch.bool)  # the point moved since its Jacobian
+        last_decrease = torch.full((b, k), math.inf, dtype=torch.float64)  # σ̂² units
+        a_mat = torch.zeros(b, k, 2, 2, dtype=dt)
+        g_vec = torch.zeros(b, k, 2, dtype=dt)
+        ahead = torch.zeros(b, k, dtype=torch.float64)  # decrease the quadratic model still predicts
+        lo, hi = loc._box()
+        for _ in range(cfg.max_iterations):
+            jb, jk = torch.nonzero(active & stale, as_tuple=True)
+            if len(jb):
+                pj = None if parts is None else (parts[0][jb, jk][:, None], parts[1][jb, jk][:, None])
+                a, g = self._jacobian(xy[jb, jk][:, None], s0[jb, jk][:, None], pj, jb)
+                a_mat[jb, jk], g_vec[jb, jk] = a[:, 0], g[:, 0]
+                stale[jb, jk] = False
+            ib, ik = torch.nonzero(active, as_tuple=True)
+            if not len(ib):
+                break
+            a, g, at = a_mat[ib, ik], g_vec[ib, ik], xy[ib, ik]
+            # converged: the undamped Gauss–Newton step from here is negligible against the
+            # estimate's own standard error √tr Σ (the forward-difference Jacobian's O(h)
+            # error leaves a spurious step of that relative size); at a wall of the allowed
+            # box only the inward part of the step counts (a constrained optimum: KKT)
+            gn = torch.linalg.solve(a, g[..., None])[..., 0]
+            gn = torch.where(((at <= lo + 2e-6) & (gn < 0)) | ((at >= hi - 2e-6) & (gn > 0)), 0.0, gn)
+            std = torch.sqrt(nv[ib] * torch.linalg.inv(a).diagonal(dim1=-2, dim2=-1).sum(-1))
+            if cfg.race_predicted:  # gᵀA⁻¹g: C(θ) − min of the Gauss–Newton model
+                ahead[ib, ik] = (g * torch.linalg.solve(a, g[..., None])[..., 0]).sum(-1).clamp(min=0).double()
+            small = gn.norm(dim=-1) < torch.clamp(cfg.stall_accept_rel * std, min=10 * cfg.step_tol_m)
+            # (floored at 10 × step_tol_m: noiseless, σ̂ sits at the noise floor and the float32
+            # forward-difference Jacobian leaves steps of a few µm)
+            done = (gn.norm(dim=-1) < torch.clamp(cfg.step_tol_rel * std, min=cfg.step_tol_m)) | (
+                small & (last_decrease[ib, ik] < cfg.decrease_tol_chi2)
+            )
+            status[ib[done], ik[done]] = int(FitStatus.CONVERGED)
+            active[ib[done], ik[done]] = False
+            keep = ~done
+            ib, ik, a, g, small = ib[keep], ik[keep], a[keep], g[keep], small[keep]
+            if not len(ib):
+                break
+            # one damped trial step, clamped to the allowed box
+            xa = xy[ib, ik][:, None]
+            damp = a + lam[ib, ik][:, None, None] * torch.diag_embed(torch.diagonal(a, dim1=-2, dim2=-1))
+            step = torch.linalg.solve(damp, g[..., None])[..., 0]  # (Ba, 2)
+            trial = loc._project(xa + step[:, None])
+            inside = loc._feasible(trial)
+            trial = torch.where(inside[..., None], trial, xa)
+            st_, pt = self._evaluate(trial, ib)
+            ct = loc._cost(self.x[ib], st_, self.w)[:, 0]
+            better = inside[:, 0] & (ct < c0[ib, ik])
+            bb, bk = ib[better], ik[better]
+            last_decrease[bb, bk] = ((c0[bb, bk] - ct[better]) / nv[bb]).double()
+            ahead[bb, bk] = (ahead[bb, bk] - (c0[bb, bk] - ct[better]).double()).clamp(min=0)
+            xy[bb, bk], s0[bb, bk], c0[bb, bk] = trial[better, 0], st_[better, 0], ct[better]
+            if parts is not None:
+                parts[0][bb, bk], parts[1][bb, bk] = pt[0][better, 0], pt[1][better, 0]
+            stale[bb, bk] = True
+            lam[ib, ik] = torch.where(better, lam[ib, ik] / cfg.lambda_factor, lam[ib, ik] * cfg.lambda_factor)
+            iters[ib, ik] += 1
+            # no descent left (λ at its cap): a minimum to within the Jacobian's accuracy if
+            # the remaining step is small against the standard error, else stalled
+            capped = ~better & (lam[ib, ik] > cfg.lambda_max)
+            for flag, st in ((capped & small, FitStatus.CONVERGED), (capped & ~small, FitStatus.STALLED)):
+                status[ib[flag], ik[flag]] = int(st)
+                active[ib[flag], ik[flag]] = False
+            # race: a start in a basin already worse than the best by race_chi2 stops there
+            # (with race_predicted, even after the decrease its quadratic model still expects:
+            # a start still far from its own minimum is not yet behind)
+            reach = c0.double() - ahead
+            behind = (reach - c0.double().min(1, keepdim=True).values) / nv[:, None] > cfg.race_chi2
+            active &= ~behind
+        return xy, c0, a_mat, status, iters
