@@ -48,6 +48,24 @@ def _ml(scene: Scene, options: dict[str, Any]) -> Estimator:
 register_estimator("ml", _ml, "maximum likelihood: coarse grid + Levenberg–Marquardt on the forward model")
 
 
+def _mmse(scene: Scene, options: dict[str, Any]) -> Estimator:
+    from dataclasses import replace
+
+    from models.physics.ml_estimator import MLConfig
+    from models.physics.posterior_mean import PosteriorConfig, PosteriorMeanLocalizer
+
+    ml = {k[3:]: v for k, v in options.items() if k.startswith("ml_")}  # the ML fit's: ml_KEY=VALUE
+    own = {k: v for k, v in options.items() if not k.startswith("ml_")}
+    return PosteriorMeanLocalizer(scene, replace(PosteriorConfig(), ml=replace(MLConfig(), **ml), **own))
+
+
+register_estimator(
+    "mmse",
+    _mmse,
+    "posterior mean under a uniform prior on the ML fit's likelihood, gridded where the fit is broad (low SNR)",
+)
+
+
 def _neural(scene: Scene, options: dict[str, Any]) -> Estimator:
     from models.neural.estimator import SHIPPED_DIR, NeuralEstimator
 

@@ -75,6 +75,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     ds.set_defaults(handler=_design)
 
     ef = es.add_parser("efficiency", help="ML localizer vs the bound: CI, outliers, search failures vs SNR")
+    ef.add_argument(
+        "--estimator",
+        choices=["ml", "mmse"],
+        default="ml",
+        help="ml: maximum likelihood; mmse: its posterior mean under a uniform prior (options mmse.KEY=VALUE)",
+    )
     ef.add_argument("--modulations", default="slow_sine,gradual_frequency")
     ef.add_argument("--snr", default="10,20,30,40,60", help="comma-separated sensor SNRs in dB")
     ef.add_argument("--windows", type=int, default=192, help="seeded random poses per modulation")
@@ -159,8 +165,14 @@ def _efficiency(args: argparse.Namespace) -> int:
     from models.physics.ml_estimator import MLConfig
 
     options = parse_options(args.option)
-    if set(options) - {"ml"}:
-        raise SystemExit(f"efficiency fits the ML estimator only; got options for {sorted(set(options) - {'ml'})}")
+    allowed = {"ml"} | ({"mmse"} if args.estimator == "mmse" else set())
+    if set(options) - allowed:
+        raise SystemExit(f"efficiency --estimator {args.estimator} takes options for {sorted(allowed)} only")
+    posterior = None
+    if args.estimator == "mmse":
+        from models.physics.posterior_mean import PosteriorConfig
+
+        posterior = replace(PosteriorConfig(), **options.get("mmse", {}))
 
     spec = EfficiencySpec(
         modulations=tuple(_csv(args.modulations)),
@@ -169,7 +181,7 @@ def _efficiency(args: argparse.Namespace) -> int:
         seed=args.seed,
     )
     print(HEADER, flush=True)
-    rows = efficiency_sweep(spec, replace(MLConfig(), **options.get("ml", {})))
+    rows = efficiency_sweep(spec, replace(MLConfig(), **options.get("ml", {})), posterior=posterior)
     for path in write_report(rows, spec, args.out, "rotorloc " + " ".join(sys.argv[1:])):
         print(path)
     return 0

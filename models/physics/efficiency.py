@@ -125,9 +125,20 @@ def fisher_at_0db(spec: EfficiencySpec, model: SpectralModel, poses: torch.Tenso
         ).numpy()
 
 
-def efficiency_sweep(spec: EfficiencySpec, cfg: MLConfig | None = None, scene: Scene | None = None) -> list[dict]:
+def efficiency_sweep(
+    spec: EfficiencySpec, cfg: MLConfig | None = None, scene: Scene | None = None, posterior=None
+) -> list[dict]:
+    """Every (modulation, SNR) row; `posterior` (a `posterior_mean.PosteriorConfig`): the posterior-mean
+    estimator on the ML fit of `cfg` instead of the ML estimate (the oracle-start fits stay ML)."""
     scene = scene or Scene()
-    est = MaximumLikelihoodLocalizer(scene, cfg or MLConfig())
+    if posterior is None:
+        est = MaximumLikelihoodLocalizer(scene, cfg or MLConfig())
+    else:
+        from dataclasses import replace
+
+        from models.physics.posterior_mean import PosteriorMeanLocalizer
+
+        est = PosteriorMeanLocalizer(scene, replace(posterior, ml=cfg or MLConfig()))
     crb_model = SpectralModel(scene, CRBConfig().spectral)
     st = scene.tensors(torch.float32)
     rows = []

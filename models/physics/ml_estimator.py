@@ -193,25 +193,19 @@ class MaximumLikelihoodLocalizer:
             steps.append(torch.where(self._feasible(xy + e), h, -h))
         return torch.stack(steps, -1).to(xy.dtype)
 
-    def _separable_grid(self, x, az, mod, fold, w, sep) -> tuple[torch.Tensor, torch.Tensor, float]:
-        """Coarse costs on an n_x × n_y grid from n_x + n_y half-pose evaluations.
+    def separable_costs(self, x, az, mod, fold, sep, xs, ys) -> tuple[torch.Tensor, float]:
+        """(C (B, n_x, n_y) on the grid xs × ys, its cost in whole poses) from n_x + n_y half-pose evaluations.
 
-        S(x_i, y_j) = D + A_i + B_j (direct, x-wall and y-wall images), so with R = X − D
-        C_ij = (1/N) Σ w |R − A_i − B_j|² expands into inner products of A, B and R.
+        S(x_i, y_j) = D + A_i + B_j (direct, x-wall and y-wall images: `SpectralModel.separable_images`),
+        so with R = X − D, C_ij = (1/N) Σ w |R − A_i − B_j|² expands into inner products of A, B and R.
         """
-        b, dt, sp = x.shape[0], self.dtype, self.cfg.separable_spacing_m
-        v = torch.tensor(self.scene.room.vertices_m, dtype=dt)
-        lo, hi = v.min(0).values + self.cfg.grid_margin_m, v.max(0).values - self.cfg.grid_margin_m
-        n = torch.clamp(torch.ceil((hi - lo) / sp).long() + 1, min=2)
-        xs = torch.linspace(lo[0], hi[0], int(n[0]), dtype=dt)
-        ys = torch.linspace(lo[1], hi[1], int(n[1]), dtype=dt)
-        mid = (lo + hi) / 2
+        b, model, w = x.shape[0], self.model, fold[3]
+        mid = torch.stack([xs.mean(), ys.mean()])
 
         def poses(vx: torch.Tensor, vy: torch.Tensor) -> torch.Tensor:
             xy = torch.stack(torch.broadcast_tensors(vx, vy), -1).expand(b, -1, 2)
             return torch.cat([xy, az[:, None, None].expand(b, xy.shape[1], 1)], -1)
 
-        model = self.model
         d = model.rfft_model(poses(mid[0:1], mid[1:2]), mod, fold, images=[], direct=True)[:, 0]
         a = model.rfft_model(poses(xs, mid[1].expand(len(xs))), mod, fold, images=sep[0], direct=False)
         bb = model.rfft_model(poses(mid[0].expand(len(ys)), ys), mod, fold, images=sep[1], direct=False)
@@ -228,14 +222,38 @@ class MaximumLikelihoodLocalizer:
             - 2 * inner(r, bb)
             + 2 * inner(a, bb)
         ) / model.n_grid  # (B, n_x, n_y)
+        n_img = len(model.st.image_maps) - 1
+        return cost, (len(xs) * len(sep[0]) + len(ys) * len(sep[1])) / n_img
+
+    def _separable_grid(self, x, az, mod, fold, sep) -> tuple[torch.Tensor, torch.Tensor, float]:
+        """The coarse grid (B, G, 2), its costs (B, G) (∞ outside the grid margin) and their cost in poses."""
+        b, dt, sp = x.shape[0], self.dtype, self.cfg.separable_spacing_m
+        v = torch.tensor(self.scene.room.vertices_m, dtype=dt)
+        lo, hi = v.min(0).values + self.cfg.grid_margin_m, v.max(0).values - self.cfg.grid_margin_m
+        n = torch.clamp(torch.ceil((hi - lo) / sp).long() + 1, min=2)
+        xs = torch.linspace(lo[0], hi[0], int(n[0]), dtype=dt)
+        ys = torch.linspace(lo[1], hi[1], int(n[1]), dtype=dt)
+        cost, evaluations = self.separable_costs(x, az, mod, fold, sep, xs, ys)
         gx, gy = torch.meshgrid(xs, ys, indexing="ij")
         grid = torch.stack([gx.reshape(-1), gy.reshape(-1)], -1)
         cost = cost.reshape(b, -1)
         bad = ~self.scene.room.contains(grid, margin_m=self.cfg.grid_margin_m - 1e-6)
         cost[:, bad] = math.inf
-        n_img = len(model.st.image_maps) - 1
-        half = (len(xs) * len(sep[0]) + len(ys) * len(sep[1])) / n_img  # in whole-pose units
-        return grid.expand(b, *grid.shape), cost, half
+        return grid.expand(b, *grid.shape), cost, evaluations
+
+    def prepare(self, signals: torch.Tensor, phases: torch.Tensor, azimuth_rad: torch.Tensor):
+        """(azimuths (B,), modulation, support `fold`, X (B, M, U), σ̂² (B,)) of a batch of windows."""
+        dt, b = self.dtype, signals.shape[0]
+        if signals.shape[-1] < self.model.n_grid:
+            raise ValueError(
+                f"a window needs at least one period ({self.model.n_grid} samples); got {signals.shape[-1]}"
+            )
+        az = azimuth_rad.to(dt).reshape(b)
+        mod = self.model.modulation(phases.to(dt).expand(b, *phases.shape[-2:]))
+        fold = self.model.support(mod.n)
+        x, noise_var = self.model.measure(signals, fold[0])
+        power = signals[..., : self.model.n_grid].to(dt).pow(2).mean((-2, -1))
+        return az, mod, fold, x, torch.maximum(noise_var, power * self.cfg.noise_floor_rel**2)
 
     # ---- the estimator -------------------------------------------------------------------------
     def fit(
@@ -252,17 +270,8 @@ class MaximumLikelihoodLocalizer:
         """
         cfg, dt = self.cfg, self.dtype
         b = signals.shape[0]
-        if signals.shape[-1] < self.model.n_grid:
-            raise ValueError(
-                f"a window needs at least one period ({self.model.n_grid} samples); got {signals.shape[-1]}"
-            )
-        az = azimuth_rad.to(dt).reshape(b)
-        mod = self.model.modulation(phases.to(dt).expand(b, *phases.shape[-2:]))
-        fold = self.model.support(mod.n)
+        az, mod, fold, x, noise_var = self.prepare(signals, phases, azimuth_rad)
         w = fold[3]
-        x, noise_var = self.model.measure(signals, fold[0])
-        power = signals[..., : self.model.n_grid].to(dt).pow(2).mean((-2, -1))
-        noise_var = torch.maximum(noise_var, power * cfg.noise_floor_rel**2)
 
         # coarse grid: the best n_starts basins per window
         sep = self.model.separable_images() if cfg.separable_grid else None
@@ -275,7 +284,7 @@ class MaximumLikelihoodLocalizer:
             cost_grid = self._cost(x, self._synth(grid, az, mod, fold), w)  # (B, G)
             evaluations = grid.shape[1]
         else:
-            grid, cost_grid, evaluations = self._separable_grid(x, az, mod, fold, w, sep)
+            grid, cost_grid, evaluations = self._separable_grid(x, az, mod, fold, sep)
         if initial_m is not None:
             xy = grid.clone()
         else:
