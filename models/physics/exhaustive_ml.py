@@ -16,6 +16,12 @@ and θ̂ is at least two grid spacings from θ₀ (grid quantisation is not an o
 window's predicted MSE is
 
     MSE ≈ (1 − p_out) tr F⁻¹ + E[‖θ̂ − θ₀‖² ; outlier].
+
+The same draws give the minimum-MSE estimate: the posterior mean under the uniform prior over
+the box, p(θ_ij | x) ∝ w_i w_j exp(−(C_ij − ‖n‖²)/(2σ²)) (trapezoid weights w, as
+`posterior_mean`), whose MSE averaged over the prior no estimator can beat. On the 5 cm grid
+it is resolved where the posterior is broad (low SNR: `ThresholdConfig.mmse_max_snr_db`); a
+basin narrower than the grid is quantised to it.
 """
 
 from __future__ import annotations
@@ -50,8 +56,9 @@ def grid_search_outliers(
     snrs_db: list[float],
     draws: int = 256,
     seed: int = 0,
-) -> dict[float, tuple[np.ndarray, np.ndarray]]:
-    """{SNR: (p_out (W,), E[‖θ̂ − θ₀‖² ; outlier] (W,) m²)} over `draws` noise draws per window.
+) -> dict[float, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """{SNR: (p_out (W,), E[‖θ̂ − θ₀‖² ; outlier] (W,) m², posterior mean's E‖θ̂ − θ₀‖² (W,) m²)} over
+    `draws` noise draws per window.
 
     `comp` from `surf.competitors(…, keep_differences=True)` (its windows, in its batches)."""
     if comp.differences is None or comp.positions_m is None:
@@ -60,7 +67,10 @@ def grid_search_outliers(
     gx, gy = torch.meshgrid(surf.xs.double(), surf.ys.double(), indexing="ij")
     grid = torch.stack([gx, gy], -1).reshape(-1, 2)  # (G, 2)
     spacing = float(surf.xs[1] - surf.xs[0])
-    out = {snr: ([], []) for snr in snrs_db}
+    wx, wy = (torch.ones(len(v)) for v in (surf.xs, surf.ys))
+    wx[[0, -1]] = wy[[0, -1]] = 0.5  # trapezoid weights: the box's edges are half cells
+    log_w = (wx[:, None] * wy[None, :]).log().reshape(-1)
+    out = {snr: ([], [], []) for snr in snrs_db}
     i = 0
     for a, bb, w, power in comp.differences:
         sl = slice(i, i + a.shape[0])
@@ -81,4 +91,7 @@ def grid_search_outliers(
             outlier = (mahal > CHI2_2_999) & (e.norm(dim=-1) >= 2 * spacing)
             out[snr][0].append(outlier.double().mean(1).numpy())
             out[snr][1].append((outlier * (e**2).sum(-1)).mean(1).numpy())
-    return {snr: (np.concatenate(p), np.concatenate(m)) for snr, (p, m) in out.items()}
+            post = torch.softmax(-cost.flatten(2) / (2 * sigma[..., 0] ** 2) + log_w, -1)  # (B, K, G)
+            e_mmse = torch.einsum("bkg,bgi->bki", post, err.float())
+            out[snr][2].append((e_mmse.double() ** 2).sum(-1).mean(1).numpy())
+    return {snr: tuple(np.concatenate(x) for x in parts) for snr, parts in out.items()}

@@ -55,6 +55,7 @@ class ThresholdConfig:
     batch: int = 16  # windows per forward-model call
     search_draws: int = 128  # noise draws per window of the exhaustive grid-search ML (`exhaustive_ml`)
     search_max_snr_db: float = 30.0  # above, no draw leaves the true basin (none of 128 × 192 at 30 dB)
+    mmse_max_snr_db: float = 10.0  # the posterior mean on the grid: resolved (3 cm gives the 5 cm result to 0.2 %)
     spectral: SpectralConfig = SpectralConfig()  # the estimator's likelihood (float32)
 
 

@@ -66,13 +66,13 @@ def threshold_report(
                 comp.differences = None
                 cache[mod] = (comp, f0, gml)
             comp, f0, gml = cache[mod]
-            rows.append(_row(r, comp, f0, gml[r["snr_db"]], spec))
+            rows.append(_row(r, comp, f0, gml[r["snr_db"]], spec, r["snr_db"] <= cfg.mmse_max_snr_db))
             print(_line(rows[-1]), flush=True)
     payload = {"config": repr(cfg), "rows": rows}
     return write_table(out, "threshold", payload, command, "", HEADER, [_line(r) for r in rows])
 
 
-def _row(r: dict, comp: Competitors, f0: np.ndarray, gml: tuple, spec: EfficiencySpec) -> dict:
+def _row(r: dict, comp: Competitors, f0: np.ndarray, gml: tuple, spec: EfficiencySpec, mmse: bool) -> dict:
     """One (modulation, SNR) row: the ML errors of an efficiency run against CRB, MIE, grid-search ML, ZZB."""
     snr = r["snr_db"]
     scale = 10.0 ** (-snr / 10.0)
@@ -84,9 +84,10 @@ def _row(r: dict, comp: Competitors, f0: np.ndarray, gml: tuple, spec: Efficienc
     ok = np.asarray(g["accepted_mask"], dtype=bool)
     err = np.asarray(g["errors_m"])
     if gml is None:  # not searched (above `search_max_snr_db`): the local bound
-        gml = (np.full(len(crb), np.nan), np.zeros(len(crb)))
+        gml = (np.full(len(crb), np.nan), np.zeros(len(crb)), np.full(len(crb), np.nan))
     gml_mse = np.where(np.isnan(gml[0]), crb, (1 - gml[0]) * crb + gml[1])  # `exhaustive_ml`
-    rows = np.stack([(err**2).sum(-1), crb, mse, zzb, diag, gml_mse], -1)[ok]
+    mmse_mse = gml[2] if mmse else np.full(len(crb), np.nan)  # the posterior mean (`exhaustive_ml`)
+    rows = np.stack([(err**2).sum(-1), crb, mse, zzb, diag, gml_mse, mmse_mse], -1)[ok]
     rng = np.random.default_rng(spec.seed)
 
     def vs(col: int):
@@ -118,6 +119,9 @@ def _row(r: dict, comp: Competitors, f0: np.ndarray, gml: tuple, spec: Efficienc
         "gml_rms_m": math.sqrt(rows[:, 5].mean()),
         "gml_outliers": float(gml[0][ok].sum()),  # nan: not searched
         "gml_mse_m2": gml_mse.tolist(),
+        "mmse_rms_m": math.sqrt(rows[:, 6].mean()),  # nan: not computed (above `mmse_max_snr_db`)
+        "mmse_over_crb": math.sqrt(rows[:, 6].sum() / rows[:, 1].sum()),
+        "mmse_mse_m2": mmse_mse.tolist(),
         "observed_outliers": len(g["outliers_all"]),
         "likelihood_outliers": r["likelihood_outliers"],
         "outliers_at_a_sidelobe": int(sum(landed)),
@@ -127,24 +131,27 @@ def _row(r: dict, comp: Competitors, f0: np.ndarray, gml: tuple, spec: Efficienc
         "outlier_probability": p_out.tolist(),
         "chi2_outlier_threshold": CHI2_2_999,
     }
-    for name, col in (("crb", 1), ("mie", 2), ("zzb", 3), ("gml", 5)):
+    for name, col in (("crb", 1), ("mie", 2), ("zzb", 3), ("gml", 5), ("mmse", 6)):
         out[f"vs_{name}"] = vs(col)(rows)
         out[f"vs_{name}_ci"] = _interval(rows, vs(col), spec.bootstrap, rng)
     return out
 
 
 def _ci(r: dict, key: str) -> str:
+    if math.isnan(r[key]):
+        return "—"
     lo, hi = r[f"{key}_ci"]
     return f"{r[key]:.2f} [{lo:.2f}, {hi:.2f}]"
 
 
 def _line(r: dict) -> str:
     gml_out = "—" if math.isnan(r["gml_outliers"]) else f"{r['gml_outliers']:.1f}"
+    mmse = "—" if math.isnan(r["mmse_rms_m"]) else f"{100 * r['mmse_rms_m']:.3f} ({r['mmse_over_crb']:.2f})"
     return (
         f"| {r['modulation']} | {r['snr_db']:.0f} | {r['windows']} | {100 * r['crb_rms_m']:.3f} "
         f"| {100 * r['zzb_rms_m']:.3f} ({r['zzb_over_its_limit']:.2f}) | {100 * r['mie_rms_m']:.3f} "
-        f"| {100 * r['gml_rms_m']:.3f} | {100 * r['rms_m']:.3f} | {_ci(r, 'vs_crb')} | {_ci(r, 'vs_zzb')} "
-        f"| {_ci(r, 'vs_mie')} | {_ci(r, 'vs_gml')} "
+        f"| {100 * r['gml_rms_m']:.3f} | {mmse} | {100 * r['rms_m']:.3f} | {_ci(r, 'vs_crb')} | {_ci(r, 'vs_zzb')} "
+        f"| {_ci(r, 'vs_mie')} | {_ci(r, 'vs_gml')} | {_ci(r, 'vs_mmse')} "
         f"| {r['predicted_outliers']:.1f} | {gml_out} "
         f"| {r['observed_outliers']} ({r['likelihood_outliers']}) "
         f"| {r['outliers_at_a_sidelobe']} |"
@@ -153,7 +160,8 @@ def _line(r: dict) -> str:
 
 HEADER = (
     "| modulation | SNR dB | windows | CRB RMS cm | ZZB RMS cm (÷ its high-SNR limit) | MIE RMS cm "
-    "| grid-search ML RMS cm | ML RMS cm | ML / CRB [95 % CI] | ML / ZZB [95 % CI] | ML / MIE [95 % CI] "
-    "| ML / grid-search ML [95 % CI] | MIE outliers Σ P_k | grid-search ML outliers | observed outliers "
-    "(likelihood's own) | of those at a MIE sidelobe (nearer it than ½ its offset) |\n|" + "---|" * 16
+    "| grid-search ML RMS cm | posterior mean (MMSE) RMS cm (÷ CRB) | estimator RMS cm | ML / CRB [95 % CI] "
+    "| ML / ZZB [95 % CI] | ML / MIE [95 % CI] | ML / grid-search ML [95 % CI] | ML / MMSE [95 % CI] "
+    "| MIE outliers Σ P_k | grid-search ML outliers | observed outliers "
+    "(likelihood's own) | of those at a MIE sidelobe (nearer it than ½ its offset) |\n|" + "---|" * 18
 )
