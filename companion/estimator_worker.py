@@ -91,7 +91,8 @@ def run_window(
 
 
 def _ping() -> bool:
-    return _ESTIMATOR is not None
+    """Loaded; True when the estimator offers `fit(..., initial_m=)` (tracking: `run_window`)."""
+    return _ESTIMATOR is not None and hasattr(_ESTIMATOR, "fit")
 
 
 def _estimate(signals: np.ndarray, phases: np.ndarray, azimuth_rad: float, start_m: np.ndarray | None) -> Result:
@@ -103,10 +104,15 @@ class ProcessEstimator:
 
     def __init__(self, name: str, scene: str, checkpoint: str | None):
         self.name = name
-        self.can_track = name in ("physics", "ml")  # offers fit(initial_m=): run_window
         ctx = multiprocessing.get_context("spawn")
         self._pool = ProcessPoolExecutor(1, mp_context=ctx, initializer=_init, initargs=(name, scene, checkpoint))
-        self._pool.submit(_ping)  # start the worker (load, warm-up) now, not at the first window
+        self._ready = self._pool.submit(_ping)  # start the worker (load, warm-up) now, not at the first window
+
+    @property
+    def can_track(self) -> bool:
+        """The worker's estimator offers `fit(..., initial_m=)`, as it reported once loaded (until then: no)."""
+        f = self._ready
+        return f.done() and not f.cancelled() and f.exception() is None and bool(f.result())
 
     async def estimate(
         self, signals: np.ndarray, phases: np.ndarray, azimuth_rad: float, start_m: np.ndarray | None = None

@@ -287,3 +287,18 @@ def test_tracking_refines_from_the_last_estimate_and_falls_back_to_the_full_sear
     fresh = Est(0)
     run_window(fresh, None, sig, ph, 0.0)  # no start: the full search
     assert [c[0] for c in fresh.calls] == ["estimate"]
+
+
+def test_the_configured_estimator_comes_from_the_registry():
+    from companion.estimator import EstimatorLoadError, load_estimator
+    from models.physics.ml_estimator import MaximumLikelihoodLocalizer
+    from models.physics.posterior_mean import PosteriorMeanLocalizer
+    from sim.scene import Scene
+
+    scene = Scene()
+    assert isinstance(load_estimator("physics", scene), MaximumLikelihoodLocalizer)
+    assert isinstance(load_estimator("mmse", scene), PosteriorMeanLocalizer)
+    with pytest.raises(EstimatorLoadError, match=r"unknown \(known: physics, demod-net, ml, mmse, neural\)"):
+        load_estimator("kalman", scene)
+    with pytest.raises(EstimatorLoadError, match="'ml' from runs/x failed to load"):
+        load_estimator("ml", scene, "runs/x")  # the ML localizer loads no checkpoint
