@@ -1,9 +1,11 @@
 """Speed of the maximum-likelihood localizer (issue 5 target: ≤ 100 ms per window).
 
-    .venv/bin/python benchmarks/bench_ml_estimator.py [--windows 16] [--modulations a,b] [--option ml.KEY=VALUE]
+    .venv/bin/python benchmarks/bench_ml_estimator.py [--windows 16] [--batch 16] [--modulations a,b]
+        [--snr 25] [--estimator ml|mmse] [--option ml.KEY=VALUE]
 
-Reference setup, float32, 25 dB sensor SNR, seeded random poses inside the grid; one batch
-of `--windows` windows per modulation through `MaximumLikelihoodLocalizer.fit`. Reports
+Reference setup, float32, 25 dB sensor SNR, seeded random poses inside the grid; `--windows`
+windows per modulation through `fit`, `--batch` at a time (1: the companion's case, one window
+per call; default all at once). `--estimator mmse`: the posterior mean on the ML fit. Reports
 wall time and process CPU time per window (the machine is shared: CPU time is the steadier
 number), forward-model poses evaluated per window, the rate of the forward model alone,
 and the accuracy against the bound on the same windows. Prints a Markdown table.
@@ -25,6 +27,7 @@ from models.harness import simulate_windows
 from models.physics.crb import CRBConfig, fisher_information, rms_bound_m
 from models.physics.eval_table import parse_options
 from models.physics.ml_estimator import MaximumLikelihoodLocalizer, MLConfig
+from models.physics.posterior_mean import PosteriorConfig, PosteriorMeanLocalizer
 from models.physics.spectral_model import SpectralModel
 from sim.presets import preset
 from sim.scene import Scene
@@ -42,6 +45,8 @@ def _windows(scene: Scene, n: int, modulation: str, snr_db: float, seed: int):
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--windows", type=int, default=16)
+    ap.add_argument("--batch", type=int, default=0, help="windows per fit call (0: all)")
+    ap.add_argument("--estimator", choices=["ml", "mmse"], default="ml")
     ap.add_argument("--modulations", default="constant,slow_sine,gradual_frequency,fast_sine")
     ap.add_argument("--snr", type=float, default=25.0)
     ap.add_argument("--seed", type=int, default=0)
@@ -50,11 +55,14 @@ def main() -> None:
     scene = Scene()
     options = parse_options(args.option).get("ml", {})
     est = MaximumLikelihoodLocalizer(scene, replace(MLConfig(), **options))
+    if args.estimator == "mmse":
+        est = PosteriorMeanLocalizer(scene, PosteriorConfig(ml=est.cfg))
+    batch = args.batch or args.windows
     crb_model = SpectralModel(scene, CRBConfig().spectral)
     load = os.getloadavg()[0]
     print(f"{datetime.now(UTC):%Y-%m-%d %H:%M} UTC, {platform.machine()}, {os.cpu_count()} cores, "
           f"torch {torch.__version__}, {torch.get_num_threads()} threads, load average {load:.1f}, "
-          f"options {options or 'default'}\n")
+          f"estimator {args.estimator}, batch {batch}, {args.snr:g} dB, options {options or 'default'}\n")
     print("| modulation | windows | wall ms/window | CPU ms/window | poses/window | forward poses/s "
           "| RMS cm | bound cm | converged |")
     print("|---|---|---|---|---|---|---|---|---|")
@@ -62,9 +70,12 @@ def main() -> None:
         pos, az, sig, real, ph = _windows(scene, args.windows, mod, args.snr, args.seed)
         est.fit(sig[:2], real[:2], az[:2])  # warm-up: caches the direct path for this band
         w0, c0 = time.perf_counter(), time.process_time()
-        fit = est.fit(sig, real, az)
+        fits = [est.fit(sig[i : i + batch], real[i : i + batch], az[i : i + batch]) for i in range(0, len(az), batch)]
         wall, cpu = time.perf_counter() - w0, time.process_time() - c0
-        mdl = est.model
+        position = torch.cat([f.position_m for f in fits])
+        status = torch.cat([f.status for f in fits])
+        per_window = sum(f.evaluations * len(f.status) for f in fits) / len(az)
+        mdl = (est.ml if args.estimator == "mmse" else est).model
         m = mdl.modulation(real)
         fold = mdl.support(m.n)
         poses = torch.cat([pos, az[:, None]], -1)[:, None]
@@ -73,9 +84,8 @@ def main() -> None:
         rate = args.windows / (time.perf_counter() - w1)
         fis, _ = fisher_information(crb_model, torch.cat([pos, az[:, None]], -1).double(), ph, args.snr)
         bound = float(rms_bound_m(fis).pow(2).mean().sqrt())
-        rms = float((fit.position_m - pos).norm(dim=-1).pow(2).mean().sqrt())
-        per_window = fit.evaluations
-        n_ok = int((fit.status == 0).sum())
+        rms = float((position - pos).norm(dim=-1).pow(2).mean().sqrt())
+        n_ok = int((status == 0).sum())
         print(f"| {mod} | {args.windows} | {1000 * wall / args.windows:.0f} | {1000 * cpu / args.windows:.0f} "
               f"| {per_window:.0f} | {rate:.0f} | {100 * rms:.2f} | {100 * bound:.2f} | {n_ok}/{args.windows} |")
 

@@ -144,3 +144,15 @@ def test_windows_on_the_edge_of_the_allowed_grid_converge_in_their_basin(localiz
     fit = localizer.fit(sig, ph, az)
     assert (fit.status == int(FitStatus.CONVERGED)).all(), fit.status
     assert float((fit.position_m - pos).norm(dim=-1).max()) < 0.15  # bound ≈ 3 cm: no wrong basin
+
+
+def test_a_window_past_the_ridge_of_a_wall_the_fit_never_neared_is_found():
+    """Window 566 of the seed-1 sweep: 0.95 m from the x = 0 wall, between that wall's image
+    ridges; every grid start ends at x ≈ 1.44 m (refused, χ² 14 times the noise), far from any
+    wall, until the refused fit is restarted beside every wall."""
+    gen = torch.Generator().manual_seed(4)
+    pos, az = torch.tensor([[0.9525, 3.788]]), torch.tensor([3.8734])
+    sig, ph = simulate_windows(SCENE.tensors(torch.float32), pos, az, _phases("slow_sine"), 20.0, math.inf, gen)
+    fit = MaximumLikelihoodLocalizer(SCENE).fit(sig, ph, az)
+    assert int(fit.status[0]) == int(FitStatus.CONVERGED)
+    assert float((fit.position_m[0] - pos[0]).norm()) < 0.05

@@ -167,8 +167,9 @@ class MaximumLikelihoodLocalizer:
         lo, hi = self._box()
         return torch.minimum(torch.maximum(xy, lo), hi)
 
-    def _wall_restarts(self, xy: torch.Tensor) -> torch.Tensor:
-        """Starts (B, K, 2) at wall distances `wall_restart_m` along the nearest wall's normal.
+    def _wall_restarts(self, xy: torch.Tensor, every_wall: bool = False) -> torch.Tensor:
+        """Starts (B, K, 2) at wall distances `wall_restart_m` along the nearest wall's normal
+        (`every_wall`: along each wall's, (B, W·K, 2)).
 
         The equivalent sources reach 0.995 m from the body centre: within ≈ 0.955 m of a wall
         the image of a source passes through a microphone where their body-frame offsets
@@ -178,8 +179,11 @@ class MaximumLikelihoodLocalizer:
         a = torch.tensor([w[0] for w in walls], dtype=xy.dtype)  # (W, 2)
         n = torch.tensor([w[2] for w in walls], dtype=xy.dtype)  # (W, 2) outward
         dist_in = -((xy[:, None, :] - a) * n).sum(-1)  # (B, W)
-        j = dist_in.argmin(1)
         d = torch.tensor(self.cfg.wall_restart_m, dtype=xy.dtype)  # (K,)
+        if every_wall:
+            shift = (dist_in[..., None] - d)[..., None] * n[None, :, None, :]  # (B, W, K, 2)
+            return (xy[:, None, None, :] + shift).reshape(xy.shape[0], -1, 2)
+        j = dist_in.argmin(1)
         shift = (dist_in.gather(1, j[:, None]) - d[None, :])[..., None] * n[j][:, None, :]  # (B, K, 2)
         return xy[:, None, :] + shift
 
@@ -316,6 +320,13 @@ class MaximumLikelihoodLocalizer:
             redo = torch.nonzero(result.status != int(FitStatus.CONVERGED))[:, 0]
             if len(redo):
                 starts = self._distinct_starts(grid[redo], cost_grid[redo], cfg.retry_starts)[:, cfg.n_starts :]
+                result = self._keep_better(result, redo, signals, phases, azimuth_rad, starts)
+        if initial_m is None and cfg.wall_restart_m:
+            # still refused: the truth may lie past a near-wall ridge of a wall the fit never
+            # came near (the coarse grid keeps 1 m from the walls) — restart beside every wall
+            redo = torch.nonzero(result.status != int(FitStatus.CONVERGED))[:, 0]
+            if len(redo):
+                starts = self._wall_restarts(result.position_m[redo], every_wall=True)
                 result = self._keep_better(result, redo, signals, phases, azimuth_rad, starts)
         return result
 
