@@ -100,6 +100,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     th.add_argument("efficiency", nargs="+", help="efficiency.json files (or their folders) of `eval efficiency`")
     th.add_argument("--grid-spacing", type=float, default=0.05, help="ambiguity-surface grid spacing in m")
+    th.add_argument(
+        "--mmse-max-snr",
+        type=float,
+        default=10.0,  # ThresholdConfig.mmse_max_snr_db
+        help="posterior mean up to this SNR (dB): where the grid resolves the basin (≈ 1.5 × its σ per axis)",
+    )
     th.add_argument("--out", default="reports/eval/threshold")
     th.set_defaults(handler=_threshold)
 
@@ -197,7 +203,7 @@ def _threshold(args: argparse.Namespace) -> int:
 
     torch.set_num_threads(1)
     print(HEADER, flush=True)
-    cfg = ThresholdConfig(grid_spacing_m=args.grid_spacing)
+    cfg = ThresholdConfig(grid_spacing_m=args.grid_spacing, mmse_max_snr_db=args.mmse_max_snr)
     for path in threshold_report(args.efficiency, args.out, "rotorloc " + " ".join(sys.argv[1:]), cfg):
         print(path)
     return 0
