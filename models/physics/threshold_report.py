@@ -66,14 +66,16 @@ def threshold_report(
                 comp.differences = None
                 cache[mod] = (comp, f0, gml)
             comp, f0, gml = cache[mod]
-            rows.append(_row(r, comp, f0, gml[r["snr_db"]], spec, r["snr_db"] <= cfg.mmse_max_snr_db))
+            mmse = r["snr_db"] <= cfg.mmse_max_snr_db
+            rows.append(_row(r, comp, f0, gml[r["snr_db"]], spec, cfg.grid_spacing_m if mmse else 0.0))
             print(_line(rows[-1]), flush=True)
     payload = {"config": repr(cfg), "rows": rows}
     return write_table(out, "threshold", payload, command, "", HEADER, [_line(r) for r in rows])
 
 
-def _row(r: dict, comp: Competitors, f0: np.ndarray, gml: tuple, spec: EfficiencySpec, mmse: bool) -> dict:
-    """One (modulation, SNR) row: the ML errors of an efficiency run against CRB, MIE, grid-search ML, ZZB."""
+def _row(r: dict, comp: Competitors, f0: np.ndarray, gml: tuple, spec: EfficiencySpec, mmse_grid_m: float) -> dict:
+    """One (modulation, SNR) row: the ML errors of an efficiency run against CRB, MIE, grid-search ML, ZZB,
+    and (`mmse_grid_m` > 0) the posterior mean on the windows a grid of that spacing resolves."""
     snr = r["snr_db"]
     scale = 10.0 ** (-snr / 10.0)
     crb = np.trace(np.linalg.inv(f0), axis1=-2, axis2=-1) * scale
@@ -86,8 +88,14 @@ def _row(r: dict, comp: Competitors, f0: np.ndarray, gml: tuple, spec: Efficienc
     if gml is None:  # not searched (above `search_max_snr_db`): the local bound
         gml = (np.full(len(crb), np.nan), np.zeros(len(crb)), np.full(len(crb), np.nan))
     gml_mse = np.where(np.isnan(gml[0]), crb, (1 - gml[0]) * crb + gml[1])  # `exhaustive_ml`
-    mmse_mse = gml[2] if mmse else np.full(len(crb), np.nan)  # the posterior mean (`exhaustive_ml`)
+    # the posterior mean (`exhaustive_ml`), where the grid resolves the true basin: its CRB standard
+    # deviation ≥ h / 1.5 along both axes (a window pinned by a near wall's image, σ ≈ 1 mm, is
+    # not: the grid misses its basin and the sum its mass)
+    sigma_axes = np.sqrt(np.diagonal(np.linalg.inv(f0), axis1=-2, axis2=-1) * scale)  # (W, 2)
+    resolved = (sigma_axes >= mmse_grid_m / 1.5).all(-1) if mmse_grid_m > 0 else np.zeros(len(crb), bool)
+    mmse_mse = np.where(resolved, gml[2], np.nan) if mmse_grid_m > 0 else np.full(len(crb), np.nan)
     rows = np.stack([(err**2).sum(-1), crb, mse, zzb, diag, gml_mse, mmse_mse], -1)[ok]
+    res = resolved[ok]
     rng = np.random.default_rng(spec.seed)
 
     def vs(col: int):
@@ -119,8 +127,12 @@ def _row(r: dict, comp: Competitors, f0: np.ndarray, gml: tuple, spec: Efficienc
         "gml_rms_m": math.sqrt(rows[:, 5].mean()),
         "gml_outliers": float(gml[0][ok].sum()),  # nan: not searched
         "gml_mse_m2": gml_mse.tolist(),
-        "mmse_rms_m": math.sqrt(rows[:, 6].mean()),  # nan: not computed (above `mmse_max_snr_db`)
-        "mmse_over_crb": math.sqrt(rows[:, 6].sum() / rows[:, 1].sum()),
+        # over the resolved windows; nan: not computed (above `mmse_max_snr_db`)
+        "mmse_resolved_windows": int(res.sum()),
+        "mmse_over_crb": math.sqrt(rows[res, 6].sum() / rows[res, 1].sum()) if res.any() else math.nan,
+        # no estimator's RMS / CRB over all the windows can be lower (the others' MSE ≥ 0)
+        "mmse_lower_limit": math.sqrt(rows[res, 6].sum() / rows[:, 1].sum()) if res.any() else math.nan,
+        "ml_over_crb_resolved": math.sqrt(rows[res, 0].sum() / rows[res, 1].sum()) if res.any() else math.nan,
         "mmse_mse_m2": mmse_mse.tolist(),
         "observed_outliers": len(g["outliers_all"]),
         "likelihood_outliers": r["likelihood_outliers"],
@@ -131,9 +143,13 @@ def _row(r: dict, comp: Competitors, f0: np.ndarray, gml: tuple, spec: Efficienc
         "outlier_probability": p_out.tolist(),
         "chi2_outlier_threshold": CHI2_2_999,
     }
-    for name, col in (("crb", 1), ("mie", 2), ("zzb", 3), ("gml", 5), ("mmse", 6)):
+    for name, col in (("crb", 1), ("mie", 2), ("zzb", 3), ("gml", 5)):
         out[f"vs_{name}"] = vs(col)(rows)
         out[f"vs_{name}_ci"] = _interval(rows, vs(col), spec.bootstrap, rng)
+    out["vs_mmse"], out["vs_mmse_ci"] = math.nan, (math.nan, math.nan)  # ML / MMSE on the resolved windows
+    if res.sum() > 1:
+        out["vs_mmse"] = vs(6)(rows[res])
+        out["vs_mmse_ci"] = _interval(rows[res], vs(6), spec.bootstrap, rng)
     return out
 
 
@@ -146,7 +162,12 @@ def _ci(r: dict, key: str) -> str:
 
 def _line(r: dict) -> str:
     gml_out = "—" if math.isnan(r["gml_outliers"]) else f"{r['gml_outliers']:.1f}"
-    mmse = "—" if math.isnan(r["mmse_rms_m"]) else f"{100 * r['mmse_rms_m']:.3f} ({r['mmse_over_crb']:.2f})"
+    mmse = (
+        "—"
+        if math.isnan(r["mmse_over_crb"])
+        else f"{r['mmse_lower_limit']:.2f} ({r['mmse_over_crb']:.2f}, ML {r['ml_over_crb_resolved']:.2f}; "
+        f"{r['mmse_resolved_windows']} of {r['windows']})"
+    )
     return (
         f"| {r['modulation']} | {r['snr_db']:.0f} | {r['windows']} | {100 * r['crb_rms_m']:.3f} "
         f"| {100 * r['zzb_rms_m']:.3f} ({r['zzb_over_its_limit']:.2f}) | {100 * r['mie_rms_m']:.3f} "
@@ -160,8 +181,9 @@ def _line(r: dict) -> str:
 
 HEADER = (
     "| modulation | SNR dB | windows | CRB RMS cm | ZZB RMS cm (÷ its high-SNR limit) | MIE RMS cm "
-    "| grid-search ML RMS cm | posterior mean (MMSE) RMS cm (÷ CRB) | estimator RMS cm | ML / CRB [95 % CI] "
-    "| ML / ZZB [95 % CI] | ML / MIE [95 % CI] | ML / grid-search ML [95 % CI] | ML / MMSE [95 % CI] "
+    "| grid-search ML RMS cm | MMSE: any estimator's RMS ÷ CRB ≥ (on the windows the grid resolves: MMSE ÷ CRB, "
+    "ML ÷ CRB; how many) | estimator RMS cm | ML / CRB [95 % CI] "
+    "| ML / ZZB [95 % CI] | ML / MIE [95 % CI] | ML / grid-search ML [95 % CI] | ML / MMSE, resolved [95 % CI] "
     "| MIE outliers Σ P_k | grid-search ML outliers | observed outliers "
     "(likelihood's own) | of those at a MIE sidelobe (nearer it than ½ its offset) |\n|" + "---|" * 18
 )
