@@ -12,6 +12,7 @@ reflections would need occlusion tests that are not implemented.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -172,11 +173,18 @@ class Room:
 
     def contains(self, points: torch.Tensor, margin_m: float = 0.0) -> torch.Tensor:
         """True where points (..., 2) lie inside the room at least `margin_m` from every wall."""
-        inside = torch.ones(points.shape[:-1], dtype=torch.bool, device=points.device)
-        for a, _, n in self.walls():
-            dist_in = -((points[..., 0] - a[0]) * n[0] + (points[..., 1] - a[1]) * n[1])
-            inside &= dist_in > margin_m
-        return inside
+        n, an = self._wall_planes(points.dtype, points.device)  # (2, W), (W,)
+        # distance inside each wall: a·n − p·n (all walls in one product: the localizer asks
+        # this hundreds of times a window)
+        return ((an - points @ n) > margin_m).all(-1)
+
+    @functools.lru_cache(maxsize=8)  # noqa: B019 (a frozen, hashable dataclass: its instances live as long as the scene)
+    def _wall_planes(self, dtype: torch.dtype, device) -> tuple[torch.Tensor, torch.Tensor]:
+        """(outward normals (2, W), a·n (W,)) of the walls, as tensors."""
+        walls = self.walls()
+        n = torch.tensor([w[2] for w in walls], dtype=dtype, device=device).T.contiguous()
+        an = torch.tensor([w[0][0] * w[2][0] + w[0][1] * w[2][1] for w in walls], dtype=dtype, device=device)
+        return n, an
 
     def path_visible(self, image: ImageMap, sources: torch.Tensor, receivers: torch.Tensor) -> torch.Tensor:
         """Whether the reflected path of `image` from each source to each receiver exists.
