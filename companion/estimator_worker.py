@@ -1,7 +1,7 @@
 """The estimator in its own process, so that a slow localizer (seconds per window on the
 physics-based one) never holds the interpreter lock the link, the telemetry and the
 commander need. One worker; each window is sent as numpy arrays, the answer is
-(position (2,), ok, the measured audio-to-telemetry offset). torch in the worker uses one
+(position (2,), ok, the measured audio-to-telemetry offset, why not ok). torch in the worker uses one
 thread (two cores are shared)."""
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ import numpy as np
 _ESTIMATOR: Any = None
 _TENSORS: Any = None
 ROOM_MARGIN_M = 0.9144  # the microphone ring's radius: the body must fit inside the walls
-Result = tuple[np.ndarray, bool, float]  # position (2,), ok, alignment offset δ̂ (s) or NaN
+Result = tuple[np.ndarray, bool, float, str]  # position (2,), ok, alignment offset δ̂ (s) or NaN, why not ok
 
 
 def _init(name: str, scene: str, checkpoint: str | None) -> None:
@@ -79,16 +79,18 @@ def run_window(
         out = est.estimate(sig, ph, az)
     pos = out.position_m[0].detach().double().numpy()
     delta = math.nan
+    ok = bool(out.ok[0])
+    why = "" if ok else ((getattr(out, "why", None) or ("",))[0] or "the estimator says so")
     if st is None:
-        return pos, bool(out.ok[0]), delta
+        return pos, ok, delta, why
     inside = bool(np.all(np.isfinite(pos))) and bool(
         st.scene.room.contains(torch.as_tensor(pos[None]), margin_m=ROOM_MARGIN_M)[0]
     )
     if not inside:
-        return pos, False, delta  # outside the room (with the body's margin): not a fix
+        return pos, False, delta, "outside the room"  # (with the body's margin): not a fix
     with contextlib.suppress(ValueError):  # the model refuses the pose: no measurement
         delta = measure_offset(st, signals, phases, float(pos[0]), float(pos[1]), azimuth_rad, st.scene.model_rate_hz)
-    return pos, bool(out.ok[0]), delta
+    return pos, ok, delta, why
 
 
 def _ping() -> bool:

@@ -200,10 +200,10 @@ class LocalizerTask:
             await self.commander.fault(f"localizer error: {exc}"[:80])
             return None
         self.stats.estimate_s.append(time.perf_counter() - t0)
-        pos, ok, delta = est
+        pos, ok, delta, why = est
         self._alignment(delta, w)
         if not ok or not np.all(np.isfinite(pos)):
-            self._reject("estimator not ok")
+            self._reject(f"estimator not ok ({why or 'not finite'})")  # counted without the detail
             return None
         self.stats.estimates += 1
         self.stats.tracked += int(start is not None)

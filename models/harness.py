@@ -49,6 +49,7 @@ class Estimate(NamedTuple):
     position_m: torch.Tensor  # (B, 2) room frame
     covariance_m2: torch.Tensor | None  # (B, 2, 2)
     ok: torch.Tensor  # (B,) bool — False: the estimator reports failure for that window
+    why: tuple[str, ...] | None = None  # per window, why it is not ok ("" where ok); None: not said
 
 
 class Estimator(Protocol):

@@ -279,10 +279,10 @@ def test_tracking_refines_from_the_last_estimate_and_falls_back_to_the_full_sear
 
     sig, ph = np.zeros((8, 1025), np.float32), np.zeros((4, 1024), np.float32)
     good = Est(0)
-    pos, ok, _ = run_window(good, None, sig, ph, 0.0, np.array([2.0, 3.0]))
+    pos, ok, _, _ = run_window(good, None, sig, ph, 0.0, np.array([2.0, 3.0]))
     assert [c[0] for c in good.calls] == ["fit"] and ok and np.allclose(pos, [2.01, 3.01], atol=1e-6)
     lost = Est(2)  # stalled: not converged
-    pos, ok, _ = run_window(lost, None, sig, ph, 0.0, np.array([2.0, 3.0]))
+    pos, ok, _, _ = run_window(lost, None, sig, ph, 0.0, np.array([2.0, 3.0]))
     assert [c[0] for c in lost.calls] == ["fit", "estimate"] and np.allclose(pos, [1.0, 1.0])
     fresh = Est(0)
     run_window(fresh, None, sig, ph, 0.0)  # no start: the full search

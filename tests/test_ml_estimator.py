@@ -95,6 +95,23 @@ def test_noise_variance_is_read_from_the_bins_off_the_support():
     torch.testing.assert_close(var, sigma**2, rtol=0.06, atol=0)
 
 
+def test_the_noise_is_read_next_to_the_support_where_a_filter_shapes_it():
+    """The companion resamples its audio through an anti-aliasing low-pass (`companion.resample`,
+    cutoff 0.9 × Nyquist): the top of the band carries less noise than the support's bins. Read
+    from every off-support bin, σ̂² came out low and the residual test refused a window in eight
+    (χ²/D ≈ 1.3 on the demo's flight, `benchmarks/companion_probes/rejections.py`)."""
+    model = SpectralModel(SCENE)
+    mod = model.modulation(_phases("slow_sine")[None])
+    fold = model.support(mod.n)
+    spec = torch.fft.rfft(torch.randn(64, 8, 1024, generator=torch.Generator().manual_seed(6)), dim=-1)
+    spec[..., 400:] *= 0.2  # the filter's transition and stop band
+    noise = torch.fft.irfft(spec, n=1024, dim=-1)
+    _, var = model.measure(noise, fold[0])
+    torch.testing.assert_close(var, torch.ones(64), rtol=0.08, atol=0)
+    _, var_all = SpectralModel(SCENE, SpectralConfig(local_noise_bins=0)).measure(noise, fold[0])
+    assert float(var_all.mean()) < 0.85  # every off-support bin: biased low by the stop band
+
+
 def test_noiseless_windows_are_localized_below_a_millimetre(localizer):
     pos, az, sig, ph = _windows(4, seed=0, snr_db=math.inf, modulation="gradual_frequency")
     fit = localizer.fit(sig, ph, az)
@@ -126,7 +143,10 @@ def test_a_room_unlike_the_model_fails_the_residual_test():
     fit = localizer.fit(sig, ph, az)
     assert (fit.status != int(FitStatus.CONVERGED)).all(), fit.status  # mismatch or no convergence
     assert (fit.residual_ratio > 2).all(), fit.residual_ratio  # χ²: far more residual than noise
-    assert not localizer.estimate(sig, ph, az).ok.any()
+    est = localizer.estimate(sig, ph, az)
+    assert not est.ok.any()
+    # each refusal says why: its status and the residual against the noise
+    assert all(w.split(",")[0] in ("residual_mismatch", "max_iterations", "stalled") and "χ²/D" in w for w in est.why)
 
 
 def test_a_window_shorter_than_a_period_is_refused(localizer):

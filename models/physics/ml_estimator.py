@@ -355,7 +355,15 @@ class MaximumLikelihoodLocalizer:
     def estimate(self, signals: torch.Tensor, phases: torch.Tensor, azimuth_rad: torch.Tensor) -> Estimate:
         with torch.no_grad():
             r = self.fit(signals, phases, azimuth_rad)
-        return Estimate(r.position_m, r.covariance_m2, r.status == int(FitStatus.CONVERGED))
+        return Estimate(r.position_m, r.covariance_m2, r.status == int(FitStatus.CONVERGED), refusals(r))
+
+
+def refusals(r: FitResult) -> tuple[str, ...]:
+    """Why each window is not ok ("" where it converged): its status and residual ÷ the noise's."""
+    return tuple(
+        "" if int(s) == int(FitStatus.CONVERGED) else f"{FitStatus(int(s)).name.lower()}, χ²/D {float(q):.2f}"
+        for s, q in zip(r.status, r.residual_ratio, strict=True)
+    )
 
 
 class _LevenbergMarquardt:

@@ -30,7 +30,7 @@ from dataclasses import dataclass, field, replace
 import torch
 
 from models.harness import Estimate
-from models.physics.ml_estimator import FitResult, FitStatus, MaximumLikelihoodLocalizer, MLConfig
+from models.physics.ml_estimator import FitResult, FitStatus, MaximumLikelihoodLocalizer, MLConfig, refusals
 from sim.scene import Scene
 
 
@@ -109,4 +109,4 @@ class PosteriorMeanLocalizer:
     def estimate(self, signals: torch.Tensor, phases: torch.Tensor, azimuth_rad: torch.Tensor) -> Estimate:
         with torch.no_grad():
             r = self.fit(signals, phases, azimuth_rad)
-        return Estimate(r.position_m, r.covariance_m2, r.status == int(FitStatus.CONVERGED))
+        return Estimate(r.position_m, r.covariance_m2, r.status == int(FitStatus.CONVERGED), refusals(r))

@@ -48,6 +48,7 @@ class SpectralConfig:
     tabulated: bool = False  # the image paths' source sums from the rotors' tabulated radiation
     # (`sim.radiation_table`, as the synthesis reads them: the ML localizer's default) instead
     # of summed over the sources (exact: the bound's finite differences want a smooth model)
+    local_noise_bins: int = 192  # σ̂² from this many off-support bins above the support (0: all; `measure`)
     table_chunk: int = 256  # poses per evaluation of the tabulated moments (a batched gather: bigger is faster)
 
 
@@ -184,11 +185,19 @@ class SpectralModel:
     def measure(self, signals: torch.Tensor, u: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(X (B, M, U) on the support, σ̂² (B,) per-sample noise variance from the other bins).
 
-        Off-support bins 0 < u < N/2 hold only noise: E|X_u|² = N σ².
+        Off-support bins 0 < u < N/2 hold only noise: E|X_u|² = N σ². σ̂² is read from the
+        `local_noise_bins` just above the support (`SpectralConfig`; all of them if fewer): where
+        the noise is not white — a recording resampled through an anti-aliasing filter, which
+        attenuates the top of the band — that is the noise the support's bins carry.
         """
         x = torch.fft.rfft(signals[..., : self.n_grid].to(self.cfg.dtype), dim=-1)  # (B, M, N/2+1)
         off = torch.ones(x.shape[-1], dtype=torch.bool)
         off[u] = False
         off[0] = off[-1] = False
+        if self.cfg.local_noise_bins:
+            near = off.clone()
+            near[int(u.max()) + 1 + self.cfg.local_noise_bins :] = False
+            if int(near.sum()) >= self.cfg.local_noise_bins:
+                off = near
         noise_var = (x[..., off].abs() ** 2).mean(dim=(-2, -1)) / self.n_grid
         return x[..., u], noise_var
