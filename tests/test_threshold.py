@@ -18,6 +18,7 @@ from models.physics.threshold import (
     squared_distance,
     ziv_zakai,
 )
+from sim.presets import preset
 from sim.scene import Scene
 
 
@@ -125,3 +126,36 @@ def test_exhaustive_search_noise_has_the_sensor_variance_and_leaves_the_basin_on
     crb = np.trace(np.linalg.inv(f.numpy()), axis1=-2, axis2=-1) * 10.0 ** 0.5
     assert mmse.mean() < 0.8 * ((1 - p) * crb + m).mean()
     assert (np.sqrt(got[60.0][2]) <= 0.05 * math.sqrt(2) + 1e-6).all()
+
+
+def test_the_report_takes_the_posterior_mean_only_where_its_grid_resolves_the_basin():
+    """A window 0.95 m from a wall has one axis pinned to millimetres by that wall's image: a
+    10 cm grid misses its basin, so the report leaves it out of the MMSE and says how many it kept."""
+    from models.physics.efficiency import EfficiencySpec
+    from models.physics.exhaustive_ml import grid_search_outliers
+    from models.physics.threshold import ThresholdConfig
+    from models.physics.threshold_report import _row
+
+    scene = Scene()
+    pos = torch.tensor([[2.3, 2.6], [3.1, 1.9], [0.952, 2.7]])
+    az = torch.tensor([0.4, 2.0, 1.0])
+    ph = torch.as_tensor(preset("slow_sine").phase_samples(scene.period_samples), dtype=torch.float32)
+    surf = AmbiguitySurface(scene, ThresholdConfig(grid_spacing_m=0.1))
+    comp = surf.competitors(pos, az, ph, keep_differences=True)
+    with torch.no_grad():
+        f, _ = fisher_information(
+            SpectralModel(scene, CRBConfig().spectral), torch.cat([pos, az[:, None]], -1).double(), ph.double(), 0.0
+        )
+    f0 = f.numpy()
+    gml = grid_search_outliers(surf, comp, f0, [10.0], draws=32)[10.0]
+    run_row = {
+        "modulation": "slow_sine",
+        "snr_db": 10.0,
+        "grid": {"accepted_mask": [True] * 3, "errors_m": [[0.05, 0.0], [0.0, 0.05], [0.0, 0.01]], "outliers_all": []},
+        "likelihood_outliers": 0,
+    }
+    row = _row(run_row, comp, f0, gml, EfficiencySpec(windows=3, bootstrap=50), 0.1)
+    assert row["mmse_resolved_windows"] == 2  # the near-wall window is not
+    assert 0 < row["mmse_lower_limit"] < row["mmse_over_crb"]
+    unresolved = _row(run_row, comp, f0, gml, EfficiencySpec(windows=3, bootstrap=50), 0.0)
+    assert math.isnan(unresolved["mmse_over_crb"]) and unresolved["mmse_resolved_windows"] == 0
