@@ -36,14 +36,20 @@ def _init(name: str, scene: str, checkpoint: str | None) -> None:
 
 
 def warm_up(est: Any, scene: Any) -> None:
-    """One estimate on a synthesized window, so the first real window is not seconds late."""
+    """Estimates on synthesized windows, nominal and modulated, so the first real window is not
+    seconds late: the modulated one builds the rotors' tabulated radiation to the Taylor orders
+    a phase plan needs (≈ 1 s, `sim.scene.SceneTensors.radiation_table`)."""
     import torch
 
+    from sim.presets import preset
     from sim.synthesis import synthesize
 
     c = np.asarray(scene.room.vertices_m).mean(0)
-    sig = synthesize(scene.tensors(torch.float32), torch.tensor([[c[0], c[1], 0.0]]))
-    est.estimate(sig, torch.zeros(1, scene.drone.n_rotors, scene.period_samples), torch.zeros(1))
+    st, pose = scene.tensors(torch.float32), torch.tensor([[c[0], c[1], 0.0]])
+    nominal = torch.zeros(1, scene.drone.n_rotors, scene.period_samples)
+    modulated = torch.as_tensor(preset("slow_sine").phase_samples(scene.period_samples), dtype=torch.float32)[None]
+    for ph in (nominal, modulated) if modulated.shape[1] == nominal.shape[1] else (nominal,):
+        est.estimate(synthesize(st, pose, ph[0]), ph, torch.zeros(1))
 
 
 def run_window(
