@@ -30,6 +30,7 @@ import numpy as np
 import torch
 
 from models.physics.efficiency import CHI2_2_999
+from models.physics.posterior_mean import trapezoid_log_weights
 from models.physics.threshold import AmbiguitySurface, Competitors, separable_distance
 
 
@@ -67,9 +68,7 @@ def grid_search_outliers(
     gx, gy = torch.meshgrid(surf.xs.double(), surf.ys.double(), indexing="ij")
     grid = torch.stack([gx, gy], -1).reshape(-1, 2)  # (G, 2)
     spacing = float(surf.xs[1] - surf.xs[0])
-    wx, wy = (torch.ones(len(v)) for v in (surf.xs, surf.ys))
-    wx[[0, -1]] = wy[[0, -1]] = 0.5  # trapezoid weights: the box's edges are half cells
-    log_w = (wx[:, None] * wy[None, :]).log().reshape(-1)
+    log_w = trapezoid_log_weights(len(surf.xs), len(surf.ys)).float()
     out = {snr: ([], [], []) for snr in snrs_db}
     i = 0
     for a, bb, w, power in comp.differences:

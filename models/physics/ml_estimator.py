@@ -121,10 +121,10 @@ class MaximumLikelihoodLocalizer:
         return pts
 
     # ---- the likelihood ----------------------------------------------------------------------
-    def _synth(self, xy: torch.Tensor, az: torch.Tensor, mod: Modulation, fold: tuple) -> torch.Tensor:
-        """S (B, G, M, U) at positions xy (B, G, 2), azimuths az (B,)."""
+    def _synth(self, xy: torch.Tensor, az: torch.Tensor, mod: Modulation, fold: tuple, **paths) -> torch.Tensor:
+        """S (B, G, M, U) at positions xy (B, G, 2), azimuths az (B,); `paths`: `rfft_model`'s images, direct."""
         poses = torch.cat([xy, az[:, None, None].expand(*xy.shape[:2], 1)], -1)
-        return self.model.rfft_model(poses, mod, fold)
+        return self.model.rfft_model(poses, mod, fold, **paths)
 
     def _cost(self, x: torch.Tensor, s: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
         # summed in float64: near the optimum a step changes C by ≈ 1e-5 of itself
@@ -393,9 +393,8 @@ class _LevenbergMarquardt:
 
     def _part(self, xy: torch.Tensor, ib: torch.Tensor, axis: int) -> torch.Tensor:
         """The axis' wall images' S (Ba, G, M, U) at xy (Ba, G, 2) of windows ib."""
-        poses = torch.cat([xy, self.az[ib][:, None, None].expand(*xy.shape[:2], 1)], -1)
         self.poses += self.frac[axis] * xy.shape[0] * xy.shape[1]
-        return self.loc.model.rfft_model(poses, self._mod(ib), self.fold, images=self.sep[axis], direct=False)
+        return self.loc._synth(xy, self.az[ib], self._mod(ib), self.fold, images=self.sep[axis], direct=False)
 
     def _evaluate(self, xy: torch.Tensor, ib: torch.Tensor):
         """(S (Ba, G, M, U), its (A, B) parts or None) at xy (Ba, G, 2) of windows ib."""

@@ -41,6 +41,14 @@ class PosteriorConfig:
     grid_per_sigma: float = 1.5  # h_k ≤ this × the ML fit's standard deviation along axis k
 
 
+def trapezoid_log_weights(n_x: int, n_y: int) -> torch.Tensor:
+    """log of the trapezoid rule's weights (n_x · n_y,) float64 over an n_x × n_y grid of the box
+    (its edges are half cells), flattened as `meshgrid(…, indexing="ij")`."""
+    wx, wy = torch.ones(n_x, dtype=torch.float64), torch.ones(n_y, dtype=torch.float64)
+    wx[[0, -1]] = wy[[0, -1]] = 0.5
+    return (wx[:, None] * wy[None, :]).log().reshape(-1)
+
+
 class PosteriorMeanLocalizer:
     """The `Estimator` of `models.harness`: ML fit, then the posterior mean where it is broad."""
 
@@ -59,7 +67,7 @@ class PosteriorMeanLocalizer:
         A grid (h_x, h_y) integrates a Gaussian to e^(−2π² Σ_kk / h_k²) (its Fourier transform at
         the reciprocal lattice): each axis' spacing follows that axis' marginal standard deviation."""
         sigma = covariance_m2.double().diagonal(dim1=-2, dim2=-1).clamp(min=0).sqrt()  # (B, 2)
-        sigma = torch.where(torch.isfinite(sigma), sigma, math.inf)  # a singular fit: the finest grid
+        sigma = torch.where(torch.isfinite(sigma), sigma, math.inf)  # a singular fit: the coarsest grid
         h = torch.zeros_like(sigma)
         for s in reversed(self.cfg.spacings_m):  # the coarsest that resolves the axis wins
             h = torch.where(self.cfg.grid_per_sigma * sigma >= s, s, h)
@@ -76,10 +84,7 @@ class PosteriorMeanLocalizer:
         xs, ys = (torch.linspace(float(lo[i]), float(hi[i]), int(n[i]), dtype=ml.dtype) for i in range(2))
         cost, poses = ml.separable_costs(x, az, mod, fold, self.sep, xs, ys)  # (B, n_x, n_y)
         log_p = -(cost.double() - cost.double().amin((1, 2), keepdim=True)) / (2 * noise_var.double()[:, None, None])
-        wx, wy = (torch.ones(len(v), dtype=torch.float64) for v in (xs, ys))
-        wx[[0, -1]] = wy[[0, -1]] = 0.5  # trapezoid weights: the box's edges are half cells
-        log_p = log_p + (wx[:, None] * wy[None, :]).log()
-        p = torch.softmax(log_p.flatten(1), -1)  # (B, G)
+        p = torch.softmax(log_p.flatten(1) + trapezoid_log_weights(len(xs), len(ys)), -1)  # (B, G)
         gx, gy = torch.meshgrid(xs.double(), ys.double(), indexing="ij")
         grid = torch.stack([gx.reshape(-1), gy.reshape(-1)], -1)  # (G, 2)
         mean = p @ grid

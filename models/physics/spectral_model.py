@@ -69,6 +69,8 @@ class SpectralModel:
         self.st: SceneTensors = scene.tensors(cfg.dtype)
         self.n_grid = scene.period_samples
         self._views: dict[tuple[int, ...], SceneTensors] = {}  # `with_images` views per image subset
+        # the image moments from the rotors' tabulated radiation (every path visible: the table's premise)
+        self.tabulated = cfg.tabulated and self.st.all_visible
         self.has_direct = bool(
             torch.allclose(self.st.img_matrix[0], torch.eye(2, dtype=cfg.dtype))
             and self.st.img_offset[0].abs().max() == 0
@@ -110,7 +112,7 @@ class SpectralModel:
         `sim.propagation`'s paths.
         """
         st, view = self.st, self._view(images)
-        if self.cfg.tabulated and st.all_visible and not poses.requires_grad:
+        if self.tabulated and not poses.requires_grad:
             planes, cdist = table_moments(view, poses, mod.n_terms)
             return bin_amplitudes(st, planes, cdist, mod.n, mod.n_terms)
         pa = paths(view, poses, include_direct=False)
@@ -155,7 +157,7 @@ class SpectralModel:
             images = list(range(1, len(self.st.image_maps)))
         flat = poses.reshape(b * g, 3).to(self.cfg.dtype)
         # summed: small chunks keep the (…, S) temporaries in cache (≈ 2× faster than one big call)
-        chunk = self.cfg.table_chunk if self.cfg.tabulated and self.st.all_visible else self.cfg.pose_chunk
+        chunk = self.cfg.table_chunk if self.tabulated else self.cfg.pose_chunk
         if images:
             parts = [self._bamp(flat[i : i + chunk], mod, images) for i in range(0, b * g, chunk)]
             bamp = torch.cat(parts)

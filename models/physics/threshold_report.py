@@ -26,6 +26,7 @@ from models.physics.efficiency import (
     write_table,
 )
 from models.physics.exhaustive_ml import grid_search_outliers
+from models.physics.posterior_mean import PosteriorConfig
 from models.physics.spectral_model import SpectralModel
 from models.physics.threshold import (
     AmbiguitySurface,
@@ -78,7 +79,8 @@ def _row(r: dict, comp: Competitors, f0: np.ndarray, gml: tuple, spec: Efficienc
     and (`mmse_grid_m` > 0) the posterior mean on the windows a grid of that spacing resolves."""
     snr = r["snr_db"]
     scale = 10.0 ** (-snr / 10.0)
-    crb = np.trace(np.linalg.inv(f0), axis1=-2, axis2=-1) * scale
+    var_axes = np.diagonal(np.linalg.inv(f0), axis1=-2, axis2=-1) * scale  # (W, 2) CRB per axis
+    crb = var_axes.sum(-1)
     diag = (1 / f0[:, 0, 0] + 1 / f0[:, 1, 1]) * scale  # the axis-aligned ZZB's high-SNR limit
     mse, p_out = interval_error_mse(comp, crb, snr)
     zzb = ziv_zakai(comp, f0 * comp.power[:, None, None], snr)
@@ -89,11 +91,11 @@ def _row(r: dict, comp: Competitors, f0: np.ndarray, gml: tuple, spec: Efficienc
         gml = (np.full(len(crb), np.nan), np.zeros(len(crb)), np.full(len(crb), np.nan))
     gml_mse = np.where(np.isnan(gml[0]), crb, (1 - gml[0]) * crb + gml[1])  # `exhaustive_ml`
     # the posterior mean (`exhaustive_ml`), where the grid resolves the true basin: its CRB standard
-    # deviation ≥ h / 1.5 along both axes (a window pinned by a near wall's image, σ ≈ 1 mm, is
-    # not: the grid misses its basin and the sum its mass)
-    sigma_axes = np.sqrt(np.diagonal(np.linalg.inv(f0), axis1=-2, axis2=-1) * scale)  # (W, 2)
-    resolved = (sigma_axes >= mmse_grid_m / 1.5).all(-1) if mmse_grid_m > 0 else np.zeros(len(crb), bool)
-    mmse_mse = np.where(resolved, gml[2], np.nan) if mmse_grid_m > 0 else np.full(len(crb), np.nan)
+    # deviation ≥ h / grid_per_sigma along both axes, the posterior-mean localizer's rule (a window
+    # pinned by a near wall's image, σ ≈ 1 mm, is not: the grid misses its basin and the sum its mass)
+    per_sigma = PosteriorConfig.grid_per_sigma
+    resolved = (np.sqrt(var_axes) >= mmse_grid_m / per_sigma).all(-1) & (mmse_grid_m > 0)
+    mmse_mse = np.where(resolved, gml[2], np.nan)
     rows = np.stack([(err**2).sum(-1), crb, mse, zzb, diag, gml_mse, mmse_mse], -1)[ok]
     res = resolved[ok]
     rng = np.random.default_rng(spec.seed)
