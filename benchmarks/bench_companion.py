@@ -40,14 +40,13 @@ def rss_mb() -> float:
 
 def bench_pipeline(repeats: int = 30) -> dict[str, float]:
     import torch
-
-    from companion.resample import kernel_half_width_s, resample_at
-    from companion.ring import AudioRing
-    from companion.telemetry import RotorSample
-    from companion.windows import window_phases
-    from sim.phase_loop import realize_phase
-    from sim.presets import preset
-    from sim.scene import Scene
+    from rotorloc.companion.resample import kernel_half_width_s, resample_at
+    from rotorloc.companion.ring import AudioRing
+    from rotorloc.companion.telemetry import RotorSample
+    from rotorloc.companion.windows import window_phases
+    from rotorloc.sim.phase_loop import realize_phase
+    from rotorloc.sim.presets import preset
+    from rotorloc.sim.scene import Scene
 
     sc = Scene()
     fs, period, omega = sc.model_rate_hz, sc.period_s, sc.drone.shaft_rate_rad_s
@@ -160,8 +159,8 @@ def drift_table(samples: list, interval_s: float) -> list[dict[str, float]]:
 
 
 def bench_loop(flight_s: float, audio: str = "auto", sample_s: float = 60.0) -> dict[str, object]:
-    import sim.demo.world as world_mod
-    from companion.demo import DemoOptions, run_demo
+    import rotorloc.sim.demo.world as world_mod
+    from rotorloc.companion.demo import DemoOptions, run_demo
 
     worlds: list = []
     orig_init = world_mod.SimWorld.__init__

@@ -23,15 +23,14 @@ from pathlib import Path
 
 import numpy as np
 import torch
-
-from sim.dataset import GridSpec, _write, pose_grid
-from sim.grid_synthesis import GridSynthesizer
-from sim.modulation import period_grid, phase
-from sim.presets import preset
-from sim.room import Room
-from sim.scene import Scene
-from sim.sources import SourceModel
-from sim.synthesis import render_at, spectrum, synthesize, synthesize_reference
+from rotorloc.sim.dataset import GridSpec, _write, pose_grid
+from rotorloc.sim.grid_synthesis import GridSynthesizer
+from rotorloc.sim.modulation import period_grid, phase
+from rotorloc.sim.presets import preset
+from rotorloc.sim.room import Room
+from rotorloc.sim.scene import Scene
+from rotorloc.sim.sources import SourceModel
+from rotorloc.sim.synthesis import render_at, spectrum, synthesize, synthesize_reference
 
 BATCH = 256  # poses per call for the headline rates; "scaling" reports 16, 64 and 256
 
@@ -56,8 +55,7 @@ def _rate(fn, n_poses: int, repeat: int = 5) -> float:
 def _pyroomacoustics_one_pose(scene: Scene, pose: torch.Tensor) -> tuple[float, np.ndarray, int]:
     """Seconds for one pose (room responses + convolution of every source), its signals, fs."""
     import pyroomacoustics as pra
-
-    from sim.propagation import world_points
+    from rotorloc.sim.propagation import world_points
 
     fs = int(round(scene.model_rate_hz))
     n = 3 * scene.period_samples
@@ -95,8 +93,8 @@ def _ms(fn, repeat: int = 5) -> float:
 
 def stages(st, poses: torch.Tensor, beta0: torch.Tensor) -> dict:
     """Stage times (ms) of one modulated call on `poses`, and the alternatives the fast path chose against."""
-    import sim.synthesis as syn
-    from sim.radiation_table import listeners, stencil
+    import rotorloc.sim.synthesis as syn
+    from rotorloc.sim.radiation_table import listeners, stencil
 
     ph = phase(beta0, period_grid(dtype=torch.float32))
     coef, n = syn.modulation_coefficients(ph, st)
@@ -194,7 +192,7 @@ def main() -> None:
     # pyroomacoustics on the same signals (unmodulated: it has no moving sources)
     # pyroomacoustics refuses sources outside the room: take the first pose whose equivalent
     # sources (the outer ring reaches 0.995 m from the body centre) are all inside
-    from sim.propagation import world_points
+    from rotorloc.sim.propagation import world_points
 
     src_w, _, _ = world_points(scene.tensors(torch.float64), poses.double())
     inside = scene.room.contains(src_w.reshape(len(poses), -1, 2)).all(-1)

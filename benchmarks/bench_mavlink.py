@@ -15,11 +15,10 @@ import time
 from pathlib import Path
 
 import numpy as np
-
-from companion.mavlink.link import FlightControllerLink, LinkConfig
-from sim.mavlink_dialect import DIALECT_XML
-from sim.mavlink_dialect.build import build_dialect
-from sim.mock_fc.server import DEFAULT_RATES_HZ, MockFcConfig, MockFlightController
+from rotorloc.companion.mavlink.link import FlightControllerLink, LinkConfig
+from rotorloc.sim.mavlink_dialect import DIALECT_XML
+from rotorloc.sim.mavlink_dialect.build import build_dialect
+from rotorloc.sim.mock_fc.server import DEFAULT_RATES_HZ, MockFcConfig, MockFlightController
 
 
 def dialect_build_s() -> tuple[float, float]:

@@ -22,15 +22,14 @@ from dataclasses import replace
 from datetime import UTC, datetime
 
 import torch
-
-from models.harness import simulate_windows
-from models.physics.crb import CRBConfig, fisher_information, rms_bound_m
-from models.physics.eval_table import parse_options
-from models.physics.ml_estimator import MaximumLikelihoodLocalizer, MLConfig
-from models.physics.posterior_mean import PosteriorConfig, PosteriorMeanLocalizer
-from models.physics.spectral_model import SpectralModel
-from sim.presets import preset
-from sim.scene import Scene
+from rotorloc.models.harness import simulate_windows
+from rotorloc.models.physics.crb import CRBConfig, fisher_information, rms_bound_m
+from rotorloc.models.physics.eval_table import parse_options
+from rotorloc.models.physics.ml_estimator import MaximumLikelihoodLocalizer, MLConfig
+from rotorloc.models.physics.posterior_mean import PosteriorConfig, PosteriorMeanLocalizer
+from rotorloc.models.physics.spectral_model import SpectralModel
+from rotorloc.sim.presets import preset
+from rotorloc.sim.scene import Scene
 
 
 def _windows(scene: Scene, n: int, modulation: str, snr_db: float, seed: int):

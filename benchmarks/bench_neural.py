@@ -18,11 +18,10 @@ import statistics
 import time
 
 import torch
-
-from models.harness import simulate_windows
-from models.neural.config import NET_PRESETS, TrainConfig
-from models.neural.schedule import paper_schedule
-from models.neural.train import _step, build
+from rotorloc.models.harness import simulate_windows
+from rotorloc.models.neural.config import NET_PRESETS, TrainConfig
+from rotorloc.models.neural.schedule import paper_schedule
+from rotorloc.models.neural.train import _step, build
 
 
 def _median_ms(fn, repeats: int) -> float:
@@ -84,8 +83,8 @@ def bench(size: str, batch: int, repeats: int) -> list[dict]:
 
 def bench_shipped(repeats: int) -> dict:
     """The shipped estimator at batch 1, as the companion calls it (alignment included)."""
-    from models.neural.estimator import NeuralEstimator
-    from sim.scene import Scene
+    from rotorloc.models.neural.estimator import NeuralEstimator
+    from rotorloc.sim.scene import Scene
 
     est = NeuralEstimator.load()
     st = Scene().tensors(torch.float32)

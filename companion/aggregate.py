@@ -17,9 +17,8 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
-
-from companion.config import LocalizerConfig
-from models.aggregation import geometric_median
+from rotorloc.companion.config import LocalizerConfig
+from rotorloc.models.aggregation import geometric_median
 
 
 @dataclass(frozen=True)

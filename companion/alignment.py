@@ -21,9 +21,8 @@ import math
 
 import numpy as np
 import torch
-
-from sim.scene import SceneTensors
-from sim.synthesis import spectrum
+from rotorloc.sim.scene import SceneTensors
+from rotorloc.sim.synthesis import spectrum
 
 DEFAULT_SPAN_S = 600e-6
 DEFAULT_STEP_S = 25e-6

@@ -23,9 +23,8 @@ from collections.abc import Callable
 from typing import Any, Protocol
 
 import numpy as np
-
-from companion.config import AudioConfig
-from companion.ring import AudioRing
+from rotorloc.companion.config import AudioConfig
+from rotorloc.companion.ring import AudioRing
 
 log = logging.getLogger("rotorloc.capture")
 WARMUP_CALLBACKS = 32

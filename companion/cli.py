@@ -12,13 +12,13 @@ import sys
 
 # Modules with a `register(subparsers)` function adding top-level subcommands.
 REGISTRARS = [
-    "sim.cli",
-    "sim.mock_fc.cli",
-    "companion.params_cli",
-    "companion.companion_cli",
-    "companion.demo_cli",
-    "models.train_cli",
-    "models.eval_cli",
+    "rotorloc.sim.cli",
+    "rotorloc.sim.mock_fc.cli",
+    "rotorloc.companion.params_cli",
+    "rotorloc.companion.companion_cli",
+    "rotorloc.companion.demo_cli",
+    "rotorloc.models.train_cli",
+    "rotorloc.models.eval_cli",
 ]
 
 

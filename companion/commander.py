@@ -24,15 +24,14 @@ from typing import Any
 
 import numpy as np
 import torch
-
-from companion.config import ModulationConfig
-from companion.mavlink.plan_client import PlanClient, PlanError
-from companion.telemetry import Telemetry
-from sim.governor import govern
-from sim.limits import PhysicalLimits
-from sim.phase_loop import realize_phase
-from sim.phase_plan import PhasePlan
-from sim.presets import preset
+from rotorloc.companion.config import ModulationConfig
+from rotorloc.companion.mavlink.plan_client import PlanClient, PlanError
+from rotorloc.companion.telemetry import Telemetry
+from rotorloc.sim.governor import govern
+from rotorloc.sim.limits import PhysicalLimits
+from rotorloc.sim.phase_loop import realize_phase
+from rotorloc.sim.phase_plan import PhasePlan
+from rotorloc.sim.presets import preset
 
 log = logging.getLogger("rotorloc.commander")
 ACTIVE_STATE = 2  # ROTORLOC_PLAN_STATE_ACTIVE

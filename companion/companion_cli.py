@@ -22,9 +22,9 @@ def run(args: argparse.Namespace) -> int:
     import asyncio
     import sys
 
-    from companion.config import ConfigError, load_config, validate
-    from companion.estimator import EstimatorLoadError
-    from companion.logs import setup_logging
+    from rotorloc.companion.config import ConfigError, load_config, validate
+    from rotorloc.companion.estimator import EstimatorLoadError
+    from rotorloc.companion.logs import setup_logging
 
     try:
         cfg = load_config(args.config)
@@ -41,12 +41,12 @@ def run(args: argparse.Namespace) -> int:
     torch.set_num_threads(1)  # small ops only here (the estimator has its own process)
 
     async def main() -> int:
-        from companion.daemon import Companion
+        from rotorloc.companion.daemon import Companion
 
         view = None
         if cfg.view.mode != "none":
-            from companion.liveview import ViewProcess
-            from sim.config import load_scene
+            from rotorloc.companion.liveview import ViewProcess
+            from rotorloc.sim.config import load_scene
 
             # Its own process: rerun must not hold this one's interpreter lock (capture).
             view = ViewProcess(cfg.view, cfg.localizer.scene, load_scene(cfg.localizer.scene).period_s)

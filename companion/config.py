@@ -15,7 +15,7 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
-from companion.mavlink.link import LinkConfig
+from rotorloc.companion.mavlink.link import LinkConfig
 
 
 class ConfigError(ValueError):

@@ -18,19 +18,18 @@ import time
 from typing import Any
 
 import torch
-
-from companion.capture import AudioSource, InProcessSource, PortAudioSource, capture_task
-from companion.commander import ModulationCommander
-from companion.config import CompanionConfig
-from companion.estimator import load_estimator
-from companion.estimator_worker import ProcessEstimator, ThreadEstimator
-from companion.localizer import LocalizerTask
-from companion.logs import flush_logging
-from companion.mavlink.link import FlightControllerLink
-from companion.publisher import Publisher
-from companion.ring import AudioRing
-from companion.telemetry import Telemetry, telemetry_task
-from sim.config import load_scene
+from rotorloc.companion.capture import AudioSource, InProcessSource, PortAudioSource, capture_task
+from rotorloc.companion.commander import ModulationCommander
+from rotorloc.companion.config import CompanionConfig
+from rotorloc.companion.estimator import load_estimator
+from rotorloc.companion.estimator_worker import ProcessEstimator, ThreadEstimator
+from rotorloc.companion.localizer import LocalizerTask
+from rotorloc.companion.logs import flush_logging
+from rotorloc.companion.mavlink.link import FlightControllerLink
+from rotorloc.companion.publisher import Publisher
+from rotorloc.companion.ring import AudioRing
+from rotorloc.companion.telemetry import Telemetry, telemetry_task
+from rotorloc.sim.config import load_scene
 
 log = logging.getLogger("rotorloc.daemon")
 

@@ -37,10 +37,9 @@ from typing import Any
 
 import numpy as np
 import torch
-
-from companion.capture import InProcessSource
-from companion.commander import load_plan
-from companion.config import (
+from rotorloc.companion.capture import InProcessSource
+from rotorloc.companion.commander import load_plan
+from rotorloc.companion.config import (
     AudioConfig,
     CompanionConfig,
     LocalizerConfig,
@@ -49,9 +48,9 @@ from companion.config import (
     ViewConfig,
     validate,
 )
-from companion.daemon import Companion
-from companion.mavlink.link import LinkConfig
-from sim.demo.world import SimWorld, WorldConfig
+from rotorloc.companion.daemon import Companion
+from rotorloc.companion.mavlink.link import LinkConfig
+from rotorloc.sim.demo.world import SimWorld, WorldConfig
 
 INPROCESS_BLOCK = 4096  # frames per rendered block (85 ms): the forward model's cost is per block
 JACK_PERIOD = 4096  # frames per JACK cycle: long enough to ride out GIL stalls of this process
@@ -165,7 +164,8 @@ async def _run_companion_process(world: SimWorld, opts: DemoOptions, block: int)
         )
     )
     proc = await asyncio.create_subprocess_exec(
-        sys.executable, "-m", "companion.cli", "companion", "--config", str(cfg_path), stderr=asyncio.subprocess.PIPE
+        sys.executable, "-m", "rotorloc.companion.cli", "companion", "--config", str(cfg_path),
+        stderr=asyncio.subprocess.PIPE,
     )
     health: dict[str, Any] = {}
 
@@ -220,7 +220,7 @@ def jack_or_why(audio: str) -> str | None:
     """None when the JACK path is to be used, else why not (`--audio jack` raises instead)."""
     if audio == "inprocess":
         return "--audio inprocess"
-    from sim.demo.jack_audio import jack_unavailable
+    from rotorloc.sim.demo.jack_audio import jack_unavailable
 
     why = jack_unavailable()
     if why is not None and audio == "jack":
@@ -237,7 +237,7 @@ def _fallback(why: str) -> None:
 
 
 async def run_demo(opts: DemoOptions, view: Any = None) -> dict[str, Any]:
-    from companion.logs import setup_logging
+    from rotorloc.companion.logs import setup_logging
 
     setup_logging(opts.log_level)
     threads = torch.get_num_threads()
@@ -257,7 +257,7 @@ def resolve_plan(opts: DemoOptions) -> str:
     if opts.plan is not None:
         return opts.plan
     if opts.estimator == "neural":
-        from models.neural.estimator import SHIPPED_DIR
+        from rotorloc.models.neural.estimator import SHIPPED_DIR
 
         plan = Path(opts.checkpoint or SHIPPED_DIR) / "plan.json"
         if plan.exists():
@@ -273,7 +273,7 @@ async def _run_demo(opts: DemoOptions, view: Any) -> dict[str, Any]:
     world.mics.warm_up(np.asarray(plan.beta, dtype=np.float64), plan.period_s)  # before the clock runs
     async with world:
         if why is None:
-            from sim.demo.jack_audio import JackWorldAudio
+            from rotorloc.sim.demo.jack_audio import JackWorldAudio
 
             jack = JackWorldAudio(world.render_host, world.mics.st.mics_body.shape[0], period_frames=JACK_PERIOD)
             try:
@@ -302,7 +302,7 @@ async def _run_demo(opts: DemoOptions, view: Any) -> dict[str, Any]:
         cfg = demo_config(world.fc.port, opts, audio)
         source = InProcessSource(world.render_host, audio.rate_hz, audio.block_frames)
         if view is None and opts.view != "none":
-            from companion.liveview import LiveView
+            from rotorloc.companion.liveview import LiveView
 
             view = LiveView.from_config(cfg.view, world.scene, truth=world.fc.flight.pose, world_time=world.world_time)
         comp = Companion(cfg, audio_source=source, view=view)

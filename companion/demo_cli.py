@@ -36,7 +36,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from companion.demo import DEMO_SCRIPT, DemoOptions, main
+    from rotorloc.companion.demo import DEMO_SCRIPT, DemoOptions, main
 
     return main(
         DemoOptions(

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from sim.scene import Scene
+from rotorloc.sim.scene import Scene
 
 
 class EstimatorLoadError(RuntimeError):
@@ -17,7 +17,7 @@ class EstimatorLoadError(RuntimeError):
 
 
 def load_estimator(name: str, scene: Scene, checkpoint: str | None = None) -> Any:
-    from models.estimators import ESTIMATORS, build_estimator
+    from rotorloc.models.estimators import ESTIMATORS, build_estimator
 
     key = "ml" if name == "physics" else name
     if key not in ESTIMATORS:

@@ -24,9 +24,8 @@ Result = tuple[np.ndarray, bool, float, str]  # position (2,), ok, alignment off
 def _init(name: str, scene: str, checkpoint: str | None) -> None:
     global _ESTIMATOR, _TENSORS
     import torch
-
-    from companion.estimator import load_estimator
-    from sim.config import load_scene
+    from rotorloc.companion.estimator import load_estimator
+    from rotorloc.sim.config import load_scene
 
     torch.set_num_threads(1)
     sc = load_scene(scene)
@@ -40,9 +39,8 @@ def warm_up(est: Any, scene: Any) -> None:
     seconds late: the modulated one builds the rotors' tabulated radiation to the Taylor orders
     a phase plan needs (≈ 1 s, `sim.scene.SceneTensors.radiation_table`)."""
     import torch
-
-    from sim.presets import preset
-    from sim.synthesis import synthesize
+    from rotorloc.sim.presets import preset
+    from rotorloc.sim.synthesis import synthesize
 
     c = np.asarray(scene.room.vertices_m).mean(0)
     st, pose = scene.tensors(torch.float32), torch.tensor([[c[0], c[1], 0.0]])
@@ -68,9 +66,8 @@ def run_window(
     250–800 ms before the tabulated spectral model: `benchmarks/companion_probes/track_cost.py`,
     benchmarks/RESULTS.md); a fit that does not converge falls back to the full search."""
     import torch
-
-    from companion.alignment import measure_offset
-    from models.harness import Estimate
+    from rotorloc.companion.alignment import measure_offset
+    from rotorloc.models.harness import Estimate
 
     sig = torch.as_tensor(signals, dtype=torch.float32)[None]
     ph = torch.as_tensor(phases, dtype=torch.float32)[None]

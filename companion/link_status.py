@@ -11,7 +11,7 @@ import asyncio
 import math
 from typing import Any
 
-from companion.mavlink.link import FlightControllerLink, LinkConfig
+from rotorloc.companion.mavlink.link import FlightControllerLink, LinkConfig
 
 
 async def link_status(cfg: LinkConfig, seconds: float, connect_timeout_s: float) -> dict[str, Any]:

@@ -26,9 +26,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-
-from companion.config import ViewConfig
-from sim.scene import Scene
+from rotorloc.companion.config import ViewConfig
+from rotorloc.sim.scene import Scene
 
 ELLIPSE_POINTS = 64
 SPECTROGRAM_FFT = 128
@@ -201,7 +200,7 @@ class _WindowTelemetry:
 
 
 def _view_main(cfg: ViewConfig, scene_name: str, queue: Any) -> None:
-    from sim.config import load_scene
+    from rotorloc.sim.config import load_scene
 
     view = LiveView.from_config(cfg, load_scene(scene_name))
     try:

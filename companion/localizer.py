@@ -20,15 +20,14 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-
-from companion.aggregate import Aggregator, Fix
-from companion.commander import ModulationCommander
-from companion.config import CompanionConfig
-from companion.publisher import Publisher, azimuth_from_yaw
-from companion.resample import kernel_half_width_s, resample_at
-from companion.ring import AudioRing
-from companion.telemetry import Telemetry
-from companion.windows import Window, WindowRejected, check_audio, window_phases
+from rotorloc.companion.aggregate import Aggregator, Fix
+from rotorloc.companion.commander import ModulationCommander
+from rotorloc.companion.config import CompanionConfig
+from rotorloc.companion.publisher import Publisher, azimuth_from_yaw
+from rotorloc.companion.resample import kernel_half_width_s, resample_at
+from rotorloc.companion.ring import AudioRing
+from rotorloc.companion.telemetry import Telemetry
+from rotorloc.companion.windows import Window, WindowRejected, check_audio, window_phases
 
 log = logging.getLogger("rotorloc.localizer")
 WINDOW_SAMPLES = 1025

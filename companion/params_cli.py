@@ -64,8 +64,8 @@ def _status(args: argparse.Namespace) -> int:
     import json
     import sys
 
-    from companion.link_status import link_status
-    from companion.mavlink.link import LinkConfig
+    from rotorloc.companion.link_status import link_status
+    from rotorloc.companion.mavlink.link import LinkConfig
 
     cfg = LinkConfig(
         args.url,
@@ -95,9 +95,9 @@ def _run(args: argparse.Namespace) -> int:
 
 
 async def _run_async(args: argparse.Namespace) -> int:
-    from companion.mavlink.link import FlightControllerLink, LinkConfig
-    from companion.mavlink.params import ParamClient, read_params_file
-    from sim.mavlink_dialect.params_wire import PARAM_TYPE_NAMES
+    from rotorloc.companion.mavlink.link import FlightControllerLink, LinkConfig
+    from rotorloc.companion.mavlink.params import ParamClient, read_params_file
+    from rotorloc.sim.mavlink_dialect.params_wire import PARAM_TYPE_NAMES
 
     entries = read_params_file(args.file)
     sysid = args.fc_sysid if args.fc_sysid is not None else entries[0].vehicle_id

@@ -16,9 +16,8 @@ import math
 from typing import Any
 
 import numpy as np
-
-from companion.aggregate import Fix
-from companion.config import PublishConfig
+from rotorloc.companion.aggregate import Fix
+from rotorloc.companion.config import PublishConfig
 
 UNKNOWN_VARIANCE = 1e4
 STATUSTEXT_LEN = 50

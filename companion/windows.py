@@ -26,8 +26,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-
-from companion.telemetry import RotorSample, wrap_pi
+from rotorloc.companion.telemetry import RotorSample, wrap_pi
 
 MAX_RESIDUAL_RAD = 0.1  # phase-noise std is ~0.002 rad; 0.1 rad means the plan is not followed
 

@@ -10,8 +10,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-from models.harness import Estimator
-from sim.scene import Scene
+from rotorloc.models.harness import Estimator
+from rotorloc.sim.scene import Scene
 
 EstimatorFactory = Callable[[Scene, dict[str, Any]], Estimator]
 
@@ -40,7 +40,7 @@ def build_estimator(name: str, scene: Scene, options: dict[str, Any] | None = No
 def _ml(scene: Scene, options: dict[str, Any]) -> Estimator:
     from dataclasses import replace
 
-    from models.physics.ml_estimator import MaximumLikelihoodLocalizer, MLConfig
+    from rotorloc.models.physics.ml_estimator import MaximumLikelihoodLocalizer, MLConfig
 
     return MaximumLikelihoodLocalizer(scene, replace(MLConfig(), **options))
 
@@ -51,8 +51,8 @@ register_estimator("ml", _ml, "maximum likelihood: coarse grid + Levenberg–Mar
 def _mmse(scene: Scene, options: dict[str, Any]) -> Estimator:
     from dataclasses import replace
 
-    from models.physics.ml_estimator import MLConfig
-    from models.physics.posterior_mean import PosteriorConfig, PosteriorMeanLocalizer
+    from rotorloc.models.physics.ml_estimator import MLConfig
+    from rotorloc.models.physics.posterior_mean import PosteriorConfig, PosteriorMeanLocalizer
 
     ml = {k[3:]: v for k, v in options.items() if k.startswith("ml_")}  # the ML fit's: ml_KEY=VALUE
     own = {k: v for k, v in options.items() if not k.startswith("ml_")}
@@ -67,7 +67,7 @@ register_estimator(
 
 
 def _neural(scene: Scene, options: dict[str, Any]) -> Estimator:
-    from models.neural.estimator import SHIPPED_DIR, NeuralEstimator
+    from rotorloc.models.neural.estimator import SHIPPED_DIR, NeuralEstimator
 
     return NeuralEstimator.load(options.get("checkpoint", SHIPPED_DIR))
 
@@ -80,7 +80,7 @@ register_estimator(
 
 
 def _demod_net(scene: Scene, options: dict[str, Any]) -> Estimator:
-    from models.physics.demod_net import SHIPPED_DIR, DemodNetEstimator
+    from rotorloc.models.physics.demod_net import SHIPPED_DIR, DemodNetEstimator
 
     return DemodNetEstimator.load(options.get("checkpoint", SHIPPED_DIR), scene)
 

@@ -131,7 +131,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _table(args: argparse.Namespace) -> int:
-    from models.physics.eval_table import TableSpec, run_table
+    from rotorloc.models.physics.eval_table import TableSpec, run_table
 
     spec = TableSpec(
         estimators=_csv(args.estimators),
@@ -155,7 +155,7 @@ def _table(args: argparse.Namespace) -> int:
 
 
 def _bound_maps(args: argparse.Namespace) -> int:
-    from models.physics.bound_maps import bound_maps_command
+    from rotorloc.models.physics.bound_maps import bound_maps_command
 
     for path in bound_maps_command(_csv(args.modulations), args.snr, args.scene, args.grid, args.azimuths, args.out):
         print(path)
@@ -166,9 +166,9 @@ def _efficiency(args: argparse.Namespace) -> int:
     import sys
     from dataclasses import replace
 
-    from models.physics.efficiency import HEADER, EfficiencySpec, efficiency_sweep, write_report
-    from models.physics.eval_table import parse_options
-    from models.physics.ml_estimator import MLConfig
+    from rotorloc.models.physics.efficiency import HEADER, EfficiencySpec, efficiency_sweep, write_report
+    from rotorloc.models.physics.eval_table import parse_options
+    from rotorloc.models.physics.ml_estimator import MLConfig
 
     options = parse_options(args.option)
     allowed = {"ml"} | ({"mmse"} if args.estimator == "mmse" else set())
@@ -176,7 +176,7 @@ def _efficiency(args: argparse.Namespace) -> int:
         raise SystemExit(f"efficiency --estimator {args.estimator} takes options for {sorted(allowed)} only")
     posterior = None
     if args.estimator == "mmse":
-        from models.physics.posterior_mean import PosteriorConfig
+        from rotorloc.models.physics.posterior_mean import PosteriorConfig
 
         posterior = replace(PosteriorConfig(), **options.get("mmse", {}))
 
@@ -197,9 +197,8 @@ def _threshold(args: argparse.Namespace) -> int:
     import sys
 
     import torch
-
-    from models.physics.threshold import ThresholdConfig
-    from models.physics.threshold_report import HEADER, threshold_report
+    from rotorloc.models.physics.threshold import ThresholdConfig
+    from rotorloc.models.physics.threshold_report import HEADER, threshold_report
 
     torch.set_num_threads(1)
     print(HEADER, flush=True)
@@ -211,8 +210,7 @@ def _threshold(args: argparse.Namespace) -> int:
 
 def _demod_train(args: argparse.Namespace) -> int:
     import torch
-
-    from models.physics.demod_net import DemodNetConfig, save, train_demod_net
+    from rotorloc.models.physics.demod_net import DemodNetConfig, save, train_demod_net
 
     torch.set_num_threads(1)
     cfg = DemodNetConfig(modulation=args.modulation, train_windows=args.windows, epochs=args.epochs)
@@ -226,14 +224,14 @@ def _demod_train(args: argparse.Namespace) -> int:
 
 
 def _slam(args: argparse.Namespace) -> int:
-    from models.physics.slam_report import parse_truth, slam_report
+    from rotorloc.models.physics.slam_report import parse_truth, slam_report
 
     print(slam_report(parse_truth(args.truth), args.windows, args.snr, args.modulation, args.seed, args.out))
     return 0
 
 
 def _design(args: argparse.Namespace) -> int:
-    from models.physics.design_report import design_report
+    from rotorloc.models.physics.design_report import design_report
 
     for path in design_report(
         args.snr, args.objective, args.steps, args.grid, args.azimuths, _csv(args.compare), args.out

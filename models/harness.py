@@ -22,13 +22,12 @@ from typing import NamedTuple, Protocol
 
 import numpy as np
 import torch
-
-from models.aggregation import geometric_median
-from sim.dataset import GridSpec, pose_grid
-from sim.noise import add_sensor_noise
-from sim.phase_loop import realize_phase
-from sim.scene import Scene, SceneTensors
-from sim.synthesis import synthesize
+from rotorloc.models.aggregation import geometric_median
+from rotorloc.sim.dataset import GridSpec, pose_grid
+from rotorloc.sim.noise import add_sensor_noise
+from rotorloc.sim.phase_loop import realize_phase
+from rotorloc.sim.scene import Scene, SceneTensors
+from rotorloc.sim.synthesis import synthesize
 
 
 @dataclass(frozen=True)

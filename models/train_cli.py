@@ -1,7 +1,7 @@
 """`rotorloc train`: train the neural localizer jointly with the phase plan (paper §VI-C).
 
 rotorloc train --config configs/train/small.toml --out runs/small [--resume]
-torchrun --nproc_per_node 2 -m models.train_cli --config … --out …   (DDP)
+torchrun --nproc_per_node 2 -m rotorloc.models.train_cli --config … --out …   (DDP)
 """
 
 from __future__ import annotations
@@ -13,9 +13,9 @@ import sys
 
 
 def train_command(args: argparse.Namespace) -> int:
-    from models.neural.checkpoint import CheckpointError
-    from models.neural.config import load_train_config
-    from models.neural.train import train
+    from rotorloc.models.neural.checkpoint import CheckpointError
+    from rotorloc.models.neural.config import load_train_config
+    from rotorloc.models.neural.train import train
 
     cfg = load_train_config(args.config)
     if args.seed is not None:  # another draw of the same run (initial weights, data, noise)
@@ -51,7 +51,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def report_command(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from models.neural.report import write_report
+    from rotorloc.models.neural.report import write_report
 
     posthoc = Path(args.posthoc) if args.posthoc else None
     for path in write_report(
@@ -83,8 +83,8 @@ def _labelled_runs(items: list[str], example: str) -> dict:
 def compare_command(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from models.harness import EvalConfig
-    from models.neural.report import compare_modulations
+    from rotorloc.models.harness import EvalConfig
+    from rotorloc.models.neural.report import compare_modulations
 
     runs = _labelled_runs(args.run, "learned=runs/small-e20")
     cfg = EvalConfig(n_azimuths=args.azimuths, max_positions=args.positions)
@@ -96,8 +96,8 @@ def compare_command(args: argparse.Namespace) -> int:
 def snr_command(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from models.harness import EvalConfig
-    from models.neural.report import snr_sweep
+    from rotorloc.models.harness import EvalConfig
+    from rotorloc.models.neural.report import snr_sweep
 
     runs = _labelled_runs(args.run, "noiseless=models/data/neural_small_posthoc")
     cfg = EvalConfig(n_azimuths=args.azimuths, max_positions=args.positions)
@@ -109,8 +109,8 @@ def snr_command(args: argparse.Namespace) -> int:
 def bound_command(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from models.harness import EvalConfig
-    from models.neural.report import bound_ratio
+    from rotorloc.models.harness import EvalConfig
+    from rotorloc.models.neural.report import bound_ratio
 
     cfg = EvalConfig(n_azimuths=args.azimuths, max_positions=args.positions, sensor_snr_db=args.snr_db)
     for path in bound_ratio(Path(args.run), Path(args.out), cfg, args.name):
@@ -169,7 +169,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Entry point for `python -m models.train_cli` (torchrun)."""
+    """Entry point for `python -m rotorloc.models.train_cli` (torchrun)."""
     parser = argparse.ArgumentParser(prog="rotorloc train")
     add_arguments(parser)
     args = parser.parse_args(argv)

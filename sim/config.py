@@ -12,11 +12,11 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from sim.constants import SPEED_OF_SOUND_M_S
-from sim.geometry import Drone, MicArray
-from sim.room import Room
-from sim.scene import Scene
-from sim.sources import SourceModel, default_source_model, load_authors_npz
+from rotorloc.sim.constants import SPEED_OF_SOUND_M_S
+from rotorloc.sim.geometry import Drone, MicArray
+from rotorloc.sim.room import Room
+from rotorloc.sim.scene import Scene
+from rotorloc.sim.sources import SourceModel, default_source_model, load_authors_npz
 
 _SECTIONS = {"medium", "drone", "mics", "room", "sources", "name", "description"}
 
@@ -26,7 +26,7 @@ class ConfigError(ValueError):
 
 
 def shipped_setups() -> list[str]:
-    root = resources.files("sim") / "data" / "setups"
+    root = resources.files("rotorloc.sim") / "data" / "setups"
     return sorted(p.name[:-5] for p in root.iterdir() if p.name.endswith(".toml"))
 
 
@@ -35,7 +35,7 @@ def _resolve(path_or_name: str | Path) -> Path:
     if p.exists():
         return p
     if str(path_or_name) in shipped_setups():
-        with resources.as_file(resources.files("sim") / "data" / "setups" / f"{path_or_name}.toml") as q:
+        with resources.as_file(resources.files("rotorloc.sim") / "data" / "setups" / f"{path_or_name}.toml") as q:
             return Path(q)
     raise FileNotFoundError(
         f"setup {path_or_name!r}: no such file, and not a shipped setup ({', '.join(shipped_setups())})"

@@ -24,9 +24,8 @@ from pathlib import Path
 import h5py
 import numpy as np
 import torch
-
-from sim.scene import Scene
-from sim.synthesis import synthesize
+from rotorloc.sim.scene import Scene
+from rotorloc.sim.synthesis import synthesize
 
 DATASET_FORMAT = "rotorloc-poses-1"
 
@@ -58,7 +57,7 @@ def pose_grid(scene: Scene, spec: GridSpec) -> np.ndarray:
 def _write(
     path: Path, signals: np.ndarray, poses: np.ndarray, phases: np.ndarray | None, scene: Scene, meta: dict
 ) -> None:
-    from sim.config import scene_to_dict
+    from rotorloc.sim.config import scene_to_dict
 
     tmp = path.with_name(path.name + f".tmp{os.getpid()}")
     with h5py.File(tmp, "w") as f:
@@ -115,7 +114,7 @@ def write_shards(
     ph = None if phases is None else phases.to(dtype)
     separable = None
     if grid is not None and scene.room.is_rectangle and scene.room.max_order == 1 and mine:
-        from sim.grid_synthesis import GridSynthesizer
+        from rotorloc.sim.grid_synthesis import GridSynthesizer
 
         xs, ys, az = (np.unique(poses[:, i]) for i in range(3))
         if len(xs) * len(ys) * len(az) == len(poses):
@@ -209,7 +208,7 @@ class PoseDataset(torch.utils.data.Dataset):
 
 
 def dataset_command(args: argparse.Namespace) -> int:
-    from sim.config import load_scene
+    from rotorloc.sim.config import load_scene
 
     scene = load_scene(args.config)
     spec = GridSpec(n_side=args.grid, n_azimuth=args.azimuths)
@@ -244,8 +243,8 @@ def modulation_phases(name: str, scene: Scene) -> torch.Tensor | None:
     """Rotor phase samples (R, N) for a modulation preset name or plan file; None = constant."""
     if name in ("constant", "none"):
         return None
-    from sim.phase_plan import PhasePlan
-    from sim.presets import PRESETS, preset
+    from rotorloc.sim.phase_plan import PhasePlan
+    from rotorloc.sim.presets import PRESETS, preset
 
     if name in PRESETS:
         return preset(name).phase_samples(scene.period_samples)

@@ -14,9 +14,8 @@ from pathlib import Path
 
 import numpy as np
 import torch
-
-from sim.scene import Scene, SceneTensors
-from sim.synthesis import spectrum
+from rotorloc.sim.scene import Scene, SceneTensors
+from rotorloc.sim.synthesis import spectrum
 
 
 def field_spectrum(scene: Scene | SceneTensors, pose: torch.Tensor, points: torch.Tensor, chunk: int = 400):
@@ -40,7 +39,7 @@ def pressure_field(scene: Scene, pose, times_s, resolution_m: float = 0.025, ext
     gx, gy = np.meshgrid(xs, ys)
     pts = torch.tensor(np.stack([gx.ravel(), gy.ravel()], -1), dtype=torch.float32)
     st = scene.tensors(torch.float32)
-    from sim.propagation import world_points
+    from rotorloc.sim.propagation import world_points
 
     _, centres, _ = world_points(st, pose[None])
     outer = float(np.linalg.norm(scene.sources.positions_m, axis=1).max())
@@ -59,9 +58,8 @@ def field_command(args: argparse.Namespace) -> int:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    from sim.config import load_scene
-    from sim.room import Room
+    from rotorloc.sim.config import load_scene
+    from rotorloc.sim.room import Room
 
     scene = load_scene(args.config)
     v = np.array(scene.room.vertices_m)

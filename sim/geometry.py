@@ -12,8 +12,7 @@ import math
 from dataclasses import dataclass, field
 
 import torch
-
-from sim.constants import HOVER_SHAFT_RATE_RAD_S
+from rotorloc.sim.constants import HOVER_SHAFT_RATE_RAD_S
 
 REFERENCE_ROTOR_CENTRES_M = (
     (-0.3429, +0.3429),

@@ -31,17 +31,16 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import torch
-
-from sim.constants import PERIOD_S
-from sim.limits import (
+from rotorloc.sim.constants import PERIOD_S
+from rotorloc.sim.limits import (
     MIN_SAMPLES_PER_HARMONIC_CYCLE,
     RPM_PER_RAD_S,
     LimitViolation,
     PhysicalLimits,
     check_plan,
 )
-from sim.modulation import accel_samples, rate_samples
-from sim.phase_plan import PhasePlan
+from rotorloc.sim.modulation import accel_samples, rate_samples
+from rotorloc.sim.phase_plan import PhasePlan
 
 ROTOR_LOCAL_CODES = frozenset(
     {"shaft_rate", "motor_rpm_low", "motor_rpm_high", "phase_accel", "motor_slew", "mean_thrust"}

@@ -13,9 +13,8 @@ from __future__ import annotations
 
 import numpy as np
 import torch
-
-from sim.scene import Scene
-from sim.synthesis import render, spectrum
+from rotorloc.sim.scene import Scene
+from rotorloc.sim.synthesis import render, spectrum
 
 
 class GridSynthesizer:

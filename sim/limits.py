@@ -37,14 +37,13 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
-
-from sim.constants import HOVER_SHAFT_RATE_RAD_S, PERIOD_S
-from sim.geometry import Drone
-from sim.modulation import accel_samples, hover_rate, rate_samples
+from rotorloc.sim.constants import HOVER_SHAFT_RATE_RAD_S, PERIOD_S
+from rotorloc.sim.geometry import Drone
+from rotorloc.sim.modulation import accel_samples, hover_rate, rate_samples
 
 if TYPE_CHECKING:
-    from sim.phase_plan import PhasePlan
-    from sim.waveform import Modulation
+    from rotorloc.sim.phase_plan import PhasePlan
+    from rotorloc.sim.waveform import Modulation
 
 RPM_PER_RAD_S = 60.0 / (2.0 * math.pi)
 MIN_SAMPLES_PER_HARMONIC_CYCLE = 64
@@ -406,7 +405,7 @@ def _kinematic_violations(kin: PlanKinematics, limits: PhysicalLimits) -> list[L
     return out
 
 
-from sim.penalties import (  # noqa: E402  (re-export; sim.penalties imports PhysicalLimits)
+from rotorloc.sim.penalties import (  # noqa: E402  (re-export; sim.penalties imports PhysicalLimits)
     PenaltyConfig,
     PenaltyTerms,
     acceleration_penalty,

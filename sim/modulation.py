@@ -17,8 +17,7 @@ from __future__ import annotations
 import math
 
 import torch
-
-from sim.constants import PERIOD_REVS, PERIOD_S, SAMPLES_PER_REV
+from rotorloc.sim.constants import PERIOD_REVS, PERIOD_S, SAMPLES_PER_REV
 
 
 def _angles(k: torch.Tensor, t: torch.Tensor, period_s: float) -> torch.Tensor:

@@ -30,10 +30,10 @@ def register(sim_subparsers: argparse._SubParsersAction) -> None:
 
 
 def _modulation(args: argparse.Namespace) -> int:
-    from sim.limits import PhysicalLimits, check_plan, check_waveform
-    from sim.modulation_plot import ModulationPlotConfig, plot_modulations
-    from sim.phase_plan import PhasePlan
-    from sim.presets import PRESETS, preset
+    from rotorloc.sim.limits import PhysicalLimits, check_plan, check_waveform
+    from rotorloc.sim.modulation_plot import ModulationPlotConfig, plot_modulations
+    from rotorloc.sim.phase_plan import PhasePlan
+    from rotorloc.sim.presets import PRESETS, preset
 
     if args.plan is not None:
         mods = [PhasePlan.load(args.plan)]

@@ -8,10 +8,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-
-from sim.constants import HOVER_SHAFT_RATE_HZ
-from sim.geometry import CLOCKWISE, Drone
-from sim.waveform import Modulation
+from rotorloc.sim.constants import HOVER_SHAFT_RATE_HZ
+from rotorloc.sim.geometry import CLOCKWISE, Drone
+from rotorloc.sim.waveform import Modulation
 
 
 @dataclass(frozen=True)

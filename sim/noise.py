@@ -28,9 +28,8 @@ from __future__ import annotations
 import math
 
 import torch
-
-from sim.constants import PERIOD_S
-from sim.phase_loop import ShaftAngleLoopConfig, realize_phase
+from rotorloc.sim.constants import PERIOD_S
+from rotorloc.sim.phase_loop import ShaftAngleLoopConfig, realize_phase
 
 WINDOW_DIMS = (-2, -1)
 """The window a sensor SNR is defined over: microphones × samples."""

@@ -24,12 +24,11 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, NamedTuple
 
 import torch
-
-from sim.constants import PERIOD_S
-from sim.modulation import accel_samples, mean_square_rate, rate_samples
+from rotorloc.sim.constants import PERIOD_S
+from rotorloc.sim.modulation import accel_samples, mean_square_rate, rate_samples
 
 if TYPE_CHECKING:
-    from sim.limits import PhysicalLimits
+    from rotorloc.sim.limits import PhysicalLimits
 
 MIN_HOVER_SQUARE_FRACTION = 1e-6
 """Floor on (Ω² − ½Σβ²)/Ω² inside ℓ_yaw, so the square root stays differentiable."""
@@ -61,7 +60,7 @@ class PenaltyTerms(NamedTuple):
 
 
 def _default_limits() -> PhysicalLimits:
-    from sim.limits import PhysicalLimits
+    from rotorloc.sim.limits import PhysicalLimits
 
     return PhysicalLimits()
 

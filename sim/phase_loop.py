@@ -39,8 +39,7 @@ import numpy as np
 import scipy.linalg
 import scipy.signal
 import torch
-
-from sim.constants import MODEL_RATE_HZ, PERIOD_S
+from rotorloc.sim.constants import MODEL_RATE_HZ, PERIOD_S
 
 NoiseInput = Literal["disturbance", "sensor"]
 

@@ -26,11 +26,10 @@ from typing import Any
 
 import numpy as np
 import torch
-
-from sim.constants import HOVER_SHAFT_RATE_RAD_S, PERIOD_S
-from sim.limits import PhysicalLimits
-from sim.modulation import accel_samples, hover_rate, phase_samples, rate_samples
-from sim.waveform import GRID_SAMPLES
+from rotorloc.sim.constants import HOVER_SHAFT_RATE_RAD_S, PERIOD_S
+from rotorloc.sim.limits import PhysicalLimits
+from rotorloc.sim.modulation import accel_samples, hover_rate, phase_samples, rate_samples
+from rotorloc.sim.waveform import GRID_SAMPLES
 
 PLAN_FORMAT = "rotorloc.phase_plan"
 PLAN_VERSION = 1

@@ -28,10 +28,9 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-
-from sim.constants import PERIOD_S
-from sim.phase_plan import PhasePlan
-from sim.waveform import GRID_SAMPLES, Modulation, SampledModulation
+from rotorloc.sim.constants import PERIOD_S
+from rotorloc.sim.phase_plan import PhasePlan
+from rotorloc.sim.waveform import GRID_SAMPLES, Modulation, SampledModulation
 
 
 @dataclass(frozen=True)

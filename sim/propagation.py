@@ -10,9 +10,8 @@ import math
 from dataclasses import dataclass
 
 import torch
-
-from sim.geometry import body_to_world, check_poses
-from sim.scene import SceneTensors
+from rotorloc.sim.geometry import body_to_world, check_poses
+from rotorloc.sim.scene import SceneTensors
 
 
 @dataclass

@@ -21,7 +21,7 @@ the model's harmonics (shaft orders 1, 2, 4, 6; the other orders are dropped as 
 authors' low-pass and 4-harmonic model do), then fitted onto the 2 × 128 point-source array
 with `sim.source_fit.fit_source_model`. The load constants below were chosen once so that
 the per-harmonic RMS source amplitudes come out of the same order as the authors' fit
-(≈ 0.005, 0.05, 0.006, 0.003 for h = 0.5, 1, 2, 3); `python -m sim.rotor_acoustics` regenerates
+(≈ 0.005, 0.05, 0.006, 0.003 for h = 0.5, 1, 2, 3); `python -m rotorloc.sim.rotor_acoustics` regenerates
 `sim/data/default_source.npz` and prints them: 0.0057, 0.0500, 0.0083, 0.0015, with a relative
 fit residual of 3.7 % (monopoles on two rings in the plane cannot represent the in-plane
 field of the rotating dipoles exactly; the ridge 1e-3 trades 2 % of residual for amplitudes
@@ -34,10 +34,9 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-
-from sim.constants import HARMONICS, HOVER_SHAFT_RATE_RAD_S, N_BLADES, SAMPLES_PER_REV, SPEED_OF_SOUND_M_S
-from sim.source_fit import FitConfig, FitResult, fit_source_model
-from sim.sources import RING_RADII_M
+from rotorloc.sim.constants import HARMONICS, HOVER_SHAFT_RATE_RAD_S, N_BLADES, SAMPLES_PER_REV, SPEED_OF_SOUND_M_S
+from rotorloc.sim.source_fit import FitConfig, FitResult, fit_source_model
+from rotorloc.sim.sources import RING_RADII_M
 
 
 @dataclass(frozen=True)

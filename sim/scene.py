@@ -8,11 +8,10 @@ import math
 from dataclasses import dataclass, field
 
 import torch
-
-from sim.constants import PERIOD_REVS, SAMPLES_PER_REV, SPEED_OF_SOUND_M_S
-from sim.geometry import CLOCKWISE, Drone, MicArray
-from sim.room import ImageMap, Room
-from sim.sources import SourceModel, default_source_model
+from rotorloc.sim.constants import PERIOD_REVS, SAMPLES_PER_REV, SPEED_OF_SOUND_M_S
+from rotorloc.sim.geometry import CLOCKWISE, Drone, MicArray
+from rotorloc.sim.room import ImageMap, Room
+from rotorloc.sim.sources import SourceModel, default_source_model
 
 
 @dataclass(frozen=True)
@@ -144,7 +143,7 @@ class SceneTensors:
     def direct_paths(self):
         """The on-board array's direct path (`sim.propagation.direct_paths`), computed once."""
         if "_direct_paths" not in self.__dict__:
-            from sim.propagation import direct_paths
+            from rotorloc.sim.propagation import direct_paths
 
             self.__dict__["_direct_paths"] = direct_paths(self)
         return self.__dict__["_direct_paths"]
@@ -158,7 +157,7 @@ class SceneTensors:
         the microphones ride on the body, so the direct path is the same for every pose."""
         cache = self.__dict__.setdefault("_direct_moments", {})
         if n_terms not in cache:
-            from sim.synthesis import source_moments
+            from rotorloc.sim.synthesis import source_moments
 
             dp = self.direct_paths()
             tau = dp.dist / self.scene.speed_of_sound_m_s
@@ -171,7 +170,7 @@ class SceneTensors:
         built on first use and cached. Modulated requests build MODULATED_TABLE_TERMS orders at
         once (~2 s) and are served by contiguous slices of it: the band of the modulation, and
         with it the order, changes from one plan or noisy window to the next."""
-        from sim.radiation_table import RadiationTable
+        from rotorloc.sim.radiation_table import RadiationTable
 
         cache = self.__dict__.setdefault("_radiation_tables", {})
         if n_terms not in cache:
@@ -198,7 +197,7 @@ class SceneTensors:
 
     def direct_bin_amplitudes(self, n: torch.Tensor, n_terms: int) -> torch.Tensor:
         """The direct path's share of the modulated bin amplitudes (1, R, M, H, Nb), cached per band."""
-        from sim.synthesis import as_planes, bin_amplitudes
+        from rotorloc.sim.synthesis import as_planes, bin_amplitudes
 
         cache = self.__dict__.setdefault("_direct_bins", {})
         key = (int(n.abs().max()), n_terms)

@@ -16,9 +16,8 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
-
-from sim.constants import HARMONICS, HOVER_SHAFT_RATE_RAD_S, SAMPLES_PER_REV, SPEED_OF_SOUND_M_S
-from sim.sources import SourceModel, ring_positions
+from rotorloc.sim.constants import HARMONICS, HOVER_SHAFT_RATE_RAD_S, SAMPLES_PER_REV, SPEED_OF_SOUND_M_S
+from rotorloc.sim.sources import SourceModel, ring_positions
 
 
 @dataclass(frozen=True)

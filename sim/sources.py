@@ -23,8 +23,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
-
-from sim.constants import HARMONICS
+from rotorloc.sim.constants import HARMONICS
 
 RING_RADII_M = (0.2286, 0.51)
 SOURCES_PER_RING = 128
@@ -172,7 +171,7 @@ def load_authors_npz(path: str | Path, rotor_tolerance: float = 1e-9) -> SourceM
 
 def default_source_model() -> SourceModel:
     """The shipped physics-derived model (see `sim.rotor_acoustics` for its derivation)."""
-    ref = resources.files("sim") / "data" / "default_source.npz"
+    ref = resources.files("rotorloc.sim") / "data" / "default_source.npz"
     with resources.as_file(ref) as p:
         model = SourceModel.load(p)
     if tuple(model.harmonics) != tuple(HARMONICS):

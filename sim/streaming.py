@@ -13,9 +13,8 @@ audio needs no resampling filter. The rotor phases are T_p-periodic in absolute 
 from __future__ import annotations
 
 import torch
-
-from sim.scene import Scene
-from sim.synthesis import render_at, spectrum
+from rotorloc.sim.scene import Scene
+from rotorloc.sim.synthesis import render_at, spectrum
 
 
 class MicrophoneStream:

@@ -37,10 +37,9 @@ import math
 from collections.abc import Callable
 
 import torch
-
-from sim.geometry import check_poses
-from sim.propagation import paths
-from sim.scene import Scene, SceneTensors
+from rotorloc.sim.geometry import check_poses
+from rotorloc.sim.propagation import paths
+from rotorloc.sim.scene import Scene, SceneTensors
 
 DEFAULT_BAND_TOL = 1e-9
 DEFAULT_TAYLOR_TOL = 1e-9
@@ -202,7 +201,7 @@ def bin_amplitudes(
     wavenumber = (-2 * math.pi / (st.scene.speed_of_sound_m_s * st.scene.period_s)) * k
     even, odd = taylor[0::2].contiguous(), taylor[1::2].contiguous()
     if st.compiled:
-        from sim.fast_kernel import compiled
+        from rotorloc.sim.fast_kernel import compiled
 
         cos, sin = compiled(centre_phases)(centre_dist, wavenumber)
         # blocks of poses whose (…, H, 2, n_b + 1) intermediates stay in cache: Inductor stores
@@ -254,7 +253,7 @@ def expand_bins(
 
 def _check_body_inside(st: SceneTensors, poses: torch.Tensor) -> None:
     """`sim.propagation.check_inside` for the paths that do not go through `paths`."""
-    from sim.propagation import check_inside, world_points
+    from rotorloc.sim.propagation import check_inside, world_points
 
     with torch.no_grad():
         _, centres, mics = world_points(st, poses.detach())
@@ -265,8 +264,8 @@ def table_moments(st: SceneTensors, poses: torch.Tensor, n_terms: int) -> tuple[
     """Image moments as real planes (B, R, P', M, H, 2, J) and rotor-centre distances (B, R, P', M)
     from the rotors' tabulated radiation (`sim.radiation_table`); listeners inside the table's
     radius (a microphone and a rotor both near one wall) are summed exactly."""
-    from sim.fast_kernel import compiled
-    from sim.radiation_table import carry, listeners, pattern_at, ring_sum
+    from rotorloc.sim.fast_kernel import compiled
+    from rotorloc.sim.radiation_table import carry, listeners, pattern_at, ring_sum
 
     table = st.radiation_table(n_terms)  # a source model too rough to tabulate raises here, saying so
     _check_body_inside(st, poses)
@@ -293,7 +292,7 @@ def table_moments(st: SceneTensors, poses: torch.Tensor, n_terms: int) -> tuple[
 
 def _kernel_moments(st: SceneTensors, poses: torch.Tensor, n_terms: int) -> tuple[torch.Tensor, torch.Tensor]:
     """Image moments through the compiled source-sum kernel (`sim.fast_kernel`), after the same checks."""
-    from sim.fast_kernel import compiled, image_moments
+    from rotorloc.sim.fast_kernel import compiled, image_moments
 
     _check_body_inside(st, poses)
     re, im, centre_dist = compiled(image_moments)(
@@ -389,7 +388,7 @@ def synthesize(
     phases: rotor phase φ samples on the period grid, (R, N) or (B, R, N); None = nominal.
     Differentiable with respect to `phases` and `poses`. Chunked over poses.
     """
-    from sim.constants import WINDOW_SAMPLES
+    from rotorloc.sim.constants import WINDOW_SAMPLES
 
     st = _as_tensors(scene)
     n_samples = WINDOW_SAMPLES if n_samples is None else n_samples
@@ -441,7 +440,7 @@ def synthesize_reference(
     Each source's emission is evaluated at its own retarded time t − d/c, with the rotor
     phase φ_r there (trigonometric interpolation of the period samples). (B, M, n_samples).
     """
-    from sim.constants import WINDOW_SAMPLES
+    from rotorloc.sim.constants import WINDOW_SAMPLES
 
     st = scene.tensors(dtype)
     n_samples = WINDOW_SAMPLES if n_samples is None else n_samples

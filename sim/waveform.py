@@ -22,8 +22,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 import torch
-
-from sim.constants import PERIOD_REVS, PERIOD_S, SAMPLES_PER_REV
+from rotorloc.sim.constants import PERIOD_REVS, PERIOD_S, SAMPLES_PER_REV
 
 GRID_SAMPLES = SAMPLES_PER_REV * PERIOD_REVS
 """Samples per period on the grid the forward model consumes (1024)."""

@@ -8,13 +8,12 @@ from collections.abc import Callable
 
 import numpy as np
 import torch
-
-from companion.capture import InProcessSource
-from companion.config import AudioConfig, CompanionConfig, LocalizerConfig, ModulationConfig
-from companion.daemon import Companion
-from companion.mavlink.link import LinkConfig
-from models.harness import Estimate
-from sim.mock_fc.server import MockFcConfig, MockFlightController
+from rotorloc.companion.capture import InProcessSource
+from rotorloc.companion.config import AudioConfig, CompanionConfig, LocalizerConfig, ModulationConfig
+from rotorloc.companion.daemon import Companion
+from rotorloc.companion.mavlink.link import LinkConfig
+from rotorloc.models.harness import Estimate
+from rotorloc.sim.mock_fc.server import MockFcConfig, MockFlightController
 
 RATE = 8000.0
 BLOCK = 512

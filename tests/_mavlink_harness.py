@@ -7,8 +7,8 @@ import contextlib
 from collections.abc import AsyncIterator, Awaitable
 from typing import Any, TypeVar
 
-from companion.mavlink.link import FlightControllerLink, LinkConfig
-from sim.mock_fc.server import MockFcConfig, MockFlightController
+from rotorloc.companion.mavlink.link import FlightControllerLink, LinkConfig
+from rotorloc.sim.mock_fc.server import MockFcConfig, MockFlightController
 
 T = TypeVar("T")
 

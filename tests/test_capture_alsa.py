@@ -24,9 +24,9 @@ CHANNEL_MAP = [3, 1, 2, 0, 7, 6, 5, 4]
 SCRIPT = textwrap.dedent("""
     import json, sys, time
     import numpy as np
-    from companion.capture import WARMUP_CALLBACKS, PortAudioSource
-    from companion.config import AudioConfig
-    from companion.ring import AudioRing
+    from rotorloc.companion.capture import WARMUP_CALLBACKS, PortAudioSource
+    from rotorloc.companion.config import AudioConfig
+    from rotorloc.companion.ring import AudioRing
     args = json.loads(sys.argv[1])
     cfg = AudioConfig(device="cap8", channel_map=args["map"], alsa_config=args["asoundrc"],
                       block_frames=1024)

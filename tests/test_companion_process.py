@@ -44,7 +44,7 @@ def _write_audio(tmp_path) -> str:
 
 
 def _companion_cmd(cfg_path) -> list[str]:
-    return [sys.executable, "-m", "companion.cli", "companion", "--config", str(cfg_path)]
+    return [sys.executable, "-m", "rotorloc.companion.cli", "companion", "--config", str(cfg_path)]
 
 
 @pytest.mark.skipif(ctypes.util.find_library("portaudio") is None, reason="needs libportaudio2")

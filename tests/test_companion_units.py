@@ -8,14 +8,13 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-
-from companion.aggregate import Aggregator, azimuth_spread
-from companion.config import ConfigError, LocalizerConfig, PublishConfig, config_from_dict, load_config
-from companion.publisher import Publisher, azimuth_from_yaw, covariance_urt, room_to_ned_matrix
-from companion.resample import resample_at
-from companion.ring import AudioRing
-from companion.telemetry import RotorSample, Telemetry
-from companion.windows import WindowRejected, check_audio, window_phases
+from rotorloc.companion.aggregate import Aggregator, azimuth_spread
+from rotorloc.companion.config import ConfigError, LocalizerConfig, PublishConfig, config_from_dict, load_config
+from rotorloc.companion.publisher import Publisher, azimuth_from_yaw, covariance_urt, room_to_ned_matrix
+from rotorloc.companion.resample import resample_at
+from rotorloc.companion.ring import AudioRing
+from rotorloc.companion.telemetry import RotorSample, Telemetry
+from rotorloc.companion.windows import WindowRejected, check_audio, window_phases
 
 EXAMPLE = "companion/data/companion.toml"
 
@@ -210,7 +209,7 @@ def test_room_frame_maps_to_north_aligned_ned():
 
 class _FakeLink:
     def __init__(self):
-        from sim.mavlink_dialect import load_dialect
+        from rotorloc.sim.mavlink_dialect import load_dialect
 
         self.dialect = load_dialect()
         self.mav = self.dialect.MAVLink(None)
@@ -258,8 +257,7 @@ def test_config_file_paths_resolve_relative_to_the_config_and_keep_absolute_ones
 
 def test_tracking_refines_from_the_last_estimate_and_falls_back_to_the_full_search():
     import torch
-
-    from companion.estimator_worker import run_window
+    from rotorloc.companion.estimator_worker import run_window
 
     class Est:
         def __init__(self, status):
@@ -290,10 +288,10 @@ def test_tracking_refines_from_the_last_estimate_and_falls_back_to_the_full_sear
 
 
 def test_the_configured_estimator_comes_from_the_registry():
-    from companion.estimator import EstimatorLoadError, load_estimator
-    from models.physics.ml_estimator import MaximumLikelihoodLocalizer
-    from models.physics.posterior_mean import PosteriorMeanLocalizer
-    from sim.scene import Scene
+    from rotorloc.companion.estimator import EstimatorLoadError, load_estimator
+    from rotorloc.models.physics.ml_estimator import MaximumLikelihoodLocalizer
+    from rotorloc.models.physics.posterior_mean import PosteriorMeanLocalizer
+    from rotorloc.sim.scene import Scene
 
     scene = Scene()
     assert isinstance(load_estimator("physics", scene), MaximumLikelihoodLocalizer)

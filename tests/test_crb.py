@@ -6,12 +6,11 @@ import math
 
 import numpy as np
 import torch
-
-from models.physics.crb import CRBConfig, bound_map, fisher_information, information_per_noise
-from models.physics.spectral_model import SpectralModel
-from sim.presets import preset
-from sim.scene import Scene
-from sim.synthesis import synthesize
+from rotorloc.models.physics.crb import CRBConfig, bound_map, fisher_information, information_per_noise
+from rotorloc.models.physics.spectral_model import SpectralModel
+from rotorloc.sim.presets import preset
+from rotorloc.sim.scene import Scene
+from rotorloc.sim.synthesis import synthesize
 
 SCENE = Scene()
 

@@ -7,11 +7,10 @@ import h5py
 import numpy as np
 import pytest
 import torch
-
-from sim.dataset import GridSpec, PoseDataset, merge_shards, pose_grid, shard_paths, write_shards
-from sim.scene import Scene
-from sim.streaming import MicrophoneStream
-from sim.synthesis import render_at, spectrum, synthesize
+from rotorloc.sim.dataset import GridSpec, PoseDataset, merge_shards, pose_grid, shard_paths, write_shards
+from rotorloc.sim.scene import Scene
+from rotorloc.sim.streaming import MicrophoneStream
+from rotorloc.sim.synthesis import render_at, spectrum, synthesize
 
 
 @pytest.fixture(scope="module")
@@ -66,7 +65,7 @@ def test_reader_refuses_a_foreign_hdf5_file(tmp_path):
 
 
 def test_stream_at_the_model_rate_equals_the_window_synthesis(scene):
-    from sim.presets import preset
+    from rotorloc.sim.presets import preset
 
     ph = preset("gradual_frequency").phase_samples(1024).double()
     pose = (2.2, 2.8, 0.4)
@@ -96,7 +95,7 @@ def test_moving_pose_stream_is_continuous_across_blocks(scene):
 
 
 def test_field_command_writes_a_png(tmp_path):
-    from sim.field import field_command
+    from rotorloc.sim.field import field_command
 
     out = tmp_path / "f.png"
     args = argparse.Namespace(
@@ -109,8 +108,8 @@ def test_field_command_writes_a_png(tmp_path):
 def test_free_field_pressure_falls_off_as_one_over_distance_far_away(scene):
     import dataclasses
 
-    from sim.field import field_spectrum
-    from sim.room import Room
+    from rotorloc.sim.field import field_spectrum
+    from rotorloc.sim.room import Room
 
     free = dataclasses.replace(scene, room=Room.rectangle(2000, 2000, 0.0, 0, (-1000, -1000)))
     pts = torch.tensor([[400.0, 0.0], [800.0, 0.0]])
@@ -121,8 +120,8 @@ def test_free_field_pressure_falls_off_as_one_over_distance_far_away(scene):
 
 
 def test_grid_separation_by_wall_equals_the_direct_synthesis(scene):
-    from sim.grid_synthesis import GridSynthesizer
-    from sim.presets import preset
+    from rotorloc.sim.grid_synthesis import GridSynthesizer
+    from rotorloc.sim.presets import preset
 
     poses = pose_grid(scene, GridSpec(n_side=5, n_azimuth=4))
     xs, ys, az = (np.unique(poses[:, i]) for i in range(3))
@@ -139,8 +138,8 @@ def test_grid_separation_by_wall_equals_the_direct_synthesis(scene):
 
 
 def test_grid_separation_refuses_a_sheared_room():
-    from sim.grid_synthesis import GridSynthesizer
-    from sim.room import Room
+    from rotorloc.sim.grid_synthesis import GridSynthesizer
+    from rotorloc.sim.room import Room
 
     with pytest.raises(ValueError, match="rectangular room at first order"):
         GridSynthesizer(Scene(room=Room.sheared(20.0)), [2.5], [2.5], [0.0])

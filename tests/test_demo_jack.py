@@ -12,9 +12,8 @@ import asyncio
 import os
 
 import pytest
-
-from companion.demo import JACK_MAX_LOAD_PER_CORE, DemoOptions, run_demo
-from sim.demo.jack_audio import jack_unavailable
+from rotorloc.companion.demo import JACK_MAX_LOAD_PER_CORE, DemoOptions, run_demo
+from rotorloc.sim.demo.jack_audio import jack_unavailable
 
 _LOAD = os.getloadavg()[0] / (os.cpu_count() or 1)
 pytestmark = [

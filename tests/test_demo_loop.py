@@ -12,8 +12,7 @@ from __future__ import annotations
 import asyncio
 
 import pytest
-
-from companion.demo import DemoOptions, run_demo
+from rotorloc.companion.demo import DemoOptions, run_demo
 
 pytestmark = pytest.mark.slow
 

@@ -7,16 +7,15 @@ import math
 
 import numpy as np
 import torch
-
-from companion.alignment import measure_offset
-from companion.resample import kernel_half_width_s, resample_at
-from companion.telemetry import RotorSample
-from companion.windows import window_phases
-from sim.demo.world import SimWorld
-from sim.governor import govern
-from sim.phase_loop import realize_phase
-from sim.presets import preset
-from sim.synthesis import synthesize
+from rotorloc.companion.alignment import measure_offset
+from rotorloc.companion.resample import kernel_half_width_s, resample_at
+from rotorloc.companion.telemetry import RotorSample
+from rotorloc.companion.windows import window_phases
+from rotorloc.sim.demo.world import SimWorld
+from rotorloc.sim.governor import govern
+from rotorloc.sim.phase_loop import realize_phase
+from rotorloc.sim.presets import preset
+from rotorloc.sim.synthesis import synthesize
 
 RATE = 48000.0
 BLOCK = 4096
@@ -85,8 +84,8 @@ def test_alignment_measurement_recovers_a_known_clock_offset():
 
 
 def test_demo_flies_the_neural_checkpoints_own_plan_unless_told_otherwise():
-    from companion.demo import DemoOptions, resolve_plan
-    from models.neural.estimator import SHIPPED_DIR
+    from rotorloc.companion.demo import DemoOptions, resolve_plan
+    from rotorloc.models.neural.estimator import SHIPPED_DIR
 
     assert resolve_plan(DemoOptions()) == "preset:slow_sine"
     neural = resolve_plan(DemoOptions(estimator="neural"))

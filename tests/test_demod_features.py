@@ -3,11 +3,10 @@
 from __future__ import annotations
 
 import torch
-
-from models.physics.demod_features import RotorDemodulator
-from sim.presets import preset
-from sim.scene import Scene
-from sim.synthesis import render
+from rotorloc.models.physics.demod_features import RotorDemodulator
+from rotorloc.sim.presets import preset
+from rotorloc.sim.scene import Scene
+from rotorloc.sim.synthesis import render
 
 SCENE = Scene()
 

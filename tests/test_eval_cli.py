@@ -3,12 +3,11 @@
 from __future__ import annotations
 
 import pytest
-
-from companion.cli import build_parser
-from models.estimators import ESTIMATORS, build_estimator, register_estimator
-from models.physics.eval_table import parse_options
-from models.physics.ml_estimator import MaximumLikelihoodLocalizer
-from sim.scene import Scene
+from rotorloc.companion.cli import build_parser
+from rotorloc.models.estimators import ESTIMATORS, build_estimator, register_estimator
+from rotorloc.models.physics.eval_table import parse_options
+from rotorloc.models.physics.ml_estimator import MaximumLikelihoodLocalizer
+from rotorloc.sim.scene import Scene
 
 
 def test_options_parse_as_python_literals_per_estimator():
@@ -39,7 +38,7 @@ def test_eval_subcommands_are_registered_on_the_root_cli():
 def test_trained_estimators_run_only_on_their_own_modulation():
     from types import SimpleNamespace
 
-    from models.physics.eval_table import _runs_on
+    from rotorloc.models.physics.eval_table import _runs_on
 
     neural = SimpleNamespace(name="neural-small", plan=object(), random_offsets=False)
     other_neural = SimpleNamespace(name="neural-b", plan=object(), random_offsets=True)
@@ -54,8 +53,7 @@ def test_trained_estimators_run_only_on_their_own_modulation():
 
 def test_table_positions_are_spread_over_the_test_split_not_along_one_wall():
     import numpy as np
-
-    from models.harness import grid_positions, split_positions, spread_test_positions
+    from rotorloc.models.harness import grid_positions, split_positions, spread_test_positions
 
     scene = Scene()
     pos = spread_test_positions(scene, 12)

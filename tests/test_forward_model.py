@@ -5,13 +5,12 @@ import math
 import numpy as np
 import pytest
 import torch
-
-from sim.geometry import Drone, MicArray
-from sim.modulation import period_grid, phase
-from sim.room import Room
-from sim.scene import Scene
-from sim.sources import SourceModel, default_source_model
-from sim.synthesis import spectrum, synthesize, synthesize_reference
+from rotorloc.sim.geometry import Drone, MicArray
+from rotorloc.sim.modulation import period_grid, phase
+from rotorloc.sim.room import Room
+from rotorloc.sim.scene import Scene
+from rotorloc.sim.sources import SourceModel, default_source_model
+from rotorloc.sim.synthesis import spectrum, synthesize, synthesize_reference
 
 
 @pytest.fixture(scope="module")
@@ -241,7 +240,7 @@ def test_compiled_fast_path_agrees_with_the_eager_one(scene):
 
 def test_phases_through_the_noisy_shaft_angle_loop_are_synthesized(scene):
     """Broadband loop noise (5 and 20 dB phase SNR): the sidebands are capped, not refused."""
-    from sim.phase_loop import realize_phase
+    from rotorloc.sim.phase_loop import realize_phase
 
     cmd = _plan_phases()[None]
     st = scene.tensors(torch.float64)

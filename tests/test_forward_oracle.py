@@ -6,12 +6,11 @@ import numpy as np
 import pyroomacoustics as pra
 import pytest
 import torch
-
-from sim.geometry import Drone, MicArray
-from sim.room import Room
-from sim.scene import Scene
-from sim.sources import SourceModel
-from sim.synthesis import render_at, spectrum
+from rotorloc.sim.geometry import Drone, MicArray
+from rotorloc.sim.room import Room
+from rotorloc.sim.scene import Scene
+from rotorloc.sim.sources import SourceModel
+from rotorloc.sim.synthesis import render_at, spectrum
 
 
 def _our_images(room: Room, src: np.ndarray, mic: np.ndarray):

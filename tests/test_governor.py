@@ -9,13 +9,12 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
-
-from sim.constants import HOVER_SHAFT_RATE_RAD_S as OMEGA
-from sim.constants import PERIOD_S
-from sim.governor import SetpointClamp, govern
-from sim.limits import RPM_PER_RAD_S, PhysicalLimits, check_plan
-from sim.phase_plan import PhasePlan
-from sim.presets import preset
+from rotorloc.sim.constants import HOVER_SHAFT_RATE_RAD_S as OMEGA
+from rotorloc.sim.constants import PERIOD_S
+from rotorloc.sim.governor import SetpointClamp, govern
+from rotorloc.sim.limits import RPM_PER_RAD_S, PhysicalLimits, check_plan
+from rotorloc.sim.phase_plan import PhasePlan
+from rotorloc.sim.presets import preset
 
 LIMITS = PhysicalLimits()
 ANY_FLOAT = st.floats(allow_nan=True, allow_infinity=True, width=64)

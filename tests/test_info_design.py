@@ -3,10 +3,9 @@
 from __future__ import annotations
 
 import torch
-
-from models.physics.info_design import DesignConfig, design_phases
-from sim.limits import check_plan
-from sim.scene import Scene
+from rotorloc.models.physics.info_design import DesignConfig, design_phases
+from rotorloc.sim.limits import check_plan
+from rotorloc.sim.scene import Scene
 
 
 def test_design_lowers_the_bound_and_returns_a_feasible_plan():

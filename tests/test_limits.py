@@ -8,10 +8,9 @@ import warnings
 import numpy as np
 import pytest
 import torch
-
-from sim.constants import HOVER_SHAFT_RATE_RAD_S as OMEGA
-from sim.constants import PERIOD_S
-from sim.limits import (
+from rotorloc.sim.constants import HOVER_SHAFT_RATE_RAD_S as OMEGA
+from rotorloc.sim.constants import PERIOD_S
+from rotorloc.sim.limits import (
     RPM_PER_RAD_S,
     PenaltyConfig,
     PhysicalLimits,
@@ -25,9 +24,9 @@ from sim.limits import (
     velocity_penalty,
     yaw_penalty,
 )
-from sim.phase_plan import PhasePlan
-from sim.presets import preset
-from sim.waveform import SampledModulation
+from rotorloc.sim.phase_plan import PhasePlan
+from rotorloc.sim.presets import preset
+from rotorloc.sim.waveform import SampledModulation
 
 K_OMEGA = 2 * math.pi / PERIOD_S  # rad/s per harmonic index
 

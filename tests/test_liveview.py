@@ -5,14 +5,13 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
-from companion.aggregate import Fix
-from companion.config import ViewConfig
-from companion.liveview import LiveView, ellipse
-from companion.telemetry import RotorSample, Telemetry
-from companion.windows import Window
-from sim.mock_fc.flight import Pose
-from sim.scene import Scene
+from rotorloc.companion.aggregate import Fix
+from rotorloc.companion.config import ViewConfig
+from rotorloc.companion.liveview import LiveView, ellipse
+from rotorloc.companion.telemetry import RotorSample, Telemetry
+from rotorloc.companion.windows import Window
+from rotorloc.sim.mock_fc.flight import Pose
+from rotorloc.sim.scene import Scene
 
 rerun_chunk = pytest.importorskip("rerun.chunk")
 

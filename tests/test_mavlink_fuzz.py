@@ -11,9 +11,8 @@ import pytest
 from _mavlink_harness import mock_and_link, run
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-
-from sim.mavlink_dialect import load_dialect
-from sim.mock_fc.server import MockFcConfig, MockFlightController
+from rotorloc.sim.mavlink_dialect import load_dialect
+from rotorloc.sim.mock_fc.server import MockFcConfig, MockFlightController
 
 ADDR = ("127.0.0.1", 40000)
 
@@ -118,7 +117,7 @@ def test_socket_fuzz_on_both_ends_then_both_still_work() -> None:
             assert fc.stats.bad_frames > 100 and link.stats.bad_frames > 100
             assert link.connected
             await link.recv("ATTITUDE", 2.0)
-            from companion.mavlink.params import ParamClient
+            from rotorloc.companion.mavlink.params import ParamClient
 
             assert await ParamClient(link).read("EKF2_EV_CTRL") == (0, 6)
 

@@ -9,10 +9,9 @@ from pathlib import Path
 
 import pytest
 from _mavlink_harness import mock_and_link, run
-
-from companion.mavlink.link import FlightControllerLink, LinkConfig
-from sim.mavlink_dialect import load_dialect
-from sim.mock_fc.server import MockFcConfig, MockFlightController
+from rotorloc.companion.mavlink.link import FlightControllerLink, LinkConfig
+from rotorloc.sim.mavlink_dialect import load_dialect
+from rotorloc.sim.mock_fc.server import MockFcConfig, MockFlightController
 
 
 def test_link_connects_and_receives_fc_telemetry() -> None:
@@ -288,7 +287,7 @@ def test_companion_heartbeat_identifies_an_onboard_controller() -> None:
 
 
 def test_link_status_reports_rates_clock_and_identity() -> None:
-    from companion.link_status import link_status
+    from rotorloc.companion.link_status import link_status
 
     async def scenario() -> None:
         async with MockFlightController(MockFcConfig(fc_drift_ppm=0.0)) as fc:

@@ -7,17 +7,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from companion.mavlink.rate_limit import TokenBucket
-from companion.mavlink.timesync import ClockMapper
-from companion.mavlink.urls import parse_url
-from sim.mavlink_dialect.params_wire import (
+from rotorloc.companion.mavlink.rate_limit import TokenBucket
+from rotorloc.companion.mavlink.timesync import ClockMapper
+from rotorloc.companion.mavlink.urls import parse_url
+from rotorloc.sim.mavlink_dialect.params_wire import (
     MAV_PARAM_TYPE_INT32,
     MAV_PARAM_TYPE_REAL32,
     decode_param_value,
     encode_param_value,
 )
-from sim.mavlink_dialect.signing import read_signing_key
+from rotorloc.sim.mavlink_dialect.signing import read_signing_key
 
 
 def _exchanges(offset_s: float, drift: float, n: int, seed: int) -> ClockMapper:

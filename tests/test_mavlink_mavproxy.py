@@ -16,11 +16,10 @@ from pathlib import Path
 
 import pytest
 from _mavlink_harness import run
-
-from companion.mavlink.link import FlightControllerLink, LinkConfig
-from companion.mavlink.plan_client import PlanClient
-from sim.mock_fc.server import MockFcConfig, MockFlightController
-from sim.presets import slow_sine
+from rotorloc.companion.mavlink.link import FlightControllerLink, LinkConfig
+from rotorloc.companion.mavlink.plan_client import PlanClient
+from rotorloc.sim.mock_fc.server import MockFcConfig, MockFlightController
+from rotorloc.sim.presets import slow_sine
 
 MAVPROXY = shutil.which(
     "mavproxy.py", path=f"{Path(sys.executable).parent}{os.pathsep}{os.environ.get('PATH', '')}"

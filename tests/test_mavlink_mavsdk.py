@@ -28,11 +28,10 @@ from mavsdk.asyncio.plugins.mocap import MocapAsync  # noqa: E402
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync  # noqa: E402
 from mavsdk.plugins.mavlink_direct import MavlinkMessage  # noqa: E402
 from mavsdk.plugins.mocap import AngleBody, Covariance, PositionBody, VisionPositionEstimate  # noqa: E402
-
-from sim.mavlink_dialect import DIALECT_XML  # noqa: E402
-from sim.mavlink_dialect.plan_wire import plan_checksum  # noqa: E402
-from sim.mock_fc.server import MockFcConfig, MockFlightController  # noqa: E402
-from sim.presets import slow_sine  # noqa: E402
+from rotorloc.sim.mavlink_dialect import DIALECT_XML  # noqa: E402
+from rotorloc.sim.mavlink_dialect.plan_wire import plan_checksum  # noqa: E402
+from rotorloc.sim.mock_fc.server import MockFcConfig, MockFlightController  # noqa: E402
+from rotorloc.sim.presets import slow_sine  # noqa: E402
 
 
 async def _next(gen, timeout_s: float = 3.0):  # noqa: ANN001, ANN202

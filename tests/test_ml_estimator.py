@@ -6,15 +6,14 @@ import math
 
 import pytest
 import torch
-
-from models.harness import simulate_windows
-from models.physics.crb import CRBConfig, fisher_information
-from models.physics.ml_estimator import FitStatus, MaximumLikelihoodLocalizer, MLConfig
-from models.physics.spectral_model import SpectralConfig, SpectralModel
-from sim.config import load_scene
-from sim.presets import preset
-from sim.scene import Scene
-from sim.synthesis import synthesize
+from rotorloc.models.harness import simulate_windows
+from rotorloc.models.physics.crb import CRBConfig, fisher_information
+from rotorloc.models.physics.ml_estimator import FitStatus, MaximumLikelihoodLocalizer, MLConfig
+from rotorloc.models.physics.spectral_model import SpectralConfig, SpectralModel
+from rotorloc.sim.config import load_scene
+from rotorloc.sim.presets import preset
+from rotorloc.sim.scene import Scene
+from rotorloc.sim.synthesis import synthesize
 
 SCENE = Scene()
 
@@ -72,7 +71,7 @@ def test_the_race_does_not_stop_a_start_still_far_from_its_minimum():
     """Window 15 of the efficiency sweep (offset, 20 dB): the start in the true basin stays
     > 50 σ̂² behind another for its first iterations (its first steps are rejected); stopping it
     on its cost alone ends 1.09 m off, in a basin 155 σ̂² worse."""
-    from models.physics.efficiency import EfficiencySpec, sweep_windows
+    from rotorloc.models.physics.efficiency import EfficiencySpec, sweep_windows
 
     spec = EfficiencySpec(modulations=("offset",), windows=192)
     pos, az, ph = sweep_windows(spec, SCENE, "offset")

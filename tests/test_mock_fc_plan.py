@@ -10,19 +10,18 @@ import numpy as np
 import pytest
 import torch
 from _mavlink_harness import mock_and_link, run
-
-from companion.mavlink.link import FlightControllerLink, LinkConfig
-from companion.mavlink.params import ParamClient
-from companion.mavlink.plan_client import PlanClient, PlanError
-from sim.limits import PhysicalLimits, check_plan
-from sim.mavlink_dialect.params_wire import MAV_PARAM_TYPE_INT32, MAV_PARAM_TYPE_REAL32
-from sim.mavlink_dialect.plan_wire import plan_rotor_messages, reason_for_limit_code
-from sim.mock_fc.phase_command import PhaseCommand, min_ramp_time_s
-from sim.mock_fc.server import MockFcConfig
-from sim.modulation import phase
-from sim.phase_loop import ShaftAngleLoopConfig
-from sim.phase_plan import PhasePlan
-from sim.presets import gradual_frequency, offset, slow_sine
+from rotorloc.companion.mavlink.link import FlightControllerLink, LinkConfig
+from rotorloc.companion.mavlink.params import ParamClient
+from rotorloc.companion.mavlink.plan_client import PlanClient, PlanError
+from rotorloc.sim.limits import PhysicalLimits, check_plan
+from rotorloc.sim.mavlink_dialect.params_wire import MAV_PARAM_TYPE_INT32, MAV_PARAM_TYPE_REAL32
+from rotorloc.sim.mavlink_dialect.plan_wire import plan_rotor_messages, reason_for_limit_code
+from rotorloc.sim.mock_fc.phase_command import PhaseCommand, min_ramp_time_s
+from rotorloc.sim.mock_fc.server import MockFcConfig
+from rotorloc.sim.modulation import phase
+from rotorloc.sim.phase_loop import ShaftAngleLoopConfig
+from rotorloc.sim.phase_plan import PhasePlan
+from rotorloc.sim.presets import gradual_frequency, offset, slow_sine
 
 
 def _wrap(a: np.ndarray) -> np.ndarray:
@@ -228,7 +227,7 @@ def test_plan_is_flown_over_a_lossy_link_thanks_to_retries() -> None:
     repeated ACTIVATE (its first ACK lost) does not restart the plan."""
 
     async def scenario() -> None:
-        from sim.mock_fc.server import MockFlightController
+        from rotorloc.sim.mock_fc.server import MockFlightController
 
         async with MockFlightController(MockFcConfig()) as fc:
             loop = asyncio.get_running_loop()

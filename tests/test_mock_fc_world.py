@@ -8,11 +8,10 @@ import math
 import numpy as np
 import pytest
 from _mavlink_harness import mock_and_link, run
-
-from sim.mock_fc.clock import WorldClock
-from sim.mock_fc.flight import FlightScript, parse_script
-from sim.mock_fc.server import MockFcConfig
-from sim.mock_fc.vision_sink import VisionSink
+from rotorloc.sim.mock_fc.clock import WorldClock
+from rotorloc.sim.mock_fc.flight import FlightScript, parse_script
+from rotorloc.sim.mock_fc.server import MockFcConfig
+from rotorloc.sim.mock_fc.vision_sink import VisionSink
 
 
 def test_world_clock_fc_view_has_offset_and_drift() -> None:
@@ -162,7 +161,7 @@ def test_rotorloc_mock_fc_cli_serves_and_reports_the_vision_sink() -> None:
     import sys
     from pathlib import Path
 
-    from companion.mavlink.link import FlightControllerLink, LinkConfig
+    from rotorloc.companion.mavlink.link import FlightControllerLink, LinkConfig
 
     root = Path(__file__).resolve().parents[1]
 
@@ -170,7 +169,7 @@ def test_rotorloc_mock_fc_cli_serves_and_reports_the_vision_sink() -> None:
         proc = await asyncio.create_subprocess_exec(
             sys.executable,
             "-m",
-            "companion.cli",
+            "rotorloc.companion.cli",
             "mock-fc",
             "--port",
             "0",

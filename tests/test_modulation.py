@@ -8,10 +8,9 @@ import math
 import numpy as np
 import pytest
 import torch
-
-from companion.cli import main as rotorloc_main
-from sim.constants import HOVER_SHAFT_RATE_HZ, HOVER_SHAFT_RATE_RAD_S, PERIOD_REVS, PERIOD_S
-from sim.modulation import (
+from rotorloc.companion.cli import main as rotorloc_main
+from rotorloc.sim.constants import HOVER_SHAFT_RATE_HZ, HOVER_SHAFT_RATE_RAD_S, PERIOD_REVS, PERIOD_S
+from rotorloc.sim.modulation import (
     hover_rate,
     mean_square_rate,
     period_grid,
@@ -20,9 +19,9 @@ from sim.modulation import (
     phase_rate,
     phase_samples,
 )
-from sim.phase_plan import PhasePlan, PlanFormatError
-from sim.presets import PRESETS, PresetConfig, preset
-from sim.waveform import SampledModulation
+from rotorloc.sim.phase_plan import PhasePlan, PlanFormatError
+from rotorloc.sim.presets import PRESETS, PresetConfig, preset
+from rotorloc.sim.waveform import SampledModulation
 
 RNG = np.random.default_rng(7)
 BETA = torch.from_numpy(RNG.normal(scale=3.0, size=(4, 10)))  # rad/s
@@ -225,7 +224,7 @@ def test_plan_file_round_trips_exactly(tmp_path) -> None:
 
 
 def test_plan_file_keeps_its_limits(tmp_path) -> None:
-    from sim.limits import PhysicalLimits
+    from rotorloc.sim.limits import PhysicalLimits
 
     limits = PhysicalLimits(max_motor_rpm=2000.0)
     back = PhasePlan.load(PhasePlan(BETA.numpy(), limits=limits).save(tmp_path / "p.json"))

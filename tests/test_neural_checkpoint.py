@@ -7,12 +7,11 @@ import json
 
 import pytest
 import torch
+from rotorloc.models.neural.checkpoint import CheckpointError, read_checkpoint
+from rotorloc.models.neural.config import load_train_config
+from rotorloc.models.neural.estimator import NeuralEstimator
+from rotorloc.models.neural.train import train
 from safetensors.torch import load_file
-
-from models.neural.checkpoint import CheckpointError, read_checkpoint
-from models.neural.config import load_train_config
-from models.neural.estimator import NeuralEstimator
-from models.neural.train import train
 
 TINY = load_train_config("configs/train/tiny.toml")
 
@@ -101,7 +100,7 @@ def test_resume_equals_an_uninterrupted_run(run_dir, tmp_path):
 
 
 def test_single_rotor_stages_move_only_their_rotor(run_dir):
-    from models.neural.plan_param import initial_plan
+    from rotorloc.models.neural.plan_param import initial_plan
 
     beta0 = torch.as_tensor(initial_plan(TINY.init_modulation, 4, TINY.n_harmonics)[0]).float()
     beta = load_file(str(run_dir / "checkpoint.safetensors"))["plan/beta"]
@@ -113,11 +112,11 @@ def test_single_rotor_stages_move_only_their_rotor(run_dir):
 def test_shipped_small_checkpoint_localizes_unseen_positions():
     import math
 
-    from models.harness import EvalConfig
-    from models.neural.estimator import SHIPPED_DIR
-    from models.neural.report import evaluate_neural, test_positions
-    from sim.limits import check_plan
-    from sim.scene import Scene
+    from rotorloc.models.harness import EvalConfig
+    from rotorloc.models.neural.estimator import SHIPPED_DIR
+    from rotorloc.models.neural.report import evaluate_neural, test_positions
+    from rotorloc.sim.limits import check_plan
+    from rotorloc.sim.scene import Scene
 
     size = sum(p.stat().st_size for p in SHIPPED_DIR.parent.rglob("*") if p.is_file())
     assert size <= 20e6
@@ -134,7 +133,7 @@ def test_shipped_small_checkpoint_localizes_unseen_positions():
 
 
 def test_init_from_starts_with_that_runs_network_and_plan(run_dir):
-    from models.neural.train import build, initialize_from
+    from rotorloc.models.neural.train import build, initialize_from
 
     cfg = dataclasses.replace(TINY, init_from=str(run_dir), rotor_cycle_epochs=0, joint_epochs=0)
     cfg, joint, _, _ = build(cfg)
@@ -152,8 +151,8 @@ def test_init_from_starts_with_that_runs_network_and_plan(run_dir):
 def test_snr_sweep_evaluates_every_run_at_every_snr_on_the_same_windows(run_dir, tmp_path):
     import math
 
-    from models.harness import EvalConfig
-    from models.neural.report import snr_sweep
+    from rotorloc.models.harness import EvalConfig
+    from rotorloc.models.neural.report import snr_sweep
 
     cfg = EvalConfig(n_azimuths=2, max_positions=2)
     snr_sweep({"a": run_dir, "b": run_dir}, tmp_path, cfg, [0.0, math.inf])
@@ -166,11 +165,11 @@ def test_snr_sweep_evaluates_every_run_at_every_snr_on_the_same_windows(run_dir,
 
 
 def test_shipped_noisy_checkpoint_flies_the_posthoc_plan_and_localizes_at_20_db():
-    from models.harness import EvalConfig
-    from models.neural.estimator import SHIPPED_DIR
-    from models.neural.report import evaluate_neural, test_positions
-    from sim.limits import check_plan
-    from sim.scene import Scene
+    from rotorloc.models.harness import EvalConfig
+    from rotorloc.models.neural.estimator import SHIPPED_DIR
+    from rotorloc.models.neural.report import evaluate_neural, test_positions
+    from rotorloc.sim.limits import check_plan
+    from rotorloc.sim.scene import Scene
 
     noisy = NeuralEstimator.load(SHIPPED_DIR.parent / "neural_small_noisy")
     meta = json.loads((SHIPPED_DIR.parent / "neural_small_noisy" / "checkpoint.json").read_text())

@@ -6,14 +6,13 @@ import math
 
 import pytest
 import torch
-
-from models.neural.config import (
+from rotorloc.models.neural.config import (
     NET_PRESETS,
     NetConfig,
     load_train_config,
     train_config_from_dict,
 )
-from models.neural.network import Localizer, count_parameters, stft_features, stft_shape
+from rotorloc.models.neural.network import Localizer, count_parameters, stft_features, stft_shape
 
 
 def test_paper_network_has_about_38_million_parameters():
@@ -124,7 +123,7 @@ def test_config_errors_name_the_key(tmp_path):
 
 
 def test_running_standardizer_learns_statistics_in_training_only():
-    from models.neural.network import RunningStandardizer
+    from rotorloc.models.neural.network import RunningStandardizer
 
     std = RunningStandardizer((3,))
     x = torch.tensor([[1.0, 10.0, -5.0], [3.0, 30.0, -5.0]])
@@ -139,8 +138,8 @@ def test_running_standardizer_learns_statistics_in_training_only():
 
 
 def test_initial_plan_from_a_plan_file_equals_the_preset_it_holds(tmp_path):
-    from models.neural.plan_param import initial_plan
-    from sim.presets import preset
+    from rotorloc.models.neural.plan_param import initial_plan
+    from rotorloc.sim.presets import preset
 
     path = preset("offset").save(tmp_path / "offset.json")
     beta, offset = initial_plan(f"plan:{path}", 4, 10)

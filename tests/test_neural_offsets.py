@@ -6,13 +6,12 @@ import dataclasses
 import math
 
 import torch
-
-from models.neural.config import NET_PRESETS
-from models.neural.data import rotor_offsets, simulate_offset_windows
-from models.neural.network import Localizer, common_offset, phase_channels, rotate_harmonics
-from sim.phase_loop import realize_phase
-from sim.presets import preset
-from sim.scene import Scene
+from rotorloc.models.neural.config import NET_PRESETS
+from rotorloc.models.neural.data import rotor_offsets, simulate_offset_windows
+from rotorloc.models.neural.network import Localizer, common_offset, phase_channels, rotate_harmonics
+from rotorloc.sim.phase_loop import realize_phase
+from rotorloc.sim.presets import preset
+from rotorloc.sim.scene import Scene
 
 ALIGNED = dataclasses.replace(NET_PRESETS["tiny"], phase_harmonics=(1, 2, 4, 6), align_common_offset=True)
 
@@ -72,8 +71,8 @@ def test_rotor_offsets_are_a_common_constant_plus_a_bounded_spread():
 
 
 def test_equalized_plan_has_one_hover_rate_for_all_rotors():
-    from models.neural.plan_param import equalize_rates_
-    from sim.modulation import hover_rate
+    from rotorloc.models.neural.plan_param import equalize_rates_
+    from rotorloc.sim.modulation import hover_rate
 
     beta = torch.tensor([[6.4, 0.2, -0.1], [5.9, -0.2, -0.4], [6.7, 0.0, -0.2], [0.0, 0.0, 0.0]], dtype=torch.float64)
     before = hover_rate(beta[:3], 147.4)

@@ -3,9 +3,8 @@
 from __future__ import annotations
 
 import pytest
-
-from models.neural.config import TrainConfig
-from models.neural.schedule import paper_schedule, phase_lr, stage_at
+from rotorloc.models.neural.config import TrainConfig
+from rotorloc.models.neural.schedule import paper_schedule, phase_lr, stage_at
 
 PAPER = TrainConfig()
 
@@ -43,7 +42,7 @@ def test_warmup_stage_comes_first_with_the_phases_frozen_and_delays_the_lr_halvi
 
 
 def test_sensor_snr_curriculum_ramps_down_to_the_target_range():
-    from models.neural.train import sensor_snr_range
+    from rotorloc.models.neural.train import sensor_snr_range
 
     cfg = TrainConfig(sensor_snr_db=(15.0, 30.0), sensor_snr_ramp_epochs=4, sensor_snr_ramp_db=40.0)
     assert sensor_snr_range(cfg, 0) == (55.0, 70.0)

@@ -11,17 +11,16 @@ from pathlib import Path
 
 import pytest
 import torch
-
-from models.neural.config import load_train_config
-from models.neural.schedule import paper_schedule
-from models.neural.train import _step, build
+from rotorloc.models.neural.config import load_train_config
+from rotorloc.models.neural.schedule import paper_schedule
+from rotorloc.models.neural.train import _step, build
 
 TINY = load_train_config("configs/train/tiny.toml")
 ROOT = Path(__file__).resolve().parent.parent
 
 
 def test_a_few_steps_on_one_batch_reduce_the_loss():
-    from models.harness import simulate_windows
+    from rotorloc.models.harness import simulate_windows
 
     cfg, joint, _, splits = build(TINY)
     pos = torch.as_tensor(splits["train"][:4], dtype=torch.float32)
@@ -58,7 +57,7 @@ def test_training_positions_are_disjoint_from_validation_and_test():
 
 
 def test_cli_trains_and_writes_metrics_and_a_feasible_plan(tmp_path):
-    from companion.cli import main
+    from rotorloc.companion.cli import main
 
     out = tmp_path / "run"
     assert main(["train", "--config", str(ROOT / "configs/train/tiny.toml"), "--out", str(out),
@@ -67,8 +66,8 @@ def test_cli_trains_and_writes_metrics_and_a_feasible_plan(tmp_path):
     assert [x["stage"] for x in lines] == ["rotor0", "rotor1", "rotor2", "rotor3", "joint",
                                            "frozen", "aggregate"]
     assert all(x["val_rms_m"] > 0 for x in lines)
-    from sim.limits import check_plan
-    from sim.phase_plan import PhasePlan
+    from rotorloc.sim.limits import check_plan
+    from rotorloc.sim.phase_plan import PhasePlan
 
     assert check_plan(PhasePlan.load(out / "plan.json")) == []
     assert main(["train", "--config", str(tmp_path / "missing.toml"), "--out", str(out)]) == 2
@@ -77,8 +76,8 @@ def test_cli_trains_and_writes_metrics_and_a_feasible_plan(tmp_path):
 DDP_WORKER = """
 import sys, torch
 from safetensors.torch import save_file
-from models.neural.config import load_train_config
-from models.neural import train as T
+from rotorloc.models.neural.config import load_train_config
+from rotorloc.models.neural import train as T
 built = {}
 orig = T.build
 def build(cfg, device="cpu"):
@@ -117,11 +116,10 @@ def test_ddp_two_gloo_processes_stay_in_sync(tmp_path):
 
 def test_network_trains_from_an_hdf5_dataset_at_training_positions_only(tmp_path):
     import numpy as np
-
-    from models.neural.data import HDF5Windows
-    from models.neural.train import train
-    from sim.config import load_scene
-    from sim.dataset import merge_shards, write_shards
+    from rotorloc.models.neural.data import HDF5Windows
+    from rotorloc.models.neural.train import train
+    from rotorloc.sim.config import load_scene
+    from rotorloc.sim.dataset import merge_shards, write_shards
 
     _, _, _, splits = build(TINY)
     poses = np.array([[*splits["train"][0], 0.0], [*splits["train"][1], 1.0],

@@ -6,8 +6,7 @@ import math
 
 import pytest
 import torch
-
-from sim.noise import (
+from rotorloc.sim.noise import (
     add_phase_noise,
     add_sensor_noise,
     authors_sensor_noise,
@@ -16,7 +15,7 @@ from sim.noise import (
     sensor_noise_std,
     true_snr_to_authors_snr_db,
 )
-from sim.presets import preset
+from rotorloc.sim.presets import preset
 
 WINDOW = (8, 1025)  # microphones × samples
 

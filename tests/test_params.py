@@ -9,10 +9,9 @@ from pathlib import Path
 
 import pytest
 from _mavlink_harness import mock_and_link, run
-
-from companion.mavlink.params import ParamClient, read_params_file
-from sim.mavlink_dialect.params_wire import MAV_PARAM_TYPE_INT32, MAV_PARAM_TYPE_REAL32
-from sim.mock_fc.server import MockFcConfig, MockFlightController
+from rotorloc.companion.mavlink.params import ParamClient, read_params_file
+from rotorloc.sim.mavlink_dialect.params_wire import MAV_PARAM_TYPE_INT32, MAV_PARAM_TYPE_REAL32
+from rotorloc.sim.mock_fc.server import MockFcConfig, MockFlightController
 
 ROOT = Path(__file__).resolve().parents[1]
 PARAM_FILES = sorted((ROOT / "firmware_params").glob("*.params"))
@@ -89,7 +88,7 @@ def test_rotorloc_params_cli_apply_and_verify() -> None:
         proc = await asyncio.create_subprocess_exec(
             sys.executable,
             "-m",
-            "companion.cli",
+            "rotorloc.companion.cli",
             "params",
             mode,
             str(path),
@@ -120,7 +119,7 @@ def test_param_set_addressed_to_another_system_is_ignored() -> None:
     async def scenario() -> None:
         async with mock_and_link() as (fc, link):
             await link.wait_connected(3.0)
-            from sim.mavlink_dialect.params_wire import encode_param_value
+            from rotorloc.sim.mavlink_dialect.params_wire import encode_param_value
 
             wire = encode_param_value(1, MAV_PARAM_TYPE_INT32)
             link.send(link.mav.param_set_encode(5, 1, b"EKF2_EV_CTRL", wire, MAV_PARAM_TYPE_INT32))
@@ -143,7 +142,7 @@ def test_params_cli_without_a_flight_controller_fails_clearly(tmp_path: Path) ->
             [
                 sys.executable,
                 "-m",
-                "companion.cli",
+                "rotorloc.companion.cli",
                 "params",
                 "verify",
                 str(ROOT / "firmware_params" / "esc_telemetry.params"),

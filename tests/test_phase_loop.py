@@ -8,10 +8,9 @@ import numpy as np
 import pytest
 import scipy.signal
 import torch
-
-from sim.constants import MODEL_RATE_HZ, PERIOD_S
-from sim.phase_loop import ShaftAngleLoop, ShaftAngleLoopConfig, loop_noise, realize_phase
-from sim.presets import preset
+from rotorloc.sim.constants import MODEL_RATE_HZ, PERIOD_S
+from rotorloc.sim.phase_loop import ShaftAngleLoop, ShaftAngleLoopConfig, loop_noise, realize_phase
+from rotorloc.sim.presets import preset
 
 CONFIG = ShaftAngleLoopConfig()
 GRID_DT_S = PERIOD_S / 1024

@@ -6,9 +6,8 @@ import math
 
 import numpy as np
 import torch
-
-from models.harness import simulate_windows
-from models.physics.demod_net import (
+from rotorloc.models.harness import simulate_windows
+from rotorloc.models.physics.demod_net import (
     DemodMLP,
     DemodNetConfig,
     DemodNetEstimator,
@@ -17,8 +16,8 @@ from models.physics.demod_net import (
     flat_features,
     save,
 )
-from models.physics.efficiency import CHI2_2_999, window_statistics
-from sim.scene import Scene
+from rotorloc.models.physics.efficiency import CHI2_2_999, window_statistics
+from rotorloc.sim.scene import Scene
 
 SCENE = Scene()
 

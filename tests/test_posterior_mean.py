@@ -6,12 +6,11 @@ import math
 
 import pytest
 import torch
-
-from models.harness import simulate_windows
-from models.physics.ml_estimator import MaximumLikelihoodLocalizer
-from models.physics.posterior_mean import PosteriorConfig, PosteriorMeanLocalizer
-from sim.presets import preset
-from sim.scene import Scene
+from rotorloc.models.harness import simulate_windows
+from rotorloc.models.physics.ml_estimator import MaximumLikelihoodLocalizer
+from rotorloc.models.physics.posterior_mean import PosteriorConfig, PosteriorMeanLocalizer
+from rotorloc.sim.presets import preset
+from rotorloc.sim.scene import Scene
 
 SCENE = Scene()
 
@@ -75,7 +74,7 @@ def test_at_10_db_the_posterior_mean_beats_ml_and_its_covariance_is_calibrated(m
 
 
 def test_the_registry_builds_it_with_the_ml_fit_options():
-    from models.estimators import build_estimator
+    from rotorloc.models.estimators import build_estimator
 
     est = build_estimator("mmse", SCENE, {"grid_per_sigma": 2.0, "ml_n_starts": 2})
     assert isinstance(est, PosteriorMeanLocalizer)

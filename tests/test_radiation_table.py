@@ -5,13 +5,12 @@ import math
 import numpy as np
 import pytest
 import torch
-
-from sim.dataset import GridSpec, pose_grid
-from sim.modulation import period_grid, phase
-from sim.radiation_table import listeners, ring_sum
-from sim.scene import Scene
-from sim.sources import SourceModel
-from sim.synthesis import synthesize
+from rotorloc.sim.dataset import GridSpec, pose_grid
+from rotorloc.sim.modulation import period_grid, phase
+from rotorloc.sim.radiation_table import listeners, ring_sum
+from rotorloc.sim.scene import Scene
+from rotorloc.sim.sources import SourceModel
+from rotorloc.sim.synthesis import synthesize
 
 
 @pytest.fixture(scope="module")

@@ -7,12 +7,11 @@ import math
 
 import pytest
 import torch
-
-from models.harness import simulate_windows
-from models.physics.room_slam import RoomParams, RoomSlam, SlamConfig, room_from_params
-from sim.presets import preset
-from sim.room import Room
-from sim.scene import Scene
+from rotorloc.models.harness import simulate_windows
+from rotorloc.models.physics.room_slam import RoomParams, RoomSlam, SlamConfig, room_from_params
+from rotorloc.sim.presets import preset
+from rotorloc.sim.room import Room
+from rotorloc.sim.scene import Scene
 
 
 def test_room_from_params_reproduces_the_shipped_robustness_rooms():

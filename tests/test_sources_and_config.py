@@ -5,10 +5,9 @@ import math
 import numpy as np
 import pytest
 import torch
-
-from sim.config import ConfigError, load_scene, scene_from_dict, shipped_setups
-from sim.source_fit import FitConfig, fit_source_model, synthesize_free_field
-from sim.sources import SourceModel, load_authors_npz, ring_positions
+from rotorloc.sim.config import ConfigError, load_scene, scene_from_dict, shipped_setups
+from rotorloc.sim.source_fit import FitConfig, fit_source_model, synthesize_free_field
+from rotorloc.sim.sources import SourceModel, load_authors_npz, ring_positions
 
 
 def _authors_file(path, rng, rotors_identical=True):
@@ -162,7 +161,7 @@ def test_invalid_toml_file_is_reported_with_its_path(tmp_path):
 
 
 def test_scene_from_toml_runs_the_forward_model(tmp_path):
-    from sim.synthesis import synthesize
+    from rotorloc.sim.synthesis import synthesize
 
     p = tmp_path / "s.toml"
     p.write_text('[room]\nkind = "polygon"\nvertices_m = [[0,0],[6,0],[6,5],[1,5]]\ngamma = 0.4\n[mics]\ncount = 4\n')

@@ -6,11 +6,10 @@ import math
 
 import numpy as np
 import torch
-
-from models.physics.crb import CRBConfig, fisher_information
-from models.physics.efficiency import EfficiencySpec, sweep_windows
-from models.physics.spectral_model import SpectralModel
-from models.physics.threshold import (
+from rotorloc.models.physics.crb import CRBConfig, fisher_information
+from rotorloc.models.physics.efficiency import EfficiencySpec, sweep_windows
+from rotorloc.models.physics.spectral_model import SpectralModel
+from rotorloc.models.physics.threshold import (
     AmbiguitySurface,
     Competitors,
     interval_error_mse,
@@ -18,8 +17,8 @@ from models.physics.threshold import (
     squared_distance,
     ziv_zakai,
 )
-from sim.presets import preset
-from sim.scene import Scene
+from rotorloc.sim.presets import preset
+from rotorloc.sim.scene import Scene
 
 
 def test_pairwise_error_probability_matches_monte_carlo_of_the_rfft_domain_decision():
@@ -95,8 +94,8 @@ def test_ambiguity_surface_is_the_direct_evaluation_and_mie_and_zzb_reach_the_lo
 
 
 def test_exhaustive_search_noise_has_the_sensor_variance_and_leaves_the_basin_only_at_low_snr():
-    from models.physics.exhaustive_ml import grid_search_outliers, projected_noise
-    from models.physics.threshold import ThresholdConfig, separable_distance
+    from rotorloc.models.physics.exhaustive_ml import grid_search_outliers, projected_noise
+    from rotorloc.models.physics.threshold import ThresholdConfig, separable_distance
 
     scene = Scene()
     pos, az, ph = sweep_windows(EfficiencySpec(windows=2), scene, "slow_sine")
@@ -131,10 +130,10 @@ def test_exhaustive_search_noise_has_the_sensor_variance_and_leaves_the_basin_on
 def test_the_report_takes_the_posterior_mean_only_where_its_grid_resolves_the_basin():
     """A window 0.95 m from a wall has one axis pinned to millimetres by that wall's image: a
     10 cm grid misses its basin, so the report leaves it out of the MMSE and says how many it kept."""
-    from models.physics.efficiency import EfficiencySpec
-    from models.physics.exhaustive_ml import grid_search_outliers
-    from models.physics.threshold import ThresholdConfig
-    from models.physics.threshold_report import _row
+    from rotorloc.models.physics.efficiency import EfficiencySpec
+    from rotorloc.models.physics.exhaustive_ml import grid_search_outliers
+    from rotorloc.models.physics.threshold import ThresholdConfig
+    from rotorloc.models.physics.threshold_report import _row
 
     scene = Scene()
     pos = torch.tensor([[2.3, 2.6], [3.1, 1.9], [0.952, 2.7]])

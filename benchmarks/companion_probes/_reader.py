@@ -10,9 +10,9 @@ def portaudio_reader(root: str, period: int, ring_seconds: float, body: str) -> 
         import time, json, sys
         import numpy as np
         sys.path.insert(0, {root!r})
-        from companion.capture import PortAudioSource
-        from companion.config import AudioConfig
-        from companion.ring import AudioRing
+        from rotorloc.companion.capture import PortAudioSource
+        from rotorloc.companion.config import AudioConfig
+        from rotorloc.companion.ring import AudioRing
         ring = AudioRing(8, 48000, int({ring_seconds} * 48000), 64)
         src = PortAudioSource(AudioConfig(host_api="JACK", block_frames={period}))
         src.start(ring)

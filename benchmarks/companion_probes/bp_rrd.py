@@ -3,12 +3,12 @@
 import sys, math
 sys.path.insert(0, str(__import__("pathlib").Path(__file__).resolve().parents[2]))
 import numpy as np
-from companion.config import ViewConfig
-from companion.liveview import LiveView, _WindowTelemetry
-from companion.windows import Window
-from companion.aggregate import Fix
-from companion.telemetry import RotorSample
-from sim.scene import Scene
+from rotorloc.companion.config import ViewConfig
+from rotorloc.companion.liveview import LiveView, _WindowTelemetry
+from rotorloc.companion.windows import Window
+from rotorloc.companion.aggregate import Fix
+from rotorloc.companion.telemetry import RotorSample
+from rotorloc.sim.scene import Scene
 sc = Scene()
 v = LiveView.from_config(ViewConfig(mode="save", path="out/bp.rrd"), sc, truth=lambda t: type("P", (), {"x_m": 2.0 + 0.01 * t, "y_m": 3.0})(), world_time=lambda t: t)
 rng = np.random.default_rng(0)

@@ -3,10 +3,10 @@
 import asyncio, sys, time
 sys.path.insert(0, str(__import__("pathlib").Path(__file__).resolve().parents[2]))
 import numpy as np
-import sim.demo.jack_audio as ja, os
+import rotorloc.sim.demo.jack_audio as ja, os
 ja.LEAD_S = float(os.environ.get("LEAD", ja.LEAD_S)); ja.CHUNK = int(os.environ.get("CHUNK", ja.CHUNK))
-from companion.demo import DemoOptions, run_demo
-import companion.demo as cd
+from rotorloc.companion.demo import DemoOptions, run_demo
+import rotorloc.companion.demo as cd
 cd.JACK_PERIOD = int(os.environ.get("PERIOD", cd.JACK_PERIOD))
 inst = []
 orig = ja.JackWorldAudio.start

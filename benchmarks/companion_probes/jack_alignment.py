@@ -5,7 +5,7 @@ import json, os, subprocess, sys, time, textwrap
 import numpy as np
 ROOT = str(__import__("pathlib").Path(__file__).resolve().parents[2])
 sys.path.insert(0, ROOT)
-from sim.demo.jack_audio import JackWorldAudio
+from rotorloc.sim.demo.jack_audio import JackWorldAudio
 period = int(sys.argv[1]); dur = float(sys.argv[2])
 def render(host, n):
     t = (host % 100.0) + np.arange(n) / 48000

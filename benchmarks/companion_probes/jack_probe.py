@@ -5,8 +5,8 @@ ROOT = str(__import__("pathlib").Path(__file__).resolve().parents[2])
 sys.path.insert(0, ROOT)
 import numpy as np, torch
 torch.set_num_threads(1)
-from sim.demo.world import SimWorld, WorldConfig
-from sim.demo.jack_audio import JackWorldAudio
+from rotorloc.sim.demo.world import SimWorld, WorldConfig
+from rotorloc.sim.demo.jack_audio import JackWorldAudio
 period = int(sys.argv[1]); dur = float(sys.argv[2])
 from _reader import portaudio_reader
 READER = portaudio_reader(ROOT, period, 8, f"""

@@ -15,7 +15,7 @@ import json
 import logging
 import sys
 
-from companion.demo import DemoOptions, run_demo
+from rotorloc.companion.demo import DemoOptions, run_demo
 
 
 class _Rejections(logging.Handler):
@@ -37,7 +37,7 @@ def main() -> None:
     log.addHandler(handler)
     log.setLevel(logging.DEBUG)
 
-    import sim.demo.world as world_mod
+    import rotorloc.sim.demo.world as world_mod
 
     init = world_mod.SimWorld.__init__
 

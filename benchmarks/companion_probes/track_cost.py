@@ -4,11 +4,11 @@ import time, math, sys
 sys.path.insert(0, str(__import__("pathlib").Path(__file__).resolve().parents[2]))
 import torch
 torch.set_num_threads(1)
-from sim.scene import Scene
-from sim.synthesis import synthesize
-from sim.presets import preset
-from sim.phase_loop import realize_phase
-from models.physics.ml_estimator import MaximumLikelihoodLocalizer, FitStatus
+from rotorloc.sim.scene import Scene
+from rotorloc.sim.synthesis import synthesize
+from rotorloc.sim.presets import preset
+from rotorloc.sim.phase_loop import realize_phase
+from rotorloc.models.physics.ml_estimator import MaximumLikelihoodLocalizer, FitStatus
 sc = Scene(); est = MaximumLikelihoodLocalizer(sc)
 plan = preset("slow_sine")
 ph = realize_phase(plan.phase_samples(1024).double(), math.inf, plan.period_s).float()[None]

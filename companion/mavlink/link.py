@@ -19,12 +19,12 @@ from dataclasses import dataclass, field
 from types import ModuleType
 from typing import Any
 
-from companion.mavlink.rate_limit import TokenBucket
-from companion.mavlink.timesync import ClockMapper
-from companion.mavlink.urls import parse_url
-from sim.mavlink_dialect import load_dialect
-from sim.mavlink_dialect.build import discard_partial_frame
-from sim.mavlink_dialect.signing import read_signing_key, signing_timestamp
+from rotorloc.companion.mavlink.rate_limit import TokenBucket
+from rotorloc.companion.mavlink.timesync import ClockMapper
+from rotorloc.companion.mavlink.urls import parse_url
+from rotorloc.sim.mavlink_dialect import load_dialect
+from rotorloc.sim.mavlink_dialect.build import discard_partial_frame
+from rotorloc.sim.mavlink_dialect.signing import read_signing_key, signing_timestamp
 
 MAV_COMP_ID_AUTOPILOT1 = 1
 MAV_COMP_ID_ONBOARD_COMPUTER = 191

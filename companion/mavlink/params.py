@@ -14,8 +14,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from companion.mavlink.link import FlightControllerLink
-from sim.mavlink_dialect.params_wire import (
+from rotorloc.companion.mavlink.link import FlightControllerLink
+from rotorloc.sim.mavlink_dialect.params_wire import (
     MAV_PARAM_TYPE_INT32,
     PARAM_ID_LEN,
     PARAM_TYPE_NAMES,

@@ -11,11 +11,10 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-
-from companion.mavlink.link import FlightControllerLink
-from sim.limits import PhysicalLimits, check_plan
-from sim.mavlink_dialect.plan_wire import PlanAck, enum_value, plan_checksum, plan_rotor_messages
-from sim.phase_plan import PhasePlan
+from rotorloc.companion.mavlink.link import FlightControllerLink
+from rotorloc.sim.limits import PhysicalLimits, check_plan
+from rotorloc.sim.mavlink_dialect.plan_wire import PlanAck, enum_value, plan_checksum, plan_rotor_messages
+from rotorloc.sim.phase_plan import PhasePlan
 
 
 class PlanError(RuntimeError):

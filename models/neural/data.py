@@ -6,12 +6,11 @@ import math
 
 import numpy as np
 import torch
-
-from models.harness import grid_positions, split_positions
-from sim.noise import add_sensor_noise
-from sim.phase_loop import realize_phase
-from sim.scene import Scene, SceneTensors
-from sim.synthesis import synthesize
+from rotorloc.models.harness import grid_positions, split_positions
+from rotorloc.sim.noise import add_sensor_noise
+from rotorloc.sim.phase_loop import realize_phase
+from rotorloc.sim.scene import Scene, SceneTensors
+from rotorloc.sim.synthesis import synthesize
 
 
 def split_grid(
@@ -56,7 +55,7 @@ class HDF5Windows:
     """A `rotorloc sim dataset` file restricted to the training positions (phases fixed)."""
 
     def __init__(self, path: str, positions: np.ndarray) -> None:
-        from sim.dataset import PoseDataset
+        from rotorloc.sim.dataset import PoseDataset
 
         self.data = PoseDataset(path)
         pos = self.data.poses[:, :2]

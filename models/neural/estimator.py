@@ -6,12 +6,11 @@ import math
 from pathlib import Path
 
 import torch
-
-from models.harness import Estimate
-from models.neural import checkpoint as ckpt
-from models.neural.config import train_config_from_dict
-from models.neural.network import Localizer
-from sim.phase_plan import PhasePlan
+from rotorloc.models.harness import Estimate
+from rotorloc.models.neural import checkpoint as ckpt
+from rotorloc.models.neural.config import train_config_from_dict
+from rotorloc.models.neural.network import Localizer
+from rotorloc.sim.phase_plan import PhasePlan
 
 # The shipped default: `small` after its network-only stage (best single windows); the
 # model trained on through the aggregation is `data/neural_small` (best aggregated).
@@ -49,7 +48,7 @@ class NeuralEstimator:
     def reference_phases(self) -> torch.Tensor:
         """(R, N) the plan's noise-free realized phases: what the rotors run, up to constants."""
         if self._reference is None:
-            from sim.phase_loop import realize_phase
+            from rotorloc.sim.phase_loop import realize_phase
 
             n = self.localizer.cfg.phase_samples
             self._reference = realize_phase(self.plan.phase_samples(n), math.inf, self.plan.period_s).float()

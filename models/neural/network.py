@@ -15,9 +15,8 @@ ratios between microphones, not the room's overall gain.
 from __future__ import annotations
 
 import torch
+from rotorloc.models.neural.config import NetConfig
 from torch import nn
-
-from models.neural.config import NetConfig
 
 FEATURES = 3  # log-magnitude, cos(phase), sin(phase)
 RMS_FLOOR = 1e-8

@@ -4,10 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 import torch
+from rotorloc.sim.modulation import phase_samples
+from rotorloc.sim.phase_plan import PhasePlan
 from torch import nn
-
-from sim.modulation import phase_samples
-from sim.phase_plan import PhasePlan
 
 
 def initial_plan(name: str, n_rotors: int, n_harmonics: int) -> tuple[np.ndarray, np.ndarray]:
@@ -17,7 +16,7 @@ def initial_plan(name: str, n_rotors: int, n_harmonics: int) -> tuple[np.ndarray
     beta, offset = np.zeros((n_rotors, n_harmonics)), np.zeros(n_rotors)
     if name == "zero":
         return beta, offset
-    from sim.presets import preset
+    from rotorloc.sim.presets import preset
 
     plan = PhasePlan.load(name.removeprefix("plan:")) if name.startswith("plan:") else preset(name)
     if not isinstance(plan, PhasePlan):

@@ -20,9 +20,8 @@ from pathlib import Path
 
 import numpy as np
 import torch
-
-from models.aggregation import geometric_median
-from models.harness import (
+from rotorloc.models.aggregation import geometric_median
+from rotorloc.models.harness import (
     EvalConfig,
     EvalReport,
     evaluate,
@@ -31,9 +30,9 @@ from models.harness import (
     split_positions,
     write_table,
 )
-from models.neural.data import rotor_offsets, simulate_offset_windows
-from models.neural.estimator import NeuralEstimator
-from sim.config import load_scene
+from rotorloc.models.neural.data import rotor_offsets, simulate_offset_windows
+from rotorloc.models.neural.estimator import NeuralEstimator
+from rotorloc.sim.config import load_scene
 
 SCENE_SWEEPS = {
     "area": ["scaled-0.5", "reference", "scaled-2.0"],
@@ -358,9 +357,9 @@ def bound_ratio(run: Path, out: Path, cfg: EvalConfig, name: str = "bound") -> l
     """RMS of the model over the Cramér–Rao bound (models.physics.crb) on the same windows:
     same positions, azimuths, rotor constants and sensor SNR (`cfg.sensor_snr_db`, finite),
     single windows and aggregated over the azimuths."""
-    from models.physics.crb import CRBConfig, bound_map
-    from models.physics.spectral_model import SpectralConfig
-    from sim.phase_loop import realize_phase
+    from rotorloc.models.physics.crb import CRBConfig, bound_map
+    from rotorloc.models.physics.spectral_model import SpectralConfig
+    from rotorloc.sim.phase_loop import realize_phase
 
     # band_tol 1e-6 (the bound agrees with 1e-7 to 1e-9 relative): at the default 1e-9 a
     # learned plan's band reaches the ±128 cap and spectral_model's Taylor terms overflow

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from models.neural.config import TrainConfig
+from rotorloc.models.neural.config import TrainConfig
 
 
 @dataclass(frozen=True)

@@ -20,13 +20,11 @@ from typing import Any
 import numpy as np
 import torch
 import torch.distributed as dist
-from torch import nn
-
-from models.aggregation import geometric_median
-from models.harness import simulate_windows
-from models.neural import checkpoint as ckpt
-from models.neural.config import TrainConfig
-from models.neural.data import (
+from rotorloc.models.aggregation import geometric_median
+from rotorloc.models.harness import simulate_windows
+from rotorloc.models.neural import checkpoint as ckpt
+from rotorloc.models.neural.config import TrainConfig
+from rotorloc.models.neural.data import (
     HDF5Windows,
     epoch_generator,
     rotor_offsets,
@@ -35,12 +33,13 @@ from models.neural.data import (
     simulate_offset_windows,
     split_grid,
 )
-from models.neural.network import Localizer
-from models.neural.plan_param import PlanParameter, equalize_rates_, initial_plan
-from models.neural.schedule import Stage, paper_schedule, phase_lr, stage_at
-from sim.config import load_scene
-from sim.penalties import physical_penalty
-from sim.scene import Scene, SceneTensors
+from rotorloc.models.neural.network import Localizer
+from rotorloc.models.neural.plan_param import PlanParameter, equalize_rates_, initial_plan
+from rotorloc.models.neural.schedule import Stage, paper_schedule, phase_lr, stage_at
+from rotorloc.sim.config import load_scene
+from rotorloc.sim.penalties import physical_penalty
+from rotorloc.sim.scene import Scene, SceneTensors
+from torch import nn
 
 
 class JointModel(nn.Module):
@@ -84,8 +83,8 @@ class JointModel(nn.Module):
                     self.st, positions, azimuths, cmd, sensor_snr, phase_snr, generator
                 )  # (B, M, T), (B, R, N)
         else:  # HDF5 windows: the modulation is the dataset's
-            from sim.noise import add_sensor_noise
-            from sim.phase_loop import realize_phase
+            from rotorloc.sim.noise import add_sensor_noise
+            from rotorloc.sim.phase_loop import realize_phase
 
             cmd = dataset_phases.expand(len(signals), *dataset_phases.shape)
             realized = realize_phase(cmd, phase_snr, self.st.scene.period_s, generator=generator)
@@ -99,7 +98,7 @@ class JointModel(nn.Module):
 
 def realize_phase_ref(commanded: torch.Tensor, period_s: float) -> torch.Tensor:
     """The shaft-angle loop's noise-free steady state of a commanded plan (R, N)."""
-    from sim.phase_loop import realize_phase
+    from rotorloc.sim.phase_loop import realize_phase
 
     return realize_phase(commanded, math.inf, period_s)
 
@@ -373,7 +372,7 @@ def train(
 
 def export_plan(joint: JointModel, cfg: TrainConfig, out: Path) -> Path:
     """Learned plan → governed (hard limits, `sim.governor`) → out/plan.json + governor report."""
-    from sim.governor import govern
+    from rotorloc.sim.governor import govern
 
     plan = joint.plan.to_plan(f"learned-{cfg.name}", {"trained_by": "rotorloc train", "config": cfg.name})
     governed, report = govern(plan)

@@ -7,11 +7,10 @@ from pathlib import Path
 
 import numpy as np
 import torch
-
-from models.harness import grid_positions
-from models.physics.crb import BoundMap, bound_map
-from sim.config import load_scene
-from sim.dataset import modulation_phases
+from rotorloc.models.harness import grid_positions
+from rotorloc.models.physics.crb import BoundMap, bound_map
+from rotorloc.sim.config import load_scene
+from rotorloc.sim.dataset import modulation_phases
 
 
 def plot_bound_maps(maps: dict[str, BoundMap], path: Path, title: str) -> Path:

@@ -21,9 +21,8 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
-
-from models.physics.spectral_model import SpectralConfig, SpectralModel
-from sim.scene import Scene
+from rotorloc.models.physics.spectral_model import SpectralConfig, SpectralModel
+from rotorloc.sim.scene import Scene
 
 
 @dataclass(frozen=True)

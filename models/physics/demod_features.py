@@ -25,9 +25,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
-
-from models.physics.spectral_model import SpectralConfig, SpectralModel
-from sim.scene import Scene
+from rotorloc.models.physics.spectral_model import SpectralConfig, SpectralModel
+from rotorloc.sim.scene import Scene
 
 
 @dataclass(frozen=True)

@@ -27,12 +27,11 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from rotorloc.models.harness import Estimate, grid_positions, position_span_m, split_positions
+from rotorloc.models.physics.demod_features import RotorDemodulator
+from rotorloc.sim.dataset import modulation_phases
+from rotorloc.sim.scene import Scene
 from torch import nn
-
-from models.harness import Estimate, grid_positions, position_span_m, split_positions
-from models.physics.demod_features import RotorDemodulator
-from sim.dataset import modulation_phases
-from sim.scene import Scene
 
 SHIPPED_DIR = Path(__file__).resolve().parent / "demod_net"
 

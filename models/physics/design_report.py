@@ -6,11 +6,10 @@ from pathlib import Path
 
 import numpy as np
 import torch
-
-from models.physics.crb import bound_map
-from models.physics.info_design import DesignConfig, design_phases, design_poses
-from sim.dataset import modulation_phases
-from sim.scene import Scene
+from rotorloc.models.physics.crb import bound_map
+from rotorloc.models.physics.info_design import DesignConfig, design_phases, design_poses
+from rotorloc.sim.dataset import modulation_phases
+from rotorloc.sim.scene import Scene
 
 
 def design_report(

@@ -32,13 +32,12 @@ from pathlib import Path
 
 import numpy as np
 import torch
-
-from models.harness import simulate_windows
-from models.physics.crb import CRBConfig, fisher_information
-from models.physics.ml_estimator import FitStatus, MaximumLikelihoodLocalizer, MLConfig
-from models.physics.spectral_model import SpectralModel
-from sim.dataset import modulation_phases
-from sim.scene import Scene
+from rotorloc.models.harness import simulate_windows
+from rotorloc.models.physics.crb import CRBConfig, fisher_information
+from rotorloc.models.physics.ml_estimator import FitStatus, MaximumLikelihoodLocalizer, MLConfig
+from rotorloc.models.physics.spectral_model import SpectralModel
+from rotorloc.sim.dataset import modulation_phases
+from rotorloc.sim.scene import Scene
 
 CHI2_2_999 = 13.8155  # χ²₂ 99.9 % point: −2 ln 0.001
 
@@ -136,7 +135,7 @@ def efficiency_sweep(
     else:
         from dataclasses import replace
 
-        from models.physics.posterior_mean import PosteriorMeanLocalizer
+        from rotorloc.models.physics.posterior_mean import PosteriorMeanLocalizer
 
         est = PosteriorMeanLocalizer(scene, replace(posterior, ml=cfg or MLConfig()))
     crb_model = SpectralModel(scene, CRBConfig().spectral)

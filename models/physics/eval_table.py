@@ -16,12 +16,11 @@ from pathlib import Path
 
 import numpy as np
 import torch
-
-from models.estimators import build_estimator
-from models.harness import EvalConfig, EvalReport, evaluate, spread_test_positions, write_table
-from models.physics.crb import bound_map
-from sim.config import load_scene
-from sim.dataset import modulation_phases
+from rotorloc.models.estimators import build_estimator
+from rotorloc.models.harness import EvalConfig, EvalReport, evaluate, spread_test_positions, write_table
+from rotorloc.models.physics.crb import bound_map
+from rotorloc.sim.config import load_scene
+from rotorloc.sim.dataset import modulation_phases
 
 
 @dataclass
@@ -133,7 +132,7 @@ def run_table(spec: TableSpec) -> list[Path]:
                         rep = evaluate(est, scene, phases, Path(mod).stem, cfg, positions=positions, progress=True)
                         window_phases = phases
                     else:
-                        from models.neural.report import evaluate_neural
+                        from rotorloc.models.neural.report import evaluate_neural
 
                         runner = est if est is owner else _OnWindowsOf(est, owner)
                         rep, offsets = evaluate_neural(runner, scene, cfg, positions)

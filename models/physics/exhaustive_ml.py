@@ -28,10 +28,9 @@ from __future__ import annotations
 
 import numpy as np
 import torch
-
-from models.physics.efficiency import CHI2_2_999
-from models.physics.posterior_mean import trapezoid_log_weights
-from models.physics.threshold import AmbiguitySurface, Competitors, separable_distance
+from rotorloc.models.physics.efficiency import CHI2_2_999
+from rotorloc.models.physics.posterior_mean import trapezoid_log_weights
+from rotorloc.models.physics.threshold import AmbiguitySurface, Competitors, separable_distance
 
 
 def projected_noise(

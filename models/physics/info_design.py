@@ -17,14 +17,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import torch
-
-from models.physics.crb import CRBConfig, information_per_noise
-from models.physics.spectral_model import SpectralModel
-from sim.governor import govern
-from sim.limits import PhysicalLimits, check_plan
-from sim.modulation import period_grid, phase
-from sim.phase_plan import PhasePlan
-from sim.scene import Scene
+from rotorloc.models.physics.crb import CRBConfig, information_per_noise
+from rotorloc.models.physics.spectral_model import SpectralModel
+from rotorloc.sim.governor import govern
+from rotorloc.sim.limits import PhysicalLimits, check_plan
+from rotorloc.sim.modulation import period_grid, phase
+from rotorloc.sim.phase_plan import PhasePlan
+from rotorloc.sim.scene import Scene
 
 
 @dataclass(frozen=True)
@@ -96,7 +95,7 @@ def design_phases(
 
 def design_poses(scene: Scene, n_side: int, n_azimuths: int, margin_m: float = 0.93) -> torch.Tensor:
     """(n_side² · n_azimuths, 3) poses on a coarse grid for the design objective."""
-    from models.harness import grid_positions
+    from rotorloc.models.harness import grid_positions
 
     pos = grid_positions(scene, n_side, margin_m)
     az = 2 * np.pi * (np.arange(n_azimuths) + 0.5) / n_azimuths

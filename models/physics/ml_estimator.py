@@ -26,10 +26,9 @@ from dataclasses import dataclass, field
 from enum import IntEnum
 
 import torch
-
-from models.harness import Estimate
-from models.physics.spectral_model import Modulation, SpectralConfig, SpectralModel
-from sim.scene import Scene
+from rotorloc.models.harness import Estimate
+from rotorloc.models.physics.spectral_model import Modulation, SpectralConfig, SpectralModel
+from rotorloc.sim.scene import Scene
 
 
 class FitStatus(IntEnum):

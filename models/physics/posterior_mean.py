@@ -28,10 +28,9 @@ import math
 from dataclasses import dataclass, field, replace
 
 import torch
-
-from models.harness import Estimate
-from models.physics.ml_estimator import FitResult, FitStatus, MaximumLikelihoodLocalizer, MLConfig, refusals
-from sim.scene import Scene
+from rotorloc.models.harness import Estimate
+from rotorloc.models.physics.ml_estimator import FitResult, FitStatus, MaximumLikelihoodLocalizer, MLConfig, refusals
+from rotorloc.sim.scene import Scene
 
 
 @dataclass(frozen=True)

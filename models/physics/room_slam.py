@@ -23,11 +23,10 @@ import math
 from dataclasses import dataclass, field
 
 import torch
-
-from models.physics.ml_estimator import MaximumLikelihoodLocalizer, MLConfig
-from models.physics.spectral_model import SpectralModel
-from sim.room import Room
-from sim.scene import Scene
+from rotorloc.models.physics.ml_estimator import MaximumLikelihoodLocalizer, MLConfig
+from rotorloc.models.physics.spectral_model import SpectralModel
+from rotorloc.sim.room import Room
+from rotorloc.sim.scene import Scene
 
 ROOM_PARAMS = ("area_factor", "aspect", "shear_rad", "gamma")
 

@@ -7,11 +7,10 @@ import math
 from pathlib import Path
 
 import torch
-
-from models.harness import simulate_windows
-from models.physics.room_slam import ROOM_PARAMS, RoomParams, RoomSlam, room_from_params
-from sim.dataset import modulation_phases
-from sim.scene import Scene
+from rotorloc.models.harness import simulate_windows
+from rotorloc.models.physics.room_slam import ROOM_PARAMS, RoomParams, RoomSlam, room_from_params
+from rotorloc.sim.dataset import modulation_phases
+from rotorloc.sim.scene import Scene
 
 
 def slam_report(truth: RoomParams, windows: int, snr_db: float, modulation: str, seed: int, out: str | Path) -> Path:

@@ -26,10 +26,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
-
-from sim.propagation import paths
-from sim.scene import Scene, SceneTensors
-from sim.synthesis import (
+from rotorloc.sim.propagation import paths
+from rotorloc.sim.scene import Scene, SceneTensors
+from rotorloc.sim.synthesis import (
     as_planes,
     bin_amplitudes,
     modulation_coefficients,

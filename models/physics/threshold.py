@@ -41,10 +41,9 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
+from rotorloc.models.physics.spectral_model import SpectralConfig, SpectralModel
+from rotorloc.sim.scene import Scene
 from scipy.special import erfc, ndtr
-
-from models.physics.spectral_model import SpectralConfig, SpectralModel
-from sim.scene import Scene
 
 
 @dataclass(frozen=True)

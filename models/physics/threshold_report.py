@@ -15,9 +15,8 @@ from pathlib import Path
 
 import numpy as np
 import torch
-
-from models.physics.crb import CRBConfig
-from models.physics.efficiency import (
+from rotorloc.models.physics.crb import CRBConfig
+from rotorloc.models.physics.efficiency import (
     CHI2_2_999,
     EfficiencySpec,
     _interval,
@@ -25,17 +24,17 @@ from models.physics.efficiency import (
     sweep_windows,
     write_table,
 )
-from models.physics.exhaustive_ml import grid_search_outliers
-from models.physics.posterior_mean import PosteriorConfig
-from models.physics.spectral_model import SpectralModel
-from models.physics.threshold import (
+from rotorloc.models.physics.exhaustive_ml import grid_search_outliers
+from rotorloc.models.physics.posterior_mean import PosteriorConfig
+from rotorloc.models.physics.spectral_model import SpectralModel
+from rotorloc.models.physics.threshold import (
     AmbiguitySurface,
     Competitors,
     ThresholdConfig,
     interval_error_mse,
     ziv_zakai,
 )
-from sim.scene import Scene
+from rotorloc.sim.scene import Scene
 
 
 def threshold_report(

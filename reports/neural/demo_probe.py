@@ -17,12 +17,12 @@ import time
 
 import torch
 
-from companion.capture import InProcessSource
-from companion.config import AudioConfig
-from companion.daemon import Companion
-from companion.demo import DEMO_SCRIPT, INPROCESS_BLOCK, DemoOptions, demo_config, summarize
-from models.neural.estimator import NeuralEstimator
-from sim.demo.world import SimWorld, WorldConfig
+from rotorloc.companion.capture import InProcessSource
+from rotorloc.companion.config import AudioConfig
+from rotorloc.companion.daemon import Companion
+from rotorloc.companion.demo import DEMO_SCRIPT, INPROCESS_BLOCK, DemoOptions, demo_config, summarize
+from rotorloc.models.neural.estimator import NeuralEstimator
+from rotorloc.sim.demo.world import SimWorld, WorldConfig
 
 ckpt, plan, out, dur = sys.argv[1], sys.argv[2], sys.argv[3], float(sys.argv[4])
 noise = float(sys.argv[5]) if len(sys.argv) > 5 else 0.05
@@ -37,7 +37,7 @@ class Probe:
         r = self.est.estimate(signals, phases, az)
         ref = self.est.reference_phases() if hasattr(self.est, "reference_phases") else None
         if ref is None or ref.shape[-1] != phases.shape[-1]:
-            from sim.phase_loop import realize_phase
+            from rotorloc.sim.phase_loop import realize_phase
 
             ref = realize_phase(self.est.plan.phase_samples(phases.shape[-1]), math.inf, self.est.plan.period_s).float()
         d = phases[0].double() - ref.double()

@@ -24,13 +24,12 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
-
-from sim.mock_fc.clock import WorldClock
-from sim.mock_fc.server import MockFcConfig, MockFlightController
-from sim.modulation import phase as plan_phase
-from sim.phase_loop import realize_phase
-from sim.scene import Scene
-from sim.synthesis import spectrum
+from rotorloc.sim.mock_fc.clock import WorldClock
+from rotorloc.sim.mock_fc.server import MockFcConfig, MockFlightController
+from rotorloc.sim.modulation import phase as plan_phase
+from rotorloc.sim.phase_loop import realize_phase
+from rotorloc.sim.scene import Scene
+from rotorloc.sim.synthesis import spectrum
 
 
 @dataclass

@@ -4,6 +4,6 @@ Lives under `sim/` because the mock flight controller (sim/mock_fc) and the comp
 (companion/mavlink) both speak it, and `sim/` imports neither of the others (STYLE.md).
 """
 
-from sim.mavlink_dialect.build import DIALECT_XML, DialectError, load_dialect
+from rotorloc.sim.mavlink_dialect.build import DIALECT_XML, DialectError, load_dialect
 
 __all__ = ["DIALECT_XML", "DialectError", "load_dialect"]

@@ -64,7 +64,7 @@ def _parse_host_port(text: str) -> tuple[str, int]:
 def _run(args: argparse.Namespace) -> int:
     import asyncio
 
-    from sim.mock_fc.server import DEFAULT_RATES_HZ, MockFcConfig
+    from rotorloc.sim.mock_fc.server import DEFAULT_RATES_HZ, MockFcConfig
 
     rates = dict(DEFAULT_RATES_HZ)
     for item in args.rate:
@@ -79,7 +79,7 @@ def _run(args: argparse.Namespace) -> int:
             raise ValueError(f"--rate {item!r}: {hz!r} is not a number of Hz") from None
     key = None
     if args.signing_key:
-        from sim.mavlink_dialect.signing import read_signing_key
+        from rotorloc.sim.mavlink_dialect.signing import read_signing_key
 
         key = read_signing_key(args.signing_key)
     cfg = MockFcConfig(
@@ -105,7 +105,7 @@ async def _serve(cfg: object, duration: float | None, report_every: float) -> No
     import asyncio
     import json
 
-    from sim.mock_fc.server import MockFlightController
+    from rotorloc.sim.mock_fc.server import MockFlightController
 
     async with MockFlightController(cfg) as fc:  # type: ignore[arg-type]
         print(

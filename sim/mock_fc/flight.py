@@ -22,8 +22,7 @@ import math
 from dataclasses import dataclass
 
 import torch
-
-from sim.room import Room
+from rotorloc.sim.room import Room
 
 DEFAULT_SCRIPT = "hover:2;yaw:360:12;move:1.5,3.5,1.2:4;yaw:0:8;move:2.5,2.5,1.2:4"
 DEFAULT_START = (2.5, 2.5, 1.2, 0.0)  # x, y, z (m), azimuth (deg): room centre, 1.2 m up

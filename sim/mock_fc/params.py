@@ -12,9 +12,9 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-from sim.mavlink_dialect.params_wire import MAV_PARAM_TYPE_INT32 as I32
-from sim.mavlink_dialect.params_wire import MAV_PARAM_TYPE_REAL32 as F32
-from sim.mavlink_dialect.params_wire import (
+from rotorloc.sim.mavlink_dialect.params_wire import MAV_PARAM_TYPE_INT32 as I32
+from rotorloc.sim.mavlink_dialect.params_wire import MAV_PARAM_TYPE_REAL32 as F32
+from rotorloc.sim.mavlink_dialect.params_wire import (
     PARAM_ID_LEN,
     decode_param_value,
     encode_param_value,

@@ -20,8 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
-
-from sim.modulation import phase, phase_rate
+from rotorloc.sim.modulation import phase, phase_rate
 
 
 def _hermite_coeffs(

@@ -19,9 +19,8 @@ from types import ModuleType
 from typing import Any
 
 import numpy as np
-
-from sim.limits import PhysicalLimits, check_plan
-from sim.mavlink_dialect.plan_wire import (
+from rotorloc.sim.limits import PhysicalLimits, check_plan
+from rotorloc.sim.mavlink_dialect.plan_wire import (
     NO_ROTOR,
     REASON_TEXT_LEN,
     PlanChunk,
@@ -29,8 +28,8 @@ from sim.mavlink_dialect.plan_wire import (
     plan_checksum,
     reason_for_limit_code,
 )
-from sim.mock_fc.phase_command import PhaseCommand, min_ramp_time_s
-from sim.phase_plan import PhasePlan
+from rotorloc.sim.mock_fc.phase_command import PhaseCommand, min_ramp_time_s
+from rotorloc.sim.phase_plan import PhasePlan
 
 
 @dataclass

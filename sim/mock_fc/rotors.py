@@ -17,9 +17,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-
-from sim.constants import HOVER_SHAFT_RATE_RAD_S
-from sim.mock_fc.phase_command import PhaseCommand
+from rotorloc.sim.constants import HOVER_SHAFT_RATE_RAD_S
+from rotorloc.sim.mock_fc.phase_command import PhaseCommand
 
 
 @dataclass(frozen=True)
@@ -43,7 +42,7 @@ class RotorBank:
         rate_window_s: float = 0.01,
         nominal_rate_rad_s: float = HOVER_SHAFT_RATE_RAD_S,
     ):
-        from sim.phase_loop import ShaftAngleLoop
+        from rotorloc.sim.phase_loop import ShaftAngleLoop
 
         self.command = command
         self.base_rate = base_rate

@@ -17,19 +17,18 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-
-from sim.limits import PhysicalLimits
-from sim.mavlink_dialect import load_dialect
-from sim.mavlink_dialect.build import discard_partial_frame
-from sim.mavlink_dialect.plan_wire import PlanChunk
-from sim.mavlink_dialect.signing import configure_signing
-from sim.mock_fc import telemetry as tm
-from sim.mock_fc.clock import WorldClock
-from sim.mock_fc.flight import DEFAULT_SCRIPT, FlightScript
-from sim.mock_fc.params import ParamProtocol, ParamTable
-from sim.mock_fc.plan_contract import PlanContract
-from sim.mock_fc.rotors import RotorBank
-from sim.mock_fc.vision_sink import VisionSink
+from rotorloc.sim.limits import PhysicalLimits
+from rotorloc.sim.mavlink_dialect import load_dialect
+from rotorloc.sim.mavlink_dialect.build import discard_partial_frame
+from rotorloc.sim.mavlink_dialect.plan_wire import PlanChunk
+from rotorloc.sim.mavlink_dialect.signing import configure_signing
+from rotorloc.sim.mock_fc import telemetry as tm
+from rotorloc.sim.mock_fc.clock import WorldClock
+from rotorloc.sim.mock_fc.flight import DEFAULT_SCRIPT, FlightScript
+from rotorloc.sim.mock_fc.params import ParamProtocol, ParamTable
+from rotorloc.sim.mock_fc.plan_contract import PlanContract
+from rotorloc.sim.mock_fc.rotors import RotorBank
+from rotorloc.sim.mock_fc.vision_sink import VisionSink
 
 DEFAULT_RATES_HZ = {  # PX4 "onboard" mode stream rates, roughly; ESC_STATUS 10 Hz (PX4)
     "HEARTBEAT": 1.0,

@@ -11,8 +11,7 @@ from types import ModuleType
 from typing import Any
 
 import numpy as np
-
-from sim.mock_fc.flight import Pose
+from rotorloc.sim.mock_fc.flight import Pose
 
 PX4_CUSTOM_MAIN_MODE_POSCTL = 3  # px4_custom_mode.h
 ESC_CONNECTION_TYPE_DSHOT = 5

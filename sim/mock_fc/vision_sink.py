@@ -13,9 +13,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-
-from sim.mock_fc.clock import WorldClock
-from sim.mock_fc.flight import FlightScript, wrap_pi
+from rotorloc.sim.mock_fc.clock import WorldClock
+from rotorloc.sim.mock_fc.flight import FlightScript, wrap_pi
 
 
 @dataclass(frozen=True)
