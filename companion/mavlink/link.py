@@ -24,7 +24,7 @@ from rotorloc.companion.mavlink.timesync import ClockMapper
 from rotorloc.companion.mavlink.urls import parse_url
 from rotorloc.sim.mavlink_dialect import load_dialect
 from rotorloc.sim.mavlink_dialect.build import discard_partial_frame
-from rotorloc.sim.mavlink_dialect.signing import read_signing_key, signing_timestamp
+from rotorloc.sim.mavlink_dialect.signing import ClockedSigning, read_signing_key
 
 MAV_COMP_ID_AUTOPILOT1 = 1
 MAV_COMP_ID_ONBOARD_COMPUTER = 191
@@ -125,7 +125,10 @@ class FlightControllerLink:
         self.clock_map = ClockMapper()
         self._clock = clock
         self._url = parse_url(config.url)
-        self._key = read_signing_key(config.signing_key_file) if config.signing_key_file else None
+        key = read_signing_key(config.signing_key_file) if config.signing_key_file else None
+        # Kept across reconnects: a reopened connection must not forget which signed streams
+        # it has seen (a replay would otherwise meet a fresh state); see signing.py.
+        self.signing = None if key is None else ClockedSigning(key, config.signing_link_id)
         self._bucket = TokenBucket(config.max_send_rate_hz, config.send_burst, clock)
         self._conn: Any = None
         self._subs: set[Subscription] = set()
@@ -179,15 +182,9 @@ class FlightControllerLink:
             conn, srcSystem=self.config.system_id, srcComponent=self.config.component_id
         )
         conn.mav.robust_parsing = True
-        if self._key is not None:
+        if self.signing is not None:
             # MAVLink 2 signing: sign everything we send, accept only correctly signed frames.
-            conn.setup_signing(
-                self._key,
-                sign_outgoing=True,
-                allow_unsigned_callback=None,
-                initial_timestamp=signing_timestamp(),
-                link_id=self.config.signing_link_id,
-            )
+            self.signing.install(conn.mav)
         self._conn = conn
         assert self._loop is not None
         self._loop.add_reader(conn.fd, self._on_readable)

@@ -24,6 +24,7 @@ class WorldClock:
     fc_boot_offset_s: float = 5.0  # FC booted this long before the world started
     fc_drift_ppm: float = 0.0  # FC crystal error relative to world time
     host_clock: Callable[[], float] = time.monotonic
+    wall_clock: Callable[[], float] = time.time  # UTC seconds: MAVLink signing timestamps
     _t0_host: float = field(init=False)
     _t_stepped: float = field(init=False, default=0.0)
 

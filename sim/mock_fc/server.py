@@ -117,8 +117,13 @@ class MockFlightController(asyncio.DatagramProtocol):
         self.param_protocol = ParamProtocol(
             self.params, self.mav, self.d.MAV_SEVERITY_ERROR, self.send, self._params_changed
         )
-        if cfg.signing_key is not None:
-            self._setup_signing(self.mav, cfg.signing_key)
+        # One signing state for the whole endpoint, shared by every peer's parser: streams are
+        # keyed by (link id, system, component), never by UDP address (signing.py).
+        self.signing = (
+            None
+            if cfg.signing_key is None
+            else configure_signing(self.mav, cfg.signing_key, wall_clock=self.clock.wall_clock)
+        )
 
     # --- lifecycle --------------------------------------------------------------------------
 
@@ -206,8 +211,8 @@ class MockFlightController(asyncio.DatagramProtocol):
                 None, srcSystem=self.config.system_id, srcComponent=self.config.component_id
             )
             parser.robust_parsing = True
-            if self.config.signing_key is not None:
-                self._setup_signing(parser, self.config.signing_key)
+            if self.signing is not None:
+                self.signing.install(parser)
         try:
             msgs = parser.parse_buffer(data) or []
         except Exception:  # pymavlink raised despite robust parsing: count, never crash
@@ -229,10 +234,6 @@ class MockFlightController(asyncio.DatagramProtocol):
                 self._handle(msg, addr)
             except Exception:  # a malformed but CRC-valid message must not stop the FC
                 self.stats.bad_frames += 1
-
-    @staticmethod
-    def _setup_signing(mav: Any, key: bytes) -> None:
-        configure_signing(mav, key, sign_outgoing=True)
 
     # --- dispatch ---------------------------------------------------------------------------
 
