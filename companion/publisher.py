@@ -4,10 +4,13 @@ Room frame (x, y on the floor plan, azimuth counter-clockwise from +x) to PX4's 
 with the room's +x axis at heading h (clockwise from north) and the room origin at
 (n₀, e₀),  [n, e] = [n₀, e₀] + R [x, y],  R = [[cos h, sin h], [sin h, −cos h]],
 and the body heading ψ = h − α. The covariance rotates as R Σ Rᵀ. The timestamp `usec` is
-the estimate's sample time in the flight controller's clock (PX4 EKF2_EV_DELAY then only
-needs to cover the transport). The vertical is not estimated: z comes from the FC's own
-height with `z_variance_m2`; attitude variances are left unknown (NaN is PX4's "unknown"
-only for the first element, so large values are sent instead).
+the estimate's sample time in the *companion's own* clock (the link's, the one it answers
+PX4's TIMESYNC requests with): PX4's receiver sets timestamp_sample = sync_stamp(usec), adding
+its TIMESYNC offset once converged (mavlink_receiver.cpp, Timesync.cpp; sim/mock_fc/timesync.py).
+The fix is kept in FC time, so it is mapped back through the link's clock map. The vertical
+is not estimated: z comes from the FC's own height with `z_variance_m2`; attitude variances
+are left unknown (NaN is PX4's "unknown" only for the first element, so large values are
+sent instead).
 """
 
 from __future__ import annotations
@@ -21,6 +24,11 @@ from rotorloc.companion.config import PublishConfig
 
 UNKNOWN_VARIANCE = 1e4
 STATUSTEXT_LEN = 50
+
+
+def companion_usec(local_s: float) -> int:
+    """A companion-clock time (s, the link's clock) as MAVLink `usec` (PX4 sync_stamp input)."""
+    return int(round(local_s * 1e6))
 
 
 def room_to_ned_matrix(heading_deg: float) -> np.ndarray:
@@ -56,9 +64,14 @@ class Publisher:
         if not fix.healthy or not np.all(np.isfinite(fix.position_m)):
             self.refused += 1
             return False
+        try:
+            sample_local_s = self.link.clock_map.fc_to_local(fix.fc_s)[0]
+        except RuntimeError:  # no TIMESYNC answer yet: the sample time is unknown here
+            self.refused += 1
+            return False
         ne, cov = self.to_ned(fix.position_m, fix.covariance_m2)
         msg = self.link.mav.vision_position_estimate_encode(
-            int(round(fix.fc_s * 1e6)),
+            companion_usec(sample_local_s),
             float(ne[0]),
             float(ne[1]),
             float(down_m),

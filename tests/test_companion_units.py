@@ -212,8 +212,12 @@ class _FakeLink:
         from rotorloc.sim.mavlink_dialect import load_dialect
 
         self.dialect = load_dialect()
+        from rotorloc.companion.mavlink.timesync import ClockMapper
+
         self.mav = self.dialect.MAVLink(None)
         self.sent = []
+        self.clock_map = ClockMapper()
+        self.clock_map.add_exchange(1.0, 6.0, 1.0)  # FC clock = ours + 5 s
 
     def send(self, msg):
         self.sent.append(msg)
@@ -230,7 +234,7 @@ def test_publisher_sends_rotated_position_and_covariance_and_refuses_unhealthy_f
     assert f2.healthy and pub.vision(f2, 0.3, -1.2)
     msg = link.sent[-1]
     assert (msg.x, msg.y) == pytest.approx((2.0, 1.01), abs=1e-3)  # north = room y
-    assert msg.usec == 10_300_000 and msg.z == pytest.approx(-1.2)
+    assert msg.usec == 5_300_000 and msg.z == pytest.approx(-1.2)  # our clock (PX4 sync_stamp)
     cov = f2.covariance_m2
     assert msg.covariance[0] == pytest.approx(cov[1, 1]) and msg.covariance[6] == pytest.approx(cov[0, 0])
     assert len(covariance_urt(np.eye(2), 1.0)) == 21

@@ -188,38 +188,6 @@ def test_link_config_rejects_bad_values() -> None:
         LinkConfig("bogus")
 
 
-def test_vision_estimates_stamped_through_timesync_reach_the_sink_on_time() -> None:
-    window_age_s = 0.1  # the estimate describes the pose this long before it is sent
-
-    async def scenario() -> None:
-        cfg = MockFcConfig(fc_drift_ppm=200.0, flight_script="yaw:360:3;hover:1")
-        async with mock_and_link(cfg, timesync_rate_hz=20.0) as (fc, link):
-            await link.wait_connected(3.0)
-            await asyncio.sleep(0.5)  # a few TIMESYNC exchanges
-            for _ in range(40):
-                fc_sample_s, _sigma = link.clock_map.local_to_fc(link.now() - window_age_s)
-                truth = fc.flight.pose(fc.clock.world_time_of_fc(fc_sample_s))
-                n, e, dn = truth.ned_m
-                msg = link.mav.vision_position_estimate_encode(
-                    int(fc_sample_s * 1e6), n + 0.03, e + 0.04, dn, 0.0, 0.0, truth.yaw_ned_rad
-                )
-                assert link.send(msg)
-                await asyncio.sleep(0.05)
-            await asyncio.sleep(0.1)
-            s = fc.sink.summary()
-            assert s["count"] == 40 and s["stamped_fraction"] == 1.0
-            assert 8.0 < s["rate_hz"] < 21.0  # 20 Hz requested; sleeps only overshoot
-            assert s["latency_mean_s"] == pytest.approx(
-                window_age_s, abs=0.02
-            )  # + loopback transit
-            assert s["rms_error_xy_m"] == pytest.approx(
-                0.05, abs=0.005
-            )  # stamped at the right time
-            assert max(abs(x.error_yaw_rad) for x in fc.sink.samples) < 0.02
-
-    run(scenario(), 15)
-
-
 def test_link_over_a_serial_url_through_a_pty() -> None:
     """serial:///dev/pts/N:921600 — a pseudo-terminal bridged to the mock's UDP port."""
     import tty
@@ -297,7 +265,7 @@ def test_link_status_reports_rates_clock_and_identity() -> None:
             "MAV_AUTOPILOT_PX4",
             "MAV_TYPE_QUADROTOR",
         )
-        assert report["rates_hz"]["ATTITUDE"] == pytest.approx(50.0, rel=0.35)
+        assert report["rates_hz"]["ATTITUDE"] == pytest.approx(100.0, rel=0.35)  # PX4 Onboard
         assert report["rates_hz"]["ESC_STATUS"] == pytest.approx(10.0, rel=0.4)
         assert report["clock"]["samples"] >= 10 and report["stats"]["bad_frames"] == 0
 

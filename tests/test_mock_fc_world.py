@@ -76,13 +76,13 @@ def test_vision_sink_measures_latency_and_error_against_truth() -> None:
         n, e, d = truth.ned_m
         clock.advance(t_sample + 0.2 - clock.now())  # arrives 0.2 s after its sample time
         sink.record(
-            Msg(clock.fc_time_us(t_sample), n + 0.03, e - 0.04, d, truth.yaw_ned_rad), clock.now()
+            Msg(0, n + 0.03, e - 0.04, d, truth.yaw_ned_rad), clock.now(), clock.fc_time_s(t_sample)
         )
     s = sink.summary()
     assert s["count"] == 50 and s["rate_hz"] == pytest.approx(10.0)
     assert s["latency_mean_s"] == pytest.approx(0.2, abs=1e-6)
     assert s["rms_error_xy_m"] == pytest.approx(0.05, abs=1e-6)
-    sink.record(Msg(0, 0.0, 0.0, 0.0, 0.0), clock.now())  # no timesync: stamp is not FC time
+    sink.record(Msg(0, 0.0, 0.0, 0.0, 0.0), clock.now(), None)  # PX4 not synced: on arrival
     assert not sink.samples[-1].stamp_valid and math.isnan(sink.samples[-1].latency_s)
 
 

@@ -1,7 +1,9 @@
 """The companion's link to the flight controller: pymavlink over UDP or serial, asyncio.
 
 One task per concern (STYLE.md): heartbeat out (HEARTBEAT as MAV_TYPE_ONBOARD_CONTROLLER),
-TIMESYNC exchanges, link supervision (FC heartbeat lost → reconnect with back-off); the
+TIMESYNC exchanges both ways (our requests map the FC clock onto ours, `clock_map`; we answer
+the FC's requests with our clock, which PX4 uses to convert the `usec` of our vision messages,
+Timesync.cpp `sync_stamp`), link supervision (FC heartbeat lost → reconnect with back-off); the
 receive side is a reader callback on the connection's file descriptor. Only messages from
 the configured flight controller (system id, component id) are delivered; others are
 counted and dropped. Optional MAVLink 2 signing with the key from a file; outgoing
@@ -29,6 +31,13 @@ from rotorloc.sim.mavlink_dialect.signing import ClockedSigning, read_signing_ke
 MAV_COMP_ID_AUTOPILOT1 = 1
 MAV_COMP_ID_ONBOARD_COMPUTER = 191
 _MAINTENANCE = {"HEARTBEAT", "TIMESYNC"}
+# PX4's Timesync converges after CONVERGENCE_WINDOW = 500 accepted answers (Timesync.hpp),
+# 50 s at the Onboard mode's 10 Hz TIMESYNC stream; until then it stamps our vision messages
+# on arrival. So the link asks for a faster TIMESYNC stream (MAV_CMD_SET_MESSAGE_INTERVAL on
+# message 111, which PX4's set_message_interval accepts like any stream) and restores the
+# default once it has answered this many requests.
+PX4_TIMESYNC_CONVERGENCE_ANSWERS = 500 + 100  # CONVERGENCE_WINDOW + margin for refused RTTs
+MAVLINK_MSG_ID_TIMESYNC = 111
 
 
 @dataclass
@@ -43,6 +52,7 @@ class LinkConfig:
     baud: int = 921600  # serial only; PX4 SER_TEL2_BAUD
     heartbeat_rate_hz: float = 1.0  # MAVLink heartbeat microservice: 1 Hz
     timesync_rate_hz: float = 2.0
+    fc_timesync_boost_hz: float = 200.0  # the FC's TIMESYNC stream until it converged; 0: off
     link_timeout_s: float = 3.0  # no FC heartbeat this long → lost (MAVLink: 3-5 missed)
     reconnect_backoff_s: tuple[float, float] = (0.2, 5.0)  # first and largest retry delay
     max_send_rate_hz: float = 200.0
@@ -62,6 +72,8 @@ class LinkConfig:
         for name in ("heartbeat_rate_hz", "timesync_rate_hz", "link_timeout_s"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        if not 0 <= self.fc_timesync_boost_hz <= 1000:
+            raise ValueError(f"fc_timesync_boost_hz must be 0..1000, got {self.fc_timesync_boost_hz}")
 
 
 @dataclass
@@ -73,6 +85,7 @@ class LinkStats:
     rate_limited: int = 0  # application messages refused by the token bucket
     reconnects: int = 0
     io_errors: int = 0
+    fc_timesync_answered: int = 0  # the FC's TIMESYNC requests we answered (PX4 syncs to us)
     by_type: dict[str, int] = field(default_factory=dict)
 
 
@@ -135,6 +148,8 @@ class FlightControllerLink:
         self._tasks: list[asyncio.Task] = []
         self._timesync_pending: dict[int, float] = {}
         self._last_fc_heartbeat: float | None = None
+        self._fc_timesync_boosted = False
+        self._answered_since_connect = 0
         self._connected = asyncio.Event()
         self._loop: asyncio.AbstractEventLoop | None = None
         self.last_heartbeat: Any = None
@@ -178,9 +193,7 @@ class FlightControllerLink:
         if self._url.kind == "serial":
             kwargs["baud"] = self._url.baud or self.config.baud
         conn = mavutil.mavlink_connection(self._url.device, **kwargs)
-        conn.mav = self.dialect.MAVLink(
-            conn, srcSystem=self.config.system_id, srcComponent=self.config.component_id
-        )
+        conn.mav = self.dialect.MAVLink(conn, srcSystem=self.config.system_id, srcComponent=self.config.component_id)
         conn.mav.robust_parsing = True
         if self.signing is not None:
             # MAVLink 2 signing: sign everything we send, accept only correctly signed frames.
@@ -241,18 +254,14 @@ class FlightControllerLink:
         self._subs.add(sub)
         return sub
 
-    async def recv(
-        self, msg_type: str, timeout_s: float, predicate: Callable[[Any], bool] | None = None
-    ) -> Any:
+    async def recv(self, msg_type: str, timeout_s: float, predicate: Callable[[Any], bool] | None = None) -> Any:
         """The next `msg_type` from the FC matching `predicate`; TimeoutError otherwise."""
         with self.subscribe(msg_type) as sub:
             deadline = self._clock() + timeout_s
             while True:
                 left = deadline - self._clock()
                 if left <= 0:
-                    raise TimeoutError(
-                        f"no {msg_type} from the flight controller within {timeout_s} s"
-                    )
+                    raise TimeoutError(f"no {msg_type} from the flight controller within {timeout_s} s")
                 try:
                     msg = await sub.get(left)
                 except TimeoutError:
@@ -296,6 +305,8 @@ class FlightControllerLink:
         if mtype == "HEARTBEAT":
             self._last_fc_heartbeat = self._clock()
             self.last_heartbeat = msg
+            if not self._connected.is_set():
+                self._on_connected()
             self._connected.set()
         elif mtype == "TIMESYNC":
             self._on_timesync(msg)
@@ -307,10 +318,38 @@ class FlightControllerLink:
         now = self._clock()
         if msg.tc1 == 0:  # the FC syncs to us: answer with our clock (MAVLink timesync protocol)
             self._send(self.mav.timesync_encode(int(now * 1e9), msg.ts1), bypass=True)
+            self.stats.fc_timesync_answered += 1
+            self._answered_since_connect += 1
+            if self._fc_timesync_boosted and self._answered_since_connect >= PX4_TIMESYNC_CONVERGENCE_ANSWERS:
+                self._fc_timesync_boosted = False
+                self._set_fc_timesync_interval(0.0)  # 0: back to PX4's default rate
             return
         sent = self._timesync_pending.pop(int(msg.ts1), None)
         if sent is not None:
             self.clock_map.add_exchange(sent, msg.tc1 * 1e-9, now)
+
+    def _on_connected(self) -> None:
+        self._answered_since_connect = 0
+        if self.config.fc_timesync_boost_hz > 0:
+            self._fc_timesync_boosted = True
+            self._set_fc_timesync_interval(1e6 / self.config.fc_timesync_boost_hz)
+
+    def _set_fc_timesync_interval(self, interval_us: float) -> None:
+        d = self.dialect
+        cmd = self.mav.command_long_encode(
+            self.config.fc_system_id,
+            self.config.fc_component_id,
+            d.MAV_CMD_SET_MESSAGE_INTERVAL,
+            0,
+            MAVLINK_MSG_ID_TIMESYNC,
+            interval_us,
+            0,
+            0,
+            0,
+            0,
+            0,
+        )
+        self._send(cmd, bypass=True)
 
     # --- send ------------------------------------------------------------------------------
 

@@ -27,19 +27,18 @@ from rotorloc.sim.mock_fc.clock import WorldClock
 from rotorloc.sim.mock_fc.flight import DEFAULT_SCRIPT, FlightScript
 from rotorloc.sim.mock_fc.params import ParamProtocol, ParamTable
 from rotorloc.sim.mock_fc.plan_contract import PlanContract
+from rotorloc.sim.mock_fc.receiver import (
+    ONBOARD_RATES_HZ,
+    message_id_of,
+    message_rate_for_interval,
+    odometry_pose,
+    vision_estimate_pose,
+)
 from rotorloc.sim.mock_fc.rotors import RotorBank
+from rotorloc.sim.mock_fc.timesync import Px4Timesync
 from rotorloc.sim.mock_fc.vision_sink import VisionSink
 
-DEFAULT_RATES_HZ = {  # PX4 "onboard" mode stream rates, roughly; ESC_STATUS 10 Hz (PX4)
-    "HEARTBEAT": 1.0,
-    "ATTITUDE": 50.0,
-    "ATTITUDE_QUATERNION": 50.0,
-    "LOCAL_POSITION_NED": 30.0,
-    "ESC_STATUS": 10.0,
-    "ESC_INFO": 1.0,
-    "ROTORLOC_ROTOR_PHASE": 50.0,
-    "SYS_STATUS": 1.0,
-}
+DEFAULT_RATES_HZ = {**ONBOARD_RATES_HZ, "ROTORLOC_ROTOR_PHASE": 50.0}  # PX4 Onboard + dialect
 PEER_TIMEOUT_S = 10.0
 
 
@@ -58,6 +57,7 @@ class MockFcConfig:
     phase_noise_std_rad: float = 0.002
     seed: int = 0
     signing_key: bytes | None = None
+    heading_aligned: bool = True  # EKF2 yaw aligned (north): NED-frame vision is fused
     limits: PhysicalLimits = field(default_factory=PhysicalLimits)
     params: dict[str, float | int] = field(default_factory=dict)  # overrides of PX4 defaults
 
@@ -105,6 +105,7 @@ class MockFlightController(asyncio.DatagramProtocol):
             self.contract.command, self._base_rate, cfg.loop_dt_s, cfg.phase_noise_std_rad, cfg.seed
         )
         self.sink = VisionSink(self.clock, self.flight)
+        self.timesync = Px4Timesync()
         self.stats = MockStats()
         self.rates_hz = dict(cfg.rates_hz)
         self._out = _Collector()
@@ -251,13 +252,10 @@ class MockFlightController(asyncio.DatagramProtocol):
         t = self.clock.now()
         self.contract.on_traffic(sender, t)
         if mtype == "TIMESYNC":
-            if msg.tc1 == 0:
-                self.send(
-                    self.mav.timesync_encode(int(self.clock.fc_time_s(t) * 1e9), msg.ts1), addr
-                )
+            self._on_timesync(msg, addr, t)
             return
-        if mtype == "VISION_POSITION_ESTIMATE":
-            self.sink.record(msg, t)
+        if mtype in ("VISION_POSITION_ESTIMATE", "ODOMETRY"):
+            self._on_vision(msg, t)
             return
         if not self._for_us(msg) and mtype not in ("HEARTBEAT",):
             return
@@ -273,6 +271,30 @@ class MockFlightController(asyncio.DatagramProtocol):
         }.get(mtype)
         if handler is not None:
             handler(msg, addr, sender)
+
+    # --- PX4's receiver: timesync, vision (receiver.py, timesync.py) -------------------------
+
+    def _on_timesync(self, msg: Any, addr: tuple[str, int], t: float) -> None:
+        """MavlinkTimesync::handle_message: answer requests, learn the offset from answers."""
+        if msg.tc1 == 0:
+            self.send(self.mav.timesync_encode(int(self.clock.fc_time_s(t) * 1e9), msg.ts1), addr)
+        elif msg.tc1 > 0:
+            self.timesync.update(self.clock.fc_time_us(t), int(msg.tc1), int(msg.ts1))
+
+    def _on_vision(self, msg: Any, t: float) -> None:
+        """VISION_POSITION_ESTIMATE / ODOMETRY → the pose EKF2 fuses, at sync_stamp(usec)."""
+        if msg.get_type() == "ODOMETRY":
+            usec = int(msg.time_usec)
+            fc_yaw = self.flight.pose(t).yaw_ned_rad
+            pose = odometry_pose(msg, self.d, fc_yaw, self.config.heading_aligned)
+        else:
+            usec = int(msg.usec)
+            pose = vision_estimate_pose(msg, self.config.heading_aligned)
+        if isinstance(pose, str):
+            self.sink.refuse(pose)
+            return
+        sample_us = self.timesync.sync_stamp(usec, self.clock.fc_time_us(t))
+        self.sink.record(pose, t, sample_us * 1e-6 if self.timesync.converged else None)
 
     # --- commands (MAV_CMD) -----------------------------------------------------------------
 
@@ -299,22 +321,20 @@ class MockFlightController(asyncio.DatagramProtocol):
             self._ack(cmd, d.MAV_RESULT_ACCEPTED, addr, sender)
             self.send(tm.autopilot_version(self.mav, d), addr)
         elif cmd == d.MAV_CMD_SET_MESSAGE_INTERVAL:
-            ok = self._set_interval(int(p1), float(msg.param2))
-            self._ack(cmd, d.MAV_RESULT_ACCEPTED if ok else d.MAV_RESULT_DENIED, addr, sender)
+            ok = self._set_interval(message_id_of(float(p1)), float(msg.param2))
+            self._ack(cmd, d.MAV_RESULT_ACCEPTED if ok else d.MAV_RESULT_FAILED, addr, sender)
         else:
             self._ack(cmd, d.MAV_RESULT_UNSUPPORTED, addr, sender)
 
-    def _set_interval(self, msg_id: int, interval_us: float) -> bool:
-        """MAV_CMD_SET_MESSAGE_INTERVAL: −1 disables, 0 restores the default, else µs."""
-        name = self._name_of(msg_id)
+    def _set_interval(self, msg_id: int | None, interval_us: float) -> bool:
+        """MAV_CMD_SET_MESSAGE_INTERVAL as PX4 (receiver.py): False → MAV_RESULT_FAILED."""
+        name = None if msg_id is None else self._name_of(msg_id)
         if name is None or name not in DEFAULT_RATES_HZ:
             return False
-        if interval_us < 0:
-            self.rates_hz[name] = 0.0
-        elif interval_us == 0:
-            self.rates_hz[name] = DEFAULT_RATES_HZ[name]
-        else:
-            self.rates_hz[name] = 1e6 / interval_us
+        rate = message_rate_for_interval(interval_us, self.config.rates_hz.get(name, 0.0), name)
+        if rate is None:
+            return False
+        self.rates_hz[name] = rate
         return True
 
     def _name_of(self, msg_id: int) -> str | None:
@@ -369,6 +389,8 @@ class MockFlightController(asyncio.DatagramProtocol):
         time_us = self.clock.fc_time_us(t)
         if name == "HEARTBEAT":
             return tm.heartbeat(self.mav, self.d)
+        if name == "TIMESYNC":  # PX4's own request (streams/TIMESYNC.hpp): ts1 = boot time, ns
+            return self.mav.timesync_encode(0, time_us * 1000)
         if name == "ATTITUDE":
             return tm.attitude(self.mav, pose, boot_ms)
         if name == "ATTITUDE_QUATERNION":

@@ -1,10 +1,12 @@
-"""Where VISION_POSITION_ESTIMATE (MAVLink id 102) ends up: rate, latency, error vs truth.
+"""Where vision estimates (VISION_POSITION_ESTIMATE 102, ODOMETRY 331) end up: rate, latency,
+error against the truth.
 
-PX4 reads `usec` as the sample time; with TIMESYNC running, a companion stamps it in the
-FC's clock (PX4 also converts companion time itself when it has a timesync estimate).
-The sink takes `usec` as FC time if it is within `max_age_s` of the FC's clock; then
-latency = arrival − usec, and the error is against the true pose *at the stamp*. Otherwise
-(no timesync: PX4 stamps on arrival) latency is unknown and the error is taken at arrival.
+The companion stamps `usec` in its *own* clock; PX4 turns it into FC time with its TIMESYNC
+offset once that has converged, and otherwise uses the arrival time (timesync.py). The sink
+is given that sample time: when it is FC time from a converged timesync and within
+`max_age_s` of the FC's clock the sample is `stamp_valid`, latency = arrival − sample, and the
+error is against the true pose *at the sample time*. Otherwise (PX4 stamped it on arrival)
+latency is unknown and the error is taken at arrival: what EKF2 would then fuse.
 """
 
 from __future__ import annotations
@@ -34,11 +36,16 @@ class VisionSink:
         self.flight = flight
         self.max_age_s = max_age_s
         self.samples: list[VisionSample] = []
+        self.refused: dict[str, int] = {}  # estimates EKF2 would not fuse, by reason
 
-    def record(self, msg: object, t_arrival: float) -> VisionSample:
+    def refuse(self, reason: str) -> None:
+        self.refused[reason] = self.refused.get(reason, 0) + 1
+
+    def record(self, msg: object, t_arrival: float, sample_fc_s: float | None) -> VisionSample:
+        """One estimate (`x, y, z, yaw` in NED) and its FC sample time (None: on arrival)."""
         fc_now = self.clock.fc_time_s(t_arrival)
-        stamp = msg.usec * 1e-6  # type: ignore[attr-defined]
-        valid = -0.05 <= fc_now - stamp <= self.max_age_s
+        stamp = fc_now if sample_fc_s is None else sample_fc_s
+        valid = sample_fc_s is not None and -0.05 <= fc_now - stamp <= self.max_age_s
         t_truth = self.clock.world_time_of_fc(stamp) if valid else t_arrival
         truth = self.flight.pose(max(t_truth, 0.0))
         n, e, d = truth.ned_m
