@@ -252,3 +252,34 @@ def test_odometry_over_the_wire_reaches_the_sink_and_bad_frames_are_counted() ->
                 assert sum(fc.sink.refused.values()) == 1
 
     run(scenario(), 15)
+
+
+def test_boost_asks_for_a_fast_timesync_stream_then_restores_the_default() -> None:
+    from rotorloc.companion.mavlink.fc_timesync import RESTORE_AFTER_ANSWERS, FcTimesyncBoost
+
+    sent: list[float] = []
+    boost = FcTimesyncBoost(250.0, sent.append)
+    boost.on_connected()
+    assert sent == [4000.0] and boost.active
+    for _ in range(RESTORE_AFTER_ANSWERS - 1):
+        boost.on_answered()
+    assert sent == [4000.0]
+    boost.on_answered()
+    assert sent == [4000.0, 0.0] and not boost.active  # 0 µs: PX4's default rate
+    boost.on_connected()  # a reconnection boosts again
+    assert sent[-1] == 4000.0
+    off: list[float] = []
+    FcTimesyncBoost(0.0, off.append).on_connected()
+    assert off == []
+
+
+def test_slow_path_flags_round_trips_over_px4s_gate() -> None:
+    from rotorloc.companion.mavlink.fc_timesync import slow_path
+    from rotorloc.companion.mavlink.timesync import ClockMapper
+
+    for rtt_s, slow in ((0.0011, False), (0.02, True)):
+        cm = ClockMapper()
+        for i in range(10):
+            cm.add_exchange(float(i), i + 5.0 + rtt_s / 2, i + rtt_s)
+        assert slow_path(cm) is slow
+    assert not slow_path(ClockMapper())

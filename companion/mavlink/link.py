@@ -15,12 +15,19 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import logging
 import time
 from collections.abc import AsyncIterator, Callable
 from dataclasses import dataclass, field
 from types import ModuleType
 from typing import Any
 
+from rotorloc.companion.mavlink.fc_timesync import (
+    MAVLINK_MSG_ID_TIMESYNC,
+    PX4_MAX_RTT_SAMPLE_S,
+    FcTimesyncBoost,
+    slow_path,
+)
 from rotorloc.companion.mavlink.rate_limit import TokenBucket
 from rotorloc.companion.mavlink.timesync import ClockMapper
 from rotorloc.companion.mavlink.urls import parse_url
@@ -28,16 +35,11 @@ from rotorloc.sim.mavlink_dialect import load_dialect
 from rotorloc.sim.mavlink_dialect.build import discard_partial_frame
 from rotorloc.sim.mavlink_dialect.signing import ClockedSigning, read_signing_key
 
+log = logging.getLogger("rotorloc.link")
+
 MAV_COMP_ID_AUTOPILOT1 = 1
 MAV_COMP_ID_ONBOARD_COMPUTER = 191
 _MAINTENANCE = {"HEARTBEAT", "TIMESYNC"}
-# PX4's Timesync converges after CONVERGENCE_WINDOW = 500 accepted answers (Timesync.hpp),
-# 50 s at the Onboard mode's 10 Hz TIMESYNC stream; until then it stamps our vision messages
-# on arrival. So the link asks for a faster TIMESYNC stream (MAV_CMD_SET_MESSAGE_INTERVAL on
-# message 111, which PX4's set_message_interval accepts like any stream) and restores the
-# default once it has answered this many requests.
-PX4_TIMESYNC_CONVERGENCE_ANSWERS = 500 + 100  # CONVERGENCE_WINDOW + margin for refused RTTs
-MAVLINK_MSG_ID_TIMESYNC = 111
 
 
 @dataclass
@@ -148,8 +150,8 @@ class FlightControllerLink:
         self._tasks: list[asyncio.Task] = []
         self._timesync_pending: dict[int, float] = {}
         self._last_fc_heartbeat: float | None = None
-        self._fc_timesync_boosted = False
-        self._answered_since_connect = 0
+        self.fc_timesync = FcTimesyncBoost(config.fc_timesync_boost_hz, self._set_fc_timesync_interval)
+        self._slow_path_warned = False
         self._connected = asyncio.Event()
         self._loop: asyncio.AbstractEventLoop | None = None
         self.last_heartbeat: Any = None
@@ -306,7 +308,7 @@ class FlightControllerLink:
             self._last_fc_heartbeat = self._clock()
             self.last_heartbeat = msg
             if not self._connected.is_set():
-                self._on_connected()
+                self.fc_timesync.on_connected()
             self._connected.set()
         elif mtype == "TIMESYNC":
             self._on_timesync(msg)
@@ -319,20 +321,20 @@ class FlightControllerLink:
         if msg.tc1 == 0:  # the FC syncs to us: answer with our clock (MAVLink timesync protocol)
             self._send(self.mav.timesync_encode(int(now * 1e9), msg.ts1), bypass=True)
             self.stats.fc_timesync_answered += 1
-            self._answered_since_connect += 1
-            if self._fc_timesync_boosted and self._answered_since_connect >= PX4_TIMESYNC_CONVERGENCE_ANSWERS:
-                self._fc_timesync_boosted = False
-                self._set_fc_timesync_interval(0.0)  # 0: back to PX4's default rate
+            self.fc_timesync.on_answered()
             return
         sent = self._timesync_pending.pop(int(msg.ts1), None)
         if sent is not None:
             self.clock_map.add_exchange(sent, msg.tc1 * 1e-9, now)
-
-    def _on_connected(self) -> None:
-        self._answered_since_connect = 0
-        if self.config.fc_timesync_boost_hz > 0:
-            self._fc_timesync_boosted = True
-            self._set_fc_timesync_interval(1e6 / self.config.fc_timesync_boost_hz)
+            if not self._slow_path_warned and slow_path(self.clock_map):
+                self._slow_path_warned = True
+                log.warning(
+                    "TIMESYNC round trips to the FC take %.1f ms (median), over PX4's %.0f ms gate: "
+                    "PX4 will stamp vision estimates on arrival (EKF2_EV_DELAY must then cover their "
+                    "whole age); link the companion to the FC directly, not through a router",
+                    self.clock_map.estimate().rtt_median_s * 1e3,
+                    PX4_MAX_RTT_SAMPLE_S * 1e3,
+                )
 
     def _set_fc_timesync_interval(self, interval_us: float) -> None:
         d = self.dialect
