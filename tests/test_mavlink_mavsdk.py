@@ -72,10 +72,12 @@ def test_mavsdk_connects_reads_attitude_sends_vision_and_speaks_the_dialect() ->
                 gen = telemetry.subscribe_attitude_euler()
                 att = await _next(gen)
                 await gen.aclose()
-                truth = fc.flight.pose(fc.clock.now())
+                # Truth at the message's own FC time (time_boot_ms): a loaded host may deliver
+                # it late, which is no error of the mock's.
+                truth = fc.flight.pose(fc.clock.world_time_of_fc(att.timestamp_us * 1e-6))
                 assert (
                     abs(math.remainder(math.radians(att.yaw_deg) - truth.yaw_ned_rad, 2 * math.pi))
-                    < 0.1
+                    < 0.01
                 )
                 assert abs(att.roll_deg) < 1e-6 and abs(att.pitch_deg) < 1e-6
                 wanted = {d.MAVLINK_MSG_ID_AUTOPILOT_VERSION, d.MAVLINK_MSG_ID_HOME_POSITION}

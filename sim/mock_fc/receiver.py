@@ -36,7 +36,11 @@ ONBOARD_RATES_HZ = {  # mavlink_main.cpp, MAVLINK_MODE_ONBOARD (the ones the moc
     "ESC_INFO": 10.0,
     "ESC_STATUS": 10.0,
     "SYS_STATUS": 5.0,
+    "HOME_POSITION": 0.5,
 }
+# Not modelled, as rotorloc reads none of them: HIGHRES_IMU 50, ODOMETRY 30, ALTITUDE 10,
+# DISTANCE_SENSOR 10, EXTENDED_SYS_STATE 5, ESTIMATOR_STATUS 1, SYSTEM_TIME 1,
+# BATTERY_STATUS 0.5 Hz and the rest of the Onboard list.
 INTERVAL_EPS_US = 1e-5  # set_message_interval's "zero" band
 MAX_STREAM_RATE_HZ = 1000.0  # the mock's stream loop cannot go faster (0.5 ms sleeps)
 

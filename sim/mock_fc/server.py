@@ -389,6 +389,8 @@ class MockFlightController(asyncio.DatagramProtocol):
         time_us = self.clock.fc_time_us(t)
         if name == "HEARTBEAT":
             return tm.heartbeat(self.mav, self.d)
+        if name == "HOME_POSITION":
+            return tm.home_position(self.mav, time_us)
         if name == "TIMESYNC":  # PX4's own request (streams/TIMESYNC.hpp): ts1 = boot time, ns
             return self.mav.timesync_encode(0, time_us * 1000)
         if name == "ATTITUDE":
