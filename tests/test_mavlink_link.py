@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import math
 import os
 import socket
 from pathlib import Path
@@ -28,7 +29,9 @@ def test_link_connects_and_receives_fc_telemetry() -> None:
             esc = await link.recv("ESC_STATUS", 2.0)
             assert phase.valid == 0b1111 and all(0 <= a < 6.2832 for a in phase.angle)
             assert all(1380 < rpm < 1440 for rpm in esc.rpm)  # hover 1408 rpm ± phase noise
-            assert abs(att.yaw - fc.flight.pose(fc.clock.now()).yaw_ned_rad) < 0.2
+            # Against the truth at the message's own FC time: a loaded host may deliver it late.
+            truth = fc.flight.pose(fc.clock.world_time_of_fc(att.time_boot_ms * 1e-3))
+            assert abs(math.remainder(att.yaw - truth.yaw_ned_rad, 2 * math.pi)) < 0.01
             # The FC sees us as an onboard controller.
             await asyncio.sleep(1.1)
             assert fc.stats.received > 0

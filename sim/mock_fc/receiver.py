@@ -27,6 +27,11 @@ from dataclasses import dataclass
 from types import ModuleType
 from typing import Any
 
+from rotorloc.sim.mock_fc.clock import WorldClock
+from rotorloc.sim.mock_fc.flight import FlightScript
+from rotorloc.sim.mock_fc.timesync import Px4Timesync
+from rotorloc.sim.mock_fc.vision_sink import VisionSink
+
 ONBOARD_RATES_HZ = {  # mavlink_main.cpp, MAVLINK_MODE_ONBOARD (the ones the mock builds)
     "HEARTBEAT": 1.0,
     "TIMESYNC": 10.0,
@@ -120,3 +125,33 @@ def vision_estimate_pose(msg: Any, heading_aligned: bool) -> VisionPose | str:
     if not heading_aligned:
         return "VISION_POSITION_ESTIMATE (NED) before the EKF heading is aligned"
     return VisionPose(float(msg.x), float(msg.y), float(msg.z), float(msg.yaw), "NED")
+
+
+class VisionReceiver:
+    """VISION_POSITION_ESTIMATE / ODOMETRY → the pose EKF2 fuses, at PX4's sync_stamp(usec)."""
+
+    def __init__(
+        self,
+        d: ModuleType,
+        clock: WorldClock,
+        flight: FlightScript,
+        sink: VisionSink,
+        timesync: Px4Timesync,
+    ):
+        self.d, self.clock, self.flight, self.sink, self.timesync = d, clock, flight, sink, timesync
+        self.heading_aligned = True  # EKF2 yaw aligned with north (NED-frame samples fused)
+
+    def on_message(self, msg: Any, t: float) -> None:
+        """One estimate arriving at world time `t`: recorded in the sink, or refused."""
+        if msg.get_type() == "ODOMETRY":
+            usec = int(msg.time_usec)
+            fc_yaw = self.flight.pose(t).yaw_ned_rad
+            pose = odometry_pose(msg, self.d, fc_yaw, self.heading_aligned)
+        else:
+            usec = int(msg.usec)
+            pose = vision_estimate_pose(msg, self.heading_aligned)
+        if isinstance(pose, str):
+            self.sink.refuse(pose)
+            return
+        sample_us = self.timesync.sync_stamp(usec, self.clock.fc_time_us(t))
+        self.sink.record(pose, t, sample_us * 1e-6 if self.timesync.converged else None)

@@ -29,10 +29,9 @@ from rotorloc.sim.mock_fc.params import ParamProtocol, ParamTable
 from rotorloc.sim.mock_fc.plan_contract import PlanContract
 from rotorloc.sim.mock_fc.receiver import (
     ONBOARD_RATES_HZ,
+    VisionReceiver,
     message_id_of,
     message_rate_for_interval,
-    odometry_pose,
-    vision_estimate_pose,
 )
 from rotorloc.sim.mock_fc.rotors import RotorBank
 from rotorloc.sim.mock_fc.timesync import Px4Timesync
@@ -106,6 +105,8 @@ class MockFlightController(asyncio.DatagramProtocol):
         )
         self.sink = VisionSink(self.clock, self.flight)
         self.timesync = Px4Timesync()
+        self.vision = VisionReceiver(self.d, self.clock, self.flight, self.sink, self.timesync)
+        self.vision.heading_aligned = cfg.heading_aligned
         self.stats = MockStats()
         self.rates_hz = dict(cfg.rates_hz)
         self._out = _Collector()
@@ -255,7 +256,7 @@ class MockFlightController(asyncio.DatagramProtocol):
             self._on_timesync(msg, addr, t)
             return
         if mtype in ("VISION_POSITION_ESTIMATE", "ODOMETRY"):
-            self._on_vision(msg, t)
+            self.vision.on_message(msg, t)
             return
         if not self._for_us(msg) and mtype not in ("HEARTBEAT",):
             return
@@ -272,7 +273,7 @@ class MockFlightController(asyncio.DatagramProtocol):
         if handler is not None:
             handler(msg, addr, sender)
 
-    # --- PX4's receiver: timesync, vision (receiver.py, timesync.py) -------------------------
+    # --- PX4's receiver: timesync (timesync.py) -----------------------------------------------
 
     def _on_timesync(self, msg: Any, addr: tuple[str, int], t: float) -> None:
         """MavlinkTimesync::handle_message: answer requests, learn the offset from answers."""
@@ -280,21 +281,6 @@ class MockFlightController(asyncio.DatagramProtocol):
             self.send(self.mav.timesync_encode(int(self.clock.fc_time_s(t) * 1e9), msg.ts1), addr)
         elif msg.tc1 > 0:
             self.timesync.update(self.clock.fc_time_us(t), int(msg.tc1), int(msg.ts1))
-
-    def _on_vision(self, msg: Any, t: float) -> None:
-        """VISION_POSITION_ESTIMATE / ODOMETRY → the pose EKF2 fuses, at sync_stamp(usec)."""
-        if msg.get_type() == "ODOMETRY":
-            usec = int(msg.time_usec)
-            fc_yaw = self.flight.pose(t).yaw_ned_rad
-            pose = odometry_pose(msg, self.d, fc_yaw, self.config.heading_aligned)
-        else:
-            usec = int(msg.usec)
-            pose = vision_estimate_pose(msg, self.config.heading_aligned)
-        if isinstance(pose, str):
-            self.sink.refuse(pose)
-            return
-        sample_us = self.timesync.sync_stamp(usec, self.clock.fc_time_us(t))
-        self.sink.record(pose, t, sample_us * 1e-6 if self.timesync.converged else None)
 
     # --- commands (MAV_CMD) -----------------------------------------------------------------
 
