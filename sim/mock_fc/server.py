@@ -5,8 +5,10 @@ becomes a destination (like PX4's UDP links learning their partner), plus fixed 
 targets. Each peer has its own parser (MAVLink 2, robust: garbage becomes BAD_DATA and is
 counted, never raised). Served: HEARTBEAT, the telemetry streams, COMMAND_LONG/INT
 (REQUEST_MESSAGE for AUTOPILOT_VERSION and HOME_POSITION, SET_MESSAGE_INTERVAL), the
-parameter protocol with PX4's bytewise INT32 encoding, TIMESYNC, the project's plan
-messages, and a VISION_POSITION_ESTIMATE sink.
+parameter protocol with PX4's bytewise INT32 encoding, TIMESYNC both ways with PX4's offset
+filter (timesync.py), the project's plan messages, and VISION_POSITION_ESTIMATE / ODOMETRY
+received as PX4 and EKF2 do (receiver.py) into a sink that scores them against the truth.
+MAVLink 2 signing state is one per mock, keyed by link id (mavlink_dialect/signing.py).
 """
 
 from __future__ import annotations
