@@ -284,8 +284,8 @@ class FlightControllerLink:
                 self._slow_path_warned = True
                 log.warning(
                     "TIMESYNC round trips to the FC take %.1f ms (median), over PX4's %.0f ms gate: "
-                    "PX4 will stamp vision estimates on arrival (EKF2_EV_DELAY must then cover their "
-                    "whole age); link the companion to the FC directly, not through a router",
+                    "PX4 will stamp vision estimates on arrival (fused their whole age late); link the "
+                    "companion to the FC directly, not through a router, on a host that is not overloaded",
                     self.clock_map.estimate().rtt_median_s * 1e3,
                     PX4_MAX_RTT_SAMPLE_S * 1e3,
                 )
