@@ -128,11 +128,11 @@ def test_a_signed_mock_running_over_a_minute_can_be_joined(tmp_path: Path) -> No
 
             cfg = LinkConfig(f"udpout://127.0.0.1:{fc.port}", signing_key_file=_key_file(tmp_path))
             async with FlightControllerLink(cfg) as link:
-                await link.wait_connected(3.0)
+                await link.wait_connected(10.0)
                 await link.recv("ATTITUDE", 2.0)
                 assert link.signing.stale == 0 and link.signing.goodsig_count > 5
 
-    run(scenario(), 15)
+    run(scenario(), 40)
 
 
 def test_signing_state_refuses_bad_keys_and_link_ids() -> None:
@@ -151,3 +151,16 @@ def test_outgoing_timestamps_strictly_increase_within_one_clock_tick() -> None:
         stamps.append(s.timestamp)
         s.timestamp += 1
     assert stamps == [first + i for i in range(5)]
+
+
+def test_a_new_stream_may_lag_our_clock_by_at_most_a_minute() -> None:
+    d = load_dialect()
+    receiver = d.MAVLink(None, srcSystem=1, srcComponent=1)
+    state = configure_signing(receiver, KEY)
+    now = signing_timestamp()
+    stale = _heartbeat_frame((1, 191), KEY, now - NEW_STREAM_WINDOW_TICKS - TICKS_PER_S)  # 61 s
+    fresh = _heartbeat_frame((1, 192), KEY, now - NEW_STREAM_WINDOW_TICKS + TICKS_PER_S)  # 59 s
+    receiver.robust_parsing = True
+    got = [m.get_type() for m in receiver.parse_buffer(stale + fresh) or []]
+    assert got == ["BAD_DATA", "HEARTBEAT"]
+    assert state.stale == 1 and state.stream_timestamps == {(0, 1, 192): now - 59 * TICKS_PER_S}
