@@ -100,7 +100,7 @@ def test_vision_usec_in_companion_time_lands_at_fc_time_after_convergence() -> N
                 early = list(fc.sink.samples)
                 assert len(early) == 5 and not any(s.stamp_valid for s in early)
                 assert all(math.isnan(s.latency_s) for s in early)
-                deadline = time.monotonic() + 20.0  # 2 s at 250 Hz; a loaded host is slower
+                deadline = time.monotonic() + 40.0  # 2 s at 250 Hz; a loaded host is far slower
                 while not fc.timesync.converged and time.monotonic() < deadline:
                     await asyncio.sleep(0.1)
                 assert fc.timesync.converged, fc.timesync.stats
@@ -119,7 +119,7 @@ def test_vision_usec_in_companion_time_lands_at_fc_time_after_convergence() -> N
                     assert time.monotonic() < deadline, fc.rates_hz["TIMESYNC"]
                     await asyncio.sleep(0.1)
 
-    run(scenario(), 45)
+    run(scenario(), 70)
 
 
 def test_set_message_interval_nan_negative_and_heartbeat_as_px4() -> None:

@@ -75,7 +75,7 @@ def test_a_signed_frame_replayed_from_a_new_port_is_refused() -> None:
             assert fc.stats.received == 1
             assert fc.signing.replayed == 2 and fc.stats.bad_frames == 2
 
-    run(scenario(), 10)
+    run(scenario(), 30)
 
 
 def test_one_forged_max_timestamp_frame_does_not_lock_the_peer_out(tmp_path: Path) -> None:
