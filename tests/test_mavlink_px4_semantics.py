@@ -268,9 +268,30 @@ def test_boost_asks_for_a_fast_timesync_stream_then_restores_the_default() -> No
     assert sent == [4000.0, 0.0] and not boost.active  # 0 µs: PX4's default rate
     boost.on_connected()  # a reconnection boosts again
     assert sent[-1] == 4000.0
+    assert boost.on_close() and not boost.on_close()  # closing while boosted: restore once
     off: list[float] = []
     FcTimesyncBoost(0.0, off.append).on_connected()
     assert off == []
+
+
+def test_a_link_closed_early_puts_px4s_timesync_stream_back() -> None:
+    async def scenario() -> None:
+        async with MockFlightController(MockFcConfig()) as fc:
+            link_cfg = LinkConfig(f"udpout://127.0.0.1:{fc.port}", fc_timesync_boost_hz=250.0)
+            async with FlightControllerLink(link_cfg) as link:
+                await link.wait_connected(10.0)
+                for _ in range(50):
+                    if fc.rates_hz["TIMESYNC"] == 250.0:
+                        break
+                    await asyncio.sleep(0.05)
+                assert fc.rates_hz["TIMESYNC"] == 250.0  # boosted
+            for _ in range(50):  # closed long before PX4 could converge
+                if fc.rates_hz["TIMESYNC"] == ONBOARD_RATES_HZ["TIMESYNC"]:
+                    break
+                await asyncio.sleep(0.05)
+            assert fc.rates_hz["TIMESYNC"] == ONBOARD_RATES_HZ["TIMESYNC"]
+
+    run(scenario(), 30)
 
 
 def test_slow_path_flags_round_trips_over_px4s_gate() -> None:

@@ -7,7 +7,8 @@ Two PX4 constants (Timesync.hpp) decide whether that works:
   Onboard mode's 10 Hz TIMESYNC stream (mavlink_main.cpp). `FcTimesyncBoost` asks for a
   faster stream with MAV_CMD_SET_MESSAGE_INTERVAL on message 111 (PX4's set_message_interval
   treats TIMESYNC like any stream) and puts the default back (interval 0) once it has
-  answered enough requests;
+  answered enough requests, or when the link closes first (a short `rotorloc params` run
+  must not leave a 200 Hz stream on the vehicle);
 - MAX_RTT_SAMPLE = 10 ms: answers with a longer round trip are discarded. Over a path that
   slow (a MAVLink router such as MAVProxy, measured 20-80 ms on a loaded host) PX4 never
   converges and stamps every estimate on arrival. Our own round trips to the FC cross the
@@ -48,6 +49,11 @@ class FcTimesyncBoost:
         if self.active and self.answered_since_connect >= RESTORE_AFTER_ANSWERS:
             self.active = False
             self._send_interval(0.0)  # 0: PX4's default rate
+
+    def on_close(self) -> bool:
+        """True if the FC still runs the fast stream and should be told to stop it now."""
+        was_active, self.active = self.active, False
+        return was_active
 
 
 def slow_path(clock_map: Any) -> bool:

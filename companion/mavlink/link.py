@@ -128,6 +128,8 @@ class FlightControllerLink:
             with contextlib.suppress(asyncio.CancelledError):
                 await t
         self._tasks = []
+        if self.fc_timesync.on_close():  # leave no fast TIMESYNC stream behind on the FC
+            self._set_fc_timesync_interval(0.0)
         self._close_conn()
 
     async def __aenter__(self) -> FlightControllerLink:
