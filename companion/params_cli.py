@@ -20,7 +20,11 @@ def register(sub: argparse._SubParsersAction) -> None:
         ("verify", "read every parameter in FILE and report differences"),
     ):
         p = ps.add_parser(name, help=help_)
-        p.add_argument("file", help="QGroundControl .params file (firmware_params/*.params)")
+        p.add_argument(
+            "file",
+            help="QGroundControl .params file, or a packaged one by name (`rotorloc files list`: "
+            "firmware_params/ekf2_vision.params or ekf2_vision.params)",
+        )
         p.add_argument(
             "--url",
             default="udpout://127.0.0.1:14580",
@@ -32,7 +36,7 @@ def register(sub: argparse._SubParsersAction) -> None:
             default=None,
             help="flight controller system id (default: the file's Vehicle-Id)",
         )
-        p.add_argument("--fc-compid", type=int, default=1)
+        p.add_argument("--fc-compid", type=int, default=1, help="flight controller component id")
         p.add_argument("--signing-key", default=None, help="MAVLink 2 signing key file")
         p.add_argument(
             "--timeout", type=float, default=5.0, help="seconds to wait for the FC heartbeat"
@@ -47,8 +51,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         default="udpout://127.0.0.1:14580",
         help="link URL: udpout://HOST:PORT, udpin://HOST:PORT, serial:///dev/ttyX:BAUD",
     )
-    st.add_argument("--fc-sysid", type=int, default=1)
-    st.add_argument("--fc-compid", type=int, default=1)
+    st.add_argument("--fc-sysid", type=int, default=1, help="flight controller system id")
+    st.add_argument("--fc-compid", type=int, default=1, help="flight controller component id")
     st.add_argument("--signing-key", default=None, help="MAVLink 2 signing key file")
     st.add_argument(
         "--seconds", type=float, default=3.0, help="how long to listen after connecting"
@@ -59,13 +63,31 @@ def register(sub: argparse._SubParsersAction) -> None:
     st.set_defaults(handler=_status)
 
 
+def params_file(name: str) -> str:
+    """A path as given when it exists, else the packaged file of that name (a wheel user's
+    `firmware_params/ekf2_vision.params`), else FileNotFoundError naming both."""
+    from pathlib import Path
+
+    from rotorloc.companion.package_files import packaged_path
+
+    if Path(name).exists():
+        return name
+    packaged = packaged_path(name)
+    if packaged is not None:
+        return str(packaged)
+    raise FileNotFoundError(f"parameter file {name} not found (nor packaged: `rotorloc files list`)")
+
+
 def _status(args: argparse.Namespace) -> int:
     import asyncio
     import json
-    import sys
 
+    from rotorloc.companion.exit_codes import Unavailable
     from rotorloc.companion.link_status import link_status
     from rotorloc.companion.mavlink.link import LinkConfig
+    from rotorloc.companion.preflight import check_link_url
+
+    check_link_url(args.url, "--url")
 
     cfg = LinkConfig(
         args.url,
@@ -77,21 +99,23 @@ def _status(args: argparse.Namespace) -> int:
     try:
         report = asyncio.run(link_status(cfg, args.seconds, args.timeout))
     except TimeoutError as exc:
-        print(f"rotorloc: error: {exc}", file=sys.stderr)
-        return 2
+        raise Unavailable(str(exc)) from None
     print(json.dumps(report, indent=1))
     return 0
 
 
 def _run(args: argparse.Namespace) -> int:
     import asyncio
-    import sys
 
+    from rotorloc.companion.exit_codes import Unavailable
+    from rotorloc.companion.preflight import check_link_url
+
+    args.file = params_file(args.file)
+    check_link_url(args.url, "--url")
     try:
         return asyncio.run(_run_async(args))
     except TimeoutError as exc:  # no flight controller on the link
-        print(f"rotorloc: error: {exc}", file=sys.stderr)
-        return 2
+        raise Unavailable(str(exc)) from None
 
 
 async def _run_async(args: argparse.Namespace) -> int:

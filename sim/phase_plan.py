@@ -19,7 +19,6 @@ or enormous β, because the governor must be able to receive anything. Use
 from __future__ import annotations
 
 import json
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -29,24 +28,16 @@ import torch
 from rotorloc.sim.constants import HOVER_SHAFT_RATE_RAD_S, PERIOD_S
 from rotorloc.sim.limits import PhysicalLimits
 from rotorloc.sim.modulation import accel_samples, hover_rate, phase_samples, rate_samples
+
+# The file format is torch-free, so that commands check a plan before importing torch.
+from rotorloc.sim.plan_format import (  # noqa: F401  (PlanFormatError re-exported)
+    PLAN_FORMAT,
+    PLAN_VERSION,
+    PlanFormatError,
+    read_plan_fields,
+    read_plan_json,
+)
 from rotorloc.sim.waveform import GRID_SAMPLES
-
-PLAN_FORMAT = "rotorloc.phase_plan"
-PLAN_VERSION = 1
-_PLAN_KEYS = {
-    "format",
-    "version",
-    "name",
-    "period_s",
-    "beta_rad_s",
-    "offset_rad",
-    "limits",
-    "provenance",
-}
-
-
-class PlanFormatError(ValueError):
-    """A plan file that cannot be read as a phase plan; the message says where and why."""
 
 
 @dataclass(eq=False)  # arrays inside: compare fields explicitly, not with ==
@@ -165,57 +156,15 @@ class PhasePlan:
     @classmethod
     def from_dict(cls, data: Any, source: str = "plan") -> PhasePlan:
         """Parse the JSON structure; every problem raises PlanFormatError naming the field."""
-        if not isinstance(data, dict):
-            raise PlanFormatError(
-                f"{source}: expected a JSON object at top level, got {type(data).__name__}"
-            )
-        if data.get("format") != PLAN_FORMAT:
-            raise PlanFormatError(
-                f"{source}: 'format' must be {PLAN_FORMAT!r}, got {data.get('format')!r}"
-            )
-        if data.get("version") != PLAN_VERSION:
-            raise PlanFormatError(
-                f"{source}: unsupported plan version {data.get('version')!r}; "
-                f"this reader knows {PLAN_VERSION}"
-            )
-        unknown = sorted(set(data) - _PLAN_KEYS)
-        if unknown:
-            raise PlanFormatError(
-                f"{source}: unknown keys {unknown}; allowed keys are {sorted(_PLAN_KEYS)}"
-            )
-        for key in ("beta_rad_s", "period_s"):
-            if key not in data:
-                raise PlanFormatError(f"{source}: missing required key {key!r}")
-        beta = _numeric_array(data["beta_rad_s"], f"{source}: 'beta_rad_s'", ndim=2)
-        offset = data.get("offset_rad")
-        if offset is not None:
-            offset = _numeric_array(offset, f"{source}: 'offset_rad'", ndim=1)
-        period = data["period_s"]
-        if (
-            isinstance(period, bool)
-            or not isinstance(period, int | float)
-            or not (math.isfinite(period) and period > 0)
-        ):
-            raise PlanFormatError(
-                f"{source}: 'period_s' must be a positive number of seconds, got {period!r}"
-            )
-        provenance = data.get("provenance", {})
-        if not isinstance(provenance, dict):
-            raise PlanFormatError(
-                f"{source}: 'provenance' must be an object, got {type(provenance).__name__}"
-            )
-        name = data.get("name", Path(source).stem)
-        if not isinstance(name, str):
-            raise PlanFormatError(f"{source}: 'name' must be a string, got {name!r}")
-        limits = data.get("limits")
+        f = read_plan_fields(data, source)
         try:
-            limits = None if limits is None else PhysicalLimits.from_dict(limits)
+            limits = None if f["limits"] is None else PhysicalLimits.from_dict(f["limits"])
             return cls(
-                beta=beta,
-                period_s=float(period),
-                name=name,
-                provenance=provenance,
-                offset_rad=offset,
+                beta=np.array(f["beta"], dtype=np.float64),
+                period_s=f["period_s"],
+                name=f["name"],
+                provenance=f["provenance"],
+                offset_rad=None if f["offset_rad"] is None else np.array(f["offset_rad"], dtype=np.float64),
                 limits=limits,
             )
         except ValueError as exc:
@@ -224,43 +173,4 @@ class PhasePlan:
     @classmethod
     def load(cls, path: str | Path) -> PhasePlan:
         """Read a plan file written by `save`; raises PlanFormatError on a malformed file."""
-        path = Path(path)
-        try:
-            text = path.read_text()
-        except FileNotFoundError:
-            raise FileNotFoundError(f"phase plan file not found: {path}") from None
-        try:
-            data = json.loads(text, parse_constant=_reject_constant)
-        except json.JSONDecodeError as exc:
-            raise PlanFormatError(f"{path}: not valid JSON ({exc})") from None
-        except ValueError as exc:
-            raise PlanFormatError(f"{path}: {exc}") from None
-        return cls.from_dict(data, source=str(path))
-
-
-def _reject_constant(token: str) -> float:
-    raise ValueError(f"non-finite number {token} in plan file; plan files hold finite numbers only")
-
-
-def _numeric_array(value: Any, what: str, ndim: int) -> np.ndarray:
-    def numeric(x: Any) -> bool:
-        return isinstance(x, int | float) and not isinstance(x, bool)
-
-    rows = value if ndim == 2 else [value]
-    if not isinstance(value, list) or not value or not all(isinstance(r, list) and r for r in rows):
-        shape = (
-            "a non-empty list of non-empty lists (rotors × harmonics)"
-            if ndim == 2
-            else "a non-empty list"
-        )
-        raise PlanFormatError(f"{what} must be {shape} of numbers, got {value!r:.80}")
-    if len({len(r) for r in rows}) != 1:
-        raise PlanFormatError(
-            f"{what} rows have different lengths {[len(r) for r in rows]}; expected a rectangle"
-        )
-    for i, r in enumerate(rows):
-        for j, x in enumerate(r):
-            if not numeric(x):
-                where = f"[{i}][{j}]" if ndim == 2 else f"[{j}]"
-                raise PlanFormatError(f"{what}{where} must be a number, got {x!r}")
-    return np.array(value, dtype=np.float64)
+        return cls.from_dict(read_plan_json(path), source=str(Path(path)))

@@ -5,7 +5,7 @@ import tomllib
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-TOP = ("sim", "models", "companion")
+TOP = ("sim", "models", "companion", "firmware_params", "configs")  # the last two: data only
 
 
 def _pyproject() -> dict:

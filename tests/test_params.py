@@ -156,5 +156,5 @@ def test_params_cli_without_a_flight_controller_fails_clearly(tmp_path: Path) ->
             cwd=ROOT,
             timeout=60,
         )
-    assert r.returncode == 2
+    assert r.returncode == 4  # ExitCode.UNAVAILABLE: nobody answered (systemd would retry)
     assert "no HEARTBEAT from flight controller 1/1" in r.stderr

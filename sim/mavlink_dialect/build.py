@@ -1,7 +1,8 @@
 """Build the project dialect with pymavlink's mavgen at run time, cached by content hash.
 
 The generated Python module goes to a per-user cache directory
-(`$ROTORLOC_CACHE_DIR`, else `$XDG_CACHE_HOME/rotorloc`, else `~/.cache/rotorloc`), under
+(`$ROTORLOC_CACHE_DIR`, else systemd's `$CACHE_DIRECTORY` of a unit with `CacheDirectory=`,
+else `$XDG_CACHE_HOME/rotorloc`, else `~/.cache/rotorloc`), under
 `mavlink/<sha256 of inputs>/`, never into site-packages. The key covers the project XML,
 pymavlink's common.xml and pymavlink's version, so any change rebuilds.
 """
@@ -41,6 +42,8 @@ def cache_root() -> Path:
     """Per-user cache directory for generated dialects."""
     if env := os.environ.get("ROTORLOC_CACHE_DIR"):
         return Path(env)
+    if env := os.environ.get("CACHE_DIRECTORY"):  # systemd.exec(5): colon-separated, ours first
+        return Path(env.split(":")[0])
     base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
     return Path(base) / "rotorloc"
 
