@@ -9,13 +9,14 @@ from __future__ import annotations
 
 import math
 import tomllib
-import types
 import typing
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
 from rotorloc.companion.mavlink.link import LinkConfig
+from rotorloc.companion.mavlink.urls import parse_url
+from rotorloc.sim.config_types import FieldTypeError, check_value
 
 
 class ConfigError(ValueError):
@@ -113,37 +114,10 @@ _SECTIONS = {
 
 
 def _check_type(value: Any, hint: Any, where: str) -> Any:
-    origin = typing.get_origin(hint)
-    if origin in (typing.Union, types.UnionType):
-        errors = []
-        for arm in typing.get_args(hint):
-            if arm is type(None):
-                continue
-            try:
-                return _check_type(value, arm, where)
-            except ConfigError as exc:
-                errors.append(str(exc))
-        raise ConfigError(errors[-1] if errors else f"{where}: unexpected value {value!r}")
-    if origin in (list, tuple):
-        if not isinstance(value, list | tuple):
-            raise ConfigError(f"{where}: expected an array, got {value!r}")
-        args = typing.get_args(hint)
-        item = args[0] if args else Any
-        out = [_check_type(v, item, f"{where}[{i}]") for i, v in enumerate(value)]
-        return tuple(out) if origin is tuple else out
-    if hint is Any:
-        return value
-    if hint is float:
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise ConfigError(f"{where}: expected a number, got {value!r}")
-        return float(value)
-    if hint is int and (isinstance(value, bool) or not isinstance(value, int)):
-        raise ConfigError(f"{where}: expected an integer, got {value!r}")
-    if hint is bool and not isinstance(value, bool):
-        raise ConfigError(f"{where}: expected true or false, got {value!r}")
-    if hint is str and not isinstance(value, str):
-        raise ConfigError(f"{where}: expected a string, got {value!r}")
-    return value
+    try:
+        return check_value(value, hint, where)
+    except FieldTypeError as exc:
+        raise ConfigError(str(exc)) from None
 
 
 def _build(cls: type, data: Any, section: str) -> Any:
@@ -221,6 +195,11 @@ def config_from_dict(data: dict[str, Any], base_dir: Path | None = None) -> Comp
         raise ConfigError(f"[{unknown[0]}]: unknown section (known: {', '.join(_SECTIONS)})")
     if "link" not in data or "url" not in data.get("link", {}):
         raise ConfigError('link.url is required, e.g. url = "udpout://127.0.0.1:14580"')
+    url = _check_type(data["link"]["url"], str, "link.url")
+    try:
+        parse_url(url)
+    except ValueError as exc:
+        raise ConfigError(f"link.url: {exc}") from None
     parts = {name: _build(cls, data.get(name, {}), name) for name, cls in _SECTIONS.items()}
     cfg = CompanionConfig(**parts)
     if base_dir is not None:

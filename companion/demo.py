@@ -49,6 +49,15 @@ from rotorloc.companion.config import (
     validate,
 )
 from rotorloc.companion.daemon import Companion
+from rotorloc.companion.demo_report import (
+    Progress,
+    explain,
+    health_counts,
+    json_safe,
+    print_summary,
+    say,
+    stats_counts,
+)
 from rotorloc.companion.mavlink.link import LinkConfig
 from rotorloc.sim.demo.world import SimWorld, WorldConfig
 
@@ -179,9 +188,12 @@ async def _run_companion_process(world: SimWorld, opts: DemoOptions, block: int)
 
     reader = asyncio.create_task(read_logs())
     t0, world_t0 = time.monotonic(), world.clock.now()
+    say(f"the companion runs as its own process (rotorloc companion --config {cfg_path}); its counts every 5 s")
+    reporter = Progress(world, lambda: health_counts(health))
     try:
         while time.monotonic() - t0 < opts.duration_s and proc.returncode is None:
             await asyncio.sleep(0.2)
+            reporter.maybe_print(time.monotonic() - t0)
     finally:
         if proc.returncode is None:
             proc.send_signal(signal.SIGTERM)
@@ -247,7 +259,7 @@ async def run_demo(opts: DemoOptions, view: Any = None) -> dict[str, Any]:
         summary = await _run_demo(opts, view)
     finally:
         torch.set_num_threads(threads)
-    summary.update({"estimator_config": opts.estimator, "plan": opts.plan})
+    summary.update({"estimator_config": opts.estimator, "plan": opts.plan, "duration_s": opts.duration_s})
     return summary
 
 
@@ -270,7 +282,10 @@ async def _run_demo(opts: DemoOptions, view: Any) -> dict[str, Any]:
     world = SimWorld(WorldConfig(flight_script=opts.flight_script, noise_std=opts.noise_std))
     world.fc.sink.max_age_s = 5.0  # accept late stamps so that their latency is measured
     plan = load_plan(opts.plan)
+    t_warm = time.monotonic()
+    say(f"warming up the microphones' model for plan {plan.name} (before the clock runs)")
     world.mics.warm_up(np.asarray(plan.beta, dtype=np.float64), plan.period_s)  # before the clock runs
+    say(f"warm-up done in {time.monotonic() - t_warm:.1f} s; flying {opts.duration_s:g} s: {opts.flight_script}")
     async with world:
         if why is None:
             from rotorloc.sim.demo.jack_audio import JackWorldAudio
@@ -305,18 +320,23 @@ async def _run_demo(opts: DemoOptions, view: Any) -> dict[str, Any]:
             from rotorloc.companion.liveview import LiveView
 
             view = LiveView.from_config(cfg.view, world.scene, truth=world.fc.flight.pose, world_time=world.world_time)
+        t_load = time.monotonic()
+        say(f"loading the estimator {opts.estimator}")
         comp = Companion(cfg, audio_source=source, view=view)
+        say(f"estimator ready in {time.monotonic() - t_load:.1f} s; the companion starts (in this process)")
         t0 = time.monotonic()
         task = asyncio.create_task(comp.run(install_signals=False))
+        reporter = Progress(world, lambda: stats_counts(comp))
         try:
             while time.monotonic() - t0 < opts.duration_s and not task.done():
                 await asyncio.sleep(0.2)
+                reporter.maybe_print(time.monotonic() - t0)
         finally:
             comp.stop_event.set()
             with contextlib.suppress(Exception):
                 await asyncio.wait_for(task, 10.0)
         await asyncio.sleep(0.1)
-        return summarize(world, comp, time.monotonic() - t0, "inprocess")
+        return summarize(world, comp, time.monotonic() - t0, "inprocess") | reporter.summary()
 
 
 def _median_p95_ms(xs: Any) -> list[float]:
@@ -324,19 +344,12 @@ def _median_p95_ms(xs: Any) -> list[float]:
     return [round(1e3 * v[len(v) // 2], 1), round(1e3 * v[int(0.95 * (len(v) - 1))], 1)] if v else []
 
 
-def print_summary(summary: dict[str, Any], rrd: str | None) -> None:
-    print("rotorloc demo: simulated flight in the 5 m room, companion in the loop")
-    for k, v in summary.items():
-        print(f"  {k:36s} {v:.4g}" if isinstance(v, float) else f"  {k:36s} {v}")
-    if rrd:
-        print(f"  live view recording                  {rrd}  (rerun {rrd})")
-
-
 def main(opts: DemoOptions) -> int:
     if opts.view == "save":
         Path(opts.rrd).parent.mkdir(parents=True, exist_ok=True)
     summary = asyncio.run(run_demo(opts))
+    summary = json_safe(summary) | {"why": explain(summary)}
     print_summary(summary, opts.rrd if opts.view == "save" else None)
     Path("out").mkdir(exist_ok=True)
-    Path("out/demo_summary.json").write_text(json.dumps(summary, indent=2, default=str))
+    Path("out/demo_summary.json").write_text(json.dumps(summary, indent=2, default=str, allow_nan=False))
     return 0 if summary["estimates_published"] > 0 else 1

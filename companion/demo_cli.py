@@ -1,13 +1,19 @@
-"""`rotorloc demo`: the simulated flight loop — the README's first command."""
+"""`rotorloc demo`: the simulated flight loop — the README's first command.
+
+The plan file, the checkpoint folder, the live view's ports and the estimator's name are
+checked before the world starts (the plan before torch is imported): a mistake is one line.
+"""
 
 from __future__ import annotations
 
 import argparse
 
+from rotorloc.sim.cli_types import positive_float
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("demo", help="fly the simulated drone with the companion in the loop")
-    p.add_argument("--duration", type=float, default=60.0, help="seconds of flight (default 60)")
+    p.add_argument("--duration", type=positive_float, default=60.0, help="seconds of flight")
     p.add_argument(
         "--audio",
         choices=["auto", "jack", "inprocess"],
@@ -16,13 +22,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         "process where jackd, PortAudio and JACK-Client are present, else the in-process "
         "source (said on stderr); jack: JACK or fail; inprocess: the last-resort source",
     )
-    p.add_argument("--view", choices=["none", "spawn", "web", "save"], default="save")
+    p.add_argument("--view", choices=["none", "spawn", "web", "save"], default="save", help="live view")
     p.add_argument("--view-file", default="out/demo.rrd", help=".rrd written with --view save")
     p.add_argument(
         "--estimator",
         default="physics",
         help="localizer.estimator: physics (maximum likelihood, default) or neural (the shipped "
-        "checkpoint models/data/neural_small unless --checkpoint)",
+        "checkpoint models/data/neural_small unless --checkpoint); any of models.estimators",
     )
     p.add_argument("--checkpoint", default=None, help="checkpoint directory for --estimator neural")
     p.add_argument(
@@ -31,22 +37,62 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="preset:NAME or a plan .json (default: slow_sine; with --estimator neural the "
         "checkpoint's own plan.json)",
     )
-    p.add_argument("--script", default=None, help="flight script (sim.mock_fc.flight)")
+    p.add_argument("--script", default=None, help="flight script (sim.mock_fc.flight; default: the demo's)")
     p.set_defaults(handler=run)
 
 
-def run(args: argparse.Namespace) -> int:
-    from rotorloc.companion.demo import DEMO_SCRIPT, DemoOptions, main
+def preflight(args: argparse.Namespace) -> None:
+    """What can be checked without torch: the plan file, the checkpoint folder, the ports."""
+    from pathlib import Path
 
-    return main(
-        DemoOptions(
-            duration_s=args.duration,
-            flight_script=args.script or DEMO_SCRIPT,
-            audio=args.audio,
-            view=args.view,
-            rrd=args.view_file,
-            estimator=args.estimator,
-            checkpoint=args.checkpoint,
-            plan=args.plan,
-        )
+    from rotorloc.companion.exit_codes import CliError
+    from rotorloc.companion.preflight import check_tcp_port_free
+    from rotorloc.sim.plan_format import check_plan_file
+
+    if args.plan is not None and not args.plan.startswith("preset:"):
+        if not args.plan.endswith(".json"):
+            raise CliError(f"--plan {args.plan!r}: expected preset:NAME or a plan .json file")
+        check_plan_file(args.plan)
+    if args.checkpoint is not None and not Path(args.checkpoint).is_dir():
+        raise CliError(f"--checkpoint {args.checkpoint}: no such checkpoint directory")
+    if args.view == "web":
+        from rotorloc.companion.config import ViewConfig
+
+        port = ViewConfig().web_port
+        for p in (port, port + 1):  # the web viewer and its gRPC proxy
+            check_tcp_port_free("127.0.0.1", p, "--view web")
+
+
+def check_estimator(name: str) -> None:
+    """The estimator is registered (models.estimators; `physics` is `ml`)."""
+    from rotorloc.companion.exit_codes import CliError
+    from rotorloc.models.estimators import ESTIMATORS
+
+    if ("ml" if name == "physics" else name) not in ESTIMATORS:
+        known = ", ".join(["physics", *sorted(ESTIMATORS)])
+        raise CliError(f"--estimator {name!r} is unknown (known: {known})")
+
+
+def run(args: argparse.Namespace) -> int:
+    preflight(args)
+    check_estimator(args.estimator)
+    from rotorloc.companion.demo import DEMO_SCRIPT, DemoOptions, main
+    from rotorloc.companion.estimator import EstimatorLoadError
+    from rotorloc.companion.exit_codes import CliError, ExitCode
+
+    opts = DemoOptions(
+        duration_s=args.duration,
+        flight_script=args.script or DEMO_SCRIPT,
+        audio=args.audio,
+        view=args.view,
+        rrd=args.view_file,
+        estimator=args.estimator,
+        checkpoint=args.checkpoint,
+        plan=args.plan,
     )
+    if getattr(args, "log_level", None):
+        opts.log_level = args.log_level
+    try:
+        return main(opts)
+    except EstimatorLoadError as exc:
+        raise CliError(str(exc), ExitCode.ESTIMATOR) from None

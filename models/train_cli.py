@@ -10,16 +10,27 @@ import argparse
 import dataclasses
 import math
 import sys
+from pathlib import Path
 
 
 def train_command(args: argparse.Namespace) -> int:
-    from rotorloc.models.neural.checkpoint import CheckpointError
     from rotorloc.models.neural.config import load_train_config
-    from rotorloc.models.neural.train import train
 
-    cfg = load_train_config(args.config)
+    cfg = load_train_config(args.config)  # checked before torch is imported
     if args.seed is not None:  # another draw of the same run (initial weights, data, noise)
         cfg = dataclasses.replace(cfg, seed=args.seed)
+    if cfg.init_from is not None and not Path(cfg.init_from).is_dir():
+        raise ValueError(f"{args.config}: init_from {cfg.init_from!r} is not a run directory")
+    print(
+        f"rotorloc train: {cfg.name}: {cfg.total_epochs} epochs × {cfg.steps_per_epoch} steps of "
+        f"{cfg.batch_size} windows on {args.device}; run directory {args.out}",
+        file=sys.stderr,
+        flush=True,
+    )
+    check_device(args.device)
+    from rotorloc.models.neural.checkpoint import CheckpointError
+    from rotorloc.models.neural.train import train
+
     try:
         metrics = train(
             cfg,
@@ -31,8 +42,38 @@ def train_command(args: argparse.Namespace) -> int:
         )
     except CheckpointError as exc:
         raise ValueError(str(exc)) from None
-    print(f"trained {cfg.name}: {metrics}")
+    print(format_metrics(cfg.name, args.out, metrics))
     return 0
+
+
+def check_device(device: str) -> None:
+    """A device this torch build can use (`--device cuda` on a CPU build: one line, exit 2)."""
+    import torch
+
+    try:
+        dev = torch.device(device)
+    except RuntimeError:
+        raise ValueError(f"--device {device!r}: not a torch device (cpu, cuda, cuda:1, mps)") from None
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        why = "this torch build has no CUDA" if torch.version.cuda is None else "no CUDA GPU is visible"
+        raise ValueError(f"--device {device}: {why} (torch {torch.__version__}); use --device cpu")
+    if dev.type == "cuda" and dev.index is not None and dev.index >= torch.cuda.device_count():
+        raise ValueError(f"--device {device}: only {torch.cuda.device_count()} CUDA device(s) visible")
+    if dev.type == "mps" and not torch.backends.mps.is_available():
+        raise ValueError(f"--device {device}: MPS is not available on this machine; use --device cpu")
+
+
+def format_metrics(name: str, out: str, metrics: dict) -> str:
+    """The end of a training run as a person reads it: one line per number, units named."""
+    lines = [f"trained {name} → {out}"]
+    for key, value in metrics.items():
+        label = key.replace("_", " ")
+        if isinstance(value, float):
+            shown = f"{value:.4g}" + (" m" if key.endswith("_m") else " s" if key.endswith("_s") else "")
+        else:
+            shown = str(value)
+        lines.append(f"  {label:32s} {shown}")
+    return "\n".join(lines)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

@@ -10,9 +10,12 @@ from __future__ import annotations
 import dataclasses
 import math
 import tomllib
+import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+from rotorloc.sim.config_types import check_value
 
 
 @dataclass(frozen=True)
@@ -165,17 +168,19 @@ def _jsonable(value: Any) -> Any:
 
 
 def _build(cls: type, data: dict[str, Any], base: Any, where: str) -> Any:
+    """`base` with the keys of `data` replaced, each checked against its field's type."""
     names = {f.name: f for f in dataclasses.fields(cls)}
     unknown = sorted(set(data) - set(names))
     if unknown:
         raise ValueError(f"{where}: unknown key(s) {unknown}; valid keys: {sorted(names)}")
+    hints = typing.get_type_hints(cls)
     values = {}
     for key, value in data.items():
-        if isinstance(value, list):
-            value = tuple(value)
         if isinstance(value, str) and value.lower() in ("inf", "+inf"):
             value = math.inf
-        values[key] = value
+        elif isinstance(value, list):
+            value = [math.inf if isinstance(v, str) and v.lower() in ("inf", "+inf") else v for v in value]
+        values[key] = check_value(value, hints[key], f"{where}: {key}")
     return dataclasses.replace(base, **values)
 
 
