@@ -226,6 +226,32 @@ class InProcessSource:
             self._thread = None
 
 
+class OpenFailures:
+    """An audio device that cannot be opened is logged once, then every REPEAT_S with the
+    count (the reopen loop retries every reopen_backoff_s: 0.5 s would flood the journal)."""
+
+    REPEAT_S = 60.0
+
+    def __init__(self) -> None:
+        self.count = 0
+        self.first_s = self.last_log_s = 0.0
+
+    def log(self, exc: Exception) -> None:
+        now = time.monotonic()
+        self.count += 1
+        if self.count == 1:
+            self.first_s = self.last_log_s = now
+            log.warning("audio open failed: %s (retrying; repeated every %.0f s while it fails)", exc, self.REPEAT_S)
+        elif now - self.last_log_s >= self.REPEAT_S:
+            self.last_log_s = now
+            log.warning("audio open still failing: %d attempts in %.0f s: %s", self.count, now - self.first_s, exc)
+
+    def opened(self) -> None:
+        if self.count:
+            log.info("audio device opened after %d failed attempts", self.count)
+        self.count = 0
+
+
 async def capture_task(
     source: AudioSource,
     ring: AudioRing,
@@ -235,6 +261,7 @@ async def capture_task(
 ) -> None:
     """Run the source; reopen it when audio stops. Cancel to stop (the source is closed)."""
     flowing: bool | None = None  # None: not yet known
+    failed = OpenFailures()
     try:
         while True:
             try:
@@ -243,9 +270,10 @@ async def capture_task(
                 if flowing is not False:
                     flowing = False
                     await _maybe_await(on_lost(f"audio device unavailable: {exc}"))
-                log.warning("audio open failed: %s", exc)
+                failed.log(exc)
                 await asyncio.sleep(cfg.reopen_backoff_s)
                 continue
+            failed.opened()
             opened = time.monotonic()
             while True:
                 await asyncio.sleep(min(0.1, cfg.stall_timeout_s / 4))

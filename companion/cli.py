@@ -87,8 +87,8 @@ def error_message(exc: BaseException) -> str:
     """One line naming what is wrong (a KeyError's message without its repr quotes)."""
     if isinstance(exc, KeyError) and exc.args:
         text = str(exc.args[0])
-    elif isinstance(exc, OSError) and exc.filename is not None and exc.strerror:
-        text = f"{exc.filename}: {exc.strerror}"
+    elif isinstance(exc, OSError) and exc.strerror:
+        text = exc.strerror if exc.filename is None else f"{exc.filename}: {exc.strerror}"
     else:
         text = str(exc) or type(exc).__name__
     return " ".join(text.split())
@@ -120,10 +120,7 @@ def main(argv: list[str] | None = None) -> int:
         code = exit_code_of(exc)
         if code is None:
             raise
-        if isinstance(exc, OSError) and exc.errno == errno.EADDRINUSE:
-            print(f"rotorloc: error: address already in use: {error_message(exc)}", file=sys.stderr)
-        else:
-            print(f"rotorloc: error: {error_message(exc)}", file=sys.stderr)
+        print(f"rotorloc: error: {error_message(exc)}", file=sys.stderr)
         return int(code)
     return int(result or 0)
 

@@ -96,8 +96,8 @@ def explain(summary: dict[str, Any]) -> list[str]:
         if windows == 0 and waited:
             top = max(waited, key=waited.get)
             why.append(
-                f"no analysis window was formed: the modulation mostly waited for '{top}' "
-                "(it runs only while the drone hovers in the altitude band); try a longer --duration"
+                f"no analysis window was formed: the modulation never ran; it waited for '{top}' "
+                f"in {waited[top]} of {sum(waited.values())} checks"
             )
         elif windows == 0:
             why.append(

@@ -16,6 +16,18 @@ import argparse
 DEFAULT_MODULATIONS = "constant,slow_sine,fast_sine,gradual_frequency,offset,offset_quadrature"
 
 
+def print_outputs(paths: list, show: tuple[str, ...] = (".md",)) -> None:
+    """The result a person came for, then where it was written: the text of each written
+    file ending in one of `show` (a Markdown table), skipping the `_full` variants."""
+    from pathlib import Path
+
+    for path in map(Path, paths):
+        if path.suffix in show and not path.stem.endswith("_full") and path.is_file():
+            print(path.read_text().rstrip(), end="\n\n")
+    for path in paths:
+        print(f"wrote {path}")
+
+
 def _csv(text: str) -> list[str]:
     return [t.strip() for t in text.split(",") if t.strip()]
 
@@ -149,16 +161,14 @@ def _table(args: argparse.Namespace) -> int:
         name=args.name,
         seed=args.seed,
     )
-    for path in run_table(spec):
-        print(path)
+    print_outputs(run_table(spec))
     return 0
 
 
 def _bound_maps(args: argparse.Namespace) -> int:
     from rotorloc.models.physics.bound_maps import bound_maps_command
 
-    for path in bound_maps_command(_csv(args.modulations), args.snr, args.scene, args.grid, args.azimuths, args.out):
-        print(path)
+    print_outputs(bound_maps_command(_csv(args.modulations), args.snr, args.scene, args.grid, args.azimuths, args.out))
     return 0
 
 
@@ -173,7 +183,7 @@ def _efficiency(args: argparse.Namespace) -> int:
     options = parse_options(args.option)
     allowed = {"ml"} | ({"mmse"} if args.estimator == "mmse" else set())
     if set(options) - allowed:
-        raise SystemExit(f"efficiency --estimator {args.estimator} takes options for {sorted(allowed)} only")
+        raise ValueError(f"efficiency --estimator {args.estimator} takes options for {', '.join(sorted(allowed))} only")
     posterior = None
     if args.estimator == "mmse":
         from rotorloc.models.physics.posterior_mean import PosteriorConfig
@@ -188,8 +198,7 @@ def _efficiency(args: argparse.Namespace) -> int:
     )
     print(HEADER, flush=True)
     rows = efficiency_sweep(spec, replace(MLConfig(), **options.get("ml", {})), posterior=posterior)
-    for path in write_report(rows, spec, args.out, "rotorloc " + " ".join(sys.argv[1:])):
-        print(path)
+    print_outputs(write_report(rows, spec, args.out, "rotorloc " + " ".join(sys.argv[1:])), show=())
     return 0
 
 
@@ -203,8 +212,7 @@ def _threshold(args: argparse.Namespace) -> int:
     torch.set_num_threads(1)
     print(HEADER, flush=True)
     cfg = ThresholdConfig(grid_spacing_m=args.grid_spacing, mmse_max_snr_db=args.mmse_max_snr)
-    for path in threshold_report(args.efficiency, args.out, "rotorloc " + " ".join(sys.argv[1:]), cfg):
-        print(path)
+    print_outputs(threshold_report(args.efficiency, args.out, "rotorloc " + " ".join(sys.argv[1:]), cfg), show=())
     return 0
 
 
@@ -233,8 +241,7 @@ def _slam(args: argparse.Namespace) -> int:
 def _design(args: argparse.Namespace) -> int:
     from rotorloc.models.physics.design_report import design_report
 
-    for path in design_report(
-        args.snr, args.objective, args.steps, args.grid, args.azimuths, _csv(args.compare), args.out
-    ):
-        print(path)
+    print_outputs(
+        design_report(args.snr, args.objective, args.steps, args.grid, args.azimuths, _csv(args.compare), args.out)
+    )
     return 0

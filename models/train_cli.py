@@ -12,6 +12,8 @@ import math
 import sys
 from pathlib import Path
 
+from rotorloc.models.eval_cli import print_outputs
+
 
 def train_command(args: argparse.Namespace) -> int:
     from rotorloc.models.neural.config import load_train_config
@@ -64,15 +66,22 @@ def check_device(device: str) -> None:
 
 
 def format_metrics(name: str, out: str, metrics: dict) -> str:
-    """The end of a training run as a person reads it: one line per number, units named."""
-    lines = [f"trained {name} → {out}"]
-    for key, value in metrics.items():
-        label = key.replace("_", " ")
-        if isinstance(value, float):
-            shown = f"{value:.4g}" + (" m" if key.endswith("_m") else " s" if key.endswith("_s") else "")
-        else:
-            shown = str(value)
-        lines.append(f"  {label:32s} {shown}")
+    """The end of a training run as a person reads it: the validation error first, then the
+    last epoch's numbers one per line (metrics.jsonl in the run directory has every epoch)."""
+    m = dict(metrics)
+    head = f"trained {name} → {out} (epoch {m.pop('epoch', '?')}, stage {m.pop('stage', '?')})"
+    lines = [head]
+    if "val_rms_m" in m:
+        rel = m.pop("val_rms_rel", None)
+        share = f" ({100 * rel:.1f} % of the position grid span)" if isinstance(rel, float) else ""
+        lines.append(f"  {'validation RMS error':28s} {100 * m.pop('val_rms_m'):.2f} cm{share}")
+    plan = Path(out) / "plan.json"
+    if plan.is_file():
+        lines.append(f"  {'phase plan':28s} {plan}")
+    units = {"seconds": " s (last epoch)"}
+    for key, value in m.items():
+        shown = f"{value:.4g}" if isinstance(value, float) else str(value)
+        lines.append(f"  {key.replace('_', ' '):28s} {shown}{units.get(key, '')}")
     return "\n".join(lines)
 
 
@@ -95,16 +104,17 @@ def report_command(args: argparse.Namespace) -> int:
     from rotorloc.models.neural.report import write_report
 
     posthoc = Path(args.posthoc) if args.posthoc else None
-    for path in write_report(
-        Path(args.run),
-        Path(args.out),
-        args.positions,
-        args.azimuths,
-        posthoc,
-        args.sweep_positions,
-        args.sweep_azimuths,
-    ):
-        print(path)
+    print_outputs(
+        write_report(
+            Path(args.run),
+            Path(args.out),
+            args.positions,
+            args.azimuths,
+            posthoc,
+            args.sweep_positions,
+            args.sweep_azimuths,
+        )
+    )
     return 0
 
 
@@ -129,8 +139,7 @@ def compare_command(args: argparse.Namespace) -> int:
 
     runs = _labelled_runs(args.run, "learned=runs/small-e20")
     cfg = EvalConfig(n_azimuths=args.azimuths, max_positions=args.positions)
-    for path in compare_modulations(runs, Path(args.out), cfg, args.name):
-        print(path)
+    print_outputs(compare_modulations(runs, Path(args.out), cfg, args.name))
     return 0
 
 
@@ -142,8 +151,7 @@ def snr_command(args: argparse.Namespace) -> int:
 
     runs = _labelled_runs(args.run, "noiseless=models/data/neural_small_posthoc")
     cfg = EvalConfig(n_azimuths=args.azimuths, max_positions=args.positions)
-    for path in snr_sweep(runs, Path(args.out), cfg, args.snr_db, args.name):
-        print(path)
+    print_outputs(snr_sweep(runs, Path(args.out), cfg, args.snr_db, args.name))
     return 0
 
 
@@ -154,8 +162,7 @@ def bound_command(args: argparse.Namespace) -> int:
     from rotorloc.models.neural.report import bound_ratio
 
     cfg = EvalConfig(n_azimuths=args.azimuths, max_positions=args.positions, sensor_snr_db=args.snr_db)
-    for path in bound_ratio(Path(args.run), Path(args.out), cfg, args.name):
-        print(path)
+    print_outputs(bound_ratio(Path(args.run), Path(args.out), cfg, args.name))
     return 0
 
 

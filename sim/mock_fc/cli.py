@@ -4,13 +4,15 @@ from __future__ import annotations
 
 import argparse
 
+from rotorloc.sim.cli_types import port
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("mock-fc", help="SITL-style mock PX4 flight controller (MAVLink over UDP)")
     p.add_argument("--host", default="127.0.0.1", help="address to bind (default loopback only)")
     p.add_argument(
         "--port",
-        type=int,
+        type=port,
         default=14580,
         help="UDP port to listen on (PX4 SITL's onboard link uses 14580; 0 = ephemeral)",
     )
@@ -33,14 +35,14 @@ def register(sub: argparse._SubParsersAction) -> None:
         default=None,
         help="flight script (sim/mock_fc/flight.py), e.g. 'hover:2;yaw:360:12'",
     )
-    p.add_argument("--drift-ppm", type=float, default=0.0, help="FC clock drift vs world time")
+    p.add_argument("--drift-ppm", type=float, default=0.0, help="FC clock drift vs world time (ppm)")
     p.add_argument(
         "--phase-noise-rad",
         type=float,
         default=0.002,
         help="stationary std of the shaft-angle loop's phase noise",
     )
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="seed of the simulated noise")
     p.add_argument(
         "--signing-key", default=None, help="MAVLink 2 signing key file (32 bytes or 64 hex)"
     )
@@ -55,15 +57,44 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _parse_host_port(text: str) -> tuple[str, int]:
-    host, sep, port = text.rpartition(":")
-    if not sep or not host or not port.isdigit():
+    import socket
+
+    host, sep, number = text.rpartition(":")
+    if not sep or not host or not number.isdigit() or not 0 < int(number) <= 65535:
         raise ValueError(f"--udpout {text!r}: expected HOST:PORT, e.g. 127.0.0.1:14540")
-    return host, int(port)
+    try:
+        socket.getaddrinfo(host, int(number), type=socket.SOCK_DGRAM)
+    except socket.gaierror as exc:
+        raise ValueError(f"--udpout {text!r}: host name {host!r} does not resolve ({exc.strerror})") from None
+    return host, int(number)
+
+
+def _check_port_free(host: str, number: int) -> None:
+    """Bind-test the listening port: `mock-fc` on a busy port is one line, not a traceback."""
+    import errno
+    import socket
+
+    if number == 0:
+        return
+    try:
+        addr = socket.getaddrinfo(host, number, type=socket.SOCK_DGRAM)[0]
+    except socket.gaierror as exc:
+        raise ValueError(f"--host {host!r} does not resolve ({exc.strerror})") from None
+    with socket.socket(addr[0], socket.SOCK_DGRAM) as s:
+        try:
+            s.bind(addr[4])
+        except OSError as exc:
+            if exc.errno == errno.EADDRINUSE:
+                taken = f"UDP port {number} on {host} is already in use (another mock-fc? choose --port)"
+                raise OSError(errno.EADDRINUSE, taken) from None
+            raise ValueError(f"--host {host} --port {number}: cannot bind ({exc.strerror})") from None
 
 
 def _run(args: argparse.Namespace) -> int:
     import asyncio
 
+    _check_port_free(args.host, args.port)  # before the imports of the simulation (seconds)
+    udpout = [_parse_host_port(u) for u in args.udpout]
     from rotorloc.sim.mock_fc.server import DEFAULT_RATES_HZ, MockFcConfig
 
     rates = dict(DEFAULT_RATES_HZ)
@@ -85,7 +116,7 @@ def _run(args: argparse.Namespace) -> int:
     cfg = MockFcConfig(
         host=args.host,
         port=args.port,
-        udpout=[_parse_host_port(u) for u in args.udpout],
+        udpout=udpout,
         rates_hz=rates,
         fc_drift_ppm=args.drift_ppm,
         phase_noise_std_rad=args.phase_noise_rad,
