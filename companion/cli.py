@@ -38,7 +38,9 @@ class DefaultsFormatter(argparse.HelpFormatter):
         default = action.default
         if (
             "default" in help_
-            or default in (None, False, argparse.SUPPRESS)
+            or default is None
+            or default is False
+            or default == argparse.SUPPRESS
             or default == []
             or not action.option_strings
         ):

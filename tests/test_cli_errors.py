@@ -232,12 +232,15 @@ def test_every_option_with_a_default_shows_it_in_help():
     for parser in _parsers(build_parser()):
         formatter = parser._get_formatter()
         for action in parser._actions:
-            if not action.option_strings or action.default in (None, False, [], "==SUPPRESS=="):
+            nothing = action.default is None or action.default is False or action.default in ([], "==SUPPRESS==")
+            if not action.option_strings or nothing:
                 continue
             if "default" not in formatter._get_help_string(action):
                 missing.append(f"{parser.prog} {action.option_strings[0]}")
     assert missing == []
-    assert "(default: 63)" in [p for p in _parsers(build_parser()) if p.prog == "rotorloc sim dataset"][0].format_help()
+    helps = {p.prog: " ".join(p.format_help().split()) for p in _parsers(build_parser())}
+    assert "positions per side (default: 63)" in helps["rotorloc sim dataset"]
+    assert "FC clock drift vs world time (ppm) (default: 0.0)" in helps["rotorloc mock-fc"]
 
 
 def test_eval_prints_the_table_then_where_it_wrote_it(tmp_path, capsys):
