@@ -76,7 +76,7 @@ def build_parser() -> argparse.ArgumentParser:
         type=str.upper,
         choices=LOG_LEVELS,
         default=None,
-        help="log level of the rotorloc loggers (default: INFO; the companion: its log.level)",
+        help="log level of the rotorloc loggers (default: WARNING; the companion: its config's log.level)",
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
@@ -112,7 +112,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     from rotorloc.companion.logs import setup_logging
 
-    setup_logging(args.log_level or "INFO", as_json=False)
+    setup_logging(args.log_level or "WARNING", as_json=False)
     try:
         result = args.handler(args)
     except KeyboardInterrupt:

@@ -166,9 +166,18 @@ def _table(args: argparse.Namespace) -> int:
 
 
 def _bound_maps(args: argparse.Namespace) -> int:
+    import json
+
     from rotorloc.models.physics.bound_maps import bound_maps_command
 
-    print_outputs(bound_maps_command(_csv(args.modulations), args.snr, args.scene, args.grid, args.azimuths, args.out))
+    paths = bound_maps_command(_csv(args.modulations), args.snr, args.scene, args.grid, args.azimuths, args.out)
+    print(f"Cramér–Rao bound at {args.snr:g} dB over the room (cm): median / RMS / worst single window, RMS aggregated")
+    for name, s in json.loads(paths[-1].read_text()).items():
+        print(
+            f"  {name:20s} {100 * s['median_single_m']:7.2f} {100 * s['rms_single_m']:7.2f} "
+            f"{100 * s['worst_single_m']:7.2f}   {100 * s['rms_aggregated_m']:7.2f}"
+        )
+    print_outputs(paths)
     return 0
 
 
