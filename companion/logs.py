@@ -24,6 +24,20 @@ class JsonFormatter(logging.Formatter):
         return json.dumps(out, default=str)
 
 
+class TextFormatter(logging.Formatter):
+    """Human-readable lines; a record's structured `fields` follow as key=value."""
+
+    def __init__(self) -> None:
+        super().__init__("%(asctime)s %(levelname)s %(name)s: %(message)s")
+
+    def format(self, record: logging.LogRecord) -> str:
+        text = super().format(record)
+        extra = getattr(record, "fields", None)
+        if isinstance(extra, dict) and extra:
+            text += " " + " ".join(f"{k}={v}" for k, v in extra.items())
+        return text
+
+
 class StderrHandler(logging.StreamHandler):
     """Writes to whatever `sys.stderr` is when a record is emitted (not the stream of the
     moment it was set up, which a test harness or a redirect may have closed since)."""
@@ -41,9 +55,7 @@ def setup_logging(level: str = "INFO", as_json: bool = True) -> None:
     root = logging.getLogger("rotorloc")
     root.handlers.clear()
     handler = StderrHandler()
-    handler.setFormatter(
-        JsonFormatter() if as_json else logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s")
-    )
+    handler.setFormatter(JsonFormatter() if as_json else TextFormatter())
     root.addHandler(handler)
     root.setLevel(level.upper())
     root.propagate = False

@@ -265,3 +265,11 @@ def test_train_ends_with_a_readable_summary(tmp_path):
     assert lines[1].split() == ["validation", "RMS", "error", "41.23", "cm", "(13.1", "%", "of", "the", "position",
                                 "grid", "span)"]
     assert "{" not in text
+
+
+def test_text_logs_show_the_structured_fields():
+    from rotorloc.companion.logs import TextFormatter
+
+    record = logging.LogRecord("rotorloc.daemon", logging.INFO, __file__, 1, "health", None, None)
+    record.fields = {"link": True, "windows": 3}
+    assert TextFormatter().format(record).endswith("INFO rotorloc.daemon: health link=True windows=3")
