@@ -16,6 +16,7 @@ installs into another tree (an image being built, or a test).
 
 from __future__ import annotations
 
+import contextlib
 import os
 import re
 import shutil
@@ -51,6 +52,20 @@ def default_executable() -> Path:
         return beside
     found = shutil.which("rotorloc")
     return Path(found) if found else beside
+
+
+# What the unit's ProtectHome=true and PrivateTmp=true hide from the service (systemd.exec(5)).
+HIDDEN = ("/home", "/root", "/run/user", "/tmp", "/var/tmp")
+
+
+def hidden_paths(executable: Path) -> list[Path]:
+    """The executable and its script's interpreter where the sandboxed service cannot see them."""
+    paths = [executable.resolve()]
+    with contextlib.suppress(OSError, UnicodeDecodeError):
+        first = executable.read_bytes()[:256].split(b"\n")[0].decode()
+        if first.startswith("#!"):
+            paths.append(Path(first[2:].split()[0]).resolve())
+    return [p for p in paths if any(p.is_relative_to(h) for h in HIDDEN)]
 
 
 def _names(path: Path) -> set[str]:
@@ -159,6 +174,11 @@ def install(root: Path, executable: Path, link_url: str | None, dry_run: bool, o
     if not dry_run and any(s.do for s in steps) and hasattr(os, "geteuid") and os.geteuid() != 0:
         if any(s.what.startswith(("create", "add")) for s in steps):
             raise CliError("creating the rotorloc user needs root: run it with sudo (or --dry-run)")
+    for p in hidden_paths(executable):
+        out(
+            f"  warn  {p} is hidden from the service by ProtectHome=/PrivateTmp=: install rotorloc "
+            "under /opt (python3 -m venv /opt/rotorloc/.venv with a system python), then --executable"
+        )
     for s in steps:
         if s.do is None:
             out(f"  ok    {s.what}")

@@ -191,3 +191,14 @@ def test_the_wheel_carries_the_config_the_unit_the_params_and_the_training_confi
         assert f"rotorloc/{p.relative_to(ROOT)}" in names
     assert "rotorloc/companion/data/rotorloc-companion.service" in names
     assert "rotorloc/companion/data/companion.toml" in names
+
+
+def test_install_companion_warns_when_the_service_could_not_see_its_executable(tmp_path, capsys):
+    _fake_root(tmp_path / "root")
+    exe = tmp_path / "rotorloc"
+    exe.write_text("#!/home/me/venv/bin/python\nimport sys\n")
+    exe.chmod(0o755)
+    assert Path("/home/me/venv/bin/python") in installer.hidden_paths(exe)
+    assert main(["install-companion", "--root", str(tmp_path / "root"), "--executable", str(exe), "--dry-run"]) == 0
+    assert "warn  /home/me/venv/bin/python is hidden from the service" in capsys.readouterr().out
+    assert installer.hidden_paths(Path("/usr/bin/env")) == []
