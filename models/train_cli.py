@@ -10,16 +10,29 @@ import argparse
 import dataclasses
 import math
 import sys
+from pathlib import Path
+
+from rotorloc.models.eval_cli import print_outputs
 
 
 def train_command(args: argparse.Namespace) -> int:
-    from rotorloc.models.neural.checkpoint import CheckpointError
     from rotorloc.models.neural.config import load_train_config
-    from rotorloc.models.neural.train import train
 
-    cfg = load_train_config(args.config)
+    cfg = load_train_config(args.config)  # checked before torch is imported
     if args.seed is not None:  # another draw of the same run (initial weights, data, noise)
         cfg = dataclasses.replace(cfg, seed=args.seed)
+    if cfg.init_from is not None and not Path(cfg.init_from).is_dir():
+        raise ValueError(f"{args.config}: init_from {cfg.init_from!r} is not a run directory")
+    print(
+        f"rotorloc train: {cfg.name}: {cfg.total_epochs} epochs × {cfg.steps_per_epoch} steps of "
+        f"{cfg.batch_size} windows on {args.device}; run directory {args.out}",
+        file=sys.stderr,
+        flush=True,
+    )
+    check_device(args.device)
+    from rotorloc.models.neural.checkpoint import CheckpointError
+    from rotorloc.models.neural.train import train
+
     try:
         metrics = train(
             cfg,
@@ -31,8 +44,45 @@ def train_command(args: argparse.Namespace) -> int:
         )
     except CheckpointError as exc:
         raise ValueError(str(exc)) from None
-    print(f"trained {cfg.name}: {metrics}")
+    print(format_metrics(cfg.name, args.out, metrics))
     return 0
+
+
+def check_device(device: str) -> None:
+    """A device this torch build can use (`--device cuda` on a CPU build: one line, exit 2)."""
+    import torch
+
+    try:
+        dev = torch.device(device)
+    except RuntimeError:
+        raise ValueError(f"--device {device!r}: not a torch device (cpu, cuda, cuda:1, mps)") from None
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        why = "this torch build has no CUDA" if torch.version.cuda is None else "no CUDA GPU is visible"
+        raise ValueError(f"--device {device}: {why} (torch {torch.__version__}); use --device cpu")
+    if dev.type == "cuda" and dev.index is not None and dev.index >= torch.cuda.device_count():
+        raise ValueError(f"--device {device}: only {torch.cuda.device_count()} CUDA device(s) visible")
+    if dev.type == "mps" and not torch.backends.mps.is_available():
+        raise ValueError(f"--device {device}: MPS is not available on this machine; use --device cpu")
+
+
+def format_metrics(name: str, out: str, metrics: dict) -> str:
+    """The end of a training run as a person reads it: the validation error first, then the
+    last epoch's numbers one per line (metrics.jsonl in the run directory has every epoch)."""
+    m = dict(metrics)
+    head = f"trained {name} → {out} (epoch {m.pop('epoch', '?')}, stage {m.pop('stage', '?')})"
+    lines = [head]
+    if "val_rms_m" in m:
+        rel = m.pop("val_rms_rel", None)
+        share = f" ({100 * rel:.1f} % of the position grid span)" if isinstance(rel, float) else ""
+        lines.append(f"  {'validation RMS error':28s} {100 * m.pop('val_rms_m'):.2f} cm{share}")
+    plan = Path(out) / "plan.json"
+    if plan.is_file():
+        lines.append(f"  {'phase plan':28s} {plan}")
+    units = {"seconds": " s (last epoch)"}
+    for key, value in m.items():
+        shown = f"{value:.4g}" if isinstance(value, float) else str(value)
+        lines.append(f"  {key.replace('_', ' '):28s} {shown}{units.get(key, '')}")
+    return "\n".join(lines)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -54,16 +104,17 @@ def report_command(args: argparse.Namespace) -> int:
     from rotorloc.models.neural.report import write_report
 
     posthoc = Path(args.posthoc) if args.posthoc else None
-    for path in write_report(
-        Path(args.run),
-        Path(args.out),
-        args.positions,
-        args.azimuths,
-        posthoc,
-        args.sweep_positions,
-        args.sweep_azimuths,
-    ):
-        print(path)
+    print_outputs(
+        write_report(
+            Path(args.run),
+            Path(args.out),
+            args.positions,
+            args.azimuths,
+            posthoc,
+            args.sweep_positions,
+            args.sweep_azimuths,
+        )
+    )
     return 0
 
 
@@ -88,8 +139,7 @@ def compare_command(args: argparse.Namespace) -> int:
 
     runs = _labelled_runs(args.run, "learned=runs/small-e20")
     cfg = EvalConfig(n_azimuths=args.azimuths, max_positions=args.positions)
-    for path in compare_modulations(runs, Path(args.out), cfg, args.name):
-        print(path)
+    print_outputs(compare_modulations(runs, Path(args.out), cfg, args.name))
     return 0
 
 
@@ -101,8 +151,7 @@ def snr_command(args: argparse.Namespace) -> int:
 
     runs = _labelled_runs(args.run, "noiseless=models/data/neural_small_posthoc")
     cfg = EvalConfig(n_azimuths=args.azimuths, max_positions=args.positions)
-    for path in snr_sweep(runs, Path(args.out), cfg, args.snr_db, args.name):
-        print(path)
+    print_outputs(snr_sweep(runs, Path(args.out), cfg, args.snr_db, args.name))
     return 0
 
 
@@ -113,8 +162,7 @@ def bound_command(args: argparse.Namespace) -> int:
     from rotorloc.models.neural.report import bound_ratio
 
     cfg = EvalConfig(n_azimuths=args.azimuths, max_positions=args.positions, sensor_snr_db=args.snr_db)
-    for path in bound_ratio(Path(args.run), Path(args.out), cfg, args.name):
-        print(path)
+    print_outputs(bound_ratio(Path(args.run), Path(args.out), cfg, args.name))
     return 0
 
 
