@@ -134,27 +134,33 @@ def image_points(setup: OracleSetup, point: np.ndarray) -> list[tuple[np.ndarray
     return out
 
 
-def _rot(alpha: float) -> np.ndarray:
-    c, s = math.cos(alpha), math.sin(alpha)
-    return np.array([[c, -s], [s, c]])
+def _rot(alpha: np.ndarray | float) -> np.ndarray:
+    """Counter-clockwise rotation matrices (…, 2, 2)."""
+    c, s = np.cos(alpha), np.sin(alpha)
+    return np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)
 
 
 def world_geometry(setup: OracleSetup, pose: np.ndarray) -> tuple[list[np.ndarray], np.ndarray]:
-    """Per rotor the world positions of its sources (S, 2), and the microphones (M, 2)."""
-    rot, xy = _rot(float(pose[2])), np.asarray(pose[:2], dtype=float)
-    mics = setup.mics_m @ rot.T + xy
-    srcs = [(setup.rotor_centres_m[r] + setup.source_offsets_m) @ rot.T + xy for r in range(len(setup.spin))]
-    return srcs, mics
+    """Per rotor the world positions of its sources (…, S, 2), and the microphones (…, M, 2),
+    for poses (…, 3)."""
+    pose = np.asarray(pose, dtype=float)
+    rot, xy = _rot(pose[..., 2]), pose[..., None, :2]
+
+    def place(body: np.ndarray) -> np.ndarray:
+        return np.einsum("...ij,pj->...pi", rot, body) + xy
+
+    srcs = [place(setup.rotor_centres_m[r] + setup.source_offsets_m) for r in range(len(setup.spin))]
+    return srcs, place(setup.mics_m)
 
 
 def path_terms(setup: OracleSetup, pose: np.ndarray):
-    """Yield (rotor, distances (M, S), gains (M, S), coefficients (S, H)) for every image path."""
+    """Yield (rotor, distances (…, M, S), gains (…, M, S), coefficients (S, H)) for every image path."""
     check_ring_layout(setup)
     srcs, mics = world_geometry(setup, pose)
     for r, src in enumerate(srcs):
         _, coef = rotor_sources(setup, r)
         for img, gain in image_points(setup, src):
-            d = np.linalg.norm(mics[:, None, :] - img[None, :, :], axis=-1)  # (M, S)
+            d = np.linalg.norm(mics[..., :, None, :] - img[..., None, :, :], axis=-1)  # (…, M, S)
             yield r, d, gain / (4 * math.pi * d), coef
 
 
@@ -179,12 +185,12 @@ def signals(
 
 
 def steady_amplitudes(setup: OracleSetup, pose: np.ndarray) -> np.ndarray:
-    """φ = 0: complex amplitude A_mh with p_m(t) = Re Σ_h A_mh exp(i 2hΩ t), (M, H)."""
+    """φ = 0: complex amplitude A_mh with p_m(t) = Re Σ_h A_mh exp(i 2hΩ t), (…, M, H) for poses (…, 3)."""
     w = 2 * setup.harmonics * setup.shaft_rate_rad_s
-    amp = np.zeros((len(setup.mics_m), len(setup.harmonics)), dtype=complex)
+    amp = 0
     for _, d, g, coef in path_terms(setup, pose):
-        amp += np.einsum(
-            "ms,sh,msh->mh", g, coef, np.exp(-1j * w[None, None, :] * d[..., None] / setup.speed_of_sound_m_s)
+        amp = amp + np.einsum(
+            "...ms,sh,...msh->...mh", g, coef, np.exp(-1j * w * d[..., None] / setup.speed_of_sound_m_s)
         )
     return amp
 
@@ -192,7 +198,7 @@ def steady_amplitudes(setup: OracleSetup, pose: np.ndarray) -> np.ndarray:
 def steady_signals(
     setup: OracleSetup, pose: np.ndarray, n_samples: int = WINDOW_SAMPLES, t0_s: float = 0.0
 ) -> np.ndarray:
-    """(M, n_samples): `signals` with φ = 0 in closed form."""
+    """(…, M, n_samples) for poses (…, 3): `signals` with φ = 0 in closed form."""
     t = t0_s + np.arange(n_samples) / setup.model_rate_hz
     w = 2 * setup.harmonics * setup.shaft_rate_rad_s
     return (steady_amplitudes(setup, pose) @ np.exp(1j * w[:, None] * t[None, :])).real
@@ -221,3 +227,28 @@ def sensor_noise(clean: np.ndarray, snr_db: float, rng: np.random.Generator) -> 
     """White Gaussian noise with σ² = mean(clean²) 10^(−SNR/10) over the window (REFERENCE's sensor SNR)."""
     sigma = math.sqrt(float(np.mean(clean**2)) * 10 ** (-snr_db / 10))
     return sigma * rng.standard_normal(clean.shape)
+
+
+def fisher_fd(
+    setup: OracleSetup,
+    pose: np.ndarray,
+    snr_db: float,
+    phase_fn: PhaseFn | None = None,
+    n_samples: int = SAMPLES_PER_REV * PERIOD_REVS,
+    step_m: float = 1e-5,
+) -> tuple[np.ndarray, np.ndarray]:
+    """(F (…, 2, 2) in 1/m², σ² (…)) of the position over `n_samples` (default one period) at
+    `snr_db` for poses (…, 3) (one pose when modulated): F = Σ ∂s ∂sᵀ / σ² over microphones and
+    samples, central differences of the oracle's signal, σ² = mean(s²) 10^(−SNR/10)."""
+
+    def sig(p: np.ndarray) -> np.ndarray:
+        if phase_fn is None:
+            out = steady_signals(setup, p, n_samples)
+        else:
+            out = signals(setup, p, phase_fn, n_samples)
+        return out.reshape(*out.shape[:-2], -1)  # (…, M T)
+
+    pose = np.asarray(pose, dtype=float)
+    jac = np.stack([(sig(pose + step_m * e) - sig(pose - step_m * e)) / (2 * step_m) for e in np.eye(3)[:2]], -1)
+    noise_var = np.mean(sig(pose) ** 2, axis=-1) * 10 ** (-snr_db / 10)
+    return np.einsum("...ki,...kj->...ij", jac, jac) / noise_var[..., None, None], noise_var
