@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 import torch
+from efficiency_interval import inflate, mahalanobis_interval, mahalanobis_statistic
 from rotorloc.models.harness import simulate_windows
 from rotorloc.models.physics.crb import CRBConfig, fisher_information
 from rotorloc.models.physics.ml_estimator import FitStatus, MaximumLikelihoodLocalizer, MLConfig
@@ -120,19 +122,27 @@ def test_noiseless_windows_are_localized_below_a_millimetre(localizer):
 
 
 def test_errors_at_25_db_match_the_inverse_fisher_covariance(localizer):
-    """Efficiency: the Mahalanobis errors eᵀ F e of an efficient estimator average 2 (χ²₂)."""
-    pos, az, sig, ph = _windows(10, seed=3, snr_db=25.0, modulation="constant")
+    """Efficiency: the Mahalanobis errors eᵀ F e of an estimator at κ × the bound average 2κ²
+    (κ² χ²₂). Held to the stated κ = 0.88–1.08 widened by the χ² interval of the windows
+    (`tests/efficiency_interval.py`): 192 windows tell 1.08 from 1.3 (the old 10 windows' test
+    passed up to ≈ 1.3 × the bound)."""
+    n_windows = 192
+    pos, az, sig, ph = _windows(n_windows, seed=3, snr_db=25.0, modulation="constant")
     fit = localizer.fit(sig, ph, az)
     assert (fit.status == int(FitStatus.CONVERGED)).all(), fit.status
     poses = torch.cat([pos, az[:, None]], -1).double()
     model = SpectralModel(SCENE, CRBConfig().spectral)
     fis, _ = fisher_information(model, poses, _phases("constant", torch.float64), 25.0)
     e = (fit.position_m - pos).double()
-    mahal = torch.einsum("bi,bij,bj->b", e, fis, e)
-    assert 0.45 < float(mahal.mean()) / 2 < 1.7  # 10 windows: ±0.32 at one standard deviation
+    lo, hi = mahalanobis_interval(n_windows)
+    stat = mahalanobis_statistic(e.numpy(), fis.numpy())
+    assert lo < stat < hi, (stat, lo, hi)
+    worse = inflate(e.numpy(), fis.numpy(), 1.3, np.random.default_rng(3))  # a 1.3 × estimator fails
+    assert mahalanobis_statistic(worse, fis.numpy()) > hi
     # the estimator's own covariance (σ̂² from the off-support bins) is the same inverse Fisher
-    ratio = torch.linalg.det(fit.covariance_m2.double()) * torch.linalg.det(fis)
-    assert float(ratio.sqrt().min()) > 0.8 and float(ratio.sqrt().max()) < 1.25
+    # (over 192 windows: its mean is 1 within 3 standard errors of the windows' scatter)
+    ratio = (torch.linalg.det(fit.covariance_m2.double()) * torch.linalg.det(fis)).sqrt()
+    assert abs(float(ratio.mean()) - 1) < 3 * float(ratio.std()) / n_windows**0.5, ratio
 
 
 def test_a_room_unlike_the_model_fails_the_residual_test():
