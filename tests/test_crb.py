@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
+import oracle_direct_sum as oracle
+import pytest
 import torch
 from rotorloc.models.physics.crb import CRBConfig, bound_map, fisher_information, information_per_noise
 from rotorloc.models.physics.spectral_model import SpectralModel
@@ -13,6 +16,7 @@ from rotorloc.sim.scene import Scene
 from rotorloc.sim.synthesis import synthesize
 
 SCENE = Scene()
+ORACLE = oracle.load_setup()
 
 
 def _phases(name: str) -> torch.Tensor:
@@ -52,5 +56,22 @@ def test_bound_falls_tenfold_per_20_db_and_adds_over_identical_windows():
     assert (var25 > 0).all()
     bm = bound_map(SCENE, _phases("slow_sine"), 25.0, np.array([[2.0, 3.0]]), np.zeros(4))
     assert math.isclose(bm.rms_aggregated_m[0], bm.rms_single_m[0, 0] / 2, rel_tol=1e-9)
-    # the issue's calibration: centimetres per window at 25 dB, well below a decimetre
-    assert 0.005 < bm.rms_single_m[0, 0] < 0.1
+    # the bound itself: central differences of the independent direct sum (tests/oracle_direct_sum.py)
+    ours = bound_map(SCENE, _phases("constant"), 25.0, np.array([[2.0, 3.0]]), np.zeros(1)).rms_single_m[0, 0]
+    assert ours == pytest.approx(_oracle_bound(ORACLE, [2.0, 3.0, 0.0], 25.0), rel=1e-4)
+    # which a 10 % change of the walls' reflection (γ 0.5 → 0.45) would fail
+    assert abs(ours / _oracle_bound(replace(ORACLE, gamma=0.45), [2.0, 3.0, 0.0], 25.0) - 1) > 1e-3
+
+
+def _oracle_bound(setup, pose, snr_db: float, phase_fn=None) -> float:
+    fisher, _ = oracle.fisher_fd(setup, np.asarray(pose), snr_db, phase_fn)
+    return float(np.sqrt(np.trace(np.linalg.inv(fisher))))
+
+
+@pytest.mark.slow
+def test_the_modulated_bound_is_the_oracles():
+    """slow_sine (paper §VIII-D: 20° at one cycle per period) through the oracle's
+    sample-by-sample sum (five evaluations of a period, ≈ 5–20 s each)."""
+    phi = oracle.sine_phases(ORACLE, np.full(4, np.radians(20.0)), np.ones(4))
+    bm = bound_map(SCENE, _phases("slow_sine"), 25.0, np.array([[2.0, 3.0]]), np.array([0.3]))
+    assert bm.rms_single_m[0, 0] == pytest.approx(_oracle_bound(ORACLE, [2.0, 3.0, 0.3], 25.0, phi), rel=1e-4)
