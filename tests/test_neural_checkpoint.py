@@ -164,7 +164,13 @@ def test_snr_sweep_evaluates_every_run_at_every_snr_on_the_same_windows(run_dir,
     assert "| a | " in (tmp_path / "snr_sweep.md").read_text()
 
 
+@pytest.mark.slow
 def test_shipped_noisy_checkpoint_flies_the_posthoc_plan_and_localizes_at_20_db():
+    """At the number its README states (report/snr_sweep.json, 20 dB: 64.5 cm single, 30.9 cm
+    aggregated), on the same 16 test positions × 16 azimuths and noise draws: no sampling
+    margin, 2 % for float32 arithmetic on another machine. A model 0.3 m worse per axis, or
+    one answering the room's centre (≈ 1.3 m), fails it."""
+    import numpy as np
     from rotorloc.models.harness import EvalConfig
     from rotorloc.models.neural.estimator import SHIPPED_DIR
     from rotorloc.models.neural.report import evaluate_neural, test_positions
@@ -176,8 +182,20 @@ def test_shipped_noisy_checkpoint_flies_the_posthoc_plan_and_localizes_at_20_db(
     assert meta["config"]["sensor_snr_db"] == [15.0, 30.0] and meta["config"]["phase_snr_db"] is None
     assert check_plan(noisy.plan) == []
     torch.testing.assert_close(torch.as_tensor(noisy.plan.beta), torch.as_tensor(NeuralEstimator.load().plan.beta))
-    cfg = EvalConfig(n_azimuths=8, max_positions=3, sensor_snr_db=20.0)
+    sweep = json.loads((SHIPPED_DIR.parent / "neural_small_noisy" / "report" / "snr_sweep.json").read_text())
+    stated = sweep["rows"]["curriculum20"]["20"]
+    cfg = EvalConfig(n_azimuths=sweep["azimuths"], max_positions=sweep["positions"], sensor_snr_db=20.0)
     scene = Scene()
     report, _ = evaluate_neural(noisy, scene, cfg, test_positions(scene, cfg))
-    # 0.57 m; the noiseless-trained post-hoc model scores 1.30 m on these windows, the grid centre ≈ 1.27 m
-    assert report.metrics()["rms_single_m"] < 1.0
+    got = report.metrics()
+    for key in ("rms_single_m", "rms_aggregated_m"):
+        assert got[key] == pytest.approx(stated[key], rel=0.02), key
+
+    def rms(estimates: np.ndarray) -> float:
+        return float(np.sqrt(np.mean(np.sum((estimates - report.positions_m[:, None]) ** 2, -1))))
+
+    assert rms(report.estimates_m) == pytest.approx(got["rms_single_m"], rel=1e-9)
+    worse = report.estimates_m + 0.3 * np.random.default_rng(0).standard_normal(report.estimates_m.shape)
+    centre = np.broadcast_to(np.mean(np.array(scene.room.vertices_m), 0), report.estimates_m.shape)
+    for wrong in (worse, centre):
+        assert rms(wrong) > (1 + 0.02) * stated["rms_single_m"]
