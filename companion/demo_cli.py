@@ -6,8 +6,10 @@ import argparse
 
 
 def register(sub: argparse._SubParsersAction) -> None:
+    from rotorloc.models.neural.shipped import SHIPPED_DIR, shown  # pathlib only: keeps --help fast
+
     p = sub.add_parser("demo", help="fly the simulated drone with the companion in the loop")
-    p.add_argument("--duration", type=float, default=60.0, help="seconds of flight (default 60)")
+    p.add_argument("--duration", type=float, default=60.0, help="seconds of flight (default %(default)s)")
     p.add_argument(
         "--audio",
         choices=["auto", "jack", "inprocess"],
@@ -16,15 +18,17 @@ def register(sub: argparse._SubParsersAction) -> None:
         "process where jackd, PortAudio and JACK-Client are present, else the in-process "
         "source (said on stderr); jack: JACK or fail; inprocess: the last-resort source",
     )
-    p.add_argument("--view", choices=["none", "spawn", "web", "save"], default="save")
-    p.add_argument("--view-file", default="out/demo.rrd", help=".rrd written with --view save")
+    p.add_argument("--view", choices=["none", "spawn", "web", "save"], default="save", help="default %(default)s")
+    p.add_argument("--view-file", default="out/demo.rrd", help=".rrd written with --view save (default %(default)s)")
     p.add_argument(
         "--estimator",
         default="physics",
-        help="localizer.estimator: physics (maximum likelihood, default) or neural (the shipped "
-        "checkpoint models/data/neural_small unless --checkpoint)",
+        help="localizer.estimator: physics (maximum likelihood) or neural (the shipped "
+        f"checkpoint {shown(SHIPPED_DIR)} unless --checkpoint); default %(default)s",
     )
-    p.add_argument("--checkpoint", default=None, help="checkpoint directory for --estimator neural")
+    p.add_argument(
+        "--checkpoint", default=None, help=f"checkpoint directory for --estimator neural (default {shown(SHIPPED_DIR)})"
+    )
     p.add_argument(
         "--plan",
         default=None,

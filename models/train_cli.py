@@ -38,11 +38,14 @@ def train_command(args: argparse.Namespace) -> int:
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", required=True, help="training TOML (see configs/train/)")
     p.add_argument(
-        "--out", required=True, help="run directory: checkpoint, metrics.jsonl, plan.json"
+        "--out",
+        required=True,
+        help="run directory: checkpoint, metrics.jsonl, and plan.json + governor.txt (the learned "
+        "plan after the hard limits, rewritten with every checkpoint, so a --max-epochs run has one)",
     )
     p.add_argument("--resume", action="store_true", help="continue from the checkpoint in --out")
     p.add_argument("--max-epochs", type=int, default=None, help="stop after this many epochs")
-    p.add_argument("--device", default="cpu", help="cpu or cuda")
+    p.add_argument("--device", default="cpu", help="cpu or cuda (default %(default)s)")
     p.add_argument("--seed", type=int, default=None, help="override the config's seed")
     p.add_argument("--quiet", action="store_true", help="no progress bar or per-epoch lines")
     p.set_defaults(handler=train_command)

@@ -23,6 +23,19 @@ def run_dir(tmp_path_factory):
     return out
 
 
+def test_a_run_stopped_early_has_the_plan_of_its_checkpoint(run_dir):
+    """`rotorloc train --help`: plan.json is rewritten with every checkpoint (this run stopped at
+    2 of the schedule's epochs)."""
+    from rotorloc.sim.limits import check_plan
+    from rotorloc.sim.phase_plan import PhasePlan
+
+    assert TINY.total_epochs > 2
+    tensors, _ = read_checkpoint(run_dir)
+    plan = PhasePlan.load(run_dir / "plan.json")
+    assert check_plan(plan) == [] and (run_dir / "governor.txt").exists()
+    torch.testing.assert_close(torch.as_tensor(plan.beta), tensors["plan/beta"].double(), rtol=1e-6, atol=1e-9)
+
+
 def test_checkpoint_is_safetensors_and_json_with_the_config(run_dir):
     tensors, meta = read_checkpoint(run_dir)
     assert meta["epoch"] == 2 and meta["step"] == 2

@@ -10,11 +10,10 @@ from rotorloc.models.harness import Estimate
 from rotorloc.models.neural import checkpoint as ckpt
 from rotorloc.models.neural.config import train_config_from_dict
 from rotorloc.models.neural.network import Localizer
+from rotorloc.models.neural.shipped import SHIPPED_DIR
 from rotorloc.sim.phase_plan import PhasePlan
 
-# The shipped default: `small` after its network-only stage (best single windows); the
-# model trained on through the aggregation is `data/neural_small` (best aggregated).
-SHIPPED_DIR = Path(__file__).resolve().parent.parent / "data" / "neural_small_posthoc"
+__all__ = ["SHIPPED_DIR", "NeuralEstimator"]
 
 
 class NeuralEstimator:

@@ -363,10 +363,9 @@ def train(
                         "metrics": metrics,
                     },
                 )
+                export_plan(joint, cfg, out)  # the plan the checkpoint's network was trained with
         if dist.is_initialized():
             dist.barrier()
-    if rank == 0 and end_epoch == cfg.total_epochs:
-        export_plan(joint, cfg, out)
     return metrics
 
 
