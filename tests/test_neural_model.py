@@ -15,9 +15,12 @@ from rotorloc.models.neural.config import (
 from rotorloc.models.neural.network import Localizer, count_parameters, stft_features, stft_shape
 
 
-def test_paper_network_has_about_38_million_parameters():
-    n = count_parameters(Localizer(NET_PRESETS["paper"]))
-    assert 36e6 < n < 40e6, n
+def test_paper_network_has_the_papers_widths_and_34_million_parameters():
+    """Paper §VIII-A: Conv3d → 1024 channels, a 3-layer encoder with a 1024 hidden dimension."""
+    cfg = NET_PRESETS["paper"]
+    assert cfg.d_model == cfg.ff_dim == 1024 and cfg.fusion_layers == 3 and cfg.conv_kernel == (3, 3, 2)
+    n = count_parameters(Localizer(cfg))
+    assert 34.3e6 < n < 34.5e6, n  # 34,402,584 (a feed-forward width of 1280 gives 37.5 M)
 
 
 def test_small_network_is_under_two_million_parameters_and_20_mb():

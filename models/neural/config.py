@@ -1,7 +1,7 @@
 """Configuration dataclasses of the neural localizer and its training, and their TOML files.
 
 Every hyper-parameter lives here with its default and unit; `configs/train/*.toml` only
-override fields. Two named network sizes: `paper` (≈ 38 M parameters, paper §VIII-A, for a
+override fields. Two named network sizes: `paper` (34.4 M parameters, paper §VIII-A, for a
 GPU) and `small` (≈ 1 M, trainable on a laptop CPU).
 """
 
@@ -28,7 +28,7 @@ class NetConfig:
     conv_kernel: tuple[int, int, int] = (3, 3, 2)  # = stride, over (frequency, frame, mic/rotor)
     d_model: int = 96  # token width after the Conv3d (paper: 1024)
     n_heads: int = 4
-    ff_dim: int = 192  # Transformer feed-forward width (paper size: 1280, sets ≈ 38 M)
+    ff_dim: int = 192  # Transformer feed-forward width (paper: hidden 1024)
     signal_layers: int = 2  # encoder of the microphone branch
     phase_layers: int = 1  # encoder of the rotor-phase twin branch
     fusion_layers: int = 1  # encoder after concatenation (paper: 3)
@@ -61,7 +61,9 @@ class NetConfig:
 NET_PRESETS: dict[str, NetConfig] = {
     "small": NetConfig(),
     # Paper §VIII-A and the authors' code: STFT n_fft 400 / hop 100 / window 20, Conv3d
-    # (3,3,2) → 1024 channels, 3-layer fusion encoder with hidden 1024; ≈ 38 M parameters.
+    # (3,3,2) → 1024 channels, 3-layer fusion encoder with hidden 1024 (token and feed-forward
+    # width). 34.4 M parameters; REFERENCE.md's ≈ 38 M is the authors' code, whose remaining
+    # widths the paper does not give (a feed-forward width of 1280 would reach 37.5 M).
     "paper": NetConfig(
         n_fft=400,
         hop=100,
@@ -69,7 +71,7 @@ NET_PRESETS: dict[str, NetConfig] = {
         freq_bins=None,
         d_model=1024,
         n_heads=8,
-        ff_dim=1280,
+        ff_dim=1024,
         signal_layers=1,
         phase_layers=1,
         fusion_layers=3,
