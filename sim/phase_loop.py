@@ -132,10 +132,15 @@ def realize_phase(
 
     φ_real = T φ_cmd + ν, the loop's periodic steady state plus coloured noise ν with
 
-        10 log₁₀( mean(φ_cmd²) / mean(ν²) ) = phase_snr_db
+        10 log₁₀( mean((φ_cmd − φ̄_cmd)²) / mean(ν²) ) = phase_snr_db
 
-    exactly over each window (means over rotors and samples of one batch element). An
-    unmodulated command has no signal power and gets no noise. `phase_snr_db` may be a
+    exactly over each window (means over rotors and samples of one batch element), φ̄_cmd each
+    rotor's mean over the period. The signal is the modulation about each rotor's constant: a
+    constant shaft-angle offset carries no modulation and is arbitrary (the realized phase is
+    known only up to constants), so it must not set the noise level — with mean(φ_cmd²), the
+    `offset` preset's r·90° constants put 21.7 dB more noise on a learned plan started from it
+    than its modulation's SNR said (`reports/neural/phase_snr_probe.py`). An unmodulated
+    (constant) command has no signal power and gets no noise. `phase_snr_db` may be a
     tensor broadcasting to the batch dims (…) for a range of SNRs in one batch; inf = no noise.
 
     Gradient: the noise never carries one (forward pass only, paper §VIII-F). With
@@ -147,7 +152,8 @@ def realize_phase(
     tracked = _periodic_filter(commanded, config.tracking_response(_bin_frequencies(n, period_s)))
     snr = torch.as_tensor(phase_snr_db, dtype=commanded.dtype, device=commanded.device)
     with torch.no_grad():
-        signal_power = commanded.pow(2).mean(dim=(-2, -1))  # (…)
+        modulation = commanded - commanded.mean(dim=-1, keepdim=True)
+        signal_power = modulation.pow(2).mean(dim=(-2, -1))  # (…)
         noise_power = signal_power * torch.pow(10.0, -snr / 10.0)  # inf SNR → 0
         nu = loop_noise(tuple(commanded.shape), period_s, config, generator, commanded.dtype)
         nu = nu.to(commanded.device) * noise_power.sqrt()[..., None, None]

@@ -98,6 +98,20 @@ def test_phase_noise_snr_is_exact_over_the_window() -> None:
     torch.testing.assert_close(measured, snr, rtol=0, atol=1e-9)
 
 
+def test_phase_noise_ignores_the_rotors_constant_offsets() -> None:
+    """The `offset` preset is slow_sine plus r·90° per rotor: the same modulation, so the same
+    noise at the same SNR (measured against mean(φ²), the constants made it 21.7 dB louder on
+    the shipped learned plan and every finite point of its robustness sweep ≈ 2 m)."""
+    sine = preset("slow_sine").phase_samples(1024)
+    shifted = preset("offset").phase_samples(1024)
+    assert float((shifted - sine).std(-1).max()) < 1e-12 and float((shifted - sine).abs().max()) > 4.0
+    noise = [
+        realize_phase(p, 20.0, generator=torch.Generator().manual_seed(3)) - realize_phase(p) for p in (sine, shifted)
+    ]
+    torch.testing.assert_close(noise[1], noise[0], rtol=0, atol=1e-12)
+    assert 10 * math.log10(float(sine.pow(2).mean() / noise[0].pow(2).mean())) == pytest.approx(20.0, abs=1e-9)
+
+
 def test_gradient_is_straight_through_by_default_and_through_the_loop_on_request() -> None:
     n = 1024
     wave = torch.sin(2 * math.pi * 10 * torch.arange(n, dtype=torch.float64) / n)[None]
