@@ -23,6 +23,19 @@ def run_dir(tmp_path_factory):
     return out
 
 
+def test_a_run_stopped_early_has_the_plan_of_its_checkpoint(run_dir):
+    """`rotorloc train --help`: plan.json is rewritten with every checkpoint (this run stopped at
+    2 of the schedule's epochs)."""
+    from rotorloc.sim.limits import check_plan
+    from rotorloc.sim.phase_plan import PhasePlan
+
+    assert TINY.total_epochs > 2
+    tensors, _ = read_checkpoint(run_dir)
+    plan = PhasePlan.load(run_dir / "plan.json")
+    assert check_plan(plan) == [] and (run_dir / "governor.txt").exists()
+    torch.testing.assert_close(torch.as_tensor(plan.beta), tensors["plan/beta"].double(), rtol=1e-6, atol=1e-9)
+
+
 def test_checkpoint_is_safetensors_and_json_with_the_config(run_dir):
     tensors, meta = read_checkpoint(run_dir)
     assert meta["epoch"] == 2 and meta["step"] == 2
@@ -164,7 +177,13 @@ def test_snr_sweep_evaluates_every_run_at_every_snr_on_the_same_windows(run_dir,
     assert "| a | " in (tmp_path / "snr_sweep.md").read_text()
 
 
+@pytest.mark.slow
 def test_shipped_noisy_checkpoint_flies_the_posthoc_plan_and_localizes_at_20_db():
+    """At the number its README states (report/snr_sweep.json, 20 dB: 64.5 cm single, 30.9 cm
+    aggregated), on the same 16 test positions × 16 azimuths and noise draws: no sampling
+    margin, 2 % for float32 arithmetic on another machine. A model 0.3 m worse per axis, or
+    one answering the room's centre (≈ 1.3 m), fails it."""
+    import numpy as np
     from rotorloc.models.harness import EvalConfig
     from rotorloc.models.neural.estimator import SHIPPED_DIR
     from rotorloc.models.neural.report import evaluate_neural, test_positions
@@ -176,8 +195,20 @@ def test_shipped_noisy_checkpoint_flies_the_posthoc_plan_and_localizes_at_20_db(
     assert meta["config"]["sensor_snr_db"] == [15.0, 30.0] and meta["config"]["phase_snr_db"] is None
     assert check_plan(noisy.plan) == []
     torch.testing.assert_close(torch.as_tensor(noisy.plan.beta), torch.as_tensor(NeuralEstimator.load().plan.beta))
-    cfg = EvalConfig(n_azimuths=8, max_positions=3, sensor_snr_db=20.0)
+    sweep = json.loads((SHIPPED_DIR.parent / "neural_small_noisy" / "report" / "snr_sweep.json").read_text())
+    stated = sweep["rows"]["curriculum20"]["20"]
+    cfg = EvalConfig(n_azimuths=sweep["azimuths"], max_positions=sweep["positions"], sensor_snr_db=20.0)
     scene = Scene()
     report, _ = evaluate_neural(noisy, scene, cfg, test_positions(scene, cfg))
-    # 0.57 m; the noiseless-trained post-hoc model scores 1.30 m on these windows, the grid centre ≈ 1.27 m
-    assert report.metrics()["rms_single_m"] < 1.0
+    got = report.metrics()
+    for key in ("rms_single_m", "rms_aggregated_m"):
+        assert got[key] == pytest.approx(stated[key], rel=0.02), key
+
+    def rms(estimates: np.ndarray) -> float:
+        return float(np.sqrt(np.mean(np.sum((estimates - report.positions_m[:, None]) ** 2, -1))))
+
+    assert rms(report.estimates_m) == pytest.approx(got["rms_single_m"], rel=1e-9)
+    worse = report.estimates_m + 0.3 * np.random.default_rng(0).standard_normal(report.estimates_m.shape)
+    centre = np.broadcast_to(np.mean(np.array(scene.room.vertices_m), 0), report.estimates_m.shape)
+    for wrong in (worse, centre):
+        assert rms(wrong) > (1 + 0.02) * stated["rms_single_m"]
