@@ -25,6 +25,7 @@ test: setup
 
 lint: setup
 	$(BIN)/ruff check sim models companion tests benchmarks
+	$(BIN)/ruff format --check sim models companion tests benchmarks
 
 bench: setup
 	$(BIN)/python benchmarks/bench_forward.py
