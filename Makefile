@@ -3,7 +3,7 @@ PY ?= python3
 VENV ?= .venv
 BIN = $(VENV)/bin
 
-.PHONY: setup demo test lint bench
+.PHONY: setup demo test lint bench reports
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -24,9 +24,13 @@ test: setup
 	$(BIN)/python -m pytest -q
 
 lint: setup
-	$(BIN)/ruff check sim models companion tests benchmarks
-	$(BIN)/ruff format --check sim models companion tests benchmarks
+	$(BIN)/ruff check sim models companion tests benchmarks tools
+	$(BIN)/ruff format --check sim models companion tests benchmarks tools
 
 bench: setup
 	$(BIN)/python benchmarks/bench_forward.py
 	$(BIN)/python benchmarks/bench_companion.py
+
+# Every report in reports/ (hours on 2 cores; `sh reports/regenerate.sh SECTION` for one).
+reports: setup
+	R=$(BIN)/rotorloc sh reports/regenerate.sh

@@ -22,7 +22,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--estimator",
         default="physics",
         help="localizer.estimator: physics (maximum likelihood, default) or neural (the shipped "
-        "checkpoint models/data/neural_small unless --checkpoint)",
+        "checkpoint models/data/neural_small_posthoc unless --checkpoint)",
     )
     p.add_argument("--checkpoint", default=None, help="checkpoint directory for --estimator neural")
     p.add_argument(

@@ -62,9 +62,8 @@ def run_window(
 
     Tracking: with `start_m` (the last accepted position) an estimator that offers
     `fit(..., initial_m=)` (the physics one) refines from there instead of searching its
-    coarse grid: 34–45 ms against 43–62 ms a window, same error (session 4; 100–235 against
-    250–800 ms before the tabulated spectral model: `benchmarks/companion_probes/track_cost.py`,
-    benchmarks/RESULTS.md); a fit that does not converge falls back to the full search."""
+    coarse grid: 34–45 ms against 43–62 ms a window, same error (benchmarks/RESULTS.md,
+    "Companion daemon in the loop"); a fit that does not converge falls back to the full search."""
     import torch
     from rotorloc.companion.alignment import measure_offset
     from rotorloc.models.harness import Estimate

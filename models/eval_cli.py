@@ -16,6 +16,27 @@ import argparse
 DEFAULT_MODULATIONS = "constant,slow_sine,fast_sine,gradual_frequency,offset,offset_quadrature"
 
 
+def recorded_command(argv: list[str]) -> str:
+    """The command line written at the top of a report, with paths relative to the working directory.
+
+    A report records how to regenerate it; an absolute path (`/home/me/rotorloc/reports/…`) would
+    tie it to one machine.
+    """
+    import os
+    import shlex
+
+    def rel(arg: str) -> str:
+        flag, eq, value = arg.partition("=") if arg.startswith("--") else ("", "", arg)
+        if os.path.isabs(value):
+            try:
+                value = os.path.relpath(value)
+            except ValueError:  # another drive (Windows)
+                pass
+        return f"{flag}{eq}{value}"
+
+    return shlex.join(["rotorloc", *(rel(a) for a in argv)])
+
+
 def _csv(text: str) -> list[str]:
     return [t.strip() for t in text.split(",") if t.strip()]
 
@@ -188,7 +209,7 @@ def _efficiency(args: argparse.Namespace) -> int:
     )
     print(HEADER, flush=True)
     rows = efficiency_sweep(spec, replace(MLConfig(), **options.get("ml", {})), posterior=posterior)
-    for path in write_report(rows, spec, args.out, "rotorloc " + " ".join(sys.argv[1:])):
+    for path in write_report(rows, spec, args.out, recorded_command(sys.argv[1:])):
         print(path)
     return 0
 
@@ -203,7 +224,7 @@ def _threshold(args: argparse.Namespace) -> int:
     torch.set_num_threads(1)
     print(HEADER, flush=True)
     cfg = ThresholdConfig(grid_spacing_m=args.grid_spacing, mmse_max_snr_db=args.mmse_max_snr)
-    for path in threshold_report(args.efficiency, args.out, "rotorloc " + " ".join(sys.argv[1:]), cfg):
+    for path in threshold_report(args.efficiency, args.out, recorded_command(sys.argv[1:]), cfg):
         print(path)
     return 0
 

@@ -7,7 +7,7 @@ counter-clockwise rotor, metres; amplitudes in pressure units × metre (the fiel
 source at distance d is α / (4π d)).
 
 Three ways to get a model: `default_source_model()` (physics-derived, shipped as
-`sim/data/default_source.npz`, see `sim.rotor_acoustics`), `load_authors_npz()` (the
+`sim/data/default_source.npz`, see `tools/derive_default_source.py`), `load_authors_npz()` (the
 authors' `input_sound_parameters.npz` layout, not shipped), and
 `sim.source_fit.fit_source_model()` (from single-rotor recordings).
 """
@@ -170,7 +170,7 @@ def load_authors_npz(path: str | Path, rotor_tolerance: float = 1e-9) -> SourceM
 
 
 def default_source_model() -> SourceModel:
-    """The shipped physics-derived model (see `sim.rotor_acoustics` for its derivation)."""
+    """The shipped physics-derived model (see `tools/derive_default_source.py` for its derivation)."""
     ref = resources.files("rotorloc.sim") / "data" / "default_source.npz"
     with resources.as_file(ref) as p:
         model = SourceModel.load(p)

@@ -1,4 +1,4 @@
-"""HDF5 datasets (sharded, resumable, mergeable), streaming audio, field pictures."""
+"""HDF5 datasets (sharded, resumable, mergeable) and field pictures."""
 
 import argparse
 import math
@@ -9,8 +9,7 @@ import pytest
 import torch
 from rotorloc.sim.dataset import GridSpec, PoseDataset, merge_shards, pose_grid, shard_paths, write_shards
 from rotorloc.sim.scene import Scene
-from rotorloc.sim.streaming import MicrophoneStream
-from rotorloc.sim.synthesis import render_at, spectrum, synthesize
+from rotorloc.sim.synthesis import synthesize
 
 
 @pytest.fixture(scope="module")
@@ -62,36 +61,6 @@ def test_reader_refuses_a_foreign_hdf5_file(tmp_path):
     (tmp_path / "y.h5").write_text("nope")
     with pytest.raises(ValueError, match="not a readable HDF5"):
         PoseDataset(tmp_path / "y.h5")
-
-
-def test_stream_at_the_model_rate_equals_the_window_synthesis(scene):
-    from rotorloc.sim.presets import preset
-
-    ph = preset("gradual_frequency").phase_samples(1024).double()
-    pose = (2.2, 2.8, 0.4)
-    stream = MicrophoneStream(scene, dtype=torch.float64)
-    stream.set_phases(ph)
-    t0 = 3 * scene.period_s + 17 / scene.model_rate_hz
-    block = stream.render(t0, 300, pose)
-    window = synthesize(
-        scene.tensors(torch.float64), torch.tensor([pose], dtype=torch.float64), ph, n_samples=300, t0_s=t0
-    )
-    np.testing.assert_allclose(block.numpy(), window[0].numpy(), rtol=1e-9, atol=1e-12)
-
-
-def test_moving_pose_stream_is_continuous_across_blocks(scene):
-    stream = MicrophoneStream(scene, rate_hz=48000.0, dtype=torch.float64)
-    poses = [(2.0 + 0.01 * k, 2.5, 0.05 * k) for k in range(4)]  # 0.3 m/s, 1.5 rad/s over 10 ms blocks
-    blocks = [stream.render(k * 480 / 48000.0, 480, poses[k], poses[k + 1]) for k in range(3)]
-    whole = torch.cat(blocks, -1)
-    steps = whole.diff(dim=-1).abs()
-    boundary = steps[:, [479, 959]].max()
-    assert boundary < 3 * steps.median(dim=-1).values.max() + 1e-12  # no jump at block edges
-    # a block ends where the next would start: the end pose's own field at that time
-    t_end = 480 / 48000.0
-    amp, bins = spectrum(scene.tensors(torch.float64), torch.tensor([poses[1]], dtype=torch.float64))
-    at_edge = render_at(amp[0], bins, scene.tensors(torch.float64), torch.tensor([t_end], dtype=torch.float64))
-    np.testing.assert_allclose(blocks[1][:, 0].numpy(), at_edge[:, 0].numpy(), rtol=1e-9, atol=1e-12)
 
 
 def test_field_command_writes_a_png(tmp_path):

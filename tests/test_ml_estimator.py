@@ -98,7 +98,7 @@ def test_the_noise_is_read_next_to_the_support_where_a_filter_shapes_it():
     """The companion resamples its audio through an anti-aliasing low-pass (`companion.resample`,
     cutoff 0.9 × Nyquist): the top of the band carries less noise than the support's bins. Read
     from every off-support bin, σ̂² came out low and the residual test refused a window in eight
-    (χ²/D ≈ 1.3 on the demo's flight, `benchmarks/companion_probes/rejections.py`)."""
+    (χ²/D ≈ 1.3 on the demo's flight)."""
     model = SpectralModel(SCENE)
     mod = model.modulation(_phases("slow_sine")[None])
     fold = model.support(mod.n)

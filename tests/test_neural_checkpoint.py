@@ -163,21 +163,3 @@ def test_snr_sweep_evaluates_every_run_at_every_snr_on_the_same_windows(run_dir,
     assert rows["a"]["0"]["rms_single_m"] != rows["a"]["inf"]["rms_single_m"]  # the noise was added
     assert "| a | " in (tmp_path / "snr_sweep.md").read_text()
 
-
-def test_shipped_noisy_checkpoint_flies_the_posthoc_plan_and_localizes_at_20_db():
-    from rotorloc.models.harness import EvalConfig
-    from rotorloc.models.neural.estimator import SHIPPED_DIR
-    from rotorloc.models.neural.report import evaluate_neural, test_positions
-    from rotorloc.sim.limits import check_plan
-    from rotorloc.sim.scene import Scene
-
-    noisy = NeuralEstimator.load(SHIPPED_DIR.parent / "neural_small_noisy")
-    meta = json.loads((SHIPPED_DIR.parent / "neural_small_noisy" / "checkpoint.json").read_text())
-    assert meta["config"]["sensor_snr_db"] == [15.0, 30.0] and meta["config"]["phase_snr_db"] is None
-    assert check_plan(noisy.plan) == []
-    torch.testing.assert_close(torch.as_tensor(noisy.plan.beta), torch.as_tensor(NeuralEstimator.load().plan.beta))
-    cfg = EvalConfig(n_azimuths=8, max_positions=3, sensor_snr_db=20.0)
-    scene = Scene()
-    report, _ = evaluate_neural(noisy, scene, cfg, test_positions(scene, cfg))
-    # 0.57 m; the noiseless-trained post-hoc model scores 1.30 m on these windows, the grid centre ≈ 1.27 m
-    assert report.metrics()["rms_single_m"] < 1.0

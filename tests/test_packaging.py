@@ -32,7 +32,7 @@ def test_package_dirs_map_the_namespace_onto_the_top_level_folders():
 def test_code_imports_only_through_the_rotorloc_namespace():
     """`import sim` would load a second copy of a module under another name (two classes, two registries)."""
     offenders = []
-    for top in (*TOP, "tests", "benchmarks"):
+    for top in (*TOP, "tests", "benchmarks", "tools"):
         for path in (ROOT / top).rglob("*.py"):
             for node in ast.walk(ast.parse(path.read_text(), str(path))):
                 names = []

@@ -60,7 +60,7 @@ def test_the_grid_follows_the_narrowest_standard_deviation(mmse):
 
 def test_at_10_db_the_posterior_mean_beats_ml_and_its_covariance_is_calibrated(mmse):
     """offset at 10 dB: ML's outliers are many (exact ML ≈ 2 × the bound, MMSE ≈ 1.7 ×:
-    `reports/ISSUE5.md`); averaged over the prior E‖θ̂ − θ‖² = E tr Σ̂ for the posterior's own Σ̂."""
+    `reports/eval/threshold/`); averaged over the prior E‖θ̂ − θ‖² = E tr Σ̂ for the posterior's own Σ̂."""
     pos, az, sig, real = _windows(48, seed=9, snr_db=10.0, modulation="offset")
     ml_fit = mmse.ml.fit(sig, real, az)
     fit = mmse.fit(sig, real, az)

@@ -12,8 +12,9 @@ from rotorloc.models.neural.config import train_config_from_dict
 from rotorloc.models.neural.network import Localizer
 from rotorloc.sim.phase_plan import PhasePlan
 
-# The shipped default: `small` after its network-only stage (best single windows); the
-# model trained on through the aggregation is `data/neural_small` (best aggregated).
+# The one shipped checkpoint: `small` after its network-only stage (best single windows). The
+# run trained on through the aggregation (best aggregated) and the noise-trained one are
+# retrained by the commands in reports/neural/small/README.md; they are not in the package.
 SHIPPED_DIR = Path(__file__).resolve().parent.parent / "data" / "neural_small_posthoc"
 
 

@@ -1,7 +1,7 @@
 """Evaluation report of a trained neural localizer on the shared harness (paper §VIII).
 
-    rotorloc train-report --run models/data/neural_small --posthoc out/runs/small-posthoc \
-        --positions 24 --azimuths 64 --out models/data/neural_small/report
+    rotorloc train-report --run runs/small-ship --posthoc out/runs/small-posthoc \
+        --positions 24 --azimuths 64 --out reports/neural/small/report
 
 Writes `main.{json,md}` (single and aggregated RMS, post-hoc vs trained through the
 geometric median), `error_map.png` (paper Fig. 4: per-position mean and 1σ ellipse of the

@@ -18,7 +18,7 @@ spacing h integrates a Gaussian of standard deviation Ïƒ with a relative error â
 covariance along each axis (`grid_per_sigma`). Where one is below `spacings_m[-1]` /
 `grid_per_sigma` (high SNR, or an axis pinned by a near wall's image) the ML fit is returned
 unchanged: there the posterior is one narrow basin whose mean is the ML estimate to within
-its own spread (the measured cut-over: `reports/ISSUE5.md`). Rooms that are
+its own spread (the measured cut-over: `benchmarks/HISTORY.md`). Rooms that are
 not a first-order rectangle get the ML fit.
 """
 

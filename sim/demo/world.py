@@ -6,7 +6,9 @@ process, over real UDP), so the FC's telemetry and the audio come from one state
 the flight script's true pose and the FC's rotor bank (shaft angles through the
 shaft-angle loop). `WorldMicrophones.render(t0, n)` gives the microphone samples of
 [t0, t0 + n/rate) from the forward model (`sim.synthesis.spectrum`, band-limited, any
-rate), with the pose cross-faded over the block as in `sim.streaming`.
+rate), with the pose cross-faded linearly from the block's start to its end (continuous
+across blocks; the error against the moving-source field is second order in the pose change
+over one block).
 
 Rotor angles the microphones hear. With θ_r(t) the rotor's shaft angle, the forward model
 renders time τ = t − t_ref with a T_p-periodic phase Q(τ) such that θ = Ω τ + Q(τ):
