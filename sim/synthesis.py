@@ -51,7 +51,11 @@ def _as_tensors(scene: Scene | SceneTensors, dtype=torch.float32, device=None) -
 
 
 def check_phases(phases: torch.Tensor | None, st: SceneTensors, batch: int) -> torch.Tensor | None:
-    """φ samples on the period grid: (R, N) or (B, R, N), radians, finite."""
+    """φ samples on the period grid: (R, N) or (B, R, N), radians, finite; in the scene's dtype and device.
+
+    A plan's samples come in float64 (`PhasePlan.phase_samples`); a float32 scene takes them in
+    float32, so that the modulation coefficients and the scene's moments share one complex dtype.
+    """
     if phases is None:
         return None
     n_rot, n_grid = st.src_body.shape[0], st.scene.period_samples
@@ -64,7 +68,7 @@ def check_phases(phases: torch.Tensor | None, st: SceneTensors, batch: int) -> t
         raise ValueError(f"rotor phases batch {phases.shape[0]} does not match {batch} poses")
     if not torch.isfinite(phases).all():
         raise ValueError("rotor phases contain NaN or inf")
-    return phases.to(st.src_body.device)
+    return phases.to(device=st.src_body.device, dtype=st.dtype)
 
 
 def band_limit(power: torch.Tensor, tol: float) -> int:
