@@ -1,4 +1,4 @@
-"""Speed of the maximum-likelihood localizer (issue 5 target: ≤ 100 ms per window).
+"""Speed of the maximum-likelihood localizer (target: ≤ 100 ms per window).
 
     .venv/bin/python benchmarks/bench_ml_estimator.py [--windows 16] [--batch 16] [--modulations a,b]
         [--snr 25] [--estimator ml|mmse] [--option ml.KEY=VALUE]

@@ -5,7 +5,7 @@
 Train step = forward + backward + Adam. "network" times it on windows simulated once;
 "joint" includes simulating fresh windows from the phase plan and back-propagating into
 it (what `rotorloc train` does in the single-rotor and joint stages). Prints one JSON line
-per measurement. Goal (issue 4): ≤ 20 ms per window at batch 1 for `small`.
+per measurement. Goal: ≤ 20 ms per window at batch 1 for `small`.
 """
 
 from __future__ import annotations

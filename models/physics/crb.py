@@ -1,4 +1,4 @@
-"""The Cramér–Rao bound on position from the forward model (issue 5, "the bound").
+"""The Cramér–Rao bound on position from the forward model.
 
 For white Gaussian sensor noise of variance σ² per sample and a known azimuth and rotor
 phases, the Fisher information of the position θ = (x, y) in one period of N samples is

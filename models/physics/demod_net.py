@@ -1,4 +1,4 @@
-"""A small network on the rotor-separable features (issue 5, estimator 2).
+"""A small network on the rotor-separable features.
 
 The demodulated amplitudes b_rmh (`demod_features`: rotor r at microphone m in harmonic h,
 R·M·H = 128 complex numbers per window, in the body frame) go, with cos α and sin α, through

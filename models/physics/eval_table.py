@@ -1,4 +1,4 @@
-"""The one table of issue 5: estimators × modulations × SNR × scenes, with the bound alongside.
+"""The one table: estimators × modulations × SNR × scenes, with the bound alongside.
 
 Each row is one `models.harness.evaluate` run (single windows and the geometric median
 over the azimuths of a position) plus, at finite SNR, the Cramér–Rao bound on the same
