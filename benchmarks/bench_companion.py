@@ -44,6 +44,7 @@ def bench_pipeline(repeats: int = 30) -> dict[str, float]:
     from rotorloc.companion.ring import AudioRing
     from rotorloc.companion.telemetry import RotorSample
     from rotorloc.companion.windows import window_phases
+    from rotorloc.sim.constants import PERIOD_SAMPLES, WINDOW_SAMPLES
     from rotorloc.sim.phase_loop import realize_phase
     from rotorloc.sim.presets import preset
     from rotorloc.sim.scene import Scene
@@ -55,8 +56,8 @@ def bench_pipeline(repeats: int = 30) -> dict[str, float]:
     for k in range(80):
         ring.write(rng.standard_normal((4096, 8)).astype(np.float32), k * 4096 / 48000)
     plan = preset("slow_sine")
-    realized = realize_phase(plan.phase_samples(1024).double(), math.inf, period).numpy()
-    grid = np.arange(1024) * period / 1024
+    realized = realize_phase(plan.phase_samples(PERIOD_SAMPLES).double(), math.inf, period).numpy()
+    grid = np.arange(PERIOD_SAMPLES) * period / PERIOD_SAMPLES
 
     def angle(t: float) -> np.ndarray:  # the rotors following the plan from t = 2 s
         return omega * t + 0.1 + np.array([np.interp(t - 2.0, grid, p, period=period)
@@ -69,7 +70,7 @@ def bench_pipeline(repeats: int = 30) -> dict[str, float]:
     for _ in range(repeats):
         t0 = time.perf_counter()
         ph, rms, d = window_phases(samples, 2.0, realized, period, omega)
-        t_out = 2.0 + np.arange(1025) / (fs * (1 + d / omega))
+        t_out = 2.0 + np.arange(WINDOW_SAMPLES) / (fs * (1 + d / omega))
         f0 = int(ring.frame_of_time(t_out[0] - half - 0.005))
         n = int((t_out[-1] - t_out[0] + 2 * half + 0.01) * 48000)
         block, _ = ring.read(f0, n)

@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from rotorloc.sim.constants import PERIOD_SAMPLES, WINDOW_SAMPLES
 from rotorloc.sim.dataset import GridSpec, _write, pose_grid
 from rotorloc.sim.grid_synthesis import GridSynthesizer
 from rotorloc.sim.modulation import period_grid, phase
@@ -122,7 +123,7 @@ def stages(st, poses: torch.Tensor, beta0: torch.Tensor) -> dict:
         syn.EXPAND_BLOCK = block
     out["spectrum (moments + bins + modulation)"] = _ms(lambda: spectrum(st, poses, ph))
     amp, bins = spectrum(st, poses, ph)
-    out["render"] = _ms(lambda: syn.render(amp, bins, st, 1025))
+    out["render"] = _ms(lambda: syn.render(amp, bins, st, WINDOW_SAMPLES))
 
     def fwd_bwd():
         beta = beta0.clone().requires_grad_()
@@ -170,7 +171,7 @@ def main() -> None:
     st_sum = scene.tensors(torch.float32, compiled=not args.eager, tabulated=False)
     res["source_sum_unmodulated_poses_s"] = _rate(lambda: synthesize(st_sum, poses, None, chunk=BATCH), n)
     for name in ("slow_sine", "gradual_frequency"):
-        ph = preset(name).phase_samples(1024).float()
+        ph = preset(name).phase_samples(PERIOD_SAMPLES).float()
         res[f"fast_{name}_poses_s"] = _rate(lambda ph=ph: synthesize(st, poses, ph, chunk=BATCH), n)
 
     def fwd_bwd():
@@ -184,7 +185,7 @@ def main() -> None:
     ph = phase(beta0.double(), period_grid(dtype=torch.float64))
     k = 2 if args.quick else 4
     t0 = time.perf_counter()
-    ref = synthesize_reference(scene, poses[:k].double(), ph, n_samples=1025)
+    ref = synthesize_reference(scene, poses[:k].double(), ph, n_samples=WINDOW_SAMPLES)
     res["reference_poses_s"] = k / (time.perf_counter() - t0)
     fast = synthesize(st, poses[:k], ph.float())
     res["fast_vs_reference_max_rel_err"] = float(((fast.double() - ref).norm(dim=-1) / ref.norm(dim=-1)).max())

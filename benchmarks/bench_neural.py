@@ -22,6 +22,7 @@ from rotorloc.models.harness import simulate_windows
 from rotorloc.models.neural.config import NET_PRESETS, TrainConfig
 from rotorloc.models.neural.schedule import paper_schedule
 from rotorloc.models.neural.train import _step, build
+from rotorloc.sim.constants import PERIOD_SAMPLES
 
 
 def _median_ms(fn, repeats: int) -> float:
@@ -40,7 +41,7 @@ def bench(size: str, batch: int, repeats: int) -> list[dict]:
     pos = torch.as_tensor(splits["train"][:batch], dtype=torch.float32)
     az = torch.linspace(0, 6, batch)
     with torch.no_grad():
-        sig, ph = simulate_windows(joint.st, pos, az, joint.plan.samples(1024))
+        sig, ph = simulate_windows(joint.st, pos, az, joint.plan.samples(PERIOD_SAMPLES))
     rows = []
     net.eval()
     with torch.no_grad():
@@ -90,7 +91,7 @@ def bench_shipped(repeats: int) -> dict:
     st = Scene().tensors(torch.float32)
     pos, az = torch.tensor([[2.0, 2.5]]), torch.tensor([0.7])
     with torch.no_grad():
-        sig, ph = simulate_windows(st, pos, az, est.commanded_phases(1024))
+        sig, ph = simulate_windows(st, pos, az, est.commanded_phases(PERIOD_SAMPLES))
     ms = _median_ms(lambda: est.estimate(sig, ph, az), repeats)
     return {"size": "shipped " + est.name, "what": "estimate batch 1", "ms": ms}
 

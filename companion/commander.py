@@ -27,6 +27,7 @@ import torch
 from rotorloc.companion.config import ModulationConfig
 from rotorloc.companion.mavlink.plan_client import PlanClient, PlanError
 from rotorloc.companion.telemetry import Telemetry
+from rotorloc.sim.constants import PERIOD_SAMPLES
 from rotorloc.sim.governor import govern
 from rotorloc.sim.limits import PhysicalLimits
 from rotorloc.sim.phase_loop import realize_phase
@@ -35,7 +36,7 @@ from rotorloc.sim.presets import preset
 
 log = logging.getLogger("rotorloc.commander")
 ACTIVE_STATE = 2  # ROTORLOC_PLAN_STATE_ACTIVE
-GRID = 1024  # samples per period on the model's grid (128 per revolution × 8)
+GRID = PERIOD_SAMPLES  # samples per period on the model's grid
 
 
 def load_plan(spec: str) -> PhasePlan:

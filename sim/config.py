@@ -12,7 +12,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from rotorloc.sim.constants import SPEED_OF_SOUND_M_S
+from rotorloc.sim.constants import MIC_COUNT, MIC_RING_RADIUS_M, SPEED_OF_SOUND_M_S
 from rotorloc.sim.geometry import Drone, MicArray
 from rotorloc.sim.room import Room
 from rotorloc.sim.scene import Scene
@@ -145,11 +145,13 @@ def scene_from_dict(d: dict, base_dir: Path | None = None) -> Scene:
     if "positions_m" in mt:
         mics = MicArray(_points(mt["positions_m"], "mics.positions_m"))
     else:
-        count = _get(mt, "count", "mics", int, 8)
+        count = _get(mt, "count", "mics", int, MIC_COUNT)
         if count < 1:
             raise ConfigError(f"mics.count: must be ≥ 1, got {count}")
         mics = MicArray.ring(
-            count, _get(mt, "radius_m", "mics", float, 0.9144), math.radians(_get(mt, "offset_deg", "mics", float, 0.0))
+            count,
+            _get(mt, "radius_m", "mics", float, MIC_RING_RADIUS_M),
+            math.radians(_get(mt, "offset_deg", "mics", float, 0.0)),
         )
 
     room = room_from_table(d.get("room", {}))

@@ -31,8 +31,17 @@ PERIOD_REVS = 8
 PERIOD_S = PERIOD_REVS / HOVER_SHAFT_RATE_HZ
 """T_p ≈ 0.3409 s."""
 
-WINDOW_SAMPLES = 1025
-"""Samples per localization window at the model rate (one period plus one sample)."""
+PERIOD_SAMPLES = SAMPLES_PER_REV * PERIOD_REVS
+"""Samples per modulation period at the model rate: 1024, the grid the rotor phases are given on."""
+
+WINDOW_SAMPLES = PERIOD_SAMPLES + 1
+"""Samples per localization window at the model rate (one period plus one sample: 1025)."""
 
 HARMONICS = (0.5, 1.0, 2.0, 3.0)
 """Source harmonics h as multiples of the blade-pass frequency (0.5 = shaft rate)."""
+
+MIC_COUNT = 8
+"""Microphones on the reference airframe, on one ring around the body centre."""
+
+MIC_RING_RADIUS_M = 0.9144
+"""Radius of the reference microphone ring (36 in); also the body's keep-out radius there."""

@@ -12,7 +12,7 @@ import math
 from dataclasses import dataclass, field
 
 import torch
-from rotorloc.sim.constants import HOVER_SHAFT_RATE_RAD_S
+from rotorloc.sim.constants import HOVER_SHAFT_RATE_RAD_S, MIC_COUNT, MIC_RING_RADIUS_M
 
 REFERENCE_ROTOR_CENTRES_M = (
     (-0.3429, +0.3429),
@@ -36,7 +36,7 @@ class Drone:
     spin: tuple[int, ...] = (CLOCKWISE, COUNTER_CLOCKWISE, COUNTER_CLOCKWISE, CLOCKWISE)
     shaft_rate_rad_s: float = HOVER_SHAFT_RATE_RAD_S
     rotor_radius_m: float = 0.2286  # blade tip radius (18-inch rotor): the physical disc
-    body_radius_m: float = 0.9144  # keep-out radius for "does the body fit in the room"
+    body_radius_m: float = MIC_RING_RADIUS_M  # keep-out radius for "does the body fit in the room"
 
     def __post_init__(self) -> None:
         if len(self.rotor_centres_m) != len(self.spin):
@@ -63,9 +63,11 @@ class Drone:
 
 @dataclass(frozen=True)
 class MicArray:
-    """Microphone positions in the body frame, metres (default: 8 on a 0.9144 m circle)."""
+    """Microphone positions in the body frame, metres (default: the reference ring, `MIC_RING_RADIUS_M`)."""
 
-    positions_m: tuple[tuple[float, float], ...] = field(default_factory=lambda: MicArray.ring_positions(8, 0.9144))
+    positions_m: tuple[tuple[float, float], ...] = field(
+        default_factory=lambda: MicArray.ring_positions(MIC_COUNT, MIC_RING_RADIUS_M)
+    )
 
     def __post_init__(self) -> None:
         if len(self.positions_m) == 0:

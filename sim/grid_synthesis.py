@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 import torch
+from rotorloc.sim.constants import WINDOW_SAMPLES
 from rotorloc.sim.scene import Scene
 from rotorloc.sim.synthesis import render, spectrum
 
@@ -64,7 +65,7 @@ class GridSynthesizer:
             amp += w[ix if axis == 0 else iy, ia]
         return amp
 
-    def signals(self, ix, iy, ia, n_samples: int = 1025) -> torch.Tensor:
+    def signals(self, ix, iy, ia, n_samples: int = WINDOW_SAMPLES) -> torch.Tensor:
         return render(self.spectra(ix, iy, ia), self.bins, self.st, n_samples)
 
     def indices_of(self, pose_index: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

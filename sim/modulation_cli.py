@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from rotorloc.sim.constants import PERIOD_SAMPLES
+
 
 def register(sim_subparsers: argparse._SubParsersAction) -> None:
     mod = sim_subparsers.add_parser(
@@ -25,7 +27,7 @@ def register(sim_subparsers: argparse._SubParsersAction) -> None:
         metavar="OUT.json",
         help="write the (single) selected preset as a phase plan file",
     )
-    mod.add_argument("--samples", type=int, default=1024, help="samples per period for the plot")
+    mod.add_argument("--samples", type=int, default=PERIOD_SAMPLES, help="samples per period for the plot")
     mod.set_defaults(handler=_modulation)
 
 

@@ -8,14 +8,14 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from rotorloc.sim.constants import HOVER_SHAFT_RATE_HZ
+from rotorloc.sim.constants import HOVER_SHAFT_RATE_HZ, PERIOD_SAMPLES
 from rotorloc.sim.geometry import CLOCKWISE, Drone
 from rotorloc.sim.waveform import Modulation
 
 
 @dataclass(frozen=True)
 class ModulationPlotConfig:
-    samples_per_period: int = 1024
+    samples_per_period: int = PERIOD_SAMPLES
     panel_width_in: float = 3.2
     panel_height_in: float = 1.9
     dpi: int = 130

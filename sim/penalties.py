@@ -24,7 +24,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, NamedTuple
 
 import torch
-from rotorloc.sim.constants import PERIOD_S
+from rotorloc.sim.constants import PERIOD_S, PERIOD_SAMPLES
 from rotorloc.sim.modulation import accel_samples, mean_square_rate, rate_samples
 
 if TYPE_CHECKING:
@@ -43,7 +43,7 @@ class PenaltyConfig:
     thrust_weight: float = 1.0  # λ_thrust
     mean_thrust_weight: float = 0.0  # not in the paper
     yaw_weight: float = 0.0  # not in the paper
-    grid_samples: int = 1024  # time samples per period for the hinge sums
+    grid_samples: int = PERIOD_SAMPLES  # time samples per period for the hinge sums
     # Widths σ_j of the Gaussian low-pass kernels of G, in units of the harmonic index k.
     thrust_kernel_widths_harmonics: tuple[float, ...] = (1.0, 2.0, 4.0)
     # False: the paper's ±ω_max and α_max. True: the motor range and min(α_max, ESC slew).
@@ -68,7 +68,7 @@ def _default_limits() -> PhysicalLimits:
 def velocity_penalty(
     beta: torch.Tensor,
     limits: PhysicalLimits | None = None,
-    grid_samples: int = 1024,
+    grid_samples: int = PERIOD_SAMPLES,
     period_s: float = PERIOD_S,
     use_motor_limits: bool = False,
 ) -> torch.Tensor:
@@ -86,7 +86,7 @@ def velocity_penalty(
 def acceleration_penalty(
     beta: torch.Tensor,
     limits: PhysicalLimits | None = None,
-    grid_samples: int = 1024,
+    grid_samples: int = PERIOD_SAMPLES,
     period_s: float = PERIOD_S,
     use_motor_limits: bool = False,
 ) -> torch.Tensor:
@@ -140,7 +140,7 @@ def mean_thrust_penalty(beta: torch.Tensor, limits: PhysicalLimits | None = None
 def yaw_penalty(
     beta: torch.Tensor,
     limits: PhysicalLimits | None = None,
-    grid_samples: int = 1024,
+    grid_samples: int = PERIOD_SAMPLES,
     period_s: float = PERIOD_S,
 ) -> torch.Tensor:
     """ℓ_yaw: Σ_t hinge of the yaw imbalance y(t) over y_max; beta (..., R, K) → (...)."""

@@ -22,10 +22,10 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 import torch
-from rotorloc.sim.constants import PERIOD_REVS, PERIOD_S, SAMPLES_PER_REV
+from rotorloc.sim.constants import PERIOD_S, PERIOD_SAMPLES
 
-GRID_SAMPLES = SAMPLES_PER_REV * PERIOD_REVS
-"""Samples per period on the grid the forward model consumes (1024)."""
+GRID_SAMPLES = PERIOD_SAMPLES
+"""Samples per period on the grid the forward model consumes (`sim.constants.PERIOD_SAMPLES`)."""
 
 
 @runtime_checkable

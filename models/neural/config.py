@@ -14,6 +14,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from rotorloc.sim.constants import PERIOD_REVS, PERIOD_SAMPLES, WINDOW_SAMPLES
+
 
 @dataclass(frozen=True)
 class NetConfig:
@@ -47,12 +49,12 @@ class NetConfig:
     # network then sees only the rotors' constants relative to each other. Needs the plan.
     align_common_offset: bool = False
     source_orders: tuple[int, ...] = (1, 2, 4, 6)  # 2h of sim.constants.HARMONICS
-    period_revs: int = 8  # revolutions per period: harmonic 2h sits on bin 2h·period_revs
+    period_revs: int = PERIOD_REVS  # revolutions per period: harmonic 2h sits on bin 2h·period_revs
     # Not in the paper, both needed to learn on a CPU budget (see network.py):
     standardize_inputs: bool = True  # running per-element standardisation of the STFT features
     body_frame_output: bool = True  # head predicts the body-frame offset, rotated by α
-    signal_samples: int = 1025  # window length (model rate)
-    phase_samples: int = 1024  # rotor phase samples per period
+    signal_samples: int = WINDOW_SAMPLES  # window length (model rate)
+    phase_samples: int = PERIOD_SAMPLES  # rotor phase samples per period
     # Relative units (paper): position_m = origin_m + span_m · output; set from the scene grid.
     origin_m: tuple[float, float] = (0.93, 0.93)
     span_m: float = 3.14
