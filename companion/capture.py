@@ -13,7 +13,6 @@ with back-off until audio flows again (`on_back`, also called when audio first f
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import logging
 import os
 import threading
@@ -23,6 +22,7 @@ from collections.abc import Callable
 from typing import Any, Protocol
 
 import numpy as np
+from rotorloc.companion.cleanup import logged_failure
 from rotorloc.companion.config import AudioConfig
 from rotorloc.companion.ring import AudioRing
 
@@ -171,9 +171,9 @@ class PortAudioSource:
     def stop(self) -> None:
         stream, self._stream = self._stream, None
         if stream is not None:
-            with contextlib.suppress(Exception):
+            with logged_failure(log, "aborting the audio stream"):
                 stream.abort()
-            with contextlib.suppress(Exception):
+            with logged_failure(log, "closing the audio stream"):
                 stream.close()
 
 

@@ -35,7 +35,6 @@ from rotorloc.sim.phase_plan import PhasePlan
 from rotorloc.sim.presets import preset
 
 log = logging.getLogger("rotorloc.commander")
-ACTIVE_STATE = 2  # ROTORLOC_PLAN_STATE_ACTIVE
 GRID = PERIOD_SAMPLES  # samples per period on the model's grid
 
 
@@ -57,6 +56,7 @@ class ModulationCommander:
         audio_ok: Callable[[], bool] = lambda: True,
     ):
         self.link = link
+        self._plan_active = link.dialect.ROTORLOC_PLAN_STATE_ACTIVE  # the FC runs our plan
         self.telem = telem
         self.cfg = cfg
         self.limits = limits or PhysicalLimits()
@@ -185,7 +185,7 @@ class ModulationCommander:
     def is_active(self) -> bool:
         if self.state != "active" or not self.telem.rotors:
             return False
-        return self.telem.rotors[-1].plan_state == ACTIVE_STATE
+        return self.telem.rotors[-1].plan_state == self._plan_active
 
     # --- task ---------------------------------------------------------------------------------
 
@@ -200,7 +200,7 @@ class ModulationCommander:
                     await self.stop(why)
                 elif (
                     last is not None
-                    and last.plan_state != ACTIVE_STATE
+                    and last.plan_state != self._plan_active
                     and self.start_fc_s
                     and last.fc_s > self.start_fc_s + 0.2
                     and fc_now > self.start_fc_s + 0.2

@@ -19,6 +19,7 @@ from typing import Any
 
 import torch
 from rotorloc.companion.capture import AudioSource, InProcessSource, PortAudioSource, capture_task
+from rotorloc.companion.cleanup import logged_failure
 from rotorloc.companion.commander import ModulationCommander
 from rotorloc.companion.config import CompanionConfig
 from rotorloc.companion.estimator import load_estimator
@@ -171,7 +172,7 @@ class Companion:
             for t in [*tasks, stopper]:
                 t.cancel()
             for t in tasks:
-                with contextlib.suppress(asyncio.CancelledError, Exception):
+                with contextlib.suppress(asyncio.CancelledError), logged_failure(log, f"task {t.get_name()}"):
                     await t
             await self.link.close()
             self.estimator.close()

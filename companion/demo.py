@@ -25,6 +25,7 @@ import asyncio
 import contextlib
 import dataclasses
 import json
+import logging
 import math
 import os
 import signal
@@ -38,6 +39,7 @@ from typing import Any
 import numpy as np
 import torch
 from rotorloc.companion.capture import InProcessSource
+from rotorloc.companion.cleanup import logged_failure
 from rotorloc.companion.commander import load_plan
 from rotorloc.companion.config import (
     AudioConfig,
@@ -51,6 +53,8 @@ from rotorloc.companion.config import (
 from rotorloc.companion.daemon import Companion
 from rotorloc.companion.mavlink.link import LinkConfig
 from rotorloc.sim.demo.world import SimWorld, WorldConfig
+
+log = logging.getLogger("rotorloc.demo")
 
 INPROCESS_BLOCK = 4096  # frames per rendered block (85 ms): the forward model's cost is per block
 JACK_PERIOD = 4096  # frames per JACK cycle: long enough to ride out GIL stalls of this process
@@ -313,7 +317,7 @@ async def _run_demo(opts: DemoOptions, view: Any) -> dict[str, Any]:
                 await asyncio.sleep(0.2)
         finally:
             comp.stop_event.set()
-            with contextlib.suppress(Exception):
+            with logged_failure(log, "the companion's run"):
                 await asyncio.wait_for(task, 10.0)
         await asyncio.sleep(0.1)
         return summarize(world, comp, time.monotonic() - t0, "inprocess")

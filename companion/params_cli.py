@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import argparse
 
+from pymavlink.dialects.v20.common import MAV_COMP_ID_AUTOPILOT1
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     params = sub.add_parser(
@@ -32,7 +34,7 @@ def register(sub: argparse._SubParsersAction) -> None:
             default=None,
             help="flight controller system id (default: the file's Vehicle-Id)",
         )
-        p.add_argument("--fc-compid", type=int, default=1)
+        p.add_argument("--fc-compid", type=int, default=MAV_COMP_ID_AUTOPILOT1, help="flight controller component id")
         p.add_argument("--signing-key", default=None, help="MAVLink 2 signing key file")
         p.add_argument(
             "--timeout", type=float, default=5.0, help="seconds to wait for the FC heartbeat"
@@ -48,7 +50,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="link URL: udpout://HOST:PORT, udpin://HOST:PORT, serial:///dev/ttyX:BAUD",
     )
     st.add_argument("--fc-sysid", type=int, default=1)
-    st.add_argument("--fc-compid", type=int, default=1)
+    st.add_argument("--fc-compid", type=int, default=MAV_COMP_ID_AUTOPILOT1, help="flight controller component id")
     st.add_argument("--signing-key", default=None, help="MAVLink 2 signing key file")
     st.add_argument(
         "--seconds", type=float, default=3.0, help="how long to listen after connecting"

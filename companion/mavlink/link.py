@@ -13,12 +13,15 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import logging
 import time
 from collections.abc import AsyncIterator, Callable
 from dataclasses import dataclass, field
 from types import ModuleType
 from typing import Any
 
+from pymavlink.dialects.v20.common import MAV_COMP_ID_AUTOPILOT1, MAV_COMP_ID_ONBOARD_COMPUTER
+from rotorloc.companion.cleanup import logged_failure
 from rotorloc.companion.mavlink.rate_limit import TokenBucket
 from rotorloc.companion.mavlink.timesync import ClockMapper
 from rotorloc.companion.mavlink.urls import parse_url
@@ -26,8 +29,7 @@ from rotorloc.sim.mavlink_dialect import load_dialect
 from rotorloc.sim.mavlink_dialect.build import discard_partial_frame
 from rotorloc.sim.mavlink_dialect.signing import read_signing_key, signing_timestamp
 
-MAV_COMP_ID_AUTOPILOT1 = 1
-MAV_COMP_ID_ONBOARD_COMPUTER = 191
+log = logging.getLogger("rotorloc.link")
 _MAINTENANCE = {"HEARTBEAT", "TIMESYNC"}
 
 
@@ -197,9 +199,9 @@ class FlightControllerLink:
         if conn is None:
             return
         if self._loop is not None:
-            with contextlib.suppress(Exception):
+            with logged_failure(log, "removing the link's reader", logging.DEBUG):  # the fd may be gone
                 self._loop.remove_reader(conn.fd)
-        with contextlib.suppress(Exception):
+        with logged_failure(log, "closing the MAVLink connection"):
             conn.close()
 
     # --- state -----------------------------------------------------------------------------

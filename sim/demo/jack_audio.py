@@ -266,8 +266,8 @@ class JackWorldAudio:
                             self.client.disconnect(c, port)
                         if src not in conns:
                             self.client.connect(src, port)
-            except Exception:  # a port vanished while we looked: try again
-                pass
+            except Exception as exc:  # a port vanished while we looked: try again
+                log.debug("JACK port wiring retried: %s: %s", type(exc).__name__, exc)
             self._stop.wait(0.1)
 
     def stop(self) -> None:
@@ -278,8 +278,8 @@ class JackWorldAudio:
             try:
                 self.client.deactivate()
                 self.client.close()
-            except Exception:
-                pass
+            except Exception as exc:  # the server may be gone already; the world stops regardless
+                log.warning("closing the JACK client failed during shutdown: %s: %s", type(exc).__name__, exc)
             self.client = None
         if self._jackd is not None:
             self._jackd.terminate()

@@ -10,8 +10,8 @@ from __future__ import annotations
 import math
 import struct
 
-MAV_PARAM_TYPE_INT32 = 6
-MAV_PARAM_TYPE_REAL32 = 9
+from pymavlink.dialects.v20.common import MAV_PARAM_TYPE_INT32, MAV_PARAM_TYPE_REAL32
+
 PARAM_TYPE_NAMES = {MAV_PARAM_TYPE_INT32: "INT32", MAV_PARAM_TYPE_REAL32: "REAL32"}
 PARAM_ID_LEN = 16  # PARAM_VALUE.param_id is char[16], not NUL-terminated when 16 long
 

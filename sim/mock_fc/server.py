@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from pymavlink.dialects.v20.common import MAV_COMP_ID_AUTOPILOT1
 from rotorloc.sim.limits import PhysicalLimits
 from rotorloc.sim.mavlink_dialect import load_dialect
 from rotorloc.sim.mavlink_dialect.build import discard_partial_frame
@@ -49,7 +50,7 @@ class MockFcConfig:
     port: int = 0  # 0: an ephemeral port, see MockFlightController.port
     udpout: list[tuple[str, int]] = field(default_factory=list)  # fixed destinations
     system_id: int = 1
-    component_id: int = 1  # MAV_COMP_ID_AUTOPILOT1
+    component_id: int = MAV_COMP_ID_AUTOPILOT1
     rates_hz: dict[str, float] = field(default_factory=lambda: dict(DEFAULT_RATES_HZ))
     flight_script: str = DEFAULT_SCRIPT
     fc_drift_ppm: float = 0.0
