@@ -203,18 +203,29 @@ async def _run_companion_process(world: SimWorld, opts: DemoOptions, block: int)
     return summary
 
 
+def _truth_at_fc(world: SimWorld, fc_s: float) -> Any:
+    return world.fc.flight.pose(max(world.clock.world_time_of_fc(fc_s), 0.0))
+
+
+def _truth_track(world: SimWorld, t0: float = 0.0, t1: float | None = None, step_s: float = 0.1) -> list:
+    """(FC time, true pose) every `step_s` of world time over [t0, t1) (default: the flight so far)."""
+    t1 = world.clock.now() if t1 is None else t1
+    times = np.arange(max(t0, 0.0), t1, step_s)
+    return [(world.clock.fc_time_s(float(t)), world.fc.flight.pose(float(t))) for t in times]
+
+
 def save_with_truth(world: SimWorld, recorded: Path, out: Path, recording_id: str, t0: float, t1: float) -> None:
     """`out`: the companion process's recording (`recorded`, removed) with the flight's true
     position at 10 Hz on its `fc_time` timeline (`room/truth`), as the in-process view logs it."""
     import rerun as rr
+    from rotorloc.companion.liveview import TruthLog
 
     rec = rr.RecordingStream("rotorloc", recording_id=recording_id)
     rec.save(str(out))
     rec.log_file_from_path(recorded)
-    for t in np.arange(max(t0, 0.0), t1, 0.1):
-        p = world.fc.flight.pose(float(t))
-        rec.set_time("fc_time", duration=world.clock.fc_time_s(float(t)))
-        rec.log("room/truth", rr.Points2D([[p.x_m, p.y_m]], radii=0.04))
+    truth = TruthLog(rec)
+    for fc_s, pose in _truth_track(world, t0, t1):
+        truth.log(fc_s, pose)
     rec.flush()
     rec.disconnect()
     recorded.unlink()
@@ -308,7 +319,12 @@ async def _run_demo(opts: DemoOptions, view: Any) -> dict[str, Any]:
         if view is None and opts.view != "none":
             from rotorloc.companion.liveview import LiveView
 
-            view = LiveView.from_config(cfg.view, world.scene, truth=world.fc.flight.pose, world_time=world.world_time)
+            view = LiveView.from_config(
+                cfg.view,
+                world.scene,
+                truth=lambda fc_s: _truth_at_fc(world, fc_s),
+                truth_track=lambda: _truth_track(world),
+            )
         comp = Companion(cfg, audio_source=source, view=view)
         t0 = time.monotonic()
         task = asyncio.create_task(comp.run(install_signals=False))

@@ -1,13 +1,19 @@
-"""The rerun live view: microphones, rotor phases, the room map with the estimate, health.
+"""The rerun live view: the room with the drone, its estimate against the truth, the audio, the
+rotors against their plan and limits, and why windows were refused.
 
-Entities (timeline `fc_time`, FC seconds of each window's start):
-- `audio/waveform`      the window's microphone signals at the model rate (line strips)
-- `audio/spectrogram`   |STFT| of microphone 0 in dB (image, frequency × time)
-- `rotors/planned/rN`, `rotors/measured/rN`   the window's planned phase (estimator input)
-  and the measured one from telemetry (shaft angle − Ω τ), rad, at each telemetry sample
-- `room/walls`, `room/window`, `room/fix`, `room/uncertainty` (2σ ellipse), `room/truth`
-  (simulation only)
-- `health/healthy`, `health/spread_m`, `health/windows`, `health/log`
+Entities (timeline `fc_time`, FC seconds; the layout and legend: `companion.liveview_layout`):
+- `room/walls`; `room/drone/{arms,rotors,mics,heading}` the body as estimated;
+  `room/fix` (label: windows, spread), `room/uncertainty` (2σ ellipse), `room/window` (this
+  window's single estimate), `room/trail/fix`; `room/truth`, `room/trail/truth` (simulation);
+  `room/refused` (at the truth when known, labelled with the reason)
+- `audio/waveform` (one trace per microphone, ms), `audio/spectrogram/{image,ticks}` (mic 0)
+- `rotors/phase/{planned,measured}/rN` rad; `rotors/accel/rN`, `rotors/accel/limit` rad/s²
+- `accuracy/error_m`, `accuracy/spread_m`; `aggregate/windows`; `aggregate/healthy`; `log`;
+  `legend`
+
+The truth is logged at every window the localizer saw, refused ones included, and at close over
+the whole flight (`truth_track`), so that a run without a single estimate still shows where the
+drone flew.
 
 `--view save FILE` writes an .rrd; `spawn` starts a native viewer; `web` serves the web
 viewer on 127.0.0.1 only (the rerun CLI with `--bind 127.0.0.1`: the SDK's own servers bind
@@ -16,60 +22,59 @@ every interface).
 
 from __future__ import annotations
 
+import logging
 import math
+import queue
 import shutil
 import subprocess
 import sys
 import time
-from collections.abc import Callable
+from collections import deque
+from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from rotorloc.companion.config import ViewConfig
+from rotorloc.companion.liveview_layout import (
+    COLORS,
+    LEGEND,
+    accel_limit,
+    accel_peaks,
+    blueprint,
+    body_outline,
+    ellipse,
+    spectrogram_db,
+    spectrogram_image,
+    waveform_strips,
+)
+from rotorloc.sim.limits import PhysicalLimits
 from rotorloc.sim.scene import Scene
 
-ELLIPSE_POINTS = 64
-SPECTROGRAM_FFT = 128
+__all__ = ["LiveView", "TruthLog", "ViewProcess", "ellipse", "spectrogram_db"]
+log = logging.getLogger("rotorloc.view")
+TRAIL_POINTS = 600  # newest positions kept in each trail (≈ 3.5 min of fixes at 2.9 Hz)
+TruthAt = Callable[[float], Any]  # FC time (s) → a pose with x_m, y_m (sim.mock_fc.flight.Pose)
 
 
-def ellipse(centre: np.ndarray, cov: np.ndarray, n_sigma: float = 2.0) -> np.ndarray:
-    """(K, 2) points of the n-σ ellipse of a 2-D Gaussian."""
-    vals, vecs = np.linalg.eigh(cov)
-    a = np.linspace(0, 2 * math.pi, ELLIPSE_POINTS)
-    circle = np.stack([np.cos(a), np.sin(a)], 1) * n_sigma * np.sqrt(np.maximum(vals, 0))
-    return centre + circle @ vecs.T
+class TruthLog:
+    """The true position and its trail on `fc_time` (the in-process view and the JACK merge share it)."""
 
+    def __init__(self, rec: Any):
+        import rerun as rr
 
-def spectrogram_db(x: np.ndarray, n_fft: int = SPECTROGRAM_FFT) -> np.ndarray:
-    """(F, T) magnitude in dB, Hann window, hop n_fft/4."""
-    hop = n_fft // 4
-    frames = np.stack([x[i : i + n_fft] for i in range(0, len(x) - n_fft + 1, hop)], 1)
-    mag = np.abs(np.fft.rfft(frames * np.hanning(n_fft)[:, None], axis=0))
-    return 20 * np.log10(mag + 1e-9)
+        self.rr, self.rec = rr, rec
+        self.trail: deque[tuple[float, float]] = deque(maxlen=TRAIL_POINTS)
 
-
-def blueprint() -> Any:
-    """One view per kind of data. Without it the viewer's heuristics put the waveforms
-    (sample index × channel) and the room (metres) in one 2-D view at the root, where the
-    room was a speck (seen in headless Chromium, benchmarks/RESULTS.md)."""
-    import rerun.blueprint as rrb
-
-    return rrb.Blueprint(
-        rrb.Horizontal(
-            rrb.Spatial2DView(origin="/room", name="room: estimate, 2σ ellipse, truth"),
-            rrb.Vertical(
-                rrb.Spatial2DView(origin="/audio/waveform", name="microphones"),
-                rrb.Spatial2DView(origin="/audio/spectrogram", name="spectrogram (mic 0)"),
-            ),
-            rrb.Vertical(
-                rrb.TimeSeriesView(origin="/rotors", name="rotor phases: planned vs measured"),
-                rrb.TimeSeriesView(origin="/health", name="health"),
-                rrb.TextLogView(origin="/health/log", name="log"),
-            ),
-        ),
-        collapse_panels=True,
-    )
+    def log(self, fc_s: float, pose: Any) -> np.ndarray:
+        rr, rec = self.rr, self.rec
+        xy = np.array([pose.x_m, pose.y_m])
+        rec.set_time("fc_time", duration=fc_s)
+        rec.log("room/truth", rr.Points2D([xy], radii=0.05, colors=[COLORS["truth"]], labels=["truth"]))
+        self.trail.append((float(xy[0]), float(xy[1])))
+        if len(self.trail) > 1:
+            rec.log("room/trail/truth", rr.LineStrips2D([np.array(self.trail)], colors=[COLORS["truth"]], radii=0.01))
+        return xy
 
 
 class LiveView:
@@ -77,10 +82,11 @@ class LiveView:
         self,
         rec: Any,
         scene: Scene,
-        truth: Callable[[float], Any] | None = None,
-        world_time: Callable[[float], float] | None = None,
+        truth: TruthAt | None = None,
+        truth_track: Callable[[], Iterable[tuple[float, Any]]] | None = None,
         audio_every: int = 4,
         server: subprocess.Popen | None = None,
+        limits: PhysicalLimits | None = None,
     ):
         import rerun as rr
 
@@ -88,12 +94,24 @@ class LiveView:
         self.rec = rec
         self.scene = scene
         self.truth = truth
-        self.world_time = world_time
+        self.truth_track = truth_track
         self.audio_every = max(1, audio_every)
         self.server = server
         self.count = 0
+        self.refused_count = 0
+        self._truth = TruthLog(rec)
+        self._fixes: deque[tuple[float, float]] = deque(maxlen=TRAIL_POINTS)
+        self._accel_limit = accel_limit(limits or PhysicalLimits())
         walls = np.asarray(scene.room.vertices_m, dtype=np.float32)
-        rec.log("room/walls", rr.LineStrips2D([np.vstack([walls, walls[:1]])]), static=True)
+        rec.log("room/walls", rr.LineStrips2D([np.vstack([walls, walls[:1]])], colors=[COLORS["walls"]]), static=True)
+        rec.log("legend", rr.TextDocument(LEGEND, media_type=rr.MediaType.MARKDOWN), static=True)
+        for r in range(len(scene.drone.spin)):
+            series = {"phase/planned": "planned", "phase/measured": "measured", "accel": "peak |φ̈|"}
+            for entity, name in series.items():
+                rec.log(f"rotors/{entity}/r{r}", rr.SeriesLines(names=[f"rotor {r} {name}"]), static=True)
+        rec.log("rotors/accel/limit", rr.SeriesLines(names=["limit"], colors=[COLORS["limit"]]), static=True)
+        rec.log("accuracy/error_m", rr.SeriesLines(names=["fix − truth"], colors=[COLORS["truth"]]), static=True)
+        rec.log("accuracy/spread_m", rr.SeriesLines(names=["aggregate spread"], colors=[COLORS["fix"]]), static=True)
         rec.send_blueprint(blueprint())
 
     @classmethod
@@ -101,8 +119,8 @@ class LiveView:
         cls,
         cfg: ViewConfig,
         scene: Scene,
-        truth: Callable[[float], Any] | None = None,
-        world_time: Callable[[float], float] | None = None,
+        truth: TruthAt | None = None,
+        truth_track: Callable[[], Iterable[tuple[float, Any]]] | None = None,
     ) -> LiveView:
         import rerun as rr
 
@@ -134,33 +152,80 @@ class LiveView:
             )
             time.sleep(1.0)
             rec.connect_grpc(f"rerun+http://127.0.0.1:{grpc}/proxy")
-        return cls(rec, scene, truth, world_time, cfg.audio_every, server)
+        return cls(rec, scene, truth, truth_track, cfg.audio_every, server)
+
+    # --- per window ------------------------------------------------------------------------------
 
     def window(self, w: Any, position_m: np.ndarray, fix: Any, telem: Any) -> None:
+        """An accepted window: its audio, the rotors, the single estimate and the published fix."""
         rr, rec = self.rr, self.rec
         rec.set_time("fc_time", duration=w.fc_start_s)
         if self.count % self.audio_every == 0:
-            m, t = w.signals.shape
-            scale = 0.5 / max(float(np.abs(w.signals).max()), 1e-12)
-            k = np.arange(t, dtype=np.float32)
-            strips = [np.stack([k, i + scale * w.signals[i]], 1).astype(np.float32) for i in range(m)]
-            rec.log("audio/waveform", rr.LineStrips2D(strips))
-            spec = spectrogram_db(w.signals[0])
-            img = np.clip((spec - spec.max() + 80) / 80 * 255, 0, 255).astype(np.uint8)[::-1]
-            rec.log("audio/spectrogram", rr.Image(img))
+            self._audio(w.signals)
         self.count += 1
         self._phases(w, telem)
-        rec.log("room/window", rr.Points2D([position_m], radii=0.03))
-        rec.log("room/fix", rr.Points2D([fix.position_m], radii=0.06))
-        rec.log("room/uncertainty", rr.LineStrips2D([ellipse(fix.position_m, fix.covariance_m2)]))
-        if self.truth is not None and self.world_time is not None:
-            p = self.truth(max(self.world_time(w.local_start_s), 0.0))
-            rec.log("room/truth", rr.Points2D([[p.x_m, p.y_m]], radii=0.04))
-        rec.log("health/healthy", rr.Scalars(float(fix.healthy)))
-        rec.log("health/spread_m", rr.Scalars(fix.spread_m))
-        rec.log("health/windows", rr.Scalars(float(fix.n_windows)))
+        rec.set_time("fc_time", duration=w.fc_start_s)
+        peaks = accel_peaks(np.asarray(w.phases), self.scene.period_s)
+        for r, peak in enumerate(peaks):
+            rec.log(f"rotors/accel/r{r}", rr.Scalars(float(peak)))
+        rec.log("rotors/accel/limit", rr.Scalars(self._accel_limit))
+        fix_xy = np.asarray(fix.position_m, dtype=np.float64)
+        rec.log("room/window", rr.Points2D([position_m], radii=0.03, colors=[COLORS["window"]]))
+        label = f"fix ({fix.n_windows} windows, spread {fix.spread_m * 100:.1f} cm)"
+        rec.log("room/fix", rr.Points2D([fix_xy], radii=0.06, colors=[COLORS["fix"]], labels=[label]))
+        rec.log("room/uncertainty", rr.LineStrips2D([ellipse(fix_xy, fix.covariance_m2)], colors=[COLORS["fix"]]))
+        self._fixes.append((float(fix_xy[0]), float(fix_xy[1])))
+        if len(self._fixes) > 1:
+            rec.log("room/trail/fix", rr.LineStrips2D([np.array(self._fixes)], colors=[COLORS["fix"]], radii=0.008))
+        self._body(fix_xy, w.azimuth_rad)
+        truth = self._log_truth(w.fc_start_s)
+        rec.set_time("fc_time", duration=w.fc_start_s)
+        if truth is not None:
+            rec.log("accuracy/error_m", rr.Scalars(float(np.linalg.norm(fix_xy - truth))))
+        rec.log("accuracy/spread_m", rr.Scalars(float(fix.spread_m)))
+        rec.log("aggregate/windows", rr.Scalars(float(fix.n_windows)))
+        rec.log("aggregate/healthy", rr.Scalars(float(fix.healthy)))
         if fix.reason:
-            rec.log("health/log", rr.TextLog(fix.reason))
+            rec.log("log", rr.TextLog(f"fix not healthy: {fix.reason}", level=rr.TextLogLevel.WARN))
+
+    def refused(self, fc_s: float, reason: str) -> None:
+        """A window the localizer did not use: where it was (the truth, when known) and why."""
+        rr, rec = self.rr, self.rec
+        self.refused_count += 1
+        truth = self._log_truth(fc_s)
+        rec.set_time("fc_time", duration=fc_s)
+        rec.log("log", rr.TextLog(f"window at FC {fc_s:.2f} s refused: {reason}", level=rr.TextLogLevel.INFO))
+        if truth is not None:
+            rec.log("room/refused", rr.Points2D([truth], radii=0.08, colors=[COLORS["refused"]], labels=[reason]))
+
+    def _log_truth(self, fc_s: float) -> np.ndarray | None:
+        if self.truth is None:
+            return None
+        return self._truth.log(fc_s, self.truth(fc_s))
+
+    def _audio(self, signals: np.ndarray) -> None:
+        rr, rec = self.rr, self.rec
+        rate = self.scene.model_rate_hz
+        labels = [f"mic {m}" for m in range(len(signals))]
+        rec.log("audio/waveform", rr.LineStrips2D(waveform_strips(signals, rate), labels=labels, radii=0.3))
+        img, ticks = spectrogram_image(signals[0], rate)
+        rec.log("audio/spectrogram/image", rr.Image(img))
+        pos = np.array([(x, y) for x, y, _ in ticks], dtype=np.float32)
+        rec.log(
+            "audio/spectrogram/ticks",
+            rr.Points2D(pos, radii=0.2, labels=[t for _, _, t in ticks], show_labels=True),
+        )
+
+    def _body(self, position_m: np.ndarray, azimuth_rad: float) -> None:
+        rr, rec = self.rr, self.rec
+        b = body_outline(self.scene, position_m, azimuth_rad)
+        rec.log("room/drone/arms", rr.LineStrips2D(list(b["arms"]), colors=[COLORS["body"]], radii=0.015))
+        rec.log("room/drone/rotors", rr.LineStrips2D(list(b["rotors"]), colors=[COLORS["body"]], radii=0.008))
+        rec.log("room/drone/mics", rr.Points2D(b["mics"], radii=0.04, colors=[COLORS["mics"]]))
+        rec.log(
+            "room/drone/heading",
+            rr.Arrows2D(vectors=[b["heading"]], origins=[position_m], colors=[COLORS["body"]], labels=["heading"]),
+        )
 
     def _phases(self, w: Any, telem: Any) -> None:
         rr, rec = self.rr, self.rec
@@ -174,11 +239,14 @@ class LiveView:
             j = min(int(tau / period * n_grid), n_grid - 1)
             for r in range(w.phases.shape[0]):
                 meas = math.remainder(s.angle_rad[r] - omega * tau, 2 * math.pi)
-                rec.log(f"rotors/measured/r{r}", rr.Scalars(meas))
-                rec.log(f"rotors/planned/r{r}", rr.Scalars(math.remainder(w.phases[r, j], 2 * math.pi)))
-        rec.set_time("fc_time", duration=w.fc_start_s)
+                rec.log(f"rotors/phase/measured/r{r}", rr.Scalars(meas))
+                rec.log(f"rotors/phase/planned/r{r}", rr.Scalars(math.remainder(w.phases[r, j], 2 * math.pi)))
 
     def close(self) -> None:
+        if self.truth_track is not None:
+            track = TruthLog(self.rec)
+            for fc_s, pose in self.truth_track():
+                track.log(fc_s, pose)
         self.rec.flush()
         self.rec.disconnect()  # finishes the .rrd (footer) for `save`
         if self.server is not None:
@@ -199,14 +267,17 @@ class _WindowTelemetry:
         return self.samples
 
 
-def _view_main(cfg: ViewConfig, scene_name: str, queue: Any) -> None:
+def _view_main(cfg: ViewConfig, scene_name: str, items: Any) -> None:
     from rotorloc.sim.config import load_scene
 
     view = LiveView.from_config(cfg, load_scene(scene_name))
     try:
-        while (item := queue.get()) is not None:
-            w, position_m, fix, samples = item
-            view.window(w, position_m, fix, _WindowTelemetry(samples))
+        while (item := items.get()) is not None:
+            if item[0] == "refused":
+                view.refused(item[1], item[2])
+            else:
+                _, w, position_m, fix, samples = item
+                view.window(w, position_m, fix, _WindowTelemetry(samples))
     finally:
         view.close()
 
@@ -230,18 +301,24 @@ class ViewProcess:
         self._proc.start()
         self.dropped = 0
 
+    def _put(self, item: tuple) -> None:
+        try:
+            self._queue.put_nowait(item)
+        except queue.Full:  # the view is behind: drop from the view, never from the localizer
+            self.dropped += 1
+
     def window(self, w: Any, position_m: np.ndarray, fix: Any, telem: Any) -> None:
         samples = telem.rotor_window(w.fc_start_s, w.fc_start_s + self.period_s)
-        try:
-            self._queue.put_nowait((w, np.asarray(position_m), fix, list(samples)))
-        except Exception:  # queue.Full: the view is behind
-            self.dropped += 1
+        self._put(("window", w, np.asarray(position_m), fix, list(samples)))
+
+    def refused(self, fc_s: float, reason: str) -> None:
+        self._put(("refused", fc_s, reason))
 
     def close(self) -> None:
         try:
             self._queue.put(None, timeout=2.0)
-        except Exception:
-            pass
+        except queue.Full:
+            log.warning("the view process did not take the end of the recording within 2 s; stopping it")
         self._proc.join(10.0)  # the .rrd footer is written on close
         if self._proc.is_alive():
             self._proc.terminate()

@@ -85,9 +85,11 @@ class LocalizerTask:
     def _omega(self) -> float:
         return self.commander.limits.shaft_rate_rad_s
 
-    def _reject(self, why: str) -> None:
+    def _reject(self, why: str, fc_s: float | None = None) -> None:
         self.stats.rejected[why.split(" (")[0]] += 1
         log.debug("window rejected: %s", why)
+        if self.view is not None and fc_s is not None:
+            self.view.refused(fc_s, why)
 
     async def run(self) -> None:
         while True:
@@ -112,7 +114,7 @@ class LocalizerTask:
                 # the newest complete window rather than queueing stale ones.
                 behind = int((-wait) / period)
                 self._next_n += max(behind, 1)
-                self._reject("late")
+                self._reject("late", fc_w)
                 continue
             if not self._audio_arrived(local_end):
                 await asyncio.sleep(0.02)
@@ -122,7 +124,7 @@ class LocalizerTask:
             try:
                 window = self.build_window(fc_w)
             except WindowRejected as exc:
-                self._reject(str(exc))
+                self._reject(str(exc), fc_w)
                 if "NaN" in str(exc):
                     await self.commander.fault(str(exc))
                 continue
@@ -195,14 +197,14 @@ class LocalizerTask:
             est = await self.estimator.estimate(w.signals, w.phases, w.azimuth_rad, start)
         except Exception as exc:  # a localizer error is a fault, never a crash
             log.error("estimator failed: %s", exc)
-            self._reject("estimator error")
+            self._reject("estimator error", w.fc_start_s)
             await self.commander.fault(f"localizer error: {exc}"[:80])
             return None
         self.stats.estimate_s.append(time.perf_counter() - t0)
         pos, ok, delta, why = est
         self._alignment(delta, w)
         if not ok or not np.all(np.isfinite(pos)):
-            self._reject(f"estimator not ok ({why or 'not finite'})")  # counted without the detail
+            self._reject(f"estimator not ok ({why or 'not finite'})", w.fc_start_s)  # counted without the detail
             return None
         self.stats.estimates += 1
         self.stats.tracked += int(start is not None)
