@@ -56,7 +56,7 @@ def ring_sum(
         phase = torch.exp(-1j * omega_h[None, :, None] * ((d - rho) / speed_of_sound)[:, None, :])  # (L, H, S)
         w = (rho / (4 * math.pi * d))[:, None, :] * phase * amp.T[None]  # (L, H, S)
         rel = (d - rho) / (speed_of_sound * delta_max_s)  # (L, S), |rel| ≤ 1
-        powers = rel[..., None] ** torch.arange(n_terms, dtype=rel.dtype)  # (L, S, J)
+        powers = rel[..., None] ** torch.arange(n_terms, dtype=rel.dtype, device=rel.device)  # (L, S, J)
         out.append(torch.einsum("lhs,lsj->lhj", w, powers.to(w.dtype)))
     return torch.cat(out)
 

@@ -200,7 +200,7 @@ class SceneTensors:
         from rotorloc.sim.synthesis import as_planes, bin_amplitudes
 
         cache = self.__dict__.setdefault("_direct_bins", {})
-        key = (int(n.abs().max()), n_terms)
+        key = ((n.shape[0] - 1) // 2, n_terms)  # n is the symmetric band −n_b … n_b: no device read
         if key not in cache:
             mom = as_planes(self.direct_moments(n_terms))
             cache[key] = bin_amplitudes(self, mom, self.direct_centre_dist(), n, n_terms)

@@ -29,6 +29,12 @@ its 256 sources; ≤ 4e-6 of the largest moment in float32, listeners inside 1.5
 summed exactly) wherever every image path is visible and the poses need no gradient; else
 the sum over sources runs eagerly or compiled (`sim.fast_kernel`). The direct path rides on
 the body and is computed once per scene.
+
+On an accelerator every tensor is made on the inputs' device (`tests/test_device.py` runs the
+fast path with the default device set elsewhere), and the host reads the device only where a
+value decides a shape or refuses bad input, once per call: the finite checks of the poses and
+phases, the band n_b (`band_limit`: the number of bins), which listeners are close enough to a
+rotor for the exact sum (`table_moments`), and the Nyquist check of `render`.
 """
 
 from __future__ import annotations
@@ -157,7 +163,8 @@ def spectrum(
 
 def taylor_order(st: SceneTensors, n: torch.Tensor, tol: float) -> int:
     """Taylor terms J of exp(−i 2π n δ/T_p) over |δ| ≤ δ_max whose remainder x^J/J! ≤ tol, x = 2π n_b δ_max/T_p."""
-    x_max = 2 * math.pi * int(n.abs().max()) * st.delta_scale_s / st.scene.period_s
+    n_b = (n.shape[0] - 1) // 2  # n is the symmetric band −n_b … n_b: its size says n_b, no device read
+    x_max = 2 * math.pi * n_b * st.delta_scale_s / st.scene.period_s
     n_terms, term = 1, x_max
     while term > tol:  # term = x^J / J! by recurrence (J! overflows a float at J ≈ 170)
         n_terms += 1
@@ -193,7 +200,12 @@ def bin_amplitudes(
     size would dominate the cost), and the bins ±n are a sum and a difference.
     """
     n_b = (n.shape[0] - 1) // 2
-    if n.shape[0] != 2 * n_b + 1 or not torch.equal(n.cpu(), torch.arange(-n_b, n_b + 1)):
+    # the values are checked where that is free (a host tensor); on an accelerator the check
+    # would copy n to the host on every call, and n comes from `modulation_coefficients` there
+    symmetric = n.shape[0] == 2 * n_b + 1 and (
+        n.device.type != "cpu" or torch.equal(n, torch.arange(-n_b, n_b + 1, device=n.device))
+    )
+    if not symmetric:
         raise ValueError(f"bin_amplitudes takes the symmetric band −n_b … n_b; got {n.tolist()}")
     k = torch.arange(n_b + 1, device=mom.device).to(st.dtype)  # n ≥ 0
     x = (2 * math.pi * st.delta_scale_s / st.scene.period_s) * k
@@ -201,7 +213,7 @@ def bin_amplitudes(
     for j in range(1, n_terms):
         powers.append(powers[-1] * x / j)  # x^j / j!
     sign = torch.tensor([1.0, 1.0, -1.0, -1.0], dtype=x.dtype, device=x.device)  # (−1)^⌊j/2⌋
-    taylor = torch.stack(powers) * sign[torch.arange(n_terms) % 4, None].to(x.device)  # (J, n_b + 1)
+    taylor = torch.stack(powers) * sign[torch.arange(n_terms, device=x.device) % 4, None]  # (J, n_b + 1)
     wavenumber = (-2 * math.pi / (st.scene.speed_of_sound_m_s * st.scene.period_s)) * k
     even, odd = taylor[0::2].contiguous(), taylor[1::2].contiguous()
     if st.compiled:

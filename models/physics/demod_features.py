@@ -47,7 +47,7 @@ class RotorDemodulator:
         coef = mod.coef  # (B, R, H, Nb)
         b, n_rot, n_h, n_b = coef.shape
         # C[q=(h,n), (r,h')] = c_rhn δ_hh'
-        eye = torch.eye(n_h, dtype=coef.dtype)
+        eye = torch.eye(n_h, dtype=coef.dtype, device=coef.device)
         c = torch.einsum("brhn,hk->bhnrk", coef, eye).reshape(b, n_h * n_b, n_rot * n_h)
         l1 = fold.T @ c  # (B, U, RH)
         l2 = fold_conj.T @ c.conj()
@@ -74,7 +74,7 @@ class RotorDemodulator:
         gram = g.transpose(-1, -2) @ g
         lam = self.cfg.ridge_rel * torch.linalg.matrix_norm(g, ord=2) ** 2
         sol = torch.linalg.solve(
-            gram + lam[:, None, None] * torch.eye(gram.shape[-1], dtype=g.dtype), g.transpose(-1, -2) @ rhs
+            gram + lam[:, None, None] * torch.eye(gram.shape[-1], dtype=g.dtype, device=g.device), g.transpose(-1, -2) @ rhs
         )  # (B, 2RH, M)
         n_h = self.model.st.bin_h.shape[0]
         half = n_rot * n_h

@@ -192,7 +192,7 @@ class SpectralModel:
         attenuates the top of the band — that is the noise the support's bins carry.
         """
         x = torch.fft.rfft(signals[..., : self.n_grid].to(self.cfg.dtype), dim=-1)  # (B, M, N/2+1)
-        off = torch.ones(x.shape[-1], dtype=torch.bool)
+        off = torch.ones(x.shape[-1], dtype=torch.bool, device=x.device)
         off[u] = False
         off[0] = off[-1] = False
         if self.cfg.local_noise_bins:
