@@ -39,7 +39,6 @@ from rotorloc.companion.config import ViewConfig
 from rotorloc.companion.liveview_layout import (
     COLORS,
     LEGEND,
-    accel_limit,
     accel_peaks,
     blueprint,
     body_outline,
@@ -49,6 +48,7 @@ from rotorloc.companion.liveview_layout import (
     waveform_strips,
 )
 from rotorloc.sim.limits import PhysicalLimits
+from rotorloc.sim.modulation_plot import accel_limit
 from rotorloc.sim.scene import Scene
 
 __all__ = ["LiveView", "TruthLog", "ViewProcess", "ellipse", "spectrogram_db"]

@@ -11,7 +11,6 @@ import math
 from typing import Any
 
 import numpy as np
-from rotorloc.sim.limits import PhysicalLimits
 from rotorloc.sim.scene import Scene
 
 ELLIPSE_POINTS = 64
@@ -117,11 +116,6 @@ def accel_peaks(phases: np.ndarray, period_s: float) -> np.ndarray:
     dt = period_s / phases.shape[1]
     acc = (np.roll(phases, -1, 1) - 2 * phases + np.roll(phases, 1, 1)) / dt**2
     return np.abs(acc).max(axis=1)
-
-
-def accel_limit(limits: PhysicalLimits) -> float:
-    """The tighter of the plan's hard limits on |φ̈|: the paper's α_max and the motor slew (rad/s²)."""
-    return min(limits.max_phase_accel_rad_s2, limits.max_motor_slew_rpm_per_s * 2 * math.pi / 60)
 
 
 def blueprint() -> Any:

@@ -88,6 +88,13 @@ def field_command(args: argparse.Namespace) -> int:
         ax.plot(poly[:, 0], poly[:, 1], "k-", lw=1)
         ax.set_aspect("equal")
     fig.colorbar(im, ax=axes, shrink=0.8, label="pressure (model units)")
+    fig.text(
+        0.5,
+        0.01,
+        "white discs: inside a rotor's source ring, where the point-source model has no data (masked, as in the paper)",
+        ha="center",
+        fontsize=8,
+    )
     fig.suptitle(
         f"rotor pressure field, pose ({pose[0]:.2f} m, {pose[1]:.2f} m, {args.azimuth_deg:g}°), "
         f"γ = {scene.room.reflection[0]:g}, order {scene.room.max_order}"

@@ -10,7 +10,31 @@ from pathlib import Path
 import numpy as np
 from rotorloc.sim.constants import HOVER_SHAFT_RATE_HZ, PERIOD_SAMPLES
 from rotorloc.sim.geometry import CLOCKWISE, Drone
+from rotorloc.sim.limits import PhysicalLimits
 from rotorloc.sim.waveform import Modulation
+
+OFF_SCALE = 4.0  # a limit this many times the data's peak is written, not drawn (it would flatten the curves)
+
+
+def rate_limits(limits: PhysicalLimits) -> tuple[float, float]:
+    """(lowest, highest) φ̇ the motors allow around hover, rad/s: the rpm envelope less Ω."""
+    rpm = 2 * math.pi / 60
+    return limits.min_motor_rpm * rpm - limits.shaft_rate_rad_s, limits.max_motor_rpm * rpm - limits.shaft_rate_rad_s
+
+
+def accel_limit(limits: PhysicalLimits) -> float:
+    """The tighter of the hard limits on |φ̈|, rad/s²: the paper's α_max and the motor slew."""
+    return min(limits.max_phase_accel_rad_s2, limits.max_motor_slew_rpm_per_s * 2 * math.pi / 60)
+
+
+def _draw_limits(ax, lo: float, hi: float, peak: float, unit: str) -> None:
+    """Dashed lines at the limits, or a note when they are far off the data's scale."""
+    if max(abs(lo), abs(hi)) <= OFF_SCALE * max(peak, 1e-12):
+        for y in (lo, hi):
+            ax.axhline(y, color="tab:red", ls="--", lw=0.8)
+    else:
+        ax.text(0.01, 0.05, f"limits {lo:.3g} … {hi:.3g} {unit} (off scale)", transform=ax.transAxes,
+                fontsize=6, color="tab:red")
 
 
 @dataclass(frozen=True)
@@ -26,8 +50,10 @@ def plot_modulations(
     out_path: str | Path,
     config: ModulationPlotConfig | None = None,
     drone: Drone | None = None,
+    limits: PhysicalLimits | None = None,
 ) -> Path:
-    """One column per modulation, rows φ (deg), φ̇ (rad/s), φ̈ (rad/s²), rotors colour-coded."""
+    """One column per modulation, rows φ (deg), φ̇ (rad/s), φ̈ (rad/s²), rotors colour-coded; the
+    hard limits on φ̇ (motor speed envelope) and φ̈ (acceleration, motor slew) in red."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -35,6 +61,9 @@ def plot_modulations(
 
     config = config or ModulationPlotConfig()
     drone = drone or Drone()
+    limits = limits or PhysicalLimits()
+    a_max = accel_limit(limits)
+    row_limits = {1: (*rate_limits(limits), "rad/s"), 2: (-a_max, a_max, "rad/s²")}
     if not modulations:
         raise ValueError("nothing to plot: give at least one modulation")
     n = config.samples_per_period
@@ -66,6 +95,8 @@ def plot_modulations(
             if c == 0:
                 ax.set_ylabel(label)
             peak = float(np.max(np.abs(data))) if data.size else math.nan
+            if r_i in row_limits:
+                _draw_limits(ax, *row_limits[r_i][:2], peak, row_limits[r_i][2])
             ax.text(
                 0.99,
                 0.95,

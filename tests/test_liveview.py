@@ -9,12 +9,13 @@ import pytest
 from rotorloc.companion.aggregate import Fix
 from rotorloc.companion.config import ViewConfig
 from rotorloc.companion.liveview import LiveView, ellipse
-from rotorloc.companion.liveview_layout import WAVE_HEIGHT, accel_limit, accel_peaks, body_outline
+from rotorloc.companion.liveview_layout import WAVE_HEIGHT, accel_peaks, body_outline
 from rotorloc.companion.telemetry import RotorSample, Telemetry
 from rotorloc.companion.windows import Window
 from rotorloc.sim.constants import MIC_RING_RADIUS_M, PERIOD_SAMPLES, WINDOW_SAMPLES
 from rotorloc.sim.limits import PhysicalLimits
 from rotorloc.sim.mock_fc.flight import Pose
+from rotorloc.sim.modulation_plot import accel_limit
 from rotorloc.sim.presets import preset
 from rotorloc.sim.scene import Scene
 

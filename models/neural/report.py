@@ -32,6 +32,7 @@ from rotorloc.models.harness import (
 )
 from rotorloc.models.neural.data import rotor_offsets, simulate_offset_windows
 from rotorloc.models.neural.estimator import NeuralEstimator
+from rotorloc.models.neural.intervals import rms_interval, rms_ratio_interval
 from rotorloc.sim.config import load_scene
 
 SCENE_SWEEPS = {
@@ -45,6 +46,16 @@ SPREAD_SWEEP_RAD = [0.0, 0.05, 0.1, 0.25, 0.5]  # per-rotor constants about thei
 
 
 OFFSET_SEED = 4321  # the test windows' rotor constants (same for every model and modulation)
+
+
+def sweep_axis(labels: list[str]) -> tuple[np.ndarray, list[str]]:
+    """Real-valued x positions of a numeric sweep's settings (uneven steps stay uneven), with
+    "∞" one mean step past the largest finite value: a noiseless setting is not a category."""
+    values = np.array([float(v) for v in labels])
+    finite = values[np.isfinite(values)]
+    step = float(np.diff(np.sort(finite)).mean()) if len(finite) > 1 else 1.0
+    xs = np.where(np.isfinite(values), values, (finite.max() if len(finite) else 0.0) + step)
+    return xs, ["∞" if not np.isfinite(v) else f"{v:g}" for v in values]
 
 
 def test_positions(scene, cfg: EvalConfig) -> np.ndarray:
@@ -197,8 +208,11 @@ def robustness(est: NeuralEstimator, cfg: EvalConfig, out: Path) -> dict[str, li
                 single.append(rep.metrics()["rms_single_m"])
                 agg.append(rep.metrics()["rms_aggregated_m"])
             labels.append(label)
-        ax.plot(labels, 100 * np.array(single), "o-", label="single window")
-        ax.plot(labels, 100 * np.array(agg), "s-", label="aggregated")
+        xs, ticks = sweep_axis(labels) if sweep not in SCENE_SWEEPS else (labels, None)
+        ax.plot(xs, 100 * np.array(single), "o-", label="single window")
+        ax.plot(xs, 100 * np.array(agg), "s-", label="aggregated")
+        if ticks is not None:
+            ax.set_xticks(xs, ticks)
         ax.set_title(sweep, fontsize=9)
         ax.set_ylabel("RMS error (cm)")
         ax.tick_params(labelsize=7)
@@ -281,15 +295,24 @@ def compare_modulations(runs: dict[str, Path], out: Path, cfg: EvalConfig, name:
     hand = {k: m for k, m in metrics.items() if k != "learned"}
     summary: dict = {"positions": cfg.max_positions, "azimuths": cfg.n_azimuths, "rows": metrics}
     lines = [
-        "| modulation | RMS single (cm) | RMS aggregated (cm) | single ÷ learned | aggregated ÷ learned |",
+        "| modulation | RMS single (cm) [95 % CI] | RMS aggregated (cm) [95 % CI] "
+        "| single ÷ learned [paired 95 % CI] | aggregated ÷ learned [paired 95 % CI] |",
         "|---|---|---|---|---|",
     ]
     learned = metrics.get("learned")
+    intervals = {k: (rms_interval(r), rms_interval(r, aggregated=True)) for k, r in reports.items()}
     for k, m in metrics.items():
-        rs = m["rms_single_m"] / learned["rms_single_m"] if learned else math.nan
-        ra = m["rms_aggregated_m"] / learned["rms_aggregated_m"] if learned else math.nan
+        (s_lo, s_hi), (a_lo, a_hi) = intervals[k]
+        ratios = []
+        for agg, key in ((False, "rms_single_m"), (True, "rms_aggregated_m")):
+            if learned:
+                lo, hi = rms_ratio_interval(reports[k], reports["learned"], aggregated=agg)
+                ratios.append(f"{m[key] / learned[key]:.2f} [{lo:.2f}, {hi:.2f}]")
+            else:
+                ratios.append("–")
         lines.append(
-            f"| {k} | {100 * m['rms_single_m']:.1f} | {100 * m['rms_aggregated_m']:.1f} | {rs:.2f} | {ra:.2f} |"
+            f"| {k} | {100 * m['rms_single_m']:.1f} [{100 * s_lo:.1f}, {100 * s_hi:.1f}] "
+            f"| {100 * m['rms_aggregated_m']:.1f} [{100 * a_lo:.1f}, {100 * a_hi:.1f}] | {ratios[0]} | {ratios[1]} |"
         )
     if learned and hand:
         for key in ("rms_single_m", "rms_aggregated_m"):
@@ -307,8 +330,12 @@ def compare_modulations(runs: dict[str, Path], out: Path, cfg: EvalConfig, name:
     (out / f"{name}.md").write_text("\n".join(lines) + "\n")
     fig, ax = plt.subplots(figsize=(7, 4))
     x = np.arange(len(metrics))
-    ax.bar(x - 0.2, [100 * m["rms_single_m"] for m in metrics.values()], 0.4, label="single window")
-    ax.bar(x + 0.2, [100 * m["rms_aggregated_m"] for m in metrics.values()], 0.4, label="aggregated")
+    bars = ((-0.2, "rms_single_m", 0, "single window"), (0.2, "rms_aggregated_m", 1, "aggregated"))
+    for shift, key, i, label in bars:
+        value = np.array([100 * m[key] for m in metrics.values()])
+        ci = 100 * np.array([intervals[k][i] for k in metrics])  # (n, 2)
+        yerr = np.stack([value - ci[:, 0], ci[:, 1] - value])
+        ax.bar(x + shift, value, 0.4, yerr=yerr, capsize=3, label=f"{label} (95 % CI over positions)")
     ax.set_xticks(x, list(metrics), rotation=20, fontsize=8)
     ax.set_ylabel("RMS error (cm)")
     ax.set_title(f"small, same budget per modulation: {cfg.max_positions} test positions × {cfg.n_azimuths}")

@@ -73,9 +73,8 @@ class RotorDemodulator:
         rhs = torch.cat([x.real, x.imag], -1).transpose(-1, -2)  # (B, 2U, M)
         gram = g.transpose(-1, -2) @ g
         lam = self.cfg.ridge_rel * torch.linalg.matrix_norm(g, ord=2) ** 2
-        sol = torch.linalg.solve(
-            gram + lam[:, None, None] * torch.eye(gram.shape[-1], dtype=g.dtype, device=g.device), g.transpose(-1, -2) @ rhs
-        )  # (B, 2RH, M)
+        eye = torch.eye(gram.shape[-1], dtype=g.dtype, device=g.device)
+        sol = torch.linalg.solve(gram + lam[:, None, None] * eye, g.transpose(-1, -2) @ rhs)  # (B, 2RH, M)
         n_h = self.model.st.bin_h.shape[0]
         half = n_rot * n_h
         b = torch.complex(sol[:, :half], sol[:, half:])  # (B, RH, M)
