@@ -27,6 +27,7 @@ import torch
 from rotorloc.companion.config import ModulationConfig
 from rotorloc.companion.mavlink.plan_client import PlanClient, PlanError
 from rotorloc.companion.telemetry import Telemetry
+from rotorloc.sim.constants import PERIOD_SAMPLES
 from rotorloc.sim.governor import govern
 from rotorloc.sim.limits import PhysicalLimits
 from rotorloc.sim.phase_loop import realize_phase
@@ -34,8 +35,7 @@ from rotorloc.sim.phase_plan import PhasePlan
 from rotorloc.sim.presets import preset
 
 log = logging.getLogger("rotorloc.commander")
-ACTIVE_STATE = 2  # ROTORLOC_PLAN_STATE_ACTIVE
-GRID = 1024  # samples per period on the model's grid (128 per revolution × 8)
+GRID = PERIOD_SAMPLES  # samples per period on the model's grid
 
 
 def load_plan(spec: str) -> PhasePlan:
@@ -56,6 +56,7 @@ class ModulationCommander:
         audio_ok: Callable[[], bool] = lambda: True,
     ):
         self.link = link
+        self._plan_active = link.dialect.ROTORLOC_PLAN_STATE_ACTIVE  # the FC runs our plan
         self.telem = telem
         self.cfg = cfg
         self.limits = limits or PhysicalLimits()
@@ -184,7 +185,7 @@ class ModulationCommander:
     def is_active(self) -> bool:
         if self.state != "active" or not self.telem.rotors:
             return False
-        return self.telem.rotors[-1].plan_state == ACTIVE_STATE
+        return self.telem.rotors[-1].plan_state == self._plan_active
 
     # --- task ---------------------------------------------------------------------------------
 
@@ -199,7 +200,7 @@ class ModulationCommander:
                     await self.stop(why)
                 elif (
                     last is not None
-                    and last.plan_state != ACTIVE_STATE
+                    and last.plan_state != self._plan_active
                     and self.start_fc_s
                     and last.fc_s > self.start_fc_s + 0.2
                     and fc_now > self.start_fc_s + 0.2

@@ -25,6 +25,7 @@ import asyncio
 import contextlib
 import dataclasses
 import json
+import logging
 import math
 import os
 import signal
@@ -38,6 +39,7 @@ from typing import Any
 import numpy as np
 import torch
 from rotorloc.companion.capture import InProcessSource
+from rotorloc.companion.cleanup import logged_failure
 from rotorloc.companion.commander import load_plan
 from rotorloc.companion.config import (
     AudioConfig,
@@ -60,6 +62,8 @@ from rotorloc.companion.demo_report import (
 )
 from rotorloc.companion.mavlink.link import LinkConfig
 from rotorloc.sim.demo.world import SimWorld, WorldConfig
+
+log = logging.getLogger("rotorloc.demo")
 
 INPROCESS_BLOCK = 4096  # frames per rendered block (85 ms): the forward model's cost is per block
 JACK_PERIOD = 4096  # frames per JACK cycle: long enough to ride out GIL stalls of this process
@@ -211,18 +215,29 @@ async def _run_companion_process(world: SimWorld, opts: DemoOptions, block: int)
     return summary
 
 
+def _truth_at_fc(world: SimWorld, fc_s: float) -> Any:
+    return world.fc.flight.pose(max(world.clock.world_time_of_fc(fc_s), 0.0))
+
+
+def _truth_track(world: SimWorld, t0: float = 0.0, t1: float | None = None, step_s: float = 0.1) -> list:
+    """(FC time, true pose) every `step_s` of world time over [t0, t1) (default: the flight so far)."""
+    t1 = world.clock.now() if t1 is None else t1
+    times = np.arange(max(t0, 0.0), t1, step_s)
+    return [(world.clock.fc_time_s(float(t)), world.fc.flight.pose(float(t))) for t in times]
+
+
 def save_with_truth(world: SimWorld, recorded: Path, out: Path, recording_id: str, t0: float, t1: float) -> None:
     """`out`: the companion process's recording (`recorded`, removed) with the flight's true
     position at 10 Hz on its `fc_time` timeline (`room/truth`), as the in-process view logs it."""
     import rerun as rr
+    from rotorloc.companion.liveview import TruthLog
 
     rec = rr.RecordingStream("rotorloc", recording_id=recording_id)
     rec.save(str(out))
     rec.log_file_from_path(recorded)
-    for t in np.arange(max(t0, 0.0), t1, 0.1):
-        p = world.fc.flight.pose(float(t))
-        rec.set_time("fc_time", duration=world.clock.fc_time_s(float(t)))
-        rec.log("room/truth", rr.Points2D([[p.x_m, p.y_m]], radii=0.04))
+    truth = TruthLog(rec)
+    for fc_s, pose in _truth_track(world, t0, t1):
+        truth.log(fc_s, pose)
     rec.flush()
     rec.disconnect()
     recorded.unlink()
@@ -319,7 +334,12 @@ async def _run_demo(opts: DemoOptions, view: Any) -> dict[str, Any]:
         if view is None and opts.view != "none":
             from rotorloc.companion.liveview import LiveView
 
-            view = LiveView.from_config(cfg.view, world.scene, truth=world.fc.flight.pose, world_time=world.world_time)
+            view = LiveView.from_config(
+                cfg.view,
+                world.scene,
+                truth=lambda fc_s: _truth_at_fc(world, fc_s),
+                truth_track=lambda: _truth_track(world),
+            )
         t_load = time.monotonic()
         say(f"loading the estimator {opts.estimator}")
         comp = Companion(cfg, audio_source=source, view=view)
@@ -333,7 +353,7 @@ async def _run_demo(opts: DemoOptions, view: Any) -> dict[str, Any]:
                 reporter.maybe_print(time.monotonic() - t0)
         finally:
             comp.stop_event.set()
-            with contextlib.suppress(Exception):
+            with logged_failure(log, "the companion's run"):
                 await asyncio.wait_for(task, 10.0)
         await asyncio.sleep(0.1)
         return summarize(world, comp, time.monotonic() - t0, "inprocess") | reporter.summary()

@@ -28,6 +28,27 @@ def print_outputs(paths: list, show: tuple[str, ...] = (".md",)) -> None:
         print(f"wrote {path}")
 
 
+def recorded_command(argv: list[str]) -> str:
+    """The command line written at the top of a report, with paths relative to the working directory.
+
+    A report records how to regenerate it; an absolute path (`/home/me/rotorloc/reports/…`) would
+    tie it to one machine.
+    """
+    import os
+    import shlex
+
+    def rel(arg: str) -> str:
+        flag, eq, value = arg.partition("=") if arg.startswith("--") else ("", "", arg)
+        if os.path.isabs(value):
+            try:
+                value = os.path.relpath(value)
+            except ValueError:  # another drive (Windows)
+                pass
+        return f"{flag}{eq}{value}"
+
+    return shlex.join(["rotorloc", *(rel(a) for a in argv)])
+
+
 def _csv(text: str) -> list[str]:
     return [t.strip() for t in text.split(",") if t.strip()]
 
@@ -207,7 +228,7 @@ def _efficiency(args: argparse.Namespace) -> int:
     )
     print(HEADER, flush=True)
     rows = efficiency_sweep(spec, replace(MLConfig(), **options.get("ml", {})), posterior=posterior)
-    print_outputs(write_report(rows, spec, args.out, "rotorloc " + " ".join(sys.argv[1:])), show=())
+    print_outputs(write_report(rows, spec, args.out, recorded_command(sys.argv[1:])), show=())
     return 0
 
 
@@ -221,7 +242,7 @@ def _threshold(args: argparse.Namespace) -> int:
     torch.set_num_threads(1)
     print(HEADER, flush=True)
     cfg = ThresholdConfig(grid_spacing_m=args.grid_spacing, mmse_max_snr_db=args.mmse_max_snr)
-    print_outputs(threshold_report(args.efficiency, args.out, "rotorloc " + " ".join(sys.argv[1:]), cfg), show=())
+    print_outputs(threshold_report(args.efficiency, args.out, recorded_command(sys.argv[1:]), cfg), show=())
     return 0
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+from pathlib import Path
 
 import pytest
 import torch
@@ -178,24 +179,24 @@ def test_snr_sweep_evaluates_every_run_at_every_snr_on_the_same_windows(run_dir,
 
 
 @pytest.mark.slow
-def test_shipped_noisy_checkpoint_flies_the_posthoc_plan_and_localizes_at_20_db():
+def test_noisy_checkpoint_flies_the_posthoc_plan_and_localizes_at_20_db():
     """At the number its README states (report/snr_sweep.json, 20 dB: 64.5 cm single, 30.9 cm
     aggregated), on the same 16 test positions × 16 azimuths and noise draws: no sampling
     margin, 2 % for float32 arithmetic on another machine. A model 0.3 m worse per axis, or
     one answering the room's centre (≈ 1.3 m), fails it."""
     import numpy as np
     from rotorloc.models.harness import EvalConfig
-    from rotorloc.models.neural.estimator import SHIPPED_DIR
     from rotorloc.models.neural.report import evaluate_neural, test_positions
     from rotorloc.sim.limits import check_plan
     from rotorloc.sim.scene import Scene
 
-    noisy = NeuralEstimator.load(SHIPPED_DIR.parent / "neural_small_noisy")
-    meta = json.loads((SHIPPED_DIR.parent / "neural_small_noisy" / "checkpoint.json").read_text())
+    noisy_dir = Path(__file__).resolve().parents[1] / "reports" / "neural" / "small_noisy"  # not in the wheel
+    noisy = NeuralEstimator.load(noisy_dir)
+    meta = json.loads((noisy_dir / "checkpoint.json").read_text())
     assert meta["config"]["sensor_snr_db"] == [15.0, 30.0] and meta["config"]["phase_snr_db"] is None
     assert check_plan(noisy.plan) == []
     torch.testing.assert_close(torch.as_tensor(noisy.plan.beta), torch.as_tensor(NeuralEstimator.load().plan.beta))
-    sweep = json.loads((SHIPPED_DIR.parent / "neural_small_noisy" / "report" / "snr_sweep.json").read_text())
+    sweep = json.loads((noisy_dir / "report" / "snr_sweep.json").read_text())
     stated = sweep["rows"]["curriculum20"]["20"]
     cfg = EvalConfig(n_azimuths=sweep["azimuths"], max_positions=sweep["positions"], sensor_snr_db=20.0)
     scene = Scene()

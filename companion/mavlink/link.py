@@ -22,6 +22,8 @@ from dataclasses import dataclass
 from types import ModuleType
 from typing import Any
 
+from pymavlink.dialects.v20.common import MAV_COMP_ID_AUTOPILOT1, MAV_COMP_ID_ONBOARD_COMPUTER
+from rotorloc.companion.cleanup import logged_failure
 from rotorloc.companion.mavlink.fc_timesync import (
     MAVLINK_MSG_ID_TIMESYNC,
     PX4_MAX_RTT_SAMPLE_S,
@@ -37,9 +39,6 @@ from rotorloc.sim.mavlink_dialect.build import discard_partial_frame
 from rotorloc.sim.mavlink_dialect.signing import ClockedSigning, read_signing_key
 
 log = logging.getLogger("rotorloc.link")
-
-MAV_COMP_ID_AUTOPILOT1 = 1
-MAV_COMP_ID_ONBOARD_COMPUTER = 191
 _MAINTENANCE = {"HEARTBEAT", "TIMESYNC"}
 
 
@@ -165,9 +164,9 @@ class FlightControllerLink:
         if conn is None:
             return
         if self._loop is not None:
-            with contextlib.suppress(Exception):
+            with logged_failure(log, "removing the link's reader", logging.DEBUG):  # the fd may be gone
                 self._loop.remove_reader(conn.fd)
-        with contextlib.suppress(Exception):
+        with logged_failure(log, "closing the MAVLink connection"):
             conn.close()
 
     # --- state -----------------------------------------------------------------------------
