@@ -17,6 +17,7 @@ REGISTRARS = [
     "rotorloc.companion.params_cli",
     "rotorloc.companion.companion_cli",
     "rotorloc.companion.demo_cli",
+    "rotorloc.companion.localize_cli",
     "rotorloc.models.train_cli",
     "rotorloc.models.eval_cli",
 ]

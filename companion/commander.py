@@ -16,6 +16,7 @@ training) puts them at t = 0.
 from __future__ import annotations
 
 import asyncio
+import json
 import logging
 import math
 import time
@@ -36,6 +37,12 @@ from rotorloc.sim.presets import preset
 log = logging.getLogger("rotorloc.commander")
 ACTIVE_STATE = 2  # ROTORLOC_PLAN_STATE_ACTIVE
 GRID = 1024  # samples per period on the model's grid (128 per revolution × 8)
+
+
+def realized_phases(plan: PhasePlan) -> np.ndarray:
+    """What the rotors do under `plan`: the shaft-angle loop's periodic steady state (R, GRID)."""
+    cmd = plan.phase_samples(GRID).to(torch.float64)  # (R, N)
+    return realize_phase(cmd, math.inf, plan.period_s).numpy()
 
 
 def load_plan(spec: str) -> PhasePlan:
@@ -66,15 +73,14 @@ class ModulationCommander:
         self.plan, report = govern(raw, self.limits)
         if report.changed:
             log.warning("governor changed plan %s: %s", raw.name, report.summary())
-        cmd = self.plan.phase_samples(GRID).to(torch.float64)  # (R, N)
-        # What the rotors will do: the shaft-angle loop's periodic steady state (sim.phase_loop).
-        self.realized = realize_phase(cmd, math.inf, self.plan.period_s).numpy()  # (R, N)
+        self.realized = realized_phases(self.plan)  # (R, N)
         self.state = "nominal"  # nominal | starting | active
         self.start_fc_s: float | None = None
         self.hold_until = 0.0
         self.ever_activated = False
         self.stops_sent = 0
         self.last_fault = ""
+        self.recorder: Any = None  # companion.recording.Recorder: each activation and stop
         self._lock = asyncio.Lock()
 
     # --- conditions ---------------------------------------------------------------------------
@@ -139,6 +145,8 @@ class ModulationCommander:
             self.ever_activated = True
             self.start_fc_s = ack.time_usec * 1e-6 if ack.time_usec else start_fc
             self.state = "active"
+            if self.recorder is not None:
+                self.recorder.add_plan(json.dumps(self.plan.to_dict()), self.start_fc_s, self.cfg.plan_id)
         log.info(
             "modulation active: plan %s id %d from FC t=%.4f s",
             self.plan.name,
@@ -155,6 +163,8 @@ class ModulationCommander:
             if was != "nominal":
                 self.last_fault = reason
             self.state = "nominal"
+            if was == "active" and self.recorder is not None and self.link.clock_map.estimate():
+                self.recorder.add_plan_stop(self.link.clock_map.local_to_fc(time.monotonic())[0])
             self.start_fc_s = None
             if was != "nominal" or self.ever_activated:
                 self.stops_sent += 1

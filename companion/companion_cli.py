@@ -15,6 +15,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="live view (overrides view.mode)",
     )
     p.add_argument("--view-file", default=None, help=".rrd file for --view save")
+    p.add_argument(
+        "--record",
+        metavar="FILE",
+        default=None,
+        help="write what the companion receives to FILE (HDF5, companion.recording) for rotorloc localize",
+    )
     p.set_defaults(handler=run)
 
 
@@ -50,7 +56,7 @@ def run(args: argparse.Namespace) -> int:
 
             # Its own process: rerun must not hold this one's interpreter lock (capture).
             view = ViewProcess(cfg.view, cfg.localizer.scene, load_scene(cfg.localizer.scene).period_s)
-        return await Companion(cfg, view=view).run()
+        return await Companion(cfg, view=view, record_path=args.record).run()
 
     try:
         return asyncio.run(main())

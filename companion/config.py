@@ -7,6 +7,7 @@ example with every default is `companion/data/companion.toml`.
 
 from __future__ import annotations
 
+import json
 import math
 import tomllib
 import types
@@ -212,6 +213,31 @@ def validate(cfg: CompanionConfig) -> CompanionConfig:
     if v.mode == "save" and not v.path:
         raise ConfigError("view.path is required when view.mode = 'save'")
     return cfg
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int | float):
+        return repr(v) if math.isfinite(v) else ("nan" if v != v else ("inf" if v > 0 else "-inf"))
+    if isinstance(v, str):
+        return json.dumps(v)  # a TOML basic string: the same escapes
+    if isinstance(v, list | tuple):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise TypeError(f"cannot write {type(v).__name__} {v!r} as TOML")
+
+
+def config_to_toml(cfg: CompanionConfig) -> str:
+    """The configuration as a TOML file `load_config` reads back to an equal config (None
+    values are left out: they are the defaults)."""
+    lines = []
+    for name in _SECTIONS:
+        lines.append(f"[{name}]")
+        for f in fields(getattr(cfg, name)):
+            v = getattr(getattr(cfg, name), f.name)
+            if v is not None:
+                lines.append(f"{f.name} = {_toml_value(v)}")
+    return "\n".join(lines) + "\n"
 
 
 def config_from_dict(data: dict[str, Any], base_dir: Path | None = None) -> CompanionConfig:

@@ -15,18 +15,20 @@ import contextlib
 import logging
 import signal
 import time
+from pathlib import Path
 from typing import Any
 
 import torch
 from rotorloc.companion.capture import AudioSource, InProcessSource, PortAudioSource, capture_task
 from rotorloc.companion.commander import ModulationCommander
-from rotorloc.companion.config import CompanionConfig
+from rotorloc.companion.config import CompanionConfig, config_to_toml
 from rotorloc.companion.estimator import load_estimator
 from rotorloc.companion.estimator_worker import ProcessEstimator, ThreadEstimator
 from rotorloc.companion.localizer import LocalizerTask
 from rotorloc.companion.logs import flush_logging
 from rotorloc.companion.mavlink.link import FlightControllerLink
 from rotorloc.companion.publisher import Publisher
+from rotorloc.companion.recording import Recorder
 from rotorloc.companion.ring import AudioRing
 from rotorloc.companion.telemetry import Telemetry, telemetry_task
 from rotorloc.sim.config import load_scene
@@ -44,6 +46,7 @@ class Companion:
         audio_source: AudioSource | None = None,
         view: Any = None,
         estimator: Any = None,
+        record_path: str | Path | None = None,
     ):
         self.cfg = cfg
         self.scene = load_scene(cfg.localizer.scene)
@@ -84,6 +87,12 @@ class Companion:
             self.scene.model_rate_hz,
             view,
         )
+        self.recorder: Recorder | None = None
+        if record_path is not None:  # last: nothing above may fail after the file exists
+            self.recorder = Recorder(
+                record_path, len(a.channel_map), a.rate_hz, config_to_toml(cfg), cfg.localizer.scene
+            )
+            self.ring.recorder = self.link.recorder = self.commander.recorder = self.recorder
         self.stop_event = asyncio.Event()
         self.audio_ok = False
         self.events: list[tuple[float, str]] = []
@@ -175,6 +184,13 @@ class Companion:
                     await t
             await self.link.close()
             self.estimator.close()
+            if self.recorder is not None:
+                self.ring.recorder = self.link.recorder = self.commander.recorder = None
+                await asyncio.to_thread(self.recorder.close)
+                if self.recorder.error:
+                    log.error("the recording %s is incomplete: %s", self.recorder.path, self.recorder.error)
+                else:
+                    self._event(f"recording written: {self.recorder.path}")
             if self.view is not None:
                 self.view.close()
             if install_signals:

@@ -73,6 +73,7 @@ class DemoOptions:
     plan: str | None = None  # None: the neural checkpoint's own plan.json, else preset:slow_sine
     noise_std: float = 0.05  # per 48 kHz sample: ≈ 20 dB SNR at the model rate
     log_level: str = "WARNING"
+    record: str | None = "out/demo.h5"  # what the companion received (companion.recording), with the truth
 
 
 def demo_config(port: int, opts: DemoOptions, audio: AudioConfig) -> CompanionConfig:
@@ -163,8 +164,9 @@ async def _run_companion_process(world: SimWorld, opts: DemoOptions, block: int)
             recording_id=recording_id,
         )
     )
+    record = ["--record", str(Path(opts.record).resolve())] if opts.record else []
     proc = await asyncio.create_subprocess_exec(
-        sys.executable, "-m", "rotorloc.companion.cli", "companion", "--config", str(cfg_path),
+        sys.executable, "-m", "rotorloc.companion.cli", "companion", "--config", str(cfg_path), *record,
         stderr=asyncio.subprocess.PIPE,
     )
     health: dict[str, Any] = {}
@@ -193,6 +195,7 @@ async def _run_companion_process(world: SimWorld, opts: DemoOptions, block: int)
         reader.cancel()
     if opts.view == "save" and companion_rrd.exists():
         save_with_truth(world, companion_rrd, Path(opts.rrd), recording_id, world_t0, world.clock.now())
+    record_truth(world, opts.record, t0)
     summary = _sink_summary(world, time.monotonic() - t0, "jack-dummy+portaudio (companion process)")
     summary.update({k: health.get(k) for k in ("windows", "estimates", "tracked", "rejected", "audio_gaps")})
     summary["companion_exit_code"] = proc.returncode
@@ -305,7 +308,7 @@ async def _run_demo(opts: DemoOptions, view: Any) -> dict[str, Any]:
             from rotorloc.companion.liveview import LiveView
 
             view = LiveView.from_config(cfg.view, world.scene, truth=world.fc.flight.pose, world_time=world.world_time)
-        comp = Companion(cfg, audio_source=source, view=view)
+        comp = Companion(cfg, audio_source=source, view=view, record_path=opts.record)
         t0 = time.monotonic()
         task = asyncio.create_task(comp.run(install_signals=False))
         try:
@@ -316,7 +319,27 @@ async def _run_demo(opts: DemoOptions, view: Any) -> dict[str, Any]:
             with contextlib.suppress(Exception):
                 await asyncio.wait_for(task, 10.0)
         await asyncio.sleep(0.1)
+        record_truth(world, opts.record, t0)
         return summarize(world, comp, time.monotonic() - t0, "inprocess")
+
+
+TRUTH_RATE_HZ = 50.0  # truth samples written into the recording (the flight is smooth at this rate)
+
+
+def record_truth(world: SimWorld, record: str | None, host_t0: float) -> None:
+    """The true flight from `host_t0` to now into the demo's recording (FC time, x, y, z, α)."""
+    if record is None or not Path(record).exists():
+        return
+    from rotorloc.companion.recording import append_truth
+
+    t0, t1 = max(world.world_time(host_t0), 0.0), world.world_time(time.monotonic())
+    ts = np.arange(t0, t1, 1.0 / TRUTH_RATE_HZ)
+    poses = [world.fc.flight.pose(float(t)) for t in ts]
+    append_truth(
+        record,
+        np.array([world.clock.fc_time_s(float(t)) for t in ts]),
+        np.array([[p.x_m, p.y_m, p.z_m, p.azimuth_rad] for p in poses]).reshape(-1, 4),
+    )
 
 
 def _median_p95_ms(xs: Any) -> list[float]:

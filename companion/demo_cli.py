@@ -32,6 +32,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         "checkpoint's own plan.json)",
     )
     p.add_argument("--script", default=None, help="flight script (sim.mock_fc.flight)")
+    p.add_argument(
+        "--record",
+        default="out/demo.h5",
+        help="HDF5 recording of what the companion received, with the truth (rotorloc localize reads it); "
+        "'none' to skip",
+    )
     p.set_defaults(handler=run)
 
 
@@ -48,5 +54,6 @@ def run(args: argparse.Namespace) -> int:
             estimator=args.estimator,
             checkpoint=args.checkpoint,
             plan=args.plan,
+            record=None if args.record == "none" else args.record,
         )
     )

@@ -45,6 +45,7 @@ class AudioRing:
         self._stamps: deque[tuple[int, float]] = deque(maxlen=4096)  # (first frame, ADC time)
         self._gaps: deque[tuple[int, int]] = deque(maxlen=1024)  # [start, end) frame ranges
         self.stats = RingStats()
+        self.recorder = None  # companion.recording.Recorder: every block written is also recorded
 
     # --- writer (any thread) ----------------------------------------------------------------
 
@@ -85,6 +86,8 @@ class AudioRing:
             self.stats.frames += n
             self.stats.blocks += 1
             self.stats.last_write_host_s = host_now_s
+        if self.recorder is not None:
+            self.recorder.add_audio(block, adc_time_s, host_now_s, overflow, settling)
 
     def mark_gap(self) -> None:
         """The stream broke (device lost): whatever comes next is not continuous with this."""

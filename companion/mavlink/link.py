@@ -135,6 +135,7 @@ class FlightControllerLink:
         self._connected = asyncio.Event()
         self._loop: asyncio.AbstractEventLoop | None = None
         self.last_heartbeat: Any = None
+        self.recorder: Any = None  # companion.recording.Recorder: frames from the FC and TIMESYNC exchanges
 
     # --- lifecycle -------------------------------------------------------------------------
 
@@ -295,6 +296,8 @@ class FlightControllerLink:
             self.stats.foreign += 1
             return
         self.stats.received += 1
+        if self.recorder is not None:
+            self.recorder.add_mavlink(msg.get_msgbuf(), self._clock())
         self.stats.by_type[mtype] = self.stats.by_type.get(mtype, 0) + 1
         if mtype == "HEARTBEAT":
             self._last_fc_heartbeat = self._clock()
@@ -314,6 +317,8 @@ class FlightControllerLink:
         sent = self._timesync_pending.pop(int(msg.ts1), None)
         if sent is not None:
             self.clock_map.add_exchange(sent, msg.tc1 * 1e-9, now)
+            if self.recorder is not None:
+                self.recorder.add_timesync(sent, msg.tc1 * 1e-9, now)
 
     # --- send ------------------------------------------------------------------------------
 
