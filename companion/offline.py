@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 from rotorloc.companion.commander import realized_phases
 from rotorloc.companion.config import CompanionConfig, ConfigError, config_from_dict
-from rotorloc.companion.localizer import WINDOW_SAMPLES, LocalizerTask
+from rotorloc.companion.localizer import ARRIVAL_MARGIN_S, WINDOW_SAMPLES, LocalizerTask
 from rotorloc.companion.mavlink.timesync import ClockMapper
 from rotorloc.companion.publisher import Publisher
 from rotorloc.companion.recording import Recording, RecordingError
@@ -164,9 +164,12 @@ async def replay(rec: Recording, estimator: Any, view: Any = None) -> tuple[list
             fc_end = fc_w + (WINDOW_SAMPLES - 1) / task.rate
             if fc_end > end:
                 break
-            advance(_host_of(clock, fc_end, events, k_ev) + task._half + 0.03)
-            if k_ev >= len(events) and clock.estimate() is None:
-                break
+            local_end = _host_of(clock, fc_end, events, k_ev)
+            advance(local_end + task._half + ARRIVAL_MARGIN_S)
+            while k_ev < len(events) and not task._audio_arrived(_host_of(clock, fc_end, events, k_ev)):
+                advance(events[k_ev][0])  # the block holding the window's end has not come yet
+            if k_ev >= len(events) and not task._audio_arrived(_host_of(clock, fc_end, events, k_ev)):
+                break  # the recording ends inside this window
             n += 1
             row: dict[str, Any] = {"fc_s": fc_w, "plan": plan.name}
             before = Counter(task.stats.rejected)
@@ -174,8 +177,6 @@ async def replay(rec: Recording, estimator: Any, view: Any = None) -> tuple[list
                 window = task.build_window(fc_w)
             except WindowRejected as exc:
                 rows.append(row | {"status": "refused", "reason": str(exc), "truth_m": _truth_at(rec, fc_w)})
-                if k_ev >= len(events):
-                    break
                 continue
             sent = len(link.sent)
             fix = await task.localize(window, 0.0)

@@ -1,0 +1,70 @@
+"""`rotorloc localize`: a recording of a simulated flight (written in simulated time, so the
+result does not depend on this machine's speed) replayed through the companion's localizer.
+
+The bound on the error is the in-the-loop demo's (tests/test_demo_loop.py: 15 cm; the demo
+measures ≈ 4 cm at the same ≈ 20 dB): replay must localize as the daemon does in flight.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+
+import h5py
+import numpy as np
+import pytest
+import torch
+from rotorloc.companion import offline
+from rotorloc.companion.cli import main
+from rotorloc.companion.estimator import load_estimator
+from rotorloc.companion.estimator_worker import ThreadEstimator
+from rotorloc.companion.recording import RecordingError, load
+from rotorloc.companion.simulated_recording import SimulatedFlight, simulate_recording
+from rotorloc.sim.config import load_scene
+
+pytestmark = pytest.mark.slow
+FLIGHT = SimulatedFlight(flight_script="move:1.8,3.1,1.2:0.5;hover:600", duration_s=4.5, plan_start_s=0.6)
+
+
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory):
+    return simulate_recording(tmp_path_factory.mktemp("rec") / "flight.h5", FLIGHT)
+
+
+def test_the_simulated_recording_holds_the_flight(recording):
+    r = load(recording)
+    assert r.channels == 8 and r.duration_s == pytest.approx(FLIGHT.duration_s, abs=0.1)
+    assert len(r.plans) == 1 and json.loads(r.plans[0])["name"] == "slow_sine"
+    assert len(r.timesync) >= 8 and len(r.frames) > 500
+    np.testing.assert_allclose(r.truth_pose[-1, :3], [1.8, 3.1, 1.2])
+
+
+def test_replay_localizes_the_recording_as_the_daemon_would(recording):
+    scene = load_scene("reference")
+    est = ThreadEstimator(load_estimator("physics", scene), scene.tensors(torch.float64))
+    rows, summary = asyncio.run(offline.replay(load(recording), est))
+    assert summary["windows"] >= 9, summary
+    assert summary["published"] >= 6, summary
+    assert summary["aggregated_rms_xy_m"] < 0.15, summary
+    assert summary["single_window_rms_xy_m"] < 0.15, summary
+    assert all(r["truth_m"] is not None for r in rows)
+
+
+def test_the_localize_command_writes_windows_and_a_summary(recording, tmp_path, capsys):
+    assert main(["localize", str(recording), "--out", str(tmp_path / "loc")]) == 0
+    out = capsys.readouterr().out
+    assert "published" in out and "RMS xy against the recorded truth" in out
+    rows = [json.loads(line) for line in (tmp_path / "loc" / "windows.jsonl").read_text().splitlines()]
+    summary = json.loads((tmp_path / "loc" / "summary.json").read_text())
+    assert len(rows) == summary["windows"] and summary["published"] >= 6
+
+
+def test_a_recording_cut_short_is_refused_by_the_command(recording, tmp_path, capsys):
+    cut = tmp_path / "cut.h5"
+    cut.write_bytes(recording.read_bytes())
+    with h5py.File(cut, "a") as f:
+        f["audio/samples"].resize(f["audio/samples"].shape[0] - 100, axis=0)
+    assert main(["localize", str(cut), "--out", str(tmp_path / "loc")]) == 2
+    assert "truncated while writing" in capsys.readouterr().err
+    with pytest.raises(RecordingError):
+        load(cut)
