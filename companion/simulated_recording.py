@@ -74,8 +74,9 @@ def _index_mark_fc_s(fc: MockFlightController, omega: float, earliest_fc_s: floa
     return fc_now + (2 * math.pi * revs - nu) / omega
 
 
-def simulate_recording(path: str | Path, flight: SimulatedFlight = SimulatedFlight()) -> Path:
-    """Write the recording of `flight` to `path`; returns the path."""
+def simulate_recording(path: str | Path, flight: SimulatedFlight | None = None) -> Path:
+    """Write the recording of `flight` (default: `SimulatedFlight()`) to `path`; returns the path."""
+    flight = flight or SimulatedFlight()
     scene = load_scene(flight.scene)
     clock = WorldClock(real_time=False)
     fc = MockFlightController(MockFcConfig(flight_script=flight.flight_script, seed=flight.seed), clock)
