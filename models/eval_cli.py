@@ -129,6 +129,18 @@ def register(sub: argparse._SubParsersAction) -> None:
     sl.add_argument("--out", default="reports/eval/slam.md")
     sl.set_defaults(handler=_slam)
 
+    nu = es.add_parser(
+        "nuisance",
+        help="what airframe/room uncertainties cost and what a calibration flight determines (Cramér–Rao)",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    nu.add_argument("--scene", default="reference")
+    nu.add_argument("--modulation", default="slow_sine")
+    nu.add_argument("--snr", type=float, default=30.0, help="sensor SNR (dB)")
+    nu.add_argument("--azimuths", type=int, default=8, help="azimuths of the yaw turn at each hover spot")
+    nu.add_argument("--out", default="reports/eval/nuisance.md")
+    nu.set_defaults(handler=_nuisance)
+
 
 def _table(args: argparse.Namespace) -> int:
     from rotorloc.models.physics.eval_table import TableSpec, run_table
@@ -227,6 +239,19 @@ def _slam(args: argparse.Namespace) -> int:
     from rotorloc.models.physics.slam_report import parse_truth, slam_report
 
     print(slam_report(parse_truth(args.truth), args.windows, args.snr, args.modulation, args.seed, args.out))
+    return 0
+
+
+def _nuisance(args: argparse.Namespace) -> int:
+    import sys
+
+    from rotorloc.models.physics.nuisance_report import nuisance_report
+
+    path = nuisance_report(
+        args.scene, args.modulation, args.snr, azimuths=args.azimuths, out=args.out,
+        command="rotorloc " + " ".join(sys.argv[1:]),
+    )
+    print(path.read_text())
     return 0
 
 

@@ -1,0 +1,222 @@
+"""The Cramér–Rao bound with nuisance parameters: what calibration must determine, and whether it can.
+
+The localizer assumes the airframe exactly: microphone gains and phases, the rotors' shaft
+phase constants (encoder offsets), the rotor source model, the walls' reflection. Each of
+these is a nuisance vector ν next to the position θ = (x, y). With the window's Fisher
+information (the same model and noise as `crb`, rfft bins u of the support)
+
+    F = (1/(σ² N)) Σ_{m,u} w_u Re(∂S̄_mu ∂S_muᵀ) over (θ, ν),
+
+a window with ν unknown bounds the position by the Schur complement
+(F_θθ − F_θν F_νν⁻¹ F_νθ)⁻¹, and a calibration flight of J windows at unknown positions
+θ_1…θ_J sharing one ν bounds ν by the Schur complement of the positions in the joint
+information (block-arrow: each window couples only its own θ_j to ν).
+
+The Jacobians are exact where the model is linear in the nuisance:
+- microphone m's complex gain g_m = e^{a_m + iφ_m}: ∂S_m/∂a_m = S_m, ∂S_m/∂φ_m = i S_m;
+- rotor r's phase constant δ_r (its angle θ_r + δ_r): harmonic h of the rotor's field
+  turns by 2hδ_r, ∂P_rmq/∂δ_r = i 2h_q P_rmq;
+- the source model's complex scale per ring k and harmonic h, e^{b_kh + iψ_kh}: the part
+  of S radiated by ring k at harmonic h (S is linear in the source amplitudes);
+- wall w's reflection γ_w: an image path's gain is Π γ over its walls, so
+  ∂S/∂γ_w = Σ_p (count of w in p) S_p / γ_w.
+The position's by central differences (`crb.information_per_noise`).
+
+Gauges: scaling every microphone gain by e^ε and every source amplitude by e^{−ε} changes
+nothing, nor does turning every microphone phase by ε and every source phase by −ε, nor a
+common shaft phase δ against the source phases 2hδ. These directions are unidentifiable by
+construction and are fixed by convention: microphone 0 is the gain and phase reference
+and rotor 0 the shaft phase reference (`GAUGE`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from rotorloc.models.physics.crb import CRBConfig
+from rotorloc.models.physics.spectral_model import SpectralModel
+from rotorloc.sim.scene import Scene
+from rotorloc.sim.sources import SOURCES_PER_RING
+
+GROUPS = ("mic_gain", "mic_phase", "rotor_phase", "source", "wall_gamma")
+GAUGE = {"mic_gain": [0], "mic_phase": [0], "rotor_phase": [0]}  # parameters fixed by convention
+
+
+@dataclass(frozen=True)
+class NuisanceJacobian:
+    """∂S/∂(θ, ν) of a batch of windows: (B, M, U, 2 + K), with each column's name."""
+
+    jac: torch.Tensor
+    names: list[str]
+    weights: torch.Tensor  # w_u (U,)
+    power: torch.Tensor  # (B,) mean-square signal (Pa²), the SNR's reference
+    n_grid: int
+    spectrum: torch.Tensor  # S (B, M, U) at the point the Jacobian was taken
+    support: torch.Tensor  # u (U,): the rfft bins of S
+
+    def information_per_noise(self) -> torch.Tensor:
+        """σ² F (B, 2+K, 2+K)."""
+        j = self.jac
+        return torch.einsum("bmui,bmuj->bij", (self.weights[:, None] * j).conj(), j).real / self.n_grid
+
+    def fisher(self, snr_db: float) -> torch.Tensor:
+        return self.information_per_noise() / (self.power * 10.0 ** (-snr_db / 10.0))[:, None, None]
+
+    def columns(self, groups: tuple[str, ...]) -> list[int]:
+        """Indices of the position (0, 1) and of the free parameters of `groups` (gauges removed)."""
+        keep = [0, 1]
+        for i, n in enumerate(self.names[2:], start=2):
+            group, idx = n.split("[")[0], n.split("[")[1].rstrip("]").split(",")[0]
+            group = "source" if group.startswith("source_") else group
+            if group in groups and not (group in GAUGE and int(idx) in GAUGE[group]):
+                keep.append(i)
+        return keep
+
+
+def _with_sources(scene: Scene, mask: np.ndarray) -> Scene:
+    src = dataclasses.replace(scene.sources, amplitude=scene.sources.amplitude * mask)
+    return dataclasses.replace(scene, sources=src)
+
+
+def nuisance_jacobian(
+    scene: Scene,
+    poses: torch.Tensor,
+    phases: torch.Tensor,
+    groups: tuple[str, ...] = GROUPS,
+    cfg: CRBConfig | None = None,
+    direct_only: bool = False,
+) -> NuisanceJacobian:
+    """Jacobian of the windows' support spectra at poses (B, 3) with phases (R, N) | (B, R, N).
+
+    `direct_only`: the model of the direct path alone (position-free: the position and wall
+    columns are zero), what a calibration can fit before it knows where the windows were."""
+    cfg = cfg or CRBConfig()
+    for g in groups:
+        if g not in GROUPS:
+            raise ValueError(f"unknown nuisance group {g!r} (known: {', '.join(GROUPS)})")
+    model = SpectralModel(scene, cfg.spectral)
+    poses = torch.as_tensor(poses, dtype=cfg.spectral.dtype)
+    b = poses.shape[0]
+    phases = torch.as_tensor(phases, dtype=cfg.spectral.dtype)
+    if phases.dim() == 2:
+        phases = phases.expand(b, *phases.shape)
+    mod = model.modulation(phases)
+    u, fold, fold_conj, w = model.support(mod.n)
+    n = model.n_grid
+
+    def spectrum(amp: torch.Tensor) -> torch.Tensor:  # P (…, M, Q) → S (…, M, U)
+        return amp @ fold + amp.conj() @ fold_conj
+
+    # harmonic number h (blade-pass units) of each bin q = (h, n), h-major as in `amplitudes`
+    h_q = torch.repeat_interleave(torch.tensor(scene.sources.harmonics, dtype=poses.dtype), len(mod.n))
+    g = poses[:, None, :]
+    images = [] if direct_only else None
+    rotor_amp = model.rotor_amplitudes(g, mod, images)[:, 0]  # (B, R, M, Q)
+    s = spectrum(rotor_amp.sum(1))  # (B, M, U)
+    cols: list[torch.Tensor] = []
+    names: list[str] = []
+    step = cfg.fd_step_m
+    for axis, label in ((0, "x"), (1, "y")):
+        if direct_only:
+            cols.append(torch.zeros_like(s))
+            names.append(label)
+            continue
+        d = torch.zeros(3, dtype=poses.dtype)
+        d[axis] = step
+        plus = model.rfft_model((poses + d)[:, None], mod, (None, fold, fold_conj))[:, 0]
+        minus = model.rfft_model((poses - d)[:, None], mod, (None, fold, fold_conj))[:, 0]
+        cols.append((plus - minus) / (2 * step))
+        names.append(label)
+    n_mic = s.shape[1]
+    eye = torch.eye(n_mic, dtype=poses.dtype)
+    if "mic_gain" in groups:
+        cols += [s * eye[m][:, None] for m in range(n_mic)]
+        names += [f"mic_gain[{m}]" for m in range(n_mic)]
+    if "mic_phase" in groups:
+        cols += [1j * s * eye[m][:, None] for m in range(n_mic)]
+        names += [f"mic_phase[{m}]" for m in range(n_mic)]
+    if "rotor_phase" in groups:
+        turn = 1j * 2 * h_q.to(rotor_amp.real.dtype)
+        cols += [spectrum(rotor_amp[:, r] * turn) for r in range(rotor_amp.shape[1])]
+        names += [f"rotor_phase[{r}]" for r in range(rotor_amp.shape[1])]
+    if "source" in groups:
+        n_src, n_h = scene.sources.amplitude.shape
+        ring = np.arange(n_src) // SOURCES_PER_RING
+        for k in range(int(ring.max()) + 1):
+            part = SpectralModel(_with_sources(scene, (ring == k)[:, None] * np.ones((1, n_h))), cfg.spectral)
+            amp_k = part.amplitudes(g, part.modulation(phases), images)[:, 0]  # (B, M, Q)
+            for hi in range(n_h):
+                only = torch.zeros(n_h, len(mod.n), dtype=poses.dtype)
+                only[hi] = 1.0
+                sk = spectrum(amp_k * only.reshape(-1))
+                cols += [sk, 1j * sk]
+                names += [f"source_amp[{k},{hi}]", f"source_phase[{k},{hi}]"]
+    if "wall_gamma" in groups and not direct_only:
+        maps = model.st.image_maps
+        gammas = scene.room.reflection
+        for wall, gamma in enumerate(gammas):
+            touching = [i for i, m in enumerate(maps) if wall in m.walls]
+            if not touching or gamma <= 0:
+                continue
+            d = torch.zeros_like(s)
+            for i in touching:
+                count = maps[i].walls.count(wall)
+                part = model.rfft_model(g, mod, (None, fold, fold_conj), images=[i], direct=False)[:, 0]
+                d = d + count / gamma * part
+            cols.append(d)
+            names.append(f"wall_gamma[{wall}]")
+    jac = torch.stack(cols, -1)  # (B, M, U, 2+K)
+    power = (w * s.abs() ** 2).sum((-2, -1)) / (n * n * n_mic)
+    return NuisanceJacobian(jac, names, w, power, n, s, u)
+
+
+def position_bound_m(fisher: torch.Tensor, keep: list[int]) -> torch.Tensor:
+    """√tr of the position block of F⁻¹ over the parameters `keep` (0, 1 = x, y first), (B,)."""
+    f = fisher[..., keep, :][..., :, keep]
+    cov = torch.linalg.pinv(f, hermitian=True)
+    return torch.sqrt(cov[..., 0, 0] + cov[..., 1, 1])
+
+
+def calibration_information(fisher: torch.Tensor, keep: list[int]) -> torch.Tensor:
+    """Information on the shared nuisances (K, K) after J windows at unknown positions.
+
+    fisher (J, P, P) per window over (θ_j, ν); each window's own position is eliminated by
+    its Schur complement, and the windows' remaining information on ν adds up."""
+    f = fisher[:, keep][:, :, keep]
+    f_tt, f_tn, f_nn = f[:, :2, :2], f[:, :2, 2:], f[:, 2:, 2:]
+    return (f_nn - f_tn.transpose(1, 2) @ torch.linalg.solve(f_tt, f_tn)).sum(0)
+
+
+def hybrid_position_bound_m(fisher: torch.Tensor, keep: list[int], prior_info: torch.Tensor) -> torch.Tensor:
+    """√tr position bound of a window when ν is known only to the calibration's information
+    `prior_info` (K, K): F_θθ − F_θν (F_νν + prior)⁻¹ F_νθ."""
+    f = fisher[:, keep][:, :, keep]
+    f_tt, f_tn, f_nn = f[:, :2, :2], f[:, :2, 2:], f[:, 2:, 2:]
+    eff = f_tt - f_tn @ torch.linalg.solve(f_nn + prior_info, f_tn.transpose(1, 2))
+    cov = torch.linalg.inv(eff)
+    return torch.sqrt(cov[:, 0, 0] + cov[:, 1, 1])
+
+
+def identifiability(info: torch.Tensor, names: list[str], rel_tol: float = 1e-10) -> dict:
+    """Eigen-analysis of a calibration's information: its rank and the least-determined direction."""
+    vals, vecs = torch.linalg.eigh(info)
+    top = float(vals[-1])
+    weakest = vecs[:, 0].abs()
+    order = torch.argsort(weakest, descending=True)[:3]
+    return {
+        "parameters": len(names),
+        "rank": int((vals > rel_tol * top).sum()),
+        "condition": float(top / max(float(vals[0]), 1e-300)),
+        "weakest_direction": {names[int(i)]: round(float(vecs[int(i), 0]), 3) for i in order},
+    }
+
+
+def std_of(info: torch.Tensor, names: list[str]) -> dict[str, float]:
+    """Bound on each nuisance's standard deviation from an information matrix (units: the
+    parameter's — log-amplitude (Np), rad, or reflection coefficient)."""
+    cov = torch.linalg.inv(info)
+    return {n: float(math.sqrt(max(float(cov[i, i]), 0.0))) for i, n in enumerate(names)}

@@ -1,0 +1,115 @@
+"""`rotorloc eval nuisance`: what each airframe/room uncertainty costs, and what calibration recovers.
+
+The bound (`nuisance_bound`) on three questions, in one Markdown report:
+1. one window, the nuisance unknown: the position bound with each group free against all known;
+2. a calibration flight (hover at a few spots, a slow yaw turn at each) at unknown positions:
+   the bound on each nuisance it determines, the rank of its information (identifiability)
+   for flights with fewer spots or azimuths, and
+3. the position bound of a later window that knows the nuisances only to that precision.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import torch
+from rotorloc.models.physics.nuisance_bound import (
+    GROUPS,
+    calibration_information,
+    hybrid_position_bound_m,
+    identifiability,
+    nuisance_jacobian,
+    position_bound_m,
+    std_of,
+)
+from rotorloc.sim.config import load_scene
+from rotorloc.sim.dataset import modulation_phases
+
+NP_TO_DB = 20 / math.log(10)
+
+
+def _unit(name: str, value: float) -> str:
+    if name.startswith(("mic_gain", "source_amp")):
+        return f"{value * NP_TO_DB:.4f} dB"
+    if name.startswith(("mic_phase", "rotor_phase", "source_phase")):
+        return f"{math.degrees(value):.4f}°"
+    return f"{value:.5f}"
+
+
+def nuisance_report(
+    scene_name: str = "reference",
+    modulation: str = "slow_sine",
+    snr_db: float = 30.0,
+    spots_m: tuple[tuple[float, float], ...] = ((1.6, 1.6), (3.4, 2.5), (2.2, 3.6)),
+    azimuths: int = 8,
+    out: str | Path = "reports/eval/nuisance.md",
+    command: str = "rotorloc eval nuisance",
+) -> Path:
+    scene = load_scene(scene_name)
+    phases = modulation_phases(modulation, scene)
+    if phases is None:
+        phases = torch.zeros(scene.drone.n_rotors, scene.period_samples, dtype=torch.float64)
+    az = np.linspace(0, 2 * math.pi, azimuths, endpoint=False)
+    poses = torch.tensor([[x, y, a] for x, y in spots_m for a in az], dtype=torch.float64)
+    jac = nuisance_jacobian(scene, poses, phases.double())
+    fisher = jac.fisher(snr_db)
+    known = position_bound_m(fisher, [0, 1])
+    lines = [
+        f"Command: `{command}` — scene `{scene_name}`, modulation `{modulation}`, sensor SNR {snr_db:g} dB, "
+        f"{len(spots_m)} hover spots × {azimuths} azimuths (a yaw turn). Bounds from the Fisher information "
+        "(models/physics/nuisance_bound.py); gauges fixed: microphone 0 is the gain/phase reference, rotor 0 "
+        "the shaft-phase reference.",
+        "",
+        "## One window, nuisance unknown",
+        "",
+        "| free in the fit | median single-window RMS bound (cm) | × all known |",
+        "|---|---|---|",
+    ]
+    base = float(known.median())
+    for groups in [(), *((g,) for g in GROUPS), GROUPS]:
+        b = float(position_bound_m(fisher, jac.columns(groups)).median())
+        label = "nothing (all known)" if not groups else ("all of them" if groups == GROUPS else groups[0])
+        lines.append(f"| {label} | {100 * b:.2f} | {b / base:.2f} |")
+    keep = jac.columns(GROUPS)
+    names = [jac.names[i] for i in keep[2:]]
+    lines += [
+        "",
+        "## What the calibration flight must contain",
+        "",
+        "| flight | windows | parameters | rank | condition number | least-determined direction |",
+        "|---|---|---|---|---|---|",
+    ]
+    n_az = azimuths
+    flights = {
+        "1 spot, 1 azimuth": [0],
+        f"1 spot, {n_az} azimuths": list(range(n_az)),
+        f"{len(spots_m)} spots, 1 azimuth each": [k * n_az for k in range(len(spots_m))],
+        f"{len(spots_m)} spots, {n_az} azimuths each": list(range(len(poses))),
+    }
+    for label, idx in flights.items():
+        ident = identifiability(calibration_information(fisher[idx], keep), names)
+        weakest = ", ".join(f"{k} {v:+.2f}" for k, v in ident["weakest_direction"].items())
+        lines.append(
+            f"| {label} | {len(idx)} | {ident['parameters']} | {ident['rank']} | {ident['condition']:.3g} | {weakest} |"
+        )
+    info = calibration_information(fisher, keep)
+    std = std_of(info, names)
+    after = hybrid_position_bound_m(fisher, keep, info)
+    lines += [
+        "",
+        f"## After the full flight ({len(poses)} windows): the bound on each nuisance",
+        "",
+        "| parameter | standard deviation bound |",
+        "|---|---|",
+        *(f"| {n} | {_unit(n, v)} |" for n, v in std.items()),
+        "",
+        f"A later window that knows the nuisances to this precision: median position bound "
+        f"{100 * float(after.median()):.2f} cm against {100 * base:.2f} cm with everything known "
+        f"(× {float(after.median()) / base:.3f}).",
+    ]
+    path = Path(out)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text("\n".join(lines) + "\n")
+    return path
