@@ -18,7 +18,21 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--checkpoint", default=None, help="checkpoint for --estimator (neural, demod-net)")
     p.add_argument("--view-file", default=None, help="also write the companion's live view of the replay (.rrd)")
+    p.add_argument("--calibration", default=None, help="calibration JSON from rotorloc calibrate")
     p.set_defaults(handler=run)
+
+    c = sub.add_parser(
+        "calibrate",
+        help="fit the airframe's and room's nuisances from a calibration flight's recording",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        description="The flight: hover at two or three spots and turn slowly through a full yaw at "
+        "each, with the phase plan running (rotorloc eval nuisance shows why that determines every "
+        "microphone gain and phase, shaft phase, source scale and wall reflection).",
+    )
+    c.add_argument("recording", help="HDF5 recording of the calibration flight")
+    c.add_argument("--out", required=True, help="calibration JSON to write")
+    c.add_argument("--max-windows", type=int, default=24, help="windows used, spread over the flight")
+    c.set_defaults(handler=run_calibrate)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -45,10 +59,20 @@ def run(args: argparse.Namespace) -> int:
     ckpt = args.checkpoint if args.estimator else (args.checkpoint or cfg.localizer.checkpoint)
     scene = load_scene(cfg.localizer.scene)
     try:
-        est = ThreadEstimator(load_estimator(name, scene, ckpt), scene.tensors(torch.float64))
+        if args.calibration:
+            from rotorloc.models.physics.calibration import CalibratedEstimator, Calibration
+
+            cal = Calibration.load(args.calibration, scene)
+            inner = CalibratedEstimator(lambda sc: load_estimator(name, sc, ckpt), scene, cal)
+            est = ThreadEstimator(inner, inner.scene.tensors(torch.float64))
+        else:
+            est = ThreadEstimator(load_estimator(name, scene, ckpt), scene.tensors(torch.float64))
     except EstimatorLoadError as exc:
         print(f"rotorloc localize: {exc}", file=sys.stderr)
         return 3
+    except ValueError as exc:  # CalibrationError
+        print(f"rotorloc localize: {exc}", file=sys.stderr)
+        return 2
     view = None
     if args.view_file:
         from rotorloc.companion.config import ViewConfig
@@ -78,3 +102,49 @@ def run(args: argparse.Namespace) -> int:
         )
     print(f"  per window: {out / 'windows.jsonl'}; summary: {out / 'summary.json'}")
     return 0 if summary["published"] > 0 else 1
+
+
+def run_calibrate(args: argparse.Namespace) -> int:
+    import asyncio
+    import sys
+
+    from rotorloc.companion.recording import RecordingError, load
+
+    try:
+        rec = load(args.recording)
+        from rotorloc.companion import offline
+
+        windows: list = []
+        asyncio.run(offline.replay(rec, None, windows=windows))
+    except RecordingError as exc:
+        print(f"rotorloc calibrate: {exc}", file=sys.stderr)
+        return 2
+    if len(windows) < 2:
+        print(f"rotorloc calibrate: {rec.path} has {len(windows)} usable windows (a plan must run)", file=sys.stderr)
+        return 1
+    import numpy as np
+    import torch
+    from rotorloc.models.estimators import build_estimator
+    from rotorloc.models.physics.calibration import calibrate
+    from rotorloc.sim.config import load_scene
+
+    cfg = offline.config_of(rec)
+    scene = load_scene(cfg.localizer.scene)
+    pick = np.unique(np.linspace(0, len(windows) - 1, min(args.max_windows, len(windows))).round().astype(int))
+    chosen = [windows[i] for i in pick]
+    print(f"rotorloc calibrate: {len(chosen)} of {len(windows)} windows of {rec.path}")
+    sig = torch.as_tensor(np.stack([w.signals for w in chosen]))
+    ph = torch.as_tensor(np.stack([w.phases for w in chosen]))
+    az = torch.as_tensor([w.azimuth_rad for w in chosen])
+    cal, _ = calibrate(scene, sig, ph, az, lambda sc: build_estimator("ml", sc), cfg.localizer.scene)
+    path = cal.save(args.out)
+    joint = cal.fit["joint"]
+    print(
+        f"  {'converged' if joint['converged'] else 'NOT converged'} after {joint['iterations']} joint iterations, "
+        f"χ²/dof {joint['chi2_per_dof']:.2f}"
+    )
+    print(f"  microphone gains (dB): {np.round(cal.mic_gain_db, 2).tolist()}")
+    print(f"  shaft phases (deg): {np.round(np.degrees(cal.rotor_phase_rad), 2).tolist()}")
+    print(f"  wall reflection: {np.round(cal.wall_gamma, 3).tolist()}")
+    print(f"  written: {path} (rotorloc localize --calibration {path})")
+    return 0 if joint["converged"] else 1

@@ -110,8 +110,12 @@ def _segments(rec: Recording) -> list[tuple[float, float, PhasePlan]]:
     return out
 
 
-async def replay(rec: Recording, estimator: Any, view: Any = None) -> tuple[list[dict], dict]:
-    """Every window of the recording through the companion's localizer; (rows, summary)."""
+async def replay(
+    rec: Recording, estimator: Any, view: Any = None, windows: list | None = None
+) -> tuple[list[dict], dict]:
+    """Every window of the recording through the companion's localizer; (rows, summary).
+    With `windows` (a list), every window that passes the checks is also appended to it
+    (companion.windows.Window: what `rotorloc calibrate` fits)."""
     from rotorloc.sim.config import load_scene
     from rotorloc.sim.mavlink_dialect.build import load_dialect
 
@@ -177,6 +181,11 @@ async def replay(rec: Recording, estimator: Any, view: Any = None) -> tuple[list
                 window = task.build_window(fc_w)
             except WindowRejected as exc:
                 rows.append(row | {"status": "refused", "reason": str(exc), "truth_m": _truth_at(rec, fc_w)})
+                continue
+            if windows is not None:
+                windows.append(window)
+            if estimator is None:
+                rows.append(row | {"status": "collected", "reason": "", "truth_m": _truth_at(rec, fc_w)})
                 continue
             sent = len(link.sent)
             fix = await task.localize(window, 0.0)

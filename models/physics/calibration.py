@@ -1,0 +1,318 @@
+"""In-situ calibration: the airframe's and the room's nuisances fitted from a short flight.
+
+The localizer's model is exact only for the nominal airframe; a real one differs in every
+microphone's complex gain, every rotor's shaft phase constant (encoder offset), the rotors'
+radiation and the walls' reflection (`nuisance_bound`: each of these, unknown, costs position
+information; all of them are identifiable from a flight with the gauges fixed). The fit:
+
+1. the direct path alone — it rides on the body, so it does not depend on where the drone
+   is, and it is ≈ 33 dB above the reflections: Levenberg–Marquardt on the nuisances of the
+   body (microphone gains and phases, shaft phases, the source model's complex scale per
+   ring and harmonic) with the reflections left in the residual;
+2. each window's position by the maximum-likelihood localizer on the scene calibrated so far;
+3. everything jointly — every window's position and every nuisance, the walls' γ included —
+   by Levenberg–Marquardt on the whitened spectrum residual of all windows.
+
+`Calibration.apply` then gives what a localizer needs: the calibrated scene (sources and
+walls) and a correction of each window's signals (÷ the microphones' complex gains, in the
+frequency domain of the period) and phases (+ the shaft phase constants). Its JSON file is
+what `rotorloc calibrate` writes and `rotorloc localize --calibration` reads.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from rotorloc.models.physics.crb import CRBConfig
+from rotorloc.models.physics.nuisance_bound import GROUPS, NuisanceJacobian, nuisance_jacobian
+from rotorloc.models.physics.spectral_model import SpectralModel
+from rotorloc.sim.scene import Scene
+from rotorloc.sim.sources import SOURCES_PER_RING
+
+NP_PER_DB = math.log(10) / 20
+VERSION = 1
+BODY = ("mic_gain", "mic_phase", "rotor_phase", "source")
+
+
+class CalibrationError(ValueError):
+    """A calibration file that cannot be used; the message names the file and the field."""
+
+
+@dataclass
+class Calibration:
+    mic_gain_db: np.ndarray  # (M,) microphone m's gain relative to the model (mic 0: the reference, 0)
+    mic_phase_rad: np.ndarray  # (M,)
+    rotor_phase_rad: np.ndarray  # (R,) added to the measured shaft phases (rotor 0: the reference, 0)
+    source_gain_db: np.ndarray  # (rings, H) the source model's scale per ring and harmonic
+    source_phase_rad: np.ndarray  # (rings, H)
+    wall_gamma: np.ndarray  # (W,) amplitude reflection per wall
+    scene: str = "reference"
+    fit: dict = field(default_factory=dict)  # converged, iterations, windows, chi2_per_dof, std
+
+    @classmethod
+    def nominal(cls, scene: Scene, scene_name: str = "reference") -> Calibration:
+        n_mic = scene.mics.positions(torch.float64).shape[0]
+        rings = -(-scene.sources.amplitude.shape[0] // SOURCES_PER_RING)
+        h = len(scene.sources.harmonics)
+        return cls(
+            np.zeros(n_mic), np.zeros(n_mic), np.zeros(scene.drone.n_rotors),
+            np.zeros((rings, h)), np.zeros((rings, h)), np.asarray(scene.room.reflection, dtype=float), scene_name,
+        )
+
+    # --- the vector the fit moves (gauges out) ----------------------------------------------
+
+    def vector(self, groups: tuple[str, ...]) -> np.ndarray:
+        parts = []
+        if "mic_gain" in groups:
+            parts.append(self.mic_gain_db[1:] * NP_PER_DB)
+        if "mic_phase" in groups:
+            parts.append(self.mic_phase_rad[1:])
+        if "rotor_phase" in groups:
+            parts.append(self.rotor_phase_rad[1:])
+        if "source" in groups:
+            parts.append(np.stack([self.source_gain_db * NP_PER_DB, self.source_phase_rad], -1).reshape(-1))
+        if "wall_gamma" in groups:
+            parts.append(self.wall_gamma)
+        return np.concatenate(parts)
+
+    def moved(self, step: np.ndarray, groups: tuple[str, ...]) -> Calibration:
+        c = dataclasses.replace(self, fit=dict(self.fit))
+        v = self.vector(groups) + step
+        k = 0
+
+        def take(n: int) -> np.ndarray:
+            nonlocal k
+            k += n
+            return v[k - n : k]
+
+        m, r = len(self.mic_gain_db), len(self.rotor_phase_rad)
+        if "mic_gain" in groups:
+            c.mic_gain_db = np.concatenate([[0.0], take(m - 1) / NP_PER_DB])
+        if "mic_phase" in groups:
+            c.mic_phase_rad = np.concatenate([[0.0], take(m - 1)])
+        if "rotor_phase" in groups:
+            c.rotor_phase_rad = np.concatenate([[0.0], take(r - 1)])
+        if "source" in groups:
+            src = take(self.source_gain_db.size * 2).reshape(*self.source_gain_db.shape, 2)
+            c.source_gain_db, c.source_phase_rad = src[..., 0] / NP_PER_DB, src[..., 1]
+        if "wall_gamma" in groups:
+            c.wall_gamma = np.clip(take(len(self.wall_gamma)), 0.0, 0.999)
+        return c
+
+    # --- applying it ------------------------------------------------------------------------
+
+    def scene_for(self, base: Scene) -> Scene:
+        """The base scene with the calibrated source model and walls."""
+        ring = np.arange(base.sources.amplitude.shape[0]) // SOURCES_PER_RING
+        amp = base.sources.amplitude * 10.0 ** (self.source_gain_db[ring] / 20)
+        phase = base.sources.phase_rad + self.source_phase_rad[ring]
+        src = dataclasses.replace(base.sources, amplitude=amp, phase_rad=phase)
+        room = dataclasses.replace(base.room, reflection=tuple(float(g) for g in self.wall_gamma))
+        return dataclasses.replace(base, sources=src, room=room)
+
+    def mic_gains(self) -> np.ndarray:
+        """Complex gain g_m of each microphone (M,)."""
+        return 10.0 ** (self.mic_gain_db / 20) * np.exp(1j * self.mic_phase_rad)
+
+    def correct(self, signals: torch.Tensor, phases: torch.Tensor, n_grid: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """Signals (…, M, T ≥ N) ÷ the microphones' gains over one period N (periodic, so exact),
+        phases (…, R, N) + the shaft phase constants."""
+        x = torch.fft.rfft(signals[..., :n_grid].double(), dim=-1)
+        g = torch.as_tensor(self.mic_gains(), dtype=torch.complex128)[:, None]
+        nyquist = x[..., -1] / g[:, 0].abs()  # a real bin: the amplitude only
+        x = x / g
+        x[..., -1] = nyquist
+        y = torch.fft.irfft(x, n=n_grid, dim=-1)
+        if signals.shape[-1] > n_grid:
+            y = torch.cat([y, y[..., : signals.shape[-1] - n_grid]], -1)
+        out = phases.double() + torch.as_tensor(self.rotor_phase_rad, dtype=torch.float64)[:, None]
+        return y.to(signals.dtype), out.to(phases.dtype)
+
+    # --- file -------------------------------------------------------------------------------
+
+    def save(self, path: str | Path) -> Path:
+        path = Path(path)
+        data = {"format": "rotorloc-calibration", "version": VERSION, "scene": self.scene}
+        for f in dataclasses.fields(self):
+            if f.name not in ("scene", "fit"):
+                data[f.name] = np.asarray(getattr(self, f.name)).tolist()
+        data["fit"] = self.fit
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(data, indent=1, allow_nan=False) + "\n")
+        return path
+
+    @classmethod
+    def load(cls, path: str | Path, scene: Scene | None = None) -> Calibration:
+        path = Path(path)
+        try:
+            data = json.loads(path.read_text())
+        except FileNotFoundError:
+            raise CalibrationError(f"calibration {path}: no such file") from None
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+            raise CalibrationError(f"calibration {path}: not JSON ({exc})") from None
+        if not isinstance(data, dict) or data.get("format") != "rotorloc-calibration":
+            raise CalibrationError(f"calibration {path}: not a rotorloc calibration file")
+        if data.get("version") != VERSION:
+            raise CalibrationError(f"calibration {path}: version {data.get('version')!r}, readable: {VERSION}")
+        arrays = {}
+        for f in dataclasses.fields(cls):
+            if f.name in ("scene", "fit"):
+                continue
+            try:
+                a = np.asarray(data[f.name], dtype=float)
+            except KeyError:
+                raise CalibrationError(f"calibration {path}: {f.name} is missing") from None
+            except (TypeError, ValueError):
+                raise CalibrationError(f"calibration {path}: {f.name} is not an array of numbers") from None
+            if not np.all(np.isfinite(a)):
+                raise CalibrationError(f"calibration {path}: {f.name} has non-finite values")
+            arrays[f.name] = a
+        cal = cls(**arrays, scene=str(data.get("scene", "reference")), fit=dict(data.get("fit", {})))
+        if scene is not None:
+            want = cls.nominal(scene)
+            for name, a in arrays.items():
+                if a.shape != getattr(want, name).shape:
+                    raise CalibrationError(
+                        f"calibration {path}: {name} has shape {a.shape}, the scene needs {getattr(want, name).shape}"
+                    )
+        if np.any((cal.wall_gamma < 0) | (cal.wall_gamma >= 1)):
+            raise CalibrationError(f"calibration {path}: wall_gamma must lie in [0, 1)")
+        return cal
+
+
+# --- the fit -----------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class CalibrationConfig:
+    body_iterations: int = 15  # stage 1 (direct path)
+    joint_iterations: int = 15  # stage 3
+    rel_tol: float = 1e-7  # stop when the cost decreases by less than this fraction
+    lm_lambda: float = 1e-3  # initial Levenberg–Marquardt damping (relative to diag JᵀJ)
+    crb: CRBConfig = field(default_factory=CRBConfig)
+
+
+def _whitened(jac: NuisanceJacobian, x: torch.Tensor, gains: torch.Tensor, noise_var: torch.Tensor, cols: list[int]):
+    """(residual r (D,), Jacobian A (D, P)) real, whitened: cost = ‖r‖², for the model g_m S."""
+    s = gains[None, :, None] * jac.spectrum  # (B, M, U)
+    scale = torch.sqrt(jac.weights / (noise_var[:, None, None] * jac.n_grid))  # (B, 1, U)
+    r = (x - s) * scale
+    a = gains[None, :, None, None] * jac.jac[..., cols] * scale[..., None]  # (B, M, U, P)
+    return torch.cat([r.real.reshape(-1), r.imag.reshape(-1)]), a
+
+
+def _measure(scene: Scene, signals: torch.Tensor, phases: torch.Tensor, cfg: CalibrationConfig):
+    model = SpectralModel(scene, cfg.crb.spectral)
+    mod = model.modulation(phases)
+    u = model.support(mod.n)[0]
+    return model.measure(signals, u)
+
+
+def _cost_and_system(base, cal, signals, phases, poses, groups, direct_only, cfg, x, noise_var):
+    ph = phases + torch.as_tensor(cal.rotor_phase_rad, dtype=phases.dtype)[:, None]  # gains: on the model side
+    jac = nuisance_jacobian(cal.scene_for(base), poses, ph, groups, cfg.crb, direct_only)
+    cols = jac.columns(groups)
+    gains = torch.as_tensor(cal.mic_gains(), dtype=torch.complex128)
+    r, a = _whitened(jac, x, gains, noise_var, cols)
+    return float(r @ r), r, a, cols
+
+
+def _solve(base, cal, signals, phases, poses, groups, fit_positions, direct_only, iterations, cfg, x, noise_var):
+    lam = cfg.lm_lambda
+    cost, r, a, _ = _cost_and_system(base, cal, signals, phases, poses, groups, direct_only, cfg, x, noise_var)
+    n_win = poses.shape[0]
+    it = 0
+    converged = False
+    while it < iterations:
+        it += 1
+        # (B, M, U, P) → a real (D, n_pos + K) system; each window's x, y touch only its own rows
+        blocks = a.shape[-1] - 2
+        rows = torch.cat([a.real.reshape(n_win, -1, a.shape[-1]), a.imag.reshape(n_win, -1, a.shape[-1])], 1)
+        d_per = rows.shape[1]
+        n_pos = 2 * n_win if fit_positions else 0
+        big = torch.zeros(n_win * d_per, n_pos + blocks, dtype=torch.float64)
+        for j in range(n_win):
+            if fit_positions:
+                big[j * d_per : (j + 1) * d_per, 2 * j : 2 * j + 2] = rows[j, :, :2]
+            big[j * d_per : (j + 1) * d_per, n_pos:] = rows[j, :, 2:]
+        # residual in the same (window, re/im, m, u) order as `big`'s rows
+        rr = torch.cat([r[: r.numel() // 2].reshape(n_win, -1), r[r.numel() // 2 :].reshape(n_win, -1)], 1).reshape(-1)
+        jtj, jtr = big.T @ big, big.T @ rr
+        while True:
+            step = torch.linalg.solve(jtj + lam * torch.diag(torch.diag(jtj).clamp_min(1e-30)), jtr).numpy()
+            trial = cal.moved(step[n_pos:], groups)
+            trial_poses = poses.clone()
+            if fit_positions:
+                trial_poses[:, :2] += torch.as_tensor(step[:n_pos].reshape(n_win, 2))
+            t_cost, t_r, t_a, _ = _cost_and_system(
+                base, trial, signals, phases, trial_poses, groups, direct_only, cfg, x, noise_var
+            )
+            if t_cost < cost:
+                decrease = (cost - t_cost) / cost
+                cal, poses, cost, r, a = trial, trial_poses, t_cost, t_r, t_a
+                lam = max(lam / 3, 1e-9)
+                break
+            lam *= 4
+            if lam > 1e8:
+                decrease = 0.0
+                break
+        if decrease < cfg.rel_tol:
+            converged = True
+            break
+    dof = r.numel() - a.shape[-1] - (2 * n_win if fit_positions else 0)
+    return cal, poses, {"iterations": it, "converged": converged, "chi2_per_dof": cost / max(dof, 1)}
+
+
+def calibrate(
+    base: Scene,
+    signals: torch.Tensor,
+    phases: torch.Tensor,
+    azimuths_rad: torch.Tensor,
+    localizer: object,
+    scene_name: str = "reference",
+    cfg: CalibrationConfig = CalibrationConfig(),
+) -> tuple[Calibration, torch.Tensor]:
+    """Fit the nuisances from calibration windows (B, M, T), phases (B, R, N), azimuths (B,);
+    `localizer(scene) → estimator` builds the position fit of stage 2 (an estimator with
+    `estimate(signals, phases, azimuths)`). Returns the calibration and the windows' positions."""
+    signals, phases = signals.double(), phases.double()
+    az = torch.as_tensor(azimuths_rad, dtype=torch.float64)
+    cal = Calibration.nominal(base, scene_name)
+    x, noise_var = _measure(base, signals, phases, cfg)
+    poses = torch.stack([torch.zeros_like(az), torch.zeros_like(az), az], -1)
+    cal, _, body = _solve(base, cal, signals, phases, poses, BODY, False, True, cfg.body_iterations, cfg, x, noise_var)
+    sig, ph = cal.correct(signals, phases, base.period_samples)
+    est = localizer(cal.scene_for(base)).estimate(sig.float(), ph.float(), az.float())
+    poses = torch.cat([torch.as_tensor(est.position_m, dtype=torch.float64), az[:, None]], -1)
+    cal, poses, joint = _solve(
+        base, cal, signals, phases, poses, GROUPS, True, False, cfg.joint_iterations, cfg, x, noise_var
+    )
+    cal.fit = {"body": body, "joint": joint, "windows": int(signals.shape[0])}
+    return cal, poses[:, :2]
+
+
+class CalibratedEstimator:
+    """An estimator of the calibrated scene that corrects each window before it sees it
+    (the same `estimate`, and `fit` where the inner estimator tracks)."""
+
+    def __init__(self, factory: object, base: Scene, cal: Calibration) -> None:
+        self.cal, self.n_grid = cal, base.period_samples
+        self.scene = cal.scene_for(base)
+        self.inner = factory(self.scene)
+        self.name = f"{getattr(self.inner, 'name', 'estimator')}+calibration"
+        if hasattr(self.inner, "fit"):
+            self.fit = self._fit
+
+    def estimate(self, signals: torch.Tensor, phases: torch.Tensor, azimuth_rad: torch.Tensor):
+        s, p = self.cal.correct(signals, phases, self.n_grid)
+        return self.inner.estimate(s, p, azimuth_rad)
+
+    def _fit(self, signals: torch.Tensor, phases: torch.Tensor, azimuth_rad: torch.Tensor, initial_m=None):
+        s, p = self.cal.correct(signals, phases, self.n_grid)
+        return self.inner.fit(s, p, azimuth_rad, initial_m=initial_m)
