@@ -68,3 +68,19 @@ def test_a_recording_cut_short_is_refused_by_the_command(recording, tmp_path, ca
     assert "truncated while writing" in capsys.readouterr().err
     with pytest.raises(RecordingError):
         load(cut)
+
+
+def test_calibrate_fits_a_recording_and_localize_applies_it(recording, tmp_path, capsys):
+    """On the nominal world the calibration must find (almost) nothing to correct, converge, and
+    leave the replay publishing as before."""
+    cal_path = tmp_path / "cal.json"
+    assert main(["calibrate", str(recording), "--out", str(cal_path), "--max-windows", "4"]) == 0
+    assert "converged" in capsys.readouterr().out
+    from rotorloc.models.physics.calibration import Calibration
+
+    cal = Calibration.load(cal_path)
+    assert np.abs(cal.mic_gain_db).max() < 0.1 and np.degrees(np.abs(cal.rotor_phase_rad)).max() < 0.5
+    out = tmp_path / "loc"
+    assert main(["localize", str(recording), "--out", str(out), "--calibration", str(cal_path)]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["published"] >= 6 and summary["aggregated_rms_xy_m"] < 0.15, summary

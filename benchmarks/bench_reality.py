@@ -1,0 +1,122 @@
+"""The localizer on an airframe and room that differ from the model, before and after calibration.
+
+Truth: the project's forward model with field tolerances drawn per run (each alone, then all
+at once): microphone gains ±1 dB and phases ±5°, encoder offsets ±5°, the source model ±3 dB /
+±30° per ring and harmonic, γ 0.3–0.7 per wall. A calibration flight (`--spots` hover spots ×
+`--azimuths` of a yaw turn) is fitted (`models.physics.calibration`), then fresh windows at
+other spots are localized three ways: with the nominal model, with the calibration, and with
+the matched model (the truth's own scene and corrections: the best any estimator can do).
+NEES is the mean of eᵀΣ⁻¹e over published windows with the estimator's covariance (2 when honest).
+
+Not drawn here (the calibration does not model them yet): microphone positions, the room's
+dimensions, other sound sources, second-order and 3-D paths.
+
+    python benchmarks/bench_reality.py [--spots 3] [--azimuths 4] [--snr 30] [--seed 0]
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+
+import numpy as np
+import torch
+from rotorloc.models.estimators import build_estimator
+from rotorloc.models.harness import simulate_windows
+from rotorloc.models.physics.calibration import Calibration, calibrate
+from rotorloc.sim.config import load_scene
+from rotorloc.sim.noise import add_sensor_noise
+from rotorloc.sim.presets import preset
+
+BASE = load_scene("reference")
+N = BASE.period_samples
+CAL_SPOTS = [(1.6, 1.6), (3.4, 3.0), (2.2, 3.6), (3.3, 1.6)]
+TEST_SPOTS = [(2.5, 2.5), (1.8, 3.2), (3.1, 2.0), (2.0, 1.9), (3.5, 3.5)]
+
+
+def draw(kind: str, rng: np.random.Generator) -> Calibration:
+    c = Calibration.nominal(BASE)
+    m, r = len(c.mic_gain_db), len(c.rotor_phase_rad)
+    every = kind == "all of them"
+    if every or kind == "mic gain ±1 dB":
+        c.mic_gain_db = np.concatenate([[0], rng.uniform(-1, 1, m - 1)])
+    if every or kind == "mic phase ±5°":
+        c.mic_phase_rad = np.concatenate([[0], np.radians(rng.uniform(-5, 5, m - 1))])
+    if every or kind == "encoder ±5°":
+        c.rotor_phase_rad = np.concatenate([[0], np.radians(rng.uniform(-5, 5, r - 1))])
+    if every or kind == "source ±3 dB, ±30°":
+        c.source_gain_db = rng.uniform(-3, 3, c.source_gain_db.shape)
+        c.source_phase_rad = np.radians(rng.uniform(-30, 30, c.source_gain_db.shape))
+    if every or kind == "γ 0.3–0.7 per wall":
+        c.wall_gamma = rng.uniform(0.3, 0.7, len(c.wall_gamma))
+    return c
+
+
+KINDS = ["nothing", "mic gain ±1 dB", "mic phase ±5°", "encoder ±5°", "source ±3 dB, ±30°",
+         "γ 0.3–0.7 per wall", "all of them"]
+
+
+def windows(truth: Calibration, spots, n_az: int, snr_db: float, gen: torch.Generator):
+    st = truth.scene_for(BASE).tensors(torch.float64)
+    ph = preset("slow_sine").phase_samples(N).double()
+    az = torch.tensor(np.tile(np.linspace(0, 2 * math.pi, n_az, endpoint=False), len(spots)))
+    az = az + 0.3 * torch.rand(len(az), generator=gen, dtype=torch.float64)
+    pos = torch.tensor(np.repeat(np.asarray(spots, dtype=float), n_az, 0))
+    clean, real = simulate_windows(st, pos, az, ph, math.inf, math.inf, gen)
+    x = torch.fft.rfft(clean[..., :N], dim=-1) * torch.as_tensor(truth.mic_gains())[:, None]
+    sig = torch.fft.irfft(x, n=N, dim=-1)
+    sig = add_sensor_noise(torch.cat([sig, sig[..., :1]], -1), snr_db, gen)
+    return sig, real - torch.as_tensor(truth.rotor_phase_rad)[:, None], az, pos
+
+
+def score(cal: Calibration, scene, data) -> dict:
+    sig, ph, az, pos = data
+    s, p = cal.correct(sig, ph, N)
+    est = build_estimator("ml", scene).estimate(s.float(), p.float(), az.float())
+    ok = np.asarray(est.ok, dtype=bool)
+    e = (torch.as_tensor(est.position_m, dtype=torch.float64) - pos).numpy()
+    out = {"published": float(ok.mean()), "rms_cm": 100 * float(np.sqrt(np.mean(np.sum(e**2, 1))))}
+    cov = np.asarray(est.covariance_m2, dtype=float) if est.covariance_m2 is not None else None
+    if ok.any() and cov is not None:
+        nees = [float(ei @ np.linalg.solve(ci, ei)) for ei, ci, k in zip(e, cov, ok, strict=True) if k]
+        out["nees"] = float(np.mean(nees))
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--spots", type=int, default=3, help="calibration hover spots")
+    ap.add_argument("--azimuths", type=int, default=4, help="windows per spot (a yaw turn)")
+    ap.add_argument("--snr", type=float, default=30.0)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--kinds", default=",".join(KINDS))
+    args = ap.parse_args()
+    torch.set_num_threads(2)
+    rng = np.random.default_rng(args.seed)
+    gen = torch.Generator().manual_seed(args.seed)
+    print(f"bench_reality: {args.spots} spots × {args.azimuths} azimuths calibration, "
+          f"{len(TEST_SPOTS)} × 4 test windows, {args.snr:g} dB, seed {args.seed}")
+    print("| truth differs by | nominal: published, RMS | calibrated: published, RMS, NEES | matched: RMS, NEES "
+          "| calibration: χ²/dof, s |")
+    print("|---|---|---|---|---|")
+    for kind in args.kinds.split(","):
+        truth = draw(kind, rng)
+        flight = windows(truth, CAL_SPOTS[: args.spots], args.azimuths, args.snr, gen)
+        test = windows(truth, TEST_SPOTS, 4, args.snr, gen)
+        t0 = time.perf_counter()
+        cal, _ = calibrate(BASE, *flight[:3], lambda sc: build_estimator("ml", sc))
+        t_cal = time.perf_counter() - t0
+        nom = score(Calibration.nominal(BASE), BASE, test)
+        got = score(cal, cal.scene_for(BASE), test)
+        best = score(truth, truth.scene_for(BASE), test)
+        print(
+            f"| {kind} | {100 * nom['published']:.0f} %, {nom['rms_cm']:.1f} cm | {100 * got['published']:.0f} %, "
+            f"{got['rms_cm']:.2f} cm, {got.get('nees', math.nan):.2f} | {best['rms_cm']:.2f} cm, "
+            f"{best.get('nees', math.nan):.2f} | {cal.fit['joint']['chi2_per_dof']:.2f}, {t_cal:.0f} |",
+            flush=True,
+        )
+
+
+if __name__ == "__main__":
+    main()
