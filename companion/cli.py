@@ -23,6 +23,7 @@ REGISTRARS = [
     "rotorloc.companion.companion_cli",
     "rotorloc.companion.install_cli",
     "rotorloc.companion.demo_cli",
+    "rotorloc.companion.localize_cli",
     "rotorloc.models.train_cli",
     "rotorloc.models.eval_cli",
 ]

@@ -22,6 +22,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="live view (default: the config's view.mode)",
     )
     p.add_argument("--view-file", default=None, help=".rrd file for --view save (default: view.path)")
+    p.add_argument(
+        "--record",
+        metavar="FILE",
+        default=None,
+        help="write what the companion receives to FILE (HDF5, companion.recording) for rotorloc localize",
+    )
     p.set_defaults(handler=run)
 
 
@@ -84,7 +90,7 @@ def run(args: argparse.Namespace) -> int:
 
             # Its own process: rerun must not hold this one's interpreter lock (capture).
             view = ViewProcess(cfg.view, cfg.localizer.scene, load_scene(cfg.localizer.scene).period_s)
-        companion = Companion(cfg, view=view)
+        companion = Companion(cfg, view=view, record_path=args.record)
         took = time.monotonic() - t0
         log.info("estimator %s loaded in %.1f s; connecting to the flight controller", loc.estimator, took)
         return await companion.run()

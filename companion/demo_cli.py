@@ -42,6 +42,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         "checkpoint's own plan.json)",
     )
     p.add_argument("--script", default=None, help="flight script (sim.mock_fc.flight; default: the demo's)")
+    p.add_argument(
+        "--record",
+        default="out/demo.h5",
+        help="HDF5 recording of what the companion received, with the truth (rotorloc localize reads it); "
+        "'none' to skip",
+    )
     p.set_defaults(handler=run)
 
 
@@ -93,6 +99,7 @@ def run(args: argparse.Namespace) -> int:
         estimator=args.estimator,
         checkpoint=args.checkpoint,
         plan=args.plan,
+        record=None if args.record == "none" else args.record,
     )
     if getattr(args, "log_level", None):
         opts.log_level = args.log_level
