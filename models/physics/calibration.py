@@ -38,6 +38,7 @@ from rotorloc.sim.sources import SOURCES_PER_RING
 NP_PER_DB = math.log(10) / 20
 VERSION = 1
 BODY = ("mic_gain", "mic_phase", "rotor_phase", "source")
+GAMMA_RANGE = (0.01, 0.999)  # a fitted wall's amplitude reflection
 
 
 class CalibrationError(ValueError):
@@ -102,7 +103,8 @@ class Calibration:
             src = take(self.source_gain_db.size * 2).reshape(*self.source_gain_db.shape, 2)
             c.source_gain_db, c.source_phase_rad = src[..., 0] / NP_PER_DB, src[..., 1]
         if "wall_gamma" in groups:
-            c.wall_gamma = np.clip(take(len(self.wall_gamma)), 0.0, 0.999)
+            # inside (0, 1): a wall that reflects nothing has no derivative to follow back
+            c.wall_gamma = np.clip(take(len(self.wall_gamma)), GAMMA_RANGE[0], GAMMA_RANGE[1])
         return c
 
     # --- applying it ------------------------------------------------------------------------
