@@ -30,16 +30,14 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
-import torch
 from rotorloc.sim.constants import PERIOD_S
 from rotorloc.sim.limits import (
-    MIN_SAMPLES_PER_HARMONIC_CYCLE,
     RPM_PER_RAD_S,
     LimitViolation,
     PhysicalLimits,
     check_plan,
+    plan_bounds,
 )
-from rotorloc.sim.modulation import accel_samples, rate_samples
 from rotorloc.sim.phase_plan import PhasePlan
 
 ROTOR_LOCAL_CODES = frozenset(
@@ -72,24 +70,23 @@ class GovernorReport:
 
 
 class _ScaledRotors:
-    """Rate and acceleration of rows λ_r·u_r on the check grid, for fast feasibility tests.
+    """The continuous-time bounds of rows λ_r·u_r, for fast feasibility tests.
 
-    For amplitude λ the flown rate is Ω_c(λ) + λ u̇(t) with Ω_c(λ) = √(Ω² − λ² m_u),
-    m_u = ½Σu², and the acceleration is λ ü(t) (closed forms of `sim.modulation`).
-    These mirror `check_plan`; its verdict on the final plan is what counts.
+    For amplitude λ the flown rate lies in Ω_c(λ) ± λ B1(u) with Ω_c(λ) = √(Ω² − λ² m_u),
+    m_u = ½Σu², and |φ̈| ≤ λ B2(u) (the bounds of `sim.limits.plan_bounds`, linear in λ);
+    the yaw bound is `plan_bounds`' own. These mirror `check_plan`; its verdict on the final
+    plan is what counts.
     """
 
-    def __init__(self, directions: np.ndarray, period_s: float, limits: PhysicalLimits) -> None:
-        n = max(limits.check_grid_samples, MIN_SAMPLES_PER_HARMONIC_CYCLE * directions.shape[1])
-        u = torch.from_numpy(directions)
-        self.rate = rate_samples(u, n, period_s).numpy()  # (R, n)
-        self.accel_peak = np.max(np.abs(accel_samples(u, n, period_s).numpy()), axis=1)  # (R,)
+    def __init__(self, work: PhasePlan, directions: np.ndarray, limits: PhysicalLimits) -> None:
+        k = np.arange(1, directions.shape[1] + 1)
+        self.work, self.directions, self.limits = work, directions, limits
+        self.rate_bound = np.abs(directions).sum(axis=1)  # (R,) B1
+        self.accel_bound = (np.abs(directions) * (2 * math.pi * k / work.period_s)).sum(axis=1)
         self.mean_square = 0.5 * np.sum(directions**2, axis=1)  # (R,)
-        self.limits = limits
-        self.spin = np.asarray(limits.spin, dtype=np.float64)[:, None]
 
-    def rates(self, amplitude: np.ndarray) -> np.ndarray | None:
-        """ω (R, n) for amplitudes (R,), None if no thrust correction exists or it is too big."""
+    def hover(self, amplitude: np.ndarray) -> np.ndarray | None:
+        """Ω_c (R,) for amplitudes (R,), None if no thrust correction exists or it is too big."""
         lim = self.limits
         omega = lim.shaft_rate_rad_s
         remaining = omega**2 - amplitude**2 * self.mean_square
@@ -98,26 +95,26 @@ class _ScaledRotors:
         hover = np.sqrt(remaining)
         if np.any(np.abs(hover - omega) / omega > lim.max_hover_correction_fraction):
             return None
-        return hover[:, None] + amplitude[:, None] * self.rate
+        return hover
 
     def rotor_ok(self, amplitude: np.ndarray) -> bool:
         """Every rotor-local limit holds (acceleration, slew, speed range, thrust correction)."""
-        if np.any(amplitude * self.accel_peak > self.limits.max_accel_rad_s2):
+        if np.any(amplitude * self.accel_bound > self.limits.max_accel_rad_s2):
             return False
-        rates = self.rates(amplitude)
-        if rates is None:
+        hover = self.hover(amplitude)
+        if hover is None:
             return False
         low, high = self.limits.rate_range_rad_s
-        return bool(np.all(rates <= high) and np.all(rates >= low))
+        swing = amplitude * self.rate_bound
+        return bool(np.all(hover + swing <= high) and np.all(hover - swing >= low))
 
     def yaw_ok(self, amplitude: np.ndarray) -> bool:
         """The coupled yaw-balance limit holds (and a thrust correction exists)."""
-        rates = self.rates(amplitude)
-        if rates is None:
+        if self.hover(amplitude) is None:
             return False
-        squares = rates**2
-        yaw = np.abs((self.spin * squares).sum(0)) / squares.sum(0)
-        return bool(np.max(yaw) <= self.limits.max_yaw_imbalance_fraction)
+        trial = dataclasses.replace(self.work, beta=amplitude[:, None] * self.directions)
+        yaw = float(plan_bounds(trial, self.limits).yaw_imbalance[0])
+        return yaw <= self.limits.max_yaw_imbalance_fraction
 
 
 def _largest_feasible_scale(
@@ -198,7 +195,7 @@ def govern(
     directions[nonzero] = (
         beta[nonzero] / magnitude[nonzero, None]
     )  # entries in [−1, 1]: no overflow
-    rotors = _ScaledRotors(directions, period, limits)
+    rotors = _ScaledRotors(work, directions, limits)
     amplitude = np.zeros(plan.n_rotors)
     local = check_plan(work, limits)
     for r in range(plan.n_rotors):

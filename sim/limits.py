@@ -21,9 +21,18 @@ all configurable in `PhysicalLimits`:
   (The inertial reaction I φ̈ of the rotors is left out: the reference drone's rotor
   inertia and drag coefficient are not published.)
 
-Checks run on a dense uniform grid over one period (`check_grid_samples`, at least 64
-samples per cycle of the highest harmonic, so the grid maximum of a harmonic is within
-1 − cos(π/64) ≈ 0.12 % of its true peak, and within 1.2·10⁻⁴ at the default 2048).
+`check_plan` bounds the continuous-time signal, not samples of it (`plan_bounds`): with
+B1_r = Σ_k |β_rk| and B2_r = Σ_k |β_rk| 2πk/T_p, |φ̇_r(t)| ≤ B1_r and |φ̈_r(t)| ≤ B2_r at
+every instant, so the shaft rate lies in [Ω_c,r − B1_r, Ω_c,r + B1_r]; the yaw imbalance
+is bounded through the cosine series of Σ_r s_r ω_r² and Σ_r ω_r² (harmonics 0..2K, whose
+coefficients add across rotors before any absolute value: `_torque_series`). These are
+sufficient conditions (a plan that passes is feasible between any two instants, not just
+on a grid); the rate and acceleration bounds are exact for a single harmonic, the yaw
+bound is exact for balanced identical rotors (0) and within β/2Ω_c of the peak for one
+modulated pair. Cost O(R·K²) (the flight controller's core computes the same:
+firmware/src/rlc_core.c).
+Explicit waveforms (`check_waveform`) have no coefficients and are still checked on a
+dense grid (`check_grid_samples`, within 1 − cos(π/64) ≈ 0.12 % of a harmonic's peak).
 
 The soft penalties of paper eq. 7–9 for training live in `sim.penalties` and are
 re-exported here.
@@ -172,7 +181,9 @@ class LimitViolation:
 
 @dataclass(frozen=True)
 class PlanKinematics:
-    """Per-rotor quantities the checks look at, on the dense grid (numpy, float64)."""
+    """Per-rotor quantities the checks look at (numpy, float64): samples on the dense grid
+    (`plan_kinematics`, `waveform_kinematics`) or the continuous-time bounds (`plan_bounds`,
+    n = 2 rates, 1 acceleration, 1 yaw value)."""
 
     hover_rate_rad_s: np.ndarray  # (R,) Ω_c, NaN where no correction exists
     rate_rad_s: np.ndarray  # (R, n) ω = Ω_c + φ̇ (Ω where Ω_c is NaN)
@@ -276,7 +287,57 @@ def check_plan(plan: PhasePlan, limits: PhysicalLimits | None = None) -> list[Li
     if out:
         return out
 
-    return _kinematic_violations(plan_kinematics(plan, limits), limits)
+    return _kinematic_violations(plan_bounds(plan, limits), limits)
+
+
+def _torque_series(
+    beta: np.ndarray, base: np.ndarray, spin: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Cosine coefficients (harmonics 0..2K) of Σ_r s_r ω_r(t)² and of Σ_r ω_r(t)².
+
+    ω_r = b_r + φ̇_r with φ̇_r = Σ_k β_rk cos(kθ): ω_r² = b_r² + 2 b_r φ̇_r + φ̇_r², and φ̇_r²
+    is the self-convolution of the two-sided coefficients β_rk/2 (cos j cos k =
+    ½[cos(j+k) + cos(j−k)]). |Σ_m c_m cos(mθ)| ≤ Σ_m |c_m| then bounds the peak torque
+    imbalance and c_0 − Σ_{m≥1} |c_m| the least Σ ω²; both cost O(R·K²).
+    """
+    n_rotors, k = beta.shape
+    square = np.zeros((n_rotors, 2 * k + 1))
+    for r in range(n_rotors):
+        two_sided = np.concatenate([beta[r, ::-1], [0.0], beta[r]]) / 2  # index m + K
+        full = np.convolve(two_sided, two_sided)[2 * k :]  # harmonics 0..2K of e^{imθ}
+        square[r] = np.concatenate([full[:1], 2 * full[1:]])
+    series = square.copy()
+    series[:, 0] += base**2
+    series[:, 1 : k + 1] += 2 * base[:, None] * beta
+    return (spin[:, None] * series).sum(axis=0), series.sum(axis=0)
+
+
+def plan_bounds(plan: PhasePlan, limits: PhysicalLimits) -> PlanKinematics:
+    """Continuous-time bounds of a plan in the shape of `PlanKinematics` (module docstring).
+
+    rate_rad_s is (R, 2): the lowest and highest shaft rate any instant can reach;
+    accel_rad_s2 is (R, 1): the bound on |φ̈|; yaw_imbalance is (1,): the bound on the peak
+    imbalance. Cost O(R·K²), independent of the period and of any grid.
+    """
+    beta = np.asarray(plan.beta, dtype=np.float64)
+    omega = limits.shaft_rate_rad_s
+    k = np.arange(1, beta.shape[1] + 1)
+    with np.errstate(all="ignore"):
+        hover = hover_rate(torch.from_numpy(beta.copy()), omega).numpy()
+        base = np.where(np.isfinite(hover), hover, omega)
+        b1 = np.abs(beta).sum(axis=1)
+        b2 = (np.abs(beta) * (2 * math.pi * k / plan.period_s)).sum(axis=1)
+        low, high = base - b1, base + b1
+        spin = np.asarray(limits.spin, dtype=np.float64)[: beta.shape[0]]
+        numerator, denominator = _torque_series(beta, base, spin)
+        nearest = np.where((low <= 0) & (high >= 0), 0.0, np.minimum(np.abs(low), np.abs(high)))
+        lowest = max(
+            float(denominator[0] - np.sum(np.abs(denominator[1:]))), float(np.sum(nearest**2))
+        )
+        highest = float(np.sum(np.abs(numerator)))
+        # No imbalance term at all (balanced identical rotors) is balanced even where Σ ω² → 0.
+        yaw = highest / lowest if lowest > 0 else (0.0 if highest == 0 else math.inf)
+    return PlanKinematics(hover, np.stack([low, high], axis=1), b2[:, None], np.array([yaw]))
 
 
 def check_waveform(
@@ -422,6 +483,7 @@ __all__ = [
     "LimitViolation",
     "PlanKinematics",
     "plan_kinematics",
+    "plan_bounds",
     "check_plan",
     "waveform_kinematics",
     "check_waveform",

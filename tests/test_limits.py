@@ -17,6 +17,8 @@ from rotorloc.sim.limits import (
     acceleration_penalty,
     check_plan,
     check_waveform,
+    plan_bounds,
+    plan_kinematics,
     mean_thrust_penalty,
     physical_penalty,
     thrust_kernel,
@@ -57,7 +59,8 @@ def test_explicit_waveform_is_checked_like_the_plan_it_samples() -> None:
     from_plan, from_samples = check_plan(plan), check_waveform(sampled)
     assert [v.code for v in from_samples] == [v.code for v in from_plan] == ["motor_slew"] * 4
     for a, b in zip(from_plan, from_samples, strict=True):
-        assert b.value == pytest.approx(a.value, rel=1e-9)
+        # the plan's bound is the true peak of one harmonic; the samples' maximum is below it
+        assert b.value <= a.value * (1 + 1e-12) and b.value == pytest.approx(a.value, rel=1e-3)
     assert check_waveform(preset("offset_quadrature")) == []
     broken = SampledModulation(np.where(np.arange(1024) == 5, np.nan, 0.0)[None].repeat(4, 0))
     assert {v.code for v in check_waveform(broken)} == {"non_finite"}
@@ -113,10 +116,15 @@ def test_yaw_balance_catches_counter_rotating_pairs_out_of_step() -> None:
     limits = PhysicalLimits(max_yaw_imbalance_fraction=0.05)
     violations = check_plan(plan_with(1, beta, rotors=(0, 3)), limits)
     assert [v.code for v in violations] == ["yaw_balance"]
-    low = math.sqrt(OMEGA**2 - 0.5 * beta**2) - beta
-    expected = (OMEGA**2 - low**2) / (OMEGA**2 + low**2)
-    assert expected == pytest.approx(0.0713, abs=1e-4)
-    assert violations[0].value == pytest.approx(expected, rel=1e-6)
+    hover = math.sqrt(OMEGA**2 - 0.5 * beta**2)
+    low = hover - beta
+    true_peak = (OMEGA**2 - low**2) / (OMEGA**2 + low**2)
+    assert true_peak == pytest.approx(0.0713, abs=1e-4)
+    # The check's bound: Σ s ω² has cosine coefficients (0, −4Ω_cβ, −β²), and Σ ω² is at
+    # least 2Ω² + 2(Ω_c − β)²: within β/2Ω_c ≈ 3.4 % above the true peak, never below it.
+    bound = (4 * hover * beta + beta**2) / (2 * OMEGA**2 + 2 * low**2)
+    assert violations[0].value == pytest.approx(bound, rel=1e-9)
+    assert true_peak < bound < true_peak * (1 + beta / hover)
     # The same modulation on all four rotors is balanced at every instant.
     assert codes(plan_with(1, beta)) == set()
 
@@ -144,6 +152,24 @@ def test_bad_numbers_are_violations_not_exceptions(beta_value, offset_value, per
         violations = check_plan(plan)
     assert code in {v.code for v in violations}
     assert all(v.reason for v in violations)
+
+
+def test_feasible_means_feasible_between_grid_points_too() -> None:
+    # Issue 15: the grid check passed plans whose φ̈ exceeded α between grid points (by up to
+    # 0.083 %). Two harmonics whose peaks fall between the samples of a 2048-point grid: on
+    # a fine grid the peak exceeds the limit, so the check must refuse what the grid passes.
+    limits = PhysicalLimits(check_grid_samples=2048)
+    beta = np.zeros((4, 40))
+    beta[:, 38], beta[:, 39] = 1.0, 1.0  # k = 39, 40
+    plan = PhasePlan(beta)
+    coarse = np.max(np.abs(plan_kinematics(plan, limits).accel_rad_s2))
+    fine_limits = PhysicalLimits(check_grid_samples=2048 * 64)
+    fine = np.max(np.abs(plan_kinematics(plan, fine_limits).accel_rad_s2))
+    assert fine > coarse * (1 + 1e-4)  # the grid misses the peak
+    at_grid_limit = PhysicalLimits(max_motor_slew_rpm_per_s=(coarse * 1.00001) * RPM_PER_RAD_S)
+    assert "motor_slew" in codes(plan, at_grid_limit)  # the bound sees it
+    bound = plan_bounds(plan, limits).accel_rad_s2.max()
+    assert bound >= fine and bound == pytest.approx((39 + 40) * K_OMEGA, rel=1e-12)
 
 
 def test_too_many_harmonics_is_a_violation_before_any_grid_is_built() -> None:
