@@ -90,19 +90,24 @@ def test_feasible_plan_is_flown_and_the_rotors_follow_it() -> None:
                         )
             assert all(m.plan_id == 7 for m in msgs)
             tau = torch.tensor([m.plan_time for m in msgs], dtype=torch.float64)
-            expected = phase(torch.from_numpy(plan.beta), tau, plan.period_s).numpy().T  # (N, R)
+            periodic = phase(torch.from_numpy(plan.beta), tau, plan.period_s).numpy().T  # (N, R)
+            # The commanded phase relative to Ω t: the offset, the hover correction's drift
+            # (Ω_c − Ω)(t − t_start) (part of the speed deviation), and the plan (eq. 6).
+            t = np.array([m.time_usec for m in msgs]) * 1e-6
+            drift = plan.hover_rate_rad_s(PhysicalLimits().shaft_rate_rad_s) - PhysicalLimits().shaft_rate_rad_s
+            since = t - ack.time_usec * 1e-6
+            expected = plan.offset_rad + drift * since[:, None] + periodic
             cmd = np.array([m.phase_cmd for m in msgs])
             assert np.max(np.abs(_wrap(cmd - expected))) < 1e-3  # float32 on the wire
             realized = np.array([m.phase for m in msgs])
-            # Realized phase relative to Ω t also drifts by (Ω_c − Ω) t (hover-rate
-            # correction, sim.limits); remove a line per rotor, keep the tracking error.
-            t = np.array([m.time_usec for m in msgs]) * 1e-6
+            # Realized phase follows it through the shaft-angle loop; remove a line per
+            # rotor (the loop's lag of the drift), keep the tracking error.
             err = _wrap(realized - cmd)
             basis = np.stack([np.ones_like(t), t - t.mean()], axis=1)
             err = err - basis @ np.linalg.lstsq(basis, err, rcond=None)[0]
             # The loop's sensitivity S = 1 − T at the plan's one harmonic predicts it.
             w = 2 * math.pi / plan.period_s
-            amp = np.max(np.abs(expected))
+            amp = np.max(np.abs(periodic))
             predicted = (
                 abs(1 - ShaftAngleLoopConfig().tracking_response(np.array([w]))[0])
                 * amp
@@ -187,7 +192,7 @@ def test_malformed_requests_are_rejected_with_their_reasons() -> None:
 
 def test_only_the_owner_may_stop_and_a_silent_owner_trips_the_watchdog() -> None:
     async def scenario() -> None:
-        async with mock_and_link(timesync_rate_hz=10.0) as (fc, link):  # owner talks every 0.1 s
+        async with mock_and_link(heartbeat_rate_hz=10.0) as (fc, link):  # owner beats every 0.1 s
             await link.wait_connected(3.0)
             params = ParamClient(link)
             assert await params.set("RLC_WDOG_TMO", 0.5, MAV_PARAM_TYPE_REAL32) == (

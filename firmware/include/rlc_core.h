@@ -216,8 +216,8 @@ int rlc_poll_event(rlc_core_t *core, rlc_ack_t *ack);
 /* The control loop: speed deviation dw[r] (rad/s, add to the allocator's motor speed) and
  * commanded phase psi[r] (rad, relative to Omega t) at now_us. Times must not go back. */
 void rlc_step(rlc_core_t *core, uint64_t now_us, float *dw, float *psi);
-/* n steps at t0_us + i*dt_us, outputs row-major (n, n_rotors): for simulators. */
-void rlc_run(rlc_core_t *core, uint64_t t0_us, uint32_t dt_us, uint32_t n, float *dw, float *psi);
+/* n steps at the times t_us[i] (not decreasing), outputs row-major (n, n_rotors): for simulators. */
+void rlc_run(rlc_core_t *core, const uint64_t *t_us, uint32_t n, float *dw, float *psi);
 rlc_state_t rlc_state(const rlc_core_t *core, uint64_t now_us);
 /* Time since the plan's start modulo its period (s); 0 unless ACTIVE. */
 float rlc_plan_time(const rlc_core_t *core, uint64_t now_us);

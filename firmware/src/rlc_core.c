@@ -12,17 +12,19 @@
  *   |phi_dot_r(t)|  <= B1_r = sum_k |beta_rk|                       (triangle inequality)
  *   |phi_ddot_r(t)| <= B2_r = sum_k |beta_rk| 2 pi k / T_p
  * so the shaft rate lies in [Omega_c,r - B1_r, Omega_c,r + B1_r] at every instant. For the
- * yaw imbalance y(t) = |sum_r s_r w_r^2| / sum_r w_r^2 with w_r = Omega_c,r + phi_dot_r:
- *   sum_r s_r w_r^2 = C + g(t) + h(t),  C = sum_r s_r Omega_c,r^2,
- *   g(t) = sum_k cos(2 pi k t/T_p) sum_r 2 s_r Omega_c,r beta_rk,  |g| <= G = sum_k |sum_r 2 s_r Omega_c,r beta_rk|,
- *   h(t) = sum_r s_r phi_dot_r^2 in [-sum_{s<0} B1_r^2, sum_{s>0} B1_r^2],
- *   sum_r w_r^2 >= sum_r m_r^2,  m_r = the smallest |w_r| the rate interval allows,
- * which is a sufficient condition. Each bound is attained for a single harmonic, so for
- * the paper's presets the check equals the true peak. Cost: for R rotors and K harmonics,
- * R*K absolute values and multiply-adds for B1 and B2, R*K for sum beta^2, R*K for G, R
- * square roots, and about 20*R comparisons: about 5*R*K + 25*R floating-point operations
- * (336 for R = 4, K = 16), plus the CRC-32 over 4*(1 + R*(K+1)) bytes (8 shift-xor steps
- * per byte, 2,208 for R = 4, K = 16). It is computed in double from the float32 values
+ * yaw imbalance y(t) = |N(t)| / D(t), N = sum_r s_r w_r^2, D = sum_r w_r^2, w_r = Omega_c,r + phi_dot_r:
+ * both are cosine series in harmonics 0..2K whose coefficients c_m add across rotors
+ * before any absolute value, so |N| <= sum_m |n_m| and D >= max(d_0 - sum_{m>=1} |d_m|,
+ * sum_r m_r^2) with m_r the smallest |w_r| the rate interval allows,
+ * which is a sufficient condition (sim/limits.py plan_bounds computes the same). The rate
+ * and acceleration bounds are attained for a single harmonic. Worst-case cost, for R
+ * rotors and K harmonics, no loop depending on anything else: R*K^2 inner steps of the yaw
+ * series (one product, four adds, two sign products: 7 operations), 6*R*K for B1, B2,
+ * sum beta^2 and the linear yaw terms, 4*K for the sums of |c_m|, R square roots and about
+ * 25*R comparisons: 7,168 + 384 + 64 + about 100 = about 7,700 double operations for the
+ * wire's worst case R = 4 (the airframe), K = 16. Activation adds the CRC-32 over
+ * 4*(1 + R*(K+1)) = 276 bytes (8 shift-xor steps a byte, 2,208 steps) and the ramp (O(R)).
+ * Measured: benchmarks/bench_firmware_core.py. It is computed in double from the float32 values
  * received, so that it agrees with the companion's float64 check (sim/limits.py) on the
  * same numbers.
  */
@@ -36,7 +38,7 @@
 
 static const rlc_param_info_t PARAMS[RLC_P_COUNT] = {
     {"RLC_EN", RLC_PARAM_INT32, 0.0f, 1.0f, 1.0f, RLC_WEAKER_NONE},
-    {"RLC_WDOG_TMO", RLC_PARAM_REAL32, 0.1f, 10.0f, 1.5f, RLC_WEAKER_UP},
+    {"RLC_WDOG_TMO", RLC_PARAM_REAL32, 0.1f, 10.0f, 3.0f, RLC_WEAKER_UP}, /* 1 Hz HEARTBEAT: one lost + 1 s late */
     {"RLC_START_MAX", RLC_PARAM_REAL32, 0.0f, 60.0f, 5.0f, RLC_WEAKER_UP},
     /* sim.constants.HOVER_SHAFT_RATE_RAD_S = 2 pi 23.4666844 Hz */
     {"RLC_HOVER_W", RLC_PARAM_REAL32, 10.0f, 2000.0f, 147.4455266f, RLC_WEAKER_ANY},
@@ -162,6 +164,10 @@ static void violation(rlc_violation_t *out, rlc_reason_t reason, uint8_t rotor, 
 void rlc_check_plan(const rlc_core_t *core, uint8_t n_rotors, uint8_t n_harmonics, float period_s,
                     const float *beta, const float *offset_rad, rlc_violation_t *out) {
     const float *P = core->params;
+    /* A limit is a float32 parameter and the coefficients are float32 on the wire: a value
+     * within RLC_LIMIT_SLACK (8 float32 ulps) of its limit is on it, so that a plan the
+     * companion scaled exactly onto a limit in float64 is not refused for rounding. */
+    const double HIGH = 1.0 + RLC_LIMIT_SLACK, LOW = 1.0 - RLC_LIMIT_SLACK;
     violation(out, RLC_REASON_NONE, RLC_NO_ROTOR, NAN, NAN);
     if (n_rotors != core->n_rotors) {
         violation(out, RLC_REASON_ROTOR_COUNT, RLC_NO_ROTOR, n_rotors, core->n_rotors);
@@ -184,13 +190,13 @@ void rlc_check_plan(const rlc_core_t *core, uint8_t n_rotors, uint8_t n_harmonic
         violation(out, RLC_REASON_NOT_FINITE, RLC_NO_ROTOR, T, NAN);
         return;
     }
-    if (T < P[RLC_P_PERIOD_MIN] || T > P[RLC_P_PERIOD_MAX]) {
+    if (T < P[RLC_P_PERIOD_MIN] * LOW || T > P[RLC_P_PERIOD_MAX] * HIGH) {
         violation(out, RLC_REASON_PERIOD, RLC_NO_ROTOR, T, T < P[RLC_P_PERIOD_MIN] ? P[RLC_P_PERIOD_MIN] : P[RLC_P_PERIOD_MAX]);
         return;
     }
     const double omega = P[RLC_P_HOVER_W];
     const double alpha_max = P[RLC_P_ACC_MAX], slew = P[RLC_P_SLEW_MAX];
-    double base[RLC_MAX_ROTORS], b1[RLC_MAX_ROTORS], lo[RLC_MAX_ROTORS], hi[RLC_MAX_ROTORS];
+    double base[RLC_MAX_ROTORS], lo[RLC_MAX_ROTORS], hi[RLC_MAX_ROTORS];
     int found = 0;
     for (int r = 0; r < n_rotors; r++) {
         const float *b = &beta[r * RLC_MAX_HARMONICS];
@@ -204,43 +210,58 @@ void rlc_check_plan(const rlc_core_t *core, uint8_t n_rotors, uint8_t n_harmonic
         double remaining = omega * omega - 0.5 * sq;
         double hover = remaining > 0 ? sqrt(remaining) : NAN;
         base[r] = isfinite(hover) ? hover : omega;
-        b1[r] = s1;
         lo[r] = base[r] - s1;
         hi[r] = base[r] + s1;
         if (found) continue;
         double peak = fmax(fabs(lo[r]), fabs(hi[r]));
         double correction = isfinite(hover) ? fabs(hover - omega) / omega : INFINITY;
-        if (!isfinite(peak) || peak > P[RLC_P_W_MAX])
+        if (!isfinite(peak) || peak > P[RLC_P_W_MAX] * HIGH)
             violation(out, RLC_REASON_SHAFT_RATE, (uint8_t)r, isfinite(peak) ? peak : INFINITY, P[RLC_P_W_MAX]);
-        else if (hi[r] * RPM_PER_RAD_S > P[RLC_P_RPM_MAX])
+        else if (hi[r] * RPM_PER_RAD_S > P[RLC_P_RPM_MAX] * HIGH)
             violation(out, RLC_REASON_MOTOR_RPM_HIGH, (uint8_t)r, hi[r] * RPM_PER_RAD_S, P[RLC_P_RPM_MAX]);
-        else if (lo[r] * RPM_PER_RAD_S < P[RLC_P_RPM_MIN])
+        else if (lo[r] * RPM_PER_RAD_S < P[RLC_P_RPM_MIN] * LOW)
             violation(out, RLC_REASON_MOTOR_RPM_LOW, (uint8_t)r, lo[r] * RPM_PER_RAD_S, P[RLC_P_RPM_MIN]);
-        else if (!isfinite(s2) || s2 > alpha_max)
+        else if (!isfinite(s2) || s2 > alpha_max * HIGH)
             violation(out, RLC_REASON_PHASE_ACCEL, (uint8_t)r, isfinite(s2) ? s2 : INFINITY, alpha_max);
-        else if (s2 * RPM_PER_RAD_S > slew)
+        else if (s2 * RPM_PER_RAD_S > slew * HIGH)
             violation(out, RLC_REASON_MOTOR_SLEW, (uint8_t)r, s2 * RPM_PER_RAD_S, slew);
-        else if (correction > P[RLC_P_THR_CORR])
+        else if (correction > P[RLC_P_THR_CORR] * HIGH)
             violation(out, RLC_REASON_MEAN_THRUST, (uint8_t)r, correction, P[RLC_P_THR_CORR]);
         found = out->reason != RLC_REASON_NONE;
     }
     if (found) return;
-    double c = 0, g = 0, hpos = 0, hneg = 0, den = 0;
+    /* Cosine coefficients (harmonics 0..2K) of N(t) = sum_r s_r w_r^2 and D(t) = sum_r w_r^2:
+     * w_r^2 = base^2 + 2 base phi_dot + phi_dot^2, cos j cos k = (cos(j+k) + cos(j-k)) / 2. */
+    double num[2 * RLC_MAX_HARMONICS + 1] = {0}, den[2 * RLC_MAX_HARMONICS + 1] = {0};
+    double nearest = 0;
     for (int r = 0; r < n_rotors; r++) {
-        c += core->spin[r] * base[r] * base[r];
-        if (core->spin[r] > 0) hpos += b1[r] * b1[r];
-        else hneg += b1[r] * b1[r];
+        const float *b = &beta[r * RLC_MAX_HARMONICS];
+        double s = core->spin[r], term;
+        term = base[r] * base[r];
+        num[0] += s * term;
+        den[0] += term;
+        for (int j = 1; j <= n_harmonics; j++) {
+            term = 2.0 * base[r] * b[j - 1];
+            num[j] += s * term;
+            den[j] += term;
+            for (int k = 1; k <= n_harmonics; k++) {
+                term = 0.5 * (double)b[j - 1] * b[k - 1];
+                num[j + k] += s * term;
+                den[j + k] += term;
+                num[j > k ? j - k : k - j] += s * term;
+                den[j > k ? j - k : k - j] += term;
+            }
+        }
         double m = (lo[r] <= 0 && hi[r] >= 0) ? 0.0 : fmin(fabs(lo[r]), fabs(hi[r]));
-        den += m * m;
+        nearest += m * m;
     }
-    for (int k = 0; k < n_harmonics; k++) {
-        double gk = 0;
-        for (int r = 0; r < n_rotors; r++) gk += 2.0 * core->spin[r] * base[r] * beta[r * RLC_MAX_HARMONICS + k];
-        g += fabs(gk);
-    }
-    double num = fmax(fabs(c + g + hpos), fabs(c - g - hneg));
-    double yaw = den > 0 ? num / den : INFINITY;
-    if (!(yaw <= P[RLC_P_YAW_IMB])) violation(out, RLC_REASON_YAW_BALANCE, RLC_NO_ROTOR, yaw, P[RLC_P_YAW_IMB]);
+    double highest = 0, lowest = den[0];
+    for (int m = 0; m <= 2 * n_harmonics; m++) highest += fabs(num[m]);
+    for (int m = 1; m <= 2 * n_harmonics; m++) lowest -= fabs(den[m]);
+    lowest = fmax(lowest, nearest);
+    /* No imbalance term at all (balanced identical rotors) is balanced even where D -> 0. */
+    double yaw = lowest > 0 ? highest / lowest : (highest == 0 ? 0.0 : INFINITY);
+    if (!(yaw <= P[RLC_P_YAW_IMB] * HIGH)) violation(out, RLC_REASON_YAW_BALANCE, RLC_NO_ROTOR, yaw, P[RLC_P_YAW_IMB]);
 }
 
 /* CRC-32 (IEEE 802.3, as zlib.crc32) of the little-endian float32 bytes. */

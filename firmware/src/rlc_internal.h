@@ -9,6 +9,8 @@
 /* Ramps and brakes use this fraction of the acceleration limit, so that float32 rounding
  * of the commanded speed never makes one control-loop step exceed the limit. */
 #define RLC_ACCEL_MARGIN 0.999
+/* Relative tolerance of the plan check: 8 float32 ulps (2^-24 each). */
+#define RLC_LIMIT_SLACK (8.0 / 16777216.0)
 
 float rlc_wrap_pi(float a);
 float rlc_wrap_2pi(float a);

@@ -237,9 +237,8 @@ void rlc_step(rlc_core_t *core, uint64_t now_us, float *dw, float *psi) {
     memcpy(core->psi, psi, sizeof(float) * core->n_rotors);
 }
 
-void rlc_run(rlc_core_t *core, uint64_t t0_us, uint32_t dt_us, uint32_t n, float *dw, float *psi) {
-    for (uint32_t i = 0; i < n; i++)
-        rlc_step(core, t0_us + (uint64_t)i * dt_us, &dw[i * core->n_rotors], &psi[i * core->n_rotors]);
+void rlc_run(rlc_core_t *core, const uint64_t *t_us, uint32_t n, float *dw, float *psi) {
+    for (uint32_t i = 0; i < n; i++) rlc_step(core, t_us[i], &dw[i * core->n_rotors], &psi[i * core->n_rotors]);
 }
 
 rlc_state_t rlc_state(const rlc_core_t *core, uint64_t now_us) {

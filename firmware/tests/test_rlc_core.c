@@ -86,7 +86,7 @@ static void test_parameters(void) {
     CHECK(tmo == RLC_P_WDOG_TMO, "find %d", tmo);
     CHECK(rlc_param_set(&core, tmo, NAN, 0) == RLC_PARAM_NOT_FINITE, "NaN refused");
     CHECK(rlc_param_set(&core, tmo, 11.0f, 0) == RLC_PARAM_RANGE, "range");
-    CHECK(rlc_param_get(&core, tmo) == 1.5f, "unchanged");
+    CHECK(rlc_param_get(&core, tmo) == 3.0f, "unchanged");
     CHECK(rlc_param_set(&core, RLC_P_EN, 0.5f, 0) == RLC_PARAM_NOT_INTEGER, "int");
     CHECK(rlc_param_set(&core, tmo, 2.0f, 0) == RLC_PARAM_OK, "ok while nominal");
     for (int i = 0; i < rlc_param_count(); i++) {
@@ -169,7 +169,7 @@ static void test_only_the_owners_heartbeat_feeds_the_watchdog(void) {
     rlc_ack_t ack;
     upload(&core, 5, 5.0f, 1, 0);
     activate(&core, 5, 0, 0, &ack);
-    for (uint64_t t = 0; t < 3000000; t += 100000) {
+    for (uint64_t t = 0; t < 3500000; t += 100000) {
         rlc_on_heartbeat(&core, 9, 9, t); /* another component: does not count */
         rlc_tick(&core, t);
     }
@@ -177,10 +177,10 @@ static void test_only_the_owners_heartbeat_feeds_the_watchdog(void) {
     CHECK(rlc_poll_event(&core, &ack) == 1 && ack.stage == RLC_STAGE_WATCHDOG && ack.target_component == OWNER_COMP,
           "event");
     CHECK(rlc_poll_event(&core, &ack) == 0, "once");
-    CHECK(rlc_state(&core, 1600000) == RLC_STATE_WATCHDOG, "braking reports WATCHDOG");
+    CHECK(rlc_state(&core, 3100000) == RLC_STATE_WATCHDOG, "braking reports WATCHDOG");
     upload(&core, 6, 5.0f, 1, 0);
-    activate(&core, 6, 3000000, 0, &ack);
-    for (uint64_t t = 3000000; t < 6000000; t += 100000) {
+    activate(&core, 6, 3500000, 0, &ack);
+    for (uint64_t t = 3500000; t < 6000000; t += 100000) {
         rlc_on_heartbeat(&core, OWNER_SYS, OWNER_COMP, t);
         rlc_tick(&core, t);
     }
@@ -188,7 +188,7 @@ static void test_only_the_owners_heartbeat_feeds_the_watchdog(void) {
     /* a limit may not be weakened while the plan runs, and RLC_EN = 0 stops it */
     CHECK(rlc_param_set(&core, RLC_P_WDOG_TMO, 5.0f, 6000000) == RLC_PARAM_WEAKENS, "weaken refused");
     CHECK(rlc_param_set(&core, RLC_P_ACC_MAX, 5000.0f, 6000000) == RLC_PARAM_WEAKENS, "weaken refused");
-    CHECK(rlc_param_set(&core, RLC_P_WDOG_TMO, 1.0f, 6000000) == RLC_PARAM_OK, "tighten allowed");
+    CHECK(rlc_param_set(&core, RLC_P_WDOG_TMO, 2.0f, 6000000) == RLC_PARAM_OK, "tighten allowed");
     CHECK(rlc_param_set(&core, RLC_P_EN, 0.0f, 6000000) == RLC_PARAM_OK && core.plan_id == 0, "RLC_EN = 0 stops");
     CHECK(rlc_poll_event(&core, &ack) == 1 && ack.reason == RLC_REASON_DISABLED, "event %u", ack.reason);
 }

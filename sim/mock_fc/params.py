@@ -8,6 +8,7 @@ firmware module (its contract is in that README).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -60,17 +61,33 @@ PX4_DEFAULTS: tuple[Param, ...] = (
     # ESC telemetry over DShot
     Param("DSHOT_TEL_CFG", I32, 0),
     Param("MOT_POLE_COUNT", I32, 14, 2, None),
-    # The project's firmware module (firmware_params/README.md)
-    Param("RLC_EN", I32, 1, 0, 1),
-    Param("RLC_WDOG_TMO", F32, 1.5, 0.1, 10.0),
-    Param("RLC_START_MAX", F32, 5.0, 0.0, 60.0),
+    # The project's firmware module (RLC_*) is not listed here: its parameters, ranges and
+    # defaults live in the firmware core (firmware/src/rlc_core.c), see rlc_params().
 )
+
+
+def rlc_params() -> tuple[Param, ...]:
+    """The firmware core's RLC_* table as mock parameters (its names, types, ranges, defaults)."""
+    from rotorloc.sim.mock_fc.firmware import param_table
+
+    out = []
+    for p in param_table():
+        value: float | int = int(p.default) if p.param_type == I32 else p.default
+        out.append(Param(p.name, p.param_type, value, p.minimum, p.maximum))
+    return tuple(out)
 
 
 class ParamTable:
     """Ordered PX4-style parameters; index order is the PARAM_VALUE param_index."""
 
-    def __init__(self, params: tuple[Param, ...] = PX4_DEFAULTS):
+    def __init__(
+        self,
+        params: tuple[Param, ...] = PX4_DEFAULTS,
+        guard: Callable[[str, float | int], str | None] | None = None,
+    ):
+        """`guard(name, value)` may refuse a change (returns why) after the range check: the
+        firmware core's rules (a limit may not weaken while a plan runs)."""
+        self.guard = guard
         self._params = [Param(p.name, p.param_type, p.value, p.minimum, p.maximum) for p in params]
         self._index = {p.name: i for i, p in enumerate(self._params)}
         for p in self._params:
@@ -105,12 +122,17 @@ class ParamTable:
         p = self.get(name)
         if param_type != p.param_type:
             raise ValueError(f"{name} is type {p.param_type}, PARAM_SET gave type {param_type}")
+        if not math.isfinite(value):
+            raise ValueError(f"{name} = {value}: not a number")
         if p.param_type == I32:
             value = int(value)
         if (p.minimum is not None and value < p.minimum) or (
             p.maximum is not None and value > p.maximum
         ):
             raise ValueError(f"{name} = {value} outside [{p.minimum}, {p.maximum}]")
+        refusal = self.guard(name, value) if self.guard is not None else None
+        if refusal is not None:
+            raise ValueError(f"{name} = {value}: {refusal}")
         if not values_equal(p.value, value, p.param_type):
             p.value = value
         return p

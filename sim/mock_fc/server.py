@@ -25,8 +25,8 @@ from rotorloc.sim.mavlink_dialect.signing import configure_signing
 from rotorloc.sim.mock_fc import telemetry as tm
 from rotorloc.sim.mock_fc.clock import WorldClock
 from rotorloc.sim.mock_fc.flight import DEFAULT_SCRIPT, FlightScript
-from rotorloc.sim.mock_fc.params import ParamProtocol, ParamTable
-from rotorloc.sim.mock_fc.plan_contract import PlanContract
+from rotorloc.sim.mock_fc.module import RotorlocModule
+from rotorloc.sim.mock_fc.params import PX4_DEFAULTS, ParamProtocol, ParamTable, rlc_params
 from rotorloc.sim.mock_fc.rotors import RotorBank
 from rotorloc.sim.mock_fc.vision_sink import VisionSink
 
@@ -41,6 +41,12 @@ DEFAULT_RATES_HZ = {  # PX4 "onboard" mode stream rates, roughly; ESC_STATUS 10 
     "SYS_STATUS": 1.0,
 }
 PEER_TIMEOUT_S = 10.0
+_PARAM_REFUSALS = {
+    "WEAKENS": "would weaken a limit while a plan runs",
+    "NOT_FINITE": "not a number",
+    "RANGE": "out of range",
+    "NOT_INTEGER": "not an integer",
+}
 
 
 @dataclass
@@ -90,17 +96,16 @@ class MockFlightController(asyncio.DatagramProtocol):
             fc_drift_ppm=cfg.fc_drift_ppm, fc_boot_offset_s=cfg.fc_boot_offset_s
         )
         self.flight = FlightScript(cfg.flight_script)
-        self.params = ParamTable()
+        # The rotorloc module is the firmware core (firmware/, C) run through ctypes; its
+        # RLC_* parameters are the core's, and every change to one goes through the core.
+        self.contract = RotorlocModule(cfg.limits, self.clock, cfg.loop_dt_s)
+        self.params = ParamTable(PX4_DEFAULTS + rlc_params(), guard=self._param_guard)
+        for p in rlc_params():  # the table shows what the core holds (the airframe's limits)
+            value = self.contract.core.param(p.name)
+            self.params.get(p.name).value = int(value) if p.param_type == 6 else value
         self.params.get("MAV_SYS_ID").value = cfg.system_id
         for name, value in cfg.params.items():
             self.params.set(name, value, self.params.get(name).param_type)
-        self.contract = PlanContract(
-            cfg.limits,
-            len(cfg.limits.spin),
-            float(self.params.value("RLC_WDOG_TMO")),
-            float(self.params.value("RLC_START_MAX")),
-            bool(self.params.value("RLC_EN")),
-        )
         self.rotors = RotorBank(
             self.contract.command, self._base_rate, cfg.loop_dt_s, cfg.phase_noise_std_rad, cfg.seed
         )
@@ -164,9 +169,8 @@ class MockFlightController(asyncio.DatagramProtocol):
         return state.t, self.flight.pose(state.t), state
 
     def _base_rate(self, t: float) -> np.ndarray:
-        """Ω_b per rotor: the plan's corrected hover rate Ω_c while ACTIVE, else nominal Ω."""
-        if self.contract.state(t) == "ACTIVE":
-            return self.contract.hover_rate_rad_s
+        """Ω_b per rotor: the nominal Ω (the allocator's hover speed). The plan's correction
+        Ω_c − Ω is part of the core's speed deviation, so it reaches the shaft continuously."""
         return np.full(self.contract.n_rotors, self.config.limits.shaft_rate_rad_s)
 
     def _boot_ms(self) -> int:
@@ -248,7 +252,8 @@ class MockFlightController(asyncio.DatagramProtocol):
         mtype = msg.get_type()
         sender = (msg.get_srcSystem(), msg.get_srcComponent())
         t = self.clock.now()
-        self.contract.on_traffic(sender, t)
+        if mtype == "HEARTBEAT":  # the plan owner's liveness: its HEARTBEAT, nothing else
+            self.contract.on_heartbeat(sender, t)
         if mtype == "TIMESYNC":
             if msg.tc1 == 0:
                 self.send(
@@ -332,9 +337,15 @@ class MockFlightController(asyncio.DatagramProtocol):
         return None
 
     def _params_changed(self) -> None:
-        self.contract.watchdog_s = float(self.params.value("RLC_WDOG_TMO"))
-        self.contract.start_max_s = float(self.params.value("RLC_START_MAX"))
-        self.contract.enabled = bool(self.params.value("RLC_EN"))
+        """A RLC_* change took effect in the core already (_param_guard); nothing to copy."""
+
+    def _param_guard(self, name: str, value: float | int) -> str | None:
+        """RLC_* parameters are set in the firmware core, which may refuse (NaN, range, or a
+        limit weakened while a plan runs); others are the mock's own."""
+        if not name.startswith("RLC_"):
+            return None
+        result = self.contract.set_param(name, float(value), self.clock.now())
+        return None if result == "OK" else _PARAM_REFUSALS.get(result, result)
 
     # --- plan contract ------------------------------------------------------------------------
 
@@ -349,10 +360,7 @@ class MockFlightController(asyncio.DatagramProtocol):
     def _on_plan_activate(self, msg: Any, addr: tuple[str, int], sender: tuple[int, int]) -> None:
         t = self.clock.now()
         self.rotors.advance_to(t)
-        ack = self.contract.on_activate(
-            msg, sender, t, self.clock.fc_time_s(t), self.clock.world_time_of_fc
-        )
-        self._send_ack(ack, addr)
+        self._send_ack(self.contract.on_activate(msg, sender, t), addr)
 
     def _on_plan_stop(self, msg: Any, addr: tuple[str, int], sender: tuple[int, int]) -> None:
         t = self.clock.now()
@@ -388,11 +396,7 @@ class MockFlightController(asyncio.DatagramProtocol):
             return tm.esc_info(self.mav, self._esc_counter, time_us)
         if name == "ROTORLOC_ROTOR_PHASE":
             c = self.contract
-            plan_time = (
-                (state.t - c.command.t_start) % c.command.period_s
-                if c.state(state.t) == "ACTIVE"
-                else 0.0
-            )
+            plan_time = c.plan_time_s(state.t)
             return tm.rotor_phase(
                 self.mav, self.d, state, time_us, c.active_plan_id, c.state(state.t), plan_time
             )

@@ -1,0 +1,457 @@
+"""The flight-controller core in C (firmware/, rlc_core.h) loaded with ctypes.
+
+The shared library is built by the project's install (pyproject.toml ext-modules, the
+system C compiler) as `rotorloc.sim.mock_fc._rlc_core`; it has no Python entry point, so it
+is found with importlib and opened with ctypes. `FirmwareCore` is a thin typed wrapper:
+every decision (limits, ramps, watchdog, parameters) is the C code's.
+"""
+
+from __future__ import annotations
+
+import ctypes as C
+import importlib.util
+import math
+from dataclasses import dataclass
+from functools import cache
+from types import ModuleType
+from typing import Any
+
+import numpy as np
+from rotorloc.sim.mavlink_dialect import load_dialect
+from rotorloc.sim.mavlink_dialect.plan_wire import NO_ROTOR, REASON_TEXT_LEN, enum_name, enum_value
+
+MAX_ROTORS = 8
+MAX_HARMONICS = 16
+MAX_STORED = 4
+N_PARAMS = 13
+PARAM_RESULTS = ("OK", "UNKNOWN", "NOT_FINITE", "RANGE", "WEAKENS", "NOT_INTEGER")
+STATES = ("NOMINAL", "ARMED", "ACTIVE", "WATCHDOG")
+MODES = ("hold", "ramp", "plan", "brake")
+
+
+class _Ack(C.Structure):
+    _fields_ = [
+        ("plan_id", C.c_uint16),
+        ("stage", C.c_uint8),
+        ("result", C.c_uint8),
+        ("reason", C.c_uint8),
+        ("rotor_index", C.c_uint8),
+        ("target_system", C.c_uint8),
+        ("target_component", C.c_uint8),
+        ("value", C.c_float),
+        ("limit", C.c_float),
+        ("time_usec", C.c_uint64),
+        ("text", C.c_char * (REASON_TEXT_LEN + 1)),
+    ]
+
+
+class _Chunk(C.Structure):
+    _fields_ = [
+        ("plan_id", C.c_uint16),
+        ("rotor_index", C.c_uint8),
+        ("n_rotors", C.c_uint8),
+        ("n_harmonics", C.c_uint8),
+        ("period_s", C.c_float),
+        ("beta", C.c_float * MAX_HARMONICS),
+        ("offset_rad", C.c_float),
+    ]
+
+
+class _Violation(C.Structure):
+    _fields_ = [("reason", C.c_uint8), ("rotor", C.c_uint8), ("value", C.c_double), ("limit", C.c_double)]
+
+
+class _ParamInfo(C.Structure):
+    _fields_ = [
+        ("name", C.c_char_p),
+        ("type", C.c_int),
+        ("minimum", C.c_float),
+        ("maximum", C.c_float),
+        ("default_value", C.c_float),
+        ("weaker", C.c_int),
+    ]
+
+
+class _Stored(C.Structure):
+    _fields_ = [
+        ("plan_id", C.c_uint16),
+        ("n_rotors", C.c_uint8),
+        ("n_harmonics", C.c_uint8),
+        ("have", C.c_uint8),
+        ("age", C.c_uint32),
+        ("period_s", C.c_float),
+        ("beta", (C.c_float * MAX_HARMONICS) * MAX_ROTORS),
+        ("offset_rad", C.c_float * MAX_ROTORS),
+    ]
+
+
+class _Angle(C.Structure):
+    _fields_ = [
+        ("source", C.c_uint8),
+        ("have", C.c_uint8),
+        ("counts_per_rev", C.c_uint32),
+        ("last_count", C.c_uint32),
+        ("t_us", C.c_uint64),
+        ("angle_rad", C.c_float),
+        ("rate_rad_s", C.c_float),
+    ]
+
+
+_F_R = C.c_float * MAX_ROTORS
+
+
+class _Core(C.Structure):
+    _fields_ = [
+        ("params", C.c_float * N_PARAMS),
+        ("n_rotors", C.c_uint8),
+        ("spin", C.c_int8 * MAX_ROTORS),
+        ("control_dt_us", C.c_uint32),
+        ("stored", _Stored * MAX_STORED),
+        ("upload_counter", C.c_uint32),
+        ("plan_id", C.c_uint16),
+        ("owner_sys", C.c_uint8),
+        ("owner_comp", C.c_uint8),
+        ("checksum", C.c_uint32),
+        ("request_start_us", C.c_uint64),
+        ("last_activate_ack", _Ack),
+        ("n_harmonics", C.c_uint8),
+        ("period_s", C.c_float),
+        ("period_ns", C.c_uint64),
+        ("beta", (C.c_float * MAX_HARMONICS) * MAX_ROTORS),
+        ("dw_hover", _F_R),
+        ("mode", C.c_uint8),
+        ("stop_state", C.c_uint8),
+        ("t_mode_us", C.c_uint64),
+        ("t_start_us", C.c_uint64),
+        ("ramp_span_s", C.c_float),
+        ("psi0", _F_R),
+        ("v0", _F_R),
+        ("a2", _F_R),
+        ("a3", _F_R),
+        ("psi_plan0", _F_R),
+        ("cycle_start_ns", C.c_uint64),
+        ("psi", _F_R),
+        ("dw", _F_R),
+        ("t_last_us", C.c_uint64),
+        ("owner_heartbeat_us", C.c_uint64),
+        ("watchdog_trips", C.c_uint32),
+        ("event_pending", C.c_uint8),
+        ("event", _Ack),
+        ("angle", _Angle * MAX_ROTORS),
+    ]
+
+
+@cache
+def library() -> C.CDLL:
+    """The built core; a clear error if the install did not build it."""
+    spec = importlib.util.find_spec("rotorloc.sim.mock_fc._rlc_core")
+    if spec is None or spec.origin is None:
+        raise ImportError(
+            "the firmware core rotorloc.sim.mock_fc._rlc_core is not built: reinstall with "
+            "`pip install -e .` (needs a C compiler: apt-get install gcc libc6-dev)"
+        )
+    lib = C.CDLL(spec.origin)
+    P = C.POINTER
+    sigs: dict[str, tuple[Any, list[Any]]] = {
+        "rlc_core_size": (C.c_uint32, []),
+        "rlc_param_count": (C.c_int, []),
+        "rlc_param_info": (P(_ParamInfo), [C.c_int]),
+        "rlc_param_find": (C.c_int, [C.c_char_p]),
+        "rlc_core_init": (C.c_int, [P(_Core), C.c_uint8, P(C.c_int8), C.c_uint32]),
+        "rlc_param_set": (C.c_int, [P(_Core), C.c_int, C.c_float, C.c_uint64]),
+        "rlc_param_get": (C.c_float, [P(_Core), C.c_int]),
+        "rlc_on_chunk": (None, [P(_Core), P(_Chunk), C.c_uint8, C.c_uint8, P(_Ack)]),
+        "rlc_on_activate": (
+            None,
+            [P(_Core), C.c_uint16, C.c_uint32, C.c_uint64, C.c_uint8, C.c_uint8, C.c_uint64, P(_Ack)],
+        ),
+        "rlc_on_stop": (None, [P(_Core), C.c_uint16, C.c_uint8, C.c_uint8, C.c_uint64, P(_Ack)]),
+        "rlc_on_heartbeat": (None, [P(_Core), C.c_uint8, C.c_uint8, C.c_uint64]),
+        "rlc_tick": (None, [P(_Core), C.c_uint64]),
+        "rlc_poll_event": (C.c_int, [P(_Core), P(_Ack)]),
+        "rlc_run": (None, [P(_Core), P(C.c_uint64), C.c_uint32, P(C.c_float), P(C.c_float)]),
+        "rlc_step": (None, [P(_Core), C.c_uint64, P(C.c_float), P(C.c_float)]),
+        "rlc_state": (C.c_int, [P(_Core), C.c_uint64]),
+        "rlc_plan_time": (C.c_float, [P(_Core), C.c_uint64]),
+        "rlc_check_plan": (
+            None,
+            [P(_Core), C.c_uint8, C.c_uint8, C.c_float, P(C.c_float), P(C.c_float), P(_Violation)],
+        ),
+        "rlc_plan_checksum": (
+            C.c_uint32,
+            [C.c_uint8, C.c_uint8, C.c_float, P(C.c_float), P(C.c_float)],
+        ),
+        "rlc_angle_init": (None, [P(_Angle), C.c_int, C.c_uint32]),
+        "rlc_angle_latch_count": (None, [P(_Angle), C.c_uint64, C.c_uint32]),
+        "rlc_angle_latch_erpm": (None, [P(_Angle), C.c_uint64, C.c_float, C.c_uint8]),
+        "rlc_angle_at": (C.c_float, [P(_Angle), C.c_uint64, C.c_uint32, P(C.c_uint8)]),
+    }
+    for name, (restype, argtypes) in sigs.items():
+        fn = getattr(lib, name)
+        fn.restype, fn.argtypes = restype, argtypes
+    if lib.rlc_core_size() != C.sizeof(_Core) or lib.rlc_param_count() != N_PARAMS:
+        raise ImportError(
+            f"firmware core layout mismatch: C says {lib.rlc_core_size()} bytes and "
+            f"{lib.rlc_param_count()} parameters, ctypes has {C.sizeof(_Core)} and {N_PARAMS}"
+        )
+    return lib
+
+
+@dataclass(frozen=True)
+class ParamInfo:
+    name: str
+    param_type: int  # MAV_PARAM_TYPE: 6 = INT32, 9 = REAL32
+    minimum: float
+    maximum: float
+    default: float
+
+
+def param_table() -> list[ParamInfo]:
+    """The core's RLC_* parameters, in its order (firmware/src/rlc_core.c PARAMS)."""
+    lib = library()
+    out = []
+    for i in range(lib.rlc_param_count()):
+        p = lib.rlc_param_info(i).contents
+        out.append(ParamInfo(p.name.decode(), p.type, p.minimum, p.maximum, p.default_value))
+    return out
+
+
+@dataclass
+class Ack:
+    """Fields of a ROTORLOC_PHASE_PLAN_ACK before encoding (enum entries by short name)."""
+
+    plan_id: int
+    stage: str
+    result: str
+    reason: str = "NONE"
+    rotor_index: int = NO_ROTOR
+    value: float = math.nan
+    limit: float = math.nan
+    text: str = ""
+    target: tuple[int, int] = (0, 0)
+    time_usec: int = 0
+
+    def encode(self, mav: Any, dialect: ModuleType) -> Any:
+        return mav.rotorloc_phase_plan_ack_encode(
+            self.target[0],
+            self.target[1],
+            self.plan_id,
+            enum_value(dialect, "ROTORLOC_PLAN_STAGE", self.stage),
+            enum_value(dialect, "ROTORLOC_PLAN_RESULT", self.result),
+            enum_value(dialect, "ROTORLOC_PLAN_REASON", self.reason),
+            self.rotor_index,
+            self.value,
+            self.limit,
+            self.time_usec,
+            self.text.encode("utf-8")[:REASON_TEXT_LEN],
+        )
+
+
+@cache
+def _dialect() -> ModuleType:
+    """The generated dialect, once (load_dialect checks the XML on every call)."""
+    return load_dialect()
+
+
+def _ack(raw: _Ack) -> Ack:
+    d = _dialect()
+    return Ack(
+        int(raw.plan_id),
+        enum_name(d, "ROTORLOC_PLAN_STAGE", raw.stage),
+        enum_name(d, "ROTORLOC_PLAN_RESULT", raw.result),
+        enum_name(d, "ROTORLOC_PLAN_REASON", raw.reason),
+        int(raw.rotor_index),
+        float(raw.value),
+        float(raw.limit),
+        raw.text.decode("utf-8", errors="replace"),
+        (int(raw.target_system), int(raw.target_component)),
+        int(raw.time_usec),
+    )
+
+
+def _floats(values: Any, n: int) -> Any:
+    arr = (C.c_float * n)()
+    flat = np.asarray(values, dtype=np.float32).ravel()
+    arr[: flat.size] = flat.tolist()
+    return arr
+
+
+def _rows(beta: np.ndarray) -> Any:
+    """(R, K) → the core's R rows of stride MAX_HARMONICS, float32."""
+    beta = np.asarray(beta, dtype=np.float32)
+    padded = np.zeros((beta.shape[0], MAX_HARMONICS), dtype=np.float32)
+    padded[:, : beta.shape[1]] = beta
+    return _floats(padded, padded.size)
+
+
+class FirmwareCore:
+    """One rlc_core_t; times are FC microseconds since boot."""
+
+    def __init__(self, spin: tuple[int, ...], control_dt_us: int = 1000) -> None:
+        self.lib = library()
+        self._core = _Core()
+        self.n_rotors = len(spin)
+        spins = (C.c_int8 * MAX_ROTORS)(*spin)
+        if self.lib.rlc_core_init(C.byref(self._core), self.n_rotors, spins, control_dt_us) != 0:
+            raise ValueError(f"firmware core: bad airframe (spin {spin!r}, dt {control_dt_us} µs)")
+        self._ids = {p.name: i for i, p in enumerate(param_table())}
+
+    # --- parameters ---------------------------------------------------------------------
+
+    def set_param(self, name: str, value: float, now_us: int) -> str:
+        """PARAM_SET in the core: 'OK' or why it was refused (the value is then unchanged)."""
+        code = self.lib.rlc_param_set(C.byref(self._core), self._ids[name], float(value), now_us)
+        return PARAM_RESULTS[code]
+
+    def param(self, name: str) -> float:
+        return float(self.lib.rlc_param_get(C.byref(self._core), self._ids[name]))
+
+    # --- requests -----------------------------------------------------------------------
+
+    def on_chunk(self, chunk: Any, sender: tuple[int, int]) -> Ack:
+        raw, out = _Chunk(), _Ack()
+        raw.plan_id = chunk.plan_id & 0xFFFF
+        raw.rotor_index, raw.n_rotors = chunk.rotor_index & 0xFF, chunk.n_rotors & 0xFF
+        raw.n_harmonics, raw.period_s = chunk.n_harmonics & 0xFF, chunk.period_s
+        raw.beta = _floats(chunk.beta[:MAX_HARMONICS], MAX_HARMONICS)
+        raw.offset_rad = chunk.offset_rad
+        self.lib.rlc_on_chunk(C.byref(self._core), C.byref(raw), *sender, C.byref(out))
+        return _ack(out)
+
+    def on_activate(
+        self, plan_id: int, checksum: int, start_us: int, sender: tuple[int, int], now_us: int
+    ) -> Ack:
+        out = _Ack()
+        self.lib.rlc_on_activate(
+            C.byref(self._core), plan_id, checksum, start_us, *sender, now_us, C.byref(out)
+        )
+        return _ack(out)
+
+    def on_stop(self, plan_id: int, sender: tuple[int, int], now_us: int) -> Ack:
+        out = _Ack()
+        self.lib.rlc_on_stop(C.byref(self._core), plan_id, *sender, now_us, C.byref(out))
+        return _ack(out)
+
+    def on_heartbeat(self, sender: tuple[int, int], now_us: int) -> None:
+        self.lib.rlc_on_heartbeat(C.byref(self._core), *sender, now_us)
+
+    def tick(self, now_us: int) -> Ack | None:
+        """The watchdog; returns an unsolicited ACK (watchdog, RLC_EN = 0) once per event."""
+        self.lib.rlc_tick(C.byref(self._core), now_us)
+        out = _Ack()
+        return _ack(out) if self.lib.rlc_poll_event(C.byref(self._core), C.byref(out)) else None
+
+    # --- the control loop ---------------------------------------------------------------
+
+    def run(self, t_us: np.ndarray, advance: bool = True) -> tuple[np.ndarray, np.ndarray]:
+        """(speed deviation dw, commanded phase ψ), each (n, R), at FC times t_us (n,).
+
+        advance=True steps the core itself (the control loop: times must not go back);
+        False evaluates a copy, leaving the core as it was (a look, not a control cycle).
+        """
+        times = np.ascontiguousarray(np.atleast_1d(t_us), dtype=np.uint64)
+        n = times.size
+        dw = (C.c_float * max(1, n * self.n_rotors))()
+        psi = (C.c_float * max(1, n * self.n_rotors))()
+        core = self._core if advance else _Core.from_buffer_copy(self._core)
+        self.lib.rlc_run(C.byref(core), times.ctypes.data_as(C.POINTER(C.c_uint64)), n, dw, psi)
+        shape = (n, self.n_rotors)
+        as_array = np.ctypeslib.as_array
+        return (
+            as_array(dw)[: n * self.n_rotors].reshape(shape).astype(np.float64),
+            as_array(psi)[: n * self.n_rotors].reshape(shape).astype(np.float64),
+        )
+
+    def state(self, now_us: int) -> str:
+        return STATES[self.lib.rlc_state(C.byref(self._core), now_us)]
+
+    def plan_time_s(self, now_us: int) -> float:
+        return float(self.lib.rlc_plan_time(C.byref(self._core), now_us))
+
+    # --- the plan check -----------------------------------------------------------------
+
+    def check_plan(self, beta: np.ndarray, offset_rad: np.ndarray, period_s: float) -> tuple:
+        """(reason short name, rotor, value, limit) of the first broken limit, 'NONE' if none."""
+        beta = np.asarray(beta)
+        out = _Violation()
+        self.lib.rlc_check_plan(
+            C.byref(self._core),
+            beta.shape[0],
+            beta.shape[1],
+            period_s,
+            _rows(beta),
+            _floats(offset_rad, MAX_ROTORS),
+            C.byref(out),
+        )
+        reason = enum_name(_dialect(), "ROTORLOC_PLAN_REASON", out.reason)
+        return reason, int(out.rotor), float(out.value), float(out.limit)
+
+    def checksum(self, beta: np.ndarray, offset_rad: np.ndarray, period_s: float) -> int:
+        beta = np.asarray(beta)
+        return int(
+            self.lib.rlc_plan_checksum(
+                beta.shape[0], beta.shape[1], period_s, _rows(beta), _floats(offset_rad, MAX_ROTORS)
+            )
+        )
+
+    # --- what the C state holds (read-only views) ---------------------------------------
+
+    @property
+    def plan_id(self) -> int:
+        return int(self._core.plan_id)
+
+    @property
+    def owner(self) -> tuple[int, int] | None:
+        return (int(self._core.owner_sys), int(self._core.owner_comp)) if self.plan_id else None
+
+    @property
+    def watchdog_trips(self) -> int:
+        return int(self._core.watchdog_trips)
+
+    @property
+    def mode(self) -> str:
+        return MODES[self._core.mode]
+
+    @property
+    def t_start_us(self) -> int:
+        return int(self._core.t_start_us)
+
+    @property
+    def period_s(self) -> float:
+        return float(self._core.period_s)
+
+    @property
+    def beta(self) -> np.ndarray:
+        k = int(self._core.n_harmonics)
+        return np.array([list(self._core.beta[r])[:k] for r in range(self.n_rotors)], dtype=np.float64)
+
+    @property
+    def hover_offset_rad_s(self) -> np.ndarray:
+        """Ω_c,r − Ω of the running (or last) plan."""
+        return np.array(list(self._core.dw_hover)[: self.n_rotors], dtype=np.float64)
+
+
+class AngleTracker:
+    """One rotor's rlc_angle_t: encoder/index latches or integrated eRPM."""
+
+    ENCODER, ERPM = 1, 2
+
+    def __init__(self, source: int, counts_per_rev: int = 1) -> None:
+        self.lib = library()
+        self._a = _Angle()
+        self.lib.rlc_angle_init(C.byref(self._a), source, counts_per_rev)
+
+    def latch_count(self, t_us: int, count: int) -> None:
+        self.lib.rlc_angle_latch_count(C.byref(self._a), t_us, count & 0xFFFFFFFF)
+
+    def latch_erpm(self, t_us: int, erpm: float, pole_pairs: int) -> None:
+        self.lib.rlc_angle_latch_erpm(C.byref(self._a), t_us, erpm, pole_pairs)
+
+    def at(self, t_us: int, max_age_us: int) -> tuple[float, bool]:
+        valid = C.c_uint8()
+        angle = self.lib.rlc_angle_at(C.byref(self._a), t_us, max_age_us, C.byref(valid))
+        return float(angle), bool(valid.value)
+
+    @property
+    def rate_rad_s(self) -> float:
+        return float(self._a.rate_rad_s)
