@@ -318,13 +318,9 @@ class FirmwareCore:
         self.lib.rlc_on_chunk(C.byref(self._core), C.byref(raw), *sender, C.byref(out))
         return _ack(out)
 
-    def on_activate(
-        self, plan_id: int, checksum: int, start_us: int, sender: tuple[int, int], now_us: int
-    ) -> Ack:
+    def on_activate(self, plan_id: int, checksum: int, start_us: int, sender: tuple[int, int], now_us: int) -> Ack:
         out = _Ack()
-        self.lib.rlc_on_activate(
-            C.byref(self._core), plan_id, checksum, start_us, *sender, now_us, C.byref(out)
-        )
+        self.lib.rlc_on_activate(C.byref(self._core), plan_id, checksum, start_us, *sender, now_us, C.byref(out))
         return _ack(out)
 
     def on_stop(self, plan_id: int, sender: tuple[int, int], now_us: int) -> Ack:

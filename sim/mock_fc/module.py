@@ -69,9 +69,7 @@ class CommandView:
     def period_s(self) -> float:
         return self.module.core.period_s
 
-    def activate(
-        self, t_now: float, t_start: float, beta: np.ndarray, offset_rad: np.ndarray, period_s: float
-    ) -> None:
+    def activate(self, t_now: float, t_start: float, beta: np.ndarray, offset_rad: np.ndarray, period_s: float) -> None:
         """Fly a plan from inside the simulator (tests, the demo world): upload and activate
         through the core like any peer, as MOCK_OWNER; ValueError if the core refuses."""
         m = self.module
