@@ -16,7 +16,6 @@ from rotorloc.companion.mavlink.plan_client import PlanClient, PlanError
 from rotorloc.sim.limits import PhysicalLimits, check_plan
 from rotorloc.sim.mavlink_dialect.params_wire import MAV_PARAM_TYPE_INT32, MAV_PARAM_TYPE_REAL32
 from rotorloc.sim.mavlink_dialect.plan_wire import plan_rotor_messages, reason_for_limit_code
-from rotorloc.sim.mock_fc.phase_command import PhaseCommand, min_ramp_time_s
 from rotorloc.sim.mock_fc.server import MockFcConfig
 from rotorloc.sim.modulation import phase
 from rotorloc.sim.phase_loop import ShaftAngleLoopConfig
@@ -32,36 +31,41 @@ def _wrap(a: np.ndarray) -> np.ndarray:
 
 
 def test_commanded_phase_is_continuous_through_activation_start_and_brake() -> None:
+    """The firmware core's command (what the mock's rotors follow), at 10 kHz: no phase or
+    speed steps, the ramp within the acceleration limit, the plan's closed form after the
+    start (offset + hover-correction drift + paper eq. 6), and a brake to nominal."""
+    from rotorloc.sim.mock_fc.clock import WorldClock
+    from rotorloc.sim.mock_fc.server import MockFlightController
+
     plan = offset()
     alpha = PhysicalLimits().max_accel_rad_s2
-    cmd = PhaseCommand(4, alpha)
-    delta = _wrap(plan.offset_rad)
-    ramp = min_ramp_time_s(delta, np.zeros(4), plan.beta.sum(axis=1), alpha)
-    cmd.activate(1.0, 1.0 + ramp, plan.beta, plan.offset_rad, plan.period_s)
-    t = np.linspace(0.9, 3.0, 20001)
+    fc = MockFlightController(MockFcConfig(), clock=WorldClock(real_time=False))
+    cmd = fc.contract.command
+    cmd.activate(1.0, None, plan.beta, plan.offset_rad, plan.period_s)  # start: after the ramp
+    t_start = cmd.t_start
+    t = np.linspace(0.9, 3.0, 21001)
     phi, rate = cmd.at(t)
     dt = t[1] - t[0]
-    assert np.max(np.abs(np.diff(phi, axis=1))) < 0.01  # no phase steps
-    assert np.max(np.abs(np.diff(rate, axis=1))) <= alpha * dt * 1.01  # no rate steps either
+    assert np.max(np.abs(_wrap(np.diff(phi, axis=1)))) < 0.01  # no phase steps
+    assert np.max(np.abs(np.diff(rate, axis=1))) <= alpha * dt * 1.0001  # no speed steps either
     # φ̇ is the derivative of φ (trapezoid rule; error ≤ α·dt where φ̈ jumps).
-    assert np.allclose(
-        np.diff(phi, axis=1) / dt, 0.5 * (rate[:, 1:] + rate[:, :-1]), atol=alpha * dt
-    )
-    accel = np.diff(rate, axis=1) / dt
-    assert np.max(np.abs(accel)) <= alpha * 1.01  # the ramp respects the acceleration limit
-    # After the start: φ = Δ + closed form (paper eq. 6 with T_p/2πk).
-    after = t >= 1.0 + ramp
+    assert np.allclose(_wrap(np.diff(phi, axis=1)) / dt, 0.5 * (rate[:, 1:] + rate[:, :-1]), atol=alpha * dt)
+    after = t >= t_start + 1e-6
+    omega = PhysicalLimits().shaft_rate_rad_s
+    drift = plan.hover_rate_rad_s(omega) - omega
+    tau = t[after] - t_start
     expected = (
-        delta[:, None]
-        + phase(
-            torch.from_numpy(plan.beta), torch.from_numpy(t[after] - 1.0 - ramp), plan.period_s
-        ).numpy()
+        plan.offset_rad[:, None]
+        + drift[:, None] * tau
+        + phase(torch.from_numpy(plan.beta), torch.from_numpy(tau), plan.period_s).numpy()
     )
-    assert np.allclose(phi[:, after], expected, atol=1e-9)
-    cmd.brake(2.0)
+    assert np.max(np.abs(_wrap(phi[:, after] - expected))) < 2e-4  # float32 in the core
+    stop = fc.mav.rotorloc_phase_plan_stop_encode(1, 1, 0)
+    fc.clock.advance(2.0)
+    fc.contract.on_stop(stop, fc.contract.owner, 2.0)
     phi_b, rate_b = cmd.at(np.linspace(2.0, 2.5, 5001))
-    assert np.max(np.abs(np.diff(rate_b, axis=1) / 1e-4)) <= alpha * 1.01
-    assert np.allclose(rate_b[:, -1], 0.0) and np.max(np.abs(np.diff(phi_b, axis=1))) < 0.01
+    assert np.max(np.abs(np.diff(rate_b, axis=1) / 1e-4)) <= alpha * 1.0001
+    assert np.allclose(rate_b[:, -1], 0.0) and np.max(np.abs(_wrap(np.diff(phi_b, axis=1)))) < 0.01
 
 
 # --- over the wire ---------------------------------------------------------------------------

@@ -54,7 +54,7 @@ class CommandView:
 
     @property
     def mode(self) -> str:
-        """'plan' from activation (ramp included) to stop, as sim.mock_fc.phase_command."""
+        """'plan' from activation (ramp included) to stop, else 'hold' (or braking)."""
         return "plan" if self.module.core.mode in ("ramp", "plan") else "hold"
 
     @property
@@ -69,9 +69,12 @@ class CommandView:
     def period_s(self) -> float:
         return self.module.core.period_s
 
-    def activate(self, t_now: float, t_start: float, beta: np.ndarray, offset_rad: np.ndarray, period_s: float) -> None:
+    def activate(
+        self, t_now: float, t_start: float | None, beta: np.ndarray, offset_rad: np.ndarray, period_s: float
+    ) -> None:
         """Fly a plan from inside the simulator (tests, the demo world): upload and activate
-        through the core like any peer, as MOCK_OWNER; ValueError if the core refuses."""
+        through the core like any peer, as MOCK_OWNER, starting at world time t_start (None:
+        as soon as the ramp allows); ValueError if the core refuses."""
         m = self.module
         beta = np.asarray(beta, dtype=np.float64)
         for r in range(beta.shape[0]):
@@ -80,7 +83,7 @@ class CommandView:
         ack = m.core.on_activate(
             0xFFFF,
             plan_checksum(beta, offset_rad, period_s),
-            m.clock.fc_time_us(t_start),
+            0 if t_start is None else m.clock.fc_time_us(t_start),
             MOCK_OWNER,
             m.clock.fc_time_us(t_now),
         )

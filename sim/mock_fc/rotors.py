@@ -3,7 +3,8 @@
 Rotor r turns along its own spin through θ_r(t) = ∫ Ω_b,r dt + φ_r(t), with Ω_b,r the base
 rate (Ω nominal, Ω_c of the running plan, sim.limits) and φ_r the *realized* phase: the
 response of the shaft-angle control loop (sim.phase_loop.ShaftAngleLoop, with its
-tracking error and coloured noise) to the commanded phase of phase_command.py.
+tracking error and coloured noise) to the commanded phase of the firmware core
+(sim.mock_fc.module.CommandView: ψ_cmd, the integral of the speed deviation it commands).
 The bank is stepped at the loop's fixed rate by world time, and keeps a short history so
 that anything reading the world (telemetry now, the simulated microphones next) sees one
 consistent state.
@@ -18,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from rotorloc.sim.constants import HOVER_SHAFT_RATE_RAD_S
-from rotorloc.sim.mock_fc.phase_command import PhaseCommand
+from rotorloc.sim.mock_fc.module import CommandView
 
 
 @dataclass(frozen=True)
@@ -33,7 +34,7 @@ class RotorState:
 class RotorBank:
     def __init__(
         self,
-        command: PhaseCommand,
+        command: CommandView,
         base_rate: Callable[[float], np.ndarray],
         dt_s: float = 1e-3,
         noise_std_rad: float = 0.002,
