@@ -182,3 +182,29 @@ def test_fuzzed_plan_fields_never_fly_an_unchecked_plan(
             dw, _ = core.run(np.arange(10_000_000, 12_000_000, 1000, dtype=np.uint64))
             assert np.all(np.isfinite(dw))
             assert np.max(np.abs(np.diff(dw, axis=0))) <= LIMITS.max_accel_rad_s2 * 1e-3 * (1 + 1e-5)
+
+
+def test_angle_tracker_latches_an_encoder_and_integrates_erpm_with_a_drifting_constant() -> None:
+    from rotorloc.sim.mock_fc.firmware import AngleTracker
+
+    omega = LIMITS.shaft_rate_rad_s
+    cpr = 4096
+    enc = AngleTracker(AngleTracker.ENCODER, cpr)
+    for t_us in range(0, 20_001, 1000):  # counts latched at 1 kHz with their timestamps
+        enc.latch_count(t_us, int(omega * t_us * 1e-6 / (2 * math.pi) * cpr))
+    angle, valid = enc.at(20_500, max_age_us=5000)
+    true = math.remainder(omega * 20_500e-6, 2 * math.pi) % (2 * math.pi)
+    assert valid and abs(angle - true) < 2 * 2 * math.pi / cpr  # within two counts
+    assert enc.rate_rad_s == pytest.approx(omega, rel=2e-2)
+    assert not enc.at(40_000, max_age_us=5000)[1]  # stale: the valid bit clears
+    # eRPM only (7 pole pairs): a 0.1 % rpm error integrates into a growing angle error.
+    erpm = omega / (2 * math.pi) * 60 * 7 * 1.001
+    integ = AngleTracker(AngleTracker.ERPM)
+    errors = []
+    for t_us in range(0, 10_000_001, 1000):
+        integ.latch_erpm(t_us, erpm, 7)
+        if t_us % 1_000_000 == 0:
+            got = integ.at(t_us, 5000)[0]
+            errors.append(abs(math.remainder(got - omega * t_us * 1e-6, 2 * math.pi)))
+    assert errors[1] == pytest.approx(omega * 1e-3 * 1.0, rel=0.05)  # 0.147 rad after 1 s
+    assert errors[-1] > 5 * errors[1] * 0.9  # it keeps growing: the constant drifts
