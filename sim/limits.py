@@ -75,7 +75,7 @@ class PhysicalLimits:
     max_hover_correction_fraction: float = 0.02  # |Ω_c − Ω| / Ω
     max_yaw_imbalance_fraction: float = 0.10  # peak |Σ s_r ω_r²| / Σ ω_r²
     spin: tuple[int, ...] = Drone().spin  # +1 counter-clockwise, −1 clockwise, per rotor
-    check_grid_samples: int = 2048  # per period, for the hard checks
+    check_grid_samples: int = 2048  # per period, for sampled waveforms (check_waveform)
     max_harmonics: int = 64  # K a plan may have; bounds the check's cost for any input
     # Periods a plan may use. The forward model assumes T_p = 8 revolutions (0.341 s); the
     # flight controller can fly others, but not ones so short or long that the closed forms
