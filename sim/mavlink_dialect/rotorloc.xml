@@ -13,7 +13,7 @@
   <enums>
     <enum name="ROTORLOC_PLAN_STATE">
       <description>What the flight controller's rotor phases are following.</description>
-      <entry value="0" name="ROTORLOC_PLAN_STATE_NOMINAL"><description>No plan: every rotor at its nominal phase rate (phi_dot = 0).</description></entry>
+      <entry value="0" name="ROTORLOC_PLAN_STATE_NOMINAL"><description>No plan: no speed deviation is added to any motor.</description></entry>
       <entry value="1" name="ROTORLOC_PLAN_STATE_ARMED"><description>A plan is activated and waits for its start time.</description></entry>
       <entry value="2" name="ROTORLOC_PLAN_STATE_ACTIVE"><description>The rotors follow the plan.</description></entry>
       <entry value="3" name="ROTORLOC_PLAN_STATE_WATCHDOG"><description>The plan owner fell silent: rotors returned to nominal; a new activation is required.</description></entry>
@@ -87,10 +87,10 @@
     <message id="45100" name="ROTORLOC_ROTOR_PHASE">
       <description>Shaft angle and rate of each rotor, all latched at one instant (time_usec). Angles are measured along each rotor's own spin direction, so they increase for every rotor.</description>
       <field type="uint64_t" name="time_usec" units="us">Flight-controller time since boot at which every field was latched.</field>
-      <field type="float[4]" name="angle" units="rad">Shaft angle of rotor r, wrapped to [0, 2 pi).</field>
+      <field type="float[4]" name="angle" units="rad">Measured shaft angle of rotor r, wrapped to [0, 2 pi): an encoder or hall/index count latched with its timestamp (absolute), or on boards without angle sensing the integral of bidirectional-DShot rpm (unknown, drifting constant).</field>
       <field type="float[4]" name="angular_velocity" units="rad/s">Shaft rate of rotor r (Omega + phi_dot), positive along its spin.</field>
       <field type="float[4]" name="phase" units="rad">Realized phase phi_r = shaft angle minus nominal Omega t, wrapped to [-pi, pi).</field>
-      <field type="float[4]" name="phase_cmd" units="rad">Commanded phase phi_r(t) of the running plan, wrapped to [-pi, pi); 0 when nominal.</field>
+      <field type="float[4]" name="phase_cmd" units="rad">Integral of the commanded speed deviation (added after the control allocator), wrapped to [-pi, pi): offset + (Omega_c - Omega) t + phi_r(t) while a plan runs; held after it stops.</field>
       <field type="uint16_t" name="plan_id">Id of the plan being followed, 0 when nominal.</field>
       <field type="uint8_t" name="plan_state" enum="ROTORLOC_PLAN_STATE">What the rotors follow.</field>
       <field type="uint8_t" name="valid" enum="ROTORLOC_ROTOR_VALID" display="bitmask">Bit r set: rotor r's angle and rate are valid.</field>
