@@ -17,11 +17,9 @@ import numpy as np
 from rotorloc.sim.limits import PhysicalLimits
 from rotorloc.sim.mavlink_dialect.plan_wire import PlanChunk, plan_checksum
 from rotorloc.sim.mock_fc.clock import WorldClock
-from rotorloc.sim.mock_fc.firmware import Ack, AngleTracker, FirmwareCore
+from rotorloc.sim.mock_fc.firmware import Ack, FirmwareCore
 
 MOCK_OWNER = (255, 190)  # who "owns" a plan activated from inside the simulator (CommandView)
-ENCODER_COUNTS_PER_REV = 16384  # the simulated shaft encoder (14 bit): 0.38 mrad per count
-ANGLE_MAX_AGE_US = 20_000  # a latch older than this clears the rotor's valid bit
 
 
 def limit_params(limits: PhysicalLimits) -> dict[str, float]:
@@ -106,7 +104,6 @@ class RotorlocModule:
             if result != "OK":
                 raise ValueError(f"limits → {name} = {value!r}: the firmware core says {result}")
         self.command = CommandView(self)
-        self.core.angle_source(AngleTracker.ENCODER, ENCODER_COUNTS_PER_REV)
         self.rejections: list[Ack] = []
         self.hover_rate_rad_s = np.full(self.n_rotors, limits.shaft_rate_rad_s)
 
@@ -158,14 +155,6 @@ class RotorlocModule:
         ack = self.core.tick(now_us)
         self.refresh()
         return ack
-
-    def measured_angles(self, t: float, true_angle_rad: np.ndarray) -> tuple[np.ndarray, int]:
-        """What the module reports (README §1): the simulated shaft's encoder count, latched
-        with its timestamp by the core's tracker and read back at the same instant."""
-        counts = np.floor(np.asarray(true_angle_rad) / (2 * np.pi) * ENCODER_COUNTS_PER_REV)
-        now_us = self.us(t)
-        self.core.latch_counts(now_us, np.mod(counts, 2**32).astype(np.int64))
-        return self.core.angles_at(now_us, ANGLE_MAX_AGE_US)
 
     # --- what the server and the tests read ----------------------------------------------
 

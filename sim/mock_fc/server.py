@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -398,12 +397,8 @@ class MockFlightController(asyncio.DatagramProtocol):
         if name == "ROTORLOC_ROTOR_PHASE":
             c = self.contract
             plan_time = c.plan_time_s(state.t)
-            # The angle the module reports is the encoder's, through the core's tracker.
-            angle, valid = c.measured_angles(state.t, state.angle_rad)
-            phase = angle - self.config.limits.shaft_rate_rad_s * state.t
-            state = dataclasses.replace(state, angle_rad=angle, phase_rad=phase)
             return tm.rotor_phase(
-                self.mav, self.d, state, time_us, c.active_plan_id, c.state(state.t), plan_time, valid
+                self.mav, self.d, state, time_us, c.active_plan_id, c.state(state.t), plan_time
             )
         raise KeyError(name)
 

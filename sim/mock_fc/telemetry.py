@@ -132,7 +132,6 @@ def rotor_phase(
     plan_id: int,
     plan_state: str,
     plan_time_s: float,
-    valid: int = 0b1111,
 ) -> Any:
     """ROTORLOC_ROTOR_PHASE (45100), every field latched from one RotorState."""
     return mav.rotorloc_rotor_phase_encode(
@@ -143,6 +142,6 @@ def rotor_phase(
         [float(p) for p in _wrap_pi(state.phase_cmd_rad)],
         plan_id,
         getattr(d, f"ROTORLOC_PLAN_STATE_{plan_state}"),
-        valid,
+        0b1111,
         float(plan_time_s),
     )
