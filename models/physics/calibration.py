@@ -252,9 +252,12 @@ def _solve(base, cal, signals, phases, poses, groups, fit_positions, direct_only
             trial_poses = poses.clone()
             if fit_positions:
                 trial_poses[:, :2] += torch.as_tensor(step[:n_pos].reshape(n_win, 2))
-            t_cost, t_r, t_a, _ = _cost_and_system(
-                base, trial, signals, phases, trial_poses, groups, direct_only, cfg, x, noise_var
-            )
+            try:
+                t_cost, t_r, t_a, _ = _cost_and_system(
+                    base, trial, signals, phases, trial_poses, groups, direct_only, cfg, x, noise_var
+                )
+            except ValueError:  # the step put a body outside the room: as good as a worse cost
+                t_cost = math.inf
             if t_cost < cost:
                 decrease = (cost - t_cost) / cost
                 cal, poses, cost, r, a = trial, trial_poses, t_cost, t_r, t_a
@@ -292,10 +295,22 @@ def calibrate(
     sig, ph = cal.correct(signals, phases, base.period_samples)
     est = localizer(cal.scene_for(base)).estimate(sig.float(), ph.float(), az.float())
     poses = torch.cat([torch.as_tensor(est.position_m, dtype=torch.float64), az[:, None]], -1)
-    cal, poses, joint = _solve(
-        base, cal, signals, phases, poses, GROUPS, True, False, cfg.joint_iterations, cfg, x, noise_var
+    # the joint fit starts from the windows the localizer accepted (a refused one has no start)
+    st = base.tensors(torch.float64)
+    body_m = float(max(st.mics_body.norm(dim=-1).max(), st.src_body.norm(dim=-1).max()))
+    used = torch.as_tensor(np.asarray(est.ok, dtype=bool)) & torch.isfinite(poses).all(-1)
+    used &= base.room.contains(poses[:, :2].nan_to_num(), margin_m=body_m)
+    if int(used.sum()) < 2:
+        raise ValueError(
+            f"calibration: the localizer accepted {int(used.sum())} of {len(used)} windows after the "
+            "direct-path fit; a joint fit needs at least 2 (fly the calibration at more spots and azimuths)"
+        )
+    cal, fitted, joint = _solve(
+        base, cal, signals[used], phases[used], poses[used], GROUPS, True, False, cfg.joint_iterations, cfg,
+        x[used], noise_var[used],
     )
-    cal.fit = {"body": body, "joint": joint, "windows": int(signals.shape[0])}
+    poses[used] = fitted
+    cal.fit = {"body": body, "joint": joint, "windows": int(signals.shape[0]), "joint_windows": int(used.sum())}
     return cal, poses[:, :2]
 
 
