@@ -121,6 +121,9 @@ class ModulationCommander:
 
     async def start(self) -> bool:
         async with self._lock:
+            # A stop may have run while this call waited for the lock: its hold counts.
+            if time.monotonic() < self.hold_until:
+                return False
             self.state = "starting"
             try:
                 ack = await self.client.upload(self.plan, self.cfg.plan_id)
@@ -154,6 +157,11 @@ class ModulationCommander:
             was = self.state
             if was != "nominal":
                 self.last_fault = reason
+            # The hold starts before the STOP is awaited, not after: `run` sees "nominal" as
+            # soon as the state changes and would restart during the ack (issue 17.3). It is
+            # renewed once the STOP is acked, so it lasts its full time from the stop.
+            if hold:
+                self.hold_until = time.monotonic() + self.cfg.retry_after_fault_s
             self.state = "nominal"
             self.start_fc_s = None
             if was != "nominal" or self.ever_activated:

@@ -44,9 +44,15 @@ class PlanClient:
         stage_v = enum_value(d, "ROTORLOC_PLAN_STAGE", stage)
         me = (self.link.config.system_id, self.link.config.component_id)
 
+        # A STOP of plan 0 ("whatever runs") is answered about the plan it stopped
+        # (sim/mock_fc/plan_contract.py on_stop; ROTORLOC_PHASE_PLAN_ACK.plan_id is "the plan
+        # the answer is about"): matching only plan_id 0 left the first STOP's ack unmatched
+        # and every fault waited ack_timeout_s for the retry's "already nominal" (issue 17.8).
+        any_plan = stage == "STOP" and plan_id == 0
+
         def matches(m: Any) -> bool:
             return (
-                m.plan_id == plan_id
+                (any_plan or m.plan_id == plan_id)
                 and m.stage == stage_v
                 and (m.target_system, m.target_component) == me
                 and (rotor is None or m.rotor_index == rotor)
