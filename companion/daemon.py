@@ -6,6 +6,14 @@ device supervision), the modulation commander, the localizer, and a health repor
 a fixed order — the modulation is stopped first (the STOP reaches the flight controller
 before anything else is torn down), then the tasks are cancelled, the live view and the
 logs flushed — and `run` returns 0.
+
+Any task's death (an exception in one of them, or in the link's own) is a failure, never a
+quiet exit: the rotors are returned to nominal as on a stop, and `run` returns
+`EXIT_TASK_DIED`, so that systemd's `Restart=on-failure` starts a fresh daemon.
+
+Exit codes (`rotorloc companion`): 0 stopped by SIGTERM/SIGINT; 2 config error; 3 the
+estimator/checkpoint failed to load; 4 (`EXIT_TASK_DIED`) a task died; 1 an unexpected
+exception outside the tasks (Python's own).
 """
 
 from __future__ import annotations
@@ -32,6 +40,7 @@ from rotorloc.companion.telemetry import Telemetry, telemetry_task
 from rotorloc.sim.config import load_scene
 
 log = logging.getLogger("rotorloc.daemon")
+EXIT_TASK_DIED = 4
 
 
 class Companion:
@@ -103,6 +112,11 @@ class Companion:
         self._event("audio back")
         self.publisher.status("INFO", "rotorloc: audio back")
 
+    async def _on_fc_reboot(self) -> None:
+        await self.commander.fault("flight controller rebooted")
+        self._event("flight controller rebooted (clock map reset)")
+        self.publisher.status("WARNING", "rotorloc: FC rebooted")
+
     async def _health_task(self) -> None:
         """Link state changes → fault + STATUSTEXT; periodic structured health log."""
         was_connected = False
@@ -114,6 +128,8 @@ class Companion:
                     self._event("flight controller link up")
                     self.publisher.status("INFO", "rotorloc companion online")
                 else:
+                    # What comes back may be another boot: no answer of this one may be fitted.
+                    self.link.clock_map.reset("flight controller link lost")
                     await self.commander.fault("flight controller link lost")
                     self._event("flight controller link lost")
                 was_connected = up
@@ -147,7 +163,9 @@ class Companion:
         await self.link.start()
         tasks = [
             asyncio.create_task(
-                telemetry_task(self.link, self.telem, self.cfg.modulation.telemetry_timeout_s),
+                telemetry_task(
+                    self.link, self.telem, self.cfg.modulation.telemetry_timeout_s, on_reboot=self._on_fc_reboot
+                ),
                 name="telemetry",
             ),
             asyncio.create_task(
@@ -160,11 +178,16 @@ class Companion:
         ]
         self._event("companion started")
         stopper = asyncio.create_task(self.stop_event.wait())
+        code = 0
         try:
-            done, _ = await asyncio.wait([stopper, *tasks], return_when=asyncio.FIRST_COMPLETED)
+            watched = [stopper, *tasks, *self.link._tasks]
+            done, _ = await asyncio.wait(watched, return_when=asyncio.FIRST_COMPLETED)
             for t in done:
-                if t is not stopper and t.exception() is not None:
-                    log.error("task %s died: %r", t.get_name(), t.exception())
+                if t is stopper:
+                    continue
+                code = EXIT_TASK_DIED  # no task ends on its own: even a clean return is a death
+                exc = None if t.cancelled() else t.exception()
+                log.error("task %s died: %r; exiting with %d", t.get_name(), exc, code)
         finally:
             # Rotors to nominal before anything else goes away.
             await self.commander.shutdown()
@@ -180,9 +203,9 @@ class Companion:
             if install_signals:
                 for sig in (signal.SIGTERM, signal.SIGINT):
                     loop.remove_signal_handler(sig)
-            self._event("companion stopped")
+            self._event("companion stopped" if code == 0 else f"companion stopped: a task died (exit {code})")
             flush_logging()
-        return 0
+        return code
 
 
 def make_inprocess_source(render: Any, cfg: CompanionConfig) -> InProcessSource:

@@ -96,7 +96,7 @@ class LocalizerTask:
                 self._plan_start, self._next_n = start, 1
                 self.aggregator.clear()
                 self._last_estimate = None
-            if start is None:
+            if start is None or self.link.clock_map.estimate() is None:  # (reset: FC reboot, link loss)
                 await asyncio.sleep(0.05)
                 continue
             period = self.commander.plan.period_s

@@ -11,6 +11,12 @@ A rotor-phase message is *garbled* when a field is not finite, a rotor is flagge
 its time goes backwards, or an angle disagrees with the previous angle advanced by the
 reported rate (a jump the motors cannot make). Garbled messages are dropped and counted;
 the last one's time is kept so the commander treats the stream as faulty.
+
+A flight-controller *reboot* restarts its clock: a rotor-phase or attitude time more than
+`REBOOT_BACKSTEP_S` before the previous one is not a glitch but a new boot (issue 17.1).
+The histories of the old boot are dropped (their times mean nothing on the new clock),
+`stats.fc_reboots` counts it, and `telemetry_task` resets the link's clock map and calls
+its `on_reboot` so the commander stops whatever it believed was running.
 """
 
 from __future__ import annotations
@@ -19,6 +25,7 @@ import logging
 import math
 import time
 from collections import deque
+from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -29,6 +36,7 @@ log = logging.getLogger("rotorloc.telemetry")
 MAX_ANGLE_RESIDUAL_RAD = 0.5  # per message at 50 Hz: ≫ loop noise, ≪ a real glitch
 GARBLED_HOLD_S = 1.0  # a garbled message keeps the stream faulty this long
 REANCHOR_S = 0.05  # beyond this gap the rate no longer predicts the angle: start afresh
+REBOOT_BACKSTEP_S = 1.0  # FC time this far backwards: a new boot (≫ any reordering on a link)
 
 
 def wrap_pi(a: Any) -> Any:
@@ -54,6 +62,7 @@ class TelemetryStats:
     garbled: int = 0
     esc_fallback: int = 0
     attitude: int = 0
+    fc_reboots: int = 0
 
 
 @dataclass
@@ -74,10 +83,23 @@ class Telemetry:
 
     # --- ingest -----------------------------------------------------------------------------
 
+    def _rebooted(self, fc_s: float, latest_fc_s: float | None) -> bool:
+        """A new boot when FC time falls far behind the latest seen: drop the old boot's state."""
+        if latest_fc_s is None or fc_s > latest_fc_s - REBOOT_BACKSTEP_S:
+            return False
+        self.stats.fc_reboots += 1
+        self.rotors.clear()
+        self.yaw.clear()
+        self.position_ned = None
+        self._after_garbled = False
+        log.warning("flight controller rebooted: its clock went from %.3f s to %.3f s", latest_fc_s, fc_s)
+        return True
+
     def on_rotor_phase(self, msg: Any, local_now: float) -> bool:
         """Check and store one ROTORLOC_ROTOR_PHASE; False (and counted) when garbled."""
         self.stats.rotor_messages += 1
         fc_s = msg.time_usec * 1e-6
+        self._rebooted(fc_s, self.rotors[-1].fc_s if self.rotors else None)
         angle = np.asarray(msg.angle, dtype=np.float64)
         rate = np.asarray(msg.angular_velocity, dtype=np.float64)
         phase = np.asarray(msg.phase, dtype=np.float64)
@@ -145,6 +167,7 @@ class Telemetry:
         self.stats.esc_fallback += 1
 
     def on_attitude(self, msg: Any) -> None:
+        self._rebooted(msg.time_boot_ms * 1e-3, self.yaw[-1][0] if self.yaw else None)
         if math.isfinite(msg.yaw):
             self.yaw.append((msg.time_boot_ms * 1e-3, float(msg.yaw), float(msg.yawspeed)))
             self.stats.attitude += 1
@@ -186,9 +209,16 @@ class Telemetry:
         return float(wrap_pi(np.interp(fc_s, t, yaw))), float(np.interp(fc_s, t, rate))
 
 
-async def telemetry_task(link: Any, telem: Telemetry, dialect_timeout_s: float) -> None:
-    """Feed `telem` from the link until cancelled."""
+async def telemetry_task(
+    link: Any,
+    telem: Telemetry,
+    dialect_timeout_s: float,
+    on_reboot: Callable[[], Awaitable[None]] | None = None,
+) -> None:
+    """Feed `telem` from the link until cancelled. On a flight-controller reboot the link's
+    TIMESYNC map is reset (it fitted the old boot's clock) and `on_reboot` is awaited."""
     d = link.dialect
+    reboots = telem.stats.fc_reboots
     types = ("ROTORLOC_ROTOR_PHASE", "ESC_STATUS", "ATTITUDE", "HEARTBEAT", "LOCAL_POSITION_NED")
     with link.subscribe(*types, maxsize=1024) as sub:
         async for msg in sub:
@@ -204,3 +234,8 @@ async def telemetry_task(link: Any, telem: Telemetry, dialect_timeout_s: float) 
                 telem.on_local_position(msg)
             elif mtype == "ESC_STATUS":
                 telem.on_esc_status(msg, now, dialect_timeout_s)
+            if telem.stats.fc_reboots != reboots:
+                reboots = telem.stats.fc_reboots
+                link.clock_map.reset("flight controller rebooted")
+                if on_reboot is not None:
+                    await on_reboot()

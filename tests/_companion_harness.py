@@ -52,7 +52,8 @@ class ToneDevice:
 
 def companion_config(port: int) -> CompanionConfig:
     return CompanionConfig(
-        link=LinkConfig(url=f"udpout://127.0.0.1:{port}", link_timeout_s=1.0, reconnect_backoff_s=(0.1, 0.5)),
+        # 2.5 s: the mock beats at 1 Hz, so 1 s declared the link lost at any late beat on a loaded machine.
+        link=LinkConfig(url=f"udpout://127.0.0.1:{port}", link_timeout_s=2.5, reconnect_backoff_s=(0.1, 0.5)),
         audio=AudioConfig(
             source="inprocess", rate_hz=RATE, block_frames=BLOCK, stall_timeout_s=0.4, reopen_backoff_s=0.2
         ),

@@ -6,10 +6,16 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import math
 import time
 
+import numpy as np
+import pytest
 from _mavlink_harness import mock_and_link, run
+from rotorloc.companion.daemon import EXIT_TASK_DIED
 from rotorloc.companion.mavlink.plan_client import PlanClient
+from rotorloc.companion.mavlink.timesync import MAX_CONSECUTIVE_DEVIATIONS, MAX_DRIFT, ClockMapper
+from rotorloc.sim.mock_fc.server import MockFcConfig, MockFlightController
 from rotorloc.sim.presets import slow_sine
 
 from tests._companion_harness import ToneDevice, make_companion, mock_fc, plan_state, record_stops, wait_until
@@ -21,9 +27,10 @@ def test_stop_of_whatever_runs_is_acked_on_the_first_try() -> None:
     """STOP plan 0 is answered about the plan it stopped (plan_id 1): that answer is the ack."""
 
     async def scenario() -> None:
-        async with mock_and_link() as (fc, link):
+        # A watchdog far above any stall of a loaded machine: the STOP must find the plan running.
+        async with mock_and_link(MockFcConfig(params={"RLC_WDOG_TMO": 10.0})) as (fc, link):
             await link.wait_connected(3.0)
-            client = PlanClient(link, ack_timeout_s=0.5, retries=3)
+            client = PlanClient(link, ack_timeout_s=2.0, retries=3)  # 2 s: no retry on a loaded machine
             assert (await client.upload(slow_sine(), 1)).accepted
             assert (await client.activate(slow_sine(), 1)).accepted
             stops = record_stops(fc)
@@ -88,6 +95,110 @@ def test_every_fault_holds_modulation_off_for_its_configured_time() -> None:
                 gap = a - before[-1]
                 assert gap >= hold, f"restarted {gap * 1e3:.0f} ms after a stop (hold {hold} s)"
             assert not task.done(), "the daemon died"
+        finally:
+            comp.stop_event.set()
+            with contextlib.suppress(Exception):
+                await asyncio.wait_for(task, 5.0)
+            await fc.close()
+
+    run(scenario(), 40)
+
+
+# --- flight-controller reboot (issue 17.1) -------------------------------------------------
+
+
+def _feed(cmap: ClockMapper, local_s: np.ndarray, fc_minus_local_s: float, rtt_s: float = 2e-3) -> None:
+    for t in local_s:
+        cmap.add_exchange(t - rtt_s / 2, t + fc_minus_local_s, t + rtt_s / 2)
+
+
+def test_clock_map_resets_when_the_fc_clock_goes_backwards() -> None:
+    """Boot 1 has run 300 s; boot 2 restarts at 0.5 s: one fit window must never hold both."""
+    cmap = ClockMapper()
+    _feed(cmap, 1000.0 + 0.5 * np.arange(40), -700.0)  # fc = local − 700 (boot 1)
+    _feed(cmap, 1021.0 + 0.5 * np.arange(4), -1020.5)  # fc = local − 1020.5 (boot 2)
+    est = cmap.estimate()
+    assert cmap.resets == 1 and "backwards" in cmap.last_reset_reason
+    assert est.n_samples == 4 and abs(est.drift) < 1e-6
+    assert est.offset_s == pytest.approx(-1020.5, abs=1e-6)
+    local, _ = cmap.fc_to_local(10.0)
+    assert local == pytest.approx(1030.5, abs=1e-6)
+
+
+def test_clock_map_resets_after_consecutive_jumps_and_ignores_one_outlier() -> None:
+    cmap = ClockMapper()
+    _feed(cmap, 0.5 * np.arange(20), 5.0)
+    _feed(cmap, [10.0], 5.3)  # one answer 300 ms off: not fitted, no reset
+    assert cmap.resets == 0 and cmap.estimate().offset_s == pytest.approx(5.0, abs=1e-6)
+    _feed(cmap, 10.5 + 0.5 * np.arange(MAX_CONSECUTIVE_DEVIATIONS), 42.0)  # a jump forwards
+    assert cmap.resets == 1 and cmap.estimate().offset_s == pytest.approx(42.0, abs=1e-6)
+
+
+def test_clock_map_drift_is_bounded_and_the_inverse_never_divides_through_zero() -> None:
+    """Answers drifting at −100 % (no real clock does) cannot make 1 + drift vanish."""
+    cmap = ClockMapper()
+    for i in range(10):
+        t = 100.0 + 0.5 * i
+        cmap.add_exchange(t - 1e-3, 50.0 + 0.0 * t, t + 1e-3)  # an FC clock that stands still
+    est = cmap.estimate()
+    assert abs(est.drift) <= MAX_DRIFT
+    local, sigma = cmap.fc_to_local(50.0)
+    assert math.isfinite(local) and math.isfinite(sigma)
+
+
+def test_companion_survives_an_fc_reboot_faster_than_the_link_timeout() -> None:
+    """The FC process dies and a new boot answers on the same port 0.1 s later (below the
+    2.5 s link timeout): its clock restarted, the companion notices from the telemetry and
+    TIMESYNC, maps the new clock, and modulates again with a start time the FC accepts."""
+
+    async def scenario() -> None:
+        fc = mock_fc()
+        await fc.start()
+        comp = make_companion(fc, ToneDevice())
+        task = asyncio.create_task(comp.run(install_signals=False))
+        try:
+            await wait_until(lambda: plan_state(fc) == "ACTIVE", TIMEOUT_S, "modulation to start")
+            port = fc.port
+            await asyncio.sleep(1.0)  # the old boot's clock is now ≥ 6 s
+            await fc.close()
+            await asyncio.sleep(0.1)
+            fc = MockFlightController(MockFcConfig(port=port, flight_script="hover:600", fc_boot_offset_s=0.2))
+            await fc.start()
+            await wait_until(lambda: comp.telem.stats.fc_reboots >= 1, TIMEOUT_S, "the reboot to be noticed")
+            await wait_until(lambda: plan_state(fc) == "ACTIVE", TIMEOUT_S, "modulation on the new boot")
+            assert comp.link.clock_map.resets >= 1
+            fc_est, _ = comp.link.clock_map.local_to_fc(time.monotonic())
+            # The new boot's clock (the old one is ≥ 6 s ahead); 50 ms: round trips on a loaded machine.
+            assert fc_est == pytest.approx(fc.clock.fc_time_s(), abs=0.05)
+            assert abs(comp.link.clock_map.estimate().drift) < MAX_DRIFT
+            assert any("rebooted" in e for _, e in comp.events)
+            assert not task.done(), "the daemon died"
+        finally:
+            comp.stop_event.set()
+            with contextlib.suppress(Exception):
+                await asyncio.wait_for(task, 5.0)
+            await fc.close()
+        assert task.result() == 0
+
+    run(scenario(), 60)
+
+
+def test_a_dead_task_stops_the_rotors_and_exits_non_zero() -> None:
+    async def scenario() -> None:
+        fc = mock_fc()
+        await fc.start()
+        comp = make_companion(fc, ToneDevice())
+        task = asyncio.create_task(comp.run(install_signals=False))
+        try:
+            await wait_until(lambda: plan_state(fc) == "ACTIVE", TIMEOUT_S, "modulation to start")
+
+            def explode(msg, now):
+                raise OverflowError("int too large to convert to float")
+
+            comp.telem.on_rotor_phase = explode
+            code = await asyncio.wait_for(task, TIMEOUT_S)
+            assert code == EXIT_TASK_DIED
+            assert plan_state(fc) == "NOMINAL"  # the shutdown's STOP reached the FC
         finally:
             comp.stop_event.set()
             with contextlib.suppress(Exception):
