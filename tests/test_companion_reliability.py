@@ -28,7 +28,7 @@ def test_stop_of_whatever_runs_is_acked_on_the_first_try() -> None:
 
     async def scenario() -> None:
         # A watchdog far above any stall of a loaded machine: the STOP must find the plan running.
-        async with mock_and_link(MockFcConfig(params={"RLC_WDOG_TMO": 10.0})) as (fc, link):
+        async with mock_and_link(MockFcConfig(params={"RLC_WDOG_TMO": 10.0}), link_timeout_s=5.0) as (fc, link):
             await link.wait_connected(3.0)
             client = PlanClient(link, ack_timeout_s=2.0, retries=3)  # 2 s: no retry on a loaded machine
             assert (await client.upload(slow_sine(), 1)).accepted
