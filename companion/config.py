@@ -73,6 +73,9 @@ class PublishConfig:
     origin_ned_m: list[float] = field(default_factory=lambda: [0.0, 0.0])  # room (0,0) in NED
     statustext: bool = True
     z_variance_m2: float = 100.0  # vertical: not estimated (EKF2_EV_CTRL = 1, horizontal)
+    # An estimate older than this at send time (FC now − its sample time) is never sent: EKF2
+    # drops observations older than EKF2_DELAY_MAX (firmware_params/ekf2_vision.params: 400 ms).
+    max_estimate_age_s: float = 0.4
 
 
 @dataclass
@@ -202,6 +205,7 @@ def validate(cfg: CompanionConfig) -> CompanionConfig:
     )
     if loc.aggregate_min_windows > loc.aggregate_max_windows:
         raise ConfigError("localizer.aggregate_min_windows must be ≤ localizer.aggregate_max_windows")
+    _positive("publish", cfg.publish, "max_estimate_age_s")
     if len(cfg.publish.origin_ned_m) != 2:
         raise ConfigError(f"publish.origin_ned_m must be [north, east], got {cfg.publish.origin_ned_m}")
     if cfg.log.level.upper() not in ("DEBUG", "INFO", "WARNING", "ERROR"):

@@ -8,6 +8,10 @@ the estimate's sample time in the flight controller's clock (PX4 EKF2_EV_DELAY t
 needs to cover the transport). The vertical is not estimated: z comes from the FC's own
 height with `z_variance_m2`; attitude variances are left unknown (NaN is PX4's "unknown"
 only for the first element, so large values are sent instead).
+
+Latency cap (issue 17.4): at send time the estimate's age, FC now (TIMESYNC) − `usec`, must
+be within `max_estimate_age_s`; an older one is refused and counted in `stale`, whatever
+its health — a starved estimator's seconds-old fix is not a position.
 """
 
 from __future__ import annotations
@@ -46,6 +50,8 @@ class Publisher:
         self.rot = room_to_ned_matrix(cfg.room_x_heading_deg)
         self.sent = 0
         self.refused = 0
+        self.stale = 0  # refused for their age at send time
+        self.last_age_s = math.nan
 
     def to_ned(self, position_m: np.ndarray, cov_m2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         ne = np.asarray(self.cfg.origin_ned_m) + self.rot @ position_m
@@ -55,6 +61,12 @@ class Publisher:
         """Send one estimate; only healthy, finite fixes are ever sent."""
         if not fix.healthy or not np.all(np.isfinite(fix.position_m)):
             self.refused += 1
+            return False
+        age = self.age_s(fix.fc_s)
+        self.last_age_s = age
+        if not age <= self.cfg.max_estimate_age_s:  # NaN (FC clock unknown) is refused too
+            self.refused += 1
+            self.stale += 1
             return False
         ne, cov = self.to_ned(fix.position_m, fix.covariance_m2)
         msg = self.link.mav.vision_position_estimate_encode(
@@ -71,6 +83,13 @@ class Publisher:
         ok = self.link.send(msg)
         self.sent += int(ok)
         return ok
+
+    def age_s(self, fc_s: float) -> float:
+        """FC now − `fc_s` (s); NaN while the FC clock is unknown."""
+        cmap = self.link.clock_map
+        if cmap.estimate() is None:
+            return math.nan
+        return cmap.local_to_fc(self.link.now())[0] - fc_s
 
     def status(self, severity: str, text: str) -> None:
         if not self.cfg.statustext:

@@ -18,7 +18,15 @@ from rotorloc.companion.mavlink.timesync import MAX_CONSECUTIVE_DEVIATIONS, MAX_
 from rotorloc.sim.mock_fc.server import MockFcConfig, MockFlightController
 from rotorloc.sim.presets import slow_sine
 
-from tests._companion_harness import ToneDevice, make_companion, mock_fc, plan_state, record_stops, wait_until
+from tests._companion_harness import (
+    FixedEstimator,
+    ToneDevice,
+    make_companion,
+    mock_fc,
+    plan_state,
+    record_stops,
+    wait_until,
+)
 
 TIMEOUT_S = 15.0  # generous: the 2-core machine is shared; each wait ends as soon as it holds
 
@@ -206,3 +214,36 @@ def test_a_dead_task_stops_the_rotors_and_exits_non_zero() -> None:
             await fc.close()
 
     run(scenario(), 40)
+
+
+# --- latency cap (issue 17.4) ----------------------------------------------------------------
+
+
+class StarvedEstimator(FixedEstimator):
+    """The plumbing double, 0.6 s a window: a starved CPU's estimator."""
+
+    def estimate(self, signals, phases, azimuth_rad):
+        time.sleep(0.6)
+        return super().estimate(signals, phases, azimuth_rad)
+
+
+def test_a_starved_estimators_stale_fixes_never_reach_the_fc() -> None:
+    """Each fix is > 0.4 s old when it is ready (half a window + 0.6 s): none is sent."""
+
+    async def scenario() -> None:
+        fc = mock_fc()
+        await fc.start()
+        comp = make_companion(fc, ToneDevice(), StarvedEstimator())
+        task = asyncio.create_task(comp.run(install_signals=False))
+        try:
+            await wait_until(lambda: comp.localizer.stats.estimates >= 3, 2 * TIMEOUT_S, f"three estimates {comp.localizer.stats} {plan_state(fc)}")
+            assert comp.publisher.stale >= 3
+            assert comp.publisher.last_age_s > comp.cfg.publish.max_estimate_age_s
+            assert fc.sink.samples == [], "a stale estimate reached the flight controller"
+        finally:
+            comp.stop_event.set()
+            with contextlib.suppress(Exception):
+                await asyncio.wait_for(task, 5.0)
+            await fc.close()
+
+    run(scenario(), 60)

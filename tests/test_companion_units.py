@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from rotorloc.companion.aggregate import Aggregator, azimuth_spread
 from rotorloc.companion.config import ConfigError, LocalizerConfig, PublishConfig, config_from_dict, load_config
+from rotorloc.companion.mavlink.timesync import ClockMapper
 from rotorloc.companion.publisher import Publisher, azimuth_from_yaw, covariance_urt, room_to_ned_matrix
 from rotorloc.companion.resample import resample_at
 from rotorloc.companion.ring import AudioRing
@@ -214,6 +215,13 @@ class _FakeLink:
         self.dialect = load_dialect()
         self.mav = self.dialect.MAVLink(None)
         self.sent = []
+        # The FC clock is the local one + 100 s (a real ClockMapper, fed one exact answer).
+        self.clock_map = ClockMapper()
+        self.clock_map.add_exchange(1.0, 101.0, 1.0)
+        self.local_s = 0.0
+
+    def now(self):
+        return self.local_s
 
     def send(self, msg):
         self.sent.append(msg)
@@ -227,6 +235,7 @@ def test_publisher_sends_rotated_position_and_covariance_and_refuses_unhealthy_f
     f1 = agg.add(10.0, np.array([1.0, 2.0]), 0.0)
     assert not f1.healthy and not pub.vision(f1, 0.0, -1.2)
     f2 = agg.add(10.3, np.array([1.02, 2.0]), 0.5)
+    link.local_s = 10.3 + 0.2 - 100.0  # sent 200 ms after its sample time
     assert f2.healthy and pub.vision(f2, 0.3, -1.2)
     msg = link.sent[-1]
     assert (msg.x, msg.y) == pytest.approx((2.0, 1.01), abs=1e-3)  # north = room y
@@ -234,6 +243,22 @@ def test_publisher_sends_rotated_position_and_covariance_and_refuses_unhealthy_f
     cov = f2.covariance_m2
     assert msg.covariance[0] == pytest.approx(cov[1, 1]) and msg.covariance[6] == pytest.approx(cov[0, 0])
     assert len(covariance_urt(np.eye(2), 1.0)) == 21
+
+
+def test_publisher_never_sends_an_estimate_older_than_the_cap_at_send_time():
+    """A healthy fix 0.41 s old at send time is refused (EKF2_DELAY_MAX 400 ms); 0.39 s is sent."""
+    link = _FakeLink()
+    pub = Publisher(link, PublishConfig())
+    assert pub.cfg.max_estimate_age_s == pytest.approx(0.4)
+    agg = Aggregator(LocalizerConfig(aggregate_min_windows=1))
+    fix = agg.add(50.0, np.array([1.0, 2.0]), 0.0)
+    link.local_s = 50.41 - 100.0
+    assert fix.healthy and not pub.vision(fix, 0.0, -1.2)
+    assert pub.stale == 1 and pub.last_age_s == pytest.approx(0.41) and not link.sent
+    link.local_s = 50.39 - 100.0
+    assert pub.vision(fix, 0.0, -1.2) and len(link.sent) == 1
+    link.clock_map.reset("test")  # FC clock unknown: its age cannot be known, nothing is sent
+    assert not pub.vision(fix, 0.0, -1.2) and pub.stale == 2
 
 
 def test_aggregator_median_resists_an_outlier_and_reports_spread():
