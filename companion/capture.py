@@ -8,6 +8,13 @@ two is tracked as the median of `monotonic() − currentTime` over recent callba
 `capture_task` supervises: no audio for `stall_timeout_s` → the device is lost: the ring
 gets a gap, `on_lost` runs (the daemon stops the modulation), and the stream is reopened
 with back-off until audio flows again (`on_back`, also called when audio first flows).
+
+Nothing that can block runs on the event loop (issue 17.2: a stalled source froze the
+heartbeats, TIMESYNC and the commander there): `source.start` (device search, stream
+open) and `source.stop` (stream abort, a thread join) run in capture's own two threads,
+each bounded by `audio.device_call_timeout_s`. A call that does not return is abandoned
+as failed (a thread cannot be killed); no new call is made while one is still stuck, so a
+hung driver costs two threads, never more, and the loop keeps sending STOP and HEARTBEAT.
 """
 
 from __future__ import annotations
@@ -20,6 +27,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any, Protocol
 
 import numpy as np
@@ -226,6 +234,41 @@ class InProcessSource:
             self._thread = None
 
 
+class DeviceCallHung(RuntimeError):
+    """An audio device call did not return in time (it is left running in its thread)."""
+
+
+class _DeviceCalls:
+    """Device calls off the event loop: two threads, a timeout each, none while one is stuck."""
+
+    def __init__(self, timeout_s: float):
+        self.timeout_s = timeout_s
+        self._pool = ThreadPoolExecutor(2, thread_name_prefix="audio-device")
+        self._stuck: tuple[str, asyncio.Future] | None = None
+
+    async def call(self, what: str, fn: Callable[[], Any]) -> None:
+        if self._stuck is not None:
+            name, fut = self._stuck
+            if not fut.done():
+                raise DeviceCallHung(f"audio device {name}() still has not returned")
+            self._stuck = None
+        fut = asyncio.get_running_loop().run_in_executor(self._pool, fn)
+        try:
+            await asyncio.wait_for(asyncio.shield(fut), self.timeout_s)
+        except TimeoutError:
+            self._stuck = (what, fut)
+            fut.add_done_callback(_log_late_result)
+            raise DeviceCallHung(f"audio device {what}() did not return within {self.timeout_s} s") from None
+
+    def close(self) -> None:
+        self._pool.shutdown(wait=False, cancel_futures=True)
+
+
+def _log_late_result(fut: asyncio.Future) -> None:
+    if not fut.cancelled() and fut.exception() is not None:
+        log.warning("a hung audio device call ended with %r", fut.exception())
+
+
 async def capture_task(
     source: AudioSource,
     ring: AudioRing,
@@ -235,11 +278,19 @@ async def capture_task(
 ) -> None:
     """Run the source; reopen it when audio stops. Cancel to stop (the source is closed)."""
     flowing: bool | None = None  # None: not yet known
+    calls = _DeviceCalls(cfg.device_call_timeout_s)
+
+    async def stop_source() -> None:
+        try:
+            await calls.call("stop", source.stop)
+        except Exception as exc:
+            log.warning("audio close failed: %s", exc)
+
     try:
         while True:
             try:
-                source.start(ring)
-            except Exception as exc:  # PortAudioError, device missing
+                await calls.call("start", lambda: source.start(ring))
+            except Exception as exc:  # PortAudioError, device missing, a hung driver
                 if flowing is not False:
                     flowing = False
                     await _maybe_await(on_lost(f"audio device unavailable: {exc}"))
@@ -257,14 +308,15 @@ async def capture_task(
                     await _maybe_await(on_back())
                 if stalled:
                     break
-            source.stop()
-            ring.mark_gap()
-            if flowing is not False:
+            if flowing is not False:  # the fault first: the STOP must not wait for the device
                 flowing = False
                 await _maybe_await(on_lost(f"no audio for {cfg.stall_timeout_s} s"))
+            await stop_source()
+            ring.mark_gap()
             await asyncio.sleep(cfg.reopen_backoff_s)
     finally:
-        source.stop()
+        await stop_source()
+        calls.close()
 
 
 async def _maybe_await(x: Any) -> None:

@@ -34,6 +34,7 @@ class AudioConfig:
     alsa_config: str | None = None  # ALSA_CONFIG_PATH set before PortAudio loads (tests)
     stall_timeout_s: float = 1.0  # no audio this long → device lost, reopen
     reopen_backoff_s: float = 0.5
+    device_call_timeout_s: float = 3.0  # a device start/stop (in its thread) taking longer: failed
     gap_tolerance_frames: int = 64  # timestamp jump beyond this → a gap
 
 
@@ -179,7 +180,7 @@ def validate(cfg: CompanionConfig) -> CompanionConfig:
     a = cfg.audio
     if a.source not in ("portaudio", "inprocess"):
         raise ConfigError(f"audio.source must be 'portaudio' or 'inprocess', got {a.source!r}")
-    _positive("audio", a, "rate_hz", "block_frames", "ring_seconds", "stall_timeout_s")
+    _positive("audio", a, "rate_hz", "block_frames", "ring_seconds", "stall_timeout_s", "device_call_timeout_s")
     if not a.channel_map or min(a.channel_map) < 0 or len(set(a.channel_map)) != len(a.channel_map):
         raise ConfigError(f"audio.channel_map must list distinct channel indices ≥ 0, got {a.channel_map}")
     m = cfg.modulation

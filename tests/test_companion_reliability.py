@@ -7,11 +7,13 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import math
+import threading
 import time
 
 import numpy as np
 import pytest
 from _mavlink_harness import mock_and_link, run
+from rotorloc.companion.capture import InProcessSource
 from rotorloc.companion.daemon import EXIT_TASK_DIED
 from rotorloc.companion.mavlink.plan_client import PlanClient
 from rotorloc.companion.mavlink.timesync import MAX_CONSECUTIVE_DEVIATIONS, MAX_DRIFT, ClockMapper
@@ -19,6 +21,8 @@ from rotorloc.sim.mock_fc.server import MockFcConfig, MockFlightController
 from rotorloc.sim.presets import slow_sine
 
 from tests._companion_harness import (
+    BLOCK,
+    RATE,
     FixedEstimator,
     ToneDevice,
     make_companion,
@@ -236,7 +240,7 @@ def test_a_starved_estimators_stale_fixes_never_reach_the_fc() -> None:
         comp = make_companion(fc, ToneDevice(), StarvedEstimator())
         task = asyncio.create_task(comp.run(install_signals=False))
         try:
-            await wait_until(lambda: comp.localizer.stats.estimates >= 3, 2 * TIMEOUT_S, f"three estimates {comp.localizer.stats} {plan_state(fc)}")
+            await wait_until(lambda: comp.localizer.stats.estimates >= 3, 2 * TIMEOUT_S, "three estimates")
             assert comp.publisher.stale >= 3
             assert comp.publisher.last_age_s > comp.cfg.publish.max_estimate_age_s
             assert fc.sink.samples == [], "a stale estimate reached the flight controller"
@@ -244,6 +248,94 @@ def test_a_starved_estimators_stale_fixes_never_reach_the_fc() -> None:
             comp.stop_event.set()
             with contextlib.suppress(Exception):
                 await asyncio.wait_for(task, 5.0)
+            await fc.close()
+
+    run(scenario(), 60)
+
+
+# --- nothing blocks the safety path (issue 17.2) ----------------------------------------------
+
+
+class HangingSource:
+    """In-process microphones whose driver can hang: `hang()` stops the audio (a read that
+    never returns), makes stop() block for 4 s (beyond the daemon's 3 s device-call timeout)
+    and every later start() block until `release()`."""
+
+    name = "hanging"
+
+    def __init__(self, device: ToneDevice):
+        self.inner = InProcessSource(device.render, RATE, BLOCK)
+        self.hung = threading.Event()
+        self.released = threading.Event()
+        self.calls: list[str] = []
+
+    def hang(self) -> None:
+        self.inner.render = self._block
+        self.hung.set()
+
+    def _block(self, host_s: float, n: int):
+        self.released.wait(30.0)
+        raise OSError("driver released")
+
+    def release(self) -> None:
+        self.released.set()
+
+    def start(self, ring) -> None:
+        self.calls.append("start")
+        if self.hung.is_set():
+            self.released.wait(30.0)
+        self.inner.start(ring)
+
+    def stop(self) -> None:
+        self.calls.append("stop")
+        if self.hung.is_set():
+            self.released.wait(4.0)
+        self.inner.stop()
+
+
+def _record_companion_traffic(fc) -> list[tuple[str, float]]:
+    seen: list[tuple[str, float]] = []
+    orig = fc._handle
+
+    def handle(msg, addr):
+        seen.append((msg.get_type(), time.monotonic()))
+        orig(msg, addr)
+
+    fc._handle = handle
+    return seen
+
+
+def test_a_hung_audio_driver_never_stops_heartbeats_or_the_stop() -> None:
+    """Audio read, stop and start all hang: the daemon still stops the plan itself (before the
+    FC watchdog), and HEARTBEAT and TIMESYNC keep flowing while the driver is stuck."""
+
+    async def scenario() -> None:
+        fc = mock_fc()
+        await fc.start()
+        comp = make_companion(fc, ToneDevice())
+        source = HangingSource(ToneDevice())
+        comp.source = source
+        task = asyncio.create_task(comp.run(install_signals=False))
+        try:
+            await wait_until(lambda: plan_state(fc) == "ACTIVE", TIMEOUT_S, "modulation to start")
+            stops, traffic = record_stops(fc), _record_companion_traffic(fc)
+            t_hang = time.monotonic()
+            source.hang()
+            await wait_until(lambda: stops, TIMEOUT_S, "the daemon's STOP")
+            await wait_until(lambda: source.calls.count("start") >= 2, TIMEOUT_S, "a reopen attempt")
+            await asyncio.sleep(2.0)  # start() is stuck in its thread all along
+            assert fc.contract.watchdog_trips == 0, "the FC watchdog stopped the plan, not the daemon"
+            assert stops[0] - t_hang < 1.0 + comp.cfg.audio.stall_timeout_s
+            beats = [t for m, t in traffic if m == "HEARTBEAT" and t > stops[0]]
+            syncs = [t for m, t in traffic if m == "TIMESYNC" and t > stops[0]]
+            assert len(beats) >= 3 and max(np.diff(beats)) < 2.0, np.diff(beats)
+            assert len(syncs) >= 5
+            assert not task.done(), "the daemon died"
+        finally:
+            source.release()
+            comp.stop_event.set()
+            with contextlib.suppress(Exception):
+                await asyncio.wait_for(task, 10.0)
             await fc.close()
 
     run(scenario(), 60)
