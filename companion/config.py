@@ -36,6 +36,11 @@ class AudioConfig:
     reopen_backoff_s: float = 0.5
     device_call_timeout_s: float = 3.0  # a device start/stop (in its thread) taking longer: failed
     gap_tolerance_frames: int = 64  # timestamp jump beyond this → a gap
+    # Raw-sample checks of each window (companion.windows.check_capture), before any estimator.
+    full_scale: float = 1.0  # the device's largest sample magnitude (PortAudio float32: 1.0)
+    clip_level: float = 0.99  # |x| ≥ this × full_scale counts as a clipped sample
+    max_clipped_fraction: float = 0.001  # more clipped samples than this in a channel: refused
+    max_dc_fraction: float = 0.1  # a channel's mean beyond this × full_scale: DC offset/saturation
 
 
 @dataclass
@@ -181,6 +186,7 @@ def validate(cfg: CompanionConfig) -> CompanionConfig:
     if a.source not in ("portaudio", "inprocess"):
         raise ConfigError(f"audio.source must be 'portaudio' or 'inprocess', got {a.source!r}")
     _positive("audio", a, "rate_hz", "block_frames", "ring_seconds", "stall_timeout_s", "device_call_timeout_s")
+    _positive("audio", a, "full_scale", "clip_level", "max_clipped_fraction", "max_dc_fraction")
     if not a.channel_map or min(a.channel_map) < 0 or len(set(a.channel_map)) != len(a.channel_map):
         raise ConfigError(f"audio.channel_map must list distinct channel indices ≥ 0, got {a.channel_map}")
     m = cfg.modulation

@@ -27,7 +27,7 @@ from rotorloc.companion.publisher import Publisher, azimuth_from_yaw
 from rotorloc.companion.resample import kernel_half_width_s, resample_at
 from rotorloc.companion.ring import AudioRing
 from rotorloc.companion.telemetry import Telemetry
-from rotorloc.companion.windows import Window, WindowRejected, check_audio, window_phases
+from rotorloc.companion.windows import Window, WindowRejected, check_audio, check_capture, window_phases
 
 log = logging.getLogger("rotorloc.localizer")
 WINDOW_SAMPLES = 1025
@@ -177,6 +177,7 @@ class LocalizerTask:
         block, gap = got
         if gap:
             raise WindowRejected("audio gap")
+        check_capture(block, self.cfg.audio)  # clipping, DC/saturation, a dead mic (raw samples)
         t_in0 = self.ring.time_of_frame(f0)
         signals = resample_at(block, self.ring.rate_hz, t_in0, t_out, self.rate)  # (M, T)
         check_audio(signals)

@@ -26,9 +26,11 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from rotorloc.companion.config import AudioConfig
 from rotorloc.companion.telemetry import RotorSample, wrap_pi
 
 MAX_RESIDUAL_RAD = 0.1  # phase-noise std is ~0.002 rad; 0.1 rad means the plan is not followed
+FLAT_FRACTION = 1e-6  # a channel's std below this × full scale carries no sound (24-bit LSB ≈ 1.2e-7)
 
 
 class WindowRejected(Exception):
@@ -77,6 +79,26 @@ def window_phases(
     const = wrap_pi(coef[0] + (coef[1] - d) * 0.5 * period_s)
     phases = plan_realized + const[:, None]
     return phases, rms, d
+
+
+def check_capture(block: np.ndarray, audio: AudioConfig) -> None:
+    """Raw device samples (n, C) of a window, before resampling (which would round a clipped
+    flat top): refuse clipping, a DC offset or a rail-stuck channel, and a dead channel —
+    whatever the estimator would make of them (issue 17.6: only the physics estimator's χ²
+    test refused clipped audio)."""
+    fs = audio.full_scale
+    mag = np.abs(block)
+    clipped = np.mean(mag >= audio.clip_level * fs, axis=0)  # (C,)
+    worst = int(np.argmax(clipped))
+    if clipped[worst] > audio.max_clipped_fraction:
+        raise WindowRejected(f"audio clipped (mic {worst}: {100 * clipped[worst]:.2f} % of samples at full scale)")
+    dc = np.abs(np.mean(block, axis=0)) / fs  # (C,)
+    worst = int(np.argmax(dc))
+    if dc[worst] > audio.max_dc_fraction:
+        raise WindowRejected(f"audio DC offset or saturated (mic {worst}: mean {dc[worst]:.2f} of full scale)")
+    flat = np.std(block, axis=0) < FLAT_FRACTION * fs
+    if np.any(flat) and not np.all(flat):  # all flat is check_audio's "all zeros"
+        raise WindowRejected(f"audio channel flat (mic {int(np.argmax(flat))}: dead or stuck)")
 
 
 def check_audio(signals: np.ndarray) -> None:

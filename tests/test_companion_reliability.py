@@ -14,9 +14,11 @@ import numpy as np
 import pytest
 from _mavlink_harness import mock_and_link, run
 from rotorloc.companion.capture import InProcessSource
+from rotorloc.companion.config import AudioConfig
 from rotorloc.companion.daemon import EXIT_TASK_DIED
 from rotorloc.companion.mavlink.plan_client import PlanClient
 from rotorloc.companion.mavlink.timesync import MAX_CONSECUTIVE_DEVIATIONS, MAX_DRIFT, ClockMapper
+from rotorloc.companion.windows import WindowRejected, check_capture
 from rotorloc.sim.mock_fc.server import MockFcConfig, MockFlightController
 from rotorloc.sim.presets import slow_sine
 
@@ -336,6 +338,58 @@ def test_a_hung_audio_driver_never_stops_heartbeats_or_the_stop() -> None:
             comp.stop_event.set()
             with contextlib.suppress(Exception):
                 await asyncio.wait_for(task, 10.0)
+            await fc.close()
+
+    run(scenario(), 60)
+
+
+# --- clipping and saturation (issue 17.6) -------------------------------------------------------
+
+
+def _tone(n: int = 4096, amp: float = 0.3) -> np.ndarray:
+    t = np.arange(n) / RATE
+    return (amp * np.sin(2 * np.pi * 141.0 * t)[:, None] * np.ones(8)).astype(np.float32)  # (n, 8)
+
+
+def test_raw_window_checks_refuse_clipping_dc_and_a_dead_mic_and_pass_clean_audio() -> None:
+    audio = AudioConfig()
+    check_capture(_tone(amp=0.98), audio)  # loud but below the clip level: accepted
+    clipped = _tone()
+    clipped[:, 3] = np.clip(4 * clipped[:, 3], -1.0, 1.0)  # mic 3 driven 4× into the rails
+    with pytest.raises(WindowRejected, match=r"audio clipped \(mic 3: [1-9]\d\.\d\d % of samples"):
+        check_capture(clipped, audio)
+    dc = _tone(amp=0.05)
+    dc[:, 5] += 0.4  # a biased preamp, or a channel stuck near a rail
+    with pytest.raises(WindowRejected, match=r"DC offset or saturated \(mic 5: mean 0\.40"):
+        check_capture(dc, audio)
+    dead = _tone()
+    dead[:, 6] = 0.0
+    with pytest.raises(WindowRejected, match=r"channel flat \(mic 6"):
+        check_capture(dead, audio)
+
+
+class ClippingDevice(ToneDevice):
+    """The harness's tones driven 30× into the converter's rails."""
+
+    def render(self, host_s: float, n: int) -> np.ndarray:
+        return np.clip(30 * super().render(host_s, n), -1.0, 1.0)
+
+
+def test_clipped_audio_is_refused_before_an_estimator_that_accepts_everything() -> None:
+    async def scenario() -> None:
+        fc = mock_fc()
+        await fc.start()
+        est = FixedEstimator()  # answers "ok" to any window
+        comp = make_companion(fc, ClippingDevice(), est)
+        task = asyncio.create_task(comp.run(install_signals=False))
+        try:
+            rejected = comp.localizer.stats.rejected
+            await wait_until(lambda: rejected["audio clipped"] >= 3, 2 * TIMEOUT_S, "windows refused as clipped")
+            assert est.calls == 0 and comp.localizer.stats.published == 0 and fc.sink.samples == []
+        finally:
+            comp.stop_event.set()
+            with contextlib.suppress(Exception):
+                await asyncio.wait_for(task, 5.0)
             await fc.close()
 
     run(scenario(), 60)
