@@ -27,6 +27,7 @@ import dataclasses
 import json
 import math
 import os
+import shutil
 import signal
 import sys
 import time
@@ -58,6 +59,7 @@ JACK_PERIOD = 4096  # frames per JACK cycle: long enough to ride out GIL stalls 
 # above this load per core it published 0–3 estimates a minute where the in-process source
 # published 25 (benchmarks/RESULTS.md), so `auto` falls back, saying so.
 JACK_MAX_LOAD_PER_CORE = 2.5
+RRD_MIN_FREE_BYTES = 8 << 20  # less left beside the .rrd after the run: a write may have failed
 DEMO_SCRIPT = "hover:3;yaw:90:20;hover:2;move:1.8,3.0,1.2:4;hover:2;yaw:-30:20;hover:2"
 
 
@@ -332,11 +334,39 @@ def print_summary(summary: dict[str, Any], rrd: str | None) -> None:
         print(f"  live view recording                  {rrd}  (rerun {rrd})")
 
 
+def recording_problem(path: Path) -> str | None:
+    """Why the .rrd at `path` cannot be announced as the recording, or None. rerun writes in
+    the background and logs a failed write instead of raising, so a disk that filled up
+    (issue 17.7: a truncated .rrd was announced and the demo exited 0) is seen from the
+    disk: no file, or less than `RRD_MIN_FREE_BYTES` left beside it."""
+    if not path.is_file() or path.stat().st_size == 0:
+        return f"no recording was written to {path}"
+    free = shutil.disk_usage(path.parent).free
+    if free < RRD_MIN_FREE_BYTES:
+        return f"the disk holding {path} is full ({free / 1e6:.1f} MB left): the recording is likely truncated"
+    return None
+
+
+def report(summary: dict[str, Any], opts: DemoOptions) -> int:
+    """Print the summary, keep it in out/demo_summary.json; 0 only when estimates were
+    published and the recording (with --view save) is whole."""
+    rrd = opts.rrd if opts.view == "save" else None
+    problem = recording_problem(Path(rrd)) if rrd else None
+    if problem:
+        print(f"rotorloc demo: error: {problem}", file=sys.stderr)
+        summary["recording_problem"] = problem
+    print_summary(summary, None if problem else rrd)
+    try:
+        Path("out").mkdir(exist_ok=True)
+        Path("out/demo_summary.json").write_text(json.dumps(summary, indent=2, default=str))
+    except OSError as exc:
+        print(f"rotorloc demo: error: out/demo_summary.json not written ({exc.strerror or exc})", file=sys.stderr)
+        return 1
+    return 0 if summary["estimates_published"] > 0 and problem is None else 1
+
+
 def main(opts: DemoOptions) -> int:
     if opts.view == "save":
         Path(opts.rrd).parent.mkdir(parents=True, exist_ok=True)
     summary = asyncio.run(run_demo(opts))
-    print_summary(summary, opts.rrd if opts.view == "save" else None)
-    Path("out").mkdir(exist_ok=True)
-    Path("out/demo_summary.json").write_text(json.dumps(summary, indent=2, default=str))
-    return 0 if summary["estimates_published"] > 0 else 1
+    return report(summary, opts)

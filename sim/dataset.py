@@ -10,13 +10,22 @@ Shards are written as `<out>.shards/shard-KKKKK-of-NNNNN.h5` via a temporary fil
 atomic rename, so a shard file exists only when complete: an interrupted run restarts
 where it stopped, and independent workers (one per `torchrun` rank or batch-array task,
 `--rank/--world-size` or $RANK/$WORLD_SIZE) take shards k ≡ rank (mod world size).
+
+A full disk (issue 17.7: h5py's errno 28 ended in a segfault) is a `DatasetWriteError`
+naming the file: a shard is built in memory and written with plain file I/O (fsync, then
+the rename), so a failed write is an ordinary OSError and its temporary file is removed;
+the merge checks the free space first. Temporary files of killed writers
+(`*.tmp<pid>` whose process is gone) are removed when a writer starts.
 """
 
 from __future__ import annotations
 
 import argparse
+import io
 import json
 import os
+import shutil
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -54,13 +63,40 @@ def pose_grid(scene: Scene, spec: GridSpec) -> np.ndarray:
     return poses
 
 
+class DatasetWriteError(RuntimeError):
+    """A dataset file could not be written (disk full, permissions); nothing partial is left."""
+
+
+def _failed(path: Path, tmp: Path, exc: OSError) -> DatasetWriteError:
+    tmp.unlink(missing_ok=True)
+    return DatasetWriteError(f"cannot write {path}: {exc.strerror or exc} (errno {exc.errno}); nothing was left")
+
+
+def remove_stale_tmp(directory: Path) -> list[Path]:
+    """Remove `*.tmp<pid>` files in `directory` whose writer process no longer exists."""
+    removed = []
+    for p in directory.glob("*.tmp*"):
+        pid = p.name.rsplit(".tmp", 1)[1]
+        if not pid.isdigit() or int(pid) == os.getpid():
+            continue
+        try:
+            os.kill(int(pid), 0)
+        except ProcessLookupError:
+            p.unlink(missing_ok=True)
+            removed.append(p)
+        except PermissionError:  # alive, another user's
+            pass
+    return removed
+
+
 def _write(
     path: Path, signals: np.ndarray, poses: np.ndarray, phases: np.ndarray | None, scene: Scene, meta: dict
 ) -> None:
     from rotorloc.sim.config import scene_to_dict
 
     tmp = path.with_name(path.name + f".tmp{os.getpid()}")
-    with h5py.File(tmp, "w") as f:
+    buf = io.BytesIO()
+    with h5py.File(buf, "w") as f:
         f.create_dataset("signals", data=signals, chunks=(min(256, max(1, len(signals))), *signals.shape[1:]))
         f.create_dataset("poses", data=poses)
         f.create_dataset(
@@ -75,7 +111,14 @@ def _write(
         f.attrs["config"] = json.dumps(scene_to_dict(scene))
         for k, v in meta.items():
             f.attrs[k] = v if isinstance(v, (str, int, float)) else json.dumps(v)
-    os.replace(tmp, path)
+    try:
+        with tmp.open("wb") as out:
+            out.write(buf.getbuffer())
+            out.flush()
+            os.fsync(out.fileno())
+        os.replace(tmp, path)
+    except OSError as exc:
+        raise _failed(path, tmp, exc) from None
 
 
 def shard_paths(out: Path, n_shards: int) -> list[Path]:
@@ -109,6 +152,7 @@ def write_shards(
     n_shards = -(-len(poses) // shard_size)
     paths = shard_paths(out, n_shards)
     paths[0].parent.mkdir(parents=True, exist_ok=True)
+    remove_stale_tmp(paths[0].parent)
     mine = [k for k in range(n_shards) if k % world_size == rank and not paths[k].exists()]
     st = scene.tensors(dtype, compiled=compiled)
     ph = None if phases is None else phases.to(dtype)
@@ -155,7 +199,22 @@ def merge_shards(out: Path, n_shards: int) -> Path:
     for p in paths:
         with h5py.File(p, "r") as f:
             total += f["poses"].shape[0]
-    tmp = out.with_name(out.name + ".tmp")
+    tmp = out.with_name(out.name + f".tmp{os.getpid()}")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    remove_stale_tmp(out.parent)
+    need = sum(p.stat().st_size for p in paths)
+    free = shutil.disk_usage(out.parent).free
+    if free < need:
+        raise DatasetWriteError(f"cannot write {out}: {free / 1e6:.0f} MB free, the merge needs {need / 1e6:.0f} MB")
+    try:
+        _merge_into(tmp, paths, total, m, t, dt, phases, src, attrs)
+        os.replace(tmp, out)
+    except OSError as exc:
+        raise _failed(out, tmp, exc) from None
+    return out
+
+
+def _merge_into(tmp: Path, paths: list[Path], total: int, m: int, t: int, dt, phases, src: dict, attrs: dict) -> None:
     with h5py.File(tmp, "w") as g:
         sig = g.create_dataset("signals", (total, m, t), dtype=dt, chunks=(min(256, total), m, t))
         pos = g.create_dataset("poses", (total, 3), dtype=np.float64)
@@ -173,8 +232,6 @@ def merge_shards(out: Path, n_shards: int) -> Path:
         for k, v in attrs.items():
             if k not in ("shard", "n_shards"):
                 g.attrs[k] = v
-    os.replace(tmp, out)
-    return out
 
 
 class PoseDataset(torch.utils.data.Dataset):
@@ -216,7 +273,11 @@ def dataset_command(args: argparse.Namespace) -> int:
     out = Path(args.out)
     n_shards = -(-len(poses) // args.shard_size)
     if args.merge:
-        merge_shards(out, n_shards)
+        try:
+            merge_shards(out, n_shards)
+        except DatasetWriteError as exc:
+            print(f"rotorloc sim dataset: error: {exc}", file=sys.stderr)
+            return 1
         print(f"merged {n_shards} shards into {out}")
         return 0
     rank = args.rank if args.rank is not None else int(os.environ.get("RANK", 0))
@@ -229,12 +290,20 @@ def dataset_command(args: argparse.Namespace) -> int:
         "grid": {"n_side": spec.n_side, "n_azimuth": spec.n_azimuth, "margin_m": spec.margin_m},
         "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }
-    written = write_shards(
-        scene, poses, out, phases, args.shard_size, rank, world, dtype, meta, compiled=args.compile, grid=spec
-    )
+    try:
+        written = write_shards(
+            scene, poses, out, phases, args.shard_size, rank, world, dtype, meta, compiled=args.compile, grid=spec
+        )
+    except DatasetWriteError as exc:
+        print(f"rotorloc sim dataset: error: {exc}", file=sys.stderr)
+        return 1
     print(f"rank {rank}/{world}: wrote {len(written)} shard(s) of {n_shards} in {time.perf_counter() - t0:.1f} s")
     if world == 1:
-        merge_shards(out, n_shards)
+        try:
+            merge_shards(out, n_shards)
+        except DatasetWriteError as exc:
+            print(f"rotorloc sim dataset: error: {exc}", file=sys.stderr)
+            return 1
         print(f"wrote {out}: {len(poses)} poses")
     return 0
 

@@ -48,15 +48,18 @@ def test_corrupt_checkpoint_is_reported_not_loaded(run_dir, tmp_path):
 
     bad = tmp_path / "bad"
     shutil.copytree(run_dir, bad)
-    data = bytearray((bad / "checkpoint.safetensors").read_bytes())
-    data[-10] ^= 0xFF
-    (bad / "checkpoint.safetensors").write_bytes(bytes(data))
+    tensor_files = sorted(bad.glob("*.safetensors"))  # the plain name and the committed one
+    for f in tensor_files:
+        data = bytearray(f.read_bytes())
+        data[-10] ^= 0xFF
+        f.write_bytes(bytes(data))
     with pytest.raises(CheckpointError, match="corrupt: SHA-256"):
         read_checkpoint(bad)
     (bad / "checkpoint.json").write_text("{not json")
     with pytest.raises(CheckpointError, match="not valid JSON"):
         read_checkpoint(bad)
-    (bad / "checkpoint.safetensors").unlink()
+    for f in tensor_files:
+        f.unlink()
     with pytest.raises(CheckpointError, match="checkpoint.safetensors is missing"):
         read_checkpoint(bad)
 

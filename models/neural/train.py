@@ -284,6 +284,10 @@ def train(
         raise ValueError(f"{out} already holds a checkpoint: pass --resume, or another --out")
     elif cfg.init_from:
         initialize_from(Path(cfg.init_from), cfg, joint)
+    if rank == 0:  # a full disk is found now, not at the first checkpoint an epoch later
+        tensors, _ = _tensors(joint, opt)
+        moments = 2 * sum(p.numel() * p.element_size() for g in opt.param_groups for p in g["params"])  # Adam
+        ckpt.ensure_free_space(out, ckpt.checkpoint_bytes(tensors) + (0 if opt.state else moments))
     model: nn.Module = joint
     if world > 1:
         model = nn.parallel.DistributedDataParallel(joint, find_unused_parameters=True)
