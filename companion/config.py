@@ -100,6 +100,18 @@ class ViewConfig:
 
 
 @dataclass
+class SchedConfig:
+    """CPU shares on a loaded machine (issue 17.5). The daemon (link, capture, commander: the
+    real-time parts) asks for `nice`; the estimator's worker process then drops to
+    `estimator_nice`, so a slow window never delays a heartbeat or a STOP. A negative nice
+    needs CAP_SYS_NICE (systemd: Nice= or AmbientCapabilities=CAP_SYS_NICE); without it the
+    daemon says so and runs at the priority it got."""
+
+    nice: int = -5
+    estimator_nice: int = 0
+
+
+@dataclass
 class CompanionConfig:
     link: LinkConfig
     audio: AudioConfig = field(default_factory=AudioConfig)
@@ -108,6 +120,7 @@ class CompanionConfig:
     publish: PublishConfig = field(default_factory=PublishConfig)
     log: LogConfig = field(default_factory=LogConfig)
     view: ViewConfig = field(default_factory=ViewConfig)
+    sched: SchedConfig = field(default_factory=SchedConfig)
 
 
 _SECTIONS = {
@@ -118,6 +131,7 @@ _SECTIONS = {
     "publish": PublishConfig,
     "log": LogConfig,
     "view": ViewConfig,
+    "sched": SchedConfig,
 }
 
 
@@ -217,6 +231,9 @@ def validate(cfg: CompanionConfig) -> CompanionConfig:
         raise ConfigError(f"publish.origin_ned_m must be [north, east], got {cfg.publish.origin_ned_m}")
     if cfg.log.level.upper() not in ("DEBUG", "INFO", "WARNING", "ERROR"):
         raise ConfigError(f"log.level must be DEBUG, INFO, WARNING or ERROR, got {cfg.log.level!r}")
+    for name in ("nice", "estimator_nice"):
+        if not -20 <= getattr(cfg.sched, name) <= 19:
+            raise ConfigError(f"sched.{name} must be -20..19, got {getattr(cfg.sched, name)}")
     v = cfg.view
     if v.mode not in ("none", "spawn", "web", "save"):
         raise ConfigError(f"view.mode must be none, spawn, web or save, got {v.mode!r}")

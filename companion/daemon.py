@@ -21,10 +21,12 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import os
 import signal
 import time
 from typing import Any
 
+import numpy as np
 import torch
 from rotorloc.companion.capture import AudioSource, InProcessSource, PortAudioSource, capture_task
 from rotorloc.companion.commander import ModulationCommander
@@ -41,6 +43,40 @@ from rotorloc.sim.config import load_scene
 
 log = logging.getLogger("rotorloc.daemon")
 EXIT_TASK_DIED = 4
+KEEP_UP_WINDOWS = 5  # median estimator time over this many recent windows
+
+
+def raise_priority(nice: int) -> bool:
+    """Ask for `nice` for this process (its threads: link, capture, commander); False, said
+    plainly, when not permitted."""
+    if os.getpriority(os.PRIO_PROCESS, 0) <= nice:
+        return True
+    try:
+        os.setpriority(os.PRIO_PROCESS, 0, nice)
+    except PermissionError:
+        log.warning(
+            "cannot raise the daemon's priority to nice %d (needs CAP_SYS_NICE; systemd: Nice=%d): "
+            "on a loaded machine heartbeats and windows may be late",
+            nice,
+            nice,
+        )
+        return False
+    return True
+
+
+def keep_up_problem(estimate_s: list[float], period_s: float, late: int) -> str | None:
+    """Why this machine cannot keep up, or None: the estimator's recent median time per
+    window against the plan period (a window per period), with the windows skipped as late."""
+    if len(estimate_s) < KEEP_UP_WINDOWS:
+        return None
+    need = float(np.median(estimate_s[-KEEP_UP_WINDOWS:]))
+    if need <= period_s:
+        return None
+    load, cores = os.getloadavg()[0], os.cpu_count() or 1
+    return (
+        f"this machine cannot keep up: the estimator needs {need:.2f} s a window, a window comes every "
+        f"{period_s:.2f} s ({late} skipped as late; load average {load:.1f} on {cores} cores)"
+    )
 
 
 class Companion:
@@ -55,6 +91,7 @@ class Companion:
         estimator: Any = None,
     ):
         self.cfg = cfg
+        raise_priority(cfg.sched.nice)
         self.scene = load_scene(cfg.localizer.scene)
         # Load the estimator first: a corrupt checkpoint must stop us before anything flies.
         loc = cfg.localizer
@@ -62,7 +99,7 @@ class Companion:
             self.estimator: Any = ThreadEstimator(estimator, self.scene.tensors(torch.float64))
         else:
             load_estimator(loc.estimator, self.scene, loc.checkpoint)  # raises EstimatorLoadError
-            self.estimator = ProcessEstimator(loc.estimator, loc.scene, loc.checkpoint)
+            self.estimator = ProcessEstimator(loc.estimator, loc.scene, loc.checkpoint, cfg.sched.estimator_nice)
         self.link = FlightControllerLink(cfg.link)
         self.telem = Telemetry()
         a = cfg.audio
@@ -121,6 +158,7 @@ class Companion:
         """Link state changes → fault + STATUSTEXT; periodic structured health log."""
         was_connected = False
         last_log = 0.0
+        behind: str | None = None
         while True:
             up = self.link.connected
             if up != was_connected:
@@ -137,6 +175,14 @@ class Companion:
             if now - last_log > 5.0:
                 last_log = now
                 s = self.localizer.stats
+                problem = keep_up_problem(list(s.estimate_s), self.commander.plan.period_s, s.rejected["late"])
+                if (problem is None) != (behind is None):
+                    if problem:
+                        log.warning("%s", problem)
+                        self.publisher.status("WARNING", "rotorloc: CPU cannot keep up")
+                    else:
+                        log.info("the estimator keeps up again")
+                behind = problem
                 log.info(
                     "health",
                     extra={

@@ -10,6 +10,7 @@ import asyncio
 import contextlib
 import math
 import multiprocessing
+import os
 from concurrent.futures import ProcessPoolExecutor
 from typing import Any
 
@@ -21,9 +22,13 @@ ROOM_MARGIN_M = 0.9144  # the microphone ring's radius: the body must fit inside
 Result = tuple[np.ndarray, bool, float, str]  # position (2,), ok, alignment offset δ̂ (s) or NaN, why not ok
 
 
-def _init(name: str, scene: str, checkpoint: str | None) -> None:
+def _init(name: str, scene: str, checkpoint: str | None, nice: int | None = None) -> None:
     global _ESTIMATOR, _TENSORS
     import torch
+
+    if nice is not None:  # below the daemon's real-time parts (config.SchedConfig)
+        with contextlib.suppress(PermissionError):
+            os.setpriority(os.PRIO_PROCESS, 0, max(nice, os.getpriority(os.PRIO_PROCESS, 0)))
     from rotorloc.companion.estimator import load_estimator
     from rotorloc.sim.config import load_scene
 
@@ -108,10 +113,12 @@ def _estimate(signals: np.ndarray, phases: np.ndarray, azimuth_rad: float, start
 class ProcessEstimator:
     """`await worker.estimate(signals (M, T), phases (R, N), azimuth)` in a worker process."""
 
-    def __init__(self, name: str, scene: str, checkpoint: str | None):
+    def __init__(self, name: str, scene: str, checkpoint: str | None, nice: int | None = None):
         self.name = name
         ctx = multiprocessing.get_context("spawn")
-        self._pool = ProcessPoolExecutor(1, mp_context=ctx, initializer=_init, initargs=(name, scene, checkpoint))
+        self._pool = ProcessPoolExecutor(
+            1, mp_context=ctx, initializer=_init, initargs=(name, scene, checkpoint, nice)
+        )
         self._ready = self._pool.submit(_ping)  # start the worker (load, warm-up) now, not at the first window
 
     @property

@@ -9,7 +9,7 @@ from collections.abc import Callable
 import numpy as np
 import torch
 from rotorloc.companion.capture import InProcessSource
-from rotorloc.companion.config import AudioConfig, CompanionConfig, LocalizerConfig, ModulationConfig
+from rotorloc.companion.config import AudioConfig, CompanionConfig, LocalizerConfig, ModulationConfig, SchedConfig
 from rotorloc.companion.daemon import Companion
 from rotorloc.companion.mavlink.link import LinkConfig
 from rotorloc.models.harness import Estimate
@@ -59,6 +59,7 @@ def companion_config(port: int) -> CompanionConfig:
         ),
         modulation=ModulationConfig(retry_after_fault_s=0.3),
         localizer=LocalizerConfig(aggregate_min_windows=1),
+        sched=SchedConfig(nice=0),  # the test machine is shared: no raised priority in tests
     )
 
 

@@ -15,7 +15,7 @@ import pytest
 from _mavlink_harness import mock_and_link, run
 from rotorloc.companion.capture import InProcessSource
 from rotorloc.companion.config import AudioConfig
-from rotorloc.companion.daemon import EXIT_TASK_DIED
+from rotorloc.companion.daemon import EXIT_TASK_DIED, keep_up_problem
 from rotorloc.companion.mavlink.plan_client import PlanClient
 from rotorloc.companion.mavlink.timesync import MAX_CONSECUTIVE_DEVIATIONS, MAX_DRIFT, ClockMapper
 from rotorloc.companion.windows import WindowRejected, check_capture
@@ -393,3 +393,15 @@ def test_clipped_audio_is_refused_before_an_estimator_that_accepts_everything() 
             await fc.close()
 
     run(scenario(), 60)
+
+
+# --- a machine that cannot keep up (issue 17.5) ------------------------------------------------
+
+
+def test_the_daemon_says_plainly_when_the_estimator_cannot_keep_up() -> None:
+    period = 0.34
+    assert keep_up_problem([0.1] * 8, period, 0) is None
+    assert keep_up_problem([3.6] * 4, period, 9) is None  # too few windows to judge
+    why = keep_up_problem([0.1, 3.6, 3.7, 54.0, 3.9, 4.0], period, 9)
+    assert why is not None and "cannot keep up" in why
+    assert "needs 3.90 s a window, a window comes every 0.34 s (9 skipped as late" in why
