@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import numpy as np
 import pytest
 from rotorloc.companion.mavlink.rate_limit import TokenBucket
-from rotorloc.companion.mavlink.timesync import ClockMapper
+from rotorloc.companion.mavlink.timesync import MAX_DRIFT, ClockMapper
 from rotorloc.companion.mavlink.urls import parse_url
 from rotorloc.sim.mavlink_dialect.params_wire import (
     MAV_PARAM_TYPE_INT32,
@@ -57,7 +56,7 @@ def test_clock_mapper_refuses_before_sync_and_bad_samples() -> None:
         cm.add_exchange(1.0, 5.0, 0.5)
     cm.add_exchange(0.0, 7.0, 0.001)
     est = cm.estimate()
-    assert est is not None and est.drift_sigma == math.inf
+    assert est is not None and est.drift_sigma == MAX_DRIFT  # one answer: the drift is known only to its bound
 
 
 def test_token_bucket_limits_rate_and_burst() -> None:

@@ -100,7 +100,8 @@ class ClockMapper:
             assert est is not None
             if fc_s < last_fc and mid >= last_mid:
                 self.reset(f"flight-controller clock went backwards by {last_fc - fc_s:.3f} s (reboot)")
-            elif abs(fc_s - mid - est.fc_minus_local(mid)[0]) > MAX_DEVIATION_S + 0.5 * rtt:
+            elif abs(fc_s - mid - (pred := est.fc_minus_local(mid))[0]) > MAX_DEVIATION_S + 0.5 * rtt + 3 * pred[1]:
+                # (the fit's own σ counts: a young fit's drift, clamped or not, extrapolates loosely)
                 self._deviations += 1
                 if self._deviations < MAX_CONSECUTIVE_DEVIATIONS:
                     return  # an outlier until proven otherwise: not fitted
@@ -140,7 +141,7 @@ class ClockMapper:
         if n == 1 or np.ptp(local) <= 0:
             off = float(np.average(diff, weights=w))
             return ClockEstimate(
-                off, 0.0, float(1 / math.sqrt(w.sum())), math.inf, 0.0, ref, n, rtt_med
+                off, 0.0, float(1 / math.sqrt(w.sum())), MAX_DRIFT, 0.0, ref, n, rtt_med  # the bound as σ
             )
         x = np.stack([np.ones(n), local - ref], axis=1)  # (N, 2)
         xtw = x.T * w
