@@ -11,10 +11,11 @@ with back-off until audio flows again (`on_back`, also called when audio first f
 
 Nothing that can block runs on the event loop (issue 17.2: a stalled source froze the
 heartbeats, TIMESYNC and the commander there): `source.start` (device search, stream
-open) and `source.stop` (stream abort, a thread join) run in capture's own two threads,
-each bounded by `audio.device_call_timeout_s`. A call that does not return is abandoned
-as failed (a thread cannot be killed); no new call is made while one is still stuck, so a
-hung driver costs two threads, never more, and the loop keeps sending STOP and HEARTBEAT.
+open) and `source.stop` (stream abort, a thread join) run in a daemon thread each,
+bounded by `audio.device_call_timeout_s`. A call that does not return is abandoned as
+failed (a thread cannot be killed; a daemon thread does not hold up the exit); no new call
+is made while one is still stuck, so a hung driver costs one thread, never more, and the
+loop keeps sending STOP and HEARTBEAT.
 """
 
 from __future__ import annotations
@@ -27,7 +28,6 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
 from typing import Any, Protocol
 
 import numpy as np
@@ -238,12 +238,33 @@ class DeviceCallHung(RuntimeError):
     """An audio device call did not return in time (it is left running in its thread)."""
 
 
+def _in_daemon_thread(fn: Callable[[], Any]) -> asyncio.Future:
+    """`fn()` in a daemon thread (a pool's threads are joined at exit: one stuck in a driver
+    would keep the process from ever exiting), its outcome delivered to the loop."""
+    loop = asyncio.get_running_loop()
+    fut = loop.create_future()
+
+    def settle(ok: bool, value: Any) -> None:
+        if not fut.done():
+            fut.set_result(value) if ok else fut.set_exception(value)
+
+    def target() -> None:
+        try:
+            ok, value = True, fn()
+        except Exception as exc:
+            ok, value = False, exc
+        with contextlib.suppress(RuntimeError):  # the loop is gone: nobody waits any more
+            loop.call_soon_threadsafe(settle, ok, value)
+
+    threading.Thread(target=target, name="audio-device", daemon=True).start()
+    return fut
+
+
 class _DeviceCalls:
-    """Device calls off the event loop: two threads, a timeout each, none while one is stuck."""
+    """Device calls off the event loop: a timeout each, none while one is stuck."""
 
     def __init__(self, timeout_s: float):
         self.timeout_s = timeout_s
-        self._pool = ThreadPoolExecutor(2, thread_name_prefix="audio-device")
         self._stuck: tuple[str, asyncio.Future] | None = None
 
     async def call(self, what: str, fn: Callable[[], Any]) -> None:
@@ -252,16 +273,13 @@ class _DeviceCalls:
             if not fut.done():
                 raise DeviceCallHung(f"audio device {name}() still has not returned")
             self._stuck = None
-        fut = asyncio.get_running_loop().run_in_executor(self._pool, fn)
+        fut = _in_daemon_thread(fn)
         try:
             await asyncio.wait_for(asyncio.shield(fut), self.timeout_s)
         except TimeoutError:
             self._stuck = (what, fut)
             fut.add_done_callback(_log_late_result)
             raise DeviceCallHung(f"audio device {what}() did not return within {self.timeout_s} s") from None
-
-    def close(self) -> None:
-        self._pool.shutdown(wait=False, cancel_futures=True)
 
 
 def _log_late_result(fut: asyncio.Future) -> None:
@@ -316,7 +334,6 @@ async def capture_task(
             await asyncio.sleep(cfg.reopen_backoff_s)
     finally:
         await stop_source()
-        calls.close()
 
 
 async def _maybe_await(x: Any) -> None:
