@@ -36,7 +36,13 @@ class AudioConfig:
     alsa_config: str | None = None  # ALSA_CONFIG_PATH set before PortAudio loads (tests)
     stall_timeout_s: float = 1.0  # no audio this long → device lost, reopen
     reopen_backoff_s: float = 0.5
+    device_call_timeout_s: float = 3.0  # a device start/stop (in its thread) taking longer: failed
     gap_tolerance_frames: int = 64  # timestamp jump beyond this → a gap
+    # Raw-sample checks of each window (companion.windows.check_capture), before any estimator.
+    full_scale: float = 1.0  # the device's largest sample magnitude (PortAudio float32: 1.0)
+    clip_level: float = 0.99  # |x| ≥ this × full_scale counts as a clipped sample
+    max_clipped_fraction: float = 0.001  # more clipped samples than this in a channel: refused
+    max_dc_fraction: float = 0.1  # a channel's mean beyond this × full_scale: DC offset/saturation
 
 
 @dataclass
@@ -75,6 +81,9 @@ class PublishConfig:
     origin_ned_m: list[float] = field(default_factory=lambda: [0.0, 0.0])  # room (0,0) in NED
     statustext: bool = True
     z_variance_m2: float = 100.0  # vertical: not estimated (EKF2_EV_CTRL = 1, horizontal)
+    # An estimate older than this at send time (FC now − its sample time) is never sent: EKF2
+    # drops observations older than EKF2_DELAY_MAX (firmware_params/ekf2_vision.params: 400 ms).
+    max_estimate_age_s: float = 0.4
 
 
 @dataclass
@@ -93,6 +102,18 @@ class ViewConfig:
 
 
 @dataclass
+class SchedConfig:
+    """CPU shares on a loaded machine (issue 17.5). The daemon (link, capture, commander: the
+    real-time parts) asks for `nice`; the estimator's worker process then drops to
+    `estimator_nice`, so a slow window never delays a heartbeat or a STOP. A negative nice
+    needs CAP_SYS_NICE (systemd: Nice= or AmbientCapabilities=CAP_SYS_NICE); without it the
+    daemon says so and runs at the priority it got."""
+
+    nice: int = -5
+    estimator_nice: int = 0
+
+
+@dataclass
 class CompanionConfig:
     link: LinkConfig
     audio: AudioConfig = field(default_factory=AudioConfig)
@@ -101,6 +122,7 @@ class CompanionConfig:
     publish: PublishConfig = field(default_factory=PublishConfig)
     log: LogConfig = field(default_factory=LogConfig)
     view: ViewConfig = field(default_factory=ViewConfig)
+    sched: SchedConfig = field(default_factory=SchedConfig)
 
 
 _SECTIONS = {
@@ -111,6 +133,7 @@ _SECTIONS = {
     "publish": PublishConfig,
     "log": LogConfig,
     "view": ViewConfig,
+    "sched": SchedConfig,
 }
 
 
@@ -151,7 +174,8 @@ def validate(cfg: CompanionConfig) -> CompanionConfig:
     a = cfg.audio
     if a.source not in ("portaudio", "inprocess"):
         raise ConfigError(f"audio.source must be 'portaudio' or 'inprocess', got {a.source!r}")
-    _positive("audio", a, "rate_hz", "block_frames", "ring_seconds", "stall_timeout_s")
+    _positive("audio", a, "rate_hz", "block_frames", "ring_seconds", "stall_timeout_s", "device_call_timeout_s")
+    _positive("audio", a, "full_scale", "clip_level", "max_clipped_fraction", "max_dc_fraction")
     if not a.channel_map or min(a.channel_map) < 0 or len(set(a.channel_map)) != len(a.channel_map):
         raise ConfigError(f"audio.channel_map must list distinct channel indices ≥ 0, got {a.channel_map}")
     m = cfg.modulation
@@ -177,10 +201,14 @@ def validate(cfg: CompanionConfig) -> CompanionConfig:
     )
     if loc.aggregate_min_windows > loc.aggregate_max_windows:
         raise ConfigError("localizer.aggregate_min_windows must be ≤ localizer.aggregate_max_windows")
+    _positive("publish", cfg.publish, "max_estimate_age_s")
     if len(cfg.publish.origin_ned_m) != 2:
         raise ConfigError(f"publish.origin_ned_m must be [north, east], got {cfg.publish.origin_ned_m}")
     if cfg.log.level.upper() not in ("DEBUG", "INFO", "WARNING", "ERROR"):
         raise ConfigError(f"log.level must be DEBUG, INFO, WARNING or ERROR, got {cfg.log.level!r}")
+    for name in ("nice", "estimator_nice"):
+        if not -20 <= getattr(cfg.sched, name) <= 19:
+            raise ConfigError(f"sched.{name} must be -20..19, got {getattr(cfg.sched, name)}")
     v = cfg.view
     if v.mode not in ("none", "spawn", "web", "save"):
         raise ConfigError(f"view.mode must be none, spawn, web or save, got {v.mode!r}")

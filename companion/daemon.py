@@ -6,6 +6,14 @@ device supervision), the modulation commander, the localizer, and a health repor
 a fixed order — the modulation is stopped first (the STOP reaches the flight controller
 before anything else is torn down), then the tasks are cancelled, the live view and the
 logs flushed — and `run` returns 0.
+
+Any task's death (an exception in one of them, or in the link's own) is a failure, never a
+quiet exit: the rotors are returned to nominal as on a stop, and `run` returns
+`EXIT_TASK_DIED`, so that systemd's `Restart=on-failure` starts a fresh daemon.
+
+Exit codes (`rotorloc companion`): 0 stopped by SIGTERM/SIGINT; 2 config error; 3 the
+estimator/checkpoint failed to load; 4 (`EXIT_TASK_DIED`) a task died; 1 an unexpected
+exception outside the tasks (Python's own).
 """
 
 from __future__ import annotations
@@ -13,11 +21,13 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import os
 import signal
 import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 from rotorloc.companion.capture import AudioSource, InProcessSource, PortAudioSource, capture_task
 from rotorloc.companion.cleanup import logged_failure
@@ -35,6 +45,41 @@ from rotorloc.companion.telemetry import Telemetry, telemetry_task
 from rotorloc.sim.config import load_scene
 
 log = logging.getLogger("rotorloc.daemon")
+EXIT_TASK_DIED = 4
+KEEP_UP_WINDOWS = 5  # median estimator time over this many recent windows
+
+
+def raise_priority(nice: int) -> bool:
+    """Ask for `nice` for this process (its threads: link, capture, commander); False, said
+    plainly, when not permitted."""
+    if os.getpriority(os.PRIO_PROCESS, 0) <= nice:
+        return True
+    try:
+        os.setpriority(os.PRIO_PROCESS, 0, nice)
+    except PermissionError:
+        log.warning(
+            "cannot raise the daemon's priority to nice %d (needs CAP_SYS_NICE; systemd: Nice=%d): "
+            "on a loaded machine heartbeats and windows may be late",
+            nice,
+            nice,
+        )
+        return False
+    return True
+
+
+def keep_up_problem(estimate_s: list[float], period_s: float, late: int) -> str | None:
+    """Why this machine cannot keep up, or None: the estimator's recent median time per
+    window against the plan period (a window per period), with the windows skipped as late."""
+    if len(estimate_s) < KEEP_UP_WINDOWS:
+        return None
+    need = float(np.median(estimate_s[-KEEP_UP_WINDOWS:]))
+    if need <= period_s:
+        return None
+    load, cores = os.getloadavg()[0], os.cpu_count() or 1
+    return (
+        f"this machine cannot keep up: the estimator needs {need:.2f} s a window, a window comes every "
+        f"{period_s:.2f} s ({late} skipped as late; load average {load:.1f} on {cores} cores)"
+    )
 
 
 class Companion:
@@ -50,6 +95,7 @@ class Companion:
         record_path: str | Path | None = None,
     ):
         self.cfg = cfg
+        raise_priority(cfg.sched.nice)
         self.scene = load_scene(cfg.localizer.scene)
         # Load the estimator first: a corrupt checkpoint must stop us before anything flies.
         loc = cfg.localizer
@@ -57,7 +103,7 @@ class Companion:
             self.estimator: Any = ThreadEstimator(estimator, self.scene.tensors(torch.float64))
         else:
             load_estimator(loc.estimator, self.scene, loc.checkpoint)  # raises EstimatorLoadError
-            self.estimator = ProcessEstimator(loc.estimator, loc.scene, loc.checkpoint)
+            self.estimator = ProcessEstimator(loc.estimator, loc.scene, loc.checkpoint, cfg.sched.estimator_nice)
         self.link = FlightControllerLink(cfg.link)
         self.telem = Telemetry()
         a = cfg.audio
@@ -113,10 +159,16 @@ class Companion:
         self._event("audio back")
         self.publisher.status("INFO", "rotorloc: audio back")
 
+    async def _on_fc_reboot(self) -> None:
+        await self.commander.fault("flight controller rebooted")
+        self._event("flight controller rebooted (clock map reset)")
+        self.publisher.status("WARNING", "rotorloc: FC rebooted")
+
     async def _health_task(self) -> None:
         """Link state changes → fault + STATUSTEXT; periodic structured health log."""
         was_connected = False
         last_log = 0.0
+        behind: str | None = None
         while True:
             up = self.link.connected
             if up != was_connected:
@@ -124,6 +176,8 @@ class Companion:
                     self._event("flight controller link up")
                     self.publisher.status("INFO", "rotorloc companion online")
                 else:
+                    # What comes back may be another boot: no answer of this one may be fitted.
+                    self.link.clock_map.reset("flight controller link lost")
                     await self.commander.fault("flight controller link lost")
                     self._event("flight controller link lost")
                 was_connected = up
@@ -131,6 +185,14 @@ class Companion:
             if now - last_log > 5.0:
                 last_log = now
                 s = self.localizer.stats
+                problem = keep_up_problem(list(s.estimate_s), self.commander.plan.period_s, s.rejected["late"])
+                if (problem is None) != (behind is None):
+                    if problem:
+                        log.warning("%s", problem)
+                        self.publisher.status("WARNING", "rotorloc: CPU cannot keep up")
+                    else:
+                        log.info("the estimator keeps up again")
+                behind = problem
                 log.info(
                     "health",
                     extra={
@@ -157,7 +219,9 @@ class Companion:
         await self.link.start()
         tasks = [
             asyncio.create_task(
-                telemetry_task(self.link, self.telem, self.cfg.modulation.telemetry_timeout_s),
+                telemetry_task(
+                    self.link, self.telem, self.cfg.modulation.telemetry_timeout_s, on_reboot=self._on_fc_reboot
+                ),
                 name="telemetry",
             ),
             asyncio.create_task(
@@ -170,11 +234,16 @@ class Companion:
         ]
         self._event("companion started")
         stopper = asyncio.create_task(self.stop_event.wait())
+        code = 0
         try:
-            done, _ = await asyncio.wait([stopper, *tasks], return_when=asyncio.FIRST_COMPLETED)
+            watched = [stopper, *tasks, *self.link._tasks]
+            done, _ = await asyncio.wait(watched, return_when=asyncio.FIRST_COMPLETED)
             for t in done:
-                if t is not stopper and t.exception() is not None:
-                    log.error("task %s died: %r", t.get_name(), t.exception())
+                if t is stopper:
+                    continue
+                code = EXIT_TASK_DIED  # no task ends on its own: even a clean return is a death
+                exc = None if t.cancelled() else t.exception()
+                log.error("task %s died: %r; exiting with %d", t.get_name(), exc, code)
         finally:
             # Rotors to nominal before anything else goes away.
             await self.commander.shutdown()
@@ -197,9 +266,9 @@ class Companion:
             if install_signals:
                 for sig in (signal.SIGTERM, signal.SIGINT):
                     loop.remove_signal_handler(sig)
-            self._event("companion stopped")
+            self._event("companion stopped" if code == 0 else f"companion stopped: a task died (exit {code})")
             flush_logging()
-        return 0
+        return code
 
 
 def make_inprocess_source(render: Any, cfg: CompanionConfig) -> InProcessSource:

@@ -9,7 +9,7 @@ from collections.abc import Callable
 import numpy as np
 import torch
 from rotorloc.companion.capture import InProcessSource
-from rotorloc.companion.config import AudioConfig, CompanionConfig, LocalizerConfig, ModulationConfig
+from rotorloc.companion.config import AudioConfig, CompanionConfig, LocalizerConfig, ModulationConfig, SchedConfig
 from rotorloc.companion.daemon import Companion
 from rotorloc.companion.mavlink.link import LinkConfig
 from rotorloc.models.harness import Estimate
@@ -52,12 +52,14 @@ class ToneDevice:
 
 def companion_config(port: int) -> CompanionConfig:
     return CompanionConfig(
-        link=LinkConfig(url=f"udpout://127.0.0.1:{port}", link_timeout_s=1.0, reconnect_backoff_s=(0.1, 0.5)),
+        # 2.5 s: the mock beats at 1 Hz, so 1 s declared the link lost at any late beat on a loaded machine.
+        link=LinkConfig(url=f"udpout://127.0.0.1:{port}", link_timeout_s=2.5, reconnect_backoff_s=(0.1, 0.5)),
         audio=AudioConfig(
             source="inprocess", rate_hz=RATE, block_frames=BLOCK, stall_timeout_s=0.4, reopen_backoff_s=0.2
         ),
         modulation=ModulationConfig(retry_after_fault_s=0.3),
         localizer=LocalizerConfig(aggregate_min_windows=1),
+        sched=SchedConfig(nice=0),  # the test machine is shared: no raised priority in tests
     )
 
 
