@@ -1,12 +1,15 @@
 """Today's 2-D outputs (main @ 63af008), for tests/test_forward_regression_2d.py."""
-import numpy as np, torch
+
+import numpy as np
+import torch
 from rotorloc.sim.modulation import period_grid, phase
 from rotorloc.sim.room import Room
 from rotorloc.sim.scene import Scene
-from rotorloc.sim.synthesis import synthesize, synthesize_reference, spectrum
+from rotorloc.sim.synthesis import spectrum, synthesize, synthesize_reference
 
 beta = torch.zeros(4, 10, dtype=torch.float64)
-beta[:, 0] = torch.tensor([30.0, -20.0, 12.0, 25.0]); beta[:, 2] = torch.tensor([5.0, 9.0, -7.0, 3.0])
+beta[:, 0] = torch.tensor([30.0, -20.0, 12.0, 25.0])
+beta[:, 2] = torch.tensor([5.0, 9.0, -7.0, 3.0])
 ph = phase(beta, period_grid(dtype=torch.float64))
 poses = torch.tensor([[2.5, 2.5, 0.0], [1.1, 3.7, 2.3], [3.9, 1.05, -0.8]], dtype=torch.float64)
 out = {}
@@ -23,6 +26,7 @@ out["sheared2_exact_mod"] = synthesize_reference(sh, p2[:1], ph, n_samples=32).n
 rect3 = Scene(room=Room.rectangle(6, 5, 0.7, 3))
 out["rect3_fast64_unmod"] = synthesize(rect3.tensors(torch.float64), p2, None, n_samples=64).numpy()
 a, b = spectrum(ref.tensors(torch.float64), poses, ph)
-out["ref_spectrum_mod"] = a.numpy(); out["ref_spectrum_bins"] = b.numpy()
+out["ref_spectrum_mod"] = a.numpy()
+out["ref_spectrum_bins"] = b.numpy()
 np.savez_compressed("tests/data/forward_2d_regression.npz", **out)
 print({k: v.shape for k, v in out.items()})
