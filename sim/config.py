@@ -79,7 +79,40 @@ def _unknown(table: dict, allowed: set[str], where: str) -> None:
         raise ConfigError(f"{where}: unknown field(s) {extra}; allowed: {sorted(allowed)}")
 
 
+_ROOM_3D = {"floor_m", "ceiling_m", "floor_material", "ceiling_material", "wall_material"}
+
+
 def room_from_table(t: dict, where: str = "room") -> Room:
+    """A room from its table; `floor_m` and `ceiling_m` (with `floor_material`, `ceiling_material`
+    and optionally `wall_material`, see `sim.materials.material_from_spec`) extrude it to 3-D."""
+    room = _plan_from_table({k: v for k, v in t.items() if k not in _ROOM_3D}, where)
+    if not any(k in t for k in _ROOM_3D):
+        return room
+    from rotorloc.sim.materials import material_from_spec
+
+    try:
+        for key in ("floor_m", "ceiling_m", "floor_material", "ceiling_material"):
+            if key not in t:
+                raise ConfigError(f"{where}.{key}: missing (a 3-D room needs floor_m, ceiling_m and both materials)")
+        walls = t.get("wall_material")
+        if isinstance(walls, list) and walls and not isinstance(walls[0], (int, float)):
+            walls = tuple(material_from_spec(w, f"{where}.wall_material[{i}]") for i, w in enumerate(walls))
+        elif walls is not None:
+            walls = material_from_spec(walls, f"{where}.wall_material")
+        return room.extruded(
+            _get(t, "floor_m", where, float),
+            _get(t, "ceiling_m", where, float),
+            material_from_spec(t["floor_material"], f"{where}.floor_material"),
+            material_from_spec(t["ceiling_material"], f"{where}.ceiling_material"),
+            walls,
+        )
+    except ConfigError:
+        raise
+    except ValueError as exc:
+        raise ConfigError(f"{where}: {exc}") from exc
+
+
+def _plan_from_table(t: dict, where: str) -> Room:
     kind = _get(t, "kind", where, str, "rectangle")
     gamma = _get(t, "gamma", where, float, 0.5)
     order = _get(t, "max_order", where, int, 1)
@@ -141,15 +174,19 @@ def scene_from_dict(d: dict, base_dir: Path | None = None) -> Scene:
         raise ConfigError(str(exc)) from exc
 
     mt = d.get("mics", {})
-    _unknown(mt, {"count", "radius_m", "offset_deg", "positions_m"}, "mics")
+    _unknown(mt, {"count", "radius_m", "offset_deg", "positions_m", "height_above_rotors_m"}, "mics")
+    height = _get(mt, "height_above_rotors_m", "mics", float, 0.0)
     if "positions_m" in mt:
-        mics = MicArray(_points(mt["positions_m"], "mics.positions_m"))
+        mics = MicArray(_points(mt["positions_m"], "mics.positions_m"), height)
     else:
         count = _get(mt, "count", "mics", int, 8)
         if count < 1:
             raise ConfigError(f"mics.count: must be ≥ 1, got {count}")
         mics = MicArray.ring(
-            count, _get(mt, "radius_m", "mics", float, 0.9144), math.radians(_get(mt, "offset_deg", "mics", float, 0.0))
+            count,
+            _get(mt, "radius_m", "mics", float, 0.9144),
+            math.radians(_get(mt, "offset_deg", "mics", float, 0.0)),
+            height,
         )
 
     room = room_from_table(d.get("room", {}))
@@ -193,6 +230,25 @@ def scene_to_dict(scene: Scene) -> dict:
     """A JSON/TOML-ready description of a Scene (the inverse of `scene_from_dict`, except
     that the source model is described by name and provenance, not by its arrays)."""
     room = scene.room
+    room_d = {
+        "kind": "polygon",
+        "name": room.name,
+        "vertices_m": [list(v) for v in room.vertices_m],
+        "reflection": list(room.reflection),
+        "max_order": room.max_order,
+    }
+    if room.is_3d:
+        mats = room.surface_materials()
+        room_d.update(
+            floor_m=room.floor_m,
+            ceiling_m=room.ceiling_m,
+            wall_material=[list(m.absorption) for m in mats[: room.n_walls]],
+            floor_material=list(mats[-2].absorption),
+            ceiling_material=list(mats[-1].absorption),
+        )
+    mics_d = {"positions_m": [list(p) for p in scene.mics.positions_m]}
+    if scene.mics.height_above_rotors_m:
+        mics_d["height_above_rotors_m"] = scene.mics.height_above_rotors_m
     return {
         "medium": {"speed_of_sound_m_s": scene.speed_of_sound_m_s},
         "drone": {
@@ -202,14 +258,8 @@ def scene_to_dict(scene: Scene) -> dict:
             "rotor_radius_m": scene.drone.rotor_radius_m,
             "body_radius_m": scene.drone.body_radius_m,
         },
-        "mics": {"positions_m": [list(p) for p in scene.mics.positions_m]},
-        "room": {
-            "kind": "polygon",
-            "name": room.name,
-            "vertices_m": [list(v) for v in room.vertices_m],
-            "reflection": list(room.reflection),
-            "max_order": room.max_order,
-        },
+        "mics": mics_d,
+        "room": room_d,
         "sources": {"name": scene.sources.name, "provenance": scene.sources.provenance},
         "sampling": {"samples_per_rev": scene.samples_per_rev, "period_revs": scene.period_revs},
     }

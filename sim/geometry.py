@@ -4,6 +4,12 @@ Frames: the room (world) frame has x, y in metres; the body frame is centred on 
 drone with x forward. A pose is (x, y, azimuth α), α counter-clockwise from world +x.
 The whole body rotates with α: rotor centres, source rings and microphones alike
 (REFERENCE.md: the authors' code rotated rings and microphones but not rotor centres).
+
+In a 3-D room a pose is (x, y, z, yaw) or (x, y, z, yaw, roll, pitch) (m, rad): z the height
+of the body origin, which is the centre of the rotor plane; the rotors and their sources lie
+in the body's z = 0 plane, horizontal when roll = pitch = 0, and the microphones
+`MicArray.height_above_rotors_m` above it (negative: below the arms). Body to world is
+R = R_z(yaw) R_y(pitch) R_x(roll) (aerospace z-y-x order, here with z up) then the offset.
 """
 
 from __future__ import annotations
@@ -66,8 +72,11 @@ class MicArray:
     """Microphone positions in the body frame, metres (default: 8 on a 0.9144 m circle)."""
 
     positions_m: tuple[tuple[float, float], ...] = field(default_factory=lambda: MicArray.ring_positions(8, 0.9144))
+    height_above_rotors_m: float = 0.0  # 3-D rooms: the microphones' height over the rotor plane (body z)
 
     def __post_init__(self) -> None:
+        if not math.isfinite(self.height_above_rotors_m):
+            raise ValueError(f"mic_array.height_above_rotors_m = {self.height_above_rotors_m}: must be finite (m)")
         if len(self.positions_m) == 0:
             raise ValueError("mic_array.positions_m is empty: give at least one microphone (x, y) in m")
         for m, p in enumerate(self.positions_m):
@@ -85,15 +94,19 @@ class MicArray:
         )
 
     @classmethod
-    def ring(cls, n: int, radius_m: float, offset_rad: float = 0.0) -> MicArray:
-        return cls(cls.ring_positions(n, radius_m, offset_rad))
+    def ring(cls, n: int, radius_m: float, offset_rad: float = 0.0, height_above_rotors_m: float = 0.0) -> MicArray:
+        return cls(cls.ring_positions(n, radius_m, offset_rad), height_above_rotors_m)
 
     @property
     def n_mics(self) -> int:
         return len(self.positions_m)
 
-    def positions(self, dtype: torch.dtype = torch.float64, device=None) -> torch.Tensor:
-        return torch.tensor(self.positions_m, dtype=dtype, device=device)  # (M, 2)
+    def positions(self, dtype: torch.dtype = torch.float64, device=None, dim: int = 2) -> torch.Tensor:
+        """(M, 2), or (M, 3) with the height over the rotor plane for `dim` = 3."""
+        xy = torch.tensor(self.positions_m, dtype=dtype, device=device)
+        if dim == 2:
+            return xy
+        return torch.cat([xy, torch.full_like(xy[:, :1], self.height_above_rotors_m)], -1)
 
 
 def rotation(azimuth_rad: torch.Tensor) -> torch.Tensor:
@@ -102,11 +115,31 @@ def rotation(azimuth_rad: torch.Tensor) -> torch.Tensor:
     return torch.stack([torch.stack([c, -s], -1), torch.stack([s, c], -1)], -2)
 
 
+def rotation3(poses6: torch.Tensor) -> torch.Tensor:
+    """R = R_z(yaw) R_y(pitch) R_x(roll) of poses (B, 6) (x, y, z, yaw, roll, pitch) → (B, 3, 3)."""
+    cy, sy = torch.cos(poses6[:, 3]), torch.sin(poses6[:, 3])
+    cr, sr = torch.cos(poses6[:, 4]), torch.sin(poses6[:, 4])
+    cp, sp = torch.cos(poses6[:, 5]), torch.sin(poses6[:, 5])
+    rows = [
+        [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+        [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+        [-sp, cp * sr, cp * cr],
+    ]
+    return torch.stack([torch.stack(r, -1) for r in rows], -2)
+
+
 def body_to_world(points_body: torch.Tensor, poses: torch.Tensor) -> torch.Tensor:
     """World coordinates of body-frame points: R(α) p + (x, y).
 
     points_body (..., P, 2) or (P, 2); poses (B, 3) as (x_m, y_m, azimuth_rad) → (B, ..., P, 2).
+    3-D: points (..., P, 3) and poses (B, 6) of `check_poses(…, dim=3)` → (B, ..., P, 3).
     """
+    if poses.shape[-1] == 6:
+        rot = rotation3(poses)  # (B, 3, 3)
+        extra = points_body.dim() - 1
+        rot = rot.reshape(rot.shape[0], *([1] * (extra - 1)), 3, 3) if extra > 1 else rot
+        out = torch.einsum("...ij,...pj->...pi", rot, points_body.expand(poses.shape[0], *points_body.shape))
+        return out + poses[:, :3].reshape(poses.shape[0], *([1] * extra), 3)
     rot = rotation(poses[:, 2])  # (B, 2, 2)
     extra = points_body.dim() - 1
     rot = rot.reshape(rot.shape[0], *([1] * (extra - 1)), 2, 2) if extra > 1 else rot
@@ -114,13 +147,27 @@ def body_to_world(points_body: torch.Tensor, poses: torch.Tensor) -> torch.Tenso
     return out + poses[:, :2].reshape(poses.shape[0], *([1] * extra), 2)
 
 
-def check_poses(poses: torch.Tensor) -> torch.Tensor:
-    """Validate a pose batch: (B, 3) finite (x_m, y_m, azimuth_rad); (3,) is promoted to (1, 3)."""
+POSE_3D_FIELDS = ("x_m", "y_m", "z_m", "yaw_rad", "roll_rad", "pitch_rad")
+
+
+def check_poses(poses: torch.Tensor, dim: int = 2) -> torch.Tensor:
+    """Validate a pose batch: (B, 3) finite (x_m, y_m, azimuth_rad); (3,) is promoted to (1, 3).
+
+    dim = 3 (a 3-D room): (B, 4) (x, y, z, yaw) or (B, 6) (… , roll, pitch), returned as (B, 6)
+    (roll = pitch = 0 appended; differentiable)."""
     if not isinstance(poses, torch.Tensor):
         poses = torch.as_tensor(poses, dtype=torch.float64)
     if poses.dim() == 1:
         poses = poses[None]
-    if poses.dim() != 2 or poses.shape[-1] != 3:
+    if dim == 3:
+        if poses.dim() != 2 or poses.shape[-1] not in (4, 6):
+            raise ValueError(
+                "poses in a 3-D room must have shape (B, 4) as (x_m, y_m, z_m, yaw_rad) or (B, 6) with "
+                f"roll_rad, pitch_rad; got {tuple(poses.shape)}"
+            )
+        if poses.shape[-1] == 4:
+            poses = torch.cat([poses, torch.zeros_like(poses[:, :2])], -1)
+    elif poses.dim() != 2 or poses.shape[-1] != 3:
         raise ValueError(f"poses must have shape (B, 3) as (x_m, y_m, azimuth_rad); got {tuple(poses.shape)}")
     bad = ~torch.isfinite(poses).all(-1)
     if bad.any():

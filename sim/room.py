@@ -8,6 +8,15 @@ in a row, and carries the gain Π γ. An image contributes to a receiver only if
 path, traced back from the receiver, meets every wall of its sequence on the wall's
 segment (`path_visible`). Non-convex rooms are refused: the straight segments between
 reflections would need occlusion tests that are not implemented.
+
+In three dimensions (`floor_m`, `ceiling_m` given) the polygon is the floor plan, extruded
+between the floor and the ceiling; every surface (walls 0 … W−1, floor W, ceiling W+1) has
+its own `Material` (energy absorption per octave band, `sim.materials`), so a path's gain
+Π √(1 − α_w(f)) depends on the frequency (`image_reflection`). The image maps act on
+(x, y, z) (`sim.room3d`); a box (rectangular floor plan) is enumerated as pyroomacoustics'
+lattice of distinct images, every one visible from every interior point (1 + 6 + 18 = 25 up
+to order 2), any other room as wall sequences checked by `path_visible`. Without a floor and
+a ceiling the room is the paper's 2-D room, unchanged.
 """
 
 from __future__ import annotations
@@ -16,17 +25,19 @@ import functools
 import math
 from dataclasses import dataclass
 
+import numpy as np
 import torch
+from rotorloc.sim.materials import Material
 
 
 @dataclass(frozen=True)
 class ImageMap:
     """One image source map: x_image = matrix @ x + offset, gain Π γ over `walls`."""
 
-    walls: tuple[int, ...]
-    matrix: tuple[tuple[float, float], tuple[float, float]]
-    offset: tuple[float, float]
-    gain: float
+    walls: tuple[int, ...]  # surfaces in the order of reflection (3-D: walls, then W = floor, W+1 = ceiling)
+    matrix: tuple[tuple[float, ...], ...]  # (2, 2), or (3, 3) in a 3-D room
+    offset: tuple[float, ...]
+    gain: float  # Π γ; with materials, an upper bound Π max_f √(1 − α_w(f)) (`Room.image_reflection`)
 
     @property
     def order(self) -> int:
@@ -39,6 +50,11 @@ class Room:
     reflection: tuple[float, ...]  # amplitude reflection coefficient γ per wall
     max_order: int = 1
     name: str = "room"
+    floor_m: float | None = None  # 3-D: the floor's height (z, m); None with `ceiling_m` = the 2-D room
+    ceiling_m: float | None = None
+    wall_materials: tuple[Material, ...] | None = None  # 3-D: per wall (default: flat, from `reflection`)
+    floor_material: Material | None = None  # 3-D: required
+    ceiling_material: Material | None = None  # 3-D: required
 
     def __post_init__(self) -> None:
         v = self.vertices_m
@@ -57,6 +73,9 @@ class Room:
                 refl = tuple(refl[(n - 2 - j) % n] for j in range(n))
             object.__setattr__(self, "vertices_m", verts)
             object.__setattr__(self, "reflection", refl)
+            wm = self.wall_materials
+            if wm is not None and len(wm) == n:
+                object.__setattr__(self, "wall_materials", tuple(wm[(n - 2 - j) % n] for j in range(n)))
             v = verts
         elif area2 == 0:
             raise ValueError(f"room {self.name!r}: polygon has zero area")
@@ -78,6 +97,9 @@ class Room:
                 )
         if not (isinstance(self.max_order, int) and self.max_order >= 0):
             raise ValueError(f"room {self.name!r}: max_order = {self.max_order!r} must be an integer ≥ 0")
+        from rotorloc.sim.room3d import check_room3d
+
+        check_room3d(self)
 
     # ---- constructors: the paper's robustness rooms -------------------------------------
     @classmethod
@@ -116,7 +138,73 @@ class Room:
         verts = tuple((x + (y - c) * t, y) for x, y in ((0, 0), (side_m, 0), (side_m, side_m), (0, side_m)))
         return cls(verts, (gamma,) * 4, max_order, f"sheared {angle_deg:g} deg")
 
+    def extruded(
+        self,
+        floor_m: float,
+        ceiling_m: float,
+        floor: Material | str,
+        ceiling: Material | str,
+        walls: Material | str | tuple[Material | str, ...] | None = None,
+        max_order: int | None = None,
+        name: str | None = None,
+    ) -> Room:
+        """This floor plan between a floor and a ceiling (heights in m); materials or their names
+        (`sim.materials.NAMED_ABSORPTION`); walls default to flat materials of `reflection`."""
+
+        def mat(m: Material | str) -> Material:
+            return Material.named(m) if isinstance(m, str) else m
+
+        if walls is not None:
+            walls = tuple(mat(w) for w in walls) if isinstance(walls, tuple) else (mat(walls),) * self.n_walls
+        return Room(
+            self.vertices_m,
+            self.reflection,
+            self.max_order if max_order is None else max_order,
+            self.name if name is None else name,
+            floor_m,
+            ceiling_m,
+            walls,
+            mat(floor),
+            mat(ceiling),
+        )
+
     # ---- geometry ------------------------------------------------------------------------
+    @property
+    def is_3d(self) -> bool:
+        return self.floor_m is not None
+
+    @property
+    def dim(self) -> int:
+        return 3 if self.is_3d else 2
+
+    @property
+    def is_box(self) -> bool:
+        """A 3-D room with a rectangular floor plan (a shoebox, possibly turned about z)."""
+        return self.is_3d and self.is_rectangle
+
+    @property
+    def all_paths_visible(self) -> bool:
+        """Every map of `image_maps()` is a valid path between any two interior points."""
+        return self.is_box or (not self.is_3d and self.is_rectangle and self.max_order <= 1)
+
+    def surface_materials(self) -> tuple[Material, ...]:
+        """3-D: a material per surface, walls 0 … W−1, floor W, ceiling W+1."""
+        from rotorloc.sim.room3d import surface_materials
+
+        return surface_materials(self)
+
+    def image_reflection(self, maps: list[ImageMap], freq_hz) -> np.ndarray:
+        """Π_w √(1 − α_w(f)) of each map at each frequency, (P, F); 2-D: Π γ_w, flat."""
+        f = np.atleast_1d(np.asarray(freq_hz, dtype=np.float64))
+        if not self.is_3d:
+            return np.array([[m.gain] * len(f) for m in maps]).reshape(len(maps), len(f))
+        per_surface = np.stack([m.reflection_at(f) for m in self.surface_materials()])  # (W+2, F)
+        out = np.ones((len(maps), len(f)))
+        for p, m in enumerate(maps):
+            for w in m.walls:
+                out[p] *= per_surface[w]
+        return out
+
     @property
     def n_walls(self) -> int:
         return len(self.vertices_m)
@@ -149,7 +237,22 @@ class Room:
         return out
 
     def image_maps(self) -> list[ImageMap]:
-        """All image maps up to `max_order`, the identity (direct path) first."""
+        """All image maps up to `max_order`, the identity (direct path) first.
+
+        2-D: every wall sequence (no wall twice in a row; `path_visible` decides which reach a
+        receiver). 3-D: a box's lattice of distinct images (all visible), else the sequences."""
+        if self.is_3d:
+            from rotorloc.sim.room3d import box_image_maps, sequence_image_maps
+
+            return box_image_maps(self) if self.is_box else sequence_image_maps(self)
+        return self.sequence_image_maps()
+
+    def sequence_image_maps(self) -> list[ImageMap]:
+        """Every surface sequence up to `max_order` (the exact reference's images, with `path_visible`)."""
+        if self.is_3d:
+            from rotorloc.sim.room3d import sequence_image_maps
+
+            return sequence_image_maps(self)
         walls = self.walls()
         maps = [ImageMap((), ((1.0, 0.0), (0.0, 1.0)), (0.0, 0.0), 1.0)]
         frontier = [maps[0]]
@@ -171,8 +274,18 @@ class Room:
             frontier = nxt
         return maps
 
-    def contains(self, points: torch.Tensor, margin_m: float = 0.0) -> torch.Tensor:
-        """True where points (..., 2) lie inside the room at least `margin_m` from every wall."""
+    def contains(
+        self, points: torch.Tensor, margin_m: float = 0.0, vertical_margin_m: float | None = None
+    ) -> torch.Tensor:
+        """True where points (..., 2) — (..., 3) in a 3-D room — lie inside the room at least
+        `margin_m` from every wall (and `vertical_margin_m`, default `margin_m`, from floor and ceiling)."""
+        if self.is_3d:
+            vm = margin_m if vertical_margin_m is None else vertical_margin_m
+            inside = self._in_plan(points[..., :2], margin_m)
+            return inside & (points[..., 2] - self.floor_m > vm) & (self.ceiling_m - points[..., 2] > vm)
+        return self._in_plan(points, margin_m)
+
+    def _in_plan(self, points: torch.Tensor, margin_m: float) -> torch.Tensor:
         n, an = self._wall_planes(points.dtype, points.device)  # (2, W), (W,)
         # distance inside each wall: a·n − p·n (all walls in one product: the localizer asks
         # this hundreds of times a window)
@@ -192,7 +305,12 @@ class Room:
         sources (..., S, 2) real positions (not images), receivers (..., M, 2) → (..., S, M) bool.
         Traced back from the receiver: the segment to the current image meets the last wall
         of the sequence on its segment, that point becomes the new receiver, and so on.
+        3-D rooms: (..., 3) points, the faces of `sim.room3d.path_visible`.
         """
+        if self.is_3d:
+            from rotorloc.sim.room3d import path_visible
+
+            return path_visible(self, image, sources, receivers)
         shape = torch.broadcast_shapes(sources.shape[:-2], receivers.shape[:-2])
         src = sources.expand(*shape, *sources.shape[-2:])[..., :, None, :]
         rcv = receivers.expand(*shape, *receivers.shape[-2:])[..., None, :, :]

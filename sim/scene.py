@@ -49,8 +49,18 @@ class Scene:
     def period_samples(self) -> int:
         return self.samples_per_rev * self.period_revs
 
+    @property
+    def harmonic_freqs_hz(self) -> tuple[float, ...]:
+        """Each source harmonic's frequency 2h Ω / 2π (the blade-pass multiples), Hz."""
+        return tuple(2 * h * self.drone.shaft_rate_rad_s / (2 * math.pi) for h in self.sources.harmonics)
+
     def tensors(
-        self, dtype: torch.dtype = torch.float32, device=None, compiled: bool = False, tabulated: bool = True
+        self,
+        dtype: torch.dtype = torch.float32,
+        device=None,
+        compiled: bool = False,
+        tabulated: bool = True,
+        exact_images: bool = False,
     ) -> SceneTensors:
         """Pre-computed tensors.
 
@@ -58,8 +68,12 @@ class Scene:
         tabulated radiation pattern (`sim.radiation_table`, built on first use) wherever every
         image path is visible and the poses need no gradient; otherwise the sum runs over the
         sources, eagerly or, with `compiled=True`, through torch.compile (`sim.fast_kernel`,
-        ~10–20 s to compile once per process)."""
-        st = SceneTensors.build(self, dtype, device)
+        ~10–20 s to compile once per process).
+
+        `exact_images=True` takes every surface sequence with its visibility test
+        (`Room.sequence_image_maps`) instead of a box's lattice of distinct images: the exact
+        reference's images (the same as the default in 2-D)."""
+        st = SceneTensors.build(self, dtype, device, exact_images)
         st.compiled = compiled
         st.tabulated = tabulated
         return st
@@ -72,16 +86,17 @@ _SHARED_CACHES = ("_direct_moments", "_radiation_tables", "_direct_bins")
 @dataclass
 class SceneTensors:
     scene: Scene
-    src_body: torch.Tensor  # (R, S, 2) source positions in the body frame
-    centre_body: torch.Tensor  # (R, 2)
+    src_body: torch.Tensor  # (R, S, D) source positions in the body frame, D = 2, or 3 in a 3-D room
+    centre_body: torch.Tensor  # (R, D)
     amp: torch.Tensor  # (S, H) complex α e^{iψ}
     omega_h: torch.Tensor  # (H,) angular frequency 2hΩ of each harmonic, rad/s
     bin_h: torch.Tensor  # (H,) long: harmonic frequency in units of 1/T_p
-    mics_body: torch.Tensor  # (M, 2)
+    mics_body: torch.Tensor  # (M, D)
     image_maps: list[ImageMap]
-    img_matrix: torch.Tensor  # (P, 2, 2)
-    img_offset: torch.Tensor  # (P, 2)
-    img_gain: torch.Tensor  # (P,)
+    img_matrix: torch.Tensor  # (P, D, D)
+    img_offset: torch.Tensor  # (P, D)
+    img_gain: torch.Tensor  # (P,) Π γ (2-D); ones in a 3-D room, whose reflection is per harmonic:
+    img_refl: torch.Tensor | None  # (P, H) Π_w √(1 − α_w(f_h)) in a 3-D room, else None
     all_visible: bool  # True when every image path is valid for interior points
     compiled: bool = False  # fast path through torch.compile (sim.fast_kernel)
     tabulated: bool = True  # image moments from the rotors' tabulated radiation (sim.radiation_table)
@@ -97,6 +112,7 @@ class SceneTensors:
             img_matrix=self.img_matrix[idx],
             img_offset=self.img_offset[idx],
             img_gain=self.img_gain[idx],
+            img_refl=None if self.img_refl is None else self.img_refl[idx],
             include_direct=include_direct,
         )
         for cache in _SHARED_CACHES:  # they depend on the drone and its sources, not on the images
@@ -104,7 +120,7 @@ class SceneTensors:
         return view
 
     @classmethod
-    def build(cls, scene: Scene, dtype: torch.dtype, device) -> SceneTensors:
+    def build(cls, scene: Scene, dtype: torch.dtype, device, exact_images: bool = False) -> SceneTensors:
         cdtype = torch.complex64 if dtype == torch.float32 else torch.complex128
         src = scene.sources
         pos_ccw = torch.as_tensor(src.positions_m, dtype=dtype, device=device)
@@ -114,7 +130,15 @@ class SceneTensors:
             [centres[r] + (pos_cw if s == CLOCKWISE else pos_ccw) for r, s in enumerate(scene.drone.spin)]
         )
         h = torch.tensor(src.harmonics, dtype=dtype, device=device)
-        maps = [m for m in scene.room.image_maps() if m.gain > 0]  # a γ = 0 path adds nothing
+        room = scene.room
+        all_maps = room.sequence_image_maps() if exact_images else room.image_maps()
+        maps = [m for m in all_maps if m.gain > 0]  # a γ = 0 path adds nothing
+        mics = scene.mics.positions(dtype, device, dim=room.dim)
+        refl = None
+        if room.is_3d:  # the rotor plane is the body's z = 0
+            pad = torch.zeros(*src_body.shape[:-1], 1, dtype=dtype, device=device)
+            src_body, centres = torch.cat([src_body, pad], -1), torch.cat([centres, pad[:, 0]], -1)
+            refl = torch.tensor(room.image_reflection(maps, scene.harmonic_freqs_hz), dtype=dtype, device=device)
         return cls(
             scene=scene,
             src_body=src_body,
@@ -122,13 +146,19 @@ class SceneTensors:
             amp=src.complex_amplitude(cdtype, device),
             omega_h=2 * h * scene.drone.shaft_rate_rad_s,
             bin_h=torch.round(2 * h * scene.period_revs).long(),
-            mics_body=scene.mics.positions(dtype, device),
+            mics_body=mics,
             image_maps=maps,
             img_matrix=torch.tensor([m.matrix for m in maps], dtype=dtype, device=device),
             img_offset=torch.tensor([m.offset for m in maps], dtype=dtype, device=device),
-            img_gain=torch.tensor([m.gain for m in maps], dtype=dtype, device=device),
-            all_visible=scene.room.is_rectangle and scene.room.max_order <= 1,
+            img_gain=torch.tensor([1.0 if room.is_3d else m.gain for m in maps], dtype=dtype, device=device),
+            img_refl=refl,
+            all_visible=room.all_paths_visible and not (exact_images and room.is_3d),
         )
+
+    @property
+    def dim(self) -> int:
+        """2 (the paper's plane) or 3."""
+        return self.src_body.shape[-1]
 
     @property
     def dtype(self) -> torch.dtype:

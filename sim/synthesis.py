@@ -43,6 +43,7 @@ from rotorloc.sim.scene import Scene, SceneTensors
 
 DEFAULT_BAND_TOL = 1e-9
 DEFAULT_TAYLOR_TOL = 1e-9
+TABULATED_3D = False  # 3-D rooms: the image moments from `sim.radiation_table3d` (not yet built)
 MAX_BAND = 128  # cap on the modulation sidebands, in bins of 1/T_p (see modulation_coefficients)
 
 
@@ -114,9 +115,8 @@ def spectrum(
     p_m(t) = Re Σ_q P_mq exp(i 2π q t / T_p).
     """
     st = _as_tensors(scene)
-    poses = check_poses(poses).to(device=st.src_body.device, dtype=st.dtype)
+    poses = check_poses(poses, st.dim).to(device=st.src_body.device, dtype=st.dtype)
     on_board = receivers is None
-    c_speed = st.scene.speed_of_sound_m_s
     coef, n, n_terms = None, None, 1
     if phases is not None:
         coef, n = modulation_coefficients(check_phases(phases, st, poses.shape[0]), st, band_tol)  # (…, R, H, Nb)
@@ -125,16 +125,19 @@ def spectrum(
         # δ/δ_max and Taylor terms of (−i 2π n δ_max / T_p) both stay O(1) in float32
         n_terms = taylor_order(st, n, max(taylor_tol, 10 * torch.finfo(st.dtype).eps))  # as the band
     has_images = st.img_matrix.shape[0] > 1
-    if on_board and st.all_visible and has_images and st.tabulated and not _differentiated(poses):
+    fast = on_board and st.all_visible and has_images
+    if fast and st.tabulated and not _differentiated(poses) and st.dim == 2:
         mom, centre_dist = table_moments(st, poses, n_terms)  # planes (B, R, P', M, H, 2, J)
+    elif fast and st.tabulated and not _differentiated(poses) and TABULATED_3D:
+        from rotorloc.sim.radiation_table3d import table_moments_3d
+
+        mom, centre_dist = table_moments_3d(st, poses, n_terms)
     else:
-        if on_board and st.compiled and st.all_visible and has_images:
+        if fast and st.compiled and st.dim == 2:
             mom, centre_dist = _kernel_moments(st, poses, n_terms)
         else:
             pa = paths(st, poses, receivers, include_direct=not on_board)  # (B, R, P', M, S)
-            tau = pa.dist / c_speed
-            rel_delta = None if n_terms == 1 else (tau - pa.centre_dist[..., None] / c_speed) / st.delta_scale_s
-            mom, centre_dist = source_moments(st, tau, pa.gain, rel_delta, n_terms), pa.centre_dist
+            mom, centre_dist = path_moments(st, pa, n_terms), pa.centre_dist
         mom = as_planes(mom)
     batch = mom.shape[0]
     direct = on_board and st.include_direct  # the direct path rides on the body: cached per scene
@@ -313,10 +316,26 @@ def _kernel_moments(st: SceneTensors, poses: torch.Tensor, n_terms: int) -> tupl
     return torch.complex(re, im), centre_dist
 
 
+def path_moments(st: SceneTensors, pa, n_terms: int) -> torch.Tensor:
+    """`source_moments` of `sim.propagation.paths`' output (delays, ring offsets, per-harmonic reflection)."""
+    c_speed = st.scene.speed_of_sound_m_s
+    tau = pa.dist / c_speed
+    rel_delta = None if n_terms == 1 else (tau - pa.centre_dist[..., None] / c_speed) / st.delta_scale_s
+    return source_moments(st, tau, pa.gain, rel_delta, n_terms, pa.reflection)
+
+
 def source_moments(
-    st: SceneTensors, tau: torch.Tensor, gain: torch.Tensor, rel_delta: torch.Tensor | None, n_terms: int
+    st: SceneTensors,
+    tau: torch.Tensor,
+    gain: torch.Tensor,
+    rel_delta: torch.Tensor | None,
+    n_terms: int,
+    reflection: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """Σ_s g α_sh e^{iψ_sh} e^{−i ω_h τ_s} (δ_s/δ_max)^j, complex (B, R, P, M, H, J).
+
+    reflection (P, H): a 3-D room's per-harmonic reflection of each image (`Paths.reflection`),
+    multiplied in after the sum; None (2-D) when g already holds Π γ.
 
     Real arithmetic throughout (cos and sin of ω_h τ, one batched matmul against the
     powers of δ): complex promotion of the large (…, S) tensors would dominate the cost.
@@ -334,6 +353,8 @@ def source_moments(
             powers.append(powers[-1] * rel_delta)
         m = y @ torch.stack(powers, -1)  # (B, R, P, M, 2H, J)
     n_h = st.amp.shape[1]
+    if reflection is not None:
+        m = m * torch.cat([reflection, reflection], -1)[:, None, :, None]  # (P, 1, 2H, 1)
     return torch.complex(m[..., :n_h, :], m[..., n_h:, :])
 
 
@@ -383,7 +404,8 @@ def synthesize(
     band_tol: float = DEFAULT_BAND_TOL,
     taylor_tol: float = DEFAULT_TAYLOR_TOL,
 ) -> torch.Tensor:
-    """Fast path: microphone signals (B, M, n_samples) at the model rate for poses (B, 3).
+    """Fast path: microphone signals (B, M, n_samples) at the model rate for poses (B, 3)
+    (3-D rooms: (B, 4) x, y, z, yaw or (B, 6) with roll, pitch; `sim.geometry`).
 
     phases: rotor phase φ samples on the period grid, (R, N) or (B, R, N); None = nominal.
     Differentiable with respect to `phases` and `poses`. Chunked over poses.
@@ -442,7 +464,7 @@ def synthesize_reference(
     """
     from rotorloc.sim.constants import WINDOW_SAMPLES
 
-    st = scene.tensors(dtype)
+    st = scene.tensors(dtype, exact_images=True)
     n_samples = WINDOW_SAMPLES if n_samples is None else n_samples
     pa = paths(st, torch.as_tensor(poses, dtype=dtype))
     batch, n_rot, n_img, n_mic, n_src = pa.dist.shape
@@ -468,5 +490,6 @@ def synthesize_reference(
         for k, h in enumerate(harm):
             a = alpha[sl, k][:, None]
             ps = psi[sl, k][:, None]
-            out += (g * a * torch.cos(2 * h * theta + ps)).sum(dim=(1, 2, 4))
+            gk = g if pa.reflection is None else g * pa.reflection[:, k, None, None, None]  # (P, 1, 1, 1)
+            out += (gk * a * torch.cos(2 * h * theta + ps)).sum(dim=(1, 2, 4))
     return out
