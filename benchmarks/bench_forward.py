@@ -2,6 +2,7 @@
 
     .venv/bin/python benchmarks/bench_forward.py [--quick] [--json out.json]
     .venv/bin/python benchmarks/bench_forward.py --stages   # where a modulated call spends its time
+    .venv/bin/python benchmarks/bench_forward.py --room3d   # 3-D box, order 2, beside 2-D and pyroomacoustics
 
 Reference setup (4 rotors × 256 sources × 4 harmonics, 8 microphones, 1025 samples, first
 order), float32, seeded random poses on the paper's grid. The fast path reads the image paths
@@ -132,6 +133,99 @@ def stages(st, poses: torch.Tensor, beta0: torch.Tensor) -> dict:
     return out
 
 
+def _poses_3d(scene: Scene, n: int, seed: int = 0) -> torch.Tensor:
+    """Seeded hover poses: x, y 0.93 m from the walls (the paper's margin), z 1.2–1.8 m, small tilt."""
+    g = torch.Generator().manual_seed(seed)
+    lo = torch.tensor([0.93, 0.93, 1.2, -math.pi, -0.03, -0.03])
+    hi = torch.tensor([5 - 0.93, 5 - 0.93, 1.8, math.pi, 0.03, 0.03])
+    return lo + (hi - lo) * torch.rand(n, 6, generator=g)
+
+
+def _pyroomacoustics_3d_one_pose(scene: Scene, pose: torch.Tensor) -> float:
+    """Seconds for one pose in pyroomacoustics' 3-D shoebox at order 2 (every source convolved)."""
+    import pyroomacoustics as pra
+    from rotorloc.sim.propagation import world_points
+
+    fs = int(round(scene.model_rate_hz))
+    n = 3 * scene.period_samples
+    room = scene.room
+    mats = room.surface_materials()
+    names = ("south", "east", "north", "west", "floor", "ceiling")
+    pra.constants.set("rir_hpf_enable", False)
+    st = scene.tensors(torch.float64)
+    src, _, mics = world_points(st, pose[None].double())
+    t = np.arange(n) / fs
+    omega = scene.drone.shaft_rate_rad_s
+    alpha, psi = scene.sources.amplitude, scene.sources.phase_rad
+    harm = np.asarray(scene.sources.harmonics)
+    t0 = time.perf_counter()
+    box = pra.ShoeBox(
+        [5, 5, room.ceiling_m - room.floor_m],
+        fs=fs,
+        materials={k: pra.Material(list(m.absorption), list(m.centres_hz)) for k, m in zip(names, mats, strict=True)},
+        max_order=room.max_order,
+    )
+    box.set_sound_speed(scene.speed_of_sound_m_s)
+    for r in range(src.shape[1]):
+        for s in range(src.shape[2]):
+            sig = (alpha[s][:, None] * np.cos(2 * harm[:, None] * omega * t[None] + psi[s][:, None])).sum(0)
+            box.add_source(src[0, r, s].numpy(), signal=sig / (4 * math.pi))
+    box.add_microphone_array(mics[0].numpy().T)
+    box.simulate()
+    seconds = time.perf_counter() - t0
+    pra.constants.set("rir_hpf_enable", True)
+    return seconds
+
+
+def bench_3d(args) -> None:
+    """The 3-D box at order 2 (setup room3d-5x5x3) beside the 2-D reference room at first order."""
+    from rotorloc.sim.config import load_scene
+
+    scene3 = load_scene("room3d-5x5x3")
+    st3 = scene3.tensors(torch.float32)
+    n = 128 if args.quick else 512
+    poses3 = _poses_3d(scene3, n)
+    beta0 = torch.zeros(4, 10)
+    beta0[:, 0] = torch.tensor([40.0, -30.0, 20.0, 35.0])
+    beta0[:, 4] = torch.tensor([5.0, 8.0, -6.0, 4.0])
+    ph = phase(beta0, period_grid(dtype=torch.float32))
+    res: dict = {
+        "machine": f"{platform.processor() or platform.machine()}, {torch.get_num_threads()} threads",
+        "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+    }
+    t0 = time.perf_counter()
+    synthesize(st3, poses3[:2], None)
+    res["3d_table_build_unmodulated_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    synthesize(st3, poses3[:2], ph)
+    res["3d_table_build_modulated_s"] = time.perf_counter() - t0
+    res["3d_order2_unmodulated_poses_s"] = _rate(lambda: synthesize(st3, poses3, None, chunk=BATCH), n)
+
+    def fwd_bwd(st, poses):
+        beta = beta0.clone().requires_grad_()
+        out = synthesize(st, poses, phase(beta, period_grid(dtype=torch.float32)), chunk=BATCH)
+        out.pow(2).sum().backward()
+
+    res["3d_order2_modulated_fwd_bwd_poses_s"] = _rate(lambda: fwd_bwd(st3, poses3), n)
+    exact = synthesize(scene3.tensors(torch.float64, tabulated=False), poses3[:8].double(), ph.double())
+    fast = synthesize(st3, poses3[:8], ph)
+    res["3d_fast_vs_exact_sum_max_rel_err"] = float(((fast.double() - exact).norm(dim=-1) / exact.norm(dim=-1)).max())
+    scene2 = Scene()
+    st2 = scene2.tensors(torch.float32, compiled=not args.eager)
+    poses2 = _poses(n)
+    st2.radiation_table(1), st2.radiation_table(2)
+    res["2d_order1_unmodulated_poses_s"] = _rate(lambda: synthesize(st2, poses2, None, chunk=BATCH), n)
+    res["2d_order1_modulated_fwd_bwd_poses_s"] = _rate(lambda: fwd_bwd(st2, poses2), n)
+    sec = _pyroomacoustics_3d_one_pose(scene3, poses3[0])
+    res["pyroomacoustics_3d_order2_s_per_pose"] = sec
+    res["speedup_3d_vs_pyroomacoustics"] = res["3d_order2_unmodulated_poses_s"] * sec
+    print("| quantity | value |\n|---|---|")
+    for key, v in res.items():
+        print(f"| {key} | {v:.4g} |" if isinstance(v, float) else f"| {key} | {v} |")
+    if args.json:
+        Path(args.json).write_text(json.dumps(res, indent=2))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--quick", action="store_true", help="smaller batches (a smoke run)")
@@ -139,7 +233,11 @@ def main() -> None:
     ap.add_argument("--grid-poses", type=int, default=4096, help="poses timed for the full-grid estimate")
     ap.add_argument("--eager", action="store_true", help="without torch.compile (default: compiled)")
     ap.add_argument("--stages", action="store_true", help="only the stage times of one modulated batch")
+    ap.add_argument("--room3d", action="store_true", help="only the 3-D box (order 2) beside 2-D and pyroomacoustics")
     args = ap.parse_args()
+    if args.room3d:
+        bench_3d(args)
+        return
     torch.manual_seed(0)
     scene = Scene()
     st = scene.tensors(torch.float32, compiled=not args.eager)

@@ -31,6 +31,10 @@ def field_spectrum(scene: Scene | SceneTensors, pose: torch.Tensor, points: torc
 
 def pressure_field(scene: Scene, pose, times_s, resolution_m: float = 0.025, extent=None):
     """p on a grid at each time: (T, Ny, Nx), plus (xs, ys) and the mask of unmodelled points."""
+    if scene.room.is_3d:
+        raise ValueError(
+            f"pressure_field draws the 2-D room; {scene.room.name!r} is 3-D (a horizontal slice is not implemented)"
+        )
     pose = torch.as_tensor(pose, dtype=torch.float32)
     v = np.array(scene.room.vertices_m)
     (x0, y0), (x1, y1) = (v.min(0), v.max(0)) if extent is None else extent

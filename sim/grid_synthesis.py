@@ -30,8 +30,8 @@ class GridSynthesizer:
         chunk: int = 256,
     ):
         room = scene.room
-        if not (room.is_rectangle and room.max_order == 1):
-            raise ValueError(f"grid separation needs a rectangular room at first order; {room.name!r} is not")
+        if room.is_3d or not (room.is_rectangle and room.max_order == 1):
+            raise ValueError(f"grid separation needs a 2-D rectangular room at first order; {room.name!r} is not")
         self.st = scene.tensors(dtype, compiled=compiled)
         self.xs, self.ys, self.az = (np.asarray(v, dtype=np.float64) for v in (xs, ys, azimuths))
         v = np.array(room.vertices_m)

@@ -29,6 +29,11 @@ its 256 sources; ≤ 4e-6 of the largest moment in float32, listeners inside 1.5
 summed exactly) wherever every image path is visible and the poses need no gradient; else
 the sum over sources runs eagerly or compiled (`sim.fast_kernel`). The direct path rides on
 the body and is computed once per scene.
+
+3-D rooms (`sim.room`, `sim.room3d`): poses (B, 4) or (B, 6), (x, y, z) paths, a per-harmonic
+reflection Π√(1 − α(f_h)) multiplied into the moments (`path_moments`); in a box the 25 images
+of order 2 are all visible and the moments come from the 3-D tabulated radiation
+(`sim.radiation_table3d`) where it reaches its tolerance, else from the exact source sum.
 """
 
 from __future__ import annotations
@@ -43,7 +48,7 @@ from rotorloc.sim.scene import Scene, SceneTensors
 
 DEFAULT_BAND_TOL = 1e-9
 DEFAULT_TAYLOR_TOL = 1e-9
-TABULATED_3D = False  # 3-D rooms: the image moments from `sim.radiation_table3d` (not yet built)
+TABULATED_3D = True  # 3-D boxes: the image moments from `sim.radiation_table3d`
 MAX_BAND = 128  # cap on the modulation sidebands, in bins of 1/T_p (see modulation_coefficients)
 
 
@@ -128,7 +133,7 @@ def spectrum(
     fast = on_board and st.all_visible and has_images
     if fast and st.tabulated and not _differentiated(poses) and st.dim == 2:
         mom, centre_dist = table_moments(st, poses, n_terms)  # planes (B, R, P', M, H, 2, J)
-    elif fast and st.tabulated and not _differentiated(poses) and TABULATED_3D:
+    elif fast and st.tabulated and not _differentiated(poses) and TABULATED_3D and _table_3d(st, n_terms):
         from rotorloc.sim.radiation_table3d import table_moments_3d
 
         mom, centre_dist = table_moments_3d(st, poses, n_terms)
@@ -152,6 +157,14 @@ def spectrum(
     amp = torch.einsum("brhn,brmhn->bmhn", coef.expand(batch, *coef.shape[1:]), bamp)
     bins = st.bin_h[:, None] + n[None, :]  # (H, Nb)
     return amp.reshape(batch, amp.shape[1], -1), bins.reshape(-1)
+
+
+def _table_3d(st: SceneTensors, n_terms: int) -> bool:
+    """Whether the 3-D tabulated radiation serves this order: built on first use; a pattern it
+    cannot tabulate to `sim.radiation_table3d.TABLE_TOL_3D` takes the exact source sum instead."""
+    from rotorloc.sim.radiation_table3d import table_for
+
+    return table_for(st, n_terms) is not None
 
 
 def taylor_order(st: SceneTensors, n: torch.Tensor, tol: float) -> int:

@@ -125,10 +125,18 @@ def test_fast_path_matches_exact_reference_in_a_box_at_order_2(modulated):
     sc = _small_scene(room)
     ph = _phases() if modulated else None
     ref = synthesize_reference(sc, POSES, ph, n_samples=80, t0_s=0.05)
-    for dtype, tol in ((torch.float64, 1e-8), (torch.float32, 1e-4)):  # band and Taylor tolerances 1e-9
-        fast = synthesize(sc.tensors(dtype), POSES.to(dtype), None if ph is None else ph.to(dtype), 80, 0.05)
+    # the source sum to the band and Taylor tolerances (1e-9); the tabulated radiation
+    # (`sim.radiation_table3d`, the default) to its 2e-5 of the largest moment
+    for dtype, tabulated, tol in (
+        (torch.float64, False, 1e-8),
+        (torch.float64, True, 1e-4),
+        (torch.float32, True, 1e-4),
+    ):
+        st = sc.tensors(dtype, tabulated=tabulated)
+        fast = synthesize(st, POSES.to(dtype), None if ph is None else ph.to(dtype), 80, 0.05)
         err = (fast.double() - ref).norm(dim=-1) / ref.norm(dim=-1)
-        assert err.max() < tol, (dtype, err.max())
+        assert err.max() < tol, (dtype, tabulated, err.max())
+        assert ("_radiation_tables_3d" in st.__dict__) == tabulated
 
 
 def test_monopole_in_a_box_is_the_closed_form_image_sum():
