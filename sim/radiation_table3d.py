@@ -25,6 +25,10 @@ from dataclasses import dataclass
 import torch
 from rotorloc.sim.radiation_table import RHO0_OVER_RING, _lagrange4, ring_sum
 
+# The modulated orders (J > 1) of the default source model miss TABLE_TOL_3D on GRID_3D (3e-4;
+# 5e-5 with 97 cells in s, at 400 s of build on the loaded 2-core VM): only J = 1 (unmodulated)
+# is tabulated, modulated windows take the exact source sum (`sim.synthesis.spectrum`).
+MAX_TABULATED_TERMS_3D = 1
 TABLE_TOL_3D = 2e-5  # relative to each harmonic's largest moment; the fast path's budget is 1e-4
 GRID_3D = (24, 16, 64, 65, 65, 128)  # Chebyshev u, s; φ samples; fine u, s, φ (33 in s: 1.2e-4)
 
@@ -138,6 +142,8 @@ def table_for(st, n_terms: int) -> RadiationTable3D | None:
     """The scene's 3-D table up to Taylor order `n_terms`, built on first use and cached (a larger
     one is sliced); None where the pattern is too rough to tabulate to TABLE_TOL_3D (remembered)."""
     cache = st.__dict__.setdefault("_radiation_tables_3d", {})
+    if n_terms > MAX_TABULATED_TERMS_3D:
+        return None
     if n_terms not in cache:
         bigger = [j for j in cache if j >= n_terms and cache[j] is not None]
         if bigger:
