@@ -162,7 +162,10 @@ def _pyroomacoustics_3d_one_pose(scene: Scene, pose: torch.Tensor) -> float:
     box = pra.ShoeBox(
         [5, 5, room.ceiling_m - room.floor_m],
         fs=fs,
-        materials={k: pra.Material(list(m.absorption), list(m.centres_hz)) for k, m in zip(names, mats, strict=True)},
+        materials={
+            k: pra.Material({"coeffs": list(m.absorption), "center_freqs": list(m.centres_hz)})
+            for k, m in zip(names, mats, strict=True)
+        },
         max_order=room.max_order,
     )
     box.set_sound_speed(scene.speed_of_sound_m_s)
@@ -183,16 +186,21 @@ def bench_3d(args) -> None:
 
     scene3 = load_scene("room3d-5x5x3")
     st3 = scene3.tensors(torch.float32)
-    n = 128 if args.quick else 512
+    n = 64 if args.quick else 512
     poses3 = _poses_3d(scene3, n)
     beta0 = torch.zeros(4, 10)
     beta0[:, 0] = torch.tensor([40.0, -30.0, 20.0, 35.0])
     beta0[:, 4] = torch.tensor([5.0, 8.0, -6.0, 4.0])
     ph = phase(beta0, period_grid(dtype=torch.float32))
-    res: dict = {
-        "machine": f"{platform.processor() or platform.machine()}, {torch.get_num_threads()} threads",
-        "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
-    }
+    class Results(dict):  # printed as each number arrives (a slow run keeps what it measured)
+        def __setitem__(self, key, v):
+            super().__setitem__(key, v)
+            print(f"| {key} | {v:.4g} |" if isinstance(v, float) else f"| {key} | {v} |", flush=True)
+
+    print("| quantity | value |\n|---|---|")
+    res: dict = Results()
+    res["machine"] = f"{platform.processor() or platform.machine()}, {torch.get_num_threads()} threads"
+    res["date"] = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
     t0 = time.perf_counter()
     synthesize(st3, poses3[:2], None)
     res["3d_table_build_unmodulated_s"] = time.perf_counter() - t0
@@ -219,9 +227,6 @@ def bench_3d(args) -> None:
     sec = _pyroomacoustics_3d_one_pose(scene3, poses3[0])
     res["pyroomacoustics_3d_order2_s_per_pose"] = sec
     res["speedup_3d_vs_pyroomacoustics"] = res["3d_order2_unmodulated_poses_s"] * sec
-    print("| quantity | value |\n|---|---|")
-    for key, v in res.items():
-        print(f"| {key} | {v:.4g} |" if isinstance(v, float) else f"| {key} | {v} |")
     if args.json:
         Path(args.json).write_text(json.dumps(res, indent=2))
 
