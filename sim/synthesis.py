@@ -35,6 +35,11 @@ fast path with the default device set elsewhere), and the host reads the device 
 value decides a shape or refuses bad input, once per call: the finite checks of the poses and
 phases, the band n_b (`band_limit`: the number of bins), which listeners are close enough to a
 rotor for the exact sum (`table_moments`), and the Nyquist check of `render`.
+
+3-D rooms (`sim.room`, `sim.room3d`): poses (B, 4) or (B, 6), (x, y, z) paths, a per-harmonic
+reflection Π√(1 − α(f_h)) multiplied into the moments (`path_moments`); in a box the 25 images
+of order 2 are all visible and the moments come from the 3-D tabulated radiation
+(`sim.radiation_table3d`) where it reaches its tolerance, else from the exact source sum.
 """
 
 from __future__ import annotations
@@ -49,6 +54,7 @@ from rotorloc.sim.scene import Scene, SceneTensors
 
 DEFAULT_BAND_TOL = 1e-9
 DEFAULT_TAYLOR_TOL = 1e-9
+TABULATED_3D = True  # 3-D boxes: the image moments from `sim.radiation_table3d`
 MAX_BAND = 128  # cap on the modulation sidebands, in bins of 1/T_p (see modulation_coefficients)
 
 
@@ -124,9 +130,8 @@ def spectrum(
     p_m(t) = Re Σ_q P_mq exp(i 2π q t / T_p).
     """
     st = _as_tensors(scene)
-    poses = check_poses(poses).to(device=st.src_body.device, dtype=st.dtype)
+    poses = check_poses(poses, st.dim).to(device=st.src_body.device, dtype=st.dtype)
     on_board = receivers is None
-    c_speed = st.scene.speed_of_sound_m_s
     coef, n, n_terms = None, None, 1
     if phases is not None:
         coef, n = modulation_coefficients(check_phases(phases, st, poses.shape[0]), st, band_tol)  # (…, R, H, Nb)
@@ -135,16 +140,19 @@ def spectrum(
         # δ/δ_max and Taylor terms of (−i 2π n δ_max / T_p) both stay O(1) in float32
         n_terms = taylor_order(st, n, max(taylor_tol, 10 * torch.finfo(st.dtype).eps))  # as the band
     has_images = st.img_matrix.shape[0] > 1
-    if on_board and st.all_visible and has_images and st.tabulated and not _differentiated(poses):
+    fast = on_board and st.all_visible and has_images
+    if fast and st.tabulated and not _differentiated(poses) and st.dim == 2:
         mom, centre_dist = table_moments(st, poses, n_terms)  # planes (B, R, P', M, H, 2, J)
+    elif fast and st.tabulated and not _differentiated(poses) and TABULATED_3D and _table_3d(st, n_terms):
+        from rotorloc.sim.radiation_table3d import table_moments_3d
+
+        mom, centre_dist = table_moments_3d(st, poses, n_terms)
     else:
-        if on_board and st.compiled and st.all_visible and has_images:
+        if fast and st.compiled and st.dim == 2:
             mom, centre_dist = _kernel_moments(st, poses, n_terms)
         else:
             pa = paths(st, poses, receivers, include_direct=not on_board)  # (B, R, P', M, S)
-            tau = pa.dist / c_speed
-            rel_delta = None if n_terms == 1 else (tau - pa.centre_dist[..., None] / c_speed) / st.delta_scale_s
-            mom, centre_dist = source_moments(st, tau, pa.gain, rel_delta, n_terms), pa.centre_dist
+            mom, centre_dist = path_moments(st, pa, n_terms), pa.centre_dist
         mom = as_planes(mom)
     batch = mom.shape[0]
     direct = on_board and st.include_direct  # the direct path rides on the body: cached per scene
@@ -159,6 +167,14 @@ def spectrum(
     amp = torch.einsum("brhn,brmhn->bmhn", coef.expand(batch, *coef.shape[1:]), bamp)
     bins = st.bin_h[:, None] + n[None, :]  # (H, Nb)
     return amp.reshape(batch, amp.shape[1], -1), bins.reshape(-1)
+
+
+def _table_3d(st: SceneTensors, n_terms: int) -> bool:
+    """Whether the 3-D tabulated radiation serves this order: built on first use; a pattern it
+    cannot tabulate to `sim.radiation_table3d.TABLE_TOL_3D` takes the exact source sum instead."""
+    from rotorloc.sim.radiation_table3d import table_for
+
+    return table_for(st, n_terms) is not None
 
 
 def taylor_order(st: SceneTensors, n: torch.Tensor, tol: float) -> int:
@@ -329,10 +345,26 @@ def _kernel_moments(st: SceneTensors, poses: torch.Tensor, n_terms: int) -> tupl
     return torch.complex(re, im), centre_dist
 
 
+def path_moments(st: SceneTensors, pa, n_terms: int) -> torch.Tensor:
+    """`source_moments` of `sim.propagation.paths`' output (delays, ring offsets, per-harmonic reflection)."""
+    c_speed = st.scene.speed_of_sound_m_s
+    tau = pa.dist / c_speed
+    rel_delta = None if n_terms == 1 else (tau - pa.centre_dist[..., None] / c_speed) / st.delta_scale_s
+    return source_moments(st, tau, pa.gain, rel_delta, n_terms, pa.reflection)
+
+
 def source_moments(
-    st: SceneTensors, tau: torch.Tensor, gain: torch.Tensor, rel_delta: torch.Tensor | None, n_terms: int
+    st: SceneTensors,
+    tau: torch.Tensor,
+    gain: torch.Tensor,
+    rel_delta: torch.Tensor | None,
+    n_terms: int,
+    reflection: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """Σ_s g α_sh e^{iψ_sh} e^{−i ω_h τ_s} (δ_s/δ_max)^j, complex (B, R, P, M, H, J).
+
+    reflection (P, H): a 3-D room's per-harmonic reflection of each image (`Paths.reflection`),
+    multiplied in after the sum; None (2-D) when g already holds Π γ.
 
     Real arithmetic throughout (cos and sin of ω_h τ, one batched matmul against the
     powers of δ): complex promotion of the large (…, S) tensors would dominate the cost.
@@ -350,6 +382,8 @@ def source_moments(
             powers.append(powers[-1] * rel_delta)
         m = y @ torch.stack(powers, -1)  # (B, R, P, M, 2H, J)
     n_h = st.amp.shape[1]
+    if reflection is not None:
+        m = m * torch.cat([reflection, reflection], -1)[:, None, :, None]  # (P, 1, 2H, 1)
     return torch.complex(m[..., :n_h, :], m[..., n_h:, :])
 
 
@@ -399,7 +433,8 @@ def synthesize(
     band_tol: float = DEFAULT_BAND_TOL,
     taylor_tol: float = DEFAULT_TAYLOR_TOL,
 ) -> torch.Tensor:
-    """Fast path: microphone signals (B, M, n_samples) at the model rate for poses (B, 3).
+    """Fast path: microphone signals (B, M, n_samples) at the model rate for poses (B, 3)
+    (3-D rooms: (B, 4) x, y, z, yaw or (B, 6) with roll, pitch; `sim.geometry`).
 
     phases: rotor phase φ samples on the period grid, (R, N) or (B, R, N); None = nominal.
     Differentiable with respect to `phases` and `poses`. Chunked over poses.
@@ -458,7 +493,7 @@ def synthesize_reference(
     """
     from rotorloc.sim.constants import WINDOW_SAMPLES
 
-    st = scene.tensors(dtype)
+    st = scene.tensors(dtype, exact_images=True)
     n_samples = WINDOW_SAMPLES if n_samples is None else n_samples
     pa = paths(st, torch.as_tensor(poses, dtype=dtype))
     batch, n_rot, n_img, n_mic, n_src = pa.dist.shape
@@ -484,5 +519,6 @@ def synthesize_reference(
         for k, h in enumerate(harm):
             a = alpha[sl, k][:, None]
             ps = psi[sl, k][:, None]
-            out += (g * a * torch.cos(2 * h * theta + ps)).sum(dim=(1, 2, 4))
+            gk = g if pa.reflection is None else g * pa.reflection[:, k, None, None, None]  # (P, 1, 1, 1)
+            out += (gk * a * torch.cos(2 * h * theta + ps)).sum(dim=(1, 2, 4))
     return out
