@@ -22,6 +22,7 @@ import time
 import numpy as np
 import torch
 from rotorloc.sim.config import load_scene
+from rotorloc.sim.constants import WINDOW_SAMPLES
 from rotorloc.sim.motion import synthesize_moving, synthesize_reference_moving
 from rotorloc.sim.sources import SourceModel
 
@@ -32,7 +33,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--setup", default="room3d-5x5x3")
     ap.add_argument("--sources-per-ring", type=int, default=2)
-    ap.add_argument("--samples", type=int, default=1025)
+    ap.add_argument("--samples", type=int, default=WINDOW_SAMPLES)
     args = ap.parse_args()
     scene = load_scene(args.setup)
     src = scene.sources

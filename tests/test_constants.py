@@ -22,6 +22,8 @@ NOT_THE_PERIOD = {
     "period_frames",
     "_MAX_CELLS",
     "val_windows",
+    "ff_dim",  # the paper network's feed-forward width
+    "chunks=",  # HDF5 storage chunks
 }
 NOT_THE_PERIOD |= {"grid[:1024]"}  # a count of poses in a benchmark
 # on another branch's files, which move to the constants there (remove once merged)
