@@ -67,7 +67,7 @@ def information_per_noise(
     b = poses.shape[0]
     mod = model.modulation(_as_batch(phases, model, b))
     fold = model.support(mod.n)
-    w, n = fold[3], model.n_grid
+    w, n = fold.weights, model.n_grid
     offsets = torch.zeros(5, 3, dtype=poses.dtype)
     offsets[1, 0], offsets[2, 0], offsets[3, 1], offsets[4, 1] = (
         fd_step_m,

@@ -24,6 +24,7 @@ direct path (it rides on the body) once per scene.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import torch
 from rotorloc.sim.propagation import paths
@@ -60,6 +61,15 @@ class Modulation:
     n_terms: int
 
 
+class Support(NamedTuple):
+    """The rfft bins a band of modulation terms reaches (`SpectralModel.support`)."""
+
+    bins: torch.Tensor  # u (U,): the support's rfft bins
+    fold: torch.Tensor  # (Q, U) complex: S += P @ fold (model bin q lands on u ≡ q)
+    fold_conj: torch.Tensor  # (Q, U) complex: S += P̄ @ fold_conj (u ≡ −q)
+    weights: torch.Tensor  # w_u (U,): 2, or 1 at u = 0 and N/2 (the real signal's bins counted once)
+
+
 class SpectralModel:
     """S_mu(pose; c) on the rfft support, for candidate poses (B, G, 3) of B windows."""
 
@@ -84,8 +94,8 @@ class SpectralModel:
         n_terms = taylor_order(self.st, n, max(self.cfg.taylor_tol, torch.finfo(self.cfg.dtype).eps))
         return Modulation(coef, n, n_terms)
 
-    def support(self, n: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-        """(u (U,), fold (Q, U) for P, fold_conj (Q, U) for P̄, weights w_u (U,)) for band n."""
+    def support(self, n: torch.Tensor) -> Support:
+        """The support of band n: bins u (U,), fold (Q, U) for P, fold_conj (Q, U) for P̄, weights w_u (U,)."""
         q = (self.st.bin_h[:, None] + n[None, :]).reshape(-1)  # (Q,)
         u_pos, u_neg = q % self.n_grid, (-q) % self.n_grid
         half = self.n_grid // 2
@@ -93,7 +103,7 @@ class SpectralModel:
         fold = (u_pos[:, None] == u[None, :]).to(self.st.cdtype) * (self.n_grid / 2)
         fold_conj = (u_neg[:, None] == u[None, :]).to(self.st.cdtype) * (self.n_grid / 2)
         w = torch.where((u == 0) | (u == half), 1.0, 2.0).to(self.cfg.dtype)
-        return u, fold, fold_conj, w
+        return Support(u, fold, fold_conj, w)
 
     # ---- pose-dependent part ---------------------------------------------------------------
     def _view(self, images: list[int]) -> SceneTensors:
@@ -176,11 +186,11 @@ class SpectralModel:
         return self.rotor_amplitudes(poses, mod, images, direct).sum(2)
 
     def rfft_model(
-        self, poses: torch.Tensor, mod: Modulation, fold: tuple, images: list[int] | None = None, direct: bool = True
+        self, poses: torch.Tensor, mod: Modulation, fold: Support, images: list[int] | None = None, direct: bool = True
     ) -> torch.Tensor:
         """S (B, G, M, U) on the support (fold = `support(mod.n)`)."""
         amp = self.amplitudes(poses, mod, images, direct)
-        return amp @ fold[1] + amp.conj() @ fold[2]
+        return amp @ fold.fold + amp.conj() @ fold.fold_conj
 
     # ---- measurement -----------------------------------------------------------------------
     def measure(self, signals: torch.Tensor, u: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

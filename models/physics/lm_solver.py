@@ -1,0 +1,224 @@
+"""Box-constrained Levenberg–Marquardt over K starts per window, raced (the ML fit's refinement).
+
+A problem is a weighted complex least-squares cost over P parameters θ (P = 2 for (x, y))
+
+    C(θ) = (1/N) Σ_{m,u} w_u |X_mu − S_mu(θ)|²,
+
+with a forward-difference Jacobian J = ∂S/∂θ and the Gauss–Newton normal equations
+
+    (A + λ diag A) δ = g,   A = (1/N) Σ w Re(Jᴴ J),   g = (1/N) Σ w Re(Jᴴ (X − S)).
+
+The solver knows nothing of rooms or rotors: it sees a `LeastSquaresProblem` (the ML
+localizer's `ml_estimator.SpectralProblem`; a toy one in the tests, cross-checked against
+`scipy.optimize.least_squares`). Each window's noise variance σ̂² (per sample) sets the
+convergence tests against the estimate's own standard error √(σ̂² tr A⁻¹) and the race
+between starts (a start whose cost is worse than the best start's by `race_chi2` σ̂² stops).
+
+One iteration per active start: the Jacobian where the point moved (a rejected step leaves
+it valid: the damping grows and the same normal equations are solved again), the
+convergence test at the current point, then one damped trial step clamped to the box.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from enum import IntEnum
+from typing import NamedTuple, Protocol
+
+import torch
+
+BOX_TOL = 2e-6  # a point this close to a box face is on it (the box is drawn 1 µm inside the allowed one)
+
+
+class FitStatus(IntEnum):
+    CONVERGED = 0
+    MAX_ITERATIONS = 1  # still moving after `max_iterations`
+    STALLED = 2  # λ grew past `lambda_max` with a step still larger than the tolerance
+    RESIDUAL_MISMATCH = 3  # converged, but the residual is inconsistent with the noise (χ² test, the caller's)
+
+
+class LMSettings(Protocol):
+    """The knobs the solver reads (`ml_estimator.MLConfig` is their home)."""
+
+    max_iterations: int
+    step_tol_m: float
+    step_tol_rel: float
+    stall_accept_rel: float
+    decrease_tol_chi2: float
+    lambda_init: float
+    lambda_factor: float
+    lambda_max: float
+    race_chi2: float
+    race_predicted: bool
+
+
+Parts = tuple[torch.Tensor, ...] | None  # a problem's pieces of S kept for its next Jacobian (or None)
+
+
+class LeastSquaresProblem(Protocol):
+    """B windows' costs C over parameters θ (…, P); `ib` (Ba,) selects the windows of a call."""
+
+    poses: float  # forward-model evaluations so far, summed over windows (the problem counts them)
+
+    def evaluate(self, theta: torch.Tensor, ib: torch.Tensor) -> tuple[torch.Tensor, Parts]:
+        """(S (Ba, G, …), its parts) at θ (Ba, G, P)."""
+        ...
+
+    def cost(self, s: torch.Tensor, ib: torch.Tensor) -> torch.Tensor:
+        """C (Ba, G) float64 of model values S (Ba, G, …)."""
+        ...
+
+    def normal_equations(
+        self, theta: torch.Tensor, s: torch.Tensor, parts: Parts, ib: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """(A (Ba, 1, P, P), g (Ba, 1, P)) at θ (Ba, 1, P) where S = s (Ba, 1, …)."""
+        ...
+
+    def box(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """(lo, hi) (P,) of the allowed box."""
+        ...
+
+    def project(self, theta: torch.Tensor) -> torch.Tensor:
+        """θ clamped to the box."""
+        ...
+
+    def feasible(self, theta: torch.Tensor) -> torch.Tensor:
+        """(…,) bool: θ (…, P) is an allowed point (a trial step outside is rejected)."""
+        ...
+
+
+@dataclass
+class LMState:
+    """Every start's state, (B, K, …): where it is, its model there and the solver's bookkeeping."""
+
+    theta: torch.Tensor  # (B, K, P) current point
+    s: torch.Tensor  # (B, K, …) S at theta
+    parts: list[torch.Tensor] | None  # the problem's parts of S at theta
+    cost: torch.Tensor  # (B, K) float64 C at theta
+    lam: torch.Tensor  # (B, K) damping λ
+    status: torch.Tensor  # (B, K) FitStatus values
+    iterations: torch.Tensor  # (B, K) trial steps taken
+    active: torch.Tensor  # (B, K) bool: still iterating
+    stale: torch.Tensor  # (B, K) bool: the point moved since its Jacobian
+    last_decrease: torch.Tensor  # (B, K) float64: C's decrease at the last accepted step, σ̂² units
+    a: torch.Tensor  # (B, K, P, P) normal matrix A at theta
+    g: torch.Tensor  # (B, K, P) gradient g at theta
+    ahead: torch.Tensor  # (B, K) float64: decrease the Gauss–Newton model still predicts
+
+
+class LMResult(NamedTuple):
+    theta: torch.Tensor  # (B, K, P)
+    cost: torch.Tensor  # (B, K) float64
+    normal_matrix: torch.Tensor  # (B, K, P, P): A at theta (σ̂² A⁻¹ is the covariance)
+    status: torch.Tensor  # (B, K) FitStatus values
+    iterations: torch.Tensor  # (B, K)
+
+
+def _start(problem: LeastSquaresProblem, theta: torch.Tensor, lambda_init: float) -> LMState:
+    b, k, p = theta.shape
+    dt = theta.dtype
+    rows = torch.arange(b)[:, None].expand(b, k).reshape(-1)
+    s, parts = problem.evaluate(theta.reshape(b * k, 1, p), rows)
+    s = s.reshape(b, k, *s.shape[2:])
+    kept = None if parts is None else [q.reshape(b, k, *q.shape[2:]) for q in parts]
+    return LMState(
+        theta=theta,
+        s=s,
+        parts=kept,
+        cost=problem.cost(s, torch.arange(b)),
+        lam=torch.full((b, k), lambda_init, dtype=dt),
+        status=torch.full((b, k), int(FitStatus.MAX_ITERATIONS)),
+        iterations=torch.zeros(b, k, dtype=torch.long),
+        active=torch.ones(b, k, dtype=torch.bool),
+        stale=torch.ones(b, k, dtype=torch.bool),
+        last_decrease=torch.full((b, k), math.inf, dtype=torch.float64),
+        a=torch.zeros(b, k, p, p, dtype=dt),
+        g=torch.zeros(b, k, p, dtype=dt),
+        ahead=torch.zeros(b, k, dtype=torch.float64),
+    )
+
+
+def _refresh_jacobians(problem: LeastSquaresProblem, st: LMState) -> None:
+    """A, g at every active start whose point moved."""
+    jb, jk = torch.nonzero(st.active & st.stale, as_tuple=True)
+    if not len(jb):
+        return
+    pj = None if st.parts is None else tuple(q[jb, jk][:, None] for q in st.parts)
+    a, g = problem.normal_equations(st.theta[jb, jk][:, None], st.s[jb, jk][:, None], pj, jb)
+    st.a[jb, jk], st.g[jb, jk] = a[:, 0], g[:, 0]
+    st.stale[jb, jk] = False
+
+
+def levenberg_marquardt(
+    problem: LeastSquaresProblem, theta: torch.Tensor, noise_var: torch.Tensor, cfg: LMSettings
+) -> LMResult:
+    """Refine starts θ (B, K, P) (modified in place) of B windows with noise variances σ̂² (B,)."""
+    nv = noise_var
+    st = _start(problem, theta, cfg.lambda_init)
+    lo, hi = problem.box()
+    for _ in range(cfg.max_iterations):
+        _refresh_jacobians(problem, st)
+        ib, ik = torch.nonzero(st.active, as_tuple=True)
+        if not len(ib):
+            break
+        a, g, at = st.a[ib, ik], st.g[ib, ik], st.theta[ib, ik]
+        # converged: the undamped Gauss–Newton step from here is negligible against the
+        # estimate's own standard error √tr Σ (the forward-difference Jacobian's O(h)
+        # error leaves a spurious step of that relative size); at a face of the allowed
+        # box only the inward part of the step counts (a constrained optimum: KKT)
+        gn = torch.linalg.solve(a, g[..., None])[..., 0]
+        gn = torch.where(((at <= lo + BOX_TOL) & (gn < 0)) | ((at >= hi - BOX_TOL) & (gn > 0)), 0.0, gn)
+        std = torch.sqrt(nv[ib] * torch.linalg.inv(a).diagonal(dim1=-2, dim2=-1).sum(-1))
+        if cfg.race_predicted:  # gᵀA⁻¹g: C(θ) − min of the Gauss–Newton model
+            st.ahead[ib, ik] = (g * torch.linalg.solve(a, g[..., None])[..., 0]).sum(-1).clamp(min=0).double()
+        small = gn.norm(dim=-1) < torch.clamp(cfg.stall_accept_rel * std, min=10 * cfg.step_tol_m)
+        # (floored at 10 × step_tol_m: noiseless, σ̂ sits at the noise floor and the float32
+        # forward-difference Jacobian leaves steps of a few µm)
+        done = (gn.norm(dim=-1) < torch.clamp(cfg.step_tol_rel * std, min=cfg.step_tol_m)) | (
+            small & (st.last_decrease[ib, ik] < cfg.decrease_tol_chi2)
+        )
+        st.status[ib[done], ik[done]] = int(FitStatus.CONVERGED)
+        st.active[ib[done], ik[done]] = False
+        keep = ~done
+        ib, ik, a, g, small = ib[keep], ik[keep], a[keep], g[keep], small[keep]
+        if not len(ib):
+            break
+        _trial_step(problem, st, ib, ik, a, g, small, nv, cfg)
+    return LMResult(st.theta, st.cost, st.a, st.status, st.iterations)
+
+
+def _trial_step(problem, st: LMState, ib, ik, a, g, small, nv, cfg: LMSettings) -> None:
+    """One damped step per start (ib, ik), accepted where it lowers C; then the damping, the
+    stall test and the race."""
+    xa = st.theta[ib, ik][:, None]
+    damp = a + st.lam[ib, ik][:, None, None] * torch.diag_embed(torch.diagonal(a, dim1=-2, dim2=-1))
+    step = torch.linalg.solve(damp, g[..., None])[..., 0]  # (Ba, P)
+    trial = problem.project(xa + step[:, None])
+    inside = problem.feasible(trial)
+    trial = torch.where(inside[..., None], trial, xa)
+    s_t, parts_t = problem.evaluate(trial, ib)
+    ct = problem.cost(s_t, ib)[:, 0]
+    better = inside[:, 0] & (ct < st.cost[ib, ik])
+    bb, bk = ib[better], ik[better]
+    st.last_decrease[bb, bk] = ((st.cost[bb, bk] - ct[better]) / nv[bb]).double()
+    st.ahead[bb, bk] = (st.ahead[bb, bk] - (st.cost[bb, bk] - ct[better]).double()).clamp(min=0)
+    st.theta[bb, bk], st.s[bb, bk], st.cost[bb, bk] = trial[better, 0], s_t[better, 0], ct[better]
+    if st.parts is not None:
+        for kept, new in zip(st.parts, parts_t, strict=True):
+            kept[bb, bk] = new[better, 0]
+    st.stale[bb, bk] = True
+    st.lam[ib, ik] = torch.where(better, st.lam[ib, ik] / cfg.lambda_factor, st.lam[ib, ik] * cfg.lambda_factor)
+    st.iterations[ib, ik] += 1
+    # no descent left (λ at its cap): a minimum to within the Jacobian's accuracy if the
+    # remaining step is small against the standard error, else stalled
+    capped = ~better & (st.lam[ib, ik] > cfg.lambda_max)
+    for flag, status in ((capped & small, FitStatus.CONVERGED), (capped & ~small, FitStatus.STALLED)):
+        st.status[ib[flag], ik[flag]] = int(status)
+        st.active[ib[flag], ik[flag]] = False
+    # race: a start in a basin already worse than the best by race_chi2 stops there (with
+    # race_predicted, even after the decrease its quadratic model still expects: a start
+    # still far from its own minimum is not yet behind)
+    reach = st.cost.double() - st.ahead
+    behind = (reach - st.cost.double().min(1, keepdim=True).values) / nv[:, None] > cfg.race_chi2
+    st.active &= ~behind

@@ -1,0 +1,154 @@
+"""Where the ML fit's Levenberg–Marquardt runs start, and when it starts again.
+
+The cost is multi-modal on a scale of ≈ λ_min/2 (`ml_estimator`), so the fit starts from the
+lowest distinct minima of a coarse grid. Near a wall it also has ridges no local step
+crosses: the equivalent sources reach 0.995 m from the body centre, and within ≈ 0.955 m of
+a wall the image of a source passes through a microphone where their body-frame offsets
+mirror — a 1/d ridge parallel to the wall. The restart policies, applied in this order
+after the first fit (`apply_restart_policies`):
+
+1. a fit that ended near a wall is refitted from both sides of those ridges (accepted or
+   not: a fit stuck behind a ridge can pass the χ² test at low SNR);
+2. a refused window is refitted from the next grid minima (`retry_starts`);
+3. a window still refused is refitted beside every wall (the truth may lie past the ridge of
+   a wall the fit never came near: the coarse grid keeps `grid_margin_m` from the walls).
+
+Each refit keeps a window's lower cost.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, NamedTuple
+
+import torch
+from rotorloc.models.physics.lm_solver import FitStatus
+from rotorloc.sim.room import Room
+
+if TYPE_CHECKING:
+    from rotorloc.models.physics.ml_estimator import FitResult, MaximumLikelihoodLocalizer
+
+GRID_EDGE_TOL_M = 1e-6  # a grid point on the grid margin's line is inside it
+NEAR_WALL_EXTRA_M = 0.02  # policy 1 refits fits ending within the farthest wall restart + this
+
+
+class Recording(NamedTuple):
+    """The windows as `MaximumLikelihoodLocalizer.fit` got them (what a refit needs)."""
+
+    signals: torch.Tensor  # (B, M, T)
+    phases: torch.Tensor  # (B, R, N) or (R, N)
+    azimuth_rad: torch.Tensor  # (B,)
+
+
+def margin_box(room: Room, margin_m: float, dtype: torch.dtype) -> tuple[torch.Tensor, torch.Tensor]:
+    """(lo, hi) (2,) of the room's bounding box shrunk by `margin_m`."""
+    v = torch.tensor(room.vertices_m, dtype=dtype)
+    return v.min(0).values + margin_m, v.max(0).values - margin_m
+
+
+def grid_lines(room: Room, margin_m: float, spacing_m: float, dtype: torch.dtype) -> tuple[torch.Tensor, torch.Tensor]:
+    """(xs, ys): evenly spaced lines ≤ `spacing_m` apart over the box `margin_m` inside the room (≥ 2 each)."""
+    lo, hi = margin_box(room, margin_m, dtype)
+    n = torch.clamp(torch.ceil((hi - lo) / spacing_m).long() + 1, min=2)
+    return (
+        torch.linspace(lo[0], hi[0], int(n[0]), dtype=dtype),
+        torch.linspace(lo[1], hi[1], int(n[1]), dtype=dtype),
+    )
+
+
+def grid_points(xs: torch.Tensor, ys: torch.Tensor) -> torch.Tensor:
+    """The points (n_x · n_y, 2) of xs × ys, flattened as `meshgrid(…, indexing="ij")`."""
+    gx, gy = torch.meshgrid(xs, ys, indexing="ij")
+    return torch.stack([gx.reshape(-1), gy.reshape(-1)], -1)
+
+
+def coarse_grid(room: Room, margin_m: float, spacing_m: float, dtype: torch.dtype) -> torch.Tensor:
+    """The coarse grid's points (G, 2) at least `margin_m` inside the room."""
+    pts = grid_points(*grid_lines(room, margin_m, spacing_m, dtype))
+    pts = pts[room.contains(pts, margin_m=margin_m - GRID_EDGE_TOL_M)]
+    if not len(pts):
+        raise ValueError(f"no feasible coarse-grid point in room {room.name!r} at grid margin {margin_m} m")
+    return pts
+
+
+def outside_grid_margin(room: Room, grid: torch.Tensor, margin_m: float) -> torch.Tensor:
+    """(G,) bool: the grid points a coarse grid at `margin_m` leaves out."""
+    return ~room.contains(grid, margin_m=margin_m - GRID_EDGE_TOL_M)
+
+
+def distinct_starts(grid: torch.Tensor, cost: torch.Tensor, k: int, separation_m: float) -> torch.Tensor:
+    """The k lowest-cost points (B, k, 2) of grid (B, G, 2), each ≥ `separation_m` from those before.
+
+    Where fewer distinct points exist the last one is repeated (a duplicate start ends
+    where its twin does)."""
+    cost = cost.clone()
+    starts = []
+    for _ in range(k):
+        j = cost.argmin(1)  # (B,)
+        p = grid[torch.arange(grid.shape[0]), j]  # (B, 2)
+        if starts:
+            p = torch.where(torch.isinf(cost.min(1).values)[:, None], starts[-1], p)
+        starts.append(p)
+        near = (grid - p[:, None]).norm(dim=-1) < separation_m
+        cost = torch.where(near, torch.inf, cost)
+    return torch.stack(starts, 1).clone()
+
+
+def wall_restarts(
+    room: Room, xy: torch.Tensor, distances_m: tuple[float, ...], every_wall: bool = False
+) -> torch.Tensor:
+    """Starts (B, K, 2) at wall distances `distances_m` along the nearest wall's normal from xy (B, 2)
+    (`every_wall`: along each wall's, (B, W·K, 2))."""
+    walls = room.walls()
+    a = torch.tensor([w[0] for w in walls], dtype=xy.dtype)  # (W, 2)
+    n = torch.tensor([w[2] for w in walls], dtype=xy.dtype)  # (W, 2) outward
+    dist_in = -((xy[:, None, :] - a) * n).sum(-1)  # (B, W)
+    d = torch.tensor(distances_m, dtype=xy.dtype)  # (K,)
+    if every_wall:
+        shift = (dist_in[..., None] - d)[..., None] * n[None, :, None, :]  # (B, W, K, 2)
+        return (xy[:, None, None, :] + shift).reshape(xy.shape[0], -1, 2)
+    j = dist_in.argmin(1)
+    shift = (dist_in.gather(1, j[:, None]) - d[None, :])[..., None] * n[j][:, None, :]  # (B, K, 2)
+    return xy[:, None, :] + shift
+
+
+def keep_better(
+    loc: MaximumLikelihoodLocalizer, r: FitResult, redo: torch.Tensor, rec: Recording, starts: torch.Tensor
+) -> FitResult:
+    """Refit windows `redo` from `starts` (len(redo), K, 2); keep each window's lower cost (r is updated)."""
+    b = rec.signals.shape[0]
+    ph = rec.phases.expand(b, *rec.phases.shape[-2:])[redo]
+    again = loc.fit(rec.signals[redo], ph, rec.azimuth_rad.reshape(-1)[redo], starts)
+    better = again.cost < r.cost[redo]
+    idx = redo[better]
+    for name in ("position_m", "covariance_m2", "status", "cost", "noise_var", "iterations", "residual_ratio"):
+        getattr(r, name)[idx] = getattr(again, name)[better].to(getattr(r, name).dtype)
+    r.evaluations += again.evaluations * len(redo) / b
+    return r
+
+
+def _refused(r: FitResult) -> torch.Tensor:
+    return torch.nonzero(r.status != int(FitStatus.CONVERGED))[:, 0]
+
+
+def apply_restart_policies(
+    loc: MaximumLikelihoodLocalizer, r: FitResult, rec: Recording, grid: torch.Tensor, grid_cost: torch.Tensor
+) -> FitResult:
+    """The three policies of the module docstring, as `loc.cfg` enables them, on the first fit r
+    from the coarse grid (B, G, 2) with costs (B, G)."""
+    cfg, room = loc.cfg, loc.scene.room
+    if cfg.wall_restart_m:  # 1: ended near a wall
+        near = ~room.contains(r.position_m, margin_m=max(cfg.wall_restart_m) + NEAR_WALL_EXTRA_M)
+        redo = torch.nonzero(near)[:, 0]
+        if len(redo):
+            r = keep_better(loc, r, redo, rec, wall_restarts(room, r.position_m[redo], cfg.wall_restart_m))
+    if cfg.retry_starts > cfg.n_starts:  # 2: refused, the next grid minima
+        redo = _refused(r)
+        if len(redo):
+            more = distinct_starts(grid[redo], grid_cost[redo], cfg.retry_starts, cfg.start_separation_m)
+            r = keep_better(loc, r, redo, rec, more[:, cfg.n_starts :])
+    if cfg.wall_restart_m:  # 3: still refused, beside every wall
+        redo = _refused(r)
+        if len(redo):
+            starts = wall_restarts(room, r.position_m[redo], cfg.wall_restart_m, every_wall=True)
+            r = keep_better(loc, r, redo, rec, starts)
+    return r
