@@ -17,7 +17,6 @@ import numpy as np
 
 _ESTIMATOR: Any = None
 _TENSORS: Any = None
-ROOM_MARGIN_M = 0.9144  # the microphone ring's radius: the body must fit inside the walls
 Result = tuple[np.ndarray, bool, float, str]  # position (2,), ok, alignment offset δ̂ (s) or NaN, why not ok
 
 
@@ -50,6 +49,17 @@ def warm_up(est: Any, scene: Any) -> None:
         est.estimate(synthesize(st, pose, ph[0]), ph, torch.zeros(1))
 
 
+def body_reach_m(scene: Any) -> float:
+    """How far the airframe reaches from its centre in the rotor plane (m): its farthest microphone
+    or rotor tip (`scene.mics`, `scene.drone`'s rotor centres and blade radius). A fix nearer a
+    wall than this puts the body through the wall: not a fix. (The reference airframe: the
+    microphone ring, 0.9144 m; a smaller airframe may fly nearer.)"""
+    mics = np.asarray(scene.mics.positions_m, dtype=float)[:, :2]
+    rotors = np.asarray(scene.drone.rotor_centres_m, dtype=float)[:, :2]
+    tips = np.hypot(rotors[:, 0], rotors[:, 1]) + scene.drone.rotor_radius_m
+    return float(max(np.hypot(mics[:, 0], mics[:, 1]).max(), tips.max()))
+
+
 def run_window(
     est: Any,
     st: Any,
@@ -68,6 +78,7 @@ def run_window(
     import torch
     from rotorloc.companion.alignment import measure_offset
     from rotorloc.models.harness import Estimate
+    from rotorloc.models.physics.lm_solver import FitStatus
 
     sig = torch.as_tensor(signals, dtype=torch.float32)[None]
     ph = torch.as_tensor(phases, dtype=torch.float32)[None]
@@ -76,8 +87,8 @@ def run_window(
     if start_m is not None and hasattr(est, "fit"):
         with torch.no_grad():
             r = est.fit(sig, ph, az, initial_m=torch.as_tensor(start_m, dtype=torch.float64).reshape(1, 1, 2))
-        if int(r.status[0]) == 0:  # FitStatus.CONVERGED
-            out = Estimate(r.position_m, None, r.status == 0)  # the covariance is not used here
+        if int(r.status[0]) == int(FitStatus.CONVERGED):
+            out = Estimate(r.position_m, None, r.status == int(FitStatus.CONVERGED))  # (covariance not used here)
     if out is None:
         out = est.estimate(sig, ph, az)
     pos = out.position_m[0].detach().double().numpy()
@@ -87,7 +98,7 @@ def run_window(
     if st is None:
         return pos, ok, delta, why
     inside = bool(np.all(np.isfinite(pos))) and bool(
-        st.scene.room.contains(torch.as_tensor(pos[None]), margin_m=ROOM_MARGIN_M)[0]
+        st.scene.room.contains(torch.as_tensor(pos[None]), margin_m=body_reach_m(st.scene))[0]
     )
     if not inside:
         return pos, False, delta, "outside the room"  # (with the body's margin): not a fix

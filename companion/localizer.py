@@ -27,15 +27,22 @@ from rotorloc.companion.publisher import Publisher, azimuth_from_yaw
 from rotorloc.companion.resample import kernel_half_width_s, resample_at
 from rotorloc.companion.ring import AudioRing
 from rotorloc.companion.telemetry import Telemetry
-from rotorloc.companion.windows import Window, WindowRejected, check_audio, window_phases
+from rotorloc.companion.windows import AudioFault, Window, WindowRejected, check_audio, window_phases
+from rotorloc.sim.constants import WINDOW_SAMPLES
 
 log = logging.getLogger("rotorloc.localizer")
-WINDOW_SAMPLES = 1025
 ARRIVAL_MARGIN_S = 0.03  # wait this long past a window's end for late blocks and telemetry
 ALIGNMENT_WINDOWS = 9  # median over this many recent offset measurements
 MAX_ALIGNMENT_S = 1e-3  # beyond this the mapping is broken, not misaligned
-GIVE_UP_S = 2.0
-HISTORY = 4096  # samples kept of each statistic  # a window whose data has not come by then is dropped
+GIVE_UP_S = 2.0  # a window whose data has not come this long after its end is dropped
+HISTORY = 4096  # samples kept of each statistic
+IDLE_POLL_S = 0.05  # no plan running: look again this often
+WAIT_POLL_S = 0.1  # waiting for a window's end: wake at least this often (the plan may change)
+AUDIO_POLL_S = 0.02  # the window's time has passed but its last audio block has not come
+READ_PAD_S = 0.005  # audio read past the resampling kernel on each side of the window
+# the window's audio has arrived when the ring holds READ_PAD_S past its kernel, plus the
+# largest alignment correction that can move the window later
+ARRIVAL_PAD_S = READ_PAD_S + MAX_ALIGNMENT_S
 
 
 @dataclass
@@ -97,7 +104,7 @@ class LocalizerTask:
                 self.aggregator.clear()
                 self._last_estimate = None
             if start is None:
-                await asyncio.sleep(0.05)
+                await asyncio.sleep(IDLE_POLL_S)
                 continue
             period = self.commander.plan.period_s
             fc_w = start + self._next_n * period
@@ -105,7 +112,7 @@ class LocalizerTask:
             local_end = self.link.clock_map.fc_to_local(fc_end)[0]
             wait = local_end + self._half + ARRIVAL_MARGIN_S - time.monotonic()
             if wait > 0:
-                await asyncio.sleep(min(wait, 0.1))
+                await asyncio.sleep(min(wait, WAIT_POLL_S))
                 continue
             if -wait > GIVE_UP_S or (-wait > period and self._newer_complete(fc_w, period)):
                 # Behind (a stall, or the estimator is slower than the windows): skip to
@@ -115,16 +122,18 @@ class LocalizerTask:
                 self._reject("late")
                 continue
             if not self._audio_arrived(local_end):
-                await asyncio.sleep(0.02)
+                await asyncio.sleep(AUDIO_POLL_S)
                 continue
             self._next_n += 1
             self.stats.windows += 1
             try:
                 window = self.build_window(fc_w)
+            except AudioFault as exc:
+                self._reject(str(exc))
+                await self.commander.fault(str(exc))
+                continue
             except WindowRejected as exc:
                 self._reject(str(exc))
-                if "NaN" in str(exc):
-                    await self.commander.fault(str(exc))
                 continue
             await self.localize(window, local_end)
 
@@ -152,7 +161,7 @@ class LocalizerTask:
 
     def _audio_arrived(self, local_end: float) -> bool:
         t_last = self.ring.time_of_frame(self.ring.end_frame)
-        return t_last is not None and t_last >= local_end + self._half + 0.006
+        return t_last is not None and t_last >= local_end + self._half + ARRIVAL_PAD_S
 
     def build_window(self, fc_w: float) -> Window:
         cmap = self.link.clock_map
@@ -166,11 +175,11 @@ class LocalizerTask:
         phases, resid, d = window_phases(samples, fc_w, self.commander.realized, period, self._omega())
         # Rotor-angle domain: one sample per 2π/128 of base angle (windows.py).
         t_out = local_w + self.alignment_s + np.arange(WINDOW_SAMPLES) / (self.rate * (1 + d / self._omega()))
-        f0 = self.ring.frame_of_time(t_out[0] - self._half - 0.005)
+        f0 = self.ring.frame_of_time(t_out[0] - self._half - READ_PAD_S)
         if f0 is None:
             raise WindowRejected("no audio")
         f0 = int(math.floor(f0))
-        n = int(math.ceil((t_out[-1] - t_out[0] + 2 * self._half + 0.01) * self.ring.rate_hz))
+        n = int(math.ceil((t_out[-1] - t_out[0] + 2 * (self._half + READ_PAD_S)) * self.ring.rate_hz))
         got = self.ring.read(f0, n)
         if got is None:
             raise WindowRejected("audio not held")
@@ -180,7 +189,7 @@ class LocalizerTask:
         t_in0 = self.ring.time_of_frame(f0)
         signals = resample_at(block, self.ring.rate_hz, t_in0, t_out, self.rate)  # (M, T)
         check_audio(signals)
-        yaw = self.telem.yaw_at(fc_w + 0.5 * period)
+        yaw = self.telem.yaw_at(fc_w + period / 2)  # mid-window
         if yaw is None:
             raise WindowRejected("no attitude")
         if abs(math.degrees(yaw[1])) > self.cfg.localizer.max_yaw_rate_deg_s:

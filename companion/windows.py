@@ -35,6 +35,11 @@ class WindowRejected(Exception):
     """The window failed a check (the message says which); it is counted, never used."""
 
 
+class AudioFault(WindowRejected):
+    """The audio itself is broken (NaN or inf samples): the capture chain is faulty, not just one
+    window, so beyond discarding the window the commander stops the modulation."""
+
+
 @dataclass(frozen=True)
 class Window:
     fc_start_s: float
@@ -81,6 +86,6 @@ def window_phases(
 
 def check_audio(signals: np.ndarray) -> None:
     if not np.all(np.isfinite(signals)):
-        raise WindowRejected("audio contains NaN or inf")
+        raise AudioFault("audio contains NaN or inf")
     if not np.any(signals):
         raise WindowRejected("audio is all zeros (muted or disconnected microphones)")
