@@ -54,3 +54,19 @@ def test_bound_falls_tenfold_per_20_db_and_adds_over_identical_windows():
     assert math.isclose(bm.rms_aggregated_m[0], bm.rms_single_m[0, 0] / 2, rel_tol=1e-9)
     # the issue's calibration: centimetres per window at 25 dB, well below a decimetre
     assert 0.005 < bm.rms_single_m[0, 0] < 0.1
+
+
+def test_an_unknown_yaw_keeps_the_position_information_and_only_widens_the_bound():
+    """F over (x, y, α): its (x, y) block is F over (x, y); the position marginal of its inverse
+    (the bound when the heading is uncertain too) is no smaller, and larger where α and (x, y)
+    are coupled."""
+    from rotorloc.models.physics.crb import position_coords, rms_bound_m
+
+    model = SpectralModel(SCENE, CRBConfig().spectral)
+    poses = torch.tensor([[2.0, 3.0, 0.3], [1.1, 1.4, 2.0]], dtype=torch.float64)
+    f_xy, _ = fisher_information(model, poses, _phases("slow_sine"), 25.0)
+    f_xya, _ = fisher_information(model, poses, _phases("slow_sine"), 25.0, coords=position_coords(3, with_yaw=True))
+    assert f_xya.shape == (2, 3, 3)
+    torch.testing.assert_close(f_xya[:, :2, :2], f_xy, rtol=1e-9, atol=0)
+    known, unknown = rms_bound_m(f_xy), rms_bound_m(f_xya, n_position=2)
+    assert (unknown >= known * (1 - 1e-12)).all() and float((unknown / known).max()) > 1.001, (known, unknown)

@@ -1,7 +1,8 @@
 """The Cramér–Rao bound on position from the forward model (issue 5, "the bound").
 
 For white Gaussian sensor noise of variance σ² per sample and a known azimuth and rotor
-phases, the Fisher information of the position θ = (x, y) in one period of N samples is
+phases, the Fisher information of the position θ = (x, y) — in a 3-D room (x, y, z), and the
+yaw with it where that is unknown too (`coords`) — in one period of N samples is
 
     F(θ) = (1/σ²) Σ_{m,k} ∂s_mk/∂θ ∂s_mk/∂θᵀ = (1/(σ² N)) Σ_{m,u} w_u Re(∂S̄_mu ∂S_muᵀ)   (1/m²)
 
@@ -9,7 +10,8 @@ phases, the Fisher information of the position θ = (x, y) in one period of N sa
 of the forward model (error O(h²)). σ² follows the harness's SNR definition (`sim.noise`):
 σ² = P_x 10^(−SNR/10), P_x the mean square of the window, P_x = (1/(N² M)) Σ w_u |S_mu|².
 
-Any unbiased estimator has Cov θ̂ ⪰ F⁻¹; the RMS bound of one window is √tr F⁻¹ (m).
+Any unbiased estimator has Cov θ̂ ⪰ F⁻¹; the RMS bound of one window is √tr F⁻¹ (m) over the
+position block (a yaw taken as unknown enlarges it: the bound of the position marginal).
 J windows at one position (different azimuths, independent noise) add information:
 the aggregated bound is √tr (Σ_j F_j)⁻¹.
 """
@@ -32,6 +34,19 @@ class CRBConfig:
     spectral: SpectralConfig = SpectralConfig(band_tol=1e-9, taylor_tol=1e-9, dtype=torch.float64)
 
 
+POSITION_DIMS = {3: 2, 4: 3, 6: 3}  # pose width → position coordinates: (x, y, α), (x, y, z, yaw[, roll, pitch])
+
+
+def position_coords(pose_width: int, with_yaw: bool = False) -> tuple[int, ...]:
+    """The pose coordinates the information is over: the position's, and the yaw after them."""
+    if pose_width not in POSITION_DIMS:
+        raise ValueError(
+            f"poses of width {pose_width}: expected 3 (x, y, azimuth) or, in a 3-D room, 4 (x, y, z, yaw) or 6"
+        )
+    p = POSITION_DIMS[pose_width]
+    return (*range(p), p) if with_yaw else tuple(range(p))
+
+
 def _as_batch(phases: torch.Tensor | None, model: SpectralModel, b: int) -> torch.Tensor:
     n_rot, n_grid = model.st.src_body.shape[0], model.n_grid
     if phases is None:
@@ -46,12 +61,15 @@ def fisher_information(
     phases: torch.Tensor | None,
     snr_db: float,
     fd_step_m: float = CRBConfig.fd_step_m,
+    coords: tuple[int, ...] | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """(F (B, 2, 2) in 1/m², σ² (B,)) at poses (B, 3) with phases (R, N) | (B, R, N) at `snr_db`.
+    """(F (B, P, P) in 1/m², σ² (B,)) at poses (B, 3) with phases (R, N) | (B, R, N) at `snr_db`.
 
-    snr_db = inf gives σ² = 0 and F = inf; use `information_per_noise` for the noise-free part.
+    P = 2 for (x, y); in a 3-D room poses (B, 4) (x, y, z, yaw) and P = 3, or the `coords` given
+    (`position_coords`). snr_db = inf gives σ² = 0 and F = inf; use `information_per_noise` for
+    the noise-free part.
     """
-    a, power = information_per_noise(model, poses, phases, fd_step_m)
+    a, power = information_per_noise(model, poses, phases, fd_step_m, coords)
     noise_var = power * 10.0 ** (-snr_db / 10.0)
     return a / noise_var[:, None, None], noise_var
 
@@ -61,31 +79,32 @@ def information_per_noise(
     poses: torch.Tensor,
     phases: torch.Tensor | None,
     fd_step_m: float = CRBConfig.fd_step_m,
+    coords: tuple[int, ...] | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """(A = σ² F (B, 2, 2) in Pa²/m², P_x (B,) mean-square signal in Pa²)."""
+    """(A = σ² F (B, P, P) in Pa²/m², P_x (B,) mean-square signal in Pa²) over the pose
+    coordinates `coords` (default `position_coords`: (x, y), or (x, y, z) in a 3-D room)."""
     poses = torch.as_tensor(poses, dtype=model.cfg.dtype)
     b = poses.shape[0]
+    coords = position_coords(poses.shape[-1]) if coords is None else tuple(coords)
     mod = model.modulation(_as_batch(phases, model, b))
     fold = model.support(mod.n)
     w, n = fold.weights, model.n_grid
-    offsets = torch.zeros(5, 3, dtype=poses.dtype)
-    offsets[1, 0], offsets[2, 0], offsets[3, 1], offsets[4, 1] = (
-        fd_step_m,
-        -fd_step_m,
-        fd_step_m,
-        -fd_step_m,
-    )
-    s = model.rfft_model(poses[:, None, :] + offsets, mod, fold)  # (B, 5, M, U)
-    jac = torch.stack([s[:, 1] - s[:, 2], s[:, 3] - s[:, 4]], -1) / (2 * fd_step_m)  # (B, M, U, 2)
+    offsets = torch.zeros(1 + 2 * len(coords), poses.shape[-1], dtype=poses.dtype)  # the pose, then ± h per coordinate
+    for i, c in enumerate(coords):
+        offsets[1 + 2 * i, c], offsets[2 + 2 * i, c] = fd_step_m, -fd_step_m
+    s = model.rfft_model(poses[:, None, :] + offsets, mod, fold)  # (B, 1 + 2P, M, U)
+    jac = torch.stack([s[:, 1 + 2 * i] - s[:, 2 + 2 * i] for i in range(len(coords))], -1) / (2 * fd_step_m)
     a = torch.einsum("bmui,bmuj->bij", (w[:, None] * jac).conj(), jac).real / n
     n_mic = s.shape[2]
     power = (w * s[:, 0].abs() ** 2).sum((-2, -1)) / (n * n * n_mic)
     return a, power
 
 
-def rms_bound_m(fisher: torch.Tensor) -> torch.Tensor:
-    """√tr F⁻¹ (…) in metres."""
-    return torch.sqrt(torch.linalg.inv(fisher).diagonal(dim1=-2, dim2=-1).sum(-1))
+def rms_bound_m(fisher: torch.Tensor, n_position: int | None = None) -> torch.Tensor:
+    """√tr F⁻¹ (…) in metres, over the first `n_position` coordinates (default all: a yaw
+    after the position is left out of the trace but its uncertainty stays in F⁻¹)."""
+    var = torch.linalg.inv(fisher).diagonal(dim1=-2, dim2=-1)
+    return torch.sqrt(var[..., :n_position].sum(-1))
 
 
 @dataclass

@@ -17,6 +17,10 @@ The covariance is the inverse Fisher information at the estimate, Σ = σ̂² A�
 A window is `ok` only when LM converged and its residual passes a χ² test
 (C ≈ σ̂² D with D = M Σ w_u real degrees of freedom): a wrong basin or a room that does
 not match the model fails it.
+
+This module is the likelihood and the fit API (`MLConfig`, `MaximumLikelihoodLocalizer.fit`,
+`SpectralProblem`: the cost as a least-squares problem); the solver is `lm_solver`, the
+coarse grid and the restart policies near walls are `ml_starts`.
 """
 
 from __future__ import annotations
@@ -44,6 +48,7 @@ from rotorloc.sim.scene import Scene
 __all__ = ["FitResult", "FitStatus", "MLConfig", "MaximumLikelihoodLocalizer", "PreparedWindows", "refusals"]
 
 BOX_INSET_M = 1e-6  # the LM's box is drawn this far inside the search margin
+SeparableImages = tuple[list[int], list[int]]  # (x-wall, y-wall) image indices: `SpectralModel.separable_images`
 
 
 @dataclass(frozen=True)
@@ -155,7 +160,9 @@ class MaximumLikelihoodLocalizer:
         r2 = (x[:, None] - s).abs().double() ** 2
         return (w.double() * r2).sum((-2, -1)) / self.model.n_grid
 
-    def _normal_equations(self, x, s0, dx, dy, h, w) -> tuple[torch.Tensor, torch.Tensor]:
+    def _normal_equations(
+        self, x: torch.Tensor, s0: torch.Tensor, dx: torch.Tensor, dy: torch.Tensor, h: torch.Tensor, w: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """A (B, K, 2, 2), g (B, K, 2) from the forward differences dx, dy of S (steps h (B, K, 2))."""
         jac = torch.stack([dx / h[..., 0, None, None], dy / h[..., 1, None, None]], -1)
         wj = w[:, None] * jac  # (B, K, M, U, 2)
@@ -163,7 +170,16 @@ class MaximumLikelihoodLocalizer:
         g = torch.einsum("bkmui,bkmu->bki", wj.conj(), x[:, None] - s0).real / self.model.n_grid
         return a, g
 
-    def separable_costs(self, x, az, mod, fold, sep, xs, ys) -> tuple[torch.Tensor, float]:
+    def separable_costs(
+        self,
+        x: torch.Tensor,
+        az: torch.Tensor,
+        mod: Modulation,
+        fold: Support,
+        sep: SeparableImages,
+        xs: torch.Tensor,
+        ys: torch.Tensor,
+    ) -> tuple[torch.Tensor, float]:
         """(C (B, n_x, n_y) on the grid xs × ys, its cost in whole poses) from n_x + n_y half-pose evaluations.
 
         S(x_i, y_j) = D + A_i + B_j (direct, x-wall and y-wall images: `SpectralModel.separable_images`),
@@ -195,7 +211,7 @@ class MaximumLikelihoodLocalizer:
         n_img = len(model.st.image_maps) - 1
         return cost, (len(xs) * len(sep[0]) + len(ys) * len(sep[1])) / n_img
 
-    def _separable_grid(self, w: PreparedWindows, sep) -> tuple[torch.Tensor, torch.Tensor, float]:
+    def _separable_grid(self, w: PreparedWindows, sep: SeparableImages) -> tuple[torch.Tensor, torch.Tensor, float]:
         """The coarse grid (B, G, 2), its costs (B, G) (∞ outside the grid margin) and their cost in poses."""
         b, room, margin = w.spectrum.shape[0], self.scene.room, self.cfg.grid_margin_m
         xs, ys = grid_lines(room, margin, self.cfg.separable_spacing_m, self.dtype)
@@ -298,7 +314,7 @@ class SpectralProblem:
     one pose for the Jacobian instead of two; the parts (A, B) at the current point are kept.
     """
 
-    def __init__(self, loc: MaximumLikelihoodLocalizer, w: PreparedWindows, sep) -> None:
+    def __init__(self, loc: MaximumLikelihoodLocalizer, w: PreparedWindows, sep: SeparableImages | None) -> None:
         self.loc, self.w, self.sep = loc, w, sep
         self.poses = 0.0  # forward-model poses evaluated, summed over windows
         if sep is not None:
@@ -329,7 +345,9 @@ class SpectralProblem:
     def cost(self, s: torch.Tensor, ib: torch.Tensor) -> torch.Tensor:
         return self.loc._cost(self.w.spectrum[ib], s, self.w.support.weights)
 
-    def normal_equations(self, xy, s0, parts: Parts, ib) -> tuple[torch.Tensor, torch.Tensor]:
+    def normal_equations(
+        self, xy: torch.Tensor, s0: torch.Tensor, parts: Parts, ib: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """A, g (Ba, 1, 2, 2), (Ba, 1, 2) at xy (Ba, 1, 2) with S = s0 there."""
         loc = self.loc
         h = loc._fd_steps(xy)
