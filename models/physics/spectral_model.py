@@ -71,17 +71,18 @@ class Support(NamedTuple):
 
 
 class SpectralModel:
-    """S_mu(pose; c) on the rfft support, for candidate poses (B, G, 3) of B windows."""
+    """S_mu(pose; c) on the rfft support, for candidate poses (B, G, 3) — 3-D rooms (B, G, 4) — of B windows."""
 
     def __init__(self, scene: Scene, cfg: SpectralConfig = SpectralConfig()) -> None:
         self.scene, self.cfg = scene, cfg
         self.st: SceneTensors = scene.tensors(cfg.dtype)
         self.n_grid = scene.period_samples
         self._views: dict[tuple[int, ...], SceneTensors] = {}  # `with_images` views per image subset
-        # the image moments from the rotors' tabulated radiation (every path visible: the table's premise)
-        self.tabulated = cfg.tabulated and self.st.all_visible
+        # the image moments from the rotors' tabulated radiation (every path visible: the table's
+        # premise; the table is the plane's: a 3-D room sums over the sources)
+        self.tabulated = cfg.tabulated and self.st.all_visible and self.st.dim == 2
         self.has_direct = bool(
-            torch.allclose(self.st.img_matrix[0], torch.eye(2, dtype=cfg.dtype))
+            torch.allclose(self.st.img_matrix[0], torch.eye(self.st.dim, dtype=cfg.dtype))
             and self.st.img_offset[0].abs().max() == 0
         )
         if not self.has_direct:
@@ -127,7 +128,8 @@ class SpectralModel:
         pa = paths(view, poses, include_direct=False)
         tau = pa.dist / self.scene.speed_of_sound_m_s
         delta = tau - pa.centre_dist[..., None] / self.scene.speed_of_sound_m_s
-        mom = source_moments(st, tau, pa.gain, delta / st.delta_scale_s, mod.n_terms)  # (G,R,P,M,H,J)
+        # (G, R, P, M, H, J); a 3-D room's per-harmonic reflection multiplies the sums (`Paths.reflection`)
+        mom = source_moments(st, tau, pa.gain, delta / st.delta_scale_s, mod.n_terms, pa.reflection)
         return bin_amplitudes(st, as_planes(mom), pa.centre_dist, mod.n, mod.n_terms)
 
     def _direct_bamp(self, mod: Modulation) -> torch.Tensor:
@@ -156,7 +158,10 @@ class SpectralModel:
     def rotor_amplitudes(
         self, poses: torch.Tensor, mod: Modulation, images: list[int] | None = None, direct: bool = True
     ) -> torch.Tensor:
-        """Each rotor's P (B, G, R, M, Q) for candidate poses (B, G, 3) and modulation (B, …).
+        """Each rotor's P (B, G, R, M, Q) for candidate poses (B, G, D) and modulation (B, …).
+
+        D = 3 (x, y, α); in a 3-D room 4 (x, y, z, yaw) (a level body: the direct path is the same
+        at every pose).
 
         `images`/`direct` restrict the sum to some reflected images (default all) and the
         direct path.
@@ -164,7 +169,7 @@ class SpectralModel:
         b, g = poses.shape[:2]
         if images is None:
             images = list(range(1, len(self.st.image_maps)))
-        flat = poses.reshape(b * g, 3).to(self.cfg.dtype)
+        flat = poses.reshape(b * g, poses.shape[-1]).to(self.cfg.dtype)
         # summed: small chunks keep the (…, S) temporaries in cache (≈ 2× faster than one big call)
         chunk = self.cfg.table_chunk if self.tabulated else self.cfg.pose_chunk
         if images:

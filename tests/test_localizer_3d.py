@@ -1,0 +1,55 @@
+"""The likelihood and the bound in a 3-D room (floor, ceiling, order-2 images): poses (x, y, z, yaw)."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from rotorloc.models.physics.crb import CRBConfig, information_per_noise, position_coords
+from rotorloc.models.physics.spectral_model import SpectralModel
+from rotorloc.sim.config import load_scene
+from rotorloc.sim.presets import preset
+from rotorloc.sim.synthesis import synthesize
+
+ROOM3D = load_scene("room3d-5x5x3")  # 5 × 5 × 3 m, order 2: 25 paths a source; mics 0.1 m below the rotors
+
+
+def _phases(name: str) -> torch.Tensor:
+    return torch.as_tensor(preset(name).phase_samples(ROOM3D.period_samples), dtype=torch.float64)
+
+
+def test_the_3d_rfft_model_equals_the_3d_synthesis():
+    ph = _phases("gradual_frequency")
+    poses = torch.tensor([[1.8, 3.1, 1.4, 0.3], [3.2, 1.5, 1.7, 2.0]], dtype=torch.float64)
+    sig = synthesize(ROOM3D.tensors(torch.float64), poses, ph)
+    model = SpectralModel(ROOM3D, CRBConfig().spectral)
+    assert not model.tabulated  # the radiation table is the plane's
+    mod = model.modulation(ph.expand(2, *ph.shape))
+    fold = model.support(mod.n)
+    s = model.rfft_model(poses[:, None], mod, fold)[:, 0]
+    x, noise_var = model.measure(sig, fold.bins)
+    assert float((s - x).abs().max() / x.abs().max()) < 1e-12
+    assert float(noise_var.max()) < 1e-25 * float(sig.pow(2).mean())
+
+
+def test_the_3d_fisher_information_matches_the_time_domain_jacobian_over_x_y_z():
+    st = ROOM3D.tensors(torch.float64)
+    ph = _phases("slow_sine")
+    pose = torch.tensor([2.2, 2.9, 1.5, 0.7], dtype=torch.float64)
+
+    def signal(xyz: torch.Tensor) -> torch.Tensor:
+        return synthesize(st, torch.cat([xyz, pose[3:]])[None], ph)[0, :, : ROOM3D.period_samples].reshape(-1)
+
+    h = 1e-6
+    jac = torch.stack([(signal(pose[:3] + e) - signal(pose[:3] - e)) / (2 * h) for e in torch.eye(3) * h], -1)
+    a, _ = information_per_noise(SpectralModel(ROOM3D, CRBConfig().spectral), pose[None], ph)
+    assert position_coords(4) == (0, 1, 2) and a.shape == (1, 3, 3)
+    torch.testing.assert_close(a[0], jac.T @ jac, rtol=1e-6, atol=0)
+    # the height is observable (the floor and ceiling images move with z), if less well than x:
+    # its standard deviation is 5.2 × x's here
+    var = torch.linalg.inv(a[0]).diagonal()
+    assert 1.0 < float((var[2] / var[0]).sqrt()) < 10.0
+
+
+def test_a_3d_pose_of_the_wrong_width_is_refused_by_the_bound():
+    with pytest.raises(ValueError, match="expected 3"):
+        position_coords(5)
