@@ -53,3 +53,25 @@ def test_the_3d_fisher_information_matches_the_time_domain_jacobian_over_x_y_z()
 def test_a_3d_pose_of_the_wrong_width_is_refused_by_the_bound():
     with pytest.raises(ValueError, match="expected 3"):
         position_coords(5)
+
+
+def test_the_3d_ml_fit_searches_x_y_z_and_refines_noiseless_windows_below_a_millimetre():
+    import math
+
+    from rotorloc.models.harness import simulate_windows
+    from rotorloc.models.physics.lm_solver import FitStatus
+    from rotorloc.models.physics.ml_estimator import MaximumLikelihoodLocalizer
+
+    ml = MaximumLikelihoodLocalizer(ROOM3D)
+    lo, hi = ml._box()  # 0.93 m from the walls, 0.3 m from floor and ceiling
+    torch.testing.assert_close(lo, torch.tensor([0.93, 0.93, 0.3]), rtol=0, atol=2e-6)
+    torch.testing.assert_close(hi, torch.tensor([4.07, 4.07, 2.7]), rtol=0, atol=2e-6)
+    assert ml.grid.shape == (25 * 5, 3)  # the plan's 5 × 5 at heights 0.5, 1.0, …, 2.5 m
+    truth, az = torch.tensor([[1.8, 3.1, 1.4], [3.2, 1.5, 1.7]]), torch.tensor([0.3, 2.0])
+    ph = torch.as_tensor(preset("slow_sine").phase_samples(ROOM3D.period_samples), dtype=torch.float32)
+    sig, real = simulate_windows(ROOM3D.tensors(torch.float32), truth, az, ph, math.inf, math.inf)
+    with torch.no_grad():  # from 9 cm off in x, y and z (the companion's tracking start)
+        fit = ml.fit(sig, real, az, initial_m=(truth + 0.05)[:, None])
+    assert (fit.status == int(FitStatus.CONVERGED)).all(), fit.status
+    assert float((fit.position_m - truth).norm(dim=-1).max()) < 1e-3
+    assert fit.covariance_m2.shape == (2, 3, 3)

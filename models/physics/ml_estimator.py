@@ -39,6 +39,8 @@ from rotorloc.models.physics.ml_starts import (
     distinct_starts,
     grid_lines,
     grid_points,
+    height_levels,
+    inside_walls,
     margin_box,
     outside_grid_margin,
 )
@@ -57,6 +59,7 @@ class MLConfig:
 
     # -- the allowed positions and the χ² acceptance (this module)
     search_margin_m: float = 0.93  # allowed positions: the paper's grid margin (mic ring 0.9144 m)
+    vertical_margin_m: float = 0.3  # 3-D rooms: allowed heights this far from floor and ceiling
     chi2_sigmas: float = 6.0  # residual test: C/(σ̂²D) − 1 > chi2_sigmas · √(2/D) fails
     noise_floor_rel: float = 1e-4  # σ̂ ≥ this × signal RMS (80 dB): float32 rounding, band_tol, and
     # the synthesis' tabulated radiation (residual ≈ 96 dB next to the near-wall ridges)
@@ -72,6 +75,9 @@ class MLConfig:
     start_separation_m: float = 0.6  # ≈ λ_min/4: neighbouring points of one basin are one start
     separable_grid: bool = True  # rectangle, first order: the grid from per-axis evaluations
     separable_spacing_m: float = 0.4  # its spacing (9 × 9 in the 5 m room, ≈ 9 pose evaluations)
+    grid_height_spacing_m: float = 0.6  # 3-D rooms: grid heights ≤ this apart (≈ λ_min/4: a floor
+    # image's path grows by 2Δz)
+    grid_height_margin_m: float = 0.5  # … from this far above the floor to as far below the ceiling
     # -- the restart policies (`ml_starts.apply_restart_policies`)
     wall_restart_m: tuple[float, ...] = (0.935, 0.945, 0.955, 0.97)  # wall distances (`ml_starts.wall_restarts`)
     retry_starts: int = 9  # a refused window is refitted from grid minima n_starts+1 … retry_starts
@@ -93,8 +99,8 @@ class MLConfig:
 
 @dataclass
 class FitResult:
-    position_m: torch.Tensor  # (B, 2)
-    covariance_m2: torch.Tensor  # (B, 2, 2)
+    position_m: torch.Tensor  # (B, P): (x, y), or (x, y, z) in a 3-D room
+    covariance_m2: torch.Tensor  # (B, P, P)
     status: torch.Tensor  # (B,) FitStatus values
     cost: torch.Tensor  # (B,) C(θ̂)
     noise_var: torch.Tensor  # (B,) σ̂² per sample
@@ -122,17 +128,35 @@ class MaximumLikelihoodLocalizer:
         self.scene, self.cfg = scene, cfg
         self.model = SpectralModel(scene, cfg.spectral)
         self.dtype = cfg.spectral.dtype
-        self.grid = coarse_grid(scene.room, cfg.grid_margin_m, cfg.grid_spacing_m, self.dtype)  # (G, 2)
+        room = scene.room
+        self.dim = room.dim  # P: the position (x, y), or (x, y, z) in a 3-D room
+        heights = None
+        if room.is_3d:
+            heights = height_levels(room, cfg.grid_height_margin_m, cfg.grid_height_spacing_m, self.dtype)
+        self.grid = coarse_grid(room, cfg.grid_margin_m, cfg.grid_spacing_m, self.dtype, heights)  # (G, P)
 
     # ---- the allowed positions -------------------------------------------------------------
     def _feasible(self, xy: torch.Tensor) -> torch.Tensor:
-        return self.scene.room.contains(xy, margin_m=self.cfg.search_margin_m)
+        room, cfg = self.scene.room, self.cfg
+        if room.is_3d:
+            return room.contains(xy, margin_m=cfg.search_margin_m, vertical_margin_m=cfg.vertical_margin_m)
+        return room.contains(xy, margin_m=cfg.search_margin_m)
 
     def _box(self) -> tuple[torch.Tensor, torch.Tensor]:
-        """(lo, hi) (2,) of the allowed box, 1 µm inside the search margin."""
-        lo, hi = margin_box(self.scene.room, 0.0, self.dtype)
+        """(lo, hi) (P,) of the allowed box, 1 µm inside the search margins."""
+        room = self.scene.room
+        lo, hi = margin_box(room, 0.0, self.dtype)
         m = self.cfg.search_margin_m
-        return lo + m + BOX_INSET_M, hi - m - BOX_INSET_M
+        lo, hi = lo + m + BOX_INSET_M, hi - m - BOX_INSET_M
+        if room.is_3d:
+            vm = self.cfg.vertical_margin_m + BOX_INSET_M
+            lo = torch.cat([lo, torch.tensor([room.floor_m + vm], dtype=lo.dtype)])
+            hi = torch.cat([hi, torch.tensor([room.ceiling_m - vm], dtype=hi.dtype)])
+        return lo, hi
+
+    def inside_walls(self, points: torch.Tensor, margin_m: float) -> torch.Tensor:
+        """(…,) bool: positions (…, P) at least `margin_m` inside every wall (`ml_starts.inside_walls`)."""
+        return inside_walls(self.scene.room, points, margin_m)
 
     def _project(self, xy: torch.Tensor) -> torch.Tensor:
         """Clamp to the allowed box (exact for a rectangle: a step past a wall slides along it)."""
@@ -140,10 +164,10 @@ class MaximumLikelihoodLocalizer:
         return torch.minimum(torch.maximum(xy, lo), hi)
 
     def _fd_steps(self, xy: torch.Tensor) -> torch.Tensor:
-        """Per-axis forward-difference steps (B, K, 2), pointing inward at the boundary."""
+        """Per-axis forward-difference steps (B, K, P), pointing inward at the boundary."""
         h = self.cfg.fd_step_m
         steps = []
-        for i in range(2):
+        for i in range(xy.shape[-1]):
             e = torch.zeros_like(xy)
             e[..., i] = h
             steps.append(torch.where(self._feasible(xy + e), h, -h))
@@ -151,7 +175,7 @@ class MaximumLikelihoodLocalizer:
 
     # ---- the likelihood ----------------------------------------------------------------------
     def _synth(self, xy: torch.Tensor, az: torch.Tensor, mod: Modulation, fold: Support, **paths) -> torch.Tensor:
-        """S (B, G, M, U) at positions xy (B, G, 2), azimuths az (B,); `paths`: `rfft_model`'s images, direct."""
+        """S (B, G, M, U) at positions xy (B, G, P), azimuths az (B,); `paths`: `rfft_model`'s images, direct."""
         poses = torch.cat([xy, az[:, None, None].expand(*xy.shape[:2], 1)], -1)
         return self.model.rfft_model(poses, mod, fold, **paths)
 
@@ -161,10 +185,10 @@ class MaximumLikelihoodLocalizer:
         return (w.double() * r2).sum((-2, -1)) / self.model.n_grid
 
     def _normal_equations(
-        self, x: torch.Tensor, s0: torch.Tensor, dx: torch.Tensor, dy: torch.Tensor, h: torch.Tensor, w: torch.Tensor
+        self, x: torch.Tensor, s0: torch.Tensor, diffs: list[torch.Tensor], h: torch.Tensor, w: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """A (B, K, 2, 2), g (B, K, 2) from the forward differences dx, dy of S (steps h (B, K, 2))."""
-        jac = torch.stack([dx / h[..., 0, None, None], dy / h[..., 1, None, None]], -1)
+        """A (B, K, P, P), g (B, K, P) from the forward differences of S along each axis (steps h (B, K, P))."""
+        jac = torch.stack([d / h[..., i, None, None] for i, d in enumerate(diffs)], -1)
         wj = w[:, None] * jac  # (B, K, M, U, 2)
         a = torch.einsum("bkmui,bkmuj->bkij", wj.conj(), jac).real / self.model.n_grid
         g = torch.einsum("bkmui,bkmu->bki", wj.conj(), x[:, None] - s0).real / self.model.n_grid
@@ -212,7 +236,7 @@ class MaximumLikelihoodLocalizer:
         return cost, (len(xs) * len(sep[0]) + len(ys) * len(sep[1])) / n_img
 
     def _separable_grid(self, w: PreparedWindows, sep: SeparableImages) -> tuple[torch.Tensor, torch.Tensor, float]:
-        """The coarse grid (B, G, 2), its costs (B, G) (∞ outside the grid margin) and their cost in poses."""
+        """The coarse grid (B, G, 2) of a rectangle, its costs (B, G) (∞ outside the margin), their cost in poses."""
         b, room, margin = w.spectrum.shape[0], self.scene.room, self.cfg.grid_margin_m
         xs, ys = grid_lines(room, margin, self.cfg.separable_spacing_m, self.dtype)
         cost, evaluations = self.separable_costs(w.spectrum, w.azimuth_rad, w.modulation, w.support, sep, xs, ys)
@@ -222,7 +246,7 @@ class MaximumLikelihoodLocalizer:
         return grid.expand(b, *grid.shape), cost, evaluations
 
     def _grid_costs(self, w: PreparedWindows) -> tuple[torch.Tensor, torch.Tensor, float]:
-        """The coarse grid (B, G, 2), its costs (B, G) and their cost in poses per window."""
+        """The coarse grid (B, G, P), its costs (B, G) and their cost in poses per window."""
         sep = self.model.separable_images() if self.cfg.separable_grid else None
         if sep is not None:
             return self._separable_grid(w, sep)
@@ -254,21 +278,21 @@ class MaximumLikelihoodLocalizer:
     ) -> FitResult:
         """signals (B, M, T ≥ N), phases (B, R, N) measured, azimuth_rad (B,).
 
-        `initial_m` (B, K, 2) replaces the coarse grid by K given starts (e.g. the truth,
+        `initial_m` (B, K, P) replaces the coarse grid by K given starts (e.g. the truth,
         to separate wrong basins from the local efficiency of the refinement) and skips the
         restart policies.
         """
         cfg, b = self.cfg, signals.shape[0]
         w = self.prepare(signals, phases, azimuth_rad)
         if initial_m is not None:
-            return self._refine(w, initial_m.to(self.dtype).reshape(b, -1, 2).clone(), 0.0)
+            return self._refine(w, initial_m.to(self.dtype).reshape(b, -1, self.dim).clone(), 0.0)
         grid, grid_cost, evaluations = self._grid_costs(w)
         starts = distinct_starts(grid, grid_cost, min(cfg.n_starts, grid.shape[1]), cfg.start_separation_m)
         r = self._refine(w, starts, evaluations)
         return apply_restart_policies(self, r, Recording(signals, phases, azimuth_rad), grid, grid_cost)
 
     def _refine(self, w: PreparedWindows, starts: torch.Tensor, evaluations: float) -> FitResult:
-        """Levenberg–Marquardt from starts (B, K, 2); the best start per window, its covariance, the χ² test.
+        """Levenberg–Marquardt from starts (B, K, P); the best start per window, its covariance, the χ² test.
 
         The best start is the maximum-likelihood basin, converged or not: a converged start
         in a worse basin is not the estimate."""
@@ -307,7 +331,7 @@ def refusals(r: FitResult) -> tuple[str, ...]:
 
 
 class SpectralProblem:
-    """The ML cost of a batch of windows as `lm_solver.LeastSquaresProblem` over θ = (x, y).
+    """The ML cost of a batch of windows as `lm_solver.LeastSquaresProblem` over θ = (x, y), or (x, y, z).
 
     In a first-order rectangle S = D + A(x) + B(y) (`SpectralModel.separable_images`, given as
     `sep`): ∂S/∂x needs only the x-wall images at x + h, ∂S/∂y the y-wall images at y + h —
@@ -351,15 +375,17 @@ class SpectralProblem:
         """A, g (Ba, 1, 2, 2), (Ba, 1, 2) at xy (Ba, 1, 2) with S = s0 there."""
         loc = self.loc
         h = loc._fd_steps(xy)
-        ex, ey = torch.zeros_like(xy), torch.zeros_like(xy)
-        ex[..., 0], ey[..., 1] = h[..., 0], h[..., 1]
+        steps = [torch.zeros_like(xy) for _ in range(xy.shape[-1])]  # h along one axis each
+        for i, e in enumerate(steps):
+            e[..., i] = h[..., i]
         if parts is None:
-            self.poses += 2 * xy.shape[0]
-            sxy = loc._synth(torch.cat([xy + ex, xy + ey], 1), self.w.azimuth_rad[ib], self._mod(ib), self.w.support)
-            dx, dy = sxy[:, :1] - s0, sxy[:, 1:] - s0
+            self.poses += len(steps) * xy.shape[0]
+            moved = torch.cat([xy + e for e in steps], 1)
+            s = loc._synth(moved, self.w.azimuth_rad[ib], self._mod(ib), self.w.support)
+            diffs = [s[:, i : i + 1] - s0 for i in range(len(steps))]
         else:
-            dx, dy = self._part(xy + ex, ib, 0) - parts[0], self._part(xy + ey, ib, 1) - parts[1]
-        return loc._normal_equations(self.w.spectrum[ib], s0, dx, dy, h, self.w.support.weights)
+            diffs = [self._part(xy + e, ib, i) - parts[i] for i, e in enumerate(steps)]
+        return loc._normal_equations(self.w.spectrum[ib], s0, diffs, h, self.w.support.weights)
 
     def box(self) -> tuple[torch.Tensor, torch.Tensor]:
         return self.loc._box()

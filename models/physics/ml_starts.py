@@ -18,6 +18,7 @@ Each refit keeps a window's lower cost.
 
 from __future__ import annotations
 
+import math
 from typing import TYPE_CHECKING, NamedTuple
 
 import torch
@@ -37,6 +38,25 @@ class Recording(NamedTuple):
     signals: torch.Tensor  # (B, M, T)
     phases: torch.Tensor  # (B, R, N) or (R, N)
     azimuth_rad: torch.Tensor  # (B,)
+
+
+def inside_walls(room: Room, points: torch.Tensor, margin_m: float) -> torch.Tensor:
+    """(…,) bool: points (…, 2) or (…, 3) lie at least `margin_m` inside every wall (floor and
+    ceiling not considered: a 3-D room's heights are the caller's)."""
+    if not room.is_3d:
+        return room.contains(points, margin_m=margin_m)
+    if points.shape[-1] == 2:
+        mid = torch.full_like(points[..., :1], (room.floor_m + room.ceiling_m) / 2)
+        points = torch.cat([points, mid], -1)
+    return room.contains(points, margin_m=margin_m, vertical_margin_m=-math.inf)
+
+
+def height_levels(room: Room, margin_m: float, spacing_m: float, dtype: torch.dtype) -> torch.Tensor:
+    """Evenly spaced heights ≤ `spacing_m` apart from `margin_m` above the floor to as far below the ceiling (≥ 2)."""
+    lo, hi = room.floor_m + margin_m, room.ceiling_m - margin_m
+    if hi < lo:
+        raise ValueError(f"room {room.name!r}: no height {margin_m} m from both floor and ceiling")
+    return torch.linspace(lo, hi, max(math.ceil((hi - lo) / spacing_m) + 1, 2), dtype=dtype)
 
 
 def margin_box(room: Room, margin_m: float, dtype: torch.dtype) -> tuple[torch.Tensor, torch.Tensor]:
@@ -61,22 +81,28 @@ def grid_points(xs: torch.Tensor, ys: torch.Tensor) -> torch.Tensor:
     return torch.stack([gx.reshape(-1), gy.reshape(-1)], -1)
 
 
-def coarse_grid(room: Room, margin_m: float, spacing_m: float, dtype: torch.dtype) -> torch.Tensor:
-    """The coarse grid's points (G, 2) at least `margin_m` inside the room."""
+def coarse_grid(
+    room: Room, margin_m: float, spacing_m: float, dtype: torch.dtype, heights_m: torch.Tensor | None = None
+) -> torch.Tensor:
+    """The coarse grid's points (G, 2) at least `margin_m` inside the walls; with `heights_m` (Z,),
+    (G·Z, 3): the plan's points at each height."""
     pts = grid_points(*grid_lines(room, margin_m, spacing_m, dtype))
-    pts = pts[room.contains(pts, margin_m=margin_m - GRID_EDGE_TOL_M)]
+    pts = pts[inside_walls(room, pts, margin_m - GRID_EDGE_TOL_M)]
     if not len(pts):
         raise ValueError(f"no feasible coarse-grid point in room {room.name!r} at grid margin {margin_m} m")
-    return pts
+    if heights_m is None:
+        return pts
+    z = heights_m.to(dtype)
+    return torch.cat([pts.repeat_interleave(len(z), 0), z.repeat(len(pts))[:, None]], -1)
 
 
 def outside_grid_margin(room: Room, grid: torch.Tensor, margin_m: float) -> torch.Tensor:
     """(G,) bool: the grid points a coarse grid at `margin_m` leaves out."""
-    return ~room.contains(grid, margin_m=margin_m - GRID_EDGE_TOL_M)
+    return ~inside_walls(room, grid, margin_m - GRID_EDGE_TOL_M)
 
 
 def distinct_starts(grid: torch.Tensor, cost: torch.Tensor, k: int, separation_m: float) -> torch.Tensor:
-    """The k lowest-cost points (B, k, 2) of grid (B, G, 2), each ≥ `separation_m` from those before.
+    """The k lowest-cost points (B, k, P) of grid (B, G, P), each ≥ `separation_m` from those before.
 
     Where fewer distinct points exist the last one is repeated (a duplicate start ends
     where its twin does)."""
@@ -96,11 +122,13 @@ def distinct_starts(grid: torch.Tensor, cost: torch.Tensor, k: int, separation_m
 def wall_restarts(
     room: Room, xy: torch.Tensor, distances_m: tuple[float, ...], every_wall: bool = False
 ) -> torch.Tensor:
-    """Starts (B, K, 2) at wall distances `distances_m` along the nearest wall's normal from xy (B, 2)
-    (`every_wall`: along each wall's, (B, W·K, 2))."""
+    """Starts (B, K, P) at wall distances `distances_m` along the nearest wall's normal from xy (B, P)
+    (`every_wall`: along each wall's, (B, W·K, P)); P = 3: the height stays."""
     walls = room.walls()
     a = torch.tensor([w[0] for w in walls], dtype=xy.dtype)  # (W, 2)
     n = torch.tensor([w[2] for w in walls], dtype=xy.dtype)  # (W, 2) outward
+    if xy.shape[-1] == 3:  # vertical walls: normals in the plan
+        a, n = (torch.cat([v, torch.zeros_like(v[:, :1])], -1) for v in (a, n))
     dist_in = -((xy[:, None, :] - a) * n).sum(-1)  # (B, W)
     d = torch.tensor(distances_m, dtype=xy.dtype)  # (K,)
     if every_wall:
@@ -114,7 +142,7 @@ def wall_restarts(
 def keep_better(
     loc: MaximumLikelihoodLocalizer, r: FitResult, redo: torch.Tensor, rec: Recording, starts: torch.Tensor
 ) -> FitResult:
-    """Refit windows `redo` from `starts` (len(redo), K, 2); keep each window's lower cost (r is updated)."""
+    """Refit windows `redo` from `starts` (len(redo), K, P); keep each window's lower cost (r is updated)."""
     b = rec.signals.shape[0]
     ph = rec.phases.expand(b, *rec.phases.shape[-2:])[redo]
     again = loc.fit(rec.signals[redo], ph, rec.azimuth_rad.reshape(-1)[redo], starts)
@@ -137,7 +165,7 @@ def apply_restart_policies(
     from the coarse grid (B, G, 2) with costs (B, G)."""
     cfg, room = loc.cfg, loc.scene.room
     if cfg.wall_restart_m:  # 1: ended near a wall
-        near = ~room.contains(r.position_m, margin_m=max(cfg.wall_restart_m) + NEAR_WALL_EXTRA_M)
+        near = ~inside_walls(room, r.position_m, max(cfg.wall_restart_m) + NEAR_WALL_EXTRA_M)
         redo = torch.nonzero(near)[:, 0]
         if len(redo):
             r = keep_better(loc, r, redo, rec, wall_restarts(room, r.position_m[redo], cfg.wall_restart_m))
