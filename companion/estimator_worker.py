@@ -60,6 +60,23 @@ def body_reach_m(scene: Any) -> float:
     return float(max(np.hypot(mics[:, 0], mics[:, 1]).max(), tips.max()))
 
 
+def fix_inside(scene: Any, pos: np.ndarray) -> bool:
+    """Whether a fix (x, y) — (x, y, z) from a 3-D estimator — leaves the whole body inside the
+    room: `body_reach_m` from every wall, and in a 3-D room the microphones' height over the rotor
+    plane clear of floor and ceiling."""
+    import torch
+    from rotorloc.models.physics.ml_starts import inside_walls
+
+    if not np.all(np.isfinite(pos)):
+        return False
+    p, room = torch.as_tensor(np.asarray(pos, dtype=float)[None]), scene.room
+    inside = bool(inside_walls(room, p, body_reach_m(scene))[0])
+    if room.is_3d and p.shape[-1] == 3:
+        below = abs(scene.mics.height_above_rotors_m)
+        inside &= bool(room.contains(p, margin_m=-math.inf, vertical_margin_m=below)[0])
+    return inside
+
+
 def run_window(
     est: Any,
     st: Any,
@@ -86,7 +103,7 @@ def run_window(
     out = None
     if start_m is not None and hasattr(est, "fit"):
         with torch.no_grad():
-            r = est.fit(sig, ph, az, initial_m=torch.as_tensor(start_m, dtype=torch.float64).reshape(1, 1, 2))
+            r = est.fit(sig, ph, az, initial_m=torch.as_tensor(start_m, dtype=torch.float64).reshape(1, 1, -1))
         if int(r.status[0]) == int(FitStatus.CONVERGED):
             out = Estimate(r.position_m, None, r.status == int(FitStatus.CONVERGED))  # (covariance not used here)
     if out is None:
@@ -97,10 +114,7 @@ def run_window(
     why = "" if ok else ((getattr(out, "why", None) or ("",))[0] or "the estimator says so")
     if st is None:
         return pos, ok, delta, why
-    inside = bool(np.all(np.isfinite(pos))) and bool(
-        st.scene.room.contains(torch.as_tensor(pos[None]), margin_m=body_reach_m(st.scene))[0]
-    )
-    if not inside:
+    if not fix_inside(st.scene, pos):
         return pos, False, delta, "outside the room"  # (with the body's margin): not a fix
     with contextlib.suppress(ValueError):  # the model refuses the pose: no measurement
         delta = measure_offset(st, signals, phases, float(pos[0]), float(pos[1]), azimuth_rad, st.scene.model_rate_hz)

@@ -50,3 +50,16 @@ def test_nan_audio_is_a_fault_and_silence_only_a_rejected_window():
     with pytest.raises(WindowRejected, match="zeros") as silent:
         check_audio(np.zeros((2, 3)))
     assert not isinstance(silent.value, AudioFault)
+
+
+def test_a_fix_in_a_3d_room_keeps_the_body_clear_of_walls_floor_and_ceiling():
+    from rotorloc.companion.estimator_worker import fix_inside
+    from rotorloc.sim.config import load_scene
+
+    room3d = load_scene("room3d-5x5x3")  # 5 × 5 × 3 m; microphones 0.1 m below the rotor plane
+    assert fix_inside(room3d, np.array([2.5, 2.5, 1.5]))
+    assert fix_inside(room3d, np.array([2.5, 2.5]))  # a 2-D estimator's fix: the walls only
+    assert not fix_inside(room3d, np.array([0.8, 2.5, 1.5]))  # the 0.9144 m ring through the wall
+    assert not fix_inside(room3d, np.array([2.5, 2.5, 0.08]))  # the microphones through the floor
+    assert fix_inside(room3d, np.array([2.5, 2.5, 0.12]))
+    assert not fix_inside(room3d, np.array([2.5, np.nan, 1.5]))
