@@ -18,7 +18,6 @@ import numpy as np
 
 _ESTIMATOR: Any = None
 _TENSORS: Any = None
-ROOM_MARGIN_M = 0.9144  # the microphone ring's radius: the body must fit inside the walls
 Result = tuple[np.ndarray, bool, float, str]  # position (2,), ok, alignment offset δ̂ (s) or NaN, why not ok
 
 
@@ -55,6 +54,34 @@ def warm_up(est: Any, scene: Any) -> None:
         est.estimate(synthesize(st, pose, ph[0]), ph, torch.zeros(1))
 
 
+def body_reach_m(scene: Any) -> float:
+    """How far the airframe reaches from its centre in the rotor plane (m): its farthest microphone
+    or rotor tip (`scene.mics`, `scene.drone`'s rotor centres and blade radius). A fix nearer a
+    wall than this puts the body through the wall: not a fix. (The reference airframe: the
+    microphone ring, 0.9144 m; a smaller airframe may fly nearer.)"""
+    mics = np.asarray(scene.mics.positions_m, dtype=float)[:, :2]
+    rotors = np.asarray(scene.drone.rotor_centres_m, dtype=float)[:, :2]
+    tips = np.hypot(rotors[:, 0], rotors[:, 1]) + scene.drone.rotor_radius_m
+    return float(max(np.hypot(mics[:, 0], mics[:, 1]).max(), tips.max()))
+
+
+def fix_inside(scene: Any, pos: np.ndarray) -> bool:
+    """Whether a fix (x, y) — (x, y, z) from a 3-D estimator — leaves the whole body inside the
+    room: `body_reach_m` from every wall, and in a 3-D room the microphones' height over the rotor
+    plane clear of floor and ceiling."""
+    import torch
+    from rotorloc.models.physics.ml_starts import inside_walls
+
+    if not np.all(np.isfinite(pos)):
+        return False
+    p, room = torch.as_tensor(np.asarray(pos, dtype=float)[None]), scene.room
+    inside = bool(inside_walls(room, p, body_reach_m(scene))[0])
+    if room.is_3d and p.shape[-1] == 3:
+        below = abs(scene.mics.height_above_rotors_m)
+        inside &= bool(room.contains(p, margin_m=-math.inf, vertical_margin_m=below)[0])
+    return inside
+
+
 def run_window(
     est: Any,
     st: Any,
@@ -72,6 +99,7 @@ def run_window(
     import torch
     from rotorloc.companion.alignment import measure_offset
     from rotorloc.models.harness import Estimate
+    from rotorloc.models.physics.lm_solver import FitStatus
 
     sig = torch.as_tensor(signals, dtype=torch.float32)[None]
     ph = torch.as_tensor(phases, dtype=torch.float32)[None]
@@ -79,9 +107,9 @@ def run_window(
     out = None
     if start_m is not None and hasattr(est, "fit"):
         with torch.no_grad():
-            r = est.fit(sig, ph, az, initial_m=torch.as_tensor(start_m, dtype=torch.float64).reshape(1, 1, 2))
-        if int(r.status[0]) == 0:  # FitStatus.CONVERGED
-            out = Estimate(r.position_m, None, r.status == 0)  # the covariance is not used here
+            r = est.fit(sig, ph, az, initial_m=torch.as_tensor(start_m, dtype=torch.float64).reshape(1, 1, -1))
+        if int(r.status[0]) == int(FitStatus.CONVERGED):
+            out = Estimate(r.position_m, None, r.status == int(FitStatus.CONVERGED))  # (covariance not used here)
     if out is None:
         out = est.estimate(sig, ph, az)
     pos = out.position_m[0].detach().double().numpy()
@@ -90,10 +118,7 @@ def run_window(
     why = "" if ok else ((getattr(out, "why", None) or ("",))[0] or "the estimator says so")
     if st is None:
         return pos, ok, delta, why
-    inside = bool(np.all(np.isfinite(pos))) and bool(
-        st.scene.room.contains(torch.as_tensor(pos[None]), margin_m=ROOM_MARGIN_M)[0]
-    )
-    if not inside:
+    if not fix_inside(st.scene, pos):
         return pos, False, delta, "outside the room"  # (with the body's margin): not a fix
     with contextlib.suppress(ValueError):  # the model refuses the pose: no measurement
         delta = measure_offset(st, signals, phases, float(pos[0]), float(pos[1]), azimuth_rad, st.scene.model_rate_hz)

@@ -26,8 +26,6 @@ NOT_THE_PERIOD = {
     "chunks=",  # HDF5 storage chunks
 }
 NOT_THE_PERIOD |= {"grid[:1024]"}  # a count of poses in a benchmark
-# on another branch's files, which move to the constants there (remove once merged)
-ELSEWHERE = {"companion/localizer.py", "companion/estimator_worker.py"}
 
 
 def test_the_constants_are_those_of_the_reference_scene():
@@ -44,7 +42,7 @@ def test_no_module_repeats_a_constant_as_a_number():
     for top in ("sim", "models", "companion", "benchmarks", "tools"):
         for path in sorted((ROOT / top).rglob("*.py")):
             rel = str(path.relative_to(ROOT))
-            if rel == "sim/constants.py" or rel in ELSEWHERE:
+            if rel == "sim/constants.py":
                 continue
             tokens = tokenize.generate_tokens(io.StringIO(path.read_text()).readline)
             for tok in tokens:

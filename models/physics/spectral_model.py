@@ -24,6 +24,7 @@ direct path (it rides on the body) once per scene.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import torch
 from rotorloc.sim.propagation import paths
@@ -60,18 +61,28 @@ class Modulation:
     n_terms: int
 
 
+class Support(NamedTuple):
+    """The rfft bins a band of modulation terms reaches (`SpectralModel.support`)."""
+
+    bins: torch.Tensor  # u (U,): the support's rfft bins
+    fold: torch.Tensor  # (Q, U) complex: S += P @ fold (model bin q lands on u ≡ q)
+    fold_conj: torch.Tensor  # (Q, U) complex: S += P̄ @ fold_conj (u ≡ −q)
+    weights: torch.Tensor  # w_u (U,): 2, or 1 at u = 0 and N/2 (the real signal's bins counted once)
+
+
 class SpectralModel:
-    """S_mu(pose; c) on the rfft support, for candidate poses (B, G, 3) of B windows."""
+    """S_mu(pose; c) on the rfft support, for candidate poses (B, G, 3) — 3-D rooms (B, G, 4) — of B windows."""
 
     def __init__(self, scene: Scene, cfg: SpectralConfig = SpectralConfig()) -> None:
         self.scene, self.cfg = scene, cfg
         self.st: SceneTensors = scene.tensors(cfg.dtype)
         self.n_grid = scene.period_samples
         self._views: dict[tuple[int, ...], SceneTensors] = {}  # `with_images` views per image subset
-        # the image moments from the rotors' tabulated radiation (every path visible: the table's premise)
-        self.tabulated = cfg.tabulated and self.st.all_visible
+        # the image moments from the rotors' tabulated radiation (every path visible: the table's
+        # premise; the table is the plane's: a 3-D room sums over the sources)
+        self.tabulated = cfg.tabulated and self.st.all_visible and self.st.dim == 2
         self.has_direct = bool(
-            torch.allclose(self.st.img_matrix[0], torch.eye(2, dtype=cfg.dtype))
+            torch.allclose(self.st.img_matrix[0], torch.eye(self.st.dim, dtype=cfg.dtype))
             and self.st.img_offset[0].abs().max() == 0
         )
         if not self.has_direct:
@@ -84,8 +95,8 @@ class SpectralModel:
         n_terms = taylor_order(self.st, n, max(self.cfg.taylor_tol, torch.finfo(self.cfg.dtype).eps))
         return Modulation(coef, n, n_terms)
 
-    def support(self, n: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-        """(u (U,), fold (Q, U) for P, fold_conj (Q, U) for P̄, weights w_u (U,)) for band n."""
+    def support(self, n: torch.Tensor) -> Support:
+        """The support of band n: bins u (U,), fold (Q, U) for P, fold_conj (Q, U) for P̄, weights w_u (U,)."""
         q = (self.st.bin_h[:, None] + n[None, :]).reshape(-1)  # (Q,)
         u_pos, u_neg = q % self.n_grid, (-q) % self.n_grid
         half = self.n_grid // 2
@@ -93,7 +104,7 @@ class SpectralModel:
         fold = (u_pos[:, None] == u[None, :]).to(self.st.cdtype) * (self.n_grid / 2)
         fold_conj = (u_neg[:, None] == u[None, :]).to(self.st.cdtype) * (self.n_grid / 2)
         w = torch.where((u == 0) | (u == half), 1.0, 2.0).to(self.cfg.dtype)
-        return u, fold, fold_conj, w
+        return Support(u, fold, fold_conj, w)
 
     # ---- pose-dependent part ---------------------------------------------------------------
     def _view(self, images: list[int]) -> SceneTensors:
@@ -117,7 +128,8 @@ class SpectralModel:
         pa = paths(view, poses, include_direct=False)
         tau = pa.dist / self.scene.speed_of_sound_m_s
         delta = tau - pa.centre_dist[..., None] / self.scene.speed_of_sound_m_s
-        mom = source_moments(st, tau, pa.gain, delta / st.delta_scale_s, mod.n_terms)  # (G,R,P,M,H,J)
+        # (G, R, P, M, H, J); a 3-D room's per-harmonic reflection multiplies the sums (`Paths.reflection`)
+        mom = source_moments(st, tau, pa.gain, delta / st.delta_scale_s, mod.n_terms, pa.reflection)
         return bin_amplitudes(st, as_planes(mom), pa.centre_dist, mod.n, mod.n_terms)
 
     def _direct_bamp(self, mod: Modulation) -> torch.Tensor:
@@ -146,7 +158,10 @@ class SpectralModel:
     def rotor_amplitudes(
         self, poses: torch.Tensor, mod: Modulation, images: list[int] | None = None, direct: bool = True
     ) -> torch.Tensor:
-        """Each rotor's P (B, G, R, M, Q) for candidate poses (B, G, 3) and modulation (B, …).
+        """Each rotor's P (B, G, R, M, Q) for candidate poses (B, G, D) and modulation (B, …).
+
+        D = 3 (x, y, α); in a 3-D room 4 (x, y, z, yaw) (a level body: the direct path is the same
+        at every pose).
 
         `images`/`direct` restrict the sum to some reflected images (default all) and the
         direct path.
@@ -154,7 +169,7 @@ class SpectralModel:
         b, g = poses.shape[:2]
         if images is None:
             images = list(range(1, len(self.st.image_maps)))
-        flat = poses.reshape(b * g, 3).to(self.cfg.dtype)
+        flat = poses.reshape(b * g, poses.shape[-1]).to(self.cfg.dtype)
         # summed: small chunks keep the (…, S) temporaries in cache (≈ 2× faster than one big call)
         chunk = self.cfg.table_chunk if self.tabulated else self.cfg.pose_chunk
         if images:
@@ -176,11 +191,11 @@ class SpectralModel:
         return self.rotor_amplitudes(poses, mod, images, direct).sum(2)
 
     def rfft_model(
-        self, poses: torch.Tensor, mod: Modulation, fold: tuple, images: list[int] | None = None, direct: bool = True
+        self, poses: torch.Tensor, mod: Modulation, fold: Support, images: list[int] | None = None, direct: bool = True
     ) -> torch.Tensor:
         """S (B, G, M, U) on the support (fold = `support(mod.n)`)."""
         amp = self.amplitudes(poses, mod, images, direct)
-        return amp @ fold[1] + amp.conj() @ fold[2]
+        return amp @ fold.fold + amp.conj() @ fold.fold_conj
 
     # ---- measurement -----------------------------------------------------------------------
     def measure(self, signals: torch.Tensor, u: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
