@@ -60,11 +60,12 @@ def bench_pipeline(repeats: int = 30) -> dict[str, float]:
     grid = np.arange(PERIOD_SAMPLES) * period / PERIOD_SAMPLES
 
     def angle(t: float) -> np.ndarray:  # the rotors following the plan from t = 2 s
-        return omega * t + 0.1 + np.array([np.interp(t - 2.0, grid, p, period=period)
-                                           for p in realized])
+        return omega * t + 0.1 + np.array([np.interp(t - 2.0, grid, p, period=period) for p in realized])
 
-    samples = [RotorSample(t, angle(t), np.full(4, omega), np.zeros(4), np.zeros(4), 1, 2, t,
-                           "dialect") for t in np.arange(2.0, 2.0 + period, 0.02)]
+    samples = [
+        RotorSample(t, angle(t), np.full(4, omega), np.zeros(4), np.zeros(4), 1, 2, t, "dialect")
+        for t in np.arange(2.0, 2.0 + period, 0.02)
+    ]
     half = kernel_half_width_s(fs)
     times = []
     for _ in range(repeats):
@@ -78,8 +79,7 @@ def bench_pipeline(repeats: int = 30) -> dict[str, float]:
         times.append(time.perf_counter() - t0)
     del torch
     med = float(np.median(times))
-    return {"pipeline_ms_per_window": 1e3 * med, "window_s": period,
-            "pipeline_cpu_fraction": med / period}
+    return {"pipeline_ms_per_window": 1e3 * med, "window_s": period, "pipeline_cpu_fraction": med / period}
 
 
 def _proc_table() -> dict[int, tuple[int, str]]:
@@ -123,8 +123,11 @@ def sample_processes() -> dict[str, dict[str, float]]:
     for pid in sorted(tree):
         try:
             stat = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-            rss = next(int(line.split()[1]) for line in Path(f"/proc/{pid}/status").read_text().splitlines()
-                       if line.startswith("VmRSS"))
+            rss = next(
+                int(line.split()[1])
+                for line in Path(f"/proc/{pid}/status").read_text().splitlines()
+                if line.startswith("VmRSS")
+            )
         except (OSError, StopIteration):
             continue
         role = _role(pid, table.get(pid, (0, ""))[1], table)
@@ -149,13 +152,15 @@ def drift_table(samples: list, interval_s: float) -> list[dict[str, float]]:
     for k in sorted(rows):
         g = rows[k]
         lat = np.array([s.latency_s for s in g if s.stamp_valid])
-        out.append({
-            "interval": k,
-            "estimates": len(g),
-            "latency_mean_s": round(float(lat.mean()), 3) if lat.size else math.nan,
-            "latency_p95_s": round(float(np.percentile(lat, 95)), 3) if lat.size else math.nan,
-            "rms_xy_cm": round(100 * float(np.sqrt(np.mean([s.error_xy_m**2 for s in g]))), 2),
-        })
+        out.append(
+            {
+                "interval": k,
+                "estimates": len(g),
+                "latency_mean_s": round(float(lat.mean()), 3) if lat.size else math.nan,
+                "latency_p95_s": round(float(np.percentile(lat, 95)), 3) if lat.size else math.nan,
+                "rms_xy_cm": round(100 * float(np.sqrt(np.mean([s.error_xy_m**2 for s in g]))), 2),
+            }
+        )
     return out
 
 
@@ -188,8 +193,7 @@ def bench_loop(flight_s: float, audio: str = "auto", sample_s: float = 60.0) -> 
         try:
             return await run_demo(DemoOptions(duration_s=flight_s, view="none", audio=audio))
         finally:
-            timeline.append({"t_s": round(time.monotonic() - t0, 1), "load1": os.getloadavg()[0],
-                             **sample_processes()})
+            timeline.append({"t_s": round(time.monotonic() - t0, 1), "load1": os.getloadavg()[0], **sample_processes()})
             mon.cancel()
 
     summary = asyncio.run(run())
@@ -198,16 +202,18 @@ def bench_loop(flight_s: float, audio: str = "auto", sample_s: float = 60.0) -> 
     cpu = time.process_time() - cpu0
     child = resource.getrusage(resource.RUSAGE_CHILDREN)
     out: dict[str, object] = {k: v for k, v in summary.items() if isinstance(v, int | float | str)}
-    out.update({
-        "wall_s": wall,
-        "cpu_demo_process_s": cpu,
-        "cpu_demo_fraction_of_one_core": cpu / wall,
-        "cpu_children_s": child.ru_utime + child.ru_stime,
-        "rss_before_start_mb": rss0,
-        "rss_end_mb": rss_mb(),
-        "timeline": timeline,
-        "drift": drift_table(worlds[-1].fc.sink.samples, sample_s) if worlds else [],
-    })
+    out.update(
+        {
+            "wall_s": wall,
+            "cpu_demo_process_s": cpu,
+            "cpu_demo_fraction_of_one_core": cpu / wall,
+            "cpu_children_s": child.ru_utime + child.ru_stime,
+            "rss_before_start_mb": rss0,
+            "rss_end_mb": rss_mb(),
+            "timeline": timeline,
+            "drift": drift_table(worlds[-1].fc.sink.samples, sample_s) if worlds else [],
+        }
+    )
     last = timeline[-1]
     for role in ("companion", "companion_worker"):
         if role in last:
@@ -223,9 +229,12 @@ def main() -> None:
     ap.add_argument("--skip-loop", action="store_true")
     ap.add_argument("--out", default=None, help="also write the JSON here")
     args = ap.parse_args()
-    res: dict[str, object] = {"machine": f"{platform.node()} {os.cpu_count()} cores",
-                              "date": time.strftime("%F %T %Z"), "load_at_start": os.getloadavg(),
-                              **bench_pipeline()}
+    res: dict[str, object] = {
+        "machine": f"{platform.node()} {os.cpu_count()} cores",
+        "date": time.strftime("%F %T %Z"),
+        "load_at_start": os.getloadavg(),
+        **bench_pipeline(),
+    }
     if not args.skip_loop:
         res.update(bench_loop(args.flight_s, args.audio, args.sample_s))
     res["load_at_end"] = os.getloadavg()

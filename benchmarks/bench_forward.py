@@ -193,6 +193,7 @@ def bench_3d(args) -> None:
     beta0[:, 0] = torch.tensor([40.0, -30.0, 20.0, 35.0])
     beta0[:, 4] = torch.tensor([5.0, 8.0, -6.0, 4.0])
     ph = phase(beta0, period_grid(dtype=torch.float32))
+
     class Results(dict):  # printed as each number arrives (a slow run keeps what it measured)
         def __setitem__(self, key, v):
             super().__setitem__(key, v)

@@ -41,22 +41,15 @@ async def link_numbers(seconds: float = 5.0) -> dict[str, float]:
             n0 = link.stats.by_type.get("ROTORLOC_ROTOR_PHASE", 0)
             end = wall0 + seconds
             while time.perf_counter() < end:  # vision estimates at 20 Hz, stamped "now"
-                fc_now, _ = (
-                    link.clock_map.local_to_fc(link.now()) if link.clock_map.n_samples else (0, 0)
-                )
-                link.send(
-                    link.mav.vision_position_estimate_encode(
-                        int(fc_now * 1e6), 2.5, 2.5, -1.2, 0, 0, 0
-                    )
-                )
+                fc_now, _ = link.clock_map.local_to_fc(link.now()) if link.clock_map.n_samples else (0, 0)
+                link.send(link.mav.vision_position_estimate_encode(int(fc_now * 1e6), 2.5, 2.5, -1.2, 0, 0, 0))
                 await asyncio.sleep(0.05)
             wall = time.perf_counter() - wall0
             est = link.clock_map.estimate()
             sink = fc.sink.summary()
             lat = np.array([s.latency_s for s in fc.sink.samples if s.stamp_valid])
             return {
-                "rotor_phase_rate_hz_at_200": (link.stats.by_type["ROTORLOC_ROTOR_PHASE"] - n0)
-                / wall,
+                "rotor_phase_rate_hz_at_200": (link.stats.by_type["ROTORLOC_ROTOR_PHASE"] - n0) / wall,
                 "timesync_rtt_median_us": est.rtt_median_s * 1e6,
                 "clock_offset_sigma_us": est.offset_sigma_s * 1e6,
                 "drift_ppm_est_vs_50": est.drift_ppm,

@@ -106,12 +106,16 @@ def main() -> None:
     batch = args.batch or args.windows
     crb_model = SpectralModel(scene, CRBConfig().spectral)
     load = os.getloadavg()[0]
-    print(f"{datetime.now(UTC):%Y-%m-%d %H:%M} UTC, {platform.machine()}, {os.cpu_count()} cores, "
-          f"torch {torch.__version__}, {torch.get_num_threads()} threads, load average {load:.1f}, "
-          f"estimator {args.estimator}, batch {batch}, {args.snr:g} dB, options {options or 'default'}\n")
+    print(
+        f"{datetime.now(UTC):%Y-%m-%d %H:%M} UTC, {platform.machine()}, {os.cpu_count()} cores, "
+        f"torch {torch.__version__}, {torch.get_num_threads()} threads, load average {load:.1f}, "
+        f"estimator {args.estimator}, batch {batch}, {args.snr:g} dB, options {options or 'default'}\n"
+    )
     extra = f" | {args.baseline} CPU ms/window | max Δ estimate µm" if base else ""
-    print("| modulation | windows | wall ms/window | CPU ms/window | poses/window | forward poses/s "
-          f"| RMS cm | bound cm | converged{extra} |")
+    print(
+        "| modulation | windows | wall ms/window | CPU ms/window | poses/window | forward poses/s "
+        f"| RMS cm | bound cm | converged{extra} |"
+    )
     print("|---|---|---|---|---|---|---|---|---|" + ("---|---|" if base else ""))
     for mod in args.modulations.split(","):
         pos, az, sig, real, ph = _windows(scene, args.windows, mod, args.snr, args.seed)
@@ -139,8 +143,10 @@ def main() -> None:
         bound = float(rms_bound_m(fis).pow(2).mean().sqrt())
         rms = float((position - pos).norm(dim=-1).pow(2).mean().sqrt())
         n_ok = int((status == 0).sum())
-        print(f"| {mod} | {args.windows} | {1000 * wall / args.windows:.0f} | {1000 * cpu / args.windows:.0f} "
-              f"| {per_window:.0f} | {rate:.0f} | {100 * rms:.2f} | {100 * bound:.2f} | {n_ok}/{args.windows}{extra} |")
+        print(
+            f"| {mod} | {args.windows} | {1000 * wall / args.windows:.0f} | {1000 * cpu / args.windows:.0f} "
+            f"| {per_window:.0f} | {rate:.0f} | {100 * rms:.2f} | {100 * bound:.2f} | {n_ok}/{args.windows}{extra} |"
+        )
 
 
 if __name__ == "__main__":

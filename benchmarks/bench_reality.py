@@ -53,8 +53,15 @@ def draw(kind: str, rng: np.random.Generator) -> Calibration:
     return c
 
 
-KINDS = ["nothing", "mic gain ±1 dB", "mic phase ±5°", "encoder ±5°", "source ±3 dB, ±30°",
-         "γ 0.3–0.7 per wall", "all of them"]
+KINDS = [
+    "nothing",
+    "mic gain ±1 dB",
+    "mic phase ±5°",
+    "encoder ±5°",
+    "source ±3 dB, ±30°",
+    "γ 0.3–0.7 per wall",
+    "all of them",
+]
 
 
 def windows(truth: Calibration, spots, n_az: int, snr_db: float, gen: torch.Generator):
@@ -95,10 +102,14 @@ def main() -> None:
     torch.set_num_threads(2)
     rng = np.random.default_rng(args.seed)
     gen = torch.Generator().manual_seed(args.seed)
-    print(f"bench_reality: {args.spots} spots × {args.azimuths} azimuths calibration, "
-          f"{len(TEST_SPOTS)} × 4 test windows, {args.snr:g} dB, seed {args.seed}")
-    print("| truth differs by | nominal: published, RMS | calibrated: published, RMS, NEES | matched: RMS, NEES "
-          "| calibration: χ²/dof, s |")
+    print(
+        f"bench_reality: {args.spots} spots × {args.azimuths} azimuths calibration, "
+        f"{len(TEST_SPOTS)} × 4 test windows, {args.snr:g} dB, seed {args.seed}"
+    )
+    print(
+        "| truth differs by | nominal: published, RMS | calibrated: published, RMS, NEES | matched: RMS, NEES "
+        "| calibration: χ²/dof, s |"
+    )
     print("|---|---|---|---|---|")
     for kind in args.kinds.split(","):
         truth = draw(kind, rng)

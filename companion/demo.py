@@ -181,7 +181,13 @@ async def _run_companion_process(world: SimWorld, opts: DemoOptions, block: int)
     )
     record = ["--record", str(Path(opts.record).resolve())] if opts.record else []
     proc = await asyncio.create_subprocess_exec(
-        sys.executable, "-m", "rotorloc.companion.cli", "companion", "--config", str(cfg_path), *record,
+        sys.executable,
+        "-m",
+        "rotorloc.companion.cli",
+        "companion",
+        "--config",
+        str(cfg_path),
+        *record,
         stderr=asyncio.subprocess.PIPE,
     )
     health: dict[str, Any] = {}

@@ -38,8 +38,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--plan",
         default=None,
-        help="preset:NAME or a plan .json (default: slow_sine; with --estimator neural the "
-        "checkpoint's own plan.json)",
+        help="preset:NAME or a plan .json (default: slow_sine; with --estimator neural the checkpoint's own plan.json)",
     )
     p.add_argument("--script", default=None, help="flight script (sim.mock_fc.flight; default: the demo's)")
     p.add_argument(

@@ -140,9 +140,7 @@ class ProcessEstimator:
     def __init__(self, name: str, scene: str, checkpoint: str | None, nice: int | None = None):
         self.name = name
         ctx = multiprocessing.get_context("spawn")
-        self._pool = ProcessPoolExecutor(
-            1, mp_context=ctx, initializer=_init, initargs=(name, scene, checkpoint, nice)
-        )
+        self._pool = ProcessPoolExecutor(1, mp_context=ctx, initializer=_init, initargs=(name, scene, checkpoint, nice))
         self._ready = self._pool.submit(_ping)  # start the worker (load, warm-up) now, not at the first window
 
     @property

@@ -24,10 +24,7 @@ async def link_status(cfg: LinkConfig, seconds: float, connect_timeout_s: float)
         await asyncio.sleep(seconds)
         span = link.now() - t0
         d = link.dialect
-        rates = {
-            name: round((n - before.get(name, 0)) / span, 2)
-            for name, n in sorted(link.stats.by_type.items())
-        }
+        rates = {name: round((n - before.get(name, 0)) / span, 2) for name, n in sorted(link.stats.by_type.items())}
         est = link.clock_map.estimate()
         clock = None
         if est is not None:
@@ -35,9 +32,7 @@ async def link_status(cfg: LinkConfig, seconds: float, connect_timeout_s: float)
                 "fc_minus_local_s": est.offset_s,
                 "offset_sigma_us": est.offset_sigma_s * 1e6,
                 "drift_ppm": est.drift_ppm,
-                "drift_sigma_ppm": est.drift_sigma * 1e6
-                if math.isfinite(est.drift_sigma)
-                else None,
+                "drift_sigma_ppm": est.drift_sigma * 1e6 if math.isfinite(est.drift_sigma) else None,
                 "rtt_median_us": est.rtt_median_s * 1e6,
                 "samples": est.n_samples,
             }

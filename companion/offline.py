@@ -161,8 +161,9 @@ async def replay(
 
     for start, end, plan in _segments(rec):
         cmd = ReplayPlan(plan, realized_phases(plan), start)
-        task = LocalizerTask(cfg, link, telem, cmd, ring, estimator, Publisher(link, cfg.publish),
-                             scene.model_rate_hz, view)
+        task = LocalizerTask(
+            cfg, link, telem, cmd, ring, estimator, Publisher(link, cfg.publish), scene.model_rate_hz, view
+        )
         n = 1
         while True:
             fc_w = start + n * plan.period_s

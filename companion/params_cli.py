@@ -12,9 +12,7 @@ from pymavlink.dialects.v20.common import MAV_COMP_ID_AUTOPILOT1
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    params = sub.add_parser(
-        "params", help="apply or verify PX4 parameters (QGC .params) over MAVLink"
-    )
+    params = sub.add_parser("params", help="apply or verify PX4 parameters (QGC .params) over MAVLink")
     ps = params.add_subparsers(dest="params_command", metavar="PARAMS_COMMAND")
     ps.required = True
     for name, help_ in (
@@ -40,14 +38,10 @@ def register(sub: argparse._SubParsersAction) -> None:
         )
         p.add_argument("--fc-compid", type=int, default=MAV_COMP_ID_AUTOPILOT1, help="flight controller component id")
         p.add_argument("--signing-key", default=None, help="MAVLink 2 signing key file")
-        p.add_argument(
-            "--timeout", type=float, default=5.0, help="seconds to wait for the FC heartbeat"
-        )
+        p.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for the FC heartbeat")
         p.set_defaults(handler=_run, params_mode=name)
 
-    st = sub.add_parser(
-        "link-status", help="listen to the flight controller: rates, TIMESYNC clock, errors"
-    )
+    st = sub.add_parser("link-status", help="listen to the flight controller: rates, TIMESYNC clock, errors")
     st.add_argument(
         "--url",
         default="udpout://127.0.0.1:14580",
@@ -56,12 +50,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     st.add_argument("--fc-sysid", type=int, default=1, help="flight controller system id")
     st.add_argument("--fc-compid", type=int, default=MAV_COMP_ID_AUTOPILOT1, help="flight controller component id")
     st.add_argument("--signing-key", default=None, help="MAVLink 2 signing key file")
-    st.add_argument(
-        "--seconds", type=float, default=3.0, help="how long to listen after connecting"
-    )
-    st.add_argument(
-        "--timeout", type=float, default=5.0, help="seconds to wait for the FC heartbeat"
-    )
+    st.add_argument("--seconds", type=float, default=3.0, help="how long to listen after connecting")
+    st.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for the FC heartbeat")
     st.set_defaults(handler=_status)
 
 
@@ -136,16 +126,13 @@ async def _run_async(args: argparse.Namespace) -> int:
     async with FlightControllerLink(cfg) as link:
         await link.wait_connected(args.timeout)
         client = ParamClient(link)
-        results = await (
-            client.apply(entries) if args.params_mode == "apply" else client.verify(entries)
-        )
+        results = await (client.apply(entries) if args.params_mode == "apply" else client.verify(entries))
     bad = 0
     for e, r in zip(entries, results, strict=True):
         bad += not r.ok
         actual = "—" if r.actual is None else r.actual
         print(
-            f"{r.status:8s} {r.name:16s} want {r.wanted!s:>10} ({PARAM_TYPE_NAMES[e.param_type]}) "
-            f"have {actual!s:>10}"
+            f"{r.status:8s} {r.name:16s} want {r.wanted!s:>10} ({PARAM_TYPE_NAMES[e.param_type]}) have {actual!s:>10}"
         )
     print(f"{args.params_mode}: {len(results) - bad}/{len(results)} parameters as in {args.file}")
     return 0 if bad == 0 else 1

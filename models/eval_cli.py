@@ -286,7 +286,11 @@ def _nuisance(args: argparse.Namespace) -> int:
     from rotorloc.models.physics.nuisance_report import nuisance_report
 
     path = nuisance_report(
-        args.scene, args.modulation, args.snr, azimuths=args.azimuths, out=args.out,
+        args.scene,
+        args.modulation,
+        args.snr,
+        azimuths=args.azimuths,
+        out=args.out,
         command="rotorloc " + " ".join(sys.argv[1:]),
     )
     print(path.read_text())

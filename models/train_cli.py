@@ -171,9 +171,7 @@ def bound_command(args: argparse.Namespace) -> int:
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     add_arguments(subparsers.add_parser("train", help="train the neural localizer and the phases"))
-    rp = subparsers.add_parser(
-        "train-report", help="evaluation report of a trained neural localizer"
-    )
+    rp = subparsers.add_parser("train-report", help="evaluation report of a trained neural localizer")
     rp.add_argument("--run", required=True, help="run directory (checkpoint, plan.json)")
     rp.add_argument(
         "--posthoc",

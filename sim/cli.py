@@ -35,7 +35,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     ds.add_argument("--dtype", choices=["float32", "float64"], default="float32", help="sample type")
     ds.add_argument("--compile", action="store_true", help="torch.compile the synthesis (~3-30x faster, slow start)")
     ds.set_defaults(handler=_dataset)
-    from rotorloc.sim.modulation_cli import register as _register_modulation; _register_modulation(ss)  # noqa: E702, I001
+    from rotorloc.sim.modulation_cli import register as _register_modulation
+
+    _register_modulation(ss)  # noqa: E702, I001
 
 
 def _field(args: argparse.Namespace) -> int:

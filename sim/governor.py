@@ -117,9 +117,7 @@ class _ScaledRotors:
         return yaw <= self.limits.max_yaw_imbalance_fraction
 
 
-def _largest_feasible_scale(
-    feasible: Callable[[float], bool], magnitude_hi: float, steps: int
-) -> float:
+def _largest_feasible_scale(feasible: Callable[[float], bool], magnitude_hi: float, steps: int) -> float:
     """Largest λ in [0, magnitude_hi] with feasible(λ), given feasible(0); bisection."""
     if feasible(magnitude_hi):
         return magnitude_hi
@@ -167,10 +165,7 @@ def govern(
     beta = plan.beta.copy()
     if plan.n_harmonics > limits.max_harmonics:
         beta = beta[:, : limits.max_harmonics].copy()
-        actions.append(
-            f"{plan.n_harmonics} harmonics: kept the first {limits.max_harmonics} "
-            "(limits.max_harmonics)"
-        )
+        actions.append(f"{plan.n_harmonics} harmonics: kept the first {limits.max_harmonics} (limits.max_harmonics)")
     offset = plan.offset_rad.copy()
     period = plan.period_s
     if not (math.isfinite(period) and limits.min_period_s <= period <= limits.max_period_s):
@@ -192,9 +187,7 @@ def govern(
     magnitude = np.max(np.abs(beta), axis=1)  # (R,)
     nonzero = magnitude > 0
     directions = np.zeros_like(beta)
-    directions[nonzero] = (
-        beta[nonzero] / magnitude[nonzero, None]
-    )  # entries in [−1, 1]: no overflow
+    directions[nonzero] = beta[nonzero] / magnitude[nonzero, None]  # entries in [−1, 1]: no overflow
     rotors = _ScaledRotors(work, directions, limits)
     amplitude = np.zeros(plan.n_rotors)
     local = check_plan(work, limits)
@@ -214,9 +207,7 @@ def govern(
             codes = sorted({v.code for v in local if v.rotor == r and v.code in ROTOR_LOCAL_CODES})
             actions.append(f"rotor {r}: scaled by {scale[r]:.6g} to satisfy {', '.join(codes)}")
 
-    common = _largest_feasible_scale(
-        lambda c: rotors.yaw_ok(c * amplitude), 1.0, config.bisection_steps
-    )
+    common = _largest_feasible_scale(lambda c: rotors.yaw_ok(c * amplitude), 1.0, config.bisection_steps)
     if common < 1.0:
         actions.append(f"all rotors: scaled by {common:.6g} to satisfy yaw_balance")
     beta = (common * amplitude)[:, None] * directions
@@ -240,9 +231,7 @@ def govern(
         after = check_plan(out, limits)
     if after:  # cannot happen for monotone limits; the zero plan is the safe floor
         out = dataclasses.replace(out, beta=np.zeros_like(beta))
-        actions.append(
-            f"scaling left {[v.code for v in after]}: all rotors set to unmodulated hover"
-        )
+        actions.append(f"scaling left {[v.code for v in after]}: all rotors set to unmodulated hover")
         scale, common = np.zeros(plan.n_rotors), 0.0
         after = check_plan(out, limits)
     return out, GovernorReport(True, before, after, scale, common, actions)
@@ -258,9 +247,7 @@ class SetpointClamp:
     yaw balance) are not the clamp's business: they belong to the plan (`govern`).
     """
 
-    def __init__(
-        self, limits: PhysicalLimits | None = None, initial_rpm: np.ndarray | None = None
-    ) -> None:
+    def __init__(self, limits: PhysicalLimits | None = None, initial_rpm: np.ndarray | None = None) -> None:
         self.limits = limits or PhysicalLimits()
         low, high = self.limits.rate_range_rad_s
         self.min_rpm, self.max_rpm = low * RPM_PER_RAD_S, high * RPM_PER_RAD_S
@@ -284,9 +271,7 @@ class SetpointClamp:
     def _as_rotor_vector(self, values: np.ndarray) -> np.ndarray:
         values = np.asarray(values, dtype=np.float64)
         if values.shape != (self.n_rotors,):
-            raise ValueError(
-                f"expected one RPM setpoint per rotor, shape ({self.n_rotors},), got {values.shape}"
-            )
+            raise ValueError(f"expected one RPM setpoint per rotor, shape ({self.n_rotors},), got {values.shape}")
         return values
 
     def step(self, rpm_setpoints: np.ndarray, dt_s: float) -> np.ndarray:
@@ -297,9 +282,7 @@ class SetpointClamp:
             return self.rpm
         with np.errstate(over="ignore", invalid="ignore"):
             max_step = self.max_slew_rpm_per_s * dt
-            target = np.clip(
-                np.where(np.isfinite(setpoints), setpoints, self._rpm), self.min_rpm, self.max_rpm
-            )
+            target = np.clip(np.where(np.isfinite(setpoints), setpoints, self._rpm), self.min_rpm, self.max_rpm)
             moved = self._rpm + np.clip(target - self._rpm, -max_step, max_step)
         self._rpm = np.clip(moved, self.min_rpm, self.max_rpm)
         return self.rpm

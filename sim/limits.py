@@ -95,11 +95,7 @@ class PhysicalLimits:
             ):
                 raise ValueError(f"limits.{f.name} must be a positive finite number, got {value!r}")
         nominal_rpm = self.shaft_rate_rad_s * RPM_PER_RAD_S
-        if (
-            not self.min_motor_rpm
-            < nominal_rpm
-            < min(self.max_motor_rpm, self.max_shaft_rate_rad_s * RPM_PER_RAD_S)
-        ):
+        if not self.min_motor_rpm < nominal_rpm < min(self.max_motor_rpm, self.max_shaft_rate_rad_s * RPM_PER_RAD_S):
             raise ValueError(
                 f"limits: the hover speed {nominal_rpm:.1f} rpm must lie strictly inside the motor "
                 f"range "
@@ -107,9 +103,7 @@ class PhysicalLimits:
                 f"widen the range or change shaft_rate_rad_s"
             )
         if not self.spin or any(s not in (-1, 1) for s in self.spin):
-            raise ValueError(
-                f"limits.spin must be a non-empty tuple of ±1 per rotor, got {self.spin!r}"
-            )
+            raise ValueError(f"limits.spin must be a non-empty tuple of ±1 per rotor, got {self.spin!r}")
         if not self.min_period_s < PERIOD_S < self.max_period_s:
             raise ValueError(
                 f"limits: the nominal period {PERIOD_S:.4g} s must lie inside "
@@ -148,9 +142,7 @@ class PhysicalLimits:
     @classmethod
     def from_dict(cls, data: Any) -> PhysicalLimits:
         if not isinstance(data, dict):
-            raise ValueError(
-                f"limits must be an object of named numbers, got {type(data).__name__}"
-            )
+            raise ValueError(f"limits must be an object of named numbers, got {type(data).__name__}")
         known = {f.name for f in fields(cls)}
         unknown = sorted(set(data) - known)
         if unknown:
@@ -191,9 +183,7 @@ class PlanKinematics:
     yaw_imbalance: np.ndarray  # (n,) |Σ s ω²| / Σ ω²
 
 
-def _kinematics(
-    hover: np.ndarray, phase_rate: np.ndarray, accel: np.ndarray, limits: PhysicalLimits
-) -> PlanKinematics:
+def _kinematics(hover: np.ndarray, phase_rate: np.ndarray, accel: np.ndarray, limits: PhysicalLimits) -> PlanKinematics:
     with np.errstate(all="ignore"):
         base = np.where(np.isfinite(hover), hover, limits.shaft_rate_rad_s)
         rate = base[:, None] + phase_rate
@@ -237,8 +227,7 @@ def check_plan(plan: PhasePlan, limits: PhysicalLimits | None = None) -> list[Li
         return [
             LimitViolation(
                 "rotor_count",
-                f"plan has {plan.n_rotors} rotors but the limits describe {len(limits.spin)} "
-                "(one spin each)",
+                f"plan has {plan.n_rotors} rotors but the limits describe {len(limits.spin)} (one spin each)",
                 value=plan.n_rotors,
                 limit=len(limits.spin),
             )
@@ -247,8 +236,7 @@ def check_plan(plan: PhasePlan, limits: PhysicalLimits | None = None) -> list[Li
         return [
             LimitViolation(
                 "harmonic_count",
-                f"plan has {plan.n_harmonics} harmonics; at most {limits.max_harmonics} "
-                "are allowed",
+                f"plan has {plan.n_harmonics} harmonics; at most {limits.max_harmonics} are allowed",
                 value=plan.n_harmonics,
                 limit=limits.max_harmonics,
             )
@@ -259,8 +247,7 @@ def check_plan(plan: PhasePlan, limits: PhysicalLimits | None = None) -> list[Li
             out.append(
                 LimitViolation(
                     "non_finite",
-                    f"rotor {r}: {what} contains NaN or inf; "
-                    f"every coefficient must be a finite number",
+                    f"rotor {r}: {what} contains NaN or inf; every coefficient must be a finite number",
                     rotor=r,
                 )
             )
@@ -279,9 +266,7 @@ def check_plan(plan: PhasePlan, limits: PhysicalLimits | None = None) -> list[Li
                 f"period_s = {plan.period_s:g} s is outside the allowed "
                 f"[{limits.min_period_s:g}, {limits.max_period_s:g}] s",
                 value=plan.period_s,
-                limit=limits.min_period_s
-                if plan.period_s < limits.min_period_s
-                else limits.max_period_s,
+                limit=limits.min_period_s if plan.period_s < limits.min_period_s else limits.max_period_s,
             )
         )
     if out:
@@ -290,9 +275,7 @@ def check_plan(plan: PhasePlan, limits: PhysicalLimits | None = None) -> list[Li
     return _kinematic_violations(plan_bounds(plan, limits), limits)
 
 
-def _torque_series(
-    beta: np.ndarray, base: np.ndarray, spin: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
+def _torque_series(beta: np.ndarray, base: np.ndarray, spin: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Cosine coefficients (harmonics 0..2K) of Σ_r s_r ω_r(t)² and of Σ_r ω_r(t)².
 
     ω_r = b_r + φ̇_r with φ̇_r = Σ_k β_rk cos(kθ): ω_r² = b_r² + 2 b_r φ̇_r + φ̇_r², and φ̇_r²
@@ -331,26 +314,21 @@ def plan_bounds(plan: PhasePlan, limits: PhysicalLimits) -> PlanKinematics:
         spin = np.asarray(limits.spin, dtype=np.float64)[: beta.shape[0]]
         numerator, denominator = _torque_series(beta, base, spin)
         nearest = np.where((low <= 0) & (high >= 0), 0.0, np.minimum(np.abs(low), np.abs(high)))
-        lowest = max(
-            float(denominator[0] - np.sum(np.abs(denominator[1:]))), float(np.sum(nearest**2))
-        )
+        lowest = max(float(denominator[0] - np.sum(np.abs(denominator[1:]))), float(np.sum(nearest**2)))
         highest = float(np.sum(np.abs(numerator)))
         # No imbalance term at all (balanced identical rotors) is balanced even where Σ ω² → 0.
         yaw = highest / lowest if lowest > 0 else (0.0 if highest == 0 else math.inf)
     return PlanKinematics(hover, np.stack([low, high], axis=1), b2[:, None], np.array([yaw]))
 
 
-def check_waveform(
-    modulation: Modulation, limits: PhysicalLimits | None = None
-) -> list[LimitViolation]:
+def check_waveform(modulation: Modulation, limits: PhysicalLimits | None = None) -> list[LimitViolation]:
     """`check_plan` for an explicit waveform (e.g. `sim.waveform.SampledModulation`)."""
     limits = limits or PhysicalLimits()
     if modulation.n_rotors != len(limits.spin):
         return [
             LimitViolation(
                 "rotor_count",
-                f"waveform has {modulation.n_rotors} rotors but the limits describe "
-                f"{len(limits.spin)} (one spin each)",
+                f"waveform has {modulation.n_rotors} rotors but the limits describe {len(limits.spin)} (one spin each)",
                 value=modulation.n_rotors,
                 limit=len(limits.spin),
             )
@@ -359,8 +337,7 @@ def check_waveform(
     bad_rotors = np.flatnonzero(~np.all(np.isfinite(samples), axis=1))
     if bad_rotors.size:
         return [
-            LimitViolation("non_finite", f"rotor {r}: waveform contains NaN or inf", rotor=int(r))
-            for r in bad_rotors
+            LimitViolation("non_finite", f"rotor {r}: waveform contains NaN or inf", rotor=int(r)) for r in bad_rotors
         ]
     return _kinematic_violations(waveform_kinematics(modulation, limits), limits)
 
@@ -431,15 +408,9 @@ def _kinematic_violations(kin: PlanKinematics, limits: PhysicalLimits) -> list[L
                 )
             )
         hover = kin.hover_rate_rad_s[r]
-        correction = (
-            abs(hover - limits.shaft_rate_rad_s) / limits.shaft_rate_rad_s
-            if np.isfinite(hover)
-            else math.inf
-        )
+        correction = abs(hover - limits.shaft_rate_rad_s) / limits.shaft_rate_rad_s if np.isfinite(hover) else math.inf
         if correction > limits.max_hover_correction_fraction:
-            needed = (
-                f"{correction:.3%}" if math.isfinite(correction) else "impossible (½Σβ² exceeds Ω²)"
-            )
+            needed = f"{correction:.3%}" if math.isfinite(correction) else "impossible (½Σβ² exceeds Ω²)"
             out.append(
                 LimitViolation(
                     "mean_thrust",

@@ -31,9 +31,7 @@ def _harmonic_index(beta: torch.Tensor) -> torch.Tensor:
 def phase(beta: torch.Tensor, t: torch.Tensor, period_s: float = PERIOD_S) -> torch.Tensor:
     """φ(t) in radians of shaft angle; beta (..., K) in rad/s → (..., T)."""
     k = _harmonic_index(beta)
-    basis = (
-        torch.sin(_angles(k, t.to(beta.dtype), period_s)) * (period_s / (2 * math.pi * k))[:, None]
-    )
+    basis = torch.sin(_angles(k, t.to(beta.dtype), period_s)) * (period_s / (2 * math.pi * k))[:, None]
     return beta @ basis
 
 
@@ -46,9 +44,7 @@ def phase_rate(beta: torch.Tensor, t: torch.Tensor, period_s: float = PERIOD_S) 
 def phase_accel(beta: torch.Tensor, t: torch.Tensor, period_s: float = PERIOD_S) -> torch.Tensor:
     """φ̈(t) in rad/s²; beta (..., K) → (..., T)."""
     k = _harmonic_index(beta)
-    basis = (
-        -torch.sin(_angles(k, t.to(beta.dtype), period_s)) * (2 * math.pi * k / period_s)[:, None]
-    )
+    basis = -torch.sin(_angles(k, t.to(beta.dtype), period_s)) * (2 * math.pi * k / period_s)[:, None]
     return beta @ basis
 
 
@@ -85,9 +81,7 @@ def rate_samples(
     beta: torch.Tensor, n: int = SAMPLES_PER_REV * PERIOD_REVS, period_s: float = PERIOD_S
 ) -> torch.Tensor:
     """φ̇ on the uniform period grid, rad/s: (..., R, K) → (..., R, n)."""
-    return phase_rate(
-        beta, period_grid(n, period_s, dtype=beta.dtype, device=beta.device), period_s
-    )
+    return phase_rate(beta, period_grid(n, period_s, dtype=beta.dtype, device=beta.device), period_s)
 
 
 def accel_samples(

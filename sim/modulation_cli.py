@@ -61,13 +61,10 @@ def _modulation(args: argparse.Namespace) -> int:
     if args.save is not None:
         if len(mods) != 1 or not isinstance(mods[0], PhasePlan):
             raise ValueError(
-                "--save needs exactly one --preset that is a phase plan "
-                "(offset_quadrature is an explicit waveform)"
+                "--save needs exactly one --preset that is a phase plan (offset_quadrature is an explicit waveform)"
             )
         print(f"wrote {mods[0].save(args.save)}")
     if args.plot is not None:
-        out = plot_modulations(
-            mods, args.plot, ModulationPlotConfig(samples_per_period=args.samples)
-        )
+        out = plot_modulations(mods, args.plot, ModulationPlotConfig(samples_per_period=args.samples))
         print(f"wrote {out}")
     return 0

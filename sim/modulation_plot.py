@@ -33,8 +33,14 @@ def _draw_limits(ax, lo: float, hi: float, peak: float, unit: str) -> None:
         for y in (lo, hi):
             ax.axhline(y, color="tab:red", ls="--", lw=0.8)
     else:
-        ax.text(0.01, 0.05, f"limits {lo:.3g} … {hi:.3g} {unit} (off scale)", transform=ax.transAxes,
-                fontsize=6, color="tab:red")
+        ax.text(
+            0.01,
+            0.05,
+            f"limits {lo:.3g} … {hi:.3g} {unit} (off scale)",
+            transform=ax.transAxes,
+            fontsize=6,
+            color="tab:red",
+        )
 
 
 @dataclass(frozen=True)
@@ -87,9 +93,7 @@ def plot_modulations(
             data = values(mod)  # (R, n)
             for rotor in range(data.shape[0]):
                 spin = drone.spin[rotor] if rotor < drone.n_rotors else None
-                name = f"rotor {rotor}" + (
-                    "" if spin is None else " CW" if spin == CLOCKWISE else " CCW"
-                )
+                name = f"rotor {rotor}" + ("" if spin is None else " CW" if spin == CLOCKWISE else " CCW")
                 ax.plot(revs, data[rotor], lw=1.0, label=name)
             ax.grid(alpha=0.3)
             if c == 0:

@@ -53,9 +53,7 @@ def add_sensor_noise(
     to autograd (its scale is computed from the detached signal).
     """
     if signal.dim() < 2:
-        raise ValueError(
-            f"signal must be (…, microphones, samples), got shape {tuple(signal.shape)}"
-        )
+        raise ValueError(f"signal must be (…, microphones, samples), got shape {tuple(signal.shape)}")
     sigma = sensor_noise_std(signal, snr_db)  # (…)
     noise = torch.randn(signal.shape, generator=generator, dtype=signal.dtype)
     return signal + noise.to(signal.device) * sigma[..., None, None]
@@ -71,18 +69,14 @@ def measured_snr_db(signal: torch.Tensor, noisy: torch.Tensor) -> torch.Tensor:
 def authors_snr_to_true_snr_db(authors_snr_db: float, norm_samples: int) -> float:
     """True power SNR of the authors' σ = ‖x‖₂/10^(s/10): 2 s − 10 log₁₀ N (dB)."""
     if norm_samples < 1:
-        raise ValueError(
-            f"norm_samples must be ≥ 1 (samples the norm ran over), got {norm_samples}"
-        )
+        raise ValueError(f"norm_samples must be ≥ 1 (samples the norm ran over), got {norm_samples}")
     return 2.0 * authors_snr_db - 10.0 * math.log10(norm_samples)
 
 
 def true_snr_to_authors_snr_db(true_snr_db: float, norm_samples: int) -> float:
     """Inverse of `authors_snr_to_true_snr_db`: s = (SNR_true + 10 log₁₀ N)/2."""
     if norm_samples < 1:
-        raise ValueError(
-            f"norm_samples must be ≥ 1 (samples the norm ran over), got {norm_samples}"
-        )
+        raise ValueError(f"norm_samples must be ≥ 1 (samples the norm ran over), got {norm_samples}")
     return 0.5 * (true_snr_db + 10.0 * math.log10(norm_samples))
 
 

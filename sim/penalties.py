@@ -147,9 +147,7 @@ def yaw_penalty(
     limits = limits or _default_limits()
     omega = limits.shaft_rate_rad_s
     spin = torch.tensor(limits.spin, dtype=beta.dtype, device=beta.device)[:, None]  # (R, 1)
-    hover_sq = torch.clamp(
-        omega**2 - mean_square_rate(beta), min=MIN_HOVER_SQUARE_FRACTION * omega**2
-    )
+    hover_sq = torch.clamp(omega**2 - mean_square_rate(beta), min=MIN_HOVER_SQUARE_FRACTION * omega**2)
     rate = hover_sq.sqrt()[..., None] + rate_samples(beta, grid_samples, period_s)  # (..., R, T)
     squares = rate**2
     imbalance = (spin * squares).sum(-2).abs() / squares.sum(-2)  # (..., T)

@@ -59,9 +59,7 @@ class ShaftAngleLoopConfig:
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"loop.{name} must be a positive finite number, got {value!r}")
         if self.noise_input not in ("disturbance", "sensor"):
-            raise ValueError(
-                f"loop.noise_input must be 'disturbance' or 'sensor', got {self.noise_input!r}"
-            )
+            raise ValueError(f"loop.noise_input must be 'disturbance' or 'sensor', got {self.noise_input!r}")
 
     def state_space(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(A, B, C, D) of the closed loop, inputs [φ_cmd, d, n], output φ_real."""
@@ -190,9 +188,7 @@ class ShaftAngleLoop:
             raise ValueError(f"noise_std_rad must be a finite number ≥ 0, got {noise_std_rad!r}")
         self.config = config or ShaftAngleLoopConfig()
         self.n_rotors, self.dt_s, self.noise_std_rad = n_rotors, dt_s, noise_std_rad
-        a, b, c, d, _ = scipy.signal.cont2discrete(
-            self.config.state_space(), dt_s, method="bilinear"
-        )
+        a, b, c, d, _ = scipy.signal.cont2discrete(self.config.state_space(), dt_s, method="bilinear")
         self._a, self._b, self._c, self._d = a, b, c.ravel(), d.ravel()
         self._noise_input_std = noise_std_rad / self.unit_noise_std() if noise_std_rad > 0 else 0.0
         self._rng = np.random.default_rng(seed)
@@ -219,9 +215,7 @@ class ShaftAngleLoop:
         u = np.zeros((self.n_rotors, 3))
         u[:, 0] = cmd
         if self._noise_input_std > 0:
-            u[:, self.config.noise_channel()] = self._noise_input_std * self._rng.standard_normal(
-                self.n_rotors
-            )
+            u[:, self.config.noise_channel()] = self._noise_input_std * self._rng.standard_normal(self.n_rotors)
         y = self._x @ self._c + u @ self._d
         self._x = self._x @ self._a.T + u @ self._b.T
         return y

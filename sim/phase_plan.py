@@ -55,13 +55,9 @@ class PhasePlan:
         try:
             self.beta = np.array(self.beta, dtype=np.float64)
         except (TypeError, ValueError) as exc:
-            raise ValueError(
-                f"beta must be an array of numbers (rad/s), shape (rotors, harmonics): {exc}"
-            ) from None
+            raise ValueError(f"beta must be an array of numbers (rad/s), shape (rotors, harmonics): {exc}") from None
         if self.beta.ndim != 2 or 0 in self.beta.shape:
-            raise ValueError(
-                f"beta must have shape (rotors, harmonics) with both ≥ 1, got {self.beta.shape}"
-            )
+            raise ValueError(f"beta must have shape (rotors, harmonics) with both ≥ 1, got {self.beta.shape}")
         if self.offset_rad is None:
             self.offset_rad = np.zeros(self.beta.shape[0])
         try:
@@ -70,15 +66,12 @@ class PhasePlan:
             raise ValueError(f"offset_rad must be an array of numbers (rad): {exc}") from None
         if self.offset_rad.shape != (self.beta.shape[0],):
             raise ValueError(
-                f"offset_rad must have one entry per rotor, shape ({self.beta.shape[0]},), "
-                f"got {self.offset_rad.shape}"
+                f"offset_rad must have one entry per rotor, shape ({self.beta.shape[0]},), got {self.offset_rad.shape}"
             )
         try:
             self.period_s = float(self.period_s)
         except (TypeError, ValueError):
-            raise ValueError(
-                f"period_s must be a number of seconds, got {self.period_s!r}"
-            ) from None
+            raise ValueError(f"period_s must be a number of seconds, got {self.period_s!r}") from None
         if not isinstance(self.provenance, dict):
             raise ValueError(f"provenance must be a dict, got {type(self.provenance).__name__}")
 
@@ -100,9 +93,7 @@ class PhasePlan:
 
     def phase_samples(self, n: int = GRID_SAMPLES) -> torch.Tensor:
         """φ (R, n) in rad on the period grid [0, T_p), offsets included (paper eq. 6 + T_p/2πk)."""
-        return phase_samples(
-            self.beta_tensor(), n, self.period_s, torch.from_numpy(self.offset_rad.copy())
-        )
+        return phase_samples(self.beta_tensor(), n, self.period_s, torch.from_numpy(self.offset_rad.copy()))
 
     def rate_samples(self, n: int = GRID_SAMPLES) -> torch.Tensor:
         """φ̇ (R, n) in rad/s (paper eq. 5)."""

@@ -52,9 +52,7 @@ def _beta_for_sine(peak_rad: float, k: int, period_s: float) -> float:
     return 2.0 * math.pi * k * peak_rad / period_s
 
 
-def _plan(
-    config: PresetConfig, name: str, beta: np.ndarray, offset: np.ndarray | None = None
-) -> PhasePlan:
+def _plan(config: PresetConfig, name: str, beta: np.ndarray, offset: np.ndarray | None = None) -> PhasePlan:
     return PhasePlan(
         beta=beta,
         period_s=config.period_s,
@@ -67,8 +65,7 @@ def _plan(
 def _check_harmonic(config: PresetConfig, k: int, name: str) -> None:
     if k > config.n_harmonics:
         raise ValueError(
-            f"preset {name!r} needs harmonic {k} but the basis has K = {config.n_harmonics}; "
-            f"use n_harmonics ≥ {k}"
+            f"preset {name!r} needs harmonic {k} but the basis has K = {config.n_harmonics}; use n_harmonics ≥ {k}"
         )
 
 
@@ -109,9 +106,7 @@ def offset_quadrature(config: PresetConfig = PresetConfig()) -> SampledModulatio
     n = config.waveform_samples
     t = np.arange(n) * (config.period_s / n)
     shift = math.radians(config.offset_step_deg) * np.arange(config.n_rotors)[:, None]
-    samples = math.radians(config.slow_sine_peak_deg) * np.sin(
-        2 * math.pi * t / config.period_s + shift
-    )
+    samples = math.radians(config.slow_sine_peak_deg) * np.sin(2 * math.pi * t / config.period_s + shift)
     return SampledModulation(
         samples,
         config.period_s,
@@ -135,7 +130,5 @@ def preset(name: str, config: PresetConfig = PresetConfig()) -> Modulation:
     try:
         make = PRESETS[name]
     except KeyError:
-        raise ValueError(
-            f"unknown modulation preset {name!r}; choose one of {sorted(PRESETS)}"
-        ) from None
+        raise ValueError(f"unknown modulation preset {name!r}; choose one of {sorted(PRESETS)}") from None
     return make(config)

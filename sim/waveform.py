@@ -45,9 +45,7 @@ class Modulation(Protocol):
     def accel_samples(self, n: int = GRID_SAMPLES) -> torch.Tensor: ...
 
 
-def _resampled_spectrum(
-    samples: torch.Tensor, n: int, derivative: int, period_s: float
-) -> torch.Tensor:
+def _resampled_spectrum(samples: torch.Tensor, n: int, derivative: int, period_s: float) -> torch.Tensor:
     """Trigonometric interpolation of periodic samples (..., N) onto n points, d-th derivative."""
     n_in = samples.shape[-1]
     spectrum = torch.fft.rfft(samples, dim=-1)  # (..., N//2+1)
@@ -76,13 +74,10 @@ class SampledModulation:
         self.samples_rad = np.asarray(self.samples_rad, dtype=np.float64)
         if self.samples_rad.ndim != 2 or self.samples_rad.shape[1] < 3:
             raise ValueError(
-                f"samples_rad must have shape (rotors, samples per period ≥ 3), "
-                f"got {self.samples_rad.shape}"
+                f"samples_rad must have shape (rotors, samples per period ≥ 3), got {self.samples_rad.shape}"
             )
         if not (math.isfinite(self.period_s) and self.period_s > 0):
-            raise ValueError(
-                f"period_s must be a positive finite number of seconds, got {self.period_s}"
-            )
+            raise ValueError(f"period_s must be a positive finite number of seconds, got {self.period_s}")
 
     @property
     def n_rotors(self) -> int:

@@ -51,8 +51,15 @@ def _windows(truth: Calibration, spots, n_az: int, snr_db: float, seed: int):
 def test_correction_undoes_the_microphone_gains_and_the_encoder_offsets():
     truth = _perturbed(0)
     gen = torch.Generator().manual_seed(0)
-    clean, real = simulate_windows(BASE.tensors(torch.float64), torch.tensor([[2.0, 3.0]]), torch.tensor([0.4]),
-                                   preset("slow_sine").phase_samples(N).double(), math.inf, math.inf, gen)
+    clean, real = simulate_windows(
+        BASE.tensors(torch.float64),
+        torch.tensor([[2.0, 3.0]]),
+        torch.tensor([0.4]),
+        preset("slow_sine").phase_samples(N).double(),
+        math.inf,
+        math.inf,
+        gen,
+    )
     x = torch.fft.rfft(clean[..., :N], dim=-1) * torch.as_tensor(truth.mic_gains())[:, None]
     recorded = torch.fft.irfft(x, n=N, dim=-1)
     reported = real - torch.as_tensor(truth.rotor_phase_rad)[:, None]

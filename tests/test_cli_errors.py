@@ -63,7 +63,7 @@ def test_web_view_on_a_busy_port_is_one_line(tmp_path):
         busy.bind(("127.0.0.1", 0))
         busy.listen()
         port = busy.getsockname()[1]
-        cfg = _companion_config(tmp_path, "udpout://127.0.0.1:9", f"[view]\nmode = \"web\"\nweb_port = {port}\n")
+        cfg = _companion_config(tmp_path, "udpout://127.0.0.1:9", f'[view]\nmode = "web"\nweb_port = {port}\n')
         proc, _ = _cli("companion", "--config", cfg)
     assert proc.returncode == ExitCode.UNAVAILABLE
     assert f"view.web_port: TCP port {port} is already in use" in _one_error_line(proc.stderr)
@@ -258,12 +258,27 @@ def test_train_ends_with_a_readable_summary(tmp_path):
     from rotorloc.models.train_cli import format_metrics
 
     (tmp_path / "plan.json").write_text("{}")
-    text = format_metrics("tiny", str(tmp_path), {"epoch": 7, "stage": "aggregate", "val_rms_m": 0.4123,
-                                                   "val_rms_rel": 0.1313, "seconds": 1.5})
+    text = format_metrics(
+        "tiny",
+        str(tmp_path),
+        {"epoch": 7, "stage": "aggregate", "val_rms_m": 0.4123, "val_rms_rel": 0.1313, "seconds": 1.5},
+    )
     lines = text.splitlines()
     assert lines[0] == f"trained tiny → {tmp_path} (epoch 7, stage aggregate)"
-    assert lines[1].split() == ["validation", "RMS", "error", "41.23", "cm", "(13.1", "%", "of", "the", "position",
-                                "grid", "span)"]
+    assert lines[1].split() == [
+        "validation",
+        "RMS",
+        "error",
+        "41.23",
+        "cm",
+        "(13.1",
+        "%",
+        "of",
+        "the",
+        "position",
+        "grid",
+        "span)",
+    ]
     assert "{" not in text
 
 

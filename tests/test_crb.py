@@ -31,9 +31,7 @@ def test_fisher_information_matches_time_domain_jacobian_of_synthesis():
     pose = torch.tensor([1.7, 3.2, 0.7], dtype=torch.float64)
 
     def signal(xy: torch.Tensor) -> torch.Tensor:
-        return synthesize(st, torch.cat([xy, pose[2:]])[None], ph)[
-            0, :, : SCENE.period_samples
-        ].reshape(-1)
+        return synthesize(st, torch.cat([xy, pose[2:]])[None], ph)[0, :, : SCENE.period_samples].reshape(-1)
 
     # central differences of the time-domain synthesis (float64, h = 1 µm: error ≈ (kh)² ≈ 1e-11);
     # independent of the autograd modes the synthesis' render supports

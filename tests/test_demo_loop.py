@@ -19,8 +19,9 @@ pytestmark = pytest.mark.slow
 
 def test_simulated_flight_is_localized_in_the_loop(tmp_path):
     rrd = tmp_path / "demo.rrd"
-    opts = DemoOptions(duration_s=30.0, flight_script="move:1.8,3.1,1.2:2;hover:600",
-                       audio="inprocess", view="save", rrd=str(rrd))
+    opts = DemoOptions(
+        duration_s=30.0, flight_script="move:1.8,3.1,1.2:2;hover:600", audio="inprocess", view="save", rrd=str(rrd)
+    )
     s = asyncio.run(run_demo(opts))
     assert s["estimates_published"] >= 3, s
     assert s["rms_error_xy_m"] < 0.15, s

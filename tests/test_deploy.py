@@ -113,7 +113,7 @@ def test_install_companion_into_a_root_creates_user_config_and_unit_and_keeps_an
     unit = (tmp_path / "etc" / "systemd" / "system" / installer.UNIT_NAME).read_text()
     assert unit == installer.render_unit(ROTORLOC)
 
-    config.write_text(config.read_text().replace("level = \"INFO\"", "level = \"DEBUG\""))
+    config.write_text(config.read_text().replace('level = "INFO"', 'level = "DEBUG"'))
     edited = config.read_text()
     capsys.readouterr()
     assert main(args) == 0  # a second run: nothing to do, nothing lost

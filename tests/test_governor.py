@@ -21,9 +21,7 @@ ANY_FLOAT = st.floats(allow_nan=True, allow_infinity=True, width=64)
 WILD_BETA = arrays(
     np.float64,
     (4, 10),
-    elements=st.one_of(
-        ANY_FLOAT, st.floats(-200.0, 200.0), st.sampled_from([0.0, 1e308, -1e308, 5e-324])
-    ),
+    elements=st.one_of(ANY_FLOAT, st.floats(-200.0, 200.0), st.sampled_from([0.0, 1e308, -1e308, 5e-324])),
 )
 WILD_PERIOD = st.one_of(
     st.just(PERIOD_S),
@@ -33,9 +31,7 @@ WILD_PERIOD = st.one_of(
 )
 
 
-@pytest.mark.parametrize(
-    "name", ["constant", "slow_sine", "fast_sine", "gradual_frequency", "offset"]
-)
+@pytest.mark.parametrize("name", ["constant", "slow_sine", "fast_sine", "gradual_frequency", "offset"])
 def test_feasible_plan_is_returned_unchanged(name: str) -> None:
     plan = preset(name)
     out, report = govern(plan, LIMITS)
@@ -81,9 +77,7 @@ def test_yaw_imbalance_is_fixed_by_a_common_scale() -> None:
     out, report = govern(PhasePlan(beta), limits)
     assert report.common_scale < 1.0
     np.testing.assert_array_equal(report.rotor_scale, 1.0)
-    yaw = next(
-        v for v in check_plan(PhasePlan(out.beta * 1.001), limits) if v.code == "yaw_balance"
-    )
+    yaw = next(v for v in check_plan(PhasePlan(out.beta * 1.001), limits) if v.code == "yaw_balance")
     assert yaw.value == pytest.approx(0.05, rel=2e-3)  # minimal: just inside the limit
 
 
@@ -110,9 +104,7 @@ def test_excess_harmonics_are_dropped() -> None:
 
 @pytest.mark.parametrize("period", [5e-324, 1e-310, 1e-300, 0.01, 100.0, 1e300, 1.7e308])
 def test_extreme_periods_are_replaced_by_the_nominal(period: float) -> None:
-    assert {v.code for v in check_plan(PhasePlan(np.ones((4, 10)), period_s=period))} == {
-        "period_range"
-    }
+    assert {v.code for v in check_plan(PhasePlan(np.ones((4, 10)), period_s=period))} == {"period_range"}
     out, report = govern(PhasePlan(np.ones((4, 10)), period_s=period), LIMITS)
     assert out.period_s == PERIOD_S and check_plan(out, LIMITS) == []
     assert "set to nominal" in report.summary()

@@ -43,9 +43,7 @@ def codes(plan: PhasePlan, limits: PhysicalLimits | None = None) -> set[str]:
     return {v.code for v in check_plan(plan, limits or PhysicalLimits())}
 
 
-@pytest.mark.parametrize(
-    "name", ["constant", "slow_sine", "fast_sine", "gradual_frequency", "offset"]
-)
+@pytest.mark.parametrize("name", ["constant", "slow_sine", "fast_sine", "gradual_frequency", "offset"])
 def test_paper_presets_satisfy_every_default_limit(name: str) -> None:
     # Paper §VIII-D: "All learned, handcrafted, and constant modulations fully satisfied the
     # physical constraints."
@@ -73,9 +71,7 @@ def test_mean_thrust_limit_sits_where_the_hover_correction_reaches_two_percent()
     assert codes(plan_with(1, boundary * 0.999)) == set()
     violations = check_plan(plan_with(1, boundary * 1.001))
     assert {v.code for v in violations} == {"mean_thrust"}
-    assert violations[0].value == pytest.approx(
-        1 - math.sqrt(1 - 0.5 * (boundary * 1.001) ** 2 / OMEGA**2)
-    )
+    assert violations[0].value == pytest.approx(1 - math.sqrt(1 - 0.5 * (boundary * 1.001) ** 2 / OMEGA**2))
 
 
 def test_acceleration_limit_is_the_paper_alpha_max() -> None:
@@ -92,9 +88,7 @@ def test_esc_slew_limit_binds_before_alpha_max() -> None:
 
 
 def test_motor_speed_range_is_checked_on_the_corrected_hover_rate() -> None:
-    relaxed = PhysicalLimits(
-        max_hover_correction_fraction=0.5, max_motor_slew_rpm_per_s=1e6, max_motor_rpm=2200.0
-    )
+    relaxed = PhysicalLimits(max_hover_correction_fraction=0.5, max_motor_slew_rpm_per_s=1e6, max_motor_rpm=2200.0)
     violations = check_plan(plan_with(1, 120.0), relaxed)  # 147 ± 120 rad/s
     found = {v.code: v for v in violations}
     assert set(found) == {"motor_rpm_high", "motor_rpm_low"}
@@ -282,7 +276,5 @@ def test_motor_limits_make_the_velocity_and_accel_hinges_tighter() -> None:
     fast = torch.from_numpy(plan_with(10, 15.0).beta)  # φ̈ 2765 rad/s²: ESC slew only
     assert acceleration_penalty(fast).item() == 0.0
     assert acceleration_penalty(fast, use_motor_limits=True).item() > 0
-    terms = physical_penalty(
-        beta, config=PenaltyConfig(use_motor_limits=True, mean_thrust_weight=1.0)
-    )
+    terms = physical_penalty(beta, config=PenaltyConfig(use_motor_limits=True, mean_thrust_weight=1.0))
     assert terms.mean_thrust.item() > 0 and terms.yaw.item() == 0.0

@@ -55,9 +55,7 @@ def test_project_messages_use_the_reserved_id_range_and_round_trip() -> None:
         ]
     )
     mav = d.MAVLink(None, srcSystem=7, srcComponent=191)
-    msg = mav.rotorloc_phase_plan_rotor_encode(
-        1, 1, 513, 2, 4, 10, 0.34, [float(k) for k in range(16)], -0.5
-    )
+    msg = mav.rotorloc_phase_plan_rotor_encode(1, 1, 513, 2, 4, 10, 0.34, [float(k) for k in range(16)], -0.5)
     out = d.MAVLink(None).parse_buffer(msg.pack(mav))
     assert len(out) == 1 and out[0].get_type() == "ROTORLOC_PHASE_PLAN_ROTOR"
     assert (out[0].plan_id, out[0].rotor_index, out[0].beta[15], out[0].offset_rad) == (
@@ -79,11 +77,7 @@ def test_truncated_xml_gets_a_clear_error(tmp_path: Path) -> None:
 
 def test_schema_error_names_the_problem(tmp_path: Path) -> None:
     bad = tmp_path / "rotorloc.xml"
-    bad.write_text(
-        DIALECT_XML.read_text().replace(
-            'type="float" name="plan_time"', 'type="flaot" name="plan_time"'
-        )
-    )
+    bad.write_text(DIALECT_XML.read_text().replace('type="float" name="plan_time"', 'type="flaot" name="plan_time"'))
     with pytest.raises(DialectError, match="flaot"):
         build_dialect(bad, cache_dir=tmp_path)
 
@@ -131,17 +125,13 @@ def test_esc_payload_layout_is_upstreams_c_struct() -> None:
 
     d = load_dialect()
     mav = d.MAVLink(None, srcSystem=1, srcComponent=1)
-    msg = mav.esc_status_encode(
-        4, 123456789, [1400, -1401, 1402, 1403], [22.0, 22.1, 22.2, 22.3], [1.0, 2.0, 3.0, 4.0]
-    )
+    msg = mav.esc_status_encode(4, 123456789, [1400, -1401, 1402, 1403], [22.0, 22.1, 22.2, 22.3], [1.0, 2.0, 3.0, 4.0])
     frame = msg.pack(mav)
     payload = frame[10 : 10 + frame[1]].ljust(57, b"\0")  # MAVLink 2 header is 10 bytes
     t, *rest = struct.unpack("<Q4i4f4fB", payload)
     assert t == 123456789 and rest[:4] == [1400, -1401, 1402, 1403] and rest[-1] == 4
     assert rest[4:8] == pytest.approx([22.0, 22.1, 22.2, 22.3])
-    msg = mav.esc_info_encode(
-        0, 42, 7, 4, 5, 0b1111, [1, 2, 3, 4], [10, 20, 30, 40], [3500, 3600, 3700, 3800]
-    )
+    msg = mav.esc_info_encode(0, 42, 7, 4, 5, 0b1111, [1, 2, 3, 4], [10, 20, 30, 40], [3500, 3600, 3700, 3800])
     frame = msg.pack(mav)
     payload = frame[10 : 10 + frame[1]].ljust(46, b"\0")
     fields = struct.unpack("<Q4IH4H4h4B", payload)

@@ -46,9 +46,7 @@ def _command_count(fc: MockFlightController) -> int:
     return sum(fc.stats.commands.values())
 
 
-@settings(
-    max_examples=300, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
-)
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(st.lists(st.binary(max_size=400), max_size=8))
 def test_random_datagrams_never_crash_the_fc_and_a_valid_frame_still_works(
     offline_fc: MockFlightController, datagrams: list[bytes]
@@ -63,9 +61,7 @@ def test_random_datagrams_never_crash_the_fc_and_a_valid_frame_still_works(
     assert _command_count(offline_fc) == n + 1
 
 
-@settings(
-    max_examples=300, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
-)
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(
     st.sampled_from(range(len(FRAMES))),
     st.lists(st.tuples(st.integers(0, 10_000), st.integers(0, 7)), min_size=1, max_size=4),

@@ -67,9 +67,7 @@ def test_messages_from_another_system_are_ignored() -> None:
             cfg = LinkConfig(f"udpout://127.0.0.1:{fc.port}", fc_system_id=1)
             async with FlightControllerLink(cfg) as link:
                 with link.subscribe() as sub:
-                    with pytest.raises(
-                        TimeoutError, match="no HEARTBEAT from flight controller 1/1"
-                    ):
+                    with pytest.raises(TimeoutError, match="no HEARTBEAT from flight controller 1/1"):
                         await link.wait_connected(1.5)
                     assert sub.queue.empty()
                 assert link.stats.foreign > 20 and link.stats.received == 0
@@ -82,9 +80,7 @@ def test_foreign_sender_on_the_same_link_is_dropped_but_fc_still_heard() -> None
         async with mock_and_link() as (fc, link):
             await link.wait_connected(3.0)
             d = load_dialect()
-            intruder = d.MAVLink(
-                None, srcSystem=1, srcComponent=99
-            )  # right system, wrong component
+            intruder = d.MAVLink(None, srcSystem=1, srcComponent=99)  # right system, wrong component
             local_port = link.local_udp_port
             with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
                 for _ in range(10):
@@ -104,9 +100,7 @@ def test_link_reconnects_after_the_fc_restarts() -> None:
         fc = MockFlightController(MockFcConfig())
         await fc.start()
         port = fc.port
-        cfg = LinkConfig(
-            f"udpout://127.0.0.1:{port}", link_timeout_s=0.5, reconnect_backoff_s=(0.1, 0.4)
-        )
+        cfg = LinkConfig(f"udpout://127.0.0.1:{port}", link_timeout_s=0.5, reconnect_backoff_s=(0.1, 0.4))
         async with FlightControllerLink(cfg) as link:
             await link.wait_connected(3.0)
             await fc.close()
@@ -148,9 +142,7 @@ def test_signed_link_talks_and_unsigned_or_wrong_key_is_refused(tmp_path: Path) 
             assert fc.stats.bad_frames == 0
         async with mock_and_link(cfg, timesync_rate_hz=10.0) as (fc, link):  # companion unsigned
             await asyncio.sleep(0.8)
-            assert (
-                link.clock_map.n_samples == 0 and fc.stats.bad_frames > 0 and fc.stats.received == 0
-            )
+            assert link.clock_map.n_samples == 0 and fc.stats.bad_frames > 0 and fc.stats.received == 0
         async with mock_and_link(cfg, signing_key_file=wrong) as (fc, link):  # wrong key
             # The FC never learns a peer from badly signed frames: push to the link directly.
             await asyncio.sleep(0.2)  # the link's socket is bound by its first heartbeat
@@ -169,10 +161,7 @@ def test_send_rate_is_limited_but_heartbeats_pass() -> None:
         async with mock_and_link(max_send_rate_hz=20.0, send_burst=5) as (fc, link):
             await link.wait_connected(3.0)
             d = link.dialect
-            msgs = [
-                link.mav.vision_position_estimate_encode(0, 1.0, 1.0, -1.0, 0, 0, 0)
-                for _ in range(50)
-            ]
+            msgs = [link.mav.vision_position_estimate_encode(0, 1.0, 1.0, -1.0, 0, 0, 0) for _ in range(50)]
             sent = sum(link.send(m) for m in msgs)
             assert sent == 5 and link.stats.rate_limited == 45
             assert link.send(link.mav.heartbeat_encode(d.MAV_TYPE_ONBOARD_CONTROLLER, 8, 0, 0, 4))
@@ -205,9 +194,7 @@ def test_link_over_a_serial_url_through_a_pty() -> None:
                 def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
                     os.write(master, data)  # FC → serial line
 
-            transport, _ = await loop.create_datagram_endpoint(
-                Bridge, remote_addr=("127.0.0.1", fc.port)
-            )
+            transport, _ = await loop.create_datagram_endpoint(Bridge, remote_addr=("127.0.0.1", fc.port))
             loop.add_reader(master, lambda: transport.sendto(os.read(master, 4096)))  # serial → FC
             try:
                 cfg = LinkConfig(f"serial://{os.ttyname(slave)}:921600", timesync_rate_hz=10.0)
@@ -233,17 +220,13 @@ def test_companion_heartbeat_identifies_an_onboard_controller() -> None:
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as fake_fc:
             fake_fc.bind(("127.0.0.1", 0))
             fake_fc.setblocking(False)
-            cfg = LinkConfig(
-                f"udpout://127.0.0.1:{fake_fc.getsockname()[1]}", heartbeat_rate_hz=5.0
-            )
+            cfg = LinkConfig(f"udpout://127.0.0.1:{fake_fc.getsockname()[1]}", heartbeat_rate_hz=5.0)
             async with FlightControllerLink(cfg):
                 loop = asyncio.get_running_loop()
                 parser = d.MAVLink(None)
                 for _ in range(20):
                     data = await asyncio.wait_for(loop.sock_recv(fake_fc, 4096), 2.0)
-                    hbs = [
-                        m for m in parser.parse_buffer(data) or [] if m.get_type() == "HEARTBEAT"
-                    ]
+                    hbs = [m for m in parser.parse_buffer(data) or [] if m.get_type() == "HEARTBEAT"]
                     if hbs:
                         break
                 hb = hbs[0]

@@ -108,13 +108,8 @@ def test_px4_int32_params_travel_bytewise() -> None:
     wire = encode_param_value(1, MAV_PARAM_TYPE_INT32)
     assert wire == pytest.approx(1.4e-45, rel=0.01)  # what a naive float reader would show
     assert decode_param_value(wire, MAV_PARAM_TYPE_INT32) == 1
-    assert (
-        decode_param_value(encode_param_value(921600, MAV_PARAM_TYPE_INT32), MAV_PARAM_TYPE_INT32)
-        == 921600
-    )
-    assert (
-        decode_param_value(encode_param_value(-7, MAV_PARAM_TYPE_INT32), MAV_PARAM_TYPE_INT32) == -7
-    )
+    assert decode_param_value(encode_param_value(921600, MAV_PARAM_TYPE_INT32), MAV_PARAM_TYPE_INT32) == 921600
+    assert decode_param_value(encode_param_value(-7, MAV_PARAM_TYPE_INT32), MAV_PARAM_TYPE_INT32) == -7
     assert encode_param_value(0.05, MAV_PARAM_TYPE_REAL32) == 0.05
     with pytest.raises(ValueError, match="integer"):
         encode_param_value(1.5, MAV_PARAM_TYPE_INT32)

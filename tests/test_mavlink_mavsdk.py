@@ -18,9 +18,7 @@ import numpy as np
 import pytest
 from _mavlink_harness import run
 
-pytest.importorskip(
-    "mavsdk.asyncio", reason="MAVSDK 4.x (pip install 'rotorloc[mavsdk]') not installed"
-)
+pytest.importorskip("mavsdk.asyncio", reason="MAVSDK 4.x (pip install 'rotorloc[mavsdk]') not installed")
 
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk  # noqa: E402
 from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync  # noqa: E402
@@ -75,15 +73,10 @@ def test_mavsdk_connects_reads_attitude_sends_vision_and_speaks_the_dialect() ->
                 # Truth at the message's own FC time (time_boot_ms): a loaded host may deliver
                 # it late, which is no error of the mock's.
                 truth = fc.flight.pose(fc.clock.world_time_of_fc(att.timestamp_us * 1e-6))
-                assert (
-                    abs(math.remainder(math.radians(att.yaw_deg) - truth.yaw_ned_rad, 2 * math.pi))
-                    < 0.01
-                )
+                assert abs(math.remainder(math.radians(att.yaw_deg) - truth.yaw_ned_rad, 2 * math.pi)) < 0.01
                 assert abs(att.roll_deg) < 1e-6 and abs(att.pitch_deg) < 1e-6
                 wanted = {d.MAVLINK_MSG_ID_AUTOPILOT_VERSION, d.MAVLINK_MSG_ID_HOME_POSITION}
-                for _ in range(
-                    30
-                ):  # MAVSDK asks for both (home: once telemetry is used), retries until answered
+                for _ in range(30):  # MAVSDK asks for both (home: once telemetry is used), retries until answered
                     if wanted <= set(fc.stats.requested_messages):
                         break
                     await asyncio.sleep(0.1)

@@ -89,9 +89,7 @@ def test_feasible_plan_is_flown_and_the_rotors_follow_it() -> None:
                     if m.plan_state == link.dialect.ROTORLOC_PLAN_STATE_ACTIVE:
                         msgs.append(m)
                     elif msgs:
-                        pytest.fail(
-                            f"plan left ACTIVE (watchdog trips: {fc.contract.watchdog_trips})"
-                        )
+                        pytest.fail(f"plan left ACTIVE (watchdog trips: {fc.contract.watchdog_trips})")
             assert all(m.plan_id == 7 for m in msgs)
             tau = torch.tensor([m.plan_time for m in msgs], dtype=torch.float64)
             periodic = phase(torch.from_numpy(plan.beta), tau, plan.period_s).numpy().T  # (N, R)
@@ -112,11 +110,7 @@ def test_feasible_plan_is_flown_and_the_rotors_follow_it() -> None:
             # The loop's sensitivity S = 1 − T at the plan's one harmonic predicts it.
             w = 2 * math.pi / plan.period_s
             amp = np.max(np.abs(periodic))
-            predicted = (
-                abs(1 - ShaftAngleLoopConfig().tracking_response(np.array([w]))[0])
-                * amp
-                / math.sqrt(2)
-            )
+            predicted = abs(1 - ShaftAngleLoopConfig().tracking_response(np.array([w]))[0]) * amp / math.sqrt(2)
             measured = float(np.sqrt(np.mean(err**2)))
             assert 0.5 * predicted < measured < 2.0 * predicted, (measured, predicted)
             esc = await link.recv("ESC_STATUS", 2.0)
@@ -206,9 +200,7 @@ def test_only_the_owner_may_stop_and_a_silent_owner_trips_the_watchdog() -> None
             other_cfg = LinkConfig(f"udpout://127.0.0.1:{fc.port}", component_id=192)
             async with FlightControllerLink(other_cfg) as other:
                 await other.wait_connected(3.0)
-                assert (
-                    await PlanClient(link).fly(slow_sine(), plan_id=11, start_in_s=0.3)
-                ).accepted
+                assert (await PlanClient(link).fly(slow_sine(), plan_id=11, start_in_s=0.3)).accepted
                 ack = await PlanClient(other).stop(11)
                 assert (ack.result, ack.reason) == ("REJECTED", "NOT_OWNER")
                 await asyncio.sleep(0.4)
@@ -219,9 +211,7 @@ def test_only_the_owner_may_stop_and_a_silent_owner_trips_the_watchdog() -> None
                     notice = await acks.get(2.0)
                     tripped = fc.clock.now() - t0
                 assert notice.stage == other.dialect.ROTORLOC_PLAN_STAGE_WATCHDOG
-                assert notice.value >= 0.5 and notice.limit == pytest.approx(
-                    0.5
-                )  # silence ≥ RLC_WDOG_TMO
+                assert notice.value >= 0.5 and notice.limit == pytest.approx(0.5)  # silence ≥ RLC_WDOG_TMO
                 assert tripped < 0.5 + 0.4  # our last message was ≈ 0.1 s before the close
                 assert fc.contract.watchdog_trips == 1 and fc.contract.active_plan_id == 0
                 await asyncio.sleep(0.3)  # braked to nominal: φ̇ → 0

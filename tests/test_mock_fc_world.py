@@ -38,9 +38,7 @@ def test_flight_script_is_smooth_stays_in_the_room_and_repeats() -> None:
     vx = np.array([p.vx_m_s for p in poses])
     assert np.allclose(np.gradient(xy[:, 0], ts)[5:-5], vx[5:-5], atol=0.02)
     assert f.pose(0.5).azimuth_rad == 0.0 and f.pose(3.0).azimuth_rad == pytest.approx(math.pi)
-    assert f.pose(f.period_s + 3.0).azimuth_rad == pytest.approx(
-        3 * math.pi
-    )  # unwrapped: one more turn
+    assert f.pose(f.period_s + 3.0).azimuth_rad == pytest.approx(3 * math.pi)  # unwrapped: one more turn
     p = f.pose(0.0)
     assert p.ned_m == (2.5, 2.5, -1.2) and p.yaw_ned_rad == pytest.approx(math.pi / 2)
 
@@ -75,9 +73,7 @@ def test_vision_sink_measures_latency_and_error_against_truth() -> None:
         truth = flight.pose(t_sample)
         n, e, d = truth.ned_m
         clock.advance(t_sample + 0.2 - clock.now())  # arrives 0.2 s after its sample time
-        sink.record(
-            Msg(0, n + 0.03, e - 0.04, d, truth.yaw_ned_rad), clock.now(), clock.fc_time_s(t_sample)
-        )
+        sink.record(Msg(0, n + 0.03, e - 0.04, d, truth.yaw_ned_rad), clock.now(), clock.fc_time_s(t_sample))
     s = sink.summary()
     assert s["count"] == 50 and s["rate_hz"] == pytest.approx(10.0)
     assert s["latency_mean_s"] == pytest.approx(0.2, abs=1e-6)
@@ -144,11 +140,7 @@ def test_telemetry_rates_follow_set_message_interval() -> None:
                 (d.MAVLINK_MSG_ID_AUTOPILOT_VERSION, "AUTOPILOT_VERSION"),
                 (d.MAVLINK_MSG_ID_HOME_POSITION, "HOME_POSITION"),
             ):
-                link.send(
-                    link.mav.command_long_encode(
-                        1, 1, d.MAV_CMD_REQUEST_MESSAGE, 0, msg_id, 0, 0, 0, 0, 0, 0
-                    )
-                )
+                link.send(link.mav.command_long_encode(1, 1, d.MAV_CMD_REQUEST_MESSAGE, 0, msg_id, 0, 0, 0, 0, 0, 0))
                 reply = await link.recv(name, 1.0)
                 assert reply.get_type() == name
             assert fc.stats.commands[d.MAV_CMD_REQUEST_MESSAGE] == 2

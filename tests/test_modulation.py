@@ -91,9 +91,7 @@ def test_hover_rate_keeps_the_mean_of_omega_squared_at_nominal() -> None:
     omega = HOVER_SHAFT_RATE_RAD_S
     corrected = hover_rate(BETA, omega)  # (R,)
     mean_sq = (corrected[:, None] + phase_rate(BETA, period_grid(4096))).pow(2).mean(-1)
-    torch.testing.assert_close(
-        mean_sq, torch.full((4,), omega**2, dtype=torch.float64), rtol=1e-12, atol=0
-    )
+    torch.testing.assert_close(mean_sq, torch.full((4,), omega**2, dtype=torch.float64), rtol=1e-12, atol=0)
     assert torch.all(corrected < omega)
 
 
@@ -125,9 +123,7 @@ def _dominant_bin(x: np.ndarray) -> int:
         ("offset_quadrature", 20.0, 1),
     ],
 )
-def test_sine_presets_have_their_stated_peak_and_period(
-    name: str, peak_deg: float, cycles: int
-) -> None:
+def test_sine_presets_have_their_stated_peak_and_period(name: str, peak_deg: float, cycles: int) -> None:
     phi = np.degrees(preset(name).phase_samples(4096).numpy())
     for r in range(4):
         swing = 0.5 * (phi[r].max() - phi[r].min())
@@ -190,15 +186,9 @@ def test_unknown_preset_lists_the_known_ones() -> None:
 def test_sampled_waveform_derivatives_match_the_closed_forms() -> None:
     plan = PhasePlan(BETA.numpy())
     sampled = SampledModulation(plan.phase_samples(512).numpy())
-    torch.testing.assert_close(
-        sampled.rate_samples(2048), plan.rate_samples(2048), rtol=0, atol=1e-9
-    )
-    torch.testing.assert_close(
-        sampled.accel_samples(2048), plan.accel_samples(2048), rtol=0, atol=1e-6
-    )
-    torch.testing.assert_close(
-        sampled.phase_samples(300), plan.phase_samples(300), rtol=0, atol=1e-12
-    )
+    torch.testing.assert_close(sampled.rate_samples(2048), plan.rate_samples(2048), rtol=0, atol=1e-9)
+    torch.testing.assert_close(sampled.accel_samples(2048), plan.accel_samples(2048), rtol=0, atol=1e-6)
+    torch.testing.assert_close(sampled.phase_samples(300), plan.phase_samples(300), rtol=0, atol=1e-12)
 
 
 # --- plan files ---------------------------------------------------------------------------
@@ -288,9 +278,7 @@ def test_plan_constructor_rejects_a_wrong_shape() -> None:
 
 def test_cli_plots_and_saves_a_preset(tmp_path, capsys) -> None:
     png, plan_file = tmp_path / "m.png", tmp_path / "slow.json"
-    assert (
-        rotorloc_main(["sim", "modulation", "--preset", "slow_sine", "--save", str(plan_file)]) == 0
-    )
+    assert rotorloc_main(["sim", "modulation", "--preset", "slow_sine", "--save", str(plan_file)]) == 0
     assert rotorloc_main(["sim", "modulation", "--plan", str(plan_file), "--plot", str(png)]) == 0
     out = capsys.readouterr().out
     assert "slow_sine: peak |φ̇| 6.434 rad/s, peak |φ̈| 118.6 rad/s², feasible" in out

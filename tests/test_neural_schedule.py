@@ -12,8 +12,12 @@ PAPER = TrainConfig()
 def test_paper_schedule_is_four_rotor_cycles_joint_then_frozen():
     stages = paper_schedule(PAPER)
     assert [(s.name, s.epochs, s.trainable_rotors) for s in stages] == [
-        ("rotor0", 25, (0,)), ("rotor1", 25, (1,)), ("rotor2", 25, (2,)), ("rotor3", 25, (3,)),
-        ("joint", 25, (0, 1, 2, 3)), ("frozen", 35, ()),
+        ("rotor0", 25, (0,)),
+        ("rotor1", 25, (1,)),
+        ("rotor2", 25, (2,)),
+        ("rotor3", 25, (3,)),
+        ("joint", 25, (0, 1, 2, 3)),
+        ("frozen", 35, ()),
     ]
     assert sum(s.epochs for s in stages) == 160
     assert stage_at(stages, 99)[0].name == "rotor3"
@@ -34,7 +38,9 @@ def test_warmup_stage_comes_first_with_the_phases_frozen_and_delays_the_lr_halvi
     cfg = TrainConfig(warmup_epochs=4, rotor_cycle_epochs=0, joint_epochs=4, frozen_epochs=4, phase_lr_halving_epochs=2)
     stages = paper_schedule(cfg)
     assert [(s.name, s.epochs, s.trainable_rotors) for s in stages] == [
-        ("warmup", 4, ()), ("joint", 4, (0, 1, 2, 3)), ("frozen", 4, ()),
+        ("warmup", 4, ()),
+        ("joint", 4, (0, 1, 2, 3)),
+        ("frozen", 4, ()),
     ]
     assert cfg.total_epochs == 12
     assert phase_lr(cfg, stages, 4) == cfg.phase_lr  # the joint stage's first epoch

@@ -60,11 +60,9 @@ def test_cli_trains_and_writes_metrics_and_a_feasible_plan(tmp_path):
     from rotorloc.companion.cli import main
 
     out = tmp_path / "run"
-    assert main(["train", "--config", str(ROOT / "configs/train/tiny.toml"), "--out", str(out),
-                 "--quiet"]) == 0
+    assert main(["train", "--config", str(ROOT / "configs/train/tiny.toml"), "--out", str(out), "--quiet"]) == 0
     lines = [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines()]
-    assert [x["stage"] for x in lines] == ["rotor0", "rotor1", "rotor2", "rotor3", "joint",
-                                           "frozen", "aggregate"]
+    assert [x["stage"] for x in lines] == ["rotor0", "rotor1", "rotor2", "rotor3", "joint", "frozen", "aggregate"]
     assert all(x["val_rms_m"] > 0 for x in lines)
     from rotorloc.sim.limits import check_plan
     from rotorloc.sim.phase_plan import PhasePlan
@@ -101,8 +99,17 @@ def test_ddp_two_gloo_processes_stay_in_sync(tmp_path):
     script = tmp_path / "worker.py"
     script.write_text(DDP_WORKER)
     env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1"}
-    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2",
-           "--master_port", "29517", str(script), str(tmp_path / "run")]
+    cmd = [
+        sys.executable,
+        "-m",
+        "torch.distributed.run",
+        "--nproc_per_node",
+        "2",
+        "--master_port",
+        "29517",
+        str(script),
+        str(tmp_path / "run"),
+    ]
     res = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=120)
     assert res.returncode == 0, res.stderr[-3000:]
     r0 = load_file(str(tmp_path / "run" / "rank0.safetensors"))
@@ -122,15 +129,15 @@ def test_network_trains_from_an_hdf5_dataset_at_training_positions_only(tmp_path
     from rotorloc.sim.dataset import merge_shards, write_shards
 
     _, _, _, splits = build(TINY)
-    poses = np.array([[*splits["train"][0], 0.0], [*splits["train"][1], 1.0],
-                      [*splits["test"][0], 2.0]])
+    poses = np.array([[*splits["train"][0], 0.0], [*splits["train"][1], 1.0], [*splits["test"][0], 2.0]])
     path = tmp_path / "d.h5"
     write_shards(load_scene("reference"), poses, path, shard_size=8, progress=False)
     merge_shards(path, 1)
     windows = HDF5Windows(str(path), splits["train"])
     assert windows.index.tolist() == [0, 1]  # the test position's window is never drawn
-    cfg = dataclasses.replace(TINY, source="hdf5", dataset_path=str(path), rotor_cycle_epochs=0,
-                              joint_epochs=0, aggregate_epochs=0)
+    cfg = dataclasses.replace(
+        TINY, source="hdf5", dataset_path=str(path), rotor_cycle_epochs=0, joint_epochs=0, aggregate_epochs=0
+    )
     metrics = train(cfg, tmp_path / "run", progress=False)
     assert metrics["stage"] == "frozen" and metrics["mse_rel2"] > 0
     bad = dataclasses.replace(cfg, joint_epochs=1)

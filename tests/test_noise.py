@@ -24,11 +24,7 @@ def signal_batch(batch: int = 6, seed: int = 0) -> torch.Tensor:
     g = torch.Generator().manual_seed(seed)
     t = torch.arange(WINDOW[1], dtype=torch.float64)
     tone = torch.sin(
-        2
-        * math.pi
-        * t[None, None, :]
-        * torch.rand(batch, WINDOW[0], 1, generator=g, dtype=torch.float64)
-        / 10
+        2 * math.pi * t[None, None, :] * torch.rand(batch, WINDOW[0], 1, generator=g, dtype=torch.float64) / 10
     )
     return tone * (0.01 + torch.rand(batch, 1, 1, generator=g, dtype=torch.float64))
 
@@ -45,9 +41,7 @@ def test_measured_sensor_snr_equals_the_requested_one(snr_db: float) -> None:
 def test_sensor_snr_can_differ_per_batch_element() -> None:
     x = signal_batch(batch=3)
     snr = torch.tensor([25.0, 30.0, 35.0], dtype=torch.float64)
-    measured = measured_snr_db(
-        x, add_sensor_noise(x, snr, generator=torch.Generator().manual_seed(2))
-    )
+    measured = measured_snr_db(x, add_sensor_noise(x, snr, generator=torch.Generator().manual_seed(2)))
     assert torch.all(torch.abs(measured - snr) < 0.3)
 
 
@@ -69,9 +63,7 @@ def test_infinite_snr_adds_nothing_and_seeds_reproduce() -> None:
 def test_authors_snr_maps_to_twice_minus_ten_log_n() -> None:
     assert authors_snr_to_true_snr_db(30.0, 1025) == pytest.approx(60.0 - 30.107, abs=1e-3)
     assert authors_snr_to_true_snr_db(30.0, 8200) == pytest.approx(60.0 - 39.138, abs=1e-3)
-    assert true_snr_to_authors_snr_db(
-        authors_snr_to_true_snr_db(17.0, 1025), 1025
-    ) == pytest.approx(17.0)
+    assert true_snr_to_authors_snr_db(authors_snr_to_true_snr_db(17.0, 1025), 1025) == pytest.approx(17.0)
 
 
 @pytest.mark.parametrize(("norm_dims", "n_samples"), [((-1,), 1025), ((-2, -1), 8200)])

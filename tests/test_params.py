@@ -65,9 +65,7 @@ def test_apply_then_verify_against_the_mock_with_px4_integer_encoding() -> None:
             after = await client.verify(entries)
             assert all(r.ok for r in after)
             # Stored as integers on the FC side, not as float bit patterns.
-            assert fc.params.value("EKF2_EV_CTRL") == 1 and isinstance(
-                fc.params.value("EKF2_EV_CTRL"), int
-            )
+            assert fc.params.value("EKF2_EV_CTRL") == 1 and isinstance(fc.params.value("EKF2_EV_CTRL"), int)
             assert fc.params.value("SER_TEL2_BAUD") == 921600
             assert fc.params.value("EKF2_EVP_NOISE") == pytest.approx(0.05)
             # A value the FC refuses is reported, not hidden.

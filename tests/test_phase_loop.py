@@ -46,9 +46,7 @@ def test_sinusoidal_steady_state_matches_the_frequency_response(harmonic: int) -
     out = np.array([loop.step(np.array([math.sin(omega * ti)]))[0] for ti in t])
     tail, t_tail = out[-1024:], t[-1024:]
     # Least-squares fit of a sin + b cos over the last period = T(jω) as a + jb.
-    fit = np.linalg.lstsq(
-        np.stack([np.sin(omega * t_tail), np.cos(omega * t_tail)], 1), tail, rcond=None
-    )[0]
+    fit = np.linalg.lstsq(np.stack([np.sin(omega * t_tail), np.cos(omega * t_tail)], 1), tail, rcond=None)[0]
     response = CONFIG.tracking_response(np.array([omega]))[0]
     assert abs(complex(fit[0], fit[1]) - response) < 2e-3 * abs(response)
     if harmonic == 10:  # the fast sine: realized at |T| 0.81, 37° late

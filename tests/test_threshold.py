@@ -122,7 +122,7 @@ def test_exhaustive_search_noise_has_the_sensor_variance_and_leaves_the_basin_on
     assert p.mean() > 0.1 and (m[p > 0] > 0.05 * p[p > 0]).all()  # outliers ≥ 22 cm away (RMS)
     # the posterior mean: at -5 dB well under the argmin's MSE (it weighs the basins, the
     # argmin picks one); at 60 dB the grid point nearest the truth, ≤ half a cell per axis
-    crb = np.trace(np.linalg.inv(f.numpy()), axis1=-2, axis2=-1) * 10.0 ** 0.5
+    crb = np.trace(np.linalg.inv(f.numpy()), axis1=-2, axis2=-1) * 10.0**0.5
     assert mmse.mean() < 0.8 * ((1 - p) * crb + m).mean()
     assert (np.sqrt(got[60.0][2]) <= 0.05 * math.sqrt(2) + 1e-6).all()
 

@@ -59,17 +59,11 @@ def read_params_file(path: str | Path) -> list[ParamEntry]:
         try:
             vehicle, comp, ptype_i = int(vid), int(cid), int(ptype)
         except ValueError:
-            raise ValueError(
-                f"{path}:{no}: Vehicle-Id, Component-Id and Type must be integers: {raw!r}"
-            ) from None
+            raise ValueError(f"{path}:{no}: Vehicle-Id, Component-Id and Type must be integers: {raw!r}") from None
         if ptype_i not in PARAM_TYPE_NAMES:
-            raise ValueError(
-                f"{path}:{no}: type {ptype_i} for {name}; PX4 uses 6 (INT32) or 9 (REAL32)"
-            )
+            raise ValueError(f"{path}:{no}: type {ptype_i} for {name}; PX4 uses 6 (INT32) or 9 (REAL32)")
         if not name or len(name) > PARAM_ID_LEN or not name.replace("_", "").isalnum():
-            raise ValueError(
-                f"{path}:{no}: {name!r} is not a parameter name (≤ {PARAM_ID_LEN} chars, A-Z 0-9 _)"
-            )
+            raise ValueError(f"{path}:{no}: {name!r} is not a parameter name (≤ {PARAM_ID_LEN} chars, A-Z 0-9 _)")
         try:
             v: float | int = int(value) if ptype_i == MAV_PARAM_TYPE_INT32 else float(value)
         except ValueError:
@@ -123,21 +117,15 @@ class ParamClient:
     async def read(self, name: str) -> tuple[float | int, int] | None:
         """(value, MAV_PARAM_TYPE) of `name`, None if the FC does not answer."""
         ts, tc = self._target()
-        m = await self._exchange(
-            self.link.mav.param_request_read_encode(ts, tc, name.encode(), -1), name
-        )
+        m = await self._exchange(self.link.mav.param_request_read_encode(ts, tc, name.encode(), -1), name)
         if m is None:
             return None
         return decode_param_value(m.param_value, m.param_type), int(m.param_type)
 
-    async def set(
-        self, name: str, value: float | int, param_type: int
-    ) -> tuple[float | int, int] | None:
+    async def set(self, name: str, value: float | int, param_type: int) -> tuple[float | int, int] | None:
         """PARAM_SET and the value the FC reports back (it may refuse and keep the old one)."""
         ts, tc = self._target()
-        msg = self.link.mav.param_set_encode(
-            ts, tc, name.encode(), encode_param_value(value, param_type), param_type
-        )
+        msg = self.link.mav.param_set_encode(ts, tc, name.encode(), encode_param_value(value, param_type), param_type)
         m = await self._exchange(msg, name)
         if m is None:
             return None
@@ -162,6 +150,4 @@ def _judge(e: ParamEntry, got: tuple[float | int, int] | None) -> ParamResult:
     value, ptype = got
     if ptype != e.param_type:
         return ParamResult(e.name, e.value, value, "type")
-    return ParamResult(
-        e.name, e.value, value, "ok" if values_equal(value, e.value, ptype) else "mismatch"
-    )
+    return ParamResult(e.name, e.value, value, "ok" if values_equal(value, e.value, ptype) else "mismatch")

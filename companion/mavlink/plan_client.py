@@ -37,9 +37,7 @@ class PlanClient:
     def _target(self) -> tuple[int, int]:
         return self.link.config.fc_system_id, self.link.config.fc_component_id
 
-    async def _request(
-        self, msg: Any, plan_id: int, stage: str, rotor: int | None = None
-    ) -> PlanAck:
+    async def _request(self, msg: Any, plan_id: int, stage: str, rotor: int | None = None) -> PlanAck:
         d = self.link.dialect
         stage_v = enum_value(d, "ROTORLOC_PLAN_STAGE", stage)
         me = (self.link.config.system_id, self.link.config.component_id)
@@ -83,9 +81,7 @@ class PlanClient:
                     + "; ".join(v.reason for v in violations)
                 )
         ts, tc = self._target()
-        msgs = plan_rotor_messages(
-            self.link.mav, plan.beta, plan.offset_rad, plan.period_s, plan_id, ts, tc
-        )
+        msgs = plan_rotor_messages(self.link.mav, plan.beta, plan.offset_rad, plan.period_s, plan_id, ts, tc)
         ack: PlanAck | None = None
         for r, msg in enumerate(msgs):
             ack = await self._request(msg, plan_id, "UPLOAD", rotor=r)
@@ -98,16 +94,12 @@ class PlanClient:
         """Activate a stored plan; start_time_fc_us = 0 starts as soon as the FC can."""
         ts, tc = self._target()
         crc = plan_checksum(plan.beta, plan.offset_rad, plan.period_s)
-        msg = self.link.mav.rotorloc_phase_plan_activate_encode(
-            ts, tc, plan_id, crc, int(start_time_fc_us)
-        )
+        msg = self.link.mav.rotorloc_phase_plan_activate_encode(ts, tc, plan_id, crc, int(start_time_fc_us))
         return await self._request(msg, plan_id, "ACTIVATE")
 
     async def stop(self, plan_id: int = 0) -> PlanAck:
         ts, tc = self._target()
-        return await self._request(
-            self.link.mav.rotorloc_phase_plan_stop_encode(ts, tc, plan_id), plan_id, "STOP"
-        )
+        return await self._request(self.link.mav.rotorloc_phase_plan_stop_encode(ts, tc, plan_id), plan_id, "STOP")
 
     async def fly(
         self, plan: PhasePlan, plan_id: int, start_in_s: float | None = None, precheck: bool = True

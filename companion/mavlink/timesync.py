@@ -141,7 +141,14 @@ class ClockMapper:
         if n == 1 or np.ptp(local) <= 0:
             off = float(np.average(diff, weights=w))
             return ClockEstimate(
-                off, 0.0, float(1 / math.sqrt(w.sum())), MAX_DRIFT, 0.0, ref, n, rtt_med  # the bound as σ
+                off,
+                0.0,
+                float(1 / math.sqrt(w.sum())),
+                MAX_DRIFT,
+                0.0,
+                ref,
+                n,
+                rtt_med,  # the bound as σ
             )
         x = np.stack([np.ones(n), local - ref], axis=1)  # (N, 2)
         xtw = x.T * w

@@ -27,9 +27,7 @@ def parse_url(url: str) -> LinkUrl:
     if m:
         kind, host, port = m.groups()
         if kind == "udp":
-            raise ValueError(
-                f"link URL {url!r}: 'udp' is ambiguous (deprecated); use udpin:// or udpout://"
-            )
+            raise ValueError(f"link URL {url!r}: 'udp' is ambiguous (deprecated); use udpin:// or udpout://")
         if not host:
             raise ValueError(f"link URL {url!r} needs a host, e.g. {kind}://127.0.0.1:{port}")
         if not 0 <= int(port) <= 65535:

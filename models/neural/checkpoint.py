@@ -63,9 +63,7 @@ def optimizer_tensors(opt: torch.optim.Optimizer) -> tuple[dict[str, torch.Tenso
     return tensors, scalars
 
 
-def load_optimizer(
-    opt: torch.optim.Optimizer, tensors: dict[str, torch.Tensor], scalars: dict
-) -> None:
+def load_optimizer(opt: torch.optim.Optimizer, tensors: dict[str, torch.Tensor], scalars: dict) -> None:
     state: dict[int, dict[str, Any]] = {}
     for name, value in tensors.items():
         if name.startswith("optim/"):
@@ -107,9 +105,7 @@ def ensure_free_space(directory: Path, checkpoint_nbytes: int) -> None:
         )
 
 
-def save_checkpoint(
-    directory: str | Path, tensors: dict[str, torch.Tensor], meta: dict[str, Any]
-) -> Path:
+def save_checkpoint(directory: str | Path, tensors: dict[str, torch.Tensor], meta: dict[str, Any]) -> Path:
     """Commit a checkpoint atomically (module docstring); returns the JSON path."""
     out = Path(directory)
     out.mkdir(parents=True, exist_ok=True)
@@ -195,14 +191,10 @@ def check_config(stored: dict[str, Any], expected: dict[str, Any], what: str, wh
         if stored.get(k) != expected.get(k)
     ]
     if diffs:
-        raise CheckpointError(
-            f"checkpoint {where} was made with a different {what}: " + "; ".join(diffs)
-        )
+        raise CheckpointError(f"checkpoint {where} was made with a different {what}: " + "; ".join(diffs))
 
 
-def load_module_state(
-    module: torch.nn.Module, tensors: dict[str, torch.Tensor], prefix: str, where: str
-) -> None:
+def load_module_state(module: torch.nn.Module, tensors: dict[str, torch.Tensor], prefix: str, where: str) -> None:
     """Load `prefix`-named tensors into module; errors list missing/extra/mis-shaped ones."""
     own = module.state_dict()
     stored = {k[len(prefix) :]: v for k, v in tensors.items() if k.startswith(prefix)}

@@ -13,9 +13,7 @@ from rotorloc.sim.scene import Scene, SceneTensors
 from rotorloc.sim.synthesis import synthesize
 
 
-def split_grid(
-    scene: Scene, n_side: int, margin_m: float, fractions: tuple, seed: int
-) -> dict[str, np.ndarray]:
+def split_grid(scene: Scene, n_side: int, margin_m: float, fractions: tuple, seed: int) -> dict[str, np.ndarray]:
     """{train, val, test}: (P, 2) grid positions, split by position (never by pose)."""
     grid = grid_positions(scene, n_side, margin_m)
     return {k: grid[v] for k, v in split_positions(len(grid), fractions, seed).items()}
@@ -41,9 +39,7 @@ def sample_poses(
     return pos.repeat_interleave(per_position, 0), (az % (2 * math.pi)).reshape(-1)
 
 
-def sample_snr(
-    snr_range: tuple[float, float] | None, n: int, generator: torch.Generator
-) -> float | torch.Tensor:
+def sample_snr(snr_range: tuple[float, float] | None, n: int, generator: torch.Generator) -> float | torch.Tensor:
     """Per-window SNR (dB) uniform in the range, or inf (no noise)."""
     if snr_range is None:
         return math.inf
@@ -66,15 +62,9 @@ class HDF5Windows:
         if len(self.index) == 0:
             raise ValueError(f"{path}: no window lies on a training position of the split")
         phases = self.data.phases
-        self.phases = (
-            None
-            if phases is None or phases.size == 0
-            else torch.as_tensor(phases, dtype=torch.float32)
-        )
+        self.phases = None if phases is None or phases.size == 0 else torch.as_tensor(phases, dtype=torch.float32)
 
-    def batch(
-        self, n: int, generator: torch.Generator
-    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def batch(self, n: int, generator: torch.Generator) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """(signals (n, M, T), positions (n, 2), azimuths (n,)) drawn with replacement."""
         pick = torch.randint(len(self.index), (n,), generator=generator).numpy()
         sig, poses = zip(*(self.data[int(self.index[i])] for i in pick), strict=True)

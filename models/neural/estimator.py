@@ -36,9 +36,7 @@ class NeuralEstimator:
         self._reference: torch.Tensor | None = None
 
     @torch.no_grad()
-    def estimate(
-        self, signals: torch.Tensor, phases: torch.Tensor, azimuth_rad: torch.Tensor
-    ) -> Estimate:
+    def estimate(self, signals: torch.Tensor, phases: torch.Tensor, azimuth_rad: torch.Tensor) -> Estimate:
         ref = self.reference_phases() if self.localizer.cfg.align_common_offset else None
         rel = self.localizer(signals.float(), phases.float(), azimuth_rad.float(), ref)  # (B, 2)
         pos = self.localizer.to_metres(rel)
@@ -73,6 +71,4 @@ class NeuralEstimator:
                 name=f"learned-{cfg.name}",
                 offset_rad=tensors["plan/offset_rad"].double().numpy(),
             )
-        return cls(
-            localizer, plan, name or f"neural-{cfg.name}", cfg.random_rotor_offsets, cfg.rotor_offset_spread_rad
-        )
+        return cls(localizer, plan, name or f"neural-{cfg.name}", cfg.random_rotor_offsets, cfg.rotor_offset_spread_rad)

@@ -317,9 +317,7 @@ def train(
             leave=False,
         )
         for _ in bar:
-            loss, terms = _step(
-                model, joint, stage, cfg, cfg.batch_size // world, splits["train"], gen, hdf5, epoch
-            )
+            loss, terms = _step(model, joint, stage, cfg, cfg.batch_size // world, splits["train"], gen, hdf5, epoch)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             beta = joint.plan.beta

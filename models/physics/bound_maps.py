@@ -63,8 +63,7 @@ def bound_maps_command(
     png = plot_bound_maps(
         maps,
         out_dir / f"crb_maps_{scene_name}_{snr_db:g}dB.png",
-        f"Cramér–Rao bound, {scene_name}, {snr_db:g} dB, "
-        f"{n_side}² positions × {n_azimuths} azimuths",
+        f"Cramér–Rao bound, {scene_name}, {snr_db:g} dB, {n_side}² positions × {n_azimuths} azimuths",
     )
     js = out_dir / f"crb_maps_{scene_name}_{snr_db:g}dB.json"
     js.write_text(json.dumps({k: m.summary() for k, m in maps.items()}, indent=2))

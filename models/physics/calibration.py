@@ -62,8 +62,13 @@ class Calibration:
         rings = -(-scene.sources.amplitude.shape[0] // SOURCES_PER_RING)
         h = len(scene.sources.harmonics)
         return cls(
-            np.zeros(n_mic), np.zeros(n_mic), np.zeros(scene.drone.n_rotors),
-            np.zeros((rings, h)), np.zeros((rings, h)), np.asarray(scene.room.reflection, dtype=float), scene_name,
+            np.zeros(n_mic),
+            np.zeros(n_mic),
+            np.zeros(scene.drone.n_rotors),
+            np.zeros((rings, h)),
+            np.zeros((rings, h)),
+            np.asarray(scene.room.reflection, dtype=float),
+            scene_name,
         )
 
     # --- the vector the fit moves (gauges out) ----------------------------------------------
@@ -306,8 +311,18 @@ def calibrate(
             "direct-path fit; a joint fit needs at least 2 (fly the calibration at more spots and azimuths)"
         )
     cal, fitted, joint = _solve(
-        base, cal, signals[used], phases[used], poses[used], GROUPS, True, False, cfg.joint_iterations, cfg,
-        x[used], noise_var[used],
+        base,
+        cal,
+        signals[used],
+        phases[used],
+        poses[used],
+        GROUPS,
+        True,
+        False,
+        cfg.joint_iterations,
+        cfg,
+        x[used],
+        noise_var[used],
     )
     poses[used] = fitted
     cal.fit = {"body": body, "joint": joint, "windows": int(signals.shape[0]), "joint_windows": int(used.sum())}

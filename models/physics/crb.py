@@ -148,9 +148,7 @@ def bound_map(
     with torch.no_grad():
         for i in range(0, len(poses), cfg.batch):
             ph = phases if phases is None or phases.dim() == 2 else phases[i : i + cfg.batch]
-            fis.append(
-                fisher_information(model, poses[i : i + cfg.batch], ph, snr_db, cfg.fd_step_m)[0]
-            )
+            fis.append(fisher_information(model, poses[i : i + cfg.batch], ph, snr_db, cfg.fd_step_m)[0])
     fis = torch.cat(fis).reshape(len(positions_m), len(azimuths_rad), 2, 2)
     return BoundMap(
         np.asarray(positions_m),

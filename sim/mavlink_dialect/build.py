@@ -66,14 +66,8 @@ def check_dialect_xml(path: Path) -> ET.Element:
         root = ET.fromstring(text)
     except ET.ParseError as exc:
         line, col = exc.position
-        hint = (
-            " (the file looks truncated)"
-            if "no element found" in str(exc) or ("unclosed token" in str(exc))
-            else ""
-        )
-        raise DialectError(
-            f"dialect XML {path} is not well-formed at line {line}, column {col}: {exc}{hint}"
-        ) from exc
+        hint = " (the file looks truncated)" if "no element found" in str(exc) or ("unclosed token" in str(exc)) else ""
+        raise DialectError(f"dialect XML {path} is not well-formed at line {line}, column {col}: {exc}{hint}") from exc
     if root.tag != "mavlink":
         raise DialectError(f"dialect XML {path}: root element is <{root.tag}>, expected <mavlink>")
     if root.find("messages") is None:
@@ -135,13 +129,9 @@ def _generate(wrapper: Path, out_py: Path) -> None:
         detail = exc.code if isinstance(exc.code, str) else log.getvalue().strip()
         raise DialectError(f"mavgen rejected dialect {wrapper.name}: {detail}") from exc
     except Exception as exc:
-        raise DialectError(
-            f"mavgen failed on dialect {wrapper.name}: {exc}\n{log.getvalue()}"
-        ) from exc
+        raise DialectError(f"mavgen failed on dialect {wrapper.name}: {exc}\n{log.getvalue()}") from exc
     if ok is False or not out_py.exists():
-        raise DialectError(
-            f"mavgen produced no module for {wrapper.name}:\n{log.getvalue().strip()}"
-        )
+        raise DialectError(f"mavgen produced no module for {wrapper.name}:\n{log.getvalue().strip()}")
 
 
 def build_dialect(xml_path: Path = DIALECT_XML, cache_dir: Path | None = None) -> Path:
@@ -172,9 +162,7 @@ def build_dialect(xml_path: Path = DIALECT_XML, cache_dir: Path | None = None) -
     return out_py
 
 
-def load_dialect(
-    xml_path: Path = DIALECT_XML, cache_dir: Path | None = None, install: bool = True
-) -> ModuleType:
+def load_dialect(xml_path: Path = DIALECT_XML, cache_dir: Path | None = None, install: bool = True) -> ModuleType:
     """Build (cached) and import the dialect; with `install`, make pymavlink.mavutil use it.
 
     With `install=True` this sets `mavutil.mavlink` and `mavutil.current_dialect`, which

@@ -110,11 +110,7 @@ class PlanChunk:
             )
         if not 1 <= self.n_harmonics <= MAX_HARMONICS:
             return "MALFORMED", f"n_harmonics {self.n_harmonics} not in 1..{MAX_HARMONICS}"
-        if not (
-            np.all(np.isfinite(self.beta))
-            and math.isfinite(self.offset_rad)
-            and math.isfinite(self.period_s)
-        ):
+        if not (np.all(np.isfinite(self.beta)) and math.isfinite(self.offset_rad) and math.isfinite(self.period_s)):
             return "NOT_FINITE", f"rotor {self.rotor_index}: NaN or inf coefficient"
         if np.any(self.beta[self.n_harmonics :] != 0.0):
             return "MALFORMED", f"rotor {self.rotor_index}: beta beyond n_harmonics is not zero"

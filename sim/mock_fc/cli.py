@@ -43,9 +43,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="stationary std of the shaft-angle loop's phase noise",
     )
     p.add_argument("--seed", type=int, default=0, help="seed of the simulated noise")
-    p.add_argument(
-        "--signing-key", default=None, help="MAVLink 2 signing key file (32 bytes or 64 hex)"
-    )
+    p.add_argument("--signing-key", default=None, help="MAVLink 2 signing key file (32 bytes or 64 hex)")
     p.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
     p.add_argument(
         "--report-every",
@@ -101,9 +99,7 @@ def _run(args: argparse.Namespace) -> int:
     for item in args.rate:
         name, sep, hz = item.partition("=")
         if not sep or name not in DEFAULT_RATES_HZ:
-            raise ValueError(
-                f"--rate {item!r}: expected MESSAGE=HZ, MESSAGE one of {sorted(DEFAULT_RATES_HZ)}"
-            )
+            raise ValueError(f"--rate {item!r}: expected MESSAGE=HZ, MESSAGE one of {sorted(DEFAULT_RATES_HZ)}")
         try:
             rates[name] = float(hz)
         except ValueError:

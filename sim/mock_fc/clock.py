@@ -32,9 +32,7 @@ class WorldClock:
         if not self.rate > 0:
             raise ValueError(f"world clock rate must be > 0, got {self.rate}")
         if self.fc_boot_offset_s < 0:
-            raise ValueError(
-                f"fc_boot_offset_s must be ≥ 0 (time since FC boot), got {self.fc_boot_offset_s}"
-            )
+            raise ValueError(f"fc_boot_offset_s must be ≥ 0 (time since FC boot), got {self.fc_boot_offset_s}")
         self._t0_host = self.host_clock()
 
     def now(self) -> float:

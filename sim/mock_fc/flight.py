@@ -126,10 +126,7 @@ class FlightScript:
                 _Segment(
                     "yaw",
                     2.0,
-                    (
-                        self._starts[0][3]
-                        + 2 * math.pi * round((self._end[3] - self._starts[0][3]) / (2 * math.pi)),
-                    ),
+                    (self._starts[0][3] + 2 * math.pi * round((self._end[3] - self._starts[0][3]) / (2 * math.pi)),),
                 )
             )
             self._starts.append((*self._starts[0][:3], self._end[3]))
@@ -139,9 +136,7 @@ class FlightScript:
         self._end_azimuth = last.target[0] if last.kind == "yaw" else self._starts[-1][3]
 
     def _check_inside(self, xy: tuple[float, ...], what: str) -> None:
-        inside = bool(
-            self.room.contains(torch.tensor([list(xy[:2])], dtype=torch.float64), self.margin_m)[0]
-        )
+        inside = bool(self.room.contains(torch.tensor([list(xy[:2])], dtype=torch.float64), self.margin_m)[0])
         if not inside:
             raise ValueError(
                 f"flight script {what}: ({xy[0]:.3g}, {xy[1]:.3g}) m is not inside the room "
@@ -159,15 +154,11 @@ class FlightScript:
             if tau <= seg.duration_s:
                 return _turned(self._in_segment(t, seg, start, tau), turn)
             tau -= seg.duration_s
-        last = self._in_segment(
-            t, self.segments[-1], self._starts[-1], self.segments[-1].duration_s
-        )
+        last = self._in_segment(t, self.segments[-1], self._starts[-1], self.segments[-1].duration_s)
         return _turned(last, turn)
 
     @staticmethod
-    def _in_segment(
-        t: float, seg: _Segment, start: tuple[float, float, float, float], tau: float
-    ) -> Pose:
+    def _in_segment(t: float, seg: _Segment, start: tuple[float, float, float, float], tau: float) -> Pose:
         s, ds = _smooth(tau / seg.duration_s)
         rate = ds / seg.duration_s
         x, y, z, az = start

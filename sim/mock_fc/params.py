@@ -92,9 +92,7 @@ class ParamTable:
         self._index = {p.name: i for i, p in enumerate(self._params)}
         for p in self._params:
             if len(p.name) > PARAM_ID_LEN:
-                raise ValueError(
-                    f"parameter name {p.name!r} is longer than {PARAM_ID_LEN} characters"
-                )
+                raise ValueError(f"parameter name {p.name!r} is longer than {PARAM_ID_LEN} characters")
 
     def __len__(self) -> int:
         return len(self._params)
@@ -126,9 +124,7 @@ class ParamTable:
             raise ValueError(f"{name} = {value}: not a number")
         if p.param_type == I32:
             value = int(value)
-        if (p.minimum is not None and value < p.minimum) or (
-            p.maximum is not None and value > p.maximum
-        ):
+        if (p.minimum is not None and value < p.minimum) or (p.maximum is not None and value > p.maximum):
             raise ValueError(f"{name} = {value} outside [{p.minimum}, {p.maximum}]")
         refusal = self.guard(name, value) if self.guard is not None else None
         if refusal is not None:
@@ -188,12 +184,8 @@ class ParamProtocol:
             return
         p = self.table.get(name)
         try:
-            self.table.set(
-                name, decode_param_value(msg.param_value, p.param_type), int(msg.param_type)
-            )
+            self.table.set(name, decode_param_value(msg.param_value, p.param_type), int(msg.param_type))
         except ValueError as exc:
-            self.send(
-                self.mav.statustext_encode(self.severity_error, f"param: {exc}"[:50].encode()), addr
-            )
+            self.send(self.mav.statustext_encode(self.severity_error, f"param: {exc}"[:50].encode()), addr)
         self.on_change()
         self.send(self.value_message(self.table.index_of(name)), None)

@@ -89,6 +89,4 @@ class RotorBank:
             rate = (self._angles[-1] - self._angles[0]) / ((len(self._angles) - 1) * self.dt_s)
         else:
             rate = self.base_rate(self._t) + (self._phase - self._prev_phase) / self.dt_s
-        return RotorState(
-            self._t, angle, rate, angle - self.nominal_rate_rad_s * self._t, self._cmd.copy()
-        )
+        return RotorState(self._t, angle, rate, angle - self.nominal_rate_rad_s * self._t, self._cmd.copy())

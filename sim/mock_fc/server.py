@@ -94,9 +94,7 @@ class MockFlightController(asyncio.DatagramProtocol):
     def __init__(self, config: MockFcConfig | None = None, clock: WorldClock | None = None):
         self.config = cfg = config or MockFcConfig()
         self.d = load_dialect()
-        self.clock = clock or WorldClock(
-            fc_drift_ppm=cfg.fc_drift_ppm, fc_boot_offset_s=cfg.fc_boot_offset_s
-        )
+        self.clock = clock or WorldClock(fc_drift_ppm=cfg.fc_drift_ppm, fc_boot_offset_s=cfg.fc_boot_offset_s)
         self.flight = FlightScript(cfg.flight_script)
         # The rotorloc module is the firmware core (firmware/, C) run through ctypes; its
         # RLC_* parameters are the core's, and every change to one goes through the core.
@@ -204,11 +202,7 @@ class MockFlightController(asyncio.DatagramProtocol):
         self.mav.send(msg)
         buf = self._out.buf
         now = self.clock.now()
-        dests = (
-            [addr]
-            if addr
-            else [p for p, seen in self._peers.items() if now - seen < PEER_TIMEOUT_S]
-        )
+        dests = [addr] if addr else [p for p, seen in self._peers.items() if now - seen < PEER_TIMEOUT_S]
         for dest in dests + ([] if addr else list(self.config.udpout)):
             self._transport.sendto(buf, dest)
             self.stats.sent += 1
@@ -398,9 +392,7 @@ class MockFlightController(asyncio.DatagramProtocol):
             return tm.local_position_ned(self.mav, pose, boot_ms)
         if name == "SYS_STATUS":
             sensors = self.d.MAV_SYS_STATUS_SENSOR_3D_GYRO | self.d.MAV_SYS_STATUS_SENSOR_3D_ACCEL
-            return self.mav.sys_status_encode(
-                sensors, sensors, sensors, 200, 22200, 4800, 80, 0, 0, 0, 0, 0, 0
-            )
+            return self.mav.sys_status_encode(sensors, sensors, sensors, 200, 22200, 4800, 80, 0, 0, 0, 0, 0, 0)
         state = self.rotors.state()
         time_us = self.clock.fc_time_us(state.t)
         if name == "ESC_STATUS":
@@ -411,9 +403,7 @@ class MockFlightController(asyncio.DatagramProtocol):
         if name == "ROTORLOC_ROTOR_PHASE":
             c = self.contract
             plan_time = c.plan_time_s(state.t)
-            return tm.rotor_phase(
-                self.mav, self.d, state, time_us, c.active_plan_id, c.state(state.t), plan_time
-            )
+            return tm.rotor_phase(self.mav, self.d, state, time_us, c.active_plan_id, c.state(state.t), plan_time)
         raise KeyError(name)
 
     async def _stream_loop(self) -> None:
@@ -429,7 +419,5 @@ class MockFlightController(asyncio.DatagramProtocol):
                     self.send(self._build(name))
                     # Keep the cadence; skip missed slots rather than bursting.
                     next_due[name] = max(due + 1.0 / rate, now)
-            soonest = min(
-                (next_due.get(n, now) for n, r in self.rates_hz.items() if r > 0), default=now + 0.1
-            )
+            soonest = min((next_due.get(n, now) for n, r in self.rates_hz.items() if r > 0), default=now + 0.1)
             await asyncio.sleep(min(max(soonest - self.clock.now(), 0.0005), 0.05))

@@ -74,9 +74,7 @@ def autopilot_version(mav: Any, d: ModuleType) -> Any:
 
 def home_position(mav: Any, time_us: int) -> Any:
     """HOME_POSITION (242): indoors without GNSS, home is the local origin (room corner)."""
-    return mav.home_position_encode(
-        0, 0, 0, 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, time_us
-    )
+    return mav.home_position_encode(0, 0, 0, 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, time_us)
 
 
 def attitude(mav: Any, pose: Pose, boot_ms: int) -> Any:
@@ -99,9 +97,7 @@ def local_position_ned(mav: Any, pose: Pose, boot_ms: int) -> Any:
     return mav.local_position_ned_encode(boot_ms, n, e, dn, vn, ve, vd)
 
 
-def esc_status(
-    mav: Any, rates_rad_s: np.ndarray, time_us: int, thrust_current_a: float = 12.0
-) -> Any:
+def esc_status(mav: Any, rates_rad_s: np.ndarray, time_us: int, thrust_current_a: float = 12.0) -> Any:
     """ESC_STATUS (291): rpm from the shaft rates, current ∝ ω³ (propeller power)."""
     rpm = [int(round(w * 60 / (2 * math.pi))) for w in rates_rad_s[:4]]
     mean = float(np.mean(rates_rad_s)) or 1.0
