@@ -57,19 +57,8 @@ def test_a_room_with_partly_visible_images_takes_the_source_sum_on_the_inputs_de
     [
         "neural",
         "demod-net",
-        pytest.param(
-            "ml",
-            marks=pytest.mark.xfail(
-                strict=True,
-                raises=RuntimeError,
-                reason="the Levenberg–Marquardt solver makes its state on the CPU (models/physics/ml_estimator.py, "
-                "_separable_grid and _LevenbergMarquardt); to be fixed with the solver's split",
-            ),
-        ),
-        pytest.param(
-            "mmse",
-            marks=pytest.mark.xfail(strict=True, raises=RuntimeError, reason="runs the ML fit first (above)"),
-        ),
+        "ml",
+        "mmse",
     ],
 )
 def test_a_localizer_makes_its_tensors_on_the_inputs_device(name):

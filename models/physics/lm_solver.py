@@ -117,8 +117,8 @@ class LMResult(NamedTuple):
 
 def _start(problem: LeastSquaresProblem, theta: torch.Tensor, lambda_init: float) -> LMState:
     b, k, p = theta.shape
-    dt = theta.dtype
-    rows = torch.arange(b)[:, None].expand(b, k).reshape(-1)
+    dt, dev = theta.dtype, theta.device
+    rows = torch.arange(b, device=dev)[:, None].expand(b, k).reshape(-1)
     s, parts = problem.evaluate(theta.reshape(b * k, 1, p), rows)
     s = s.reshape(b, k, *s.shape[2:])
     kept = None if parts is None else [q.reshape(b, k, *q.shape[2:]) for q in parts]
@@ -126,16 +126,16 @@ def _start(problem: LeastSquaresProblem, theta: torch.Tensor, lambda_init: float
         theta=theta,
         s=s,
         parts=kept,
-        cost=problem.cost(s, torch.arange(b)),
-        lam=torch.full((b, k), lambda_init, dtype=dt),
-        status=torch.full((b, k), int(FitStatus.MAX_ITERATIONS)),
-        iterations=torch.zeros(b, k, dtype=torch.long),
-        active=torch.ones(b, k, dtype=torch.bool),
-        stale=torch.ones(b, k, dtype=torch.bool),
-        last_decrease=torch.full((b, k), math.inf, dtype=torch.float64),
-        a=torch.zeros(b, k, p, p, dtype=dt),
-        g=torch.zeros(b, k, p, dtype=dt),
-        ahead=torch.zeros(b, k, dtype=torch.float64),
+        cost=problem.cost(s, torch.arange(b, device=dev)),
+        lam=torch.full((b, k), lambda_init, dtype=dt, device=dev),
+        status=torch.full((b, k), int(FitStatus.MAX_ITERATIONS), device=dev),
+        iterations=torch.zeros(b, k, dtype=torch.long, device=dev),
+        active=torch.ones(b, k, dtype=torch.bool, device=dev),
+        stale=torch.ones(b, k, dtype=torch.bool, device=dev),
+        last_decrease=torch.full((b, k), math.inf, dtype=torch.float64, device=dev),
+        a=torch.zeros(b, k, p, p, dtype=dt, device=dev),
+        g=torch.zeros(b, k, p, dtype=dt, device=dev),
+        ahead=torch.zeros(b, k, dtype=torch.float64, device=dev),
     )
 
 

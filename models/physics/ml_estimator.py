@@ -128,12 +128,13 @@ class MaximumLikelihoodLocalizer:
         self.scene, self.cfg = scene, cfg
         self.model = SpectralModel(scene, cfg.spectral)
         self.dtype = cfg.spectral.dtype
+        self.device = self.model.st.src_body.device  # the scene tensors': every state of the fit lives there
         room = scene.room
         self.dim = room.dim  # P: the position (x, y), or (x, y, z) in a 3-D room
         heights = None
         if room.is_3d:
-            heights = height_levels(room, cfg.grid_height_margin_m, cfg.grid_height_spacing_m, self.dtype)
-        self.grid = coarse_grid(room, cfg.grid_margin_m, cfg.grid_spacing_m, self.dtype, heights)  # (G, P)
+            heights = height_levels(room, cfg.grid_height_margin_m, cfg.grid_height_spacing_m, self.dtype, self.device)
+        self.grid = coarse_grid(room, cfg.grid_margin_m, cfg.grid_spacing_m, self.dtype, heights, self.device)  # (G, P)
 
     # ---- the allowed positions -------------------------------------------------------------
     def _feasible(self, xy: torch.Tensor) -> torch.Tensor:
@@ -145,13 +146,13 @@ class MaximumLikelihoodLocalizer:
     def _box(self) -> tuple[torch.Tensor, torch.Tensor]:
         """(lo, hi) (P,) of the allowed box, 1 µm inside the search margins."""
         room = self.scene.room
-        lo, hi = margin_box(room, 0.0, self.dtype)
+        lo, hi = margin_box(room, 0.0, self.dtype, self.device)
         m = self.cfg.search_margin_m
         lo, hi = lo + m + BOX_INSET_M, hi - m - BOX_INSET_M
         if room.is_3d:
             vm = self.cfg.vertical_margin_m + BOX_INSET_M
-            lo = torch.cat([lo, torch.tensor([room.floor_m + vm], dtype=lo.dtype)])
-            hi = torch.cat([hi, torch.tensor([room.ceiling_m - vm], dtype=hi.dtype)])
+            lo = torch.cat([lo, torch.tensor([room.floor_m + vm], dtype=lo.dtype, device=lo.device)])
+            hi = torch.cat([hi, torch.tensor([room.ceiling_m - vm], dtype=hi.dtype, device=hi.device)])
         return lo, hi
 
     def inside_walls(self, points: torch.Tensor, margin_m: float) -> torch.Tensor:
@@ -238,7 +239,7 @@ class MaximumLikelihoodLocalizer:
     def _separable_grid(self, w: PreparedWindows, sep: SeparableImages) -> tuple[torch.Tensor, torch.Tensor, float]:
         """The coarse grid (B, G, 2) of a rectangle, its costs (B, G) (∞ outside the margin), their cost in poses."""
         b, room, margin = w.spectrum.shape[0], self.scene.room, self.cfg.grid_margin_m
-        xs, ys = grid_lines(room, margin, self.cfg.separable_spacing_m, self.dtype)
+        xs, ys = grid_lines(room, margin, self.cfg.separable_spacing_m, self.dtype, self.device)
         cost, evaluations = self.separable_costs(w.spectrum, w.azimuth_rad, w.modulation, w.support, sep, xs, ys)
         grid = grid_points(xs, ys)
         cost = cost.reshape(b, -1)
@@ -302,7 +303,7 @@ class MaximumLikelihoodLocalizer:
         lm = levenberg_marquardt(problem, starts, w.noise_var, cfg)
         evaluations = float(evaluations) + problem.poses / b
         pick = lm.cost.argmin(1)
-        rows = torch.arange(b)
+        rows = torch.arange(b, device=starts.device)
         pos, cost, a_best, stat = (
             lm.theta[rows, pick],
             lm.cost[rows, pick],
@@ -344,7 +345,7 @@ class SpectralProblem:
         if sep is not None:
             n_img = len(loc.model.st.image_maps) - 1
             self.frac = (len(sep[0]) / n_img, len(sep[1]) / n_img)
-            origin = torch.zeros(w.spectrum.shape[0], 1, 2, dtype=loc.dtype)
+            origin = torch.zeros(w.spectrum.shape[0], 1, 2, dtype=loc.dtype, device=w.spectrum.device)
             pose = torch.cat([origin, w.azimuth_rad[:, None, None]], -1)
             self.direct = loc.model.rfft_model(pose, w.modulation, w.support, images=[], direct=True)  # (B, 1, M, U)
 

@@ -51,27 +51,29 @@ def inside_walls(room: Room, points: torch.Tensor, margin_m: float) -> torch.Ten
     return room.contains(points, margin_m=margin_m, vertical_margin_m=-math.inf)
 
 
-def height_levels(room: Room, margin_m: float, spacing_m: float, dtype: torch.dtype) -> torch.Tensor:
+def height_levels(room: Room, margin_m: float, spacing_m: float, dtype: torch.dtype, device=None) -> torch.Tensor:
     """Evenly spaced heights ≤ `spacing_m` apart from `margin_m` above the floor to as far below the ceiling (≥ 2)."""
     lo, hi = room.floor_m + margin_m, room.ceiling_m - margin_m
     if hi < lo:
         raise ValueError(f"room {room.name!r}: no height {margin_m} m from both floor and ceiling")
-    return torch.linspace(lo, hi, max(math.ceil((hi - lo) / spacing_m) + 1, 2), dtype=dtype)
+    return torch.linspace(lo, hi, max(math.ceil((hi - lo) / spacing_m) + 1, 2), dtype=dtype, device=device)
 
 
-def margin_box(room: Room, margin_m: float, dtype: torch.dtype) -> tuple[torch.Tensor, torch.Tensor]:
+def margin_box(room: Room, margin_m: float, dtype: torch.dtype, device=None) -> tuple[torch.Tensor, torch.Tensor]:
     """(lo, hi) (2,) of the room's bounding box shrunk by `margin_m`."""
-    v = torch.tensor(room.vertices_m, dtype=dtype)
+    v = torch.tensor(room.vertices_m, dtype=dtype, device=device)
     return v.min(0).values + margin_m, v.max(0).values - margin_m
 
 
-def grid_lines(room: Room, margin_m: float, spacing_m: float, dtype: torch.dtype) -> tuple[torch.Tensor, torch.Tensor]:
+def grid_lines(
+    room: Room, margin_m: float, spacing_m: float, dtype: torch.dtype, device=None
+) -> tuple[torch.Tensor, torch.Tensor]:
     """(xs, ys): evenly spaced lines ≤ `spacing_m` apart over the box `margin_m` inside the room (≥ 2 each)."""
-    lo, hi = margin_box(room, margin_m, dtype)
+    lo, hi = margin_box(room, margin_m, dtype, device)
     n = torch.clamp(torch.ceil((hi - lo) / spacing_m).long() + 1, min=2)
     return (
-        torch.linspace(lo[0], hi[0], int(n[0]), dtype=dtype),
-        torch.linspace(lo[1], hi[1], int(n[1]), dtype=dtype),
+        torch.linspace(float(lo[0]), float(hi[0]), int(n[0]), dtype=dtype, device=device),
+        torch.linspace(float(lo[1]), float(hi[1]), int(n[1]), dtype=dtype, device=device),
     )
 
 
@@ -82,11 +84,16 @@ def grid_points(xs: torch.Tensor, ys: torch.Tensor) -> torch.Tensor:
 
 
 def coarse_grid(
-    room: Room, margin_m: float, spacing_m: float, dtype: torch.dtype, heights_m: torch.Tensor | None = None
+    room: Room,
+    margin_m: float,
+    spacing_m: float,
+    dtype: torch.dtype,
+    heights_m: torch.Tensor | None = None,
+    device=None,
 ) -> torch.Tensor:
     """The coarse grid's points (G, 2) at least `margin_m` inside the walls; with `heights_m` (Z,),
     (G·Z, 3): the plan's points at each height."""
-    pts = grid_points(*grid_lines(room, margin_m, spacing_m, dtype))
+    pts = grid_points(*grid_lines(room, margin_m, spacing_m, dtype, device))
     pts = pts[inside_walls(room, pts, margin_m - GRID_EDGE_TOL_M)]
     if not len(pts):
         raise ValueError(f"no feasible coarse-grid point in room {room.name!r} at grid margin {margin_m} m")
@@ -110,7 +117,7 @@ def distinct_starts(grid: torch.Tensor, cost: torch.Tensor, k: int, separation_m
     starts = []
     for _ in range(k):
         j = cost.argmin(1)  # (B,)
-        p = grid[torch.arange(grid.shape[0]), j]  # (B, 2)
+        p = grid[torch.arange(grid.shape[0], device=grid.device), j]  # (B, 2)
         if starts:
             p = torch.where(torch.isinf(cost.min(1).values)[:, None], starts[-1], p)
         starts.append(p)
@@ -125,12 +132,12 @@ def wall_restarts(
     """Starts (B, K, P) at wall distances `distances_m` along the nearest wall's normal from xy (B, P)
     (`every_wall`: along each wall's, (B, W·K, P)); P = 3: the height stays."""
     walls = room.walls()
-    a = torch.tensor([w[0] for w in walls], dtype=xy.dtype)  # (W, 2)
-    n = torch.tensor([w[2] for w in walls], dtype=xy.dtype)  # (W, 2) outward
+    a = torch.tensor([w[0] for w in walls], dtype=xy.dtype, device=xy.device)  # (W, 2)
+    n = torch.tensor([w[2] for w in walls], dtype=xy.dtype, device=xy.device)  # (W, 2) outward
     if xy.shape[-1] == 3:  # vertical walls: normals in the plan
         a, n = (torch.cat([v, torch.zeros_like(v[:, :1])], -1) for v in (a, n))
     dist_in = -((xy[:, None, :] - a) * n).sum(-1)  # (B, W)
-    d = torch.tensor(distances_m, dtype=xy.dtype)  # (K,)
+    d = torch.tensor(distances_m, dtype=xy.dtype, device=xy.device)  # (K,)
     if every_wall:
         shift = (dist_in[..., None] - d)[..., None] * n[None, :, None, :]  # (B, W, K, 2)
         return (xy[:, None, None, :] + shift).reshape(xy.shape[0], -1, 2)

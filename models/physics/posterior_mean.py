@@ -40,10 +40,10 @@ class PosteriorConfig:
     grid_per_sigma: float = 1.5  # h_k ≤ this × the ML fit's standard deviation along axis k
 
 
-def trapezoid_log_weights(n_x: int, n_y: int) -> torch.Tensor:
+def trapezoid_log_weights(n_x: int, n_y: int, device=None) -> torch.Tensor:
     """log of the trapezoid rule's weights (n_x · n_y,) float64 over an n_x × n_y grid of the box
     (its edges are half cells), flattened as `meshgrid(…, indexing="ij")`."""
-    wx, wy = torch.ones(n_x, dtype=torch.float64), torch.ones(n_y, dtype=torch.float64)
+    wx, wy = torch.ones(n_x, dtype=torch.float64, device=device), torch.ones(n_y, dtype=torch.float64, device=device)
     wx[[0, -1]] = wy[[0, -1]] = 0.5
     return (wx[:, None] * wy[None, :]).log().reshape(-1)
 
@@ -79,11 +79,15 @@ class PosteriorMeanLocalizer:
         ml = self.ml
         az, mod, fold, x, noise_var = ml.prepare(signals, phases, azimuth_rad)
         lo, hi = ml._box()
-        n = torch.clamp(torch.ceil((hi - lo) / torch.tensor(spacing_m, dtype=lo.dtype)).long() + 1, min=2)
-        xs, ys = (torch.linspace(float(lo[i]), float(hi[i]), int(n[i]), dtype=ml.dtype) for i in range(2))
+        n = torch.clamp(
+            torch.ceil((hi - lo) / torch.tensor(spacing_m, dtype=lo.dtype, device=lo.device)).long() + 1, min=2
+        )
+        xs, ys = (
+            torch.linspace(float(lo[i]), float(hi[i]), int(n[i]), dtype=ml.dtype, device=lo.device) for i in range(2)
+        )
         cost, poses = ml.separable_costs(x, az, mod, fold, self.sep, xs, ys)  # (B, n_x, n_y)
         log_p = -(cost.double() - cost.double().amin((1, 2), keepdim=True)) / (2 * noise_var.double()[:, None, None])
-        p = torch.softmax(log_p.flatten(1) + trapezoid_log_weights(len(xs), len(ys)), -1)  # (B, G)
+        p = torch.softmax(log_p.flatten(1) + trapezoid_log_weights(len(xs), len(ys), log_p.device), -1)  # (B, G)
         gx, gy = torch.meshgrid(xs.double(), ys.double(), indexing="ij")
         grid = torch.stack([gx.reshape(-1), gy.reshape(-1)], -1)  # (G, 2)
         mean = p @ grid
