@@ -28,6 +28,7 @@ import queue
 import shutil
 import subprocess
 import sys
+import tempfile
 import time
 from collections import deque
 from collections.abc import Callable, Iterable
@@ -75,6 +76,36 @@ class TruthLog:
         if len(self.trail) > 1:
             rec.log("room/trail/truth", rr.LineStrips2D([np.array(self.trail)], colors=[COLORS["truth"]], radii=0.01))
         return xy
+
+
+VIEWER_START_S = 15.0  # the rerun viewer's web and gRPC ports must accept connections by then
+
+
+def _wait_for_viewer(server: subprocess.Popen, err: Any, ports: tuple[int, ...]) -> None:
+    """Until the viewer's ports accept connections; a viewer that exits or never listens (a busy
+    port, a bad flag) is an error that says why (its stderr's last line), now rather than later."""
+    import socket
+
+    deadline = time.monotonic() + VIEWER_START_S
+    while True:
+        if server.poll() is not None:
+            err.seek(0)
+            lines = err.read().decode(errors="replace").strip().splitlines() or ["(nothing on stderr)"]
+            raise RuntimeError(f"view.mode = 'web': the rerun viewer exited ({server.returncode}): {lines[-1]}")
+        up = []
+        for port in ports:
+            with socket.socket() as s:
+                s.settimeout(0.2)
+                up.append(s.connect_ex(("127.0.0.1", port)) == 0)
+        if all(up):
+            return
+        if time.monotonic() > deadline:
+            server.kill()
+            raise RuntimeError(
+                f"view.mode = 'web': the rerun viewer did not listen on 127.0.0.1 ports {ports} within "
+                f"{VIEWER_START_S:.0f} s"
+            )
+        time.sleep(0.1)
 
 
 class LiveView:
@@ -136,6 +167,7 @@ class LiveView:
             if exe is None:
                 raise RuntimeError("view.mode = 'web' needs the rerun CLI (pip install rerun-sdk)")
             grpc = cfg.web_port + 1
+            err = tempfile.TemporaryFile()  # the viewer's stderr: read back if it fails to start
             server = subprocess.Popen(
                 [
                     exe,
@@ -148,9 +180,9 @@ class LiveView:
                     str(grpc),
                 ],
                 stdout=subprocess.DEVNULL,
-                stderr=subprocess.DEVNULL,
+                stderr=err,
             )
-            time.sleep(1.0)
+            _wait_for_viewer(server, err, (cfg.web_port, grpc))
             rec.connect_grpc(f"rerun+http://127.0.0.1:{grpc}/proxy")
         return cls(rec, scene, truth, truth_track, cfg.audio_every, server)
 

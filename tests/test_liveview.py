@@ -152,3 +152,26 @@ def test_uncertainty_ellipse_has_the_two_sigma_axes():
     pts = ellipse(np.array([1.0, 2.0]), np.array([[0.04, 0.0], [0.0, 0.01]]))
     assert np.ptp(pts[:, 0]) == pytest.approx(4 * 0.2, rel=1e-3)
     assert np.ptp(pts[:, 1]) == pytest.approx(4 * 0.1, rel=1e-3)
+
+
+def test_a_web_viewer_that_cannot_start_says_why_at_once():
+    """A busy web port: the rerun viewer's own reason, within seconds (it was thrown away, and a
+    traceback came 12 s later)."""
+    import shutil
+    import socket
+    import sys
+    import time
+    from pathlib import Path
+
+    from rotorloc.companion.config import ViewConfig
+    from rotorloc.companion.liveview import LiveView
+    from rotorloc.sim.scene import Scene
+
+    if not (Path(sys.executable).parent / "rerun").exists() and shutil.which("rerun") is None:
+        pytest.skip("needs the rerun CLI (rerun-sdk)")
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        t0 = time.monotonic()
+        with pytest.raises(RuntimeError, match="the rerun viewer exited .*[Aa]ddress already in use"):
+            LiveView.from_config(ViewConfig(mode="web", web_port=busy.getsockname()[1]), Scene())
+        assert time.monotonic() - t0 < 10.0
