@@ -82,8 +82,8 @@ class PublishConfig:
     statustext: bool = True
     z_variance_m2: float = 100.0  # vertical: not estimated (EKF2_EV_CTRL = 1, horizontal)
     # An estimate older than this at send time (FC now − its sample time) is never sent: EKF2
-    # drops observations older than EKF2_DELAY_MAX (firmware_params/ekf2_vision.params: 400 ms).
-    max_estimate_age_s: float = 0.4
+    # drops observations older than EKF2_DELAY_MAX (firmware_params/ekf2_vision.params; a test keeps them equal).
+    max_estimate_age_s: float = 0.6
 
 
 @dataclass

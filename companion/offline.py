@@ -48,6 +48,10 @@ class ReplayLink:
     def __init__(self, mav: Any, dialect: Any, clock_map: ClockMapper) -> None:
         self.mav, self.dialect, self.clock_map = mav, dialect, clock_map
         self.sent: list[Any] = []
+        self.host_s = -math.inf  # the replay's clock: the arrival time of the last event replayed
+
+    def now(self) -> float:
+        return self.host_s
 
     def send(self, msg: Any) -> bool:
         self.sent.append(msg)
@@ -144,6 +148,7 @@ async def replay(
         while k_ev < len(events) and events[k_ev][0] <= until_host_s:
             t, kind, i = events[k_ev]
             k_ev += 1
+            link.host_s = max(link.host_s, t)
             if kind == 0:
                 f0, n, adc, _, flags = rec.blocks[i]
                 block = rec.samples[int(f0) : int(f0 + n)]

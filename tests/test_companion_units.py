@@ -247,16 +247,16 @@ def test_publisher_sends_rotated_position_and_covariance_and_refuses_unhealthy_f
 
 
 def test_publisher_never_sends_an_estimate_older_than_the_cap_at_send_time():
-    """A healthy fix 0.41 s old at send time is refused (EKF2_DELAY_MAX 400 ms); 0.39 s is sent."""
+    """A healthy fix 0.61 s old at send time is refused (EKF2_DELAY_MAX 600 ms); 0.59 s is sent."""
     link = _FakeLink()
     pub = Publisher(link, PublishConfig())
-    assert pub.cfg.max_estimate_age_s == pytest.approx(0.4)
+    assert pub.cfg.max_estimate_age_s == pytest.approx(0.6)
     agg = Aggregator(LocalizerConfig(aggregate_min_windows=1))
     fix = agg.add(50.0, np.array([1.0, 2.0]), 0.0)
-    link.local_s = 50.41 - 5.0
+    link.local_s = 50.61 - 5.0
     assert fix.healthy and not pub.vision(fix, 0.0, -1.2)
-    assert pub.stale == 1 and pub.last_age_s == pytest.approx(0.41) and not link.sent
-    link.local_s = 50.39 - 5.0
+    assert pub.stale == 1 and pub.last_age_s == pytest.approx(0.61) and not link.sent
+    link.local_s = 50.59 - 5.0
     assert pub.vision(fix, 0.0, -1.2) and len(link.sent) == 1
     link.clock_map.reset("test")  # FC clock unknown: its age cannot be known, nothing is sent
     assert not pub.vision(fix, 0.0, -1.2) and pub.stale == 2

@@ -96,14 +96,19 @@ def test_vision_stamps_through_mavproxy_follow_px4s_timesync_round_trip_gate(tmp
                     rtt_s = link.clock_map.estimate().rtt_median_s  # the same path, our requests
                     if rtt_s >= 1.5 * PX4_MAX_RTT_SAMPLE_S:
                         assert st.high_rtt > st.accepted  # PX4 refuses most of them too
-                    for _ in range(10):
-                        usec = int((link.now() - 0.1) * 1e6)  # our clock, as the publisher sends
-                        assert link.send(link.mav.vision_position_estimate_encode(usec, 2.5, 2.5, -1.2, 0, 0, 0))
-                        await asyncio.sleep(0.03)
-                    await asyncio.sleep(0.3)
+                    for _ in range(3):  # judged on a batch during which PX4's state did not change
+                        converged = fc.timesync.converged
+                        fc.sink.samples.clear()
+                        for _ in range(10):
+                            usec = int((link.now() - 0.1) * 1e6)  # our clock, as the publisher sends
+                            assert link.send(link.mav.vision_position_estimate_encode(usec, 2.5, 2.5, -1.2, 0, 0, 0))
+                            await asyncio.sleep(0.03)
+                        await asyncio.sleep(0.3)
+                        if fc.timesync.converged == converged:
+                            break
                     s = fc.sink.summary()
                     assert s["count"] == 10
-                    if fc.timesync.converged:
+                    if converged:
                         assert s["stamped_fraction"] == 1.0
                         assert s["latency_mean_s"] == pytest.approx(0.1, abs=0.03)
                     else:  # PX4 stamps on arrival: the estimate's age is lost

@@ -76,6 +76,8 @@ def _companion_clock() -> float:
 
 
 async def _send_estimates(fc: MockFlightController, link: FlightControllerLink, n: int) -> None:
+    while fc.clock.now() < SAMPLE_AGE_S:  # a sample that old must lie inside the world's flight
+        await asyncio.sleep(0.01)
     for _ in range(n):
         sample_local_s = link.now() - SAMPLE_AGE_S
         world_s = fc.clock.now() - SAMPLE_AGE_S  # the same instant on the world clock

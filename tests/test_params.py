@@ -31,6 +31,10 @@ def test_every_shipped_params_file_parses_and_is_documented() -> None:
     assert (ekf["EKF2_EV_CTRL"].value, ekf["EKF2_EV_CTRL"].param_type) == (1, MAV_PARAM_TYPE_INT32)
     assert ekf["EKF2_HGT_REF"].value == 0 and ekf["EKF2_GPS_CTRL"].value == 0
     assert ekf["EKF2_EV_DELAY"].value <= ekf["EKF2_DELAY_MAX"].value
+    # the companion never sends what EKF2 would drop as too old, nor refuses what it would fuse
+    from rotorloc.companion.config import PublishConfig
+
+    assert PublishConfig().max_estimate_age_s == pytest.approx(ekf["EKF2_DELAY_MAX"].value * 1e-3)
 
 
 @pytest.mark.parametrize(

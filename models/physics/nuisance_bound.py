@@ -105,7 +105,8 @@ def nuisance_jacobian(
     if phases.dim() == 2:
         phases = phases.expand(b, *phases.shape)
     mod = model.modulation(phases)
-    u, fold, fold_conj, w = model.support(mod.n)
+    support = model.support(mod.n)
+    u, fold, fold_conj, w = support
     n = model.n_grid
 
     def spectrum(amp: torch.Tensor) -> torch.Tensor:  # P (…, M, Q) → S (…, M, U)
@@ -127,8 +128,8 @@ def nuisance_jacobian(
             continue
         d = torch.zeros(3, dtype=poses.dtype)
         d[axis] = step
-        plus = model.rfft_model((poses + d)[:, None], mod, (None, fold, fold_conj))[:, 0]
-        minus = model.rfft_model((poses - d)[:, None], mod, (None, fold, fold_conj))[:, 0]
+        plus = model.rfft_model((poses + d)[:, None], mod, support)[:, 0]
+        minus = model.rfft_model((poses - d)[:, None], mod, support)[:, 0]
         cols.append((plus - minus) / (2 * step))
         names.append(label)
     n_mic = s.shape[1]
@@ -165,7 +166,7 @@ def nuisance_jacobian(
             d = torch.zeros_like(s)
             for i in touching:
                 count = maps[i].walls.count(wall)
-                part = model.rfft_model(g, mod, (None, fold, fold_conj), images=[i], direct=False)[:, 0]
+                part = model.rfft_model(g, mod, support, images=[i], direct=False)[:, 0]
                 d = d + count / gamma * part
             cols.append(d)
             names.append(f"wall_gamma[{wall}]")
