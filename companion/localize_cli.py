@@ -104,6 +104,11 @@ def run(args: argparse.Namespace) -> int:
     return 0 if summary["published"] > 0 else 1
 
 
+# The calibration's model is the still drone's: a window turning faster than this is left out
+# (a yaw of 5°/s turns the body 1.7° within one window).
+CALIBRATION_MAX_YAW_RATE_DEG_S = 5.0
+
+
 def run_calibrate(args: argparse.Namespace) -> int:
     import asyncio
     import sys
@@ -119,8 +124,16 @@ def run_calibrate(args: argparse.Namespace) -> int:
     except RecordingError as exc:
         print(f"rotorloc calibrate: {exc}", file=sys.stderr)
         return 2
+    import math
+
+    turning = len(windows)
+    windows = [w for w in windows if abs(w.yaw_rate_rad_s) <= math.radians(CALIBRATION_MAX_YAW_RATE_DEG_S)]
     if len(windows) < 2:
-        print(f"rotorloc calibrate: {rec.path} has {len(windows)} usable windows (a plan must run)", file=sys.stderr)
+        print(
+            f"rotorloc calibrate: {rec.path} has {len(windows)} usable windows of {turning} (the plan must run "
+            f"while the drone hovers, turning slower than {CALIBRATION_MAX_YAW_RATE_DEG_S:g}°/s)",
+            file=sys.stderr,
+        )
         return 1
     import numpy as np
     import torch

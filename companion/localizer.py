@@ -198,7 +198,7 @@ class LocalizerTask:
         if abs(math.degrees(yaw[1])) > self.cfg.localizer.max_yaw_rate_deg_s:
             raise WindowRejected("turning too fast")
         az = azimuth_from_yaw(yaw[0], self.cfg.publish.room_x_heading_deg)
-        return Window(fc_w, signals, phases, az, yaw[0], local_w, resid, self.alignment_s)
+        return Window(fc_w, signals, phases, az, yaw[0], local_w, resid, self.alignment_s, yaw[1])
 
     async def localize(self, w: Window, local_end: float) -> Fix | None:
         t0 = time.perf_counter()

@@ -52,6 +52,7 @@ class Window:
     local_start_s: float  # host time of the first sample (the audio timestamp)
     phase_residual_rad: float
     alignment_s: float = 0.0  # correction applied to the audio sampling times
+    yaw_rate_rad_s: float = 0.0  # at the window's centre (telemetry)
 
 
 def window_phases(

@@ -23,7 +23,12 @@ from rotorloc.companion.simulated_recording import SimulatedFlight, simulate_rec
 from rotorloc.sim.config import load_scene
 
 pytestmark = pytest.mark.slow
-FLIGHT = SimulatedFlight(flight_script="move:1.8,3.1,1.2:0.5;hover:600", duration_s=4.5, plan_start_s=0.6)
+# a calibration flight in brief: one hover spot, three azimuths, turns between them (refused windows)
+FLIGHT = SimulatedFlight(
+    flight_script="move:1.8,3.1,1.2:0.5;hover:1.5;yaw:120:0.8;hover:1.5;yaw:240:0.8;hover:600",
+    duration_s=6.8,
+    plan_start_s=0.6,
+)
 
 
 @pytest.fixture(scope="module")
@@ -73,10 +78,10 @@ def test_a_recording_cut_short_is_refused_by_the_command(recording, tmp_path, ca
 def test_calibrate_fits_a_recording_and_localize_applies_it(recording, tmp_path, capsys):
     """On the nominal world the calibration must converge to a model that explains the windows
     (χ²/dof ≈ 1), find the microphones as they are, and leave the replay publishing as before.
-    (Four windows of one hover without a yaw turn determine the walls poorly, and the shaft
-    phases absorb what the capture path's alignment leaves: neither is asserted here.)"""
+    (Six windows at one spot determine the walls poorly, and the shaft phases absorb what the
+    capture path's alignment leaves: neither is asserted here.)"""
     cal_path = tmp_path / "cal.json"
-    assert main(["calibrate", str(recording), "--out", str(cal_path), "--max-windows", "4"]) == 0
+    assert main(["calibrate", str(recording), "--out", str(cal_path), "--max-windows", "6"]) == 0
     assert "converged" in capsys.readouterr().out
     from rotorloc.models.physics.calibration import Calibration
 

@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 import torch
 from rotorloc.models.physics.crb import CRBConfig
+from rotorloc.models.physics.lm_solver import FitStatus
 from rotorloc.models.physics.nuisance_bound import GROUPS, NuisanceJacobian, nuisance_jacobian
 from rotorloc.models.physics.spectral_model import SpectralModel
 from rotorloc.sim.scene import Scene
@@ -39,6 +40,8 @@ NP_PER_DB = math.log(10) / 20
 VERSION = 1
 BODY = ("mic_gain", "mic_phase", "rotor_phase", "source")
 GAMMA_RANGE = (0.01, 0.999)  # a fitted wall's amplitude reflection
+# the ML fit's refusal for a residual above the noise (`ml_estimator.refusals` names it so)
+RESIDUAL_REFUSAL = FitStatus.RESIDUAL_MISMATCH.name.lower()
 
 
 class CalibrationError(ValueError):
@@ -300,10 +303,14 @@ def calibrate(
     sig, ph = cal.correct(signals, phases, base.period_samples)
     est = localizer(cal.scene_for(base)).estimate(sig.float(), ph.float(), az.float())
     poses = torch.cat([torch.as_tensor(est.position_m, dtype=torch.float64), az[:, None]], -1)
-    # the joint fit starts from the windows the localizer accepted (a refused one has no start)
+    # The joint fit starts from the windows the localizer placed: accepted, or refused only because
+    # the residual is larger than the noise (what the walls and the body's reflections not yet
+    # fitted leave: the joint fit is there to remove it). A fit that failed otherwise has no start.
     st = base.tensors(torch.float64)
     body_m = float(max(st.mics_body.norm(dim=-1).max(), st.src_body.norm(dim=-1).max()))
-    used = torch.as_tensor(np.asarray(est.ok, dtype=bool)) & torch.isfinite(poses).all(-1)
+    why = est.why or ("",) * len(poses)
+    placed = [bool(ok) or w.startswith(RESIDUAL_REFUSAL) for ok, w in zip(np.asarray(est.ok), why, strict=True)]
+    used = torch.as_tensor(placed) & torch.isfinite(poses).all(-1)
     used &= base.room.contains(poses[:, :2].nan_to_num(), margin_m=body_m)
     if int(used.sum()) < 2:
         raise ValueError(
