@@ -9,11 +9,8 @@ logs flushed — and `run` returns 0.
 
 Any task's death (an exception in one of them, or in the link's own) is a failure, never a
 quiet exit: the rotors are returned to nominal as on a stop, and `run` returns
-`EXIT_TASK_DIED`, so that systemd's `Restart=on-failure` starts a fresh daemon.
-
-Exit codes (`rotorloc companion`): 0 stopped by SIGTERM/SIGINT; 2 config error; 3 the
-estimator/checkpoint failed to load; 4 (`EXIT_TASK_DIED`) a task died; 1 an unexpected
-exception outside the tasks (Python's own).
+`EXIT_TASK_DIED` (`ExitCode.FAILED`), so that systemd's `Restart=on-failure` starts a fresh
+daemon. What every exit status means: `companion/exit_codes.py`, the one table.
 """
 
 from __future__ import annotations
@@ -35,6 +32,7 @@ from rotorloc.companion.commander import ModulationCommander
 from rotorloc.companion.config import CompanionConfig, config_to_toml
 from rotorloc.companion.estimator import load_estimator
 from rotorloc.companion.estimator_worker import ProcessEstimator, ThreadEstimator
+from rotorloc.companion.exit_codes import ExitCode
 from rotorloc.companion.localizer import LocalizerTask
 from rotorloc.companion.logs import flush_logging
 from rotorloc.companion.mavlink.link import FlightControllerLink
@@ -45,7 +43,7 @@ from rotorloc.companion.telemetry import Telemetry, telemetry_task
 from rotorloc.sim.config import load_scene
 
 log = logging.getLogger("rotorloc.daemon")
-EXIT_TASK_DIED = 4
+EXIT_TASK_DIED = ExitCode.FAILED  # a task died: a failure systemd restarts
 KEEP_UP_WINDOWS = 5  # median estimator time over this many recent windows
 
 
