@@ -38,8 +38,6 @@ from rotorloc.sim.constants import WINDOW_SAMPLES
 from rotorloc.sim.limits import PhysicalLimits
 from rotorloc.sim.phase_plan import PhasePlan
 
-ESC_DIALECT_TIMEOUT_S = 0.5  # as the daemon: ESC rpm only when the dialect stream is silent this long
-
 
 class ReplayLink:
     """What the localizer and the publisher use of the link: the clock map and an encoder.
@@ -162,7 +160,7 @@ async def replay(
                     bad_frames += 1
                     continue
                 for msg in msgs:
-                    _feed(telem, msg, t, dialect)
+                    telem.ingest(msg, t, dialect, cfg.modulation.telemetry_timeout_s)  # as the daemon
 
     for start, end, plan in _segments(rec):
         cmd = ReplayPlan(plan, realized_phases(plan), start)
@@ -219,20 +217,6 @@ def _host_of(clock: ClockMapper, fc_s: float, events: list, k_ev: int) -> float:
     if clock.estimate() is None:
         return events[min(k_ev, len(events) - 1)][0] if events else math.inf
     return clock.fc_to_local(fc_s)[0]
-
-
-def _feed(telem: Telemetry, msg: Any, host_s: float, dialect: Any) -> None:
-    mtype = msg.get_type()
-    if mtype == "ROTORLOC_ROTOR_PHASE":
-        telem.on_rotor_phase(msg, host_s)
-    elif mtype == "ATTITUDE":
-        telem.on_attitude(msg)
-    elif mtype == "HEARTBEAT":
-        telem.on_heartbeat(msg, dialect)
-    elif mtype == "LOCAL_POSITION_NED":
-        telem.on_local_position(msg)
-    elif mtype == "ESC_STATUS":
-        telem.on_esc_status(msg, host_s, ESC_DIALECT_TIMEOUT_S)
 
 
 def _summary(rec: Recording, rows: list[dict], bad_frames: int) -> dict:

@@ -43,6 +43,9 @@ def wrap_pi(a: Any) -> Any:
     return np.remainder(np.asarray(a) + math.pi, 2 * math.pi) - math.pi
 
 
+TELEMETRY_TYPES = ("ROTORLOC_ROTOR_PHASE", "ESC_STATUS", "ATTITUDE", "HEARTBEAT", "LOCAL_POSITION_NED")
+
+
 @dataclass(frozen=True)
 class RotorSample:
     fc_s: float  # FC time the fields were latched
@@ -179,6 +182,20 @@ class Telemetry:
     def on_local_position(self, msg: Any) -> None:
         self.position_ned = (msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz)
 
+    def ingest(self, msg: Any, local_now: float, dialect: Any, dialect_timeout_s: float) -> None:
+        """One message of `TELEMETRY_TYPES` received at host time `local_now` (others are ignored)."""
+        mtype = msg.get_type()
+        if mtype == "ROTORLOC_ROTOR_PHASE":
+            self.on_rotor_phase(msg, local_now)
+        elif mtype == "ATTITUDE":
+            self.on_attitude(msg)
+        elif mtype == "HEARTBEAT":
+            self.on_heartbeat(msg, dialect)
+        elif mtype == "LOCAL_POSITION_NED":
+            self.on_local_position(msg)
+        elif mtype == "ESC_STATUS":
+            self.on_esc_status(msg, local_now, dialect_timeout_s)
+
     # --- queries ----------------------------------------------------------------------------
 
     def rotor_fresh(self, local_now: float, timeout_s: float) -> tuple[bool, str]:
@@ -217,23 +234,10 @@ async def telemetry_task(
 ) -> None:
     """Feed `telem` from the link until cancelled. On a flight-controller reboot the link's
     TIMESYNC map is reset (it fitted the old boot's clock) and `on_reboot` is awaited."""
-    d = link.dialect
     reboots = telem.stats.fc_reboots
-    types = ("ROTORLOC_ROTOR_PHASE", "ESC_STATUS", "ATTITUDE", "HEARTBEAT", "LOCAL_POSITION_NED")
-    with link.subscribe(*types, maxsize=1024) as sub:
+    with link.subscribe(*TELEMETRY_TYPES, maxsize=1024) as sub:
         async for msg in sub:
-            now = time.monotonic()
-            mtype = msg.get_type()
-            if mtype == "ROTORLOC_ROTOR_PHASE":
-                telem.on_rotor_phase(msg, now)
-            elif mtype == "ATTITUDE":
-                telem.on_attitude(msg)
-            elif mtype == "HEARTBEAT":
-                telem.on_heartbeat(msg, d)
-            elif mtype == "LOCAL_POSITION_NED":
-                telem.on_local_position(msg)
-            elif mtype == "ESC_STATUS":
-                telem.on_esc_status(msg, now, dialect_timeout_s)
+            telem.ingest(msg, time.monotonic(), link.dialect, dialect_timeout_s)
             if telem.stats.fc_reboots != reboots:
                 reboots = telem.stats.fc_reboots
                 link.clock_map.reset("flight controller rebooted")
