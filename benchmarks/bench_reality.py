@@ -23,10 +23,14 @@ import time
 import numpy as np
 import torch
 from rotorloc.models.estimators import build_estimator
-from rotorloc.models.harness import simulate_windows
-from rotorloc.models.physics.calibration import Calibration, calibrate
+from rotorloc.models.physics.calibration import (
+    TOLERANCES,
+    Calibration,
+    calibrate,
+    drawn_tolerances,
+    recorded_windows,
+)
 from rotorloc.sim.config import load_scene
-from rotorloc.sim.noise import add_sensor_noise
 from rotorloc.sim.presets import preset
 
 BASE = load_scene("reference")
@@ -35,46 +39,29 @@ CAL_SPOTS = [(1.6, 1.6), (3.4, 3.0), (2.2, 3.6), (3.3, 1.6)]
 TEST_SPOTS = [(2.5, 2.5), (1.8, 3.2), (3.1, 2.0), (2.0, 1.9), (3.5, 3.5)]
 
 
-def draw(kind: str, rng: np.random.Generator) -> Calibration:
-    c = Calibration.nominal(BASE)
-    m, r = len(c.mic_gain_db), len(c.rotor_phase_rad)
-    every = kind == "all of them"
-    if every or kind == "mic gain ±1 dB":
-        c.mic_gain_db = np.concatenate([[0], rng.uniform(-1, 1, m - 1)])
-    if every or kind == "mic phase ±5°":
-        c.mic_phase_rad = np.concatenate([[0], np.radians(rng.uniform(-5, 5, m - 1))])
-    if every or kind == "encoder ±5°":
-        c.rotor_phase_rad = np.concatenate([[0], np.radians(rng.uniform(-5, 5, r - 1))])
-    if every or kind == "source ±3 dB, ±30°":
-        c.source_gain_db = rng.uniform(-3, 3, c.source_gain_db.shape)
-        c.source_phase_rad = np.radians(rng.uniform(-30, 30, c.source_gain_db.shape))
-    if every or kind == "γ 0.3–0.7 per wall":
-        c.wall_gamma = rng.uniform(0.3, 0.7, len(c.wall_gamma))
-    return c
-
-
 KINDS = [
     "nothing",
     "mic gain ±1 dB",
     "mic phase ±5°",
     "encoder ±5°",
     "source ±3 dB, ±30°",
-    "γ 0.3–0.7 per wall",
+    "γ per wall",
     "all of them",
 ]
 
 
+def draw(kind: str, rng: np.random.Generator) -> Calibration:
+    kinds = TOLERANCES if kind == "all of them" else tuple(k for k in TOLERANCES if k == kind)
+    return drawn_tolerances(BASE, rng, kinds)
+
+
 def windows(truth: Calibration, spots, n_az: int, snr_db: float, gen: torch.Generator):
-    st = truth.scene_for(BASE).tensors(torch.float64)
     ph = preset("slow_sine").phase_samples(N).double()
     az = torch.tensor(np.tile(np.linspace(0, 2 * math.pi, n_az, endpoint=False), len(spots)))
     az = az + 0.3 * torch.rand(len(az), generator=gen, dtype=torch.float64)
     pos = torch.tensor(np.repeat(np.asarray(spots, dtype=float), n_az, 0))
-    clean, real = simulate_windows(st, pos, az, ph, math.inf, math.inf, gen)
-    x = torch.fft.rfft(clean[..., :N], dim=-1) * torch.as_tensor(truth.mic_gains())[:, None]
-    sig = torch.fft.irfft(x, n=N, dim=-1)
-    sig = add_sensor_noise(torch.cat([sig, sig[..., :1]], -1), snr_db, gen)
-    return sig, real - torch.as_tensor(truth.rotor_phase_rad)[:, None], az, pos
+    sig, reported = recorded_windows(truth, BASE, torch.cat([pos, az[:, None]], -1), ph, snr_db, gen)
+    return sig, reported, az, pos
 
 
 def score(cal: Calibration, scene, data) -> dict:

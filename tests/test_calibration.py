@@ -11,9 +11,14 @@ import pytest
 import torch
 from rotorloc.models.estimators import build_estimator
 from rotorloc.models.harness import simulate_windows
-from rotorloc.models.physics.calibration import Calibration, CalibrationError, calibrate
+from rotorloc.models.physics.calibration import (
+    Calibration,
+    CalibrationError,
+    calibrate,
+    drawn_tolerances,
+    recorded_windows,
+)
 from rotorloc.sim.config import load_scene
-from rotorloc.sim.noise import add_sensor_noise
 from rotorloc.sim.presets import preset
 
 BASE = load_scene("reference")
@@ -22,30 +27,17 @@ N = BASE.period_samples
 
 def _perturbed(seed: int) -> Calibration:
     """The issue's field tolerances: gains ±1 dB, phases ±5°, encoders ±5°, sources ±3 dB / ±30°, γ 0.4–0.6."""
-    rng = np.random.default_rng(seed)
-    c = Calibration.nominal(BASE)
-    m, r = len(c.mic_gain_db), len(c.rotor_phase_rad)
-    c.mic_gain_db = np.concatenate([[0], rng.uniform(-1, 1, m - 1)])
-    c.mic_phase_rad = np.concatenate([[0], np.radians(rng.uniform(-5, 5, m - 1))])
-    c.rotor_phase_rad = np.concatenate([[0], np.radians(rng.uniform(-5, 5, r - 1))])
-    c.source_gain_db = rng.uniform(-3, 3, c.source_gain_db.shape)
-    c.source_phase_rad = np.radians(rng.uniform(-30, 30, c.source_gain_db.shape))
-    c.wall_gamma = rng.uniform(0.4, 0.6, len(c.wall_gamma))
-    return c
+    return drawn_tolerances(BASE, np.random.default_rng(seed), gamma_range=(0.4, 0.6))
 
 
 def _windows(truth: Calibration, spots, n_az: int, snr_db: float, seed: int):
     """What the drone records in the truth's world, and the phases its encoders report."""
     gen = torch.Generator().manual_seed(seed)
-    st = truth.scene_for(BASE).tensors(torch.float64)
     ph = preset("slow_sine").phase_samples(N).double()
     az = torch.tensor(np.tile(np.linspace(0, 2 * math.pi, n_az, endpoint=False), len(spots)))
     pos = torch.tensor(np.repeat(np.asarray(spots, dtype=float), n_az, 0))
-    clean, real = simulate_windows(st, pos, az, ph, math.inf, math.inf, gen)
-    x = torch.fft.rfft(clean[..., :N], dim=-1) * torch.as_tensor(truth.mic_gains())[:, None]
-    sig = torch.fft.irfft(x, n=N, dim=-1)
-    sig = add_sensor_noise(torch.cat([sig, sig[..., :1]], -1), snr_db, gen)
-    return sig, real - torch.as_tensor(truth.rotor_phase_rad)[:, None], az, pos
+    sig, reported = recorded_windows(truth, BASE, torch.cat([pos, az[:, None]], -1), ph, snr_db, gen)
+    return sig, reported, az, pos
 
 
 def test_correction_undoes_the_microphone_gains_and_the_encoder_offsets():

@@ -355,3 +355,52 @@ class CalibratedEstimator:
     def _fit(self, signals: torch.Tensor, phases: torch.Tensor, azimuth_rad: torch.Tensor, initial_m=None):
         s, p = self.cal.correct(signals, phases, self.n_grid)
         return self.inner.fit(s, p, azimuth_rad, initial_m=initial_m)
+
+
+# --- a perturbed airframe and room, for tests and benchmarks ----------------------------------------
+
+TOLERANCES = ("mic gain ±1 dB", "mic phase ±5°", "encoder ±5°", "source ±3 dB, ±30°", "γ per wall")
+
+
+def drawn_tolerances(
+    base: Scene, rng: np.random.Generator, kinds: tuple[str, ...] = TOLERANCES, gamma_range=(0.3, 0.7)
+) -> Calibration:
+    """A field airframe and room drawn within the tolerances `kinds` (each of `TOLERANCES`; the
+    others nominal), as the truth a calibration must find; gauges (mic 0, rotor 0) stay nominal."""
+    c = Calibration.nominal(base)
+    m, r = len(c.mic_gain_db), len(c.rotor_phase_rad)
+    if "mic gain ±1 dB" in kinds:
+        c.mic_gain_db = np.concatenate([[0], rng.uniform(-1, 1, m - 1)])
+    if "mic phase ±5°" in kinds:
+        c.mic_phase_rad = np.concatenate([[0], np.radians(rng.uniform(-5, 5, m - 1))])
+    if "encoder ±5°" in kinds:
+        c.rotor_phase_rad = np.concatenate([[0], np.radians(rng.uniform(-5, 5, r - 1))])
+    if "source ±3 dB, ±30°" in kinds:
+        c.source_gain_db = rng.uniform(-3, 3, c.source_gain_db.shape)
+        c.source_phase_rad = np.radians(rng.uniform(-30, 30, c.source_gain_db.shape))
+    if "γ per wall" in kinds:
+        c.wall_gamma = rng.uniform(*gamma_range, len(c.wall_gamma))
+    return c
+
+
+def recorded_windows(
+    truth: Calibration,
+    base: Scene,
+    poses: torch.Tensor,
+    phases: torch.Tensor,
+    snr_db: float,
+    generator: torch.Generator,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """What the drone records at poses (B, 3) in the truth's world with commanded phases (R, N):
+    (signals (B, M, T) through the microphones' complex gains with sensor noise, the phases (B, R, N)
+    its encoders report — the realized ones less the truth's shaft phase constants)."""
+    from rotorloc.models.harness import simulate_windows
+    from rotorloc.sim.noise import add_sensor_noise
+
+    n = base.period_samples
+    st = truth.scene_for(base).tensors(torch.float64)
+    clean, real = simulate_windows(st, poses[:, :2], poses[:, 2], phases, math.inf, math.inf, generator)
+    x = torch.fft.rfft(clean[..., :n], dim=-1) * torch.as_tensor(truth.mic_gains())[:, None]
+    sig = torch.fft.irfft(x, n=n, dim=-1)
+    sig = add_sensor_noise(torch.cat([sig, sig[..., : clean.shape[-1] - n]], -1), snr_db, generator)
+    return sig, real - torch.as_tensor(truth.rotor_phase_rad)[:, None]
