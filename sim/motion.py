@@ -25,7 +25,7 @@ import math
 import torch
 from rotorloc.sim.geometry import check_poses, rotation3
 from rotorloc.sim.scene import Scene, SceneTensors
-from rotorloc.sim.synthesis import check_phases, render, spectrum, trig_phase_fn
+from rotorloc.sim.synthesis import reference_inputs, render, spectrum
 
 
 def _rates(rate: torch.Tensor, dim: int, batch: int) -> torch.Tensor:
@@ -115,15 +115,7 @@ def synthesize_reference_moving(
     refl = pa.reflection if pa.reflection is not None else st.img_gain[:, None].expand(n_img, st.amp.shape[1])
     for edge in (t[0], t[-1]):  # the straight trajectory stays inside if both ends do
         paths(st, centre + float(edge - t_c) * rate)
-    phi_fn = None
-    if phases is not None:
-        phases = check_phases(phases, st, batch)
-        if phases.dim() == 3:
-            raise ValueError("the reference takes one modulation (R, N) for the whole batch")
-        phi_fn = trig_phase_fn(phases, scene.period_s)
-    harm = torch.as_tensor(scene.sources.harmonics, dtype=dtype)
-    alpha = torch.as_tensor(scene.sources.amplitude, dtype=dtype)
-    psi = torch.as_tensor(scene.sources.phase_rad, dtype=dtype)
+    phi_fn, harm, alpha, psi = reference_inputs(st, phases, batch, dtype)
 
     # body = R_z(yaw(t)) · tilt · body point + origin(t): the tilt is static, so tilt · point once
     if st.dim == 3:

@@ -477,6 +477,24 @@ def trig_phase_fn(phases: torch.Tensor, period_s: float, tol: float = 1e-13) -> 
     return phi
 
 
+def reference_inputs(
+    st: SceneTensors, phases: torch.Tensor | None, batch: int, dtype: torch.dtype
+) -> tuple[Callable[[torch.Tensor], torch.Tensor] | None, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """What the sample-by-sample references share: φ(t) of one modulation (R, N) (None: unmodulated)
+    and the source model's harmonics (H,), amplitudes α and phases ψ (S, H)."""
+    scene = st.scene
+    phi_fn = None
+    if phases is not None:
+        phases = check_phases(phases, st, batch)
+        if phases.dim() == 3:
+            raise ValueError("the reference takes one modulation (R, N) for the whole batch")
+        phi_fn = trig_phase_fn(phases, scene.period_s)
+    harm = torch.as_tensor(scene.sources.harmonics, dtype=dtype)
+    alpha = torch.as_tensor(scene.sources.amplitude, dtype=dtype)
+    psi = torch.as_tensor(scene.sources.phase_rad, dtype=dtype)
+    return phi_fn, harm, alpha, psi
+
+
 def synthesize_reference(
     scene: Scene,
     poses: torch.Tensor,
@@ -499,15 +517,7 @@ def synthesize_reference(
     batch, n_rot, n_img, n_mic, n_src = pa.dist.shape
     t = t0_s + torch.arange(n_samples, dtype=dtype) / scene.model_rate_hz
     omega = scene.drone.shaft_rate_rad_s
-    phi_fn = None
-    if phases is not None:
-        phases = check_phases(phases, st, batch)
-        if phases.dim() == 3:
-            raise ValueError("the reference takes one modulation (R, N) for the whole batch")
-        phi_fn = trig_phase_fn(phases, scene.period_s)
-    harm = torch.as_tensor(scene.sources.harmonics, dtype=dtype)
-    alpha = torch.as_tensor(scene.sources.amplitude, dtype=dtype)
-    psi = torch.as_tensor(scene.sources.phase_rad, dtype=dtype)
+    phi_fn, harm, alpha, psi = reference_inputs(st, phases, batch, dtype)
     out = torch.zeros(batch, n_mic, n_samples, dtype=dtype)
     for s0 in range(0, n_src, chunk_sources):
         sl = slice(s0, s0 + chunk_sources)
