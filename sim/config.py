@@ -156,7 +156,7 @@ def scene_from_dict(d: dict, base_dir: Path | None = None) -> Scene:
     c = _get(medium, "speed_of_sound_m_s", "medium", float, SPEED_OF_SOUND_M_S)
 
     dt = d.get("drone", {})
-    _unknown(dt, {"rotor_centres_m", "spin", "shaft_rate_rad_s", "rotor_radius_m", "body_radius_m"}, "drone")
+    _unknown(dt, {"rotor_centres_m", "spin", "shaft_rate_rad_s", "rotor_radius_m"}, "drone")
     ref = Drone()
     try:
         drone = Drone(
@@ -166,7 +166,6 @@ def scene_from_dict(d: dict, base_dir: Path | None = None) -> Scene:
             spin=tuple(_get(dt, "spin", "drone", list, list(ref.spin))),
             shaft_rate_rad_s=_get(dt, "shaft_rate_rad_s", "drone", float, ref.shaft_rate_rad_s),
             rotor_radius_m=_get(dt, "rotor_radius_m", "drone", float, ref.rotor_radius_m),
-            body_radius_m=_get(dt, "body_radius_m", "drone", float, ref.body_radius_m),
         )
     except ConfigError:
         raise
@@ -256,7 +255,6 @@ def scene_to_dict(scene: Scene) -> dict:
             "spin": list(scene.drone.spin),
             "shaft_rate_rad_s": scene.drone.shaft_rate_rad_s,
             "rotor_radius_m": scene.drone.rotor_radius_m,
-            "body_radius_m": scene.drone.body_radius_m,
         },
         "mics": mics_d,
         "room": room_d,

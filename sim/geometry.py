@@ -42,7 +42,6 @@ class Drone:
     spin: tuple[int, ...] = (CLOCKWISE, COUNTER_CLOCKWISE, COUNTER_CLOCKWISE, CLOCKWISE)
     shaft_rate_rad_s: float = HOVER_SHAFT_RATE_RAD_S
     rotor_radius_m: float = 0.2286  # blade tip radius (18-inch rotor): the physical disc
-    body_radius_m: float = MIC_RING_RADIUS_M  # keep-out radius for "does the body fit in the room"
 
     def __post_init__(self) -> None:
         if len(self.rotor_centres_m) != len(self.spin):

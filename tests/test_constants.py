@@ -34,7 +34,6 @@ def test_the_constants_are_those_of_the_reference_scene():
     ref = load_scene("reference")
     assert len(ref.mics.positions_m) == MIC_COUNT
     assert all(abs((x * x + y * y) ** 0.5 - MIC_RING_RADIUS_M) < 1e-12 for x, y in ref.mics.positions_m)
-    assert ref.drone.body_radius_m == MIC_RING_RADIUS_M
 
 
 def test_no_module_repeats_a_constant_as_a_number():
