@@ -15,22 +15,13 @@ import argparse
 import asyncio
 import json
 import os
-import shutil
-import signal
-import socket
 import statistics
-import sys
 import tempfile
 from pathlib import Path
 
 from rotorloc.companion.mavlink.link import FlightControllerLink, LinkConfig
+from rotorloc.sim.mock_fc.mavproxy import find_mavproxy, free_udp_port, start_mavproxy, stop_mavproxy
 from rotorloc.sim.mock_fc.server import MockFcConfig, MockFlightController
-
-
-def _free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 async def measure(via_mavproxy: bool, seconds: float) -> dict[str, object]:
@@ -46,28 +37,11 @@ async def measure(via_mavproxy: bool, seconds: float) -> dict[str, object]:
         proc = None
         url = f"udpout://127.0.0.1:{fc.port}"
         if via_mavproxy:
-            search = f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}"
-            mavproxy = shutil.which("mavproxy.py", path=search)
+            mavproxy = find_mavproxy()
             if mavproxy is None:
                 return {"skipped": "mavproxy.py not found"}
-            out = _free_udp_port()
-            tmp = tempfile.mkdtemp()
-            proc = await asyncio.create_subprocess_exec(
-                mavproxy,
-                f"--master=udpout:127.0.0.1:{fc.port}",
-                f"--out=udpout:127.0.0.1:{out}",
-                "--daemon",
-                "--non-interactive",
-                "--mav20",
-                "--nowait",
-                "--default-modules=",
-                f"--state-basedir={tmp}",
-                f"--logfile={tmp}/mav.tlog",
-                stdout=asyncio.subprocess.DEVNULL,
-                stderr=asyncio.subprocess.DEVNULL,
-                cwd=tmp,
-                start_new_session=True,
-            )
+            out = free_udp_port()
+            proc = await start_mavproxy(mavproxy, fc.port, out, Path(tempfile.mkdtemp()))
             url = f"udpin://127.0.0.1:{out}"
         try:
             async with FlightControllerLink(LinkConfig(url)) as link:
@@ -75,8 +49,7 @@ async def measure(via_mavproxy: bool, seconds: float) -> dict[str, object]:
                 await asyncio.sleep(seconds)
         finally:
             if proc is not None:
-                os.killpg(proc.pid, signal.SIGKILL)
-                await proc.wait()
+                await stop_mavproxy(proc)
         st = fc.timesync.stats
         deciles = statistics.quantiles(rtts_us, n=10) if len(rtts_us) >= 2 else []
         return {

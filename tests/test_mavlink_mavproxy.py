@@ -19,62 +19,21 @@ warns (fc_timesync.slow_path) when its own round trips exceed the gate.
 from __future__ import annotations
 
 import asyncio
-import os
-import shutil
-import signal
-import socket
-import sys
 from pathlib import Path
 
 import pytest
 from _mavlink_harness import run
 from rotorloc.companion.mavlink.link import FlightControllerLink, LinkConfig
 from rotorloc.companion.mavlink.plan_client import PlanClient
+from rotorloc.sim.mock_fc.mavproxy import find_mavproxy, free_udp_port, start_mavproxy, stop_mavproxy
 from rotorloc.sim.mock_fc.server import MockFcConfig, MockFlightController
 from rotorloc.sim.presets import slow_sine
 
-MAVPROXY = shutil.which("mavproxy.py", path=f"{Path(sys.executable).parent}{os.pathsep}{os.environ.get('PATH', '')}")
+MAVPROXY = find_mavproxy()
 pytestmark = pytest.mark.skipif(
     MAVPROXY is None,
     reason="MAVProxy not installed (make setup installs it: pip install --no-deps mavproxy)",
 )
-
-
-def _free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-async def _stop(proc: asyncio.subprocess.Process) -> None:
-    # MAVProxy may ignore SIGTERM while its threads run (ECOSYSTEM.md): SIGKILL after 3 s.
-    if proc.returncode is not None:
-        return
-    os.killpg(proc.pid, signal.SIGTERM)
-    try:
-        await asyncio.wait_for(proc.wait(), 3.0)
-    except TimeoutError:
-        os.killpg(proc.pid, signal.SIGKILL)
-        await proc.wait()
-
-
-async def _start_mavproxy(fc_port: int, out_port: int, tmp_path: Path) -> asyncio.subprocess.Process:
-    return await asyncio.create_subprocess_exec(
-        str(MAVPROXY),
-        f"--master=udpout:127.0.0.1:{fc_port}",
-        f"--out=udpout:127.0.0.1:{out_port}",
-        "--daemon",
-        "--non-interactive",
-        "--mav20",
-        "--nowait",
-        "--default-modules=",
-        f"--state-basedir={tmp_path}",
-        f"--logfile={tmp_path / 'mav.tlog'}",
-        stdout=asyncio.subprocess.DEVNULL,
-        stderr=asyncio.subprocess.DEVNULL,
-        cwd=tmp_path,
-        start_new_session=True,
-    )
 
 
 def test_vision_stamps_through_mavproxy_follow_px4s_timesync_round_trip_gate(tmp_path: Path) -> None:
@@ -83,8 +42,8 @@ def test_vision_stamps_through_mavproxy_follow_px4s_timesync_round_trip_gate(tmp
 
     async def scenario() -> None:
         async with MockFlightController(MockFcConfig()) as fc:
-            out_port = _free_udp_port()
-            proc = await _start_mavproxy(fc.port, out_port, tmp_path)
+            out_port = free_udp_port()
+            proc = await start_mavproxy(str(MAVPROXY), fc.port, out_port, tmp_path)
             try:
                 async with FlightControllerLink(LinkConfig(f"udpin://127.0.0.1:{out_port}")) as link:
                     await link.wait_connected(20.0)
@@ -114,7 +73,7 @@ def test_vision_stamps_through_mavproxy_follow_px4s_timesync_round_trip_gate(tmp
                     else:  # PX4 stamps on arrival: the estimate's age is lost
                         assert s["stamped_fraction"] == 0.0
             finally:
-                await _stop(proc)
+                await stop_mavproxy(proc)
 
     run(scenario(), 45)
 
@@ -122,23 +81,8 @@ def test_vision_stamps_through_mavproxy_follow_px4s_timesync_round_trip_gate(tmp
 def test_companion_flies_a_plan_through_mavproxy(tmp_path: Path) -> None:
     async def scenario() -> None:
         async with MockFlightController(MockFcConfig()) as fc:
-            out_port = _free_udp_port()
-            proc = await asyncio.create_subprocess_exec(
-                str(MAVPROXY),
-                f"--master=udpout:127.0.0.1:{fc.port}",
-                f"--out=udpout:127.0.0.1:{out_port}",
-                "--daemon",
-                "--non-interactive",
-                "--mav20",
-                "--nowait",
-                "--default-modules=",
-                f"--state-basedir={tmp_path}",
-                f"--logfile={tmp_path / 'mav.tlog'}",
-                stdout=asyncio.subprocess.DEVNULL,
-                stderr=asyncio.subprocess.DEVNULL,
-                cwd=tmp_path,
-                start_new_session=True,
-            )
+            out_port = free_udp_port()
+            proc = await start_mavproxy(str(MAVPROXY), fc.port, out_port, tmp_path)
             try:
                 async with FlightControllerLink(LinkConfig(f"udpin://127.0.0.1:{out_port}")) as link:
                     await link.wait_connected(20.0)
@@ -151,6 +95,6 @@ def test_companion_flies_a_plan_through_mavproxy(tmp_path: Path) -> None:
                     assert fc.contract.owner == (link.config.system_id, link.config.component_id)
                     assert link.stats.bad_frames == 0 and fc.stats.bad_frames == 0
             finally:
-                await _stop(proc)
+                await stop_mavproxy(proc)
 
     run(scenario(), 45)
