@@ -19,6 +19,8 @@ warns (fc_timesync.slow_path) when its own round trips exceed the gate.
 from __future__ import annotations
 
 import asyncio
+import contextlib
+from collections.abc import AsyncIterator
 from pathlib import Path
 
 import pytest
@@ -36,65 +38,65 @@ pytestmark = pytest.mark.skipif(
 )
 
 
+@contextlib.asynccontextmanager
+async def _through_mavproxy(tmp_path: Path) -> AsyncIterator[tuple[MockFlightController, FlightControllerLink]]:
+    """A mock FC, MAVProxy routing it, and a connected companion link behind the router."""
+    async with MockFlightController(MockFcConfig()) as fc:
+        out_port = free_udp_port()
+        proc = await start_mavproxy(str(MAVPROXY), fc.port, out_port, tmp_path)
+        try:
+            async with FlightControllerLink(LinkConfig(f"udpin://127.0.0.1:{out_port}")) as link:
+                await link.wait_connected(20.0)
+                yield fc, link
+        finally:
+            await stop_mavproxy(proc)
+
+
 def test_vision_stamps_through_mavproxy_follow_px4s_timesync_round_trip_gate(tmp_path: Path) -> None:
     from rotorloc.companion.mavlink.fc_timesync import PX4_MAX_RTT_SAMPLE_S
     from rotorloc.sim.mock_fc.timesync import CONVERGENCE_WINDOW
 
     async def scenario() -> None:
-        async with MockFlightController(MockFcConfig()) as fc:
-            out_port = free_udp_port()
-            proc = await start_mavproxy(str(MAVPROXY), fc.port, out_port, tmp_path)
-            try:
-                async with FlightControllerLink(LinkConfig(f"udpin://127.0.0.1:{out_port}")) as link:
-                    await link.wait_connected(20.0)
-                    await asyncio.sleep(4.0)  # the boosted TIMESYNC stream runs through MAVProxy
-                    st = fc.timesync.stats
-                    answers = st.accepted + st.high_rtt
-                    assert answers >= 100  # PX4's requests and our answers both cross MAVProxy
-                    assert fc.timesync.converged == (st.accepted >= CONVERGENCE_WINDOW)
-                    rtt_s = link.clock_map.estimate().rtt_median_s  # the same path, our requests
-                    if rtt_s >= 1.5 * PX4_MAX_RTT_SAMPLE_S:
-                        assert st.high_rtt > st.accepted  # PX4 refuses most of them too
-                    for _ in range(3):  # judged on a batch during which PX4's state did not change
-                        converged = fc.timesync.converged
-                        fc.sink.samples.clear()
-                        for _ in range(10):
-                            usec = int((link.now() - 0.1) * 1e6)  # our clock, as the publisher sends
-                            assert link.send(link.mav.vision_position_estimate_encode(usec, 2.5, 2.5, -1.2, 0, 0, 0))
-                            await asyncio.sleep(0.03)
-                        await asyncio.sleep(0.3)
-                        if fc.timesync.converged == converged:
-                            break
-                    s = fc.sink.summary()
-                    assert s["count"] == 10
-                    if converged:
-                        assert s["stamped_fraction"] == 1.0
-                        assert s["latency_mean_s"] == pytest.approx(0.1, abs=0.03)
-                    else:  # PX4 stamps on arrival: the estimate's age is lost
-                        assert s["stamped_fraction"] == 0.0
-            finally:
-                await stop_mavproxy(proc)
+        async with _through_mavproxy(tmp_path) as (fc, link):
+            await asyncio.sleep(4.0)  # the boosted TIMESYNC stream runs through MAVProxy
+            st = fc.timesync.stats
+            answers = st.accepted + st.high_rtt
+            assert answers >= 100  # PX4's requests and our answers both cross MAVProxy
+            assert fc.timesync.converged == (st.accepted >= CONVERGENCE_WINDOW)
+            rtt_s = link.clock_map.estimate().rtt_median_s  # the same path, our requests
+            if rtt_s >= 1.5 * PX4_MAX_RTT_SAMPLE_S:
+                assert st.high_rtt > st.accepted  # PX4 refuses most of them too
+            for _ in range(3):  # judged on a batch during which PX4's state did not change
+                converged = fc.timesync.converged
+                fc.sink.samples.clear()
+                for _ in range(10):
+                    usec = int((link.now() - 0.1) * 1e6)  # our clock, as the publisher sends
+                    assert link.send(link.mav.vision_position_estimate_encode(usec, 2.5, 2.5, -1.2, 0, 0, 0))
+                    await asyncio.sleep(0.03)
+                await asyncio.sleep(0.3)
+                if fc.timesync.converged == converged:
+                    break
+            s = fc.sink.summary()
+            assert s["count"] == 10
+            if converged:
+                assert s["stamped_fraction"] == 1.0
+                assert s["latency_mean_s"] == pytest.approx(0.1, abs=0.03)
+            else:  # PX4 stamps on arrival: the estimate's age is lost
+                assert s["stamped_fraction"] == 0.0
 
     run(scenario(), 45)
 
 
 def test_companion_flies_a_plan_through_mavproxy(tmp_path: Path) -> None:
     async def scenario() -> None:
-        async with MockFlightController(MockFcConfig()) as fc:
-            out_port = free_udp_port()
-            proc = await start_mavproxy(str(MAVPROXY), fc.port, out_port, tmp_path)
-            try:
-                async with FlightControllerLink(LinkConfig(f"udpin://127.0.0.1:{out_port}")) as link:
-                    await link.wait_connected(20.0)
-                    phase = await link.recv("ROTORLOC_ROTOR_PHASE", 3.0)  # unknown to MAVProxy, forwarded
-                    assert phase.valid == 0b1111
-                    ack = await PlanClient(link, ack_timeout_s=1.0).fly(slow_sine(), plan_id=3)
-                    assert ack.accepted, ack
-                    assert fc.contract.active_plan_id == 3
-                    # The FC saw the companion's own ids through the router.
-                    assert fc.contract.owner == (link.config.system_id, link.config.component_id)
-                    assert link.stats.bad_frames == 0 and fc.stats.bad_frames == 0
-            finally:
-                await stop_mavproxy(proc)
+        async with _through_mavproxy(tmp_path) as (fc, link):
+            phase = await link.recv("ROTORLOC_ROTOR_PHASE", 3.0)  # unknown to MAVProxy, forwarded
+            assert phase.valid == 0b1111
+            ack = await PlanClient(link, ack_timeout_s=1.0).fly(slow_sine(), plan_id=3)
+            assert ack.accepted, ack
+            assert fc.contract.active_plan_id == 3
+            # The FC saw the companion's own ids through the router.
+            assert fc.contract.owner == (link.config.system_id, link.config.component_id)
+            assert link.stats.bad_frames == 0 and fc.stats.bad_frames == 0
 
     run(scenario(), 45)
