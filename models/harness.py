@@ -234,6 +234,12 @@ def evaluate(
     )
 
 
+def _cm_with_interval(row: dict, key: str) -> str:
+    """`row[key + "_m"]` in cm, with the interval `row[key + "_ci_m"]` where the row has one."""
+    ci = row.get(f"{key}_ci_m")
+    return f"{100 * row[f'{key}_m']:.2f}" + ("" if ci is None else f" [{100 * ci[0]:.2f}, {100 * ci[1]:.2f}]")
+
+
 def write_table(reports: list[EvalReport], out_dir: str | Path, name: str = "results") -> tuple[Path, Path]:
     """`<name>.json` (all metrics) and `<name>.md` (a Markdown table) in out_dir."""
     out = Path(out_dir)
@@ -248,8 +254,11 @@ def write_table(reports: list[EvalReport], out_dir: str | Path, name: str = "res
     for r in rows:
         lines.append(
             f"| {r['estimator']} | {r['modulation']} | {r['config']['sensor_snr_db']} | "
-            f"{100 * r['rms_single_m']:.2f} | {r['rms_single_rel']:.4f} | {100 * r['rms_aggregated_m']:.2f} | "
-            f"{r['rms_aggregated_rel']:.4f} | {100 * r['failure_rate']:.1f} % |"
+            f"{_cm_with_interval(r, 'rms_single')} | {r['rms_single_rel']:.4f} | "
+            f"{_cm_with_interval(r, 'rms_aggregated')} | {r['rms_aggregated_rel']:.4f} | "
+            f"{100 * r['failure_rate']:.1f} % |"
         )
+    if any("rms_single_ci_m" in r for r in rows):
+        lines += ["", "[brackets]: 95 % interval, bootstrap over the test positions (models.neural.intervals)."]
     (out / f"{name}.md").write_text("\n".join(lines) + "\n")
     return out / f"{name}.json", out / f"{name}.md"

@@ -9,7 +9,7 @@ import matplotlib
 import numpy as np
 import pytest
 from rotorloc.models.harness import EvalReport
-from rotorloc.models.neural.intervals import rms_interval, rms_ratio_interval
+from rotorloc.models.neural.intervals import efficiency_interval, rms_interval, rms_ratio_interval
 from rotorloc.models.neural.report import sweep_axis
 from rotorloc.sim.limits import PhysicalLimits
 from rotorloc.sim.modulation_plot import _draw_limits, accel_limit, rate_limits
@@ -47,6 +47,21 @@ def test_the_paired_ratio_interval_tells_apart_what_separate_intervals_cannot():
     assert rms_ratio_interval(a, a) == pytest.approx((1.0, 1.0))
     with pytest.raises(ValueError, match="same test positions"):
         rms_ratio_interval(a, _report(0.1, 2))
+
+
+def test_the_efficiency_interval_pairs_each_window_with_its_own_bound():
+    rep = _report(0.1, 3)
+    err = rep.errors_m()
+    rep.ok[0, :3] = False  # refused windows are out of both the error and the bound
+    # a bound exactly half of every window's error: efficiency 2 on every resample
+    assert efficiency_interval(rep, np.where(rep.ok, err / 2, 99.0)) == pytest.approx((2.0, 2.0), rel=1e-9)
+    agg_err = np.linalg.norm(rep.aggregated_m - rep.positions_m, axis=-1)
+    assert efficiency_interval(rep, agg_err / 4, aggregated=True) == pytest.approx((4.0, 4.0), rel=1e-9)
+    # one bound for all windows: the interval is the RMS interval over that bound
+    lo, hi = efficiency_interval(rep, np.full(err.shape, 0.05))
+    assert (lo, hi) == pytest.approx(tuple(v / 0.05 for v in rms_interval(rep)), rel=1e-9)
+    with pytest.raises(ValueError, match=r"bound has shape \(24,\)"):
+        efficiency_interval(rep, agg_err)
 
 
 def test_numeric_sweeps_sit_on_a_real_axis_with_infinity_one_step_past_the_end():

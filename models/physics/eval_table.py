@@ -3,8 +3,12 @@
 Each row is one `models.harness.evaluate` run (single windows and the geometric median
 over the azimuths of a position) plus, at finite SNR, the Cramér–Rao bound on the same
 windows (`crb.bound_map`: √mean tr F⁻¹ per window and √mean tr (Σ_j F_j)⁻¹ per position)
-and the efficiency RMS / bound. Written as `<name>.json`, the harness's `<name>.md`, and
-`<name>_full.md` with the scene, bound and speed columns.
+and the efficiency RMS / bound. Every RMS and efficiency carries its 95 % interval: the
+percentile bootstrap over the test positions, each resampled with all its windows (one
+position's windows share its error, so they are not independent draws), 2,000 draws from a
+fixed seed (`models.neural.intervals`); efficiency intervals resample error and bound
+together. Written as `<name>.json`, the harness's `<name>.md`, and `<name>_full.md` with the
+scene, bound and speed columns.
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ import numpy as np
 import torch
 from rotorloc.models.estimators import build_estimator
 from rotorloc.models.harness import EvalConfig, EvalReport, evaluate, spread_test_positions, write_table
+from rotorloc.models.neural.intervals import efficiency_interval, rms_interval
 from rotorloc.models.physics.crb import bound_map
 from rotorloc.sim.config import load_scene
 from rotorloc.sim.dataset import modulation_phases
@@ -58,9 +63,18 @@ def parse_options(items: list[str]) -> dict[str, dict]:
     return out
 
 
+def _interval_columns(report: EvalReport) -> dict:
+    """The 95 % bootstrap intervals of the report's RMS errors, metres."""
+    return {
+        "rms_single_ci_m": list(rms_interval(report)),
+        "rms_aggregated_ci_m": list(rms_interval(report, aggregated=True)),
+    }
+
+
 def _bound_columns(report: EvalReport, scene, phases, snr_db: float) -> dict:
     """The bound on the report's windows: √mean tr F⁻¹ over the accepted windows (the ones
-    the RMS is over) and √mean tr (Σ_j F_j)⁻¹ over the positions with an aggregate."""
+    the RMS is over) and √mean tr (Σ_j F_j)⁻¹ over the positions with an aggregate; the
+    efficiencies RMS / bound with their paired intervals."""
     bm = bound_map(
         scene,
         None if phases is None else phases.to(torch.float64),
@@ -69,9 +83,18 @@ def _bound_columns(report: EvalReport, scene, phases, snr_db: float) -> dict:
         report.azimuths_rad,
     )
     ok, has = report.ok, report.ok.any(1)
+    crb_single = float(np.sqrt(np.mean(bm.rms_single_m[ok] ** 2))) if ok.any() else math.nan
+    crb_agg = float(np.sqrt(np.mean(bm.rms_aggregated_m[has] ** 2))) if has.any() else math.nan
+    m = report.metrics()
     return {
-        "crb_single_m": float(np.sqrt(np.mean(bm.rms_single_m[ok] ** 2))) if ok.any() else math.nan,
-        "crb_aggregated_m": float(np.sqrt(np.mean(bm.rms_aggregated_m[has] ** 2))) if has.any() else math.nan,
+        "crb_single_m": crb_single,
+        "crb_aggregated_m": crb_agg,
+        "efficiency_single": m["rms_single_m"] / crb_single,
+        "efficiency_aggregated": m["rms_aggregated_m"] / crb_agg,
+        "efficiency_single_ci": list(efficiency_interval(report, np.asarray(bm.rms_single_m))),
+        "efficiency_aggregated_ci": list(
+            efficiency_interval(report, np.asarray(bm.rms_aggregated_m), aggregated=True)
+        ),
     }
 
 
@@ -102,7 +125,6 @@ def run_table(spec: TableSpec) -> list[Path]:
     estimator's learned plan (every other estimator is then run on the same windows)."""
     options = parse_options(spec.options)
     reports: list[EvalReport] = []
-    bounds: dict[tuple, dict] = {}
     for scene_name in spec.scenes:
         scene = load_scene(scene_name)
         model_scene = scene if spec.model_scene is None else load_scene(spec.model_scene)
@@ -140,18 +162,9 @@ def run_table(spec: TableSpec) -> list[Path]:
                         phases = owner.commanded_phases(scene.period_samples).double()
                         window_phases = phases if offsets is None else phases[None] + offsets
                     rep.extra.update({"scene": scene_name, "model_scene": spec.model_scene or scene_name})
+                    rep.extra.update(_interval_columns(rep))
                     if spec.bound and math.isfinite(snr):
-                        key = (scene_name, mod, snr, est.name)
-                        bounds[key] = _bound_columns(rep, scene, window_phases, snr)
-                        b = bounds[key]
-                        m = rep.metrics()
-                        rep.extra.update(
-                            {
-                                **b,
-                                "efficiency_single": m["rms_single_m"] / b["crb_single_m"],
-                                "efficiency_aggregated": m["rms_aggregated_m"] / b["crb_aggregated_m"],
-                            }
-                        )
+                        rep.extra.update(_bound_columns(rep, scene, window_phases, snr))
                     reports.append(rep)
                     write_table(reports, spec.out, spec.name)
                     _write_full(reports, Path(spec.out) / f"{spec.name}_full.md", spec)
@@ -162,12 +175,16 @@ def run_table(spec: TableSpec) -> list[Path]:
     ]
 
 
-def _cm(v: float | None) -> str:
-    return "—" if v is None or not math.isfinite(v) else f"{100 * v:.3f}"
+def _cm(v: float | None, ci: list[float] | None = None) -> str:
+    if v is None or not math.isfinite(v):
+        return "—"
+    return f"{100 * v:.3f}" + ("" if ci is None else f" [{100 * ci[0]:.2f}, {100 * ci[1]:.2f}]")
 
 
-def _x(v: float | None) -> str:
-    return "—" if v is None or not math.isfinite(v) else f"{v:.2f}"
+def _x(v: float | None, ci: list[float] | None = None) -> str:
+    if v is None or not math.isfinite(v):
+        return "—"
+    return f"{v:.2f}" + ("" if ci is None else f" [{ci[0]:.2f}, {ci[1]:.2f}]")
 
 
 def _write_full(reports: list[EvalReport], path: Path, spec: TableSpec) -> None:
@@ -193,7 +210,9 @@ def _write_full(reports: list[EvalReport], path: Path, spec: TableSpec) -> None:
         f"azimuths, phase SNR "
         f"{spec.phase_snr_db} dB, noise seed {spec.seed}. RMS single: the accepted windows; RMS all: "
         "every window, refused ones included; bound and efficiency over the accepted windows; "
-        "aggregated: geometric median over the azimuths of a position.",
+        "aggregated: geometric median over the azimuths of a position. [brackets]: 95 % interval, "
+        "percentile bootstrap over the positions (each with all its windows; error and bound "
+        "resampled together for the efficiency), 2,000 draws, seed 0.",
         "",
         head,
         "|" + "---|" * 14,
@@ -206,13 +225,13 @@ def _write_full(reports: list[EvalReport], path: Path, spec: TableSpec) -> None:
             r.estimator,
             r.modulation,
             r.config["sensor_snr_db"],
-            _cm(m["rms_single_m"]),
+            _cm(m["rms_single_m"], e.get("rms_single_ci_m")),
             _cm(m["rms_single_all_m"]),
             _cm(e.get("crb_single_m")),
-            _x(e.get("efficiency_single")),
-            _cm(m["rms_aggregated_m"]),
+            _x(e.get("efficiency_single"), e.get("efficiency_single_ci")),
+            _cm(m["rms_aggregated_m"], e.get("rms_aggregated_ci_m")),
             _cm(e.get("crb_aggregated_m")),
-            _x(e.get("efficiency_aggregated")),
+            _x(e.get("efficiency_aggregated"), e.get("efficiency_aggregated_ci")),
             f"{100 * m['failure_rate']:.1f} %",
             f"{1000 * m['seconds_per_window']:.0f}",
         ]
