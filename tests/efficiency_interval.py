@@ -6,9 +6,10 @@ independent windows the statistic
 
     T = (1/2N) Σ_i e_iᵀ F_i e_i  ~  κ² χ²_{2N} / 2N.
 
-The project states κ ∈ [0.88, 1.08] for every modulation from 30 to 60 dB (`reports/ISSUE5.md`,
-"The estimator: efficiency against the bound", issue 5's table: "every row is 0.88–1.08"), and
-0.92–1.07 at 20 dB on the seed-0 windows. A test of N windows accepts T in
+The project states κ ∈ [0.88, 1.08] for every modulation from 30 to 60 dB: the range of the
+30–60 dB rows of `reports/eval/efficiency/*/efficiency.json` (192 windows each; summarized in
+`benchmarks/HISTORY.md`, "every row is 0.88–1.08"; `tests/test_reports.py` holds the constant
+to those files), and 0.92–1.07 at 20 dB. A test of N windows accepts T in
 
     [0.88² χ²_{2N}(0.005) / 2N,  1.08² χ²_{2N}(0.995) / 2N]
 
@@ -21,7 +22,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.stats import chi2
 
-STATED_RMS_OVER_CRB = (0.88, 1.08)  # reports/ISSUE5.md, ML at 30–60 dB, all six modulations
+STATED_RMS_OVER_CRB = (0.88, 1.08)  # reports/eval/efficiency/*: ML at 30–60 dB, all six modulations
+STATED_SNRS_DB = (30.0, 40.0, 60.0)
 CONFIDENCE = 0.99
 
 

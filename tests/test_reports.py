@@ -72,3 +72,20 @@ def test_the_package_ships_one_checkpoint_per_model():
         "models/data/neural_small_posthoc/checkpoint.safetensors",  # the neural localizer's default
         "models/physics/demod_net/model.safetensors",  # demod-net's
     ]
+
+
+def test_the_efficiency_the_tests_hold_is_the_range_the_reports_state():
+    """`tests/efficiency_interval.py`'s stated κ range is the 30–60 dB rows of the efficiency
+    reports (ML over the bound, every modulation), rounded as the reports print it."""
+    import json
+
+    from efficiency_interval import STATED_RMS_OVER_CRB, STATED_SNRS_DB
+
+    rows = [
+        row["grid"]["efficiency"]
+        for path in sorted((ROOT / "reports" / "eval" / "efficiency").glob("*/efficiency.json"))
+        for row in json.loads(path.read_text())["rows"]
+        if row["snr_db"] in STATED_SNRS_DB
+    ]
+    assert len(rows) == 6 * len(STATED_SNRS_DB)  # six modulations
+    assert (round(min(rows), 2), round(max(rows), 2)) == STATED_RMS_OVER_CRB
