@@ -236,8 +236,10 @@ def evaluate(
 
 def _cm_with_interval(row: dict, key: str) -> str:
     """`row[key + "_m"]` in cm, with the interval `row[key + "_ci_m"]` where the row has one."""
-    ci = row.get(f"{key}_ci_m")
-    return f"{100 * row[f'{key}_m']:.2f}" + ("" if ci is None else f" [{100 * ci[0]:.2f}, {100 * ci[1]:.2f}]")
+    value, ci = row[f"{key}_m"], row.get(f"{key}_ci_m")
+    if ci is None or not math.isfinite(value):  # no interval where every window was refused
+        return f"{100 * value:.2f}"
+    return f"{100 * value:.2f} [{100 * ci[0]:.2f}, {100 * ci[1]:.2f}]"
 
 
 def write_table(reports: list[EvalReport], out_dir: str | Path, name: str = "results") -> tuple[Path, Path]:
