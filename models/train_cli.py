@@ -107,6 +107,12 @@ def report_command(args: argparse.Namespace) -> int:
     from rotorloc.models.neural.report import write_report
 
     posthoc = Path(args.posthoc) if args.posthoc else None
+    if args.robustness_only:
+        from rotorloc.models.neural.report import write_robustness
+
+        sweep = (args.sweep_positions, args.sweep_azimuths)
+        print_outputs(write_robustness(Path(args.run), Path(args.out), posthoc, *sweep))
+        return 0
     print_outputs(
         write_report(
             Path(args.run),
@@ -183,6 +189,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     rp.add_argument("--azimuths", type=int, default=64, help="azimuths per position")
     rp.add_argument("--sweep-positions", type=int, default=8)
     rp.add_argument("--sweep-azimuths", type=int, default=16)
+    rp.add_argument(
+        "--robustness-only",
+        action="store_true",
+        help="only the robustness sweep (of --posthoc if given, with its own plan, else of --run); "
+        "main.* are left as they are",
+    )
     rp.set_defaults(handler=report_command)
     cp = subparsers.add_parser(
         "train-compare", help="neural localizers of different modulations on the same test windows (Fig. 6)"

@@ -144,9 +144,34 @@ def test_shipped_small_checkpoint_localizes_unseen_positions():
     assert est.random_offsets  # trained, and here tested, with the rotors' constants unaligned
     report, offsets = evaluate_neural(est, scene, cfg, test_positions(scene, cfg))  # test split only
     assert offsets is not None and offsets.std() > 1.0  # common constants all round the circle
-    # Test positions only; the grid-centre answer scores ≈ 1.27 m RMS.
+    # A smoke check on 24 windows (the grid-centre answer scores ≈ 1.27 m RMS); the stated
+    # numbers are held by test_shipped_checkpoint_scores_its_reports_numbers below.
     assert report.metrics()["rms_single_m"] < 0.5
     assert math.isfinite(report.metrics()["rms_aggregated_m"])
+
+
+@pytest.mark.slow
+def test_shipped_checkpoint_scores_its_reports_numbers():
+    """The shipped model at the numbers `reports/neural/small/report/main.json` states for it
+    (post-hoc row: 32.6 cm single, 13.7 cm aggregated), on the same 24 test positions × 32
+    azimuths, rotor constants and noise draws: no sampling margin, 2 % for float32 arithmetic
+    on another machine. Its errors 0.1 m worse per axis fail it."""
+    import numpy as np
+    from rotorloc.models.harness import EvalConfig
+    from rotorloc.models.neural.report import evaluate_neural, test_positions
+    from rotorloc.sim.scene import Scene
+
+    report_dir = Path(__file__).resolve().parents[1] / "reports" / "neural" / "small" / "report"
+    (stated,) = [r for r in json.loads((report_dir / "main.json").read_text()) if "post-hoc" in r["estimator"]]
+    cfg = EvalConfig(n_azimuths=stated["config"]["n_azimuths"], max_positions=stated["config"]["max_positions"])
+    scene = Scene()
+    report, _ = evaluate_neural(NeuralEstimator.load(), scene, cfg, test_positions(scene, cfg))
+    got = report.metrics()
+    for key in ("rms_single_m", "rms_aggregated_m"):
+        assert got[key] == pytest.approx(stated[key], rel=0.02), key
+    worse = report.estimates_m + 0.1 * np.random.default_rng(0).standard_normal(report.estimates_m.shape)
+    rms_worse = float(np.sqrt(np.mean(np.sum((worse - report.positions_m[:, None]) ** 2, -1))))
+    assert rms_worse > (1 + 0.02) * stated["rms_single_m"]
 
 
 def test_init_from_starts_with_that_runs_network_and_plan(run_dir):
@@ -216,3 +241,35 @@ def test_noisy_checkpoint_flies_the_posthoc_plan_and_localizes_at_20_db():
     centre = np.broadcast_to(np.mean(np.array(scene.room.vertices_m), 0), report.estimates_m.shape)
     for wrong in (worse, centre):
         assert rms(wrong) > (1 + 0.02) * stated["rms_single_m"]
+
+
+@pytest.mark.slow  # 27 settings, each its own scene: ≈ 30 s unloaded, 115 s at load 15
+def test_the_robustness_sweep_alone_gives_each_setting_its_interval_and_the_centre(run_dir, tmp_path):
+    """`rotorloc train-report --robustness-only`: robustness.{json,md,png} and their entries in
+    report.json, nothing of the main table; every row with its bootstrap interval, and the RMS
+    of answering the grid's centre beside it."""
+    import numpy as np
+    from rotorloc.companion.cli import main
+    from rotorloc.models.harness import EvalConfig
+    from rotorloc.models.neural.report import test_positions
+    from rotorloc.sim.scene import Scene
+
+    (tmp_path / "report.json").write_text(json.dumps({"run": "kept", "main": {"a": 1}}))
+    args = ["train-report", "--run", str(run_dir), "--out", str(tmp_path), "--robustness-only"]
+    assert main([*args, "--sweep-positions", "2", "--sweep-azimuths", "2"]) == 0
+    assert not (tmp_path / "main.json").exists() and (tmp_path / "robustness.png").stat().st_size > 0
+    meta = json.loads((tmp_path / "report.json").read_text())
+    assert meta["main"] == {"a": 1} and meta["sweep_positions"] == 2 and "robustness_skipped" in meta
+    rows = json.loads((tmp_path / "robustness.json").read_text())
+    assert {r["sweep"] for r in rows} >= {"area", "sensor_snr_db", "phase_snr_db"}
+    for r in rows:
+        lo, hi = r["rms_single_ci_m"]
+        assert lo <= r["rms_single_m"] <= hi and r["centre_guess_rms_m"] > 0
+    ref = next(r for r in rows if r["sweep"] == "area" and r["setting"] == "reference")
+    lo, hi = ref["rms_single_ci_m"]
+    table = (tmp_path / "robustness.md").read_text()
+    assert f"{100 * ref['rms_single_m']:.1f} [{100 * lo:.1f}, {100 * hi:.1f}]" in table
+    # the centre of the reference grid is the room's, (2.5, 2.5) m
+    positions = test_positions(Scene(), EvalConfig(max_positions=2))
+    centre_rms = float(np.sqrt(np.mean(np.sum((positions - 2.5) ** 2, -1))))
+    assert ref["centre_guess_rms_m"] == pytest.approx(centre_rms, rel=1e-9)

@@ -99,7 +99,7 @@ def test_phase_noise_snr_is_exact_over_the_window() -> None:
 def test_phase_noise_ignores_the_rotors_constant_offsets() -> None:
     """The `offset` preset is slow_sine plus r·90° per rotor: the same modulation, so the same
     noise at the same SNR (measured against mean(φ²), the constants made it 21.7 dB louder on
-    the shipped learned plan and every finite point of its robustness sweep ≈ 2 m)."""
+    the shipped learned plan: `reports/neural/small/README.md`, "Robustness")."""
     sine = preset("slow_sine").phase_samples(1024)
     shifted = preset("offset").phase_samples(1024)
     assert float((shifted - sine).std(-1).max()) < 1e-12 and float((shifted - sine).abs().max()) > 4.0

@@ -123,6 +123,9 @@ def _eval(est: NeuralEstimator, scene_name: str, cfg: EvalConfig, spread_rad: fl
     scene = load_scene(scene_name)
     report, _ = evaluate_neural(est, scene, cfg, test_positions(scene, cfg), spread_rad)
     report.extra["scene"] = scene_name
+    # what answering the middle of the allowed grid for every window would score
+    centre = grid_positions(scene, cfg.n_side, cfg.margin_m).mean(0)
+    report.extra["centre_guess_rms_m"] = float(np.sqrt(np.mean(np.sum((report.positions_m - centre) ** 2, -1))))
     return report
 
 
@@ -194,23 +197,30 @@ def robustness(est: NeuralEstimator, cfg: EvalConfig, out: Path) -> dict[str, li
     for ax in axes.flat[len(settings) :]:
         ax.set_visible(False)
     for ax, (sweep, items) in zip(axes.flat, settings.items(), strict=False):
-        labels, single, agg = [], [], []
+        labels, single, agg, centre = [], [], [], []
         for label, scene, c, spread in items:
             try:
                 rep = _eval(est, scene, c, spread)
             except ValueError as exc:
                 skipped.setdefault(sweep, []).append(f"{label}: {exc}")
-                single.append(math.nan)
-                agg.append(math.nan)
+                single.append([math.nan] * 3)
+                agg.append([math.nan] * 3)
+                centre.append(math.nan)
             else:
                 rep.extra["sweep"], rep.extra["setting"] = sweep, label
+                rep.extra["rms_single_ci_m"] = list(rms_interval(rep))
+                rep.extra["rms_aggregated_ci_m"] = list(rms_interval(rep, aggregated=True))
                 rows.append(rep)
-                single.append(rep.metrics()["rms_single_m"])
-                agg.append(rep.metrics()["rms_aggregated_m"])
+                m = rep.metrics()
+                single.append([m["rms_single_m"], *rep.extra["rms_single_ci_m"]])
+                agg.append([m["rms_aggregated_m"], *rep.extra["rms_aggregated_ci_m"]])
+                centre.append(rep.extra["centre_guess_rms_m"])
             labels.append(label)
         xs, ticks = sweep_axis(labels) if sweep not in SCENE_SWEEPS else (labels, None)
-        ax.plot(xs, 100 * np.array(single), "o-", label="single window")
-        ax.plot(xs, 100 * np.array(agg), "s-", label="aggregated")
+        for values, marker, label in ((single, "o-", "single window"), (agg, "s-", "aggregated")):
+            v = 100 * np.array(values)  # (n, 3): RMS, interval low, high
+            ax.errorbar(xs, v[:, 0], yerr=[v[:, 0] - v[:, 1], v[:, 2] - v[:, 0]], fmt=marker, capsize=3, label=label)
+        ax.plot(xs, 100 * np.array(centre), "k:", label="answering the grid's centre")
         if ticks is not None:
             ax.set_xticks(xs, ticks)
         ax.set_title(sweep, fontsize=9)
@@ -219,21 +229,50 @@ def robustness(est: NeuralEstimator, cfg: EvalConfig, out: Path) -> dict[str, li
         ax.legend(fontsize=7)
     write_table(rows, out, "robustness")
     lines = [
-        "| sweep | setting | RMS single (cm) | RMS aggregated (cm) | RMS single (rel) |",
-        "|---|---|---|---|---|",
+        f"{cfg.max_positions} test positions × {cfg.n_azimuths} azimuths per setting; [brackets]: 95 % "
+        "interval, bootstrap over the positions (`models.neural.intervals`); centre: the RMS of "
+        "answering the middle of the allowed grid for every window.",
+        "",
+        "| sweep | setting | RMS single (cm) | RMS aggregated (cm) | RMS single (rel) | centre (cm) |",
+        "|---|---|---|---|---|---|",
     ]
     for r in rows:
-        m = r.metrics()
+        m, (s_lo, s_hi), (a_lo, a_hi) = r.metrics(), r.extra["rms_single_ci_m"], r.extra["rms_aggregated_ci_m"]
         lines.append(
             f"| {r.extra['sweep']} | {r.extra['setting']} | {100 * m['rms_single_m']:.1f} "
-            f"| {100 * m['rms_aggregated_m']:.1f} | {m['rms_single_rel']:.3f} |"
+            f"[{100 * s_lo:.1f}, {100 * s_hi:.1f}] | {100 * m['rms_aggregated_m']:.1f} "
+            f"[{100 * a_lo:.1f}, {100 * a_hi:.1f}] | {m['rms_single_rel']:.3f} "
+            f"| {100 * r.extra['centre_guess_rms_m']:.1f} |"
         )
-    lines += [f"| {k} | skipped: {v} | | | |" for k, vs in skipped.items() for v in vs]
+    lines += [f"| {k} | skipped: {v} | | | | |" for k, vs in skipped.items() for v in vs]
     (out / "robustness.md").write_text("\n".join(lines) + "\n")
     fig.tight_layout()
     fig.savefig(out / "robustness.png", dpi=110)
     plt.close(fig)
     return skipped
+
+
+def write_robustness(
+    run: Path, out: Path, posthoc: Path | None = None, sweep_positions: int = 8, sweep_azimuths: int = 16
+) -> list[Path]:
+    """Only the robustness sweep of `write_report` (of `posthoc` if given, with its own plan,
+    else of `run`): `robustness.{json,md,png}`, and its entries in an existing `report.json`."""
+    out.mkdir(parents=True, exist_ok=True)
+    if posthoc is not None:
+        est = NeuralEstimator.load(posthoc, name="neural-small (post-hoc aggregation)")
+    else:
+        est = NeuralEstimator.load(run, name="neural-small (trained through aggregation)")
+    skipped = robustness(est, EvalConfig(n_azimuths=sweep_azimuths, max_positions=sweep_positions), out)
+    meta_path = out / "report.json"
+    meta = json.loads(meta_path.read_text()) if meta_path.exists() else {"run": str(run)}
+    meta.update(
+        posthoc=str(posthoc) if posthoc else None,
+        sweep_positions=sweep_positions,
+        sweep_azimuths=sweep_azimuths,
+        robustness_skipped=skipped,
+    )
+    meta_path.write_text(json.dumps(meta, indent=1, default=float))
+    return [out / "robustness.json", out / "robustness.md", out / "robustness.png", meta_path]
 
 
 def write_report(

@@ -1,13 +1,16 @@
-"""Why the robustness figure of `models/data/neural_small` showed ≈ 2 m at every finite phase SNR.
+"""Why the robustness figure of the shipped model (`models/data/neural_small_posthoc`, the
+model `rotorloc train-report` sweeps) showed ≈ 2 m at every finite phase SNR.
 
     .venv/bin/python reports/neural/phase_snr_probe.py
 
-48 random windows (not the report's test split), the shipped `neural_small` (noiseless-trained),
+48 random windows (not the report's test split), the shipped model (noiseless-trained),
 no sensor noise. Prints: the learned plan's power with and without its rotors' constants (the old
 phase-SNR definition measured the noise against mean(φ²), constants included); the RMS error at
 phase SNRs under the current definition (modulation about each rotor's mean,
 `sim.phase_loop.realize_phase`) and under the old one (emulated by lowering the SNR by that ratio);
-and the largest standardized phase-branch feature (the standardizer's floor caps it at 2/0.01).
+the largest standardized phase-branch feature (the standardizer's floor caps it at 2/0.01); and
+which input the noise breaks: the noisy sound with the noiseless phases shown to the network,
+and the noiseless sound with the noisy phases shown.
 """
 
 from __future__ import annotations
@@ -18,7 +21,7 @@ import torch
 from rotorloc.models.neural.data import simulate_offset_windows
 from rotorloc.models.neural.estimator import NeuralEstimator
 from rotorloc.models.neural.report import test_offsets
-from rotorloc.models.neural.shipped import DATA_DIR
+from rotorloc.models.neural.shipped import SHIPPED_DIR
 from rotorloc.sim.scene import Scene
 
 N_WINDOWS = 48
@@ -26,7 +29,7 @@ SNRS_DB = (math.inf, 35.0, 25.0, 15.0, 5.0)
 
 
 def main() -> None:
-    est = NeuralEstimator.load(DATA_DIR / "neural_small")
+    est = NeuralEstimator.load(SHIPPED_DIR)
     scene = Scene()
     st = scene.tensors(torch.float32)
     gen = torch.Generator().manual_seed(1)
@@ -40,16 +43,27 @@ def main() -> None:
     print(f"old definition: {shift_db:.1f} dB more noise than the modulation's SNR")
     seen: dict[str, torch.Tensor] = {}
     est.localizer.phase_branch.standardize.register_forward_hook(lambda m, i, o: seen.__setitem__("x", o))
-    print("| phase SNR (dB) | RMS (m), modulation SNR | RMS (m), old definition | max standardized phase feature |")
-    print("|---|---|---|---|")
+
+    def rms(sig: torch.Tensor, ph: torch.Tensor) -> float:
+        est_m = est.estimate(sig, ph, az).position_m
+        return float(((est_m - pos) ** 2).sum(1).mean().sqrt())
+
+    clean_sig, clean_ph = simulate_offset_windows(st, pos, az, cmd, offsets, math.inf, math.inf)
+    print(
+        "| phase SNR (dB) | RMS (m), modulation SNR | RMS (m), old definition | max standardized phase feature "
+        "| RMS (m), noisy sound, noiseless phases shown | RMS (m), noiseless sound, noisy phases shown |"
+    )
+    print("|---|---|---|---|---|---|")
     for snr in SNRS_DB:
-        row = []
-        for level in (snr, snr - shift_db):  # the old definition: that much more noise
-            noise = torch.Generator().manual_seed(2)
-            sig, ph = simulate_offset_windows(st, pos, az, cmd, offsets, math.inf, level, noise)
-            est_m = est.estimate(sig, ph, az).position_m
-            row.append(float(((est_m - pos) ** 2).sum(1).mean().sqrt()))
-        print(f"| {snr:g} | {row[0]:.2f} | {row[1]:.2f} | {float(seen['x'].abs().max()):.0f} |")
+        noise = torch.Generator().manual_seed(2)
+        sig, ph = simulate_offset_windows(st, pos, az, cmd, offsets, math.inf, snr, noise)
+        now = rms(sig, ph)
+        feature = float(seen["x"].abs().max())
+        # which input the noise breaks: the sound it shapes, or the phases the network is shown
+        sound_only, phases_only = rms(sig, clean_ph), rms(clean_sig, ph)
+        noise = torch.Generator().manual_seed(2)
+        old = rms(*simulate_offset_windows(st, pos, az, cmd, offsets, math.inf, snr - shift_db, noise))
+        print(f"| {snr:g} | {now:.2f} | {old:.2f} | {feature:.0f} | {sound_only:.2f} | {phases_only:.2f} |")
 
 
 if __name__ == "__main__":
