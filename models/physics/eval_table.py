@@ -92,9 +92,7 @@ def _bound_columns(report: EvalReport, scene, phases, snr_db: float) -> dict:
         "efficiency_single": m["rms_single_m"] / crb_single,
         "efficiency_aggregated": m["rms_aggregated_m"] / crb_agg,
         "efficiency_single_ci": list(efficiency_interval(report, np.asarray(bm.rms_single_m))),
-        "efficiency_aggregated_ci": list(
-            efficiency_interval(report, np.asarray(bm.rms_aggregated_m), aggregated=True)
-        ),
+        "efficiency_aggregated_ci": list(efficiency_interval(report, np.asarray(bm.rms_aggregated_m), aggregated=True)),
     }
 
 
