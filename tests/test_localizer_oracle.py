@@ -23,6 +23,7 @@ from efficiency_interval import (
     mahalanobis_statistic,
 )
 from rotorloc.models.physics.ml_estimator import FitStatus, MaximumLikelihoodLocalizer
+from rotorloc.sim.room import Room
 from rotorloc.sim.scene import Scene
 
 SETUP = oracle.load_setup()
@@ -41,16 +42,20 @@ def unmodulated_fits():
     clean = oracle.steady_signals(SETUP, poses)  # (N, M, 1025)
     noisy = clean + np.stack([oracle.sensor_noise(c, SNR_DB, rng) for c in clean])
     fisher, _ = oracle.fisher_fd(SETUP, poses, SNR_DB, n_samples=clean.shape[-1])  # the window the fit sees
-    fit = MaximumLikelihoodLocalizer(Scene()).fit(
+    fit = _fit(Scene(), noisy, az)
+    return pos, fisher, fit, noisy, az
+
+
+def _fit(scene: Scene, noisy: np.ndarray, az: np.ndarray):
+    return MaximumLikelihoodLocalizer(scene).fit(
         torch.as_tensor(noisy, dtype=torch.float32),
-        torch.zeros(N_WINDOWS, len(SETUP.spin), oracle.SAMPLES_PER_REV * oracle.PERIOD_REVS),
+        torch.zeros(len(az), len(SETUP.spin), oracle.SAMPLES_PER_REV * oracle.PERIOD_REVS),
         torch.as_tensor(az, dtype=torch.float32),
     )
-    return pos, fisher, fit
 
 
 def test_ml_is_as_efficient_as_stated_on_oracle_windows(unmodulated_fits):
-    pos, fisher, fit = unmodulated_fits
+    pos, fisher, fit, _, _ = unmodulated_fits
     assert (fit.status == int(FitStatus.CONVERGED)).all(), fit.status
     err = fit.position_m.double().numpy() - pos
     lo, hi = mahalanobis_interval(N_WINDOWS)
@@ -63,11 +68,24 @@ def test_ml_is_as_efficient_as_stated_on_oracle_windows(unmodulated_fits):
     assert mahalanobis_statistic(err + bias_along_weakest(fisher, 1.5), fisher) > hi
 
 
+def test_ml_on_a_perturbed_forward_model_fails_the_efficiency_interval(unmodulated_fits):
+    """The same windows fitted with the walls' reflection 10 % off in the estimator's model
+    (γ 0.5 → 0.45): the statistic lands far above the interval (≈ 17 against 1.4 on all 192
+    windows, measured 2026-12-17), so the first 24 windows suffice."""
+    pos, fisher, _, noisy, az = unmodulated_fits
+    n = 24
+    ref = Scene()
+    wrong = Scene(room=Room.rectangle(*SETUP.room_m, 0.45, max_order=ref.room.max_order))
+    fit = _fit(wrong, noisy[:n], az[:n])
+    err = fit.position_m.double().numpy() - pos[:n]
+    assert mahalanobis_statistic(err, fisher[:n]) > mahalanobis_interval(n)[1]
+
+
 def test_ml_reports_the_oracles_bound_as_its_covariance(unmodulated_fits):
     """The fit's covariance (σ̂² read from the off-support bins times its model's inverse Fisher)
     is the oracle's F⁻¹ on average: its mean over the windows is 1 to within 3 standard errors
     of the windows' own scatter (σ̂² of one window scatters by ≈ 5 %)."""
-    _, fisher, fit = unmodulated_fits
+    _, fisher, fit, _, _ = unmodulated_fits
     ratio = np.sqrt(np.linalg.det(fit.covariance_m2.double().numpy()) * np.linalg.det(fisher))
     margin = 3 * ratio.std(ddof=1) / math.sqrt(len(ratio))
     assert abs(float(ratio.mean()) - 1) < margin, (ratio.mean(), margin)
