@@ -19,62 +19,37 @@ warns (fc_timesync.slow_path) when its own round trips exceed the gate.
 from __future__ import annotations
 
 import asyncio
-import os
-import shutil
-import signal
-import socket
-import sys
+import contextlib
+from collections.abc import AsyncIterator
 from pathlib import Path
 
 import pytest
 from _mavlink_harness import run
 from rotorloc.companion.mavlink.link import FlightControllerLink, LinkConfig
 from rotorloc.companion.mavlink.plan_client import PlanClient
+from rotorloc.sim.mock_fc.mavproxy import find_mavproxy, free_udp_port, start_mavproxy, stop_mavproxy
 from rotorloc.sim.mock_fc.server import MockFcConfig, MockFlightController
 from rotorloc.sim.presets import slow_sine
 
-MAVPROXY = shutil.which("mavproxy.py", path=f"{Path(sys.executable).parent}{os.pathsep}{os.environ.get('PATH', '')}")
+MAVPROXY = find_mavproxy()
 pytestmark = pytest.mark.skipif(
     MAVPROXY is None,
     reason="MAVProxy not installed (make setup installs it: pip install --no-deps mavproxy)",
 )
 
 
-def _free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-async def _stop(proc: asyncio.subprocess.Process) -> None:
-    # MAVProxy may ignore SIGTERM while its threads run (ECOSYSTEM.md): SIGKILL after 3 s.
-    if proc.returncode is not None:
-        return
-    os.killpg(proc.pid, signal.SIGTERM)
-    try:
-        await asyncio.wait_for(proc.wait(), 3.0)
-    except TimeoutError:
-        os.killpg(proc.pid, signal.SIGKILL)
-        await proc.wait()
-
-
-async def _start_mavproxy(fc_port: int, out_port: int, tmp_path: Path) -> asyncio.subprocess.Process:
-    return await asyncio.create_subprocess_exec(
-        str(MAVPROXY),
-        f"--master=udpout:127.0.0.1:{fc_port}",
-        f"--out=udpout:127.0.0.1:{out_port}",
-        "--daemon",
-        "--non-interactive",
-        "--mav20",
-        "--nowait",
-        "--default-modules=",
-        f"--state-basedir={tmp_path}",
-        f"--logfile={tmp_path / 'mav.tlog'}",
-        stdout=asyncio.subprocess.DEVNULL,
-        stderr=asyncio.subprocess.DEVNULL,
-        cwd=tmp_path,
-        start_new_session=True,
-    )
+@contextlib.asynccontextmanager
+async def _through_mavproxy(tmp_path: Path) -> AsyncIterator[tuple[MockFlightController, FlightControllerLink]]:
+    """A mock FC, MAVProxy routing it, and a connected companion link behind the router."""
+    async with MockFlightController(MockFcConfig()) as fc:
+        out_port = free_udp_port()
+        proc = await start_mavproxy(str(MAVPROXY), fc.port, out_port, tmp_path)
+        try:
+            async with FlightControllerLink(LinkConfig(f"udpin://127.0.0.1:{out_port}")) as link:
+                await link.wait_connected(20.0)
+                yield fc, link
+        finally:
+            await stop_mavproxy(proc)
 
 
 def test_vision_stamps_through_mavproxy_follow_px4s_timesync_round_trip_gate(tmp_path: Path) -> None:
@@ -82,75 +57,46 @@ def test_vision_stamps_through_mavproxy_follow_px4s_timesync_round_trip_gate(tmp
     from rotorloc.sim.mock_fc.timesync import CONVERGENCE_WINDOW
 
     async def scenario() -> None:
-        async with MockFlightController(MockFcConfig()) as fc:
-            out_port = _free_udp_port()
-            proc = await _start_mavproxy(fc.port, out_port, tmp_path)
-            try:
-                async with FlightControllerLink(LinkConfig(f"udpin://127.0.0.1:{out_port}")) as link:
-                    await link.wait_connected(20.0)
-                    await asyncio.sleep(4.0)  # the boosted TIMESYNC stream runs through MAVProxy
-                    st = fc.timesync.stats
-                    answers = st.accepted + st.high_rtt
-                    assert answers >= 100  # PX4's requests and our answers both cross MAVProxy
-                    assert fc.timesync.converged == (st.accepted >= CONVERGENCE_WINDOW)
-                    rtt_s = link.clock_map.estimate().rtt_median_s  # the same path, our requests
-                    if rtt_s >= 1.5 * PX4_MAX_RTT_SAMPLE_S:
-                        assert st.high_rtt > st.accepted  # PX4 refuses most of them too
-                    for _ in range(3):  # judged on a batch during which PX4's state did not change
-                        converged = fc.timesync.converged
-                        fc.sink.samples.clear()
-                        for _ in range(10):
-                            usec = int((link.now() - 0.1) * 1e6)  # our clock, as the publisher sends
-                            assert link.send(link.mav.vision_position_estimate_encode(usec, 2.5, 2.5, -1.2, 0, 0, 0))
-                            await asyncio.sleep(0.03)
-                        await asyncio.sleep(0.3)
-                        if fc.timesync.converged == converged:
-                            break
-                    s = fc.sink.summary()
-                    assert s["count"] == 10
-                    if converged:
-                        assert s["stamped_fraction"] == 1.0
-                        assert s["latency_mean_s"] == pytest.approx(0.1, abs=0.03)
-                    else:  # PX4 stamps on arrival: the estimate's age is lost
-                        assert s["stamped_fraction"] == 0.0
-            finally:
-                await _stop(proc)
+        async with _through_mavproxy(tmp_path) as (fc, link):
+            await asyncio.sleep(4.0)  # the boosted TIMESYNC stream runs through MAVProxy
+            st = fc.timesync.stats
+            answers = st.accepted + st.high_rtt
+            assert answers >= 100  # PX4's requests and our answers both cross MAVProxy
+            assert fc.timesync.converged == (st.accepted >= CONVERGENCE_WINDOW)
+            rtt_s = link.clock_map.estimate().rtt_median_s  # the same path, our requests
+            if rtt_s >= 1.5 * PX4_MAX_RTT_SAMPLE_S:
+                assert st.high_rtt > st.accepted  # PX4 refuses most of them too
+            for _ in range(3):  # judged on a batch during which PX4's state did not change
+                converged = fc.timesync.converged
+                fc.sink.samples.clear()
+                for _ in range(10):
+                    usec = int((link.now() - 0.1) * 1e6)  # our clock, as the publisher sends
+                    assert link.send(link.mav.vision_position_estimate_encode(usec, 2.5, 2.5, -1.2, 0, 0, 0))
+                    await asyncio.sleep(0.03)
+                await asyncio.sleep(0.3)
+                if fc.timesync.converged == converged:
+                    break
+            s = fc.sink.summary()
+            assert s["count"] == 10
+            if converged:
+                assert s["stamped_fraction"] == 1.0
+                assert s["latency_mean_s"] == pytest.approx(0.1, abs=0.03)
+            else:  # PX4 stamps on arrival: the estimate's age is lost
+                assert s["stamped_fraction"] == 0.0
 
     run(scenario(), 45)
 
 
 def test_companion_flies_a_plan_through_mavproxy(tmp_path: Path) -> None:
     async def scenario() -> None:
-        async with MockFlightController(MockFcConfig()) as fc:
-            out_port = _free_udp_port()
-            proc = await asyncio.create_subprocess_exec(
-                str(MAVPROXY),
-                f"--master=udpout:127.0.0.1:{fc.port}",
-                f"--out=udpout:127.0.0.1:{out_port}",
-                "--daemon",
-                "--non-interactive",
-                "--mav20",
-                "--nowait",
-                "--default-modules=",
-                f"--state-basedir={tmp_path}",
-                f"--logfile={tmp_path / 'mav.tlog'}",
-                stdout=asyncio.subprocess.DEVNULL,
-                stderr=asyncio.subprocess.DEVNULL,
-                cwd=tmp_path,
-                start_new_session=True,
-            )
-            try:
-                async with FlightControllerLink(LinkConfig(f"udpin://127.0.0.1:{out_port}")) as link:
-                    await link.wait_connected(20.0)
-                    phase = await link.recv("ROTORLOC_ROTOR_PHASE", 3.0)  # unknown to MAVProxy, forwarded
-                    assert phase.valid == 0b1111
-                    ack = await PlanClient(link, ack_timeout_s=1.0).fly(slow_sine(), plan_id=3)
-                    assert ack.accepted, ack
-                    assert fc.contract.active_plan_id == 3
-                    # The FC saw the companion's own ids through the router.
-                    assert fc.contract.owner == (link.config.system_id, link.config.component_id)
-                    assert link.stats.bad_frames == 0 and fc.stats.bad_frames == 0
-            finally:
-                await _stop(proc)
+        async with _through_mavproxy(tmp_path) as (fc, link):
+            phase = await link.recv("ROTORLOC_ROTOR_PHASE", 3.0)  # unknown to MAVProxy, forwarded
+            assert phase.valid == 0b1111
+            ack = await PlanClient(link, ack_timeout_s=1.0).fly(slow_sine(), plan_id=3)
+            assert ack.accepted, ack
+            assert fc.contract.active_plan_id == 3
+            # The FC saw the companion's own ids through the router.
+            assert fc.contract.owner == (link.config.system_id, link.config.component_id)
+            assert link.stats.bad_frames == 0 and fc.stats.bad_frames == 0
 
     run(scenario(), 45)
