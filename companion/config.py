@@ -72,7 +72,7 @@ class LocalizerConfig:
     single_window_sigma_m: float = 0.15  # floor of the per-window standard deviation
     max_yaw_rate_deg_s: float = 60.0  # windows turning faster than this are discarded
     alignment_tolerance_s: float = 0.002  # audio-to-telemetry alignment the windows accept
-    track_max_age_s: float = 1.5  # refine from the last estimate this recent (0: always search)
+    track_max_age_s: float = 1.5  # behind: refine from the last estimate this recent (0: always search)
 
 
 @dataclass

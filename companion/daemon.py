@@ -201,6 +201,8 @@ class Companion:
                             "estimates": s.estimates,
                             "published": s.published,
                             "tracked": s.tracked,
+                            "mode": self.localizer.mode.mode,  # companion.estimator_mode
+                            "modes": dict(s.modes),
                             "rejected": dict(s.rejected),
                             "audio_gaps": self.ring.stats.gaps,
                             "garbled": self.telem.stats.garbled,

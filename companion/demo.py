@@ -116,6 +116,8 @@ def summarize(world: SimWorld, comp: Companion, wall_s: float, audio_name: str) 
             "estimator_s_median": est[len(est) // 2] if est else math.nan,
             "windows": s.windows,
             "estimates_tracked": s.tracked,
+            "estimator_modes": dict(s.modes),  # estimates by mode (companion.estimator_mode)
+            "estimator_mode_switches": comp.localizer.mode.switches,
             "windows_rejected": dict(s.rejected),
             "audio_gaps": comp.ring.stats.gaps,
             "audio_alignment_us": round(comp.localizer.alignment_s * 1e6, 1),
@@ -221,7 +223,7 @@ async def _run_companion_process(world: SimWorld, opts: DemoOptions, block: int)
         save_with_truth(world, companion_rrd, Path(opts.rrd), recording_id, world_t0, world.clock.now())
     record_truth(world, opts.record, t0)
     summary = _sink_summary(world, time.monotonic() - t0, "jack-dummy+portaudio (companion process)")
-    summary.update({k: health.get(k) for k in ("windows", "estimates", "tracked", "rejected", "audio_gaps")})
+    summary.update({k: health.get(k) for k in ("windows", "estimates", "tracked", "modes", "rejected", "audio_gaps")})
     summary["companion_exit_code"] = proc.returncode
     return summary
 

@@ -92,10 +92,13 @@ def run_window(
 ) -> Result:
     """Estimate, then measure the alignment at the estimate (companion.alignment).
 
-    Tracking: with `start_m` (the last accepted position) an estimator that offers
-    `fit(..., initial_m=)` (the physics one) refines from there instead of searching its
-    coarse grid: 34–45 ms against 43–62 ms a window, same error (benchmarks/RESULTS.md,
-    "Companion daemon in the loop"); a fit that does not converge falls back to the full search."""
+    Tracking (companion.estimator_mode): with `start_m` (the last accepted position) an
+    estimator that offers `fit(..., initial_m=)` (the physics one) refines from there alone
+    instead of searching its coarse grid and restarting near walls: 34–45 ms against 43–62 ms
+    a window idle, 100–235 ms against 250–800 ms at load 5, same error (benchmarks/RESULTS.md,
+    "Companion daemon in the loop"). A tracking fit that does not converge or fails its χ²
+    test is not ok ("tracking lost"): the localizer searches the next window, this one is not
+    searched again (a worker behind the windows has no time for both)."""
     import torch
     from rotorloc.companion.alignment import measure_offset
     from rotorloc.models.harness import Estimate
@@ -104,13 +107,13 @@ def run_window(
     sig = torch.as_tensor(signals, dtype=torch.float32)[None]
     ph = torch.as_tensor(phases, dtype=torch.float32)[None]
     az = torch.tensor([azimuth_rad], dtype=torch.float32)
-    out = None
     if start_m is not None and hasattr(est, "fit"):
         with torch.no_grad():
             r = est.fit(sig, ph, az, initial_m=torch.as_tensor(start_m, dtype=torch.float64).reshape(1, 1, -1))
-        if int(r.status[0]) == int(FitStatus.CONVERGED):
-            out = Estimate(r.position_m, None, r.status == int(FitStatus.CONVERGED))  # (covariance not used here)
-    if out is None:
+        status = FitStatus(int(r.status[0]))
+        lost = "" if status == FitStatus.CONVERGED else f"tracking lost: {status.name.lower()}"
+        out = Estimate(r.position_m, None, r.status == int(FitStatus.CONVERGED), (lost,))  # (covariance unused)
+    else:
         out = est.estimate(sig, ph, az)
     pos = out.position_m[0].detach().double().numpy()
     delta = math.nan

@@ -5,7 +5,8 @@ lets the loop settle) becomes a window once its audio and telemetry have arrived
 each of which discards the window and counts why: audio held and gap-free, finite and not
 silent; TIMESYNC known; yaw known and not turning too fast; rotor telemetry following the
 plan (windows.window_phases). The estimator runs in a worker process (or thread:
-companion.estimator_worker) so the link and the commander are never blocked. A failing
+companion.estimator_worker) so the link and the commander are never blocked; when it falls
+behind the windows it tracks instead of searching (companion.estimator_mode). A failing
 estimator or NaN audio is a fault: the commander stops the modulation.
 """
 
@@ -23,6 +24,7 @@ import numpy as np
 from rotorloc.companion.aggregate import Aggregator, Fix
 from rotorloc.companion.commander import ModulationCommander
 from rotorloc.companion.config import CompanionConfig
+from rotorloc.companion.estimator_mode import SEARCH, TRACK, EstimatorMode
 from rotorloc.companion.publisher import Publisher, azimuth_from_yaw
 from rotorloc.companion.resample import kernel_half_width_s, resample_at
 from rotorloc.companion.ring import AudioRing
@@ -51,6 +53,7 @@ class LocalizerStats:
     estimates: int = 0
     published: int = 0
     tracked: int = 0  # estimates refined from the last one instead of a full search
+    modes: Counter = field(default_factory=Counter)  # estimates by mode (companion.estimator_mode)
     rejected: Counter = field(default_factory=Counter)
     # Recent values only (bounded: a long flight must not grow the daemon's memory).
     latency_s: deque[float] = field(default_factory=lambda: deque(maxlen=HISTORY))  # audio end → sent
@@ -82,6 +85,7 @@ class LocalizerTask:
         self.view = view
         self.aggregator = Aggregator(cfg.localizer)
         self.stats = LocalizerStats()
+        self.mode = EstimatorMode()
         self.last_fix: Fix | None = None
         self._last_estimate: tuple[float, np.ndarray] | None = None  # (FC time, position)
         self._plan_start: float | None = None
@@ -122,6 +126,7 @@ class LocalizerTask:
                 behind = int((-wait) / period)
                 self._next_n += max(behind, 1)
                 self._reject("late", fc_w)
+                self.mode.skipped_late()
                 continue
             if not self._audio_arrived(local_end):
                 await asyncio.sleep(AUDIO_POLL_S)
@@ -148,9 +153,9 @@ class LocalizerTask:
         self.alignment_s = float(np.clip(np.median(recent), -MAX_ALIGNMENT_S, MAX_ALIGNMENT_S))
 
     def _track_start(self, fc_w: float) -> np.ndarray | None:
-        """The last single-window estimate if recent enough to refine from (tracking), else
-        None: a full search. Only while the aggregate is healthy, so that one bad window
-        cannot anchor the next ones."""
+        """The last single-window estimate if recent enough to refine from (the tracking mode),
+        else None: a full search. Only while the published fix is healthy, so that one bad
+        window cannot anchor the next ones."""
         max_age = self.cfg.localizer.track_max_age_s
         if max_age <= 0 or self._last_estimate is None or self.last_fix is None or not self.last_fix.healthy:
             return None
@@ -202,7 +207,9 @@ class LocalizerTask:
 
     async def localize(self, w: Window, local_end: float) -> Fix | None:
         t0 = time.perf_counter()
-        start = self._track_start(w.fc_start_s) if self.estimator.can_track else None
+        tracking = self.mode.mode == TRACK and self.estimator.can_track
+        start = self._track_start(w.fc_start_s) if tracking else None
+        mode = SEARCH if start is None else TRACK
         try:
             est = await self.estimator.estimate(w.signals, w.phases, w.azimuth_rad, start)
         except Exception as exc:  # a localizer error is a fault, never a crash
@@ -213,19 +220,26 @@ class LocalizerTask:
         self.stats.estimate_s.append(time.perf_counter() - t0)
         pos, ok, delta, why = est
         self._alignment(delta, w)
-        if not ok or not np.all(np.isfinite(pos)):
+        ok = ok and bool(np.all(np.isfinite(pos)))
+        self.mode.answered(mode, time.monotonic() - local_end, self.commander.plan.period_s, ok)
+        if not ok:
             self._reject(f"estimator not ok ({why or 'not finite'})", w.fc_start_s)  # counted without the detail
             return None
         self.stats.estimates += 1
-        self.stats.tracked += int(start is not None)
+        self.stats.tracked += int(mode == TRACK)
+        self.stats.modes[mode] += 1
         self._last_estimate = (w.fc_start_s, np.asarray(pos, dtype=np.float64))
         fc_mid = w.fc_start_s + 0.5 * (WINDOW_SAMPLES - 1) / self.rate
         fix = self.aggregator.add(fc_mid, pos, w.azimuth_rad)
         self.last_fix = fix
         down = self.telem.position_ned[2] if self.telem.position_ned else 0.0
-        if self.publisher.vision(fix, w.yaw_ned_rad, down):
+        sent = self.publisher.vision(fix, w.yaw_ned_rad, down)
+        if sent:
             self.stats.published += 1
             self.stats.latency_s.append(time.monotonic() - local_end)
+        xy = [round(float(v), 4) for v in pos]
+        fields = {"fc_s": round(w.fc_start_s, 4), "position_m": xy, "mode": mode, "sent": sent}
+        log.debug("estimate", extra={"fields": {**fields, "estimator_s": round(self.stats.estimate_s[-1], 4)}})
         if self.view is not None:
             self.view.window(w, pos, fix, self.telem)
         return fix

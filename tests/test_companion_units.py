@@ -281,7 +281,7 @@ def test_config_file_paths_resolve_relative_to_the_config_and_keep_absolute_ones
     assert cfg.modulation.plan == "/abs/plan.json"
 
 
-def test_tracking_refines_from_the_last_estimate_and_falls_back_to_the_full_search():
+def test_tracking_refines_from_the_last_estimate_alone_and_says_when_it_lost_the_fix():
     import torch
     from rotorloc.companion.estimator_worker import run_window
 
@@ -304,10 +304,10 @@ def test_tracking_refines_from_the_last_estimate_and_falls_back_to_the_full_sear
     sig, ph = np.zeros((8, 1025), np.float32), np.zeros((4, 1024), np.float32)
     good = Est(0)
     pos, ok, _, _ = run_window(good, None, sig, ph, 0.0, np.array([2.0, 3.0]))
-    assert [c[0] for c in good.calls] == ["fit"] and ok and np.allclose(pos, [2.01, 3.01], atol=1e-6)
-    lost = Est(2)  # stalled: not converged
-    pos, ok, _, _ = run_window(lost, None, sig, ph, 0.0, np.array([2.0, 3.0]))
-    assert [c[0] for c in lost.calls] == ["fit", "estimate"] and np.allclose(pos, [1.0, 1.0])
+    assert good.calls == [("fit", [2.0, 3.0])] and ok and np.allclose(pos, [2.01, 3.01], atol=1e-6)
+    lost = Est(2)  # stalled: not converged; a worker behind the windows has no time to search it too
+    pos, ok, _, why = run_window(lost, None, sig, ph, 0.0, np.array([2.0, 3.0]))
+    assert [c[0] for c in lost.calls] == ["fit"] and not ok and why == "tracking lost: stalled"
     fresh = Est(0)
     run_window(fresh, None, sig, ph, 0.0)  # no start: the full search
     assert [c[0] for c in fresh.calls] == ["estimate"]
