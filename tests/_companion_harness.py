@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import time
-from collections.abc import Callable
+from collections.abc import AsyncIterator, Callable
+from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -17,6 +19,7 @@ from rotorloc.sim.mock_fc.server import MockFcConfig, MockFlightController
 
 RATE = 8000.0
 BLOCK = 512
+TIMEOUT_S = 15.0  # generous: the 2-core machine is shared; each wait ends as soon as it holds
 
 
 class FixedEstimator:
@@ -67,17 +70,22 @@ def mock_fc(port: int = 0) -> MockFlightController:
     return MockFlightController(MockFcConfig(port=port, flight_script="hover:600"))
 
 
-def record_stops(fc: MockFlightController) -> list[float]:
-    """Times (monotonic) at which the mock received ROTORLOC_PHASE_PLAN_STOP."""
-    stops: list[float] = []
-    orig = fc._on_plan_stop
+def record_times(fc: MockFlightController, handler: str) -> list[float]:
+    """Times (monotonic) at which the mock's `handler` (e.g. `_on_plan_stop`) received a message."""
+    times: list[float] = []
+    orig = getattr(fc, handler)
 
-    def on_stop(msg, addr, sender):
-        stops.append(time.monotonic())
+    def on_message(msg, addr, sender):
+        times.append(time.monotonic())
         orig(msg, addr, sender)
 
-    fc._on_plan_stop = on_stop
-    return stops
+    setattr(fc, handler, on_message)
+    return times
+
+
+def record_stops(fc: MockFlightController) -> list[float]:
+    """Times (monotonic) at which the mock received ROTORLOC_PHASE_PLAN_STOP."""
+    return record_times(fc, "_on_plan_stop")
 
 
 def plan_state(fc: MockFlightController) -> str:
@@ -96,3 +104,41 @@ def make_companion(fc: MockFlightController, device: ToneDevice, estimator: Fixe
     cfg = companion_config(fc.port)
     source = InProcessSource(device.render, RATE, BLOCK)
     return Companion(cfg, audio_source=source, estimator=estimator or FixedEstimator())
+
+
+@dataclass
+class Running:
+    """A mock FC and a companion running against it (`running_companion`). A test that
+    restarts the FC puts the new one in `fc`: that one is closed at the end."""
+
+    fc: MockFlightController
+    comp: Companion
+    task: asyncio.Task
+
+
+@contextlib.asynccontextmanager
+async def running_companion(
+    device: ToneDevice | None = None,
+    estimator: FixedEstimator | None = None,
+    *,
+    prepare: Callable[[Companion], None] | None = None,
+    wait_active: bool = True,
+    stop_timeout_s: float = 5.0,
+) -> AsyncIterator[Running]:
+    """The mock FC, then the companion (`prepare` adjusts it before it runs), until the plan is
+    ACTIVE (`wait_active`); at the end the companion is stopped as SIGTERM does and the FC closed."""
+    fc = mock_fc()
+    await fc.start()
+    comp = make_companion(fc, device or ToneDevice(), estimator)
+    if prepare is not None:
+        prepare(comp)
+    r = Running(fc, comp, asyncio.create_task(comp.run(install_signals=False)))
+    try:
+        if wait_active:
+            await wait_until(lambda: plan_state(fc) == "ACTIVE", TIMEOUT_S, "modulation to start")
+        yield r
+    finally:
+        comp.stop_event.set()
+        with contextlib.suppress(Exception):
+            await asyncio.wait_for(r.task, stop_timeout_s)
+        await r.fc.close()

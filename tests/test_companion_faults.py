@@ -4,40 +4,28 @@ daemon alive; modulation resumes once the fault clears. Real UDP on 127.0.0.1.""
 from __future__ import annotations
 
 import asyncio
-import contextlib
 
 import pytest
 
 from tests._companion_harness import (
+    TIMEOUT_S,
     FixedEstimator,
     ToneDevice,
-    make_companion,
     mock_fc,
     plan_state,
     record_stops,
+    running_companion,
     wait_until,
 )
 
-TIMEOUT_S = 15.0  # generous: the 2-core machine is shared; each wait ends as soon as it holds
-
 
 async def _with_companion(body, estimator=None):
-    fc = mock_fc()
-    await fc.start()
-    stops = record_stops(fc)
+    """`body(fc, comp, device, stops)` while the plan runs; it returns the FC it leaves running."""
     device = ToneDevice()
-    comp = make_companion(fc, device, estimator)
-    task = asyncio.create_task(comp.run(install_signals=False))
-    try:
-        await wait_until(lambda: plan_state(fc) == "ACTIVE", TIMEOUT_S, "modulation to start")
-        fc = await body(fc, comp, device, stops) or fc
-        assert not task.done(), "the daemon died"
-    finally:
-        comp.stop_event.set()
-        with contextlib.suppress(Exception):
-            await asyncio.wait_for(task, 5.0)
-        await fc.close()
-    assert task.result() == 0
+    async with running_companion(device, estimator) as r:
+        r.fc = await body(r.fc, r.comp, device, record_stops(r.fc)) or r.fc
+        assert not r.task.done(), "the daemon died"
+    assert r.task.result() == 0
 
 
 async def _fault_then_recover(fc, stops, inject, clear, what):

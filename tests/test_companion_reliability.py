@@ -5,7 +5,6 @@ scenario bounded in seconds."""
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import math
 import threading
 import time
@@ -25,16 +24,15 @@ from rotorloc.sim.presets import slow_sine
 from tests._companion_harness import (
     BLOCK,
     RATE,
+    TIMEOUT_S,
     FixedEstimator,
     ToneDevice,
-    make_companion,
-    mock_fc,
     plan_state,
     record_stops,
+    record_times,
+    running_companion,
     wait_until,
 )
-
-TIMEOUT_S = 15.0  # generous: the 2-core machine is shared; each wait ends as soon as it holds
 
 
 def test_stop_of_whatever_runs_is_acked_on_the_first_try() -> None:
@@ -59,18 +57,6 @@ def test_stop_of_whatever_runs_is_acked_on_the_first_try() -> None:
     run(scenario(), 20)
 
 
-def _record_activations(fc) -> list[float]:
-    times: list[float] = []
-    orig = fc._on_plan_activate
-
-    def on_activate(msg, addr, sender):
-        times.append(time.monotonic())
-        orig(msg, addr, sender)
-
-    fc._on_plan_activate = on_activate
-    return times
-
-
 def _slow_stop_acks(fc, delay_s: float) -> None:
     """A radio link's latency on the STOP's answer: the FC stops at once, the ack comes late."""
     orig_send = fc._send_ack
@@ -88,18 +74,15 @@ def test_every_fault_holds_modulation_off_for_its_configured_time() -> None:
     """Persistent NaN audio: each window is a fault. However long the STOP's ack takes, the
     next activation comes ≥ retry_after_fault_s after the stop (no restart during the ack)."""
 
+    hold = 1.0  # well above an upload's time, so a restart during the ack shows as a short gap
+
     async def scenario() -> None:
-        fc = mock_fc()
-        await fc.start()
         device = ToneDevice()
-        comp = make_companion(fc, device)
-        # A hold well above an upload's time, so a restart during the ack shows as a short gap.
-        hold = comp.cfg.modulation.retry_after_fault_s = 1.0
-        task = asyncio.create_task(comp.run(install_signals=False))
-        try:
-            await wait_until(lambda: plan_state(fc) == "ACTIVE", TIMEOUT_S, "modulation to start")
-            stops, activations = record_stops(fc), _record_activations(fc)
-            _slow_stop_acks(fc, 0.25)
+        async with running_companion(
+            device, prepare=lambda c: setattr(c.cfg.modulation, "retry_after_fault_s", hold)
+        ) as r:
+            stops, activations = record_stops(r.fc), record_times(r.fc, "_on_plan_activate")
+            _slow_stop_acks(r.fc, 0.25)
             device.mode = "nan"
             await wait_until(lambda: len(activations) >= 2, TIMEOUT_S, "two restarts after NaN faults")
             device.mode = "ok"
@@ -108,12 +91,7 @@ def test_every_fault_holds_modulation_off_for_its_configured_time() -> None:
                 assert before, "activated without a stop first"
                 gap = a - before[-1]
                 assert gap >= hold, f"restarted {gap * 1e3:.0f} ms after a stop (hold {hold} s)"
-            assert not task.done(), "the daemon died"
-        finally:
-            comp.stop_event.set()
-            with contextlib.suppress(Exception):
-                await asyncio.wait_for(task, 5.0)
-            await fc.close()
+            assert not r.task.done(), "the daemon died"
 
     run(scenario(), 40)
 
@@ -166,17 +144,12 @@ def test_companion_survives_an_fc_reboot_faster_than_the_link_timeout() -> None:
     TIMESYNC, maps the new clock, and modulates again with a start time the FC accepts."""
 
     async def scenario() -> None:
-        fc = mock_fc()
-        await fc.start()
-        comp = make_companion(fc, ToneDevice())
-        task = asyncio.create_task(comp.run(install_signals=False))
-        try:
-            await wait_until(lambda: plan_state(fc) == "ACTIVE", TIMEOUT_S, "modulation to start")
-            port = fc.port
+        async with running_companion() as r:
+            comp, port = r.comp, r.fc.port
             await asyncio.sleep(1.0)  # the old boot's clock is now ≥ 6 s
-            await fc.close()
+            await r.fc.close()
             await asyncio.sleep(0.1)
-            fc = MockFlightController(MockFcConfig(port=port, flight_script="hover:600", fc_boot_offset_s=0.2))
+            r.fc = fc = MockFlightController(MockFcConfig(port=port, flight_script="hover:600", fc_boot_offset_s=0.2))
             await fc.start()
             await wait_until(lambda: comp.telem.stats.fc_reboots >= 1, TIMEOUT_S, "the reboot to be noticed")
             await wait_until(lambda: plan_state(fc) == "ACTIVE", TIMEOUT_S, "modulation on the new boot")
@@ -186,38 +159,22 @@ def test_companion_survives_an_fc_reboot_faster_than_the_link_timeout() -> None:
             assert fc_est == pytest.approx(fc.clock.fc_time_s(), abs=0.05)
             assert abs(comp.link.clock_map.estimate().drift) < MAX_DRIFT
             assert any("rebooted" in e for _, e in comp.events)
-            assert not task.done(), "the daemon died"
-        finally:
-            comp.stop_event.set()
-            with contextlib.suppress(Exception):
-                await asyncio.wait_for(task, 5.0)
-            await fc.close()
-        assert task.result() == 0
+            assert not r.task.done(), "the daemon died"
+        assert r.task.result() == 0
 
     run(scenario(), 60)
 
 
 def test_a_dead_task_stops_the_rotors_and_exits_non_zero() -> None:
+    def explode(msg, now):
+        raise OverflowError("int too large to convert to float")
+
     async def scenario() -> None:
-        fc = mock_fc()
-        await fc.start()
-        comp = make_companion(fc, ToneDevice())
-        task = asyncio.create_task(comp.run(install_signals=False))
-        try:
-            await wait_until(lambda: plan_state(fc) == "ACTIVE", TIMEOUT_S, "modulation to start")
-
-            def explode(msg, now):
-                raise OverflowError("int too large to convert to float")
-
-            comp.telem.on_rotor_phase = explode
-            code = await asyncio.wait_for(task, TIMEOUT_S)
+        async with running_companion() as r:
+            r.comp.telem.on_rotor_phase = explode
+            code = await asyncio.wait_for(r.task, TIMEOUT_S)
             assert code == EXIT_TASK_DIED
-            assert plan_state(fc) == "NOMINAL"  # the shutdown's STOP reached the FC
-        finally:
-            comp.stop_event.set()
-            with contextlib.suppress(Exception):
-                await asyncio.wait_for(task, 5.0)
-            await fc.close()
+            assert plan_state(r.fc) == "NOMINAL"  # the shutdown's STOP reached the FC
 
     run(scenario(), 40)
 
@@ -237,20 +194,12 @@ def test_a_starved_estimators_stale_fixes_never_reach_the_fc() -> None:
     """Each fix is > 0.4 s old when it is ready (half a window + 0.6 s): none is sent."""
 
     async def scenario() -> None:
-        fc = mock_fc()
-        await fc.start()
-        comp = make_companion(fc, ToneDevice(), StarvedEstimator())
-        task = asyncio.create_task(comp.run(install_signals=False))
-        try:
+        async with running_companion(estimator=StarvedEstimator()) as r:
+            comp = r.comp
             await wait_until(lambda: comp.localizer.stats.estimates >= 3, 2 * TIMEOUT_S, "three estimates")
             assert comp.publisher.stale >= 3
             assert comp.publisher.last_age_s > comp.cfg.publish.max_estimate_age_s
-            assert fc.sink.samples == [], "a stale estimate reached the flight controller"
-        finally:
-            comp.stop_event.set()
-            with contextlib.suppress(Exception):
-                await asyncio.wait_for(task, 5.0)
-            await fc.close()
+            assert r.fc.sink.samples == [], "a stale estimate reached the flight controller"
 
     run(scenario(), 60)
 
@@ -311,36 +260,32 @@ def test_a_hung_audio_driver_never_stops_heartbeats_or_the_stop() -> None:
     """Audio read, stop and start all hang: the daemon still stops the plan itself (before the
     FC watchdog), and HEARTBEAT and TIMESYNC keep flowing while the driver is stuck."""
 
+    source = HangingSource(ToneDevice())
+
     async def scenario() -> None:
-        fc = mock_fc()
-        await fc.start()
-        comp = make_companion(fc, ToneDevice())
-        source = HangingSource(ToneDevice())
-        comp.source = source
-        task = asyncio.create_task(comp.run(install_signals=False))
-        try:
-            await wait_until(lambda: plan_state(fc) == "ACTIVE", TIMEOUT_S, "modulation to start")
-            stops, traffic = record_stops(fc), _record_companion_traffic(fc)
-            t_hang = time.monotonic()
-            source.hang()
-            await wait_until(lambda: stops, TIMEOUT_S, "the daemon's STOP")
-            await wait_until(lambda: source.calls.count("start") >= 2, TIMEOUT_S, "a reopen attempt")
-            await asyncio.sleep(2.0)  # start() is stuck in its thread all along
-            assert fc.contract.watchdog_trips == 0, "the FC watchdog stopped the plan, not the daemon"
-            assert stops[0] - t_hang < 1.0 + comp.cfg.audio.stall_timeout_s
-            beats = [t for m, t in traffic if m == "HEARTBEAT" and t > stops[0]]
-            syncs = [t for m, t in traffic if m == "TIMESYNC" and t > stops[0]]
-            assert len(beats) >= 3 and max(np.diff(beats)) < 2.0, np.diff(beats)
-            assert len(syncs) >= 5
-            assert not task.done(), "the daemon died"
-        finally:
-            source.release()
-            comp.stop_event.set()
-            with contextlib.suppress(Exception):
-                await asyncio.wait_for(task, 10.0)
-            await fc.close()
+        async with running_companion(prepare=lambda c: setattr(c, "source", source), stop_timeout_s=10.0) as r:
+            try:
+                await _hang_and_watch(r.fc, r.comp, r.task, source)
+            finally:
+                source.release()
 
     run(scenario(), 60)
+
+
+async def _hang_and_watch(fc, comp, task, source: HangingSource) -> None:
+    stops, traffic = record_stops(fc), _record_companion_traffic(fc)
+    t_hang = time.monotonic()
+    source.hang()
+    await wait_until(lambda: stops, TIMEOUT_S, "the daemon's STOP")
+    await wait_until(lambda: source.calls.count("start") >= 2, TIMEOUT_S, "a reopen attempt")
+    await asyncio.sleep(2.0)  # start() is stuck in its thread all along
+    assert fc.contract.watchdog_trips == 0, "the FC watchdog stopped the plan, not the daemon"
+    assert stops[0] - t_hang < 1.0 + comp.cfg.audio.stall_timeout_s
+    beats = [t for m, t in traffic if m == "HEARTBEAT" and t > stops[0]]
+    syncs = [t for m, t in traffic if m == "TIMESYNC" and t > stops[0]]
+    assert len(beats) >= 3 and max(np.diff(beats)) < 2.0, np.diff(beats)
+    assert len(syncs) >= 5
+    assert not task.done(), "the daemon died"
 
 
 # --- clipping and saturation (issue 17.6) -------------------------------------------------------
@@ -376,21 +321,13 @@ class ClippingDevice(ToneDevice):
 
 
 def test_clipped_audio_is_refused_before_an_estimator_that_accepts_everything() -> None:
+    est = FixedEstimator()  # answers "ok" to any window
+
     async def scenario() -> None:
-        fc = mock_fc()
-        await fc.start()
-        est = FixedEstimator()  # answers "ok" to any window
-        comp = make_companion(fc, ClippingDevice(), est)
-        task = asyncio.create_task(comp.run(install_signals=False))
-        try:
-            rejected = comp.localizer.stats.rejected
+        async with running_companion(ClippingDevice(), est) as r:
+            rejected = r.comp.localizer.stats.rejected
             await wait_until(lambda: rejected["audio clipped"] >= 3, 2 * TIMEOUT_S, "windows refused as clipped")
-            assert est.calls == 0 and comp.localizer.stats.published == 0 and fc.sink.samples == []
-        finally:
-            comp.stop_event.set()
-            with contextlib.suppress(Exception):
-                await asyncio.wait_for(task, 5.0)
-            await fc.close()
+            assert est.calls == 0 and r.comp.localizer.stats.published == 0 and r.fc.sink.samples == []
 
     run(scenario(), 60)
 
