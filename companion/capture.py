@@ -15,15 +15,18 @@ open) and `source.stop` (stream abort, a thread join) run in a daemon thread eac
 bounded by `audio.device_call_timeout_s`. A call that does not return is abandoned as
 failed (a thread cannot be killed; a daemon thread does not hold up the exit); no new call
 is made while one is still stuck, so a hung driver costs one thread, never more, and the
-loop keeps sending STOP and HEARTBEAT.
+loop keeps sending STOP and HEARTBEAT. PortAudio with a call stuck in it is not terminated at
+exit (`PortAudioSource.abandon`: its atexit `Pa_Terminate` would hang the exit).
 """
 
 from __future__ import annotations
 
 import asyncio
+import atexit
 import contextlib
 import logging
 import os
+import sys
 import threading
 import time
 from collections import deque
@@ -177,6 +180,18 @@ class PortAudioSource:
         b = time.monotonic()
         return 0.5 * (a + b) - st if b - a < 1e-4 and st > 0 else None
 
+    def abandon(self) -> None:
+        """A call into PortAudio did not return (`_DeviceCalls`): a JACK server killed under
+        the stream leaves `abort()` blocked for good, and sounddevice's atexit handler would
+        then block the process's exit in `Pa_Terminate` (measured:
+        tests/test_companion_jack_killed.py). The kernel releases the device when the process
+        ends; PortAudio is not asked to."""
+        sd = sys.modules.get("sounddevice")
+        handler = getattr(sd, "_exit_handler", None)  # sounddevice.py: `_atexit.register(_exit_handler)`
+        if handler is not None:
+            atexit.unregister(handler)
+            log.warning("PortAudio will not be terminated at exit: a device call is stuck in it")
+
     def stop(self) -> None:
         stream, self._stream = self._stream, None
         if stream is not None:
@@ -290,8 +305,9 @@ def _in_daemon_thread(fn: Callable[[], Any]) -> asyncio.Future:
 class _DeviceCalls:
     """Device calls off the event loop: a timeout each, none while one is stuck."""
 
-    def __init__(self, timeout_s: float):
+    def __init__(self, timeout_s: float, on_hung: Callable[[], None] | None = None):
         self.timeout_s = timeout_s
+        self.on_hung = on_hung  # the source's `abandon`, where it has one
         self._stuck: tuple[str, asyncio.Future] | None = None
 
     async def call(self, what: str, fn: Callable[[], Any]) -> None:
@@ -306,6 +322,8 @@ class _DeviceCalls:
         except TimeoutError:
             self._stuck = (what, fut)
             fut.add_done_callback(_log_late_result)
+            if self.on_hung is not None:
+                self.on_hung()
             raise DeviceCallHung(f"audio device {what}() did not return within {self.timeout_s} s") from None
 
 
@@ -324,7 +342,7 @@ async def capture_task(
     """Run the source; reopen it when audio stops. Cancel to stop (the source is closed)."""
     flowing: bool | None = None  # None: not yet known
     failed = OpenFailures()
-    calls = _DeviceCalls(cfg.device_call_timeout_s)
+    calls = _DeviceCalls(cfg.device_call_timeout_s, getattr(source, "abandon", None))
 
     async def stop_source() -> None:
         try:

@@ -88,6 +88,19 @@ def record_stops(fc: MockFlightController) -> list[float]:
     return record_times(fc, "_on_plan_stop")
 
 
+def record_traffic(fc: MockFlightController) -> list[tuple[str, float]]:
+    """(message type, monotonic time) of everything the mock receives from the companion."""
+    seen: list[tuple[str, float]] = []
+    orig = fc._handle
+
+    def handle(msg, addr):
+        seen.append((msg.get_type(), time.monotonic()))
+        orig(msg, addr)
+
+    fc._handle = handle
+    return seen
+
+
 def plan_state(fc: MockFlightController) -> str:
     return fc.contract.state(fc.clock.now())
 

@@ -30,6 +30,7 @@ from tests._companion_harness import (
     plan_state,
     record_stops,
     record_times,
+    record_traffic,
     running_companion,
     wait_until,
 )
@@ -244,18 +245,6 @@ class HangingSource:
         self.inner.stop()
 
 
-def _record_companion_traffic(fc) -> list[tuple[str, float]]:
-    seen: list[tuple[str, float]] = []
-    orig = fc._handle
-
-    def handle(msg, addr):
-        seen.append((msg.get_type(), time.monotonic()))
-        orig(msg, addr)
-
-    fc._handle = handle
-    return seen
-
-
 def test_a_hung_audio_driver_never_stops_heartbeats_or_the_stop() -> None:
     """Audio read, stop and start all hang: the daemon still stops the plan itself (before the
     FC watchdog), and HEARTBEAT and TIMESYNC keep flowing while the driver is stuck."""
@@ -273,7 +262,7 @@ def test_a_hung_audio_driver_never_stops_heartbeats_or_the_stop() -> None:
 
 
 async def _hang_and_watch(fc, comp, task, source: HangingSource) -> None:
-    stops, traffic = record_stops(fc), _record_companion_traffic(fc)
+    stops, traffic = record_stops(fc), record_traffic(fc)
     t_hang = time.monotonic()
     source.hang()
     await wait_until(lambda: stops, TIMEOUT_S, "the daemon's STOP")
