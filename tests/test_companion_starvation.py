@@ -24,6 +24,7 @@ import torch
 from _mavlink_harness import run
 from rotorloc.companion.config import SchedConfig
 from rotorloc.companion.daemon import raise_priority
+from rotorloc.companion.demo import JACK_MAX_LOAD_PER_CORE
 from rotorloc.companion.estimator_mode import TRACK
 from rotorloc.models.physics.lm_solver import FitStatus
 
@@ -67,7 +68,13 @@ class CpuBoundEstimator(FixedEstimator):
         return SimpleNamespace(position_m=initial_m.reshape(1, 2), status=torch.tensor([int(FitStatus.CONVERGED)]))
 
 
+_LOAD = os.getloadavg()[0] / (os.cpu_count() or 1)
+
+
 @pytest.mark.skipif(not hasattr(os, "sched_setaffinity"), reason="needs CPU affinity (Linux)")
+# Beyond this load the in-process harness itself forms no windows (2 in 27 s at load 6.5 per
+# core, with no neighbour at all): what is left to test there is the machine, not the daemon.
+@pytest.mark.skipif(_LOAD > JACK_MAX_LOAD_PER_CORE, reason=f"load {_LOAD:.1f} per core: the harness is not real time")
 def test_busy_neighbours_still_get_fresh_estimates_through_tracking(caplog) -> None:
     sched = SchedConfig()
     nice_before = os.getpriority(os.PRIO_PROCESS, 0)
