@@ -7,6 +7,12 @@ an unfavourable azimuth. Covariance: the scatter of the windows about the median
 number of windows (the median's standard error, ×π/2 for the median's efficiency),
 floored by the single-window σ² / n. Healthy when there are enough windows, they span
 enough azimuths, and their RMS spread is below `max_spread_m`.
+
+Positions are (x, y) from a 2-D localizer or (x, y, z) from a 3-D one, the same for every
+window of a flight; the median and the covariance are then 3-D, the spread (the health test)
+stays horizontal: the height is the least observable axis (its bound is ≈ 3–5 × x's,
+benchmarks/RESULTS.md "the paper's 2-D model on windows from the 3-D room") and a
+threshold set for the plane would refuse a good 3-D fix for its z scatter alone.
 """
 
 from __future__ import annotations
@@ -24,8 +30,8 @@ from rotorloc.models.aggregation import geometric_median
 @dataclass(frozen=True)
 class Fix:
     fc_s: float  # FC time of the newest window's centre: the estimate's timestamp
-    position_m: np.ndarray  # (2,) room frame
-    covariance_m2: np.ndarray  # (2, 2)
+    position_m: np.ndarray  # (D,) room frame, D = 2, or 3 from a 3-D localizer
+    covariance_m2: np.ndarray  # (D, D)
     n_windows: int
     azimuth_spread_rad: float
     spread_m: float
@@ -57,14 +63,16 @@ class Aggregator:
         self._items.append((fc_s, np.asarray(position_m, dtype=np.float64), azimuth_rad))
         while self._items and fc_s - self._items[0][0] > self.cfg.aggregate_max_age_s:
             self._items.popleft()
-        pts = np.stack([p for _, p, _ in self._items])  # (J, 2)
+        if len({len(p) for _, p, _ in self._items}) > 1:
+            raise ValueError(f"window estimates of {sorted({len(p) for _, p, _ in self._items})} coordinates mixed")
+        pts = np.stack([p for _, p, _ in self._items])  # (J, D)
         az = np.array([a for _, _, a in self._items])
         med = geometric_median(torch.as_tensor(pts)).numpy() if len(pts) > 1 else pts[0]
         d = pts - med
         n = len(pts)
-        spread = float(np.sqrt(np.mean(np.sum(d**2, axis=1))))
+        spread = float(np.sqrt(np.mean(np.sum(d[:, :2] ** 2, axis=1))))  # horizontal (module doc)
         cov = (math.pi / 2) * (d.T @ d) / max(n - 1, 1) / n
-        cov = cov + np.eye(2) * self.cfg.single_window_sigma_m**2 / n
+        cov = cov + np.eye(pts.shape[1]) * self.cfg.single_window_sigma_m**2 / n
         arc = azimuth_spread(az)
         reason = ""
         if n < self.cfg.aggregate_min_windows:

@@ -38,9 +38,12 @@ def measure_offset(
     model_rate_hz: float,
     span_s: float = DEFAULT_SPAN_S,
     step_s: float = DEFAULT_STEP_S,
+    z_m: float | None = None,
 ) -> float:
-    """δ̂ (s): the window matches the model at τ + δ̂. NaN when the minimum is at the edge."""
-    pose = torch.tensor([[x_m, y_m, azimuth_rad]], dtype=st.dtype)
+    """δ̂ (s): the window matches the model at τ + δ̂. NaN when the minimum is at the edge.
+    A 3-D scene needs the height `z_m` (m above the floor) of the estimate."""
+    xyz = [x_m, y_m] if z_m is None else [x_m, y_m, z_m]
+    pose = torch.tensor([[*xyz, azimuth_rad]], dtype=st.dtype)
     with torch.no_grad():
         amp, bins = spectrum(st, pose, torch.as_tensor(phases, dtype=st.dtype))
     amp = amp[0].to(torch.complex128)  # (M, Q)

@@ -80,7 +80,7 @@ class PublishConfig:
     room_x_heading_deg: float = 90.0  # heading (clockwise from north) of the room's +x axis
     origin_ned_m: list[float] = field(default_factory=lambda: [0.0, 0.0])  # room (0,0) in NED
     statustext: bool = True
-    z_variance_m2: float = 100.0  # vertical: not estimated (EKF2_EV_CTRL = 1, horizontal)
+    z_variance_m2: float = 100.0  # sent with a 2-D localizer's fix, whose z is the FC's own (publisher.py)
     # An estimate older than this at send time (FC now − its sample time) is never sent: EKF2
     # drops observations older than EKF2_DELAY_MAX (firmware_params/ekf2_vision.params; a test keeps them equal).
     max_estimate_age_s: float = 0.6

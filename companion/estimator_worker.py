@@ -1,8 +1,8 @@
 """The estimator in its own process, so that a slow localizer (seconds per window on the
 physics-based one) never holds the interpreter lock the link, the telemetry and the
 commander need. One worker; each window is sent as numpy arrays, the answer is
-(position (2,), ok, the measured audio-to-telemetry offset, why not ok). torch in the worker uses one
-thread (two cores are shared)."""
+(position (2,), or (x, y, z) from a 3-D estimator, ok, the measured audio-to-telemetry offset,
+why not ok). torch in the worker uses one thread (two cores are shared)."""
 
 from __future__ import annotations
 
@@ -18,7 +18,7 @@ import numpy as np
 
 _ESTIMATOR: Any = None
 _TENSORS: Any = None
-Result = tuple[np.ndarray, bool, float, str]  # position (2,), ok, alignment offset δ̂ (s) or NaN, why not ok
+Result = tuple[np.ndarray, bool, float, str]  # position (2,) or (3,), ok, alignment offset δ̂ (s) or NaN, why not ok
 
 
 def _init(name: str, scene: str, checkpoint: str | None, nice: int | None = None) -> None:
@@ -46,8 +46,10 @@ def warm_up(est: Any, scene: Any) -> None:
     from rotorloc.sim.presets import preset
     from rotorloc.sim.synthesis import synthesize
 
-    c = np.asarray(scene.room.vertices_m).mean(0)
-    st, pose = scene.tensors(torch.float32), torch.tensor([[c[0], c[1], 0.0]])
+    c = list(np.asarray(scene.room.vertices_m).mean(0))
+    if scene.room.is_3d:  # (x, y, z, yaw) at mid-height
+        c.append(0.5 * (scene.room.floor_m + scene.room.ceiling_m))
+    st, pose = scene.tensors(torch.float32), torch.tensor([[*c, 0.0]])
     nominal = torch.zeros(1, scene.drone.n_rotors, scene.period_samples)
     modulated = torch.as_tensor(preset("slow_sine").phase_samples(scene.period_samples), dtype=torch.float32)[None]
     for ph in (nominal, modulated) if modulated.shape[1] == nominal.shape[1] else (nominal,):
@@ -121,7 +123,9 @@ def run_window(
     if not fix_inside(st.scene, pos):
         return pos, False, delta, "outside the room"  # (with the body's margin): not a fix
     with contextlib.suppress(ValueError):  # the model refuses the pose: no measurement
-        delta = measure_offset(st, signals, phases, float(pos[0]), float(pos[1]), azimuth_rad, st.scene.model_rate_hz)
+        z = float(pos[2]) if len(pos) == 3 else None
+        x, y, rate = float(pos[0]), float(pos[1]), st.scene.model_rate_hz
+        delta = measure_offset(st, signals, phases, x, y, azimuth_rad, rate, z_m=z)
     return pos, ok, delta, why
 
 

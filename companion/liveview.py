@@ -201,11 +201,14 @@ class LiveView:
         for r, peak in enumerate(peaks):
             rec.log(f"rotors/accel/r{r}", rr.Scalars(float(peak)))
         rec.log("rotors/accel/limit", rr.Scalars(self._accel_limit))
-        fix_xy = np.asarray(fix.position_m, dtype=np.float64)
-        rec.log("room/window", rr.Points2D([position_m], radii=0.03, colors=[COLORS["window"]]))
+        fix_xy = np.asarray(fix.position_m, dtype=np.float64)[:2]  # the plan view; a 3-D fix's z as a scalar
+        if len(fix.position_m) == 3:
+            rec.log("aggregate/height_m", rr.Scalars(float(fix.position_m[2])))
+        rec.log("room/window", rr.Points2D([np.asarray(position_m)[:2]], radii=0.03, colors=[COLORS["window"]]))
         label = f"fix ({fix.n_windows} windows, spread {fix.spread_m * 100:.1f} cm)"
         rec.log("room/fix", rr.Points2D([fix_xy], radii=0.06, colors=[COLORS["fix"]], labels=[label]))
-        rec.log("room/uncertainty", rr.LineStrips2D([ellipse(fix_xy, fix.covariance_m2)], colors=[COLORS["fix"]]))
+        cov_xy = np.asarray(fix.covariance_m2)[:2, :2]
+        rec.log("room/uncertainty", rr.LineStrips2D([ellipse(fix_xy, cov_xy)], colors=[COLORS["fix"]]))
         self._fixes.append((float(fix_xy[0]), float(fix_xy[1])))
         if len(self._fixes) > 1:
             rec.log("room/trail/fix", rr.LineStrips2D([np.array(self._fixes)], colors=[COLORS["fix"]], radii=0.008))

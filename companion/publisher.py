@@ -7,10 +7,24 @@ and the body heading ψ = h − α. The covariance rotates as R Σ Rᵀ. The tim
 the estimate's sample time in the *companion's own* clock (the link's, the one it answers
 PX4's TIMESYNC requests with): PX4's receiver sets timestamp_sample = sync_stamp(usec), adding
 its TIMESYNC offset once converged (mavlink_receiver.cpp, Timesync.cpp; sim/mock_fc/timesync.py).
-The fix is kept in FC time, so it is mapped back through the link's clock map. The vertical
-is not estimated: z comes from the FC's own height with `z_variance_m2`; attitude variances
-are left unknown (NaN is PX4's "unknown" only for the first element, so large values are
-sent instead).
+The fix is kept in FC time, so it is mapped back through the link's clock map. Attitude
+variances are left unknown (NaN is PX4's "unknown" only for the first element, so large
+values are sent instead).
+
+The vertical. A 3-D localizer (a fix (x, y, z), z up from the room's floor, which is NED's
+down = 0: sim/mock_fc/flight.py) sends down = −z with its variance in the covariance's
+(z, z) entry and the horizontal-vertical cross terms in (x, z), (y, z) — URT indices 11, 2
+and 7. PX4's receiver copies the 21 floats into vehicle_odometry.pose_covariance
+(mavlink_receiver.cpp, handle_message_vision_position_estimate) and EKF2 takes only the
+diagonal, each floored at EKF2_EVP_NOISE² (EKF2.cpp UpdateExtVisionSample, EV noise mode 0)
+and z at 0.01² again in controlEvHeightFusion (ev_height_control.cpp); it fuses z only with
+EKF2_EV_CTRL bit 1 (firmware_params/ekf2_vision_height.params).
+A 2-D localizer (a fix (x, y)) does not estimate the height: z is the FC's own height (its
+LOCAL_POSITION_NED down, echoed back) with `z_variance_m2` (100 m²). With bit 1 clear
+(firmware_params/ekf2_vision.params) EKF2 never fuses it (controlEvHeightFusion's
+continuing conditions need EvCtrl::VPOS); it only keeps the three variances finite, which
+EKF2 needs to take the message's horizontal variances at all (else all three become
+EKF2_EVP_NOISE²).
 
 Latency cap: at send time the estimate's age, FC now (TIMESYNC) − its sample time, must
 be within `max_estimate_age_s`; an older one is refused and counted in `stale`, whatever
@@ -44,10 +58,20 @@ def azimuth_from_yaw(yaw_ned_rad: float, heading_deg: float) -> float:
     return math.radians(heading_deg) - yaw_ned_rad
 
 
-def covariance_urt(cov_ne: np.ndarray, z_var: float) -> list[float]:
-    """The 21-element upper-right triangle of the 6×6 pose covariance, row-major."""
-    full = np.diag([0, 0, z_var, UNKNOWN_VARIANCE, UNKNOWN_VARIANCE, UNKNOWN_VARIANCE]).astype(float)
-    full[:2, :2] = cov_ne
+def covariance_urt(cov_ned: np.ndarray, z_var: float | None = None) -> list[float]:
+    """The 21-element upper-right triangle of the 6×6 pose covariance, row-major.
+
+    `cov_ned` (3, 3): the position's, z estimated (`z_var` must be None); (2, 2): the
+    horizontal's, with `z_var` for the vertical the localizer does not estimate."""
+    full = np.diag([0, 0, 0, UNKNOWN_VARIANCE, UNKNOWN_VARIANCE, UNKNOWN_VARIANCE]).astype(float)
+    d = cov_ned.shape[0]
+    if cov_ned.shape not in ((2, 2), (3, 3)) or (d == 3) != (z_var is None):
+        raise ValueError(
+            f"position covariance {cov_ned.shape} with z variance {z_var}: expected (3, 3) alone or (2, 2) and z"
+        )
+    full[:d, :d] = cov_ned
+    if z_var is not None:
+        full[2, 2] = z_var
     return [float(full[i, j]) for i in range(6) for j in range(i, 6)]
 
 
@@ -62,11 +86,17 @@ class Publisher:
         self.last_age_s = math.nan
 
     def to_ned(self, position_m: np.ndarray, cov_m2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        ne = np.asarray(self.cfg.origin_ned_m) + self.rot @ position_m
-        return ne, self.rot @ cov_m2 @ self.rot.T
+        """Room (x, y) or (x, y, z) and its covariance → NED (n, e) or (n, e, d), d = −z."""
+        rot = self.rot
+        origin = np.asarray(self.cfg.origin_ned_m, dtype=float)
+        if len(position_m) == 3:
+            rot = np.block([[self.rot, np.zeros((2, 1))], [np.zeros((1, 2)), -np.ones((1, 1))]])
+            origin = np.append(origin, 0.0)  # the floor is down = 0
+        return origin + rot @ position_m, rot @ cov_m2 @ rot.T
 
     def vision(self, fix: Fix, yaw_ned_rad: float, down_m: float) -> bool:
-        """Send one estimate; only healthy, finite fixes are ever sent."""
+        """Send one estimate; only healthy, finite fixes are ever sent. `down_m` (the FC's own
+        height) is sent for a 2-D fix only; a 3-D fix sends its own."""
         if not fix.healthy or not np.all(np.isfinite(fix.position_m)):
             self.refused += 1
             return False
@@ -81,16 +111,17 @@ class Publisher:
         except RuntimeError:  # no TIMESYNC answer yet: the sample time is unknown here
             self.refused += 1
             return False
-        ne, cov = self.to_ned(fix.position_m, fix.covariance_m2)
+        ned, cov = self.to_ned(fix.position_m, fix.covariance_m2)
+        estimated_z = len(ned) == 3
         msg = self.link.mav.vision_position_estimate_encode(
             companion_usec(sample_local_s),
-            float(ne[0]),
-            float(ne[1]),
-            float(down_m),
+            float(ned[0]),
+            float(ned[1]),
+            float(ned[2] if estimated_z else down_m),
             0.0,
             0.0,
             float(yaw_ned_rad),
-            covariance_urt(cov, self.cfg.z_variance_m2),
+            covariance_urt(cov, None if estimated_z else self.cfg.z_variance_m2),
             0,
         )
         ok = self.link.send(msg)

@@ -246,6 +246,30 @@ def test_publisher_sends_rotated_position_and_covariance_and_refuses_unhealthy_f
     assert len(covariance_urt(np.eye(2), 1.0)) == 21
 
 
+def test_publisher_sends_a_3d_fix_height_and_its_variance_in_ned():
+    """A 3-D localizer's fix (x, y, z up from the floor): down = −z whatever the FC's own height,
+    the (z, z) variance at URT index 11 and the horizontal–vertical terms (n,d) at 2, (e,d) at 7."""
+    link = _FakeLink()
+    pub = Publisher(link, PublishConfig())  # room +x = east
+    agg = Aggregator(LocalizerConfig(aggregate_min_windows=2, max_spread_m=0.05))
+    agg.add(10.0, np.array([1.0, 2.0, 1.30]), 0.0)
+    fix = agg.add(10.3, np.array([1.02, 2.0, 1.50]), 0.5)  # 20 cm apart in z: still healthy (horizontal spread)
+    assert fix.healthy and fix.position_m.shape == (3,) and fix.covariance_m2.shape == (3, 3)
+    link.local_s = 10.3 + 0.2 - 5.0
+    assert pub.vision(fix, 0.3, -0.7)  # the FC's −0.7 m is not what is sent
+    msg = link.sent[-1]
+    assert (msg.x, msg.y, msg.z) == pytest.approx((2.0, 1.01, -1.40), abs=1e-3)
+    cov = fix.covariance_m2  # room (x, y, z) → NED (n, e, d) = (y, x, −z)
+    assert msg.covariance[0] == pytest.approx(cov[1, 1]) and msg.covariance[6] == pytest.approx(cov[0, 0])
+    assert msg.covariance[11] == pytest.approx(cov[2, 2]) and cov[2, 2] > 0.01 * 0.2  # z's scatter, not 100 m²
+    assert msg.covariance[2] == pytest.approx(-cov[1, 2]) and msg.covariance[7] == pytest.approx(-cov[0, 2])
+    assert msg.covariance[7] != 0.0  # x and z moved together between the two windows
+    with pytest.raises(ValueError, match="expected .3, 3. alone or .2, 2. and z"):
+        covariance_urt(np.eye(3), 1.0)
+    with pytest.raises(ValueError, match="coordinates mixed"):
+        agg.add(10.6, np.array([1.0, 2.0]), 1.0)
+
+
 def test_publisher_never_sends_an_estimate_older_than_the_cap_at_send_time():
     """A healthy fix 0.61 s old at send time is refused (EKF2_DELAY_MAX 600 ms); 0.59 s is sent."""
     link = _FakeLink()

@@ -15,11 +15,14 @@ from rotorloc.sim.mock_fc.server import MockFcConfig, MockFlightController
 
 ROOT = Path(__file__).resolve().parents[1]
 PARAM_FILES = sorted((ROOT / "firmware_params").glob("*.params"))
+HEIGHT_OVERLAY = ROOT / "firmware_params" / "ekf2_vision_height.params"  # loaded after ekf2_vision.params
+PROFILE_FILES = [p for p in PARAM_FILES if p != HEIGHT_OVERLAY]  # one vehicle's set, no name twice
 
 
 def test_every_shipped_params_file_parses_and_is_documented() -> None:
     assert {p.name for p in PARAM_FILES} >= {
         "ekf2_vision.params",
+        "ekf2_vision_height.params",
         "companion_link.params",
         "esc_telemetry.params",
     }
@@ -56,7 +59,7 @@ def test_bad_params_files_name_line_and_problem(tmp_path: Path, text: str, match
 
 
 def test_apply_then_verify_against_the_mock_with_px4_integer_encoding() -> None:
-    entries = [e for p in PARAM_FILES for e in read_params_file(p)]
+    entries = [e for p in PROFILE_FILES for e in read_params_file(p)]
 
     async def scenario() -> None:
         async with mock_and_link() as (fc, link):
@@ -79,6 +82,32 @@ def test_apply_then_verify_against_the_mock_with_px4_integer_encoding() -> None:
             )
             assert await client.read("NO_SUCH_PARAM") is None
             assert (await client.read("EKF2_EV_DELAY")) == (0.0, MAV_PARAM_TYPE_REAL32)
+
+    run(scenario(), 30)
+
+
+def test_the_height_overlay_turns_on_vision_height_and_nothing_else() -> None:
+    """A 3-D localizer's z: EKF2_EV_CTRL bits 0 + 1 (PX4 params_external_vision.yaml) and the
+    vision height reference (EKF2_HGT_REF 3, module.yaml); the barometer stays fused."""
+    base = {e.name: e for e in read_params_file(ROOT / "firmware_params" / "ekf2_vision.params")}
+    over = {e.name: e for e in read_params_file(HEIGHT_OVERLAY)}
+    assert {n: (e.value, e.param_type) for n, e in over.items()} == {
+        "EKF2_EV_CTRL": (0b11, MAV_PARAM_TYPE_INT32),
+        "EKF2_HGT_REF": (3, MAV_PARAM_TYPE_INT32),
+    }
+    assert base["EKF2_EV_CTRL"].value & 1 and not base["EKF2_EV_CTRL"].value & 2  # 2-D: horizontal only
+    assert base["EKF2_BARO_CTRL"].value == 1 and "EKF2_BARO_CTRL" not in over
+
+    async def scenario() -> None:
+        async with mock_and_link() as (fc, link):
+            await link.wait_connected(3.0)
+            client = ParamClient(link)
+            assert all(r.ok for r in await client.apply(list(base.values())))
+            assert all(r.ok for r in await client.apply(list(over.values())))
+            assert all(r.ok for r in await client.verify(list(over.values())))
+            after = await client.verify(list(base.values()))  # the 2-D profile now differs in exactly two
+            assert sorted(r.name for r in after if not r.ok) == ["EKF2_EV_CTRL", "EKF2_HGT_REF"]
+            assert fc.params.value("EKF2_EV_CTRL") == 3 and fc.params.value("EKF2_BARO_CTRL") == 1
 
     run(scenario(), 30)
 
