@@ -14,6 +14,12 @@ rather than dropping, still localizes).
 controller's vision sink says what arrived: RMS horizontal error against the true pose at
 each estimate's timestamp, rate, latency.
 
+The room: `--room` (`DemoOptions.room`), a sim/data/setups name or TOML path, the world's and
+the companion's (`localizer.scene`) alike; default the 3-D room `room3d-5x5x3`
+(sim.demo.DEMO_ROOM: floor, ceiling, order-2 images, microphones 0.1 m below the rotors,
+the drone at 1.2 m), where the physics estimator fits (x, y, z) and the companion publishes its
+height (companion.publisher). `--room reference` is the paper's 2-D room (walls only).
+
 torch runs on one thread in this process (and in the companion's): the world renders
 small batches, and two intra-op threads on two shared cores stall each other (a 4096-frame
 block took 10–900 ms with two threads, 8–70 ms with one, at load ≈ 7).
@@ -62,6 +68,8 @@ from rotorloc.companion.demo_report import (
     stats_counts,
 )
 from rotorloc.companion.mavlink.link import LinkConfig
+from rotorloc.sim.config import load_scene
+from rotorloc.sim.demo import DEMO_ROOM
 from rotorloc.sim.demo.world import SimWorld, WorldConfig
 
 log = logging.getLogger("rotorloc.demo")
@@ -89,6 +97,7 @@ class DemoOptions:
     noise_std: float = 0.05  # per 48 kHz sample: ≈ 20 dB SNR at the model rate
     log_level: str = "WARNING"
     record: str | None = "out/demo.h5"  # what the companion received (companion.recording), with the truth
+    room: str = DEMO_ROOM  # the world's and the companion's scene (sim.config.load_scene)
 
 
 def demo_config(port: int, opts: DemoOptions, audio: AudioConfig) -> CompanionConfig:
@@ -97,7 +106,7 @@ def demo_config(port: int, opts: DemoOptions, audio: AudioConfig) -> CompanionCo
             link=LinkConfig(url=f"udpout://127.0.0.1:{port}"),
             audio=audio,
             modulation=ModulationConfig(plan=opts.plan, max_speed_m_s=0.05),
-            localizer=LocalizerConfig(estimator=opts.estimator, checkpoint=opts.checkpoint),
+            localizer=LocalizerConfig(estimator=opts.estimator, checkpoint=opts.checkpoint, scene=opts.room),
             log=LogConfig(level=opts.log_level),
             view=ViewConfig(mode=opts.view, path=opts.rrd if opts.view == "save" else None),
         )
@@ -120,6 +129,7 @@ def summarize(world: SimWorld, comp: Companion, wall_s: float, audio_name: str) 
             "audio_gaps": comp.ring.stats.gaps,
             "audio_alignment_us": round(comp.localizer.alignment_s * 1e6, 1),
             "plan_stops": comp.commander.stops_sent,
+            "estimates_stale": comp.publisher.stale,  # refused at send time for their age
         }
     )
     return summary
@@ -136,6 +146,7 @@ plan = "{plan}"
 max_speed_m_s = 0.05
 [localizer]
 estimator = "{estimator}"
+scene = "{scene}"
 {checkpoint}
 [log]
 level = "INFO"
@@ -153,6 +164,7 @@ def _sink_summary(world: SimWorld, wall_s: float, audio_name: str) -> dict[str, 
         "flight_s": round(wall_s, 1),
         "estimates_published": int(sink.get("count", 0)),
         "rms_error_xy_m": sink.get("rms_error_xy_m", math.nan),
+        "rms_error_z_m": sink.get("rms_error_z_m", math.nan),  # 2-D room: the FC's own height sent back
         "estimate_rate_hz": sink.get("rate_hz", math.nan),
         "latency_fc_mean_s": sink.get("latency_mean_s", math.nan),  # stamp → arrival at the FC
         "latency_fc_p95_s": sink.get("latency_p95_s", math.nan),
@@ -173,6 +185,7 @@ async def _run_companion_process(world: SimWorld, opts: DemoOptions, block: int)
             block=block,
             plan=opts.plan,
             estimator=opts.estimator,
+            scene=opts.room,
             checkpoint=f'checkpoint = "{opts.checkpoint}"' if opts.checkpoint else "",
             view=opts.view,
             view_path=f'path = "{companion_rrd.resolve()}"' if opts.view == "save" else "",
@@ -285,7 +298,9 @@ async def run_demo(opts: DemoOptions, view: Any = None) -> dict[str, Any]:
         summary = await _run_demo(opts, view)
     finally:
         torch.set_num_threads(threads)
-    summary.update({"estimator_config": opts.estimator, "plan": opts.plan, "duration_s": opts.duration_s})
+    summary.update(
+        {"estimator_config": opts.estimator, "plan": opts.plan, "duration_s": opts.duration_s, "room": opts.room}
+    )
     return summary
 
 
@@ -305,7 +320,7 @@ def resolve_plan(opts: DemoOptions) -> str:
 
 async def _run_demo(opts: DemoOptions, view: Any) -> dict[str, Any]:
     why = jack_or_why(opts.audio)
-    world = SimWorld(WorldConfig(flight_script=opts.flight_script, noise_std=opts.noise_std))
+    world = SimWorld(WorldConfig(flight_script=opts.flight_script, noise_std=opts.noise_std), load_scene(opts.room))
     world.fc.sink.max_age_s = 5.0  # accept late stamps so that their latency is measured
     plan = load_plan(opts.plan)
     t_warm = time.monotonic()

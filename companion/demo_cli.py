@@ -13,6 +13,7 @@ from rotorloc.sim.cli_types import positive_float
 
 def register(sub: argparse._SubParsersAction) -> None:
     from rotorloc.models.neural.shipped import SHIPPED_DIR, shown  # pathlib only: keeps --help fast
+    from rotorloc.sim.demo import DEMO_ROOM
 
     p = sub.add_parser("demo", help="fly the simulated drone with the companion in the loop")
     p.add_argument("--duration", type=positive_float, default=60.0, help="seconds of flight (default %(default)s)")
@@ -41,6 +42,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="preset:NAME or a plan .json (default: slow_sine; with --estimator neural the checkpoint's own plan.json)",
     )
     p.add_argument("--script", default=None, help="flight script (sim.mock_fc.flight; default: the demo's)")
+    p.add_argument(
+        "--room",
+        default=DEMO_ROOM,
+        help="the simulated room, a sim/data/setups name or a setup .toml (default %(default)s: 5 m × 5 m × 3 m, "
+        "floor and ceiling, the drone at 1.2 m, its height estimated and published; reference: the paper's "
+        "2-D room, walls only)",
+    )
     p.add_argument(
         "--record",
         default="out/demo.h5",
@@ -82,9 +90,21 @@ def check_estimator(name: str) -> None:
         raise CliError(f"--estimator {name!r} is unknown (known: {known})")
 
 
+def check_room(room: str) -> None:
+    """The room is a shipped setup or a setup file that loads."""
+    from rotorloc.companion.exit_codes import CliError
+    from rotorloc.sim.config import load_scene
+
+    try:
+        load_scene(room)
+    except (FileNotFoundError, ValueError) as exc:  # (ConfigError is a ValueError)
+        raise CliError(f"--room {room!r}: {exc}") from None
+
+
 def run(args: argparse.Namespace) -> int:
     preflight(args)
     check_estimator(args.estimator)
+    check_room(args.room)
     from rotorloc.companion.demo import DEMO_SCRIPT, DemoOptions, main
     from rotorloc.companion.estimator import EstimatorLoadError
     from rotorloc.companion.exit_codes import CliError, ExitCode
@@ -99,6 +119,7 @@ def run(args: argparse.Namespace) -> int:
         checkpoint=args.checkpoint,
         plan=args.plan,
         record=None if args.record == "none" else args.record,
+        room=args.room,
     )
     if getattr(args, "log_level", None):
         opts.log_level = args.log_level

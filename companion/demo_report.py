@@ -105,6 +105,13 @@ def explain(summary: dict[str, Any]) -> list[str]:
                 "(it needs the drone hovering in the altitude band) or the audio never aligned; "
                 "try a longer --duration"
             )
+        elif summary.get("estimates_stale"):
+            est_s = summary.get("estimator_s_median")
+            took = f" (the estimator took {est_s:.2f} s a window)" if est_s else ""
+            why.append(
+                f"{summary['estimates_stale']} estimates were older than publish.max_estimate_age_s "
+                f"when ready{took}: EKF2 would drop them (EKF2_DELAY_MAX)"
+            )
         elif rejected:
             top, n = max(rejected.items(), key=lambda kv: kv[1])
             why.append(f"{windows} windows, none published: most were refused as '{top}' ({n})")
@@ -126,7 +133,8 @@ def explain(summary: dict[str, Any]) -> list[str]:
 
 
 def print_summary(summary: dict[str, Any], rrd: str | None) -> None:
-    print("rotorloc demo: simulated flight in the 5 m room, companion in the loop")
+    room = summary.get("room", "?")
+    print(f"rotorloc demo: simulated flight in the room {room}, companion in the loop")
     for k, v in summary.items():
         if k == "why":
             continue

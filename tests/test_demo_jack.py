@@ -13,6 +13,7 @@ import os
 
 import pytest
 from rotorloc.companion.demo import JACK_MAX_LOAD_PER_CORE, DemoOptions, run_demo
+from rotorloc.sim.demo import PAPER_ROOM
 from rotorloc.sim.demo.jack_audio import jack_unavailable
 
 _LOAD = os.getloadavg()[0] / (os.cpu_count() or 1)
@@ -29,6 +30,7 @@ def test_demo_through_jack_and_portaudio_localizes(tmp_path):
     opts = DemoOptions(
         duration_s=45.0,
         flight_script="move:1.8,3.1,1.2:2;hover:600",
+        room=PAPER_ROOM,  # the loop's mechanics; the 3-D room's estimator is ≈ 1.5 s a window today
         audio="jack",
         view="save",
         rrd=str(tmp_path / "demo.rrd"),

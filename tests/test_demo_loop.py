@@ -13,6 +13,7 @@ import asyncio
 
 import pytest
 from rotorloc.companion.demo import DemoOptions, run_demo
+from rotorloc.sim.demo import PAPER_ROOM
 
 pytestmark = pytest.mark.slow
 
@@ -20,7 +21,12 @@ pytestmark = pytest.mark.slow
 def test_simulated_flight_is_localized_in_the_loop(tmp_path):
     rrd = tmp_path / "demo.rrd"
     opts = DemoOptions(
-        duration_s=30.0, flight_script="move:1.8,3.1,1.2:2;hover:600", audio="inprocess", view="save", rrd=str(rrd)
+        duration_s=30.0,
+        flight_script="move:1.8,3.1,1.2:2;hover:600",
+        room=PAPER_ROOM,  # the loop's mechanics; the 3-D room's estimator is ≈ 1.5 s a window today
+        audio="inprocess",
+        view="save",
+        rrd=str(rrd),
     )
     s = asyncio.run(run_demo(opts))
     assert s["estimates_published"] >= 3, s

@@ -11,6 +11,8 @@ from rotorloc.companion.alignment import measure_offset
 from rotorloc.companion.resample import kernel_half_width_s, resample_at
 from rotorloc.companion.telemetry import RotorSample
 from rotorloc.companion.windows import window_phases
+from rotorloc.sim.config import load_scene
+from rotorloc.sim.demo import DEMO_ROOM, PAPER_ROOM
 from rotorloc.sim.demo.world import SimWorld
 from rotorloc.sim.governor import govern
 from rotorloc.sim.phase_loop import realize_phase
@@ -34,7 +36,7 @@ def _capture(world: SimWorld, t_w: float, d: float = 0.0) -> np.ndarray:
 
 
 def test_world_audio_at_nominal_matches_synthesis():
-    world = SimWorld()
+    world = SimWorld(scene=load_scene(PAPER_ROOM))
     t_w = 2 * world.scene.period_s  # a whole number of revolutions: rotor angle 0
     pose = world.mics.pose(t_w)
     ref = synthesize(world.scene.tensors(torch.float64), torch.tensor([pose], dtype=torch.float64))[0]
@@ -43,7 +45,7 @@ def test_world_audio_at_nominal_matches_synthesis():
 
 
 def test_world_audio_in_a_plan_matches_synthesis_with_the_tracked_phases():
-    world = SimWorld()
+    world = SimWorld(scene=load_scene(PAPER_ROOM))
     sc, fc = world.scene, world.fc
     plan, _ = govern(preset("slow_sine"))
     t_start = 20 / (sc.drone.shaft_rate_rad_s / (2 * math.pi))
@@ -73,7 +75,7 @@ def test_world_audio_in_a_plan_matches_synthesis_with_the_tracked_phases():
 
 
 def test_alignment_measurement_recovers_a_known_clock_offset():
-    world = SimWorld()
+    world = SimWorld(scene=load_scene(PAPER_ROOM))
     st = world.scene.tensors(torch.float64)
     plan, _ = govern(preset("slow_sine"))
     ph = realize_phase(plan.phase_samples(1024).double(), math.inf, plan.period_s)
@@ -91,3 +93,25 @@ def test_demo_flies_the_neural_checkpoints_own_plan_unless_told_otherwise():
     neural = resolve_plan(DemoOptions(estimator="neural"))
     assert neural == str((SHIPPED_DIR / "plan.json").resolve())
     assert resolve_plan(DemoOptions(estimator="neural", plan="preset:constant")) == "preset:constant"
+
+
+def test_the_demo_world_is_the_3d_room_and_renders_its_height():
+    """By default the world is the 3-D room (floor, ceiling, order 2): the microphones hear the
+    flight's height, 1.2 m at the start, and the alignment is measured at the 3-D estimate."""
+    world = SimWorld()
+    sc = world.scene
+    assert sc.room.name == DEMO_ROOM and sc.room.is_3d and sc.mics.height_above_rotors_m < 0
+    t_w = 2 * sc.period_s
+    pose = world.mics.pose(t_w)
+    assert len(pose) == 4 and pose[2] == 1.2  # x, y, z, azimuth
+    st = sc.tensors(torch.float64)
+    ref = synthesize(st, torch.tensor([pose], dtype=torch.float64))[0]
+    y = _capture(world, t_w)
+    assert np.max(np.abs(y - ref.numpy())) / ref.abs().max().item() < 1e-4
+    lower = synthesize(st, torch.tensor([[*pose[:2], 1.0, pose[3]]], dtype=torch.float64))[0]
+    assert np.max(np.abs(y - lower.numpy())) / ref.abs().max().item() > 1e-2  # 20 cm lower is heard
+    plan, _ = govern(preset("slow_sine"))
+    ph = realize_phase(plan.phase_samples(1024).double(), math.inf, plan.period_s)
+    x = synthesize(st, torch.tensor([pose], dtype=torch.float64), ph, t0_s=120e-6)[0].numpy()
+    delta = measure_offset(st, x, ph.numpy(), pose[0], pose[1], pose[3], sc.model_rate_hz, z_m=pose[2])
+    assert abs(delta - 120e-6) < 3e-6

@@ -1,4 +1,22 @@
-"""The trained localizer behind the shared harness's `Estimator` protocol (models/harness.py)."""
+"""The trained localizer behind the shared harness's `Estimator` protocol (models/harness.py).
+
+In a 3-D room (a setup with a floor and a ceiling, e.g. `room3d-5x5x3`) it stays a 2-D localizer:
+- inputs: dimension-free — the window (M, T) at the model rate, the measured rotor phases
+  (R, N), the azimuth; nothing in them is 2-D, so 3-D audio goes in as it is;
+- output: (x, y) only — the head is `nn.Linear(d_model, 2)` and relative units are one span
+  (`NetConfig.origin_m`, `span_m`); the companion then publishes it with the FC's own height
+  (companion.publisher, 2-D mode);
+- training: the shipped checkpoints saw only the paper's 2-D forward model (`Scene()`, walls at
+  first order), so on 3-D windows the floor and ceiling paths are unmodelled interference, as
+  they are for the 2-D ML (≈ 75 cm, benchmarks/RESULTS.md); `benchmarks/nets_2d_on_3d.py`
+  measures what it costs this net.
+To localize in 3-D it needs: training windows from the 3-D scene at (x, y, z) (the dataset's
+pose grid has no height today: `sim.dataset.pose_grid`), a head of 3 outputs with a per-axis
+origin and span (the allowed heights span 2.4 m, the plan 3.14 m), and a loss over (x, y, z);
+the 3-D forward model costs ≈ 0.44 × (unmodulated) and 0.17 × (modulated, with gradients) the
+2-D rate today (benchmarks/RESULTS.md, "Forward model in the 3-D room"), which sizes the
+dataset's generation time.
+"""
 
 from __future__ import annotations
 

@@ -15,6 +15,16 @@ positions of the harness's split (never a test position) and uniform azimuths. D
 against the measured phases makes the features independent of each rotor's phase constant.
 
     rotorloc eval demod-train --out models/physics/demod_net      # one torch thread, ~10 min
+
+In a 3-D room: the features are room-free (the demodulation uses only the measured phases and
+the harmonics' bins, `RotorDemodulator`), so 3-D windows give R·M·H features as today; the
+output is (u, v), a 2-D offset, and the shipped model was trained on the 2-D scene's windows
+only. What it needs for 3-D: a third output w with its own centre and half-span (the allowed
+heights between floor and ceiling, `MaximumLikelihoodLocalizer._box`), training positions
+(x, y, z) instead of the harness's 2-D grid (`grid_positions`), and training windows from the
+3-D `SpectralModel.rfft_model` (poses (x, y, z, α); in 3-D it has no radiation table and sums
+the sources exactly, so generating the 65,536 windows costs more than today's ~10 min).
+`benchmarks/nets_2d_on_3d.py` measures what the 2-D model costs on 3-D windows.
 """
 
 from __future__ import annotations

@@ -10,6 +10,13 @@ rate), with the pose cross-faded linearly from the block's start to its end (con
 across blocks; the error against the moving-source field is second order in the pose change
 over one block).
 
+The room: `sim.demo.DEMO_ROOM` (setup `room3d-5x5x3`: the paper's 5 m × 5 m plan and walls, a concrete
+floor and a plasterboard ceiling 3 m up, image sources to order 2, microphones 0.1 m below the
+rotor plane) unless a scene is given; the flight's height z (sim.mock_fc.flight, 1.2 m at the
+start) is then the drone's height above the floor, and the poses the forward model renders are
+(x, y, z, azimuth). In the paper's 2-D room (`sim.demo.PAPER_ROOM`, `Scene()`) they are (x, y, azimuth)
+and z only reaches the flight controller's telemetry.
+
 Rotor angles the microphones hear. With θ_r(t) the rotor's shaft angle, the forward model
 renders time τ = t − t_ref with a T_p-periodic phase Q(τ) such that θ = Ω τ + Q(τ):
 - a running plan (t_ref = its start): Q(τ) = K_r + φ_ss,r(τ), φ_ss the loop's periodic
@@ -26,6 +33,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
+from rotorloc.sim.demo import DEMO_ROOM
 from rotorloc.sim.mock_fc.clock import WorldClock
 from rotorloc.sim.mock_fc.server import MockFcConfig, MockFlightController
 from rotorloc.sim.modulation import phase as plan_phase
@@ -109,14 +117,16 @@ class WorldMicrophones:
         modulation costs seconds (measured 2.1–6 s, its caches are per scene and per band of
         the phase), which in flight would stall the microphones once the plan starts."""
         ss = self._steady_state(np.asarray(beta, dtype=np.float64), period_s)
-        x, y, az = self.pose(0.0)
-        poses = torch.tensor([[x, y, az], [x, y, az]], dtype=torch.float32)
+        poses = torch.tensor([self.pose(0.0), self.pose(0.0)], dtype=torch.float32)
         with torch.no_grad():
             spectrum(self.st, poses, torch.as_tensor(ss, dtype=torch.float32))
             spectrum(self.st, poses, torch.zeros_like(torch.as_tensor(ss, dtype=torch.float32)))
 
-    def pose(self, t: float) -> tuple[float, float, float]:
+    def pose(self, t: float) -> tuple[float, ...]:
+        """The forward model's pose at world time t: (x, y, z, α) in a 3-D room, else (x, y, α)."""
         p = self.fc.flight.pose(max(t, 0.0))
+        if self.st.dim == 3:
+            return p.x_m, p.y_m, p.z_m, p.azimuth_rad
         return p.x_m, p.y_m, p.azimuth_rad
 
     def render(self, t0: float, n: int) -> np.ndarray:
@@ -140,7 +150,8 @@ class WorldMicrophones:
 
 
 class SimWorld:
-    """`async with SimWorld(cfg, scene) as w:` — the mock FC listens on `w.fc.port`."""
+    """`async with SimWorld(cfg, scene) as w:` — the mock FC listens on `w.fc.port`; the scene
+    defaults to `DEMO_ROOM`."""
 
     def __init__(
         self,
@@ -149,7 +160,11 @@ class SimWorld:
         fc_config: MockFcConfig | None = None,
     ):
         self.cfg = cfg or WorldConfig()
-        self.scene = scene or Scene()
+        if scene is None:
+            from rotorloc.sim.config import load_scene
+
+            scene = load_scene(DEMO_ROOM)
+        self.scene = scene
         self.clock = WorldClock()
         fc_cfg = fc_config or MockFcConfig(flight_script=self.cfg.flight_script)
         self.fc = MockFlightController(fc_cfg, self.clock)

@@ -1,0 +1,86 @@
+"""What the learned localizers, trained in the paper's 2-D room, cost on windows from a 3-D room.
+
+    .venv/bin/python benchmarks/nets_2d_on_3d.py [--windows 32] [--snrs 20,40] [--room room3d-5x5x3]
+        [--seed 0]
+
+Both nets (the shipped neural localizer, `models/neural`, and the shipped demod-net,
+`models/physics/demod_net`) map one window to (x, y): trained on the 2-D forward model
+(`Scene()`: walls only, first order), they have no z output. Per net and SNR, at the same seeded
+positions (the 3-D ML box's plan, 0.93 m from the walls; heights 1.0–2.0 m) and azimuths, each with
+its own training modulation: windows from the 2-D room (the control: what the net was trained
+for) and from the 3-D room (floor, ceiling, order-2 images, microphones below the rotors); the
+horizontal bias ‖mean(x̂ − x)‖ and RMS error of each. Prints a Markdown table (recorded in
+benchmarks/RESULTS.md).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import time
+from datetime import UTC, datetime
+
+import torch
+from rotorloc.models.estimators import build_estimator
+from rotorloc.models.harness import simulate_windows
+from rotorloc.sim.config import load_scene
+from rotorloc.sim.dataset import modulation_phases
+from rotorloc.sim.noise import add_sensor_noise
+from rotorloc.sim.scene import Scene
+
+HOVER_Z_M = (1.0, 2.0)  # heights the 3-D windows are drawn from (as benchmarks/ml_2d_on_3d.py)
+WALL_MARGIN_M = 0.93  # the paper's grid margin (REFERENCE.md)
+
+
+def _phases(name: str, est: object, scene: Scene) -> torch.Tensor:
+    if name == "neural":
+        return est.commanded_phases(scene.period_samples)  # type: ignore[attr-defined]
+    return torch.as_tensor(modulation_phases(est.modulation, scene), dtype=torch.float32)  # type: ignore[attr-defined]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--windows", type=int, default=32)
+    ap.add_argument("--snrs", default="20,40")
+    ap.add_argument("--room", default="room3d-5x5x3")
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    scene2, scene3 = Scene(), load_scene(args.room)
+    if not scene3.room.is_3d:
+        raise SystemExit(f"--room {args.room}: not a 3-D room (give one with floor_m and ceiling_m)")
+    gen = torch.Generator().manual_seed(args.seed)
+    lo = torch.tensor(scene3.room.vertices_m, dtype=torch.float32).min(0).values + WALL_MARGIN_M
+    hi = torch.tensor(scene3.room.vertices_m, dtype=torch.float32).max(0).values - WALL_MARGIN_M
+    xy = lo + (hi - lo) * torch.rand(args.windows, 2, generator=gen)
+    z = HOVER_Z_M[0] + (HOVER_Z_M[1] - HOVER_Z_M[0]) * torch.rand(args.windows, 1, generator=gen)
+    az = 2 * math.pi * torch.rand(args.windows, generator=gen)
+    st2, st3 = scene2.tensors(torch.float32), scene3.tensors(torch.float32)
+    print(
+        f"{datetime.now(UTC):%Y-%m-%d %H:%M} UTC, {os.cpu_count()} cores, load average {os.getloadavg()[0]:.1f}; "
+        f"room {args.room}, {args.windows} windows at z {HOVER_Z_M[0]}–{HOVER_Z_M[1]} m, seed {args.seed}\n"
+    )
+    print("| net | modulation | SNR dB | 2-D room: bias cm | RMS xy cm | 3-D room: bias cm | RMS xy cm |")
+    print("|---|---|---|---|---|---|---|")
+    t0 = time.perf_counter()
+    for name in ("neural", "demod-net"):
+        est = build_estimator(name, scene2)
+        ph = _phases(name, est, scene2)
+        with torch.no_grad():
+            clean2, real2 = simulate_windows(st2, xy, az, ph, math.inf, math.inf, gen)
+            clean3, real3 = simulate_windows(st3, torch.cat([xy, z], -1), az, ph, math.inf, math.inf, gen)
+        for snr in (float(s) for s in args.snrs.split(",")):
+            row = []
+            for clean, real in ((clean2, real2), (clean3, real3)):
+                sig = clean if math.isinf(snr) else add_sensor_noise(clean, snr, gen)
+                with torch.no_grad():
+                    e = (est.estimate(sig, real, az).position_m[:, :2] - xy).double()
+                row += [100 * float(e.mean(0).norm()), 100 * float(e.pow(2).sum(-1).mean().sqrt())]
+            mod = getattr(est, "modulation", None) or getattr(getattr(est, "plan", None), "name", "?")
+            print(f"| {name} | {mod} | {snr:g} | " + " | ".join(f"{v:.1f}" for v in row) + " |", flush=True)
+    print(f"\n{time.perf_counter() - t0:.0f} s wall")
+
+
+if __name__ == "__main__":
+    main()
