@@ -100,11 +100,16 @@ def test_the_demo_world_is_the_3d_room_and_renders_its_height():
     flight's height, 1.2 m at the start, and the alignment is measured at the 3-D estimate."""
     world = SimWorld()
     sc = world.scene
-    assert sc.room.name == DEMO_ROOM and sc.room.is_3d and sc.mics.height_above_rotors_m < 0
+    setup = load_scene(DEMO_ROOM)
+    assert sc.room.is_3d and (sc.room.floor_m, sc.room.ceiling_m) == (setup.room.floor_m, setup.room.ceiling_m)
+    assert sc.mics.height_above_rotors_m == setup.mics.height_above_rotors_m < 0  # below the arms
     t_w = 2 * sc.period_s
     pose = world.mics.pose(t_w)
     assert len(pose) == 4 and pose[2] == 1.2  # x, y, z, azimuth
-    st = sc.tensors(torch.float64)
+    # the exact source sum on both sides: the 3-D radiation table takes ~20–40 s to build (the
+    # demo builds it once, in its warm-up); its accuracy is sim's tests' business
+    world.mics.st = sc.tensors(torch.float32, tabulated=False)
+    st = sc.tensors(torch.float64, tabulated=False)
     ref = synthesize(st, torch.tensor([pose], dtype=torch.float64))[0]
     y = _capture(world, t_w)
     assert np.max(np.abs(y - ref.numpy())) / ref.abs().max().item() < 1e-4
