@@ -8,8 +8,9 @@ In a 3-D room (a setup with a floor and a ceiling, e.g. `room3d-5x5x3`) it stays
   (companion.publisher, 2-D mode);
 - training: the shipped checkpoints saw only the paper's 2-D forward model (`Scene()`, walls at
   first order), so on 3-D windows the floor and ceiling paths are unmodelled interference, as
-  they are for the 2-D ML (≈ 75 cm, benchmarks/RESULTS.md); `benchmarks/nets_2d_on_3d.py`
-  measures what it costs this net.
+  they are for the 2-D ML (≈ 75 cm): the shipped small net's RMS goes from 0.4–0.9 m in the
+  2-D room to ≈ 1.5 m on 3-D windows at 20–60 dB (`benchmarks/nets_2d_on_3d.py`, RESULTS.md
+  "the learned localizers (trained in 2-D) on windows from the 3-D room").
 To localize in 3-D it needs: training windows from the 3-D scene at (x, y, z) (the dataset's
 pose grid has no height today: `sim.dataset.pose_grid`), a head of 3 outputs with a per-axis
 origin and span (the allowed heights span 2.4 m, the plan 3.14 m), and a loss over (x, y, z);

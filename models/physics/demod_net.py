@@ -24,7 +24,8 @@ heights between floor and ceiling, `MaximumLikelihoodLocalizer._box`), training 
 (x, y, z) instead of the harness's 2-D grid (`grid_positions`), and training windows from the
 3-D `SpectralModel.rfft_model` (poses (x, y, z, α); in 3-D it has no radiation table and sums
 the sources exactly, so generating the 65,536 windows costs more than today's ~10 min).
-`benchmarks/nets_2d_on_3d.py` measures what the 2-D model costs on 3-D windows.
+What the 2-D model costs on 3-D windows (`benchmarks/nets_2d_on_3d.py`, benchmarks/RESULTS.md):
+≈ 44 cm RMS at 20–60 dB, against 0.3–8 cm in the room it was trained for.
 """
 
 from __future__ import annotations
