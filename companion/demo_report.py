@@ -93,7 +93,12 @@ def explain(summary: dict[str, Any]) -> list[str]:
         why.append(f"the companion process exited with {summary['companion_exit_code']} (its stderr says why)")
     if published == 0:
         waited = summary.get("modulation_waited_for") or {}
-        if windows == 0 and waited:
+        if windows == 0 and rejected.get("late"):
+            why.append(
+                f"all {rejected['late']} windows came late: the world's audio or the estimator fell behind real "
+                "time (benchmarks/demo_room_budget.py measures both per room; --room reference is the 2-D room)"
+            )
+        elif windows == 0 and waited:
             top = max(waited, key=waited.get)
             why.append(
                 f"no analysis window was formed: the modulation never ran; it waited for '{top}' "

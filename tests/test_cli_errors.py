@@ -187,6 +187,11 @@ def test_the_demo_summary_is_valid_json_and_explains_a_run_without_estimates():
     assert any("60 s of flight took 95 s of wall time" in w for w in why)
     refused = explain({"estimates_published": 0, "windows": 9, "windows_rejected": {"late": 7, "yaw": 2}})
     assert refused[0] == "9 windows, none published: most were refused as 'late' (7)"
+    behind = explain({"estimates_published": 0, "windows": 0, "windows_rejected": {"late": 8}})
+    assert behind[0].startswith("all 8 windows came late: the world's audio or the estimator fell behind")
+    stale = explain({"estimates_published": 0, "windows": 5, "estimates_stale": 5, "estimator_s_median": 2.1})
+    assert stale[0].startswith("5 estimates were older than publish.max_estimate_age_s when ready")
+    assert "(the estimator took 2.10 s a window)" in stale[0]
 
 
 def test_a_missing_audio_device_is_logged_once_then_once_a_minute(monkeypatch):
