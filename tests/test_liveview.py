@@ -175,3 +175,24 @@ def test_a_web_viewer_that_cannot_start_says_why_at_once():
         with pytest.raises(RuntimeError, match="the rerun viewer exited .*[Aa]ddress already in use"):
             LiveView.from_config(ViewConfig(mode="web", web_port=busy.getsockname()[1]), Scene())
         assert time.monotonic() - t0 < 10.0
+
+
+def test_a_3d_fix_is_drawn_on_the_plan_with_its_height_beside(tmp_path):
+    """A 3-D localizer's fix (x, y, z) and (3, 3) covariance: the plan view gets (x, y) and the
+    horizontal ellipse, the height its own scalar (the 3-D room's demo, companion.demo)."""
+    from rotorloc.sim.config import load_scene
+
+    scene = load_scene("room3d-5x5x3")
+    path = tmp_path / "live3d.rrd"
+    view = LiveView.from_config(ViewConfig(mode="save", path=str(path)), scene, truth=_truth)
+    w, tm = _window(scene)
+    cov = np.diag([0.01, 0.04, 0.09])
+    fix = Fix(100.17, np.array([2.45, 2.55, 1.3]), cov, 5, 1.0, 0.05, True, "")
+    view.window(w, np.array([2.5, 2.5, 1.25]), fix, tm)
+    view.close()
+    got = _read(path)
+    assert _values(got, "/room/fix", "Points2D:positions")[0][0] == pytest.approx([2.45, 2.55], abs=1e-6)
+    assert _values(got, "/room/window", "Points2D:positions")[0][0] == pytest.approx([2.5, 2.5], abs=1e-6)
+    assert _values(got, "/aggregate/height_m", "Scalars:scalars")[0][0] == pytest.approx(1.3)
+    ring = np.array(_values(got, "/room/uncertainty", "LineStrips2D:strips")[0][0])
+    assert ring[:, 1].max() - 2.55 == pytest.approx(2 * 0.2, rel=1e-3)  # 2σ of y, not of z
