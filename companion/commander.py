@@ -117,12 +117,18 @@ class ModulationCommander:
     # --- actions ------------------------------------------------------------------------------
 
     def _index_mark_fc_s(self) -> float:
-        """Next FC time ≥ now + lead at which the nominal shaft angle is 0 mod 2π."""
-        s = self.telem.rotors[-1]
+        """Next FC time ≥ now + lead at which the nominal shaft angle is 0 mod 2π, from the newest
+        measured rotor angle: an ESC-rpm fallback sample (no angle, NaN) may have arrived while the
+        upload waited (seen at load 15: it killed the commander with int(NaN)); none → PlanError."""
+        s = next((r for r in reversed(self.telem.rotors) if np.isfinite(r.angle_rad[0] - r.phase_rad[0])), None)
+        if s is None:
+            raise PlanError("no measured rotor angle to time the start by (ESC rpm fallback only)")
         omega = self.limits.shaft_rate_rad_s
         nu = float(np.remainder(s.angle_rad[0] - s.phase_rad[0], 2 * math.pi))
         fc_now, _ = self.link.clock_map.local_to_fc(time.monotonic())
         earliest = max(fc_now, s.fc_s) + self.cfg.start_lead_s
+        if not math.isfinite(earliest):
+            raise PlanError(f"FC time unknown (TIMESYNC gives {fc_now}): cannot time the start")
         revs = math.ceil((nu + omega * (earliest - s.fc_s)) / (2 * math.pi))
         return s.fc_s + (2 * math.pi * revs - nu) / omega
 

@@ -350,3 +350,34 @@ def test_the_configured_estimator_comes_from_the_registry():
         load_estimator("kalman", scene)
     with pytest.raises(EstimatorLoadError, match="'ml' from runs/x failed to load"):
         load_estimator("ml", scene, "runs/x")  # the ML localizer loads no checkpoint
+
+
+def test_the_start_is_timed_by_the_last_measured_angle_not_an_esc_rpm_sample(monkeypatch):
+    """An ESC-rpm fallback sample (angle integrated, phase NaN) arriving while the plan uploads
+    must not reach int(NaN) (it killed the commander task at load 15): the start is timed by the
+    newest dialect sample, and with none the start is refused as a PlanError (→ nominal, hold)."""
+    from collections import deque
+
+    from rotorloc.companion import commander
+    from rotorloc.companion.commander import ModulationCommander
+    from rotorloc.companion.mavlink.plan_client import PlanError
+    from rotorloc.companion.telemetry import RotorSample
+    from rotorloc.sim.limits import PhysicalLimits
+
+    limits = PhysicalLimits()
+    omega, nan = limits.shaft_rate_rad_s, np.full(4, np.nan)
+    dialect = RotorSample(10.0, np.full(4, 0.5), np.full(4, omega), np.zeros(4), np.zeros(4), 0, 0, 0.0, "dialect")
+    esc = RotorSample(10.05, np.full(4, 7.9), np.full(4, omega), nan, nan, 0, 0, 0.0, "esc_rpm")
+    monkeypatch.setattr(commander.time, "monotonic", lambda: 10.05 - 5.0)  # FC now 10.05 s (clock + 5 s)
+    me = SimpleNamespace(
+        telem=SimpleNamespace(rotors=deque([dialect, esc])),
+        limits=limits,
+        link=_FakeLink(),
+        cfg=SimpleNamespace(start_lead_s=0.5),
+    )
+    t = ModulationCommander._index_mark_fc_s(me)  # type: ignore[arg-type]
+    assert 10.55 <= t < 10.55 + 2 * math.pi / omega  # the first index mark after now + lead
+    assert math.remainder(0.5 + omega * (t - 10.0), 2 * math.pi) == pytest.approx(0.0, abs=1e-6)  # angle 0 mod 2π
+    me.telem.rotors = deque([esc])
+    with pytest.raises(PlanError, match="ESC rpm fallback only"):
+        ModulationCommander._index_mark_fc_s(me)  # type: ignore[arg-type]
