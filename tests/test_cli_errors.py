@@ -123,6 +123,13 @@ def test_demo_with_an_unknown_estimator_names_the_known_ones(capsys):
     assert "--estimator 'kalman' is unknown (known: physics, " in err and "neural" in err
 
 
+def test_demo_in_an_unknown_room_names_the_shipped_ones(capsys):
+    assert main(["demo", "--room", "attic", "--view", "none"]) == ExitCode.USAGE
+    err = capsys.readouterr().err
+    assert "--room 'attic': setup 'attic': no such file, and not a shipped setup (" in err
+    assert "reference" in err and "room3d-5x5x3" in err
+
+
 def test_mock_fc_on_a_busy_port_is_exit_4(capsys):
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as busy:
         busy.bind(("127.0.0.1", 0))
