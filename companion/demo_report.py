@@ -93,7 +93,12 @@ def explain(summary: dict[str, Any]) -> list[str]:
         why.append(f"the companion process exited with {summary['companion_exit_code']} (its stderr says why)")
     if published == 0:
         waited = summary.get("modulation_waited_for") or {}
-        if windows == 0 and waited:
+        if windows == 0 and rejected.get("late"):
+            why.append(
+                f"all {rejected['late']} windows came late: the world's audio or the estimator fell behind real "
+                "time (benchmarks/demo_room_budget.py measures both per room; --room reference is the 2-D room)"
+            )
+        elif windows == 0 and waited:
             top = max(waited, key=waited.get)
             why.append(
                 f"no analysis window was formed: the modulation never ran; it waited for '{top}' "
@@ -104,6 +109,13 @@ def explain(summary: dict[str, Any]) -> list[str]:
                 "no analysis window was formed: the modulation never became active long enough "
                 "(it needs the drone hovering in the altitude band) or the audio never aligned; "
                 "try a longer --duration"
+            )
+        elif summary.get("estimates_stale"):
+            est_s = summary.get("estimator_s_median")
+            took = f" (the estimator took {est_s:.2f} s a window)" if est_s else ""
+            why.append(
+                f"{summary['estimates_stale']} estimates were older than publish.max_estimate_age_s "
+                f"when ready{took}: EKF2 would drop them (EKF2_DELAY_MAX)"
             )
         elif rejected:
             top, n = max(rejected.items(), key=lambda kv: kv[1])
@@ -126,7 +138,8 @@ def explain(summary: dict[str, Any]) -> list[str]:
 
 
 def print_summary(summary: dict[str, Any], rrd: str | None) -> None:
-    print("rotorloc demo: simulated flight in the 5 m room, companion in the loop")
+    room = summary.get("room", "?")
+    print(f"rotorloc demo: simulated flight in the room {room}, companion in the loop")
     for k, v in summary.items():
         if k == "why":
             continue

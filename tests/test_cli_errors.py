@@ -123,6 +123,13 @@ def test_demo_with_an_unknown_estimator_names_the_known_ones(capsys):
     assert "--estimator 'kalman' is unknown (known: physics, " in err and "neural" in err
 
 
+def test_demo_in_an_unknown_room_names_the_shipped_ones(capsys):
+    assert main(["demo", "--room", "attic", "--view", "none"]) == ExitCode.USAGE
+    err = capsys.readouterr().err
+    assert "--room 'attic': setup 'attic': no such file, and not a shipped setup (" in err
+    assert "reference" in err and "room3d-5x5x3" in err
+
+
 def test_mock_fc_on_a_busy_port_is_exit_4(capsys):
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as busy:
         busy.bind(("127.0.0.1", 0))
@@ -187,6 +194,11 @@ def test_the_demo_summary_is_valid_json_and_explains_a_run_without_estimates():
     assert any("60 s of flight took 95 s of wall time" in w for w in why)
     refused = explain({"estimates_published": 0, "windows": 9, "windows_rejected": {"late": 7, "yaw": 2}})
     assert refused[0] == "9 windows, none published: most were refused as 'late' (7)"
+    behind = explain({"estimates_published": 0, "windows": 0, "windows_rejected": {"late": 8}})
+    assert behind[0].startswith("all 8 windows came late: the world's audio or the estimator fell behind")
+    stale = explain({"estimates_published": 0, "windows": 5, "estimates_stale": 5, "estimator_s_median": 2.1})
+    assert stale[0].startswith("5 estimates were older than publish.max_estimate_age_s when ready")
+    assert "(the estimator took 2.10 s a window)" in stale[0]
 
 
 def test_a_missing_audio_device_is_logged_once_then_once_a_minute(monkeypatch):
