@@ -8,9 +8,10 @@ HEARTBEAT (armed, mode). Every message time is FC time; `link.clock_map` (TIMESY
 to the host clock the audio is stamped in.
 
 A rotor-phase message is *garbled* when a field is not finite, a rotor is flagged invalid,
-its time goes backwards, or an angle disagrees with the previous angle advanced by the
-reported rate (a jump the motors cannot make). Garbled messages are dropped and counted;
-the last one's time is kept so the commander treats the stream as faulty.
+its time goes backwards, or an angle disagrees with the previous measured angle advanced by
+the reported rate (a jump the motors cannot make; an rpm-fallback sample predicts nothing).
+Garbled messages are dropped and counted; the last one's time is kept so the commander
+treats the stream as faulty.
 
 A flight-controller *reboot* restarts its clock: a rotor-phase or attitude time more than
 `REBOOT_BACKSTEP_S` before the previous one is not a glitch but a new boot (issue 17.1).
@@ -125,7 +126,9 @@ class Telemetry:
             elif dt < REANCHOR_S and not self._after_garbled:
                 predicted = prev.angle_rad + 0.5 * (prev.rate_rad_s + rate) * dt
                 resid = wrap_pi(angle - predicted)
-                if np.max(np.abs(resid)) > MAX_ANGLE_RESIDUAL_RAD:
+                # Only a measured angle predicts the next one: after the rpm fallback (a stall
+                # the dialect stream sat out) the prediction carries the rpm integral's error.
+                if prev.source == "dialect" and np.max(np.abs(resid)) > MAX_ANGLE_RESIDUAL_RAD:
                     reason = f"angle jump {np.max(np.abs(resid)):.2f} rad against the rate"
                 unwrapped = predicted + resid
         self._after_garbled = bool(reason)  # the next message re-anchors the unwrapping

@@ -190,6 +190,23 @@ def test_telemetry_unwraps_angles_and_flags_garbled_messages():
     assert not ok and "no rotor phase" in why
 
 
+def test_a_dialect_message_after_the_esc_fallback_is_not_an_angle_jump():
+    """A stall (loaded host) makes the dialect stream look silent; the ESC_STATUS that
+    arrives first is integrated from rpm across the gap — an angle with an unknown
+    constant. The dialect message right after it is measured, not garbled."""
+    tm = Telemetry()
+    rate = lambda t: 147.4 + 9.0 * math.cos(2 * math.pi * t / 0.34)  # noqa: E731  a plan's speed
+    angle = lambda t: 147.4 * t + 9.0 * 0.34 / (2 * math.pi) * math.sin(2 * math.pi * t / 0.34)  # noqa: E731
+    assert tm.on_rotor_phase(_phase_msg(0, angle(0.0), rate(0.0)), 1.0)
+    esc = SimpleNamespace(time_usec=400_000, rpm=[round(rate(0.4) * 60 / (2 * math.pi))] * 4)
+    tm.on_esc_status(esc, 1.45, dialect_timeout_s=0.3)
+    assert tm.rotors[-1].source == "esc_rpm"
+    t = 0.41
+    assert tm.on_rotor_phase(_phase_msg(410_000, angle(t) % (2 * math.pi), rate(t)), 1.45), tm.last_reason
+    assert tm.stats.garbled == 0 and tm.rotors[-1].source == "dialect"
+    assert tm.rotors[-1].angle_rad[0] % (2 * math.pi) == pytest.approx(angle(t) % (2 * math.pi))
+
+
 def test_telemetry_is_stale_after_the_timeout():
     tm = Telemetry()
     tm.on_rotor_phase(_phase_msg(0, 0.0), 10.0)
