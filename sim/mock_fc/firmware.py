@@ -201,6 +201,37 @@ class FirmwareCore:
     def plan_time_s(self, now_us: int) -> float:
         return float(self.lib.rlc_plan_time(C.byref(self._core), now_us))
 
+    # --- the shaft-angle trackers (one per rotor, in the core's state) --------------------
+
+    def angle_source(self, source: int, counts_per_rev: int = 1) -> None:
+        """Reset every rotor's tracker to `source` (AngleTracker.ENCODER or .ERPM)."""
+        for r in range(self.n_rotors):
+            self.lib.rlc_angle_init(C.byref(self._core.angle[r]), source, counts_per_rev)
+
+    def latch_counts(self, t_us: int, counts: np.ndarray) -> None:
+        """Each rotor's encoder count (wraps at 2³²), latched at FC time t_us."""
+        for r in range(self.n_rotors):
+            self.lib.rlc_angle_latch_count(C.byref(self._core.angle[r]), t_us, int(counts[r]) & 0xFFFFFFFF)
+
+    def latch_erpm(self, t_us: int, erpm: np.ndarray, pole_pairs: int) -> None:
+        """Each rotor's bidirectional-DShot electrical rpm, latched at FC time t_us."""
+        for r in range(self.n_rotors):
+            self.lib.rlc_angle_latch_erpm(C.byref(self._core.angle[r]), t_us, float(erpm[r]), pole_pairs)
+
+    @property
+    def angle_rates_rad_s(self) -> np.ndarray:
+        """Each tracker's shaft rate (from its last two latches, or its last eRPM)."""
+        return np.array([self._core.angle[r].rate_rad_s for r in range(self.n_rotors)], dtype=np.float64)
+
+    def angles_at(self, t_us: int, max_age_us: int) -> tuple[np.ndarray, int]:
+        """(angle (R,) in [0, 2π), valid bitmask) extrapolated to t_us."""
+        angles, mask = np.zeros(self.n_rotors), 0
+        for r in range(self.n_rotors):
+            valid = C.c_uint8()
+            angles[r] = self.lib.rlc_angle_at(C.byref(self._core.angle[r]), t_us, max_age_us, C.byref(valid))
+            mask |= (1 << r) if valid.value else 0
+        return angles, mask
+
     # --- the plan check -----------------------------------------------------------------
 
     def check_plan(self, beta: np.ndarray, offset_rad: np.ndarray, period_s: float) -> tuple:

@@ -26,6 +26,7 @@ from rotorloc.sim.mavlink_dialect.build import discard_partial_frame
 from rotorloc.sim.mavlink_dialect.plan_wire import PlanChunk
 from rotorloc.sim.mavlink_dialect.signing import configure_signing
 from rotorloc.sim.mock_fc import telemetry as tm
+from rotorloc.sim.mock_fc.angle_sensor import AngleSensor, AngleSensorConfig
 from rotorloc.sim.mock_fc.clock import WorldClock
 from rotorloc.sim.mock_fc.flight import DEFAULT_SCRIPT, FlightScript
 from rotorloc.sim.mock_fc.module import RotorlocModule
@@ -68,6 +69,7 @@ class MockFcConfig:
     heading_aligned: bool = True  # EKF2 yaw aligned (north): NED-frame vision is fused
     limits: PhysicalLimits = field(default_factory=PhysicalLimits)
     params: dict[str, float | int] = field(default_factory=dict)  # overrides of PX4 defaults
+    angle_sensor: AngleSensorConfig = field(default_factory=AngleSensorConfig)  # what the module measures
 
 
 @dataclass
@@ -109,6 +111,8 @@ class MockFlightController(asyncio.DatagramProtocol):
         self.rotors = RotorBank(
             self.contract.command, self._base_rate, cfg.loop_dt_s, cfg.phase_noise_std_rad, cfg.seed
         )
+        # ROTORLOC_ROTOR_PHASE reports the measured angle: a sensor read through the core's tracker.
+        self.angles = AngleSensor(self.contract.core, cfg.angle_sensor, self.clock.fc_time_us)
         self.sink = VisionSink(self.clock, self.flight)
         self.timesync = Px4Timesync()
         self.vision = VisionReceiver(self.d, self.clock, self.flight, self.sink, self.timesync)
@@ -403,7 +407,11 @@ class MockFlightController(asyncio.DatagramProtocol):
         if name == "ROTORLOC_ROTOR_PHASE":
             c = self.contract
             plan_time = c.plan_time_s(state.t)
-            return tm.rotor_phase(self.mav, self.d, state, time_us, c.active_plan_id, c.state(state.t), plan_time)
+            self.angles.latch(self.rotors.history or [state], int(self.params.get("MOT_POLE_COUNT").value) // 2)
+            measured = self.angles.measure(state, t)
+            return tm.rotor_phase(
+                self.mav, self.d, state, measured, time_us, c.active_plan_id, c.state(state.t), plan_time
+            )
         raise KeyError(name)
 
     async def _stream_loop(self) -> None:

@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 from rotorloc.sim.mock_fc.flight import Pose
+from rotorloc.sim.mock_fc.rotors import RotorState
 
 PX4_CUSTOM_MAIN_MODE_POSCTL = 3  # px4_custom_mode.h
 ESC_CONNECTION_TYPE_DSHOT = 5
@@ -123,21 +124,25 @@ def esc_info(mav: Any, counter: int, time_us: int, n_escs: int = 4) -> Any:
 def rotor_phase(
     mav: Any,
     d: ModuleType,
-    state: Any,
+    state: RotorState,
+    measured: tuple[np.ndarray, np.ndarray, np.ndarray, int],
     time_us: int,
     plan_id: int,
     plan_state: str,
     plan_time_s: float,
 ) -> Any:
-    """ROTORLOC_ROTOR_PHASE (45100), every field latched from one RotorState."""
+    """ROTORLOC_ROTOR_PHASE (45100), latched at state.t: the commanded phase from the
+    rotor bank's state, the rest as the module measured it (angle_sensor.AngleSensor.measure:
+    angle, rate, phase, valid bits)."""
+    angle, rate, phase, valid = measured
     return mav.rotorloc_rotor_phase_encode(
         time_us,
-        [float(a) for a in _wrap_2pi(state.angle_rad)],
-        [float(w) for w in state.rate_rad_s],
-        [float(p) for p in _wrap_pi(state.phase_rad)],
+        [float(a) for a in _wrap_2pi(angle)],
+        [float(w) for w in rate],
+        [float(p) for p in _wrap_pi(phase)],
         [float(p) for p in _wrap_pi(state.phase_cmd_rad)],
         plan_id,
         getattr(d, f"ROTORLOC_PLAN_STATE_{plan_state}"),
-        0b1111,
+        valid,
         float(plan_time_s),
     )

@@ -1,0 +1,78 @@
+"""The shaft angle the mock FC reports is measured (an encoder or integrated DShot eRPM
+through the firmware core's tracker), not the simulator's true angle (issue 15)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from rotorloc.sim.mock_fc.angle_sensor import AngleSensorConfig, bdshot_erpm
+from rotorloc.sim.mock_fc.clock import WorldClock
+from rotorloc.sim.mock_fc.server import MockFcConfig, MockFlightController
+
+OFFSET = (0.3, -0.2, 0.0, 1.0)
+
+
+def _wrap_pi(a: np.ndarray) -> np.ndarray:
+    return np.remainder(np.asarray(a) + math.pi, 2 * math.pi) - math.pi
+
+
+def _stepped_fc(sensor: AngleSensorConfig) -> tuple[MockFlightController, WorldClock]:
+    clock = WorldClock(real_time=False)
+    return MockFlightController(MockFcConfig(angle_sensor=sensor), clock), clock
+
+
+def _phase_message(fc: MockFlightController, clock: WorldClock, dt_s: float):
+    clock.advance(dt_s)
+    fc.rotors.advance_to(clock.now())
+    return fc._build("ROTORLOC_ROTOR_PHASE"), fc.rotors.state()
+
+
+def test_the_reported_angle_is_the_encoder_count_with_its_offset_and_quantization() -> None:
+    cpr = 64  # coarse on purpose: one count is 0.098 rad, far above float32 and loop noise
+    fc, clock = _stepped_fc(AngleSensorConfig(counts_per_rev=cpr, zero_offset_rad=OFFSET))
+    for _ in range(6):
+        msg, state = _phase_message(fc, clock, 0.137)
+        counts = np.floor((state.angle_rad + OFFSET) / (2 * math.pi) * cpr)
+        expected = np.remainder(counts, cpr) * 2 * math.pi / cpr
+        assert np.allclose(msg.angle, expected, atol=1e-5)
+        error = _wrap_pi(expected - state.angle_rad)  # offset minus up to one count
+        assert np.all(error <= np.array(OFFSET) + 1e-9) and np.all(error > np.array(OFFSET) - 2 * math.pi / cpr)
+        assert np.allclose(_wrap_pi(np.array(msg.phase) - state.phase_rad - error), 0.0, atol=1e-5)
+        assert np.allclose(msg.angular_velocity, state.rate_rad_s, rtol=1e-6)
+        assert msg.time_usec == clock.fc_time_us(state.t) and msg.valid == 0b1111
+
+
+def test_a_stalled_control_loop_reports_no_angle_rather_than_an_old_one() -> None:
+    fc, clock = _stepped_fc(AngleSensorConfig())
+    msg, _ = _phase_message(fc, clock, 0.1)
+    assert msg.valid == 0b1111
+    clock.advance(0.021)  # the loop did not step: its newest latch is 21 ms old (limit 20 ms)
+    assert fc._build("ROTORLOC_ROTOR_PHASE").valid == 0
+    msg, _ = _phase_message(fc, clock, 0.0)
+    assert msg.valid == 0b1111
+
+
+def test_bdshot_erpm_is_the_truncated_electrical_period() -> None:
+    # 147.445 rad/s, 7 pole pairs: period 6087.7 µs → 6087 = 380 << 4 + 7 → 6080 µs.
+    assert bdshot_erpm(np.array([147.445]), 7)[0] == pytest.approx(60e6 / 6080)
+    assert bdshot_erpm(np.array([0.0]), 7)[0] == 0.0
+
+
+def test_a_dshot_only_board_reports_an_angle_with_an_unknown_drifting_constant() -> None:
+    fc, clock = _stepped_fc(AngleSensorConfig(kind="erpm"))
+    omega = fc.config.limits.shaft_rate_rad_s
+    errors, times = [], []
+    for _ in range(10):
+        msg, state = _phase_message(fc, clock, 0.25)
+        errors.append(_wrap_pi(np.array(msg.angle) - state.angle_rad))
+        times.append(state.t)
+        assert msg.valid == 0b1111
+        # eRPM quantized by truncating the period: the rate reads high by up to 1/256.
+        excess = (np.array(msg.angular_velocity) - state.rate_rad_s) / omega
+        assert np.all(excess > -1e-3) and np.all(excess < 1 / 256 + 1e-3)
+    drift = np.polyfit(times, np.unwrap(np.array(errors), axis=0), 1)[0]  # rad/s per rotor
+    assert np.all(drift > 0.01) and np.all(drift < omega / 256), drift
+    # The constant is where the first latch left it (angle 0), not the true angle.
+    assert np.all(np.abs(errors[0]) > 0.01)
