@@ -44,14 +44,13 @@ def test_the_reported_angle_is_the_encoder_count_with_its_offset_and_quantizatio
         assert msg.time_usec == clock.fc_time_us(state.t) and msg.valid == 0b1111
 
 
-def test_a_stalled_control_loop_reports_no_angle_rather_than_an_old_one() -> None:
-    fc, clock = _stepped_fc(AngleSensorConfig())
-    msg, _ = _phase_message(fc, clock, 0.1)
-    assert msg.valid == 0b1111
-    clock.advance(0.021)  # the loop did not step: its newest latch is 21 ms old (limit 20 ms)
-    assert fc._build("ROTORLOC_ROTOR_PHASE").valid == 0
-    msg, _ = _phase_message(fc, clock, 0.0)
-    assert msg.valid == 0b1111
+def test_a_message_built_after_a_stall_is_stamped_with_its_latch_not_the_send_time() -> None:
+    fc, clock = _stepped_fc(AngleSensorConfig(counts_per_rev=64))
+    msg, state = _phase_message(fc, clock, 0.1)
+    clock.advance(0.05)  # the control loop did not step: the newest latch is 50 ms old
+    late = fc._build("ROTORLOC_ROTOR_PHASE")
+    assert late.time_usec == msg.time_usec == clock.fc_time_us(state.t)
+    assert list(late.angle) == list(msg.angle) and late.valid == 0b1111
 
 
 def test_bdshot_erpm_is_the_truncated_electrical_period() -> None:

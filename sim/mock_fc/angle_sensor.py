@@ -18,8 +18,10 @@ instant's timestamp, and its angle tracker (firmware/src/rlc_angle.c, through
   reported angle starts at an unknown constant (0 at the first latch) and drifts with
   the period's quantization — the localizer's nuisance (the calibration issue).
 
-The valid bit of a rotor is cleared when its newest latch is older than `max_age_us` at
-the instant the message is built (a stalled control loop reports no angle, not an old one).
+A rotor's valid bit is the tracker's: set once it holds a latch no older than `max_age_us`
+at the message's instant. The message is stamped with the latch instant, not the send
+time, so a stalled loop shows as old telemetry (the companion's freshness check), never as
+an old angle stamped new.
 """
 
 from __future__ import annotations
@@ -43,7 +45,7 @@ class AngleSensorConfig:
     kind: str = "encoder"
     counts_per_rev: int = 16384  # a 14-bit magnetic encoder: 0.38 mrad per count
     zero_offset_rad: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0)  # the sensor's zero against θ's
-    max_age_us: int = 20_000  # a latch older than this when sent: the valid bit is cleared
+    max_age_us: int = 20_000  # a latch older than this at the message's instant: not valid
 
     def __post_init__(self) -> None:
         if self.kind not in ANGLE_SENSOR_KINDS:
@@ -109,12 +111,10 @@ class AngleSensor:
                 self.core.latch_erpm(self.fc_us(s.t), bdshot_erpm(s.rate_rad_s, pole_pairs), pole_pairs)
         self._last_latch_t = fresh[-1].t
 
-    def measure(self, state: RotorState, now: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
-        """(angle, rate, phase, valid bits) reported for the latch at state.t, sent at world
-        time `now`: the phase is the true phase plus the angle's measurement error."""
-        latch_us, now_us = self.fc_us(state.t), self.fc_us(now)
-        angle, _ = self.core.angles_at(latch_us, self.config.max_age_us)
-        _, valid = self.core.angles_at(now_us, self.config.max_age_us)
+    def measure(self, state: RotorState) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+        """(angle, rate, phase, valid bits) for the control-loop instant state.t (the
+        message's time_usec): the phase is the true phase plus the angle's measurement error."""
+        angle, valid = self.core.angles_at(self.fc_us(state.t), self.config.max_age_us)
         error = np.remainder(angle - state.angle_rad + math.pi, 2 * math.pi) - math.pi
         rate = state.rate_rad_s if self.config.kind == "encoder" else self.core.angle_rates_rad_s
         return angle, rate, state.phase_rad + error, valid

@@ -408,7 +408,7 @@ class MockFlightController(asyncio.DatagramProtocol):
             c = self.contract
             plan_time = c.plan_time_s(state.t)
             self.angles.latch(self.rotors.history or [state], int(self.params.get("MOT_POLE_COUNT").value) // 2)
-            measured = self.angles.measure(state, t)
+            measured = self.angles.measure(state)
             return tm.rotor_phase(
                 self.mav, self.d, state, measured, time_us, c.active_plan_id, c.state(state.t), plan_time
             )
