@@ -142,9 +142,7 @@ class PlanAck:
             text = text.decode("utf-8", errors="replace")
         return cls(
             int(msg.plan_id),
-            enum_name(dialect, "ROTORLOC_PLAN_STAGE", msg.stage),
-            enum_name(dialect, "ROTORLOC_PLAN_RESULT", msg.result),
-            enum_name(dialect, "ROTORLOC_PLAN_REASON", msg.reason),
+            *ack_enum_names(dialect, msg),
             int(msg.rotor_index),
             float(msg.value),
             float(msg.limit),
@@ -166,6 +164,27 @@ def enum_name(dialect: ModuleType, enum: str, value: int) -> str:
     if entry is None or entry.name.endswith("_ENUM_END"):
         return f"UNKNOWN({value})"
     return entry.name[len(enum) + 1 :]
+
+
+# ROTORLOC_PHASE_PLAN_ACK's enum fields, in the message's order: (field, enum).
+ACK_ENUM_FIELDS = (
+    ("stage", "ROTORLOC_PLAN_STAGE"),
+    ("result", "ROTORLOC_PLAN_RESULT"),
+    ("reason", "ROTORLOC_PLAN_REASON"),
+)
+
+
+def ack_enum_names(dialect: ModuleType, ack: Any) -> tuple[str, str, str]:
+    """(stage, result, reason) short names of an ack's enum fields: a received message
+    (PlanAck) or the firmware core's rlc_ack_t (sim.mock_fc.firmware)."""
+    stage, result, reason = (enum_name(dialect, enum, getattr(ack, f)) for f, enum in ACK_ENUM_FIELDS)
+    return stage, result, reason
+
+
+def ack_enum_values(dialect: ModuleType, ack: Any) -> tuple[int, int, int]:
+    """The inverse: the enum values of an ack whose fields hold short names."""
+    stage, result, reason = (enum_value(dialect, enum, getattr(ack, f)) for f, enum in ACK_ENUM_FIELDS)
+    return stage, result, reason
 
 
 # sim.limits.LimitViolation.code → ROTORLOC_PLAN_REASON entry (rotorloc.xml).

@@ -17,7 +17,13 @@ from typing import Any
 
 import numpy as np
 from rotorloc.sim.mavlink_dialect import load_dialect
-from rotorloc.sim.mavlink_dialect.plan_wire import NO_ROTOR, REASON_TEXT_LEN, enum_name, enum_value
+from rotorloc.sim.mavlink_dialect.plan_wire import (
+    NO_ROTOR,
+    REASON_TEXT_LEN,
+    ack_enum_names,
+    ack_enum_values,
+    enum_name,
+)
 from rotorloc.sim.mock_fc.firmware_abi import (
     MAX_HARMONICS,
     MAX_ROTORS,
@@ -73,9 +79,7 @@ class Ack:
             self.target[0],
             self.target[1],
             self.plan_id,
-            enum_value(dialect, "ROTORLOC_PLAN_STAGE", self.stage),
-            enum_value(dialect, "ROTORLOC_PLAN_RESULT", self.result),
-            enum_value(dialect, "ROTORLOC_PLAN_REASON", self.reason),
+            *ack_enum_values(dialect, self),
             self.rotor_index,
             self.value,
             self.limit,
@@ -91,12 +95,9 @@ def _dialect() -> ModuleType:
 
 
 def _ack(raw: _Ack) -> Ack:
-    d = _dialect()
     return Ack(
         int(raw.plan_id),
-        enum_name(d, "ROTORLOC_PLAN_STAGE", raw.stage),
-        enum_name(d, "ROTORLOC_PLAN_RESULT", raw.result),
-        enum_name(d, "ROTORLOC_PLAN_REASON", raw.reason),
+        *ack_enum_names(_dialect(), raw),
         int(raw.rotor_index),
         float(raw.value),
         float(raw.limit),
