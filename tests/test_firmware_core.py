@@ -52,6 +52,44 @@ def test_the_c_unit_tests_pass(tmp_path: Path) -> None:
     assert out.returncode == 0 and "ok: 0 failed checks" in out.stdout, out.stdout
 
 
+# What the core may call: libm, and the C library's string formatting (no heap, no OS).
+PORTABLE_CALLS = {
+    "fabs", "fabsf", "fmax", "fmaxf", "fmin", "fminf", "fmod", "fmodf", "floor", "floorf", "ceil", "ceilf", "llround",
+    "sqrt", "sqrtf", "sin", "sinf", "cos", "cosf", "sincos", "sincosf", "snprintf", "strncmp", "memcpy",
+    "memset",
+}  # fmt: skip
+
+
+def test_the_core_has_no_heap_no_os_calls_and_no_state_outside_rlc_core_t(tmp_path: Path) -> None:
+    """Issue 15: no heap, no OS calls, fixed-size state. Compiled without optimisation (so
+    nothing writable is folded away) and without PIC (so a const table lands in .rodata), the
+    core may hold no writable global (.data/.bss: state outside rlc_core_t, RAM on the FC)
+    and call nothing beyond PORTABLE_CALLS."""
+    cc, nm = shutil.which("cc") or shutil.which("gcc"), shutil.which("nm")
+    assert cc and nm, "needs cc and nm (binutils; .ci/run installs gcc)"
+    ext = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["ext-modules"][0]
+    includes = [f"-I{ROOT / d}" for d in ext["include-dirs"]]
+    objects = []
+    for src in ext["sources"]:
+        obj = tmp_path / (Path(src).stem + ".o")
+        cmd = [cc, "-std=c99", "-O0", "-fno-pic", *includes, "-c", str(ROOT / src), "-o", str(obj)]
+        subprocess.run(cmd, check=True)
+        objects.append(str(obj))
+    defined, undefined = set(), set()
+    writable = []
+    for line in subprocess.run([nm, *objects], capture_output=True, text=True, check=True).stdout.splitlines():
+        fields = line.split()
+        if len(fields) == 2 and fields[0] == "U":
+            undefined.add(fields[1])
+        elif len(fields) == 3:
+            defined.add(fields[2])
+            if fields[1] in "dDbBcC":
+                writable.append(fields[2])
+    assert not writable, f"writable globals (state outside rlc_core_t): {writable}"
+    external = undefined - defined
+    assert external <= PORTABLE_CALLS, f"calls beyond libm/snprintf: {sorted(external - PORTABLE_CALLS)}"
+
+
 def test_parameter_defaults_are_the_python_limits() -> None:
     table = {p.name: p for p in param_table()}
     for name, value in limit_params(LIMITS).items():

@@ -9,7 +9,7 @@
 #include "rlc_core.h"
 #include "rlc_internal.h"
 
-static const char *REASON_NAMES[] = {
+static const char *const REASON_NAMES[] = { /* in flash: no writable state outside rlc_core_t */
     "none", "malformed", "not finite", "incomplete", "checksum", "unknown plan", "period",
     "shaft rate", "phase accel", "motor rpm low", "motor rpm high", "motor slew", "start time",
     "not owner", "disabled", "watchdog", "mean thrust", "yaw balance", "rotor count"};
