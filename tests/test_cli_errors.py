@@ -123,6 +123,12 @@ def test_demo_with_an_unknown_estimator_names_the_known_ones(capsys):
     assert "--estimator 'kalman' is unknown (known: physics, " in err and "neural" in err
 
 
+def test_mock_fc_with_an_unknown_angle_sensor_names_the_known_ones(capsys):
+    assert main(["mock-fc", "--angle-sensor", "laser", "--duration", "1"]) == ExitCode.USAGE
+    err = capsys.readouterr().err
+    assert "--angle-sensor: angle sensor kind 'laser': expected one of ('encoder', 'erpm')" in err
+
+
 def test_mock_fc_on_a_busy_port_is_exit_4(capsys):
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as busy:
         busy.bind(("127.0.0.1", 0))

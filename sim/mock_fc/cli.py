@@ -43,6 +43,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="stationary std of the shaft-angle loop's phase noise",
     )
     p.add_argument("--seed", type=int, default=0, help="seed of the simulated noise")
+    p.add_argument(
+        "--angle-sensor",
+        default="encoder",
+        help="what ROTORLOC_ROTOR_PHASE's angle is measured with: 'encoder' (14 bit, absolute) or "
+        "'erpm' (bidirectional DShot integrated: unknown, drifting constant; sim/mock_fc/angle_sensor.py)",
+    )
     p.add_argument("--signing-key", default=None, help="MAVLink 2 signing key file (32 bytes or 64 hex)")
     p.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
     p.add_argument(
@@ -93,6 +99,7 @@ def _run(args: argparse.Namespace) -> int:
 
     _check_port_free(args.host, args.port)  # before the imports of the simulation (seconds)
     udpout = [_parse_host_port(u) for u in args.udpout]
+    from rotorloc.sim.mock_fc.angle_sensor import AngleSensorConfig
     from rotorloc.sim.mock_fc.server import DEFAULT_RATES_HZ, MockFcConfig
 
     rates = dict(DEFAULT_RATES_HZ)
@@ -104,6 +111,10 @@ def _run(args: argparse.Namespace) -> int:
             rates[name] = float(hz)
         except ValueError:
             raise ValueError(f"--rate {item!r}: {hz!r} is not a number of Hz") from None
+    try:
+        sensor = AngleSensorConfig(kind=args.angle_sensor)
+    except ValueError as exc:
+        raise ValueError(f"--angle-sensor: {exc}") from None
     key = None
     if args.signing_key:
         from rotorloc.sim.mavlink_dialect.signing import read_signing_key
@@ -118,6 +129,7 @@ def _run(args: argparse.Namespace) -> int:
         phase_noise_std_rad=args.phase_noise_rad,
         seed=args.seed,
         signing_key=key,
+        angle_sensor=sensor,
     )
     if args.script:
         cfg.flight_script = args.script
