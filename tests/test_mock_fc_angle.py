@@ -75,3 +75,18 @@ def test_a_dshot_only_board_reports_an_angle_with_an_unknown_drifting_constant()
     assert np.all(drift > 0.01) and np.all(drift < omega / 256), drift
     # The constant is where the first latch left it (angle 0), not the true angle.
     assert np.all(np.abs(errors[0]) > 0.01)
+
+
+def test_the_erpm_integral_runs_while_the_rotor_phase_stream_is_off() -> None:
+    """The module integrates every control step: an FC that streamed nothing for 3 s (longer
+    than the rotor bank's 2 s history) reports what one that streamed all along reports."""
+    streamed, _ = _stepped_fc(AngleSensorConfig(kind="erpm"))
+    silent, _ = _stepped_fc(AngleSensorConfig(kind="erpm"))
+    for _ in range(150):  # 3 s of 20 ms physics ticks
+        for fc in (streamed, silent):
+            fc.clock.advance(0.02)
+            fc.physics_tick()
+        streamed._build("ROTORLOC_ROTOR_PHASE")
+    a, b = streamed._build("ROTORLOC_ROTOR_PHASE"), silent._build("ROTORLOC_ROTOR_PHASE")
+    assert a.time_usec == b.time_usec
+    assert np.allclose(a.angle, b.angle, atol=1e-5) and np.allclose(a.angular_velocity, b.angular_velocity)

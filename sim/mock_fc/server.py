@@ -185,17 +185,28 @@ class MockFlightController(asyncio.DatagramProtocol):
         Ω_c − Ω is part of the core's speed deviation, so it reaches the shaft continuously."""
         return np.full(self.contract.n_rotors, self.config.limits.shaft_rate_rad_s)
 
+    def _latch_angles(self) -> None:
+        """Latch the rotor bank's steps not latched yet into the core's angle trackers."""
+        steps = self.rotors.history or [self.rotors.state()]
+        self.angles.latch(steps, int(self.params.get("MOT_POLE_COUNT").value) // 2)
+
     def _boot_ms(self) -> int:
         return int(self.clock.fc_time_s() * 1e3) & 0xFFFFFFFF
 
+    def physics_tick(self) -> None:
+        """Step the world to now: the rotors, the module's angle sensor (read every control
+        step, streamed or not), the core's watchdog and its unsolicited ACK."""
+        t = self.clock.now()
+        self.rotors.advance_to(t)
+        self._latch_angles()
+        ack = self.contract.tick(t)
+        if ack is not None:
+            ack.time_usec = self.clock.fc_time_us(t)
+            self.send(ack.encode(self.mav, self.d))
+
     async def _physics_loop(self) -> None:
         while True:
-            t = self.clock.now()
-            self.rotors.advance_to(t)
-            ack = self.contract.tick(t)
-            if ack is not None:
-                ack.time_usec = self.clock.fc_time_us(t)
-                self.send(ack.encode(self.mav, self.d))
+            self.physics_tick()
             await asyncio.sleep(0.005)
 
     # --- transport --------------------------------------------------------------------------
@@ -407,7 +418,7 @@ class MockFlightController(asyncio.DatagramProtocol):
         if name == "ROTORLOC_ROTOR_PHASE":
             c = self.contract
             plan_time = c.plan_time_s(state.t)
-            self.angles.latch(self.rotors.history or [state], int(self.params.get("MOT_POLE_COUNT").value) // 2)
+            self._latch_angles()
             measured = self.angles.measure(state)
             return tm.rotor_phase(
                 self.mav, self.d, state, measured, time_us, c.active_plan_id, c.state(state.t), plan_time
