@@ -92,6 +92,12 @@ class AngleSensor:
             core.angle_source(AngleTracker.ERPM)
         self._last_latch_t = -math.inf
 
+    @property
+    def integrates(self) -> bool:
+        """True when every control step must be latched (the eRPM integral); an absolute
+        encoder needs only the step a message reports."""
+        return self.config.kind == "erpm"
+
     def counts(self, angle_rad: np.ndarray) -> np.ndarray:
         """The encoder counts of true shaft angles θ (unwrapped, so counts are too)."""
         turns = (np.asarray(angle_rad, dtype=np.float64) + self.offset) / (2 * math.pi)

@@ -194,11 +194,12 @@ class MockFlightController(asyncio.DatagramProtocol):
         return int(self.clock.fc_time_s() * 1e3) & 0xFFFFFFFF
 
     def physics_tick(self) -> None:
-        """Step the world to now: the rotors, the module's angle sensor (read every control
-        step, streamed or not), the core's watchdog and its unsolicited ACK."""
+        """Step the world to now: the rotors, the module's eRPM integral (every control step,
+        streamed or not), the core's watchdog and its unsolicited ACK."""
         t = self.clock.now()
         self.rotors.advance_to(t)
-        self._latch_angles()
+        if self.angles.integrates:  # an absolute encoder is read when the message is built
+            self._latch_angles()
         ack = self.contract.tick(t)
         if ack is not None:
             ack.time_usec = self.clock.fc_time_us(t)
