@@ -126,11 +126,18 @@ class Telemetry:
             elif dt < REANCHOR_S and not self._after_garbled:
                 predicted = prev.angle_rad + 0.5 * (prev.rate_rad_s + rate) * dt
                 resid = wrap_pi(angle - predicted)
-                # Only a measured angle predicts the next one: after the rpm fallback (a stall
-                # the dialect stream sat out) the prediction carries the rpm integral's error.
-                if prev.source == "dialect" and np.max(np.abs(resid)) > MAX_ANGLE_RESIDUAL_RAD:
-                    reason = f"angle jump {np.max(np.abs(resid)):.2f} rad against the rate"
                 unwrapped = predicted + resid
+                # Only a measured angle predicts the next one: after the rpm fallback (a stall
+                # the dialect stream sat out) judge against the last dialect sample, and only
+                # within REANCHOR_S of it, as after any gap.
+                measured = next((r for r in reversed(self.rotors) if r.source == "dialect"), None)
+                if measured is not prev and measured is not None and fc_s - measured.fc_s < REANCHOR_S:
+                    gap = fc_s - measured.fc_s
+                    resid = wrap_pi(angle - measured.angle_rad - 0.5 * (measured.rate_rad_s + rate) * gap)
+                elif measured is not prev:
+                    resid = np.zeros_like(resid)
+                if np.max(np.abs(resid)) > MAX_ANGLE_RESIDUAL_RAD:
+                    reason = f"angle jump {np.max(np.abs(resid)):.2f} rad against the rate"
         self._after_garbled = bool(reason)  # the next message re-anchors the unwrapping
         if reason:
             self.stats.garbled += 1

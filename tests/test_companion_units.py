@@ -207,6 +207,17 @@ def test_a_dialect_message_after_the_esc_fallback_is_not_an_angle_jump():
     assert tm.rotors[-1].angle_rad[0] % (2 * math.pi) == pytest.approx(angle(t) % (2 * math.pi))
 
 
+def test_a_jump_right_after_the_esc_fallback_is_still_judged_by_the_last_measured_angle():
+    """Only the companion stalled: the FC streamed on, so the dialect message after the
+    fallback sample is 20 ms after the last measured one, and a 2 rad jump is caught."""
+    tm = Telemetry()
+    assert tm.on_rotor_phase(_phase_msg(0, 0.0), 1.0)
+    tm.on_esc_status(SimpleNamespace(time_usec=10_000, rpm=[1408] * 4), 1.5, dialect_timeout_s=0.3)
+    assert tm.rotors[-1].source == "esc_rpm"
+    assert not tm.on_rotor_phase(_phase_msg(20_000, (147.4 * 0.02 + 2.0) % (2 * math.pi)), 1.5)
+    assert "angle jump 2.00 rad" in tm.last_reason
+
+
 def test_telemetry_is_stale_after_the_timeout():
     tm = Telemetry()
     tm.on_rotor_phase(_phase_msg(0, 0.0), 10.0)
