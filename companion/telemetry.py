@@ -8,9 +8,10 @@ HEARTBEAT (armed, mode). Every message time is FC time; `link.clock_map` (TIMESY
 to the host clock the audio is stamped in.
 
 A rotor-phase message is *garbled* when a field is not finite, a rotor is flagged invalid,
-its time goes backwards, or an angle disagrees with the previous angle advanced by the
-reported rate (a jump the motors cannot make). Garbled messages are dropped and counted;
-the last one's time is kept so the commander treats the stream as faulty.
+its time goes backwards, or an angle disagrees with the previous measured angle advanced by
+the reported rate (a jump the motors cannot make; an rpm-fallback sample predicts nothing).
+Garbled messages are dropped and counted; the last one's time is kept so the commander
+treats the stream as faulty.
 
 A flight-controller *reboot* restarts its clock: a rotor-phase or attitude time more than
 `REBOOT_BACKSTEP_S` before the previous one is not a glitch but a new boot (issue 17.1).
@@ -125,9 +126,18 @@ class Telemetry:
             elif dt < REANCHOR_S and not self._after_garbled:
                 predicted = prev.angle_rad + 0.5 * (prev.rate_rad_s + rate) * dt
                 resid = wrap_pi(angle - predicted)
+                unwrapped = predicted + resid
+                # Only a measured angle predicts the next one: after the rpm fallback (a stall
+                # the dialect stream sat out) judge against the last dialect sample, and only
+                # within REANCHOR_S of it, as after any gap.
+                measured = next((r for r in reversed(self.rotors) if r.source == "dialect"), None)
+                if measured is not prev and measured is not None and fc_s - measured.fc_s < REANCHOR_S:
+                    gap = fc_s - measured.fc_s
+                    resid = wrap_pi(angle - measured.angle_rad - 0.5 * (measured.rate_rad_s + rate) * gap)
+                elif measured is not prev:
+                    resid = np.zeros_like(resid)
                 if np.max(np.abs(resid)) > MAX_ANGLE_RESIDUAL_RAD:
                     reason = f"angle jump {np.max(np.abs(resid)):.2f} rad against the rate"
-                unwrapped = predicted + resid
         self._after_garbled = bool(reason)  # the next message re-anchors the unwrapping
         if reason:
             self.stats.garbled += 1

@@ -17,7 +17,13 @@ from typing import Any
 
 import numpy as np
 from rotorloc.sim.mavlink_dialect import load_dialect
-from rotorloc.sim.mavlink_dialect.plan_wire import NO_ROTOR, REASON_TEXT_LEN, enum_name, enum_value
+from rotorloc.sim.mavlink_dialect.plan_wire import (
+    NO_ROTOR,
+    REASON_TEXT_LEN,
+    ack_enum_names,
+    ack_enum_values,
+    enum_name,
+)
 from rotorloc.sim.mock_fc.firmware_abi import (
     MAX_HARMONICS,
     MAX_ROTORS,
@@ -73,9 +79,7 @@ class Ack:
             self.target[0],
             self.target[1],
             self.plan_id,
-            enum_value(dialect, "ROTORLOC_PLAN_STAGE", self.stage),
-            enum_value(dialect, "ROTORLOC_PLAN_RESULT", self.result),
-            enum_value(dialect, "ROTORLOC_PLAN_REASON", self.reason),
+            *ack_enum_values(dialect, self),
             self.rotor_index,
             self.value,
             self.limit,
@@ -91,12 +95,9 @@ def _dialect() -> ModuleType:
 
 
 def _ack(raw: _Ack) -> Ack:
-    d = _dialect()
     return Ack(
         int(raw.plan_id),
-        enum_name(d, "ROTORLOC_PLAN_STAGE", raw.stage),
-        enum_name(d, "ROTORLOC_PLAN_RESULT", raw.result),
-        enum_name(d, "ROTORLOC_PLAN_REASON", raw.reason),
+        *ack_enum_names(_dialect(), raw),
         int(raw.rotor_index),
         float(raw.value),
         float(raw.limit),
@@ -200,6 +201,37 @@ class FirmwareCore:
 
     def plan_time_s(self, now_us: int) -> float:
         return float(self.lib.rlc_plan_time(C.byref(self._core), now_us))
+
+    # --- the shaft-angle trackers (one per rotor, in the core's state) --------------------
+
+    def angle_source(self, source: int, counts_per_rev: int = 1) -> None:
+        """Reset every rotor's tracker to `source` (AngleTracker.ENCODER or .ERPM)."""
+        for r in range(self.n_rotors):
+            self.lib.rlc_angle_init(C.byref(self._core.angle[r]), source, counts_per_rev)
+
+    def latch_counts(self, t_us: int, counts: np.ndarray) -> None:
+        """Each rotor's encoder count (wraps at 2³²), latched at FC time t_us."""
+        for r in range(self.n_rotors):
+            self.lib.rlc_angle_latch_count(C.byref(self._core.angle[r]), t_us, int(counts[r]) & 0xFFFFFFFF)
+
+    def latch_erpm(self, t_us: int, erpm: np.ndarray, pole_pairs: int) -> None:
+        """Each rotor's bidirectional-DShot electrical rpm, latched at FC time t_us."""
+        for r in range(self.n_rotors):
+            self.lib.rlc_angle_latch_erpm(C.byref(self._core.angle[r]), t_us, float(erpm[r]), pole_pairs)
+
+    @property
+    def angle_rates_rad_s(self) -> np.ndarray:
+        """Each tracker's shaft rate (from its last two latches, or its last eRPM)."""
+        return np.array([self._core.angle[r].rate_rad_s for r in range(self.n_rotors)], dtype=np.float64)
+
+    def angles_at(self, t_us: int, max_age_us: int) -> tuple[np.ndarray, int]:
+        """(angle (R,) in [0, 2π), valid bitmask) extrapolated to t_us."""
+        angles, mask = np.zeros(self.n_rotors), 0
+        for r in range(self.n_rotors):
+            valid = C.c_uint8()
+            angles[r] = self.lib.rlc_angle_at(C.byref(self._core.angle[r]), t_us, max_age_us, C.byref(valid))
+            mask |= (1 << r) if valid.value else 0
+        return angles, mask
 
     # --- the plan check -----------------------------------------------------------------
 

@@ -26,6 +26,7 @@ from rotorloc.sim.mavlink_dialect.build import discard_partial_frame
 from rotorloc.sim.mavlink_dialect.plan_wire import PlanChunk
 from rotorloc.sim.mavlink_dialect.signing import configure_signing
 from rotorloc.sim.mock_fc import telemetry as tm
+from rotorloc.sim.mock_fc.angle_sensor import AngleSensor, AngleSensorConfig
 from rotorloc.sim.mock_fc.clock import WorldClock
 from rotorloc.sim.mock_fc.flight import DEFAULT_SCRIPT, FlightScript
 from rotorloc.sim.mock_fc.module import RotorlocModule
@@ -68,6 +69,7 @@ class MockFcConfig:
     heading_aligned: bool = True  # EKF2 yaw aligned (north): NED-frame vision is fused
     limits: PhysicalLimits = field(default_factory=PhysicalLimits)
     params: dict[str, float | int] = field(default_factory=dict)  # overrides of PX4 defaults
+    angle_sensor: AngleSensorConfig = field(default_factory=AngleSensorConfig)  # what the module measures
 
 
 @dataclass
@@ -109,6 +111,8 @@ class MockFlightController(asyncio.DatagramProtocol):
         self.rotors = RotorBank(
             self.contract.command, self._base_rate, cfg.loop_dt_s, cfg.phase_noise_std_rad, cfg.seed
         )
+        # ROTORLOC_ROTOR_PHASE reports the measured angle: a sensor read through the core's tracker.
+        self.angles = AngleSensor(self.contract.core, cfg.angle_sensor, self.clock.fc_time_us)
         self.sink = VisionSink(self.clock, self.flight)
         self.timesync = Px4Timesync()
         self.vision = VisionReceiver(self.d, self.clock, self.flight, self.sink, self.timesync)
@@ -181,17 +185,29 @@ class MockFlightController(asyncio.DatagramProtocol):
         Ω_c − Ω is part of the core's speed deviation, so it reaches the shaft continuously."""
         return np.full(self.contract.n_rotors, self.config.limits.shaft_rate_rad_s)
 
+    def _latch_angles(self) -> None:
+        """Latch the rotor bank's steps not latched yet into the core's angle trackers."""
+        steps = self.rotors.history or [self.rotors.state()]
+        self.angles.latch(steps, int(self.params.get("MOT_POLE_COUNT").value) // 2)
+
     def _boot_ms(self) -> int:
         return int(self.clock.fc_time_s() * 1e3) & 0xFFFFFFFF
 
+    def physics_tick(self) -> None:
+        """Step the world to now: the rotors, the module's eRPM integral (every control step,
+        streamed or not), the core's watchdog and its unsolicited ACK."""
+        t = self.clock.now()
+        self.rotors.advance_to(t)
+        if self.angles.integrates:  # an absolute encoder is read when the message is built
+            self._latch_angles()
+        ack = self.contract.tick(t)
+        if ack is not None:
+            ack.time_usec = self.clock.fc_time_us(t)
+            self.send(ack.encode(self.mav, self.d))
+
     async def _physics_loop(self) -> None:
         while True:
-            t = self.clock.now()
-            self.rotors.advance_to(t)
-            ack = self.contract.tick(t)
-            if ack is not None:
-                ack.time_usec = self.clock.fc_time_us(t)
-                self.send(ack.encode(self.mav, self.d))
+            self.physics_tick()
             await asyncio.sleep(0.005)
 
     # --- transport --------------------------------------------------------------------------
@@ -403,7 +419,11 @@ class MockFlightController(asyncio.DatagramProtocol):
         if name == "ROTORLOC_ROTOR_PHASE":
             c = self.contract
             plan_time = c.plan_time_s(state.t)
-            return tm.rotor_phase(self.mav, self.d, state, time_us, c.active_plan_id, c.state(state.t), plan_time)
+            self._latch_angles()
+            measured = self.angles.measure(state)
+            return tm.rotor_phase(
+                self.mav, self.d, state, measured, time_us, c.active_plan_id, c.state(state.t), plan_time
+            )
         raise KeyError(name)
 
     async def _stream_loop(self) -> None:
