@@ -61,6 +61,37 @@ def ring_sum(
     return torch.cat(out)
 
 
+def source_layouts(rel: torch.Tensor) -> tuple[list[torch.Tensor], list[int]]:
+    """The distinct source layouts among the rotors' (R, S, D) positions relative to their centres
+    (rotors of one spin share theirs), and each rotor's layout index."""
+    layouts: list[torch.Tensor] = []
+    layout_of_rotor = []
+    for r in range(rel.shape[0]):
+        match = [k for k, lay in enumerate(layouts) if torch.allclose(lay, rel[r], atol=1e-12)]
+        if not match:
+            layouts.append(rel[r])
+        layout_of_rotor.append(match[0] if match else len(layouts) - 1)
+    return layouts, layout_of_rotor
+
+
+def exact_near(st, f: torch.Tensor, v: torch.Tensor, near: torch.Tensor, n_terms: int) -> torch.Tensor:
+    """f (B, R, P, M, H, 2, J) with the listeners `near` (K, 4) indices (b, r, p, m) — inside the
+    table's radius — replaced by the exact source sum (`ring_sum`); v (B, R, P, M, D) the listeners."""
+    if not len(near):
+        return f
+    rel_src = (st.src_body - st.centre_body[:, None]).to(torch.float64)  # (R, S, D)
+    b, r, p, m = near.unbind(-1)
+    vn = v[b, r, p, m]
+    exact = torch.zeros(len(near), *f.shape[-3:], dtype=f.dtype, device=f.device)
+    for k in range(rel_src.shape[0]):
+        sel = r == k
+        if sel.any():
+            c = st.scene.speed_of_sound_m_s
+            ring = ring_sum(rel_src[k], st.amp, st.omega_h, vn[sel], c, st.delta_scale_s, n_terms)
+            exact[sel] = torch.stack([ring.real, ring.imag], -2).to(f.dtype)
+    return f.index_put((b, r, p, m), exact)
+
+
 def _lagrange4(t: torch.Tensor) -> torch.Tensor:
     """Weights (…, 4) of the cubic through nodes 0, 1, 2, 3 evaluated at t."""
     t1, t2, t3 = t - 1, t - 2, t - 3
@@ -95,13 +126,7 @@ class RadiationTable:
         device = src_body.device  # built on the CPU in float64, then moved
         rel = (src_body - centre_body[:, None]).double().cpu()  # (R, S, 2)
         amp, omega_h = amp.cpu(), omega_h.cpu()
-        layouts: list[torch.Tensor] = []
-        layout_of_rotor = []
-        for r in range(rel.shape[0]):
-            match = [k for k, lay in enumerate(layouts) if torch.allclose(lay, rel[r], atol=1e-12)]
-            if not match:
-                layouts.append(rel[r])
-            layout_of_rotor.append(match[0] if match else len(layouts) - 1)
+        layouts, layout_of_rotor = source_layouts(rel)
         ring = float(rel.norm(dim=-1).max())
         rho0 = RHO0_OVER_RING * max(ring, 1e-3)
 
@@ -252,9 +277,10 @@ def pattern_at(
 
 
 def carry(f: torch.Tensor, rho: torch.Tensor, gain: torch.Tensor, omega_h: torch.Tensor, speed_of_sound: float):
-    """m = γ e^{−iω_h ρ/c}/ρ · F on real planes: f (…, H, 2, J), ρ (…) and γ broadcastable to it."""
+    """m = γ e^{−iω_h ρ/c}/ρ · F on real planes: f (…, H, 2, J), ρ (…), γ broadcastable to (…, H)
+    (a 3-D room's reflection depends on the harmonic)."""
     angle = (-1 / speed_of_sound) * rho[..., None] * omega_h  # (…, H)
-    scale = (gain / rho)[..., None]
+    scale = gain / rho[..., None]
     k_re, k_im = (torch.cos(angle) * scale)[..., None], (torch.sin(angle) * scale)[..., None]
     f_re, f_im = f[..., 0, :], f[..., 1, :]
     return torch.stack([k_re * f_re - k_im * f_im, k_re * f_im + k_im * f_re], -2)

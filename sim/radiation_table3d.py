@@ -8,50 +8,73 @@ The rotor's sources lie in its plane (body z = 0), so the ring sum
     F_rhj(v) = R e^{i ω_h R/c} Σ_s α_sh e^{iψ_sh} e^{−i ω_h d_s/c} / (4π d_s) · ((d_s − R)/(c δ_max))^j
 
 depends on z only through z² (above and below the plane alike): it is tabulated over
-u = ρ₀/R ∈ [0, 1], s = sin θ ∈ [0, 1] and φ. In s it is a polynomial-like function (the
-azimuthal mode n enters as sⁿ times a function of s²), smooth up to s = 1 (the plane). The
-exact sum is sampled on a Chebyshev(u) × Chebyshev(s) × uniform(φ) grid, spread onto a fine
-uniform grid by the spectral interpolant, and read back by 4 × 4 × 4-point Lagrange
-interpolation (64 weighted rows, one `embedding_bag`). Listeners inside ρ₀ = 1.5 ring radii
-are summed exactly. The error at off-grid points is measured at build (`max_error`).
+u = ρ₀/R ∈ [0, 1], the polar angle θ ∈ [0, π/2] and φ. The azimuthal mode n enters as
+sinⁿθ times a function of sin²θ: uniform in θ (not in sin θ) its fourth derivative near the
+plane grows as n² instead of n⁴, which the Taylor orders j (modes up to n + j) need. The exact
+sum is sampled on a Chebyshev(u) × Chebyshev(sin θ) × uniform(φ) grid, spread onto a fine
+uniform (u, θ, φ) grid by the spectral interpolant, and read back by 4 × 4 × 4-point Lagrange
+interpolation (64 weighted rows, one `embedding_bag`). Listeners inside ρ₀ = 2 ring radii
+(the ring's near field, where the pattern is sharpest) are summed exactly.
 The moments are m = Π√(1 − α(f_h)) e^{−iω_h R/c}/R · F.
+
+Accuracy (measured at build, off-grid, `term_errors`): order j's error relative to each
+harmonic's largest moment, ε_j; it reaches the signal multiplied by x^j/j!, x = 2π n_b δ_max/T_p
+(`sim.synthesis.bin_amplitudes`), so a band is served when Σ_j ε_j x^j/j! ≤ TABLE_TOL_3D
+(`serves`); else that call takes the exact source sum. A table takes ≈ 1 min to build on
+the 2-core VM: it is stored in the user cache (`sim.cache`), keyed by a hash of everything
+it depends on, and rebuilt when missing or when the key changes.
 """
 
 from __future__ import annotations
 
+import hashlib
 import math
+import os
+import tempfile
 from dataclasses import dataclass
 
 import torch
-from rotorloc.sim.radiation_table import RHO0_OVER_RING, _lagrange4, ring_sum
+from rotorloc.sim.radiation_table import _lagrange4, carry, exact_near, ring_sum, source_layouts
 
-# The modulated orders (J > 1) of the default source model miss TABLE_TOL_3D on GRID_3D (3e-4;
-# 5e-5 with 97 cells in s, at 400 s of build on the loaded 2-core VM): only J = 1 (unmodulated)
-# is tabulated, modulated windows take the exact source sum (`sim.synthesis.spectrum`).
-MAX_TABULATED_TERMS_3D = 1
-TABLE_TOL_3D = 2e-5  # relative to each harmonic's largest moment; the fast path's budget is 1e-4
-GRID_3D = (24, 16, 64, 65, 65, 128)  # Chebyshev u, s; φ samples; fine u, s, φ (33 in s: 1.2e-4)
+RHO0_OVER_RING_3D = 2.0  # tabulate from 2 source-ring radii outward; closer listeners are summed exactly
+TABLE_TOL_3D = 5e-5  # Σ_j ε_j x^j/j!, relative to each harmonic's largest moment; the fast path's budget is 1e-4
+GRID_3D = (24, 16, 64, 33, 33, 128)  # Chebyshev u, sin θ; φ samples; fine u, θ, φ
+MODULATED_TERMS_3D = 12  # Taylor orders built at once for modulated windows (served by slices): n_b ≲ 60
+TEST_POINTS_3D = 2048  # off-grid listeners of the build's error measurement
+TABLE_FORMAT_3D = 1  # part of the cache key: bump when the table's construction changes
 
 
 @dataclass
 class RadiationTable3D:
-    values: torch.Tensor  # (n_layouts, n_u, n_s, n_phi, H, 2, J)
+    values: torch.Tensor  # (n_layouts, n_u, n_θ, n_phi, H, 2, J)
     layout_of_rotor: torch.Tensor  # (R,) long
     rho0_m: float
     n_terms: int
-    max_error: float
+    term_errors: tuple[float, ...]  # ε_j (J,): max relative error of order j at off-grid listeners
+
+    @property
+    def max_error(self) -> float:
+        return max(self.term_errors)
+
+    def error_at(self, x: float) -> float:
+        """Σ_j ε_j x^j/j!: the table's error in a bin amplitude at x = 2π n δ_max/T_p."""
+        return sum(e * x**j / math.factorial(j) for j, e in enumerate(self.term_errors))
+
+    def sliced(self, n_terms: int) -> RadiationTable3D:
+        return RadiationTable3D(
+            self.values[..., :n_terms].contiguous(),
+            self.layout_of_rotor,
+            self.rho0_m,
+            n_terms,
+            self.term_errors[:n_terms],
+        )
 
     @classmethod
     def build(cls, st, n_terms: int, dtype: torch.dtype) -> RadiationTable3D:
         rel = (st.src_body - st.centre_body[:, None]).double().cpu()  # (R, S, 3), z = 0
         amp, omega_h, c = st.amp.cpu(), st.omega_h.cpu(), st.scene.speed_of_sound_m_s
-        layouts, layout_of_rotor = [], []
-        for r in range(rel.shape[0]):
-            match = [k for k, lay in enumerate(layouts) if torch.allclose(lay, rel[r], atol=1e-12)]
-            if not match:
-                layouts.append(rel[r])
-            layout_of_rotor.append(match[0] if match else len(layouts) - 1)
-        rho0 = RHO0_OVER_RING * max(float(rel.norm(dim=-1).max()), 1e-3)
+        layouts, layout_of_rotor = source_layouts(rel)
+        rho0 = RHO0_OVER_RING_3D * max(float(rel.norm(dim=-1).max()), 1e-3)
 
         def exact(lay, u, s, phi):
             big_r = rho0 / u.clamp(min=1e-7)
@@ -73,14 +96,14 @@ class RadiationTable3D:
         phi_c = torch.arange(n_cp, dtype=torch.float64) * (2 * math.pi / n_cp)
         uu, ss, pp = torch.meshgrid(xu, xs, phi_c, indexing="ij")
         fine_u = torch.arange(n_u, dtype=torch.float64) / (n_u - 1)
-        fine_s = torch.arange(n_s, dtype=torch.float64) / (n_s - 1)
+        fine_s = torch.sin(torch.arange(n_s, dtype=torch.float64) * (math.pi / 2 / (n_s - 1)))  # uniform in θ
         bu = torch.cos(ku[None] * torch.arccos((2 * fine_u - 1).clamp(-1, 1))[:, None])  # (n_u, K)
         bs = torch.cos(ks[None] * torch.arccos((2 * fine_s - 1).clamp(-1, 1))[:, None])
         tables = []
         for lay in layouts:
             smp = exact(lay, uu.reshape(-1), ss.reshape(-1), pp.reshape(-1)).reshape(n_cu, n_cs, n_cp, -1)
             coef = torch.einsum("au,bs,uspc->abpc", mu.to(smp.dtype), ms.to(smp.dtype), smp)
-            on = torch.einsum("ia,jb,abpc->ijpc", bu.to(smp.dtype), bs.to(smp.dtype), coef)  # (n_u, n_s, Φc, C)
+            on = torch.einsum("ia,jb,abpc->ijpc", bu.to(smp.dtype), bs.to(smp.dtype), coef)  # (n_u, n_θ, Φc, C)
             spec = torch.fft.fft(on, dim=2) / n_cp
             freq = torch.fft.fftfreq(n_cp, 1 / n_cp).long()
             big = torch.zeros(n_u, n_s, n_phi, spec.shape[-1], dtype=spec.dtype)
@@ -89,23 +112,21 @@ class RadiationTable3D:
             big[:, :, n_phi - n_cp // 2], big[:, :, n_cp // 2] = half, half
             vals = (torch.fft.ifft(big, dim=2) * n_phi).reshape(n_u, n_s, n_phi, amp.shape[1], n_terms)
             tables.append(torch.stack([vals.real, vals.imag], -2))
-        table = cls(torch.stack(tables), torch.tensor(layout_of_rotor), rho0, n_terms, math.inf)
+        table = cls(torch.stack(tables), torch.tensor(layout_of_rotor), rho0, n_terms, ())
         # off-grid check: a 3-D Kronecker sequence (no random draw: torch.func refuses those)
-        k = torch.arange(1, 513, dtype=torch.float64)
+        k = torch.arange(1, TEST_POINTS_3D + 1, dtype=torch.float64)
         u_t, s_t, p_t = (torch.remainder(k * a, 1.0) for a in (0.8191725134, 0.6710436067, 0.5497004779))
         p_t = p_t * 2 * math.pi
-        err = 0.0
+        err = torch.zeros(n_terms, dtype=torch.float64)
         for i, lay in enumerate(layouts):
             truth = exact(lay, u_t, s_t, p_t)
             h = torch.sqrt((1 - s_t * s_t).clamp(min=0))
             v = (rho0 / u_t)[:, None] * torch.stack([s_t * p_t.cos(), s_t * p_t.sin(), h], -1)
-            got = lookup3d(table.values, rho0, torch.full((512,), i), v)
+            got = lookup3d(table.values, rho0, torch.full((len(k),), i), v)
             got = torch.complex(got[..., 0, :], got[..., 1, :])
-            scale = truth.abs().amax(dim=(0, 2)).clamp(min=1e-300)[:, None]
-            err = max(err, float(((got - truth).abs().amax(0) / scale).max()))
-        if err > TABLE_TOL_3D:
-            raise ValueError(f"the 3-D rotor radiation table errs by {err:.2g} > {TABLE_TOL_3D:g}; use tabulated=False")
-        table.max_error = err
+            scale = truth.abs().amax(dim=(0, 2)).clamp(min=1e-300)[:, None]  # (H, 1)
+            err = torch.maximum(err, ((got - truth).abs().amax(0) / scale).amax(0))
+        table.term_errors = tuple(err.tolist())
         table.values = table.values.to(device=st.src_body.device, dtype=dtype)
         table.layout_of_rotor = table.layout_of_rotor.to(st.src_body.device)
         return table
@@ -124,7 +145,7 @@ def lookup3d(values: torch.Tensor, rho0_m: float, layout: torch.Tensor, v: torch
         return i0, _lagrange4(f - i0)
 
     iu, wu = axis((rho0_m / big_r).clamp(0, 1) * (n_u - 1), n_u)
-    i_s, ws = axis((rho_h / big_r).clamp(0, 1) * (n_s - 1), n_s)
+    i_s, ws = axis(torch.atan2(rho_h, v[:, 2].abs()) * ((n_s - 1) / (math.pi / 2)), n_s)
     fp = torch.remainder(torch.atan2(v[:, 1], v[:, 0]), 2 * math.pi) * (n_phi / (2 * math.pi))
     ip = fp.floor().long().clamp(max=n_phi - 1) - 1
     wp = _lagrange4(fp - ip)
@@ -138,33 +159,72 @@ def lookup3d(values: torch.Tensor, rho0_m: float, layout: torch.Tensor, v: torch
     return out.reshape(-1, *values.shape[4:])
 
 
-def table_for(st, n_terms: int) -> RadiationTable3D | None:
-    """The scene's 3-D table up to Taylor order `n_terms`, built on first use and cached (a larger
-    one is sliced); None where the pattern is too rough to tabulate to TABLE_TOL_3D (remembered)."""
-    cache = st.__dict__.setdefault("_radiation_tables_3d", {})
-    if n_terms > MAX_TABULATED_TERMS_3D:
-        return None
-    if n_terms not in cache:
-        bigger = [j for j in cache if j >= n_terms and cache[j] is not None]
-        if bigger:
-            src = cache[min(bigger)]
-            cache[n_terms] = RadiationTable3D(
-                src.values[..., :n_terms].contiguous(), src.layout_of_rotor, src.rho0_m, n_terms, src.max_error
+def cache_key(st, n_terms: int, dtype: torch.dtype) -> str:
+    """sha256 of everything a table depends on: sources, harmonics, medium, grid, orders, format."""
+    h = hashlib.sha256()
+    for t in (st.src_body - st.centre_body[:, None], st.amp, st.omega_h):
+        h.update(t.detach().cpu().to(torch.complex128 if t.is_complex() else torch.float64).contiguous().numpy())
+    meta = (st.scene.speed_of_sound_m_s, st.delta_scale_s, GRID_3D, RHO0_OVER_RING_3D, TEST_POINTS_3D)
+    h.update(repr((meta, n_terms, str(dtype), TABLE_FORMAT_3D, torch.__version__.split("+")[0])).encode())
+    return h.hexdigest()
+
+
+def _cached_build(st, n_terms: int) -> RadiationTable3D:
+    """The table from the user cache (`sim.cache.cache_root()/radiation3d/<key>.pt`), built and
+    stored there when missing (written to a temporary file and renamed: concurrent processes
+    never read half a table)."""
+    from rotorloc.sim.cache import cache_root
+
+    path = cache_root() / "radiation3d" / f"{cache_key(st, n_terms, st.dtype)}.pt"
+    device = st.src_body.device
+    if path.exists():
+        try:
+            d = torch.load(path, map_location=device, weights_only=True)
+            return RadiationTable3D(
+                d["values"], d["layout_of_rotor"], float(d["rho0_m"]), n_terms, tuple(d["term_errors"])
             )
-        else:  # only the orders asked for: a 16-order 3-D table would take ≈ 0.3 GB
-            try:
-                cache[n_terms] = RadiationTable3D.build(st, n_terms, st.dtype)
-            except ValueError:
-                cache[n_terms] = None
-    return cache[n_terms]
+        except (OSError, RuntimeError, KeyError, EOFError):
+            pass  # unreadable (a disk fault, an older torch): rebuilt and rewritten below
+    table = RadiationTable3D.build(st, n_terms, st.dtype)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
+    os.close(fd)
+    state = {
+        "values": table.values.cpu(),
+        "layout_of_rotor": table.layout_of_rotor.cpu(),
+        "rho0_m": table.rho0_m,
+        "term_errors": list(table.term_errors),
+    }
+    torch.save(state, tmp)
+    os.replace(tmp, path)
+    return table
 
 
-def table_moments_3d(st, poses: torch.Tensor, n_terms: int) -> tuple[torch.Tensor, torch.Tensor]:
+def table_for(st, n_terms: int, x_max: float = 0.0) -> RadiationTable3D | None:
+    """The scene's 3-D table up to Taylor order `n_terms` if it serves bands up to x_max = 2π n_b δ_max/T_p
+    to TABLE_TOL_3D, else None (the exact source sum). Unmodulated: one order; modulated: built with
+    MODULATED_TERMS_3D orders at once and sliced (the band, and with it J, changes from window to window);
+    past those orders, None. Cached per scene and on disk (`_cached_build`)."""
+    if n_terms > max(1, MODULATED_TERMS_3D):
+        return None
+    cache = st.__dict__.setdefault("_radiation_tables_3d", {})
+    if n_terms not in cache:
+        built = 1 if n_terms == 1 else MODULATED_TERMS_3D
+        if built not in cache:
+            cache[built] = _cached_build(st, built)
+        cache[n_terms] = cache[built].sliced(n_terms)
+    table = cache[n_terms]
+    return table if table.error_at(x_max) <= TABLE_TOL_3D else None
+
+
+def table_moments_3d(st, poses: torch.Tensor, n_terms: int, x_max: float = 0.0) -> tuple[torch.Tensor, torch.Tensor]:
     """Image moments as real planes (B, R, P', M, H, 2, J) and rotor-centre distances (B, R, P', M)."""
     from rotorloc.sim.geometry import rotation3
-    from rotorloc.sim.synthesis import _check_body_inside, as_planes
+    from rotorloc.sim.synthesis import _check_body_inside
 
-    table = table_for(st, n_terms)
+    table = table_for(st, n_terms, x_max)
+    if table is None:
+        raise ValueError(f"the 3-D radiation table does not serve {n_terms} Taylor orders at x = {x_max:.3g}")
     _check_body_inside(st, poses)
     rot, org = rotation3(poses), poses[:, :3]  # (B, 3, 3), (B, 3)
     mic = torch.einsum("bij,mj->bmi", rot, st.mics_body) + org[:, None]  # (B, M, 3)
@@ -175,22 +235,6 @@ def table_moments_3d(st, poses: torch.Tensor, n_terms: int) -> tuple[torch.Tenso
     big_r = torch.sqrt((v * v).sum(-1))
     layout = table.layout_of_rotor[None, :, None, None].expand_as(big_r).reshape(-1)
     f = lookup3d(table.values, table.rho0_m, layout, v.reshape(-1, 3)).reshape(*big_r.shape, *table.values.shape[4:])
-    near = torch.nonzero(big_r < table.rho0_m)
-    if len(near):
-        rel_src = (st.src_body - st.centre_body[:, None]).to(torch.float64)
-        b, r, p, m = near.unbind(-1)
-        vn = v[b, r, p, m]
-        exact = torch.zeros(len(near), *f.shape[-3:], dtype=f.dtype, device=f.device)
-        for k in range(rel_src.shape[0]):
-            sel = r == k
-            if sel.any():
-                ring = ring_sum(
-                    rel_src[k], st.amp, st.omega_h, vn[sel], st.scene.speed_of_sound_m_s, st.delta_scale_s, n_terms
-                )
-                exact[sel] = as_planes(ring).to(f.dtype)
-        f = f.index_put((b, r, p, m), exact)
-    angle = (-1 / st.scene.speed_of_sound_m_s) * big_r[..., None] * st.omega_h  # (B, R, P, M, H)
-    scale = st.img_refl[1:][None, None, :, None, :] / big_r[..., None]
-    k_re, k_im = (torch.cos(angle) * scale)[..., None], (torch.sin(angle) * scale)[..., None]
-    f_re, f_im = f[..., 0, :], f[..., 1, :]
-    return torch.stack([k_re * f_re - k_im * f_im, k_re * f_im + k_im * f_re], -2), big_r
+    f = exact_near(st, f, v, torch.nonzero(big_r < table.rho0_m), n_terms)
+    gain = st.img_refl[1:][None, None, :, None, :]  # (1, 1, P, 1, H): Π√(1 − α(f_h))
+    return carry(f, big_r, gain, st.omega_h, st.scene.speed_of_sound_m_s), big_r

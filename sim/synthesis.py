@@ -143,10 +143,10 @@ def spectrum(
     fast = on_board and st.all_visible and has_images
     if fast and st.tabulated and not _differentiated(poses) and st.dim == 2:
         mom, centre_dist = table_moments(st, poses, n_terms)  # planes (B, R, P', M, H, 2, J)
-    elif fast and st.tabulated and not _differentiated(poses) and TABULATED_3D and _table_3d(st, n_terms):
+    elif fast and st.tabulated and not _differentiated(poses) and TABULATED_3D and _table_3d(st, n_terms, n):
         from rotorloc.sim.radiation_table3d import table_moments_3d
 
-        mom, centre_dist = table_moments_3d(st, poses, n_terms)
+        mom, centre_dist = table_moments_3d(st, poses, n_terms, band_x(st, n))
     else:
         if fast and st.compiled and st.dim == 2:
             mom, centre_dist = _kernel_moments(st, poses, n_terms)
@@ -169,18 +169,23 @@ def spectrum(
     return amp.reshape(batch, amp.shape[1], -1), bins.reshape(-1)
 
 
-def _table_3d(st: SceneTensors, n_terms: int) -> bool:
-    """Whether the 3-D tabulated radiation serves this order: built on first use; a pattern it
-    cannot tabulate to `sim.radiation_table3d.TABLE_TOL_3D` takes the exact source sum instead."""
+def _table_3d(st: SceneTensors, n_terms: int, n: torch.Tensor | None) -> bool:
+    """Whether the 3-D tabulated radiation serves this order and band (`sim.radiation_table3d.table_for`:
+    built on first use, or read from the user cache); else the exact source sum."""
     from rotorloc.sim.radiation_table3d import table_for
 
-    return table_for(st, n_terms) is not None
+    return table_for(st, n_terms, band_x(st, n)) is not None
+
+
+def band_x(st: SceneTensors, n: torch.Tensor | None) -> float:
+    """x_max = 2π n_b δ_max/T_p: the largest argument of the Taylor terms of exp(−i 2π n δ/T_p); 0 unmodulated."""
+    n_b = 0 if n is None else (n.shape[0] - 1) // 2  # n is the symmetric band −n_b … n_b: its size says n_b
+    return 2 * math.pi * n_b * st.delta_scale_s / st.scene.period_s
 
 
 def taylor_order(st: SceneTensors, n: torch.Tensor, tol: float) -> int:
     """Taylor terms J of exp(−i 2π n δ/T_p) over |δ| ≤ δ_max whose remainder x^J/J! ≤ tol, x = 2π n_b δ_max/T_p."""
-    n_b = (n.shape[0] - 1) // 2  # n is the symmetric band −n_b … n_b: its size says n_b, no device read
-    x_max = 2 * math.pi * n_b * st.delta_scale_s / st.scene.period_s
+    x_max = band_x(st, n)
     n_terms, term = 1, x_max
     while term > tol:  # term = x^J / J! by recurrence (J! overflows a float at J ≈ 170)
         n_terms += 1
@@ -297,28 +302,15 @@ def table_moments(st: SceneTensors, poses: torch.Tensor, n_terms: int) -> tuple[
     from the rotors' tabulated radiation (`sim.radiation_table`); listeners inside the table's
     radius (a microphone and a rotor both near one wall) are summed exactly."""
     from rotorloc.sim.fast_kernel import compiled
-    from rotorloc.sim.radiation_table import carry, listeners, pattern_at, ring_sum
+    from rotorloc.sim.radiation_table import carry, exact_near, listeners, pattern_at
 
     table = st.radiation_table(n_terms)  # a source model too rough to tabulate raises here, saying so
     _check_body_inside(st, poses)
     geometry, moments = (compiled(listeners), compiled(carry)) if st.compiled else (listeners, carry)
     rho, phi, vx, vy = geometry(poses, st.mics_body, st.centre_body, st.img_matrix[1:], st.img_offset[1:])
     f = pattern_at(table.values, table.rho0_m, table.layout_of_rotor.to(poses.device), rho, phi)
-    near = torch.nonzero(rho < table.rho0_m)  # (K, 4) indices (b, r, p, m)
-    if len(near):
-        rel_src = (st.src_body - st.centre_body[:, None]).to(torch.float64)  # (R, S, 2)
-        b, r, p, m = near.unbind(-1)
-        v = torch.stack([vx[b, r, p, m], vy[b, r, p, m]], -1)
-        exact = torch.zeros(len(near), *f.shape[-3:], dtype=f.dtype, device=f.device)
-        for k in range(rel_src.shape[0]):
-            sel = r == k
-            if sel.any():
-                ring = ring_sum(
-                    rel_src[k], st.amp, st.omega_h, v[sel], st.scene.speed_of_sound_m_s, st.delta_scale_s, n_terms
-                )
-                exact[sel] = as_planes(ring).to(f.dtype)
-        f = f.index_put((b, r, p, m), exact)
-    gain = st.img_gain[1:][None, None, :, None]
+    f = exact_near(st, f, torch.stack([vx, vy], -1), torch.nonzero(rho < table.rho0_m), n_terms)
+    gain = st.img_gain[1:][None, None, :, None, None]  # (1, 1, P, 1, 1)
     return moments(f, rho, gain, st.omega_h, st.scene.speed_of_sound_m_s), rho
 
 

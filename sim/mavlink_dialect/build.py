@@ -1,8 +1,7 @@
 """Build the project dialect with pymavlink's mavgen at run time, cached by content hash.
 
 The generated Python module goes to a per-user cache directory
-(`$ROTORLOC_CACHE_DIR`, else systemd's `$CACHE_DIRECTORY` of a unit with `CacheDirectory=`,
-else `$XDG_CACHE_HOME/rotorloc`, else `~/.cache/rotorloc`), under
+(`sim.cache.cache_root`), under
 `mavlink/<sha256 of inputs>/`, never into site-packages. The key covers the project XML,
 pymavlink's common.xml and pymavlink's version, so any change rebuilds.
 """
@@ -23,6 +22,8 @@ import xml.etree.ElementTree as ET
 from pathlib import Path
 from types import ModuleType
 
+from rotorloc.sim.cache import cache_root
+
 # MAVLink 2 must be chosen before pymavlink.mavutil is imported anywhere (message ids > 255).
 os.environ.setdefault("MAVLINK20", "1")
 
@@ -36,16 +37,6 @@ _loaded: dict[str, ModuleType] = {}
 
 class DialectError(ValueError):
     """The dialect XML cannot be turned into a MAVLink module; the message says why."""
-
-
-def cache_root() -> Path:
-    """Per-user cache directory for generated dialects."""
-    if env := os.environ.get("ROTORLOC_CACHE_DIR"):
-        return Path(env)
-    if env := os.environ.get("CACHE_DIRECTORY"):  # systemd.exec(5): colon-separated, ours first
-        return Path(env.split(":")[0])
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return Path(base) / "rotorloc"
 
 
 def _common_xml() -> Path:
