@@ -80,7 +80,7 @@ class Scene:
 
 
 MODULATED_TABLE_TERMS = 16  # Taylor orders tabulated for modulated synthesis (enough for n_b ≲ 90 at 1e-7)
-_SHARED_CACHES = ("_direct_moments", "_radiation_tables", "_direct_bins")
+_SHARED_CACHES = ("_direct_moments", "_radiation_tables", "_radiation_tables_3d", "_direct_bins")
 
 
 @dataclass

@@ -20,9 +20,9 @@ def _phases(name: str) -> torch.Tensor:
 def test_the_3d_rfft_model_equals_the_3d_synthesis():
     ph = _phases("gradual_frequency")
     poses = torch.tensor([[1.8, 3.1, 1.4, 0.3], [3.2, 1.5, 1.7, 2.0]], dtype=torch.float64)
-    sig = synthesize(ROOM3D.tensors(torch.float64), poses, ph)
+    sig = synthesize(ROOM3D.tensors(torch.float64, tabulated=False), poses, ph)  # the exact source sum, as the model
     model = SpectralModel(ROOM3D, CRBConfig().spectral)
-    assert not model.tabulated  # the radiation table is the plane's
+    assert not model.tabulated  # the bound's model: the exact source sum
     mod = model.modulation(ph.expand(2, *ph.shape))
     fold = model.support(mod.n)
     s = model.rfft_model(poses[:, None], mod, fold)[:, 0]
@@ -32,7 +32,7 @@ def test_the_3d_rfft_model_equals_the_3d_synthesis():
 
 
 def test_the_3d_fisher_information_matches_the_time_domain_jacobian_over_x_y_z():
-    st = ROOM3D.tensors(torch.float64)
+    st = ROOM3D.tensors(torch.float64, tabulated=False)  # finite differences want the smooth source sum
     ph = _phases("slow_sine")
     pose = torch.tensor([2.2, 2.9, 1.5, 0.7], dtype=torch.float64)
 

@@ -27,10 +27,13 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 import torch
+from rotorloc.sim.geometry import check_poses
 from rotorloc.sim.propagation import paths
+from rotorloc.sim.radiation_table3d import table_for, table_moments_3d
 from rotorloc.sim.scene import Scene, SceneTensors
 from rotorloc.sim.synthesis import (
     as_planes,
+    band_x,
     bin_amplitudes,
     modulation_coefficients,
     source_moments,
@@ -79,8 +82,9 @@ class SpectralModel:
         self.n_grid = scene.period_samples
         self._views: dict[tuple[int, ...], SceneTensors] = {}  # `with_images` views per image subset
         # the image moments from the rotors' tabulated radiation (every path visible: the table's
-        # premise; the table is the plane's: a 3-D room sums over the sources)
-        self.tabulated = cfg.tabulated and self.st.all_visible and self.st.dim == 2
+        # premise): the plane's `sim.radiation_table`, a 3-D box's `sim.radiation_table3d` where it
+        # serves the window's band (else that call sums over the sources)
+        self.tabulated = cfg.tabulated and self.st.all_visible
         self.has_direct = bool(
             torch.allclose(self.st.img_matrix[0], torch.eye(self.st.dim, dtype=cfg.dtype))
             and self.st.img_offset[0].abs().max() == 0
@@ -122,8 +126,11 @@ class SpectralModel:
         `sim.propagation`'s paths.
         """
         st, view = self.st, self._view(images)
-        if self.tabulated and not poses.requires_grad:
-            planes, cdist = table_moments(view, poses, mod.n_terms)
+        if self.tabulated_for(mod) and not poses.requires_grad:
+            if st.dim == 2:
+                planes, cdist = table_moments(view, poses, mod.n_terms)
+            else:
+                planes, cdist = table_moments_3d(view, check_poses(poses, 3), mod.n_terms, band_x(st, mod.n))
             return bin_amplitudes(st, planes, cdist, mod.n, mod.n_terms)
         pa = paths(view, poses, include_direct=False)
         tau = pa.dist / self.scene.speed_of_sound_m_s
@@ -131,6 +138,13 @@ class SpectralModel:
         # (G, R, P, M, H, J); a 3-D room's per-harmonic reflection multiplies the sums (`Paths.reflection`)
         mom = source_moments(st, tau, pa.gain, delta / st.delta_scale_s, mod.n_terms, pa.reflection)
         return bin_amplitudes(st, as_planes(mom), pa.centre_dist, mod.n, mod.n_terms)
+
+    def tabulated_for(self, mod: Modulation) -> bool:
+        """Whether the image moments of this modulation come from the tabulated radiation: always in
+        the plane (when `tabulated`), in a 3-D box where its table serves the band (`table_for`)."""
+        if not self.tabulated:
+            return False
+        return self.st.dim == 2 or table_for(self.st, mod.n_terms, band_x(self.st, mod.n)) is not None
 
     def _direct_bamp(self, mod: Modulation) -> torch.Tensor:
         """The direct path's B (R, M, H, Nb): pose-independent, cached per (band, order) by the scene."""
@@ -171,7 +185,7 @@ class SpectralModel:
             images = list(range(1, len(self.st.image_maps)))
         flat = poses.reshape(b * g, poses.shape[-1]).to(self.cfg.dtype)
         # summed: small chunks keep the (…, S) temporaries in cache (≈ 2× faster than one big call)
-        chunk = self.cfg.table_chunk if self.tabulated else self.cfg.pose_chunk
+        chunk = self.cfg.table_chunk if self.tabulated_for(mod) else self.cfg.pose_chunk
         if images:
             parts = [self._bamp(flat[i : i + chunk], mod, images) for i in range(0, b * g, chunk)]
             bamp = torch.cat(parts)
