@@ -17,6 +17,7 @@ import argparse
 import dataclasses
 import json
 import math
+import os
 import platform
 import tempfile
 import time
@@ -24,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from rotorloc.sim.cache import cache_root
 from rotorloc.sim.constants import PERIOD_SAMPLES, WINDOW_SAMPLES
 from rotorloc.sim.dataset import GridSpec, _write, pose_grid
 from rotorloc.sim.grid_synthesis import GridSynthesizer
@@ -186,7 +188,7 @@ def bench_3d(args) -> None:
     from rotorloc.sim.config import load_scene
 
     scene3 = load_scene("room3d-5x5x3")
-    st3 = scene3.tensors(torch.float32)
+    st3 = scene3.tensors(torch.float32, compiled=not args.eager)  # as the 2-D room below
     n = 64 if args.quick else 512
     poses3 = _poses_3d(scene3, n)
     beta0 = torch.zeros(4, 10)
@@ -203,9 +205,11 @@ def bench_3d(args) -> None:
     res: dict = Results()
     res["machine"] = f"{platform.processor() or platform.machine()}, {torch.get_num_threads()} threads"
     res["date"] = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
+    res["load_average_1min"] = os.getloadavg()[0]
+    res["3d_table_cache"] = str(cache_root() / "radiation3d")
     t0 = time.perf_counter()
     synthesize(st3, poses3[:2], None)
-    res["3d_table_build_unmodulated_s"] = time.perf_counter() - t0
+    res["3d_table_build_unmodulated_s"] = time.perf_counter() - t0  # or its load from the cache
     t0 = time.perf_counter()
     synthesize(st3, poses3[:2], ph)
     res["3d_table_build_modulated_s"] = time.perf_counter() - t0
@@ -220,12 +224,19 @@ def bench_3d(args) -> None:
     exact = synthesize(scene3.tensors(torch.float64, tabulated=False), poses3[:8].double(), ph.double())
     fast = synthesize(st3, poses3[:8], ph)
     res["3d_fast_vs_exact_sum_max_rel_err"] = float(((fast.double() - exact).norm(dim=-1) / exact.norm(dim=-1)).max())
+    res["3d_modulated_from_table"] = "_radiation_tables_3d" in st3.__dict__ and any(
+        j > 1 for j in st3.__dict__["_radiation_tables_3d"]
+    )
     scene2 = Scene()
     st2 = scene2.tensors(torch.float32, compiled=not args.eager)
     poses2 = _poses(n)
     st2.radiation_table(1), st2.radiation_table(2)
     res["2d_order1_unmodulated_poses_s"] = _rate(lambda: synthesize(st2, poses2, None, chunk=BATCH), n)
     res["2d_order1_modulated_fwd_bwd_poses_s"] = _rate(lambda: fwd_bwd(st2, poses2), n)
+    res["ratio_3d_over_2d_unmodulated"] = res["3d_order2_unmodulated_poses_s"] / res["2d_order1_unmodulated_poses_s"]
+    res["ratio_3d_over_2d_modulated_fwd_bwd"] = (
+        res["3d_order2_modulated_fwd_bwd_poses_s"] / res["2d_order1_modulated_fwd_bwd_poses_s"]
+    )
     sec = _pyroomacoustics_3d_one_pose(scene3, poses3[0])
     res["pyroomacoustics_3d_order2_s_per_pose"] = sec
     res["speedup_3d_vs_pyroomacoustics"] = res["3d_order2_unmodulated_poses_s"] * sec

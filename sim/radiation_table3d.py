@@ -30,6 +30,7 @@ from __future__ import annotations
 import hashlib
 import math
 import os
+import pickle
 import tempfile
 from dataclasses import dataclass
 
@@ -169,7 +170,7 @@ def cache_key(st, n_terms: int, dtype: torch.dtype) -> str:
     return h.hexdigest()
 
 
-def _cached_build(st, n_terms: int) -> RadiationTable3D:
+def cached_table(st, n_terms: int) -> RadiationTable3D:
     """The table from the user cache (`sim.cache.cache_root()/radiation3d/<key>.pt`), built and
     stored there when missing (written to a temporary file and renamed: concurrent processes
     never read half a table)."""
@@ -183,7 +184,7 @@ def _cached_build(st, n_terms: int) -> RadiationTable3D:
             return RadiationTable3D(
                 d["values"], d["layout_of_rotor"], float(d["rho0_m"]), n_terms, tuple(d["term_errors"])
             )
-        except (OSError, RuntimeError, KeyError, EOFError):
+        except (OSError, RuntimeError, KeyError, EOFError, pickle.UnpicklingError):
             pass  # unreadable (a disk fault, an older torch): rebuilt and rewritten below
     table = RadiationTable3D.build(st, n_terms, st.dtype)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -204,14 +205,14 @@ def table_for(st, n_terms: int, x_max: float = 0.0) -> RadiationTable3D | None:
     """The scene's 3-D table up to Taylor order `n_terms` if it serves bands up to x_max = 2π n_b δ_max/T_p
     to TABLE_TOL_3D, else None (the exact source sum). Unmodulated: one order; modulated: built with
     MODULATED_TERMS_3D orders at once and sliced (the band, and with it J, changes from window to window);
-    past those orders, None. Cached per scene and on disk (`_cached_build`)."""
+    past those orders, None. Cached per scene and on disk (`cached_table`)."""
     if n_terms > max(1, MODULATED_TERMS_3D):
         return None
     cache = st.__dict__.setdefault("_radiation_tables_3d", {})
     if n_terms not in cache:
         built = 1 if n_terms == 1 else MODULATED_TERMS_3D
         if built not in cache:
-            cache[built] = _cached_build(st, built)
+            cache[built] = cached_table(st, built)
         cache[n_terms] = cache[built].sliced(n_terms)
     table = cache[n_terms]
     return table if table.error_at(x_max) <= TABLE_TOL_3D else None
