@@ -44,6 +44,16 @@ class ImageMap:
         return len(self.walls)
 
 
+def path_pairs(sources: torch.Tensor, receivers: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Sources (..., S, D) and receivers (..., M, D) broadcast to (..., S, 1, D) and (..., 1, M, D),
+    and an all-True (..., S, M) mask: where both `path_visible`s (2-D, `sim.room3d`) start."""
+    shape = torch.broadcast_shapes(sources.shape[:-2], receivers.shape[:-2])
+    src = sources.expand(*shape, *sources.shape[-2:])[..., :, None, :]
+    rcv = receivers.expand(*shape, *receivers.shape[-2:])[..., None, :, :]
+    ok = torch.ones(torch.broadcast_shapes(src.shape[:-1], rcv.shape[:-1]), dtype=torch.bool, device=src.device)
+    return src, rcv, ok
+
+
 @dataclass(frozen=True)
 class Room:
     vertices_m: tuple[tuple[float, float], ...]
@@ -311,10 +321,7 @@ class Room:
             from rotorloc.sim.room3d import path_visible
 
             return path_visible(self, image, sources, receivers)
-        shape = torch.broadcast_shapes(sources.shape[:-2], receivers.shape[:-2])
-        src = sources.expand(*shape, *sources.shape[-2:])[..., :, None, :]
-        rcv = receivers.expand(*shape, *receivers.shape[-2:])[..., None, :, :]
-        ok = torch.ones(torch.broadcast_shapes(src.shape[:-1], rcv.shape[:-1]), dtype=torch.bool, device=src.device)
+        src, rcv, ok = path_pairs(sources, receivers)
         if image.order == 0:
             return ok
         walls = self.walls()

@@ -21,7 +21,7 @@ import math
 
 import torch
 from rotorloc.sim.materials import Material
-from rotorloc.sim.room import ImageMap, Room
+from rotorloc.sim.room import ImageMap, Room, path_pairs
 
 Vec = tuple[float, ...]
 
@@ -127,10 +127,7 @@ def path_visible(room: Room, image: ImageMap, sources: torch.Tensor, receivers: 
 
     Traced back from the receiver as in 2-D; a reflection point must lie on its face: within
     the wall's floor-plan segment and between floor and ceiling, or inside the floor plan."""
-    shape = torch.broadcast_shapes(sources.shape[:-2], receivers.shape[:-2])
-    src = sources.expand(*shape, *sources.shape[-2:])[..., :, None, :]
-    rcv = receivers.expand(*shape, *receivers.shape[-2:])[..., None, :, :]
-    ok = torch.ones(torch.broadcast_shapes(src.shape[:-1], rcv.shape[:-1]), dtype=torch.bool, device=src.device)
+    src, rcv, ok = path_pairs(sources, receivers)
     if image.order == 0:
         return ok
     planes, walls2d = surfaces(room), room.walls()
