@@ -39,7 +39,8 @@ rotor for the exact sum (`table_moments`), and the Nyquist check of `render`.
 3-D rooms (`sim.room`, `sim.room3d`): poses (B, 4) or (B, 6), (x, y, z) paths, a per-harmonic
 reflection Π√(1 − α(f_h)) multiplied into the moments (`path_moments`); in a box the 25 images
 of order 2 are all visible and the moments come from the 3-D tabulated radiation
-(`sim.radiation_table3d`) where it reaches its tolerance, else from the exact source sum.
+(`sim.radiation_table3d`, unmodulated and modulated) where it serves the band — its measured
+error per Taylor order, weighted by x^j/j! — else from the exact source sum.
 """
 
 from __future__ import annotations
