@@ -1,15 +1,16 @@
 """The localizer on an airframe and room that differ from the model, before and after calibration.
 
 Truth: the project's forward model with field tolerances drawn per run (each alone, then all
-at once): microphone gains ±1 dB and phases ±5°, encoder offsets ±5°, the source model ±3 dB /
-±30° per ring and harmonic, γ 0.3–0.7 per wall. A calibration flight (`--spots` hover spots ×
+at once): microphone gains ±1 dB and phases ±5°, microphone positions ±3 mm, encoder offsets
+±5°, the source model ±3 dB / ±30° per ring and harmonic, γ 0.3–0.7 per wall, the room's
+dimensions ±2 % (`models.physics.field_truth.TOLERANCES`). A calibration flight (`--spots` hover spots ×
 `--azimuths` of a yaw turn) is fitted (`models.physics.calibration`), then fresh windows at
 other spots are localized three ways: with the nominal model, with the calibration, and with
 the matched model (the truth's own scene and corrections: the best any estimator can do).
 NEES is the mean of eᵀΣ⁻¹e over published windows with the estimator's covariance (2 when honest).
 
-Not drawn here (the calibration does not model them yet): microphone positions, the room's
-dimensions, other sound sources, second-order and 3-D paths.
+Not drawn here (the calibration does not model them yet): other sound sources, second-order
+and 3-D paths.
 
     python benchmarks/bench_reality.py [--spots 3] [--azimuths 4] [--snr 30] [--seed 0]
 """
@@ -24,12 +25,10 @@ import numpy as np
 import torch
 from rotorloc.models.estimators import build_estimator
 from rotorloc.models.physics.calibration import (
-    TOLERANCES,
     Calibration,
     calibrate,
-    drawn_tolerances,
-    recorded_windows,
 )
+from rotorloc.models.physics.field_truth import TOLERANCES, drawn_tolerances, recorded_windows
 from rotorloc.sim.config import load_scene
 from rotorloc.sim.presets import preset
 
@@ -43,9 +42,11 @@ KINDS = [
     "nothing",
     "mic gain ±1 dB",
     "mic phase ±5°",
+    "mic position ±3 mm",
     "encoder ±5°",
     "source ±3 dB, ±30°",
     "γ per wall",
+    "room ±2 %",
     "all of them",
 ]
 

@@ -15,9 +15,9 @@ from rotorloc.models.physics.calibration import (
     Calibration,
     CalibrationError,
     calibrate,
-    drawn_tolerances,
-    recorded_windows,
 )
+from rotorloc.models.physics.field_truth import drawn_tolerances, recorded_windows
+from rotorloc.models.physics.nuisance_bound import GROUPS, calibration_information, nuisance_jacobian
 from rotorloc.sim.config import load_scene
 from rotorloc.sim.presets import preset
 
@@ -76,9 +76,33 @@ def test_a_calibration_file_reads_back_and_bad_ones_say_what_is_wrong(tmp_path):
         (tmp_path / "bad.json").write_text(json.dumps(data | change))
         with pytest.raises(CalibrationError, match=message):
             Calibration.load(tmp_path / "bad.json", BASE)
+    (tmp_path / "bad.json").write_text(json.dumps(data | {"mic_offset_m": [0.0] * 8}))
+    with pytest.raises(CalibrationError, match=r"mic_offset_m must be one \(x, y\) per microphone"):
+        Calibration.load(tmp_path / "bad.json")
+    (tmp_path / "bad.json").write_text(json.dumps(data | {"room_scale": [0.3, 0.0]}))
+    with pytest.raises(CalibrationError, match="room_scale must lie within"):
+        Calibration.load(tmp_path / "bad.json", BASE)
     (tmp_path / "bad.json").write_text(json.dumps(data).replace("1", "NaN", 1)[:-5])
     with pytest.raises(CalibrationError, match="not JSON"):
         Calibration.load(tmp_path / "bad.json")
+
+
+def test_a_version_1_file_reads_with_the_airframes_microphones_and_the_surveyed_room(tmp_path):
+    cal = _perturbed(1)
+    assert np.abs(cal.mic_offset_m).max() > 1e-3 and np.abs(cal.room_scale).max() > 1e-3
+    data = json.loads(cal.save(tmp_path / "cal.json").read_text())
+    old = {k: v for k, v in data.items() if k not in ("mic_offset_m", "room_scale")} | {"version": 1}
+    (tmp_path / "v1.json").write_text(json.dumps(old))
+    back = Calibration.load(tmp_path / "v1.json", BASE)
+    assert back.mic_offset_m.shape == (BASE.mics.n_mics, 2) and not back.mic_offset_m.any()
+    assert back.room_scale.shape == (2,) and not back.room_scale.any()
+    np.testing.assert_array_equal(back.mic_gain_db, cal.mic_gain_db)
+    # the perturbed scene moves the microphones and the walls by what the file says
+    scene = cal.scene_for(BASE)
+    moved = np.asarray(scene.mics.positions_m) - np.asarray(BASE.mics.positions_m)
+    np.testing.assert_allclose(moved, cal.mic_offset_m, atol=1e-12)
+    width = max(x for x, _ in scene.room.vertices_m) / max(x for x, _ in BASE.room.vertices_m)
+    assert width == pytest.approx(1 + cal.room_scale[0], abs=1e-12)
 
 
 @pytest.mark.slow
@@ -86,12 +110,21 @@ def test_a_calibration_flight_recovers_the_airframe_and_the_room():
     """The field tolerances at once: nominal, the localizer misplaces or refuses every window; after
     a 2-spot × 3-azimuth calibration flight it localizes fresh windows at ≤ 1.5× the matched model."""
     truth = _perturbed(2)
-    sig, ph, az, _ = _windows(truth, [(1.6, 1.6), (3.4, 3.0)], 3, 30.0, seed=1)
+    sig, ph, az, pos = _windows(truth, [(1.6, 1.6), (3.4, 3.0)], 3, 30.0, seed=1)
     cal, fitted = calibrate(BASE, sig, ph, az, lambda sc: build_estimator("ml", sc))
     assert cal.fit["joint"]["converged"] and cal.fit["joint"]["chi2_per_dof"] < 1.2, cal.fit
-    assert np.abs(cal.mic_gain_db - truth.mic_gain_db).max() < 0.05
-    assert np.degrees(np.abs(cal.mic_phase_rad - truth.mic_phase_rad)).max() < 0.5
-    assert np.degrees(np.abs(cal.rotor_phase_rad - truth.rotor_phase_rad)).max() < 0.2
+    # every nuisance within 4 σ of its Cramér–Rao bound for this flight (the fit is efficient),
+    # and the bound itself tight enough to matter: 3 mm microphones to < 1 mm, 2 % rooms to < 0.5 %
+    poses = torch.cat([pos, az[:, None]], -1)
+    real = ph + torch.as_tensor(truth.rotor_phase_rad)[:, None]
+    jac = nuisance_jacobian(truth.scene_for(BASE), poses, real, GROUPS)
+    keep = jac.columns(GROUPS)
+    std = np.sqrt(np.diag(np.linalg.inv(calibration_information(jac.fisher(30.0), keep).numpy())))
+    z = (cal.vector(GROUPS) - truth.vector(GROUPS)) / std
+    names = [jac.names[i] for i in keep[2:]]
+    assert np.abs(z).max() < 4, sorted(zip(np.abs(z).round(1), names, strict=True))[-3:]
+    assert np.abs(cal.mic_offset_m - truth.mic_offset_m).max() < 1e-3, cal.mic_offset_m - truth.mic_offset_m
+    assert np.abs(cal.room_scale - truth.room_scale).max() < 0.005, (cal.room_scale, truth.room_scale)
     assert np.abs(cal.wall_gamma - truth.wall_gamma).max() < 0.02
 
     test_sig, test_ph, test_az, test_pos = _windows(truth, [(2.2, 3.6), (3.0, 1.5)], 3, 30.0, seed=2)

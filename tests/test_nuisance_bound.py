@@ -16,6 +16,8 @@ from rotorloc.models.physics.nuisance_bound import (
     identifiability,
     nuisance_jacobian,
     position_bound_m,
+    shifted_mics,
+    stretched_room,
 )
 from rotorloc.sim.config import load_scene
 from rotorloc.sim.presets import preset
@@ -84,6 +86,27 @@ def test_wall_column_is_the_derivative_of_its_reflection(jac):
         return _spectrum(dataclasses.replace(SCENE, room=dataclasses.replace(room, reflection=tuple(g))))
 
     _close(_col(jac, "wall_gamma[1]"), (with_gamma(eps) - with_gamma(-eps)) / (2 * eps))
+
+
+def test_mic_position_column_is_the_derivative_of_a_moved_microphone(jac):
+    eps = 1e-5
+    off = np.zeros((SCENE.mics.n_mics, 2))
+    off[3, 1] = eps
+    numeric = (_spectrum(shifted_mics(SCENE, off)) - _spectrum(shifted_mics(SCENE, -off))) / (2 * eps)
+    _close(_col(jac, "mic_position[3,y]"), numeric)
+    assert _col(jac, "mic_position[3,y]")[:, 2].abs().max() == 0  # microphone 2 does not hear it move
+
+
+def test_room_scale_column_is_the_derivative_of_a_stretched_room(jac):
+    eps = 1e-5
+
+    def stretched(e):
+        return _spectrum(dataclasses.replace(SCENE, room=stretched_room(SCENE.room, [e, 0.0])))
+
+    _close(_col(jac, "room_scale[0]"), (stretched(eps) - stretched(-eps)) / (2 * eps))
+    wide = stretched_room(SCENE.room, [0.02, -0.01])
+    assert max(x for x, _ in wide.vertices_m) == pytest.approx(1.02 * max(x for x, _ in SCENE.room.vertices_m))
+    assert max(y for _, y in wide.vertices_m) == pytest.approx(0.99 * max(y for _, y in SCENE.room.vertices_m))
 
 
 def test_the_gauges_are_the_only_unidentifiable_directions(jac):

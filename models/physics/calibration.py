@@ -2,15 +2,17 @@
 
 The localizer's model is exact only for the nominal airframe; a real one differs in every
 microphone's complex gain, every rotor's shaft phase constant (encoder offset), the rotors'
-radiation and the walls' reflection (`nuisance_bound`: each of these, unknown, costs position
+radiation, the walls' reflection, the microphones' positions to a few mm and the room's
+dimensions to survey precision (`nuisance_bound`: each of these, unknown, costs position
 information; all of them are identifiable from a flight with the gauges fixed). The fit:
 
 1. the direct path alone — it rides on the body, so it does not depend on where the drone
    is, and it is ≈ 33 dB above the reflections: Levenberg–Marquardt on the nuisances of the
-   body (microphone gains and phases, shaft phases, the source model's complex scale per
-   ring and harmonic) with the reflections left in the residual;
+   body (microphone gains, phases and positions, shaft phases, the source model's complex
+   scale per ring and harmonic) with the reflections left in the residual;
 2. each window's position by the maximum-likelihood localizer on the scene calibrated so far;
-3. everything jointly — every window's position and every nuisance, the walls' γ included —
+3. everything jointly — every window's position and every nuisance, the walls' γ and the
+   room's dimensions included —
    by Levenberg–Marquardt on the whitened spectrum residual of all windows.
 
 `Calibration.apply` then gives what a localizer needs: the calibrated scene (sources and
@@ -31,15 +33,24 @@ import numpy as np
 import torch
 from rotorloc.models.physics.crb import CRBConfig
 from rotorloc.models.physics.lm_solver import FitStatus
-from rotorloc.models.physics.nuisance_bound import GROUPS, NuisanceJacobian, nuisance_jacobian
+from rotorloc.models.physics.nuisance_bound import (
+    GROUPS,
+    NuisanceJacobian,
+    nuisance_jacobian,
+    shifted_mics,
+    stretched_room,
+)
 from rotorloc.models.physics.spectral_model import SpectralModel
 from rotorloc.sim.scene import Scene
 from rotorloc.sim.sources import SOURCES_PER_RING
 
 NP_PER_DB = math.log(10) / 20
-VERSION = 1
-BODY = ("mic_gain", "mic_phase", "rotor_phase", "source")
+VERSION = 2  # 2: mic_offset_m, room_scale (a version-1 file reads with them nominal)
+READABLE = (1, 2)
+BODY = ("mic_gain", "mic_phase", "rotor_phase", "source", "mic_position")
 GAMMA_RANGE = (0.01, 0.999)  # a fitted wall's amplitude reflection
+ROOM_SCALE_LIMIT = 0.2  # a fitted stretch of the room beyond ±20 % is not a survey error
+MIC_OFFSET_LIMIT_M = 0.05  # nor a microphone 5 cm from where the airframe puts it
 # the ML fit's refusal for a residual above the noise (`ml_estimator.refusals` names it so)
 RESIDUAL_REFUSAL = FitStatus.RESIDUAL_MISMATCH.name.lower()
 
@@ -56,6 +67,8 @@ class Calibration:
     source_gain_db: np.ndarray  # (rings, H) the source model's scale per ring and harmonic
     source_phase_rad: np.ndarray  # (rings, H)
     wall_gamma: np.ndarray  # (W,) amplitude reflection per wall
+    mic_offset_m: np.ndarray  # (M, 2) microphone m's body-frame (x, y) position less the airframe's
+    room_scale: np.ndarray  # (D,) the room's dimensions' fractional error along x, y (and z in 3-D)
     scene: str = "reference"
     fit: dict = field(default_factory=dict)  # converged, iterations, windows, chi2_per_dof, std
 
@@ -71,6 +84,8 @@ class Calibration:
             np.zeros((rings, h)),
             np.zeros((rings, h)),
             np.asarray(scene.room.reflection, dtype=float),
+            np.zeros((n_mic, 2)),
+            np.zeros(scene.room.dim),
             scene_name,
         )
 
@@ -88,6 +103,10 @@ class Calibration:
             parts.append(np.stack([self.source_gain_db * NP_PER_DB, self.source_phase_rad], -1).reshape(-1))
         if "wall_gamma" in groups:
             parts.append(self.wall_gamma)
+        if "mic_position" in groups:
+            parts.append(self.mic_offset_m.reshape(-1))
+        if "room_scale" in groups:
+            parts.append(self.room_scale)
         return np.concatenate(parts)
 
     def moved(self, step: np.ndarray, groups: tuple[str, ...]) -> Calibration:
@@ -113,18 +132,26 @@ class Calibration:
         if "wall_gamma" in groups:
             # inside (0, 1): a wall that reflects nothing has no derivative to follow back
             c.wall_gamma = np.clip(take(len(self.wall_gamma)), GAMMA_RANGE[0], GAMMA_RANGE[1])
+        if "mic_position" in groups:
+            off = take(self.mic_offset_m.size).reshape(m, 2)
+            c.mic_offset_m = np.clip(off, -MIC_OFFSET_LIMIT_M, MIC_OFFSET_LIMIT_M)
+        if "room_scale" in groups:
+            c.room_scale = np.clip(take(len(self.room_scale)), -ROOM_SCALE_LIMIT, ROOM_SCALE_LIMIT)
         return c
 
     # --- applying it ------------------------------------------------------------------------
 
     def scene_for(self, base: Scene) -> Scene:
-        """The base scene with the calibrated source model and walls."""
+        """The base scene with the calibrated source model, microphone positions and room."""
         ring = np.arange(base.sources.amplitude.shape[0]) // SOURCES_PER_RING
         amp = base.sources.amplitude * 10.0 ** (self.source_gain_db[ring] / 20)
         phase = base.sources.phase_rad + self.source_phase_rad[ring]
         src = dataclasses.replace(base.sources, amplitude=amp, phase_rad=phase)
         room = dataclasses.replace(base.room, reflection=tuple(float(g) for g in self.wall_gamma))
-        return dataclasses.replace(base, sources=src, room=room)
+        if np.any(self.room_scale):
+            room = stretched_room(room, self.room_scale)
+        scene = dataclasses.replace(base, sources=src, room=room)
+        return shifted_mics(scene, self.mic_offset_m) if np.any(self.mic_offset_m) else scene
 
     def mic_gains(self) -> np.ndarray:
         """Complex gain g_m of each microphone (M,)."""
@@ -168,8 +195,15 @@ class Calibration:
             raise CalibrationError(f"calibration {path}: not JSON ({exc})") from None
         if not isinstance(data, dict) or data.get("format") != "rotorloc-calibration":
             raise CalibrationError(f"calibration {path}: not a rotorloc calibration file")
-        if data.get("version") != VERSION:
-            raise CalibrationError(f"calibration {path}: version {data.get('version')!r}, readable: {VERSION}")
+        version = data.get("version")
+        if version not in READABLE:
+            raise CalibrationError(
+                f"calibration {path}: version {version!r}, readable: {', '.join(map(str, READABLE))}"
+            )
+        if version == 1:  # before the microphones' positions and the room's dimensions were fitted
+            n_mic = len(data.get("mic_gain_db", ()))
+            dim = scene.room.dim if scene is not None else 2
+            data = {**data, "mic_offset_m": np.zeros((n_mic, 2)).tolist(), "room_scale": [0.0] * dim}
         arrays = {}
         for f in dataclasses.fields(cls):
             if f.name in ("scene", "fit"):
@@ -193,6 +227,10 @@ class Calibration:
                     )
         if np.any((cal.wall_gamma < 0) | (cal.wall_gamma >= 1)):
             raise CalibrationError(f"calibration {path}: wall_gamma must lie in [0, 1)")
+        if cal.mic_offset_m.ndim != 2 or cal.mic_offset_m.shape[-1] != 2:
+            raise CalibrationError(f"calibration {path}: mic_offset_m must be one (x, y) per microphone (M, 2)")
+        if np.any(np.abs(cal.room_scale) > ROOM_SCALE_LIMIT):
+            raise CalibrationError(f"calibration {path}: room_scale must lie within ±{ROOM_SCALE_LIMIT:g}")
         return cal
 
 
@@ -233,14 +271,28 @@ def _cost_and_system(base, cal, signals, phases, poses, groups, direct_only, cfg
     return float(r @ r), r, a, cols
 
 
+def _cost_only(base, cal, phases, poses, direct_only, cfg, x, noise_var) -> float:
+    """The whitened cost of `_cost_and_system` without the Jacobian (a trial step's)."""
+    ph = phases + torch.as_tensor(cal.rotor_phase_rad, dtype=phases.dtype)[:, None]
+    model = SpectralModel(cal.scene_for(base), cfg.crb.spectral)
+    mod = model.modulation(ph)
+    support = model.support(mod.n)
+    s = model.rfft_model(poses[:, None], mod, support, images=[] if direct_only else None)[:, 0]
+    gains = torch.as_tensor(cal.mic_gains(), dtype=torch.complex128)
+    scale = support.weights / (noise_var[:, None, None] * model.n_grid)
+    return float(((x - gains[None, :, None] * s).abs() ** 2 * scale).sum())
+
+
 def _solve(base, cal, signals, phases, poses, groups, fit_positions, direct_only, iterations, cfg, x, noise_var):
     lam = cfg.lm_lambda
     cost, r, a, _ = _cost_and_system(base, cal, signals, phases, poses, groups, direct_only, cfg, x, noise_var)
     n_win = poses.shape[0]
     it = 0
-    converged = False
+    converged, stale = False, False  # stale: r, a are those of an earlier point
     while it < iterations:
         it += 1
+        if stale:
+            cost, r, a, _ = _cost_and_system(base, cal, signals, phases, poses, groups, direct_only, cfg, x, noise_var)
         # (B, M, U, P) → a real (D, n_pos + K) system; each window's x, y touch only its own rows
         blocks = a.shape[-1] - 2
         rows = torch.cat([a.real.reshape(n_win, -1, a.shape[-1]), a.imag.reshape(n_win, -1, a.shape[-1])], 1)
@@ -261,14 +313,12 @@ def _solve(base, cal, signals, phases, poses, groups, fit_positions, direct_only
             if fit_positions:
                 trial_poses[:, :2] += torch.as_tensor(step[:n_pos].reshape(n_win, 2))
             try:
-                t_cost, t_r, t_a, _ = _cost_and_system(
-                    base, trial, signals, phases, trial_poses, groups, direct_only, cfg, x, noise_var
-                )
+                t_cost = _cost_only(base, trial, phases, trial_poses, direct_only, cfg, x, noise_var)
             except ValueError:  # the step put a body outside the room: as good as a worse cost
                 t_cost = math.inf
             if t_cost < cost:
                 decrease = (cost - t_cost) / cost
-                cal, poses, cost, r, a = trial, trial_poses, t_cost, t_r, t_a
+                cal, poses, cost, stale = trial, trial_poses, t_cost, True
                 lam = max(lam / 3, 1e-9)
                 break
             lam *= 4
@@ -355,52 +405,3 @@ class CalibratedEstimator:
     def _fit(self, signals: torch.Tensor, phases: torch.Tensor, azimuth_rad: torch.Tensor, initial_m=None):
         s, p = self.cal.correct(signals, phases, self.n_grid)
         return self.inner.fit(s, p, azimuth_rad, initial_m=initial_m)
-
-
-# --- a perturbed airframe and room, for tests and benchmarks ----------------------------------------
-
-TOLERANCES = ("mic gain ±1 dB", "mic phase ±5°", "encoder ±5°", "source ±3 dB, ±30°", "γ per wall")
-
-
-def drawn_tolerances(
-    base: Scene, rng: np.random.Generator, kinds: tuple[str, ...] = TOLERANCES, gamma_range=(0.3, 0.7)
-) -> Calibration:
-    """A field airframe and room drawn within the tolerances `kinds` (each of `TOLERANCES`; the
-    others nominal), as the truth a calibration must find; gauges (mic 0, rotor 0) stay nominal."""
-    c = Calibration.nominal(base)
-    m, r = len(c.mic_gain_db), len(c.rotor_phase_rad)
-    if "mic gain ±1 dB" in kinds:
-        c.mic_gain_db = np.concatenate([[0], rng.uniform(-1, 1, m - 1)])
-    if "mic phase ±5°" in kinds:
-        c.mic_phase_rad = np.concatenate([[0], np.radians(rng.uniform(-5, 5, m - 1))])
-    if "encoder ±5°" in kinds:
-        c.rotor_phase_rad = np.concatenate([[0], np.radians(rng.uniform(-5, 5, r - 1))])
-    if "source ±3 dB, ±30°" in kinds:
-        c.source_gain_db = rng.uniform(-3, 3, c.source_gain_db.shape)
-        c.source_phase_rad = np.radians(rng.uniform(-30, 30, c.source_gain_db.shape))
-    if "γ per wall" in kinds:
-        c.wall_gamma = rng.uniform(*gamma_range, len(c.wall_gamma))
-    return c
-
-
-def recorded_windows(
-    truth: Calibration,
-    base: Scene,
-    poses: torch.Tensor,
-    phases: torch.Tensor,
-    snr_db: float,
-    generator: torch.Generator,
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """What the drone records at poses (B, 3) in the truth's world with commanded phases (R, N):
-    (signals (B, M, T) through the microphones' complex gains with sensor noise, the phases (B, R, N)
-    its encoders report — the realized ones less the truth's shaft phase constants)."""
-    from rotorloc.models.harness import simulate_windows
-    from rotorloc.sim.noise import add_sensor_noise
-
-    n = base.period_samples
-    st = truth.scene_for(base).tensors(torch.float64)
-    clean, real = simulate_windows(st, poses[:, :2], poses[:, 2], phases, math.inf, math.inf, generator)
-    x = torch.fft.rfft(clean[..., :n], dim=-1) * torch.as_tensor(truth.mic_gains())[:, None]
-    sig = torch.fft.irfft(x, n=n, dim=-1)
-    sig = add_sensor_noise(torch.cat([sig, sig[..., : clean.shape[-1] - n]], -1), snr_db, generator)
-    return sig, real - torch.as_tensor(truth.rotor_phase_rad)[:, None]

@@ -20,7 +20,10 @@ The Jacobians are exact where the model is linear in the nuisance:
   of S radiated by ring k at harmonic h (S is linear in the source amplitudes);
 - wall w's reflection γ_w: an image path's gain is Π γ over its walls, so
   ∂S/∂γ_w = Σ_p (count of w in p) S_p / γ_w.
-The position's by central differences (`crb.information_per_noise`).
+The position's, the microphones' positions (body-frame offsets; microphone m's signal
+depends on its own position only, so one shifted array per axis gives every microphone's
+column) and the room's dimensions (a stretch of the room by 1 + s_i along axis i about the
+position frame's origin: the direct path does not move) by central differences.
 
 Gauges: scaling every microphone gain by e^ε and every source amplitude by e^{−ε} changes
 nothing, nor does turning every microphone phase by ε and every source phase by −ε, nor a
@@ -39,10 +42,13 @@ import numpy as np
 import torch
 from rotorloc.models.physics.crb import CRBConfig
 from rotorloc.models.physics.spectral_model import SpectralModel
+from rotorloc.sim.room import Room
 from rotorloc.sim.scene import Scene
 from rotorloc.sim.sources import SOURCES_PER_RING
 
-GROUPS = ("mic_gain", "mic_phase", "rotor_phase", "source", "wall_gamma")
+GROUPS = ("mic_gain", "mic_phase", "rotor_phase", "source", "wall_gamma", "mic_position", "room_scale")
+MIC_STEP_M = 1e-4  # central-difference step of a microphone's position
+ROOM_STEP = 1e-4  # central-difference step of a room stretch (relative)
 GAUGE = {"mic_gain": [0], "mic_phase": [0], "rotor_phase": [0]}  # parameters fixed by convention
 
 
@@ -75,6 +81,24 @@ class NuisanceJacobian:
             if group in groups and not (group in GAUGE and int(idx) in GAUGE[group]):
                 keep.append(i)
         return keep
+
+
+def stretched_room(room: Room, scale) -> Room:
+    """The room stretched by 1 + scale[i] along axis i about the origin (x, y; z: the ceiling
+    over the floor in a 3-D room): its dimensions off by the fractions `scale`."""
+    f = 1.0 + np.asarray(scale, dtype=float)
+    verts = tuple((float(x * f[0]), float(y * f[1])) for x, y in room.vertices_m)
+    kw = {}
+    if room.is_3d and len(f) > 2:
+        kw["ceiling_m"] = float(room.floor_m + (room.ceiling_m - room.floor_m) * f[2])
+    return dataclasses.replace(room, vertices_m=verts, **kw)
+
+
+def shifted_mics(scene: Scene, offset_m) -> Scene:
+    """The scene with microphone m moved by offset_m[m] (M, 2) in the body frame."""
+    off = np.asarray(offset_m, dtype=float).reshape(-1, 2)
+    pos = tuple((float(x + dx), float(y + dy)) for (x, y), (dx, dy) in zip(scene.mics.positions_m, off, strict=True))
+    return dataclasses.replace(scene, mics=dataclasses.replace(scene.mics, positions_m=pos))
 
 
 def _with_sources(scene: Scene, mask: np.ndarray) -> Scene:
@@ -170,6 +194,30 @@ def nuisance_jacobian(
                 d = d + count / gamma * part
             cols.append(d)
             names.append(f"wall_gamma[{wall}]")
+    if "mic_position" in groups:
+        per_axis = []
+        for axis in range(2):
+            off = np.zeros((n_mic, 2))
+            off[:, axis] = MIC_STEP_M
+            pm = [SpectralModel(shifted_mics(scene, sign * off), cfg.spectral) for sign in (1, -1)]
+            imgs = [] if direct_only else None
+            plus, minus = (m.rfft_model(g, mod, support, images=imgs)[:, 0] for m in pm)
+            per_axis.append((plus - minus) / (2 * MIC_STEP_M))
+        for m in range(n_mic):
+            for axis, label in enumerate("xy"):
+                cols.append(per_axis[axis] * eye[m][:, None])
+                names.append(f"mic_position[{m},{label}]")
+    if "room_scale" in groups and not direct_only:
+        for axis in range(scene.room.dim):
+            ds = np.zeros(scene.room.dim)
+            ds[axis] = ROOM_STEP
+            pm = [
+                SpectralModel(dataclasses.replace(scene, room=stretched_room(scene.room, sign * ds)), cfg.spectral)
+                for sign in (1, -1)
+            ]
+            plus, minus = (m.rfft_model(g, mod, support, direct=False)[:, 0] for m in pm)
+            cols.append((plus - minus) / (2 * ROOM_STEP))
+            names.append(f"room_scale[{axis}]")
     jac = torch.stack(cols, -1)  # (B, M, U, 2+K)
     power = (w * s.abs() ** 2).sum((-2, -1)) / (n * n * n_mic)
     return NuisanceJacobian(jac, names, w, power, n, s, u)

@@ -35,6 +35,10 @@ def _unit(name: str, value: float) -> str:
         return f"{value * NP_TO_DB:.4f} dB"
     if name.startswith(("mic_phase", "rotor_phase", "source_phase")):
         return f"{math.degrees(value):.4f}°"
+    if name.startswith("mic_position"):
+        return f"{1e3 * value:.4f} mm"
+    if name.startswith("room_scale"):
+        return f"{100 * value:.4f} %"
     return f"{value:.5f}"
 
 
