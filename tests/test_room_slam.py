@@ -40,3 +40,18 @@ def test_joint_fit_recovers_gamma_and_removes_the_position_bias():
     before = (fit.initial_positions_m - pos).norm(dim=-1).max()
     after = (fit.positions_m - pos).norm(dim=-1).max()
     assert after < 0.5 * before and after < 0.02
+    assert fit.accepted_steps >= 1 and 0.8 < fit.chi2_per_dof < 1.3, (fit.accepted_steps, fit.chi2_per_dof)
+
+
+def test_a_room_the_model_cannot_explain_says_so_and_widens_its_error_bars():
+    """Sound at 30 °C (c 349.0 m/s against the model's 343): no γ explains it; the fit reports
+    χ²/dof > 1 (and scales its error bars by √(χ²/dof)) instead of a matched-looking fit."""
+    scene = Scene()
+    hot = dataclasses.replace(scene, room=room_from_params(RoomParams()), speed_of_sound_m_s=349.0)
+    gen = torch.Generator().manual_seed(2)
+    pos = 1.5 + 2.0 * torch.rand(3, 2, generator=gen)
+    az = 2 * math.pi * torch.rand(3, generator=gen)
+    ph = preset("constant").phase_samples(scene.period_samples).float()
+    sig, real = simulate_windows(hot.tensors(torch.float32), pos, az, ph, 35.0, math.inf, gen)
+    fit = RoomSlam(scene, SlamConfig(estimate=("gamma",), max_iterations=5)).fit(sig, real, az)
+    assert fit.chi2_per_dof > 1.3, fit.chi2_per_dof  # matched: 0.8–1.3 (above); measured 1.67

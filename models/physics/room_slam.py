@@ -14,6 +14,12 @@ room about the nominal square's centre c (`sim.room.Room.scaled / aspect / shear
 Levenberg–Marquardt on the stacked residuals; the position columns of the Jacobian touch
 only their own window, the room columns all windows (forward differences, the room rebuilt
 per perturbation). Start: the positions of the nominal-room ML fit, ρ nominal.
+
+The fit says whether it converged (a step below the tolerances, or a relative decrease of
+the cost below `rel_tol`), and its χ²/dof (the cost over the noise and the real degrees of
+freedom): a room the model cannot explain — the speed of sound wrong, a second-order room —
+leaves χ²/dof > 1, and the standard errors are scaled by √(χ²/dof) so that they do not stay
+as small as a matched model's.
 """
 
 from __future__ import annotations
@@ -67,6 +73,7 @@ class SlamConfig:
     )
     fd_step_m: float = 1e-3
     max_iterations: int = 15
+    rel_tol: float = 1e-7  # converged: an accepted step that lowers the cost by less than this fraction
     lambda_init: float = 1e-3
     lambda_factor: float = 4.0
     search_margin_m: float = 0.92
@@ -80,7 +87,10 @@ class SlamResult:
     initial_positions_m: torch.Tensor  # (K, 2) nominal-room ML fit
     cost: float
     iterations: int
-    room_std: dict  # standard error of each free room parameter (inverse Fisher)
+    room_std: dict  # standard error of each free room parameter (inverse Fisher × √max(1, χ²/dof))
+    converged: bool = False
+    accepted_steps: int = 0
+    chi2_per_dof: float = math.nan
 
 
 class RoomSlam:
@@ -119,6 +129,7 @@ class RoomSlam:
         res = residual(rho, xy)
         cost = float((w * res.abs() ** 2).sum()) / model.n_grid
         lam, n_free, iterations = cfg.lambda_init, len(self.free), 0
+        accepted, converged = 0, False
         a = torch.eye(2 * k + n_free, dtype=torch.float64)
         for _ in range(cfg.max_iterations):
             iterations += 1
@@ -153,11 +164,19 @@ class RoomSlam:
             r_new = residual(new_rho, new_xy)
             c_new = math.inf if r_new is None else float((w * r_new.abs() ** 2).sum()) / model.n_grid
             if c_new < cost:
+                decrease = (cost - c_new) / cost
                 xy, rho, res, cost, lam = new_xy, new_rho, r_new, c_new, lam / cfg.lambda_factor
-                if float(step[: 2 * k].abs().max()) < 1e-6 and float(step[2 * k :].abs().max()) < 1e-7:
+                accepted += 1
+                tiny = float(step[: 2 * k].abs().max()) < 1e-6 and float(step[2 * k :].abs().max()) < 1e-7
+                if tiny or decrease < cfg.rel_tol:
+                    converged = True
                     break
             else:
                 lam *= cfg.lambda_factor
-        cov = float(noise_var.mean()) * torch.linalg.inv(a)
+        # real degrees of freedom: 2 per complex rfft bin, 1 at u = 0 and N/2 (= w_u), per window and mic
+        dof = max(float(w.sum()) * res.shape[0] * res.shape[1] - (2 * k + n_free), 1.0)
+        chi2 = cost / float(noise_var.mean()) / dof
+        cov = float(noise_var.mean()) * max(chi2, 1.0) * torch.linalg.inv(a)
         std = {ROOM_PARAMS[i]: float(cov[2 * k + n, 2 * k + n].sqrt()) for n, i in enumerate(self.free)}
-        return SlamResult(RoomParams.from_vector(rho.tolist()), xy, xy0, cost, iterations, std)
+        room = RoomParams.from_vector(rho.tolist())
+        return SlamResult(room, xy, xy0, cost, iterations, std, converged, accepted, chi2)

@@ -48,7 +48,11 @@ def slam_report(truth: RoomParams, windows: int, snr_db: float, modulation: str,
     lines.append(
         f"| position RMS (cm) | {rms_cm(fit.initial_positions_m):.2f} | — | {rms_cm(fit.positions_m):.2f} | — |"
     )
-    lines.append(f"\nLevenberg–Marquardt iterations: {fit.iterations}.")
+    lines.append(
+        f"\nLevenberg–Marquardt: {fit.iterations} iterations, {fit.accepted_steps} steps accepted, "
+        f"{'converged' if fit.converged else 'NOT converged'}, χ²/dof {fit.chi2_per_dof:.2f} "
+        "(the ± are scaled by √(χ²/dof) where it exceeds 1)."
+    )
     path = Path(out)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text("\n".join(lines) + "\n")
