@@ -5,7 +5,8 @@ The bound (`nuisance_bound`) on three questions, in one Markdown report:
 2. a calibration flight (hover at a few spots, a slow yaw turn at each) at unknown positions:
    the bound on each nuisance it determines, the rank of its information (identifiability)
    for flights with fewer spots or azimuths, and
-3. the position bound of a later window that knows the nuisances only to that precision.
+3. the position bound of a later window that knows the nuisances only to that precision;
+4. in flight, with the drifting nuisances tracked (`drift.steady_state_bound`): what tracking costs.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from rotorloc.models.physics.drift import DRIFTING, DriftConfig, steady_state_bound
 from rotorloc.models.physics.nuisance_bound import (
     GROUPS,
     calibration_information,
@@ -112,6 +114,27 @@ def nuisance_report(
         f"A later window that knows the nuisances to this precision: median position bound "
         f"{100 * float(after.median()):.2f} cm against {100 * base:.2f} cm with everything known "
         f"(× {float(after.median()) / base:.3f}).",
+    ]
+    drift_cfg = DriftConfig()
+    drift = steady_state_bound(scene, poses, phases.double(), snr_db, drift_cfg)
+    rates = dict(zip(DRIFTING, drift_cfg.rates(), strict=True))
+    lines += [
+        "",
+        "## In flight: drift tracked from the windows localized (models/physics/drift.py)",
+        "",
+        "Random walks at the tracker's assumed rates per √s (not measured): "
+        + ", ".join(f"{g} {_unit(g, v)}" for g, v in rates.items())
+        + f"; one window per {scene.period_s * 1e3:.0f} ms.",
+        "",
+        "| drifting nuisances (microphone gains and phases, shaft phases, γ) | median position bound (cm) |",
+        "|---|---|",
+        f"| known | {100 * drift['known_m']:.2f} |",
+        f"| tracked (the stationary Kalman covariance) | {100 * drift['tracked_m']:.2f} |",
+        f"| free in every window (no tracking) | {100 * drift['free_m']:.2f} |",
+        "",
+        "The tracker's stationary standard deviation (largest of each group): "
+        + ", ".join(f"{g} {_unit(g, v)}" for g, v in drift["steady_std"].items())
+        + ".",
     ]
     path = Path(out)
     path.parent.mkdir(parents=True, exist_ok=True)
