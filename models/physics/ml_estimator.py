@@ -44,6 +44,7 @@ from rotorloc.models.physics.ml_starts import (
     margin_box,
     outside_grid_margin,
 )
+from rotorloc.models.physics.robust_bins import RobustConfig, reject_interference, too_noisy
 from rotorloc.models.physics.spectral_model import Modulation, SpectralConfig, SpectralModel, Support
 from rotorloc.sim.scene import Scene
 
@@ -95,6 +96,8 @@ class MLConfig:
     lambda_max: float = 1e3
     race_chi2: float = 50.0  # a start whose cost exceeds the best start's by this × σ̂² stops
     race_predicted: bool = True  # … its cost less the decrease its Gauss–Newton model still predicts
+    # -- the room's other sources (`robust_bins`)
+    robust: RobustConfig = field(default_factory=RobustConfig)
 
 
 @dataclass
@@ -107,6 +110,7 @@ class FitResult:
     iterations: torch.Tensor  # (B,)
     evaluations: float  # forward-model poses per window, mean (grid, Jacobians, trial steps)
     residual_ratio: torch.Tensor  # (B,) C / (σ̂² D): ≈ 1 when the model explains the window
+    bin_weight: torch.Tensor | None = None  # (B, 1, U) β_u: 1/κ_u, 0 excised (`robust_bins`); None: all 1
 
 
 class PreparedWindows(NamedTuple):
@@ -117,6 +121,20 @@ class PreparedWindows(NamedTuple):
     support: Support
     spectrum: torch.Tensor  # X (B, M, U) on the support
     noise_var: torch.Tensor  # σ̂² (B,) per sample, floored at `noise_floor_rel`
+    bin_weight: torch.Tensor | None = None  # (B, 1, U) β_u per window (`robust_bins`); None: all 1
+
+    def weights(self, ib: torch.Tensor | None = None) -> torch.Tensor:
+        """w_u β_u of windows ib (all: None): (U,) without bin weights, else (Ba, 1, 1, U) (as S (Ba, G, M, U))."""
+        if self.bin_weight is None:
+            return self.support.weights
+        beta = self.bin_weight if ib is None else self.bin_weight[ib]
+        return (self.support.weights * beta)[:, None]
+
+    def dof(self, n_mics: int) -> torch.Tensor:
+        """D (B,) or scalar: M Σ_u w_u over the bins kept (β_u > 0)."""
+        if self.bin_weight is None:
+            return torch.tensor(n_mics * float(self.support.weights.sum()), dtype=torch.float64)
+        return n_mics * (self.support.weights * (self.bin_weight[:, 0] > 0)).sum(-1).double()
 
 
 class MaximumLikelihoodLocalizer:
@@ -190,7 +208,7 @@ class MaximumLikelihoodLocalizer:
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """A (B, K, P, P), g (B, K, P) from the forward differences of S along each axis (steps h (B, K, P))."""
         jac = torch.stack([d / h[..., i, None, None] for i, d in enumerate(diffs)], -1)
-        wj = w[:, None] * jac  # (B, K, M, U, 2)
+        wj = w[..., None] * jac  # (B, K, M, U, P)
         a = torch.einsum("bkmui,bkmuj->bkij", wj.conj(), jac).real / self.model.n_grid
         g = torch.einsum("bkmui,bkmu->bki", wj.conj(), x[:, None] - s0).real / self.model.n_grid
         return a, g
@@ -204,13 +222,15 @@ class MaximumLikelihoodLocalizer:
         sep: SeparableImages,
         xs: torch.Tensor,
         ys: torch.Tensor,
+        weights: torch.Tensor | None = None,
     ) -> tuple[torch.Tensor, float]:
         """(C (B, n_x, n_y) on the grid xs × ys, its cost in whole poses) from n_x + n_y half-pose evaluations.
 
         S(x_i, y_j) = D + A_i + B_j (direct, x-wall and y-wall images: `SpectralModel.separable_images`),
         so with R = X − D, C_ij = (1/N) Σ w |R − A_i − B_j|² expands into inner products of A, B and R.
         """
-        b, model, w = x.shape[0], self.model, fold.weights
+        b, model = x.shape[0], self.model
+        w = fold.weights if weights is None else weights  # (U,) or (B, 1, 1, U)
         mid = torch.stack([xs.mean(), ys.mean()])
 
         def poses(vx: torch.Tensor, vy: torch.Tensor) -> torch.Tensor:
@@ -240,7 +260,9 @@ class MaximumLikelihoodLocalizer:
         """The coarse grid (B, G, 2) of a rectangle, its costs (B, G) (∞ outside the margin), their cost in poses."""
         b, room, margin = w.spectrum.shape[0], self.scene.room, self.cfg.grid_margin_m
         xs, ys = grid_lines(room, margin, self.cfg.separable_spacing_m, self.dtype, self.device)
-        cost, evaluations = self.separable_costs(w.spectrum, w.azimuth_rad, w.modulation, w.support, sep, xs, ys)
+        cost, evaluations = self.separable_costs(
+            w.spectrum, w.azimuth_rad, w.modulation, w.support, sep, xs, ys, w.weights()
+        )
         grid = grid_points(xs, ys)
         cost = cost.reshape(b, -1)
         cost[:, outside_grid_margin(room, grid, margin)] = math.inf
@@ -253,7 +275,7 @@ class MaximumLikelihoodLocalizer:
             return self._separable_grid(w, sep)
         grid = self.grid.expand(w.spectrum.shape[0], *self.grid.shape)
         s = self._synth(grid, w.azimuth_rad, w.modulation, w.support)
-        return grid, self._cost(w.spectrum, s, w.support.weights), float(grid.shape[1])
+        return grid, self._cost(w.spectrum, s, w.weights()), float(grid.shape[1])
 
     def prepare(self, signals: torch.Tensor, phases: torch.Tensor, azimuth_rad: torch.Tensor) -> PreparedWindows:
         """A batch of windows in the likelihood's domain: their spectra on the support and noise levels."""
@@ -276,20 +298,23 @@ class MaximumLikelihoodLocalizer:
         phases: torch.Tensor,
         azimuth_rad: torch.Tensor,
         initial_m: torch.Tensor | None = None,
+        bin_weight: torch.Tensor | None = None,
     ) -> FitResult:
         """signals (B, M, T ≥ N), phases (B, R, N) measured, azimuth_rad (B,).
 
         `initial_m` (B, K, P) replaces the coarse grid by K given starts (e.g. the truth,
         to separate wrong basins from the local efficiency of the refinement) and skips the
-        restart policies.
+        restart policies and the interference rejection; `bin_weight` (B, 1, U) fixes its β_u.
         """
         cfg, b = self.cfg, signals.shape[0]
-        w = self.prepare(signals, phases, azimuth_rad)
+        w = self.prepare(signals, phases, azimuth_rad)._replace(bin_weight=bin_weight)
         if initial_m is not None:
             return self._refine(w, initial_m.to(self.dtype).reshape(b, -1, self.dim).clone(), 0.0)
         grid, grid_cost, evaluations = self._grid_costs(w)
         starts = distinct_starts(grid, grid_cost, min(cfg.n_starts, grid.shape[1]), cfg.start_separation_m)
         r = self._refine(w, starts, evaluations)
+        if cfg.robust.enabled:
+            r, grid, grid_cost = reject_interference(self, w, r, grid, grid_cost)
         return apply_restart_policies(self, r, Recording(signals, phases, azimuth_rad), grid, grid_cost)
 
     def _refine(self, w: PreparedWindows, starts: torch.Tensor, evaluations: float) -> FitResult:
@@ -310,12 +335,15 @@ class MaximumLikelihoodLocalizer:
             lm.normal_matrix[rows, pick],
             lm.status[rows, pick],
         )
-        dof = self.model.st.mics_body.shape[0] * float(w.support.weights.sum())
+        dof = w.dof(self.model.st.mics_body.shape[0]).to(cost.device)
         excess = cost / (w.noise_var * dof) - 1
-        mismatch = (stat == int(FitStatus.CONVERGED)) & (excess > cfg.chi2_sigmas * math.sqrt(2 / dof))
+        mismatch = (stat == int(FitStatus.CONVERGED)) & (excess > cfg.chi2_sigmas * torch.sqrt(2 / dof))
+        mismatch |= (stat == int(FitStatus.CONVERGED)) & too_noisy(w, cfg.robust)
         stat = torch.where(mismatch, int(FitStatus.RESIDUAL_MISMATCH), stat)
         cov = w.noise_var[:, None, None] * torch.linalg.inv(a_best)
-        return FitResult(pos, cov, stat, cost, w.noise_var, lm.iterations[rows, pick], evaluations, excess + 1)
+        return FitResult(
+            pos, cov, stat, cost, w.noise_var, lm.iterations[rows, pick], evaluations, excess + 1, w.bin_weight
+        )
 
     def estimate(self, signals: torch.Tensor, phases: torch.Tensor, azimuth_rad: torch.Tensor) -> Estimate:
         with torch.no_grad():
@@ -368,7 +396,7 @@ class SpectralProblem:
         return self.direct[ib] + pa + pb, (pa, pb)
 
     def cost(self, s: torch.Tensor, ib: torch.Tensor) -> torch.Tensor:
-        return self.loc._cost(self.w.spectrum[ib], s, self.w.support.weights)
+        return self.loc._cost(self.w.spectrum[ib], s, self.w.weights(ib))
 
     def normal_equations(
         self, xy: torch.Tensor, s0: torch.Tensor, parts: Parts, ib: torch.Tensor
@@ -386,7 +414,7 @@ class SpectralProblem:
             diffs = [s[:, i : i + 1] - s0 for i in range(len(steps))]
         else:
             diffs = [self._part(xy + e, ib, i) - parts[i] for i, e in enumerate(steps)]
-        return loc._normal_equations(self.w.spectrum[ib], s0, diffs, h, self.w.support.weights)
+        return loc._normal_equations(self.w.spectrum[ib], s0, diffs, h, self.w.weights(ib))
 
     def box(self) -> tuple[torch.Tensor, torch.Tensor]:
         return self.loc._box()

@@ -152,7 +152,8 @@ def keep_better(
     """Refit windows `redo` from `starts` (len(redo), K, P); keep each window's lower cost (r is updated)."""
     b = rec.signals.shape[0]
     ph = rec.phases.expand(b, *rec.phases.shape[-2:])[redo]
-    again = loc.fit(rec.signals[redo], ph, rec.azimuth_rad.reshape(-1)[redo], starts)
+    beta = None if r.bin_weight is None else r.bin_weight[redo]  # the same β_u: comparable costs
+    again = loc.fit(rec.signals[redo], ph, rec.azimuth_rad.reshape(-1)[redo], starts, beta)
     better = again.cost < r.cost[redo]
     idx = redo[better]
     for name in ("position_m", "covariance_m2", "status", "cost", "noise_var", "iterations", "residual_ratio"):

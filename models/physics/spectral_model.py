@@ -23,6 +23,7 @@ direct path (it rides on the body) once per scene.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -37,6 +38,14 @@ from rotorloc.sim.synthesis import (
     table_moments,
     taylor_order,
 )
+
+
+@functools.cache
+def gamma_median(shape: int) -> float:
+    """The median of Gamma(shape, 1/shape): the mean of `shape` unit exponentials."""
+    from scipy.special import gammaincinv
+
+    return float(gammaincinv(shape, 0.5)) / shape
 
 
 @dataclass(frozen=True)
@@ -205,6 +214,14 @@ class SpectralModel:
         `local_noise_bins` just above the support (`SpectralConfig`; all of them if fewer): where
         the noise is not white — a recording resampled through an anti-aliasing filter, which
         attenuates the top of the band — that is the noise the support's bins carry.
+
+        Robust to the room's tones (`sim.interference`): a bin's power averaged over the M
+        microphones, e_u = Σ_m |X_mu|² / (M N σ²), is Gamma(M, 1/M), so σ̂² is the median of
+        Σ_m |X_mu|² / (M N) over the bins, divided by that distribution's median (0.959 for M = 8).
+        A tone's bins and its leakage (1/Δu² of its power) move the median by the share of bins
+        they lift (a −20 dB tone at 250 Hz raises σ̂² 1.25×, where a mean rose 27×:
+        `tests/test_robust_bins.py`); the
+        median scatters 1.3× a mean's (3.3 % over 192 bins × 8 microphones).
         """
         x = torch.fft.rfft(signals[..., : self.n_grid].to(self.cfg.dtype), dim=-1)  # (B, M, N/2+1)
         off = torch.ones(x.shape[-1], dtype=torch.bool, device=x.device)
@@ -215,5 +232,6 @@ class SpectralModel:
             near[int(u.max()) + 1 + self.cfg.local_noise_bins :] = False
             if int(near.sum()) >= self.cfg.local_noise_bins:
                 off = near
-        noise_var = (x[..., off].abs() ** 2).mean(dim=(-2, -1)) / self.n_grid
+        power = (x[..., off].abs() ** 2).mean(-2) / self.n_grid  # (B, off): averaged over the mics
+        noise_var = power.median(-1).values / gamma_median(x.shape[-2])
         return x[..., u], noise_var

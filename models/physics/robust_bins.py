@@ -1,0 +1,120 @@
+"""A likelihood that survives the room's other sources (issue 14): per-bin noise and excision.
+
+The ML cost (`ml_estimator`) assumes white noise of one level σ̂² in every bin of the support.
+A fan's tone or broadband noise breaks that: a tone at a rotor harmonic adds to one bin (and,
+between bins, leaks into its neighbours) far more than the reflections that carry the
+position, and coloured fan noise raises the support's noise above the out-of-band σ̂².
+
+After the first fit θ̂₁, each bin's residual in noise units e_mu = |X_mu − S_mu(θ̂₁)|²/(N σ̂²)
+(exponential of mean κ_u where the noise is κ_u σ̂²) gives
+
+    κ_u = max(1, median_{m, |u'−u| ≤ k} e_mu' / ln 2)     (the local noise level: a tone's few
+                                                           bins do not move the median)
+    bin u excised (β_u = 0) where mean_m e_mu > `excise_ratio` · κ_u,  else β_u = 1/κ_u,
+
+and the window is refitted (grid and Levenberg–Marquardt) with the cost
+C = (1/N) Σ w_u β_u |X_mu − S_mu|², the generalised least squares of noise κ_u σ̂²: its
+covariance σ̂² A_β⁻¹ and its χ² test (D = M Σ w_u over the bins kept) stay exact; once more
+the weights at that estimate and a refinement from it (one iteratively reweighted step).
+Only windows whose first fit was refused or had a bin to excise are refitted: a clean
+window's estimate is unchanged.
+
+A window stays refused when `too_noisy`: its support noise (median κ over the kept bins) is more
+than `max_noise_inflation` × the out-of-band floor, or fewer than `min_kept_fraction` of its
+bins are left — a residual that large is as much a wrong basin or a wrong model as noise.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import torch
+import torch.nn.functional as F
+from rotorloc.models.physics.lm_solver import FitStatus
+from rotorloc.models.physics.ml_starts import distinct_starts
+
+if TYPE_CHECKING:
+    from rotorloc.models.physics.ml_estimator import FitResult, MaximumLikelihoodLocalizer, PreparedWindows
+
+
+@dataclass(frozen=True)
+class RobustConfig:
+    enabled: bool = True
+    band_half_width: int = 8  # κ_u from the bins u − k … u + k, all microphones (17 × 8 residuals)
+    excise_ratio: float = 4.0  # mean of 8 exponentials above 4 × their mean: P ≈ 1e-7 per bin
+    max_noise_inflation: float = 10.0  # refuse: support noise (median κ) > 10 dB over the floor
+    min_kept_fraction: float = 0.5  # refuse: fewer than half the support's bins left
+
+
+def residual_power(loc: MaximumLikelihoodLocalizer, w: PreparedWindows, position_m: torch.Tensor) -> torch.Tensor:
+    """e (B, M, U) = |X − S(θ̂)|² / (N σ̂²) at positions (B, P)."""
+    s = loc._synth(position_m[:, None].to(loc.dtype), w.azimuth_rad, w.modulation, w.support)[:, 0]
+    return (w.spectrum - s).abs() ** 2 / (loc.model.n_grid * w.noise_var[:, None, None])
+
+
+def bin_weights(e: torch.Tensor, cfg: RobustConfig) -> torch.Tensor:
+    """β (B, 1, U) from residuals e (B, M, U) in noise units (the module docstring)."""
+    b, m, u = e.shape
+    k = cfg.band_half_width
+    win = F.pad(e, (k, k), value=math.nan).unfold(-1, 2 * k + 1, 1)  # (B, M, U, 2k+1)
+    local = win.permute(0, 2, 1, 3).reshape(b, u, -1).nanmedian(-1).values  # (B, U)
+    kappa = (local / math.log(2)).clamp_min(1.0)
+    excised = e.mean(1) > cfg.excise_ratio * kappa
+    return torch.where(excised, 0.0, 1.0 / kappa)[:, None].to(e.dtype)
+
+
+def too_noisy(w: PreparedWindows, cfg: RobustConfig) -> torch.Tensor:
+    """(B,) bool: the window's kept bins are too few, or their noise too far above the floor."""
+    if w.bin_weight is None:
+        return torch.zeros(w.noise_var.shape, dtype=torch.bool, device=w.noise_var.device)
+    beta = w.bin_weight[:, 0]
+    kept = beta > 0
+    # the median κ: a tone's leakage raises a minority of bins, broadband noise or a wrong model all
+    inflation = torch.where(kept, 1 / beta.clamp_min(1e-30), math.nan).nanmedian(-1).values
+    return (kept.float().mean(-1) < cfg.min_kept_fraction) | (inflation > cfg.max_noise_inflation)
+
+
+def _windows(w: PreparedWindows, idx: torch.Tensor, beta: torch.Tensor) -> PreparedWindows:
+    mod = w.modulation
+    coef = mod.coef[idx] if mod.coef.shape[0] > 1 else mod.coef
+    return w._replace(
+        azimuth_rad=w.azimuth_rad[idx],
+        modulation=type(mod)(coef, mod.n, mod.n_terms),
+        spectrum=w.spectrum[idx],
+        noise_var=w.noise_var[idx],
+        bin_weight=beta,
+    )
+
+
+def reject_interference(
+    loc: MaximumLikelihoodLocalizer, w: PreparedWindows, r: FitResult, grid: torch.Tensor, grid_cost: torch.Tensor
+) -> tuple[FitResult, torch.Tensor, torch.Tensor]:
+    """Refit the windows of the first fit r that interference spoils (module docstring).
+
+    Returns r with those windows replaced and `bin_weight` set for all, and the grid costs
+    (B, G) under the new weights (the restart policies' starts)."""
+    cfg = loc.cfg.robust
+    beta = bin_weights(residual_power(loc, w, r.position_m), cfg)  # (B, 1, U)
+    flagged = (r.status != int(FitStatus.CONVERGED)) | (beta[:, 0] == 0).any(-1)
+    ones = torch.ones_like(beta)
+    if w.bin_weight is not None:
+        ones = w.bin_weight.clone()
+    r.bin_weight = ones
+    idx = torch.nonzero(flagged)[:, 0]
+    if not len(idx):
+        return r, grid, grid_cost
+    sub = _windows(w, idx, beta[idx])
+    _, sub_cost, evaluations = loc._grid_costs(sub)
+    starts = distinct_starts(grid[idx], sub_cost, min(loc.cfg.n_starts, grid.shape[1]), loc.cfg.start_separation_m)
+    first = loc._refine(sub, starts, evaluations)
+    sub = sub._replace(bin_weight=bin_weights(residual_power(loc, sub, first.position_m), cfg))
+    again = loc._refine(sub, first.position_m[:, None].clone(), 0.0)
+    for name in ("position_m", "covariance_m2", "status", "cost", "noise_var", "iterations", "residual_ratio"):
+        getattr(r, name)[idx] = getattr(again, name).to(getattr(r, name).dtype)
+    r.bin_weight[idx] = sub.bin_weight
+    r.evaluations += (first.evaluations + again.evaluations) * len(idx) / w.spectrum.shape[0]
+    grid_cost = grid_cost.clone()
+    grid_cost[idx] = sub_cost.to(grid_cost.dtype)
+    return r, grid, grid_cost
