@@ -1,12 +1,16 @@
 """Aggregation of recent single-window estimates into one fix (paper §VII), with a
 covariance and a health flag.
 
-The fix is the geometric median (`models.aggregation`) of the estimates of the last
-windows (at most `max_windows`, none older than `max_age_s`): robust to the odd window at
-an unfavourable azimuth. Covariance: the scatter of the windows about the median, over the
-number of windows (the median's standard error, ×π/2 for the median's efficiency),
-floored by the single-window σ² / n. Healthy when there are enough windows, they span
-enough azimuths, and their RMS spread is below `max_spread_m`.
+The fix fuses the estimates of the last windows (at most `max_windows`, none older than
+`max_age_s`). Where the estimator gives each window a covariance (the ML localizer), by
+their information, robust to outliers (`models.aggregation.huber_fuse`: Huber weights on
+each window's Mahalanobis distance; a window's covariance floored at
+`aggregate_sigma_floor_m`): the fix's covariance is the fused information's inverse, inflated
+when the windows scatter more than their covariances say. Without covariances, the geometric
+median: covariance the scatter of the windows about the median over the number of windows
+(the median's standard error, ×π/2 for its efficiency), floored by the single-window σ² / n.
+Healthy when there are enough windows, they span enough azimuths, and their RMS spread is
+below `max_spread_m`.
 """
 
 from __future__ import annotations
@@ -18,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 from rotorloc.companion.config import LocalizerConfig
-from rotorloc.models.aggregation import geometric_median
+from rotorloc.models.aggregation import geometric_median, huber_fuse
 
 
 @dataclass(frozen=True)
@@ -45,7 +49,9 @@ def azimuth_spread(az: np.ndarray) -> float:
 class Aggregator:
     def __init__(self, cfg: LocalizerConfig):
         self.cfg = cfg
-        self._items: deque[tuple[float, np.ndarray, float]] = deque(maxlen=cfg.aggregate_max_windows)
+        self._items: deque[tuple[float, np.ndarray, float, np.ndarray | None]] = deque(
+            maxlen=cfg.aggregate_max_windows
+        )
 
     def clear(self) -> None:
         self._items.clear()
@@ -53,18 +59,26 @@ class Aggregator:
     def __len__(self) -> int:
         return len(self._items)
 
-    def add(self, fc_s: float, position_m: np.ndarray, azimuth_rad: float) -> Fix:
-        self._items.append((fc_s, np.asarray(position_m, dtype=np.float64), azimuth_rad))
+    def add(
+        self, fc_s: float, position_m: np.ndarray, azimuth_rad: float, covariance_m2: np.ndarray | None = None
+    ) -> Fix:
+        cov_j = None if covariance_m2 is None else np.asarray(covariance_m2, dtype=np.float64)
+        if cov_j is not None and (cov_j.shape != (2, 2) or not np.all(np.isfinite(cov_j))):
+            raise ValueError(f"a window's covariance must be a finite (2, 2) array, got {cov_j}")
+        self._items.append((fc_s, np.asarray(position_m, dtype=np.float64), azimuth_rad, cov_j))
         while self._items and fc_s - self._items[0][0] > self.cfg.aggregate_max_age_s:
             self._items.popleft()
-        pts = np.stack([p for _, p, _ in self._items])  # (J, 2)
-        az = np.array([a for _, _, a in self._items])
-        med = geometric_median(torch.as_tensor(pts)).numpy() if len(pts) > 1 else pts[0]
-        d = pts - med
+        pts = np.stack([p for _, p, _, _ in self._items])  # (J, 2)
+        az = np.array([a for _, _, a, _ in self._items])
         n = len(pts)
-        spread = float(np.sqrt(np.mean(np.sum(d**2, axis=1))))
-        cov = (math.pi / 2) * (d.T @ d) / max(n - 1, 1) / n
-        cov = cov + np.eye(2) * self.cfg.single_window_sigma_m**2 / n
+        if all(c is not None for *_, c in self._items):
+            med, cov = self._fused(pts, np.stack([c for *_, c in self._items]))
+        else:
+            med = geometric_median(torch.as_tensor(pts)).numpy() if n > 1 else pts[0]
+            d = pts - med
+            cov = (math.pi / 2) * (d.T @ d) / max(n - 1, 1) / n
+            cov = cov + np.eye(2) * self.cfg.single_window_sigma_m**2 / n
+        spread = float(np.sqrt(np.mean(np.sum((pts - med) ** 2, axis=1))))
         arc = azimuth_spread(az)
         reason = ""
         if n < self.cfg.aggregate_min_windows:
@@ -74,3 +88,11 @@ class Aggregator:
         elif spread > self.cfg.max_spread_m:
             reason = f"windows disagree ({spread:.2f} m spread)"
         return Fix(fc_s, med, cov, n, arc, spread, not reason, reason)
+
+    def _fused(self, pts: np.ndarray, covs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(fix (2,), covariance (2, 2)) of windows (J, 2) with covariances (J, 2, 2), each floored."""
+        lam, vec = np.linalg.eigh((covs + covs.transpose(0, 2, 1)) / 2)
+        lam = np.maximum(lam, self.cfg.aggregate_sigma_floor_m**2)
+        floored = np.einsum("jik,jk,jlk->jil", vec, lam, vec)
+        y, cov, _ = huber_fuse(torch.as_tensor(pts), torch.as_tensor(floored))
+        return y.numpy(), cov.numpy()

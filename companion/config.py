@@ -69,7 +69,8 @@ class LocalizerConfig:
     aggregate_max_windows: int = 16
     min_azimuth_spread_deg: float = 0.0  # health: require windows spanning this many degrees
     max_spread_m: float = 0.5  # health: robust spread of the aggregated windows
-    single_window_sigma_m: float = 0.15  # floor of the per-window standard deviation
+    single_window_sigma_m: float = 0.15  # per-window standard deviation where the estimator gives no covariance
+    aggregate_sigma_floor_m: float = 0.005  # an estimator's per-window covariance trusted down to this σ
     max_yaw_rate_deg_s: float = 60.0  # windows turning faster than this are discarded
     alignment_tolerance_s: float = 0.002  # audio-to-telemetry alignment the windows accept
     track_max_age_s: float = 1.5  # refine from the last estimate this recent (0: always search)
@@ -197,6 +198,7 @@ def validate(cfg: CompanionConfig) -> CompanionConfig:
         "aggregate_min_windows",
         "aggregate_max_windows",
         "single_window_sigma_m",
+        "aggregate_sigma_floor_m",
         "max_spread_m",
     )
     if loc.aggregate_min_windows > loc.aggregate_max_windows:

@@ -1,7 +1,7 @@
 """The estimator in its own process, so that a slow localizer (seconds per window on the
 physics-based one) never holds the interpreter lock the link, the telemetry and the
-commander need. One worker; each window is sent as numpy arrays, the answer is
-(position (2,), ok, the measured audio-to-telemetry offset, why not ok). torch in the worker uses one
+commander need. One worker; each window is sent as numpy arrays, the answer is (position (2,),
+ok, the measured audio-to-telemetry offset, why not ok, covariance (2, 2) or None). torch in the worker uses one
 thread (two cores are shared)."""
 
 from __future__ import annotations
@@ -18,7 +18,8 @@ import numpy as np
 
 _ESTIMATOR: Any = None
 _TENSORS: Any = None
-Result = tuple[np.ndarray, bool, float, str]  # position (2,), ok, alignment offset δ̂ (s) or NaN, why not ok
+# position (2,), ok, alignment offset δ̂ (s) or NaN, why not ok, the estimator's covariance (2, 2) or None
+Result = tuple[np.ndarray, bool, float, str, np.ndarray | None]
 
 
 def _init(name: str, scene: str, checkpoint: str | None, nice: int | None = None) -> None:
@@ -109,20 +110,24 @@ def run_window(
         with torch.no_grad():
             r = est.fit(sig, ph, az, initial_m=torch.as_tensor(start_m, dtype=torch.float64).reshape(1, 1, -1))
         if int(r.status[0]) == int(FitStatus.CONVERGED):
-            out = Estimate(r.position_m, None, r.status == int(FitStatus.CONVERGED))  # (covariance not used here)
+            out = Estimate(r.position_m, getattr(r, "covariance_m2", None), r.status == int(FitStatus.CONVERGED))
     if out is None:
         out = est.estimate(sig, ph, az)
     pos = out.position_m[0].detach().double().numpy()
     delta = math.nan
     ok = bool(out.ok[0])
     why = "" if ok else ((getattr(out, "why", None) or ("",))[0] or "the estimator says so")
+    cov = getattr(out, "covariance_m2", None)
+    cov = None if cov is None else cov[0].detach().double().numpy()[:2, :2]
+    if cov is not None and not np.all(np.isfinite(cov)):
+        cov = None
     if st is None:
-        return pos, ok, delta, why
+        return pos, ok, delta, why, cov
     if not fix_inside(st.scene, pos):
-        return pos, False, delta, "outside the room"  # (with the body's margin): not a fix
+        return pos, False, delta, "outside the room", cov  # (with the body's margin): not a fix
     with contextlib.suppress(ValueError):  # the model refuses the pose: no measurement
         delta = measure_offset(st, signals, phases, float(pos[0]), float(pos[1]), azimuth_rad, st.scene.model_rate_hz)
-    return pos, ok, delta, why
+    return pos, ok, delta, why, cov
 
 
 def _ping() -> bool:

@@ -211,7 +211,7 @@ class LocalizerTask:
             await self.commander.fault(f"localizer error: {exc}"[:80])
             return None
         self.stats.estimate_s.append(time.perf_counter() - t0)
-        pos, ok, delta, why = est
+        pos, ok, delta, why, cov = est
         self._alignment(delta, w)
         if not ok or not np.all(np.isfinite(pos)):
             self._reject(f"estimator not ok ({why or 'not finite'})", w.fc_start_s)  # counted without the detail
@@ -220,7 +220,7 @@ class LocalizerTask:
         self.stats.tracked += int(start is not None)
         self._last_estimate = (w.fc_start_s, np.asarray(pos, dtype=np.float64))
         fc_mid = w.fc_start_s + 0.5 * (WINDOW_SAMPLES - 1) / self.rate
-        fix = self.aggregator.add(fc_mid, pos, w.azimuth_rad)
+        fix = self.aggregator.add(fc_mid, pos, w.azimuth_rad, cov)
         self.last_fix = fix
         down = self.telem.position_ned[2] if self.telem.position_ned else 0.0
         if self.publisher.vision(fix, w.yaw_ned_rad, down):

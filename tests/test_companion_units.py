@@ -303,10 +303,10 @@ def test_tracking_refines_from_the_last_estimate_and_falls_back_to_the_full_sear
 
     sig, ph = np.zeros((8, 1025), np.float32), np.zeros((4, 1024), np.float32)
     good = Est(0)
-    pos, ok, _, _ = run_window(good, None, sig, ph, 0.0, np.array([2.0, 3.0]))
+    pos, ok, _, _, _ = run_window(good, None, sig, ph, 0.0, np.array([2.0, 3.0]))
     assert [c[0] for c in good.calls] == ["fit"] and ok and np.allclose(pos, [2.01, 3.01], atol=1e-6)
     lost = Est(2)  # stalled: not converged
-    pos, ok, _, _ = run_window(lost, None, sig, ph, 0.0, np.array([2.0, 3.0]))
+    pos, ok, _, _, _ = run_window(lost, None, sig, ph, 0.0, np.array([2.0, 3.0]))
     assert [c[0] for c in lost.calls] == ["fit", "estimate"] and np.allclose(pos, [1.0, 1.0])
     fresh = Est(0)
     run_window(fresh, None, sig, ph, 0.0)  # no start: the full search
@@ -326,3 +326,19 @@ def test_the_configured_estimator_comes_from_the_registry():
         load_estimator("kalman", scene)
     with pytest.raises(EstimatorLoadError, match="'ml' from runs/x failed to load"):
         load_estimator("ml", scene, "runs/x")  # the ML localizer loads no checkpoint
+
+
+def test_aggregator_weighs_windows_by_their_covariance_and_down_weights_an_outlier():
+    """Two precise windows (σ 1 cm) and two vague ones (σ 10 cm) on either side: the fix follows the
+    precise ones (an unweighted median would sit halfway); a window 1 m off (10σ) barely moves it."""
+    agg = Aggregator(LocalizerConfig(aggregate_min_windows=3, max_spread_m=2.0))
+    precise, vague = np.eye(2) * 0.01**2, np.eye(2) * 0.1**2
+    windows = [([2.0, 2.0], precise), ([2.0, 2.0], precise), ([2.1, 2.0], vague), ([2.1, 2.0], vague)]
+    for k, (p, c) in enumerate(windows):
+        fix = agg.add(float(k), np.array(p), 0.3 * k, c)
+    assert fix.position_m[0] == pytest.approx(2.0 + 0.1 * 2 / 202, abs=1e-3)  # information-weighted: 2.001
+    assert np.sqrt(fix.covariance_m2[0, 0]) < 0.01  # the fused information, not the scatter
+    fix = agg.add(4.0, np.array([3.0, 2.0]), 1.5, vague)
+    assert abs(fix.position_m[0] - 2.0) < 0.02  # Huber: counts as a point at 2.5σ, not 10σ
+    with pytest.raises(ValueError, match="covariance"):
+        agg.add(5.0, np.array([2.0, 2.0]), 0.0, np.full((2, 2), np.nan))

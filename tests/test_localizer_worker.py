@@ -39,9 +39,10 @@ def test_a_correct_fix_0_7_m_from_a_wall_is_kept_for_a_small_airframe():
     st32 = SMALL.tensors(torch.float32, tabulated=False)
     sig, real = simulate_windows(st32, truth, az, ph, math.inf, math.inf, torch.Generator().manual_seed(3))
     st = SMALL.tensors(torch.float64, tabulated=False)
-    pos, ok, _, why = run_window(est, st, sig[0].numpy(), real[0].numpy(), float(az[0]), truth[0].numpy())
+    pos, ok, _, why, cov = run_window(est, st, sig[0].numpy(), real[0].numpy(), float(az[0]), truth[0].numpy())
     assert ok and why == "", why
     assert float(np.linalg.norm(pos - truth[0].numpy())) < 1e-3
+    assert cov.shape == (2, 2) and np.all(np.linalg.eigvalsh(cov) > 0)  # for the aggregation
 
 
 def test_nan_audio_is_a_fault_and_silence_only_a_rejected_window():
