@@ -2,14 +2,15 @@
 
 Truth: the project's forward model with field tolerances drawn per run (each alone, then all
 at once): microphone gains ±1 dB and phases ±5°, encoder offsets ±5°, the source model ±3 dB /
-±30° per ring and harmonic, γ 0.3–0.7 per wall. A calibration flight (`--spots` hover spots ×
+±30° per ring and harmonic, γ 0.3–0.7 per wall; the room's other sources (`sim.interference`):
+a tone at −20 dB in the model's band, broadband fan noise. A calibration flight (`--spots` hover spots ×
 `--azimuths` of a yaw turn) is fitted (`models.physics.calibration`), then fresh windows at
 other spots are localized three ways: with the nominal model, with the calibration, and with
 the matched model (the truth's own scene and corrections: the best any estimator can do).
 NEES is the mean of eᵀΣ⁻¹e over published windows with the estimator's covariance (2 when honest).
 
 Not drawn here (the calibration does not model them yet): microphone positions, the room's
-dimensions, other sound sources, second-order and 3-D paths.
+dimensions, second-order and 3-D paths.
 
     python benchmarks/bench_reality.py [--spots 3] [--azimuths 4] [--snr 30] [--seed 0]
 """
@@ -31,6 +32,8 @@ from rotorloc.models.physics.calibration import (
     recorded_windows,
 )
 from rotorloc.sim.config import load_scene
+from rotorloc.sim.constants import MODEL_RATE_HZ
+from rotorloc.sim.interference import FanNoise, InterferenceConfig, RoomInterference, Tone
 from rotorloc.sim.presets import preset
 
 BASE = load_scene("reference")
@@ -46,13 +49,38 @@ KINDS = [
     "encoder ±5°",
     "source ±3 dB, ±30°",
     "γ per wall",
+    "tone at −20 dB",
+    "broadband fan noise",
     "all of them",
 ]
+ROOM_SOURCES = ("tone at −20 dB", "broadband fan noise")  # `sim.interference`: added to the recordings
+FAN = FanNoise(-30.0, corner_hz=300.0)  # as much power as the sensor noise, most of it below 300 Hz
 
 
 def draw(kind: str, rng: np.random.Generator) -> Calibration:
     kinds = TOLERANCES if kind == "all of them" else tuple(k for k in TOLERANCES if k == kind)
     return drawn_tolerances(BASE, rng, kinds)
+
+
+def room_sources(kind: str, rng: np.random.Generator) -> tuple[tuple[Tone, ...], FanNoise | None]:
+    """The room's other sources of `kind`: a tone at −20 dB anywhere in the model's band (at or
+    between the rotor harmonics, 20–165 Hz, drawn per run), broadband fan noise (`FAN`)."""
+    every = kind == "all of them"
+    tones = (Tone(float(rng.uniform(20.0, 165.0)), -20.0),) if every or kind == "tone at −20 dB" else ()
+    return tones, FAN if every or kind == "broadband fan noise" else None
+
+
+def with_room_sources(data, sources, seed: int):
+    """The windows (signals, …) with the room's other sources added, at levels re. each window's power."""
+    tones, fan = sources
+    if not tones and fan is None:
+        return data
+    sig = data[0].clone()
+    for b in range(sig.shape[0]):
+        cfg = InterferenceConfig(tones, fan, float(sig[b].pow(2).mean()))
+        src = RoomInterference(cfg, sig.shape[1], MODEL_RATE_HZ, seed + b)
+        sig[b] += torch.as_tensor(src.render(7.3 * b, sig.shape[-1]))
+    return (sig, *data[1:])
 
 
 def windows(truth: Calibration, spots, n_az: int, snr_db: float, gen: torch.Generator):
@@ -99,9 +127,9 @@ def main() -> None:
     )
     print("|---|---|---|---|---|")
     for kind in args.kinds.split(","):
-        truth = draw(kind, rng)
-        flight = windows(truth, CAL_SPOTS[: args.spots], args.azimuths, args.snr, gen)
-        test = windows(truth, TEST_SPOTS, 4, args.snr, gen)
+        truth, sources = draw(kind, rng), room_sources(kind, rng)
+        flight = with_room_sources(windows(truth, CAL_SPOTS[: args.spots], args.azimuths, args.snr, gen), sources, 1)
+        test = with_room_sources(windows(truth, TEST_SPOTS, 4, args.snr, gen), sources, 1000)
         t0 = time.perf_counter()
         cal, _ = calibrate(BASE, *flight[:3], lambda sc: build_estimator("ml", sc))
         t_cal = time.perf_counter() - t0
