@@ -30,15 +30,19 @@ def _with_tone(sig: torch.Tensor, hz: float, level_db: float) -> torch.Tensor:
     return out
 
 
-def test_a_tone_bin_is_excised_and_a_noisier_band_down_weighted():
-    e = torch.distributions.Exponential(1.0).sample((1, 8, 58)).double()  # residuals in noise units
+def test_a_tone_bin_is_excised_and_a_noisier_band_down_weighted_when_asked():
+    gen = torch.Generator().manual_seed(5)
+    e = -torch.rand(1, 8, 58, generator=gen, dtype=torch.float64).log()  # unit exponentials: residuals in noise units
     e[..., 40:] *= 5.0  # coloured noise: 5 × the floor in the top bins
     e[..., 16] = 300.0  # a tone on the blade-pass bin
     beta = bin_weights(e, RobustConfig())[0, 0]
     assert float(beta[16]) == 0.0
-    assert int((beta == 0).sum()) == 1  # nothing else excised
-    assert float(beta[:30].mean()) == pytest.approx(1.0, abs=0.05)  # the floor: unweighted
-    assert float(beta[46:].mean()) == pytest.approx(0.2, rel=0.25)  # 1/κ, κ ≈ 5
+    assert int((beta == 0).sum()) == 1  # nothing else excised: the noisy band's bins are judged by its level
+    assert bool((beta[beta > 0] == 1).all())  # by default only excision: broad excess is refused, not weighted
+    coloured = bin_weights(e, RobustConfig(coloured_noise=True))[0, 0]
+    assert float(coloured[16]) == 0.0
+    assert float(coloured[:30].mean()) > 0.75  # the floor: ≈ 1 (κ̂ ≥ 1 from 136 residuals scatters ≈ 10 %)
+    assert float(coloured[46:].mean()) == pytest.approx(0.2, rel=0.25)  # 1/κ, κ ≈ 5
 
 
 def test_the_noise_level_is_barely_moved_by_an_off_band_tone():

@@ -10,18 +10,26 @@ After the first fit θ̂₁, each bin's residual in noise units e_mu = |X_mu −
 
     κ_u = max(1, median_{m, |u'−u| ≤ k} e_mu' / ln 2)     (the local noise level: a tone's few
                                                            bins do not move the median)
-    bin u excised (β_u = 0) where mean_m e_mu > `excise_ratio` · κ_u,  else β_u = 1/κ_u,
+    bin u excised (β_u = 0) where mean_m e_mu > `excise_ratio` · κ_u,  else β_u = 1
+                                                           (1/κ_u with `coloured_noise`),
 
-and the window is refitted (grid and Levenberg–Marquardt) with the cost
+and the window is refitted after the restart policies (`ml_starts`: a wrong basin is theirs
+to leave, not the excision's to excuse) (grid and Levenberg–Marquardt) with the cost
 C = (1/N) Σ w_u β_u |X_mu − S_mu|², the generalised least squares of noise κ_u σ̂²: its
 covariance σ̂² A_β⁻¹ and its χ² test (D = M Σ w_u over the bins kept) stay exact; once more
 the weights at that estimate and a refinement from it (one iteratively reweighted step).
 Only windows whose first fit was refused or had a bin to excise are refitted: a clean
 window's estimate is unchanged.
 
+`coloured_noise` (off by default) also down-weights bins by their local level κ_u: broadband
+fan noise then passes (bench_interference: −20 dB fan noise published, NEES 1.8), but so does
+a model that is wrong everywhere (`tests/test_ml_estimator.py`'s room of γ 0.95 passes its χ²
+test once its residual is taken for noise): without it, only narrowband interference is
+rejected and broadband excess is refused as before.
+
 A window stays refused when `too_noisy`: its support noise (median κ over the kept bins) is more
 than `max_noise_inflation` × the out-of-band floor, or fewer than `min_kept_fraction` of its
-bins are left — a residual that large is as much a wrong basin or a wrong model as noise.
+bins are left — a residual that large or that broad is as much a wrong basin or a wrong model as noise.
 """
 
 from __future__ import annotations
@@ -42,10 +50,12 @@ if TYPE_CHECKING:
 @dataclass(frozen=True)
 class RobustConfig:
     enabled: bool = True
+    coloured_noise: bool = False  # β_u = 1/κ_u: broadband excess taken for noise (module docstring)
     band_half_width: int = 8  # κ_u from the bins u − k … u + k, all microphones (17 × 8 residuals)
     excise_ratio: float = 4.0  # mean of 8 exponentials above 4 × their mean: P ≈ 1e-7 per bin
     max_noise_inflation: float = 10.0  # refuse: support noise (median κ) > 10 dB over the floor
-    min_kept_fraction: float = 0.5  # refuse: fewer than half the support's bins left
+    min_kept_fraction: float = 0.75  # refuse: more than a quarter of the support excised (a tone's
+    # leakage at −20 dB between bins: ≈ 12 of 58; a wrong basin's residual is broad)
 
 
 def residual_power(loc: MaximumLikelihoodLocalizer, w: PreparedWindows, position_m: torch.Tensor) -> torch.Tensor:
@@ -62,7 +72,8 @@ def bin_weights(e: torch.Tensor, cfg: RobustConfig) -> torch.Tensor:
     local = win.permute(0, 2, 1, 3).reshape(b, u, -1).nanmedian(-1).values  # (B, U)
     kappa = (local / math.log(2)).clamp_min(1.0)
     excised = e.mean(1) > cfg.excise_ratio * kappa
-    return torch.where(excised, 0.0, 1.0 / kappa)[:, None].to(e.dtype)
+    kept = 1.0 / kappa if cfg.coloured_noise else torch.ones_like(kappa)
+    return torch.where(excised, 0.0, kept)[:, None].to(e.dtype)
 
 
 def too_noisy(w: PreparedWindows, cfg: RobustConfig) -> torch.Tensor:
@@ -89,12 +100,10 @@ def _windows(w: PreparedWindows, idx: torch.Tensor, beta: torch.Tensor) -> Prepa
 
 
 def reject_interference(
-    loc: MaximumLikelihoodLocalizer, w: PreparedWindows, r: FitResult, grid: torch.Tensor, grid_cost: torch.Tensor
-) -> tuple[FitResult, torch.Tensor, torch.Tensor]:
-    """Refit the windows of the first fit r that interference spoils (module docstring).
-
-    Returns r with those windows replaced and `bin_weight` set for all, and the grid costs
-    (B, G) under the new weights (the restart policies' starts)."""
+    loc: MaximumLikelihoodLocalizer, w: PreparedWindows, r: FitResult, grid: torch.Tensor
+) -> FitResult:
+    """Refit the windows of the fit r (after its restart policies) that interference spoils, on the
+    coarse grid (B, G, P) (module docstring): r with those windows replaced, `bin_weight` set for all."""
     cfg = loc.cfg.robust
     beta = bin_weights(residual_power(loc, w, r.position_m), cfg)  # (B, 1, U)
     flagged = (r.status != int(FitStatus.CONVERGED)) | (beta[:, 0] == 0).any(-1)
@@ -104,7 +113,7 @@ def reject_interference(
     r.bin_weight = ones
     idx = torch.nonzero(flagged)[:, 0]
     if not len(idx):
-        return r, grid, grid_cost
+        return r
     sub = _windows(w, idx, beta[idx])
     _, sub_cost, evaluations = loc._grid_costs(sub)
     starts = distinct_starts(grid[idx], sub_cost, min(loc.cfg.n_starts, grid.shape[1]), loc.cfg.start_separation_m)
@@ -115,6 +124,4 @@ def reject_interference(
         getattr(r, name)[idx] = getattr(again, name).to(getattr(r, name).dtype)
     r.bin_weight[idx] = sub.bin_weight
     r.evaluations += (first.evaluations + again.evaluations) * len(idx) / w.spectrum.shape[0]
-    grid_cost = grid_cost.clone()
-    grid_cost[idx] = sub_cost.to(grid_cost.dtype)
-    return r, grid, grid_cost
+    return r
