@@ -11,6 +11,7 @@ import torch
 from rotorloc.models.harness import simulate_windows
 from rotorloc.models.physics.lm_solver import FitStatus, levenberg_marquardt
 from rotorloc.models.physics.ml_estimator import MaximumLikelihoodLocalizer, MLConfig
+from rotorloc.models.physics.robust_bins import RobustConfig
 from rotorloc.sim.presets import preset
 from rotorloc.sim.scene import Scene
 from scipy.optimize import least_squares
@@ -162,10 +163,12 @@ BEFORE = {
         [0, 0, 0, 0],
         [5, 4, 2, 9],
         62.0,
-        [0.9540999271515657, 0.9638683250392719, 1.0543357536762008, 1.0720035591196078],
+        [0.9502597012091536, 0.9670626046555654, 1.0458040136037177, 1.0839636801308041],
     ),
     "plain": (
-        (MLConfig(separable_grid=False, separable_jacobian=False), 22, 40.0, "gradual_frequency"),
+        # (without `robust_bins`: its refit of the mismatched window comes after the policies pinned here)
+        (MLConfig(separable_grid=False, separable_jacobian=False, robust=RobustConfig(enabled=False)), 22, 40.0,
+         "gradual_frequency"),
         [
             [2.3060028553009033, 1.7028605937957764],
             [0.960059642791748, 3.1912448406219482],
@@ -175,7 +178,7 @@ BEFORE = {
         [0, 0, 3, 0],
         [2, 2, 2, 10],
         96.5,
-        [0.9746522935625522, 1.043599227099578, 1.5898901866590256, 1.0391665941817438],
+        [1.0351269337905993, 1.0272958157998422, 1.5948810344136877, 1.047728455982438],
     ),
 }
 
@@ -193,4 +196,5 @@ def test_a_fixed_seed_fit_gives_the_estimates_it_gave_before_the_split(name):
     torch.testing.assert_close(fit.position_m, torch.tensor(pos), rtol=0, atol=2e-6)  # float32 ulps
     assert fit.status.tolist() == status and fit.iterations.tolist() == iterations
     assert fit.evaluations == pytest.approx(evaluations, abs=1e-9)
+    # (the ratios since σ̂² is a median over the noise bins, `SpectralModel.measure`: ≤ 6 % from the mean's)
     torch.testing.assert_close(fit.residual_ratio, torch.tensor(ratio, dtype=torch.float64), rtol=1e-5, atol=0)
