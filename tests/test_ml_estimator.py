@@ -108,9 +108,11 @@ def test_the_noise_is_read_next_to_the_support_where_a_filter_shapes_it():
     spec[..., 400:] *= 0.2  # the filter's transition and stop band
     noise = torch.fft.irfft(spec, n=1024, dim=-1)
     _, var = model.measure(noise, fold[0])
-    torch.testing.assert_close(var, torch.ones(64), rtol=0.08, atol=0)
+    # σ̂² is a median over 192 bins (robust to tones): 3.3 % scatter per window, 1.3 × a mean's
+    torch.testing.assert_close(var, torch.ones(64), rtol=0.11, atol=0)
+    assert abs(float(var.mean()) - 1) < 0.02  # and unbiased (64 windows: 0.4 % standard error)
     _, var_all = SpectralModel(SCENE, SpectralConfig(local_noise_bins=0)).measure(noise, fold[0])
-    assert float(var_all.mean()) < 0.85  # every off-support bin: biased low by the stop band
+    assert float(var_all.mean()) < 0.9  # every off-support bin: biased low by the stop band (median 0.86)
 
 
 def test_noiseless_windows_are_localized_below_a_millimetre(localizer):
