@@ -218,7 +218,7 @@ class LocalizerTask:
             await self.commander.fault(f"localizer error: {exc}"[:80])
             return None
         self.stats.estimate_s.append(time.perf_counter() - t0)
-        pos, ok, delta, why = est
+        pos, ok, delta, why, cov = est
         self._alignment(delta, w)
         ok = ok and bool(np.all(np.isfinite(pos)))
         self.mode.answered(mode, time.monotonic() - local_end, self.commander.plan.period_s, ok)
@@ -230,7 +230,7 @@ class LocalizerTask:
         self.stats.modes[mode] += 1
         self._last_estimate = (w.fc_start_s, np.asarray(pos, dtype=np.float64))
         fc_mid = w.fc_start_s + 0.5 * (WINDOW_SAMPLES - 1) / self.rate
-        fix = self.aggregator.add(fc_mid, pos, w.azimuth_rad)
+        fix = self.aggregator.add(fc_mid, pos, w.azimuth_rad, cov)
         self.last_fix = fix
         down = self.telem.position_ned[2] if self.telem.position_ned else 0.0
         sent = self.publisher.vision(fix, w.yaw_ned_rad, down)

@@ -137,6 +137,8 @@ def test_a_tracking_fit_from_near_the_truth_converges_to_it() -> None:
     gen = torch.Generator().manual_seed(5)
     sig, real = simulate_windows(scene.tensors(torch.float32), truth, az, ph, 40.0, math.inf, gen)
     start = truth[0].numpy() + np.array([0.04, -0.03])
-    pos, ok, _, why = run_window(MaximumLikelihoodLocalizer(scene), None, sig[0].numpy(), real[0].numpy(), 0.6, start)
+    pos, ok, _, why, _ = run_window(
+        MaximumLikelihoodLocalizer(scene), None, sig[0].numpy(), real[0].numpy(), 0.6, start
+    )
     assert ok, why
     assert float(np.linalg.norm(pos - truth[0].numpy())) < 0.015
