@@ -21,7 +21,8 @@ import time
 
 import numpy as np
 import torch
-from rotorloc.models.physics.calibration import Calibration, recorded_windows
+from rotorloc.models.physics.calibration import Calibration
+from rotorloc.models.physics.field_truth import recorded_windows
 from rotorloc.models.physics.ml_estimator import MaximumLikelihoodLocalizer, MLConfig
 from rotorloc.models.physics.robust_bins import RobustConfig
 from rotorloc.sim.config import load_scene

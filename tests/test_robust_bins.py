@@ -7,7 +7,8 @@ import math
 import numpy as np
 import pytest
 import torch
-from rotorloc.models.physics.calibration import Calibration, recorded_windows
+from rotorloc.models.physics.calibration import Calibration
+from rotorloc.models.physics.field_truth import recorded_windows
 from rotorloc.models.physics.ml_estimator import FitStatus, MaximumLikelihoodLocalizer, MLConfig
 from rotorloc.models.physics.robust_bins import RobustConfig, bin_weights
 from rotorloc.models.physics.spectral_model import SpectralModel
