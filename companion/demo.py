@@ -15,10 +15,10 @@ controller's vision sink says what arrived: RMS horizontal error against the tru
 each estimate's timestamp, rate, latency.
 
 The room: `--room` (`DemoOptions.room`), a sim/data/setups name or TOML path, the world's and
-the companion's (`localizer.scene`) alike; default the 3-D room `room3d-5x5x3`
-(sim.demo.DEMO_ROOM: floor, ceiling, order-2 images, microphones 0.1 m below the rotors,
-the drone at 1.2 m), where the physics estimator fits (x, y, z) and the companion publishes its
-height (companion.publisher). `--room reference` is the paper's 2-D room (walls only).
+the companion's (`localizer.scene`) alike; default the paper's 2-D room (sim.demo.DEMO_ROOM,
+which says why). `--room room3d-5x5x3` is the 3-D room (floor, ceiling, order-2 images,
+microphones 0.1 m below the rotors, the drone at 1.2 m), where the physics estimator fits
+(x, y, z) and the companion publishes its height (companion.publisher).
 
 torch runs on one thread in this process (and in the companion's): the world renders
 small batches, and two intra-op threads on two shared cores stall each other (a 4096-frame
@@ -166,7 +166,8 @@ def _sink_summary(world: SimWorld, wall_s: float, audio_name: str) -> dict[str, 
         "flight_s": round(wall_s, 1),
         "estimates_published": int(sink.get("count", 0)),
         "rms_error_xy_m": sink.get("rms_error_xy_m", math.nan),
-        "rms_error_z_m": sink.get("rms_error_z_m", math.nan),  # 2-D room: the FC's own height sent back
+        # a 2-D room has no acoustic height: the companion sends the FC's own back (companion.publisher)
+        "rms_error_z_m": sink.get("rms_error_z_m", math.nan) if world.scene.room.is_3d else math.nan,
         "estimate_rate_hz": sink.get("rate_hz", math.nan),
         "latency_fc_mean_s": sink.get("latency_mean_s", math.nan),  # stamp → arrival at the FC
         "latency_fc_p95_s": sink.get("latency_p95_s", math.nan),

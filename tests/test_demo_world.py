@@ -12,7 +12,7 @@ from rotorloc.companion.resample import kernel_half_width_s, resample_at
 from rotorloc.companion.telemetry import RotorSample
 from rotorloc.companion.windows import window_phases
 from rotorloc.sim.config import load_scene
-from rotorloc.sim.demo import DEMO_ROOM, PAPER_ROOM
+from rotorloc.sim.demo import PAPER_ROOM, ROOM_3D
 from rotorloc.sim.demo.world import SimWorld
 from rotorloc.sim.governor import govern
 from rotorloc.sim.phase_loop import realize_phase
@@ -95,12 +95,12 @@ def test_demo_flies_the_neural_checkpoints_own_plan_unless_told_otherwise():
     assert resolve_plan(DemoOptions(estimator="neural", plan="preset:constant")) == "preset:constant"
 
 
-def test_the_demo_world_is_the_3d_room_and_renders_its_height():
-    """By default the world is the 3-D room (floor, ceiling, order 2): the microphones hear the
-    flight's height, 1.2 m at the start, and the alignment is measured at the 3-D estimate."""
-    world = SimWorld()
+def test_the_3d_demo_world_renders_its_height():
+    """In the 3-D room (floor, ceiling, order 2) the microphones hear the flight's height, 1.2 m
+    at the start, and the alignment is measured at the 3-D estimate."""
+    setup = load_scene(ROOM_3D)
+    world = SimWorld(scene=setup)
     sc = world.scene
-    setup = load_scene(DEMO_ROOM)
     assert sc.room.is_3d and (sc.room.floor_m, sc.room.ceiling_m) == (setup.room.floor_m, setup.room.ceiling_m)
     assert sc.mics.height_above_rotors_m == setup.mics.height_above_rotors_m < 0  # below the arms
     t_w = 2 * sc.period_s

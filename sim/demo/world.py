@@ -10,12 +10,13 @@ rate), with the pose cross-faded linearly from the block's start to its end (con
 across blocks; the error against the moving-source field is second order in the pose change
 over one block).
 
-The room: `sim.demo.DEMO_ROOM` (setup `room3d-5x5x3`: the paper's 5 m × 5 m plan and walls, a concrete
-floor and a plasterboard ceiling 3 m up, image sources to order 2, microphones 0.1 m below the
-rotor plane) unless a scene is given; the flight's height z (sim.mock_fc.flight, 1.2 m at the
-start) is then the drone's height above the floor, and the poses the forward model renders are
-(x, y, z, azimuth). In the paper's 2-D room (`sim.demo.PAPER_ROOM`, `Scene()`) they are (x, y, azimuth)
-and z only reaches the flight controller's telemetry.
+The room: `sim.demo.DEMO_ROOM` unless a scene is given. In the 3-D room (`sim.demo.ROOM_3D`,
+setup `room3d-5x5x3`: the paper's 5 m × 5 m plan and walls, a concrete floor and a plasterboard
+ceiling 3 m up, image sources to order 2, microphones 0.1 m below the rotor plane) the flight's
+height z (sim.mock_fc.flight, 1.2 m at the start) is the drone's height above the floor, and the
+poses the forward model renders are (x, y, z, azimuth). In the paper's 2-D room
+(`sim.demo.PAPER_ROOM`, `Scene()`) they are (x, y, azimuth) and z only reaches the flight
+controller's telemetry.
 
 Rotor angles the microphones hear. With θ_r(t) the rotor's shaft angle, the forward model
 renders time τ = t − t_ref with a T_p-periodic phase Q(τ) such that θ = Ω τ + Q(τ):
