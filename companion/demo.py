@@ -75,6 +75,7 @@ from rotorloc.sim.demo.world import SimWorld, WorldConfig
 log = logging.getLogger("rotorloc.demo")
 
 INPROCESS_BLOCK = 4096  # frames per rendered block (85 ms): the forward model's cost is per block
+ESTIMATOR_READY_TIMEOUT_S = 120.0  # the worker loads and warms up before the flight (seconds on 2 cores)
 JACK_PERIOD = 4096  # frames per JACK cycle: long enough to ride out GIL stalls of this process
 # The JACK path is four processes that must keep real time (world, jackd, daemon, estimator);
 # above this load per core it published 0–3 estimates a minute where the in-process source
@@ -372,6 +373,9 @@ async def _run_demo(opts: DemoOptions, view: Any) -> dict[str, Any]:
         t_load = time.monotonic()
         say(f"loading the estimator {opts.estimator}")
         comp = Companion(cfg, audio_source=source, view=view, record_path=opts.record)
+        wait_ready = getattr(comp.estimator, "wait_ready", None)  # the worker process loads and warms up
+        if wait_ready is not None and not await wait_ready(ESTIMATOR_READY_TIMEOUT_S):
+            say(f"the estimator is not ready after {ESTIMATOR_READY_TIMEOUT_S:g} s: flying anyway")
         say(f"estimator ready in {time.monotonic() - t_load:.1f} s; the companion starts (in this process)")
         t0 = time.monotonic()
         task = asyncio.create_task(comp.run(install_signals=False))

@@ -8,6 +8,7 @@ cores are shared)."""
 from __future__ import annotations
 
 import asyncio
+import concurrent.futures
 import contextlib
 import math
 import multiprocessing
@@ -43,7 +44,9 @@ def _init(name: str, scene: str, checkpoint: str | None, nice: int | None = None
 def warm_up(est: Any, scene: Any) -> None:
     """Estimates on synthesized windows, nominal and modulated, so the first real window is not
     seconds late: the modulated one builds the rotors' tabulated radiation to the Taylor orders
-    a phase plan needs (≈ 1 s, `sim.scene.SceneTensors.radiation_table`)."""
+    a phase plan needs (≈ 1 s, `sim.scene.SceneTensors.radiation_table`). Not the alignment
+    measurement's float64 tables (3.4 s on the paper's room's first window): warming those too
+    delayed the first estimate on the JACK path, four real-time processes on two cores."""
     import torch
     from rotorloc.sim.presets import preset
     from rotorloc.sim.synthesis import synthesize
@@ -155,6 +158,14 @@ class ProcessEstimator:
         ctx = multiprocessing.get_context("spawn")
         self._pool = ProcessPoolExecutor(1, mp_context=ctx, initializer=_init, initargs=(name, scene, checkpoint, nice))
         self._ready = self._pool.submit(_ping)  # start the worker (load, warm-up) now, not at the first window
+
+    async def wait_ready(self, timeout_s: float) -> bool:
+        """Until the worker has loaded and warmed up (True), or `timeout_s` has passed (False);
+        a worker that failed to load is ready too: its error reaches the first window."""
+        done, _ = await asyncio.get_running_loop().run_in_executor(
+            None, concurrent.futures.wait, [self._ready], timeout_s
+        )
+        return bool(done)
 
     @property
     def can_track(self) -> bool:

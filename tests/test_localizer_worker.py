@@ -64,3 +64,18 @@ def test_a_fix_in_a_3d_room_keeps_the_body_clear_of_walls_floor_and_ceiling():
     assert not fix_inside(room3d, np.array([2.5, 2.5, 0.08]))  # the microphones through the floor
     assert fix_inside(room3d, np.array([2.5, 2.5, 0.12]))
     assert not fix_inside(room3d, np.array([2.5, np.nan, 1.5]))
+
+
+def test_the_worker_process_says_when_it_has_loaded_and_warmed_up():
+    """`wait_ready` is False while the worker still loads (the demo waits before its clock runs),
+    True once its estimator is loaded and warmed up; then it reports that it can track."""
+    import asyncio
+
+    from rotorloc.companion.estimator_worker import ProcessEstimator
+
+    worker = ProcessEstimator("physics", "reference", None)
+    try:
+        assert not asyncio.run(worker.wait_ready(0.01)) and not worker.can_track
+        assert asyncio.run(worker.wait_ready(300.0)) and worker.can_track
+    finally:
+        worker.close()
