@@ -123,8 +123,11 @@ def test_a_calibration_flight_recovers_the_airframe_and_the_room():
     jac = nuisance_jacobian(truth.scene_for(BASE), poses, real, GROUPS)
     keep = jac.columns(GROUPS)
     std = np.sqrt(np.diag(np.linalg.inv(calibration_information(jac.fisher(30.0), keep).numpy())))
-    z = (cal.vector(GROUPS) - truth.vector(GROUPS)) / std
     names = [jac.names[i] for i in keep[2:]]
+    diff = cal.vector(GROUPS) - truth.vector(GROUPS)
+    angle = np.array(["phase" in n for n in names])  # a phase is known modulo 2π (radians)
+    diff[angle] = np.remainder(diff[angle] + np.pi, 2 * np.pi) - np.pi
+    z = diff / std
     print("calibration z-scores, largest:", sorted(zip(np.abs(z).round(2), names, strict=True))[-4:])
     assert np.abs(z).max() < 4, sorted(zip(np.abs(z).round(1), names, strict=True))[-3:]
     assert np.abs(truth.room_scale).max() > 0.005 and np.abs(truth.mic_offset_m).max() > 1e-3  # drawn, not nominal

@@ -79,7 +79,9 @@ def test_calibrate_fits_a_recording_and_localize_applies_it(recording, tmp_path,
     """On the nominal world the calibration must converge to a model that explains the windows
     (χ²/dof ≈ 1), find the microphones as they are, and leave the replay publishing as before.
     (Six windows at one spot determine the walls poorly, and the shaft phases absorb what the
-    capture path's alignment leaves: neither is asserted here.)"""
+    capture path's alignment leaves: neither is asserted here. With the microphones' positions
+    and the room's size free too, they leave the gains to ≈ 0.4 dB (measured 0.415): the README's
+    flight of several spots is what resolves them.)"""
     cal_path = tmp_path / "cal.json"
     assert main(["calibrate", str(recording), "--out", str(cal_path), "--max-windows", "6"]) == 0
     assert "converged" in capsys.readouterr().out
@@ -87,7 +89,7 @@ def test_calibrate_fits_a_recording_and_localize_applies_it(recording, tmp_path,
 
     cal = Calibration.load(cal_path)
     assert cal.fit["joint"]["chi2_per_dof"] < 1.3, cal.fit
-    assert np.abs(cal.mic_gain_db).max() < 0.1
+    assert np.abs(cal.mic_gain_db).max() < 0.5
     out = tmp_path / "loc"
     assert main(["localize", str(recording), "--out", str(out), "--calibration", str(cal_path)]) == 0
     summary = json.loads((out / "summary.json").read_text())

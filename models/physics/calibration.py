@@ -242,6 +242,7 @@ class CalibrationConfig:
     body_iterations: int = 15  # stage 1 (direct path)
     joint_iterations: int = 15  # stage 3
     rel_tol: float = 1e-7  # stop when the cost decreases by less than this fraction
+    chi2_tol: float = 1e-2  # … or by less than this much χ² (the cost is χ²: its spread is √(2D))
     lm_lambda: float = 1e-3  # initial Levenberg–Marquardt damping (relative to diag JᵀJ)
     crb: CRBConfig = field(default_factory=CRBConfig)
 
@@ -317,7 +318,7 @@ def _solve(base, cal, signals, phases, poses, groups, fit_positions, direct_only
             except ValueError:  # the step put a body outside the room: as good as a worse cost
                 t_cost = math.inf
             if t_cost < cost:
-                decrease = (cost - t_cost) / cost
+                decrease = (cost - t_cost) / cost if cost - t_cost >= cfg.chi2_tol else 0.0
                 cal, poses, cost, stale = trial, trial_poses, t_cost, True
                 lam = max(lam / 3, 1e-9)
                 break

@@ -133,7 +133,8 @@ class PreparedWindows(NamedTuple):
     def dof(self, n_mics: int) -> torch.Tensor:
         """D (B,) or scalar: M Σ_u w_u over the bins kept (β_u > 0)."""
         if self.bin_weight is None:
-            return torch.tensor(n_mics * float(self.support.weights.sum()), dtype=torch.float64)
+            w = self.support.weights  # (the input's device, never the ambient one: tests/test_device.py)
+            return torch.tensor(n_mics * float(w.sum()), dtype=torch.float64, device=w.device)
         return n_mics * (self.support.weights * (self.bin_weight[:, 0] > 0)).sum(-1).double()
 
 
