@@ -41,20 +41,8 @@ CAL_SPOTS = [(1.6, 1.6), (3.4, 3.0), (2.2, 3.6), (3.3, 1.6)]
 TEST_SPOTS = [(2.5, 2.5), (1.8, 3.2), (3.1, 2.0), (2.0, 1.9), (3.5, 3.5)]
 
 
-KINDS = [
-    "nothing",
-    "mic gain ±1 dB",
-    "mic phase ±5°",
-    "mic position ±3 mm",
-    "encoder ±5°",
-    "source ±3 dB, ±30°",
-    "γ per wall",
-    "room ±2 %",
-    "tone at −20 dB",
-    "broadband fan noise",
-    "all of them",
-]
 ROOM_SOURCES = ("tone at −20 dB", "broadband fan noise")  # `sim.interference`: added to the recordings
+KINDS = ["nothing", *TOLERANCES, *ROOM_SOURCES, "all of them"]
 FAN = FanNoise(-30.0, corner_hz=300.0)  # as much power as the sensor noise, most of it below 300 Hz
 
 

@@ -26,15 +26,21 @@ def test_room_from_params_reproduces_the_shipped_robustness_rooms():
         room_from_params(RoomParams(gamma=1.5))
 
 
+def _three_windows(truth_scene):
+    """Three seeded windows at 35 dB of `truth_scene` under the constant plan: (pos, az, sig, real)."""
+    gen = torch.Generator().manual_seed(2)
+    pos = 1.5 + 2.0 * torch.rand(3, 2, generator=gen)
+    az = 2 * math.pi * torch.rand(3, generator=gen)
+    ph = preset("constant").phase_samples(truth_scene.period_samples).float()
+    sig, real = simulate_windows(truth_scene.tensors(torch.float32), pos, az, ph, 35.0, math.inf, gen)
+    return pos, az, sig, real
+
+
 def test_joint_fit_recovers_gamma_and_removes_the_position_bias():
     scene = Scene()
     truth = RoomParams(gamma=0.7)
     true_scene = dataclasses.replace(scene, room=room_from_params(truth))
-    gen = torch.Generator().manual_seed(2)
-    pos = 1.5 + 2.0 * torch.rand(3, 2, generator=gen)
-    az = 2 * math.pi * torch.rand(3, generator=gen)
-    ph = preset("constant").phase_samples(scene.period_samples).float()
-    sig, real = simulate_windows(true_scene.tensors(torch.float32), pos, az, ph, 35.0, math.inf, gen)
+    pos, az, sig, real = _three_windows(true_scene)
     fit = RoomSlam(scene, SlamConfig(estimate=("gamma",), max_iterations=5)).fit(sig, real, az)
     assert abs(fit.room.gamma - 0.7) < 0.02
     before = (fit.initial_positions_m - pos).norm(dim=-1).max()
@@ -48,10 +54,6 @@ def test_a_room_the_model_cannot_explain_says_so_and_widens_its_error_bars():
     χ²/dof > 1 (and scales its error bars by √(χ²/dof)) instead of a matched-looking fit."""
     scene = Scene()
     hot = dataclasses.replace(scene, room=room_from_params(RoomParams()), speed_of_sound_m_s=349.0)
-    gen = torch.Generator().manual_seed(2)
-    pos = 1.5 + 2.0 * torch.rand(3, 2, generator=gen)
-    az = 2 * math.pi * torch.rand(3, generator=gen)
-    ph = preset("constant").phase_samples(scene.period_samples).float()
-    sig, real = simulate_windows(hot.tensors(torch.float32), pos, az, ph, 35.0, math.inf, gen)
+    pos, az, sig, real = _three_windows(hot)
     fit = RoomSlam(scene, SlamConfig(estimate=("gamma",), max_iterations=5)).fit(sig, real, az)
     assert fit.chi2_per_dof > 1.3, fit.chi2_per_dof  # matched: 0.8–1.3 (above); measured 1.67
