@@ -56,8 +56,9 @@ def _rate(fn, n_poses: int, repeat: int = 5) -> float:
     return n_poses / best
 
 
-def _pyroomacoustics_one_pose(scene: Scene, pose: torch.Tensor) -> tuple[float, np.ndarray, int]:
-    """Seconds for one pose (room responses + convolution of every source), its signals, fs."""
+def _pyroomacoustics_simulate(scene: Scene, pose: torch.Tensor, make_room) -> tuple[float, np.ndarray, int]:
+    """Seconds for one pose in the room `make_room(fs)` builds (room responses + convolution of
+    every source, each a sum of its harmonics over 3 periods), its signals, fs."""
     import pyroomacoustics as pra
     from rotorloc.sim.propagation import world_points
 
@@ -71,7 +72,7 @@ def _pyroomacoustics_one_pose(scene: Scene, pose: torch.Tensor) -> tuple[float, 
     alpha, psi = scene.sources.amplitude, scene.sources.phase_rad
     harm = np.asarray(scene.sources.harmonics)
     t0 = time.perf_counter()
-    room = pra.ShoeBox([5, 5], fs=fs, materials=pra.Material(1 - 0.5**2), max_order=1)
+    room = make_room(fs)
     room.set_sound_speed(scene.speed_of_sound_m_s)
     for r in range(src.shape[1]):
         for s in range(src.shape[2]):
@@ -82,6 +83,16 @@ def _pyroomacoustics_one_pose(scene: Scene, pose: torch.Tensor) -> tuple[float, 
     seconds = time.perf_counter() - t0
     pra.constants.set("rir_hpf_enable", True)
     return seconds, room.mic_array.signals, fs
+
+
+def _pyroomacoustics_one_pose(scene: Scene, pose: torch.Tensor) -> tuple[float, np.ndarray, int]:
+    """Seconds for one pose (room responses + convolution of every source), its signals, fs."""
+    import pyroomacoustics as pra
+
+    def room(fs: int):
+        return pra.ShoeBox([5, 5], fs=fs, materials=pra.Material(1 - 0.5**2), max_order=1)
+
+    return _pyroomacoustics_simulate(scene, pose, room)
 
 
 def _ms(fn, repeat: int = 5) -> float:
@@ -147,40 +158,23 @@ def _poses_3d(scene: Scene, n: int, seed: int = 0) -> torch.Tensor:
 def _pyroomacoustics_3d_one_pose(scene: Scene, pose: torch.Tensor) -> float:
     """Seconds for one pose in pyroomacoustics' 3-D shoebox at order 2 (every source convolved)."""
     import pyroomacoustics as pra
-    from rotorloc.sim.propagation import world_points
 
-    fs = int(round(scene.model_rate_hz))
-    n = 3 * scene.period_samples
-    room = scene.room
-    mats = room.surface_materials()
+    r3 = scene.room
+    mats = r3.surface_materials()  # (outside the timed part, as the room's own build)
     names = ("south", "east", "north", "west", "floor", "ceiling")
-    pra.constants.set("rir_hpf_enable", False)
-    st = scene.tensors(torch.float64)
-    src, _, mics = world_points(st, pose[None].double())
-    t = np.arange(n) / fs
-    omega = scene.drone.shaft_rate_rad_s
-    alpha, psi = scene.sources.amplitude, scene.sources.phase_rad
-    harm = np.asarray(scene.sources.harmonics)
-    t0 = time.perf_counter()
-    box = pra.ShoeBox(
-        [5, 5, room.ceiling_m - room.floor_m],
-        fs=fs,
-        materials={
-            k: pra.Material({"coeffs": list(m.absorption), "center_freqs": list(m.centres_hz)})
-            for k, m in zip(names, mats, strict=True)
-        },
-        max_order=room.max_order,
-    )
-    box.set_sound_speed(scene.speed_of_sound_m_s)
-    for r in range(src.shape[1]):
-        for s in range(src.shape[2]):
-            sig = (alpha[s][:, None] * np.cos(2 * harm[:, None] * omega * t[None] + psi[s][:, None])).sum(0)
-            box.add_source(src[0, r, s].numpy(), signal=sig / (4 * math.pi))
-    box.add_microphone_array(mics[0].numpy().T)
-    box.simulate()
-    seconds = time.perf_counter() - t0
-    pra.constants.set("rir_hpf_enable", True)
-    return seconds
+
+    def room(fs: int):
+        return pra.ShoeBox(
+            [5, 5, r3.ceiling_m - r3.floor_m],
+            fs=fs,
+            materials={
+                k: pra.Material({"coeffs": list(m.absorption), "center_freqs": list(m.centres_hz)})
+                for k, m in zip(names, mats, strict=True)
+            },
+            max_order=r3.max_order,
+        )
+
+    return _pyroomacoustics_simulate(scene, pose, room)[0]
 
 
 def bench_3d(args) -> None:
