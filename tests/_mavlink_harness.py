@@ -28,7 +28,9 @@ async def mock_and_link(
 ) -> AsyncIterator[tuple[MockFlightController, FlightControllerLink]]:
     """A mock FC on an ephemeral loopback port and a companion link (udpout) connected to it."""
     async with MockFlightController(mock_cfg or MockFcConfig()) as fc:
-        link_kwargs.setdefault("link_timeout_s", 1.0)
+        # Two and a half heartbeat periods of the mock (1 Hz): one late heartbeat on a loaded
+        # machine must not drop the link in a test that is not about link loss.
+        link_kwargs.setdefault("link_timeout_s", 2.5)
         cfg = LinkConfig(f"udpout://127.0.0.1:{fc.port}", **link_kwargs)
         async with FlightControllerLink(cfg) as link:
             yield fc, link

@@ -121,6 +121,28 @@ def test_link_reconnects_after_the_fc_restarts() -> None:
     run(scenario(), 20)
 
 
+def test_link_closes_cleanly_after_the_fc_went_away() -> None:
+    """Closing a dropped link while PX4's fast TIMESYNC stream is on has nobody to tell."""
+
+    async def scenario() -> None:
+        fc = MockFlightController(MockFcConfig())
+        await fc.start()
+        cfg = LinkConfig(f"udpout://127.0.0.1:{fc.port}", link_timeout_s=0.5, reconnect_backoff_s=(5.0, 5.0))
+        link = FlightControllerLink(cfg)
+        await link.start()
+        await link.wait_connected(3.0)
+        assert link.fc_timesync.active
+        await fc.close()
+        for _ in range(40):
+            await asyncio.sleep(0.1)
+            if not link.connected:
+                break
+        assert not link.connected
+        await link.close()  # raised "link is not open" when the boost was still active
+
+    run(scenario(), 15)
+
+
 def _key_file(tmp_path: Path, name: str, key: bytes) -> str:
     p = tmp_path / name
     p.write_bytes(key)

@@ -128,7 +128,8 @@ class FlightControllerLink:
             with contextlib.suppress(asyncio.CancelledError):
                 await t
         self._tasks = []
-        if self.fc_timesync.on_close():  # leave no fast TIMESYNC stream behind on the FC
+        # Leave no fast TIMESYNC stream behind on the FC; nothing to tell it when the link is down.
+        if self.fc_timesync.on_close() and self._conn is not None:
             self._set_fc_timesync_interval(0.0)
         self._close_conn()
 
