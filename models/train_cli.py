@@ -144,7 +144,7 @@ def compare_command(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from rotorloc.models.harness import EvalConfig
-    from rotorloc.models.neural.report import compare_modulations
+    from rotorloc.models.neural.comparisons import compare_modulations
 
     runs = _labelled_runs(args.run, "learned=runs/small-e20")
     cfg = EvalConfig(n_azimuths=args.azimuths, max_positions=args.positions)
@@ -156,7 +156,7 @@ def snr_command(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from rotorloc.models.harness import EvalConfig
-    from rotorloc.models.neural.report import snr_sweep
+    from rotorloc.models.neural.comparisons import snr_sweep
 
     runs = _labelled_runs(args.run, "noiseless=models/data/neural_small_posthoc")
     cfg = EvalConfig(n_azimuths=args.azimuths, max_positions=args.positions)
@@ -168,7 +168,7 @@ def bound_command(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from rotorloc.models.harness import EvalConfig
-    from rotorloc.models.neural.report import bound_ratio
+    from rotorloc.models.neural.comparisons import bound_ratio
 
     cfg = EvalConfig(n_azimuths=args.azimuths, max_positions=args.positions, sensor_snr_db=args.snr_db)
     print_outputs(bound_ratio(Path(args.run), Path(args.out), cfg, args.name))

@@ -194,7 +194,7 @@ def test_snr_sweep_evaluates_every_run_at_every_snr_on_the_same_windows(run_dir,
     import math
 
     from rotorloc.models.harness import EvalConfig
-    from rotorloc.models.neural.report import snr_sweep
+    from rotorloc.models.neural.comparisons import snr_sweep
 
     cfg = EvalConfig(n_azimuths=2, max_positions=2)
     snr_sweep({"a": run_dir, "b": run_dir}, tmp_path, cfg, [0.0, math.inf])
