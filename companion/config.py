@@ -74,6 +74,7 @@ class LocalizerConfig:
     max_yaw_rate_deg_s: float = 60.0  # windows turning faster than this are discarded
     alignment_tolerance_s: float = 0.002  # audio-to-telemetry alignment the windows accept
     track_max_age_s: float = 1.5  # behind: refine from the last estimate this recent (0: always search)
+    height_prior: bool = True  # 3-D rooms: a full search looks around the FC's own height (localizer.py)
 
 
 @dataclass

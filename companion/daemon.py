@@ -25,7 +25,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
+from rotorloc.companion.alignment import ALIGNMENT_DTYPE
 from rotorloc.companion.capture import AudioSource, InProcessSource, PortAudioSource, capture_task
 from rotorloc.companion.cleanup import logged_failure
 from rotorloc.companion.commander import ModulationCommander
@@ -98,7 +98,7 @@ class Companion:
         # Load the estimator first: a corrupt checkpoint must stop us before anything flies.
         loc = cfg.localizer
         if estimator is not None:
-            self.estimator: Any = ThreadEstimator(estimator, self.scene.tensors(torch.float64))
+            self.estimator: Any = ThreadEstimator(estimator, self.scene.tensors(ALIGNMENT_DTYPE))
         else:
             load_estimator(loc.estimator, self.scene, loc.checkpoint)  # raises EstimatorLoadError
             self.estimator = ProcessEstimator(loc.estimator, loc.scene, loc.checkpoint, cfg.sched.estimator_nice)

@@ -45,9 +45,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--room",
         default=DEMO_ROOM,
-        help="the simulated room, a sim/data/setups name or a setup .toml (default %(default)s: the paper's 2-D "
-        "room, walls only; room3d-5x5x3: 5 m × 5 m × 3 m, floor and ceiling, the drone at 1.2 m, its height "
-        "estimated and published)",
+        help="the simulated room, a sim/data/setups name or a setup .toml (default %(default)s: 5 m × 5 m × 3 m, "
+        "floor and ceiling, the drone at 1.2 m, its height estimated and published; reference: the paper's 2-D "
+        "room, walls only)",
     )
     p.add_argument(
         "--record",

@@ -10,6 +10,7 @@ from __future__ import annotations
 import asyncio
 import concurrent.futures
 import contextlib
+import inspect
 import math
 import multiprocessing
 import os
@@ -31,13 +32,14 @@ def _init(name: str, scene: str, checkpoint: str | None, nice: int | None = None
     if nice is not None:  # below the daemon's real-time parts (config.SchedConfig)
         with contextlib.suppress(PermissionError):
             os.setpriority(os.PRIO_PROCESS, 0, max(nice, os.getpriority(os.PRIO_PROCESS, 0)))
+    from rotorloc.companion.alignment import ALIGNMENT_DTYPE
     from rotorloc.companion.estimator import load_estimator
     from rotorloc.sim.config import load_scene
 
     torch.set_num_threads(1)
     sc = load_scene(scene)
     _ESTIMATOR = load_estimator(name, sc, checkpoint)
-    _TENSORS = sc.tensors(torch.float64)
+    _TENSORS = sc.tensors(ALIGNMENT_DTYPE)
     warm_up(_ESTIMATOR, sc)
 
 
@@ -57,8 +59,11 @@ def warm_up(est: Any, scene: Any) -> None:
     st, pose = scene.tensors(torch.float32), torch.tensor([[*c, 0.0]])
     nominal = torch.zeros(1, scene.drone.n_rotors, scene.period_samples)
     modulated = torch.as_tensor(preset("slow_sine").phase_samples(scene.period_samples), dtype=torch.float32)[None]
+    prior = {}  # a 3-D room's search around the FC's height (run_window), as the companion calls it
+    if scene.room.is_3d and "height_prior_m" in inspect.signature(est.estimate).parameters:
+        prior = {"height_prior_m": torch.tensor([c[2]], dtype=torch.float64)}
     for ph in (nominal, modulated) if modulated.shape[1] == nominal.shape[1] else (nominal,):
-        est.estimate(synthesize(st, pose, ph[0]), ph, torch.zeros(1))
+        est.estimate(synthesize(st, pose, ph[0]), ph, torch.zeros(1), **prior)
 
 
 def body_reach_m(scene: Any) -> float:
@@ -96,8 +101,14 @@ def run_window(
     phases: np.ndarray,
     azimuth_rad: float,
     start_m: np.ndarray | None = None,
+    height_prior_m: float | None = None,
 ) -> Result:
     """Estimate, then measure the alignment at the estimate (companion.alignment).
+
+    A full search in a 3-D room takes `height_prior_m` (the flight controller's own height,
+    barometric: companion.localizer) where the estimator accepts one (the physics one:
+    `MaximumLikelihoodLocalizer.fit(height_prior_m=)`, which searches around it and picks the
+    basin nearest it, z still fitted from the audio); other estimators search without it.
 
     Tracking (companion.estimator_mode): with `start_m` (the last accepted position) an
     estimator that offers `fit(..., initial_m=)` (the physics one) refines from there alone
@@ -120,6 +131,8 @@ def run_window(
         status = FitStatus(int(r.status[0]))
         lost = "" if status == FitStatus.CONVERGED else f"tracking lost: {status.name.lower()}"
         out = Estimate(r.position_m, getattr(r, "covariance_m2", None), r.status == int(FitStatus.CONVERGED), (lost,))
+    elif height_prior_m is not None and "height_prior_m" in inspect.signature(est.estimate).parameters:
+        out = est.estimate(sig, ph, az, height_prior_m=torch.tensor([height_prior_m], dtype=torch.float64))
     else:
         out = est.estimate(sig, ph, az)
     pos = out.position_m[0].detach().double().numpy()
@@ -146,8 +159,10 @@ def _ping() -> bool:
     return _ESTIMATOR is not None and hasattr(_ESTIMATOR, "fit")
 
 
-def _estimate(signals: np.ndarray, phases: np.ndarray, azimuth_rad: float, start_m: np.ndarray | None) -> Result:
-    return run_window(_ESTIMATOR, _TENSORS, signals, phases, azimuth_rad, start_m)
+def _estimate(
+    signals: np.ndarray, phases: np.ndarray, azimuth_rad: float, start_m: np.ndarray | None, height_m: float | None
+) -> Result:
+    return run_window(_ESTIMATOR, _TENSORS, signals, phases, azimuth_rad, start_m, height_m)
 
 
 class ProcessEstimator:
@@ -174,10 +189,17 @@ class ProcessEstimator:
         return f.done() and not f.cancelled() and f.exception() is None and bool(f.result())
 
     async def estimate(
-        self, signals: np.ndarray, phases: np.ndarray, azimuth_rad: float, start_m: np.ndarray | None = None
+        self,
+        signals: np.ndarray,
+        phases: np.ndarray,
+        azimuth_rad: float,
+        start_m: np.ndarray | None = None,
+        height_prior_m: float | None = None,
     ) -> Result:
         loop = asyncio.get_running_loop()
-        return await loop.run_in_executor(self._pool, _estimate, signals, phases, azimuth_rad, start_m)
+        return await loop.run_in_executor(
+            self._pool, _estimate, signals, phases, azimuth_rad, start_m, height_prior_m
+        )
 
     def close(self) -> None:
         # A window in flight (seconds on the physics estimator) must not delay the exit:
@@ -198,9 +220,16 @@ class ThreadEstimator:
         self.can_track = hasattr(estimator, "fit")
 
     async def estimate(
-        self, signals: np.ndarray, phases: np.ndarray, azimuth_rad: float, start_m: np.ndarray | None = None
+        self,
+        signals: np.ndarray,
+        phases: np.ndarray,
+        azimuth_rad: float,
+        start_m: np.ndarray | None = None,
+        height_prior_m: float | None = None,
     ) -> Result:
-        return await asyncio.to_thread(run_window, self.estimator, self.st, signals, phases, azimuth_rad, start_m)
+        return await asyncio.to_thread(
+            run_window, self.estimator, self.st, signals, phases, azimuth_rad, start_m, height_prior_m
+        )
 
     def close(self) -> None:
         pass

@@ -50,7 +50,7 @@ def run(args: argparse.Namespace) -> int:
     except RecordingError as exc:
         print(f"rotorloc localize: {exc}", file=sys.stderr)
         return 2
-    import torch
+    from rotorloc.companion.alignment import ALIGNMENT_DTYPE
     from rotorloc.companion.estimator import EstimatorLoadError, load_estimator
     from rotorloc.companion.estimator_worker import ThreadEstimator
     from rotorloc.sim.config import load_scene
@@ -64,9 +64,9 @@ def run(args: argparse.Namespace) -> int:
 
             cal = Calibration.load(args.calibration, scene)
             inner = CalibratedEstimator(lambda sc: load_estimator(name, sc, ckpt), scene, cal)
-            est = ThreadEstimator(inner, inner.scene.tensors(torch.float64))
+            est = ThreadEstimator(inner, inner.scene.tensors(ALIGNMENT_DTYPE))
         else:
-            est = ThreadEstimator(load_estimator(name, scene, ckpt), scene.tensors(torch.float64))
+            est = ThreadEstimator(load_estimator(name, scene, ckpt), scene.tensors(ALIGNMENT_DTYPE))
     except EstimatorLoadError as exc:
         print(f"rotorloc localize: {exc}", file=sys.stderr)
         return 3

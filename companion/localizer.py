@@ -162,6 +162,14 @@ class LocalizerTask:
         t, pos = self._last_estimate
         return pos if 0 < fc_w - t <= max_age else None
 
+    def _height_prior_m(self) -> float | None:
+        """The flight controller's own height (LOCAL_POSITION_NED: barometric indoors, a few dm
+        off) as the full search's prior in a 3-D room (`localizer.height_prior`), else None."""
+        pos = self.telem.position_ned
+        if not self.cfg.localizer.height_prior or pos is None or not math.isfinite(pos[2]):
+            return None
+        return -float(pos[2])
+
     def _newer_complete(self, fc_w: float, period: float) -> bool:
         nxt_end = self.link.clock_map.fc_to_local(fc_w + period + (WINDOW_SAMPLES - 1) / self.rate)[0]
         return self._audio_arrived(nxt_end)
@@ -210,8 +218,9 @@ class LocalizerTask:
         tracking = self.mode.mode == TRACK and self.estimator.can_track
         start = self._track_start(w.fc_start_s) if tracking else None
         mode = SEARCH if start is None else TRACK
+        height = self._height_prior_m() if start is None else None
         try:
-            est = await self.estimator.estimate(w.signals, w.phases, w.azimuth_rad, start)
+            est = await self.estimator.estimate(w.signals, w.phases, w.azimuth_rad, start, height)
         except Exception as exc:  # a localizer error is a fault, never a crash
             log.error("estimator failed: %s", exc)
             self._reject("estimator error", w.fc_start_s)

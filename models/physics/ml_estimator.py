@@ -43,6 +43,7 @@ from rotorloc.models.physics.ml_starts import (
     inside_walls,
     margin_box,
     outside_grid_margin,
+    plan_at_heights,
 )
 from rotorloc.models.physics.robust_bins import RobustConfig, reject_interference, too_noisy
 from rotorloc.models.physics.spectral_model import Modulation, SpectralConfig, SpectralModel, Support
@@ -79,6 +80,13 @@ class MLConfig:
     grid_height_spacing_m: float = 0.6  # 3-D rooms: grid heights ≤ this apart (≈ λ_min/4: a floor
     # image's path grows by 2Δz)
     grid_height_margin_m: float = 0.5  # … from this far above the floor to as far below the ceiling
+    prior_height_offsets_m: tuple[float, ...] = (0.0,)  # 3-D rooms with a height prior
+    # (`fit(height_prior_m=)`: the flight controller's barometric height): the grid's heights are
+    # the prior plus these instead of floor-to-ceiling levels (±0.2 m as well: no better, 1.5–2×
+    # the time); LM then fits z freely
+    prior_height_std_m: float = 0.3  # … and the basin is picked by C/σ̂² + ((z − prior)/this)²: the
+    # floor and ceiling images make height ≈ H − z a near-twin basin, which the audio alone picks
+    # by chance at 20 dB (benchmarks/RESULTS.md, "height prior"); the reported z is the basin's own
     # -- the restart policies (`ml_starts.apply_restart_policies`)
     wall_restart_m: tuple[float, ...] = (0.935, 0.945, 0.955, 0.97)  # wall distances (`ml_starts.wall_restarts`)
     retry_starts: int = 9  # a refused window is refitted from grid minima n_starts+1 … retry_starts
@@ -122,6 +130,7 @@ class PreparedWindows(NamedTuple):
     spectrum: torch.Tensor  # X (B, M, U) on the support
     noise_var: torch.Tensor  # σ̂² (B,) per sample, floored at `noise_floor_rel`
     bin_weight: torch.Tensor | None = None  # (B, 1, U) β_u per window (`robust_bins`); None: all 1
+    height_prior_m: torch.Tensor | None = None  # (B,) the coarse grid's heights around these (3-D rooms)
 
     def weights(self, ib: torch.Tensor | None = None) -> torch.Tensor:
         """w_u β_u of windows ib (all: None): (U,) without bin weights, else (Ba, 1, 1, U) (as S (Ba, G, M, U))."""
@@ -154,6 +163,8 @@ class MaximumLikelihoodLocalizer:
         if room.is_3d:
             heights = height_levels(room, cfg.grid_height_margin_m, cfg.grid_height_spacing_m, self.dtype, self.device)
         self.grid = coarse_grid(room, cfg.grid_margin_m, cfg.grid_spacing_m, self.dtype, heights, self.device)  # (G, P)
+        # (G₀, 2): the plan's points alone (a height prior's grid: `fit(height_prior_m=)`)
+        self.plan_grid = coarse_grid(room, cfg.grid_margin_m, cfg.grid_spacing_m, self.dtype, None, self.device)
 
     # ---- the allowed positions -------------------------------------------------------------
     def _feasible(self, xy: torch.Tensor) -> torch.Tensor:
@@ -274,7 +285,13 @@ class MaximumLikelihoodLocalizer:
         sep = self.model.separable_images() if self.cfg.separable_grid else None
         if sep is not None:
             return self._separable_grid(w, sep)
-        grid = self.grid.expand(w.spectrum.shape[0], *self.grid.shape)
+        if w.height_prior_m is not None and self.dim == 3:  # the plan at heights around the prior
+            lo, hi = self._box()
+            off = torch.tensor(self.cfg.prior_height_offsets_m, dtype=self.dtype, device=self.device)
+            z = (w.height_prior_m.to(self.dtype)[:, None] + off).clamp(float(lo[2]), float(hi[2]))  # (B, Z)
+            grid = plan_at_heights(self.plan_grid, z)
+        else:
+            grid = self.grid.expand(w.spectrum.shape[0], *self.grid.shape)
         s = self._synth(grid, w.azimuth_rad, w.modulation, w.support)
         return grid, self._cost(w.spectrum, s, w.weights()), float(grid.shape[1])
 
@@ -300,15 +317,20 @@ class MaximumLikelihoodLocalizer:
         azimuth_rad: torch.Tensor,
         initial_m: torch.Tensor | None = None,
         bin_weight: torch.Tensor | None = None,
+        height_prior_m: torch.Tensor | None = None,
     ) -> FitResult:
         """signals (B, M, T ≥ N), phases (B, R, N) measured, azimuth_rad (B,).
 
         `initial_m` (B, K, P) replaces the coarse grid by K given starts (e.g. the truth,
         to separate wrong basins from the local efficiency of the refinement) and skips the
         restart policies and the interference rejection; `bin_weight` (B, 1, U) fixes its β_u.
+        `height_prior_m` (B,) (3-D rooms; ignored in 2-D): the coarse grid searches the plan at
+        heights around it (`MLConfig.prior_height_offsets_m`) instead of floor to ceiling; the
+        refinement fits z from the audio alone, so the prior picks the basin, not the height.
         """
         cfg, b = self.cfg, signals.shape[0]
-        w = self.prepare(signals, phases, azimuth_rad)._replace(bin_weight=bin_weight)
+        prior = None if height_prior_m is None else torch.as_tensor(height_prior_m).reshape(b).to(self.device)
+        w = self.prepare(signals, phases, azimuth_rad)._replace(bin_weight=bin_weight, height_prior_m=prior)
         if initial_m is not None:
             return self._refine(w, initial_m.to(self.dtype).reshape(b, -1, self.dim).clone(), 0.0)
         grid, grid_cost, evaluations = self._grid_costs(w)
@@ -322,13 +344,17 @@ class MaximumLikelihoodLocalizer:
         """Levenberg–Marquardt from starts (B, K, P); the best start per window, its covariance, the χ² test.
 
         The best start is the maximum-likelihood basin, converged or not: a converged start
-        in a worse basin is not the estimate."""
+        in a worse basin is not the estimate. With a height prior, the best by cost and prior
+        (`MLConfig.prior_height_std_m`); its position is the basin's, not pulled to the prior."""
         b, cfg = starts.shape[0], self.cfg
         sep = self.model.separable_images() if cfg.separable_jacobian else None
         problem = SpectralProblem(self, w, sep)
         lm = levenberg_marquardt(problem, starts, w.noise_var, cfg)
         evaluations = float(evaluations) + problem.poses / b
-        pick = lm.cost.argmin(1)
+        score = lm.cost / w.noise_var[:, None]
+        if w.height_prior_m is not None and self.dim == 3:  # the basin nearest the prior height
+            score = score + ((lm.theta[..., 2] - w.height_prior_m[:, None]) / cfg.prior_height_std_m) ** 2
+        pick = score.argmin(1)
         rows = torch.arange(b, device=starts.device)
         pos, cost, a_best, stat = (
             lm.theta[rows, pick],
@@ -346,9 +372,15 @@ class MaximumLikelihoodLocalizer:
             pos, cov, stat, cost, w.noise_var, lm.iterations[rows, pick], evaluations, excess + 1, w.bin_weight
         )
 
-    def estimate(self, signals: torch.Tensor, phases: torch.Tensor, azimuth_rad: torch.Tensor) -> Estimate:
+    def estimate(
+        self,
+        signals: torch.Tensor,
+        phases: torch.Tensor,
+        azimuth_rad: torch.Tensor,
+        height_prior_m: torch.Tensor | None = None,
+    ) -> Estimate:
         with torch.no_grad():
-            r = self.fit(signals, phases, azimuth_rad)
+            r = self.fit(signals, phases, azimuth_rad, height_prior_m=height_prior_m)
         return Estimate(r.position_m, r.covariance_m2, r.status == int(FitStatus.CONVERGED), refusals(r))
 
 

@@ -103,6 +103,13 @@ def coarse_grid(
     return torch.cat([pts.repeat_interleave(len(z), 0), z.repeat(len(pts))[:, None]], -1)
 
 
+def plan_at_heights(plan: torch.Tensor, heights_m: torch.Tensor) -> torch.Tensor:
+    """(B, G·Z, 3): the plan's points (G, 2) at each window's heights (B, Z) (a height prior's grid)."""
+    b, g, nz = heights_m.shape[0], plan.shape[0], heights_m.shape[1]
+    xy = plan[None, :, None].expand(b, g, nz, 2)
+    return torch.cat([xy, heights_m[:, None, :, None].expand(b, g, nz, 1)], -1).reshape(b, g * nz, 3)
+
+
 def outside_grid_margin(room: Room, grid: torch.Tensor, margin_m: float) -> torch.Tensor:
     """(G,) bool: the grid points a coarse grid at `margin_m` leaves out."""
     return ~inside_walls(room, grid, margin_m - GRID_EDGE_TOL_M)

@@ -27,6 +27,7 @@ from rotorloc.sim.mavlink_dialect.plan_wire import PlanChunk
 from rotorloc.sim.mavlink_dialect.signing import configure_signing
 from rotorloc.sim.mock_fc import telemetry as tm
 from rotorloc.sim.mock_fc.angle_sensor import AngleSensor, AngleSensorConfig
+from rotorloc.sim.mock_fc.baro import BaroConfig, BaroHeight
 from rotorloc.sim.mock_fc.clock import WorldClock
 from rotorloc.sim.mock_fc.flight import DEFAULT_SCRIPT, FlightScript
 from rotorloc.sim.mock_fc.module import RotorlocModule
@@ -70,6 +71,7 @@ class MockFcConfig:
     limits: PhysicalLimits = field(default_factory=PhysicalLimits)
     params: dict[str, float | int] = field(default_factory=dict)  # overrides of PX4 defaults
     angle_sensor: AngleSensorConfig = field(default_factory=AngleSensorConfig)  # what the module measures
+    baro: BaroConfig = field(default_factory=BaroConfig)  # LOCAL_POSITION_NED's height error (baro.py)
 
 
 @dataclass
@@ -114,6 +116,7 @@ class MockFlightController(asyncio.DatagramProtocol):
         # ROTORLOC_ROTOR_PHASE reports the measured angle: a sensor read through the core's tracker.
         self.angles = AngleSensor(self.contract.core, cfg.angle_sensor, self.clock.fc_time_us)
         self.sink = VisionSink(self.clock, self.flight)
+        self.baro = BaroHeight(cfg.baro)
         self.timesync = Px4Timesync()
         self.vision = VisionReceiver(self.d, self.clock, self.flight, self.sink, self.timesync)
         self.vision.heading_aligned = cfg.heading_aligned
@@ -405,7 +408,7 @@ class MockFlightController(asyncio.DatagramProtocol):
         if name == "ATTITUDE_QUATERNION":
             return tm.attitude_quaternion(self.mav, pose, boot_ms)
         if name == "LOCAL_POSITION_NED":
-            return tm.local_position_ned(self.mav, pose, boot_ms)
+            return tm.local_position_ned(self.mav, pose, boot_ms, self.baro.error_m(t))
         if name == "SYS_STATUS":
             sensors = self.d.MAV_SYS_STATUS_SENSOR_3D_GYRO | self.d.MAV_SYS_STATUS_SENSOR_3D_ACCEL
             return self.mav.sys_status_encode(sensors, sensors, sensors, 200, 22200, 4800, 80, 0, 0, 0, 0, 0, 0)

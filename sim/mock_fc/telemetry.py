@@ -91,11 +91,12 @@ def attitude_quaternion(mav: Any, pose: Pose, boot_ms: int) -> Any:
     )
 
 
-def local_position_ned(mav: Any, pose: Pose, boot_ms: int) -> Any:
-    """LOCAL_POSITION_NED (32): origin at the room corner, north = room +y."""
+def local_position_ned(mav: Any, pose: Pose, boot_ms: int, height_error_m: float = 0.0) -> Any:
+    """LOCAL_POSITION_NED (32): origin at the room corner, north = room +y; the height is the
+    barometer's (true height + `height_error_m`, mock_fc.baro), so down = −(z + error)."""
     n, e, dn = pose.ned_m
     vn, ve, vd = pose.ned_velocity_m_s
-    return mav.local_position_ned_encode(boot_ms, n, e, dn, vn, ve, vd)
+    return mav.local_position_ned_encode(boot_ms, n, e, dn - height_error_m, vn, ve, vd)
 
 
 def esc_status(mav: Any, rates_rad_s: np.ndarray, time_us: int, thrust_current_a: float = 12.0) -> Any:
