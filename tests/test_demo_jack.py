@@ -30,7 +30,7 @@ def test_demo_through_jack_and_portaudio_localizes(tmp_path):
     opts = DemoOptions(
         duration_s=45.0,
         flight_script="move:1.8,3.1,1.2:2;hover:600",
-        room=PAPER_ROOM,  # the loop's mechanics; the 3-D room's estimator is ≈ 1.5 s a window today
+        room=PAPER_ROOM,  # the loop's mechanics (the default 3-D room in the loop: test_demo_loop)
         audio="jack",
         view="save",
         rrd=str(tmp_path / "demo.rrd"),

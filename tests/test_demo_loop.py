@@ -10,12 +10,17 @@ is 15 cm (`rotorloc demo` measures ≈ 4 cm).
 from __future__ import annotations
 
 import asyncio
+import os
 
 import pytest
 from rotorloc.companion.demo import DemoOptions, run_demo
-from rotorloc.sim.demo import PAPER_ROOM
+from rotorloc.sim.demo import PAPER_ROOM, ROOM_3D
 
 pytestmark = pytest.mark.slow
+_LOAD = os.getloadavg()[0] / (os.cpu_count() or 1)
+# The 3-D estimator's worker runs below the demo's own process; at load 6–12 per core (other jobs)
+# it got 4–5 % of a core and one full search took 40–50 s (benchmarks/RESULTS.md): not real time.
+MAX_LOAD_PER_CORE_3D = 2.5
 
 
 def test_simulated_flight_is_localized_in_the_loop(tmp_path):
@@ -23,7 +28,7 @@ def test_simulated_flight_is_localized_in_the_loop(tmp_path):
     opts = DemoOptions(
         duration_s=30.0,
         flight_script="move:1.8,3.1,1.2:2;hover:600",
-        room=PAPER_ROOM,  # the loop's mechanics; the 3-D room's estimator is ≈ 1.5 s a window today
+        room=PAPER_ROOM,  # the loop's mechanics (the 3-D room, the default: the test below)
         audio="inprocess",
         view="save",
         rrd=str(rrd),
@@ -38,3 +43,25 @@ def test_simulated_flight_is_localized_in_the_loop(tmp_path):
 
     paths = {c.entity_path for c in RrdReader(str(rrd)).stream()}
     assert {"/room/fix", "/room/truth", "/room/uncertainty", "/audio/waveform"} <= paths
+
+
+@pytest.mark.skipif(_LOAD > MAX_LOAD_PER_CORE_3D, reason=f"load {_LOAD:.1f} per core: not real time")
+def test_the_3d_demo_publishes_its_height(tmp_path):
+    """The default room: floor and ceiling, the drone at 1.2 m, the mock FC's barometric height
+    0.2 m high (sim.mock_fc.baro); the full search looks around it and tracking holds the height
+    the audio gives. Bound on z: the single-window search at 1.2 m with a ±0.3 m prior is 3.5 cm
+    RMS at 20 dB (benchmarks/height_prior_search.py); the failure this guards against, tracking
+    the ceiling's twin basin, was 51 cm."""
+    opts = DemoOptions(
+        duration_s=30.0,
+        flight_script="move:1.8,3.1,1.2:2;hover:600",
+        room=ROOM_3D,
+        audio="inprocess",
+        view="none",
+        record=None,
+    )
+    s = asyncio.run(run_demo(opts))
+    assert s["room"] == ROOM_3D
+    assert s["estimates_published"] >= 3, s
+    assert s["rms_error_xy_m"] < 0.15, s
+    assert s["rms_error_z_m"] < 0.10, s
