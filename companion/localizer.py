@@ -164,7 +164,9 @@ class LocalizerTask:
 
     def _height_prior_m(self) -> float | None:
         """The flight controller's own height (LOCAL_POSITION_NED: barometric indoors, a few dm
-        off) as the full search's prior in a 3-D room (`localizer.height_prior`), else None."""
+        off) as the full search's prior in a 3-D room (`localizer.height_prior`), else None. With
+        EKF2 on vision height (firmware_params/ekf2_vision_height.params) it is this companion's
+        own z fed back, the barometer only bias-estimated: it keeps the basin it has."""
         pos = self.telem.position_ned
         if not self.cfg.localizer.height_prior or pos is None or not math.isfinite(pos[2]):
             return None
