@@ -74,6 +74,9 @@ class LocalizerConfig:
     max_yaw_rate_deg_s: float = 60.0  # windows turning faster than this are discarded
     alignment_tolerance_s: float = 0.002  # audio-to-telemetry alignment the windows accept
     track_max_age_s: float = 1.5  # behind: refine from the last estimate this recent (0: always search)
+    calibration: str | None = None  # `rotorloc calibrate`'s JSON (models.physics.calibration); None: nominal
+    # with a calibration: follow its drift in flight (models.physics.drift_estimator; physics, 2-D room)
+    drift_tracking: bool = True
 
 
 @dataclass
@@ -267,6 +270,8 @@ def config_from_dict(data: dict[str, Any], base_dir: Path | None = None) -> Comp
             cfg.modulation.plan = rel(cfg.modulation.plan)
         if cfg.localizer.checkpoint:
             cfg.localizer.checkpoint = rel(cfg.localizer.checkpoint)
+        if cfg.localizer.calibration:
+            cfg.localizer.calibration = rel(cfg.localizer.calibration)
     return validate(cfg)
 
 

@@ -100,8 +100,11 @@ class Companion:
         if estimator is not None:
             self.estimator: Any = ThreadEstimator(estimator, self.scene.tensors(torch.float64))
         else:
-            load_estimator(loc.estimator, self.scene, loc.checkpoint)  # raises EstimatorLoadError
-            self.estimator = ProcessEstimator(loc.estimator, loc.scene, loc.checkpoint, cfg.sched.estimator_nice)
+            args = (loc.checkpoint, loc.calibration, loc.drift_tracking)
+            load_estimator(loc.estimator, self.scene, *args)  # raises EstimatorLoadError
+            self.estimator = ProcessEstimator(
+                loc.estimator, loc.scene, loc.checkpoint, cfg.sched.estimator_nice, loc.calibration, loc.drift_tracking
+            )
         self.link = FlightControllerLink(cfg.link)
         self.telem = Telemetry()
         a = cfg.audio

@@ -24,7 +24,14 @@ _TENSORS: Any = None
 Result = tuple[np.ndarray, bool, float, str, np.ndarray | None]
 
 
-def _init(name: str, scene: str, checkpoint: str | None, nice: int | None = None) -> None:
+def _init(
+    name: str,
+    scene: str,
+    checkpoint: str | None,
+    nice: int | None = None,
+    calibration: str | None = None,
+    drift_tracking: bool = False,
+) -> None:
     global _ESTIMATOR, _TENSORS
     import torch
 
@@ -36,7 +43,7 @@ def _init(name: str, scene: str, checkpoint: str | None, nice: int | None = None
 
     torch.set_num_threads(1)
     sc = load_scene(scene)
-    _ESTIMATOR = load_estimator(name, sc, checkpoint)
+    _ESTIMATOR = load_estimator(name, sc, checkpoint, calibration, drift_tracking)
     _TENSORS = sc.tensors(torch.float64)
     warm_up(_ESTIMATOR, sc)
 
@@ -57,8 +64,10 @@ def warm_up(est: Any, scene: Any) -> None:
     st, pose = scene.tensors(torch.float32), torch.tensor([[*c, 0.0]])
     nominal = torch.zeros(1, scene.drone.n_rotors, scene.period_samples)
     modulated = torch.as_tensor(preset("slow_sine").phase_samples(scene.period_samples), dtype=torch.float32)[None]
+    frozen = getattr(est, "frozen", contextlib.nullcontext)  # a drift tracker learns nothing from these
     for ph in (nominal, modulated) if modulated.shape[1] == nominal.shape[1] else (nominal,):
-        est.estimate(synthesize(st, pose, ph[0]), ph, torch.zeros(1))
+        with frozen():
+            est.estimate(synthesize(st, pose, ph[0]), ph, torch.zeros(1))
 
 
 def body_reach_m(scene: Any) -> float:
@@ -153,10 +162,19 @@ def _estimate(signals: np.ndarray, phases: np.ndarray, azimuth_rad: float, start
 class ProcessEstimator:
     """`await worker.estimate(signals (M, T), phases (R, N), azimuth)` in a worker process."""
 
-    def __init__(self, name: str, scene: str, checkpoint: str | None, nice: int | None = None):
+    def __init__(
+        self,
+        name: str,
+        scene: str,
+        checkpoint: str | None,
+        nice: int | None = None,
+        calibration: str | None = None,
+        drift_tracking: bool = False,
+    ):
         self.name = name
         ctx = multiprocessing.get_context("spawn")
-        self._pool = ProcessPoolExecutor(1, mp_context=ctx, initializer=_init, initargs=(name, scene, checkpoint, nice))
+        init = (name, scene, checkpoint, nice, calibration, drift_tracking)
+        self._pool = ProcessPoolExecutor(1, mp_context=ctx, initializer=_init, initargs=init)
         self._ready = self._pool.submit(_ping)  # start the worker (load, warm-up) now, not at the first window
 
     async def wait_ready(self, timeout_s: float) -> bool:

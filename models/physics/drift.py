@@ -96,9 +96,9 @@ class DriftTracker:
             wall_gamma=np.clip(v[2 * m + r :], *GAMMA_RANGE),
         )
 
-    def information(self, signals: torch.Tensor, phases: torch.Tensor, poses: torch.Tensor):
-        """(I (K, K), g (K,)): what windows (B, M, T), phases (B, R, N) at poses (B, 3) say about ν,
-        each window's position eliminated."""
+    def blocks(self, signals: torch.Tensor, phases: torch.Tensor, poses: torch.Tensor) -> list[tuple]:
+        """Per window of (B, M, T), phases (B, R, N) at poses (B, 3): (A_θ (D, 2), A_ν (D, K), r (D,)),
+        the whitened Jacobian of its position and of the tracked ν, and its whitened residual."""
         cal = self.calibration
         x, noise_var = _measure(self.base, signals.double(), phases.double(), self.cfg)
         ph = phases.double() + torch.as_tensor(cal.rotor_phase_rad, dtype=torch.float64)[:, None]
@@ -108,23 +108,33 @@ class DriftTracker:
             raise ValueError(f"drift: {len(cols) - 2} nuisance columns for {len(self.groups)} tracked parameters")
         gains = torch.as_tensor(cal.mic_gains(), dtype=torch.complex128)
         r, a = _whitened(jac, x, gains, noise_var, cols)  # r: (re, im) of (B, M, U); a (B, M, U, P)
-        b = signals.shape[0]
-        info = torch.zeros(len(self.groups), len(self.groups), dtype=torch.float64)
-        grad = torch.zeros(len(self.groups), dtype=torch.float64)
-        half = r.numel() // 2
+        b, half = signals.shape[0], r.numel() // 2
+        out = []
         for j in range(b):
             aj = torch.cat([a[j].real.reshape(-1, a.shape[-1]), a[j].imag.reshape(-1, a.shape[-1])])
             rj = torch.cat([r[:half].reshape(b, -1)[j], r[half:].reshape(b, -1)[j]])
-            a_t, a_n = aj[:, :2], aj[:, 2:]
+            out.append((aj[:, :2], aj[:, 2:], rj))
+        return out
+
+    def information(self, signals: torch.Tensor, phases: torch.Tensor, poses: torch.Tensor, blocks=None):
+        """(I (K, K), g (K,)): what windows (B, M, T), phases (B, R, N) at poses (B, 3) say about ν,
+        each window's position eliminated (`blocks`: theirs, if already computed)."""
+        info = torch.zeros(len(self.groups), len(self.groups), dtype=torch.float64)
+        grad = torch.zeros(len(self.groups), dtype=torch.float64)
+        for a_t, a_n, rj in blocks if blocks is not None else self.blocks(signals, phases, poses):
             proj = a_n - a_t @ torch.linalg.solve(a_t.T @ a_t, a_t.T @ a_n)  # a_n less its position part
             info += proj.T @ proj
             grad += proj.T @ rj
         return info, grad
 
-    def update(self, signals: torch.Tensor, phases: torch.Tensor, poses: torch.Tensor) -> Calibration:
+    def prior(self, windows: int = 1) -> torch.Tensor:
+        """The covariance of ν before the next `windows` windows (P + Q each)."""
+        return self.cov + windows * self.q
+
+    def update(self, signals: torch.Tensor, phases: torch.Tensor, poses: torch.Tensor, blocks=None) -> Calibration:
         """One predict-update per window (B of them, in order of time: B predictions)."""
-        info, grad = self.information(signals, phases, poses)
-        prior = self.cov + signals.shape[0] * self.q
+        info, grad = self.information(signals, phases, poses, blocks)
+        prior = self.prior(signals.shape[0])
         post_info = torch.linalg.inv(prior) + info
         step = torch.linalg.solve(post_info, grad).numpy()
         self.cov = torch.linalg.inv(post_info)
