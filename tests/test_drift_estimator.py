@@ -74,7 +74,9 @@ def test_the_configured_calibration_loads_the_tracked_estimator(tmp_path):
     (tmp_path / "bad.json").write_text(json.dumps(data))
     with pytest.raises(EstimatorLoadError, match=r"bad\.json: mic_gain_db has shape"):
         load_estimator("physics", BASE, None, str(tmp_path / "bad.json"), True)
-    cfg = config_from_dict({"link": {"url": "udpout://127.0.0.1:1"}, "localizer": {"calibration": "cal.json"}}, tmp_path)
+    cfg = config_from_dict(
+        {"link": {"url": "udpout://127.0.0.1:1"}, "localizer": {"calibration": "cal.json"}}, tmp_path
+    )
     assert cfg.localizer.calibration == str(tmp_path / "cal.json") and cfg.localizer.drift_tracking
 
 
