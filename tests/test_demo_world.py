@@ -120,3 +120,25 @@ def test_the_3d_demo_world_renders_its_height():
     x = synthesize(st, torch.tensor([pose], dtype=torch.float64), ph, t0_s=120e-6)[0].numpy()
     delta = measure_offset(st, x, ph.numpy(), pose[0], pose[1], pose[3], sc.model_rate_hz, z_m=pose[2])
     assert abs(delta - 120e-6) < 3e-6
+
+
+def test_a_built_airframe_world_hears_its_gains_and_encoder_offsets():
+    # the demo's perturbed world (WorldConfig.mic_gains, .encoder_offset_rad): what the companion
+    # captures is the forward model through the microphones' complex gains, at the shaft angles the
+    # FC reports + the encoder offsets (models.physics.field_truth.recorded_windows' convention)
+    from rotorloc.sim.demo.world import WorldConfig
+
+    sc = load_scene(PAPER_ROOM)
+    gains = tuple(10 ** (0.05 * m / 20) * np.exp(1j * math.radians(2.0 * m)) for m in range(8))
+    offsets = (0.0, math.radians(5.0), math.radians(-3.0), math.radians(4.0))
+    world = SimWorld(WorldConfig(mic_gains=gains, encoder_offset_rad=offsets), scene=sc)
+    t_w = 2 * sc.period_s  # whole revolutions: the FC reports angle 0
+    pose = torch.tensor([world.mics.pose(t_w)], dtype=torch.float64)
+    heard = torch.tensor(offsets, dtype=torch.float64)[:, None].expand(-1, sc.period_samples)
+    clean = synthesize(sc.tensors(torch.float64), pose, heard)[0, :, : sc.period_samples]
+    n = sc.period_samples
+    ref = torch.fft.irfft(torch.fft.rfft(clean, dim=-1) * torch.as_tensor(gains)[:, None], n=n, dim=-1).numpy()
+    y = _capture(world, t_w)[:, :n]
+    assert np.max(np.abs(y - ref)) / np.abs(ref).max() < 1e-4
+    plain = _capture(SimWorld(scene=sc), t_w)[:, :n]
+    assert np.max(np.abs(plain - ref)) / np.abs(ref).max() > 0.05  # the perturbation is not lost in the tolerance

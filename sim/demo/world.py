@@ -49,6 +49,11 @@ class WorldConfig:
     audio_rate_hz: float = 48000.0
     noise_std: float = 0.0  # white sensor noise added to each microphone sample
     seed: int = 0
+    # The airframe as built (the scene gives the rest: its sources, microphone positions, walls, room
+    # size): microphone m's complex gain (M,) and rotor r's encoder offset (R,) — the microphones hear
+    # the shaft at the angle the FC reports + the offset. None: as the model says.
+    mic_gains: tuple[complex, ...] | None = None
+    encoder_offset_rad: tuple[float, ...] | None = None
 
 
 class WorldMicrophones:
@@ -61,8 +66,12 @@ class WorldMicrophones:
         rate_hz: float,
         noise_std: float = 0.0,
         seed: int = 0,
+        mic_gains: tuple[complex, ...] | None = None,
+        encoder_offset_rad: tuple[float, ...] | None = None,
     ):
         self.scene = scene
+        self.mic_gains = None if mic_gains is None else torch.as_tensor(np.asarray(mic_gains, dtype=np.complex128))
+        self.encoder_offset = None if encoder_offset_rad is None else np.asarray(encoder_offset_rad, dtype=float)
         self.fc = fc
         self.rate_hz = rate_hz
         self.st = scene.tensors(torch.float32)
@@ -84,7 +93,14 @@ class WorldMicrophones:
         return self._ss
 
     def rotor_phase(self, t_blk: float) -> tuple[np.ndarray, float]:
-        """(Q (R, N) on the period grid, t_ref) for a block around world time t_blk."""
+        """(Q (R, N) on the period grid, t_ref) for a block around world time t_blk: the angle the
+        microphones hear (the FC's + `encoder_offset_rad`)."""
+        q, t_ref = self._reported_phase(t_blk)
+        if self.encoder_offset is not None:
+            q = q + self.encoder_offset[:, None]
+        return q, t_ref
+
+    def _reported_phase(self, t_blk: float) -> tuple[np.ndarray, float]:
         state = self.fc.rotors.state()
         cmd = self.fc.contract.command
         if cmd.mode == "plan" and t_blk >= cmd.t_start:
@@ -137,6 +153,8 @@ class WorldMicrophones:
         poses = torch.tensor([self.pose(t0), self.pose(t1)], dtype=torch.float32)
         with torch.no_grad():
             amp, bins = spectrum(self.st, poses, torch.as_tensor(q, dtype=torch.float32))
+        if self.mic_gains is not None:  # (2, M, Q) positive-frequency amplitudes: × g_m
+            amp = amp * self.mic_gains.to(amp.dtype)[None, :, None]
         # exp(i2π b τ/T_p) at τ = τ₀ + k/rate splits into a factor per bin for the block's
         # start and a table in k kept across blocks: one matmul per block instead of
         # Q × n complex exponentials (those were most of the cost once the spectrum got fast).
@@ -169,7 +187,10 @@ class SimWorld:
         self.clock = WorldClock()
         fc_cfg = fc_config or MockFcConfig(flight_script=self.cfg.flight_script)
         self.fc = MockFlightController(fc_cfg, self.clock)
-        self.mics = WorldMicrophones(self.scene, self.fc, self.cfg.audio_rate_hz, self.cfg.noise_std, self.cfg.seed)
+        c = self.cfg
+        self.mics = WorldMicrophones(
+            self.scene, self.fc, c.audio_rate_hz, c.noise_std, c.seed, c.mic_gains, c.encoder_offset_rad
+        )
 
     def world_time(self, host_s: float) -> float:
         return (host_s - self.clock.host_time_of_world(0.0)) * self.clock.rate
