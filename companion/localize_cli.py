@@ -104,54 +104,24 @@ def run(args: argparse.Namespace) -> int:
     return 0 if summary["published"] > 0 else 1
 
 
-# The calibration's model is the still drone's: a window turning faster than this is left out
-# (a yaw of 5°/s turns the body 1.7° within one window).
-CALIBRATION_MAX_YAW_RATE_DEG_S = 5.0
-
-
 def run_calibrate(args: argparse.Namespace) -> int:
-    import asyncio
     import sys
 
-    from rotorloc.companion.recording import RecordingError, load
+    from rotorloc.companion.calibration_flight import fit_recording
+    from rotorloc.companion.recording import RecordingError
 
     try:
-        rec = load(args.recording)
-        from rotorloc.companion import offline
-
-        windows: list = []
-        asyncio.run(offline.replay(rec, None, windows=windows))
+        cal, fit = fit_recording(args.recording, args.max_windows, args.out)
     except RecordingError as exc:
         print(f"rotorloc calibrate: {exc}", file=sys.stderr)
         return 2
-    import math
-
-    turning = len(windows)
-    windows = [w for w in windows if abs(w.yaw_rate_rad_s) <= math.radians(CALIBRATION_MAX_YAW_RATE_DEG_S)]
-    if len(windows) < 2:
-        print(
-            f"rotorloc calibrate: {rec.path} has {len(windows)} usable windows of {turning} (the plan must run "
-            f"while the drone hovers, turning slower than {CALIBRATION_MAX_YAW_RATE_DEG_S:g}°/s)",
-            file=sys.stderr,
-        )
+    except ValueError as exc:  # too few usable windows
+        print(f"rotorloc calibrate: {exc}", file=sys.stderr)
         return 1
     import numpy as np
-    import torch
-    from rotorloc.models.estimators import build_estimator
-    from rotorloc.models.physics.calibration import calibrate
-    from rotorloc.sim.config import load_scene
 
-    cfg = offline.config_of(rec)
-    scene = load_scene(cfg.localizer.scene)
-    pick = np.unique(np.linspace(0, len(windows) - 1, min(args.max_windows, len(windows))).round().astype(int))
-    chosen = [windows[i] for i in pick]
-    print(f"rotorloc calibrate: {len(chosen)} of {len(windows)} windows of {rec.path}")
-    sig = torch.as_tensor(np.stack([w.signals for w in chosen]))
-    ph = torch.as_tensor(np.stack([w.phases for w in chosen]))
-    az = torch.as_tensor([w.azimuth_rad for w in chosen])
-    cal, _ = calibrate(scene, sig, ph, az, lambda sc: build_estimator("ml", sc), cfg.localizer.scene)
-    path = cal.save(args.out)
-    joint = cal.fit["joint"]
+    path, joint = fit["file"], cal.fit["joint"]
+    print(f"rotorloc calibrate: {fit['windows_fitted']} of {fit['windows_hovering']} windows of {args.recording}")
     print(
         f"  {'converged' if joint['converged'] else 'NOT converged'} after {joint['iterations']} joint iterations, "
         f"χ²/dof {joint['chi2_per_dof']:.2f}"

@@ -1,0 +1,114 @@
+"""The calibration flight: what to fly, an airframe as built to fly it in, and the fit from its recording.
+
+The world (`field_airframe`): every tolerance of `models.physics.field_truth.TOLERANCES` drawn with
+a seed — microphone gains ±1 dB and phases ±5°, positions ±3 mm, encoder offsets ±5°, a source model
+±3 dB / ±30°, γ 0.3–0.7 per wall, the room ±2 % — while the companion keeps the nominal model; the
+issue-14 table says what that costs uncalibrated (every window refused or biased by 10–200 cm).
+
+The calibration flight (`calibration_script`): hover at each of `CALIBRATION_SPOTS` at three
+azimuths, turning between them faster than the fit keeps (those windows are left out): the direct
+path rides on the body and gives the airframe's nuisances from any spot, the spots and azimuths
+separate the room's from them (models.physics.calibration; benchmarks/bench_reality.py flies
+3 spots × 4 azimuths). `fit_recording` fits a calibration from what the companion recorded
+(`rotorloc calibrate`); the companion then loads it (`localizer.calibration`) and tracks its drift
+(`localizer.drift_tracking`). The world of `field_airframe` is what `rotorloc demo` is to fly this
+in before it localizes (issue 14; the demo's flow does not call it yet).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+CALIBRATION_SPOTS = ((1.8, 3.0), (3.2, 2.0))  # (x, y) m, in the 5 m rooms with their 1.5 m margin
+CALIBRATION_HOVER_S = 3.0  # at each azimuth: ≈ 8 windows of one period (0.34 s)
+CALIBRATION_TURN_S = 3.0  # 120° in 3 s: faster than calibrate keeps (localize_cli, 5°/s)
+CALIBRATION_MAX_WINDOWS = 6  # fitted (spread over the flight): ≈ 1–2 min of CPU at 2 spots × 3 azimuths
+MAX_YAW_RATE_DEG_S = 5.0  # the calibration's model is the still drone's: a window turning faster is left out
+
+
+def calibration_script(z_m: float = 1.2) -> str:
+    """The flight script of the calibration segment (sim.mock_fc.flight)."""
+    parts = []
+    for x, y in CALIBRATION_SPOTS:
+        parts.append(f"move:{x},{y},{z_m}:3")
+        for k in range(3):
+            parts.append(f"hover:{CALIBRATION_HOVER_S:g}")
+            if k < 2:
+                parts.append(f"yaw:{120 * (k + 1)}:{CALIBRATION_TURN_S:g}")
+        parts.append(f"yaw:0:{CALIBRATION_TURN_S:g}")
+    return ";".join(parts)
+
+
+def script_duration_s(script: str) -> float:
+    from rotorloc.sim.mock_fc.flight import parse_script
+
+    return sum(s.duration_s for s in parse_script(script))
+
+
+def field_airframe(room: str, seed: int) -> tuple[Any, Any, dict[str, Any]]:
+    """(the truth `Calibration`, the world's scene, the `WorldConfig` fields of its microphones and encoders)."""
+    from rotorloc.models.physics.field_truth import drawn_tolerances
+    from rotorloc.sim.config import load_scene
+
+    base = load_scene(room)
+    truth = drawn_tolerances(base, np.random.default_rng(seed))
+    world = {
+        "mic_gains": tuple(complex(g) for g in truth.mic_gains()),
+        "encoder_offset_rad": tuple(truth.rotor_phase_rad),
+    }
+    return truth, truth.scene_for(base), world
+
+
+def fit_recording(path: str | Path, max_windows: int, out: str | Path) -> tuple[Any, dict[str, Any]]:
+    """The calibration of a recorded calibration flight (its hover windows, `max_windows` of them
+    spread over it), written to `out`; raises `RecordingError` or `ValueError` saying what is wrong."""
+    import torch
+    from rotorloc.companion import offline
+    from rotorloc.companion.recording import load
+    from rotorloc.models.estimators import build_estimator
+    from rotorloc.models.physics.calibration import calibrate
+    from rotorloc.sim.config import load_scene
+
+    rec = load(path)
+    windows: list = []
+    asyncio.run(offline.replay(rec, None, windows=windows))
+    turning = len(windows)
+    windows = [w for w in windows if abs(w.yaw_rate_rad_s) <= math.radians(MAX_YAW_RATE_DEG_S)]
+    if len(windows) < 2:
+        raise ValueError(
+            f"{rec.path} has {len(windows)} usable windows of {turning} (the plan must run while the drone "
+            f"hovers, turning slower than {MAX_YAW_RATE_DEG_S:g}°/s)"
+        )
+    cfg = offline.config_of(rec)
+    scene = load_scene(cfg.localizer.scene)
+    pick = np.unique(np.linspace(0, len(windows) - 1, min(max_windows, len(windows))).round().astype(int))
+    chosen = [windows[i] for i in pick]
+    sig = torch.as_tensor(np.stack([w.signals for w in chosen]))
+    ph = torch.as_tensor(np.stack([w.phases for w in chosen]))
+    az = torch.as_tensor([w.azimuth_rad for w in chosen])
+    t0 = time.perf_counter()
+    cal, _ = calibrate(scene, sig, ph, az, lambda sc: build_estimator("ml", sc), cfg.localizer.scene)
+    cal.save(out)
+    joint = cal.fit["joint"]
+    return cal, {
+        "windows_recorded": turning,
+        "windows_hovering": len(windows),
+        "windows_fitted": len(chosen),
+        "converged": bool(joint["converged"]),
+        "chi2_per_dof": float(joint["chi2_per_dof"]),
+        "fit_s": round(time.perf_counter() - t0, 1),
+        "file": str(out),
+    }
+
+
+def calibration_error(truth: Any, cal: Any) -> dict[str, float]:
+    """How far the fit is from the drawn airframe (the gauges — microphone 0, rotor 0 — are the references)."""
+    dg = (cal.mic_gain_db - cal.mic_gain_db[0]) - (truth.mic_gain_db - truth.mic_gain_db[0])
+    dr = np.angle(np.exp(1j * ((cal.rotor_phase_rad - cal.rotor_phase_rad[0]) - truth.rotor_phase_rad)))
+    return {"mic_gain_db_max": float(np.abs(dg).max()), "encoder_deg_max": float(np.degrees(np.abs(dr)).max())}
