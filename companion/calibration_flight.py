@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+CALIBRATION_LEAD_S = 6.0  # a hover first: the link, TIMESYNC and the plan settle before the first fitted hover
 CALIBRATION_SPOTS = ((1.8, 3.0), (3.2, 2.0))  # (x, y) m, in the 5 m rooms with their 1.5 m margin
 CALIBRATION_HOVER_S = 3.0  # at each azimuth: ≈ 8 windows of one period (0.34 s)
 CALIBRATION_TURN_S = 3.0  # 120° in 3 s: faster than calibrate keeps (localize_cli, 5°/s)
@@ -34,7 +35,7 @@ MAX_YAW_RATE_DEG_S = 5.0  # the calibration's model is the still drone's: a wind
 
 def calibration_script(z_m: float = 1.2) -> str:
     """The flight script of the calibration segment (sim.mock_fc.flight)."""
-    parts = []
+    parts = [f"hover:{CALIBRATION_LEAD_S:g}"]
     for x, y in CALIBRATION_SPOTS:
         parts.append(f"move:{x},{y},{z_m}:3")
         for k in range(3):

@@ -99,6 +99,12 @@ class DemoOptions:
     log_level: str = "WARNING"
     record: str | None = "out/demo.h5"  # what the companion received (companion.recording), with the truth
     room: str = DEMO_ROOM  # the world's and the companion's scene (sim.config.load_scene)
+    # True: the world's airframe and room drawn within field tolerances (seed), calibrated first
+    # (companion.calibration_flight). Not the default yet: in the loop the 6-window fit did not
+    # converge (χ²/dof 58, benchmarks/RESULTS.md "The demo in the loop", 2026-12-17 drift14)
+    field: bool = False
+    seed: int = 0
+    calibration: str | None = None  # the companion's localizer.calibration (the demo writes it with `field`)
 
 
 def demo_config(port: int, opts: DemoOptions, audio: AudioConfig) -> CompanionConfig:
@@ -107,7 +113,9 @@ def demo_config(port: int, opts: DemoOptions, audio: AudioConfig) -> CompanionCo
             link=LinkConfig(url=f"udpout://127.0.0.1:{port}"),
             audio=audio,
             modulation=ModulationConfig(plan=opts.plan, max_speed_m_s=0.05),
-            localizer=LocalizerConfig(estimator=opts.estimator, checkpoint=opts.checkpoint, scene=opts.room),
+            localizer=LocalizerConfig(
+                estimator=opts.estimator, checkpoint=opts.checkpoint, scene=opts.room, calibration=opts.calibration
+            ),
             log=LogConfig(level=opts.log_level),
             view=ViewConfig(mode=opts.view, path=opts.rrd if opts.view == "save" else None),
         )
@@ -151,6 +159,7 @@ max_speed_m_s = 0.05
 estimator = "{estimator}"
 scene = "{scene}"
 {checkpoint}
+{calibration}
 [log]
 level = "INFO"
 [view]
@@ -191,6 +200,7 @@ async def _run_companion_process(world: SimWorld, opts: DemoOptions, block: int)
             estimator=opts.estimator,
             scene=opts.room,
             checkpoint=f'checkpoint = "{opts.checkpoint}"' if opts.checkpoint else "",
+            calibration=f'calibration = "{Path(opts.calibration).resolve()}"' if opts.calibration else "",
             view=opts.view,
             view_path=f'path = "{companion_rrd.resolve()}"' if opts.view == "save" else "",
             recording_id=recording_id,
@@ -303,7 +313,13 @@ async def run_demo(opts: DemoOptions, view: Any = None) -> dict[str, Any]:
     finally:
         torch.set_num_threads(threads)
     summary.update(
-        {"estimator_config": opts.estimator, "plan": opts.plan, "duration_s": opts.duration_s, "room": opts.room}
+        {
+            "estimator_config": opts.estimator,
+            "plan": opts.plan,
+            "duration_s": opts.duration_s,
+            "room": opts.room,
+            "world": f"field tolerances, seed {opts.seed}" if opts.field else "the companion's model",
+        }
     )
     return summary
 
@@ -323,74 +339,129 @@ def resolve_plan(opts: DemoOptions) -> str:
 
 
 async def _run_demo(opts: DemoOptions, view: Any) -> dict[str, Any]:
+    from rotorloc.companion import calibration_flight as cf
+
     why = jack_or_why(opts.audio)
-    world = SimWorld(WorldConfig(flight_script=opts.flight_script, noise_std=opts.noise_std), load_scene(opts.room))
+    script, extra, truth = opts.flight_script, {}, None
+    scene = load_scene(opts.room)
+    if opts.field:  # the airframe as built; its calibration flight first
+        truth, scene, extra = cf.field_airframe(opts.room, opts.seed)
+        script = f"{cf.calibration_script()};{opts.flight_script}"
+        say(f"the world's airframe and room are drawn within field tolerances (seed {opts.seed})")
+    world_cfg = WorldConfig(flight_script=script, noise_std=opts.noise_std, seed=opts.seed, **extra)
+    world = SimWorld(world_cfg, scene)
     world.fc.sink.max_age_s = 5.0  # accept late stamps so that their latency is measured
     plan = load_plan(opts.plan)
     t_warm = time.monotonic()
     say(f"warming up the microphones' model for plan {plan.name} (before the clock runs)")
     world.mics.warm_up(np.asarray(plan.beta, dtype=np.float64), plan.period_s)  # before the clock runs
-    say(f"warm-up done in {time.monotonic() - t_warm:.1f} s; flying {opts.duration_s:g} s: {opts.flight_script}")
+    say(f"warm-up done in {time.monotonic() - t_warm:.1f} s; flying {opts.duration_s:g} s: {script}")
     async with world:
-        if why is None:
-            from rotorloc.sim.demo.jack_audio import JackWorldAudio
+        calibration = None
+        if truth is not None:
+            calibration, opts = await _calibrate_first(world, opts, why, truth)
+        summary = await _fly(world, opts, why, view)
+    if calibration is not None:
+        summary["calibration"] = calibration
+    return summary
 
-            jack = JackWorldAudio(world.render_host, world.mics.st.mics_body.shape[0], period_frames=JACK_PERIOD)
-            try:
-                jack.start()
-            except Exception as exc:  # the server or its client did not come up
-                if opts.audio == "jack":
-                    raise
-                why = f"{type(exc).__name__}: {exc}"
-            else:
-                try:
-                    summary = await _run_companion_process(world, opts, jack.period_frames)
-                finally:
-                    jack.stop()
-                summary.update(
-                    {
-                        "jack_realtime": jack.realtime,
-                        "jack_xruns": jack.xruns,
-                        "world_underruns": jack.underruns,
-                        "world_render_ms_median_p95": _median_p95_ms(jack.render_s),
-                    }
-                )
-                return summary
-        if opts.audio != "inprocess":
-            _fallback(why or "?")
-        audio = AudioConfig(source="inprocess", block_frames=INPROCESS_BLOCK)
-        cfg = demo_config(world.fc.port, opts, audio)
-        source = InProcessSource(world.render_host, audio.rate_hz, audio.block_frames)
-        if view is None and opts.view != "none":
-            from rotorloc.companion.liveview import LiveView
 
-            view = LiveView.from_config(
-                cfg.view,
-                world.scene,
-                truth=lambda fc_s: _truth_at_fc(world, fc_s),
-                truth_track=lambda: _truth_track(world),
-            )
-        t_load = time.monotonic()
-        say(f"loading the estimator {opts.estimator}")
-        comp = Companion(cfg, audio_source=source, view=view, record_path=opts.record)
-        wait_ready = getattr(comp.estimator, "wait_ready", None)  # the worker process loads and warms up
-        if wait_ready is not None and not await wait_ready(ESTIMATOR_READY_TIMEOUT_S):
-            say(f"the estimator is not ready after {ESTIMATOR_READY_TIMEOUT_S:g} s: flying anyway")
-        say(f"estimator ready in {time.monotonic() - t_load:.1f} s; the companion starts (in this process)")
-        t0 = time.monotonic()
-        task = asyncio.create_task(comp.run(install_signals=False))
-        reporter = Progress(world, lambda: stats_counts(comp))
+async def _calibrate_first(world: SimWorld, opts: DemoOptions, why: str | None, truth: Any):
+    """Fly the calibration segment with the companion recording, fit it, and return (what the
+    summary says of it, the options that load the calibration)."""
+    from rotorloc.companion import calibration_flight as cf
+
+    record = str(Path(opts.record or "out/demo.h5").with_name("demo_calibration.h5"))
+    Path(record).parent.mkdir(parents=True, exist_ok=True)
+    flight_s = cf.script_duration_s(cf.calibration_script())
+    say(f"calibration flight: {flight_s:g} s, hovering at {len(cf.CALIBRATION_SPOTS)} spots at 3 azimuths each")
+    t0 = time.monotonic()
+    # until the world has flown the segment (it began when the world started, the companion since)
+    left_s = max(flight_s - world.world_time(t0), 1.0) + 1.0
+    cal_opts = dataclasses.replace(opts, duration_s=left_s, record=record, view="none", calibration=None)
+    await _fly(world, cal_opts, why, None, wait_for_estimator=False)
+    say("fitting the calibration from what the companion recorded (rotorloc calibrate)")
+    out = str(Path(record).with_suffix(".json"))
+    try:
+        cal, fit = await asyncio.to_thread(cf.fit_recording, record, cf.CALIBRATION_MAX_WINDOWS, out)
+    except ValueError as exc:  # (RecordingError is one): fly on with the nominal model, saying so
+        say(f"the calibration failed ({exc}); flying on with the nominal model")
+        return {"converged": False, "error": str(exc), "time_s": round(time.monotonic() - t0, 1)}, opts
+    fit |= cf.calibration_error(truth, cal) | {"time_s": round(time.monotonic() - t0, 1)}
+    state = "converged" if fit["converged"] else "NOT converged"
+    say(f"calibration {state}, χ²/dof {fit['chi2_per_dof']:.2f}, in {fit['time_s']:g} s: {out}")
+    world.fc.sink.samples.clear()  # the summary is of the calibrated flight
+    world.fc.sink.refused.clear()
+    return fit, dataclasses.replace(opts, calibration=out)
+
+
+async def _fly(
+    world: SimWorld, opts: DemoOptions, why: str | None, view: Any, wait_for_estimator: bool = True
+) -> dict[str, Any]:
+    """The companion for `opts.duration_s` on the JACK path where `why` is None, else in process."""
+    if why is None:
+        from rotorloc.sim.demo.jack_audio import JackWorldAudio
+
+        jack = JackWorldAudio(world.render_host, world.mics.st.mics_body.shape[0], period_frames=JACK_PERIOD)
         try:
-            while time.monotonic() - t0 < opts.duration_s and not task.done():
-                await asyncio.sleep(0.2)
-                reporter.maybe_print(time.monotonic() - t0)
-        finally:
-            comp.stop_event.set()
-            with logged_failure(log, "the companion's run"):
-                await asyncio.wait_for(task, 10.0)
-        await asyncio.sleep(0.1)
-        record_truth(world, opts.record, t0)
-        return summarize(world, comp, time.monotonic() - t0, "inprocess") | reporter.summary()
+            jack.start()
+        except Exception as exc:  # the server or its client did not come up
+            if opts.audio == "jack":
+                raise
+            why = f"{type(exc).__name__}: {exc}"
+        else:
+            try:
+                summary = await _run_companion_process(world, opts, jack.period_frames)
+            finally:
+                jack.stop()
+            summary.update(
+                {
+                    "jack_realtime": jack.realtime,
+                    "jack_xruns": jack.xruns,
+                    "world_underruns": jack.underruns,
+                    "world_render_ms_median_p95": _median_p95_ms(jack.render_s),
+                }
+            )
+            return summary
+    if opts.audio != "inprocess":
+        _fallback(why or "?")
+    return await _run_inprocess(world, opts, view, wait_for_estimator)
+
+
+async def _run_inprocess(world: SimWorld, opts: DemoOptions, view: Any, wait_for_estimator: bool) -> dict[str, Any]:
+    audio = AudioConfig(source="inprocess", block_frames=INPROCESS_BLOCK)
+    cfg = demo_config(world.fc.port, opts, audio)
+    source = InProcessSource(world.render_host, audio.rate_hz, audio.block_frames)
+    if view is None and opts.view != "none":
+        from rotorloc.companion.liveview import LiveView
+
+        view = LiveView.from_config(
+            cfg.view,
+            world.scene,
+            truth=lambda fc_s: _truth_at_fc(world, fc_s),
+            truth_track=lambda: _truth_track(world),
+        )
+    t_load = time.monotonic()
+    say(f"loading the estimator {opts.estimator}")
+    comp = Companion(cfg, audio_source=source, view=view, record_path=opts.record)
+    wait_ready = getattr(comp.estimator, "wait_ready", None)  # the worker process loads and warms up
+    if wait_for_estimator and wait_ready is not None and not await wait_ready(ESTIMATOR_READY_TIMEOUT_S):
+        say(f"the estimator is not ready after {ESTIMATOR_READY_TIMEOUT_S:g} s: flying anyway")
+    say(f"estimator ready in {time.monotonic() - t_load:.1f} s; the companion starts (in this process)")
+    t0 = time.monotonic()
+    task = asyncio.create_task(comp.run(install_signals=False))
+    reporter = Progress(world, lambda: stats_counts(comp))
+    try:
+        while time.monotonic() - t0 < opts.duration_s and not task.done():
+            await asyncio.sleep(0.2)
+            reporter.maybe_print(time.monotonic() - t0)
+    finally:
+        comp.stop_event.set()
+        with logged_failure(log, "the companion's run"):
+            await asyncio.wait_for(task, 10.0)
+    await asyncio.sleep(0.1)
+    record_truth(world, opts.record, t0)
+    return summarize(world, comp, time.monotonic() - t0, "inprocess") | reporter.summary()
 
 
 TRUTH_RATE_HZ = 50.0  # truth samples written into the recording (the flight is smooth at this rate)

@@ -55,6 +55,15 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="HDF5 recording of what the companion received, with the truth (rotorloc localize reads it); "
         "'none' to skip",
     )
+    p.add_argument(
+        "--field",
+        action="store_true",
+        help="the airframe and room drawn within field tolerances (microphone gains ±1 dB, phases ±5°, "
+        "positions ±3 mm, encoders ±5°, source model, walls' γ, room ±2 %%) and a calibration flight first "
+        "(hover at 2 spots, 3 azimuths each; fitted from the companion's recording, then loaded); default: "
+        "the world is the companion's own model",
+    )
+    p.add_argument("--seed", type=int, default=0, help="the drawn airframe and room (default %(default)s)")
     p.set_defaults(handler=run)
 
 
@@ -120,6 +129,8 @@ def run(args: argparse.Namespace) -> int:
         plan=args.plan,
         record=None if args.record == "none" else args.record,
         room=args.room,
+        field=args.field,
+        seed=args.seed,
     )
     if getattr(args, "log_level", None):
         opts.log_level = args.log_level
