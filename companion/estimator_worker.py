@@ -25,7 +25,14 @@ _TENSORS: Any = None
 Result = tuple[np.ndarray, bool, float, str, np.ndarray | None]
 
 
-def _init(name: str, scene: str, checkpoint: str | None, nice: int | None = None) -> None:
+def _init(
+    name: str,
+    scene: str,
+    checkpoint: str | None,
+    nice: int | None = None,
+    calibration: str | None = None,
+    drift_tracking: bool = False,
+) -> None:
     global _ESTIMATOR, _TENSORS
     import torch
 
@@ -38,7 +45,7 @@ def _init(name: str, scene: str, checkpoint: str | None, nice: int | None = None
 
     torch.set_num_threads(1)
     sc = load_scene(scene)
-    _ESTIMATOR = load_estimator(name, sc, checkpoint)
+    _ESTIMATOR = load_estimator(name, sc, checkpoint, calibration, drift_tracking)
     _TENSORS = sc.tensors(ALIGNMENT_DTYPE)
     warm_up(_ESTIMATOR, sc)
 
@@ -62,8 +69,10 @@ def warm_up(est: Any, scene: Any) -> None:
     prior = {}  # a 3-D room's search around the FC's height (run_window), as the companion calls it
     if scene.room.is_3d and "height_prior_m" in inspect.signature(est.estimate).parameters:
         prior = {"height_prior_m": torch.tensor([c[2]], dtype=torch.float64)}
+    frozen = getattr(est, "frozen", contextlib.nullcontext)  # a drift tracker learns nothing from these
     for ph in (nominal, modulated) if modulated.shape[1] == nominal.shape[1] else (nominal,):
-        est.estimate(synthesize(st, pose, ph[0]), ph, torch.zeros(1), **prior)
+        with frozen():
+            est.estimate(synthesize(st, pose, ph[0]), ph, torch.zeros(1), **prior)
 
 
 def body_reach_m(scene: Any) -> float:
@@ -168,10 +177,19 @@ def _estimate(
 class ProcessEstimator:
     """`await worker.estimate(signals (M, T), phases (R, N), azimuth)` in a worker process."""
 
-    def __init__(self, name: str, scene: str, checkpoint: str | None, nice: int | None = None):
+    def __init__(
+        self,
+        name: str,
+        scene: str,
+        checkpoint: str | None,
+        nice: int | None = None,
+        calibration: str | None = None,
+        drift_tracking: bool = False,
+    ):
         self.name = name
         ctx = multiprocessing.get_context("spawn")
-        self._pool = ProcessPoolExecutor(1, mp_context=ctx, initializer=_init, initargs=(name, scene, checkpoint, nice))
+        init = (name, scene, checkpoint, nice, calibration, drift_tracking)
+        self._pool = ProcessPoolExecutor(1, mp_context=ctx, initializer=_init, initargs=init)
         self._ready = self._pool.submit(_ping)  # start the worker (load, warm-up) now, not at the first window
 
     async def wait_ready(self, timeout_s: float) -> bool:
