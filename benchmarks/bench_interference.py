@@ -7,8 +7,9 @@ a tone above the model's band (250 Hz: only the noise estimate sees it), and bro
 noise (`FanNoise`: low-pass, 300 Hz corner: ≈ 3× / 30× the sensor noise per bin in the
 model's band). Levels are dB re. the drone's own mean square per window. Windows at 5 spots
 × `--azimuths` azimuths; published share, RMS error over published windows (all windows in
-brackets), NEES (mean eᵀΣ⁻¹e over published; 2 when honest). `--robust off`: the likelihood
-without `robust_bins` (the σ̂² is the median either way).
+brackets), NEES (mean eᵀΣ⁻¹e over published; 2 when honest), and the matched RMS: the windows
+it published, fitted without the interference (the "nothing" row's estimates of the same
+windows). `--robust off`: the likelihood without `robust_bins` (the σ̂² is the median either way).
 
     python benchmarks/bench_interference.py [--azimuths 4] [--snr 30] [--seed 0]
 """
@@ -33,7 +34,10 @@ from rotorloc.sim.presets import preset
 BASE = load_scene("reference")
 N = BASE.period_samples
 SPOTS = [(2.5, 2.5), (1.8, 3.2), (3.1, 2.0), (2.0, 1.9), (3.5, 3.5)]
-BLADE_PASS_HZ = 16 * MODEL_RATE_HZ / N  # model bin 16 (h = 1)
+BIN_HZ = MODEL_RATE_HZ / N  # one rfft bin of the period
+BLADE_PASS_HZ = 16 * BIN_HZ  # model bin 16 (h = 1)
+NEAR_PASS_HZ = 16.4 * BIN_HZ  # between bins at the blade pass: its leakage on the harmonic's bins
+FAN = FanNoise(-30.0, corner_hz=300.0)  # the reality benchmark's (`bench_reality.FAN`)
 CASES: dict[str, tuple[tuple[Tone, ...], FanNoise | None]] = {
     "nothing": ((), None),
     "tone −30 dB at the blade pass": ((Tone(BLADE_PASS_HZ, -30),), None),
@@ -41,8 +45,12 @@ CASES: dict[str, tuple[tuple[Tone, ...], FanNoise | None]] = {
     "tone −20 dB at the blade pass": ((Tone(BLADE_PASS_HZ, -20),), None),
     "tone −20 dB at 60 Hz": ((Tone(60.0, -20),), None),
     "tone −20 dB at 250 Hz": ((Tone(250.0, -20),), None),
-    "fan noise −30 dB": ((), FanNoise(-30.0, corner_hz=300.0)),
+    "tone −30 dB between bins at the blade pass": ((Tone(NEAR_PASS_HZ, -30),), None),
+    "tone −20 dB between bins at the blade pass": ((Tone(NEAR_PASS_HZ, -20),), None),
+    "fan noise −30 dB": ((), FAN),
     "fan noise −20 dB": ((), FanNoise(-20.0, corner_hz=300.0)),
+    "tone −20 dB at 60 Hz + fan noise −30 dB": ((Tone(60.0, -20),), FAN),
+    "tone −20 dB between bins at the blade pass + fan noise −30 dB": ((Tone(NEAR_PASS_HZ, -20),), FAN),
 }
 
 
@@ -78,8 +86,10 @@ def main() -> None:
     sig, reported = recorded_windows(Calibration.nominal(BASE), BASE, poses, ph, args.snr, gen)
     est = MaximumLikelihoodLocalizer(BASE, MLConfig(robust=RobustConfig(enabled=args.robust == "on")))
     print(f"bench_interference: {len(az)} windows, {args.snr:g} dB, seed {args.seed}")
-    print("| room | published | RMS (all) | NEES | s/window |")
-    print("|---|---|---|---|---|")
+    print("| room | published | RMS (all) | matched RMS | NEES | s/window |")
+    print("|---|---|---|---|---|---|")
+    clean = est.estimate(sig.float(), reported.float(), az.float())
+    e_clean = (torch.as_tensor(clean.position_m, dtype=torch.float64) - pos).numpy()
     for name in args.cases.split(","):
         tones, fan = CASES[name]
         x = interfered(sig, tones, fan, args.seed)
@@ -92,6 +102,7 @@ def main() -> None:
         nees = [float(ei @ np.linalg.solve(ci, ei)) for ei, ci in zip(e[ok], cov[ok], strict=True)]
         print(
             f"| {name} | {100 * ok.mean():.0f} % | {rms_cm(e, ok):.2f} cm ({rms_cm(e, ok | ~ok):.2f} cm) | "
+            f"{rms_cm(e_clean, ok):.2f} cm | "
             f"{np.mean(nees) if nees else math.nan:.2f} | {dt:.2f} |",
             flush=True,
         )

@@ -316,7 +316,7 @@ class MaximumLikelihoodLocalizer:
         r = self._refine(w, starts, evaluations)
         r = apply_restart_policies(self, r, Recording(signals, phases, azimuth_rad), grid, grid_cost)
         # after the restarts: a wrong basin is left for them to leave, not for the excision to excuse
-        return reject_interference(self, w, r, grid) if cfg.robust.enabled else r
+        return reject_interference(self, w, r, grid, signals) if cfg.robust.enabled else r
 
     def _refine(self, w: PreparedWindows, starts: torch.Tensor, evaluations: float) -> FitResult:
         """Levenberg–Marquardt from starts (B, K, P); the best start per window, its covariance, the χ² test.

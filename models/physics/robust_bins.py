@@ -35,13 +35,14 @@ bins are left — a residual that large or that broad is as much a wrong basin o
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import torch
 import torch.nn.functional as F
 from rotorloc.models.physics.lm_solver import FitStatus
 from rotorloc.models.physics.ml_starts import distinct_starts
+from rotorloc.models.physics.room_noise import RoomNoiseConfig, find_tones, noise_profile
 
 if TYPE_CHECKING:
     from rotorloc.models.physics.ml_estimator import FitResult, MaximumLikelihoodLocalizer, PreparedWindows
@@ -54,6 +55,7 @@ class RobustConfig:
     band_half_width: int = 8  # κ_u from the bins u − k … u + k, all microphones (17 × 8 residuals)
     excise_ratio: float = 4.0  # mean of 8 exponentials above 4 × their mean: P ≈ 1e-7 per bin
     max_noise_inflation: float = 10.0  # refuse: support noise (median κ) > 10 dB over the floor
+    noise: RoomNoiseConfig = field(default_factory=RoomNoiseConfig)  # tones off the grid, coloured noise
     min_kept_fraction: float = 0.75  # refuse: more than a quarter of the support excised (a tone's
     # leakage at −20 dB between bins: ≈ 12 of 58; a wrong basin's residual is broad)
 
@@ -99,14 +101,42 @@ def _windows(w: PreparedWindows, idx: torch.Tensor, beta: torch.Tensor) -> Prepa
     )
 
 
+def _prior(
+    loc: MaximumLikelihoodLocalizer, w: PreparedWindows, x_full: torch.Tensor, position_m: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """(the spectrum X − T on the support (B, M, U), β₀ = 1/κ_u with the tones' bins 0 (B, U),
+    whether a tone was found (B,)) from the residual at positions (B, P) (`room_noise`)."""
+    noise, u = loc.cfg.robust.noise, w.support.bins
+    s = loc._synth(position_m[:, None].to(loc.dtype), w.azimuth_rad, w.modulation, w.support)[:, 0]
+    resid = x_full.clone()
+    resid[..., u] -= s.to(resid.dtype)
+    tones, nearest = find_tones(resid, loc.model.n_grid, noise)
+    clean = x_full - tones
+    kappa = noise_profile(clean, u, w.noise_var, noise) if noise.coloured else torch.ones_like(clean[:, 0, u].real)
+    prior = torch.where(nearest[:, u], 0.0, 1.0 / kappa.double())
+    return clean[..., u].to(w.spectrum.dtype), prior.to(w.noise_var.dtype), nearest.any(-1)
+
+
+def _weights(loc: MaximumLikelihoodLocalizer, w: PreparedWindows, prior: torch.Tensor, position_m: torch.Tensor):
+    """β (B, 1, U): the prior β₀ (B, U) times `bin_weights` of the residual whitened by it."""
+    e = residual_power(loc, w, position_m) * prior[:, None]
+    e = torch.where(prior[:, None] > 0, e, math.nan)  # the tones' bins: out of the local medians
+    return prior[:, None] * bin_weights(e, loc.cfg.robust)
+
+
 def reject_interference(
-    loc: MaximumLikelihoodLocalizer, w: PreparedWindows, r: FitResult, grid: torch.Tensor
+    loc: MaximumLikelihoodLocalizer, w: PreparedWindows, r: FitResult, grid: torch.Tensor, signals: torch.Tensor
 ) -> FitResult:
     """Refit the windows of the fit r (after its restart policies) that interference spoils, on the
-    coarse grid (B, G, P) (module docstring): r with those windows replaced, `bin_weight` set for all."""
-    cfg = loc.cfg.robust
-    beta = bin_weights(residual_power(loc, w, r.position_m), cfg)  # (B, 1, U)
-    flagged = (r.status != int(FitStatus.CONVERGED)) | (beta[:, 0] == 0).any(-1)
+    coarse grid (B, G, P) (module docstring): r with those windows replaced, `bin_weight` set for all.
+    `signals` (B, M, T ≥ N): the recording, for the tones' leakage off the support (`room_noise`)."""
+    n = loc.model.n_grid
+    x_full = torch.fft.rfft(signals[..., :n].to(w.spectrum.device, torch.float64), dim=-1)
+    clean, prior, toned = _prior(loc, w, x_full, r.position_m)
+    w0 = w._replace(spectrum=clean, bin_weight=prior[:, None])
+    beta = _weights(loc, w0, prior, r.position_m)  # (B, 1, U)
+    coloured = (prior != 1).any(-1)
+    flagged = (r.status != int(FitStatus.CONVERGED)) | (beta[:, 0] == 0).any(-1) | toned | coloured
     ones = torch.ones_like(beta)
     if w.bin_weight is not None:
         ones = w.bin_weight.clone()
@@ -114,11 +144,14 @@ def reject_interference(
     idx = torch.nonzero(flagged)[:, 0]
     if not len(idx):
         return r
-    sub = _windows(w, idx, beta[idx])
+    sub = _windows(w0, idx, beta[idx])
     _, sub_cost, evaluations = loc._grid_costs(sub)
     starts = distinct_starts(grid[idx], sub_cost, min(loc.cfg.n_starts, grid.shape[1]), loc.cfg.start_separation_m)
     first = loc._refine(sub, starts, evaluations)
-    sub = sub._replace(bin_weight=bin_weights(residual_power(loc, sub, first.position_m), cfg))
+    # once more from there: the tones fitted to a better residual, the weights at the estimate
+    clean, prior, _ = _prior(loc, sub, x_full[idx], first.position_m)
+    sub = sub._replace(spectrum=clean, bin_weight=prior[:, None])
+    sub = sub._replace(bin_weight=_weights(loc, sub, prior, first.position_m))
     again = loc._refine(sub, first.position_m[:, None].clone(), 0.0)
     for name in ("position_m", "covariance_m2", "status", "cost", "noise_var", "iterations", "residual_ratio"):
         getattr(r, name)[idx] = getattr(again, name).to(getattr(r, name).dtype)
