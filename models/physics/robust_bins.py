@@ -110,7 +110,7 @@ def _prior(
     s = loc._synth(position_m[:, None].to(loc.dtype), w.azimuth_rad, w.modulation, w.support)[:, 0]
     resid = x_full.clone()
     resid[..., u] -= s.to(resid.dtype)
-    tones, nearest = find_tones(resid, loc.model.n_grid, noise)
+    tones, nearest = find_tones(resid, loc.model.n_grid, w.noise_var, noise)
     clean = x_full - tones
     kappa = noise_profile(clean, u, w.noise_var, noise) if noise.coloured else torch.ones_like(clean[:, 0, u].real)
     prior = torch.where(nearest[:, u], 0.0, 1.0 / kappa.double())

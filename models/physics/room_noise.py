@@ -20,9 +20,15 @@ and their 2M degrees of freedom pay for its 2M amplitudes). Up to `max_tones` pe
 **Coloured broadband noise** (a fan's low-pass spectrum) makes the support's noise differ from
 the σ̂² read above it. `noise_profile` estimates the PSD from the bins that carry no rotor
 signal only — never from the residual on the support, which a wrong model would fill (a room of
-γ 0.95 then passes its χ² test: `robust_bins`' `coloured_noise`) — as medians of `chunk_bins`
-off-support bins (a tone's leftovers do not move them), a straight line in frequency through
-them, extrapolated over the support: κ_u = PSD(u)/σ̂², clamped to the chunks' range. Where the
+γ 0.95 then passes its χ² test: `robust_bins`' `coloured_noise`) — as a line in log PSD against
+frequency fitted by maximum likelihood to the `profile_bins` bins above the support (their
+mic-averaged power is PSD × Gamma(M, 1/M); bins `outlier_ratio` × above the line, a tone's
+leftovers, are left out): for bench_reality's fan noise (first order, 300 Hz corner) 3–8 % low
+with a scatter of 6 % per window (`tests/test_room_noise.py`), where a first-order corner at
+80 Hz is 4× low (its curvature lies on the support: the χ² test then refuses). The line is
+extrapolated over the support: κ_u = PSD(u)/σ̂², at least 1 (σ̂² is floored for the model's
+own rounding, `MLConfig.noise_floor_rel`; a rising PSD is taken for white: conservative) and at
+most `max_extrapolation` × the line's highest value on the profile. Where the
 slope is not significant (|t| < `slope_t`: white noise) κ = 1, the likelihood of `ml_estimator`
 unchanged. The cost is weighted by β_u = 1/κ_u (generalised least squares), so σ̂² A_β⁻¹ and the
 χ² test keep their meaning.
@@ -90,9 +96,12 @@ def local_level(p: torch.Tensor, k: int) -> torch.Tensor:
     return win.nanmedian(-1).values
 
 
-def find_tones(r: torch.Tensor, n: int, cfg: RoomNoiseConfig) -> tuple[torch.Tensor, torch.Tensor]:
+def find_tones(
+    r: torch.Tensor, n: int, noise_var: torch.Tensor, cfg: RoomNoiseConfig
+) -> tuple[torch.Tensor, torch.Tensor]:
     """The tones in a residual spectrum R (B, M, F) over rfft bins 0 … F−1: (their spectrum (B, M, F),
-    the bins nearest them (B, F) bool); `max_tones` at most, each a peak `tone_ratio` × its local level."""
+    the bins nearest them (B, F) bool); `max_tones` at most, each a peak `tone_ratio` × its local
+    level and × the noise floor N σ̂² (B,) (a noiseless window's rounding is no tone)."""
     b, _, f = r.shape
     r = r.to(torch.complex128)
     total = torch.zeros_like(r)
@@ -102,7 +111,8 @@ def find_tones(r: torch.Tensor, n: int, cfg: RoomNoiseConfig) -> tuple[torch.Ten
     for _ in range(cfg.max_tones):
         p = r.abs().pow(2).mean(1)
         p[:, 0] = p[:, -1] = 0.0  # the real bins: no tone there
-        ratio = p / local_level(p, cfg.local_bins).clamp_min(torch.finfo(torch.float64).tiny)
+        floor = n * noise_var.double()[:, None]
+        ratio = p / torch.maximum(local_level(p, cfg.local_bins), floor)
         peak_ratio, peak = ratio.max(-1)
         found = peak_ratio > cfg.tone_ratio
         if not found.any():
@@ -173,5 +183,5 @@ def noise_profile(
     log_psd = theta[:, :1] + theta[:, 1:] * ((support.double() - float(idx.min())) / scale)  # (B, U)
     edge = theta[:, :1] + theta[:, 1:].clamp_min(0)  # the line's highest point on the profile
     log_psd = torch.minimum(log_psd, edge + math.log(cfg.max_extrapolation))
-    kappa = log_psd.exp() / noise_var.double()[:, None]
+    kappa = (log_psd.exp() / noise_var.double()[:, None]).clamp_min(1.0)  # never below σ̂² (and its floor)
     return torch.where(significant[:, None], kappa, ones.double()).to(noise_var.dtype)
