@@ -15,7 +15,10 @@ so `find_tones` fits it to the residual R = X − S(θ̂₁) of a first fit θ̂
 support): ν by a search around the strongest bin (a peak `tone_ratio` × above the local level),
 c_m by linear least squares per microphone, and subtracts it from X over all bins; the bins
 nearest ν are excised (β = 0: they carry what the fit of c took from the rotor's residual,
-and their 2M degrees of freedom pay for its 2M amplitudes). Up to `max_tones` per window.
+and their 2M degrees of freedom pay for its 2M amplitudes). Up to `max_tones` per window, each
+only where its leakage beyond those bins exceeds `tone_ratio` × the noise floor: a peak on the
+grid (a tone at a harmonic, or the model's own error at a strong bin) is one bin's excess, left
+to `robust_bins`' excision and its `min_kept_fraction`.
 
 **Coloured broadband noise** (a fan's low-pass spectrum) makes the support's noise differ from
 the σ̂² read above it. `noise_profile` estimates the PSD from the bins that carry no rotor
@@ -128,12 +131,20 @@ def find_tones(
         shift = 0.5 * (c0 - c2) / (c0 - 2 * c1 + c2).clamp_min(torch.finfo(torch.float64).tiny)
         best = nu[rows, j] + step * shift.clamp(-1, 1)
         amp, _ = _amplitudes(seg, best[:, None], u.double(), n)
-        tone = tone_spectrum(best, amp[:, 0], n, f) * found[:, None, None]
-        r, total = r - tone, total + tone
+        tone = tone_spectrum(best, amp[:, 0], n, f)
+        mark = torch.zeros_like(nearest)
         for v in (torch.floor(best), torch.ceil(best)):
             near = (best - v).abs() < 0.75  # the nearest bin, both where ν is near half-way
-            idx = v.long().clamp(0, f - 1)
-            nearest[rows, idx] |= found & near
+            mark[rows, v.long().clamp(0, f - 1)] |= near
+        # a sinusoid's leakage beyond its nearest bins: none on the grid, where a peak is one bin's
+        # excess (a tone on a harmonic, or the model's error there: `robust_bins`' excision judges it)
+        leak = (tone.abs().pow(2).mean(1) * ~mark).sum(-1) / floor[:, 0]
+        found &= leak > cfg.tone_ratio
+        if not found.any():
+            break
+        tone = tone * found[:, None, None]
+        r, total = r - tone, total + tone
+        nearest |= mark & found[:, None]
     return total, nearest
 
 
