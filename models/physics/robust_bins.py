@@ -27,6 +27,12 @@ a model that is wrong everywhere (`tests/test_ml_estimator.py`'s room of γ 0.95
 test once its residual is taken for noise): without it, only narrowband interference is
 rejected and broadband excess is refused as before.
 
+Before the excision, `room_noise` (on by default, `RobustConfig.noise`) removes what excision
+cannot: tones between bins, fitted off the grid to the first fit's residual and subtracted from
+every bin (their nearest bins excised), and coloured noise, whose PSD — read off the support's
+bins only — sets β₀_u = 1/κ_u; the residual judged here is whitened by β₀ and β = β₀ · the
+excision. A window with a tone or coloured noise is refitted like one with a bin to excise.
+
 A window stays refused when `too_noisy`: its support noise (median κ over the kept bins) is more
 than `max_noise_inflation` × the out-of-band floor, or fewer than `min_kept_fraction` of its
 bins are left — a residual that large or that broad is as much a wrong basin or a wrong model as noise.
