@@ -52,6 +52,7 @@ class RadiationTable3D:
     rho0_m: float
     n_terms: int
     term_errors: tuple[float, ...]  # ε_j (J,): max relative error of order j at off-grid listeners
+    stencils: torch.Tensor | None = None  # `phi_stencils(values)` where a row is small (unmodulated), else None
 
     @property
     def max_error(self) -> float:
@@ -133,13 +134,10 @@ class RadiationTable3D:
         return table
 
 
-def lookup3d(values: torch.Tensor, rho0_m: float, layout: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
-    """F at listeners v (L, 3) (|v| ≥ ρ₀) as real planes (L, H, 2, J), 4 × 4 × 4-point Lagrange."""
-    n_u, n_s, n_phi = values.shape[1:4]
-    v = v.to(values.dtype)
+def _stencil3d(n_u: int, n_s: int, n_phi: int, rho0_m: float, v: torch.Tensor):
+    """Each listener's 4 × 4 × 4-point stencil: start nodes iu, iθ, iφ (L,) and Lagrange weights (L, 4) each."""
     big_r = torch.sqrt((v * v).sum(-1))
     rho_h = torch.sqrt(v[:, 0] * v[:, 0] + v[:, 1] * v[:, 1])
-    off = torch.arange(4, device=v.device)
 
     def axis(f, n):
         i0 = (f.floor().long() - 1).clamp(0, n - 4)
@@ -149,7 +147,14 @@ def lookup3d(values: torch.Tensor, rho0_m: float, layout: torch.Tensor, v: torch
     i_s, ws = axis(torch.atan2(rho_h, v[:, 2].abs()) * ((n_s - 1) / (math.pi / 2)), n_s)
     fp = torch.remainder(torch.atan2(v[:, 1], v[:, 0]), 2 * math.pi) * (n_phi / (2 * math.pi))
     ip = fp.floor().long().clamp(max=n_phi - 1) - 1
-    wp = _lagrange4(fp - ip)
+    return iu, wu, i_s, ws, ip, _lagrange4(fp - ip)
+
+
+def lookup3d(values: torch.Tensor, rho0_m: float, layout: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    """F at listeners v (L, 3) (|v| ≥ ρ₀) as real planes (L, H, 2, J), 4 × 4 × 4-point Lagrange."""
+    n_u, n_s, n_phi = values.shape[1:4]
+    iu, wu, i_s, ws, ip, wp = _stencil3d(n_u, n_s, n_phi, rho0_m, v.to(values.dtype))
+    off = torch.arange(4, device=v.device)
     rows = ((layout[:, None] * n_u + iu[:, None] + off) * n_s)[:, :, None] + (i_s[:, None] + off)[:, None, :]
     rows = rows[..., None] * n_phi + torch.remainder(ip[:, None] + off, n_phi)[:, None, None, :]  # (L, 4, 4, 4)
     w = wu[:, :, None, None] * ws[:, None, :, None] * wp[:, None, None, :]
@@ -158,6 +163,33 @@ def lookup3d(values: torch.Tensor, rho0_m: float, layout: torch.Tensor, v: torch
         rows.reshape(-1, 64), flat, per_sample_weights=w.reshape(-1, 64), mode="sum"
     )
     return out.reshape(-1, *values.shape[4:])
+
+
+def phi_stencils(values: torch.Tensor) -> torch.Tensor:
+    """The table with each node's 4 φ-neighbours side by side, (n_layouts, n_u, n_θ, n_φ, 4, H, 2, J):
+    row (…, iφ) holds nodes iφ … iφ + 3 (periodic), the φ taps of a stencil starting there."""
+    return torch.stack([torch.roll(values, -k, dims=3) for k in range(4)], 4).contiguous()
+
+
+def lookup3d_phi_stencils(stencils: torch.Tensor, rho0_m: float, layout: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    """`lookup3d` from `phi_stencils`: 16 rows of 4 φ taps a listener instead of 64 single nodes.
+
+    The same interpolant (the same nodes and weights, summed in another order). Where a row is a
+    few channels (the unmodulated table: H × 2 × 1 = 8 floats), the cost of `lookup3d` is its
+    (L, 64) index and weight arrays, not the gather: here they are (L, 16), and the φ weights
+    are applied once to the gathered (L, 4, C) taps. The table is 4× larger (36 MB unmodulated);
+    measured: `benchmarks/bench_forward.py --room3d` (benchmarks/RESULTS.md)."""
+    n_u, n_s, n_phi = stencils.shape[1:4]
+    iu, wu, i_s, ws, ip, wp = _stencil3d(n_u, n_s, n_phi, rho0_m, v.to(stencils.dtype))
+    off = torch.arange(4, device=v.device)
+    taps = ((off[:, None] * n_s + off[None, :]) * n_phi).reshape(16)  # (u, θ) offsets of the 16 rows
+    base = ((layout * n_u + iu) * n_s + i_s) * n_phi + torch.remainder(ip, n_phi)  # (L,)
+    rows = base[:, None] + taps  # (L, 16)
+    w = (wu[:, :, None] * ws[:, None, :]).reshape(-1, 16)
+    flat = stencils.reshape(-1, stencils[0, 0, 0, 0].numel())  # (rows, 4 C)
+    g = torch.nn.functional.embedding_bag(rows, flat, per_sample_weights=w, mode="sum").view(len(v), 4, -1)
+    out = torch.bmm(wp[:, None, :], g)  # (L, 1, C): the φ taps' weights
+    return out.reshape(-1, *stencils.shape[5:])
 
 
 def cache_key(st, n_terms: int, dtype: torch.dtype) -> str:
@@ -213,7 +245,9 @@ def table_for(st, n_terms: int, x_max: float = 0.0) -> RadiationTable3D | None:
         built = 1 if n_terms == 1 else MODULATED_TERMS_3D
         if built not in cache:
             cache[built] = cached_table(st, built)
-        cache[n_terms] = cache[built].sliced(n_terms)
+            if built == 1:  # 8-float rows: the gather's index arrays dominate, 4 φ taps a row quarter them
+                cache[built].stencils = phi_stencils(cache[built].values)
+        cache[n_terms] = cache[built] if n_terms == built else cache[built].sliced(n_terms)
     table = cache[n_terms]
     return table if table.error_at(x_max) <= TABLE_TOL_3D else None
 
@@ -235,7 +269,11 @@ def table_moments_3d(st, poses: torch.Tensor, n_terms: int, x_max: float = 0.0) 
     v = body[:, None] - st.centre_body[None, :, None, None]  # (B, R, P, M, 3)
     big_r = torch.sqrt((v * v).sum(-1))
     layout = table.layout_of_rotor[None, :, None, None].expand_as(big_r).reshape(-1)
-    f = lookup3d(table.values, table.rho0_m, layout, v.reshape(-1, 3)).reshape(*big_r.shape, *table.values.shape[4:])
+    if table.stencils is not None:
+        f = lookup3d_phi_stencils(table.stencils, table.rho0_m, layout, v.reshape(-1, 3))
+    else:
+        f = lookup3d(table.values, table.rho0_m, layout, v.reshape(-1, 3))
+    f = f.reshape(*big_r.shape, *table.values.shape[4:])
     f = exact_near(st, f, v, torch.nonzero(big_r < table.rho0_m), n_terms)
     gain = st.img_refl[1:][None, None, :, None, :]  # (1, 1, P, 1, H): Π√(1 − α(f_h))
     return carry(f, big_r, gain, st.omega_h, st.scene.speed_of_sound_m_s), big_r

@@ -108,3 +108,29 @@ def test_a_damaged_cache_file_is_rebuilt(_private_cache):
     table = rt.cached_table(st, 1)
     assert table.values.shape[-1] == 1
     assert torch.load(path, weights_only=True)["values"].shape == table.values.shape
+
+
+def test_the_unmodulated_phi_stencil_lookup_is_the_64_node_interpolant():
+    """The unmodulated fast path reads 16 rows of 4 φ taps (`lookup3d_phi_stencils`) instead of 64
+    nodes (`lookup3d`): the same nodes and weights, so the same values to float32 rounding —
+    including listeners whose φ stencil wraps past 2π and listeners below the rotor plane."""
+    st = _scene().tensors(torch.float32)
+    table = rt.table_for(st, 1)
+    assert table is not None and table.stencils is not None  # unmodulated: the stencil table is in use
+    assert table.stencils.shape == (*table.values.shape[:4], 4, *table.values.shape[4:])
+    g = torch.Generator().manual_seed(3)
+    rho0 = table.rho0_m
+    r = rho0 * (1 + 20 * torch.rand(4000, generator=g))
+    theta = torch.pi * torch.rand(4000, generator=g)  # above and below the plane
+    phi = 2 * torch.pi * torch.rand(4000, generator=g)
+    phi[:8] = torch.tensor([0.0, 1e-6, -1e-6, 2 * torch.pi - 1e-6, 0.02, -0.02, torch.pi, 6.27])  # the seam
+    v = torch.stack([r * theta.sin() * phi.cos(), r * theta.sin() * phi.sin(), r * theta.cos()], -1)
+    layout = torch.randint(0, table.values.shape[0], (4000,), generator=g)
+    nodes = rt.lookup3d(table.values, rho0, layout, v)
+    taps = rt.lookup3d_phi_stencils(table.stencils, rho0, layout, v)
+    scale = float(nodes.abs().max())
+    assert scale > 0
+    assert float((taps - nodes).abs().max()) < 1e-5 * scale
+    # and a wrong φ tap order (the stencil read from the node before) would not pass
+    shifted = rt.lookup3d_phi_stencils(table.stencils.roll(1, dims=3), rho0, layout, v)
+    assert float((shifted - nodes).abs().max()) > 1e-3 * scale
