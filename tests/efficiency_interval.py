@@ -28,10 +28,14 @@ CONFIDENCE = 0.99
 
 
 def mahalanobis_interval(
-    n_windows: int, stated: tuple[float, float] = STATED_RMS_OVER_CRB, confidence: float = CONFIDENCE
+    n_windows: int,
+    stated: tuple[float, float] = STATED_RMS_OVER_CRB,
+    confidence: float = CONFIDENCE,
+    dim: int = 2,
 ) -> tuple[float, float]:
-    """(low, high) for T = mean(eᵀ F e)/2 over `n_windows` windows of an estimator within `stated`."""
-    dof = 2 * n_windows
+    """(low, high) for T = mean(eᵀ F e)/P over `n_windows` windows of an estimator within `stated`;
+    P = `dim` coordinates a window (2: x, y; 3: x, y, z), so T ~ κ² χ²_{PN} / PN."""
+    dof = dim * n_windows
     tail = (1 - confidence) / 2
     return (
         stated[0] ** 2 * chi2.ppf(tail, dof) / dof,
@@ -40,8 +44,8 @@ def mahalanobis_interval(
 
 
 def mahalanobis_statistic(errors_m: np.ndarray, fisher: np.ndarray) -> float:
-    """T = mean over windows of eᵀ F e / 2; errors (N, 2) in m, Fisher (N, 2, 2) in 1/m²."""
-    return float(np.einsum("bi,bij,bj->b", errors_m, fisher, errors_m).mean() / 2)
+    """T = mean over windows of eᵀ F e / P; errors (N, P) in m, Fisher (N, P, P) in 1/m²."""
+    return float(np.einsum("bi,bij,bj->b", errors_m, fisher, errors_m).mean() / errors_m.shape[-1])
 
 
 def inflate(errors_m: np.ndarray, fisher: np.ndarray, kappa: float, rng: np.random.Generator) -> np.ndarray:

@@ -62,10 +62,24 @@ def _interval(values: np.ndarray, stat, n_boot: int, rng: np.random.Generator) -
     return float(np.percentile(boot, 2.5)), float(np.percentile(boot, 97.5))
 
 
+def outlier_threshold(dof: int) -> float:
+    """χ²_dof 99.9 % point: an efficient Gaussian error's eᵀ F e exceeds it once in 1000 windows."""
+    if dof == 2:
+        return CHI2_2_999
+    from scipy.stats import chi2
+
+    return float(chi2.ppf(0.999, dof))
+
+
 def window_statistics(err: np.ndarray, fisher: np.ndarray, ok: np.ndarray, n_boot: int, seed: int) -> dict:
-    """Efficiency figures of errors (B, 2) m against Fisher matrices (B, 2, 2) 1/m², over `ok`."""
+    """Efficiency figures of errors (B, P) m against Fisher matrices (B, P, P) 1/m², over `ok`.
+
+    P = 2 (x, y) or 3 (x, y, z in a 3-D room): eᵀ F e ~ χ²_P for an efficient estimator, so the
+    normalised figure is √(mean eᵀFe / P) and an outlier is past χ²_P's 99.9 % point."""
     rng = np.random.default_rng(seed)
     e, f = err[ok], fisher[ok]
+    dof = err.shape[-1]
+    cut = outlier_threshold(dof)
     crb2 = np.trace(np.linalg.inv(f), axis1=-2, axis2=-1)  # tr F⁻¹ per window
     mahal = np.einsum("bi,bij,bj->b", e, f, e)
     rows = np.stack([(e**2).sum(-1), crb2, mahal], -1)
@@ -74,9 +88,9 @@ def window_statistics(err: np.ndarray, fisher: np.ndarray, ok: np.ndarray, n_boo
         return math.sqrt(r[:, 0].sum() / r[:, 1].sum())
 
     def norm(r):
-        return math.sqrt(r[:, 2].mean() / 2)
+        return math.sqrt(r[:, 2].mean() / dof)
 
-    inl = rows[mahal <= CHI2_2_999]
+    inl = rows[mahal <= cut]
     return {
         "accepted": int(ok.sum()),
         "refused_fraction": float(1 - ok.mean()),
@@ -87,10 +101,10 @@ def window_statistics(err: np.ndarray, fisher: np.ndarray, ok: np.ndarray, n_boo
         "efficiency_ci": _interval(rows, eff, n_boot, rng),
         "normalised": norm(rows),
         "normalised_ci": _interval(rows, norm, n_boot, rng),
-        "outlier_fraction": float((mahal > CHI2_2_999).mean()),
+        "outlier_fraction": float((mahal > cut).mean()),
         "inlier_normalised": norm(inl) if len(inl) else math.nan,
         "inlier_normalised_ci": _interval(inl, norm, n_boot, rng),
-        "outliers_all": np.nonzero(ok)[0][mahal > CHI2_2_999].tolist(),  # window indices
+        "outliers_all": np.nonzero(ok)[0][mahal > cut].tolist(),  # window indices
     }
 
 

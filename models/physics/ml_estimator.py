@@ -80,6 +80,11 @@ class MLConfig:
     # image's path grows by 2Δz)
     grid_height_margin_m: float = 0.5  # … from this far above the floor to as far below the ceiling
     # -- the restart policies (`ml_starts.apply_restart_policies`)
+    height_line_m: float = 0.1  # 3-D rooms: every fit's cost is scanned along z at its (x, y) this finely
+    height_restarts: int = 2  # … and refitted from the lowest minima of that line off its own basin: the
+    # floor and ceiling images repeat C along z every ≈ 0.3 m, and a neighbouring height's basin passes
+    # the χ² test (`benchmarks/ml_efficiency_3d.py`, benchmarks/RESULTS.md)
+    height_basin_m: float = 0.15  # … the line's points this near the fit's height are its own basin
     wall_restart_m: tuple[float, ...] = (0.935, 0.945, 0.955, 0.97)  # wall distances (`ml_starts.wall_restarts`)
     retry_starts: int = 9  # a refused window is refitted from grid minima n_starts+1 … retry_starts
     # -- Levenberg–Marquardt (`lm_solver`)

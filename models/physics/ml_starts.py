@@ -7,6 +7,9 @@ a wall the image of a source passes through a microphone where their body-frame 
 mirror — a 1/d ridge parallel to the wall. The restart policies, applied in this order
 after the first fit (`apply_restart_policies`):
 
+0. in a 3-D room every fit is refitted from the lowest minima of its cost along z at its
+   (x, y) (`height_starts`): the floor and ceiling images make the cost repeat along z, and a
+   neighbouring height's basin can pass the χ² test;
 1. a fit that ended near a wall is refitted from both sides of those ridges (accepted or
    not: a fit stuck behind a ridge can pass the χ² test at low SNR);
 2. a refused window is refitted from the next grid minima (`retry_starts`);
@@ -162,6 +165,21 @@ def keep_better(
     return r
 
 
+def height_starts(loc: MaximumLikelihoodLocalizer, r: FitResult, rec: Recording) -> torch.Tensor:
+    """Starts (B, K, 3): the K = `height_restarts` lowest minima of C along z at each fit's (x, y),
+    `height_line_m` apart over the allowed heights, away from the fit's own height."""
+    cfg = loc.cfg
+    lo, hi = loc._box()
+    zs = torch.arange(float(lo[2]), float(hi[2]) + 1e-9, cfg.height_line_m, dtype=lo.dtype, device=lo.device)
+    line = r.position_m[:, None, :].repeat(1, len(zs), 1)  # (B, Z, 3)
+    line[..., 2] = zs
+    w = loc.prepare(rec.signals, rec.phases, rec.azimuth_rad)._replace(bin_weight=r.bin_weight)
+    cost = loc._cost(w.spectrum, loc._synth(line, w.azimuth_rad, w.modulation, w.support), w.weights())
+    r.evaluations += len(zs)
+    cost = torch.where((line[..., 2] - r.position_m[:, None, 2]).abs() < cfg.height_basin_m, torch.inf, cost)
+    return distinct_starts(line, cost, cfg.height_restarts, 2 * cfg.height_basin_m)
+
+
 def _refused(r: FitResult) -> torch.Tensor:
     return torch.nonzero(r.status != int(FitStatus.CONVERGED))[:, 0]
 
@@ -172,6 +190,8 @@ def apply_restart_policies(
     """The three policies of the module docstring, as `loc.cfg` enables them, on the first fit r
     from the coarse grid (B, G, 2) with costs (B, G)."""
     cfg, room = loc.cfg, loc.scene.room
+    if room.is_3d and cfg.height_restarts:  # 0: the other heights' basins at the fit's (x, y)
+        r = keep_better(loc, r, torch.arange(len(r.position_m), device=grid.device), rec, height_starts(loc, r, rec))
     if cfg.wall_restart_m:  # 1: ended near a wall
         near = ~inside_walls(room, r.position_m, max(cfg.wall_restart_m) + NEAR_WALL_EXTRA_M)
         redo = torch.nonzero(near)[:, 0]
