@@ -3,6 +3,7 @@
     .venv/bin/python benchmarks/bench_forward.py [--quick] [--json out.json]
     .venv/bin/python benchmarks/bench_forward.py --stages   # where a modulated call spends its time
     .venv/bin/python benchmarks/bench_forward.py --room3d   # 3-D box, order 2, beside 2-D and pyroomacoustics
+    .venv/bin/python benchmarks/bench_forward.py --room3d-cpu   # 3-D unmodulated: CPU ms of a call, one thread
 
 Reference setup (4 rotors × 256 sources × 4 harmonics, 8 microphones, 1025 samples, first
 order), float32, seeded random poses on the paper's grid. The fast path reads the image paths
@@ -238,6 +239,28 @@ def bench_3d(args) -> None:
         Path(args.json).write_text(json.dumps(res, indent=2))
 
 
+def cpu_3d_unmodulated(repeat: int = 5) -> None:
+    """CPU ms (one thread, the fastest of `repeat`) of the 3-D unmodulated call on `--room3d`'s first 256
+    poses: on a machine loaded by others the steadier figure for comparing two trees' code."""
+    from rotorloc.sim.config import load_scene
+
+    torch.set_num_threads(1)
+    scene3 = load_scene("room3d-5x5x3")
+    st3 = scene3.tensors(torch.float32, compiled=True)
+    poses3 = _poses_3d(scene3, BATCH)
+    synthesize(st3, poses3[:2], None)  # the table: built or read from the cache
+    synthesize(st3, poses3, None, chunk=BATCH)
+    best = math.inf
+    for _ in range(repeat):
+        c0 = time.process_time()
+        synthesize(st3, poses3, None, chunk=BATCH)
+        best = min(best, time.process_time() - c0)
+    print(
+        f"3-D order 2 unmodulated, {BATCH} poses, 1 thread: {1e3 * best:.0f} ms CPU (fastest of {repeat}), "
+        f"load average {os.getloadavg()[0]:.1f}, {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}"
+    )
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--quick", action="store_true", help="smaller batches (a smoke run)")
@@ -246,7 +269,11 @@ def main() -> None:
     ap.add_argument("--eager", action="store_true", help="without torch.compile (default: compiled)")
     ap.add_argument("--stages", action="store_true", help="only the stage times of one modulated batch")
     ap.add_argument("--room3d", action="store_true", help="only the 3-D box (order 2) beside 2-D and pyroomacoustics")
+    ap.add_argument("--room3d-cpu", action="store_true", help="only the 3-D unmodulated call's CPU time, one thread")
     args = ap.parse_args()
+    if args.room3d_cpu:
+        cpu_3d_unmodulated()
+        return
     if args.room3d:
         bench_3d(args)
         return
