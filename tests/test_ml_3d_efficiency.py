@@ -21,8 +21,9 @@ from rotorloc.sim.config import load_scene
 from rotorloc.sim.presets import preset
 
 ROOM3D = load_scene("room3d-5x5x3")
-# benchmarks/ml_efficiency_3d.py's 30–60 dB rows after the height restarts (RESULTS.md): the range of
-# their efficiency estimates; the test widens it by its own windows' χ² sampling interval
+# benchmarks/ml_efficiency_3d.py's 40–60 dB rows after the height scan (RESULTS.md): √(mean eᵀFe/3)
+# 0.95–1.06, bootstrap 95 % intervals within 0.83–1.20; stated as 0.85–1.15, and widened here by the
+# test's own windows' χ² sampling interval
 STATED_3D_RMS_OVER_CRB = (0.85, 1.15)
 N_WINDOWS = 24
 SNR_DB = 40.0
