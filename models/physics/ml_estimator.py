@@ -341,7 +341,7 @@ class MaximumLikelihoodLocalizer:
         grid, grid_cost, evaluations = self._grid_costs(w)
         starts = distinct_starts(grid, grid_cost, min(cfg.n_starts, grid.shape[1]), cfg.start_separation_m)
         r = self._refine(w, starts, evaluations)
-        r = apply_restart_policies(self, r, Recording(signals, phases, azimuth_rad), grid, grid_cost)
+        r = apply_restart_policies(self, r, Recording(signals, phases, azimuth_rad, prior), grid, grid_cost)
         # after the restarts: a wrong basin is left for them to leave, not for the excision to excuse
         return reject_interference(self, w, r, grid, signals) if cfg.robust.enabled else r
 

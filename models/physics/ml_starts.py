@@ -41,6 +41,7 @@ class Recording(NamedTuple):
     signals: torch.Tensor  # (B, M, T)
     phases: torch.Tensor  # (B, R, N) or (R, N)
     azimuth_rad: torch.Tensor  # (B,)
+    height_prior_m: torch.Tensor | None = None  # (B,) the FC's height (`fit(height_prior_m=)`)
 
 
 def inside_walls(room: Room, points: torch.Tensor, margin_m: float) -> torch.Tensor:
@@ -163,8 +164,9 @@ def keep_better(
     b = rec.signals.shape[0]
     ph = rec.phases.expand(b, *rec.phases.shape[-2:])[redo]
     beta = None if r.bin_weight is None else r.bin_weight[redo]  # the same β_u: comparable costs
-    again = loc.fit(rec.signals[redo], ph, rec.azimuth_rad.reshape(-1)[redo], starts, beta)
-    better = again.cost < r.cost[redo]
+    prior = None if rec.height_prior_m is None else rec.height_prior_m[redo]
+    again = loc.fit(rec.signals[redo], ph, rec.azimuth_rad.reshape(-1)[redo], starts, beta, prior)
+    better = _score(loc, again, rec, redo) < _score(loc, r, rec, redo, rows=redo)
     idx = redo[better]
     for name in ("position_m", "covariance_m2", "status", "cost", "noise_var", "iterations", "residual_ratio"):
         getattr(r, name)[idx] = getattr(again, name)[better].to(getattr(r, name).dtype)
@@ -187,6 +189,19 @@ def height_starts(loc: MaximumLikelihoodLocalizer, r: FitResult, rec: Recording)
     return distinct_starts(line, cost, cfg.height_restarts, 2 * cfg.height_basin_m)
 
 
+def _score(
+    loc: MaximumLikelihoodLocalizer, r: FitResult, rec: Recording, redo: torch.Tensor, rows: torch.Tensor | None = None
+) -> torch.Tensor:
+    """What picks between two fits of windows `redo`: the cost, plus with a height prior its
+    penalty (as `_refine` picks among starts), so a restart cannot undo the prior's basin."""
+    sel = slice(None) if rows is None else rows
+    score = r.cost[sel] / r.noise_var[sel]
+    if rec.height_prior_m is not None and r.position_m.shape[-1] == 3:
+        dz = r.position_m[sel, 2] - rec.height_prior_m[redo].to(r.position_m.dtype)
+        score = score + (dz / loc.cfg.prior_height_std_m) ** 2
+    return score
+
+
 def _refused(r: FitResult) -> torch.Tensor:
     return torch.nonzero(r.status != int(FitStatus.CONVERGED))[:, 0]
 
@@ -197,7 +212,8 @@ def apply_restart_policies(
     """The three policies of the module docstring, as `loc.cfg` enables them, on the first fit r
     from the coarse grid (B, G, 2) with costs (B, G)."""
     cfg, room = loc.cfg, loc.scene.room
-    if room.is_3d and cfg.height_restarts:  # 0: the other heights' basins at the fit's (x, y)
+    # 0: the other heights' basins at the fit's (x, y); with a height prior, the prior picks the basin
+    if room.is_3d and cfg.height_restarts and rec.height_prior_m is None:
         r = keep_better(loc, r, torch.arange(len(r.position_m), device=grid.device), rec, height_starts(loc, r, rec))
     if cfg.wall_restart_m:  # 1: ended near a wall
         near = ~inside_walls(room, r.position_m, max(cfg.wall_restart_m) + NEAR_WALL_EXTRA_M)
