@@ -9,11 +9,16 @@ flight (`--spots` hover spots × `--azimuths` of a yaw turn) is fitted
 (`models.physics.calibration`), then fresh windows at other spots are localized three ways:
 with the nominal model, with the calibration, and with the matched model (the truth's own
 scene and corrections: the best any estimator can do).
-NEES is the mean of eᵀΣ⁻¹e over published windows with the estimator's covariance (2 when honest).
+NEES is the mean of eᵀΣ⁻¹e over published windows with the estimator's covariance (its
+dimension, 2 or 3, when honest). RMS is over every window (published or not), in the plane
+(xy) and, in a 3-D room, in height (z).
 
-Not drawn here (the calibration does not model them yet): second-order and 3-D paths.
+`--room` names the setup (`sim/data/setups`): the paper's 2-D `reference` (default) or the
+3-D `room3d-5x5x3` (floor, ceiling, order-2 images; the drone at `HOVER_Z_M`, every surface's
+absorption at 125 and 250 Hz drawn and fitted, microphone offsets in x, y, z). `--kinds` may
+also name "c at 30 °C" (`field_truth.AIR`): the day's air, which the calibration fits too.
 
-    python benchmarks/bench_reality.py [--spots 3] [--azimuths 4] [--snr 30] [--seed 0]
+    python benchmarks/bench_reality.py [--room reference] [--spots 3] [--azimuths 4] [--snr 30] [--seed 0]
 """
 
 from __future__ import annotations
@@ -27,18 +32,20 @@ import torch
 from rotorloc.models.estimators import build_estimator
 from rotorloc.models.physics.calibration import (
     Calibration,
+    CalibrationConfig,
     calibrate,
 )
-from rotorloc.models.physics.field_truth import TOLERANCES, drawn_tolerances, recorded_windows
+from rotorloc.models.physics.field_truth import AIR, TOLERANCES, drawn_tolerances, recorded_windows
 from rotorloc.sim.config import load_scene
 from rotorloc.sim.constants import MODEL_RATE_HZ
 from rotorloc.sim.interference import FanNoise, InterferenceConfig, RoomInterference, Tone
 from rotorloc.sim.presets import preset
 
-BASE = load_scene("reference")
-N = BASE.period_samples
 CAL_SPOTS = [(1.6, 1.6), (3.4, 3.0), (2.2, 3.6), (3.3, 1.6)]
 TEST_SPOTS = [(2.5, 2.5), (1.8, 3.2), (3.1, 2.0), (2.0, 1.9), (3.5, 3.5)]
+# 3-D rooms: each spot's height (m), by spot: the calibration's and the tests' differ
+CAL_Z_M = (1.3, 1.7, 1.5, 1.2)
+TEST_Z_M = (1.5, 1.4, 1.6, 1.3, 1.8)
 
 
 ROOM_SOURCES = ("tone at −20 dB", "broadband fan noise")  # `sim.interference`: added to the recordings
@@ -46,9 +53,9 @@ KINDS = ["nothing", *TOLERANCES, *ROOM_SOURCES, "all of them"]
 FAN = FanNoise(-30.0, corner_hz=300.0)  # as much power as the sensor noise, most of it below 300 Hz
 
 
-def draw(kind: str, rng: np.random.Generator) -> Calibration:
-    kinds = TOLERANCES if kind == "all of them" else tuple(k for k in TOLERANCES if k == kind)
-    return drawn_tolerances(BASE, rng, kinds)
+def draw(base, kind: str, rng: np.random.Generator) -> Calibration:
+    kinds = TOLERANCES if kind == "all of them" else tuple(k for k in (*TOLERANCES, AIR) if k == kind)
+    return drawn_tolerances(base, rng, kinds)
 
 
 def room_sources(kind: str, rng: np.random.Generator) -> tuple[tuple[Tone, ...], FanNoise | None]:
@@ -72,22 +79,30 @@ def with_room_sources(data, sources, seed: int):
     return (sig, *data[1:])
 
 
-def windows(truth: Calibration, spots, n_az: int, snr_db: float, gen: torch.Generator):
-    ph = preset("slow_sine").phase_samples(N).double()
+def windows(base, truth: Calibration, spots, heights, n_az: int, snr_db: float, gen: torch.Generator):
+    """The windows at `spots` (x, y), each `n_az` azimuths of a yaw turn (at `heights` in a 3-D room)."""
+    ph = preset("slow_sine").phase_samples(base.period_samples).double()
     az = torch.tensor(np.tile(np.linspace(0, 2 * math.pi, n_az, endpoint=False), len(spots)))
     az = az + 0.3 * torch.rand(len(az), generator=gen, dtype=torch.float64)
-    pos = torch.tensor(np.repeat(np.asarray(spots, dtype=float), n_az, 0))
-    sig, reported = recorded_windows(truth, BASE, torch.cat([pos, az[:, None]], -1), ph, snr_db, gen)
+    xy = np.asarray(spots, dtype=float)
+    if base.room.is_3d:
+        xy = np.concatenate([xy, np.asarray(heights[: len(spots)], dtype=float)[:, None]], 1)
+    pos = torch.tensor(np.repeat(xy, n_az, 0))
+    sig, reported = recorded_windows(truth, base, torch.cat([pos, az[:, None]], -1), ph, snr_db, gen)
     return sig, reported, az, pos
 
 
 def score(cal: Calibration, scene, data) -> dict:
     sig, ph, az, pos = data
-    s, p = cal.correct(sig, ph, N)
+    s, p = cal.correct(sig, ph, scene.period_samples)
     est = build_estimator("ml", scene).estimate(s.float(), p.float(), az.float())
     ok = np.asarray(est.ok, dtype=bool)
     e = (torch.as_tensor(est.position_m, dtype=torch.float64) - pos).numpy()
-    out = {"published": float(ok.mean()), "rms_cm": 100 * float(np.sqrt(np.mean(np.sum(e**2, 1))))}
+    out = {
+        "published": float(ok.mean()),
+        "rms_cm": 100 * float(np.sqrt(np.mean(np.sum(e[:, :2] ** 2, 1)))),
+        "rms_z_cm": 100 * float(np.sqrt(np.mean(e[:, 2] ** 2))) if e.shape[1] > 2 else math.nan,
+    }
     cov = np.asarray(est.covariance_m2, dtype=float) if est.covariance_m2 is not None else None
     if ok.any() and cov is not None:
         nees = [float(ei @ np.linalg.solve(ci, ei)) for ei, ci, k in zip(e, cov, ok, strict=True) if k]
@@ -101,34 +116,48 @@ def main() -> None:
     ap.add_argument("--azimuths", type=int, default=4, help="windows per spot (a yaw turn)")
     ap.add_argument("--snr", type=float, default=30.0)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--kinds", default=",".join(KINDS))
+    ap.add_argument("--kinds", default=",".join(KINDS), help=f"comma-separated, of: {', '.join(KINDS)}, {AIR}")
+    ap.add_argument("--room", default="reference", help="setup name: reference (2-D) or room3d-5x5x3 (3-D)")
+    ap.add_argument("--test-azimuths", type=int, default=4, help="test windows per test spot")
+    ap.add_argument("--joint-iterations", type=int, default=CalibrationConfig.joint_iterations)
     args = ap.parse_args()
     torch.set_num_threads(2)
+    base = load_scene(args.room)
     rng = np.random.default_rng(args.seed)
     gen = torch.Generator().manual_seed(args.seed)
+    cfg = CalibrationConfig(joint_iterations=args.joint_iterations)
     print(
-        f"bench_reality: {args.spots} spots × {args.azimuths} azimuths calibration, "
-        f"{len(TEST_SPOTS)} × 4 test windows, {args.snr:g} dB, seed {args.seed}"
+        f"bench_reality ({args.room}): {args.spots} spots × {args.azimuths} azimuths calibration, "
+        f"{len(TEST_SPOTS)} × {args.test_azimuths} test windows, {args.snr:g} dB, seed {args.seed}"
     )
+    rms = "RMS xy, z" if base.room.is_3d else "RMS"
     print(
-        "| truth differs by | nominal: published, RMS | calibrated: published, RMS, NEES | matched: RMS, NEES "
-        "| calibration: χ²/dof, s |"
+        f"| truth differs by | nominal: published, {rms} | calibrated: published, {rms}, NEES | matched: {rms}, NEES "
+        "| calibration: converged, χ²/dof, s |"
     )
     print("|---|---|---|---|---|")
+
+    def cm(r: dict) -> str:
+        return f"{r['rms_cm']:.2f}" + (f", {r['rms_z_cm']:.2f}" if base.room.is_3d else "") + " cm"
+
     for kind in args.kinds.split(","):
-        truth, sources = draw(kind, rng), room_sources(kind, rng)
-        flight = with_room_sources(windows(truth, CAL_SPOTS[: args.spots], args.azimuths, args.snr, gen), sources, 1)
-        test = with_room_sources(windows(truth, TEST_SPOTS, 4, args.snr, gen), sources, 1000)
+        truth, sources = draw(base, kind, rng), room_sources(kind, rng)
+        cal_data = windows(base, truth, CAL_SPOTS[: args.spots], CAL_Z_M, args.azimuths, args.snr, gen)
+        flight = with_room_sources(cal_data, sources, 1)
+        test_data = windows(base, truth, TEST_SPOTS, TEST_Z_M, args.test_azimuths, args.snr, gen)
+        test = with_room_sources(test_data, sources, 1000)
         t0 = time.perf_counter()
-        cal, _ = calibrate(BASE, *flight[:3], lambda sc: build_estimator("ml", sc))
+        cal, _ = calibrate(base, *flight[:3], lambda sc: build_estimator("ml", sc), cfg=cfg)
         t_cal = time.perf_counter() - t0
-        nom = score(Calibration.nominal(BASE), BASE, test)
-        got = score(cal, cal.scene_for(BASE), test)
-        best = score(truth, truth.scene_for(BASE), test)
+        nom = score(Calibration.nominal(base), base, test)
+        got = score(cal, cal.scene_for(base), test)
+        best = score(truth, truth.scene_for(base), test)
+        joint = cal.fit["joint"]
         print(
-            f"| {kind} | {100 * nom['published']:.0f} %, {nom['rms_cm']:.1f} cm | {100 * got['published']:.0f} %, "
-            f"{got['rms_cm']:.2f} cm, {got.get('nees', math.nan):.2f} | {best['rms_cm']:.2f} cm, "
-            f"{best.get('nees', math.nan):.2f} | {cal.fit['joint']['chi2_per_dof']:.2f}, {t_cal:.0f} |",
+            f"| {kind} | {100 * nom['published']:.0f} %, {cm(nom)} | {100 * got['published']:.0f} %, "
+            f"{cm(got)}, {got.get('nees', math.nan):.2f} | {cm(best)}, "
+            f"{best.get('nees', math.nan):.2f} | {'yes' if joint['converged'] else 'no'}, "
+            f"{joint['chi2_per_dof']:.2f}, {t_cal:.0f} |",
             flush=True,
         )
 

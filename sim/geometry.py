@@ -74,10 +74,19 @@ class MicArray:
         default_factory=lambda: MicArray.ring_positions(MIC_COUNT, MIC_RING_RADIUS_M)
     )
     height_above_rotors_m: float = 0.0  # 3-D rooms: the microphones' height over the rotor plane (body z)
+    # 3-D rooms: microphone m's height less `height_above_rotors_m` (a calibration's fitted offsets); () = none
+    z_offsets_m: tuple[float, ...] = ()
 
     def __post_init__(self) -> None:
         if not math.isfinite(self.height_above_rotors_m):
             raise ValueError(f"mic_array.height_above_rotors_m = {self.height_above_rotors_m}: must be finite (m)")
+        if self.z_offsets_m and (
+            len(self.z_offsets_m) != len(self.positions_m) or not all(math.isfinite(v) for v in self.z_offsets_m)
+        ):
+            raise ValueError(
+                f"mic_array.z_offsets_m: {len(self.z_offsets_m)} values for {len(self.positions_m)} microphones "
+                "(one finite height offset in m per microphone, or none)"
+            )
         if len(self.positions_m) == 0:
             raise ValueError("mic_array.positions_m is empty: give at least one microphone (x, y) in m")
         for m, p in enumerate(self.positions_m):
@@ -107,7 +116,10 @@ class MicArray:
         xy = torch.tensor(self.positions_m, dtype=dtype, device=device)
         if dim == 2:
             return xy
-        return torch.cat([xy, torch.full_like(xy[:, :1], self.height_above_rotors_m)], -1)
+        z = torch.full_like(xy[:, :1], self.height_above_rotors_m)
+        if self.z_offsets_m:
+            z = z + torch.tensor(self.z_offsets_m, dtype=dtype, device=device)[:, None]
+        return torch.cat([xy, z], -1)
 
 
 def rotation(azimuth_rad: torch.Tensor) -> torch.Tensor:

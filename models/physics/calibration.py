@@ -9,11 +9,14 @@ information; all of them are identifiable from a flight with the gauges fixed). 
 1. the direct path alone — it rides on the body, so it does not depend on where the drone
    is, and it is ≈ 33 dB above the reflections: Levenberg–Marquardt on the nuisances of the
    body (microphone gains, phases and positions, shaft phases, the source model's complex
-   scale per ring and harmonic) with the reflections left in the residual;
+   scale per ring and harmonic, the speed of sound) with the reflections left in the residual;
 2. each window's position by the maximum-likelihood localizer on the scene calibrated so far;
-3. everything jointly — every window's position and every nuisance, the walls' γ and the
-   room's dimensions included —
+3. everything jointly — every window's position and every nuisance, the walls' γ (in a
+   3-D room: each surface's absorption at 125 and 250 Hz, floor and ceiling included), the
+   room's dimensions (and height) and the speed of sound included —
    by Levenberg–Marquardt on the whitened spectrum residual of all windows.
+
+In a 3-D room a window's position is (x, y, z) and a microphone's offset (x, y, z).
 
 `Calibration.apply` then gives what a localizer needs: the calibrated scene (sources and
 walls) and a correction of each window's signals (÷ the microphones' complex gains, in the
@@ -34,23 +37,30 @@ import torch
 from rotorloc.models.physics.crb import CRBConfig
 from rotorloc.models.physics.lm_solver import FitStatus
 from rotorloc.models.physics.nuisance_bound import (
-    GROUPS,
+    ALL_GROUPS,
     NuisanceJacobian,
+    absorbed_room,
     nuisance_jacobian,
     shifted_mics,
     stretched_room,
+    surface_absorption,
+    with_sound_speed,
 )
 from rotorloc.models.physics.spectral_model import SpectralModel
 from rotorloc.sim.scene import Scene
 from rotorloc.sim.sources import SOURCES_PER_RING
 
 NP_PER_DB = math.log(10) / 20
-VERSION = 2  # 2: mic_offset_m, room_scale (a version-1 file reads with them nominal)
-READABLE = (1, 2)
-BODY = ("mic_gain", "mic_phase", "rotor_phase", "source", "mic_position")
+# 2: mic_offset_m, room_scale; 3: surface_absorption, sound_speed_scale, mic_offset_m (M, 3) in 3-D
+# (an older file reads with the fields it lacks nominal)
+VERSION = 3
+READABLE = (1, 2, 3)
+BODY = ("mic_gain", "mic_phase", "rotor_phase", "source", "mic_position", "sound_speed")
 GAMMA_RANGE = (0.01, 0.999)  # a fitted wall's amplitude reflection
+ABSORPTION_RANGE = (0.0, 0.99)  # a fitted surface's energy absorption per band
 ROOM_SCALE_LIMIT = 0.2  # a fitted stretch of the room beyond ±20 % is not a survey error
 MIC_OFFSET_LIMIT_M = 0.05  # nor a microphone 5 cm from where the airframe puts it
+SOUND_SPEED_LIMIT = 0.1  # nor c 10 % off the model's (343 m/s: −40 … +50 °C is −8 … +6 %)
 # the ML fit's refusal for a residual above the noise (`ml_estimator.refusals` names it so)
 RESIDUAL_REFUSAL = FitStatus.RESIDUAL_MISMATCH.name.lower()
 
@@ -66,9 +76,13 @@ class Calibration:
     rotor_phase_rad: np.ndarray  # (R,) added to the measured shaft phases (rotor 0: the reference, 0)
     source_gain_db: np.ndarray  # (rings, H) the source model's scale per ring and harmonic
     source_phase_rad: np.ndarray  # (rings, H)
-    wall_gamma: np.ndarray  # (W,) amplitude reflection per wall
-    mic_offset_m: np.ndarray  # (M, 2) microphone m's body-frame (x, y) position less the airframe's
+    wall_gamma: np.ndarray  # (W,) amplitude reflection per wall (2-D; a 3-D room: (0,))
+    mic_offset_m: np.ndarray  # (M, D) microphone m's body-frame (x, y[, z]) position less the airframe's
     room_scale: np.ndarray  # (D,) the room's dimensions' fractional error along x, y (and z in 3-D)
+    # (W+2, 2) 3-D: each surface's (walls, floor, ceiling) energy absorption at 125 and 250 Hz
+    # (`nuisance_bound.ABSORPTION_BANDS_HZ`: they set it at every rotor harmonic); 2-D: (0, 2)
+    surface_absorption: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    sound_speed_scale: np.ndarray = field(default_factory=lambda: np.zeros(1))  # (1,) c / c_model − 1
     scene: str = "reference"
     fit: dict = field(default_factory=dict)  # converged, iterations, windows, chi2_per_dof, std
 
@@ -77,15 +91,18 @@ class Calibration:
         n_mic = scene.mics.positions(torch.float64).shape[0]
         rings = -(-scene.sources.amplitude.shape[0] // SOURCES_PER_RING)
         h = len(scene.sources.harmonics)
+        d = scene.room.dim
         return cls(
             np.zeros(n_mic),
             np.zeros(n_mic),
             np.zeros(scene.drone.n_rotors),
             np.zeros((rings, h)),
             np.zeros((rings, h)),
-            np.asarray(scene.room.reflection, dtype=float),
-            np.zeros((n_mic, 2)),
-            np.zeros(scene.room.dim),
+            np.asarray(() if scene.room.is_3d else scene.room.reflection, dtype=float),
+            np.zeros((n_mic, d)),
+            np.zeros(d),
+            surface_absorption(scene.room),
+            np.zeros(1),
             scene_name,
         )
 
@@ -107,6 +124,10 @@ class Calibration:
             parts.append(self.mic_offset_m.reshape(-1))
         if "room_scale" in groups:
             parts.append(self.room_scale)
+        if "surface_absorption" in groups:
+            parts.append(self.surface_absorption.reshape(-1))
+        if "sound_speed" in groups:
+            parts.append(self.sound_speed_scale)
         return np.concatenate(parts)
 
     def moved(self, step: np.ndarray, groups: tuple[str, ...]) -> Calibration:
@@ -133,25 +154,42 @@ class Calibration:
             # inside (0, 1): a wall that reflects nothing has no derivative to follow back
             c.wall_gamma = np.clip(take(len(self.wall_gamma)), GAMMA_RANGE[0], GAMMA_RANGE[1])
         if "mic_position" in groups:
-            off = take(self.mic_offset_m.size).reshape(m, 2)
+            off = take(self.mic_offset_m.size).reshape(self.mic_offset_m.shape)
             c.mic_offset_m = np.clip(off, -MIC_OFFSET_LIMIT_M, MIC_OFFSET_LIMIT_M)
         if "room_scale" in groups:
             c.room_scale = np.clip(take(len(self.room_scale)), -ROOM_SCALE_LIMIT, ROOM_SCALE_LIMIT)
+        if "surface_absorption" in groups:
+            a = take(self.surface_absorption.size).reshape(self.surface_absorption.shape)
+            c.surface_absorption = np.clip(a, *ABSORPTION_RANGE)
+        if "sound_speed" in groups:
+            c.sound_speed_scale = np.clip(take(1), -SOUND_SPEED_LIMIT, SOUND_SPEED_LIMIT)
         return c
 
     # --- applying it ------------------------------------------------------------------------
 
     def scene_for(self, base: Scene) -> Scene:
-        """The base scene with the calibrated source model, microphone positions and room."""
+        """The base scene with the calibrated source model, microphone positions, room and air."""
         ring = np.arange(base.sources.amplitude.shape[0]) // SOURCES_PER_RING
         amp = base.sources.amplitude * 10.0 ** (self.source_gain_db[ring] / 20)
         phase = base.sources.phase_rad + self.source_phase_rad[ring]
         src = dataclasses.replace(base.sources, amplitude=amp, phase_rad=phase)
-        room = dataclasses.replace(base.room, reflection=tuple(float(g) for g in self.wall_gamma))
+        room = base.room
+        if base.room.is_3d:
+            if not np.array_equal(self.surface_absorption, surface_absorption(room)):
+                room = absorbed_room(room, self.surface_absorption)
+        else:
+            room = dataclasses.replace(room, reflection=tuple(float(g) for g in self.wall_gamma))
         if np.any(self.room_scale):
             room = stretched_room(room, self.room_scale)
         scene = dataclasses.replace(base, sources=src, room=room)
+        if np.any(self.sound_speed_scale):
+            scene = with_sound_speed(scene, float(self.sound_speed_scale[0]))
         return shifted_mics(scene, self.mic_offset_m) if np.any(self.mic_offset_m) else scene
+
+    @property
+    def speed_of_sound_factor(self) -> float:
+        """c / c_model."""
+        return 1.0 + float(self.sound_speed_scale[0])
 
     def mic_gains(self) -> np.ndarray:
         """Complex gain g_m of each microphone (M,)."""
@@ -203,13 +241,17 @@ class Calibration:
         if version == 1:  # before the microphones' positions and the room's dimensions were fitted
             n_mic = len(data.get("mic_gain_db", ()))
             dim = scene.room.dim if scene is not None else 2
-            data = {**data, "mic_offset_m": np.zeros((n_mic, 2)).tolist(), "room_scale": [0.0] * dim}
+            data = {**data, "mic_offset_m": np.zeros((n_mic, dim)).tolist(), "room_scale": [0.0] * dim}
+        if version in (1, 2):  # before the 3-D surfaces and the speed of sound were fitted: nominal
+            data = {**data, **_upgraded(data, scene)}
         arrays = {}
         for f in dataclasses.fields(cls):
             if f.name in ("scene", "fit"):
                 continue
             try:
                 a = np.asarray(data[f.name], dtype=float)
+                if f.name == "surface_absorption" and a.size == 0:
+                    a = a.reshape(0, 2)
             except KeyError:
                 raise CalibrationError(f"calibration {path}: {f.name} is missing") from None
             except (TypeError, ValueError):
@@ -227,11 +269,44 @@ class Calibration:
                     )
         if np.any((cal.wall_gamma < 0) | (cal.wall_gamma >= 1)):
             raise CalibrationError(f"calibration {path}: wall_gamma must lie in [0, 1)")
-        if cal.mic_offset_m.ndim != 2 or cal.mic_offset_m.shape[-1] != 2:
-            raise CalibrationError(f"calibration {path}: mic_offset_m must be one (x, y) per microphone (M, 2)")
+        if cal.mic_offset_m.ndim != 2 or cal.mic_offset_m.shape[-1] not in (2, 3):
+            raise CalibrationError(
+                f"calibration {path}: mic_offset_m must be one (x, y) per microphone (M, 2), "
+                "or one (x, y, z) in a 3-D room (M, 3)"
+            )
         if np.any(np.abs(cal.room_scale) > ROOM_SCALE_LIMIT):
             raise CalibrationError(f"calibration {path}: room_scale must lie within ±{ROOM_SCALE_LIMIT:g}")
+        a = cal.surface_absorption
+        if a.ndim != 2 or a.shape[-1] != 2 or np.any((a < 0) | (a > 1)):
+            raise CalibrationError(
+                f"calibration {path}: surface_absorption must be (surfaces, 2) energy absorptions in [0, 1]"
+            )
+        if cal.sound_speed_scale.shape != (1,) or abs(float(cal.sound_speed_scale[0])) > SOUND_SPEED_LIMIT:
+            raise CalibrationError(
+                f"calibration {path}: sound_speed_scale must be one fraction c/c_model − 1 "
+                f"within ±{SOUND_SPEED_LIMIT:g}"
+            )
         return cal
+
+
+def _upgraded(data: dict, scene: Scene | None) -> dict:
+    """A version-1/2 file's fields in version 3: the speed of sound nominal; in a 3-D room the
+    walls' γ become their flat absorption 1 − γ², floor and ceiling nominal, the microphones'
+    offsets (x, y) get z = 0."""
+    out = {"sound_speed_scale": [0.0], "surface_absorption": np.zeros((0, 2)).tolist()}
+    if scene is None or not scene.room.is_3d:
+        return out
+    absorption = surface_absorption(scene.room)
+    try:
+        gamma = np.asarray(data.get("wall_gamma", ()), dtype=float)
+        off = np.asarray(data.get("mic_offset_m", ()), dtype=float)
+    except (TypeError, ValueError):
+        return out  # the field checks name what is wrong
+    if gamma.shape == (scene.room.n_walls,):
+        absorption[: len(gamma)] = (1.0 - gamma**2)[:, None]
+    if off.ndim == 2 and off.shape[-1] == 2:
+        out["mic_offset_m"] = np.concatenate([off, np.zeros((len(off), 1))], -1).tolist()
+    return out | {"surface_absorption": absorption.tolist(), "wall_gamma": []}
 
 
 # --- the fit -----------------------------------------------------------------------------------
@@ -241,6 +316,8 @@ class Calibration:
 class CalibrationConfig:
     body_iterations: int = 15  # stage 1 (direct path)
     joint_iterations: int = 15  # stage 3
+    body_groups: tuple[str, ...] = BODY  # what stage 1 fits (`nuisance_bound.ALL_GROUPS`)
+    joint_groups: tuple[str, ...] = ALL_GROUPS  # what stage 3 fits
     rel_tol: float = 1e-7  # stop when the cost decreases by less than this fraction
     chi2_tol: float = 1e-2  # … or by less than this much χ² (the cost is χ²: its spread is √(2D))
     lm_lambda: float = 1e-3  # initial Levenberg–Marquardt damping (relative to diag JᵀJ)
@@ -265,7 +342,8 @@ def _measure(scene: Scene, signals: torch.Tensor, phases: torch.Tensor, cfg: Cal
 
 def _cost_and_system(base, cal, signals, phases, poses, groups, direct_only, cfg, x, noise_var):
     ph = phases + torch.as_tensor(cal.rotor_phase_rad, dtype=phases.dtype)[:, None]  # gains: on the model side
-    jac = nuisance_jacobian(cal.scene_for(base), poses, ph, groups, cfg.crb, direct_only)
+    # forward differences: what a step needs, at half the model evaluations of the bound's central ones
+    jac = nuisance_jacobian(cal.scene_for(base), poses, ph, groups, cfg.crb, direct_only, central=False)
     cols = jac.columns(groups)
     gains = torch.as_tensor(cal.mic_gains(), dtype=torch.complex128)
     r, a = _whitened(jac, x, gains, noise_var, cols)
@@ -287,23 +365,23 @@ def _cost_only(base, cal, phases, poses, direct_only, cfg, x, noise_var) -> floa
 def _solve(base, cal, signals, phases, poses, groups, fit_positions, direct_only, iterations, cfg, x, noise_var):
     lam = cfg.lm_lambda
     cost, r, a, _ = _cost_and_system(base, cal, signals, phases, poses, groups, direct_only, cfg, x, noise_var)
-    n_win = poses.shape[0]
+    n_win, d = poses.shape[0], base.room.dim  # a window's position: x, y (and z in 3-D)
     it = 0
     converged, stale = False, False  # stale: r, a are those of an earlier point
     while it < iterations:
         it += 1
         if stale:
             cost, r, a, _ = _cost_and_system(base, cal, signals, phases, poses, groups, direct_only, cfg, x, noise_var)
-        # (B, M, U, P) → a real (D, n_pos + K) system; each window's x, y touch only its own rows
-        blocks = a.shape[-1] - 2
+        # (B, M, U, P) → a real (rows, n_pos + K) system; each window's position touches only its own rows
+        blocks = a.shape[-1] - d
         rows = torch.cat([a.real.reshape(n_win, -1, a.shape[-1]), a.imag.reshape(n_win, -1, a.shape[-1])], 1)
         d_per = rows.shape[1]
-        n_pos = 2 * n_win if fit_positions else 0
+        n_pos = d * n_win if fit_positions else 0
         big = torch.zeros(n_win * d_per, n_pos + blocks, dtype=torch.float64)
         for j in range(n_win):
             if fit_positions:
-                big[j * d_per : (j + 1) * d_per, 2 * j : 2 * j + 2] = rows[j, :, :2]
-            big[j * d_per : (j + 1) * d_per, n_pos:] = rows[j, :, 2:]
+                big[j * d_per : (j + 1) * d_per, d * j : d * j + d] = rows[j, :, :d]
+            big[j * d_per : (j + 1) * d_per, n_pos:] = rows[j, :, d:]
         # residual in the same (window, re/im, m, u) order as `big`'s rows
         rr = torch.cat([r[: r.numel() // 2].reshape(n_win, -1), r[r.numel() // 2 :].reshape(n_win, -1)], 1).reshape(-1)
         jtj, jtr = big.T @ big, big.T @ rr
@@ -312,7 +390,7 @@ def _solve(base, cal, signals, phases, poses, groups, fit_positions, direct_only
             trial = cal.moved(step[n_pos:], groups)
             trial_poses = poses.clone()
             if fit_positions:
-                trial_poses[:, :2] += torch.as_tensor(step[:n_pos].reshape(n_win, 2))
+                trial_poses[:, :d] += torch.as_tensor(step[:n_pos].reshape(n_win, d))
             try:
                 t_cost = _cost_only(base, trial, phases, trial_poses, direct_only, cfg, x, noise_var)
             except ValueError:  # the step put a body outside the room: as good as a worse cost
@@ -329,7 +407,7 @@ def _solve(base, cal, signals, phases, poses, groups, fit_positions, direct_only
         if decrease < cfg.rel_tol:
             converged = True
             break
-    dof = r.numel() - a.shape[-1] - (2 * n_win if fit_positions else 0)
+    dof = r.numel() - a.shape[-1] + d - (d * n_win if fit_positions else 0)
     return cal, poses, {"iterations": it, "converged": converged, "chi2_per_dof": cost / max(dof, 1)}
 
 
@@ -344,13 +422,18 @@ def calibrate(
 ) -> tuple[Calibration, torch.Tensor]:
     """Fit the nuisances from calibration windows (B, M, T), phases (B, R, N), azimuths (B,);
     `localizer(scene) → estimator` builds the position fit of stage 2 (an estimator with
-    `estimate(signals, phases, azimuths)`). Returns the calibration and the windows' positions."""
+    `estimate(signals, phases, azimuths)`). Returns the calibration and the windows' positions
+    (B, 2), or (B, 3) in a 3-D room."""
     signals, phases = signals.double(), phases.double()
     az = torch.as_tensor(azimuths_rad, dtype=torch.float64)
     cal = Calibration.nominal(base, scene_name)
     x, noise_var = _measure(base, signals, phases, cfg)
-    poses = torch.stack([torch.zeros_like(az), torch.zeros_like(az), az], -1)
-    cal, _, body = _solve(base, cal, signals, phases, poses, BODY, False, True, cfg.body_iterations, cfg, x, noise_var)
+    d = base.room.dim
+    # stage 1's poses: the direct path does not depend on them (a level body), only their yaw
+    poses = torch.cat([torch.zeros(len(az), d, dtype=torch.float64), az[:, None]], -1)
+    cal, _, body = _solve(
+        base, cal, signals, phases, poses, cfg.body_groups, False, True, cfg.body_iterations, cfg, x, noise_var
+    )
     sig, ph = cal.correct(signals, phases, base.period_samples)
     est = localizer(cal.scene_for(base)).estimate(sig.float(), ph.float(), az.float())
     poses = torch.cat([torch.as_tensor(est.position_m, dtype=torch.float64), az[:, None]], -1)
@@ -362,7 +445,7 @@ def calibrate(
     why = est.why or ("",) * len(poses)
     placed = [bool(ok) or w.startswith(RESIDUAL_REFUSAL) for ok, w in zip(np.asarray(est.ok), why, strict=True)]
     used = torch.as_tensor(placed) & torch.isfinite(poses).all(-1)
-    used &= base.room.contains(poses[:, :2].nan_to_num(), margin_m=body_m)
+    used &= base.room.contains(poses[:, :d].nan_to_num(), margin_m=body_m, vertical_margin_m=0.0)
     if int(used.sum()) < 2:
         raise ValueError(
             f"calibration: the localizer accepted {int(used.sum())} of {len(used)} windows after the "
@@ -374,7 +457,7 @@ def calibrate(
         signals[used],
         phases[used],
         poses[used],
-        GROUPS,
+        cfg.joint_groups,
         True,
         False,
         cfg.joint_iterations,
@@ -383,8 +466,14 @@ def calibrate(
         noise_var[used],
     )
     poses[used] = fitted
-    cal.fit = {"body": body, "joint": joint, "windows": int(signals.shape[0]), "joint_windows": int(used.sum())}
-    return cal, poses[:, :2]
+    cal.fit = {
+        "body": body,
+        "joint": joint,
+        "windows": int(signals.shape[0]),
+        "joint_windows": int(used.sum()),
+        "speed_of_sound_m_s": base.speed_of_sound_m_s * cal.speed_of_sound_factor,
+    }
+    return cal, poses[:, :d]
 
 
 class CalibratedEstimator:

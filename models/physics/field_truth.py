@@ -23,13 +23,18 @@ TOLERANCES = (
     "γ per wall",
     "room ±2 %",
 )
+AIR = "c at 30 °C"  # not a build tolerance: the day's air (`drawn_tolerances` draws it when asked)
+SOUND_SPEED_30C_SCALE = math.sqrt((273.15 + 30.0) / (273.15 + 20.0)) - 1.0  # c ∝ √T; the model's 343 m/s ≈ 20 °C
 
 
 def drawn_tolerances(
     base: Scene, rng: np.random.Generator, kinds: tuple[str, ...] = TOLERANCES, gamma_range=(0.3, 0.7)
 ) -> Calibration:
-    """A field airframe and room drawn within the tolerances `kinds` (each of `TOLERANCES`; the
-    others nominal), as the truth a calibration must find; gauges (mic 0, rotor 0) stay nominal."""
+    """A field airframe and room drawn within the tolerances `kinds` (each of `TOLERANCES`, or
+    `AIR`; the others nominal), as the truth a calibration must find; gauges (mic 0, rotor 0)
+    stay nominal. In a 3-D room "γ per wall" draws every surface (walls, floor, ceiling) an
+    amplitude reflection in `gamma_range` at each of the bands 125 and 250 Hz (so it differs
+    between harmonics), and the microphones' offsets are (x, y, z)."""
     c = Calibration.nominal(base)
     m, r = len(c.mic_gain_db), len(c.rotor_phase_rad)
     if "mic gain ±1 dB" in kinds:
@@ -43,10 +48,13 @@ def drawn_tolerances(
         c.source_phase_rad = np.radians(rng.uniform(-30, 30, c.source_gain_db.shape))
     if "γ per wall" in kinds:
         c.wall_gamma = rng.uniform(*gamma_range, len(c.wall_gamma))
+        c.surface_absorption = 1.0 - rng.uniform(*gamma_range, c.surface_absorption.shape) ** 2
     if "mic position ±3 mm" in kinds:
         c.mic_offset_m = rng.uniform(-3e-3, 3e-3, c.mic_offset_m.shape)
     if "room ±2 %" in kinds:
         c.room_scale = rng.uniform(-0.02, 0.02, c.room_scale.shape)
+    if AIR in kinds:
+        c.sound_speed_scale = np.array([SOUND_SPEED_30C_SCALE])
     return c
 
 
@@ -58,7 +66,8 @@ def recorded_windows(
     snr_db: float,
     generator: torch.Generator,
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """What the drone records at poses (B, 3) in the truth's world with commanded phases (R, N):
+    """What the drone records at poses (B, 3) — (B, 4) = (x, y, z, yaw) in a 3-D room — in the
+    truth's world with commanded phases (R, N):
     (signals (B, M, T) through the microphones' complex gains with sensor noise, the phases (B, R, N)
     its encoders report — the realized ones less the truth's shaft phase constants)."""
     from rotorloc.models.harness import simulate_windows
@@ -66,7 +75,7 @@ def recorded_windows(
 
     n = base.period_samples
     st = truth.scene_for(base).tensors(torch.float64)
-    clean, real = simulate_windows(st, poses[:, :2], poses[:, 2], phases, math.inf, math.inf, generator)
+    clean, real = simulate_windows(st, poses[:, :-1], poses[:, -1], phases, math.inf, math.inf, generator)
     x = torch.fft.rfft(clean[..., :n], dim=-1) * torch.as_tensor(truth.mic_gains())[:, None]
     sig = torch.fft.irfft(x, n=n, dim=-1)
     sig = add_sensor_noise(torch.cat([sig, sig[..., : clean.shape[-1] - n]], -1), snr_db, generator)
