@@ -13,10 +13,11 @@ from rotorloc.models.estimators import build_estimator
 from rotorloc.models.harness import simulate_windows
 from rotorloc.models.physics.calibration import (
     Calibration,
+    CalibrationConfig,
     CalibrationError,
     calibrate,
 )
-from rotorloc.models.physics.field_truth import drawn_tolerances, recorded_windows
+from rotorloc.models.physics.field_truth import AIR, SOUND_SPEED_30C_SCALE, drawn_tolerances, recorded_windows
 from rotorloc.models.physics.nuisance_bound import GROUPS, calibration_information, nuisance_jacobian
 from rotorloc.sim.config import load_scene
 from rotorloc.sim.presets import preset
@@ -147,3 +148,30 @@ def test_a_calibration_flight_recovers_the_airframe_and_the_room():
     print(f"test windows: nominal {nominal_cm:.1f} cm, calibrated {calibrated_cm:.2f} cm, matched {matched_cm:.2f} cm")
     assert calibrated_ok == 1.0 and calibrated_cm <= 2.5 * matched_cm, (calibrated_cm, matched_cm)
     assert calibrated_cm < 0.1 * nominal_cm
+
+
+def test_a_flight_at_30_celsius_calibrated_from_the_20_celsius_model_recovers_the_speed_of_sound():
+    """c ∝ √T: at 30 °C sound is 1.7 % faster (348.8 m/s) than the model's 343 m/s (≈ 20 °C).
+    A 2-spot × 2-azimuth flight, the walls' γ and c free: the fit converges, explains the
+    windows (χ²/dof ≈ 1) and finds c within 4 σ of its Cramér–Rao bound for this flight."""
+    truth = drawn_tolerances(BASE, np.random.default_rng(0), (AIR,))
+    assert truth.sound_speed_scale[0] == pytest.approx(SOUND_SPEED_30C_SCALE) and SOUND_SPEED_30C_SCALE > 0.016
+    sig, ph, az, pos = _windows(truth, [(1.6, 1.6), (3.4, 3.0)], 2, 30.0, seed=0)
+    groups = ("wall_gamma", "sound_speed")
+    cfg = CalibrationConfig(body_groups=("sound_speed",), joint_groups=groups)
+    cal, fitted = calibrate(BASE, sig, ph, az, lambda sc: build_estimator("ml", sc), cfg=cfg)
+    assert cal.fit["joint"]["converged"] and cal.fit["joint"]["chi2_per_dof"] < 1.2, cal.fit
+    poses = torch.cat([pos, az[:, None]], -1)
+    jac = nuisance_jacobian(truth.scene_for(BASE), poses, ph + torch.as_tensor(truth.rotor_phase_rad)[:, None], groups)
+    keep = jac.columns(groups)
+    sigma = float(np.sqrt(np.linalg.inv(calibration_information(jac.fisher(30.0), keep).numpy())[-1, -1]))
+    assert jac.names[keep[-1]] == "sound_speed[0]" and sigma < 0.003  # the flight resolves 30 °C at > 5 σ
+    err = float(cal.sound_speed_scale[0] - truth.sound_speed_scale[0])
+    print(
+        f"c: fitted {cal.fit['speed_of_sound_m_s']:.2f} m/s, truth {343 * (1 + SOUND_SPEED_30C_SCALE):.2f}, "
+        f"σ {343 * sigma:.2f} m/s, z {err / sigma:+.2f}"
+    )
+    assert abs(err) < 4 * sigma, (err, sigma)
+    assert cal.fit["speed_of_sound_m_s"] == pytest.approx(BASE.speed_of_sound_m_s * (1 + cal.sound_speed_scale[0]))
+    np.testing.assert_allclose(cal.wall_gamma, truth.wall_gamma, atol=0.05)
+    assert float((fitted - pos).norm(dim=-1).max()) < 0.05
