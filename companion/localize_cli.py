@@ -158,6 +158,10 @@ def run_calibrate(args: argparse.Namespace) -> int:
     )
     print(f"  microphone gains (dB): {np.round(cal.mic_gain_db, 2).tolist()}")
     print(f"  shaft phases (deg): {np.round(np.degrees(cal.rotor_phase_rad), 2).tolist()}")
-    print(f"  wall reflection: {np.round(cal.wall_gamma, 3).tolist()}")
+    if cal.surface_absorption.size:  # 3-D: walls, floor, ceiling at 125 and 250 Hz
+        print(f"  surface absorption (125, 250 Hz): {np.round(cal.surface_absorption, 3).tolist()}")
+    else:
+        print(f"  wall reflection: {np.round(cal.wall_gamma, 3).tolist()}")
+    print(f"  speed of sound: {cal.fit['speed_of_sound_m_s']:.1f} m/s")
     print(f"  written: {path} (rotorloc localize --calibration {path})")
     return 0 if joint["converged"] else 1

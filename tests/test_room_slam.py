@@ -57,3 +57,20 @@ def test_a_room_the_model_cannot_explain_says_so_and_widens_its_error_bars():
     pos, az, sig, real = _three_windows(hot)
     fit = RoomSlam(scene, SlamConfig(estimate=("gamma",), max_iterations=5)).fit(sig, real, az)
     assert fit.chi2_per_dof > 1.3, fit.chi2_per_dof  # matched: 0.8–1.3 (above); measured 1.67
+
+
+def test_the_speed_of_sound_free_a_flight_at_30_celsius_is_fitted_and_converges():
+    """The same 30 °C windows with κ = c/c_model − 1 free next to γ: the fit accepts steps,
+    converges, explains the windows (χ²/dof as a matched model's) and finds c within 4 of its
+    standard errors."""
+    scene = Scene()
+    hot = dataclasses.replace(scene, room=room_from_params(RoomParams()), speed_of_sound_m_s=349.0)
+    pos, az, sig, real = _three_windows(hot)
+    cfg = SlamConfig(estimate=("gamma", "sound_speed_scale"), max_iterations=8)
+    fit = RoomSlam(scene, cfg).fit(sig, real, az)
+    kappa, std = fit.room.sound_speed_scale, fit.room_std["sound_speed_scale"]
+    print(f"c {343 * (1 + kappa):.2f} m/s ± {343 * std:.2f}, γ {fit.room.gamma:.4f}, χ²/dof {fit.chi2_per_dof:.2f}")
+    assert fit.converged and fit.accepted_steps >= 1 and 0.8 < fit.chi2_per_dof < 1.3, fit
+    assert std < 0.003 and abs(kappa - (349.0 / 343.0 - 1)) < 4 * std, (kappa, std)
+    assert abs(fit.room.gamma - 0.5) < 0.02
+    assert float((fit.positions_m - pos).norm(dim=-1).max()) < 0.02

@@ -344,14 +344,17 @@ def calibration_information(fisher: torch.Tensor, keep: list[int], n_pos: int = 
     return (f_nn - f_tn.transpose(1, 2) @ torch.linalg.solve(f_tt, f_tn)).sum(0)
 
 
-def hybrid_position_bound_m(fisher: torch.Tensor, keep: list[int], prior_info: torch.Tensor) -> torch.Tensor:
+def hybrid_position_bound_m(
+    fisher: torch.Tensor, keep: list[int], prior_info: torch.Tensor, n_pos: int = 2
+) -> torch.Tensor:
     """√tr position bound of a window when ν is known only to the calibration's information
     `prior_info` (K, K): F_θθ − F_θν (F_νν + prior)⁻¹ F_νθ."""
     f = fisher[:, keep][:, :, keep]
-    f_tt, f_tn, f_nn = f[:, :2, :2], f[:, :2, 2:], f[:, 2:, 2:]
+    d = n_pos
+    f_tt, f_tn, f_nn = f[:, :d, :d], f[:, :d, d:], f[:, d:, d:]
     eff = f_tt - f_tn @ torch.linalg.solve(f_nn + prior_info, f_tn.transpose(1, 2))
     cov = torch.linalg.inv(eff)
-    return torch.sqrt(cov[:, 0, 0] + cov[:, 1, 1])
+    return torch.sqrt(cov.diagonal(dim1=-2, dim2=-1).sum(-1))
 
 
 def identifiability(info: torch.Tensor, names: list[str], rel_tol: float = 1e-10) -> dict:

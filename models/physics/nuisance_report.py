@@ -6,7 +6,13 @@ The bound (`nuisance_bound`) on three questions, in one Markdown report:
    the bound on each nuisance it determines, the rank of its information (identifiability)
    for flights with fewer spots or azimuths, and
 3. the position bound of a later window that knows the nuisances only to that precision;
-4. in flight, with the drifting nuisances tracked (`drift.steady_state_bound`): what tracking costs.
+4. in flight, with the drifting nuisances tracked (`drift.steady_state_bound`): what tracking costs
+   (2-D scenes: the tracker's model is the plane's).
+
+In a 3-D scene (`--scene room3d-5x5x3`) the windows hover at `HOVER_Z_M`, the position is
+(x, y, z), and the nuisances include every surface's absorption at 125 and 250 Hz (floor and
+ceiling too: which of them a flight determines is the identifiability table's question), the
+microphones' heights and the room's height; the speed of sound is a nuisance in both.
 """
 
 from __future__ import annotations
@@ -18,7 +24,7 @@ import numpy as np
 import torch
 from rotorloc.models.physics.drift import DRIFTING, DriftConfig, steady_state_bound
 from rotorloc.models.physics.nuisance_bound import (
-    GROUPS,
+    ALL_GROUPS,
     calibration_information,
     hybrid_position_bound_m,
     identifiability,
@@ -30,6 +36,7 @@ from rotorloc.sim.config import load_scene
 from rotorloc.sim.dataset import modulation_phases
 
 NP_TO_DB = 20 / math.log(10)
+HOVER_Z_M = 1.5  # 3-D scenes: the calibration flight's height
 
 
 def _unit(name: str, value: float) -> str:
@@ -39,8 +46,10 @@ def _unit(name: str, value: float) -> str:
         return f"{math.degrees(value):.4f}°"
     if name.startswith("mic_position"):
         return f"{1e3 * value:.4f} mm"
-    if name.startswith("room_scale"):
+    if name.startswith(("room_scale", "sound_speed")):
         return f"{100 * value:.4f} %"
+    if name.startswith("surface_absorption"):
+        return f"{value:.5f} (energy absorption)"
     return f"{value:.5f}"
 
 
@@ -58,10 +67,14 @@ def nuisance_report(
     if phases is None:
         phases = torch.zeros(scene.drone.n_rotors, scene.period_samples, dtype=torch.float64)
     az = np.linspace(0, 2 * math.pi, azimuths, endpoint=False)
-    poses = torch.tensor([[x, y, a] for x, y in spots_m for a in az], dtype=torch.float64)
-    jac = nuisance_jacobian(scene, poses, phases.double())
+    z = (HOVER_Z_M,) if scene.room.is_3d else ()
+    poses = torch.tensor([[x, y, *z, a] for x, y in spots_m for a in az], dtype=torch.float64)
+    groups_all = tuple(g for g in ALL_GROUPS if g != ("wall_gamma" if scene.room.is_3d else "surface_absorption"))
+    jac = nuisance_jacobian(scene, poses, phases.double(), groups_all)
     fisher = jac.fisher(snr_db)
-    known = position_bound_m(fisher, [0, 1])
+    d = jac.n_pos
+    position = list(range(d))
+    known = position_bound_m(fisher, position, d)
     lines = [
         f"Command: `{command}` — scene `{scene_name}`, modulation `{modulation}`, sensor SNR {snr_db:g} dB, "
         f"{len(spots_m)} hover spots × {azimuths} azimuths (a yaw turn). Bounds from the Fisher information "
@@ -74,12 +87,12 @@ def nuisance_report(
         "|---|---|---|",
     ]
     base = float(known.median())
-    for groups in [(), *((g,) for g in GROUPS), GROUPS]:
-        b = float(position_bound_m(fisher, jac.columns(groups)).median())
-        label = "nothing (all known)" if not groups else ("all of them" if groups == GROUPS else groups[0])
+    for groups in [(), *((g,) for g in groups_all), groups_all]:
+        b = float(position_bound_m(fisher, jac.columns(groups), d).median())
+        label = "nothing (all known)" if not groups else ("all of them" if groups == groups_all else groups[0])
         lines.append(f"| {label} | {100 * b:.2f} | {b / base:.2f} |")
-    keep = jac.columns(GROUPS)
-    names = [jac.names[i] for i in keep[2:]]
+    keep = jac.columns(groups_all)
+    names = [jac.names[i] for i in keep[d:]]
     lines += [
         "",
         "## What the calibration flight must contain",
@@ -95,14 +108,14 @@ def nuisance_report(
         f"{len(spots_m)} spots, {n_az} azimuths each": list(range(len(poses))),
     }
     for label, idx in flights.items():
-        ident = identifiability(calibration_information(fisher[idx], keep), names)
+        ident = identifiability(calibration_information(fisher[idx], keep, d), names)
         weakest = ", ".join(f"{k} {v:+.2f}" for k, v in ident["weakest_direction"].items())
         lines.append(
             f"| {label} | {len(idx)} | {ident['parameters']} | {ident['rank']} | {ident['condition']:.3g} | {weakest} |"
         )
-    info = calibration_information(fisher, keep)
+    info = calibration_information(fisher, keep, d)
     std = std_of(info, names)
-    after = hybrid_position_bound_m(fisher, keep, info)
+    after = hybrid_position_bound_m(fisher, keep, info, d)
     lines += [
         "",
         f"## After the full flight ({len(poses)} windows): the bound on each nuisance",
@@ -115,6 +128,9 @@ def nuisance_report(
         f"{100 * float(after.median()):.2f} cm against {100 * base:.2f} cm with everything known "
         f"(× {float(after.median()) / base:.3f}).",
     ]
+    if scene.room.is_3d:
+        lines += ["", "The in-flight drift bound (models/physics/drift.py) is the plane's: not computed in 3-D."]
+        return _write(out, lines)
     drift_cfg = DriftConfig()
     drift = steady_state_bound(scene, poses, phases.double(), snr_db, drift_cfg)
     rates = dict(zip(DRIFTING, drift_cfg.rates(), strict=True))
@@ -136,6 +152,10 @@ def nuisance_report(
         + ", ".join(f"{g} {_unit(g, v)}" for g, v in drift["steady_std"].items())
         + ".",
     ]
+    return _write(out, lines)
+
+
+def _write(out: str | Path, lines: list[str]) -> Path:
     path = Path(out)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text("\n".join(lines) + "\n")

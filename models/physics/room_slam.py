@@ -9,15 +9,21 @@ estimated with the positions by maximum likelihood:
 ρ = (area factor s, aspect ratio a, shear angle ψ, wall reflection γ) parametrise the
 room about the nominal square's centre c (`sim.room.Room.scaled / aspect / sheared`):
 
-    v' = c + Sh(ψ) · diag(√a, 1/√a) · √s · (v − c),   Sh(ψ) = [[1, tan ψ], [0, 1]].
+    v' = c + Sh(ψ) · diag(√a, 1/√a) · √s · (v − c),   Sh(ψ) = [[1, tan ψ], [0, 1]],
+
+and the air: κ = c_sound / c_model − 1 (`sound_speed_scale`; at 30 °C +1.7 % over the model's
+343 m/s ≈ 20 °C). It is not free by default (`DEFAULT_ESTIMATE`); free, a flight at another
+temperature is fitted instead of being misplaced.
 
 Levenberg–Marquardt on the stacked residuals; the position columns of the Jacobian touch
 only their own window, the room columns all windows (forward differences, the room rebuilt
 per perturbation). Start: the positions of the nominal-room ML fit, ρ nominal.
 
-The fit says whether it converged (a step below the tolerances, or a relative decrease of
-the cost below `rel_tol`), and its χ²/dof (the cost over the noise and the real degrees of
-freedom): a room the model cannot explain — the speed of sound wrong, a second-order room —
+The fit says whether it converged (a step below the tolerances, a relative decrease of the
+cost below `rel_tol`, or a Gauss–Newton step that would gain less than `chi2_tol` of χ²: at
+the minimum every damped trial is rejected), and its χ²/dof (the cost over the noise and the
+real degrees of freedom): a room the model cannot explain — the speed of sound wrong (with
+`sound_speed_scale` not free), a second-order room —
 leaves χ²/dof > 1, and the standard errors are scaled by √(χ²/dof) so that they do not stay
 as small as a matched model's.
 """
@@ -34,7 +40,9 @@ from rotorloc.models.physics.spectral_model import SpectralModel
 from rotorloc.sim.room import Room
 from rotorloc.sim.scene import Scene
 
-ROOM_PARAMS = ("area_factor", "aspect", "shear_rad", "gamma")
+ROOM_PARAMS = ("area_factor", "aspect", "shear_rad", "gamma", "sound_speed_scale")
+DEFAULT_ESTIMATE = ("area_factor", "aspect", "shear_rad", "gamma")
+SOUND_SPEED_RANGE = 0.1  # |κ| beyond 10 % is not the air (−40 … +50 °C is −8 … +6 %)
 
 
 @dataclass(frozen=True)
@@ -43,6 +51,7 @@ class RoomParams:
     aspect: float = 1.0
     shear_rad: float = 0.0
     gamma: float = 0.5
+    sound_speed_scale: float = 0.0
 
     def vector(self) -> list[float]:
         return [getattr(self, k) for k in ROOM_PARAMS]
@@ -65,15 +74,30 @@ def room_from_params(p: RoomParams, side_m: float = 5.0, max_order: int = 1) -> 
     return Room(tuple(verts), (p.gamma,) * 4, max_order, "slam")
 
 
+def scene_from_params(scene: Scene, p: RoomParams) -> Scene:
+    """`scene` in the room of `p` with the speed of sound c·(1 + κ)."""
+    if not abs(p.sound_speed_scale) < SOUND_SPEED_RANGE:
+        raise ValueError(f"sound_speed_scale = {p.sound_speed_scale}: out of range (|κ| < {SOUND_SPEED_RANGE:g})")
+    c = scene.speed_of_sound_m_s * (1.0 + p.sound_speed_scale)
+    return dataclasses.replace(scene, room=room_from_params(p), speed_of_sound_m_s=c)
+
+
 @dataclass(frozen=True)
 class SlamConfig:
-    estimate: tuple[str, ...] = ROOM_PARAMS  # which room parameters are free
+    estimate: tuple[str, ...] = DEFAULT_ESTIMATE  # which room parameters are free (of `ROOM_PARAMS`)
     fd_rel: dict = field(
-        default_factory=lambda: {"area_factor": 1e-3, "aspect": 1e-3, "shear_rad": 1e-3, "gamma": 1e-3}
+        default_factory=lambda: {
+            "area_factor": 1e-3,
+            "aspect": 1e-3,
+            "shear_rad": 1e-3,
+            "gamma": 1e-3,
+            "sound_speed_scale": 1e-4,
+        }
     )
     fd_step_m: float = 1e-3
     max_iterations: int = 15
     rel_tol: float = 1e-7  # converged: an accepted step that lowers the cost by less than this fraction
+    chi2_tol: float = 1e-2  # … or a Gauss–Newton step that the linear model says gains less χ² than this
     lambda_init: float = 1e-3
     lambda_factor: float = 4.0
     search_margin_m: float = 0.92
@@ -99,7 +123,7 @@ class RoomSlam:
         self.free = [ROOM_PARAMS.index(k) for k in cfg.estimate]
 
     def _model(self, p: RoomParams) -> SpectralModel:
-        return SpectralModel(dataclasses.replace(self.scene, room=room_from_params(p)), self.cfg.ml.spectral)
+        return SpectralModel(scene_from_params(self.scene, p), self.cfg.ml.spectral)
 
     def _synth(self, model: SpectralModel, xy, az, mod, fold) -> torch.Tensor:
         poses = torch.cat([xy, az[:, None]], -1)[:, None]  # (K, 1, 3)
@@ -109,7 +133,7 @@ class RoomSlam:
         self, signals: torch.Tensor, phases: torch.Tensor, azimuth_rad: torch.Tensor, start: RoomParams = RoomParams()
     ) -> SlamResult:
         cfg, k = self.cfg, signals.shape[0]
-        init = MaximumLikelihoodLocalizer(dataclasses.replace(self.scene, room=room_from_params(start)), cfg.ml)
+        init = MaximumLikelihoodLocalizer(scene_from_params(self.scene, start), cfg.ml)
         xy0 = init.fit(signals, phases, azimuth_rad).position_m
         xy = xy0.clone()
         model = self._model(start)
@@ -157,6 +181,12 @@ class RoomSlam:
             a = (jd.conj() * wv).T @ jd
             a = a.real / model.n_grid
             g = ((jd.conj() * wv).T @ res.reshape(-1, 1).to(torch.complex128)).real[:, 0] / model.n_grid
+            # at the minimum every trial is rejected: what the undamped step would still gain, in χ²
+            # (gᵀA⁻¹g over the noise), says whether there is anything left to find
+            gain = float(g @ torch.linalg.lstsq(a, g[:, None]).solution[:, 0]) / float(noise_var.mean())
+            if gain < cfg.chi2_tol:
+                converged = True
+                break
             step = torch.linalg.solve(a + lam * torch.diag(torch.diagonal(a)), g)
             new_xy = xy + step[: 2 * k].reshape(2, k).T.to(xy.dtype)
             new_rho = rho.clone()

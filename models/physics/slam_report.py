@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from pathlib import Path
 
 import torch
 from rotorloc.models.harness import simulate_windows
-from rotorloc.models.physics.room_slam import ROOM_PARAMS, RoomParams, RoomSlam, room_from_params
+from rotorloc.models.physics.room_slam import ROOM_PARAMS, RoomParams, RoomSlam, scene_from_params
 from rotorloc.sim.dataset import modulation_phases
 from rotorloc.sim.scene import Scene
 
@@ -16,7 +15,7 @@ from rotorloc.sim.scene import Scene
 def slam_report(truth: RoomParams, windows: int, snr_db: float, modulation: str, seed: int, out: str | Path) -> Path:
     """Simulate `windows` windows in the `truth` room; fit with the nominal room and jointly."""
     scene = Scene()
-    true_scene = dataclasses.replace(scene, room=room_from_params(truth))
+    true_scene = scene_from_params(scene, truth)
     gen = torch.Generator().manual_seed(seed)
     v = torch.tensor(true_scene.room.vertices_m, dtype=torch.float32)
     lo, hi = v.min(0).values + 1.0, v.max(0).values - 1.0
