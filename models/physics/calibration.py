@@ -9,11 +9,12 @@ information; all of them are identifiable from a flight with the gauges fixed). 
 1. the direct path alone — it rides on the body, so it does not depend on where the drone
    is, and it is ≈ 33 dB above the reflections: Levenberg–Marquardt on the nuisances of the
    body (microphone gains, phases and positions, shaft phases, the source model's complex
-   scale per ring and harmonic, the speed of sound) with the reflections left in the residual;
+   scale per ring and harmonic; the speed of sound where asked) with the reflections left in the residual;
 2. each window's position by the maximum-likelihood localizer on the scene calibrated so far;
 3. everything jointly — every window's position and every nuisance, the walls' γ (in a
    3-D room: each surface's absorption at 125 and 250 Hz, floor and ceiling included), the
-   room's dimensions (and height) and the speed of sound included —
+   room's dimensions (and height) included, and the speed of sound where asked
+   (`CalibrationConfig`) —
    by Levenberg–Marquardt on the whitened spectrum residual of all windows.
 
 In a 3-D room a window's position is (x, y, z) and a microphone's offset (x, y, z).
@@ -37,7 +38,7 @@ import torch
 from rotorloc.models.physics.crb import CRBConfig
 from rotorloc.models.physics.lm_solver import FitStatus
 from rotorloc.models.physics.nuisance_bound import (
-    ALL_GROUPS,
+    GROUPS,
     NuisanceJacobian,
     absorbed_room,
     nuisance_jacobian,
@@ -55,7 +56,7 @@ NP_PER_DB = math.log(10) / 20
 # (an older file reads with the fields it lacks nominal)
 VERSION = 3
 READABLE = (1, 2, 3)
-BODY = ("mic_gain", "mic_phase", "rotor_phase", "source", "mic_position", "sound_speed")
+BODY = ("mic_gain", "mic_phase", "rotor_phase", "source", "mic_position")
 GAMMA_RANGE = (0.01, 0.999)  # a fitted wall's amplitude reflection
 ABSORPTION_RANGE = (0.0, 0.99)  # a fitted surface's energy absorption per band
 ROOM_SCALE_LIMIT = 0.2  # a fitted stretch of the room beyond ±20 % is not a survey error
@@ -316,8 +317,13 @@ def _upgraded(data: dict, scene: Scene | None) -> dict:
 class CalibrationConfig:
     body_iterations: int = 15  # stage 1 (direct path)
     joint_iterations: int = 15  # stage 3
-    body_groups: tuple[str, ...] = BODY  # what stage 1 fits (`nuisance_bound.ALL_GROUPS`)
-    joint_groups: tuple[str, ...] = ALL_GROUPS  # what stage 3 fits
+    # what stages 1 and 3 fit (of `nuisance_bound.ALL_GROUPS`). The speed of sound is not free by
+    # default: with the room's dimensions free it is nearly their common scale (a 2-spot ×
+    # 3-azimuth flight: room σ 0.38 % → 0.70 %, c σ 0.68 %, a later window's bound 2.3 → 3.2 cm;
+    # benchmarks/RESULTS.md); free it (add "sound_speed" to both) where the air's temperature is
+    # unknown and the room surveyed, or the flight long.
+    body_groups: tuple[str, ...] = BODY
+    joint_groups: tuple[str, ...] = GROUPS
     rel_tol: float = 1e-7  # stop when the cost decreases by less than this fraction
     chi2_tol: float = 1e-2  # … or by less than this much χ² (the cost is χ²: its spread is √(2D))
     lm_lambda: float = 1e-3  # initial Levenberg–Marquardt damping (relative to diag JᵀJ)
