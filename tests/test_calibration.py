@@ -153,7 +153,7 @@ def test_a_calibration_flight_recovers_the_airframe_and_the_room():
 def test_a_flight_at_30_celsius_calibrated_from_the_20_celsius_model_recovers_the_speed_of_sound():
     """c ∝ √T: at 30 °C sound is 1.7 % faster (348.8 m/s) than the model's 343 m/s (≈ 20 °C).
     A 2-spot × 2-azimuth flight, the walls' γ and c free: the fit converges, explains the
-    windows (χ²/dof ≈ 1) and finds c within 4 σ of its Cramér–Rao bound for this flight."""
+    windows (χ²/dof ≈ 1) and finds c within 3 σ of its Cramér–Rao bound for this flight."""
     truth = drawn_tolerances(BASE, np.random.default_rng(0), (AIR,))
     assert truth.sound_speed_scale[0] == pytest.approx(SOUND_SPEED_30C_SCALE) and SOUND_SPEED_30C_SCALE > 0.016
     sig, ph, az, pos = _windows(truth, [(1.6, 1.6), (3.4, 3.0)], 2, 30.0, seed=0)
@@ -171,7 +171,8 @@ def test_a_flight_at_30_celsius_calibrated_from_the_20_celsius_model_recovers_th
         f"c: fitted {cal.fit['speed_of_sound_m_s']:.2f} m/s, truth {343 * (1 + SOUND_SPEED_30C_SCALE):.2f}, "
         f"σ {343 * sigma:.2f} m/s, z {err / sigma:+.2f}"
     )
-    assert abs(err) < 4 * sigma, (err, sigma)
+    # within 3 σ of the truth (measured +0.61 σ), and far nearer it than the model's 20 °C
+    assert abs(err) < 3 * sigma and abs(err) < 0.25 * SOUND_SPEED_30C_SCALE, (err, sigma)
     assert cal.fit["speed_of_sound_m_s"] == pytest.approx(BASE.speed_of_sound_m_s * (1 + cal.sound_speed_scale[0]))
     np.testing.assert_allclose(cal.wall_gamma, truth.wall_gamma, atol=0.05)
     assert float((fitted - pos).norm(dim=-1).max()) < 0.05
