@@ -15,7 +15,8 @@ dimension, 2 or 3, when honest). RMS is over every window (published or not), in
 
 `--room` names the setup (`sim/data/setups`): the paper's 2-D `reference` (default) or the
 3-D `room3d-5x5x3` (floor, ceiling, order-2 images; the drone at `HOVER_Z_M`, every surface's
-absorption at 125 and 250 Hz drawn and fitted, microphone offsets in x, y, z). `--kinds` may
+absorption at 125 and 250 Hz drawn and fitted, microphone offsets in x, y, z; measured so far:
+the calibration does not yet find a 3-D room, benchmarks/RESULTS.md says why). `--kinds` may
 also name "c at 30 °C" (`field_truth.AIR`): the day's air, which the calibration fits too.
 
     python benchmarks/bench_reality.py [--room reference] [--spots 3] [--azimuths 4] [--snr 30] [--seed 0]

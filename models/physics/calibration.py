@@ -17,7 +17,10 @@ information; all of them are identifiable from a flight with the gauges fixed). 
    (`CalibrationConfig`) —
    by Levenberg–Marquardt on the whitened spectrum residual of all windows.
 
-In a 3-D room a window's position is (x, y, z) and a microphone's offset (x, y, z).
+In a 3-D room a window's position is (x, y, z) and a microphone's offset (x, y, z). Measured
+(benchmarks/RESULTS.md, calib3d): there stage 1 is biased by the floor's image (it reflects
+almost fully, ≈ 2.6 m of path, not ≪ the direct path as the walls are in the plane), and the
+fit does not yet find the room; a 3-D stage 1 needs the floor and ceiling paths.
 
 `Calibration.apply` then gives what a localizer needs: the calibrated scene (sources and
 walls) and a correction of each window's signals (÷ the microphones' complex gains, in the
