@@ -351,8 +351,9 @@ def _measure(scene: Scene, signals: torch.Tensor, phases: torch.Tensor, cfg: Cal
 
 def _cost_and_system(base, cal, signals, phases, poses, groups, direct_only, cfg, x, noise_var):
     ph = phases + torch.as_tensor(cal.rotor_phase_rad, dtype=phases.dtype)[:, None]  # gains: on the model side
-    # forward differences: what a step needs, at half the model evaluations of the bound's central ones
-    jac = nuisance_jacobian(cal.scene_for(base), poses, ph, groups, cfg.crb, direct_only, central=False)
+    # central differences: with forward ones (half the evaluations) the 6-window fit of
+    # tests/test_offline_localize.py no longer converged within its 15 iterations
+    jac = nuisance_jacobian(cal.scene_for(base), poses, ph, groups, cfg.crb, direct_only)
     cols = jac.columns(groups)
     gains = torch.as_tensor(cal.mic_gains(), dtype=torch.complex128)
     r, a = _whitened(jac, x, gains, noise_var, cols)
