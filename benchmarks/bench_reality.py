@@ -9,7 +9,11 @@ flight (`--spots` hover spots × `--azimuths` of a yaw turn) is fitted
 (`models.physics.calibration`), then fresh windows at other spots are localized three ways:
 with the nominal model, with the calibration, and with the matched model (the truth's own
 scene and corrections: the best any estimator can do).
-NEES is the mean of eᵀΣ⁻¹e over published windows with the estimator's covariance (2 when honest).
+NEES is the mean of eᵀΣ⁻¹e over published windows with the published covariance (2 when honest;
+the issue's bar: 0.7–1.5× that), "> 99.9 %" the fraction of them outside their 99.9 % ellipse
+(eᵀΣ⁻¹e > 13.8; 0.1 % when honest, the bar ≤ 1 %). The calibrated covariance is the fit's plus
+the calibration's own uncertainty (`models.physics.calibration_covariance`); "fit alone" is the
+NEES without it.
 
 Not drawn here (the calibration does not model them yet): second-order and 3-D paths.
 
@@ -25,10 +29,7 @@ import time
 import numpy as np
 import torch
 from rotorloc.models.estimators import build_estimator
-from rotorloc.models.physics.calibration import (
-    Calibration,
-    calibrate,
-)
+from rotorloc.models.physics.calibration import CalibratedEstimator, Calibration, calibrate
 from rotorloc.models.physics.field_truth import TOLERANCES, drawn_tolerances, recorded_windows
 from rotorloc.sim.config import load_scene
 from rotorloc.sim.constants import MODEL_RATE_HZ
@@ -43,7 +44,20 @@ TEST_SPOTS = [(2.5, 2.5), (1.8, 3.2), (3.1, 2.0), (2.0, 1.9), (3.5, 3.5)]
 
 ROOM_SOURCES = ("tone at −20 dB", "broadband fan noise")  # `sim.interference`: added to the recordings
 KINDS = ["nothing", *TOLERANCES, *ROOM_SOURCES, "all of them"]
+ELLIPSE_999 = -2 * math.log(1e-3)  # χ²₂'s 99.9 % point: P(χ²₂ > q) = e^{−q/2}
 FAN = FanNoise(-30.0, corner_hz=300.0)  # as much power as the sensor noise, most of it below 300 Hz
+
+
+def parse_kinds(text: str) -> list[str]:
+    """The comma-separated kinds of `--kinds` (a kind may hold a comma: "source ±3 dB, ±30°")."""
+    out, rest = [], text.strip()
+    while rest:
+        kind = next((k for k in sorted(KINDS, key=len, reverse=True) if rest.startswith(k)), None)
+        if kind is None:
+            raise SystemExit(f"bench_reality: unknown kind {rest.split(',')[0]!r} (known: {'; '.join(KINDS)})")
+        out.append(kind)
+        rest = rest[len(kind) :].lstrip().removeprefix(",").lstrip()
+    return out
 
 
 def draw(kind: str, rng: np.random.Generator) -> Calibration:
@@ -81,17 +95,21 @@ def windows(truth: Calibration, spots, n_az: int, snr_db: float, gen: torch.Gene
     return sig, reported, az, pos
 
 
-def score(cal: Calibration, scene, data) -> dict:
+def score(cal: Calibration, data) -> dict:
+    """Published share, RMS, and over the published windows NEES, its share outside the 99.9 %
+    ellipse, and NEES of the fit's covariance alone (without the calibration's variance)."""
     sig, ph, az, pos = data
-    s, p = cal.correct(sig, ph, N)
-    est = build_estimator("ml", scene).estimate(s.float(), p.float(), az.float())
+    est = CalibratedEstimator(lambda sc: build_estimator("ml", sc), BASE, cal)
+    est = est.estimate(sig.float(), ph.float(), az.float())
     ok = np.asarray(est.ok, dtype=bool)
     e = (torch.as_tensor(est.position_m, dtype=torch.float64) - pos).numpy()
     out = {"published": float(ok.mean()), "rms_cm": 100 * float(np.sqrt(np.mean(np.sum(e**2, 1))))}
     cov = np.asarray(est.covariance_m2, dtype=float) if est.covariance_m2 is not None else None
     if ok.any() and cov is not None:
-        nees = [float(ei @ np.linalg.solve(ci, ei)) for ei, ci, k in zip(e, cov, ok, strict=True) if k]
-        out["nees"] = float(np.mean(nees))
+        fit_alone = cov - cal.position_variance_m2 * np.eye(2)
+        q = np.array([ei @ np.linalg.solve(ci, ei) for ei, ci, k in zip(e, cov, ok, strict=True) if k])
+        q0 = [ei @ np.linalg.solve(ci, ei) for ei, ci, k in zip(e, fit_alone, ok, strict=True) if k]
+        out |= {"nees": float(q.mean()), "outside": float(np.mean(q > ELLIPSE_999)), "nees_fit": float(np.mean(q0))}
     return out
 
 
@@ -111,24 +129,24 @@ def main() -> None:
         f"{len(TEST_SPOTS)} × 4 test windows, {args.snr:g} dB, seed {args.seed}"
     )
     print(
-        "| truth differs by | nominal: published, RMS | calibrated: published, RMS, NEES | matched: RMS, NEES "
-        "| calibration: χ²/dof, s |"
+        "| truth differs by | nominal: published, RMS | calibrated: published, RMS | calibrated: NEES (fit alone), "
+        "> 99.9 %, σ_cal | matched: RMS, NEES, > 99.9 % | calibration: χ²/dof, s |"
     )
-    print("|---|---|---|---|---|")
-    for kind in args.kinds.split(","):
+    print("|---|---|---|---|---|---|")
+    for kind in parse_kinds(args.kinds):
         truth, sources = draw(kind, rng), room_sources(kind, rng)
         flight = with_room_sources(windows(truth, CAL_SPOTS[: args.spots], args.azimuths, args.snr, gen), sources, 1)
         test = with_room_sources(windows(truth, TEST_SPOTS, 4, args.snr, gen), sources, 1000)
         t0 = time.perf_counter()
         cal, _ = calibrate(BASE, *flight[:3], lambda sc: build_estimator("ml", sc))
         t_cal = time.perf_counter() - t0
-        nom = score(Calibration.nominal(BASE), BASE, test)
-        got = score(cal, cal.scene_for(BASE), test)
-        best = score(truth, truth.scene_for(BASE), test)
+        nom, got, best = score(Calibration.nominal(BASE), test), score(cal, test), score(truth, test)
         print(
             f"| {kind} | {100 * nom['published']:.0f} %, {nom['rms_cm']:.1f} cm | {100 * got['published']:.0f} %, "
-            f"{got['rms_cm']:.2f} cm, {got.get('nees', math.nan):.2f} | {best['rms_cm']:.2f} cm, "
-            f"{best.get('nees', math.nan):.2f} | {cal.fit['joint']['chi2_per_dof']:.2f}, {t_cal:.0f} |",
+            f"{got['rms_cm']:.2f} cm | {got.get('nees', math.nan):.2f} ({got.get('nees_fit', math.nan):.2f}), "
+            f"{100 * got.get('outside', math.nan):.0f} %, {100 * math.sqrt(cal.position_variance_m2):.2f} cm "
+            f"| {best['rms_cm']:.2f} cm, {best.get('nees', math.nan):.2f}, {100 * best.get('outside', math.nan):.0f} % "
+            f"| {cal.fit['joint']['chi2_per_dof']:.2f}, {t_cal:.0f} |",
             flush=True,
         )
 

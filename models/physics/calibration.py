@@ -18,7 +18,9 @@ information; all of them are identifiable from a flight with the gauges fixed). 
 `Calibration.apply` then gives what a localizer needs: the calibrated scene (sources and
 walls) and a correction of each window's signals (÷ the microphones' complex gains, in the
 frequency domain of the period) and phases (+ the shaft phase constants). Its JSON file is
-what `rotorloc calibrate` writes and `rotorloc localize --calibration` reads.
+what `rotorloc calibrate` writes and `rotorloc localize --calibration` reads. The fit's own
+uncertainty enters every later window's covariance (`calibration_covariance`: the nuisances'
+covariance through the position's sensitivity to them, `Calibration.position_variance_m2`).
 """
 
 from __future__ import annotations
@@ -31,6 +33,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from rotorloc.models.physics.calibration_covariance import nuisance_covariance, position_variance_m2
 from rotorloc.models.physics.crb import CRBConfig
 from rotorloc.models.physics.lm_solver import FitStatus
 from rotorloc.models.physics.nuisance_bound import (
@@ -45,8 +48,9 @@ from rotorloc.sim.scene import Scene
 from rotorloc.sim.sources import SOURCES_PER_RING
 
 NP_PER_DB = math.log(10) / 20
-VERSION = 2  # 2: mic_offset_m, room_scale (a version-1 file reads with them nominal)
-READABLE = (1, 2)
+VERSION = 3  # 2: mic_offset_m, room_scale (a version-1 file reads with them nominal);
+# 3: position_variance_m2 (a version-1 or -2 file reads with 0: the fit's covariance alone, as then)
+READABLE = (1, 2, 3)
 BODY = ("mic_gain", "mic_phase", "rotor_phase", "source", "mic_position")
 GAMMA_RANGE = (0.01, 0.999)  # a fitted wall's amplitude reflection
 ROOM_SCALE_LIMIT = 0.2  # a fitted stretch of the room beyond ±20 % is not a survey error
@@ -70,7 +74,9 @@ class Calibration:
     mic_offset_m: np.ndarray  # (M, 2) microphone m's body-frame (x, y) position less the airframe's
     room_scale: np.ndarray  # (D,) the room's dimensions' fractional error along x, y (and z in 3-D)
     scene: str = "reference"
-    fit: dict = field(default_factory=dict)  # converged, iterations, windows, chi2_per_dof, std
+    fit: dict = field(default_factory=dict)  # body, joint: converged, iterations, chi2_per_dof; nuisance_std
+    # the calibration's own uncertainty in a later window's position, per coordinate (m²; `calibration_covariance`)
+    position_variance_m2: float = 0.0
 
     @classmethod
     def nominal(cls, scene: Scene, scene_name: str = "reference") -> Calibration:
@@ -177,8 +183,9 @@ class Calibration:
         path = Path(path)
         data = {"format": "rotorloc-calibration", "version": VERSION, "scene": self.scene}
         for f in dataclasses.fields(self):
-            if f.name not in ("scene", "fit"):
+            if f.name not in ("scene", "fit", "position_variance_m2"):
                 data[f.name] = np.asarray(getattr(self, f.name)).tolist()
+        data["position_variance_m2"] = float(self.position_variance_m2)
         data["fit"] = self.fit
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps(data, indent=1, allow_nan=False) + "\n")
@@ -204,9 +211,12 @@ class Calibration:
             n_mic = len(data.get("mic_gain_db", ()))
             dim = scene.room.dim if scene is not None else 2
             data = {**data, "mic_offset_m": np.zeros((n_mic, 2)).tolist(), "room_scale": [0.0] * dim}
+        var = 0.0 if version < 3 else data.get("position_variance_m2")
+        if isinstance(var, bool) or not isinstance(var, (int, float)) or not (math.isfinite(var) and var >= 0):
+            raise CalibrationError(f"calibration {path}: position_variance_m2 must be a finite number ≥ 0, got {var!r}")
         arrays = {}
         for f in dataclasses.fields(cls):
-            if f.name in ("scene", "fit"):
+            if f.name in ("scene", "fit", "position_variance_m2"):
                 continue
             try:
                 a = np.asarray(data[f.name], dtype=float)
@@ -218,6 +228,7 @@ class Calibration:
                 raise CalibrationError(f"calibration {path}: {f.name} has non-finite values")
             arrays[f.name] = a
         cal = cls(**arrays, scene=str(data.get("scene", "reference")), fit=dict(data.get("fit", {})))
+        cal.position_variance_m2 = float(var)
         if scene is not None:
             want = cls.nominal(scene)
             for name, a in arrays.items():
@@ -330,7 +341,8 @@ def _solve(base, cal, signals, phases, poses, groups, fit_positions, direct_only
             converged = True
             break
     dof = r.numel() - a.shape[-1] - (2 * n_win if fit_positions else 0)
-    return cal, poses, {"iterations": it, "converged": converged, "chi2_per_dof": cost / max(dof, 1)}
+    info = rows.transpose(1, 2) @ rows  # (B, 2 + K, 2 + K): each window's whitened information, last linearization
+    return cal, poses, {"iterations": it, "converged": converged, "chi2_per_dof": cost / max(dof, 1)}, info
 
 
 def calibrate(
@@ -350,7 +362,8 @@ def calibrate(
     cal = Calibration.nominal(base, scene_name)
     x, noise_var = _measure(base, signals, phases, cfg)
     poses = torch.stack([torch.zeros_like(az), torch.zeros_like(az), az], -1)
-    cal, _, body = _solve(base, cal, signals, phases, poses, BODY, False, True, cfg.body_iterations, cfg, x, noise_var)
+    body_args = (BODY, False, True, cfg.body_iterations, cfg, x, noise_var)
+    cal, _, body, _ = _solve(base, cal, signals, phases, poses, *body_args)
     sig, ph = cal.correct(signals, phases, base.period_samples)
     est = localizer(cal.scene_for(base)).estimate(sig.float(), ph.float(), az.float())
     poses = torch.cat([torch.as_tensor(est.position_m, dtype=torch.float64), az[:, None]], -1)
@@ -368,7 +381,7 @@ def calibrate(
             f"calibration: the localizer accepted {int(used.sum())} of {len(used)} windows after the "
             "direct-path fit; a joint fit needs at least 2 (fly the calibration at more spots and azimuths)"
         )
-    cal, fitted, joint = _solve(
+    cal, fitted, joint, info = _solve(
         base,
         cal,
         signals[used],
@@ -383,13 +396,22 @@ def calibrate(
         noise_var[used],
     )
     poses[used] = fitted
-    cal.fit = {"body": body, "joint": joint, "windows": int(signals.shape[0]), "joint_windows": int(used.sum())}
+    nu_cov = nuisance_covariance(info, joint["chi2_per_dof"])
+    cal.position_variance_m2 = position_variance_m2(info, nu_cov)
+    cal.fit = {
+        "body": body,
+        "joint": joint,
+        "windows": int(signals.shape[0]),
+        "joint_windows": int(used.sum()),
+        "nuisance_std": np.sqrt(np.clip(np.diag(nu_cov.numpy()), 0, None)).tolist(),  # in `vector(GROUPS)`'s order
+    }
     return cal, poses[:, :2]
 
 
 class CalibratedEstimator:
     """An estimator of the calibrated scene that corrects each window before it sees it
-    (the same `estimate`, and `fit` where the inner estimator tracks)."""
+    (the same `estimate`, and `fit` where the inner estimator tracks); its covariance is the
+    inner one's + the calibration's own uncertainty (`Calibration.position_variance_m2` I)."""
 
     def __init__(self, factory: object, base: Scene, cal: Calibration) -> None:
         self.cal, self.n_grid = cal, base.period_samples
@@ -401,8 +423,18 @@ class CalibratedEstimator:
 
     def estimate(self, signals: torch.Tensor, phases: torch.Tensor, azimuth_rad: torch.Tensor):
         s, p = self.cal.correct(signals, phases, self.n_grid)
-        return self.inner.estimate(s, p, azimuth_rad)
+        est = self.inner.estimate(s, p, azimuth_rad)
+        return est._replace(covariance_m2=self._widened(est.covariance_m2))
 
     def _fit(self, signals: torch.Tensor, phases: torch.Tensor, azimuth_rad: torch.Tensor, initial_m=None):
         s, p = self.cal.correct(signals, phases, self.n_grid)
-        return self.inner.fit(s, p, azimuth_rad, initial_m=initial_m)
+        r = self.inner.fit(s, p, azimuth_rad, initial_m=initial_m)
+        return dataclasses.replace(r, covariance_m2=self._widened(r.covariance_m2))
+
+    def _widened(self, cov: torch.Tensor | None) -> torch.Tensor | None:
+        """Σ + v I over the calibrated coordinates (x, y): the calibration's uncertainty (m²)."""
+        if cov is None or not self.cal.position_variance_m2:
+            return cov
+        eye = torch.zeros(cov.shape[-1], cov.shape[-1], dtype=cov.dtype, device=cov.device)
+        eye[0, 0] = eye[1, 1] = 1.0
+        return cov + self.cal.position_variance_m2 * eye
