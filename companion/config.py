@@ -64,6 +64,7 @@ class LocalizerConfig:
     estimator: str = "physics"  # name in models.estimators
     checkpoint: str | None = None  # for estimators that load weights
     scene: str = "reference"  # sim.config.load_scene name or TOML path (geometry, model rate)
+    calibration: str | None = None  # `rotorloc calibrate`'s JSON: localize on the calibrated airframe and room
     aggregate_max_age_s: float = 4.0  # aggregate windows this recent
     aggregate_min_windows: int = 3
     aggregate_max_windows: int = 16
@@ -267,6 +268,8 @@ def config_from_dict(data: dict[str, Any], base_dir: Path | None = None) -> Comp
             cfg.modulation.plan = rel(cfg.modulation.plan)
         if cfg.localizer.checkpoint:
             cfg.localizer.checkpoint = rel(cfg.localizer.checkpoint)
+        if cfg.localizer.calibration:
+            cfg.localizer.calibration = rel(cfg.localizer.calibration)
     return validate(cfg)
 
 

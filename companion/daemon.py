@@ -30,7 +30,7 @@ from rotorloc.companion.capture import AudioSource, InProcessSource, PortAudioSo
 from rotorloc.companion.cleanup import logged_failure
 from rotorloc.companion.commander import ModulationCommander
 from rotorloc.companion.config import CompanionConfig, config_to_toml
-from rotorloc.companion.estimator import load_estimator
+from rotorloc.companion.estimator import load_calibrated
 from rotorloc.companion.estimator_worker import ProcessEstimator, ThreadEstimator
 from rotorloc.companion.exit_codes import ExitCode
 from rotorloc.companion.localizer import LocalizerTask
@@ -100,8 +100,10 @@ class Companion:
         if estimator is not None:
             self.estimator: Any = ThreadEstimator(estimator, self.scene.tensors(torch.float64))
         else:
-            load_estimator(loc.estimator, self.scene, loc.checkpoint)  # raises EstimatorLoadError
-            self.estimator = ProcessEstimator(loc.estimator, loc.scene, loc.checkpoint, cfg.sched.estimator_nice)
+            load_calibrated(loc.estimator, self.scene, loc.checkpoint, loc.calibration)  # raises EstimatorLoadError
+            self.estimator = ProcessEstimator(
+                loc.estimator, loc.scene, loc.checkpoint, cfg.sched.estimator_nice, loc.calibration
+            )
         self.link = FlightControllerLink(cfg.link)
         self.telem = Telemetry()
         a = cfg.audio

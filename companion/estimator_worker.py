@@ -24,19 +24,21 @@ _TENSORS: Any = None
 Result = tuple[np.ndarray, bool, float, str, np.ndarray | None]
 
 
-def _init(name: str, scene: str, checkpoint: str | None, nice: int | None = None) -> None:
+def _init(
+    name: str, scene: str, checkpoint: str | None, nice: int | None = None, calibration: str | None = None
+) -> None:
     global _ESTIMATOR, _TENSORS
     import torch
 
     if nice is not None:  # below the daemon's real-time parts (config.SchedConfig)
         with contextlib.suppress(PermissionError):
             os.setpriority(os.PRIO_PROCESS, 0, max(nice, os.getpriority(os.PRIO_PROCESS, 0)))
-    from rotorloc.companion.estimator import load_estimator
+    from rotorloc.companion.estimator import load_calibrated
     from rotorloc.sim.config import load_scene
 
     torch.set_num_threads(1)
     sc = load_scene(scene)
-    _ESTIMATOR = load_estimator(name, sc, checkpoint)
+    _ESTIMATOR = load_calibrated(name, sc, checkpoint, calibration)
     _TENSORS = sc.tensors(torch.float64)
     warm_up(_ESTIMATOR, sc)
 
@@ -153,10 +155,13 @@ def _estimate(signals: np.ndarray, phases: np.ndarray, azimuth_rad: float, start
 class ProcessEstimator:
     """`await worker.estimate(signals (M, T), phases (R, N), azimuth)` in a worker process."""
 
-    def __init__(self, name: str, scene: str, checkpoint: str | None, nice: int | None = None):
+    def __init__(
+        self, name: str, scene: str, checkpoint: str | None, nice: int | None = None, calibration: str | None = None
+    ):
         self.name = name
         ctx = multiprocessing.get_context("spawn")
-        self._pool = ProcessPoolExecutor(1, mp_context=ctx, initializer=_init, initargs=(name, scene, checkpoint, nice))
+        init = (name, scene, checkpoint, nice, calibration)
+        self._pool = ProcessPoolExecutor(1, mp_context=ctx, initializer=_init, initargs=init)
         self._ready = self._pool.submit(_ping)  # start the worker (load, warm-up) now, not at the first window
 
     async def wait_ready(self, timeout_s: float) -> bool:

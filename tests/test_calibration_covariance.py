@@ -117,3 +117,31 @@ def test_the_calibrations_variance_is_filed_and_published_with_every_window(tmp_
     widened = wrapped.fit(sig.float(), reported.float(), pose[:, 2].float(), initial_m=start)
     torch.testing.assert_close(widened.position_m, plain.position_m)
     torch.testing.assert_close(widened.covariance_m2 - plain.covariance_m2, 4e-4 * torch.eye(2)[None])
+
+
+def test_the_companion_localizes_on_the_calibration_and_publishes_its_covariance(tmp_path):
+    """`localizer.calibration` (relative to the config file) loads the calibrated estimator; its
+    windows' covariance, what the localizer aggregates and publishes, is the fit's + v I;
+    a bad file stops the daemon with a message naming the field."""
+    from rotorloc.companion.config import config_from_dict
+    from rotorloc.companion.estimator import EstimatorLoadError, load_calibrated, load_estimator
+    from rotorloc.companion.estimator_worker import run_window
+
+    cal = Calibration.nominal(BASE)
+    cal.position_variance_m2 = 9e-4
+    cal.save(tmp_path / "cal.json")
+    data = {"link": {"url": "udpout://127.0.0.1:14580"}, "localizer": {"calibration": "cal.json"}}
+    cfg = config_from_dict(data, tmp_path)
+    assert cfg.localizer.calibration == str(tmp_path / "cal.json")
+    gen = torch.Generator().manual_seed(5)
+    ph = preset("slow_sine").phase_samples(N).double()
+    pose = torch.tensor([[2.6, 2.2, 1.1]], dtype=torch.float64)
+    sig, reported = recorded_windows(Calibration.nominal(BASE), BASE, pose, ph, 30.0, gen)
+    window = (sig[0].float().numpy(), reported[0].float().numpy(), 1.1)
+    pos, ok, _, _, cov = run_window(load_calibrated("physics", BASE, None, cfg.localizer.calibration), None, *window)
+    pos0, ok0, _, _, cov0 = run_window(load_estimator("physics", BASE), None, *window)
+    assert ok and ok0 and np.allclose(pos, pos0)
+    np.testing.assert_allclose(cov - cov0, 9e-4 * np.eye(2), atol=1e-9)
+    (tmp_path / "bad.json").write_text("{")
+    with pytest.raises(EstimatorLoadError, match=r"localizer.calibration: calibration .*bad.json: not JSON"):
+        load_calibrated("physics", BASE, None, str(tmp_path / "bad.json"))
