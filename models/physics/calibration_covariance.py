@@ -11,8 +11,8 @@ window's position eliminated (`nuisance_bound.calibration_information`), scaled 
 fit's χ²/dof where it exceeds 1 (the quasi-likelihood scale: what the model does not explain
 widens what it determined).
 
-The sensitivity G needs the window's Jacobian in every nuisance (≈ 14 s a window in float64,
-`nuisance_bound.nuisance_jacobian`: ten times the window's own fit), so the calibration measures
+The sensitivity G needs the window's Jacobian in every nuisance (`nuisance_bound.nuisance_jacobian`:
+float64 forward evaluations per nuisance group and axis, many times the window's own fit), so the calibration measures
 the term on its own flight, where the joint fit has the Jacobian anyway: the mean variance
 
     v = mean_j tr(G_j Σ_ν G_jᵀ) / P      (m², P = 2 coordinates),
@@ -21,12 +21,13 @@ and a later window's covariance is the fit's + v I (`Calibration.position_varian
 absolute, not relative to the window's own: the calibration's error is one fixed offset of the
 model, whatever the noise of the window that meets it (G does not depend on the noise level).
 
-Why not a residual-based (sandwich, or χ²-scaled) covariance alone: a room 2 % larger than the
-model moves the estimate 4–15 cm while the window's residual stays at χ²/D 0.90–1.11 (σ 1.5–3 cm;
-`tests/test_calibration_covariance.py`, measured 2026-12-17): the stretch is almost exactly a
-shift of the position, so the residual cannot see it. What the model leaves unknown has to enter
-as the parameter's uncertainty — the calibration's Σ_ν, or uncalibrated the survey's tolerance
-(`survey_variance_m2`).
+Why not a residual-based (sandwich, or χ²-scaled) covariance alone: in rooms off by ±1.15 %
+(the survey's σ of ±2 %; nominal scene, 30 dB, 12 windows) the fit's own covariance gives NEES 35
+while every window's residual stays at χ²/D 0.92–1.06, inside the χ² test; with the survey's
+variance NEES is 2.2 (`tests/test_calibration_covariance.py`, 2026-12-17). The
+stretch is almost exactly a shift of the position, so the residual cannot see it. What the model
+leaves unknown has to enter as the parameter's uncertainty — the calibration's Σ_ν, or
+uncalibrated the survey's tolerance (`survey_variance_m2`).
 """
 
 from __future__ import annotations
