@@ -9,9 +9,12 @@ flight (`--spots` hover spots × `--azimuths` of a yaw turn) is fitted
 (`models.physics.calibration`), then fresh windows at other spots are localized three ways:
 with the nominal model, with the calibration, and with the matched model (the truth's own
 scene and corrections: the best any estimator can do).
-NEES is the mean of eᵀΣ⁻¹e over published windows with the estimator's covariance (its
-dimension, 2 or 3, when honest). RMS is over every window (published or not), in the plane
-(xy) and, in a 3-D room, in height (z).
+NEES is the mean of eᵀΣ⁻¹e over published windows with the published covariance (its dimension
+D, 2 or 3, when honest; the issue's bar: 0.7–1.5× that), "> 99.9 %" the fraction of them outside
+their 99.9 % ellipse (0.1 % when honest, the bar ≤ 1 %). The calibrated covariance is the fit's
+plus the calibration's own uncertainty (`models.physics.calibration_covariance`); "fit alone" is
+the NEES without it. RMS is over every window (published or not), in the plane (xy) and, in a
+3-D room, in height (z).
 
 `--room` names the setup (`sim/data/setups`): the paper's 2-D `reference` (default) or the
 3-D `room3d-5x5x3` (floor, ceiling, order-2 images; the drone at `HOVER_Z_M`, every surface's
@@ -31,16 +34,13 @@ import time
 import numpy as np
 import torch
 from rotorloc.models.estimators import build_estimator
-from rotorloc.models.physics.calibration import (
-    Calibration,
-    CalibrationConfig,
-    calibrate,
-)
+from rotorloc.models.physics.calibration import CalibratedEstimator, Calibration, CalibrationConfig, calibrate
 from rotorloc.models.physics.field_truth import AIR, TOLERANCES, drawn_tolerances, recorded_windows
 from rotorloc.sim.config import load_scene
 from rotorloc.sim.constants import MODEL_RATE_HZ
 from rotorloc.sim.interference import FanNoise, InterferenceConfig, RoomInterference, Tone
 from rotorloc.sim.presets import preset
+from scipy.stats import chi2
 
 CAL_SPOTS = [(1.6, 1.6), (3.4, 3.0), (2.2, 3.6), (3.3, 1.6)]
 TEST_SPOTS = [(2.5, 2.5), (1.8, 3.2), (3.1, 2.0), (2.0, 1.9), (3.5, 3.5)]
@@ -52,6 +52,18 @@ TEST_Z_M = (1.5, 1.4, 1.6, 1.3, 1.8)
 ROOM_SOURCES = ("tone at −20 dB", "broadband fan noise")  # `sim.interference`: added to the recordings
 KINDS = ["nothing", *TOLERANCES, *ROOM_SOURCES, "all of them"]
 FAN = FanNoise(-30.0, corner_hz=300.0)  # as much power as the sensor noise, most of it below 300 Hz
+
+
+def parse_kinds(text: str) -> list[str]:
+    """The comma-separated kinds of `--kinds` (a kind may hold a comma: "source ±3 dB, ±30°")."""
+    out, rest = [], text.strip()
+    while rest:
+        kind = next((k for k in sorted((*KINDS, AIR), key=len, reverse=True) if rest.startswith(k)), None)
+        if kind is None:
+            raise SystemExit(f"bench_reality: unknown kind {rest.split(',')[0]!r} (known: {'; '.join((*KINDS, AIR))})")
+        out.append(kind)
+        rest = rest[len(kind) :].lstrip().removeprefix(",").lstrip()
+    return out
 
 
 def draw(base, kind: str, rng: np.random.Generator) -> Calibration:
@@ -80,9 +92,11 @@ def with_room_sources(data, sources, seed: int):
     return (sig, *data[1:])
 
 
-def windows(base, truth: Calibration, spots, heights, n_az: int, snr_db: float, gen: torch.Generator):
-    """The windows at `spots` (x, y), each `n_az` azimuths of a yaw turn (at `heights` in a 3-D room)."""
-    ph = preset("slow_sine").phase_samples(base.period_samples).double()
+def windows(base, truth: Calibration, spots, heights, n_az: int, snr_db: float, gen: torch.Generator, phases=None):
+    """The windows at `spots` (x, y), each `n_az` azimuths of a yaw turn (at `heights` in a 3-D room),
+    commanded `phases` (R, N) (default slow_sine): (signals, reported phases, azimuths, positions)."""
+    ph = preset("slow_sine").phase_samples(base.period_samples) if phases is None else phases
+    ph = ph.double()
     az = torch.tensor(np.tile(np.linspace(0, 2 * math.pi, n_az, endpoint=False), len(spots)))
     az = az + 0.3 * torch.rand(len(az), generator=gen, dtype=torch.float64)
     xy = np.asarray(spots, dtype=float)
@@ -93,10 +107,12 @@ def windows(base, truth: Calibration, spots, heights, n_az: int, snr_db: float, 
     return sig, reported, az, pos
 
 
-def score(cal: Calibration, scene, data) -> dict:
+def score(base, cal: Calibration, data) -> dict:
+    """Published share, RMS (xy, z), and over the published windows NEES, its share outside the
+    99.9 % ellipse, and NEES of the fit's covariance alone (without the calibration's variance)."""
     sig, ph, az, pos = data
-    s, p = cal.correct(sig, ph, scene.period_samples)
-    est = build_estimator("ml", scene).estimate(s.float(), p.float(), az.float())
+    est = CalibratedEstimator(lambda sc: build_estimator("ml", sc), base, cal)
+    est = est.estimate(sig.float(), ph.float(), az.float())
     ok = np.asarray(est.ok, dtype=bool)
     e = (torch.as_tensor(est.position_m, dtype=torch.float64) - pos).numpy()
     out = {
@@ -106,8 +122,12 @@ def score(cal: Calibration, scene, data) -> dict:
     }
     cov = np.asarray(est.covariance_m2, dtype=float) if est.covariance_m2 is not None else None
     if ok.any() and cov is not None:
-        nees = [float(ei @ np.linalg.solve(ci, ei)) for ei, ci, k in zip(e, cov, ok, strict=True) if k]
-        out["nees"] = float(np.mean(nees))
+        d = e.shape[1]
+        fit_alone = cov - cal.position_variance_m2 * np.eye(d)
+        q = np.array([ei @ np.linalg.solve(ci, ei) for ei, ci, k in zip(e, cov, ok, strict=True) if k])
+        q0 = [ei @ np.linalg.solve(ci, ei) for ei, ci, k in zip(e, fit_alone, ok, strict=True) if k]
+        outside = float(np.mean(q > chi2.ppf(0.999, d)))
+        out |= {"nees": float(q.mean()), "outside": outside, "nees_fit": float(np.mean(q0))}
     return out
 
 
@@ -117,7 +137,7 @@ def main() -> None:
     ap.add_argument("--azimuths", type=int, default=4, help="windows per spot (a yaw turn)")
     ap.add_argument("--snr", type=float, default=30.0)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--kinds", default=",".join(KINDS), help=f"comma-separated, of: {', '.join(KINDS)}, {AIR}")
+    ap.add_argument("--kinds", default=",".join(KINDS), help=f"comma-separated, of: {'; '.join((*KINDS, AIR))}")
     ap.add_argument("--room", default="reference", help="setup name: reference (2-D) or room3d-5x5x3 (3-D)")
     ap.add_argument("--test-azimuths", type=int, default=4, help="test windows per test spot")
     ap.add_argument("--joint-iterations", type=int, default=CalibrationConfig.joint_iterations)
@@ -133,15 +153,15 @@ def main() -> None:
     )
     rms = "RMS xy, z" if base.room.is_3d else "RMS"
     print(
-        f"| truth differs by | nominal: published, {rms} | calibrated: published, {rms}, NEES | matched: {rms}, NEES "
-        "| calibration: converged, χ²/dof, s |"
+        f"| truth differs by | nominal: published, {rms} | calibrated: published, {rms} | calibrated: NEES "
+        f"(fit alone), > 99.9 %, σ_cal | matched: {rms}, NEES, > 99.9 % | calibration: converged, χ²/dof, s |"
     )
-    print("|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|")
 
     def cm(r: dict) -> str:
         return f"{r['rms_cm']:.2f}" + (f", {r['rms_z_cm']:.2f}" if base.room.is_3d else "") + " cm"
 
-    for kind in args.kinds.split(","):
+    for kind in parse_kinds(args.kinds):
         truth, sources = draw(base, kind, rng), room_sources(kind, rng)
         cal_data = windows(base, truth, CAL_SPOTS[: args.spots], CAL_Z_M, args.azimuths, args.snr, gen)
         flight = with_room_sources(cal_data, sources, 1)
@@ -150,15 +170,14 @@ def main() -> None:
         t0 = time.perf_counter()
         cal, _ = calibrate(base, *flight[:3], lambda sc: build_estimator("ml", sc), cfg=cfg)
         t_cal = time.perf_counter() - t0
-        nom = score(Calibration.nominal(base), base, test)
-        got = score(cal, cal.scene_for(base), test)
-        best = score(truth, truth.scene_for(base), test)
+        nom, got, best = (score(base, c, test) for c in (Calibration.nominal(base), cal, truth))
         joint = cal.fit["joint"]
         print(
-            f"| {kind} | {100 * nom['published']:.0f} %, {cm(nom)} | {100 * got['published']:.0f} %, "
-            f"{cm(got)}, {got.get('nees', math.nan):.2f} | {cm(best)}, "
-            f"{best.get('nees', math.nan):.2f} | {'yes' if joint['converged'] else 'no'}, "
-            f"{joint['chi2_per_dof']:.2f}, {t_cal:.0f} |",
+            f"| {kind} | {100 * nom['published']:.0f} %, {cm(nom)} | {100 * got['published']:.0f} %, {cm(got)} "
+            f"| {got.get('nees', math.nan):.2f} ({got.get('nees_fit', math.nan):.2f}), "
+            f"{100 * got.get('outside', math.nan):.0f} %, {100 * math.sqrt(cal.position_variance_m2):.2f} cm "
+            f"| {cm(best)}, {best.get('nees', math.nan):.2f}, {100 * best.get('outside', math.nan):.0f} % "
+            f"| {'yes' if joint['converged'] else 'no'}, {joint['chi2_per_dof']:.2f}, {t_cal:.0f} |",
             flush=True,
         )
 

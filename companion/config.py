@@ -64,6 +64,7 @@ class LocalizerConfig:
     estimator: str = "physics"  # name in models.estimators
     checkpoint: str | None = None  # for estimators that load weights
     scene: str = "reference"  # sim.config.load_scene name or TOML path (geometry, model rate)
+    calibration: str | None = None  # `rotorloc calibrate`'s JSON: localize on the calibrated airframe and room
     aggregate_max_age_s: float = 4.0  # aggregate windows this recent
     aggregate_min_windows: int = 3
     aggregate_max_windows: int = 16
@@ -75,7 +76,6 @@ class LocalizerConfig:
     alignment_tolerance_s: float = 0.002  # audio-to-telemetry alignment the windows accept
     track_max_age_s: float = 1.5  # behind: refine from the last estimate this recent (0: always search)
     height_prior: bool = True  # 3-D rooms: a full search looks around the FC's own height (localizer.py)
-    calibration: str | None = None  # `rotorloc calibrate`'s JSON (models.physics.calibration); None: nominal
     # with a calibration: follow its drift in flight (models.physics.drift_estimator; physics, 2-D room)
     drift_tracking: bool = True
 

@@ -215,9 +215,7 @@ class ProcessEstimator:
         height_prior_m: float | None = None,
     ) -> Result:
         loop = asyncio.get_running_loop()
-        return await loop.run_in_executor(
-            self._pool, _estimate, signals, phases, azimuth_rad, start_m, height_prior_m
-        )
+        return await loop.run_in_executor(self._pool, _estimate, signals, phases, azimuth_rad, start_m, height_prior_m)
 
     def close(self) -> None:
         # A window in flight (seconds on the physics estimator) must not delay the exit:
