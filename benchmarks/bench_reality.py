@@ -72,8 +72,22 @@ def with_room_sources(data, sources, seed: int):
     return (sig, *data[1:])
 
 
-def windows(truth: Calibration, spots, n_az: int, snr_db: float, gen: torch.Generator):
-    ph = preset("slow_sine").phase_samples(N).double()
+def parse_kinds(text: str) -> list[str]:
+    """Comma-separated kinds of `KINDS` (a kind's own comma, "source ±3 dB, ±30°", is kept)."""
+    kinds, part = [], ""
+    for piece in text.split(","):
+        part = f"{part},{piece}" if part else piece.strip()
+        if part in KINDS:
+            kinds, part = [*kinds, part], ""
+    if part:
+        raise SystemExit(f"--kinds: unknown kind {part!r}; known: {'; '.join(KINDS)}")
+    return kinds
+
+
+def windows(truth: Calibration, spots, n_az: int, snr_db: float, gen: torch.Generator, phases=None):
+    """Windows at `spots` × `n_az` azimuths of a yaw turn, recorded in `truth` with the commanded
+    `phases` (R, N) (default: slow_sine): (signals, reported phases, azimuths, positions)."""
+    ph = preset("slow_sine").phase_samples(N).double() if phases is None else phases.double()
     az = torch.tensor(np.tile(np.linspace(0, 2 * math.pi, n_az, endpoint=False), len(spots)))
     az = az + 0.3 * torch.rand(len(az), generator=gen, dtype=torch.float64)
     pos = torch.tensor(np.repeat(np.asarray(spots, dtype=float), n_az, 0))
@@ -115,7 +129,7 @@ def main() -> None:
         "| calibration: χ²/dof, s |"
     )
     print("|---|---|---|---|---|")
-    for kind in args.kinds.split(","):
+    for kind in parse_kinds(args.kinds):
         truth, sources = draw(kind, rng), room_sources(kind, rng)
         flight = with_room_sources(windows(truth, CAL_SPOTS[: args.spots], args.azimuths, args.snr, gen), sources, 1)
         test = with_room_sources(windows(truth, TEST_SPOTS, 4, args.snr, gen), sources, 1000)
