@@ -2,6 +2,7 @@
 
     .venv/bin/python benchmarks/ml_efficiency_3d.py [--windows 40] [--snrs 20,30,40,50,60]
         [--room room3d-5x5x3] [--modulation slow_sine] [--seed 0] [--threads 1] [--no-noiseless] [--json out.json]
+        [--height-prior-bias 0.2]
 
 Windows hover at seeded positions uniform over the allowed plan (0.93 m from the walls), heights
 uniform in 1.0–2.0 m, uniform azimuth, synthesized in the 3-D room (floor, ceiling, order-2
@@ -13,6 +14,9 @@ window_statistics` with P = 3): efficiency √(Σ|e|² / Σ tr F⁻¹) with its 
 started at the truth (a search failure when that basin is better by more than one unit of χ²),
 the horizontal and vertical RMS against the bound's, refusals, and CPU and wall time per call.
 The noiseless row gives the largest error. Prints a Markdown table (benchmarks/RESULTS.md).
+`--height-prior-bias B` gives every fit the companion's height prior (`fit(height_prior_m=)`):
+the truth's z + B + 3 cm of white noise, as the mock flight controller's barometer reports it
+(`sim/mock_fc/baro.py`); the bound stays the audio's alone.
 """
 
 from __future__ import annotations
@@ -50,13 +54,20 @@ def hover_windows(ml: MaximumLikelihoodLocalizer, n: int, seed: int) -> tuple[to
     return torch.cat([xy, z], -1), 2 * math.pi * torch.rand(n, generator=gen)
 
 
-def fit_one_at_a_time(ml, sig, real, az, starts=None):
-    """(positions (B, 3), status (B,), χ² cost (B,), CPU s per call, wall s per call)."""
+def fit_one_at_a_time(ml, sig, real, az, starts=None, prior=None):
+    """(positions (B, 3), status (B,), χ² cost (B,), CPU s per call, wall s per call); prior (B,) or None."""
     pos, status, chi2, cpu, wall = [], [], [], [], []
     for i in range(len(az)):
         c0, w0 = time.process_time(), time.perf_counter()
+        start = None if starts is None else starts[i : i + 1]
         with torch.no_grad():
-            f = ml.fit(sig[i : i + 1], real[i : i + 1], az[i : i + 1], None if starts is None else starts[i : i + 1])
+            f = ml.fit(
+                sig[i : i + 1],
+                real[i : i + 1],
+                az[i : i + 1],
+                start,
+                height_prior_m=None if prior is None else prior[i : i + 1],
+            )
         cpu.append(time.process_time() - c0)
         wall.append(time.perf_counter() - w0)
         pos.append(f.position_m[0].double())
@@ -75,6 +86,7 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=1, help="torch threads (the companion's estimator: one)")
     ap.add_argument("--noiseless", action=argparse.BooleanOptionalAction, default=True, help="the noiseless row")
     ap.add_argument("--json", default=None)
+    ap.add_argument("--height-prior-bias", type=float, default=None, help="m: the FC's height prior, biased so")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     scene = load_scene(args.room)
@@ -87,9 +99,16 @@ def main() -> None:
     print(
         f"{datetime.now(UTC):%Y-%m-%d %H:%M} UTC, {os.cpu_count()} cores, {torch.get_num_threads()} threads, "
         f"load average {os.getloadavg()[0]:.1f}; room {args.room}, {args.modulation}, {args.windows} windows "
-        f"at z {HOVER_Z_M[0]}–{HOVER_Z_M[1]} m, seed {args.seed}, full search, one window a call\n",
+        f"at z {HOVER_Z_M[0]}–{HOVER_Z_M[1]} m, seed {args.seed}, full search, one window a call, "
+        f"height prior {'none' if args.height_prior_bias is None else f'truth + {args.height_prior_bias:g} m'}\n",
         flush=True,
     )
+    prior = None
+    if args.height_prior_bias is not None:
+        baro = torch.Generator().manual_seed(args.seed + 7)
+        prior = (
+            truth[:, 2].double() + args.height_prior_bias + 0.03 * torch.randn(args.windows, generator=baro).double()
+        )
     clean, real = simulate_windows(scene.tensors(torch.float32), truth, az, ph, math.inf, math.inf)
     crb_model = SpectralModel(scene, CRBConfig().spectral)
     poses = torch.cat([truth, az[:, None]], -1).double()
@@ -115,7 +134,7 @@ def main() -> None:
             noise = torch.Generator().manual_seed(args.seed + 1000 + round(10 * snr))  # its own draw per SNR
             sig = add_sensor_noise(clean, snr, noise)
             fisher = f0 * 10.0 ** (snr / 10.0)
-        pos, status, chi2, cpu, wall = fit_one_at_a_time(ml, sig, real, az)
+        pos, status, chi2, cpu, wall = fit_one_at_a_time(ml, sig, real, az, prior=prior)
         err = (pos - truth.double()).numpy()
         ok = status == int(FitStatus.CONVERGED)
         row = {"snr_db": snr, "windows": args.windows, "refused": int((~ok).sum()), "errors_m": err.tolist()}

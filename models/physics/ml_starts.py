@@ -212,8 +212,8 @@ def apply_restart_policies(
     """The three policies of the module docstring, as `loc.cfg` enables them, on the first fit r
     from the coarse grid (B, G, 2) with costs (B, G)."""
     cfg, room = loc.cfg, loc.scene.room
-    # 0: the other heights' basins at the fit's (x, y); with a height prior, the prior picks the basin
-    if room.is_3d and cfg.height_restarts and rec.height_prior_m is None:
+    # 0: the other heights' basins at the fit's (x, y) (with a height prior, compared as `_score` says)
+    if room.is_3d and cfg.height_restarts:
         r = keep_better(loc, r, torch.arange(len(r.position_m), device=grid.device), rec, height_starts(loc, r, rec))
     if cfg.wall_restart_m:  # 1: ended near a wall
         near = ~inside_walls(room, r.position_m, max(cfg.wall_restart_m) + NEAR_WALL_EXTRA_M)

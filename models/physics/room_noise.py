@@ -184,13 +184,18 @@ def noise_profile(
     power = (x[..., idx].abs() ** 2).mean(-2).double() / n  # (B, L): per-sample variance units
     scale = float(idx.max() - idx.min())
     xs = (idx.double() - float(idx.min())) / scale  # 0 … 1 over the profile's bins
+    power = power.clamp_min(torch.finfo(power.dtype).tiny)  # a silent bin (noiseless window) has a log
     keep = torch.ones_like(power, dtype=torch.bool)
+    enough = torch.ones(b, dtype=torch.bool, device=x.device)
     for _ in range(cfg.outlier_rounds):  # a tone's leftovers: bins far above the line, out
         theta, se = _gamma_fit(power, xs, keep, m)
         mu = torch.exp(theta[:, :1] + theta[:, 1:] * xs)
         keep = power < cfg.outlier_ratio * mu
+        # too few bins left to fit a line (a window with no noise to speak of): no profile for it
+        enough &= keep.sum(-1) >= cfg.min_profile_bins
+        keep = torch.where(enough[:, None], keep, torch.ones_like(keep))
     theta, se = _gamma_fit(power, xs, keep, m)
-    significant = (theta[:, 1] / se).abs() > cfg.slope_t
+    significant = enough & ((theta[:, 1] / se).abs() > cfg.slope_t)
     log_psd = theta[:, :1] + theta[:, 1:] * ((support.double() - float(idx.min())) / scale)  # (B, U)
     edge = theta[:, :1] + theta[:, 1:].clamp_min(0)  # the line's highest point on the profile
     log_psd = torch.minimum(log_psd, edge + math.log(cfg.max_extrapolation))
