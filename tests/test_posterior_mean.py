@@ -32,7 +32,8 @@ def _windows(n: int, seed: int, snr_db: float, modulation: str):
 def test_the_separable_costs_equal_the_cost_of_each_pose(mmse):
     _, az, sig, real = _windows(2, seed=3, snr_db=15.0, modulation="gradual_frequency")
     ml = mmse.ml
-    az_, mod, fold, x, _, _ = ml.prepare(sig, real, az)
+    w = ml.prepare(sig, real, az)
+    az_, mod, fold, x = w.azimuth_rad, w.modulation, w.support, w.spectrum
     xs, ys = torch.tensor([1.0, 2.2, 3.9]), torch.tensor([0.95, 2.5, 4.0, 4.05])
     cost, poses = ml.separable_costs(x, az_, mod, fold, mmse.sep, xs, ys)
     gx, gy = torch.meshgrid(xs, ys, indexing="ij")

@@ -77,7 +77,8 @@ class PosteriorMeanLocalizer:
         if self.sep is None:
             raise ValueError("the gridded posterior needs a first-order rectangular room")
         ml = self.ml
-        az, mod, fold, x, noise_var, _ = ml.prepare(signals, phases, azimuth_rad)
+        w = ml.prepare(signals, phases, azimuth_rad)
+        az, mod, fold, x, noise_var = w.azimuth_rad, w.modulation, w.support, w.spectrum, w.noise_var
         lo, hi = ml._box()
         n = torch.clamp(
             torch.ceil((hi - lo) / torch.tensor(spacing_m, dtype=lo.dtype, device=lo.device)).long() + 1, min=2
