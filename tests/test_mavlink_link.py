@@ -95,6 +95,15 @@ def test_foreign_sender_on_the_same_link_is_dropped_but_fc_still_heard() -> None
     run(scenario(), 15)
 
 
+async def _until_lost(link: FlightControllerLink, timeout_s: float = 4.0) -> None:
+    """Until the link has noticed that the FC's heartbeats stopped (fails after `timeout_s`)."""
+    for _ in range(round(timeout_s / 0.1)):
+        await asyncio.sleep(0.1)
+        if not link.connected:
+            return
+    raise AssertionError(f"the link still says connected {timeout_s} s after the FC went away")
+
+
 def test_link_reconnects_after_the_fc_restarts() -> None:
     async def scenario() -> None:
         fc = MockFlightController(MockFcConfig())
@@ -104,11 +113,7 @@ def test_link_reconnects_after_the_fc_restarts() -> None:
         async with FlightControllerLink(cfg) as link:
             await link.wait_connected(3.0)
             await fc.close()
-            for _ in range(40):
-                await asyncio.sleep(0.1)
-                if not link.connected:
-                    break
-            assert not link.connected
+            await _until_lost(link)
             fc2 = MockFlightController(MockFcConfig(port=port))
             await fc2.start()
             try:
@@ -133,11 +138,7 @@ def test_link_closes_cleanly_after_the_fc_went_away() -> None:
         await link.wait_connected(3.0)
         assert link.fc_timesync.active
         await fc.close()
-        for _ in range(40):
-            await asyncio.sleep(0.1)
-            if not link.connected:
-                break
-        assert not link.connected
+        await _until_lost(link)
         await link.close()  # raised "link is not open" when the boost was still active
 
     run(scenario(), 15)
