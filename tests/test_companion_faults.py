@@ -79,9 +79,12 @@ def test_estimates_are_published_in_fc_time_and_a_localizer_error_stops_modulati
     est = FixedEstimator()
 
     async def body(fc, comp, device, stops):
-        await wait_until(lambda: len(fc.sink.samples) >= 2, TIMEOUT_S, "published estimates")
+        # usec is the companion's clock, which the mock PX4 maps to its own once its TIMESYNC filter
+        # has converged (500 answers: ≈ 2.5 s with the link's boost); before, it stamps on arrival
+        await wait_until(
+            lambda: len(fc.sink.samples) >= 2 and fc.sink.samples[-1].stamp_valid, TIMEOUT_S, "FC-time estimates"
+        )
         s = fc.sink.samples[-1]
-        assert s.stamp_valid  # usec is FC time (TIMESYNC)
         assert s.ned_m[:2] == pytest.approx((2.5, 2.5), abs=1e-6)  # room centre in NED
         n = len(stops)
         est.fail = True
