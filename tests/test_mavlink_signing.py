@@ -129,7 +129,8 @@ def test_a_signed_mock_running_over_a_minute_can_be_joined(tmp_path: Path) -> No
             cfg = LinkConfig(f"udpout://127.0.0.1:{fc.port}", signing_key_file=_key_file(tmp_path))
             async with FlightControllerLink(cfg) as link:
                 await link.wait_connected(10.0)
-                await link.recv("ATTITUDE", 2.0)
+                for _ in range(5):  # five more signed frames after the heartbeat, each one accepted
+                    await link.recv("ATTITUDE", 2.0)
                 assert link.signing.stale == 0 and link.signing.goodsig_count > 5
 
     run(scenario(), 40)
