@@ -1,4 +1,4 @@
-"""The 3-D ML localizer against the 3-D Cramér–Rao bound, one window a call (issue 13).
+"""The 3-D ML localizer against the 3-D Cramér–Rao bound, one window a call.
 
     .venv/bin/python benchmarks/ml_efficiency_3d.py [--windows 40] [--snrs 20,30,40,50,60]
         [--room room3d-5x5x3] [--modulation slow_sine] [--seed 0] [--threads 1] [--no-noiseless] [--json out.json]

@@ -12,7 +12,7 @@ separate the room's from them (models.physics.calibration; benchmarks/bench_real
 3 spots × 4 azimuths). `fit_recording` fits a calibration from what the companion recorded
 (`rotorloc calibrate`); the companion then loads it (`localizer.calibration`) and tracks its drift
 (`localizer.drift_tracking`). The world of `field_airframe` is what `rotorloc demo` is to fly this
-in before it localizes (issue 14; the demo's flow does not call it yet).
+in before it localizes (the demo's flow does not call it yet).
 """
 
 from __future__ import annotations

@@ -9,7 +9,7 @@ calibrated one (`models.physics.calibration.CalibratedEstimator`: each window co
 calibrated scene); with `localizer.drift_tracking` (the default) also its drift tracked in flight
 (`models.physics.drift_estimator`). On by default because the calibration's constants do not
 stay put: a shaft phase integrated from rpm wanders (≈ 0.5°/√s assumed, `DriftConfig`; 0.3° of
-encoder error already refuses every window, issue 14), and a 0.5 dB gain ramp with a shaft phase
+encoder error already refuses every window), and a 0.5 dB gain ramp with a shaft phase
 walk left 67 % of windows published at 16 cm where tracking published 100 %
 (benchmarks/RESULTS.md, bench_drift). Tracking is the physics localizer's, in a 2-D room; elsewhere
 the calibration is applied as fitted, and the log says so.

@@ -78,7 +78,7 @@ def _nees(cov_extra_m2: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 def test_a_room_known_to_its_survey_is_published_with_an_honest_covariance():
-    """Today's failure (issue 14): a room 2 % off the model passes the residual test (χ²/D ≈ 1:
+    """The failure this guards against: a room 2 % off the model passes the residual test (χ²/D ≈ 1:
     the stretch is nearly a shift of the position) with σ 3–5× too small (NEES ≫ 2). With the
     survey's ±2 % propagated (`survey_variance_m2` at the same spots), NEES is near 2."""
     probes = torch.tensor([[x, y, 0.0] for x, y in SPOTS], dtype=torch.float64)

@@ -1,4 +1,4 @@
-"""The 3-D search's height prior (issue 13): the flight controller's own height, barometric and
+"""The 3-D search's height prior: the flight controller's own height, barometric and
 biased, picks between the floor's and the ceiling's near-twin height basins, and the fit's z
 stays the audio's; the mock FC reports such a height; the companion hands it to a full search."""
 

@@ -1,4 +1,4 @@
-"""The 3-D ML localizer's claims at a sampled level (issue 13): the height search, noiseless
+"""The 3-D ML localizer's claims at a sampled level: the height search, noiseless
 accuracy, and errors at the 3-D Cramér–Rao bound. The full measurement (32 windows a row,
 20–60 dB, full search one window a call) is `benchmarks/ml_efficiency_3d.py`
 (benchmarks/RESULTS.md); these hold it in seconds."""

@@ -1,4 +1,4 @@
-"""The 3-D tabulated radiation (issue 13): the modulated orders against the exact source sum,
+"""The 3-D tabulated radiation: the modulated orders against the exact source sum,
 the error budget that decides which bands it serves, and its on-disk cache."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Tones between bins and coloured fan noise (`models.physics.room_noise`, issue 14)."""
+"""Tones between bins and coloured fan noise (`models.physics.room_noise`)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""A likelihood that survives the room's other sources (issue 14): per-bin noise and excision.
+"""A likelihood that survives the room's other sources: per-bin noise and excision.
 
 The ML cost (`ml_estimator`) assumes white noise of one level σ̂² in every bin of the support.
 A fan's tone or broadband noise breaks that: a tone at a rotor harmonic adds to one bin (and,

@@ -1,4 +1,4 @@
-"""The room's noise as the likelihood must see it (issue 14): tones off the bin grid, coloured noise.
+"""The room's noise as the likelihood must see it: tones off the bin grid, coloured noise.
 
 One period of N samples gives rfft bins u = 0 … N/2; the drone's sound is N-periodic, so it
 lies exactly on bins — the support U (`SpectralModel.support`) — and every other bin carries

@@ -2,7 +2,7 @@
 
 ROOM_3D = "room3d-5x5x3"  # sim/data/setups: floor, ceiling, order-2 images, the drone at 1.2 m
 PAPER_ROOM = "reference"  # the paper's 2-D room (walls only, first order): `--room reference`
-# The demo's world unless told otherwise (torch-free: --help): the 3-D room (issue 13). Its full
+# The demo's world unless told otherwise (torch-free: --help): the 3-D room. Its full
 # search looks around the flight controller's own (barometric, biased) height
 # (`localizer.height_prior`), which picks between the floor's and the ceiling's near-twin height
 # basins (3.5 cm z RMS on single 20 dB windows at 1.2 m with the prior 0.3 m off, against 28 cm
