@@ -75,7 +75,9 @@ class LocalizerConfig:
     max_yaw_rate_deg_s: float = 60.0  # windows turning faster than this are discarded
     alignment_tolerance_s: float = 0.002  # audio-to-telemetry alignment the windows accept
     track_max_age_s: float = 1.5  # behind: refine from the last estimate this recent (0: always search)
-    height_prior: bool = True  # 3-D rooms: a full search looks around the FC's own height (localizer.py)
+    height_prior: bool = True  # 3-D rooms: a full search looks around the barometer's height (height_prior.py)
+    height_gate_m: float = 0.5  # … and an estimate this far from it is not published (0: no gate)
+    height_follow_s: float = 30.0  # … whose offset follows the accepted estimates this slowly
     # with a calibration: follow its drift in flight (models.physics.drift_estimator; physics, 2-D room)
     drift_tracking: bool = True
 
@@ -204,7 +206,10 @@ def validate(cfg: CompanionConfig) -> CompanionConfig:
         "single_window_sigma_m",
         "aggregate_sigma_floor_m",
         "max_spread_m",
+        "height_follow_s",
     )
+    if not loc.height_gate_m >= 0:
+        raise ConfigError(f"localizer.height_gate_m must be ≥ 0, got {loc.height_gate_m}")
     if loc.aggregate_min_windows > loc.aggregate_max_windows:
         raise ConfigError("localizer.aggregate_min_windows must be ≤ localizer.aggregate_max_windows")
     _positive("publish", cfg.publish, "max_estimate_age_s")

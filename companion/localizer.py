@@ -25,6 +25,7 @@ from rotorloc.companion.aggregate import Aggregator, Fix
 from rotorloc.companion.commander import ModulationCommander
 from rotorloc.companion.config import CompanionConfig
 from rotorloc.companion.estimator_mode import SEARCH, TRACK, EstimatorMode
+from rotorloc.companion.height_prior import HeightPrior
 from rotorloc.companion.publisher import Publisher, azimuth_from_yaw
 from rotorloc.companion.resample import kernel_half_width_s, resample_at
 from rotorloc.companion.ring import AudioRing
@@ -92,6 +93,7 @@ class LocalizerTask:
         self._next_n = 1
         self._half = kernel_half_width_s(model_rate_hz)
         self.alignment_s = 0.0  # correction of the audio sampling times (companion.alignment)
+        self.height = HeightPrior(cfg.localizer.height_gate_m, cfg.localizer.height_follow_s)
 
     def _omega(self) -> float:
         return self.commander.limits.shaft_rate_rad_s
@@ -163,14 +165,14 @@ class LocalizerTask:
         return pos if 0 < fc_w - t <= max_age else None
 
     def _height_prior_m(self) -> float | None:
-        """The flight controller's own height (LOCAL_POSITION_NED: barometric indoors, a few dm
-        off) as the full search's prior in a 3-D room (`localizer.height_prior`), else None. With
-        EKF2 on vision height (firmware_params/ekf2_vision_height.params) it is this companion's
-        own z fed back, the barometer only bias-estimated: it keeps the basin it has."""
+        """The barometer's height (companion.height_prior: a few dm off, never our own z fed
+        back) as the full search's prior and the published heights' gate in a 3-D room
+        (`localizer.height_prior`), else None."""
         pos = self.telem.position_ned
-        if not self.cfg.localizer.height_prior or pos is None or not math.isfinite(pos[2]):
+        if not self.cfg.localizer.height_prior:
             return None
-        return -float(pos[2])
+        local = -float(pos[2]) if pos is not None else None
+        return self.height.prior_m(self.telem.baro_altitude_m, local)
 
     def _newer_complete(self, fc_w: float, period: float) -> bool:
         nxt_end = self.link.clock_map.fc_to_local(fc_w + period + (WINDOW_SAMPLES - 1) / self.rate)[0]
@@ -220,8 +222,9 @@ class LocalizerTask:
         tracking = self.mode.mode == TRACK and self.estimator.can_track
         start = self._track_start(w.fc_start_s) if tracking else None
         mode = SEARCH if start is None else TRACK
-        height = self._height_prior_m() if start is None else None
+        prior = self._height_prior_m()
         try:
+            height = prior if start is None else None
             est = await self.estimator.estimate(w.signals, w.phases, w.azimuth_rad, start, height)
         except Exception as exc:  # a localizer error is a fault, never a crash
             log.error("estimator failed: %s", exc)
@@ -232,7 +235,13 @@ class LocalizerTask:
         pos, ok, delta, why, cov = est
         self._alignment(delta, w)
         ok = ok and bool(np.all(np.isfinite(pos)))
+        off_height = ok and len(pos) == 3 and not self.height.accept(float(pos[2]), prior, w.fc_start_s)
+        ok = ok and not off_height
         self.mode.answered(mode, time.monotonic() - local_end, self.commander.plan.period_s, ok)
+        if off_height:  # the floor/ceiling twin basin: search again around the barometer
+            self._reject(f"height off the barometer's ({pos[2]:.2f} m against {prior:.2f} m)", w.fc_start_s)
+            self._last_estimate = None
+            return None
         if not ok:
             self._reject(f"estimator not ok ({why or 'not finite'})", w.fc_start_s)  # counted without the detail
             return None
@@ -246,6 +255,7 @@ class LocalizerTask:
         down = self.telem.position_ned[2] if self.telem.position_ned else 0.0
         sent = self.publisher.vision(fix, w.yaw_ned_rad, down)
         if sent:
+            self.height.published |= len(pos) == 3
             self.stats.published += 1
             self.stats.latency_s.append(time.monotonic() - local_end)
         xy = [round(float(v), 4) for v in pos]

@@ -3,9 +3,9 @@
 `telemetry_task` consumes the link's messages: ROTORLOC_ROTOR_PHASE (the project dialect:
 shaft angles, rates, realized and commanded phases, plan state; FC time), ESC_STATUS (rpm,
 integrated to angles only as a flagged fallback when the dialect stream is missing),
-ATTITUDE (yaw → azimuth), LOCAL_POSITION_NED (height and speed for the hover condition) and
-HEARTBEAT (armed, mode). Every message time is FC time; `link.clock_map` (TIMESYNC) maps it
-to the host clock the audio is stamped in.
+ATTITUDE (yaw → azimuth), LOCAL_POSITION_NED (height and speed for the hover condition),
+ALTITUDE (the barometer's own altitude: companion.height_prior) and HEARTBEAT (armed, mode).
+Every message time is FC time; `link.clock_map` (TIMESYNC) maps it to the host clock the audio is stamped in.
 
 A rotor-phase message is *garbled* when a field is not finite, a rotor is flagged invalid,
 its time goes backwards, or an angle disagrees with the previous measured angle advanced by
@@ -44,7 +44,7 @@ def wrap_pi(a: Any) -> Any:
     return np.remainder(np.asarray(a) + math.pi, 2 * math.pi) - math.pi
 
 
-TELEMETRY_TYPES = ("ROTORLOC_ROTOR_PHASE", "ESC_STATUS", "ATTITUDE", "HEARTBEAT", "LOCAL_POSITION_NED")
+TELEMETRY_TYPES = ("ROTORLOC_ROTOR_PHASE", "ESC_STATUS", "ATTITUDE", "HEARTBEAT", "LOCAL_POSITION_NED", "ALTITUDE")
 
 
 @dataclass(frozen=True)
@@ -79,6 +79,7 @@ class Telemetry:
     armed: bool = False
     custom_mode: int = 0
     position_ned: tuple[float, ...] | None = None  # n, e, d, vn, ve, vd
+    baro_altitude_m: float | None = None  # ALTITUDE's altitude_monotonic: the barometer's own (height_prior.py)
     last_rotor_local_s: float = -math.inf
     last_garbled_local_s: float = -math.inf
     last_reason: str = ""
@@ -95,6 +96,7 @@ class Telemetry:
         self.rotors.clear()
         self.yaw.clear()
         self.position_ned = None
+        self.baro_altitude_m = None
         self._after_garbled = False
         log.warning("flight controller rebooted: its clock went from %.3f s to %.3f s", latest_fc_s, fc_s)
         return True
@@ -192,6 +194,10 @@ class Telemetry:
     def on_local_position(self, msg: Any) -> None:
         self.position_ned = (msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz)
 
+    def on_altitude(self, msg: Any) -> None:
+        v = float(msg.altitude_monotonic)
+        self.baro_altitude_m = v if math.isfinite(v) else None
+
     def ingest(self, msg: Any, local_now: float, dialect: Any, dialect_timeout_s: float) -> None:
         """One message of `TELEMETRY_TYPES` received at host time `local_now` (others are ignored)."""
         mtype = msg.get_type()
@@ -203,6 +209,8 @@ class Telemetry:
             self.on_heartbeat(msg, dialect)
         elif mtype == "LOCAL_POSITION_NED":
             self.on_local_position(msg)
+        elif mtype == "ALTITUDE":
+            self.on_altitude(msg)
         elif mtype == "ESC_STATUS":
             self.on_esc_status(msg, local_now, dialect_timeout_s)
 

@@ -113,7 +113,8 @@ def test_the_companion_searches_at_the_fc_height(enabled):
     loc_cfg = LocalizerConfig(aggregate_min_windows=1, height_prior=enabled)
     cfg = CompanionConfig(link=LinkConfig(url="udpout://127.0.0.1:1"), localizer=loc_cfg)
     commander = SimpleNamespace(plan=SimpleNamespace(period_s=0.4))
-    telem = SimpleNamespace(position_ned=(3.0, 2.0, -1.45, 0.0, 0.0, 0.0))  # LOCAL_POSITION_NED: 1.45 m up
+    # LOCAL_POSITION_NED 1.45 m up, no ALTITUDE stream: the prior falls back to it (test_baro_height_prior)
+    telem = SimpleNamespace(position_ned=(3.0, 2.0, -1.45, 0.0, 0.0, 0.0), baro_altitude_m=None)
     loc = LocalizerTask(cfg, None, telem, commander, None, ThreadEstimator(est), _Sent(), 16000.0)
     w = Window(10.0, np.zeros((8, 1025), np.float32), np.zeros((4, 1024), np.float32), 0.0, 0.0, 0.0, 0.0)
     asyncio.run(loc.localize(w, 0.0))

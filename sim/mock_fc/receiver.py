@@ -23,6 +23,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from types import ModuleType
 from typing import Any
@@ -38,12 +39,13 @@ ONBOARD_RATES_HZ = {  # mavlink_main.cpp, MAVLINK_MODE_ONBOARD (the ones the moc
     "ATTITUDE": 100.0,
     "ATTITUDE_QUATERNION": 50.0,
     "LOCAL_POSITION_NED": 30.0,
+    "ALTITUDE": 10.0,
     "ESC_INFO": 10.0,
     "ESC_STATUS": 10.0,
     "SYS_STATUS": 5.0,
     "HOME_POSITION": 0.5,
 }
-# Not modelled, as rotorloc reads none of them: HIGHRES_IMU 50, ODOMETRY 30, ALTITUDE 10,
+# Not modelled, as rotorloc reads none of them: HIGHRES_IMU 50, ODOMETRY 30,
 # DISTANCE_SENSOR 10, EXTENDED_SYS_STATE 5, ESTIMATOR_STATUS 1, SYSTEM_TIME 1,
 # BATTERY_STATUS 0.5 Hz and the rest of the Onboard list.
 INTERVAL_EPS_US = 1e-5  # set_message_interval's "zero" band
@@ -140,6 +142,7 @@ class VisionReceiver:
     ):
         self.d, self.clock, self.flight, self.sink, self.timesync = d, clock, flight, sink, timesync
         self.heading_aligned = True  # EKF2 yaw aligned with north (NED-frame samples fused)
+        self.on_height: Callable[[float, float], None] | None = None  # (height up, world time) fused
 
     def on_message(self, msg: Any, t: float) -> None:
         """One estimate arriving at world time `t`: recorded in the sink, or refused."""
@@ -155,3 +158,5 @@ class VisionReceiver:
             return
         sample_us = self.timesync.sync_stamp(usec, self.clock.fc_time_us(t))
         self.sink.record(pose, t, sample_us * 1e-6 if self.timesync.converged else None)
+        if self.on_height is not None:
+            self.on_height(-pose.z, t)

@@ -29,6 +29,7 @@ from rotorloc.sim.mock_fc import telemetry as tm
 from rotorloc.sim.mock_fc.angle_sensor import AngleSensor, AngleSensorConfig
 from rotorloc.sim.mock_fc.baro import BaroConfig, BaroHeight
 from rotorloc.sim.mock_fc.clock import WorldClock
+from rotorloc.sim.mock_fc.ekf_height import EkfHeight
 from rotorloc.sim.mock_fc.flight import DEFAULT_SCRIPT, FlightScript
 from rotorloc.sim.mock_fc.module import RotorlocModule
 from rotorloc.sim.mock_fc.params import PX4_DEFAULTS, ParamProtocol, ParamTable, rlc_params
@@ -71,7 +72,7 @@ class MockFcConfig:
     limits: PhysicalLimits = field(default_factory=PhysicalLimits)
     params: dict[str, float | int] = field(default_factory=dict)  # overrides of PX4 defaults
     angle_sensor: AngleSensorConfig = field(default_factory=AngleSensorConfig)  # what the module measures
-    baro: BaroConfig = field(default_factory=BaroConfig)  # LOCAL_POSITION_NED's height error (baro.py)
+    baro: BaroConfig = field(default_factory=BaroConfig)  # the barometer's height error (baro.py, ekf_height.py)
 
 
 @dataclass
@@ -120,6 +121,8 @@ class MockFlightController(asyncio.DatagramProtocol):
         self.timesync = Px4Timesync()
         self.vision = VisionReceiver(self.d, self.clock, self.flight, self.sink, self.timesync)
         self.vision.heading_aligned = cfg.heading_aligned
+        self.height = EkfHeight(self.baro, self.params)
+        self.vision.on_height = self.height.on_vision
         self.stats = MockStats()
         self.rates_hz = dict(cfg.rates_hz)
         self._out = _Collector()
@@ -408,7 +411,11 @@ class MockFlightController(asyncio.DatagramProtocol):
         if name == "ATTITUDE_QUATERNION":
             return tm.attitude_quaternion(self.mav, pose, boot_ms)
         if name == "LOCAL_POSITION_NED":
-            return tm.local_position_ned(self.mav, pose, boot_ms, self.baro.error_m(t))
+            h = -pose.ned_m[2]
+            return tm.local_position_ned(self.mav, pose, boot_ms, self.height.local_height_m(t, h) - h)
+        if name == "ALTITUDE":
+            h = -pose.ned_m[2]
+            return tm.altitude(self.mav, time_us, self.height.baro_altitude_m(t, h), self.height.local_height_m(t, h))
         if name == "SYS_STATUS":
             sensors = self.d.MAV_SYS_STATUS_SENSOR_3D_GYRO | self.d.MAV_SYS_STATUS_SENSOR_3D_ACCEL
             return self.mav.sys_status_encode(sensors, sensors, sensors, 200, 22200, 4800, 80, 0, 0, 0, 0, 0, 0)

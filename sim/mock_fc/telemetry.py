@@ -99,6 +99,14 @@ def local_position_ned(mav: Any, pose: Pose, boot_ms: int, height_error_m: float
     return mav.local_position_ned_encode(boot_ms, n, e, dn - height_error_m, vn, ve, vd)
 
 
+def altitude(mav: Any, time_us: int, baro_altitude_m: float, local_height_m: float) -> Any:
+    """ALTITUDE (141) as PX4's streams/ALTITUDE.hpp fills it indoors (no global height, no range
+    finder): `altitude_monotonic` the barometer's own altitude (mock_fc.ekf_height), AMSL the same
+    (the local frame is not global), local and relative the local height (home at the origin)."""
+    nan = math.nan
+    return mav.altitude_encode(time_us, baro_altitude_m, baro_altitude_m, local_height_m, local_height_m, nan, nan)
+
+
 def esc_status(mav: Any, rates_rad_s: np.ndarray, time_us: int, thrust_current_a: float = 12.0) -> Any:
     """ESC_STATUS (291): rpm from the shaft rates, current ∝ ω³ (propeller power)."""
     rpm = [int(round(w * 60 / (2 * math.pi))) for w in rates_rad_s[:4]]

@@ -1,0 +1,75 @@
+"""The 3-D search's height prior, from the barometer alone, and the gate on published heights.
+
+Why not the flight controller's height (LOCAL_POSITION_NED): with EKF2 on vision height
+(firmware_params/ekf2_vision_height.params, `EKF2_HGT_REF` 3) the first vision height EKF2 fuses
+resets its height to it and makes vision the reference, the barometer only bias-estimated
+against it (PX4 `ev_height_control.cpp`). EKF2's height is then this companion's own z fed
+back. In a 3-D room the likelihood has a near-twin basin along z, where floor and ceiling swap
+roles (models.physics.ml_estimator, `prior_height_std_m`). A prior taken from our own output
+cannot pull a search out of the twin once a window in it has been published: every later
+search is pulled back to it.
+
+PX4's ALTITUDE (141) carries `altitude_monotonic` = `vehicle_air_data.baro_alt_meter`, the
+barometer's own altitude, which no fusion touches (streams/ALTITUDE.hpp; 10 Hz on an Onboard
+link, mavlink_main.cpp). The prior is that altitude plus an offset (height above the floor −
+barometric altitude):
+
+- learnt from LOCAL_POSITION_NED while this companion has published no height (EKF2's height is
+  then the barometer's, or a previous run's vision height);
+- then followed slowly (time constant `follow_s`) towards accepted estimates that agree with it
+  within `gate_m`, so that the barometer's drift (dm over minutes indoors) does not build up;
+- an estimate farther than `gate_m` from it (the twin basin is ≈ 2·|z − midpoint| away) neither
+  moves it nor is published; the localizer drops its track and searches around the barometer.
+
+Without an ALTITUDE stream the prior is LOCAL_POSITION_NED's height, which feeds back as above
+when EKF2 is on vision height (logged once).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+
+log = logging.getLogger("rotorloc.height_prior")
+
+
+@dataclass
+class HeightPrior:
+    gate_m: float = 0.5  # an estimate's z this far from the prior is not published (0: no gate)
+    follow_s: float = 30.0  # time constant of the offset's following of accepted estimates
+    offset_m: float | None = None  # height above the floor − the barometer's altitude
+    published: bool = False  # a height of ours has reached the flight controller
+    _last_follow_s: float | None = None
+    _warned: bool = False
+
+    def prior_m(self, baro_altitude_m: float | None, local_height_m: float | None) -> float | None:
+        """The prior height (m above the floor), or None when the FC gives none."""
+        baro = baro_altitude_m if baro_altitude_m is not None and math.isfinite(baro_altitude_m) else None
+        local = local_height_m if local_height_m is not None and math.isfinite(local_height_m) else None
+        if baro is None:
+            if local is not None and not self._warned:
+                self._warned = True
+                log.warning(
+                    "no ALTITUDE from the flight controller: the height prior is LOCAL_POSITION_NED's, "
+                    "which is this companion's own z when EKF2 fuses vision height"
+                )
+            return local
+        if self.offset_m is None or not self.published:
+            if local is None:
+                return None
+            self.offset_m = local - baro
+        return baro + self.offset_m
+
+    def accept(self, z_m: float, prior_m: float | None, fc_s: float) -> bool:
+        """Is an estimate at height `z_m` (FC time `fc_s`) consistent with the prior? If so the
+        offset follows it a little (`follow_s`)."""
+        if prior_m is None or self.gate_m <= 0:
+            return True
+        if abs(z_m - prior_m) > self.gate_m:
+            return False
+        if self.offset_m is not None and self._last_follow_s is not None:
+            dt = max(fc_s - self._last_follow_s, 0.0)
+            self.offset_m += (1 - math.exp(-dt / self.follow_s)) * (z_m - prior_m)
+        self._last_follow_s = fc_s
+        return True
