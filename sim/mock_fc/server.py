@@ -29,6 +29,7 @@ from rotorloc.sim.mock_fc import telemetry as tm
 from rotorloc.sim.mock_fc.angle_sensor import AngleSensor, AngleSensorConfig
 from rotorloc.sim.mock_fc.baro import BaroConfig, BaroHeight
 from rotorloc.sim.mock_fc.clock import WorldClock
+from rotorloc.sim.mock_fc.commands import CommandHandler
 from rotorloc.sim.mock_fc.ekf_height import EkfHeight
 from rotorloc.sim.mock_fc.flight import DEFAULT_SCRIPT, FlightScript
 from rotorloc.sim.mock_fc.module import RotorlocModule
@@ -36,8 +37,6 @@ from rotorloc.sim.mock_fc.params import PX4_DEFAULTS, ParamProtocol, ParamTable,
 from rotorloc.sim.mock_fc.receiver import (
     ONBOARD_RATES_HZ,
     VisionReceiver,
-    message_id_of,
-    message_rate_for_interval,
 )
 from rotorloc.sim.mock_fc.rotors import RotorBank
 from rotorloc.sim.mock_fc.timesync import Px4Timesync
@@ -124,6 +123,7 @@ class MockFlightController(asyncio.DatagramProtocol):
         self.height = EkfHeight(self.baro, self.params)
         self.vision.on_height = self.height.on_vision
         self.stats = MockStats()
+        self.commands = CommandHandler(self, DEFAULT_RATES_HZ)
         self.rates_hz = dict(cfg.rates_hz)
         self._out = _Collector()
         self.mav = self.d.MAVLink(self._out, srcSystem=cfg.system_id, srcComponent=cfg.component_id)
@@ -285,8 +285,8 @@ class MockFlightController(asyncio.DatagramProtocol):
         if not self._for_us(msg) and mtype not in ("HEARTBEAT",):
             return
         handler = {
-            "COMMAND_LONG": self._on_command,
-            "COMMAND_INT": self._on_command,
+            "COMMAND_LONG": self.commands.on_command,
+            "COMMAND_INT": self.commands.on_command,
             "PARAM_REQUEST_LIST": self.param_protocol.on_list,
             "PARAM_REQUEST_READ": self.param_protocol.on_read,
             "PARAM_SET": self.param_protocol.on_set,
@@ -305,62 +305,6 @@ class MockFlightController(asyncio.DatagramProtocol):
             self.send(self.mav.timesync_encode(int(self.clock.fc_time_s(t) * 1e9), msg.ts1), addr)
         elif msg.tc1 > 0:
             self.timesync.update(self.clock.fc_time_us(t), int(msg.tc1), int(msg.ts1))
-
-    # --- commands (MAV_CMD) -----------------------------------------------------------------
-
-    def _ack(self, cmd: int, result: int, addr: tuple[str, int], sender: tuple[int, int]) -> None:
-        self.send(self.mav.command_ack_encode(cmd, result, 0, 0, sender[0], sender[1]), addr)
-
-    def _on_command(self, msg: Any, addr: tuple[str, int], sender: tuple[int, int]) -> None:
-        d = self.d
-        cmd = int(msg.command)
-        self.stats.commands[cmd] = self.stats.commands.get(cmd, 0) + 1
-        p1 = msg.param1
-        if cmd == d.MAV_CMD_REQUEST_MESSAGE:
-            self.stats.requested_messages.append(int(p1))
-            reply = self._one_shot(int(p1))
-            self._ack(
-                cmd,
-                d.MAV_RESULT_ACCEPTED if reply is not None else d.MAV_RESULT_DENIED,
-                addr,
-                sender,
-            )
-            if reply is not None:
-                self.send(reply, addr)
-        elif cmd == d.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
-            self._ack(cmd, d.MAV_RESULT_ACCEPTED, addr, sender)
-            self.send(tm.autopilot_version(self.mav, d), addr)
-        elif cmd == d.MAV_CMD_SET_MESSAGE_INTERVAL:
-            ok = self._set_interval(message_id_of(float(p1)), float(msg.param2))
-            self._ack(cmd, d.MAV_RESULT_ACCEPTED if ok else d.MAV_RESULT_FAILED, addr, sender)
-        else:
-            self._ack(cmd, d.MAV_RESULT_UNSUPPORTED, addr, sender)
-
-    def _set_interval(self, msg_id: int | None, interval_us: float) -> bool:
-        """MAV_CMD_SET_MESSAGE_INTERVAL as PX4 (receiver.py): False → MAV_RESULT_FAILED."""
-        name = None if msg_id is None else self._name_of(msg_id)
-        if name is None or name not in DEFAULT_RATES_HZ:
-            return False
-        rate = message_rate_for_interval(interval_us, self.config.rates_hz.get(name, 0.0), name)
-        if rate is None:
-            return False
-        self.rates_hz[name] = rate
-        return True
-
-    def _name_of(self, msg_id: int) -> str | None:
-        cls = self.d.mavlink_map.get(msg_id)
-        return None if cls is None else cls.msgname
-
-    def _one_shot(self, msg_id: int) -> Any:
-        d = self.d
-        if msg_id == d.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
-            return tm.autopilot_version(self.mav, d)
-        if msg_id == d.MAVLINK_MSG_ID_HOME_POSITION:
-            return tm.home_position(self.mav, self.clock.fc_time_us())
-        name = self._name_of(msg_id)
-        if name in DEFAULT_RATES_HZ:
-            return self._build(name)
-        return None
 
     def _params_changed(self) -> None:
         """A RLC_* change took effect in the core already (_param_guard); nothing to copy."""
