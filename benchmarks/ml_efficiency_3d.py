@@ -16,7 +16,8 @@ the horizontal and vertical RMS against the bound's, refusals, and CPU and wall 
 The noiseless row gives the largest error. Prints a Markdown table (benchmarks/RESULTS.md).
 `--height-prior-bias B` gives every fit the companion's height prior (`fit(height_prior_m=)`):
 the truth's z + B + 3 cm of white noise, as the mock flight controller's barometer reports it
-(`sim/mock_fc/baro.py`); the bound stays the audio's alone.
+(`sim/mock_fc/baro.py`); the bound stays the audio's alone. `--height-prior-std S` is the σ the
+basin choice gives that prior (`MLConfig.prior_height_std_m`).
 """
 
 from __future__ import annotations
@@ -34,7 +35,7 @@ from rotorloc.models.harness import simulate_windows
 from rotorloc.models.physics.crb import CRBConfig, fisher_information
 from rotorloc.models.physics.efficiency import window_statistics
 from rotorloc.models.physics.lm_solver import FitStatus
-from rotorloc.models.physics.ml_estimator import MaximumLikelihoodLocalizer
+from rotorloc.models.physics.ml_estimator import MaximumLikelihoodLocalizer, MLConfig
 from rotorloc.models.physics.spectral_model import SpectralModel
 from rotorloc.sim.config import load_scene
 from rotorloc.sim.noise import add_sensor_noise
@@ -86,13 +87,19 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=1, help="torch threads (the companion's estimator: one)")
     ap.add_argument("--noiseless", action=argparse.BooleanOptionalAction, default=True, help="the noiseless row")
     ap.add_argument("--json", default=None)
+    ap.add_argument(
+        "--height-prior-std",
+        type=float,
+        default=MLConfig.prior_height_std_m,
+        help="m: the σ the basin choice gives the prior (MLConfig.prior_height_std_m)",
+    )
     ap.add_argument("--height-prior-bias", type=float, default=None, help="m: the FC's height prior, biased so")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     scene = load_scene(args.room)
     if not scene.room.is_3d:
         raise SystemExit(f"--room {args.room}: not a 3-D room (give one with floor_m and ceiling_m)")
-    ml = MaximumLikelihoodLocalizer(scene)
+    ml = MaximumLikelihoodLocalizer(scene, MLConfig(prior_height_std_m=args.height_prior_std))
     truth, az = hover_windows(ml, args.windows, args.seed)
     ph = torch.as_tensor(preset(args.modulation).phase_samples(scene.period_samples), dtype=torch.float32)
     t_start = time.perf_counter()

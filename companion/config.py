@@ -78,6 +78,8 @@ class LocalizerConfig:
     height_prior: bool = True  # 3-D rooms: a full search looks around the barometer's height (height_prior.py)
     height_gate_m: float = 0.5  # … and an estimate this far from it is not published (0: no gate)
     height_follow_s: float = 30.0  # … whose offset follows the accepted estimates this slowly
+    height_prior_sigma_m: float = 0.3  # … its σ before that (the barometer's offset indoors)
+    height_learnt_sigma_m: float = 0.1  # … and once it has followed them
     # with a calibration: follow its drift in flight (models.physics.drift_estimator; physics, 2-D room)
     drift_tracking: bool = True
 
@@ -207,6 +209,8 @@ def validate(cfg: CompanionConfig) -> CompanionConfig:
         "aggregate_sigma_floor_m",
         "max_spread_m",
         "height_follow_s",
+        "height_prior_sigma_m",
+        "height_learnt_sigma_m",
     )
     if not loc.height_gate_m >= 0:
         raise ConfigError(f"localizer.height_gate_m must be ≥ 0, got {loc.height_gate_m}")

@@ -111,6 +111,7 @@ def run_window(
     azimuth_rad: float,
     start_m: np.ndarray | None = None,
     height_prior_m: float | None = None,
+    height_prior_std_m: float | None = None,
 ) -> Result:
     """Estimate, then measure the alignment at the estimate (companion.alignment).
 
@@ -140,8 +141,11 @@ def run_window(
         status = FitStatus(int(r.status[0]))
         lost = "" if status == FitStatus.CONVERGED else f"tracking lost: {status.name.lower()}"
         out = Estimate(r.position_m, getattr(r, "covariance_m2", None), r.status == int(FitStatus.CONVERGED), (lost,))
-    elif height_prior_m is not None and "height_prior_m" in inspect.signature(est.estimate).parameters:
-        out = est.estimate(sig, ph, az, height_prior_m=torch.tensor([height_prior_m], dtype=torch.float64))
+    elif height_prior_m is not None and "height_prior_m" in (params := inspect.signature(est.estimate).parameters):
+        prior = {"height_prior_m": torch.tensor([height_prior_m], dtype=torch.float64)}
+        if height_prior_std_m is not None and "height_prior_std_m" in params:
+            prior["height_prior_std_m"] = height_prior_std_m
+        out = est.estimate(sig, ph, az, **prior)
     else:
         out = est.estimate(sig, ph, az)
     pos = out.position_m[0].detach().double().numpy()
@@ -169,9 +173,14 @@ def _ping() -> bool:
 
 
 def _estimate(
-    signals: np.ndarray, phases: np.ndarray, azimuth_rad: float, start_m: np.ndarray | None, height_m: float | None
+    signals: np.ndarray,
+    phases: np.ndarray,
+    azimuth_rad: float,
+    start_m: np.ndarray | None,
+    height_m: float | None,
+    height_std_m: float | None,
 ) -> Result:
-    return run_window(_ESTIMATOR, _TENSORS, signals, phases, azimuth_rad, start_m, height_m)
+    return run_window(_ESTIMATOR, _TENSORS, signals, phases, azimuth_rad, start_m, height_m, height_std_m)
 
 
 class ProcessEstimator:
@@ -213,9 +222,12 @@ class ProcessEstimator:
         azimuth_rad: float,
         start_m: np.ndarray | None = None,
         height_prior_m: float | None = None,
+        height_prior_std_m: float | None = None,
     ) -> Result:
         loop = asyncio.get_running_loop()
-        return await loop.run_in_executor(self._pool, _estimate, signals, phases, azimuth_rad, start_m, height_prior_m)
+        return await loop.run_in_executor(
+            self._pool, _estimate, signals, phases, azimuth_rad, start_m, height_prior_m, height_prior_std_m
+        )
 
     def close(self) -> None:
         # A window in flight (seconds on the physics estimator) must not delay the exit:
@@ -242,9 +254,18 @@ class ThreadEstimator:
         azimuth_rad: float,
         start_m: np.ndarray | None = None,
         height_prior_m: float | None = None,
+        height_prior_std_m: float | None = None,
     ) -> Result:
         return await asyncio.to_thread(
-            run_window, self.estimator, self.st, signals, phases, azimuth_rad, start_m, height_prior_m
+            run_window,
+            self.estimator,
+            self.st,
+            signals,
+            phases,
+            azimuth_rad,
+            start_m,
+            height_prior_m,
+            height_prior_std_m,
         )
 
     def close(self) -> None:

@@ -18,6 +18,11 @@ barometric altitude):
   then the barometer's, or a previous run's vision height);
 - then followed slowly (time constant `follow_s`) towards accepted estimates that agree with it
   within `gate_m`, so that the barometer's drift (dm over minutes indoors) does not build up;
+- its σ, which the search's basin choice uses (`MaximumLikelihoodLocalizer.fit(height_prior_std_m=)`),
+  starts at `sigma_m` (a barometer's offset indoors: a few dm) and falls towards `learnt_sigma_m` as
+  the offset follows the estimates, growing again with the barometer's walk while none is accepted.
+  With 0.1 m (an unbiased prior) the 3-D ML is 0.78 × the bound at 20 dB, with 0.3 m and a 0.2 m
+  bias 1.68 × (benchmarks/RESULTS.md, "height prior's σ");
 - an estimate farther than `gate_m` from it (the twin basin is ≈ 2·|z − midpoint| away) neither
   moves it nor is published; the localizer drops its track and searches around the barometer.
 
@@ -38,8 +43,12 @@ log = logging.getLogger("rotorloc.height_prior")
 class HeightPrior:
     gate_m: float = 0.5  # an estimate's z this far from the prior is not published (0: no gate)
     follow_s: float = 30.0  # time constant of the offset's following of accepted estimates
+    sigma_m: float = 0.3  # the prior's σ before its offset has followed any estimate
+    learnt_sigma_m: float = 0.1  # … and after it has followed them for ≫ follow_s
+    walk_m_per_sqrt_s: float = 0.01  # the barometer's drift while no estimate is accepted
     offset_m: float | None = None  # height above the floor − the barometer's altitude
     published: bool = False  # a height of ours has reached the flight controller
+    followed_s: float = 0.0  # FC time over which the offset has followed accepted estimates
     _last_follow_s: float | None = None
     _warned: bool = False
 
@@ -61,6 +70,14 @@ class HeightPrior:
             self.offset_m = local - baro
         return baro + self.offset_m
 
+    def std_m(self, fc_s: float) -> float:
+        """The prior's σ at FC time `fc_s` (m)."""
+        s0, s1 = self.sigma_m**2, self.learnt_sigma_m**2
+        var = s1 + (s0 - s1) * math.exp(-self.followed_s / self.follow_s)
+        if self._last_follow_s is not None:
+            var += self.walk_m_per_sqrt_s**2 * max(fc_s - self._last_follow_s, 0.0)
+        return min(math.sqrt(var), self.sigma_m)
+
     def accept(self, z_m: float, prior_m: float | None, fc_s: float) -> bool:
         """Is an estimate at height `z_m` (FC time `fc_s`) consistent with the prior? If so the
         offset follows it a little (`follow_s`)."""
@@ -71,5 +88,6 @@ class HeightPrior:
         if self.offset_m is not None and self._last_follow_s is not None:
             dt = max(fc_s - self._last_follow_s, 0.0)
             self.offset_m += (1 - math.exp(-dt / self.follow_s)) * (z_m - prior_m)
+            self.followed_s += min(dt, self.follow_s)  # (a long gap: the walk, in std_m)
         self._last_follow_s = fc_s
         return True

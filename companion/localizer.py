@@ -93,7 +93,8 @@ class LocalizerTask:
         self._next_n = 1
         self._half = kernel_half_width_s(model_rate_hz)
         self.alignment_s = 0.0  # correction of the audio sampling times (companion.alignment)
-        self.height = HeightPrior(cfg.localizer.height_gate_m, cfg.localizer.height_follow_s)
+        c = cfg.localizer
+        self.height = HeightPrior(c.height_gate_m, c.height_follow_s, c.height_prior_sigma_m, c.height_learnt_sigma_m)
 
     def _omega(self) -> float:
         return self.commander.limits.shaft_rate_rad_s
@@ -225,7 +226,8 @@ class LocalizerTask:
         prior = self._height_prior_m()
         try:
             height = prior if start is None else None
-            est = await self.estimator.estimate(w.signals, w.phases, w.azimuth_rad, start, height)
+            std = None if height is None else self.height.std_m(w.fc_start_s)
+            est = await self.estimator.estimate(w.signals, w.phases, w.azimuth_rad, start, height, std)
         except Exception as exc:  # a localizer error is a fault, never a crash
             log.error("estimator failed: %s", exc)
             self._reject("estimator error", w.fc_start_s)

@@ -121,3 +121,30 @@ def test_a_negative_height_gate_is_a_config_error():
         validate(
             CompanionConfig(link=LinkConfig(url="udpout://127.0.0.1:1"), localizer=LocalizerConfig(height_gate_m=-1.0))
         )
+
+
+def test_the_prior_sigma_falls_as_its_offset_follows_and_grows_without():
+    hp = HeightPrior(follow_s=30.0, sigma_m=0.3, learnt_sigma_m=0.1, walk_m_per_sqrt_s=0.01)
+    hp.prior_m(481.5, 1.5)
+    hp.published = True
+    assert hp.std_m(0.0) == pytest.approx(0.3)
+    for k in range(10):  # 90 s of accepted estimates
+        assert hp.accept(1.5, 1.5, 10.0 * k)
+    assert hp.std_m(90.0) < 0.12
+    assert 0.2 < hp.std_m(90.0 + 400.0) <= 0.3  # 400 s without one: the walk, √400 · 1 cm
+
+
+def test_the_worker_hands_the_prior_sigma_to_an_estimator_that_takes_it():
+    from rotorloc.companion.estimator_worker import run_window
+
+    class _Takes:
+        def estimate(self, signals, phases, azimuth_rad, height_prior_m=None, height_prior_std_m=None):
+            self.got = (float(height_prior_m[0]), height_prior_std_m)
+            return Estimate(torch.tensor([[2.0, 3.0, 1.5]]), None, torch.tensor([True]))
+
+    est = _Takes()
+    run_window(est, None, np.zeros((8, 1025), np.float32), np.zeros((4, 1024), np.float32), 0.0, None, 1.5, 0.12)
+    assert est.got == (1.5, 0.12)
+    other = _Fixed(1.5)  # takes the prior but no σ: gets the prior alone
+    run_window(other, None, np.zeros((8, 1025), np.float32), np.zeros((4, 1024), np.float32), 0.0, None, 1.5, 0.12)
+    assert other.priors == [1.5]

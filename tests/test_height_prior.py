@@ -119,3 +119,18 @@ def test_the_companion_searches_at_the_fc_height(enabled):
     w = Window(10.0, np.zeros((8, 1025), np.float32), np.zeros((4, 1024), np.float32), 0.0, 0.0, 0.0, 0.0)
     asyncio.run(loc.localize(w, 0.0))
     assert est.priors == [pytest.approx(1.45) if enabled else None]
+
+
+def test_the_prior_sigma_weighs_the_basin_choice():
+    """The same window and a prior 0.3 m up, towards the twin basin 0.67 m up: a confident prior
+    (σ 0.05 m) picks the true basin, a vague one (σ 10 m) leaves the choice to the audio, which
+    prefers the twin at this SNR (as without a prior)."""
+    ml = MaximumLikelihoodLocalizer(load_scene(ROOM_3D))
+    truth, sig, real, az = _windows(ml.scene, 12)
+    k = 9
+    s, r, a, z_true = sig[k : k + 1], real[k : k + 1], az[k : k + 1], float(truth[k, 2])
+    prior = torch.tensor([z_true + 0.3])
+    sure = ml.estimate(s, r, a, height_prior_m=prior, height_prior_std_m=0.05)
+    vague = ml.estimate(s, r, a, height_prior_m=prior, height_prior_std_m=10.0)
+    assert abs(float(sure.position_m[0, 2]) - z_true) < 0.1
+    assert abs(float(vague.position_m[0, 2]) - z_true) > 0.3

@@ -136,6 +136,7 @@ class PreparedWindows(NamedTuple):
     noise_var: torch.Tensor  # σ̂² (B,) per sample, floored at `noise_floor_rel`
     bin_weight: torch.Tensor | None = None  # (B, 1, U) β_u per window (`robust_bins`); None: all 1
     height_prior_m: torch.Tensor | None = None  # (B,) the coarse grid's heights around these (3-D rooms)
+    height_prior_std_m: torch.Tensor | None = None  # (B,) … and the σ the basin choice gives them
 
     def weights(self, ib: torch.Tensor | None = None) -> torch.Tensor:
         """w_u β_u of windows ib (all: None): (U,) without bin weights, else (Ba, 1, 1, U) (as S (Ba, G, M, U))."""
@@ -323,6 +324,7 @@ class MaximumLikelihoodLocalizer:
         initial_m: torch.Tensor | None = None,
         bin_weight: torch.Tensor | None = None,
         height_prior_m: torch.Tensor | None = None,
+        height_prior_std_m: torch.Tensor | float | None = None,
     ) -> FitResult:
         """signals (B, M, T ≥ N), phases (B, R, N) measured, azimuth_rad (B,).
 
@@ -331,17 +333,24 @@ class MaximumLikelihoodLocalizer:
         restart policies and the interference rejection; `bin_weight` (B, 1, U) fixes its β_u.
         `height_prior_m` (B,) (3-D rooms; ignored in 2-D): the coarse grid searches the plan at
         heights around it (`MLConfig.prior_height_offsets_m`) instead of floor to ceiling; the
-        refinement fits z from the audio alone, so the prior picks the basin, not the height.
+        refinement fits z from the audio alone, so the prior picks the basin, not the height, by
+        cost plus ((z − prior)/`height_prior_std_m`)² (B,) (default `MLConfig.prior_height_std_m`).
         """
         cfg, b = self.cfg, signals.shape[0]
-        prior = None if height_prior_m is None else torch.as_tensor(height_prior_m).reshape(b).to(self.device)
-        w = self.prepare(signals, phases, azimuth_rad)._replace(bin_weight=bin_weight, height_prior_m=prior)
+        prior = std = None
+        if height_prior_m is not None:
+            prior = torch.as_tensor(height_prior_m).reshape(b).to(self.device)
+            s = cfg.prior_height_std_m if height_prior_std_m is None else height_prior_std_m
+            std = torch.as_tensor(s, dtype=prior.dtype, device=self.device).expand(b).clone()
+        w = self.prepare(signals, phases, azimuth_rad)._replace(
+            bin_weight=bin_weight, height_prior_m=prior, height_prior_std_m=std
+        )
         if initial_m is not None:
             return self._refine(w, initial_m.to(self.dtype).reshape(b, -1, self.dim).clone(), 0.0)
         grid, grid_cost, evaluations = self._grid_costs(w)
         starts = distinct_starts(grid, grid_cost, min(cfg.n_starts, grid.shape[1]), cfg.start_separation_m)
         r = self._refine(w, starts, evaluations)
-        r = apply_restart_policies(self, r, Recording(signals, phases, azimuth_rad, prior), grid, grid_cost)
+        r = apply_restart_policies(self, r, Recording(signals, phases, azimuth_rad, prior, std), grid, grid_cost)
         # after the restarts: a wrong basin is left for them to leave, not for the excision to excuse
         return reject_interference(self, w, r, grid, signals) if cfg.robust.enabled else r
 
@@ -358,7 +367,7 @@ class MaximumLikelihoodLocalizer:
         evaluations = float(evaluations) + problem.poses / b
         score = lm.cost / w.noise_var[:, None]
         if w.height_prior_m is not None and self.dim == 3:  # the basin nearest the prior height
-            score = score + ((lm.theta[..., 2] - w.height_prior_m[:, None]) / cfg.prior_height_std_m) ** 2
+            score = score + ((lm.theta[..., 2] - w.height_prior_m[:, None]) / w.height_prior_std_m[:, None]) ** 2
         pick = score.argmin(1)
         rows = torch.arange(b, device=starts.device)
         pos, cost, a_best, stat = (
@@ -383,9 +392,12 @@ class MaximumLikelihoodLocalizer:
         phases: torch.Tensor,
         azimuth_rad: torch.Tensor,
         height_prior_m: torch.Tensor | None = None,
+        height_prior_std_m: torch.Tensor | float | None = None,
     ) -> Estimate:
         with torch.no_grad():
-            r = self.fit(signals, phases, azimuth_rad, height_prior_m=height_prior_m)
+            r = self.fit(
+                signals, phases, azimuth_rad, height_prior_m=height_prior_m, height_prior_std_m=height_prior_std_m
+            )
         return Estimate(r.position_m, r.covariance_m2, r.status == int(FitStatus.CONVERGED), refusals(r))
 
 

@@ -42,6 +42,7 @@ class Recording(NamedTuple):
     phases: torch.Tensor  # (B, R, N) or (R, N)
     azimuth_rad: torch.Tensor  # (B,)
     height_prior_m: torch.Tensor | None = None  # (B,) the FC's height (`fit(height_prior_m=)`)
+    height_prior_std_m: torch.Tensor | None = None  # (B,) its σ (`fit(height_prior_std_m=)`)
 
 
 def inside_walls(room: Room, points: torch.Tensor, margin_m: float) -> torch.Tensor:
@@ -165,7 +166,8 @@ def keep_better(
     ph = rec.phases.expand(b, *rec.phases.shape[-2:])[redo]
     beta = None if r.bin_weight is None else r.bin_weight[redo]  # the same β_u: comparable costs
     prior = None if rec.height_prior_m is None else rec.height_prior_m[redo]
-    again = loc.fit(rec.signals[redo], ph, rec.azimuth_rad.reshape(-1)[redo], starts, beta, prior)
+    std = None if rec.height_prior_std_m is None else rec.height_prior_std_m[redo]
+    again = loc.fit(rec.signals[redo], ph, rec.azimuth_rad.reshape(-1)[redo], starts, beta, prior, std)
     better = _score(loc, again, rec, redo) < _score(loc, r, rec, redo, rows=redo)
     idx = redo[better]
     for name in ("position_m", "covariance_m2", "status", "cost", "noise_var", "iterations", "residual_ratio"):
@@ -198,7 +200,8 @@ def _score(
     score = r.cost[sel] / r.noise_var[sel]
     if rec.height_prior_m is not None and r.position_m.shape[-1] == 3:
         dz = r.position_m[sel, 2] - rec.height_prior_m[redo].to(r.position_m.dtype)
-        score = score + (dz / loc.cfg.prior_height_std_m) ** 2
+        std = loc.cfg.prior_height_std_m if rec.height_prior_std_m is None else rec.height_prior_std_m[redo]
+        score = score + (dz / std) ** 2
     return score
 
 

@@ -105,6 +105,7 @@ def _windows(w: PreparedWindows, idx: torch.Tensor, beta: torch.Tensor) -> Prepa
         noise_var=w.noise_var[idx],
         bin_weight=beta,
         height_prior_m=None if w.height_prior_m is None else w.height_prior_m[idx],
+        height_prior_std_m=None if w.height_prior_std_m is None else w.height_prior_std_m[idx],
     )
 
 
