@@ -56,4 +56,3 @@ def test_expanded_cost_is_the_direct_sum_and_gives_the_same_offset(room):
     delta = measure_offset(st, x, real[0].numpy(), estimate[0], estimate[1], 0.7, sc.model_rate_hz, z_m=z)
     assert abs(delta - parabola_offset(want, deltas, DEFAULT_STEP_S)) < 1e-12  # ≪ 0.01 µs
     assert abs(delta) < 10e-6  # no clock offset in these windows: the 2 cm position error leaves a few µs
-
