@@ -77,3 +77,26 @@ def test_errors_at_40_db_in_the_3d_room_match_the_inverse_fisher_covariance(ml):
     # worse estimators fail: 1.6 × the bound, or a bias of 3 σ along each window's weakest direction (it adds 3 to T)
     assert mahalanobis_statistic(inflate(e, f, 1.6, np.random.default_rng(0)), f) > high
     assert mahalanobis_statistic(e + bias_along_weakest(f, 3.0), f) > high
+
+
+def test_the_secant_convergence_test_saves_poses_and_keeps_the_tracked_estimates(ml):
+    """A tracked fit (the companion's, from 3 cm off) whose last step was short is judged converged
+    from the secant-updated Jacobian (`lm_solver`): fewer forward poses, the same positions as the
+    exact test's, the covariance within 2k|δ| (≤ 5 %, as a matrix norm) of it."""
+    gen = torch.Generator().manual_seed(5)
+    n = 6
+    truth = torch.tensor([[2.3, 2.6, 1.2]]) + 0.3 * torch.rand(n, 3, generator=gen)
+    az = 2 * math.pi * torch.rand(n, generator=gen)
+    sig, real = simulate_windows(ml.model.st, truth, az, _phases(), 20.0, math.inf, gen)
+    exact = MaximumLikelihoodLocalizer(ROOM3D, replace(ml.cfg, secant_max_step_m=0.0))
+    saved = 0.0
+    for k in range(n):
+        args = (sig[k : k + 1], real[k : k + 1], az[k : k + 1], (truth[k : k + 1] + 0.03)[:, None])
+        with torch.no_grad():
+            fast, slow = ml.fit(*args), exact.fit(*args)
+        torch.testing.assert_close(fast.position_m, slow.position_m, rtol=0, atol=1e-6)
+        assert fast.status.tolist() == slow.status.tolist() == [int(FitStatus.CONVERGED)]
+        assert (fast.covariance_m2 - slow.covariance_m2).norm() <= 0.05 * slow.covariance_m2.norm()
+        assert fast.evaluations <= slow.evaluations
+        saved += slow.evaluations - fast.evaluations
+    assert saved >= 6  # three poses (the last Jacobian) on at least two windows of six

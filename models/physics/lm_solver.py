@@ -17,6 +17,15 @@ between starts (a start whose cost is worse than the best start's by `race_chi2`
 One iteration per active start: the Jacobian where the point moved (a rejected step leaves
 it valid: the damping grows and the same normal equations are solved again), the
 convergence test at the current point, then one damped trial step clamped to the box.
+
+A problem that offers its Jacobian (`SecantProblem`) is first tested after an accepted step
+shorter than `secant_max_step_m` from the Jacobian of the last point, updated along the step
+(Broyden's rank-one secant J + (ΔS − J δ) δᵀ/|δ|², exact along δ), with the model at the new
+point: converged there, the new point's forward differences are not evaluated. The secant's
+error across δ is ≈ k|δ| of J (k = the problem's `curvature_per_m`: S varies as e^{ikd}), which
+moves the Gauss–Newton step by ≈ k|δ| √tr Σ; the secant test passes only with that much to
+spare, so where it passes the exact test would have too (the same estimate; its A, and with it
+the covariance, within ≈ 2k|δ|). Otherwise the forward differences are evaluated as before.
 """
 
 from __future__ import annotations
@@ -51,6 +60,7 @@ class LMSettings(Protocol):
     lambda_max: float
     race_chi2: float
     race_predicted: bool
+    secant_max_step_m: float
 
 
 Parts = tuple[torch.Tensor, ...] | None  # a problem's pieces of S kept for its next Jacobian (or None)
@@ -88,6 +98,23 @@ class LeastSquaresProblem(Protocol):
         ...
 
 
+class SecantProblem(LeastSquaresProblem, Protocol):
+    """A problem whose normal equations come from a Jacobian the solver may keep and update."""
+
+    secant: bool  # whether the solver tests convergence from the secant-updated Jacobian first
+    curvature_per_m: float  # k ≥ |∂²S| / |∂S| per metre: the secant Jacobian's relative error per metre of step
+
+    def jacobian(self, theta: torch.Tensor, s: torch.Tensor, parts: Parts, ib: torch.Tensor) -> torch.Tensor:
+        """J = ∂S/∂θ (Ba, 1, …, P) at θ (Ba, 1, P) where S = s."""
+        ...
+
+    def normal_from_jacobian(
+        self, jac: torch.Tensor, s: torch.Tensor, ib: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """(A (Ba, 1, P, P), g (Ba, 1, P)) from J (Ba, 1, …, P) where S = s (Ba, 1, …)."""
+        ...
+
+
 @dataclass
 class LMState:
     """Every start's state, (B, K, …): where it is, its model there and the solver's bookkeeping."""
@@ -105,6 +132,7 @@ class LMState:
     a: torch.Tensor  # (B, K, P, P) normal matrix A at theta
     g: torch.Tensor  # (B, K, P) gradient g at theta
     ahead: torch.Tensor  # (B, K) float64: decrease the Gauss–Newton model still predicts
+    jac: torch.Tensor | None = None  # (B, K, …, P) the last Jacobian (a `SecantProblem`'s), else None
 
 
 class LMResult(NamedTuple):
@@ -145,9 +173,41 @@ def _refresh_jacobians(problem: LeastSquaresProblem, st: LMState) -> None:
     if not len(jb):
         return
     pj = None if st.parts is None else tuple(q[jb, jk][:, None] for q in st.parts)
-    a, g = problem.normal_equations(st.theta[jb, jk][:, None], st.s[jb, jk][:, None], pj, jb)
+    theta, s = st.theta[jb, jk][:, None], st.s[jb, jk][:, None]
+    if getattr(problem, "secant", False):
+        jac = problem.jacobian(theta, s, pj, jb)
+        if st.jac is None:
+            st.jac = torch.zeros(*st.theta.shape[:2], *jac.shape[2:], dtype=jac.dtype, device=jac.device)
+        st.jac[jb, jk] = jac[:, 0]
+        a, g = problem.normal_from_jacobian(jac, s, jb)
+    else:
+        a, g = problem.normal_equations(theta, s, pj, jb)
     st.a[jb, jk], st.g[jb, jk] = a[:, 0], g[:, 0]
     st.stale[jb, jk] = False
+
+
+def _converged(a, g, at, nv, last_decrease, lo, hi, cfg: LMSettings, slack_rel: torch.Tensor | float = 0.0):
+    """(done, small, gᵀA⁻¹g or None) of the convergence test at points at (Ba, P) with A, g there;
+    `slack_rel` (Ba,): the step's possible error in units of √tr Σ, added to its length.
+
+    Converged: the undamped Gauss–Newton step from here is negligible against the estimate's
+    own standard error √tr Σ (the forward-difference Jacobian's O(h) error leaves a spurious
+    step of that relative size); at a face of the allowed box only the inward part of the step
+    counts (a constrained optimum: KKT)."""
+    gn = torch.linalg.solve(a, g[..., None])[..., 0]
+    gn = torch.where(((at <= lo + BOX_TOL) & (gn < 0)) | ((at >= hi - BOX_TOL) & (gn > 0)), 0.0, gn)
+    std = torch.sqrt(nv * torch.linalg.inv(a).diagonal(dim1=-2, dim2=-1).sum(-1))
+    ahead = None
+    if cfg.race_predicted:  # gᵀA⁻¹g: C(θ) − min of the Gauss–Newton model
+        ahead = (g * torch.linalg.solve(a, g[..., None])[..., 0]).sum(-1).clamp(min=0).double()
+    length = gn.norm(dim=-1) + slack_rel * std
+    small = length < torch.clamp(cfg.stall_accept_rel * std, min=10 * cfg.step_tol_m)
+    # (floored at 10 × step_tol_m: noiseless, σ̂ sits at the noise floor and the float32
+    # forward-difference Jacobian leaves steps of a few µm)
+    done = (length < torch.clamp(cfg.step_tol_rel * std, min=cfg.step_tol_m)) | (
+        small & (last_decrease < cfg.decrease_tol_chi2)
+    )
+    return done, small, ahead
 
 
 def levenberg_marquardt(
@@ -163,21 +223,9 @@ def levenberg_marquardt(
         if not len(ib):
             break
         a, g, at = st.a[ib, ik], st.g[ib, ik], st.theta[ib, ik]
-        # converged: the undamped Gauss–Newton step from here is negligible against the
-        # estimate's own standard error √tr Σ (the forward-difference Jacobian's O(h)
-        # error leaves a spurious step of that relative size); at a face of the allowed
-        # box only the inward part of the step counts (a constrained optimum: KKT)
-        gn = torch.linalg.solve(a, g[..., None])[..., 0]
-        gn = torch.where(((at <= lo + BOX_TOL) & (gn < 0)) | ((at >= hi - BOX_TOL) & (gn > 0)), 0.0, gn)
-        std = torch.sqrt(nv[ib] * torch.linalg.inv(a).diagonal(dim1=-2, dim2=-1).sum(-1))
-        if cfg.race_predicted:  # gᵀA⁻¹g: C(θ) − min of the Gauss–Newton model
-            st.ahead[ib, ik] = (g * torch.linalg.solve(a, g[..., None])[..., 0]).sum(-1).clamp(min=0).double()
-        small = gn.norm(dim=-1) < torch.clamp(cfg.stall_accept_rel * std, min=10 * cfg.step_tol_m)
-        # (floored at 10 × step_tol_m: noiseless, σ̂ sits at the noise floor and the float32
-        # forward-difference Jacobian leaves steps of a few µm)
-        done = (gn.norm(dim=-1) < torch.clamp(cfg.step_tol_rel * std, min=cfg.step_tol_m)) | (
-            small & (st.last_decrease[ib, ik] < cfg.decrease_tol_chi2)
-        )
+        done, small, ahead = _converged(a, g, at, nv[ib], st.last_decrease[ib, ik], lo, hi, cfg)
+        if ahead is not None:
+            st.ahead[ib, ik] = ahead
         st.status[ib[done], ik[done]] = int(FitStatus.CONVERGED)
         st.active[ib[done], ik[done]] = False
         keep = ~done
@@ -201,6 +249,7 @@ def _trial_step(problem, st: LMState, ib, ik, a, g, small, nv, cfg: LMSettings) 
     ct = problem.cost(s_t, ib)[:, 0]
     better = inside[:, 0] & (ct < st.cost[ib, ik])
     bb, bk = ib[better], ik[better]
+    s_before = st.s[bb, bk] if st.jac is not None else None
     st.last_decrease[bb, bk] = ((st.cost[bb, bk] - ct[better]) / nv[bb]).double()
     st.ahead[bb, bk] = (st.ahead[bb, bk] - (st.cost[bb, bk] - ct[better]).double()).clamp(min=0)
     st.theta[bb, bk], st.s[bb, bk], st.cost[bb, bk] = trial[better, 0], s_t[better, 0], ct[better]
@@ -208,6 +257,8 @@ def _trial_step(problem, st: LMState, ib, ik, a, g, small, nv, cfg: LMSettings) 
         for kept, new in zip(st.parts, parts_t, strict=True):
             kept[bb, bk] = new[better, 0]
     st.stale[bb, bk] = True
+    if s_before is not None and len(bb):
+        _secant_test(problem, st, bb, bk, trial[better, 0] - xa[better, 0], s_before, nv, cfg)
     st.lam[ib, ik] = torch.where(better, st.lam[ib, ik] / cfg.lambda_factor, st.lam[ib, ik] * cfg.lambda_factor)
     st.iterations[ib, ik] += 1
     # no descent left (λ at its cap): a minimum to within the Jacobian's accuracy if the
@@ -222,3 +273,29 @@ def _trial_step(problem, st: LMState, ib, ik, a, g, small, nv, cfg: LMSettings) 
     reach = st.cost.double() - st.ahead
     behind = (reach - st.cost.double().min(1, keepdim=True).values) / nv[:, None] > cfg.race_chi2
     st.active &= ~behind
+
+
+def _secant_test(problem, st: LMState, bb, bk, delta, s_before, nv, cfg: LMSettings) -> None:
+    """The convergence test at starts (bb, bk) just moved by δ (Ba, P) from where S was s_before,
+    from their Jacobian updated along δ (module docstring); the converged ones stop there."""
+    short = (delta.norm(dim=-1) <= cfg.secant_max_step_m) & (delta.norm(dim=-1) > 0)
+    bb, bk, delta, s_before = bb[short], bk[short], delta[short], s_before[short]
+    if not len(bb):
+        return
+    jac = st.jac[bb, bk]  # (Ba, …, P)
+    d = delta.to(jac.real.dtype).reshape(len(bb), *([1] * (jac.dim() - 2)), -1)  # (Ba, 1…, P)
+    miss = (st.s[bb, bk] - s_before) - (jac * d).sum(-1)  # ΔS − J δ
+    jac = jac + miss[..., None] * d / (d * d).sum(-1, keepdim=True)
+    s = st.s[bb, bk][:, None]
+    a, g = problem.normal_from_jacobian(jac[:, None], s, bb)
+    a, g = a[:, 0], g[:, 0]
+    lo, hi = problem.box()
+    slack = problem.curvature_per_m * delta.norm(dim=-1)
+    done, _, ahead = _converged(a, g, st.theta[bb, bk], nv[bb], st.last_decrease[bb, bk], lo, hi, cfg, slack)
+    db, dk = bb[done], bk[done]
+    st.a[db, dk], st.g[db, dk] = a[done], g[done]
+    if ahead is not None:
+        st.ahead[db, dk] = ahead[done]
+    st.status[db, dk] = int(FitStatus.CONVERGED)
+    st.active[db, dk] = False
+    st.stale[db, dk] = False

@@ -109,6 +109,10 @@ class MLConfig:
     lambda_max: float = 1e3
     race_chi2: float = 50.0  # a start whose cost exceeds the best start's by this × σ̂² stops
     race_predicted: bool = True  # … its cost less the decrease its Gauss–Newton model still predicts
+    secant_max_step_m: float = 0.01  # 3-D rooms: after an accepted step this short, the convergence test
+    # first from the secant-updated Jacobian, no new poses (`lm_solver`; 0: off); the covariance is then
+    # within ≈ 2k|δ| ≤ 5 % of the exact one's. The paper's 2-D fit keeps its pinned path
+    # (tests/test_ml_solver.py): its separable Jacobian costs one pose, not three
     # -- the room's other sources (`robust_bins`)
     robust: RobustConfig = field(default_factory=RobustConfig)
 
@@ -179,7 +183,12 @@ class MaximumLikelihoodLocalizer:
         return room.contains(xy, margin_m=cfg.search_margin_m)
 
     def _box(self) -> tuple[torch.Tensor, torch.Tensor]:
-        """(lo, hi) (P,) of the allowed box, 1 µm inside the search margins."""
+        """(lo, hi) (P,) of the allowed box, 1 µm inside the search margins (computed once: read-only)."""
+        if getattr(self, "_box_cache", None) is None:
+            self._box_cache = self._allowed_box()
+        return self._box_cache
+
+    def _allowed_box(self) -> tuple[torch.Tensor, torch.Tensor]:
         room = self.scene.room
         lo, hi = margin_box(room, 0.0, self.dtype, self.device)
         m = self.cfg.search_margin_m
@@ -201,13 +210,9 @@ class MaximumLikelihoodLocalizer:
 
     def _fd_steps(self, xy: torch.Tensor) -> torch.Tensor:
         """Per-axis forward-difference steps (B, K, P), pointing inward at the boundary."""
-        h = self.cfg.fd_step_m
-        steps = []
-        for i in range(xy.shape[-1]):
-            e = torch.zeros_like(xy)
-            e[..., i] = h
-            steps.append(torch.where(self._feasible(xy + e), h, -h))
-        return torch.stack(steps, -1).to(xy.dtype)
+        h, p = self.cfg.fd_step_m, xy.shape[-1]
+        moved = xy[..., None, :] + h * torch.eye(p, dtype=xy.dtype, device=xy.device)  # (B, K, P, P): + h e_i
+        return torch.where(self._feasible(moved), h, -h).to(xy.dtype)  # one feasibility test for every axis
 
     # ---- the likelihood ----------------------------------------------------------------------
     def _synth(self, xy: torch.Tensor, az: torch.Tensor, mod: Modulation, fold: Support, **paths) -> torch.Tensor:
@@ -220,11 +225,15 @@ class MaximumLikelihoodLocalizer:
         r2 = (x[:, None] - s).abs().double() ** 2
         return (w.double() * r2).sum((-2, -1)) / self.model.n_grid
 
-    def _normal_equations(
-        self, x: torch.Tensor, s0: torch.Tensor, diffs: list[torch.Tensor], h: torch.Tensor, w: torch.Tensor
+    @staticmethod
+    def _jacobian(diffs: list[torch.Tensor], h: torch.Tensor) -> torch.Tensor:
+        """J (B, K, M, U, P) from the forward differences of S (B, K, M, U) along each axis (steps h (B, K, P))."""
+        return torch.stack([d / h[..., i, None, None] for i, d in enumerate(diffs)], -1)
+
+    def _normal_from_jacobian(
+        self, x: torch.Tensor, s0: torch.Tensor, jac: torch.Tensor, w: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """A (B, K, P, P), g (B, K, P) from the forward differences of S along each axis (steps h (B, K, P))."""
-        jac = torch.stack([d / h[..., i, None, None] for i, d in enumerate(diffs)], -1)
+        """A (B, K, P, P), g (B, K, P) from J (B, K, M, U, P) where S = s0 (B, K, M, U)."""
         wj = w[..., None] * jac  # (B, K, M, U, P)
         a = torch.einsum("bkmui,bkmuj->bkij", wj.conj(), jac).real / self.model.n_grid
         g = torch.einsum("bkmui,bkmu->bki", wj.conj(), x[:, None] - s0).real / self.model.n_grid
@@ -408,6 +417,10 @@ class SpectralProblem:
     def __init__(self, loc: MaximumLikelihoodLocalizer, w: PreparedWindows, sep: SeparableImages | None) -> None:
         self.loc, self.w, self.sep = loc, w, sep
         self.poses = 0.0  # forward-model poses evaluated, summed over windows
+        self.secant = loc.dim == 3 and loc.cfg.secant_max_step_m > 0  # `lm_solver.SecantProblem`
+        # its k: the support's top frequency's wavenumber (the paths' phases e^{−i2πfd/c})
+        top_hz = float(w.support.bins.max()) / loc.scene.period_s
+        self.curvature_per_m = 2 * math.pi * top_hz / loc.scene.speed_of_sound_m_s
         if sep is not None:
             n_img = len(loc.model.st.image_maps) - 1
             self.frac = (len(sep[0]) / n_img, len(sep[1]) / n_img)
@@ -439,7 +452,11 @@ class SpectralProblem:
     def normal_equations(
         self, xy: torch.Tensor, s0: torch.Tensor, parts: Parts, ib: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """A, g (Ba, 1, 2, 2), (Ba, 1, 2) at xy (Ba, 1, 2) with S = s0 there."""
+        """A, g (Ba, 1, P, P), (Ba, 1, P) at xy (Ba, 1, P) with S = s0 there."""
+        return self.normal_from_jacobian(self.jacobian(xy, s0, parts, ib), s0, ib)
+
+    def jacobian(self, xy: torch.Tensor, s0: torch.Tensor, parts: Parts, ib: torch.Tensor) -> torch.Tensor:
+        """J (Ba, 1, M, U, P) by forward differences at xy (Ba, 1, P) with S = s0 there."""
         loc = self.loc
         h = loc._fd_steps(xy)
         steps = [torch.zeros_like(xy) for _ in range(xy.shape[-1])]  # h along one axis each
@@ -452,7 +469,13 @@ class SpectralProblem:
             diffs = [s[:, i : i + 1] - s0 for i in range(len(steps))]
         else:
             diffs = [self._part(xy + e, ib, i) - parts[i] for i, e in enumerate(steps)]
-        return loc._normal_equations(self.w.spectrum[ib], s0, diffs, h, self.w.weights(ib))
+        return loc._jacobian(diffs, h)
+
+    def normal_from_jacobian(
+        self, jac: torch.Tensor, s0: torch.Tensor, ib: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """A, g (Ba, 1, P, P), (Ba, 1, P) from J (Ba, 1, M, U, P) where S = s0 (Ba, 1, M, U)."""
+        return self.loc._normal_from_jacobian(self.w.spectrum[ib], s0, jac, self.w.weights(ib))
 
     def box(self) -> tuple[torch.Tensor, torch.Tensor]:
         return self.loc._box()

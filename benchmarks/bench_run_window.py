@@ -1,0 +1,139 @@
+"""The companion's estimator worker, one window a call: what `run_window` costs per window.
+
+    .venv/bin/python benchmarks/bench_run_window.py [--room room3d-5x5x3] [--windows 12] [--snr 20]
+        [--track-offset 0.03] [--prior-bias 0.2] [--seed 0] [--json out.json]
+
+Seeded hover windows (x, y uniform over the allowed plan, z uniform in `HOVER_Z_M`, uniform
+azimuth, slow_sine, `--snr` dB), the estimator loaded and warmed up as the worker does
+(`companion.estimator_worker.warm_up`, one torch thread). Per window, each call timed alone:
+
+* tracked: `run_window` from the truth + `--track-offset` m in every axis (the last accepted
+  position: `fit(initial_m=)`), and its two parts, the fit and the alignment measurement
+  (`companion.alignment.measure_offset`) at the fit;
+* full search: `run_window` without a start, with the flight controller's height prior (the
+  truth's z + `--prior-bias`) in a 3-D room — the first window and every window after a lost track.
+
+The forward-model poses of each fit (`FitResult.evaluations`; the full search's from one more,
+untimed call) are the load-free measure of its work. CPU time is `time.process_time()` of the
+one thread (less sensitive to other processes' load than the wall time beside it). Prints a Markdown table (benchmarks/RESULTS.md); `--json` writes
+every window's estimates and times (to compare two versions' estimates window by window).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import time
+from datetime import UTC, datetime
+
+import numpy as np
+import torch
+from rotorloc.companion.alignment import ALIGNMENT_DTYPE, measure_offset
+from rotorloc.companion.estimator_worker import run_window, warm_up
+from rotorloc.models.harness import simulate_windows
+from rotorloc.models.physics.ml_estimator import MaximumLikelihoodLocalizer
+from rotorloc.sim.config import load_scene
+from rotorloc.sim.presets import preset
+
+HOVER_Z_M = (1.0, 1.5)  # below the room's mid-height, where the height prior picks the basin
+
+
+def timed(f, *args, **kwargs):
+    """(f(*args, **kwargs), CPU s, wall s)."""
+    c0, w0 = time.process_time(), time.perf_counter()
+    out = f(*args, **kwargs)
+    return out, time.process_time() - c0, time.perf_counter() - w0
+
+
+def _row(name: str, cpu: list[float], wall: list[float], poses: list[float] | None) -> str:
+    c, w = 1e3 * np.asarray(cpu), 1e3 * np.asarray(wall)
+    n = "–" if poses is None else f"{np.mean(poses):.1f}"
+    return f"| {name} | {np.median(c):.1f} | {np.percentile(c, 90):.1f} | {c.max():.1f} | {np.median(w):.1f} | {n} |"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--room", default="room3d-5x5x3")
+    ap.add_argument("--windows", type=int, default=12)
+    ap.add_argument("--snr", type=float, default=20.0, help="sensor SNR, dB")
+    ap.add_argument("--track-offset", type=float, default=0.03, help="m: the tracked fit's start off the truth")
+    ap.add_argument("--prior-bias", type=float, default=0.2, help="m: the height prior's bias (3-D rooms)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--json", default=None)
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    start_utc, load0 = datetime.now(UTC), os.getloadavg()
+    sc = load_scene(args.room)
+    est = MaximumLikelihoodLocalizer(sc)
+    st = sc.tensors(ALIGNMENT_DTYPE)
+    warm_up(est, sc)
+    gen = torch.Generator().manual_seed(args.seed)
+    lo, hi = est._box()
+    n = args.windows
+    xy = lo[:2] + (hi[:2] - lo[:2]) * torch.rand(n, 2, generator=gen)
+    truth = xy
+    if sc.room.is_3d:
+        truth = torch.cat([xy, HOVER_Z_M[0] + (HOVER_Z_M[1] - HOVER_Z_M[0]) * torch.rand(n, 1, generator=gen)], -1)
+    az = 2 * math.pi * torch.rand(n, generator=gen)
+    ph = torch.as_tensor(preset("slow_sine").phase_samples(sc.period_samples), dtype=torch.float32)
+    sig, real = simulate_windows(st, truth, az, ph, args.snr, math.inf, gen)
+    times: dict[str, tuple[list[float], list[float]]] = {k: ([], []) for k in ("fit", "align", "track", "full")}
+    rows, poses = [], {"fit": [], "full": []}
+    for k in range(n):
+        s, r, a = sig[k].numpy(), real[k].numpy(), float(az[k])
+        start = (truth[k] + args.track_offset).double().numpy()
+        prior = float(truth[k, 2]) + args.prior_bias if sc.room.is_3d else None
+        tracked, c, w = timed(run_window, est, st, s, r, a, start)
+        times["track"][0].append(c), times["track"][1].append(w)
+        init = torch.as_tensor(start).reshape(1, 1, -1)
+        with torch.no_grad():
+            fit, c, w = timed(est.fit, sig[k : k + 1], real[k : k + 1], az[k : k + 1], init)
+        times["fit"][0].append(c), times["fit"][1].append(w)
+        poses["fit"].append(fit.evaluations)
+        p = fit.position_m[0].double().tolist()
+        z = p[2] if len(p) == 3 else None
+        _, c, w = timed(measure_offset, st, s, r, p[0], p[1], a, sc.model_rate_hz, z_m=z)
+        times["align"][0].append(c), times["align"][1].append(w)
+        full, c, w = timed(run_window, est, st, s, r, a, None, prior)
+        times["full"][0].append(c), times["full"][1].append(w)
+        pr = None if prior is None else torch.tensor([prior], dtype=torch.float64)
+        with torch.no_grad():
+            poses["full"].append(est.fit(sig[k : k + 1], real[k : k + 1], az[k : k + 1], height_prior_m=pr).evaluations)
+        rows.append(
+            {
+                "truth": truth[k].tolist(),
+                "tracked": tracked[0].tolist(),
+                "tracked_ok": tracked[1],
+                "delta_s": tracked[2],
+                "full": full[0].tolist(),
+                "full_ok": full[1],
+                "cpu_s": {key: v[0][k] for key, v in times.items()},
+            }
+        )
+    print(
+        f"{start_utc:%Y-%m-%d %H:%M}–{datetime.now(UTC):%H:%M} UTC, {os.cpu_count()} cores, load average "
+        f"{load0[0]:.1f} → {os.getloadavg()[0]:.1f}, one torch thread; {args.room}, {n} windows, {args.snr:g} dB, "
+        f"tracked from {args.track_offset:g} m off"
+        + (f", prior bias {args.prior_bias:g} m" if sc.room.is_3d else "")
+        + "\n"
+    )
+    print("| per window | CPU ms median | CPU ms p90 | CPU ms max | wall ms median | forward poses, mean |")
+    print("|---|---|---|---|---|---|")
+    names = {"fit": "tracked fit", "align": "alignment", "track": "tracked `run_window`", "full": "full search"}
+    for key, name in names.items():
+        print(_row(name, *times[key], poses.get(key)))
+    for mode in ("tracked", "full"):
+        e = np.array([np.subtract(row[mode], row["truth"]) for row in rows])
+        ok = sum(row[f"{mode}_ok"] for row in rows)
+        rms_z = f", RMS z {100 * np.sqrt(np.mean(e[:, 2] ** 2)):.2f} cm" if e.shape[1] == 3 else ""
+        print(f"\n{mode}: {ok}/{n} ok, RMS xy {100 * np.sqrt(np.mean((e[:, :2] ** 2).sum(1))):.2f} cm{rms_z}", end="")
+    print()
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump({"args": vars(args), "windows": rows}, f, indent=1)
+
+
+if __name__ == "__main__":
+    main()
