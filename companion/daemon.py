@@ -31,7 +31,7 @@ from rotorloc.companion.cleanup import logged_failure
 from rotorloc.companion.commander import ModulationCommander
 from rotorloc.companion.config import CompanionConfig, config_to_toml
 from rotorloc.companion.estimator import load_estimator
-from rotorloc.companion.estimator_worker import ProcessEstimator, ThreadEstimator
+from rotorloc.companion.estimator_worker import ProcessEstimator, ThreadEstimator, WorkerSpec
 from rotorloc.companion.exit_codes import ExitCode
 from rotorloc.companion.localizer import LocalizerTask
 from rotorloc.companion.logs import flush_logging
@@ -100,11 +100,11 @@ class Companion:
         if estimator is not None:
             self.estimator: Any = ThreadEstimator(estimator, self.scene.tensors(ALIGNMENT_DTYPE))
         else:
-            args = (loc.checkpoint, loc.calibration, loc.drift_tracking)
-            load_estimator(loc.estimator, self.scene, *args)  # raises EstimatorLoadError
-            self.estimator = ProcessEstimator(
+            spec = WorkerSpec(
                 loc.estimator, loc.scene, loc.checkpoint, cfg.sched.estimator_nice, loc.calibration, loc.drift_tracking
             )
+            load_estimator(spec.estimator, self.scene, spec.checkpoint, spec.calibration, spec.drift_tracking)
+            self.estimator = ProcessEstimator(spec)  # (the load above raises EstimatorLoadError first)
         self.link = FlightControllerLink(cfg.link)
         self.telem = Telemetry()
         a = cfg.audio

@@ -15,6 +15,7 @@ import math
 import multiprocessing
 import os
 from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -25,27 +26,33 @@ _TENSORS: Any = None
 Result = tuple[np.ndarray, bool, float, str, np.ndarray | None]
 
 
-def _init(
-    name: str,
-    scene: str,
-    checkpoint: str | None,
-    nice: int | None = None,
-    calibration: str | None = None,
-    drift_tracking: bool = False,
-) -> None:
+@dataclass(frozen=True)
+class WorkerSpec:
+    """What the worker process loads (`companion.estimator.load_estimator`'s arguments) and at what
+    priority: the daemon's `[localizer]` and `[sched]` (companion.config)."""
+
+    estimator: str  # "physics", "neural", …
+    scene: str  # a `sim.config.load_scene` name or file
+    checkpoint: str | None = None  # the neural estimator's checkpoint folder
+    nice: int | None = None  # the worker's niceness, below the daemon's real-time parts (config.SchedConfig)
+    calibration: str | None = None  # a calibration file the estimator applies
+    drift_tracking: bool = False  # the physics estimator tracks the calibration's drift online
+
+
+def _init(spec: WorkerSpec) -> None:
     global _ESTIMATOR, _TENSORS
     import torch
 
-    if nice is not None:  # below the daemon's real-time parts (config.SchedConfig)
+    if spec.nice is not None:  # below the daemon's real-time parts (config.SchedConfig)
         with contextlib.suppress(PermissionError):
-            os.setpriority(os.PRIO_PROCESS, 0, max(nice, os.getpriority(os.PRIO_PROCESS, 0)))
+            os.setpriority(os.PRIO_PROCESS, 0, max(spec.nice, os.getpriority(os.PRIO_PROCESS, 0)))
     from rotorloc.companion.alignment import ALIGNMENT_DTYPE
     from rotorloc.companion.estimator import load_estimator
     from rotorloc.sim.config import load_scene
 
     torch.set_num_threads(1)
-    sc = load_scene(scene)
-    _ESTIMATOR = load_estimator(name, sc, checkpoint, calibration, drift_tracking)
+    sc = load_scene(spec.scene)
+    _ESTIMATOR = load_estimator(spec.estimator, sc, spec.checkpoint, spec.calibration, spec.drift_tracking)
     _TENSORS = sc.tensors(ALIGNMENT_DTYPE)
     warm_up(_ESTIMATOR, sc)
 
@@ -175,21 +182,13 @@ def _estimate(
 
 
 class ProcessEstimator:
-    """`await worker.estimate(signals (M, T), phases (R, N), azimuth)` in a worker process."""
+    """`await worker.estimate(signals (M, T), phases (R, N), azimuth)` in a worker process that
+    loads the estimator of `spec`."""
 
-    def __init__(
-        self,
-        name: str,
-        scene: str,
-        checkpoint: str | None,
-        nice: int | None = None,
-        calibration: str | None = None,
-        drift_tracking: bool = False,
-    ):
-        self.name = name
+    def __init__(self, spec: WorkerSpec):
+        self.name = spec.estimator
         ctx = multiprocessing.get_context("spawn")
-        init = (name, scene, checkpoint, nice, calibration, drift_tracking)
-        self._pool = ProcessPoolExecutor(1, mp_context=ctx, initializer=_init, initargs=init)
+        self._pool = ProcessPoolExecutor(1, mp_context=ctx, initializer=_init, initargs=(spec,))
         self._ready = self._pool.submit(_ping)  # start the worker (load, warm-up) now, not at the first window
 
     async def wait_ready(self, timeout_s: float) -> bool:

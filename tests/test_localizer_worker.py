@@ -71,9 +71,9 @@ def test_the_worker_process_says_when_it_has_loaded_and_warmed_up():
     True once its estimator is loaded and warmed up; then it reports that it can track."""
     import asyncio
 
-    from rotorloc.companion.estimator_worker import ProcessEstimator
+    from rotorloc.companion.estimator_worker import ProcessEstimator, WorkerSpec
 
-    worker = ProcessEstimator("physics", "reference", None)
+    worker = ProcessEstimator(WorkerSpec("physics", "reference"))
     try:
         assert not asyncio.run(worker.wait_ready(0.01)) and not worker.can_track
         assert asyncio.run(worker.wait_ready(300.0)) and worker.can_track
