@@ -15,8 +15,9 @@ azimuth, slow_sine, `--snr` dB), the estimator loaded and warmed up as the worke
 
 The forward-model poses of each fit (`FitResult.evaluations`; the full search's from one more,
 untimed call) are the load-free measure of its work. CPU time is `time.process_time()` of the
-one thread (less sensitive to other processes' load than the wall time beside it). Prints a Markdown table (benchmarks/RESULTS.md); `--json` writes
-every window's estimates and times (to compare two versions' estimates window by window).
+one thread (less sensitive to other processes' load than the wall time beside it). Prints a
+Markdown table (benchmarks/RESULTS.md); `--json` writes every window's estimates and times (to
+compare two versions' estimates window by window).
 """
 
 from __future__ import annotations
