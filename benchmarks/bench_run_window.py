@@ -1,7 +1,7 @@
 """The companion's estimator worker, one window a call: what `run_window` costs per window.
 
     .venv/bin/python benchmarks/bench_run_window.py [--room room3d-5x5x3] [--windows 12] [--snr 20]
-        [--track-offset 0.03] [--prior-bias 0.2] [--seed 0] [--json out.json]
+        [--track-offset 0.03] [--prior-bias 0.2] [--seed 0] [--json out.json] [--no-baseline]
 
 Seeded hover windows (x, y uniform over the allowed plan, z uniform in `HOVER_Z_M`, uniform
 azimuth, slow_sine, `--snr` dB), the estimator loaded and warmed up as the worker does
@@ -13,6 +13,9 @@ azimuth, slow_sine, `--snr` dB), the estimator loaded and warmed up as the worke
 * full search: `run_window` without a start, with the flight controller's height prior (the
   truth's z + `--prior-bias`) in a 3-D room — the first window and every window after a lost track.
 
+Beside each call, interleaved on the same window (so both see the same load), the same call
+with the fit's two 3-D savings off (`BASELINE`: every image evaluated at every pose, the exact
+convergence test only): the rows "(baseline)" and the largest position difference.
 The forward-model poses of each fit (`FitResult.evaluations`; the full search's from one more,
 untimed call) are the load-free measure of its work. CPU time is `time.process_time()` of the
 one thread (less sensitive to other processes' load than the wall time beside it). Prints a
@@ -27,6 +30,7 @@ import json
 import math
 import os
 import time
+from dataclasses import replace
 from datetime import UTC, datetime
 
 import numpy as np
@@ -39,6 +43,7 @@ from rotorloc.sim.config import load_scene
 from rotorloc.sim.presets import preset
 
 HOVER_Z_M = (1.0, 1.5)  # below the room's mid-height, where the height prior picks the basin
+BASELINE = {"translation_images_once": False, "secant_max_step_m": 0.0}  # `MLConfig`: the fit before them
 
 
 def timed(f, *args, **kwargs):
@@ -63,6 +68,7 @@ def main() -> None:
     ap.add_argument("--prior-bias", type=float, default=0.2, help="m: the height prior's bias (3-D rooms)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", default=None)
+    ap.add_argument("--baseline", action=argparse.BooleanOptionalAction, default=True, help="time BASELINE too")
     args = ap.parse_args()
     torch.set_num_threads(1)
     start_utc, load0 = datetime.now(UTC), os.getloadavg()
@@ -70,6 +76,9 @@ def main() -> None:
     est = MaximumLikelihoodLocalizer(sc)
     st = sc.tensors(ALIGNMENT_DTYPE)
     warm_up(est, sc)
+    versions = {"": est}
+    if args.baseline:
+        versions[" (baseline)"] = MaximumLikelihoodLocalizer(sc, replace(est.cfg, **BASELINE))
     gen = torch.Generator().manual_seed(args.seed)
     lo, hi = est._box()
     n = args.windows
@@ -80,39 +89,43 @@ def main() -> None:
     az = 2 * math.pi * torch.rand(n, generator=gen)
     ph = torch.as_tensor(preset("slow_sine").phase_samples(sc.period_samples), dtype=torch.float32)
     sig, real = simulate_windows(st, truth, az, ph, args.snr, math.inf, gen)
-    times: dict[str, tuple[list[float], list[float]]] = {k: ([], []) for k in ("fit", "align", "track", "full")}
-    rows, poses = [], {"fit": [], "full": []}
+    keys = [f"{part}{tag}" for tag in versions for part in ("fit", "align", "track", "full")]
+    times: dict[str, tuple[list[float], list[float]]] = {k: ([], []) for k in keys}
+    poses: dict[str, list[float]] = {k: [] for k in keys}
+    rows = []
     for k in range(n):
         s, r, a = sig[k].numpy(), real[k].numpy(), float(az[k])
         start = (truth[k] + args.track_offset).double().numpy()
         prior = float(truth[k, 2]) + args.prior_bias if sc.room.is_3d else None
-        tracked, c, w = timed(run_window, est, st, s, r, a, start)
-        times["track"][0].append(c), times["track"][1].append(w)
-        init = torch.as_tensor(start).reshape(1, 1, -1)
-        with torch.no_grad():
-            fit, c, w = timed(est.fit, sig[k : k + 1], real[k : k + 1], az[k : k + 1], init)
-        times["fit"][0].append(c), times["fit"][1].append(w)
-        poses["fit"].append(fit.evaluations)
-        p = fit.position_m[0].double().tolist()
-        z = p[2] if len(p) == 3 else None
-        _, c, w = timed(measure_offset, st, s, r, p[0], p[1], a, sc.model_rate_hz, z_m=z)
-        times["align"][0].append(c), times["align"][1].append(w)
-        full, c, w = timed(run_window, est, st, s, r, a, None, prior)
-        times["full"][0].append(c), times["full"][1].append(w)
-        pr = None if prior is None else torch.tensor([prior], dtype=torch.float64)
-        with torch.no_grad():
-            poses["full"].append(est.fit(sig[k : k + 1], real[k : k + 1], az[k : k + 1], height_prior_m=pr).evaluations)
-        rows.append(
-            {
-                "truth": truth[k].tolist(),
-                "tracked": tracked[0].tolist(),
-                "tracked_ok": tracked[1],
-                "delta_s": tracked[2],
-                "full": full[0].tolist(),
-                "full_ok": full[1],
-                "cpu_s": {key: v[0][k] for key, v in times.items()},
+        row = {"truth": truth[k].tolist()}
+        for tag, loc in versions.items():
+            tracked, c, w = timed(run_window, loc, st, s, r, a, start)
+            times[f"track{tag}"][0].append(c), times[f"track{tag}"][1].append(w)
+            init = torch.as_tensor(start).reshape(1, 1, -1)
+            with torch.no_grad():
+                fit, c, w = timed(loc.fit, sig[k : k + 1], real[k : k + 1], az[k : k + 1], init)
+            times[f"fit{tag}"][0].append(c), times[f"fit{tag}"][1].append(w)
+            poses[f"fit{tag}"].append(fit.evaluations)
+            p = fit.position_m[0].double().tolist()
+            z = p[2] if len(p) == 3 else None
+            _, c, w = timed(measure_offset, st, s, r, p[0], p[1], a, sc.model_rate_hz, z_m=z)
+            times[f"align{tag}"][0].append(c), times[f"align{tag}"][1].append(w)
+            full, c, w = timed(run_window, loc, st, s, r, a, None, prior)
+            times[f"full{tag}"][0].append(c), times[f"full{tag}"][1].append(w)
+            pr = None if prior is None else torch.tensor([prior], dtype=torch.float64)
+            with torch.no_grad():
+                poses[f"full{tag}"].append(
+                    loc.fit(sig[k : k + 1], real[k : k + 1], az[k : k + 1], height_prior_m=pr).evaluations
+                )
+            row |= {
+                f"tracked{tag}": tracked[0].tolist(),
+                f"tracked_ok{tag}": tracked[1],
+                f"delta_s{tag}": tracked[2],
+                f"full{tag}": full[0].tolist(),
+                f"full_ok{tag}": full[1],
             }
-        )
+        row["cpu_s"] = {key: v[0][k] for key, v in times.items()}
+        rows.append(row)
     print(
         f"{start_utc:%Y-%m-%d %H:%M}–{datetime.now(UTC):%H:%M} UTC, {os.cpu_count()} cores, load average "
         f"{load0[0]:.1f} → {os.getloadavg()[0]:.1f}, one torch thread; {args.room}, {n} windows, {args.snr:g} dB, "
@@ -124,13 +137,18 @@ def main() -> None:
     print("|---|---|---|---|---|---|")
     names = {"fit": "tracked fit", "align": "alignment", "track": "tracked `run_window`", "full": "full search"}
     for key, name in names.items():
-        print(_row(name, *times[key], poses.get(key)))
-    for mode in ("tracked", "full"):
-        e = np.array([np.subtract(row[mode], row["truth"]) for row in rows])
-        ok = sum(row[f"{mode}_ok"] for row in rows)
-        rms_z = f", RMS z {100 * np.sqrt(np.mean(e[:, 2] ** 2)):.2f} cm" if e.shape[1] == 3 else ""
-        print(f"\n{mode}: {ok}/{n} ok, RMS xy {100 * np.sqrt(np.mean((e[:, :2] ** 2).sum(1))):.2f} cm{rms_z}", end="")
+        for tag in versions:
+            print(_row(name + tag, *times[key + tag], poses[key + tag] if key in ("fit", "full") else None))
     print()
+    for mode in ("tracked", "full"):
+        for tag in versions:
+            e = np.array([np.subtract(row[mode + tag], row["truth"]) for row in rows])
+            ok = sum(row[f"{mode}_ok{tag}"] for row in rows)
+            rms_z = f", RMS z {100 * np.sqrt(np.mean(e[:, 2] ** 2)):.2f} cm" if e.shape[1] == 3 else ""
+            print(f"{mode}{tag}: {ok}/{n} ok, RMS xy {100 * np.sqrt(np.mean((e[:, :2] ** 2).sum(1))):.2f} cm{rms_z}")
+        if args.baseline:
+            d = max(np.linalg.norm(np.subtract(row[mode], row[f"{mode} (baseline)"])) for row in rows)
+            print(f"{mode}: largest difference from the baseline's position {1e6 * d:.0f} µm")
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"args": vars(args), "windows": rows}, f, indent=1)

@@ -31,6 +31,25 @@ def test_the_3d_rfft_model_equals_the_3d_synthesis():
     assert float(noise_var.max()) < 1e-25 * float(sig.pow(2).mean())
 
 
+def test_the_images_reflected_across_two_parallel_surfaces_ride_with_the_body():
+    """What `SpectralProblem` sums once a window (`MLConfig.translation_images_once`): the translation
+    images' model is the same at every position of one yaw, the other images' is not."""
+    ph = _phases("slow_sine")
+    model = SpectralModel(ROOM3D, CRBConfig().spectral)
+    st = model.st
+    eye = torch.eye(3, dtype=st.img_matrix.dtype)
+    fixed = [i for i in range(1, len(st.image_maps)) if torch.equal(st.img_matrix[i], eye)]
+    assert len(fixed) == 6  # floor–ceiling, and the two pairs of opposite walls, both orders
+    moving = [i for i in range(1, len(st.image_maps)) if i not in fixed]
+    mod = model.modulation(ph[None])
+    fold = model.support(mod.n)
+    poses = torch.tensor([[[1.8, 3.1, 1.4, 0.3], [3.2, 1.5, 1.0, 0.3]]], dtype=torch.float64)
+    s = model.rfft_model(poses, mod, fold, images=fixed, direct=False)[0]
+    assert float((s[0] - s[1]).abs().max() / s[0].abs().max()) < 1e-12
+    v = model.rfft_model(poses, mod, fold, images=moving, direct=False)[0]
+    assert float((v[0] - v[1]).abs().max() / v[0].abs().max()) > 0.1
+
+
 def test_the_3d_fisher_information_matches_the_time_domain_jacobian_over_x_y_z():
     st = ROOM3D.tensors(torch.float64, tabulated=False)  # finite differences want the smooth source sum
     ph = _phases("slow_sine")

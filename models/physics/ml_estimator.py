@@ -109,6 +109,8 @@ class MLConfig:
     lambda_max: float = 1e3
     race_chi2: float = 50.0  # a start whose cost exceeds the best start's by this × σ̂² stops
     race_predicted: bool = True  # … its cost less the decrease its Gauss–Newton model still predicts
+    translation_images_once: bool = True  # 3-D rooms: the images that ride with the body summed once a
+    # window, the fit evaluates the others (`SpectralProblem`; 18 of 24 poses' images in the shoebox)
     secant_max_step_m: float = 0.01  # 3-D rooms: after an accepted step this short, the convergence test
     # first from the secant-updated Jacobian, no new poses (`lm_solver`; 0: off); the covariance is then
     # within ≈ 2k|δ| ≤ 5 % of the exact one's. The paper's 2-D fit keeps its pinned path
@@ -412,6 +414,10 @@ class SpectralProblem:
     In a first-order rectangle S = D + A(x) + B(y) (`SpectralModel.separable_images`, given as
     `sep`): ∂S/∂x needs only the x-wall images at x + h, ∂S/∂y the y-wall images at y + h —
     one pose for the Jacobian instead of two; the parts (A, B) at the current point are kept.
+    In a 3-D room S = D + T + V(θ): the images that are translations (reflected across two
+    parallel surfaces: 6 of the shoebox's 24 at order 2) ride with the body like the direct
+    path D, so D + T depends on the yaw alone and is summed once per window
+    (`MLConfig.translation_images_once`); the fit evaluates the moving images V only.
     """
 
     def __init__(self, loc: MaximumLikelihoodLocalizer, w: PreparedWindows, sep: SeparableImages | None) -> None:
@@ -427,6 +433,16 @@ class SpectralProblem:
             origin = torch.zeros(w.spectrum.shape[0], 1, 2, dtype=loc.dtype, device=w.spectrum.device)
             pose = torch.cat([origin, w.azimuth_rad[:, None, None]], -1)
             self.direct = loc.model.rfft_model(pose, w.modulation, w.support, images=[], direct=True)  # (B, 1, M, U)
+        self.moving: list[int] | None = None  # 3-D: the moving images, S = self.direct + their sum
+        st = loc.model.st
+        eye = torch.eye(st.dim, dtype=st.img_matrix.dtype, device=st.img_matrix.device)
+        fixed = [i for i in range(1, len(st.image_maps)) if torch.equal(st.img_matrix[i], eye)]
+        if sep is None and loc.dim == 3 and loc.cfg.translation_images_once and fixed:
+            self.moving = [i for i in range(1, len(st.image_maps)) if i not in fixed]
+            self.frac_moving = len(self.moving) / (len(st.image_maps) - 1)
+            lo, hi = loc._box()  # (any allowed pose: T is the same at every position)
+            centre = (0.5 * (lo + hi)).expand(w.spectrum.shape[0], 1, loc.dim)
+            self.direct = loc._synth(centre, w.azimuth_rad, w.modulation, w.support, images=fixed, direct=True)
 
     def _mod(self, ib: torch.Tensor) -> Modulation:
         m = self.w.modulation
@@ -438,8 +454,17 @@ class SpectralProblem:
         az, images = self.w.azimuth_rad[ib], self.sep[axis]
         return self.loc._synth(xy, az, self._mod(ib), self.w.support, images=images, direct=False)
 
+    def _moving(self, xy: torch.Tensor, ib: torch.Tensor) -> torch.Tensor:
+        """The moving images' S (Ba, G, M, U) at xy (Ba, G, 3) of windows ib (3-D)."""
+        self.poses += self.frac_moving * xy.shape[0] * xy.shape[1]
+        az = self.w.azimuth_rad[ib]
+        return self.loc._synth(xy, az, self._mod(ib), self.w.support, images=self.moving, direct=False)
+
     def evaluate(self, xy: torch.Tensor, ib: torch.Tensor) -> tuple[torch.Tensor, Parts]:
-        """(S (Ba, G, M, U), its (A, B) parts or None) at xy (Ba, G, 2) of windows ib."""
+        """(S (Ba, G, M, U), its parts — (A, B), the moving images' (V,) — or None) at xy (Ba, G, P) of windows ib."""
+        if self.moving is not None:
+            v = self._moving(xy, ib)
+            return self.direct[ib] + v, (v,)
         if self.sep is None:
             self.poses += xy.shape[0] * xy.shape[1]
             return self.loc._synth(xy, self.w.azimuth_rad[ib], self._mod(ib), self.w.support), None
@@ -462,7 +487,10 @@ class SpectralProblem:
         steps = [torch.zeros_like(xy) for _ in range(xy.shape[-1])]  # h along one axis each
         for i, e in enumerate(steps):
             e[..., i] = h[..., i]
-        if parts is None:
+        if self.moving is not None:
+            v = self._moving(torch.cat([xy + e for e in steps], 1), ib)
+            diffs = [v[:, i : i + 1] - parts[0] for i in range(len(steps))]
+        elif parts is None:
             self.poses += len(steps) * xy.shape[0]
             moved = torch.cat([xy + e for e in steps], 1)
             s = loc._synth(moved, self.w.azimuth_rad[ib], self._mod(ib), self.w.support)
