@@ -36,9 +36,11 @@ from rotorloc.sim.synthesis import spectrum
 DEFAULT_SPAN_S = 600e-6
 DEFAULT_STEP_S = 25e-6
 # The scene tensors' dtype the companion measures with (the model's sum stays complex128): float32
-# gives δ̂ within 0.01 µs of float64's on 20 dB windows and takes 0.08 s a window instead of
+# gives δ̂ within 0.01 µs of float64's on 20 dB windows and took 0.08 s a window instead of
 # 0.6 s (paper's room) / 0.9–1.1 s (room3d-5x5x3) at load 13 — float64 alone made every 3-D
-# estimate older than the 0.6 s cap (benchmarks/RESULTS.md, "with the height prior")
+# estimate older than the 0.6 s cap (benchmarks/RESULTS.md, "with the height prior"). With the
+# expansion (`offset_costs`) 6–8 ms a window at load 1–4, most of it the spectrum at the estimate
+# (benchmarks/RESULTS.md, "one window a call in the companion's worker")
 ALIGNMENT_DTYPE = torch.float32
 
 
