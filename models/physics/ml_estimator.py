@@ -109,6 +109,12 @@ class MLConfig:
     lambda_max: float = 1e3
     race_chi2: float = 50.0  # a start whose cost exceeds the best start's by this × σ̂² stops
     race_predicted: bool = True  # … its cost less the decrease its Gauss–Newton model still predicts
+    translation_images_once: bool = True  # 3-D rooms: the images that ride with the body summed once a
+    # window, the fit evaluates the others (`SpectralProblem`; 18 of 24 poses' images in the shoebox)
+    secant_max_step_m: float = 0.01  # 3-D rooms: after an accepted step this short, the convergence test
+    # first from the secant-updated Jacobian, no new poses (`lm_solver`; 0: off); the covariance is then
+    # within ≈ 2k|δ| ≤ 5 % of the exact one's. The paper's 2-D fit keeps its pinned path
+    # (tests/test_ml_solver.py): its separable Jacobian costs one pose, not three
     # -- the room's other sources (`robust_bins`)
     robust: RobustConfig = field(default_factory=RobustConfig)
 
@@ -180,7 +186,12 @@ class MaximumLikelihoodLocalizer:
         return room.contains(xy, margin_m=cfg.search_margin_m)
 
     def _box(self) -> tuple[torch.Tensor, torch.Tensor]:
-        """(lo, hi) (P,) of the allowed box, 1 µm inside the search margins."""
+        """(lo, hi) (P,) of the allowed box, 1 µm inside the search margins (computed once: read-only)."""
+        if getattr(self, "_box_cache", None) is None:
+            self._box_cache = self._allowed_box()
+        return self._box_cache
+
+    def _allowed_box(self) -> tuple[torch.Tensor, torch.Tensor]:
         room = self.scene.room
         lo, hi = margin_box(room, 0.0, self.dtype, self.device)
         m = self.cfg.search_margin_m
@@ -202,13 +213,9 @@ class MaximumLikelihoodLocalizer:
 
     def _fd_steps(self, xy: torch.Tensor) -> torch.Tensor:
         """Per-axis forward-difference steps (B, K, P), pointing inward at the boundary."""
-        h = self.cfg.fd_step_m
-        steps = []
-        for i in range(xy.shape[-1]):
-            e = torch.zeros_like(xy)
-            e[..., i] = h
-            steps.append(torch.where(self._feasible(xy + e), h, -h))
-        return torch.stack(steps, -1).to(xy.dtype)
+        h, p = self.cfg.fd_step_m, xy.shape[-1]
+        moved = xy[..., None, :] + h * torch.eye(p, dtype=xy.dtype, device=xy.device)  # (B, K, P, P): + h e_i
+        return torch.where(self._feasible(moved), h, -h).to(xy.dtype)  # one feasibility test for every axis
 
     # ---- the likelihood ----------------------------------------------------------------------
     def _synth(self, xy: torch.Tensor, az: torch.Tensor, mod: Modulation, fold: Support, **paths) -> torch.Tensor:
@@ -221,11 +228,15 @@ class MaximumLikelihoodLocalizer:
         r2 = (x[:, None] - s).abs().double() ** 2
         return (w.double() * r2).sum((-2, -1)) / self.model.n_grid
 
-    def _normal_equations(
-        self, x: torch.Tensor, s0: torch.Tensor, diffs: list[torch.Tensor], h: torch.Tensor, w: torch.Tensor
+    @staticmethod
+    def _jacobian(diffs: list[torch.Tensor], h: torch.Tensor) -> torch.Tensor:
+        """J (B, K, M, U, P) from the forward differences of S (B, K, M, U) along each axis (steps h (B, K, P))."""
+        return torch.stack([d / h[..., i, None, None] for i, d in enumerate(diffs)], -1)
+
+    def _normal_from_jacobian(
+        self, x: torch.Tensor, s0: torch.Tensor, jac: torch.Tensor, w: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """A (B, K, P, P), g (B, K, P) from the forward differences of S along each axis (steps h (B, K, P))."""
-        jac = torch.stack([d / h[..., i, None, None] for i, d in enumerate(diffs)], -1)
+        """A (B, K, P, P), g (B, K, P) from J (B, K, M, U, P) where S = s0 (B, K, M, U)."""
         wj = w[..., None] * jac  # (B, K, M, U, P)
         a = torch.einsum("bkmui,bkmuj->bkij", wj.conj(), jac).real / self.model.n_grid
         g = torch.einsum("bkmui,bkmu->bki", wj.conj(), x[:, None] - s0).real / self.model.n_grid
@@ -415,17 +426,35 @@ class SpectralProblem:
     In a first-order rectangle S = D + A(x) + B(y) (`SpectralModel.separable_images`, given as
     `sep`): ∂S/∂x needs only the x-wall images at x + h, ∂S/∂y the y-wall images at y + h —
     one pose for the Jacobian instead of two; the parts (A, B) at the current point are kept.
+    In a 3-D room S = D + T + V(θ): the images that are translations (reflected across two
+    parallel surfaces: 6 of the shoebox's 24 at order 2) ride with the body like the direct
+    path D, so D + T depends on the yaw alone and is summed once per window
+    (`MLConfig.translation_images_once`); the fit evaluates the moving images V only.
     """
 
     def __init__(self, loc: MaximumLikelihoodLocalizer, w: PreparedWindows, sep: SeparableImages | None) -> None:
         self.loc, self.w, self.sep = loc, w, sep
         self.poses = 0.0  # forward-model poses evaluated, summed over windows
+        self.secant = loc.dim == 3 and loc.cfg.secant_max_step_m > 0  # `lm_solver.SecantProblem`
+        # its k: the support's top frequency's wavenumber (the paths' phases e^{−i2πfd/c})
+        top_hz = float(w.support.bins.max()) / loc.scene.period_s
+        self.curvature_per_m = 2 * math.pi * top_hz / loc.scene.speed_of_sound_m_s
         if sep is not None:
             n_img = len(loc.model.st.image_maps) - 1
             self.frac = (len(sep[0]) / n_img, len(sep[1]) / n_img)
             origin = torch.zeros(w.spectrum.shape[0], 1, 2, dtype=loc.dtype, device=w.spectrum.device)
             pose = torch.cat([origin, w.azimuth_rad[:, None, None]], -1)
             self.direct = loc.model.rfft_model(pose, w.modulation, w.support, images=[], direct=True)  # (B, 1, M, U)
+        self.moving: list[int] | None = None  # 3-D: the moving images, S = self.direct + their sum
+        st = loc.model.st
+        eye = torch.eye(st.dim, dtype=st.img_matrix.dtype, device=st.img_matrix.device)
+        fixed = [i for i in range(1, len(st.image_maps)) if torch.equal(st.img_matrix[i], eye)]
+        if sep is None and loc.dim == 3 and loc.cfg.translation_images_once and fixed:
+            self.moving = [i for i in range(1, len(st.image_maps)) if i not in fixed]
+            self.frac_moving = len(self.moving) / (len(st.image_maps) - 1)
+            lo, hi = loc._box()  # (any allowed pose: T is the same at every position)
+            centre = (0.5 * (lo + hi)).expand(w.spectrum.shape[0], 1, loc.dim)
+            self.direct = loc._synth(centre, w.azimuth_rad, w.modulation, w.support, images=fixed, direct=True)
 
     def _mod(self, ib: torch.Tensor) -> Modulation:
         m = self.w.modulation
@@ -437,8 +466,17 @@ class SpectralProblem:
         az, images = self.w.azimuth_rad[ib], self.sep[axis]
         return self.loc._synth(xy, az, self._mod(ib), self.w.support, images=images, direct=False)
 
+    def _moving(self, xy: torch.Tensor, ib: torch.Tensor) -> torch.Tensor:
+        """The moving images' S (Ba, G, M, U) at xy (Ba, G, 3) of windows ib (3-D)."""
+        self.poses += self.frac_moving * xy.shape[0] * xy.shape[1]
+        az = self.w.azimuth_rad[ib]
+        return self.loc._synth(xy, az, self._mod(ib), self.w.support, images=self.moving, direct=False)
+
     def evaluate(self, xy: torch.Tensor, ib: torch.Tensor) -> tuple[torch.Tensor, Parts]:
-        """(S (Ba, G, M, U), its (A, B) parts or None) at xy (Ba, G, 2) of windows ib."""
+        """(S (Ba, G, M, U), its parts — (A, B), the moving images' (V,) — or None) at xy (Ba, G, P) of windows ib."""
+        if self.moving is not None:
+            v = self._moving(xy, ib)
+            return self.direct[ib] + v, (v,)
         if self.sep is None:
             self.poses += xy.shape[0] * xy.shape[1]
             return self.loc._synth(xy, self.w.azimuth_rad[ib], self._mod(ib), self.w.support), None
@@ -451,20 +489,33 @@ class SpectralProblem:
     def normal_equations(
         self, xy: torch.Tensor, s0: torch.Tensor, parts: Parts, ib: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """A, g (Ba, 1, 2, 2), (Ba, 1, 2) at xy (Ba, 1, 2) with S = s0 there."""
+        """A, g (Ba, 1, P, P), (Ba, 1, P) at xy (Ba, 1, P) with S = s0 there."""
+        return self.normal_from_jacobian(self.jacobian(xy, s0, parts, ib), s0, ib)
+
+    def jacobian(self, xy: torch.Tensor, s0: torch.Tensor, parts: Parts, ib: torch.Tensor) -> torch.Tensor:
+        """J (Ba, 1, M, U, P) by forward differences at xy (Ba, 1, P) with S = s0 there."""
         loc = self.loc
         h = loc._fd_steps(xy)
         steps = [torch.zeros_like(xy) for _ in range(xy.shape[-1])]  # h along one axis each
         for i, e in enumerate(steps):
             e[..., i] = h[..., i]
-        if parts is None:
+        if self.moving is not None:
+            v = self._moving(torch.cat([xy + e for e in steps], 1), ib)
+            diffs = [v[:, i : i + 1] - parts[0] for i in range(len(steps))]
+        elif parts is None:
             self.poses += len(steps) * xy.shape[0]
             moved = torch.cat([xy + e for e in steps], 1)
             s = loc._synth(moved, self.w.azimuth_rad[ib], self._mod(ib), self.w.support)
             diffs = [s[:, i : i + 1] - s0 for i in range(len(steps))]
         else:
             diffs = [self._part(xy + e, ib, i) - parts[i] for i, e in enumerate(steps)]
-        return loc._normal_equations(self.w.spectrum[ib], s0, diffs, h, self.w.weights(ib))
+        return loc._jacobian(diffs, h)
+
+    def normal_from_jacobian(
+        self, jac: torch.Tensor, s0: torch.Tensor, ib: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """A, g (Ba, 1, P, P), (Ba, 1, P) from J (Ba, 1, M, U, P) where S = s0 (Ba, 1, M, U)."""
+        return self.loc._normal_from_jacobian(self.w.spectrum[ib], s0, jac, self.w.weights(ib))
 
     def box(self) -> tuple[torch.Tensor, torch.Tensor]:
         return self.loc._box()
