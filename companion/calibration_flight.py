@@ -31,6 +31,8 @@ CALIBRATION_HOVER_S = 3.0  # at each azimuth: ≈ 8 windows of one period (0.34 
 CALIBRATION_TURN_S = 3.0  # 120° in 3 s: faster than calibrate keeps (localize_cli, 5°/s)
 CALIBRATION_MAX_WINDOWS = 6  # fitted (spread over the flight): ≈ 1–2 min of CPU at 2 spots × 3 azimuths
 MAX_YAW_RATE_DEG_S = 5.0  # the calibration's model is the still drone's: a window turning faster is left out
+STILL_SPEED_M_S = 0.02  # … or moving faster (< 7 mm over a window; the hover condition allows 5 cm/s)
+HOLD_GAP_PERIODS = 1.5  # windows further apart than this (a refusal, a plan stop between) are not one hold
 
 
 def calibration_script(z_m: float = 1.2) -> str:
@@ -66,6 +68,44 @@ def field_airframe(room: str, seed: int) -> tuple[Any, Any, dict[str, Any]]:
     return truth, truth.scene_for(base), world
 
 
+def is_still(w: Any) -> bool:
+    """The window was flown as the calibration's model has it: neither turning nor moving."""
+    return abs(w.yaw_rate_rad_s) <= math.radians(MAX_YAW_RATE_DEG_S) and w.speed_m_s <= STILL_SPEED_M_S
+
+
+def holds(windows: list, period_s: float) -> list[list]:
+    """The still windows in runs one plan period apart, each run without its first and last window:
+    a window at the edge of a hold is next to a turn, a move, a plan start or stop or a refused
+    window, and what was heard there need not be what the telemetry says (measured, the demo's
+    recording: χ²/dof 20–25 of the truth's own model on the last window before a move, ≈ 1 inside)."""
+    runs: list[list] = []
+    for w in sorted(windows, key=lambda w: w.fc_start_s):
+        if not is_still(w):
+            runs.append([])
+        elif runs and runs[-1] and w.fc_start_s - runs[-1][-1].fc_start_s <= HOLD_GAP_PERIODS * period_s:
+            runs[-1].append(w)
+        else:
+            runs.append([w])
+    return [r[1:-1] for r in runs if len(r) > 2]
+
+
+def calibration_windows(windows: list, period_s: float, max_windows: int) -> list:
+    """At most `max_windows` windows for the fit, spread over the holds (each spot and azimuth
+    flown), from the middle of each: the fit's identifiability is in the spots and azimuths, not
+    in more windows of one hover."""
+    found = holds(windows, period_s)
+    if not found:
+        return []
+    per = max(1, max_windows // len(found))
+    chosen = []
+    for h in found:
+        k = min(per, len(h))
+        chosen.append([h[(i + 1) * len(h) // (k + 1)] for i in range(k)])
+    if len(chosen) > max_windows:  # fewer windows than holds: holds spread over the flight
+        chosen = [chosen[i] for i in np.linspace(0, len(chosen) - 1, max_windows).round().astype(int)]
+    return [w for ws in chosen for w in ws]
+
+
 def fit_recording(path: str | Path, max_windows: int, out: str | Path) -> tuple[Any, dict[str, Any]]:
     """The calibration of a recorded calibration flight (its hover windows, `max_windows` of them
     spread over it), written to `out`; raises `RecordingError` or `ValueError` saying what is wrong."""
@@ -79,17 +119,15 @@ def fit_recording(path: str | Path, max_windows: int, out: str | Path) -> tuple[
     rec = load(path)
     windows: list = []
     asyncio.run(offline.replay(rec, None, windows=windows))
-    turning = len(windows)
-    windows = [w for w in windows if abs(w.yaw_rate_rad_s) <= math.radians(MAX_YAW_RATE_DEG_S)]
-    if len(windows) < 2:
-        raise ValueError(
-            f"{rec.path} has {len(windows)} usable windows of {turning} (the plan must run while the drone "
-            f"hovers, turning slower than {MAX_YAW_RATE_DEG_S:g}°/s)"
-        )
     cfg = offline.config_of(rec)
     scene = load_scene(cfg.localizer.scene)
-    pick = np.unique(np.linspace(0, len(windows) - 1, min(max_windows, len(windows))).round().astype(int))
-    chosen = [windows[i] for i in pick]
+    chosen = calibration_windows(windows, scene.period_s, max_windows)
+    held = sum(len(h) for h in holds(windows, scene.period_s))
+    if len(chosen) < 2:
+        raise ValueError(
+            f"{rec.path} has {held} windows inside a hold of {len(windows)} (the plan must run while the drone "
+            f"hovers still, turning slower than {MAX_YAW_RATE_DEG_S:g}°/s, for at least 3 windows at a time)"
+        )
     sig = torch.as_tensor(np.stack([w.signals for w in chosen]))
     ph = torch.as_tensor(np.stack([w.phases for w in chosen]))
     az = torch.as_tensor([w.azimuth_rad for w in chosen])
@@ -98,8 +136,8 @@ def fit_recording(path: str | Path, max_windows: int, out: str | Path) -> tuple[
     cal.save(out)
     joint = cal.fit["joint"]
     return cal, {
-        "windows_recorded": turning,
-        "windows_hovering": len(windows),
+        "windows_recorded": len(windows),
+        "windows_held": held,
         "windows_fitted": len(chosen),
         "converged": bool(joint["converged"]),
         "chi2_per_dof": float(joint["chi2_per_dof"]),

@@ -121,7 +121,7 @@ def run_calibrate(args: argparse.Namespace) -> int:
     import numpy as np
 
     path, joint = fit["file"], cal.fit["joint"]
-    print(f"rotorloc calibrate: {fit['windows_fitted']} of {fit['windows_hovering']} windows of {args.recording}")
+    print(f"rotorloc calibrate: {fit['windows_fitted']} of {fit['windows_held']} held windows of {args.recording}")
     print(
         f"  {'converged' if joint['converged'] else 'NOT converged'} after {joint['iterations']} joint iterations, "
         f"χ²/dof {joint['chi2_per_dof']:.2f}"

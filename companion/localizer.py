@@ -213,7 +213,9 @@ class LocalizerTask:
         if abs(math.degrees(yaw[1])) > self.cfg.localizer.max_yaw_rate_deg_s:
             raise WindowRejected("turning too fast")
         az = azimuth_from_yaw(yaw[0], self.cfg.publish.room_x_heading_deg)
-        return Window(fc_w, signals, phases, az, yaw[0], local_w, resid, self.alignment_s, yaw[1])
+        speed = self.telem.max_speed(fc_w, fc_w + period)
+        speed_m_s = math.nan if speed is None else speed
+        return Window(fc_w, signals, phases, az, yaw[0], local_w, resid, self.alignment_s, yaw[1], speed_m_s)
 
     async def localize(self, w: Window, local_end: float) -> Fix | None:
         t0 = time.perf_counter()

@@ -22,6 +22,7 @@ its `on_reboot` so the commander stops whatever it believed was running.
 
 from __future__ import annotations
 
+import bisect
 import logging
 import math
 import time
@@ -76,6 +77,8 @@ class Telemetry:
     history_s: float = 6.0
     rotors: deque[RotorSample] = field(default_factory=lambda: deque(maxlen=2000))
     yaw: deque[tuple[float, float, float]] = field(default_factory=lambda: deque(maxlen=2000))
+    # (FC s, horizontal speed m/s) of every LOCAL_POSITION_NED: what a window's motion is read from
+    speed: deque[tuple[float, float]] = field(default_factory=lambda: deque(maxlen=2000))
     armed: bool = False
     custom_mode: int = 0
     position_ned: tuple[float, ...] | None = None  # n, e, d, vn, ve, vd
@@ -94,6 +97,7 @@ class Telemetry:
         self.stats.fc_reboots += 1
         self.rotors.clear()
         self.yaw.clear()
+        self.speed.clear()
         self.position_ned = None
         self._after_garbled = False
         log.warning("flight controller rebooted: its clock went from %.3f s to %.3f s", latest_fc_s, fc_s)
@@ -191,6 +195,8 @@ class Telemetry:
 
     def on_local_position(self, msg: Any) -> None:
         self.position_ned = (msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz)
+        if math.isfinite(msg.vx) and math.isfinite(msg.vy):
+            self.speed.append((msg.time_boot_ms * 1e-3, math.hypot(msg.vx, msg.vy)))
 
     def ingest(self, msg: Any, local_now: float, dialect: Any, dialect_timeout_s: float) -> None:
         """One message of `TELEMETRY_TYPES` received at host time `local_now` (others are ignored)."""
@@ -223,6 +229,15 @@ class Telemetry:
 
     def rotor_window(self, fc_start: float, fc_end: float) -> list[RotorSample]:
         return [s for s in self.rotors if fc_start <= s.fc_s <= fc_end and s.source == "dialect"]
+
+    def max_speed(self, fc_start: float, fc_end: float) -> float | None:
+        """The largest horizontal speed (m/s) LOCAL_POSITION_NED reported over [fc_start, fc_end]
+        (the sample before it included: the speed it held at the start); None without one."""
+        t = [s[0] for s in self.speed]
+        i0 = max(bisect.bisect_left(t, fc_start) - 1, 0)
+        i1 = bisect.bisect_right(t, fc_end)
+        held = list(self.speed)[i0:i1]
+        return max(s[1] for s in held) if held else None
 
     def yaw_at(self, fc_s: float) -> tuple[float, float] | None:
         """(yaw NED, yaw rate) at FC time by linear interpolation of the unwrapped yaw."""

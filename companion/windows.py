@@ -53,6 +53,7 @@ class Window:
     phase_residual_rad: float
     alignment_s: float = 0.0  # correction applied to the audio sampling times
     yaw_rate_rad_s: float = 0.0  # at the window's centre (telemetry)
+    speed_m_s: float = math.nan  # the largest horizontal speed over the window (LOCAL_POSITION_NED); nan: none
 
 
 def window_phases(

@@ -43,3 +43,48 @@ def test_the_field_airframe_is_drawn_within_the_tolerances_and_reaches_the_world
     np.testing.assert_allclose(np.abs(world["mic_gains"]), 10 ** (truth.mic_gain_db / 20))
     np.testing.assert_allclose(world["encoder_offset_rad"], truth.rotor_phase_rad)
     assert scene.room.reflection == tuple(truth.wall_gamma)
+
+
+def _window(fc_s: float, yaw_rate_deg_s: float = 0.0, speed_m_s: float = 0.0):
+    from rotorloc.companion.windows import Window
+
+    sig, ph = np.zeros((8, 4)), np.zeros((4, 4))
+    return Window(fc_s, sig, ph, 0.0, 0.0, fc_s, 0.0, 0.0, math.radians(yaw_rate_deg_s), speed_m_s)
+
+
+def test_the_fit_takes_windows_from_inside_each_hold_never_at_a_transition():
+    """A hover of 8 windows, a turn, a hover whose last window already moves (the drone leaving:
+    the hover condition's 5 cm/s is not yet exceeded), the plan stopped (no windows), a hover of
+    5: the fit's windows are the holds' middles — never the turn, never a moving window, never a
+    window next to one or next to the stop (there what was heard need not be what the telemetry
+    says: the truth's own model explains such a window at χ²/dof 20–25, an inner one at ≈ 1)."""
+    from rotorloc.companion.calibration_flight import calibration_windows, holds
+
+    period = 0.34
+    fc = iter(np.arange(100) * period)
+    hover_a = [_window(next(fc)) for _ in range(8)]
+    turn = [_window(next(fc), yaw_rate_deg_s=40.0) for _ in range(3)]
+    hover_b = [_window(next(fc)) for _ in range(5)] + [_window(next(fc), speed_m_s=0.04)]
+    for _ in range(6):
+        next(fc)  # the move: the plan stopped, no windows
+    hover_c = [_window(next(fc)) for _ in range(5)]
+    flown = hover_a + turn + hover_b + hover_c
+    found = holds(flown, period)
+    assert [len(h) for h in found] == [6, 3, 3]  # each hold without its edges
+    assert found[0][0] is hover_a[1] and found[1][-1] is hover_b[3] and found[2][0] is hover_c[1]
+    def times(ws: list) -> list[float]:
+        return [round(float(w.fc_start_s), 2) for w in ws]
+
+    chosen = calibration_windows(flown, period, 3)
+    assert times(chosen) == times([hover_a[4], hover_b[2], hover_c[2]])  # one from the middle of each hold
+    six = calibration_windows(flown, period, 6)
+    assert [sum(t in times(h) for t in times(six)) for h in found] == [2, 2, 2]
+    assert times(calibration_windows(flown, period, 2)) == times([hover_a[4], hover_c[2]])  # spread over the flight
+
+
+def test_a_window_without_position_telemetry_is_not_still():
+    """No LOCAL_POSITION_NED over a window: its motion is unknown, and the fit leaves it out."""
+    from rotorloc.companion.calibration_flight import is_still
+
+    assert is_still(_window(1.0)) and not is_still(_window(1.0, speed_m_s=math.nan))
+    assert not is_still(_window(1.0, speed_m_s=0.03)) and not is_still(_window(1.0, yaw_rate_deg_s=6.0))
