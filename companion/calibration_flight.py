@@ -32,6 +32,13 @@ CALIBRATION_TURN_S = 3.0  # 120° in 3 s: faster than calibrate keeps (localize_
 CALIBRATION_MAX_WINDOWS = 6  # fitted (spread over the flight): ≈ 1–2 min of CPU at 2 spots × 3 azimuths
 MAX_YAW_RATE_DEG_S = 5.0  # the calibration's model is the still drone's: a window turning faster is left out
 STILL_SPEED_M_S = 0.02  # … or moving faster (< 7 mm over a window; the hover condition allows 5 cm/s)
+# The airframe's build tolerances (field_truth.TOLERANCES): what the default demo draws and its
+# calibration fits (the groups of nuisance_bound.GROUPS) — the microphones' complex gains and the
+# encoders, the worst of the issue's table uncalibrated (±1 dB: every window refused). The source
+# model, the walls, the microphones' positions and the room's size need a longer flight than the
+# demo's (benchmarks/RESULTS.md: 6–7 windows at 20 dB leave a later window 13–35 cm off).
+AIRFRAME = ("mic gain ±1 dB", "mic phase ±5°", "encoder ±5°")
+AIRFRAME_GROUPS = ("mic_gain", "mic_phase", "rotor_phase")
 HOLD_GAP_PERIODS = 1.5  # windows further apart than this (a refusal, a plan stop between) are not one hold
 
 
@@ -54,13 +61,14 @@ def script_duration_s(script: str) -> float:
     return sum(s.duration_s for s in parse_script(script))
 
 
-def field_airframe(room: str, seed: int) -> tuple[Any, Any, dict[str, Any]]:
-    """(the truth `Calibration`, the world's scene, the `WorldConfig` fields of its microphones and encoders)."""
-    from rotorloc.models.physics.field_truth import drawn_tolerances
+def field_airframe(room: str, seed: int, kinds: tuple[str, ...] | None = None) -> tuple[Any, Any, dict[str, Any]]:
+    """(the truth `Calibration`, the world's scene, the `WorldConfig` fields of its microphones and
+    encoders), `kinds` of `field_truth.TOLERANCES` drawn (default all of them)."""
+    from rotorloc.models.physics.field_truth import TOLERANCES, drawn_tolerances
     from rotorloc.sim.config import load_scene
 
     base = load_scene(room)
-    truth = drawn_tolerances(base, np.random.default_rng(seed))
+    truth = drawn_tolerances(base, np.random.default_rng(seed), TOLERANCES if kinds is None else kinds)
     world = {
         "mic_gains": tuple(complex(g) for g in truth.mic_gains()),
         "encoder_offset_rad": tuple(truth.rotor_phase_rad),
@@ -106,14 +114,17 @@ def calibration_windows(windows: list, period_s: float, max_windows: int) -> lis
     return [w for ws in chosen for w in ws]
 
 
-def fit_recording(path: str | Path, max_windows: int, out: str | Path) -> tuple[Any, dict[str, Any]]:
-    """The calibration of a recorded calibration flight (its hover windows, `max_windows` of them
-    spread over it), written to `out`; raises `RecordingError` or `ValueError` saying what is wrong."""
+def fit_recording(
+    path: str | Path, max_windows: int, out: str | Path, groups: tuple[str, ...] | None = None
+) -> tuple[Any, dict[str, Any]]:
+    """The calibration of a recorded calibration flight (its held windows, `max_windows` of them
+    spread over the holds), fitting `groups` (default `calibrate`'s), written to `out`; raises
+    `RecordingError` or `ValueError` saying what is wrong."""
     import torch
     from rotorloc.companion import offline
     from rotorloc.companion.recording import load
     from rotorloc.models.estimators import build_estimator
-    from rotorloc.models.physics.calibration import calibrate
+    from rotorloc.models.physics.calibration import CalibrationConfig, calibrate
     from rotorloc.sim.config import load_scene
 
     rec = load(path)
@@ -132,7 +143,8 @@ def fit_recording(path: str | Path, max_windows: int, out: str | Path) -> tuple[
     ph = torch.as_tensor(np.stack([w.phases for w in chosen]))
     az = torch.as_tensor([w.azimuth_rad for w in chosen])
     t0 = time.perf_counter()
-    cal, _ = calibrate(scene, sig, ph, az, lambda sc: build_estimator("ml", sc), cfg.localizer.scene)
+    ccfg = CalibrationConfig() if groups is None else CalibrationConfig(body_groups=groups, joint_groups=groups)
+    cal, _ = calibrate(scene, sig, ph, az, lambda sc: build_estimator("ml", sc), cfg.localizer.scene, ccfg)
     cal.save(out)
     joint = cal.fit["joint"]
     return cal, {

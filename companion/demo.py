@@ -14,11 +14,15 @@ rather than dropping, still localizes).
 controller's vision sink says what arrived: RMS horizontal error against the true pose at
 each estimate's timestamp, rate, latency.
 
-The room: `--room` (`DemoOptions.room`), a sim/data/setups name or TOML path, the world's and
-the companion's (`localizer.scene`) alike; default the paper's 2-D room (sim.demo.DEMO_ROOM,
-which says why). `--room room3d-5x5x3` is the 3-D room (floor, ceiling, order-2 images,
-microphones 0.1 m below the rotors, the drone at 1.2 m), where the physics estimator fits
-(x, y, z) and the companion publishes its height (companion.publisher).
+The world (`DemoOptions.world`): by default the airframe as built — its microphones and encoders
+drawn within their tolerances, a calibration flight first (companion.demo_field, which says what
+and why); `--field` draws the room's and the source's tolerances too; `--nominal` flies the
+companion's own model world. The room: `--room` (`DemoOptions.room`), a
+sim/data/setups name or TOML path, the world's and the companion's (`localizer.scene`) alike;
+default the 3-D room with `--nominal` (sim.demo.DEMO_ROOM, which says why: floor, ceiling, order-2
+images, microphones 0.1 m below the rotors, the drone at 1.2 m; the physics estimator fits (x, y, z)
+and the companion publishes its height, companion.publisher), else the room the calibration is
+fitted in (demo_field.FIELD_ROOM).
 
 torch runs on one thread in this process (and in the companion's): the world renders
 small batches, and two intra-op threads on two shared cores stall each other (a 4096-frame
@@ -28,17 +32,15 @@ block took 10–900 ms with two threads, 8–70 ms with one, at load ≈ 7).
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import dataclasses
+import functools
 import json
 import logging
 import math
 import os
 import shutil
-import signal
 import sys
 import time
-import uuid
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -61,7 +63,6 @@ from rotorloc.companion.daemon import Companion
 from rotorloc.companion.demo_report import (
     Progress,
     explain,
-    health_counts,
     json_safe,
     print_summary,
     say,
@@ -69,14 +70,12 @@ from rotorloc.companion.demo_report import (
 )
 from rotorloc.companion.mavlink.link import LinkConfig
 from rotorloc.sim.config import load_scene
-from rotorloc.sim.demo import DEMO_ROOM
 from rotorloc.sim.demo.world import SimWorld, WorldConfig
 
 log = logging.getLogger("rotorloc.demo")
 
 INPROCESS_BLOCK = 4096  # frames per rendered block (85 ms): the forward model's cost is per block
 ESTIMATOR_READY_TIMEOUT_S = 120.0  # the worker loads and warms up before the flight (seconds on 2 cores)
-JACK_PERIOD = 4096  # frames per JACK cycle: long enough to ride out GIL stalls of this process
 # The JACK path is four processes that must keep real time (world, jackd, daemon, estimator);
 # above this load per core it published 0–3 estimates a minute where the in-process source
 # published 25 (benchmarks/RESULTS.md), so `auto` falls back, saying so.
@@ -98,13 +97,15 @@ class DemoOptions:
     noise_std: float = 0.05  # per 48 kHz sample: ≈ 20 dB SNR at the model rate
     log_level: str = "WARNING"
     record: str | None = "out/demo.h5"  # what the companion received (companion.recording), with the truth
-    room: str = DEMO_ROOM  # the world's and the companion's scene (sim.config.load_scene)
-    # True: the world's airframe and room drawn within field tolerances (seed), calibrated first
-    # (companion.calibration_flight). Not the default yet: in the loop the 6-window fit did not
-    # converge (χ²/dof 58, benchmarks/RESULTS.md "The demo in the loop", 2026-12-17 drift14)
-    field: bool = False
+    # the world's and the companion's scene (sim.config.load_scene); None: `demo_field.demo_room`
+    # (the model world's DEMO_ROOM, the field world's FIELD_ROOM)
+    room: str | None = None
+    # airframe (default): the world's microphones and encoders drawn within their build tolerances
+    # (seed), calibrated first; field: every field tolerance, the room's and the source's too;
+    # nominal: the world is the companion's own model, no calibration (companion.demo_field: WORLDS)
+    world: str = "airframe"
     seed: int = 0
-    calibration: str | None = None  # the companion's localizer.calibration (the demo writes it with `field`)
+    calibration: str | None = None  # the companion's localizer.calibration (the field world's demo writes it)
 
 
 def demo_config(port: int, opts: DemoOptions, audio: AudioConfig) -> CompanionConfig:
@@ -126,7 +127,7 @@ def summarize(world: SimWorld, comp: Companion, wall_s: float, audio_name: str) 
     s = comp.localizer.stats
     lat = sorted(s.latency_s)
     est = sorted(s.estimate_s)
-    summary = _sink_summary(world, wall_s, audio_name)
+    summary = sink_summary(world, wall_s, audio_name)
     summary.update(
         {
             "estimator": getattr(comp.estimator, "name", "?"),
@@ -146,30 +147,7 @@ def summarize(world: SimWorld, comp: Companion, wall_s: float, audio_name: str) 
     return summary
 
 
-COMPANION_TOML = """# written by rotorloc demo: the companion process of the JACK path
-[link]
-url = "udpout://127.0.0.1:{port}"
-[audio]
-host_api = "JACK"
-block_frames = {block}
-[modulation]
-plan = "{plan}"
-max_speed_m_s = 0.05
-[localizer]
-estimator = "{estimator}"
-scene = "{scene}"
-{checkpoint}
-{calibration}
-[log]
-level = "INFO"
-[view]
-mode = "{view}"
-{view_path}
-recording_id = "{recording_id}"
-"""
-
-
-def _sink_summary(world: SimWorld, wall_s: float, audio_name: str) -> dict[str, Any]:
+def sink_summary(world: SimWorld, wall_s: float, audio_name: str) -> dict[str, Any]:
     sink = world.fc.sink.summary()
     return {
         "audio_path": audio_name,
@@ -185,100 +163,15 @@ def _sink_summary(world: SimWorld, wall_s: float, audio_name: str) -> dict[str, 
     }
 
 
-async def _run_companion_process(world: SimWorld, opts: DemoOptions, block: int) -> dict[str, Any]:
-    """The unmodified daemon as its own process (`rotorloc companion --config`), on JACK."""
-    out = Path("out")
-    out.mkdir(exist_ok=True)
-    cfg_path = out / "demo_companion.toml"
-    recording_id = f"demo-{uuid.uuid4()}"
-    companion_rrd = out / "demo_companion.rrd"  # merged with the truth into opts.rrd at the end
-    cfg_path.write_text(
-        COMPANION_TOML.format(
-            port=world.fc.port,
-            block=block,
-            plan=opts.plan,
-            estimator=opts.estimator,
-            scene=opts.room,
-            checkpoint=f'checkpoint = "{opts.checkpoint}"' if opts.checkpoint else "",
-            calibration=f'calibration = "{Path(opts.calibration).resolve()}"' if opts.calibration else "",
-            view=opts.view,
-            view_path=f'path = "{companion_rrd.resolve()}"' if opts.view == "save" else "",
-            recording_id=recording_id,
-        )
-    )
-    record = ["--record", str(Path(opts.record).resolve())] if opts.record else []
-    proc = await asyncio.create_subprocess_exec(
-        sys.executable,
-        "-m",
-        "rotorloc.companion.cli",
-        "companion",
-        "--config",
-        str(cfg_path),
-        *record,
-        stderr=asyncio.subprocess.PIPE,
-    )
-    health: dict[str, Any] = {}
-
-    async def read_logs() -> None:
-        assert proc.stderr is not None
-        async for line in proc.stderr:
-            with contextlib.suppress(ValueError):
-                rec = json.loads(line)
-                if rec.get("msg") == "health":
-                    health.update(rec)
-
-    reader = asyncio.create_task(read_logs())
-    t0, world_t0 = time.monotonic(), world.clock.now()
-    say(f"the companion runs as its own process (rotorloc companion --config {cfg_path}); its counts every 5 s")
-    reporter = Progress(world, lambda: health_counts(health))
-    try:
-        while time.monotonic() - t0 < opts.duration_s and proc.returncode is None:
-            await asyncio.sleep(0.2)
-            reporter.maybe_print(time.monotonic() - t0)
-    finally:
-        if proc.returncode is None:
-            proc.send_signal(signal.SIGTERM)
-        try:
-            await asyncio.wait_for(proc.wait(), 15.0)
-        except TimeoutError:
-            proc.kill()
-            await proc.wait()
-        reader.cancel()
-    if opts.view == "save" and companion_rrd.exists():
-        save_with_truth(world, companion_rrd, Path(opts.rrd), recording_id, world_t0, world.clock.now())
-    record_truth(world, opts.record, t0)
-    summary = _sink_summary(world, time.monotonic() - t0, "jack-dummy+portaudio (companion process)")
-    summary.update({k: health.get(k) for k in ("windows", "estimates", "tracked", "modes", "rejected", "audio_gaps")})
-    summary["companion_exit_code"] = proc.returncode
-    return summary
-
-
 def _truth_at_fc(world: SimWorld, fc_s: float) -> Any:
     return world.fc.flight.pose(max(world.clock.world_time_of_fc(fc_s), 0.0))
 
 
-def _truth_track(world: SimWorld, t0: float = 0.0, t1: float | None = None, step_s: float = 0.1) -> list:
+def truth_track(world: SimWorld, t0: float = 0.0, t1: float | None = None, step_s: float = 0.1) -> list:
     """(FC time, true pose) every `step_s` of world time over [t0, t1) (default: the flight so far)."""
     t1 = world.clock.now() if t1 is None else t1
     times = np.arange(max(t0, 0.0), t1, step_s)
     return [(world.clock.fc_time_s(float(t)), world.fc.flight.pose(float(t))) for t in times]
-
-
-def save_with_truth(world: SimWorld, recorded: Path, out: Path, recording_id: str, t0: float, t1: float) -> None:
-    """`out`: the companion process's recording (`recorded`, removed) with the flight's true
-    position at 10 Hz on its `fc_time` timeline (`room/truth`), as the in-process view logs it."""
-    import rerun as rr
-    from rotorloc.companion.liveview import TruthLog
-
-    rec = rr.RecordingStream("rotorloc", recording_id=recording_id)
-    rec.save(str(out))
-    rec.log_file_from_path(recorded)
-    truth = TruthLog(rec)
-    for fc_s, pose in _truth_track(world, t0, t1):
-        truth.log(fc_s, pose)
-    rec.flush()
-    rec.disconnect()
-    recorded.unlink()
 
 
 def jack_or_why(audio: str) -> str | None:
@@ -305,9 +198,11 @@ async def run_demo(opts: DemoOptions, view: Any = None) -> dict[str, Any]:
     from rotorloc.companion.logs import setup_logging
 
     setup_logging(opts.log_level)
+    from rotorloc.companion.demo_field import demo_room
+
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
-    opts = dataclasses.replace(opts, plan=resolve_plan(opts))
+    opts = dataclasses.replace(opts, plan=resolve_plan(opts), room=demo_room(opts.room, opts.world))
     try:
         summary = await _run_demo(opts, view)
     finally:
@@ -318,7 +213,7 @@ async def run_demo(opts: DemoOptions, view: Any = None) -> dict[str, Any]:
             "plan": opts.plan,
             "duration_s": opts.duration_s,
             "room": opts.room,
-            "world": f"field tolerances, seed {opts.seed}" if opts.field else "the companion's model",
+            "world": opts.world if opts.world == "nominal" else f"{opts.world}, seed {opts.seed}",
         }
     )
     return summary
@@ -340,14 +235,18 @@ def resolve_plan(opts: DemoOptions) -> str:
 
 async def _run_demo(opts: DemoOptions, view: Any) -> dict[str, Any]:
     from rotorloc.companion import calibration_flight as cf
+    from rotorloc.companion import demo_field
 
     why = jack_or_why(opts.audio)
     script, extra, truth = opts.flight_script, {}, None
     scene = load_scene(opts.room)
-    if opts.field:  # the airframe as built; its calibration flight first
-        truth, scene, extra = cf.field_airframe(opts.room, opts.seed)
-        script = f"{cf.calibration_script()};{opts.flight_script}"
-        say(f"the world's airframe and room are drawn within field tolerances (seed {opts.seed})")
+    if opts.world != "nominal":  # the airframe as built; its calibration flight first
+        problem = demo_field.field_problem(opts.room)
+        if problem is not None:
+            raise ValueError(f"rotorloc demo: {problem}")
+        truth, scene, extra = cf.field_airframe(opts.room, opts.seed, demo_field.WORLDS[opts.world])
+        script = demo_field.field_script(opts.flight_script)
+        say(f"the world: {demo_field.describe(opts.world)} (seed {opts.seed}; --nominal: the model's own)")
     world_cfg = WorldConfig(flight_script=script, noise_std=opts.noise_std, seed=opts.seed, **extra)
     world = SimWorld(world_cfg, scene)
     world.fc.sink.max_age_s = 5.0  # accept late stamps so that their latency is measured
@@ -359,40 +258,12 @@ async def _run_demo(opts: DemoOptions, view: Any) -> dict[str, Any]:
     async with world:
         calibration = None
         if truth is not None:
-            calibration, opts = await _calibrate_first(world, opts, why, truth)
+            fly = functools.partial(_fly, why=why, view=None, wait_for_estimator=False)
+            calibration, opts = await demo_field.calibrate_first(world, opts, truth, fly)
         summary = await _fly(world, opts, why, view)
     if calibration is not None:
         summary["calibration"] = calibration
     return summary
-
-
-async def _calibrate_first(world: SimWorld, opts: DemoOptions, why: str | None, truth: Any):
-    """Fly the calibration segment with the companion recording, fit it, and return (what the
-    summary says of it, the options that load the calibration)."""
-    from rotorloc.companion import calibration_flight as cf
-
-    record = str(Path(opts.record or "out/demo.h5").with_name("demo_calibration.h5"))
-    Path(record).parent.mkdir(parents=True, exist_ok=True)
-    flight_s = cf.script_duration_s(cf.calibration_script())
-    say(f"calibration flight: {flight_s:g} s, hovering at {len(cf.CALIBRATION_SPOTS)} spots at 3 azimuths each")
-    t0 = time.monotonic()
-    # until the world has flown the segment (it began when the world started, the companion since)
-    left_s = max(flight_s - world.world_time(t0), 1.0) + 1.0
-    cal_opts = dataclasses.replace(opts, duration_s=left_s, record=record, view="none", calibration=None)
-    await _fly(world, cal_opts, why, None, wait_for_estimator=False)
-    say("fitting the calibration from what the companion recorded (rotorloc calibrate)")
-    out = str(Path(record).with_suffix(".json"))
-    try:
-        cal, fit = await asyncio.to_thread(cf.fit_recording, record, cf.CALIBRATION_MAX_WINDOWS, out)
-    except ValueError as exc:  # (RecordingError is one): fly on with the nominal model, saying so
-        say(f"the calibration failed ({exc}); flying on with the nominal model")
-        return {"converged": False, "error": str(exc), "time_s": round(time.monotonic() - t0, 1)}, opts
-    fit |= cf.calibration_error(truth, cal) | {"time_s": round(time.monotonic() - t0, 1)}
-    state = "converged" if fit["converged"] else "NOT converged"
-    say(f"calibration {state}, χ²/dof {fit['chi2_per_dof']:.2f}, in {fit['time_s']:g} s: {out}")
-    world.fc.sink.samples.clear()  # the summary is of the calibrated flight
-    world.fc.sink.refused.clear()
-    return fit, dataclasses.replace(opts, calibration=out)
 
 
 async def _fly(
@@ -400,28 +271,10 @@ async def _fly(
 ) -> dict[str, Any]:
     """The companion for `opts.duration_s` on the JACK path where `why` is None, else in process."""
     if why is None:
-        from rotorloc.sim.demo.jack_audio import JackWorldAudio
+        from rotorloc.companion.demo_process import fly_jack
 
-        jack = JackWorldAudio(world.render_host, world.mics.st.mics_body.shape[0], period_frames=JACK_PERIOD)
-        try:
-            jack.start()
-        except Exception as exc:  # the server or its client did not come up
-            if opts.audio == "jack":
-                raise
-            why = f"{type(exc).__name__}: {exc}"
-        else:
-            try:
-                summary = await _run_companion_process(world, opts, jack.period_frames)
-            finally:
-                jack.stop()
-            summary.update(
-                {
-                    "jack_realtime": jack.realtime,
-                    "jack_xruns": jack.xruns,
-                    "world_underruns": jack.underruns,
-                    "world_render_ms_median_p95": _median_p95_ms(jack.render_s),
-                }
-            )
+        summary, why = await fly_jack(world, opts)
+        if summary is not None:
             return summary
     if opts.audio != "inprocess":
         _fallback(why or "?")
@@ -439,7 +292,7 @@ async def _run_inprocess(world: SimWorld, opts: DemoOptions, view: Any, wait_for
             cfg.view,
             world.scene,
             truth=lambda fc_s: _truth_at_fc(world, fc_s),
-            truth_track=lambda: _truth_track(world),
+            truth_track=lambda: truth_track(world),
         )
     t_load = time.monotonic()
     say(f"loading the estimator {opts.estimator}")
@@ -481,11 +334,6 @@ def record_truth(world: SimWorld, record: str | None, host_t0: float) -> None:
         np.array([world.clock.fc_time_s(float(t)) for t in ts]),
         np.array([[p.x_m, p.y_m, p.z_m, p.azimuth_rad] for p in poses]).reshape(-1, 4),
     )
-
-
-def _median_p95_ms(xs: Any) -> list[float]:
-    v = sorted(xs)
-    return [round(1e3 * v[len(v) // 2], 1), round(1e3 * v[int(0.95 * (len(v) - 1))], 1)] if v else []
 
 
 def recording_problem(path: Path) -> str | None:

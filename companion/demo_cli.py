@@ -13,7 +13,7 @@ from rotorloc.sim.cli_types import positive_float
 
 def register(sub: argparse._SubParsersAction) -> None:
     from rotorloc.models.neural.shipped import SHIPPED_DIR, shown  # pathlib only: keeps --help fast
-    from rotorloc.sim.demo import DEMO_ROOM
+    from rotorloc.sim.demo import DEMO_ROOM, PAPER_ROOM
 
     p = sub.add_parser("demo", help="fly the simulated drone with the companion in the loop")
     p.add_argument("--duration", type=positive_float, default=60.0, help="seconds of flight (default %(default)s)")
@@ -44,10 +44,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--script", default=None, help="flight script (sim.mock_fc.flight; default: the demo's)")
     p.add_argument(
         "--room",
-        default=DEMO_ROOM,
-        help="the simulated room, a sim/data/setups name or a setup .toml (default %(default)s: 5 m × 5 m × 3 m, "
-        "floor and ceiling, the drone at 1.2 m, its height estimated and published; reference: the paper's 2-D "
-        "room, walls only)",
+        default=None,
+        help=f"the simulated room, a sim/data/setups name or a setup .toml (default: {PAPER_ROOM}, the paper's 2-D "
+        f"room, walls only, where the calibration flight is fitted; with --nominal {DEMO_ROOM}: 5 m × 5 m × 3 m, "
+        "floor and ceiling, the drone at 1.2 m, its height estimated and published)",
     )
     p.add_argument(
         "--record",
@@ -55,14 +55,27 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="HDF5 recording of what the companion received, with the truth (rotorloc localize reads it); "
         "'none' to skip",
     )
-    p.add_argument(
-        "--field",
-        action="store_true",
-        help="the airframe and room drawn within field tolerances (microphone gains ±1 dB, phases ±5°, "
-        "positions ±3 mm, encoders ±5°, source model, walls' γ, room ±2 %%) and a calibration flight first "
-        "(hover at 2 spots, 3 azimuths each; fitted from the companion's recording, then loaded); default: "
-        "the world is the companion's own model",
+    world = p.add_mutually_exclusive_group()
+    world.add_argument(
+        "--nominal",
+        dest="world",
+        action="store_const",
+        const="nominal",
+        help="the world is the companion's own model (the paper's demo: no tolerances, no calibration). "
+        "Default: the airframe as built — microphone gains ±1 dB, phases ±5°, encoders ±5° — and a calibration "
+        "flight first (hover at 2 spots, 3 azimuths each; fitted from the companion's recording, then loaded "
+        "and its drift tracked; a 2-D room only for now)",
     )
+    world.add_argument(
+        "--field",
+        dest="world",
+        action="store_const",
+        const="field",
+        help="the default world with every field tolerance: also the source model, the walls' γ, microphone "
+        "positions ±3 mm and the room ±2 %% (the calibration then fits them all; less accurate after the "
+        "demo's short flight)",
+    )
+    p.set_defaults(world="airframe")
     p.add_argument("--seed", type=int, default=0, help="the drawn airframe and room (default %(default)s)")
     p.set_defaults(handler=run)
 
@@ -99,21 +112,26 @@ def check_estimator(name: str) -> None:
         raise CliError(f"--estimator {name!r} is unknown (known: {known})")
 
 
-def check_room(room: str) -> None:
-    """The room is a shipped setup or a setup file that loads."""
+def check_room(room: str | None, world: str) -> None:
+    """The room is a shipped setup or a setup file that loads, and the world can be flown in it."""
+    from rotorloc.companion.demo_field import demo_room, field_problem
     from rotorloc.companion.exit_codes import CliError
     from rotorloc.sim.config import load_scene
 
+    name = demo_room(room, world)
     try:
-        load_scene(room)
+        load_scene(name)
     except (FileNotFoundError, ValueError) as exc:  # (ConfigError is a ValueError)
-        raise CliError(f"--room {room!r}: {exc}") from None
+        raise CliError(f"--room {name!r}: {exc}") from None
+    problem = None if world == "nominal" else field_problem(name)
+    if problem is not None:
+        raise CliError(f"--room {name!r}: {problem}")
 
 
 def run(args: argparse.Namespace) -> int:
     preflight(args)
     check_estimator(args.estimator)
-    check_room(args.room)
+    check_room(args.room, args.world)
     from rotorloc.companion.demo import DEMO_SCRIPT, DemoOptions, main
     from rotorloc.companion.estimator import EstimatorLoadError
     from rotorloc.companion.exit_codes import CliError, ExitCode
@@ -129,7 +147,7 @@ def run(args: argparse.Namespace) -> int:
         plan=args.plan,
         record=None if args.record == "none" else args.record,
         room=args.room,
-        field=args.field,
+        world=args.world,
         seed=args.seed,
     )
     if getattr(args, "log_level", None):

@@ -28,7 +28,8 @@ def test_simulated_flight_is_localized_in_the_loop(tmp_path):
     opts = DemoOptions(
         duration_s=30.0,
         flight_script="move:1.8,3.1,1.2:2;hover:600",
-        room=PAPER_ROOM,  # the loop's mechanics (the 3-D room, the default: the test below)
+        room=PAPER_ROOM,  # the loop's mechanics (the 3-D room: the test below)
+        world="nominal",  # the model world (the default, calibrated first: test_demo_field)
         audio="inprocess",
         view="save",
         rrd=str(rrd),
@@ -56,6 +57,7 @@ def test_the_3d_demo_publishes_its_height(tmp_path):
         duration_s=30.0,
         flight_script="move:1.8,3.1,1.2:2;hover:600",
         room=ROOM_3D,
+        world="nominal",
         audio="inprocess",
         view="none",
         record=None,

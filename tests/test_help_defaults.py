@@ -37,7 +37,7 @@ def test_demo_arguments_default_to_the_demo_options():
     args = parser.parse_args([])
     fields = {"duration": "duration_s", "audio": "audio", "view": "view", "view_file": "rrd"}
     fields |= {"estimator": "estimator", "checkpoint": "checkpoint", "plan": "plan"}
-    fields |= {"field": "field", "seed": "seed"}
+    fields |= {"world": "world", "seed": "seed", "room": "room"}
     want = {f.name: f.default for f in dataclasses.fields(DemoOptions)}
     for arg, field in fields.items():
         assert getattr(args, arg) == want[field], arg

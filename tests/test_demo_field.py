@@ -1,0 +1,53 @@
+"""`rotorloc demo`'s default world: the airframe's microphones and encoders drawn within their
+build tolerances, a calibration flight first (companion/demo_field.py), then the calibrated flight —
+which must publish at the model world's accuracy bound (tests/test_demo_loop.py: 15 cm)."""
+
+from __future__ import annotations
+
+import asyncio
+import os
+
+import pytest
+from rotorloc.companion.calibration_flight import AIRFRAME, AIRFRAME_GROUPS, field_airframe
+from rotorloc.companion.cli import main
+from rotorloc.companion.demo import DemoOptions, run_demo
+from rotorloc.companion.demo_field import FIELD_ROOM, WORLDS, demo_room, fitted_groups
+from rotorloc.companion.exit_codes import ExitCode
+from rotorloc.sim.demo import DEMO_ROOM, ROOM_3D
+
+_LOAD = os.getloadavg()[0] / (os.cpu_count() or 1)
+MAX_LOAD_PER_CORE = 2.5  # beyond it the loop is not real time (test_demo_loop.MAX_LOAD_PER_CORE_3D)
+
+
+def test_the_default_world_is_the_airframe_as_built_in_the_room_its_calibration_is_fitted_in():
+    assert DemoOptions().world == "airframe" and WORLDS["airframe"] == AIRFRAME
+    assert fitted_groups("airframe") == AIRFRAME_GROUPS and fitted_groups("field") is None  # all of them
+    assert demo_room(None, "airframe") == FIELD_ROOM and demo_room(None, "nominal") == DEMO_ROOM
+    assert demo_room(ROOM_3D, "airframe") == ROOM_3D  # as asked (refused below)
+    truth, _, world = field_airframe(FIELD_ROOM, seed=0, kinds=AIRFRAME)
+    assert 0.2 < abs(truth.mic_gain_db).max() <= 1.0 and abs(truth.rotor_phase_rad).max() > 0.01
+    assert not truth.source_gain_db.any() and not truth.room_scale.any() and not truth.mic_offset_m.any()
+
+
+def test_the_field_world_in_a_3d_room_is_refused_in_one_line(capsys):
+    assert main(["demo", "--room", ROOM_3D, "--view", "none"]) == ExitCode.USAGE
+    err = capsys.readouterr().err
+    assert f"--room '{ROOM_3D}': the calibration flight is not fitted in a 3-D room yet" in err, err
+    assert "--nominal" in err and len(err.strip().splitlines()) == 1
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(_LOAD > MAX_LOAD_PER_CORE, reason=f"load {_LOAD:.1f} per core: not real time")
+def test_the_default_demo_calibrates_first_and_then_publishes(tmp_path):
+    """The default options but a short hover: the in-loop fit must converge to the drawn airframe
+    and the calibrated companion publish within the model world's bound (benchmarks/RESULTS.md,
+    "The demo in the loop", demofield)."""
+    opts = DemoOptions(duration_s=30.0, flight_script="hover:600", audio="inprocess", view="none")
+    opts.record = str(tmp_path / "demo.h5")
+    s = asyncio.run(run_demo(opts))
+    cal = s["calibration"]
+    assert s["room"] == FIELD_ROOM and s["world"] == "airframe, seed 0"
+    assert cal["converged"] and cal["chi2_per_dof"] < 1.5, cal
+    assert cal["mic_gain_db_max"] < 0.5 and cal["encoder_deg_max"] < 1.0, cal
+    assert s["estimates_published"] >= 3, s
+    assert s["rms_error_xy_m"] < 0.15, s
