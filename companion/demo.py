@@ -14,10 +14,10 @@ rather than dropping, still localizes).
 controller's vision sink says what arrived: RMS horizontal error against the true pose at
 each estimate's timestamp, rate, latency.
 
-The world (`DemoOptions.world`): by default the airframe as built — its microphones and encoders
-drawn within their tolerances, a calibration flight first (companion.demo_field, which says what
-and why); `--field` draws the room's and the source's tolerances too; `--nominal` flies the
-companion's own model world. The room: `--room` (`DemoOptions.room`), a
+The world (`DemoOptions.world`): by default the companion's own model world (`--nominal`);
+`--airframe` draws the airframe's microphones and encoders within their build tolerances and flies
+a calibration flight first, `--field` draws the room's and the source's tolerances too
+(companion.demo_field, which says what, and why neither is the default yet). The room: `--room` (`DemoOptions.room`), a
 sim/data/setups name or TOML path, the world's and the companion's (`localizer.scene`) alike;
 default the 3-D room with `--nominal` (sim.demo.DEMO_ROOM, which says why: floor, ceiling, order-2
 images, microphones 0.1 m below the rotors, the drone at 1.2 m; the physics estimator fits (x, y, z)
@@ -100,10 +100,11 @@ class DemoOptions:
     # the world's and the companion's scene (sim.config.load_scene); None: `demo_field.demo_room`
     # (the model world's DEMO_ROOM, the field world's FIELD_ROOM)
     room: str | None = None
-    # airframe (default): the world's microphones and encoders drawn within their build tolerances
-    # (seed), calibrated first; field: every field tolerance, the room's and the source's too;
-    # nominal: the world is the companion's own model, no calibration (companion.demo_field: WORLDS)
-    world: str = "airframe"
+    # nominal (default): the world is the companion's own model, no calibration; airframe: the
+    # world's microphones and encoders drawn within their build tolerances (seed), calibrated first;
+    # field: every field tolerance, the room's and the source's too (companion.demo_field: WORLDS,
+    # and why the calibrated worlds are not the default yet)
+    world: str = "nominal"
     seed: int = 0
     calibration: str | None = None  # the companion's localizer.calibration (the field world's demo writes it)
 
@@ -246,7 +247,7 @@ async def _run_demo(opts: DemoOptions, view: Any) -> dict[str, Any]:
             raise ValueError(f"rotorloc demo: {problem}")
         truth, scene, extra = cf.field_airframe(opts.room, opts.seed, demo_field.WORLDS[opts.world])
         script = demo_field.field_script(opts.flight_script)
-        say(f"the world: {demo_field.describe(opts.world)} (seed {opts.seed}; --nominal: the model's own)")
+        say(f"the world: {demo_field.describe(opts.world)} (seed {opts.seed})")
     world_cfg = WorldConfig(flight_script=script, noise_std=opts.noise_std, seed=opts.seed, **extra)
     world = SimWorld(world_cfg, scene)
     world.fc.sink.max_age_s = 5.0  # accept late stamps so that their latency is measured

@@ -1,18 +1,19 @@
-"""`rotorloc demo`'s default world: the airframe as built, and its calibration flight first.
+"""`rotorloc demo --airframe` / `--field`: the airframe as built, and its calibration flight first.
 
-The world (`WORLDS`): by default the airframe's microphones (complex gains) and encoders drawn
+The world (`WORLDS`): `--airframe` draws the airframe's microphones (complex gains) and encoders
 within their build tolerances (`calibration_flight.AIRFRAME`, `--seed`); `--field` also the source
 model, the walls, the microphones' positions and the room's size — while the companion starts from
 the nominal model;
 the flight begins with the calibration segment (`calibration_flight.calibration_script`), the
 companion recording it, `rotorloc calibrate`'s fit of that recording (`fit_recording`), then a
 hover while the fit runs and the companion restarts with the calibration loaded (and its drift
-tracked); the demo's own flight and its summary follow. `--nominal` flies the paper's model world
-instead: the airframe and room exactly as the companion's model has them, no calibration.
+tracked); the demo's own flight and its summary follow. `--nominal` (the default) flies the
+paper's model world: the airframe and room exactly as the companion's model has them.
 
-Why the default is the airframe's tolerances, not all of them: in the loop (the paper's room,
-20 dB) the calibration flight's fit converges either way, but with every tolerance free its 6–7
-windows leave a later window 9–35 cm off (benchmarks/RESULTS.md, "The demo in the loop", demofield).
+Why neither is the default yet (benchmarks/RESULTS.md, "The demo in the loop", demofield): in the
+loop (the paper's room, 20 dB) the fit converges, but with every tolerance free its 6–7 windows
+leave a later window 9–35 cm off, and no calibrated flight has yet been seen publishing in the
+loop on this machine (at load 27–30 the model world's own flight publishes nothing either).
 
 The room: the calibration works in the paper's 2-D room (`FIELD_ROOM`); in a 3-D room its
 direct-path stage is biased by the floor's image (benchmarks/RESULTS.md, calib3d), so a 3-D room

@@ -1,6 +1,6 @@
-"""`rotorloc demo`'s default world: the airframe's microphones and encoders drawn within their
-build tolerances, a calibration flight first (companion/demo_field.py), then the calibrated flight —
-which must publish at the model world's accuracy bound (tests/test_demo_loop.py: 15 cm)."""
+"""`rotorloc demo --airframe`: the airframe's microphones and encoders drawn within their build
+tolerances, a calibration flight first (companion/demo_field.py), then the calibrated flight — which
+must publish at the model world's accuracy bound (tests/test_demo_loop.py: 15 cm)."""
 
 from __future__ import annotations
 
@@ -19,8 +19,8 @@ _LOAD = os.getloadavg()[0] / (os.cpu_count() or 1)
 MAX_LOAD_PER_CORE = 2.5  # beyond it the loop is not real time (test_demo_loop.MAX_LOAD_PER_CORE_3D)
 
 
-def test_the_default_world_is_the_airframe_as_built_in_the_room_its_calibration_is_fitted_in():
-    assert DemoOptions().world == "airframe" and WORLDS["airframe"] == AIRFRAME
+def test_a_calibrated_world_flies_the_room_its_calibration_is_fitted_in():
+    assert DemoOptions().world == "nominal" and WORLDS["airframe"] == AIRFRAME
     assert fitted_groups("airframe") == AIRFRAME_GROUPS and fitted_groups("field") is None  # all of them
     assert demo_room(None, "airframe") == FIELD_ROOM and demo_room(None, "nominal") == DEMO_ROOM
     assert demo_room(ROOM_3D, "airframe") == ROOM_3D  # as asked (refused below)
@@ -30,7 +30,7 @@ def test_the_default_world_is_the_airframe_as_built_in_the_room_its_calibration_
 
 
 def test_the_field_world_in_a_3d_room_is_refused_in_one_line(capsys):
-    assert main(["demo", "--room", ROOM_3D, "--view", "none"]) == ExitCode.USAGE
+    assert main(["demo", "--airframe", "--room", ROOM_3D, "--view", "none"]) == ExitCode.USAGE
     err = capsys.readouterr().err
     assert f"--room '{ROOM_3D}': the calibration flight is not fitted in a 3-D room yet" in err, err
     assert "--nominal" in err and len(err.strip().splitlines()) == 1
@@ -38,11 +38,11 @@ def test_the_field_world_in_a_3d_room_is_refused_in_one_line(capsys):
 
 @pytest.mark.slow
 @pytest.mark.skipif(_LOAD > MAX_LOAD_PER_CORE, reason=f"load {_LOAD:.1f} per core: not real time")
-def test_the_default_demo_calibrates_first_and_then_publishes(tmp_path):
-    """The default options but a short hover: the in-loop fit must converge to the drawn airframe
+def test_the_airframe_demo_calibrates_first_and_then_publishes(tmp_path):
+    """`--airframe` and a hover: the in-loop fit must converge to the drawn airframe
     and the calibrated companion publish within the model world's bound (benchmarks/RESULTS.md,
     "The demo in the loop", demofield)."""
-    opts = DemoOptions(duration_s=30.0, flight_script="hover:600", audio="inprocess", view="none")
+    opts = DemoOptions(duration_s=30.0, flight_script="hover:600", audio="inprocess", view="none", world="airframe")
     opts.record = str(tmp_path / "demo.h5")
     s = asyncio.run(run_demo(opts))
     cal = s["calibration"]

@@ -31,7 +31,7 @@ def test_demo_through_jack_and_portaudio_localizes(tmp_path):
         duration_s=45.0,
         flight_script="move:1.8,3.1,1.2:2;hover:600",
         room=PAPER_ROOM,  # the loop's mechanics (the 3-D room in the loop: test_demo_loop)
-        world="nominal",  # the model world (the default, calibrated first: test_demo_field)
+        world="nominal",  # the model world (calibrated first: test_demo_field)
         audio="jack",
         view="save",
         rrd=str(tmp_path / "demo.rrd"),

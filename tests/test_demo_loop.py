@@ -29,7 +29,7 @@ def test_simulated_flight_is_localized_in_the_loop(tmp_path):
         duration_s=30.0,
         flight_script="move:1.8,3.1,1.2:2;hover:600",
         room=PAPER_ROOM,  # the loop's mechanics (the 3-D room: the test below)
-        world="nominal",  # the model world (the default, calibrated first: test_demo_field)
+        world="nominal",  # the model world (calibrated first: test_demo_field)
         audio="inprocess",
         view="save",
         rrd=str(rrd),
