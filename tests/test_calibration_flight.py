@@ -72,6 +72,7 @@ def test_the_fit_takes_windows_from_inside_each_hold_never_at_a_transition():
     found = holds(flown, period)
     assert [len(h) for h in found] == [6, 3, 3]  # each hold without its edges
     assert found[0][0] is hover_a[1] and found[1][-1] is hover_b[3] and found[2][0] is hover_c[1]
+
     def times(ws: list) -> list[float]:
         return [round(float(w.fc_start_s), 2) for w in ws]
 
@@ -88,3 +89,21 @@ def test_a_window_without_position_telemetry_is_not_still():
 
     assert is_still(_window(1.0)) and not is_still(_window(1.0, speed_m_s=math.nan))
     assert not is_still(_window(1.0, speed_m_s=0.03)) and not is_still(_window(1.0, yaw_rate_deg_s=6.0))
+
+
+def test_a_window_s_speed_is_the_largest_local_position_ned_reported_over_it():
+    """LOCAL_POSITION_NED at 30 Hz; the drone starts to move 0.2 s into a 0.34 s window."""
+    from types import SimpleNamespace
+
+    from rotorloc.companion.telemetry import Telemetry
+
+    telem = Telemetry()
+    for k in range(40):
+        t = 10.0 + k / 30
+        v = 0.0 if t < 10.2 else 0.5 * (t - 10.2)  # accelerating at 0.5 m/s²
+        telem.on_local_position(SimpleNamespace(time_boot_ms=int(t * 1e3), x=0, y=0, z=-1.2, vx=v, vy=0.0, vz=0))
+    assert telem.max_speed(10.0, 10.19) == 0.0
+    assert abs(telem.max_speed(10.0, 10.34) - 0.5 * (10.3333 - 10.2)) < 1e-3  # the last sample inside
+    assert telem.max_speed(11.5, 11.6) == telem.speed[-1][1]  # after the history: the last sample held
+    assert telem.max_speed(5.0, 6.0) is None  # before it (no sample at or before the window): unknown
+    assert Telemetry().max_speed(10.0, 10.34) is None
