@@ -1,7 +1,7 @@
 """The calibration flight: what to fly, an airframe as built to fly it in, and the fit from its recording.
 
-The world (`field_airframe`): every tolerance of `models.physics.field_truth.TOLERANCES` drawn with
-a seed — microphone gains ±1 dB and phases ±5°, positions ±3 mm, encoder offsets ±5°, a source model
+The world (`field_airframe`): every tolerance of `models.physics.field_truth.TOLERANCES` (or the
+airframe's, `AIRFRAME`) drawn with a seed — microphone gains ±1 dB and phases ±5°, positions ±3 mm, encoder offsets ±5°, a source model
 ±3 dB / ±30°, γ 0.3–0.7 per wall, the room ±2 % — while the companion keeps the nominal model; the
 issue-14 table says what that costs uncalibrated (every window refused or biased by 10–200 cm).
 
@@ -10,9 +10,10 @@ azimuths, turning between them faster than the fit keeps (those windows are left
 path rides on the body and gives the airframe's nuisances from any spot, the spots and azimuths
 separate the room's from them (models.physics.calibration; benchmarks/bench_reality.py flies
 3 spots × 4 azimuths). `fit_recording` fits a calibration from what the companion recorded
-(`rotorloc calibrate`); the companion then loads it (`localizer.calibration`) and tracks its drift
-(`localizer.drift_tracking`). The world of `field_airframe` is what `rotorloc demo` is to fly this
-in before it localizes (the demo's flow does not call it yet).
+(`rotorloc calibrate`) from the windows inside each hold (`holds`: still, and not next to a
+transition); the companion then loads it (`localizer.calibration`) and tracks its drift
+(`localizer.drift_tracking`). `rotorloc demo --airframe` / `--field` fly it in the world of
+`field_airframe` before they localize (companion.demo_field).
 """
 
 from __future__ import annotations
