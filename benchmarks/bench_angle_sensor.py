@@ -1,4 +1,4 @@
-"""What a board without angle sensing costs: the drift of the integrated-eRPM angle (issue 15).
+"""What a board without angle sensing costs: the drift of the integrated-eRPM angle.
 
 Flies the mock flight controller on a stepped clock (no sockets, deterministic) with each
 angle sensor of sim.mock_fc.angle_sensor — the 14-bit encoder and bidirectional DShot

@@ -1,4 +1,4 @@
-"""The firmware core's cost per plan check, activation and control-loop step (issue 15).
+"""The firmware core's cost per plan check, activation and control-loop step.
 
 Compiles firmware/bench/bench_check.c with the system C compiler (-O2) against the core's
 sources (from pyproject.toml's ext-module) and runs it; then times, in the same process

@@ -1,4 +1,4 @@
-"""The ML localizer with other sound sources in the room (issue 14, `sim.interference`).
+"""The ML localizer with other sound sources in the room (`sim.interference`).
 
 Truth: the nominal model exactly (the estimator's own scene), sensor SNR `--snr`, plus one
 interference at a time: a tone at a rotor harmonic (the blade pass, 46.9 Hz: model bin 16),

@@ -1,4 +1,4 @@
-"""CPU starvation (issue 17.5): `rotorloc demo --audio inprocess` beside 0, 1 and 2 busy-loop
+"""CPU starvation: `rotorloc demo --audio inprocess` beside 0, 1 and 2 busy-loop
 neighbours (a normal load on a 2-core companion computer); the rate of estimates that reached
 the flight controller each time, its share of the idle one, and the estimator's modes (the
 localizer tracks from its last estimate instead of searching while it is behind:
@@ -28,7 +28,7 @@ import time
 from pathlib import Path
 
 BUSY = "while True: pass"
-TARGET_SHARE = 0.5  # issue 17.5: with 2 neighbours, half the idle estimate rate
+TARGET_SHARE = 0.5  # with 2 neighbours, half the idle estimate rate
 
 
 def run_once(neighbours: int, duration_s: float) -> dict:

@@ -1,5 +1,5 @@
 """Can PX4 sync to the companion over this path? TIMESYNC round trips seen by the mock's PX4
-Timesync model, direct and through MAVProxy (issue 15).
+Timesync model, direct and through MAVProxy.
 
     PATH=/work/main/.venv/bin:$PATH .venv/bin/python benchmarks/bench_timesync_path.py
 

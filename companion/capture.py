@@ -9,7 +9,7 @@ two is tracked as the median of `monotonic() − currentTime` over recent callba
 gets a gap, `on_lost` runs (the daemon stops the modulation), and the stream is reopened
 with back-off until audio flows again (`on_back`, also called when audio first flows).
 
-Nothing that can block runs on the event loop (issue 17.2: a stalled source froze the
+Nothing that can block runs on the event loop (a stalled source froze the
 heartbeats, TIMESYNC and the commander there): `source.start` (device search, stream
 open) and `source.stop` (stream abort, a thread join) run in a daemon thread each,
 bounded by `audio.device_call_timeout_s`. A call that does not return is abandoned as

@@ -173,7 +173,7 @@ class ModulationCommander:
             if was != "nominal":
                 self.last_fault = reason
             # The hold starts before the STOP is awaited, not after: `run` sees "nominal" as
-            # soon as the state changes and would restart during the ack (issue 17.3). It is
+            # soon as the state changes and would restart during the ack. It is
             # renewed once the STOP is acked, so it lasts its full time from the stop.
             if hold:
                 self.hold_until = time.monotonic() + self.cfg.retry_after_fault_s

@@ -112,7 +112,7 @@ class ViewConfig:
 
 @dataclass
 class SchedConfig:
-    """CPU shares on a loaded machine (issue 17.5). The daemon (link, capture, commander: the
+    """CPU shares on a loaded machine. The daemon (link, capture, commander: the
     real-time parts) asks for `nice`; the estimator's worker process then drops to
     `estimator_nice`, so a slow window never delays a heartbeat or a STOP. A negative nice
     needs CAP_SYS_NICE (systemd: Nice= or AmbientCapabilities=CAP_SYS_NICE); without it the

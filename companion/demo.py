@@ -340,7 +340,7 @@ def record_truth(world: SimWorld, record: str | None, host_t0: float) -> None:
 def recording_problem(path: Path) -> str | None:
     """Why the .rrd at `path` cannot be announced as the recording, or None. rerun writes in
     the background and logs a failed write instead of raising, so a disk that filled up
-    (issue 17.7: a truncated .rrd was announced and the demo exited 0) is seen from the
+    (a truncated .rrd was announced and the demo exited 0) is seen from the
     disk: no file, or less than `RRD_MIN_FREE_BYTES` left beside it."""
     if not path.is_file() or path.stat().st_size == 0:
         return f"no recording was written to {path}"

@@ -1,5 +1,4 @@
-"""The estimator's mode: the full search while the worker keeps up, tracking when it falls behind
-(issue 17.5).
+"""The estimator's mode: the full search while the worker keeps up, tracking when it falls behind.
 
 - `search`: the estimator's own full search (the physics one: its coarse grid, `n_starts`
   Levenberg–Marquardt runs, the restart policies near walls; `models.physics.ml_starts`).

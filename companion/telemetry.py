@@ -14,7 +14,7 @@ Garbled messages are dropped and counted; the last one's time is kept so the com
 treats the stream as faulty.
 
 A flight-controller *reboot* restarts its clock: a rotor-phase or attitude time more than
-`REBOOT_BACKSTEP_S` before the previous one is not a glitch but a new boot (issue 17.1).
+`REBOOT_BACKSTEP_S` before the previous one is not a glitch but a new boot.
 The histories of the old boot are dropped (their times mean nothing on the new clock),
 `stats.fc_reboots` counts it, and `telemetry_task` resets the link's clock map and calls
 its `on_reboot` so the commander stops whatever it believed was running.

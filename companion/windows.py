@@ -91,7 +91,7 @@ def window_phases(
 def check_capture(block: np.ndarray, audio: AudioConfig) -> None:
     """Raw device samples (n, C) of a window, before resampling (which would round a clipped
     flat top): refuse clipping, a DC offset or a rail-stuck channel, and a dead channel —
-    whatever the estimator would make of them (issue 17.6: only the physics estimator's χ²
+    whatever the estimator would make of them (only the physics estimator's χ²
     test refused clipped audio)."""
     fs = audio.full_scale
     mag = np.abs(block)

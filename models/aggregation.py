@@ -6,7 +6,7 @@ differentiable (a fixed number of iterations, distances floored at `eps`), so a 
 be trained through it (paper: "training through the aggregation").
 
 `huber_fuse`: when each estimate comes with a covariance (the ML localizer's), the fix weighs
-them by their information and down-weights outliers on their Mahalanobis distance (issue 14).
+them by their information and down-weights outliers on their Mahalanobis distance.
 """
 
 from __future__ import annotations

@@ -11,7 +11,7 @@ atomic rename, so a shard file exists only when complete: an interrupted run res
 where it stopped, and independent workers (one per `torchrun` rank or batch-array task,
 `--rank/--world-size` or $RANK/$WORLD_SIZE) take shards k ≡ rank (mod world size).
 
-A full disk (issue 17.7: h5py's errno 28 ended in a segfault) is a `DatasetWriteError`
+A full disk (h5py's errno 28 ended in a segfault) is a `DatasetWriteError`
 naming the file: a shard is built in memory and written with plain file I/O (fsync, then
 the rename), so a failed write is an ordinary OSError and its temporary file is removed;
 the merge checks the free space first. Temporary files of killed writers

@@ -1,4 +1,4 @@
-"""Other sound sources in the room: narrowband tones and broadband fan noise (issue 14).
+"""Other sound sources in the room: narrowband tones and broadband fan noise.
 
 A real room hums. Two kinds of interference are added to the microphones on top of the
 drone's own sound and the white sensor noise (`sim.noise`):

@@ -1,4 +1,4 @@
-"""Checkpoints on a crash or a full disk (issue 17.7): a kill at any step of the commit
+"""Checkpoints on a crash or a full disk: a kill at any step of the commit
 leaves the previous or the new checkpoint complete; a full disk is a clear error that
 leaves the previous one the latest; training finds a full disk before its first epoch."""
 

@@ -1,4 +1,4 @@
-"""The JACK server killed mid-flight (issue 17.2): `rotorloc companion` as its own process,
+"""The JACK server killed mid-flight: `rotorloc companion` as its own process,
 reading a `jackd -d dummy` server through PortAudio's JACK host API, against the mock FC.
 When the server dies with the plan running, the daemon itself stops the plan (before the
 FC's watchdog), says why, keeps HEARTBEAT and TIMESYNC flowing while it retries the device

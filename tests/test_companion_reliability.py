@@ -1,4 +1,4 @@
-"""Reliability in the field (issue 17): the hold after a fault, the STOP ack, the clock map
+"""Reliability in the field: the hold after a fault, the STOP ack, the clock map
 through a flight-controller reboot, the latency cap. Mock FC, real UDP on 127.0.0.1, each
 scenario bounded in seconds."""
 
@@ -97,7 +97,7 @@ def test_every_fault_holds_modulation_off_for_its_configured_time() -> None:
     run(scenario(), 40)
 
 
-# --- flight-controller reboot (issue 17.1) -------------------------------------------------
+# --- flight-controller reboot -------------------------------------------------
 
 
 def _feed(cmap: ClockMapper, local_s: np.ndarray, fc_minus_local_s: float, rtt_s: float = 2e-3) -> None:
@@ -180,7 +180,7 @@ def test_a_dead_task_stops_the_rotors_and_exits_non_zero() -> None:
     run(scenario(), 40)
 
 
-# --- latency cap (issue 17.4) ----------------------------------------------------------------
+# --- latency cap ----------------------------------------------------------------
 
 
 class StarvedEstimator(FixedEstimator):
@@ -205,7 +205,7 @@ def test_a_starved_estimators_stale_fixes_never_reach_the_fc() -> None:
     run(scenario(), 60)
 
 
-# --- nothing blocks the safety path (issue 17.2) ----------------------------------------------
+# --- nothing blocks the safety path ----------------------------------------------
 
 
 class HangingSource:
@@ -277,7 +277,7 @@ async def _hang_and_watch(fc, comp, task, source: HangingSource) -> None:
     assert not task.done(), "the daemon died"
 
 
-# --- clipping and saturation (issue 17.6) -------------------------------------------------------
+# --- clipping and saturation -------------------------------------------------------
 
 
 def _tone(n: int = 4096, amp: float = 0.3) -> np.ndarray:
@@ -321,7 +321,7 @@ def test_clipped_audio_is_refused_before_an_estimator_that_accepts_everything() 
     run(scenario(), 60)
 
 
-# --- a machine that cannot keep up (issue 17.5) ------------------------------------------------
+# --- a machine that cannot keep up ------------------------------------------------
 
 
 def test_the_daemon_says_plainly_when_the_estimator_cannot_keep_up() -> None:

@@ -1,4 +1,4 @@
-"""A companion computer with busy neighbours (issue 17.5): the daemon and two busy-loop
+"""A companion computer with busy neighbours: the daemon and two busy-loop
 processes pinned to the same two CPUs, the daemon at its configured priority (`sched.nice`,
 here with the mock FC in its process) and the estimator below it (`sched.estimator_nice`, as
 the worker process sets it), an estimator whose full search costs 0.8 of a window period of

@@ -1,4 +1,4 @@
-"""The dataset writer on a full disk and after a kill (issue 17.7). The full disk is a
+"""The dataset writer on a full disk and after a kill. The full disk is a
 file-size limit (RLIMIT_FSIZE) on a real `rotorloc sim dataset` process: writes past it
 fail with EFBIG as they would with ENOSPC."""
 

@@ -1,4 +1,4 @@
-"""`rotorloc demo --view save` on a full disk (issue 17.7): the recording is not announced
+"""`rotorloc demo --view save` on a full disk: the recording is not announced
 and the exit is non-zero; a whole recording is announced."""
 
 from __future__ import annotations

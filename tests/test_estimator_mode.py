@@ -1,4 +1,4 @@
-"""The estimator's mode (issue 17.5): the localizer searches while its worker keeps up, tracks
+"""The estimator's mode: the localizer searches while its worker keeps up, tracks
 from the last estimate when it falls behind, and searches again once caught up or when
 tracking loses the fix. A real LocalizerTask and ThreadEstimator around a timed estimator;
 a real ML fit for the tracking's accuracy."""

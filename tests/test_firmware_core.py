@@ -61,7 +61,7 @@ PORTABLE_CALLS = {
 
 
 def test_the_core_has_no_heap_no_os_calls_and_no_state_outside_rlc_core_t(tmp_path: Path) -> None:
-    """Issue 15: no heap, no OS calls, fixed-size state. Compiled without optimisation (so
+    """No heap, no OS calls, fixed-size state. Compiled without optimisation (so
     nothing writable is folded away) and without PIC (so a const table lands in .rodata), the
     core may hold no writable global (.data/.bss: state outside rlc_core_t, RAM on the FC)
     and call nothing beyond PORTABLE_CALLS."""

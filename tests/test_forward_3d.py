@@ -1,5 +1,5 @@
 """The 3-D room: image sources against pyroomacoustics, the fast path against the exact
-reference, materials, gradients and bad input (issue 13)."""
+reference, materials, gradients and bad input."""
 
 import math
 

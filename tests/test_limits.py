@@ -149,7 +149,7 @@ def test_bad_numbers_are_violations_not_exceptions(beta_value, offset_value, per
 
 
 def test_feasible_means_feasible_between_grid_points_too() -> None:
-    # Issue 15: the grid check passed plans whose φ̈ exceeded α between grid points (by up to
+    # The grid check passed plans whose φ̈ exceeded α between grid points (by up to
     # 0.083 %). Two harmonics whose peaks fall between the samples of a 2048-point grid: on
     # a fine grid the peak exceeds the limit, so the check must refuse what the grid passes.
     limits = PhysicalLimits(check_grid_samples=2048)

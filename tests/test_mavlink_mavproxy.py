@@ -3,7 +3,7 @@
 mock FC ⇄ MAVProxy (--master udpout) ⇄ MAVProxy --out udpout ⇄ companion link (udpin).
 MAVProxy parses with its own dialect and forwards the project messages it does not know.
 
-Vision timestamps through MAVProxy (issue 15, "0 % in FC time against 100 % direct"):
+Vision timestamps through MAVProxy ("0 % in FC time against 100 % direct"):
 MAVProxy forwards TIMESYNC both ways, but its Python main loop adds latency to every hop.
 PX4 discards TIMESYNC answers whose round trip is ≥ 10 ms (Timesync.hpp MAX_RTT_SAMPLE), so
 through MAVProxy its filter rarely or never reaches the 500 accepted answers it needs and

@@ -1,4 +1,4 @@
-"""PX4's semantics, not ours (issue 15): TIMESYNC and sync_stamp, ODOMETRY, message intervals.
+"""PX4's semantics, not ours: TIMESYNC and sync_stamp, ODOMETRY, message intervals.
 
 The mock flight controller models PX4 from its source (sim/mock_fc/timesync.py, receiver.py):
 vision `usec` is the companion's own clock, converted with PX4's TIMESYNC offset once its

@@ -1,4 +1,4 @@
-"""MAVLink 2 signing holes, each closed (issue 15): real frames over real UDP on 127.0.0.1.
+"""MAVLink 2 signing holes, each closed: real frames over real UDP on 127.0.0.1.
 
 - a correctly signed frame replayed from a new UDP port is refused (state per link id, not
   per address);

@@ -1,5 +1,5 @@
 """The shaft angle the mock FC reports is measured (an encoder or integrated DShot eRPM
-through the firmware core's tracker), not the simulator's true angle (issue 15)."""
+through the firmware core's tracker), not the simulator's true angle."""
 
 from __future__ import annotations
 

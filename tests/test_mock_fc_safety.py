@@ -1,4 +1,4 @@
-"""Issue 15's safety holes, each against the mock flight controller in process on a stepped
+"""The flight-controller side's safety holes, each against the mock flight controller in process on a stepped
 world clock (deterministic: no sockets, no sleeping). Each test failed on the mock that ran
 its own Python plan logic, and passes with the firmware core (firmware/) inside it."""
 
@@ -59,7 +59,7 @@ def _step(fc: MockFlightController, seconds: float, heartbeats: bool = True) -> 
 
 
 def test_no_control_loop_step_exceeds_the_acceleration_limit_at_start_switch_or_stop() -> None:
-    # Issue 15: at every start, switch and stop the commanded speed jumped 2.5–2.9 rad/s in
+    # At every start, switch and stop the commanded speed jumped 2.5–2.9 rad/s in
     # one 1 ms step (the hover rate switched between Ω and Ω_c): ≈ 2,890 rad/s² against 2,094.
     limits = PhysicalLimits()
     deep, _ = govern(PhasePlan(slow_sine().beta * 20.0))  # at the 2 % thrust-correction limit
@@ -84,7 +84,7 @@ def test_no_control_loop_step_exceeds_the_acceleration_limit_at_start_switch_or_
 
 
 def test_only_the_owners_heartbeat_keeps_a_plan_alive() -> None:
-    # Issue 15: any frame from the owner fed the watchdog, so position messages alone kept a
+    # Any frame from the owner fed the watchdog, so position messages alone kept a
     # plan alive indefinitely.
     fc = _fc()
     _fly(fc, slow_sine())
@@ -110,7 +110,7 @@ def _param_set(fc: MockFlightController, name: str, value: float, param_type: in
 
 
 def test_parameters_refuse_nan_and_weakening_while_a_plan_runs() -> None:
-    # Issue 15: PARAM_SET RLC_WDOG_TMO = NaN from any peer disabled the watchdog.
+    # PARAM_SET RLC_WDOG_TMO = NaN from any peer disabled the watchdog.
     fc = _fc()
     assert _param_set(fc, "RLC_WDOG_TMO", math.nan, F32) == 3.0
     assert _param_set(fc, "RLC_ACC_MAX", math.inf, F32) == 4000.0
@@ -141,7 +141,7 @@ def test_rlc_en_zero_stops_a_running_plan() -> None:
 
 
 def test_the_fc_side_plan_check_costs_well_under_a_control_budget() -> None:
-    # Issue 15: the check cost ≈ 179 ms per activation inside the mock's event loop. The
+    # The check cost ≈ 179 ms per activation inside the mock's event loop. The
     # core's check is O(R·K²) with no grid: 16 harmonics cost microseconds (measured in
     # benchmarks/bench_firmware_core.py); 5 ms here leaves room for a loaded CI machine.
     rng = np.random.default_rng(3)

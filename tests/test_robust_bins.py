@@ -1,4 +1,4 @@
-"""The likelihood survives the room's other sources (`models.physics.robust_bins`, issue 14)."""
+"""The likelihood survives the room's other sources (`models.physics.robust_bins`)."""
 
 from __future__ import annotations
 
@@ -60,7 +60,7 @@ def test_the_noise_level_is_barely_moved_by_an_off_band_tone():
 
 
 def test_a_tone_at_the_blade_pass_no_longer_refuses_every_window():
-    """Issue 14's table: one tone at −30 dB cost 8–11 cm with every window refused. At −20 dB on
+    """The field table: one tone at −30 dB cost 8–11 cm with every window refused. At −20 dB on
     the blade pass (measured with `benchmarks/bench_interference.py`: 122 cm, 0 % published before)."""
     ph = preset("slow_sine").phase_samples(N).double()
     pos = torch.tensor([[2.5, 2.5], [1.8, 3.2], [3.1, 2.0]], dtype=torch.float64)

@@ -45,7 +45,7 @@ class PlanClient:
         # A STOP of plan 0 ("whatever runs") is answered about the plan it stopped
         # (sim/mock_fc/plan_contract.py on_stop; ROTORLOC_PHASE_PLAN_ACK.plan_id is "the plan
         # the answer is about"): matching only plan_id 0 left the first STOP's ack unmatched
-        # and every fault waited ack_timeout_s for the retry's "already nominal" (issue 17.8).
+        # and every fault waited ack_timeout_s for the retry's "already nominal".
         any_plan = stage == "STOP" and plan_id == 0
 
         def matches(m: Any) -> bool:

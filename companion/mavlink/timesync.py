@@ -10,7 +10,7 @@ fitted by weighted least squares over a sliding window, weights 1/σ², round tr
 than `max_rtt_factor` × the window's median rejected as queued. The parameter covariance is
 scaled by the reduced χ² when the scatter exceeds the round-trip bound.
 
-One window must hold one FC clock (issue 17.1: after an FC reboot both boots' stamps in one
+One window must hold one FC clock (after an FC reboot both boots' stamps in one
 fit gave a "drift" of −0.55 … −4.9 and `fc_to_local` divided by 1 + drift through zero).
 The map is reset (`reset`) when the FC's clock goes backwards (a reboot: its boot time
 restarts), when `MAX_CONSECUTIVE_DEVIATIONS` answers in a row are more than

@@ -7,7 +7,7 @@ Loading verifies the SHA-256 of the tensor file (a truncated or altered file is 
 as corrupt, not half-loaded), that the stored network config equals the expected one
 (field by field), and that every tensor has the expected name and shape.
 
-The commit is atomic (issue 17.7: replacing the two files one after the other left a kill
+The commit is atomic (replacing the two files one after the other left a kill
 between them with a JSON whose checksum matched neither tensor file). The tensors go to
 an immutable, content-named `checkpoint-<sha>.safetensors`, fsynced; then the JSON, which
 names that file (`"tensors"`), is written to a temporary name, fsynced and renamed over

@@ -1,4 +1,4 @@
-"""Maximum-likelihood localization by analysis-by-synthesis (issue 5, estimator 1).
+"""Maximum-likelihood localization by analysis-by-synthesis (estimator 1).
 
 With the room, the drone, the azimuth α and the measured rotor phases known, white
 Gaussian sensor noise makes the maximum-likelihood position the least-squares fit of the
