@@ -171,6 +171,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     nu.add_argument("--modulation", default="slow_sine")
     nu.add_argument("--snr", type=float, default=30.0, help="sensor SNR (dB)")
     nu.add_argument("--azimuths", type=int, default=8, help="azimuths of the yaw turn at each hover spot")
+    nu.add_argument(
+        "--heights",
+        default="1.5",
+        help="3-D scenes: comma-separated hover heights (m), one per spot in turn (a 3-D calibration "
+        "flight needs two or more: at one the floor's and ceiling's absorption trade against each other)",
+    )
     nu.add_argument("--out", default="reports/eval/nuisance.md")
     nu.set_defaults(handler=_nuisance)
 
@@ -285,6 +291,11 @@ def _nuisance(args: argparse.Namespace) -> int:
 
     from rotorloc.models.physics.nuisance_report import nuisance_report
 
+    try:
+        heights = tuple(float(h) for h in args.heights.split(","))
+    except ValueError:
+        print(f"rotorloc eval nuisance: --heights {args.heights!r} is not comma-separated numbers", file=sys.stderr)
+        return 2
     path = nuisance_report(
         args.scene,
         args.modulation,
@@ -292,6 +303,7 @@ def _nuisance(args: argparse.Namespace) -> int:
         azimuths=args.azimuths,
         out=args.out,
         command="rotorloc " + " ".join(sys.argv[1:]),
+        heights_m=heights,
     )
     print(path.read_text())
     return 0

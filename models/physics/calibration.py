@@ -40,6 +40,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from rotorloc.models.physics.calibration3d import height_stage
 from rotorloc.models.physics.calibration_covariance import nuisance_covariance, position_variance_m2
 from rotorloc.models.physics.crb import CRBConfig
 from rotorloc.models.physics.lm_solver import FitStatus
@@ -130,12 +131,13 @@ class Calibration:
             parts.append(np.stack([self.source_gain_db * NP_PER_DB, self.source_phase_rad], -1).reshape(-1))
         if "wall_gamma" in groups:
             parts.append(self.wall_gamma)
+        # the order of `nuisance_jacobian`'s columns: the fit's step is read in it
+        if "surface_absorption" in groups:
+            parts.append(self.surface_absorption.reshape(-1))
         if "mic_position" in groups:
             parts.append(self.mic_offset_m.reshape(-1))
         if "room_scale" in groups:
             parts.append(self.room_scale)
-        if "surface_absorption" in groups:
-            parts.append(self.surface_absorption.reshape(-1))
         if "sound_speed" in groups:
             parts.append(self.sound_speed_scale)
         return np.concatenate(parts)
@@ -163,14 +165,14 @@ class Calibration:
         if "wall_gamma" in groups:
             # inside (0, 1): a wall that reflects nothing has no derivative to follow back
             c.wall_gamma = np.clip(take(len(self.wall_gamma)), GAMMA_RANGE[0], GAMMA_RANGE[1])
+        if "surface_absorption" in groups:
+            a = take(self.surface_absorption.size).reshape(self.surface_absorption.shape)
+            c.surface_absorption = np.clip(a, *ABSORPTION_RANGE)
         if "mic_position" in groups:
             off = take(self.mic_offset_m.size).reshape(self.mic_offset_m.shape)
             c.mic_offset_m = np.clip(off, -MIC_OFFSET_LIMIT_M, MIC_OFFSET_LIMIT_M)
         if "room_scale" in groups:
             c.room_scale = np.clip(take(len(self.room_scale)), -ROOM_SCALE_LIMIT, ROOM_SCALE_LIMIT)
-        if "surface_absorption" in groups:
-            a = take(self.surface_absorption.size).reshape(self.surface_absorption.shape)
-            c.surface_absorption = np.clip(a, *ABSORPTION_RANGE)
         if "sound_speed" in groups:
             c.sound_speed_scale = np.clip(take(1), -SOUND_SPEED_LIMIT, SOUND_SPEED_LIMIT)
         return c
@@ -341,6 +343,9 @@ class CalibrationConfig:
     rel_tol: float = 1e-7  # stop when the cost decreases by less than this fraction
     chi2_tol: float = 1e-2  # … or by less than this much χ² (the cost is χ²: its spread is √(2D))
     lm_lambda: float = 1e-3  # initial Levenberg–Marquardt damping (relative to diag JᵀJ)
+    # 3-D rooms with the flight controller's heights: stage 1 with the floor's and ceiling's images
+    # and each window's height (`calibration3d`) instead of the direct path alone
+    height_stage: bool = False
     crb: CRBConfig = field(default_factory=CRBConfig)
 
 
@@ -441,11 +446,17 @@ def calibrate(
     localizer: object,
     scene_name: str = "reference",
     cfg: CalibrationConfig = CalibrationConfig(),
+    heights_m: torch.Tensor | None = None,
 ) -> tuple[Calibration, torch.Tensor]:
     """Fit the nuisances from calibration windows (B, M, T), phases (B, R, N), azimuths (B,);
     `localizer(scene) → estimator` builds the position fit of stage 2 (an estimator with
-    `estimate(signals, phases, azimuths)`). Returns the calibration and the windows' positions
-    (B, 2), or (B, 3) in a 3-D room."""
+    `estimate(signals, phases, azimuths)`, and `height_prior_m=` in a 3-D room). Returns the
+    calibration and the windows' positions (B, 2), or (B, 3) in a 3-D room.
+
+    `heights_m` (B,), 3-D rooms: the flight controller's height of each window (barometric, a
+    bias of ≈ 0.2 m: `sim.mock_fc.baro`), stage 2's height prior; `CalibrationConfig.height_stage`
+    makes it the start and prior of a first stage with the floor's and ceiling's images
+    (`calibration3d`). A 3-D flight should hover at two or more heights (`calibration3d`)."""
     signals, phases = signals.double(), phases.double()
     az = torch.as_tensor(azimuths_rad, dtype=torch.float64)
     cal = Calibration.nominal(base, scene_name)
@@ -453,10 +464,15 @@ def calibrate(
     d = base.room.dim
     # stage 1's poses: the direct path does not depend on them (a level body), only their yaw
     poses = torch.cat([torch.zeros(len(az), d, dtype=torch.float64), az[:, None]], -1)
-    body_args = (cfg.body_groups, False, True, cfg.body_iterations, cfg, x, noise_var)
-    cal, _, body, _ = _solve(base, cal, signals, phases, poses, *body_args)
+    prior = None if d < 3 or heights_m is None else torch.as_tensor(heights_m, dtype=torch.float64).reshape(-1)
+    if prior is not None and cfg.height_stage:
+        cal, prior, body = height_stage(base, cal, phases, az, prior, x, noise_var, cfg)
+    else:
+        body_args = (cfg.body_groups, False, True, cfg.body_iterations, cfg, x, noise_var)
+        cal, _, body, _ = _solve(base, cal, signals, phases, poses, *body_args)
     sig, ph = cal.correct(signals, phases, base.period_samples)
-    est = localizer(cal.scene_for(base)).estimate(sig.float(), ph.float(), az.float())
+    kw = {} if prior is None else {"height_prior_m": prior.float()}
+    est = localizer(cal.scene_for(base)).estimate(sig.float(), ph.float(), az.float(), **kw)
     poses = torch.cat([torch.as_tensor(est.position_m, dtype=torch.float64), az[:, None]], -1)
     # The joint fit starts from the windows the localizer placed: accepted, or refused only because
     # the residual is larger than the noise (what the walls and the body's reflections not yet

@@ -180,6 +180,7 @@ def nuisance_jacobian(
     cfg: CRBConfig | None = None,
     direct_only: bool = False,
     central: bool = True,
+    images: list[int] | None = None,
 ) -> NuisanceJacobian:
     """Jacobian of the windows' support spectra at poses (B, 3) — (B, 4) in a 3-D room — with
     phases (R, N) | (B, R, N).
@@ -187,7 +188,10 @@ def nuisance_jacobian(
     `direct_only`: the model of the direct path alone (position-free: the position and wall
     columns are zero), what a calibration can fit before it knows where the windows were.
     `central=False`: forward instead of central differences (half the model evaluations, a
-    relative error ≈ the step over the wavelength: what a Levenberg–Marquardt step needs)."""
+    relative error ≈ the step over the wavelength: what a Levenberg–Marquardt step needs).
+    `images`: the model of the direct path and these reflected images only (indices of
+    `SceneTensors.image_maps`, ≥ 1): a 3-D calibration's first stage takes the floor's and the
+    ceiling's (`calibration3d.vertical_images`), which depend on the height alone."""
     cfg = cfg or CRBConfig()
     for g in groups:
         if g not in ALL_GROUPS:
@@ -209,7 +213,9 @@ def nuisance_jacobian(
     # harmonic number h (blade-pass units) of each bin q = (h, n), h-major as in `amplitudes`
     h_q = torch.repeat_interleave(torch.tensor(scene.sources.harmonics, dtype=poses.dtype), len(mod.n))
     g = poses[:, None, :]
-    images = [] if direct_only else None
+    if direct_only:
+        images = []
+    reflected = list(range(1, len(model.st.image_maps))) if images is None else list(images)
     rotor_amp = model.rotor_amplitudes(g, mod, images)[:, 0]  # (B, R, M, Q)
     s = spectrum(rotor_amp.sum(1))  # (B, M, U)
 
@@ -232,7 +238,7 @@ def nuisance_jacobian(
         d[axis] = step
 
         def moved_pose(sign: int, d=d) -> torch.Tensor:
-            return model.rfft_model((poses + sign * d)[:, None], mod, support)[:, 0]
+            return model.rfft_model((poses + sign * d)[:, None], mod, support, images=images)[:, 0]
 
         cols.append(difference(moved_pose, step, s))
         names.append(label)
@@ -264,7 +270,7 @@ def nuisance_jacobian(
         maps = model.st.image_maps
         gammas = scene.room.reflection
         for wall, gamma in enumerate(gammas):
-            touching = [i for i, m in enumerate(maps) if wall in m.walls]
+            touching = [i for i in reflected if wall in maps[i].walls]
             if not touching or gamma <= 0:
                 continue
             d = torch.zeros_like(s)
@@ -278,7 +284,7 @@ def nuisance_jacobian(
         maps = model.st.image_maps
         fac = torch.as_tensor(_absorption_factors(scene.room, scene.harmonic_freqs_hz), dtype=poses.dtype)
         fac_q = torch.repeat_interleave(fac, len(mod.n), dim=-1)  # (S, 2, Q), h-major as `amplitudes`
-        per_image = {i: model.amplitudes(g, mod, [i], direct=False)[:, 0] for i in range(1, len(maps))}
+        per_image = {i: model.amplitudes(g, mod, [i], direct=False)[:, 0] for i in reflected}
         for surf in range(scene.room.n_walls + 2):
             for band, hz in enumerate(ABSORPTION_BANDS_HZ):
                 amp = sum(maps[i].walls.count(surf) * p for i, p in per_image.items() if surf in maps[i].walls)
@@ -301,7 +307,7 @@ def nuisance_jacobian(
                 cols.append(per_axis[axis] * eye[m][:, None])
                 names.append(f"mic_position[{m},{label}]")
     if "room_scale" in groups and not direct_only:
-        reflected = None if central else s - model.rfft_model(g, mod, support, images=[])[:, 0]
+        without = None if central else s - model.rfft_model(g, mod, support, images=[])[:, 0]
         for axis in range(dim):
             ds = np.zeros(dim)
             ds[axis] = ROOM_STEP
@@ -309,9 +315,9 @@ def nuisance_jacobian(
             def stretched(sign: int, ds=ds) -> torch.Tensor:
                 room = stretched_room(scene.room, sign * ds)
                 model_s = SpectralModel(dataclasses.replace(scene, room=room), cfg.spectral)
-                return model_s.rfft_model(g, mod, support, direct=False)[:, 0]
+                return model_s.rfft_model(g, mod, support, images=images, direct=False)[:, 0]
 
-            cols.append(difference(stretched, ROOM_STEP, reflected))
+            cols.append(difference(stretched, ROOM_STEP, without))
             names.append(f"room_scale[{axis}]")
     if "sound_speed" in groups:
 

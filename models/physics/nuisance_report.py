@@ -9,7 +9,8 @@ The bound (`nuisance_bound`) on three questions, in one Markdown report:
 4. in flight, with the drifting nuisances tracked (`drift.steady_state_bound`): what tracking costs
    (2-D scenes: the tracker's model is the plane's).
 
-In a 3-D scene (`--scene room3d-5x5x3`) the windows hover at `HOVER_Z_M`, the position is
+In a 3-D scene (`--scene room3d-5x5x3`) the windows hover at `HOVER_Z_M` (or `--heights`, by
+spot: a flight at one height leaves the floor's and ceiling's absorption undetermined), the position is
 (x, y, z), and the nuisances include every surface's absorption at 125 and 250 Hz (floor and
 ceiling too: which of them a flight determines is the identifiability table's question), the
 microphones' heights and the room's height; the speed of sound is a nuisance in both.
@@ -61,14 +62,19 @@ def nuisance_report(
     azimuths: int = 8,
     out: str | Path = "reports/eval/nuisance.md",
     command: str = "rotorloc eval nuisance",
+    heights_m: tuple[float, ...] = (HOVER_Z_M,),
 ) -> Path:
+    """`heights_m` (3-D scenes): spot k hovers at heights_m[k mod len] — one height, or several:
+    which of them the flight must contain is the identifiability table's question."""
     scene = load_scene(scene_name)
     phases = modulation_phases(modulation, scene)
     if phases is None:
         phases = torch.zeros(scene.drone.n_rotors, scene.period_samples, dtype=torch.float64)
     az = np.linspace(0, 2 * math.pi, azimuths, endpoint=False)
-    z = (HOVER_Z_M,) if scene.room.is_3d else ()
-    poses = torch.tensor([[x, y, *z, a] for x, y in spots_m for a in az], dtype=torch.float64)
+    if any(not (scene.room.floor_m < h < scene.room.ceiling_m) for h in heights_m if scene.room.is_3d):
+        raise ValueError(f"heights {heights_m} m: every one must lie between the floor and the ceiling")
+    z = [(heights_m[k % len(heights_m)],) if scene.room.is_3d else () for k in range(len(spots_m))]
+    poses = torch.tensor([[x, y, *z[k], a] for k, (x, y) in enumerate(spots_m) for a in az], dtype=torch.float64)
     groups_all = tuple(g for g in ALL_GROUPS if g != ("wall_gamma" if scene.room.is_3d else "surface_absorption"))
     jac = nuisance_jacobian(scene, poses, phases.double(), groups_all)
     fisher = jac.fisher(snr_db)
@@ -77,7 +83,9 @@ def nuisance_report(
     known = position_bound_m(fisher, position, d)
     lines = [
         f"Command: `{command}` — scene `{scene_name}`, modulation `{modulation}`, sensor SNR {snr_db:g} dB, "
-        f"{len(spots_m)} hover spots × {azimuths} azimuths (a yaw turn). Bounds from the Fisher information "
+        f"{len(spots_m)} hover spots × {azimuths} azimuths (a yaw turn)"
+        + (f" at heights {', '.join(f'{h:g}' for h in heights_m)} m (by spot)" if scene.room.is_3d else "")
+        + ". Bounds from the Fisher information "
         "(models/physics/nuisance_bound.py); gauges fixed: microphone 0 is the gain/phase reference, rotor 0 "
         "the shaft-phase reference.",
         "",
