@@ -39,6 +39,7 @@ from rotorloc.models.physics.field_truth import AIR, TOLERANCES, drawn_tolerance
 from rotorloc.sim.config import load_scene
 from rotorloc.sim.constants import MODEL_RATE_HZ
 from rotorloc.sim.interference import FanNoise, InterferenceConfig, RoomInterference, Tone
+from rotorloc.sim.mock_fc.baro import BaroConfig, BaroHeight
 from rotorloc.sim.presets import preset
 from scipy.stats import chi2
 
@@ -107,6 +108,13 @@ def windows(base, truth: Calibration, spots, heights, n_az: int, snr_db: float, 
     return sig, reported, az, pos
 
 
+def baro_heights(pos: torch.Tensor, seed: int) -> torch.Tensor:
+    """The flight controller's height of each calibration window (3-D rooms): the truth plus its
+    barometer's error (`sim.mock_fc.baro`: ≈ 0.2 m of bias, a few cm of noise), a window a second."""
+    baro = BaroHeight(BaroConfig(seed=seed))
+    return pos[:, 2] + torch.tensor([baro.error_m(float(k)) for k in range(len(pos))], dtype=torch.float64)
+
+
 def score(base, cal: Calibration, data) -> dict:
     """Published share, RMS (xy, z), and over the published windows NEES, its share outside the
     99.9 % ellipse, and NEES of the fit's covariance alone (without the calibration's variance)."""
@@ -141,12 +149,17 @@ def main() -> None:
     ap.add_argument("--room", default="reference", help="setup name: reference (2-D) or room3d-5x5x3 (3-D)")
     ap.add_argument("--test-azimuths", type=int, default=4, help="test windows per test spot")
     ap.add_argument("--joint-iterations", type=int, default=CalibrationConfig.joint_iterations)
+    ap.add_argument(
+        "--height-stage",
+        action="store_true",
+        help="3-D rooms: stage 1 with the floor's and ceiling's images at each window's height (calibration3d)",
+    )
     args = ap.parse_args()
     torch.set_num_threads(2)
     base = load_scene(args.room)
     rng = np.random.default_rng(args.seed)
     gen = torch.Generator().manual_seed(args.seed)
-    cfg = CalibrationConfig(joint_iterations=args.joint_iterations)
+    cfg = CalibrationConfig(joint_iterations=args.joint_iterations, height_stage=args.height_stage)
     print(
         f"bench_reality ({args.room}): {args.spots} spots × {args.azimuths} azimuths calibration, "
         f"{len(TEST_SPOTS)} × {args.test_azimuths} test windows, {args.snr:g} dB, seed {args.seed}"
@@ -168,7 +181,8 @@ def main() -> None:
         test_data = windows(base, truth, TEST_SPOTS, TEST_Z_M, args.test_azimuths, args.snr, gen)
         test = with_room_sources(test_data, sources, 1000)
         t0 = time.perf_counter()
-        cal, _ = calibrate(base, *flight[:3], lambda sc: build_estimator("ml", sc), cfg=cfg)
+        heights = baro_heights(cal_data[3], args.seed) if base.room.is_3d else None
+        cal, _ = calibrate(base, *flight[:3], lambda sc: build_estimator("ml", sc), cfg=cfg, heights_m=heights)
         t_cal = time.perf_counter() - t0
         nom, got, best = (score(base, c, test) for c in (Calibration.nominal(base), cal, truth))
         joint = cal.fit["joint"]

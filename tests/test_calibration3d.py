@@ -8,8 +8,9 @@ import math
 
 import numpy as np
 import torch
-from rotorloc.models.physics.calibration import Calibration
-from rotorloc.models.physics.calibration3d import vertical_images
+from rotorloc.models.physics.calibration import Calibration, CalibrationConfig, _measure
+from rotorloc.models.physics.calibration3d import HEIGHT_PRIOR_STD_M, height_stage, stage_columns, vertical_images
+from rotorloc.models.physics.field_truth import recorded_windows
 from rotorloc.models.physics.nuisance_bound import nuisance_jacobian
 from rotorloc.sim.config import load_scene
 from rotorloc.sim.presets import preset
@@ -48,3 +49,61 @@ def test_a_step_moves_the_parameter_its_jacobian_column_names():
         delta = getattr(moved, field) - getattr(cal, field)
         assert delta[index] == 1e-3 or math.isclose(delta[index], 1e-3, rel_tol=1e-9), (want, delta)
         assert np.count_nonzero(np.abs(delta) > 1e-12) == 1, (want, delta)
+
+
+def test_the_height_stage_finds_the_body_the_floor_the_ceiling_and_each_windows_height():
+    """Truth: microphone gains ±1 dB and phases ±5°, encoders ±5°, the floor's and the ceiling's
+    absorption drawn, walls that absorb (γ 0.1: their images ≈ 45 dB below the direct path, under
+    this stage's model error), 4 windows at 1.2 and 1.8 m, 25 dB; the flight controller's heights
+    0.2 m high (a barometer's bias). The stage converges and every fitted parameter — each
+    window's height included — lies within 4 σ of the truth (σ: the Cramér–Rao bound of the
+    stage's own model, the heights' prior included)."""
+    rng = np.random.default_rng(3)
+    walls = Calibration.nominal(BASE).surface_absorption
+    walls[: BASE.room.n_walls] = 0.99
+    base = Calibration.nominal(BASE)
+    base.surface_absorption = walls
+    base = base.scene_for(BASE)  # the model's room: walls that absorb, floor and ceiling nominal
+    truth = Calibration.nominal(base)
+    truth.mic_gain_db[1:] = rng.uniform(-1, 1, 7)
+    truth.mic_phase_rad[1:] = np.radians(rng.uniform(-5, 5, 7))
+    truth.rotor_phase_rad[1:] = np.radians(rng.uniform(-5, 5, 3))
+    truth.surface_absorption[-2:] = [[0.15, 0.3], [0.4, 0.55]]
+    gen = torch.Generator().manual_seed(0)
+    ph = preset("slow_sine").phase_samples(N).double()
+    pos = torch.tensor([[1.9, 2.4, 1.2], [1.9, 2.4, 1.2], [3.0, 2.7, 1.8], [3.0, 2.7, 1.8]], dtype=torch.float64)
+    az = torch.tensor([0.2, 3.4, 1.0, 4.1], dtype=torch.float64)
+    sig, reported = recorded_windows(truth, base, torch.cat([pos, az[:, None]], -1), ph, 25.0, gen)
+    cfg = CalibrationConfig(body_groups=("mic_gain", "mic_phase", "rotor_phase"), body_iterations=12)
+    x, noise_var = _measure(base, sig.double(), reported.double(), cfg)
+    baro = pos[:, 2] + 0.2
+    cal, z, status = height_stage(base, Calibration.nominal(base), reported.double(), az, baro, x, noise_var, cfg)
+    assert status["converged"] and status["chi2_per_dof"] < 1.3, status
+    # the bound: the stage's model at the truth, whitened by the measured noise, the prior on z
+    groups = (*cfg.body_groups, "surface_absorption", "room_scale")
+    real = reported.double() + torch.as_tensor(truth.rotor_phase_rad)[:, None]
+    poses = torch.cat([pos, az[:, None]], -1)
+    jac = nuisance_jacobian(truth.scene_for(base), poses, real, groups, images=vertical_images(base))
+    cols = jac.columns(groups)
+    names = [jac.names[i] for i in cols[3:]]
+    free = np.flatnonzero(stage_columns(names, base.room.n_walls)).tolist()
+    g = torch.as_tensor(truth.mic_gains(), dtype=torch.complex128)[None, :, None, None]
+    a = g * jac.jac[..., cols] * torch.sqrt(jac.weights / (noise_var[:, None, None] * jac.n_grid))[..., None]
+    a_z, a_nu = a[..., 2], a[..., 3:][..., free]
+    rows = [torch.cat([a_z.real.reshape(4, -1), a_z.imag.reshape(4, -1)], 1)]
+    nu = torch.cat([a_nu.real.reshape(4, -1, len(free)), a_nu.imag.reshape(4, -1, len(free))], 1)
+    big = torch.zeros(nu.shape[1] * 4, 4 + len(free), dtype=torch.float64)
+    for j in range(4):
+        big[j * nu.shape[1] : (j + 1) * nu.shape[1], j] = rows[0][j]
+        big[j * nu.shape[1] : (j + 1) * nu.shape[1], 4:] = nu[j]
+    info = big.T @ big
+    info[range(4), range(4)] += HEIGHT_PRIOR_STD_M**-2
+    std = np.sqrt(np.diag(np.linalg.inv(info.numpy())))
+    diff = np.concatenate([(z - pos[:, 2]).numpy(), (cal.vector(groups) - truth.vector(groups))[free]])
+    labels = [f"z[{j}]" for j in range(4)] + [names[i] for i in free]
+    angle = np.array(["phase" in n for n in labels])
+    diff[angle] = np.remainder(diff[angle] + np.pi, 2 * np.pi) - np.pi
+    score = np.abs(diff / std)
+    print("height stage z-scores, largest:", sorted(zip(score.round(2), labels, strict=True))[-4:])
+    assert score.max() < 4, sorted(zip(score.round(1), labels, strict=True))[-3:]
+    assert np.abs(z - pos[:, 2]).max() < 0.05  # the barometer's 0.2 m bias is gone

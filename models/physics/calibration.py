@@ -17,10 +17,14 @@ information; all of them are identifiable from a flight with the gauges fixed). 
    (`CalibrationConfig`) —
    by Levenberg–Marquardt on the whitened spectrum residual of all windows.
 
-In a 3-D room a window's position is (x, y, z) and a microphone's offset (x, y, z). Measured
-(benchmarks/RESULTS.md, calib3d): there stage 1 is biased by the floor's image (it reflects
-almost fully, ≈ 2.6 m of path, not ≪ the direct path as the walls are in the plane), and the
-fit does not yet find the room; a 3-D stage 1 needs the floor and ceiling paths.
+In a 3-D room a window's position is (x, y, z) and a microphone's offset (x, y, z), and the
+flight controller's height of each window (`heights_m`: barometric) is stage 2's height prior;
+`CalibrationConfig.height_stage` replaces stage 1 by `calibration3d.height_stage` (the floor's
+and ceiling's images and each window's height fitted too). The calibration flight in a 3-D
+room: hover at two or more heights (≥ 0.5 m apart), with a yaw turn at each spot, the spots
+≥ 2 m from the walls where they can be (the walls' images are what stage 1 leaves in its
+residual: −25 dB at 1.6 m from two walls, −35 dB in the middle of a 5 m room; benchmarks/
+path_levels_3d.py, benchmarks/RESULTS.md "cal3d" for what the 3-D fit achieves so far).
 
 `Calibration.apply` then gives what a localizer needs: the calibrated scene (sources and
 walls) and a correction of each window's signals (÷ the microphones' complex gains, in the

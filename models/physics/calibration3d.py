@@ -26,11 +26,12 @@ At one height the floor's and the ceiling's absorption trade against each other.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
 import torch
-from rotorloc.models.physics.nuisance_bound import nuisance_jacobian
+from rotorloc.models.physics.nuisance_bound import ROOM_STEP, nuisance_jacobian, stretched_room
 from rotorloc.models.physics.spectral_model import SpectralModel
 from rotorloc.sim.scene import Scene
 
@@ -48,7 +49,7 @@ def vertical_images(scene: Scene) -> list[int]:
     return [i for i, m in enumerate(st.image_maps) if i and set(m.walls) <= floor_ceiling]
 
 
-def _free(names: list[str], n_walls: int) -> np.ndarray:
+def stage_columns(names: list[str], n_walls: int) -> np.ndarray:
     """Which of the nuisance columns `names` this stage moves: not the walls' absorption, not the room's plan."""
     keep = []
     for n in names:
@@ -60,6 +61,25 @@ def _free(names: list[str], n_walls: int) -> np.ndarray:
         else:
             keep.append(True)
     return np.asarray(keep, dtype=bool)
+
+
+def _height_columns(scene: Scene, poses: torch.Tensor, phases: torch.Tensor, images: list[int], cfg):
+    """∂S/∂z of each window (B, M, U) and ∂S/∂(room height scale), central differences over `images`."""
+    model = SpectralModel(scene, cfg.crb.spectral)
+    mod = model.modulation(phases)
+    support = model.support(mod.n)
+    h = cfg.crb.fd_step_m
+    dz = torch.zeros(poses.shape[-1], dtype=poses.dtype)
+    dz[2] = h
+    up, down = (model.rfft_model((poses + sign * dz)[:, None], mod, support, images=images)[:, 0] for sign in (1, -1))
+    ds = np.zeros(scene.room.dim)
+    ds[ROOM_HEIGHT_AXIS] = ROOM_STEP
+    stretched = []
+    for sign in (1, -1):
+        room = stretched_room(scene.room, sign * ds)
+        model_s = SpectralModel(dataclasses.replace(scene, room=room), cfg.crb.spectral)
+        stretched.append(model_s.rfft_model(poses[:, None], mod, support, images=images, direct=False)[:, 0])
+    return (up - down) / (2 * h), (stretched[0] - stretched[1]) / (2 * ROOM_STEP)
 
 
 def _poses(scene: Scene, z: torch.Tensor, az: torch.Tensor) -> torch.Tensor:
@@ -115,7 +135,9 @@ def height_stage(
 
     `heights_m` (B,): the flight controller's height of each window (the prior and the start);
     x, noise_var: the windows' measured support spectra and noise (`calibration._measure`)."""
-    groups = (*cfg.body_groups, "surface_absorption", "room_scale")
+    if "sound_speed" in cfg.body_groups:  # (its place in the vector is after the room's scale)
+        raise ValueError("the height stage keeps the speed of sound at the scene's: free it in the joint stage")
+    groups = (*cfg.body_groups, "surface_absorption", "room_scale")  # the vector's order, the room's last
     images = vertical_images(base)
     prior = torch.as_tensor(heights_m, dtype=torch.float64).reshape(-1)
     az = torch.as_tensor(azimuths_rad, dtype=torch.float64)
@@ -126,16 +148,21 @@ def height_stage(
     while it < cfg.body_iterations:
         it += 1
         ph = phases + torch.as_tensor(cal.rotor_phase_rad, dtype=phases.dtype)[:, None]
-        jac = nuisance_jacobian(cal.scene_for(base), _poses(base, z, az), ph, groups, cfg.crb, images=images)
+        scene, poses = cal.scene_for(base), _poses(base, z, az)
+        # the height's and the room height's columns by central differences here (the plan's
+        # axes, zero for these paths, are not evaluated), the rest from the nuisance Jacobian
+        jac = nuisance_jacobian(scene, poses, ph, groups[:-1], cfg.crb, images=images, positions=False)
         cols = jac.columns(groups)
         names = [jac.names[i] for i in cols[jac.n_pos :]]
-        free = _free(names, base.room.n_walls)
+        free = stage_columns(names, base.room.n_walls)
+        d_z, d_height = _height_columns(scene, poses, ph, images, cfg)
         gains = torch.as_tensor(cal.mic_gains(), dtype=torch.complex128)
         scale = torch.sqrt(jac.weights / (noise_var[:, None, None] * jac.n_grid))
         r = (x - gains[None, :, None] * jac.spectrum) * scale  # (B, M, U)
         a = gains[None, :, None, None] * jac.jac[..., cols] * scale[..., None]  # (B, M, U, 3 + K)
-        a_z = a[..., 2]  # each window's height: its own rows only
-        a_nu = a[..., 3:][..., torch.as_tensor(free)]
+        a_z = gains[None, :, None] * d_z * scale  # each window's height: its own rows only
+        a_height = (gains[None, :, None] * d_height * scale)[..., None]
+        a_nu = torch.cat([a[..., 3:][..., torch.as_tensor(free)], a_height], -1)  # the room's height last
         k = a_nu.shape[-1]
         # the real system over (z_1 … z_B, ν): block-arrow, built dense (B ≲ 20, K ≲ 100)
         rows_z = torch.cat([a_z.real.reshape(n_win, -1), a_z.imag.reshape(n_win, -1)], 1)  # (B, D)
@@ -153,8 +180,9 @@ def height_stage(
         decrease = 0.0
         while True:
             step = torch.linalg.solve(jtj + lam * torch.diag(torch.diag(jtj).clamp_min(1e-30)), jtr)
-            nu = np.zeros(len(free))
-            nu[free] = step[n_win:].numpy()
+            nu = np.zeros(len(free) + len(cal.room_scale))
+            nu[: len(free)][free] = step[n_win:-1].numpy()
+            nu[len(free) + ROOM_HEIGHT_AXIS] = float(step[-1])
             trial, trial_z = cal.moved(nu, groups), z + step[:n_win]
             try:
                 trial_poses = _poses(base, trial_z, az)
@@ -175,6 +203,6 @@ def height_stage(
         if decrease < cfg.rel_tol:
             converged = True
             break
-    dof = 2 * x.numel() - n_win - int(free.sum())
+    dof = 2 * x.numel() - n_win - int(free.sum()) - 1
     status = {"iterations": it, "converged": converged, "chi2_per_dof": cost / max(dof, 1)}
     return cal, z, status | {"heights_m": z.tolist()}

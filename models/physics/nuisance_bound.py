@@ -181,6 +181,7 @@ def nuisance_jacobian(
     direct_only: bool = False,
     central: bool = True,
     images: list[int] | None = None,
+    positions: bool = True,
 ) -> NuisanceJacobian:
     """Jacobian of the windows' support spectra at poses (B, 3) — (B, 4) in a 3-D room — with
     phases (R, N) | (B, R, N).
@@ -191,7 +192,9 @@ def nuisance_jacobian(
     relative error ≈ the step over the wavelength: what a Levenberg–Marquardt step needs).
     `images`: the model of the direct path and these reflected images only (indices of
     `SceneTensors.image_maps`, ≥ 1): a 3-D calibration's first stage takes the floor's and the
-    ceiling's (`calibration3d.vertical_images`), which depend on the height alone."""
+    ceiling's (`calibration3d.vertical_images`), which depend on the height alone.
+    `positions=False`: the position's columns zero, not evaluated (a caller that differentiates
+    the one axis it needs itself)."""
     cfg = cfg or CRBConfig()
     for g in groups:
         if g not in ALL_GROUPS:
@@ -230,7 +233,7 @@ def nuisance_jacobian(
     step = cfg.fd_step_m
     dim = scene.room.dim
     for axis, label in enumerate(AXES[:dim]):
-        if direct_only:
+        if direct_only or not positions:
             cols.append(torch.zeros_like(s))
             names.append(label)
             continue
