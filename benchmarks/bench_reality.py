@@ -52,23 +52,27 @@ TEST_Z_M = (1.5, 1.4, 1.6, 1.3, 1.8)
 
 ROOM_SOURCES = ("tone at −20 dB", "broadband fan noise")  # `sim.interference`: added to the recordings
 KINDS = ["nothing", *TOLERANCES, *ROOM_SOURCES, "all of them"]
+EVERY_TOLERANCE = "every tolerance"  # (not by default) all of `TOLERANCES` at once, without the room's sources
 FAN = FanNoise(-30.0, corner_hz=300.0)  # as much power as the sensor noise, most of it below 300 Hz
 
 
 def parse_kinds(text: str) -> list[str]:
     """The comma-separated kinds of `--kinds` (a kind may hold a comma: "source ±3 dB, ±30°")."""
     out, rest = [], text.strip()
+    known = (*KINDS, AIR, EVERY_TOLERANCE)
     while rest:
-        kind = next((k for k in sorted((*KINDS, AIR), key=len, reverse=True) if rest.startswith(k)), None)
+        kind = next((k for k in sorted(known, key=len, reverse=True) if rest.startswith(k)), None)
         if kind is None:
-            raise SystemExit(f"bench_reality: unknown kind {rest.split(',')[0]!r} (known: {'; '.join((*KINDS, AIR))})")
+            known = "; ".join(known)
+            raise SystemExit(f"bench_reality: unknown kind {rest.split(',')[0]!r} (known: {known})")
         out.append(kind)
         rest = rest[len(kind) :].lstrip().removeprefix(",").lstrip()
     return out
 
 
 def draw(base, kind: str, rng: np.random.Generator) -> Calibration:
-    kinds = TOLERANCES if kind == "all of them" else tuple(k for k in (*TOLERANCES, AIR) if k == kind)
+    every = kind in ("all of them", EVERY_TOLERANCE)
+    kinds = TOLERANCES if every else tuple(k for k in (*TOLERANCES, AIR) if k == kind)
     return drawn_tolerances(base, rng, kinds)
 
 
@@ -145,7 +149,9 @@ def main() -> None:
     ap.add_argument("--azimuths", type=int, default=4, help="windows per spot (a yaw turn)")
     ap.add_argument("--snr", type=float, default=30.0)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--kinds", default=",".join(KINDS), help=f"comma-separated, of: {'; '.join((*KINDS, AIR))}")
+    ap.add_argument(
+        "--kinds", default=",".join(KINDS), help=f"comma-separated, of: {'; '.join((*KINDS, AIR, EVERY_TOLERANCE))}"
+    )
     ap.add_argument("--room", default="reference", help="setup name: reference (2-D) or room3d-5x5x3 (3-D)")
     ap.add_argument("--test-azimuths", type=int, default=4, help="test windows per test spot")
     ap.add_argument("--joint-iterations", type=int, default=CalibrationConfig.joint_iterations)

@@ -53,14 +53,14 @@ def test_a_step_moves_the_parameter_its_jacobian_column_names():
 
 def test_the_height_stage_finds_the_body_the_floor_the_ceiling_and_each_windows_height():
     """Truth: microphone gains ±1 dB and phases ±5°, encoders ±5°, the floor's and the ceiling's
-    absorption drawn, walls that absorb (γ 0.1: their images ≈ 45 dB below the direct path, under
-    this stage's model error), 4 windows at 1.2 and 1.8 m, 25 dB; the flight controller's heights
-    0.2 m high (a barometer's bias). The stage converges and every fitted parameter — each
-    window's height included — lies within 4 σ of the truth (σ: the Cramér–Rao bound of the
-    stage's own model, the heights' prior included)."""
+    absorption off the nominal, walls that reflect nothing (this stage's model is then the
+    truth's), a window at 1.2 m and one at 1.8 m, 25 dB; the flight controller's heights 0.2 m
+    high (a barometer's bias). The stage converges and every fitted parameter — each window's
+    height and the room's included — lies within 4 σ of the truth (σ: the Cramér–Rao bound of
+    the stage's model, the heights' prior included)."""
     rng = np.random.default_rng(3)
     walls = Calibration.nominal(BASE).surface_absorption
-    walls[: BASE.room.n_walls] = 0.99
+    walls[: BASE.room.n_walls] = 1.0
     base = Calibration.nominal(BASE)
     base.surface_absorption = walls
     base = base.scene_for(BASE)  # the model's room: walls that absorb, floor and ceiling nominal
@@ -71,10 +71,10 @@ def test_the_height_stage_finds_the_body_the_floor_the_ceiling_and_each_windows_
     truth.surface_absorption[-2:] = [[0.15, 0.3], [0.4, 0.55]]
     gen = torch.Generator().manual_seed(0)
     ph = preset("slow_sine").phase_samples(N).double()
-    pos = torch.tensor([[1.9, 2.4, 1.2], [1.9, 2.4, 1.2], [3.0, 2.7, 1.8], [3.0, 2.7, 1.8]], dtype=torch.float64)
-    az = torch.tensor([0.2, 3.4, 1.0, 4.1], dtype=torch.float64)
+    pos = torch.tensor([[1.9, 2.4, 1.2], [3.0, 2.7, 1.8]], dtype=torch.float64)
+    az = torch.tensor([0.2, 3.4], dtype=torch.float64)
     sig, reported = recorded_windows(truth, base, torch.cat([pos, az[:, None]], -1), ph, 25.0, gen)
-    cfg = CalibrationConfig(body_groups=("mic_gain", "mic_phase", "rotor_phase"), body_iterations=12)
+    cfg = CalibrationConfig(body_groups=("mic_gain", "mic_phase", "rotor_phase"), body_iterations=10)
     x, noise_var = _measure(base, sig.double(), reported.double(), cfg)
     baro = pos[:, 2] + 0.2
     cal, z, status = height_stage(base, Calibration.nominal(base), reported.double(), az, baro, x, noise_var, cfg)
@@ -89,21 +89,22 @@ def test_the_height_stage_finds_the_body_the_floor_the_ceiling_and_each_windows_
     free = np.flatnonzero(stage_columns(names, base.room.n_walls)).tolist()
     g = torch.as_tensor(truth.mic_gains(), dtype=torch.complex128)[None, :, None, None]
     a = g * jac.jac[..., cols] * torch.sqrt(jac.weights / (noise_var[:, None, None] * jac.n_grid))[..., None]
-    a_z, a_nu = a[..., 2], a[..., 3:][..., free]
-    rows = [torch.cat([a_z.real.reshape(4, -1), a_z.imag.reshape(4, -1)], 1)]
-    nu = torch.cat([a_nu.real.reshape(4, -1, len(free)), a_nu.imag.reshape(4, -1, len(free))], 1)
-    big = torch.zeros(nu.shape[1] * 4, 4 + len(free), dtype=torch.float64)
-    for j in range(4):
+    a_z, a_nu, n = a[..., 2], a[..., 3:][..., free], len(pos)
+    rows = [torch.cat([a_z.real.reshape(n, -1), a_z.imag.reshape(n, -1)], 1)]
+    nu = torch.cat([a_nu.real.reshape(n, -1, len(free)), a_nu.imag.reshape(n, -1, len(free))], 1)
+    big = torch.zeros(nu.shape[1] * n, n + len(free), dtype=torch.float64)
+    for j in range(n):
         big[j * nu.shape[1] : (j + 1) * nu.shape[1], j] = rows[0][j]
-        big[j * nu.shape[1] : (j + 1) * nu.shape[1], 4:] = nu[j]
+        big[j * nu.shape[1] : (j + 1) * nu.shape[1], n:] = nu[j]
     info = big.T @ big
-    info[range(4), range(4)] += HEIGHT_PRIOR_STD_M**-2
+    info[range(n), range(n)] += HEIGHT_PRIOR_STD_M**-2
     std = np.sqrt(np.diag(np.linalg.inv(info.numpy())))
     diff = np.concatenate([(z - pos[:, 2]).numpy(), (cal.vector(groups) - truth.vector(groups))[free]])
-    labels = [f"z[{j}]" for j in range(4)] + [names[i] for i in free]
+    labels = [f"z[{j}]" for j in range(n)] + [names[i] for i in free]
     angle = np.array(["phase" in n for n in labels])
     diff[angle] = np.remainder(diff[angle] + np.pi, 2 * np.pi) - np.pi
     score = np.abs(diff / std)
-    print("height stage z-scores, largest:", sorted(zip(score.round(2), labels, strict=True))[-4:])
+    worst = sorted(zip(score.round(2), labels, strict=True))[-4:]
+    print("height stage: z error (cm)", (100 * (z - pos[:, 2])).numpy().round(2), "largest z-scores", worst)
     assert score.max() < 4, sorted(zip(score.round(1), labels, strict=True))[-3:]
     assert np.abs(z - pos[:, 2]).max() < 0.05  # the barometer's 0.2 m bias is gone

@@ -21,7 +21,7 @@ In a 3-D room a window's position is (x, y, z) and a microphone's offset (x, y, 
 flight controller's height of each window (`heights_m`: barometric) is stage 2's height prior;
 `CalibrationConfig.height_stage` replaces stage 1 by `calibration3d.height_stage` (the floor's
 and ceiling's images and each window's height fitted too). The calibration flight in a 3-D
-room: hover at two or more heights (≥ 0.5 m apart), with a yaw turn at each spot, the spots
+room: hover at two or more heights (for example 1.2 and 1.8 m), with a yaw turn at each spot, the spots
 ≥ 2 m from the walls where they can be (the walls' images are what stage 1 leaves in its
 residual: −25 dB at 1.6 m from two walls, −35 dB in the middle of a 5 m room; benchmarks/
 path_levels_3d.py, benchmarks/RESULTS.md "cal3d" for what the 3-D fit achieves so far).
