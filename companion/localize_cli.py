@@ -28,9 +28,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         description="The flight: hover at two or three spots and turn slowly through a full yaw at "
         "each, with the phase plan running (rotorloc eval nuisance shows why that determines every "
         "microphone gain and phase, shaft phase, source scale and wall reflection). In a 3-D room "
-        "(floor and ceiling) hover at two or more heights, for example 1.2 and 1.8 m (rotorloc eval nuisance "
-        "--scene room3d-5x5x3 --heights 1.2,1.8: at one height the floor's and the ceiling's "
-        "absorption are not determined).",
+        "(floor and ceiling) not at the room's mid-height, where the floor's and the ceiling's "
+        "absorption trade against each other; two heights (1.2 and 1.8 m in a 3 m room) determine "
+        "them best (rotorloc eval nuisance --scene room3d-5x5x3 --heights 1.2,1.8).",
     )
     c.add_argument("recording", help="HDF5 recording of the calibration flight")
     c.add_argument("--out", required=True, help="calibration JSON to write")

@@ -174,8 +174,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     nu.add_argument(
         "--heights",
         default="1.5",
-        help="3-D scenes: comma-separated hover heights (m), one per spot in turn (a 3-D calibration "
-        "flight needs two or more: at one the floor's and ceiling's absorption trade against each other)",
+        help="3-D scenes: comma-separated hover heights (m), one per spot in turn (at the room's "
+        "mid-height the floor's and the ceiling's absorption trade against each other)",
     )
     nu.add_argument("--out", default="reports/eval/nuisance.md")
     nu.set_defaults(handler=_nuisance)

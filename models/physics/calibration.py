@@ -21,10 +21,12 @@ In a 3-D room a window's position is (x, y, z) and a microphone's offset (x, y, 
 flight controller's height of each window (`heights_m`: barometric) is stage 2's height prior;
 `CalibrationConfig.height_stage` replaces stage 1 by `calibration3d.height_stage` (the floor's
 and ceiling's images and each window's height fitted too). The calibration flight in a 3-D
-room: hover at two or more heights (for example 1.2 and 1.8 m), with a yaw turn at each spot, the spots
-≥ 2 m from the walls where they can be (the walls' images are what stage 1 leaves in its
-residual: −25 dB at 1.6 m from two walls, −35 dB in the middle of a 5 m room; benchmarks/
-path_levels_3d.py, benchmarks/RESULTS.md "cal3d" for what the 3-D fit achieves so far).
+room: no hover at the room's mid-height (there the floor's and the ceiling's absorption trade),
+best at two heights (1.2 and 1.8 m in the 3 m room), a yaw turn at each spot (`calibration3d`
+has the Fisher numbers). What stage 1 leaves in its residual there is mostly the walls' images
+(−25 dB at 1.6 m from two walls, −35 dB in the middle of the 5 m room, the floor's and
+ceiling's −35 dB: benchmarks/path_levels_3d.py); benchmarks/RESULTS.md "cal3d" says what the
+3-D fit achieves so far.
 
 `Calibration.apply` then gives what a localizer needs: the calibrated scene (sources and
 walls) and a correction of each window's signals (÷ the microphones' complex gains, in the
@@ -460,7 +462,7 @@ def calibrate(
     `heights_m` (B,), 3-D rooms: the flight controller's height of each window (barometric, a
     bias of ≈ 0.2 m: `sim.mock_fc.baro`), stage 2's height prior; `CalibrationConfig.height_stage`
     makes it the start and prior of a first stage with the floor's and ceiling's images
-    (`calibration3d`). A 3-D flight should hover at two or more heights (`calibration3d`)."""
+    (`calibration3d`). A 3-D flight hovers at two heights, neither the room's middle (`calibration3d`)."""
     signals, phases = signals.double(), phases.double()
     az = torch.as_tensor(azimuths_rad, dtype=torch.float64)
     cal = Calibration.nominal(base, scene_name)

@@ -1,13 +1,14 @@
 """The 3-D calibration's first stage: the body with the floor's and the ceiling's images, at each window's height.
 
 In the plane the direct path is ≈ 33 dB above the walls' reflections, so a calibration's first
-stage can fit the body's nuisances from it alone (`calibration`, stage 1). In a room with a
-floor that premise fails: the floor 1.2–1.8 m below the drone reflects almost fully, its image
-is a path of ≈ 3 m next to the direct path's ≈ 1 m, and a direct-path-only fit absorbs it into
-the body (measured: χ²/dof 6.5, not converged, the localizer then 50–123 cm off; benchmarks/
-RESULTS.md, calib3d). Every path that reflects only off the floor and the ceiling depends on the
-window's height z alone (a level body: the images move with x, y as the drone does), so this
-stage fits, by Levenberg–Marquardt on the whitened spectrum residual of every window,
+stage can fit the body's nuisances from it alone (`calibration`, stage 1). In the 3-D room a
+direct-path-only stage leaves more in its residual (measured, χ²/dof 6.3–6.5, not converged;
+benchmarks/RESULTS.md, calib3d and cal3d): the floor's and ceiling's images together are
+−35 dB against the direct path, the walls' images of order 1 and 2 −25 dB at 1.6 m from two
+walls and −35 dB in the middle of the 5 m room (`benchmarks/path_levels_3d.py`). Every path
+that reflects only off the floor and the ceiling depends on the window's height z alone (a
+level body: the images move with x, y as the drone does), so this stage fits, by
+Levenberg–Marquardt on the whitened spectrum residual of every window,
 
 - the body's nuisances (`CalibrationConfig.body_groups`: microphone gains, phases and positions
   in x, y, z, shaft phases, the source model),
@@ -16,12 +17,18 @@ stage fits, by Levenberg–Marquardt on the whitened spectrum residual of every 
   of noise; `sim.mock_fc.baro`) as the start and a prior of `HEIGHT_PRIOR_STD_M`,
 
 with the model of the direct path and the images off the floor and ceiling alone
-(`vertical_images`: floor, ceiling, and to order 2 floor-ceiling and ceiling-floor), the walls'
-images left in the residual. These 5 paths of the box's 25 are what makes the stage cheap.
+(`vertical_images`: floor, ceiling, and to order 2 floor-ceiling and ceiling-floor; 5 paths of
+the box's 25, so the stage is cheap), the walls' images left in the residual. Where the walls'
+images are weak this finds the body and each window's height within its bound
+(`tests/test_calibration_height_stage.py`); with every tolerance drawn and the spots 1.6 m from
+two walls it does not converge (the microphones' offsets absorb the walls' images): it is
+`CalibrationConfig.height_stage`, off by default.
 
-What the flight must contain (Fisher information, `rotorloc eval nuisance --scene room3d-5x5x3
---heights …`; benchmarks/RESULTS.md, cal3d): hovers at two or more heights ≥ 0.4 m apart.
-At one height the floor's and the ceiling's absorption trade against each other.
+What a 3-D calibration flight must contain (Fisher information, `rotorloc eval nuisance --scene
+room3d-5x5x3 --azimuths 2 --heights …`; benchmarks/RESULTS.md, cal3d): no hover at the room's
+mid-height, where the floor's and the ceiling's images are equally long and their absorption
+trades (at 1.5 m in the 3 m room: σ 0.26–0.64); at 1.2 m σ 0.09–0.41, at 1.2 and 1.8 m
+0.08–0.33 (the floor's 250 Hz band the least determined: the rotor harmonics lie below it).
 """
 
 from __future__ import annotations

@@ -10,7 +10,7 @@ The bound (`nuisance_bound`) on three questions, in one Markdown report:
    (2-D scenes: the tracker's model is the plane's).
 
 In a 3-D scene (`--scene room3d-5x5x3`) the windows hover at `HOVER_Z_M` (or `--heights`, by
-spot: a flight at one height leaves the floor's and ceiling's absorption undetermined), the position is
+spot: at the room's mid-height the floor's and the ceiling's absorption trade), the position is
 (x, y, z), and the nuisances include every surface's absorption at 125 and 250 Hz (floor and
 ceiling too: which of them a flight determines is the identifiability table's question), the
 microphones' heights and the room's height; the speed of sound is a nuisance in both.
@@ -64,8 +64,8 @@ def nuisance_report(
     command: str = "rotorloc eval nuisance",
     heights_m: tuple[float, ...] = (HOVER_Z_M,),
 ) -> Path:
-    """`heights_m` (3-D scenes): spot k hovers at heights_m[k mod len] — one height, or several:
-    which of them the flight must contain is the identifiability table's question."""
+    """`heights_m` (3-D scenes): spot k hovers at heights_m[k mod len] — one height, or several
+    (what the floor's and ceiling's bounds say the flight must contain)."""
     scene = load_scene(scene_name)
     phases = modulation_phases(modulation, scene)
     if phases is None:
