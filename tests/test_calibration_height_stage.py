@@ -7,6 +7,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 import torch
 from rotorloc.models.physics.calibration import Calibration, CalibrationConfig, _measure
 from rotorloc.models.physics.calibration3d import HEIGHT_PRIOR_STD_M, height_stage, stage_columns, vertical_images
@@ -109,3 +110,15 @@ def test_the_height_stage_finds_the_body_the_floor_the_ceiling_and_each_windows_
     assert score.max() < 4, sorted(zip(score.round(1), labels, strict=True))[-3:]
     # the barometer's 0.2 m bias is gone (measured: 2.5 and −5.6 cm, within 2 σ)
     assert float((z - pos[:, 2]).abs().max()) < 0.1
+
+
+def test_heights_that_do_not_match_the_windows_are_refused_by_name():
+    from rotorloc.models.estimators import build_estimator
+    from rotorloc.models.physics.calibration import calibrate
+
+    sig = torch.zeros(2, BASE.mics.n_mics, N + 1, dtype=torch.float64)
+    ph = torch.zeros(2, BASE.drone.n_rotors, N, dtype=torch.float64)
+    az = torch.zeros(2, dtype=torch.float64)
+    for heights in (torch.tensor([1.2]), torch.tensor([1.2, math.nan])):
+        with pytest.raises(ValueError, match="heights_m must be 2 finite heights"):
+            calibrate(BASE, sig, ph, az, lambda sc: build_estimator("ml", sc), heights_m=heights)

@@ -465,12 +465,14 @@ def calibrate(
     (`calibration3d`). A 3-D flight hovers at two heights, neither the room's middle (`calibration3d`)."""
     signals, phases = signals.double(), phases.double()
     az = torch.as_tensor(azimuths_rad, dtype=torch.float64)
+    d = base.room.dim
+    prior = None if d < 3 or heights_m is None else torch.as_tensor(heights_m, dtype=torch.float64).reshape(-1)
+    if prior is not None and (len(prior) != len(az) or not bool(torch.isfinite(prior).all())):
+        raise ValueError(f"calibrate: heights_m must be {len(az)} finite heights (one a window), got {len(prior)}")
     cal = Calibration.nominal(base, scene_name)
     x, noise_var = _measure(base, signals, phases, cfg)
-    d = base.room.dim
     # stage 1's poses: the direct path does not depend on them (a level body), only their yaw
     poses = torch.cat([torch.zeros(len(az), d, dtype=torch.float64), az[:, None]], -1)
-    prior = None if d < 3 or heights_m is None else torch.as_tensor(heights_m, dtype=torch.float64).reshape(-1)
     if prior is not None and cfg.height_stage:
         cal, prior, body = height_stage(base, cal, phases, az, prior, x, noise_var, cfg)
     else:
