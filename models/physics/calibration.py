@@ -17,10 +17,16 @@ information; all of them are identifiable from a flight with the gauges fixed). 
    (`CalibrationConfig`) —
    by Levenberg–Marquardt on the whitened spectrum residual of all windows.
 
-In a 3-D room a window's position is (x, y, z) and a microphone's offset (x, y, z). Measured
-(benchmarks/RESULTS.md, calib3d): there stage 1 is biased by the floor's image (it reflects
-almost fully, ≈ 2.6 m of path, not ≪ the direct path as the walls are in the plane), and the
-fit does not yet find the room; a 3-D stage 1 needs the floor and ceiling paths.
+In a 3-D room a window's position is (x, y, z) and a microphone's offset (x, y, z), and the
+flight controller's height of each window (`heights_m`: barometric) is stage 2's height prior;
+`CalibrationConfig.height_stage` replaces stage 1 by `calibration3d.height_stage` (the floor's
+and ceiling's images and each window's height fitted too). The calibration flight in a 3-D
+room: no hover at the room's mid-height (there the floor's and the ceiling's absorption trade),
+best at two heights (1.2 and 1.8 m in the 3 m room), a yaw turn at each spot (`calibration3d`
+has the Fisher numbers). What stage 1 leaves in its residual there is mostly the walls' images
+(−25 dB at 1.6 m from two walls, −35 dB in the middle of the 5 m room, the floor's and
+ceiling's −35 dB: benchmarks/path_levels_3d.py); benchmarks/RESULTS.md "cal3d" says what the
+3-D fit achieves so far.
 
 `Calibration.apply` then gives what a localizer needs: the calibrated scene (sources and
 walls) and a correction of each window's signals (÷ the microphones' complex gains, in the
@@ -40,6 +46,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from rotorloc.models.physics.calibration3d import height_stage
 from rotorloc.models.physics.calibration_covariance import nuisance_covariance, position_variance_m2
 from rotorloc.models.physics.crb import CRBConfig
 from rotorloc.models.physics.lm_solver import FitStatus
@@ -130,12 +137,13 @@ class Calibration:
             parts.append(np.stack([self.source_gain_db * NP_PER_DB, self.source_phase_rad], -1).reshape(-1))
         if "wall_gamma" in groups:
             parts.append(self.wall_gamma)
+        # the order of `nuisance_jacobian`'s columns: the fit's step is read in it
+        if "surface_absorption" in groups:
+            parts.append(self.surface_absorption.reshape(-1))
         if "mic_position" in groups:
             parts.append(self.mic_offset_m.reshape(-1))
         if "room_scale" in groups:
             parts.append(self.room_scale)
-        if "surface_absorption" in groups:
-            parts.append(self.surface_absorption.reshape(-1))
         if "sound_speed" in groups:
             parts.append(self.sound_speed_scale)
         return np.concatenate(parts)
@@ -163,14 +171,14 @@ class Calibration:
         if "wall_gamma" in groups:
             # inside (0, 1): a wall that reflects nothing has no derivative to follow back
             c.wall_gamma = np.clip(take(len(self.wall_gamma)), GAMMA_RANGE[0], GAMMA_RANGE[1])
+        if "surface_absorption" in groups:
+            a = take(self.surface_absorption.size).reshape(self.surface_absorption.shape)
+            c.surface_absorption = np.clip(a, *ABSORPTION_RANGE)
         if "mic_position" in groups:
             off = take(self.mic_offset_m.size).reshape(self.mic_offset_m.shape)
             c.mic_offset_m = np.clip(off, -MIC_OFFSET_LIMIT_M, MIC_OFFSET_LIMIT_M)
         if "room_scale" in groups:
             c.room_scale = np.clip(take(len(self.room_scale)), -ROOM_SCALE_LIMIT, ROOM_SCALE_LIMIT)
-        if "surface_absorption" in groups:
-            a = take(self.surface_absorption.size).reshape(self.surface_absorption.shape)
-            c.surface_absorption = np.clip(a, *ABSORPTION_RANGE)
         if "sound_speed" in groups:
             c.sound_speed_scale = np.clip(take(1), -SOUND_SPEED_LIMIT, SOUND_SPEED_LIMIT)
         return c
@@ -341,6 +349,9 @@ class CalibrationConfig:
     rel_tol: float = 1e-7  # stop when the cost decreases by less than this fraction
     chi2_tol: float = 1e-2  # … or by less than this much χ² (the cost is χ²: its spread is √(2D))
     lm_lambda: float = 1e-3  # initial Levenberg–Marquardt damping (relative to diag JᵀJ)
+    # 3-D rooms with the flight controller's heights: stage 1 with the floor's and ceiling's images
+    # and each window's height (`calibration3d`) instead of the direct path alone
+    height_stage: bool = False
     crb: CRBConfig = field(default_factory=CRBConfig)
 
 
@@ -441,22 +452,35 @@ def calibrate(
     localizer: object,
     scene_name: str = "reference",
     cfg: CalibrationConfig = CalibrationConfig(),
+    heights_m: torch.Tensor | None = None,
 ) -> tuple[Calibration, torch.Tensor]:
     """Fit the nuisances from calibration windows (B, M, T), phases (B, R, N), azimuths (B,);
     `localizer(scene) → estimator` builds the position fit of stage 2 (an estimator with
-    `estimate(signals, phases, azimuths)`). Returns the calibration and the windows' positions
-    (B, 2), or (B, 3) in a 3-D room."""
+    `estimate(signals, phases, azimuths)`, and `height_prior_m=` in a 3-D room). Returns the
+    calibration and the windows' positions (B, 2), or (B, 3) in a 3-D room.
+
+    `heights_m` (B,), 3-D rooms: the flight controller's height of each window (barometric, a
+    bias of ≈ 0.2 m: `sim.mock_fc.baro`), stage 2's height prior; `CalibrationConfig.height_stage`
+    makes it the start and prior of a first stage with the floor's and ceiling's images
+    (`calibration3d`). A 3-D flight hovers at two heights, neither the room's middle (`calibration3d`)."""
     signals, phases = signals.double(), phases.double()
     az = torch.as_tensor(azimuths_rad, dtype=torch.float64)
+    d = base.room.dim
+    prior = None if d < 3 or heights_m is None else torch.as_tensor(heights_m, dtype=torch.float64).reshape(-1)
+    if prior is not None and (len(prior) != len(az) or not bool(torch.isfinite(prior).all())):
+        raise ValueError(f"calibrate: heights_m must be {len(az)} finite heights (one a window), got {len(prior)}")
     cal = Calibration.nominal(base, scene_name)
     x, noise_var = _measure(base, signals, phases, cfg)
-    d = base.room.dim
     # stage 1's poses: the direct path does not depend on them (a level body), only their yaw
     poses = torch.cat([torch.zeros(len(az), d, dtype=torch.float64), az[:, None]], -1)
-    body_args = (cfg.body_groups, False, True, cfg.body_iterations, cfg, x, noise_var)
-    cal, _, body, _ = _solve(base, cal, signals, phases, poses, *body_args)
+    if prior is not None and cfg.height_stage:
+        cal, prior, body = height_stage(base, cal, phases, az, prior, x, noise_var, cfg)
+    else:
+        body_args = (cfg.body_groups, False, True, cfg.body_iterations, cfg, x, noise_var)
+        cal, _, body, _ = _solve(base, cal, signals, phases, poses, *body_args)
     sig, ph = cal.correct(signals, phases, base.period_samples)
-    est = localizer(cal.scene_for(base)).estimate(sig.float(), ph.float(), az.float())
+    kw = {} if prior is None else {"height_prior_m": prior.float()}
+    est = localizer(cal.scene_for(base)).estimate(sig.float(), ph.float(), az.float(), **kw)
     poses = torch.cat([torch.as_tensor(est.position_m, dtype=torch.float64), az[:, None]], -1)
     # The joint fit starts from the windows the localizer placed: accepted, or refused only because
     # the residual is larger than the noise (what the walls and the body's reflections not yet
