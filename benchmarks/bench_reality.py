@@ -33,6 +33,7 @@ import time
 
 import numpy as np
 import torch
+from rotorloc.models.aggregation import huber_fuse
 from rotorloc.models.estimators import build_estimator
 from rotorloc.models.physics.calibration import CalibratedEstimator, Calibration, CalibrationConfig, calibrate
 from rotorloc.models.physics.field_truth import AIR, TOLERANCES, drawn_tolerances, recorded_windows
@@ -128,7 +129,22 @@ def score(base, cal: Calibration, data) -> dict:
         q0 = [ei @ np.linalg.solve(ci, ei) for ei, ci, k in zip(e, fit_alone, ok, strict=True) if k]
         outside = float(np.mean(q > chi2.ppf(0.999, d)))
         out |= {"nees": float(q.mean()), "outside": outside, "nees_fit": float(np.mean(q0))}
+        out["aggregated_cm"] = aggregated_rms_cm(est.position_m, cov, pos, ok)
     return out
+
+
+def aggregated_rms_cm(position_m, cov: np.ndarray, pos: torch.Tensor, ok: np.ndarray) -> float:
+    """RMS over the test spots of each spot's published windows fused by `huber_fuse` (information-
+    weighted, robust: the companion's aggregation), in the plane; NaN where a spot has none."""
+    p, c = torch.as_tensor(position_m, dtype=torch.float64), torch.as_tensor(cov, dtype=torch.float64)
+    err = []
+    for spot in torch.unique(pos, dim=0):
+        mine = (pos == spot).all(-1) & torch.as_tensor(ok)
+        if not mine.any():
+            return math.nan
+        y, _, _ = huber_fuse(p[mine], c[mine])
+        err.append(float((y - spot)[:2].pow(2).sum()))
+    return 100 * math.sqrt(float(np.mean(err)))
 
 
 def main() -> None:
@@ -137,7 +153,8 @@ def main() -> None:
     ap.add_argument("--azimuths", type=int, default=4, help="windows per spot (a yaw turn)")
     ap.add_argument("--snr", type=float, default=30.0)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--kinds", default=",".join(KINDS), help=f"comma-separated, of: {'; '.join((*KINDS, AIR))}")
+    kinds = "; ".join((*KINDS, AIR)).replace("%", "%%")  # argparse formats help with %
+    ap.add_argument("--kinds", default=",".join(KINDS), help=f"comma-separated, of: {kinds}")
     ap.add_argument("--room", default="reference", help="setup name: reference (2-D) or room3d-5x5x3 (3-D)")
     ap.add_argument("--test-azimuths", type=int, default=4, help="test windows per test spot")
     ap.add_argument("--joint-iterations", type=int, default=CalibrationConfig.joint_iterations)
@@ -154,9 +171,10 @@ def main() -> None:
     rms = "RMS xy, z" if base.room.is_3d else "RMS"
     print(
         f"| truth differs by | nominal: published, {rms} | calibrated: published, {rms} | calibrated: NEES "
-        f"(fit alone), > 99.9 %, σ_cal | matched: {rms}, NEES, > 99.9 % | calibration: converged, χ²/dof, s |"
+        f"(fit alone), > 99.9 %, σ_cal | calibrated: aggregated RMS | matched: {rms}, NEES, > 99.9 % "
+        "| calibration: converged, χ²/dof, s |"
     )
-    print("|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|")
 
     def cm(r: dict) -> str:
         return f"{r['rms_cm']:.2f}" + (f", {r['rms_z_cm']:.2f}" if base.room.is_3d else "") + " cm"
@@ -176,8 +194,10 @@ def main() -> None:
             f"| {kind} | {100 * nom['published']:.0f} %, {cm(nom)} | {100 * got['published']:.0f} %, {cm(got)} "
             f"| {got.get('nees', math.nan):.2f} ({got.get('nees_fit', math.nan):.2f}), "
             f"{100 * got.get('outside', math.nan):.0f} %, {100 * math.sqrt(cal.position_variance_m2):.2f} cm "
+            f"| {got.get('aggregated_cm', math.nan):.2f} cm "
             f"| {cm(best)}, {best.get('nees', math.nan):.2f}, {100 * best.get('outside', math.nan):.0f} % "
-            f"| {'yes' if joint['converged'] else 'no'}, {joint['chi2_per_dof']:.2f}, {t_cal:.0f} |",
+            f"| {'yes' if joint['converged'] else 'stalled' if joint.get('stalled') else 'no'}, "
+            f"{joint['chi2_per_dof']:.2f}, {t_cal:.0f} |",
             flush=True,
         )
 

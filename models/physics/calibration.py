@@ -53,6 +53,7 @@ from rotorloc.models.physics.nuisance_bound import (
     surface_absorption,
     with_sound_speed,
 )
+from rotorloc.models.physics.room_noise import RoomNoiseConfig, cleaned
 from rotorloc.models.physics.spectral_model import SpectralModel
 from rotorloc.sim.scene import Scene
 from rotorloc.sim.sources import SOURCES_PER_RING
@@ -69,6 +70,7 @@ ABSORPTION_RANGE = (0.0, 0.99)  # a fitted surface's energy absorption per band
 ROOM_SCALE_LIMIT = 0.2  # a fitted stretch of the room beyond ±20 % is not a survey error
 MIC_OFFSET_LIMIT_M = 0.05  # nor a microphone 5 cm from where the airframe puts it
 SOUND_SPEED_LIMIT = 0.1  # nor c 10 % off the model's (343 m/s: −40 … +50 °C is −8 … +6 %)
+MAX_DAMPING = 1e8  # Levenberg–Marquardt: a step refused up to this damping (× diag JᵀJ) stalls the fit
 # the ML fit's refusal for a residual above the noise (`ml_estimator.refusals` names it so)
 RESIDUAL_REFUSAL = FitStatus.RESIDUAL_MISMATCH.name.lower()
 
@@ -342,12 +344,19 @@ class CalibrationConfig:
     chi2_tol: float = 1e-2  # … or by less than this much χ² (the cost is χ²: its spread is √(2D))
     lm_lambda: float = 1e-3  # initial Levenberg–Marquardt damping (relative to diag JᵀJ)
     crb: CRBConfig = field(default_factory=CRBConfig)
+    # the room's tones and coloured noise, as the localizer sees them (`room_noise.cleaned`), and
+    # stage 3's rounds of fitting the tones to its residual and refitting (`_joint`)
+    noise: RoomNoiseConfig = field(default_factory=RoomNoiseConfig)
+    noise_rounds: int = 3
 
 
-def _whitened(jac: NuisanceJacobian, x: torch.Tensor, gains: torch.Tensor, noise_var: torch.Tensor, cols: list[int]):
-    """(residual r (D,), Jacobian A (D, P)) real, whitened: cost = ‖r‖², for the model g_m S."""
+def _whitened(
+    jac: NuisanceJacobian, x: torch.Tensor, gains: torch.Tensor, noise_var: torch.Tensor, cols: list[int], beta
+):
+    """(residual r (D,), Jacobian A (D, P)) real, whitened: cost = ‖r‖², for the model g_m S;
+    β (B, U) the room's per-bin weights (`_room`)."""
     s = gains[None, :, None] * jac.spectrum  # (B, M, U)
-    scale = torch.sqrt(jac.weights / (noise_var[:, None, None] * jac.n_grid))  # (B, 1, U)
+    scale = torch.sqrt(jac.weights * beta[:, None] / (noise_var[:, None, None] * jac.n_grid))  # (B, 1, U)
     r = (x - s) * scale
     a = gains[None, :, None, None] * jac.jac[..., cols] * scale[..., None]  # (B, M, U, P)
     return torch.cat([r.real.reshape(-1), r.imag.reshape(-1)]), a
@@ -360,39 +369,62 @@ def _measure(scene: Scene, signals: torch.Tensor, phases: torch.Tensor, cfg: Cal
     return model.measure(signals, u)
 
 
-def _cost_and_system(base, cal, signals, phases, poses, groups, direct_only, cfg, x, noise_var):
+def _cost_and_system(base, cal, signals, phases, poses, groups, direct_only, cfg, x, noise_var, beta):
     ph = phases + torch.as_tensor(cal.rotor_phase_rad, dtype=phases.dtype)[:, None]  # gains: on the model side
     # central differences: with forward ones (half the evaluations) the 6-window fit of
     # tests/test_offline_localize.py no longer converged within its 15 iterations
     jac = nuisance_jacobian(cal.scene_for(base), poses, ph, groups, cfg.crb, direct_only)
     cols = jac.columns(groups)
     gains = torch.as_tensor(cal.mic_gains(), dtype=torch.complex128)
-    r, a = _whitened(jac, x, gains, noise_var, cols)
+    r, a = _whitened(jac, x, gains, noise_var, cols, beta)
     return float(r @ r), r, a, cols
 
 
-def _cost_only(base, cal, phases, poses, direct_only, cfg, x, noise_var) -> float:
-    """The whitened cost of `_cost_and_system` without the Jacobian (a trial step's)."""
+def _model_spectrum(base, cal, phases, poses, direct_only, cfg) -> tuple[torch.Tensor, SpectralModel, object]:
+    """(g_m S (B, M, U) of the calibrated scene at poses (B, P), its model, its support)."""
     ph = phases + torch.as_tensor(cal.rotor_phase_rad, dtype=phases.dtype)[:, None]
     model = SpectralModel(cal.scene_for(base), cfg.crb.spectral)
     mod = model.modulation(ph)
     support = model.support(mod.n)
     s = model.rfft_model(poses[:, None], mod, support, images=[] if direct_only else None)[:, 0]
     gains = torch.as_tensor(cal.mic_gains(), dtype=torch.complex128)
-    scale = support.weights / (noise_var[:, None, None] * model.n_grid)
-    return float(((x - gains[None, :, None] * s).abs() ** 2 * scale).sum())
+    return gains[None, :, None] * s, model, support
 
 
-def _solve(base, cal, signals, phases, poses, groups, fit_positions, direct_only, iterations, cfg, x, noise_var):
+def _cost_only(base, cal, phases, poses, direct_only, cfg, x, noise_var, beta) -> float:
+    """The whitened cost of `_cost_and_system` without the Jacobian (a trial step's)."""
+    s, model, support = _model_spectrum(base, cal, phases, poses, direct_only, cfg)
+    scale = support.weights * beta[:, None] / (noise_var[:, None, None] * model.n_grid)
+    return float(((x - s).abs() ** 2 * scale).sum())
+
+
+def _room(base, cal, phases, poses, cfg, x_full, noise_var) -> tuple[torch.Tensor, torch.Tensor]:
+    """(X − T on the support (B, M, U), β (B, U)): the room's coloured noise weighted out and, at
+    poses (B, P) (None: before a joint fit), its tones fitted to the full model's residual and
+    subtracted — the localizer's path (`room_noise.cleaned`, `robust_bins`). Not before: a model
+    with the walls or the body not yet fitted errs most at the strongest harmonic's bins and
+    their sidebands, which a tone's fit takes for a tone's leakage (measured: a "tone" at bin 15.8,
+    next to the blade pass's 16, in a room with none, which biased the gains by 15 σ)."""
+    model = SpectralModel(base, cfg.crb.spectral)
+    u = model.support(model.modulation(phases).n).bins
+    s = None if poses is None else _model_spectrum(base, cal, phases, poses, False, cfg)[0]
+    clean, beta, _ = cleaned(x_full, s, u, noise_var, cfg.noise)
+    return clean, beta.double()
+
+
+def _solve(base, cal, signals, phases, poses, groups, fit_positions, direct_only, iterations, cfg, x, noise_var, beta):
     lam = cfg.lm_lambda
-    cost, r, a, _ = _cost_and_system(base, cal, signals, phases, poses, groups, direct_only, cfg, x, noise_var)
+    data = (cfg, x, noise_var, beta)
+    cost, r, a, _ = _cost_and_system(base, cal, signals, phases, poses, groups, direct_only, *data)
     n_win, d = poses.shape[0], base.room.dim  # a window's position: x, y (and z in 3-D)
     it = 0
-    converged, stale = False, False  # stale: r, a are those of an earlier point
+    # stale: r, a are those of an earlier point; stalled: no step lowers the cost even at the
+    # largest damping — not a minimum it can vouch for (the gradient there is not small)
+    converged, stale, stalled = False, False, False
     while it < iterations:
         it += 1
         if stale:
-            cost, r, a, _ = _cost_and_system(base, cal, signals, phases, poses, groups, direct_only, cfg, x, noise_var)
+            cost, r, a, _ = _cost_and_system(base, cal, signals, phases, poses, groups, direct_only, *data)
         # (B, M, U, P) → a real (rows, n_pos + K) system; each window's position touches only its own rows
         blocks = a.shape[-1] - d
         rows = torch.cat([a.real.reshape(n_win, -1, a.shape[-1]), a.imag.reshape(n_win, -1, a.shape[-1])], 1)
@@ -413,7 +445,7 @@ def _solve(base, cal, signals, phases, poses, groups, fit_positions, direct_only
             if fit_positions:
                 trial_poses[:, :d] += torch.as_tensor(step[:n_pos].reshape(n_win, d))
             try:
-                t_cost = _cost_only(base, trial, phases, trial_poses, direct_only, cfg, x, noise_var)
+                t_cost = _cost_only(base, trial, phases, trial_poses, direct_only, cfg, x, noise_var, beta)
             except ValueError:  # the step put a body outside the room: as good as a worse cost
                 t_cost = math.inf
             if t_cost < cost:
@@ -422,15 +454,40 @@ def _solve(base, cal, signals, phases, poses, groups, fit_positions, direct_only
                 lam = max(lam / 3, 1e-9)
                 break
             lam *= 4
-            if lam > 1e8:
+            if lam > MAX_DAMPING:
+                # at a minimum only if the undamped step promises less than the tolerance: else the
+                # linearization disagrees with the cost (a wrong derivative), not converged
+                gn = torch.linalg.solve(jtj + 1e-9 * torch.diag(torch.diag(jtj).clamp_min(1e-30)), jtr)
+                stalled = float(jtr @ gn) >= cfg.chi2_tol
                 decrease = 0.0
                 break
+        if stalled:
+            break
         if decrease < cfg.rel_tol:
             converged = True
             break
-    dof = r.numel() - a.shape[-1] + d - (d * n_win if fit_positions else 0)
+    # a bin of weight 0 (a tone's nearest) is no measurement: its 2M residuals are 0
+    excised = 2 * x.shape[1] * int((beta == 0).sum())
+    dof = r.numel() - excised - a.shape[-1] + d - (d * n_win if fit_positions else 0)
     info = rows.transpose(1, 2) @ rows  # (B, d + K, d + K): each window's whitened information, last linearization
-    return cal, poses, {"iterations": it, "converged": converged, "chi2_per_dof": cost / max(dof, 1)}, info
+    fit = {"iterations": it, "converged": converged, "stalled": stalled, "chi2_per_dof": cost / max(dof, 1)}
+    return cal, poses, fit, info
+
+
+def _joint(base, cal, signals, phases, poses, cfg, x_full, noise_var):
+    """Stage 3 in rounds: fit, fit the room's tones to that fit's residual (`_room`), refit from
+    there while the tones' bins change (`CalibrationConfig.noise_rounds`); `_solve`'s results."""
+    x, beta = _room(base, cal, phases, None, cfg, x_full, noise_var)
+    its = 0
+    for _ in range(cfg.noise_rounds):
+        args = (cfg.joint_groups, True, False, cfg.joint_iterations, cfg, x, noise_var, beta)
+        cal, poses, joint, info = _solve(base, cal, signals, phases, poses, *args)
+        its += joint["iterations"]
+        x_next, beta_next = _room(base, cal, phases, poses, cfg, x_full, noise_var)
+        if torch.equal(beta_next == 0, beta == 0) and torch.allclose(x_next, x):
+            break
+        x, beta = x_next, beta_next
+    return cal, poses, joint | {"iterations": its}, info
 
 
 def calibrate(
@@ -449,11 +506,13 @@ def calibrate(
     signals, phases = signals.double(), phases.double()
     az = torch.as_tensor(azimuths_rad, dtype=torch.float64)
     cal = Calibration.nominal(base, scene_name)
-    x, noise_var = _measure(base, signals, phases, cfg)
+    _, noise_var = _measure(base, signals, phases, cfg)
+    x_full = torch.fft.rfft(signals[..., : base.period_samples], dim=-1)
     d = base.room.dim
     # stage 1's poses: the direct path does not depend on them (a level body), only their yaw
     poses = torch.cat([torch.zeros(len(az), d, dtype=torch.float64), az[:, None]], -1)
-    body_args = (cfg.body_groups, False, True, cfg.body_iterations, cfg, x, noise_var)
+    x, beta = _room(base, cal, phases, None, cfg, x_full, noise_var)
+    body_args = (cfg.body_groups, False, True, cfg.body_iterations, cfg, x, noise_var, beta)
     cal, _, body, _ = _solve(base, cal, signals, phases, poses, *body_args)
     sig, ph = cal.correct(signals, phases, base.period_samples)
     est = localizer(cal.scene_for(base)).estimate(sig.float(), ph.float(), az.float())
@@ -472,20 +531,8 @@ def calibrate(
             f"calibration: the localizer accepted {int(used.sum())} of {len(used)} windows after the "
             "direct-path fit; a joint fit needs at least 2 (fly the calibration at more spots and azimuths)"
         )
-    cal, fitted, joint, info = _solve(
-        base,
-        cal,
-        signals[used],
-        phases[used],
-        poses[used],
-        cfg.joint_groups,
-        True,
-        False,
-        cfg.joint_iterations,
-        cfg,
-        x[used],
-        noise_var[used],
-    )
+    flight = (signals[used], phases[used], poses[used], cfg, x_full[used], noise_var[used])
+    cal, fitted, joint, info = _joint(base, cal, *flight)
     poses[used] = fitted
     nu_cov = nuisance_covariance(info, joint["chi2_per_dof"], d)
     cal.position_variance_m2 = position_variance_m2(info, nu_cov, d)

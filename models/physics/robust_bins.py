@@ -48,7 +48,7 @@ import torch
 import torch.nn.functional as F
 from rotorloc.models.physics.lm_solver import FitStatus
 from rotorloc.models.physics.ml_starts import distinct_starts
-from rotorloc.models.physics.room_noise import RoomNoiseConfig, find_tones, noise_profile
+from rotorloc.models.physics.room_noise import RoomNoiseConfig, cleaned
 
 if TYPE_CHECKING:
     from rotorloc.models.physics.ml_estimator import FitResult, MaximumLikelihoodLocalizer, PreparedWindows
@@ -113,15 +113,9 @@ def _prior(
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """(the spectrum X − T on the support (B, M, U), β₀ = 1/κ_u with the tones' bins 0 (B, U),
     whether a tone was found (B,)) from the residual at positions (B, P) (`room_noise`)."""
-    noise, u = loc.cfg.robust.noise, w.support.bins
     s = loc._synth(position_m[:, None].to(loc.dtype), w.azimuth_rad, w.modulation, w.support)[:, 0]
-    resid = x_full.clone()
-    resid[..., u] -= s.to(resid.dtype)
-    tones, nearest = find_tones(resid, loc.model.n_grid, w.noise_var, noise)
-    clean = x_full - tones
-    kappa = noise_profile(clean, u, w.noise_var, noise) if noise.coloured else torch.ones_like(clean[:, 0, u].real)
-    prior = torch.where(nearest[:, u], 0.0, 1.0 / kappa.double())
-    return clean[..., u].to(w.spectrum.dtype), prior.to(w.noise_var.dtype), nearest.any(-1)
+    clean, prior, toned = cleaned(x_full, s, w.support.bins, w.noise_var, loc.cfg.robust.noise)
+    return clean.to(w.spectrum.dtype), prior, toned
 
 
 def _weights(loc: MaximumLikelihoodLocalizer, w: PreparedWindows, prior: torch.Tensor, position_m: torch.Tensor):

@@ -201,3 +201,33 @@ def noise_profile(
     log_psd = torch.minimum(log_psd, edge + math.log(cfg.max_extrapolation))
     kappa = (log_psd.exp() / noise_var.double()[:, None]).clamp_min(1.0)  # never below σ̂² (and its floor)
     return torch.where(significant[:, None], kappa, ones.double()).to(noise_var.dtype)
+
+
+def cleaned(
+    x_full: torch.Tensor,
+    model: torch.Tensor | None,
+    support: torch.Tensor,
+    noise_var: torch.Tensor,
+    cfg: RoomNoiseConfig,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """What the likelihood sees of the room: (X − T on the support (B, M, U), β₀ = 1/κ_u with the
+    tones' nearest bins 0 (B, U), whether a tone was found (B,)), from the full rfft X (B, M, F),
+    the model's spectrum S (B, M, U) on the support bins u (U,) and σ̂² (B,). The tones T are fitted
+    to the residual X − S (S is 0 off the support); κ from X − T (`noise_profile`). S None: no
+    model good enough to tell a tone from its own error yet — κ only, no tones. The localizer's
+    (`robust_bins`) and the calibration's (`calibration`) one path."""
+    b, _, f = x_full.shape
+    if model is None:
+        tones = torch.zeros_like(x_full, dtype=torch.complex128)
+        nearest = torch.zeros(b, f, dtype=torch.bool, device=x_full.device)
+    else:
+        resid = x_full.to(torch.complex128).clone()
+        resid[..., support] -= model.to(resid.dtype)
+        tones, nearest = find_tones(resid, 2 * (f - 1), noise_var, cfg)
+    clean = x_full - tones
+    if cfg.coloured:
+        kappa = noise_profile(clean, support, noise_var, cfg).double()
+    else:
+        kappa = torch.ones_like(clean[:, 0, support].real, dtype=torch.float64)
+    prior = torch.where(nearest[:, support], 0.0, 1.0 / kappa)
+    return clean[..., support], prior.to(noise_var.dtype), nearest.any(-1)
