@@ -14,7 +14,9 @@ D, 2 or 3, when honest; the issue's bar: 0.7–1.5× that), "> 99.9 %" the fract
 their 99.9 % ellipse (0.1 % when honest, the bar ≤ 1 %). The calibrated covariance is the fit's
 plus the calibration's own uncertainty (`models.physics.calibration_covariance`); "fit alone" is
 the NEES without it. RMS is over every window (published or not), in the plane (xy) and, in a
-3-D room, in height (z).
+3-D room, in height (z). "Aggregated RMS": each test spot's published windows fused by
+`models.aggregation.huber_fuse` (information-weighted, robust to outliers; the issue's bar ≤ 1 cm),
+RMS over the spots in the plane.
 
 `--room` names the setup (`sim/data/setups`): the paper's 2-D `reference` (default) or the
 3-D `room3d-5x5x3` (floor, ceiling, order-2 images; the drone at `HOVER_Z_M`, every surface's

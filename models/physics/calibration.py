@@ -17,6 +17,13 @@ information; all of them are identifiable from a flight with the gauges fixed). 
    (`CalibrationConfig`) —
    by Levenberg–Marquardt on the whitened spectrum residual of all windows.
 
+Every stage sees the room's other sources as the localizer does (`room_noise.cleaned`, one
+path with `robust_bins`): the residual is whitened by the noise's PSD read off the bins without
+rotor signal (a fan's coloured noise), and stage 3 fits the room's tones to its own residual,
+subtracts them and refits while their bins change (`_joint`). Each stage's `fit` entry says
+whether it converged, or `stalled`: no step lowered the cost while the linearization still
+promised a decrease (a derivative that disagrees with the cost, or a parameter at its limit).
+
 In a 3-D room a window's position is (x, y, z) and a microphone's offset (x, y, z). Measured
 (benchmarks/RESULTS.md, calib3d): there stage 1 is biased by the floor's image (it reflects
 almost fully, ≈ 2.6 m of path, not ≪ the direct path as the walls are in the plane), and the
@@ -475,16 +482,18 @@ def _solve(base, cal, signals, phases, poses, groups, fit_positions, direct_only
 
 
 def _joint(base, cal, signals, phases, poses, cfg, x_full, noise_var):
-    """Stage 3 in rounds: fit, fit the room's tones to that fit's residual (`_room`), refit from
-    there while the tones' bins change (`CalibrationConfig.noise_rounds`); `_solve`'s results."""
+    """Stage 3 in rounds: fit (the first without tones), fit the room's tones to that fit's residual
+    (`_room`), refit from there while the tones' bins change (at most `CalibrationConfig.noise_rounds`
+    fits; a room without tones: one); `_solve`'s results, iterations summed over the rounds."""
     x, beta = _room(base, cal, phases, None, cfg, x_full, noise_var)
     its = 0
-    for _ in range(cfg.noise_rounds):
+    for k in range(cfg.noise_rounds):
         args = (cfg.joint_groups, True, False, cfg.joint_iterations, cfg, x, noise_var, beta)
         cal, poses, joint, info = _solve(base, cal, signals, phases, poses, *args)
         its += joint["iterations"]
         x_next, beta_next = _room(base, cal, phases, poses, cfg, x_full, noise_var)
-        if torch.equal(beta_next == 0, beta == 0) and torch.allclose(x_next, x):
+        # the same tones' bins: from the second round on, tones refitted to a residual that barely moved
+        if torch.equal(beta_next == 0, beta == 0) and (k > 0 or torch.equal(x_next, x)):
             break
         x, beta = x_next, beta_next
     return cal, poses, joint | {"iterations": its}, info
