@@ -369,12 +369,18 @@ class CalibrationConfig:
 
 
 def _whitened(
-    jac: NuisanceJacobian, x: torch.Tensor, gains: torch.Tensor, noise_var: torch.Tensor, cols: list[int], beta
+    jac: NuisanceJacobian,
+    x: torch.Tensor,
+    gains: torch.Tensor,
+    noise_var: torch.Tensor,
+    cols: list[int],
+    beta: torch.Tensor | None = None,
 ):
     """(residual r (D,), Jacobian A (D, P)) real, whitened: cost = ‖r‖², for the model g_m S;
-    β (B, U) the room's per-bin weights (`_room`)."""
+    β (B, U) the room's per-bin weights (`_room`; None: white noise, every bin 1)."""
     s = gains[None, :, None] * jac.spectrum  # (B, M, U)
-    scale = torch.sqrt(jac.weights * beta[:, None] / (noise_var[:, None, None] * jac.n_grid))  # (B, 1, U)
+    w = jac.weights if beta is None else jac.weights * beta[:, None]
+    scale = torch.sqrt(w / (noise_var[:, None, None] * jac.n_grid))  # (B, 1, U)
     r = (x - s) * scale
     a = gains[None, :, None, None] * jac.jac[..., cols] * scale[..., None]  # (B, M, U, P)
     return torch.cat([r.real.reshape(-1), r.imag.reshape(-1)]), a
@@ -409,10 +415,11 @@ def _model_spectrum(base, cal, phases, poses, direct_only, cfg) -> tuple[torch.T
     return gains[None, :, None] * s, model, support
 
 
-def _cost_only(base, cal, phases, poses, direct_only, cfg, x, noise_var, beta) -> float:
-    """The whitened cost of `_cost_and_system` without the Jacobian (a trial step's)."""
+def _cost_only(base, cal, phases, poses, direct_only, cfg, x, noise_var, beta=None) -> float:
+    """The whitened cost of `_cost_and_system` without the Jacobian (a trial step's); β as `_whitened`."""
     s, model, support = _model_spectrum(base, cal, phases, poses, direct_only, cfg)
-    scale = support.weights * beta[:, None] / (noise_var[:, None, None] * model.n_grid)
+    w = support.weights if beta is None else support.weights * beta[:, None]
+    scale = w / (noise_var[:, None, None] * model.n_grid)
     return float(((x - s).abs() ** 2 * scale).sum())
 
 
