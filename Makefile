@@ -3,7 +3,7 @@ PY ?= python3
 VENV ?= .venv
 BIN = $(VENV)/bin
 
-.PHONY: setup demo test lint bench reports
+.PHONY: setup demo test test-field lint bench reports
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -22,6 +22,9 @@ demo: setup
 
 test: setup
 	$(BIN)/python -m pytest -q
+
+test-field: setup
+	$(BIN)/python -m pytest -q -m field
 
 lint: setup
 	$(BIN)/ruff check sim models companion tests benchmarks tools

@@ -36,7 +36,7 @@ def test_the_field_world_in_a_3d_room_is_refused_in_one_line(capsys):
     assert "--nominal" in err and len(err.strip().splitlines()) == 1
 
 
-@pytest.mark.slow
+@pytest.mark.field
 @pytest.mark.skipif(_LOAD > MAX_LOAD_PER_CORE, reason=f"load {_LOAD:.1f} per core: not real time")
 def test_the_airframe_demo_calibrates_first_and_then_estimates_with_it(tmp_path):
     """`--airframe` and a hover: the in-loop fit must converge to the drawn airframe and the

@@ -28,7 +28,7 @@ pytestmark = [
 
 def test_demo_through_jack_and_portaudio_localizes(tmp_path):
     opts = DemoOptions(
-        duration_s=45.0,
+        duration_s=30.0,
         flight_script="move:1.8,3.1,1.2:2;hover:600",
         room=PAPER_ROOM,  # the loop's mechanics (the 3-D room in the loop: test_demo_loop)
         world="nominal",  # the model world (calibrated first: test_demo_field)

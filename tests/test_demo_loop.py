@@ -26,7 +26,7 @@ MAX_LOAD_PER_CORE_3D = 2.5
 def test_simulated_flight_is_localized_in_the_loop(tmp_path):
     rrd = tmp_path / "demo.rrd"
     opts = DemoOptions(
-        duration_s=30.0,
+        duration_s=22.0,
         flight_script="move:1.8,3.1,1.2:2;hover:600",
         room=PAPER_ROOM,  # the loop's mechanics (the 3-D room: the test below)
         world="nominal",  # the model world (calibrated first: test_demo_field)
@@ -54,7 +54,7 @@ def test_the_3d_demo_publishes_its_height(tmp_path):
     RMS at 20 dB (benchmarks/height_prior_search.py); the failure this guards against, tracking
     the ceiling's twin basin, was 51 cm."""
     opts = DemoOptions(
-        duration_s=30.0,
+        duration_s=22.0,
         flight_script="move:1.8,3.1,1.2:2;hover:600",
         room=ROOM_3D,
         world="nominal",
