@@ -21,8 +21,8 @@ barometric altitude):
 - its σ, which the search's basin choice uses (`MaximumLikelihoodLocalizer.fit(height_prior_std_m=)`),
   starts at `sigma_m` (a barometer's offset indoors: a few dm) and falls towards `learnt_sigma_m` as
   the offset follows the estimates, growing again with the barometer's walk while none is accepted.
-  With 0.1 m (an unbiased prior) the 3-D ML is 0.78 × the bound at 20 dB, with 0.3 m and a 0.2 m
-  bias 1.68 × (benchmarks/RESULTS.md, "height prior's σ");
+  With 0.1 m and a 0.05 m bias the 3-D ML is 0.82 × the bound at 20 dB, with 0.3 m and a 0.2 m
+  bias 1.68 × (benchmarks/RESULTS.md, "128 windows, and the height prior's σ");
 - an estimate farther than `gate_m` from it (the twin basin is ≈ 2·|z − midpoint| away) neither
   moves it nor is published; the localizer drops its track and searches around the barometer.
 
