@@ -43,6 +43,7 @@ async def fly_jack(world: SimWorld, opts: Any) -> tuple[dict[str, Any] | None, s
             "jack_realtime": jack.realtime,
             "jack_xruns": jack.xruns,
             "world_underruns": jack.underruns,
+            "world_restarts": jack.skips,
             "world_render_ms_median_p95": _median_p95_ms(jack.render_s),
         }
     )

@@ -15,7 +15,10 @@ What made it hold on the loaded 2-core VM (each measured, benchmarks/RESULTS.md)
   once took every later run's clients, under its own settings);
 - the producer follows the graph's own cycle frame, not only JACK's estimated frame
   clock (after an xrun that estimate ran 30 s ahead and the producer rendered frames that
-  were never played: silence for the rest of the run), and restarts behind a jump;
+  were never played: silence for the rest of the run); its rendered span restarts at the
+  graph's cycle when the graph jumped past it, or when it lies further ahead than any lead
+  (its first frame comes from that estimate before the first cycle: once, every cycle of
+  a CI run played silence);
 - the world's frame → host mapping is read where PortAudio reads it (at a cycle's start)
   and shifted by the point in the cycle where our callback hands over, since PortAudio
   stamps a buffer from the frame clock when *its* callback starts (−0.5 ms → −0.07 ms);
@@ -101,7 +104,7 @@ class JackWorldAudio:
         self.realtime = realtime_permitted() if realtime is None else realtime
         self.underruns = 0  # cycles played as silence (the producer was behind)
         self.xruns = 0  # reported by the server
-        self.skips = 0  # the graph's frame clock jumped past everything rendered
+        self.skips = 0  # rendered span restarted at the graph (it jumped past it, or it lay far ahead)
         self.render_s: deque[float] = deque(maxlen=1024)  # wall time per rendered chunk
         self._cycle_frame: int | None = None  # first frame of the last cycle played
         self._handoff: deque[int] = deque(maxlen=64)  # frames into the cycle when we return
@@ -216,12 +219,20 @@ class JackWorldAudio:
             cycle = self._cycle_frame
             if cycle is not None:
                 now = min(now, cycle + 2 * self.period_frames)  # the estimate can run away
-                if cycle >= self._valid_to:  # the graph jumped past what we rendered
-                    with self._lock:
-                        self._valid_from = self._valid_to = cycle + self.period_frames
-                    self.skips += 1
+                self._follow_graph(cycle)
             self._render_until(now + lead)
             self._stop.wait(0.01)
+
+    def _follow_graph(self, cycle: int) -> None:
+        """Restart the rendered span at the graph's next cycle when it no longer lies where the
+        graph plays: the graph jumped past it, or it lies further ahead than the producer ever
+        renders (its first frame came from JACK's frame-clock estimate before the first cycle,
+        and that estimate can be seconds off: once every cycle of a CI run played silence)."""
+        ahead = self._valid_from - cycle
+        if cycle >= self._valid_to or ahead > int(LEAD_S * self.rate_hz) + 2 * self.period_frames:
+            with self._lock:
+                self._valid_from = self._valid_to = cycle + self.period_frames
+            self.skips += 1
 
     def _xrun(self, delay_usecs: float) -> None:
         self.xruns += 1
