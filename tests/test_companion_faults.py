@@ -28,10 +28,13 @@ async def _with_companion(body, estimator=None):
     assert r.task.result() == 0
 
 
-async def _fault_then_recover(fc, stops, inject, clear, what):
+async def _fault_then_recover(fc, stops, inject, clear, what, seen=lambda: True):
+    """Inject a fault, wait for its STOP (and `seen`: the fault's own trace, which on a loaded
+    machine can come after a STOP for another cause), clear it, wait for the modulation."""
     n = len(stops)
     inject()
     await wait_until(lambda: len(stops) > n and plan_state(fc) == "NOMINAL", TIMEOUT_S, f"a STOP on {what}")
+    await wait_until(seen, TIMEOUT_S, f"the trace of {what}")
     clear()
     await wait_until(lambda: plan_state(fc) == "ACTIVE", TIMEOUT_S, f"modulation after {what}")
 
@@ -45,8 +48,10 @@ def test_audio_and_telemetry_faults_return_rotors_to_nominal_and_recover():
         await _fault_then_recover(fc, stops, set_mode("gone"), set_mode("ok"), "audio loss")
         assert comp.ring.stats.gaps >= 1 and "audio lost" in comp.commander.last_fault
         # NaN audio: the window is rejected and the modulation stopped.
-        await _fault_then_recover(fc, stops, set_mode("nan"), set_mode("ok"), "NaN audio")
-        assert comp.localizer.stats.rejected["audio contains NaN or inf"] >= 1
+        rejected = comp.localizer.stats.rejected
+        await _fault_then_recover(
+            fc, stops, set_mode("nan"), set_mode("ok"), "NaN audio", lambda: rejected["audio contains NaN or inf"] >= 1
+        )
         # Stale rotor telemetry.
         rates = fc.rates_hz
         await _fault_then_recover(
