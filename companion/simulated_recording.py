@@ -111,7 +111,7 @@ def simulate_recording(path: str | Path, flight: SimulatedFlight | None = None) 
                 next_beat += 1.0
             for name in due:
                 if t >= due[name]:
-                    frame = fc._build(name).pack(fc.mav)
+                    frame = fc.build_message(name).pack(fc.mav)
                     rec.add_mavlink(frame, host + t + flight.link_latency_s)
                     due[name] += 1.0 / fc.rates_hz[name]
             if t >= next_sync:

@@ -35,7 +35,7 @@ def _mock_after_a_vision_height(params: dict, height_m: float) -> tuple[float, f
     fc = MockFlightController(MockFcConfig(baro=EXACT_BARO, params=params))
     msg = fc.mav.vision_position_estimate_encode(0, 2.5, 2.5, -height_m, 0.0, 0.0, 0.0)
     fc.vision.on_message(msg, fc.clock.now())
-    return -fc._build("LOCAL_POSITION_NED").z, fc._build("ALTITUDE").altitude_monotonic
+    return -fc.build_message("LOCAL_POSITION_NED").z, fc.build_message("ALTITUDE").altitude_monotonic
 
 
 def test_ekf2_on_vision_height_reports_our_height_and_altitude_the_barometer():

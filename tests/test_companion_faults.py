@@ -63,7 +63,7 @@ def test_audio_and_telemetry_faults_return_rotors_to_nominal_and_recover():
         )
         assert "stale" in comp.commander.last_fault
         # Garbled rotor telemetry: angles that jump against the reported rate.
-        orig, garbling = fc._build, {"on": False}
+        orig, garbling = fc.build_message, {"on": False}
 
         def build(name):
             msg = orig(name)
@@ -71,7 +71,7 @@ def test_audio_and_telemetry_faults_return_rotors_to_nominal_and_recover():
                 msg.angle = [(a + 2.0) % 6.28 for a in msg.angle]
             return msg
 
-        fc._build = build
+        fc.build_message = build
         await _fault_then_recover(
             fc, stops, lambda: garbling.update(on=True), lambda: garbling.update(on=False), "garbled telemetry"
         )

@@ -82,7 +82,7 @@ def test_the_mock_fc_reports_a_barometric_height():
     assert 0.06 < float(np.std(ends)) < 0.095  # 0.01 m/√s over a minute: ≈ 7.7 cm
     assert walk.error_m(1.0) == BaroHeight(BaroConfig(0.0, 0.01, 0.0, seed=3)).error_m(1.0)  # seeded
     fc = MockFlightController(MockFcConfig(baro=BaroConfig(bias_m=0.3, walk_m_per_sqrt_s=0.0, noise_std_m=0.0)))
-    msg = fc._build("LOCAL_POSITION_NED")
+    msg = fc.build_message("LOCAL_POSITION_NED")
     assert msg.z == pytest.approx(-(DEFAULT_START[2] + 0.3), abs=1e-6)
     assert (msg.x, msg.y) == pytest.approx(DEFAULT_START[1::-1], abs=1e-6)  # north = y, east = x: truth
     with pytest.raises(ValueError, match="baro walk_m_per_sqrt_s"):

@@ -26,7 +26,7 @@ def _stepped_fc(sensor: AngleSensorConfig) -> tuple[MockFlightController, WorldC
 def _phase_message(fc: MockFlightController, clock: WorldClock, dt_s: float):
     clock.advance(dt_s)
     fc.rotors.advance_to(clock.now())
-    return fc._build("ROTORLOC_ROTOR_PHASE"), fc.rotors.state()
+    return fc.build_message("ROTORLOC_ROTOR_PHASE"), fc.rotors.state()
 
 
 def test_the_reported_angle_is_the_encoder_count_with_its_offset_and_quantization() -> None:
@@ -48,7 +48,7 @@ def test_a_message_built_after_a_stall_is_stamped_with_its_latch_not_the_send_ti
     fc, clock = _stepped_fc(AngleSensorConfig(counts_per_rev=64))
     msg, state = _phase_message(fc, clock, 0.1)
     clock.advance(0.05)  # the control loop did not step: the newest latch is 50 ms old
-    late = fc._build("ROTORLOC_ROTOR_PHASE")
+    late = fc.build_message("ROTORLOC_ROTOR_PHASE")
     assert late.time_usec == msg.time_usec == clock.fc_time_us(state.t)
     assert list(late.angle) == list(msg.angle) and late.valid == 0b1111
 
@@ -86,7 +86,8 @@ def test_the_erpm_integral_runs_while_the_rotor_phase_stream_is_off() -> None:
         for fc in (streamed, silent):
             fc.clock.advance(0.02)
             fc.physics_tick()
-        streamed._build("ROTORLOC_ROTOR_PHASE")
-    a, b = streamed._build("ROTORLOC_ROTOR_PHASE"), silent._build("ROTORLOC_ROTOR_PHASE")
+        streamed.build_message("ROTORLOC_ROTOR_PHASE")
+    a, b = streamed.build_message("ROTORLOC_ROTOR_PHASE"), silent.build_message("ROTORLOC_ROTOR_PHASE")
     assert a.time_usec == b.time_usec
     assert np.allclose(a.angle, b.angle, atol=1e-5) and np.allclose(a.angular_velocity, b.angular_velocity)
+

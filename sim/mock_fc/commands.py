@@ -69,5 +69,5 @@ class CommandHandler:
             return tm.home_position(fc.mav, fc.clock.fc_time_us())
         name = self._name_of(msg_id)
         if name in self.streams:
-            return fc._build(name)
+            return fc.build_message(name)
         return None

@@ -339,7 +339,7 @@ class MockFlightController(asyncio.DatagramProtocol):
 
     # --- streams ------------------------------------------------------------------------------
 
-    def _build(self, name: str) -> Any:
+    def build_message(self, name: str) -> Any:
         t = self.clock.now()
         pose = self.flight.pose(t)
         boot_ms = self._boot_ms()
@@ -390,7 +390,7 @@ class MockFlightController(asyncio.DatagramProtocol):
                     continue
                 due = next_due.get(name, 0.0)
                 if now >= due:
-                    self.send(self._build(name))
+                    self.send(self.build_message(name))
                     # Keep the cadence; skip missed slots rather than bursting.
                     next_due[name] = max(due + 1.0 / rate, now)
             soonest = min((next_due.get(n, now) for n, r in self.rates_hz.items() if r > 0), default=now + 0.1)
