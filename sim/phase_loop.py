@@ -219,3 +219,26 @@ class ShaftAngleLoop:
         y = self._x @ self._c + u @ self._d
         self._x = self._x @ self._a.T + u @ self._b.T
         return y
+
+    def step_block(self, commanded_phase: np.ndarray) -> np.ndarray:
+        """Realized phases (n, R) for commanded phases (n, R), n samples in a row: the same
+        numbers, noise draws included, as n calls of `step` (tests/test_phase_loop.py), with
+        the checks and the noise drawn once (the mock steps a second of world time at once)."""
+        cmd = np.asarray(commanded_phase, dtype=np.float64)
+        if cmd.ndim != 2 or cmd.shape[1] != self.n_rotors:
+            raise ValueError(f"commanded_phase must have shape (n, {self.n_rotors}), got {cmd.shape}")
+        if not np.all(np.isfinite(cmd)):
+            raise ValueError("commanded_phase must be finite")
+        u = np.zeros((len(cmd), self.n_rotors, 3))
+        u[:, :, 0] = cmd
+        if self._noise_input_std > 0:
+            u[:, :, self.config.noise_channel()] = self._noise_input_std * self._rng.standard_normal(cmd.shape)
+        direct = u @ self._d  # (n, R): the inputs' share of each output, computed apart from the state
+        drive = u @ self._b.T  # (n, R, S)
+        y = np.empty_like(cmd)
+        x, c, a_t = self._x, self._c, self._a.T
+        for k in range(len(cmd)):
+            y[k] = x @ c + direct[k]
+            x = x @ a_t + drive[k]
+        self._x = x
+        return y

@@ -91,3 +91,17 @@ def test_the_erpm_integral_runs_while_the_rotor_phase_stream_is_off() -> None:
     assert a.time_usec == b.time_usec
     assert np.allclose(a.angle, b.angle, atol=1e-5) and np.allclose(a.angular_velocity, b.angular_velocity)
 
+
+def test_the_rotor_bank_steps_the_same_in_one_call_or_many():
+    """The bank steps a stretch of world time in bulk: how the stretch is cut into calls
+    (a loaded event loop calls less often) changes no step, its shaft rate window included."""
+    (bulk, _), (fine, _) = (_stepped_fc(AngleSensorConfig()) for _ in range(2))
+    bulk.rotors.advance_to(0.5)
+    for t in np.arange(1, 501) * 1e-3:
+        fine.rotors.advance_to(float(t))
+    a, b = list(bulk.rotors.history), list(fine.rotors.history)
+    assert len(a) == len(b) == 500
+    for s, u in zip(a, b, strict=True):
+        assert s.t == pytest.approx(u.t, abs=1e-12)
+        for name in ("angle_rad", "rate_rad_s", "phase_rad", "phase_cmd_rad"):
+            np.testing.assert_allclose(getattr(s, name), getattr(u, name), rtol=1e-12, atol=1e-12)

@@ -140,3 +140,14 @@ def test_bad_input_is_rejected_with_the_reason() -> None:
         ShaftAngleLoop(dt_s=0.0)
     with pytest.raises(ValueError, match="noise_input must be 'disturbance' or 'sensor'"):
         ShaftAngleLoopConfig(noise_input="encoder")
+
+
+def test_a_block_of_steps_is_the_same_as_one_step_at_a_time():
+    """`step_block` (the mock's bulk stepping) against `step`, noise draws included."""
+    one, block = (ShaftAngleLoop(n_rotors=4, dt_s=1e-3, noise_std_rad=0.002, seed=5) for _ in range(2))
+    cmd = 0.3 * np.sin(np.arange(700)[:, None] * 0.01 + np.arange(4)[None, :])
+    expected = np.stack([one.step(c) for c in cmd])
+    got = np.concatenate([block.step_block(cmd[:300]), block.step_block(cmd[300:])])
+    np.testing.assert_allclose(got, expected, rtol=0, atol=1e-15)
+    with pytest.raises(ValueError, match="finite"):
+        block.step_block(np.full((3, 4), np.nan))

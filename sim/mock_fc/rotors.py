@@ -74,14 +74,29 @@ class RotorBank:
         n_steps = min(n_steps, int(round(1.0 / self.dt_s)))
         times = self._t + self.dt_s * np.arange(1, n_steps + 1)
         cmd, _ = self.command.at(times)  # (R, n)
+        cmd = np.ascontiguousarray(cmd.T)  # (n, R)
+        phase = self.loop.step_block(cmd)  # (n, R)
+        base_rate = np.stack([self.base_rate(float(x)) for x in times])  # (n, R)
+        base = np.cumsum(np.concatenate([self._base_angle[None], base_rate * self.dt_s]), 0)[1:]  # ∫ Ω_b dt
+        angle = base + phase
+        # the shaft rate over the last `_rate_lag` steps (state()), at every step
+        past = np.array(self._angles).reshape(-1, len(self._phase))
+        seen = np.concatenate([past, angle])
+        k = np.arange(len(past), len(seen))
+        first = np.maximum(k - self._rate_lag, 0)
+        span = (k - first)[:, None]
+        prev_phase = np.concatenate([self._phase[None], phase[:-1]])
+        rate = np.where(
+            span > 0,
+            (seen[k] - seen[first]) / (np.maximum(span, 1) * self.dt_s),
+            base_rate + (phase - prev_phase) / self.dt_s,
+        )
+        nominal = self.nominal_rate_rad_s * times[:, None]
         for i in range(n_steps):
-            self._prev_phase = self._phase
-            self._phase = np.asarray(self.loop.step(cmd[:, i]), dtype=np.float64)
-            self._base_angle = self._base_angle + self.base_rate(times[i]) * self.dt_s
-            self._cmd = cmd[:, i]
-            self._t = float(times[i])
-            self._angles.append(self._base_angle + self._phase)
-            self.history.append(self.state())
+            self.history.append(RotorState(float(times[i]), angle[i], rate[i], angle[i] - nominal[i], cmd[i]))
+        self._angles.extend(angle[-self._rate_lag - 1 :])
+        self._prev_phase = prev_phase[-1]
+        self._phase, self._base_angle, self._cmd, self._t = phase[-1], base[-1], cmd[-1], float(times[-1])
 
     def state(self) -> RotorState:
         angle = self._base_angle + self._phase
