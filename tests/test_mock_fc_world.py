@@ -94,8 +94,14 @@ def test_telemetry_rates_follow_set_message_interval() -> None:
                     await asyncio.sleep(seconds)
                     return sub.queue.qsize()
 
-            n_default = await count("ESC_STATUS", 1.0)
-            assert 5 <= n_default <= 13  # PX4 onboard default 10 Hz
+            async def rate_hz(name: str, n: int = 12) -> float:
+                """The stream's rate from the FC's own stamps: 1 / the median interval of n
+                messages (a stall of this process, on a loaded machine, is one long interval)."""
+                with link.subscribe(name) as sub:
+                    stamps = [(await sub.get(5.0)).time_usec for _ in range(n)]
+                return 1e6 / float(np.median(np.diff(stamps)))
+
+            assert 9.0 <= await rate_hz("ESC_STATUS") <= 11.0  # PX4 onboard default 10 Hz
             cmd = link.mav.command_long_encode(
                 1,
                 1,
@@ -116,8 +122,7 @@ def test_telemetry_rates_follow_set_message_interval() -> None:
                 d.MAV_CMD_SET_MESSAGE_INTERVAL,
                 d.MAV_RESULT_ACCEPTED,
             )
-            n_fast = await count("ESC_STATUS", 1.0)
-            assert 30 <= n_fast <= 55  # 50 Hz
+            assert 45.0 <= await rate_hz("ESC_STATUS", 40) <= 55.0  # 50 Hz
             link.send(
                 link.mav.command_long_encode(
                     1,
