@@ -134,6 +134,7 @@ class Companion:
             self.publisher,
             self.scene.model_rate_hz,
             view,
+            room_is_3d=self.scene.room.is_3d,
         )
         self.recorder: Recorder | None = None
         if record_path is not None:  # last: nothing above may fail after the file exists

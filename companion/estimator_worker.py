@@ -10,6 +10,7 @@ from __future__ import annotations
 import asyncio
 import concurrent.futures
 import contextlib
+import functools
 import inspect
 import math
 import multiprocessing
@@ -57,6 +58,19 @@ def _init(spec: WorkerSpec) -> None:
     warm_up(_ESTIMATOR, sc)
 
 
+def _estimate_keywords(est: Any) -> frozenset[str]:
+    """The parameters `est.estimate` takes (read once per estimator class, not per window)."""
+    cls = type(est)
+    if getattr(cls, "estimate", None) is None:  # an instance attribute: nothing to cache by
+        return frozenset(inspect.signature(est.estimate).parameters)
+    return _class_keywords(cls)
+
+
+@functools.cache
+def _class_keywords(cls: type) -> frozenset[str]:
+    return frozenset(inspect.signature(cls.estimate).parameters)
+
+
 def warm_up(est: Any, scene: Any) -> None:
     """Estimates on synthesized windows, nominal and modulated, so the first real window is not
     seconds late: the modulated one builds the rotors' tabulated radiation to the Taylor orders
@@ -74,7 +88,7 @@ def warm_up(est: Any, scene: Any) -> None:
     nominal = torch.zeros(1, scene.drone.n_rotors, scene.period_samples)
     modulated = torch.as_tensor(preset("slow_sine").phase_samples(scene.period_samples), dtype=torch.float32)[None]
     prior = {}  # a 3-D room's search around the FC's height (run_window), as the companion calls it
-    if scene.room.is_3d and "height_prior_m" in inspect.signature(est.estimate).parameters:
+    if scene.room.is_3d and "height_prior_m" in _estimate_keywords(est):
         prior = {"height_prior_m": torch.tensor([c[2]], dtype=torch.float64)}
     frozen = getattr(est, "frozen", contextlib.nullcontext)  # a drift tracker learns nothing from these
     for ph in (nominal, modulated) if modulated.shape[1] == nominal.shape[1] else (nominal,):
@@ -148,7 +162,7 @@ def run_window(
         status = FitStatus(int(r.status[0]))
         lost = "" if status == FitStatus.CONVERGED else f"tracking lost: {status.name.lower()}"
         out = Estimate(r.position_m, getattr(r, "covariance_m2", None), r.status == int(FitStatus.CONVERGED), (lost,))
-    elif height_prior_m is not None and "height_prior_m" in (params := inspect.signature(est.estimate).parameters):
+    elif height_prior_m is not None and "height_prior_m" in (params := _estimate_keywords(est)):
         prior = {"height_prior_m": torch.tensor([height_prior_m], dtype=torch.float64)}
         if height_prior_std_m is not None and "height_prior_std_m" in params:
             prior["height_prior_std_m"] = height_prior_std_m

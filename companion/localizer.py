@@ -74,8 +74,10 @@ class LocalizerTask:
         publisher: Publisher,
         model_rate_hz: float,
         view: Any = None,
+        room_is_3d: bool = True,
     ):
         self.cfg = cfg
+        self.room_is_3d = room_is_3d  # a 2-D room has no height to look for: no height prior
         self.link = link
         self.telem = telem
         self.commander = commander
@@ -170,7 +172,7 @@ class LocalizerTask:
         back) as the full search's prior and the published heights' gate in a 3-D room
         (`localizer.height_prior`), else None."""
         pos = self.telem.position_ned
-        if not self.cfg.localizer.height_prior:
+        if not self.cfg.localizer.height_prior or not self.room_is_3d:
             return None
         local = -float(pos[2]) if pos is not None else None
         return self.height.prior_m(self.telem.baro_altitude_m, local)

@@ -165,7 +165,16 @@ async def replay(
     for start, end, plan in _segments(rec):
         cmd = ReplayPlan(plan, realized_phases(plan), start)
         task = LocalizerTask(
-            cfg, link, telem, cmd, ring, estimator, Publisher(link, cfg.publish), scene.model_rate_hz, view
+            cfg,
+            link,
+            telem,
+            cmd,
+            ring,
+            estimator,
+            Publisher(link, cfg.publish),
+            scene.model_rate_hz,
+            view,
+            room_is_3d=scene.room.is_3d,
         )
         n = 1
         while True:

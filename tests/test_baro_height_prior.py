@@ -116,6 +116,23 @@ def test_an_estimate_off_the_barometer_is_not_published(z, published):
         assert loc.stats.rejected["height off the barometer's"] == 1
 
 
+def test_a_2d_room_asks_for_no_height_and_warns_of_no_altitude_stream(caplog):
+    """The paper's 2-D room has no height: no prior reaches the estimator, and a flight
+    controller without ALTITUDE is not worth a warning there."""
+    est, out = _Fixed(1.4), _Sent()
+    cfg = CompanionConfig(
+        link=LinkConfig(url="udpout://127.0.0.1:1"), localizer=LocalizerConfig(aggregate_min_windows=1)
+    )
+    telem = SimpleNamespace(position_ned=(3.0, 2.0, -1.45, 0.0, 0.0, 0.0), baro_altitude_m=None)
+    plan = SimpleNamespace(plan=SimpleNamespace(period_s=0.4))
+    loc = LocalizerTask(cfg, None, telem, plan, None, ThreadEstimator(est), out, 16000.0, room_is_3d=False)
+    w = Window(10.0, np.zeros((8, 1025), np.float32), np.zeros((4, 1024), np.float32), 0.0, 0.0, 0.0, 0.0)
+    with caplog.at_level("WARNING"):
+        asyncio.run(loc.localize(w, 0.0))
+    assert est.priors == [None]
+    assert "ALTITUDE" not in caplog.text
+
+
 def test_a_negative_height_gate_is_a_config_error():
     with pytest.raises(ConfigError, match="localizer.height_gate_m"):
         validate(
