@@ -185,8 +185,16 @@ def height_starts(loc: MaximumLikelihoodLocalizer, r: FitResult, rec: Recording)
     line = r.position_m[:, None, :].repeat(1, len(zs), 1)  # (B, Z, 3)
     line[..., 2] = zs
     w = loc.prepare(rec.signals, rec.phases, rec.azimuth_rad)._replace(bin_weight=r.bin_weight)
-    cost = loc._cost(w.spectrum, loc._synth(line, w.azimuth_rad, w.modulation, w.support), w.weights())
-    r.evaluations += len(zs)
+    split = loc.model.height_split()
+    if split is None:
+        s = loc._synth(line, w.azimuth_rad, w.modulation, w.support)
+        r.evaluations += len(zs)
+    else:  # the paths that keep their length along the line once, the floor's and ceiling's along it
+        free, moving = split
+        s = loc._synth(line[:, :1], w.azimuth_rad, w.modulation, w.support, images=free)
+        s = s + loc._synth(line, w.azimuth_rad, w.modulation, w.support, images=moving, direct=False)
+        r.evaluations += (len(free) + len(zs) * len(moving)) / (len(free) + len(moving))
+    cost = loc._cost(w.spectrum, s, w.weights())
     cost = torch.where((line[..., 2] - r.position_m[:, None, 2]).abs() < cfg.height_basin_m, torch.inf, cost)
     return distinct_starts(line, cost, cfg.height_restarts, 2 * cfg.height_basin_m)
 

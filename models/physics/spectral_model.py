@@ -178,6 +178,20 @@ class SpectralModel:
                 return None
         return xs, ys
 
+    def height_split(self) -> tuple[list[int], list[int]] | None:
+        """(images that do not move with the height, images that do) in a 3-D room where every
+        path is visible, else None. A path reflected off vertical walls only keeps the source's
+        height above each microphone (the body's own offsets), so along a vertical line at fixed
+        (x, y, yaw) only the paths off the floor or the ceiling change (`ml_starts.height_starts`)."""
+        st, room = self.st, self.scene.room
+        if not (room.is_3d and st.all_visible):
+            return None
+        n_walls = len(room.walls())  # surfaces ≥ this are the floor and the ceiling (`ImageMap.walls`)
+        free, moving = [], []
+        for i, m in enumerate(st.image_maps[1:], start=1):
+            (moving if any(w >= n_walls for w in m.walls) else free).append(i)
+        return free, moving
+
     def rotor_amplitudes(
         self, poses: torch.Tensor, mod: Modulation, images: list[int] | None = None, direct: bool = True
     ) -> torch.Tensor:
