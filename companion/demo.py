@@ -246,7 +246,7 @@ async def _run_demo(opts: DemoOptions, view: Any) -> dict[str, Any]:
         if problem is not None:
             raise ValueError(f"rotorloc demo: {problem}")
         truth, scene, extra = cf.field_airframe(opts.room, opts.seed, demo_field.WORLDS[opts.world])
-        script = demo_field.field_script(opts.flight_script)
+        script = demo_field.field_script(opts.flight_script, scene.room)
         say(f"the world: {demo_field.describe(opts.world)} (seed {opts.seed})")
     world_cfg = WorldConfig(flight_script=script, noise_std=opts.noise_std, seed=opts.seed, **extra)
     world = SimWorld(world_cfg, scene)

@@ -72,9 +72,10 @@ def field_problem(room: str) -> str | None:
     return None
 
 
-def field_script(flight_script: str) -> str:
-    """The whole flight of the field world: the calibration segment, a hover over the fit, the demo's."""
-    return f"{cf.calibration_script()};hover:{FIT_HOVER_S:g};{flight_script}"
+def field_script(flight_script: str, room: Any = None) -> str:
+    """The whole flight of the field world in `room` (sim.room.Room): the calibration segment, a
+    hover over the fit, the demo's."""
+    return f"{cf.calibration_script(room)};hover:{FIT_HOVER_S:g};{flight_script}"
 
 
 async def calibrate_first(
@@ -84,7 +85,7 @@ async def calibrate_first(
     return (what the summary says of it, the options that load the calibration)."""
     record = str(Path(opts.record or "out/demo.h5").with_name("demo_calibration.h5"))
     Path(record).parent.mkdir(parents=True, exist_ok=True)
-    flight_s = cf.script_duration_s(cf.calibration_script())
+    flight_s = cf.script_duration_s(cf.calibration_script(world.scene.room))
     say(f"calibration flight: {flight_s:g} s, hovering at {len(cf.CALIBRATION_SPOTS)} spots at 3 azimuths each")
     t0 = time.monotonic()
     # until the world has flown the segment (it began when the world started, the companion since)

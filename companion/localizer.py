@@ -175,6 +175,14 @@ class LocalizerTask:
         local = -float(pos[2]) if pos is not None else None
         return self.height.prior_m(self.telem.baro_altitude_m, local)
 
+    def fc_height_m(self, fc_s: float) -> float:
+        """The flight controller's height at FC time `fc_s` (m above the floor, the scene's z): the
+        barometer's there plus the offset the height prior keeps (companion.height_prior, the same
+        `HeightPrior` as the search's prior), or LOCAL_POSITION_NED's without ALTITUDE; nan without
+        either (what `rotorloc calibrate` gives a 3-D calibration as its windows' heights)."""
+        h = self.height.prior_m(self.telem.baro_altitude_at(fc_s), self.telem.height_at(fc_s))
+        return math.nan if h is None else float(h)
+
     def _newer_complete(self, fc_w: float, period: float) -> bool:
         nxt_end = self.link.clock_map.fc_to_local(fc_w + period + (WINDOW_SAMPLES - 1) / self.rate)[0]
         return self._audio_arrived(nxt_end)
@@ -218,7 +226,8 @@ class LocalizerTask:
         az = azimuth_from_yaw(yaw[0], self.cfg.publish.room_x_heading_deg)
         speed = self.telem.max_speed(fc_w, fc_w + period)
         speed_m_s = math.nan if speed is None else speed
-        return Window(fc_w, signals, phases, az, yaw[0], local_w, resid, self.alignment_s, yaw[1], speed_m_s)
+        height_m = self.fc_height_m(fc_w + period / 2)
+        return Window(fc_w, signals, phases, az, yaw[0], local_w, resid, self.alignment_s, yaw[1], speed_m_s, height_m)
 
     async def localize(self, w: Window, local_end: float) -> Fix | None:
         t0 = time.perf_counter()

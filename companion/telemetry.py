@@ -39,6 +39,9 @@ MAX_ANGLE_RESIDUAL_RAD = 0.5  # per message at 50 Hz: ≫ loop noise, ≪ a real
 GARBLED_HOLD_S = 1.0  # a garbled message keeps the stream faulty this long
 REANCHOR_S = 0.05  # beyond this gap the rate no longer predicts the angle: start afresh
 REBOOT_BACKSTEP_S = 1.0  # FC time this far backwards: a new boot (≫ any reordering on a link)
+# a height sample is held this long past its time (ALTITUDE at 10 Hz, LOCAL_POSITION_NED at 30 Hz on an
+# Onboard link, mavlink_main.cpp); beyond it the height at a time is unknown
+HEIGHT_HOLD_S = 0.5
 
 
 def wrap_pi(a: Any) -> Any:
@@ -79,6 +82,10 @@ class Telemetry:
     yaw: deque[tuple[float, float, float]] = field(default_factory=lambda: deque(maxlen=2000))
     # (FC s, horizontal speed m/s) of every LOCAL_POSITION_NED: what a window's motion is read from
     speed: deque[tuple[float, float]] = field(default_factory=lambda: deque(maxlen=2000))
+    # (FC s, m) of LOCAL_POSITION_NED's height (−down) and of ALTITUDE's altitude_monotonic: a window's
+    # height (companion.height_prior) is read from them at its centre
+    heights: deque[tuple[float, float]] = field(default_factory=lambda: deque(maxlen=2000))
+    baro_altitudes: deque[tuple[float, float]] = field(default_factory=lambda: deque(maxlen=2000))
     armed: bool = False
     custom_mode: int = 0
     position_ned: tuple[float, ...] | None = None  # n, e, d, vn, ve, vd
@@ -99,6 +106,8 @@ class Telemetry:
         self.rotors.clear()
         self.yaw.clear()
         self.speed.clear()
+        self.heights.clear()
+        self.baro_altitudes.clear()
         self.position_ned = None
         self.baro_altitude_m = None
         self._after_garbled = False
@@ -199,10 +208,14 @@ class Telemetry:
         self.position_ned = (msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz)
         if math.isfinite(msg.vx) and math.isfinite(msg.vy):
             self.speed.append((msg.time_boot_ms * 1e-3, math.hypot(msg.vx, msg.vy)))
+        if math.isfinite(msg.z):
+            self.heights.append((msg.time_boot_ms * 1e-3, -float(msg.z)))
 
     def on_altitude(self, msg: Any) -> None:
         v = float(msg.altitude_monotonic)
         self.baro_altitude_m = v if math.isfinite(v) else None
+        if math.isfinite(v):  # time_usec: hrt_absolute_time(), the boot clock (streams/ALTITUDE.hpp)
+            self.baro_altitudes.append((msg.time_usec * 1e-6, v))
 
     def ingest(self, msg: Any, local_now: float, dialect: Any, dialect_timeout_s: float) -> None:
         """One message of `TELEMETRY_TYPES` received at host time `local_now` (others are ignored)."""
@@ -247,6 +260,14 @@ class Telemetry:
         held = list(self.speed)[i0:i1]
         return max(s[1] for s in held) if held else None
 
+    def height_at(self, fc_s: float) -> float | None:
+        """LOCAL_POSITION_NED's height (−down, m) at FC time `fc_s`; None without one."""
+        return _value_at(self.heights, fc_s)
+
+    def baro_altitude_at(self, fc_s: float) -> float | None:
+        """ALTITUDE's barometric altitude (altitude_monotonic, m) at FC time `fc_s`; None without one."""
+        return _value_at(self.baro_altitudes, fc_s)
+
     def yaw_at(self, fc_s: float) -> tuple[float, float] | None:
         """(yaw NED, yaw rate) at FC time by linear interpolation of the unwrapped yaw."""
         if len(self.yaw) < 2:
@@ -257,6 +278,21 @@ class Telemetry:
         yaw = np.unwrap(np.array([y[1] for y in self.yaw]))
         rate = np.array([y[2] for y in self.yaw])
         return float(wrap_pi(np.interp(fc_s, t, yaw))), float(np.interp(fc_s, t, rate))
+
+
+def _value_at(history: deque[tuple[float, float]], fc_s: float) -> float | None:
+    """(FC s, value) samples linearly interpolated at `fc_s`; across a gap longer than
+    `HEIGHT_HOLD_S`, and after the last sample, a sample is held that long; None before the first
+    sample or beyond the hold."""
+    t = [s[0] for s in history]
+    i = bisect.bisect_right(t, fc_s)
+    if i == 0:
+        return None
+    t0, v0 = history[i - 1]
+    if i == len(t) or t[i] - t0 > HEIGHT_HOLD_S:
+        return v0 if fc_s - t0 <= HEIGHT_HOLD_S else None
+    t1, v1 = history[i]
+    return v0 + (v1 - v0) * (fc_s - t0) / (t1 - t0)
 
 
 async def telemetry_task(

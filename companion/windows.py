@@ -54,6 +54,9 @@ class Window:
     alignment_s: float = 0.0  # correction applied to the audio sampling times
     yaw_rate_rad_s: float = 0.0  # at the window's centre (telemetry)
     speed_m_s: float = math.nan  # the largest horizontal speed over the window (LOCAL_POSITION_NED); nan: none
+    # the flight controller's height at the window's centre (m above the floor, the scene's z:
+    # the barometer plus the offset of companion.height_prior, LocalizerTask.fc_height_m); nan: none
+    height_m: float = math.nan
 
 
 def window_phases(
