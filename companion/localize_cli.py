@@ -30,7 +30,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         "microphone gain and phase, shaft phase, source scale and wall reflection). In a 3-D room "
         "(floor and ceiling) not at the room's mid-height, where the floor's and the ceiling's "
         "absorption trade against each other; two heights (1.2 and 1.8 m in a 3 m room) determine "
-        "them best (rotorloc eval nuisance --scene room3d-5x5x3 --heights 1.2,1.8).",
+        "them best (rotorloc eval nuisance --scene room3d-5x5x3 --heights 1.2,1.8). A 3-D fit takes "
+        "the flight controller's height of each window (ALTITUDE's barometer, LOCAL_POSITION_NED's "
+        "height, as recorded) as its height prior: a recording without them is refused.",
     )
     c.add_argument("recording", help="HDF5 recording of the calibration flight")
     c.add_argument("--out", required=True, help="calibration JSON to write")
@@ -129,6 +131,8 @@ def run_calibrate(args: argparse.Namespace) -> int:
         f"  {'converged' if joint['converged'] else 'NOT converged'} after {joint['iterations']} joint iterations, "
         f"χ²/dof {joint['chi2_per_dof']:.2f}"
     )
+    if fit["heights_m"] is not None:
+        print(f"  the windows' flight controller heights (m): {fit['heights_m']}")
     print(f"  microphone gains (dB): {np.round(cal.mic_gain_db, 2).tolist()}")
     print(f"  shaft phases (deg): {np.round(np.degrees(cal.rotor_phase_rad), 2).tolist()}")
     if cal.surface_absorption.size:  # 3-D: walls, floor, ceiling at 125 and 250 Hz
