@@ -77,8 +77,8 @@ def calibration_script(room: Any = None) -> str:
     None: a 2-D room): spot k at `calibration_heights(room)[k]`, the same duration in 2-D and 3-D."""
     heights = calibration_heights(room)
     parts = [f"hover:{CALIBRATION_LEAD_S:g}"]
-    for k, (x, y) in enumerate(CALIBRATION_SPOTS):
-        parts.append(f"move:{x},{y},{heights[k % len(heights)]:g}:3")
+    for spot, (x, y) in enumerate(CALIBRATION_SPOTS):
+        parts.append(f"move:{x},{y},{heights[spot % len(heights)]:g}:3")
         for k in range(3):
             parts.append(f"hover:{CALIBRATION_HOVER_S:g}")
             if k < 2:
