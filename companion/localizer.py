@@ -181,7 +181,9 @@ class LocalizerTask:
         """The flight controller's height at FC time `fc_s` (m above the floor, the scene's z): the
         barometer's there plus the offset the height prior keeps (companion.height_prior, the same
         `HeightPrior` as the search's prior), or LOCAL_POSITION_NED's without ALTITUDE; nan without
-        either (what `rotorloc calibrate` gives a 3-D calibration as its windows' heights)."""
+        either, and in a 2-D room (what `rotorloc calibrate` gives a 3-D calibration as its windows' heights)."""
+        if not self.room_is_3d:
+            return math.nan
         h = self.height.prior_m(self.telem.baro_altitude_at(fc_s), self.telem.height_at(fc_s))
         return math.nan if h is None else float(h)
 

@@ -71,7 +71,7 @@ def _climb(altitude: bool = True) -> tuple[MockFlightController, Telemetry]:
         clock.advance(1 / 30)
         names = ["LOCAL_POSITION_NED"] + (["ALTITUDE"] if altitude and k % 3 == 0 else [])
         for name in names:
-            msg = parser.decode(bytearray(fc._build(name).pack(fc.mav)))
+            msg = parser.decode(bytearray(fc.build_message(name).pack(fc.mav)))
             telem.ingest(msg, clock.now(), fc.d, 1.0)
     return fc, telem
 
