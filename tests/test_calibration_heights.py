@@ -192,8 +192,7 @@ def _holds(script: str, room) -> set[tuple[float, float, float, int]]:
     poses = [flight.pose(float(t)) for t in np.arange(0.0, script_duration_s(script), 0.05)]
     still = [p for p in poses if math.hypot(p.vx_m_s, p.vy_m_s) < 1e-9 and abs(p.yaw_rate_rad_s) < 1e-9]
     return {
-        (round(p.x_m, 3), round(p.y_m, 3), round(p.z_m, 3), round(math.degrees(p.azimuth_rad) % 360))
-        for p in still
+        (round(p.x_m, 3), round(p.y_m, 3), round(p.z_m, 3), round(math.degrees(p.azimuth_rad) % 360)) for p in still
     }
 
 
