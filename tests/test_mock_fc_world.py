@@ -8,6 +8,7 @@ import math
 import numpy as np
 import pytest
 from _mavlink_harness import mock_and_link, run
+from rotorloc.sim.config import load_scene
 from rotorloc.sim.mock_fc.clock import WorldClock
 from rotorloc.sim.mock_fc.flight import FlightScript, parse_script
 from rotorloc.sim.mock_fc.server import MockFcConfig
@@ -57,6 +58,14 @@ def test_flight_script_is_smooth_stays_in_the_room_and_repeats() -> None:
 def test_bad_flight_scripts_are_refused(script: str, match: str) -> None:
     with pytest.raises(ValueError, match=match):
         FlightScript(script) if "inside" in match else parse_script(script)
+
+
+def test_a_flight_in_a_3d_room_stays_between_its_floor_and_its_ceiling() -> None:
+    room = load_scene("room3d-5x5x3").room
+    pose = FlightScript("move:1.8,3.0,1.8:3;hover:2", room=room).pose(3.0)
+    assert pose.ned_m == (3.0, 1.8, -1.8)  # NED: north is the room's y
+    with pytest.raises(ValueError, match=r"\(1\.8, 3, 3\.2\) m is not inside the room .* floor and ceiling"):
+        FlightScript("move:1.8,3.0,3.2:3;hover:2", room=room)
 
 
 def test_vision_sink_measures_latency_and_error_against_truth() -> None:

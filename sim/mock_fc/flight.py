@@ -103,14 +103,14 @@ class FlightScript:
         self.margin_m = margin_m
         self.segments = parse_script(script)
         x, y, z, az_deg = start
-        self._check_inside((x, y), "start")
+        self._check_inside((x, y, z), "start")
         # Waypoints: the state at the start of each segment, computed once.
         self._starts: list[tuple[float, float, float, float]] = []
         state = (x, y, z, math.radians(az_deg))
         for i, seg in enumerate(self.segments):
             self._starts.append(state)
             if seg.kind == "move":
-                self._check_inside(seg.target[:2], f"segment {i + 1} (move)")
+                self._check_inside(seg.target[:3], f"segment {i + 1} (move)")
                 state = (*seg.target, state[3])
             elif seg.kind == "yaw":
                 state = (*state[:3], seg.target[0])
@@ -135,12 +135,16 @@ class FlightScript:
         last = self.segments[-1]
         self._end_azimuth = last.target[0] if last.kind == "yaw" else self._starts[-1][3]
 
-    def _check_inside(self, xy: tuple[float, ...], what: str) -> None:
-        inside = bool(self.room.contains(torch.tensor([list(xy[:2])], dtype=torch.float64), self.margin_m)[0])
+    def _check_inside(self, xyz: tuple[float, ...], what: str) -> None:
+        """In the plan `margin_m` from every wall; in a 3-D room also between floor and ceiling."""
+        point = list(xyz[:3]) if self.room.is_3d else list(xyz[:2])
+        inside = bool(self.room.contains(torch.tensor([point], dtype=torch.float64), self.margin_m, 0.0)[0])
         if not inside:
+            where = ", ".join(f"{v:.3g}" for v in point)
+            between = " and between floor and ceiling" if self.room.is_3d else ""
             raise ValueError(
-                f"flight script {what}: ({xy[0]:.3g}, {xy[1]:.3g}) m is not inside the room "
-                f"with a {self.margin_m} m margin from every wall"
+                f"flight script {what}: ({where}) m is not inside the room "
+                f"with a {self.margin_m} m margin from every wall{between}"
             )
 
     def pose(self, t: float) -> Pose:
