@@ -34,7 +34,7 @@ def errors(kind: str, plan: bool, seconds: float) -> tuple[np.ndarray, np.ndarra
     for _ in range(int(seconds / MESSAGE_DT_S)):
         clock.advance(MESSAGE_DT_S)
         fc.rotors.advance_to(clock.now())
-        msg, state = fc._build("ROTORLOC_ROTOR_PHASE"), fc.rotors.state()
+        msg, state = fc.build_message("ROTORLOC_ROTOR_PHASE"), fc.rotors.state()
         times.append(state.t)
         errs.append(np.remainder(np.array(msg.angle) - state.angle_rad + math.pi, 2 * math.pi) - math.pi)
     return np.array(times), np.unwrap(np.array(errs), axis=0)
