@@ -12,6 +12,7 @@ import concurrent.futures
 import contextlib
 import functools
 import inspect
+import logging
 import math
 import multiprocessing
 import os
@@ -20,6 +21,8 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+
+log = logging.getLogger(__name__)
 
 _ESTIMATOR: Any = None
 _TENSORS: Any = None
@@ -188,6 +191,25 @@ def run_window(
     return pos, ok, delta, why, cov
 
 
+def _warm_alignment() -> None:
+    """The alignment measurement's float64 tables (`warm_up` leaves them: 1.2 s of CPU on the
+    paper's room's first window, idle), built as the worker's next job once it is ready: the
+    daemon starts the plan on ready, so they are built while the first window is recorded
+    instead of after it (at load 4 the first estimate of a 30 s JACK demo flight never came)."""
+    import torch
+    from rotorloc.companion.alignment import measure_offset
+    from rotorloc.sim.presets import preset
+    from rotorloc.sim.synthesis import synthesize
+
+    sc = _TENSORS.scene
+    c = list(np.asarray(sc.room.vertices_m).mean(0))
+    z = 0.5 * (sc.room.floor_m + sc.room.ceiling_m) if sc.room.is_3d else None
+    pose = torch.tensor([[*c, *([] if z is None else [z]), 0.0]])
+    ph = torch.as_tensor(preset("slow_sine").phase_samples(sc.period_samples), dtype=torch.float32)
+    signals = synthesize(sc.tensors(torch.float32), pose, ph).numpy()[0]
+    measure_offset(_TENSORS, signals, ph.numpy(), c[0], c[1], 0.0, sc.model_rate_hz, z_m=z)
+
+
 def _ping() -> bool:
     """Loaded; True when the estimator offers `fit(..., initial_m=)` (tracking: `run_window`)."""
     return _ESTIMATOR is not None and hasattr(_ESTIMATOR, "fit")
@@ -204,6 +226,13 @@ def _estimate(
     return run_window(_ESTIMATOR, _TENSORS, signals, phases, azimuth_rad, start_m, height_m, height_std_m)
 
 
+def _log_failure(f: concurrent.futures.Future) -> None:
+    exc = None if f.cancelled() else f.exception()
+    # a worker that failed to load says so at the first window; a window measures it again
+    if exc is not None and not isinstance(exc, concurrent.futures.process.BrokenProcessPool):
+        log.warning("warming the alignment measurement failed: %s: %s", type(exc).__name__, exc)
+
+
 class ProcessEstimator:
     """`await worker.estimate(signals (M, T), phases (R, N), azimuth)` in a worker process that
     loads the estimator of `spec`."""
@@ -213,6 +242,8 @@ class ProcessEstimator:
         ctx = multiprocessing.get_context("spawn")
         self._pool = ProcessPoolExecutor(1, mp_context=ctx, initializer=_init, initargs=(spec,))
         self._ready = self._pool.submit(_ping)  # start the worker (load, warm-up) now, not at the first window
+        self.alignment_warmed = self._pool.submit(_warm_alignment)  # next, behind the load
+        self.alignment_warmed.add_done_callback(_log_failure)
 
     async def wait_ready(self, timeout_s: float) -> bool:
         """Until the worker has loaded and warmed up (True), or `timeout_s` has passed (False);

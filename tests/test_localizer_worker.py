@@ -68,7 +68,8 @@ def test_a_fix_in_a_3d_room_keeps_the_body_clear_of_walls_floor_and_ceiling():
 
 def test_the_worker_process_says_when_it_has_loaded_and_warmed_up():
     """`wait_ready` is False while the worker still loads (the demo waits before its clock runs),
-    True once its estimator is loaded and warmed up; then it reports that it can track."""
+    True once its estimator is loaded and warmed up; then it reports that it can track, and
+    builds the alignment measurement's tables as its next job."""
     import asyncio
 
     from rotorloc.companion.estimator_worker import ProcessEstimator, WorkerSpec
@@ -77,5 +78,6 @@ def test_the_worker_process_says_when_it_has_loaded_and_warmed_up():
     try:
         assert not asyncio.run(worker.wait_ready(0.01)) and not worker.can_track
         assert asyncio.run(worker.wait_ready(300.0)) and worker.can_track
+        assert worker.alignment_warmed.result(timeout=120.0) is None  # its next job, without error
     finally:
         worker.close()
