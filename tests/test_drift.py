@@ -43,3 +43,18 @@ def test_tracking_costs_less_than_refitting_every_window():
     b = steady_state_bound(BASE, poses, PHASES, 30.0)
     assert b["known_m"] < b["tracked_m"] < b["free_m"]
     assert b["tracked_m"] < 1.25 * b["known_m"], b
+
+
+def test_float32_phases_do_not_widen_the_trackers_model():
+    # the companion's phases are float32: their rounding must not run the band to its cap (257
+    # terms where slow_sine needs ≈ 20), and what the window says about ν is the float64 phases'
+    # (up to σ̂², read from the bins above each support: a scalar)
+    truth, pose = Calibration.nominal(BASE), torch.tensor([[2.2, 2.9, 0.7]], dtype=torch.float64)
+    sig, reported = recorded_windows(truth, BASE, pose, PHASES, 30.0, torch.Generator().manual_seed(5))
+    tracker = DriftTracker(BASE, truth)
+    b64, b32 = (tracker.blocks(sig, reported.to(d), pose) for d in (torch.float64, torch.float32))
+    assert b32[0][1].shape[0] <= b64[0][1].shape[0], (b32[0][1].shape, b64[0][1].shape)  # rows: 2 M U
+    i64, i32 = (tracker.information(sig, None, pose, b)[0] for b in (b64, b32))
+    noise_ratio = float((i32 * i64).sum() / (i64 * i64).sum())
+    assert abs(noise_ratio - 1) < 0.05, noise_ratio
+    assert float((i32 - noise_ratio * i64).abs().max() / i64.abs().max()) < 1e-4

@@ -96,13 +96,27 @@ class DriftTracker:
             wall_gamma=np.clip(v[2 * m + r :], *GAMMA_RANGE),
         )
 
+    def _cfg_for(self, dtype: torch.dtype) -> DriftConfig:
+        """The Jacobian's model for phases of `dtype`: its band no finer than their rounding. The
+        companion's phases are float32 (`run_window`): their rounding (≈ 1e-8 rad) spreads over every
+        modulation bin, and the bound's band (all but 1e-9 of the energy) then runs to the cap on
+        it alone (slow_sine: 257 terms, where its float64 phases need 25 and this floor keeps 19;
+        most of the tracker's time). The synthesis floors its own tolerance at 10 eps of its dtype
+        the same way (`sim.synthesis.modulation_coefficients`)."""
+        spectral = self.cfg.crb.spectral
+        tol = max(spectral.band_tol, 10 * torch.finfo(dtype).eps)
+        if tol == spectral.band_tol:
+            return self.cfg
+        crb = dataclasses.replace(self.cfg.crb, spectral=dataclasses.replace(spectral, band_tol=tol))
+        return dataclasses.replace(self.cfg, crb=crb)
+
     def blocks(self, signals: torch.Tensor, phases: torch.Tensor, poses: torch.Tensor) -> list[tuple]:
         """Per window of (B, M, T), phases (B, R, N) at poses (B, 3): (A_θ (D, 2), A_ν (D, K), r (D,)),
         the whitened Jacobian of its position and of the tracked ν, and its whitened residual."""
-        cal = self.calibration
-        x, noise_var = _measure(self.base, signals.double(), phases.double(), self.cfg)
+        cal, cfg = self.calibration, self._cfg_for(phases.dtype)
+        x, noise_var = _measure(self.base, signals.double(), phases.double(), cfg)
         ph = phases.double() + torch.as_tensor(cal.rotor_phase_rad, dtype=torch.float64)[:, None]
-        jac = nuisance_jacobian(cal.scene_for(self.base), poses.double(), ph, DRIFTING, self.cfg.crb)
+        jac = nuisance_jacobian(cal.scene_for(self.base), poses.double(), ph, DRIFTING, cfg.crb)
         cols = [0, 1] + [i for i, n in enumerate(jac.names) if _group_of(n) in DRIFTING]
         if len(cols) - 2 != len(self.groups):
             raise ValueError(f"drift: {len(cols) - 2} nuisance columns for {len(self.groups)} tracked parameters")

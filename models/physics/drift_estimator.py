@@ -120,7 +120,7 @@ class DriftTrackingEstimator:
             if not placed:
                 continue
             pose = torch.cat([pos, azimuth_rad[j : j + 1].double()])[None]
-            sig, ph = signals[j : j + 1].double(), phases[j : j + 1].double()
+            sig, ph = signals[j : j + 1], phases[j : j + 1]  # their own dtype: the tracker's band follows it
             try:
                 blocks = self.tracker.blocks(sig, ph, pose)
                 added = self._added_covariance(*blocks[0][:2])
@@ -135,8 +135,8 @@ class DriftTrackingEstimator:
             # placed: one tracking fit): the joint estimate of (θ, ν) under ν's prior, whose position
             # covariance is the Σ above. Without it each window pays the last window's drift step.
             again = self.inner.fit(
-                sig.to(signals.dtype),
-                ph.to(phases.dtype),
+                sig,
+                ph,
                 azimuth_rad[j : j + 1],
                 initial_m=pos.to(r.position_m.dtype).reshape(1, 1, -1),
             )
