@@ -125,3 +125,15 @@ def test_a_free_nuisance_costs_position_information(jac):
     known = position_bound_m(fisher, [0, 1])
     every = position_bound_m(fisher, jac.columns(GROUPS))
     assert torch.all(every > 1.2 * known) and torch.all(torch.isfinite(every))
+
+
+def test_a_first_order_rectangle_moves_only_its_own_walls_images():
+    # the separable path (each image once, a position's difference over its own walls' images) is
+    # the same Jacobian as every path evaluated at every moved pose (images named: the general path)
+    groups = ("mic_gain", "rotor_phase", "wall_gamma")
+    fast = nuisance_jacobian(SCENE, POSES, PHASES, groups)
+    every = nuisance_jacobian(SCENE, POSES, PHASES, groups, images=list(range(1, 5)))
+    assert fast.names == every.names and SpectralModel(SCENE, CFG.spectral).separable_images() is not None
+    scale = every.jac.abs().amax((0, 1, 2))  # each column's size
+    assert float(((fast.jac - every.jac).abs().amax((0, 1, 2)) / scale).max()) < 1e-6
+    torch.testing.assert_close(fast.spectrum, every.spectrum, rtol=1e-12, atol=0)

@@ -219,8 +219,25 @@ def nuisance_jacobian(
     if direct_only:
         images = []
     reflected = list(range(1, len(model.st.image_maps))) if images is None else list(images)
-    rotor_amp = model.rotor_amplitudes(g, mod, images)[:, 0]  # (B, R, M, Q)
+    # a first-order rectangle (`SpectralModel.separable_images`): an x-wall's image moves with x
+    # alone, a y-wall's with y, the direct path with neither, so each image is evaluated once at the
+    # pose (the walls' columns are its parts) and a position's difference moves only its own walls'
+    separable = None if images is not None else model.separable_images()
+    per_image: dict[int, torch.Tensor] = {}  # image i's spectrum S_i (B, M, U) at the pose
+    if separable is None:
+        rotor_amp = model.rotor_amplitudes(g, mod, images)[:, 0]  # (B, R, M, Q)
+    else:
+        rotor_amp = model.rotor_amplitudes(g, mod, [])[:, 0]  # the direct path's
+        for i in reflected:
+            amp_i = model.rotor_amplitudes(g, mod, [i], direct=False)[:, 0]
+            rotor_amp = rotor_amp + amp_i
+            per_image[i] = spectrum(amp_i.sum(1))
     s = spectrum(rotor_amp.sum(1))  # (B, M, U)
+
+    def image_spectrum(i: int) -> torch.Tensor:
+        if i not in per_image:
+            per_image[i] = model.rfft_model(g, mod, support, images=[i], direct=False)[:, 0]
+        return per_image[i]
 
     def difference(evaluate, h: float, base: torch.Tensor) -> torch.Tensor:
         """∂/∂p of evaluate(sign) (the spectrum at p + sign·h); `base` = evaluate(0)."""
@@ -239,11 +256,20 @@ def nuisance_jacobian(
             continue
         d = torch.zeros(poses.shape[-1], dtype=poses.dtype)
         d[axis] = step
+        if separable is not None and central:  # both steps of the axis' own images in one call
+            moved = torch.stack([poses + d, poses - d], 1)  # (B, 2, D)
+            both = model.rfft_model(moved, mod, support, images=separable[axis], direct=False)
+            cols.append((both[:, 0] - both[:, 1]) / (2 * step))
+            names.append(label)
+            continue
+        moving = None if separable is None else separable[axis]  # None: every path, the direct one too
 
-        def moved_pose(sign: int, d=d) -> torch.Tensor:
-            return model.rfft_model((poses + sign * d)[:, None], mod, support, images=images)[:, 0]
+        def moved_pose(sign: int, d=d, moving=moving) -> torch.Tensor:
+            only = images if moving is None else moving
+            return model.rfft_model((poses + sign * d)[:, None], mod, support, images=only, direct=moving is None)[:, 0]
 
-        cols.append(difference(moved_pose, step, s))
+        at_pose = s if moving is None else sum((image_spectrum(i) for i in moving), torch.zeros_like(s))
+        cols.append(difference(moved_pose, step, at_pose))
         names.append(label)
     n_mic = s.shape[1]
     eye = torch.eye(n_mic, dtype=poses.dtype)
@@ -278,9 +304,7 @@ def nuisance_jacobian(
                 continue
             d = torch.zeros_like(s)
             for i in touching:
-                count = maps[i].walls.count(wall)
-                part = model.rfft_model(g, mod, support, images=[i], direct=False)[:, 0]
-                d = d + count / gamma * part
+                d = d + maps[i].walls.count(wall) / gamma * image_spectrum(i)
             cols.append(d)
             names.append(f"wall_gamma[{wall}]")
     if "surface_absorption" in groups and not direct_only and scene.room.is_3d:
