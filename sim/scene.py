@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections import OrderedDict
 from dataclasses import dataclass, field
 
 import torch
@@ -81,6 +82,29 @@ class Scene:
 
 MODULATED_TABLE_TERMS = 16  # Taylor orders tabulated for modulated synthesis (enough for n_b ≲ 90 at 1e-7)
 _SHARED_CACHES = ("_direct_moments", "_radiation_tables", "_radiation_tables_3d", "_direct_bins")
+# … and of those, the ones a scene that differs only in its room shares (the 3-D tables are the box's)
+_BODY_CACHES = ("_direct_moments", "_radiation_tables", "_direct_bins")
+BODY_CACHE_SCENES = 4  # bodies whose caches `SceneTensors.build` keeps for the next scene of the same body
+_bodies: OrderedDict[tuple, dict[str, dict]] = OrderedDict()
+
+
+def _shared_body_caches(st: SceneTensors) -> dict[str, dict]:
+    """The `_BODY_CACHES` of every SceneTensors of this body — sources, rotors, microphones, air,
+    dtype and device — whatever its room: a localizer rebuilt for a wall's new γ (the drift
+    tracker's, `models.physics.drift_estimator`) reuses the rotors' radiation table (2 s to build)."""
+    parts = (st.src_body, st.centre_body, st.amp, st.omega_h, st.bin_h, st.mics_body)
+    key = (
+        str(st.src_body.dtype),
+        str(st.src_body.device),
+        st.scene.speed_of_sound_m_s,
+        *((tuple(t.shape), t.detach().cpu().numpy().tobytes()) for t in parts),
+    )
+    if key not in _bodies:
+        _bodies[key] = {c: {} for c in _BODY_CACHES}
+        while len(_bodies) > BODY_CACHE_SCENES:
+            _bodies.popitem(last=False)
+    _bodies.move_to_end(key)
+    return _bodies[key]
 
 
 @dataclass
@@ -139,7 +163,7 @@ class SceneTensors:
             pad = torch.zeros(*src_body.shape[:-1], 1, dtype=dtype, device=device)
             src_body, centres = torch.cat([src_body, pad], -1), torch.cat([centres, pad[:, 0]], -1)
             refl = torch.tensor(room.image_reflection(maps, scene.harmonic_freqs_hz), dtype=dtype, device=device)
-        return cls(
+        st = cls(
             scene=scene,
             src_body=src_body,
             centre_body=centres,
@@ -154,6 +178,8 @@ class SceneTensors:
             img_refl=refl,
             all_visible=room.all_paths_visible and not (exact_images and room.is_3d),
         )
+        st.__dict__.update(_shared_body_caches(st))
+        return st
 
     @property
     def dim(self) -> int:
