@@ -219,20 +219,14 @@ def nuisance_jacobian(
     if direct_only:
         images = []
     reflected = list(range(1, len(model.st.image_maps))) if images is None else list(images)
+    rotor_amp = model.rotor_amplitudes(g, mod, images)[:, 0]  # (B, R, M, Q)
+    # S as the model evaluates it (`calibration._cost_only` compares its cost to this one's bit for bit)
+    s = spectrum(rotor_amp.sum(1))  # (B, M, U)
     # a first-order rectangle (`SpectralModel.separable_images`): an x-wall's image moves with x
-    # alone, a y-wall's with y, the direct path with neither, so each image is evaluated once at the
-    # pose (the walls' columns are its parts) and a position's difference moves only its own walls'
+    # alone, a y-wall's with y, the direct path with neither, so a position's difference moves only
+    # the images of its own walls (each image's spectrum at the pose is evaluated once)
     separable = None if images is not None else model.separable_images()
     per_image: dict[int, torch.Tensor] = {}  # image i's spectrum S_i (B, M, U) at the pose
-    if separable is None:
-        rotor_amp = model.rotor_amplitudes(g, mod, images)[:, 0]  # (B, R, M, Q)
-    else:
-        rotor_amp = model.rotor_amplitudes(g, mod, [])[:, 0]  # the direct path's
-        for i in reflected:
-            amp_i = model.rotor_amplitudes(g, mod, [i], direct=False)[:, 0]
-            rotor_amp = rotor_amp + amp_i
-            per_image[i] = spectrum(amp_i.sum(1))
-    s = spectrum(rotor_amp.sum(1))  # (B, M, U)
 
     def image_spectrum(i: int) -> torch.Tensor:
         if i not in per_image:
