@@ -102,7 +102,10 @@ class DriftTracker:
         modulation bin, and the bound's band (all but 1e-9 of the energy) then runs to the cap on
         it alone (slow_sine: 257 terms, where its float64 phases need 25 and this floor keeps 19;
         most of the tracker's time). The synthesis floors its own tolerance at 10 eps of its dtype
-        the same way (`sim.synthesis.modulation_coefficients`)."""
+        the same way (`sim.synthesis.modulation_coefficients`). σ̂² is then read just above the
+        support the rotors fill (`SpectralModel.measure`), as the localizer's own fit reads it,
+        instead of above the rounding's: estimates within 0.03 σ of the position and 0.12 σ of the
+        drift state (benchmarks/RESULTS.md, bench_drift_window)."""
         spectral = self.cfg.crb.spectral
         tol = max(spectral.band_tol, 10 * torch.finfo(dtype).eps)
         if tol == spectral.band_tol:
