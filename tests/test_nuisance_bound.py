@@ -131,9 +131,11 @@ def test_a_first_order_rectangle_moves_only_its_own_walls_images():
     # the separable path (each image once, a position's difference over its own walls' images) is
     # the same Jacobian as every path evaluated at every moved pose (images named: the general path)
     groups = ("mic_gain", "rotor_phase", "wall_gamma")
-    fast = nuisance_jacobian(SCENE, POSES, PHASES, groups)
-    every = nuisance_jacobian(SCENE, POSES, PHASES, groups, images=list(range(1, 5)))
-    assert fast.names == every.names and SpectralModel(SCENE, CFG.spectral).separable_images() is not None
-    scale = every.jac.abs().amax((0, 1, 2))  # each column's size
-    assert float(((fast.jac - every.jac).abs().amax((0, 1, 2)) / scale).max()) < 1e-6
-    torch.testing.assert_close(fast.spectrum, every.spectrum, rtol=1e-12, atol=0)
+    assert SpectralModel(SCENE, CFG.spectral).separable_images() is not None
+    for central in (True, False):
+        fast = nuisance_jacobian(SCENE, POSES, PHASES, groups, central=central)
+        every = nuisance_jacobian(SCENE, POSES, PHASES, groups, central=central, images=list(range(1, 5)))
+        assert fast.names == every.names
+        scale = every.jac.abs().amax((0, 1, 2))  # each column's size
+        assert float(((fast.jac - every.jac).abs().amax((0, 1, 2)) / scale).max()) < 1e-6, central
+        torch.testing.assert_close(fast.spectrum, every.spectrum, rtol=1e-12, atol=0)
