@@ -1,7 +1,7 @@
 """The companion's calibrated estimator, one window a call: what drift tracking costs per window.
 
     .venv/bin/python benchmarks/bench_drift_window.py [--room reference] [--windows 20] [--snr 30]
-        [--track-offset 0.03] [--seed 0] [--json out.json] [--profile 15]
+        [--track-offset 0.03] [--seed 0] [--json out.json] [--compare old.json] [--profile 15]
 
 A calibrated airframe (`field_truth.drawn_tolerances`, as `companion.calibration_flight.
 field_airframe` draws it) flies `--windows` consecutive windows along `bench_drift.PATH` while
@@ -11,10 +11,13 @@ calls it (tracked from the truth + `--track-offset` m, one torch thread, the est
 up by `warm_up`), once for the calibrated estimator as fitted and once for the drift-tracked one
 (`companion.estimator.calibrated`'s two choices; a 3-D room has no drift tracking, its row is
 the calibrated one's), each call timed alone: `run_window` whole (the alignment measurement's
-tables built before, untimed) and its estimator part (`fit`).
+tables built before, untimed) and its estimator part (`fit`); then the first fit of the
+calibrated estimator rebuilt twice for a wall's γ moved past `DriftLimits.gamma_rebuild` (what
+the tracker does then).
 CPU time is `time.process_time()` of the one thread (`bench_run_window.timed`). `--profile N`
 prints cProfile's top N functions of the drift-tracked calls; `--json` writes every window's
-positions and the tracker's state (to compare two versions' estimates window by window).
+positions and the tracker's state, and `--compare` another run's file against this run's windows
+(two versions' estimates, window by window).
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ import argparse
 import cProfile
 import dataclasses
 import json
+import math
 import os
 import pstats
 from datetime import UTC, datetime
@@ -68,6 +72,23 @@ def versions(base, cal) -> dict:
     return out
 
 
+def compare(old: list[dict], new: list[dict]) -> None:
+    """The largest differences between two runs' windows (`--json` of one, `--compare` in the other):
+    positions (and in the reported σ, √tr Σ), published or not, the drift state (in its own σ) and
+    the published covariance (relative)."""
+    for key in new[0].keys() - {"truth"}:
+        pairs = [(a[key], b[key]) for a, b in zip(old, new, strict=True)]
+        d = [np.linalg.norm(np.subtract(a["position"], b["position"])) for a, b in pairs]
+        sig = [math.sqrt(np.trace(a["cov"])) if a["cov"] else math.nan for a, _ in pairs]
+        flips = sum(a["ok"] != b["ok"] for a, b in pairs)
+        line = f"{key}: position within {1e3 * max(d):.3f} mm ({max(np.divide(d, sig)):.3f} σ), ok differs in {flips}"
+        if "drift" in pairs[0][0]:
+            dv = [np.abs(np.subtract(a["drift"]["vector"], b["drift"]["vector"])) / a["drift"]["std"] for a, b in pairs]
+            dc = [np.abs(np.subtract(a["cov"], b["cov"])).max() / np.abs(a["cov"]).max() for a, b in pairs]
+            line += f", drift state within {max(v.max() for v in dv):.3g} σ, covariance within {max(dc):.1%}"
+        print(line)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--room", default="reference")
@@ -76,6 +97,7 @@ def main() -> None:
     ap.add_argument("--track-offset", type=float, default=0.03, help="m: the tracked fit's start off the truth")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", default=None)
+    ap.add_argument("--compare", default=None, help="another run's --json: the largest differences of its estimates")
     ap.add_argument("--profile", type=int, default=0, help="print cProfile's top N of the drift-tracked calls")
     args = ap.parse_args()
     torch.set_num_threads(1)
@@ -129,6 +151,16 @@ def main() -> None:
         f"{load0[0]:.1f} → {os.getloadavg()[0]:.1f}, one torch thread; {args.room}, {args.windows} windows, "
         f"{args.snr:g} dB, tracked from {args.track_offset:g} m off\n"
     )
+    if "drift-tracked" in ests:  # the tracker's scene rebuilt for a wall's moved γ (`DriftLimits.gamma_rebuild`)
+        est = ests["drift-tracked"]
+        for k in (1, 2):
+            gamma = cal.wall_gamma + 2 * k * est.limits.gamma_rebuild
+            rebuilt = CalibratedEstimator(est.factory, base, dataclasses.replace(cal, wall_gamma=gamma))
+            init = torch.as_tensor(poses[None, :1, :-1] + args.track_offset, dtype=torch.float32)
+            with torch.no_grad():
+                _, c, w = timed(rebuilt.fit, sig[:1].float(), rep[:1].float(), poses[:1, -1].float(), init)
+            times.setdefault("first fit after a γ rebuild", ([], []))
+            times["first fit after a γ rebuild"][0].append(c), times["first fit after a γ rebuild"][1].append(w)
     print("| per window | CPU ms median | CPU ms p90 | CPU ms max | wall ms median | forward poses, mean |")
     print("|---|---|---|---|---|---|")
     for name, (c, w) in times.items():
@@ -142,6 +174,8 @@ def main() -> None:
         print(f"{key}: {ok}/{args.windows} ok, RMS xy {rms:.2f} cm{extra}")
     if prof is not None:
         pstats.Stats(prof).sort_stats("cumulative").print_stats(args.profile)
+    if args.compare:
+        compare(json.load(open(args.compare))["windows"], rows)
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"args": vars(args), "windows": rows}, f, indent=1, allow_nan=True)
