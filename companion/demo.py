@@ -242,7 +242,7 @@ async def _run_demo(opts: DemoOptions, view: Any) -> dict[str, Any]:
     script, extra, truth = opts.flight_script, {}, None
     scene = load_scene(opts.room)
     if opts.world != "nominal":  # the airframe as built; its calibration flight first
-        problem = demo_field.field_problem(opts.room)
+        problem = demo_field.field_problem(opts.room, opts.world)
         if problem is not None:
             raise ValueError(f"rotorloc demo: {problem}")
         truth, scene, extra = cf.field_airframe(opts.room, opts.seed, demo_field.WORLDS[opts.world])

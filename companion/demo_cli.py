@@ -47,7 +47,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         default=None,
         help=f"the simulated room, a sim/data/setups name or a setup .toml (default {DEMO_ROOM}: 5 m × 5 m × 3 m, "
         "floor and ceiling, the drone at 1.2 m, its height estimated and published; with --airframe or --field "
-        f"{PAPER_ROOM}, the paper's 2-D room, walls only, where the calibration flight is fitted)",
+        f"{PAPER_ROOM}, the paper's 2-D room, walls only; --airframe also flies {DEMO_ROOM})",
     )
     p.add_argument(
         "--record",
@@ -70,7 +70,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         const="airframe",
         help="the airframe as built — microphone gains ±1 dB, phases ±5°, encoders ±5° — and a calibration flight "
         "first (hover at 2 spots, 3 azimuths each; fitted from the companion's recording, then loaded and its "
-        "drift tracked; a 2-D room only for now)",
+        "drift tracked in a 2-D room)",
     )
     world.add_argument(
         "--field",
@@ -128,7 +128,7 @@ def check_room(room: str | None, world: str) -> None:
         load_scene(name)
     except (FileNotFoundError, ValueError) as exc:  # (ConfigError is a ValueError)
         raise CliError(f"--room {name!r}: {exc}") from None
-    problem = None if world == "nominal" else field_problem(name)
+    problem = None if world == "nominal" else field_problem(name, world)
     if problem is not None:
         raise CliError(f"--room {name!r}: {problem}")
 

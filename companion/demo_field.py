@@ -15,9 +15,11 @@ loop (the paper's room, 20 dB) the fit converges, but with every tolerance free 
 leave a later window 9–35 cm off, and no calibrated flight has yet been seen publishing in the
 loop on this machine (at load 27–30 the model world's own flight publishes nothing either).
 
-The room: the calibration works in the paper's 2-D room (`FIELD_ROOM`); in a 3-D room its
-direct-path stage is biased by the floor's image (benchmarks/RESULTS.md, calib3d), so a 3-D room
-is flown `--nominal` only (`field_problem` says so) until `calibrate()` handles it.
+The room: the calibrated worlds fly the paper's 2-D room by default (`FIELD_ROOM`). `--airframe`
+also flies a 3-D room (`--room room3d-5x5x3`): there the calibration flight hovers at two heights
+and the fit takes each window's height from the barometer (`calibration_flight`); with every
+tolerance free (`--field`) the 3-D calibration does not converge yet (benchmarks/RESULTS.md), so
+`field_problem` refuses that world there.
 """
 
 from __future__ import annotations
@@ -60,14 +62,14 @@ def fitted_groups(world: str) -> tuple[str, ...] | None:
     return cf.AIRFRAME_GROUPS if world == "airframe" else None
 
 
-def field_problem(room: str) -> str | None:
-    """Why the field world cannot be flown in `room` (a 3-D room), or None."""
+def field_problem(room: str, world: str = "field") -> str | None:
+    """Why `world` cannot be flown in `room` (the field world in a 3-D room), or None."""
     from rotorloc.sim.config import load_scene
 
-    if load_scene(room).room.is_3d:
+    if world == "field" and load_scene(room).room.is_3d:
         return (
-            f"the calibration flight is not fitted in a 3-D room yet ({room}: its direct-path stage is biased by "
-            "the floor's image); fly it with --nominal (the model world) or in a 2-D room (--room reference)"
+            f"the calibration with every field tolerance free does not converge in a 3-D room yet ({room}); "
+            "fly --airframe there, or --field in a 2-D room (--room reference)"
         )
     return None
 

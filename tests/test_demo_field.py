@@ -11,7 +11,7 @@ import pytest
 from rotorloc.companion.calibration_flight import AIRFRAME, AIRFRAME_GROUPS, field_airframe
 from rotorloc.companion.cli import main
 from rotorloc.companion.demo import DemoOptions, run_demo
-from rotorloc.companion.demo_field import FIELD_ROOM, WORLDS, demo_room, fitted_groups
+from rotorloc.companion.demo_field import FIELD_ROOM, WORLDS, demo_room, field_problem, fitted_groups
 from rotorloc.companion.exit_codes import ExitCode
 from rotorloc.sim.demo import DEMO_ROOM, ROOM_3D
 
@@ -23,26 +23,25 @@ def test_a_calibrated_world_flies_the_room_its_calibration_is_fitted_in():
     assert DemoOptions().world == "nominal" and WORLDS["airframe"] == AIRFRAME
     assert fitted_groups("airframe") == AIRFRAME_GROUPS and fitted_groups("field") is None  # all of them
     assert demo_room(None, "airframe") == FIELD_ROOM and demo_room(None, "nominal") == DEMO_ROOM
-    assert demo_room(ROOM_3D, "airframe") == ROOM_3D  # as asked (refused below)
+    assert demo_room(ROOM_3D, "airframe") == ROOM_3D  # as asked
     truth, _, world = field_airframe(FIELD_ROOM, seed=0, kinds=AIRFRAME)
     assert 0.2 < abs(truth.mic_gain_db).max() <= 1.0 and abs(truth.rotor_phase_rad).max() > 0.01
     assert not truth.source_gain_db.any() and not truth.room_scale.any() and not truth.mic_offset_m.any()
 
 
 def test_the_field_world_in_a_3d_room_is_refused_in_one_line(capsys):
-    assert main(["demo", "--airframe", "--room", ROOM_3D, "--view", "none"]) == ExitCode.USAGE
+    assert main(["demo", "--field", "--room", ROOM_3D, "--view", "none"]) == ExitCode.USAGE
     err = capsys.readouterr().err
-    assert f"--room '{ROOM_3D}': the calibration flight is not fitted in a 3-D room yet" in err, err
-    assert "--nominal" in err and len(err.strip().splitlines()) == 1
+    assert f"--room '{ROOM_3D}': the calibration with every field tolerance free does not converge" in err, err
+    assert "--airframe" in err and len(err.strip().splitlines()) == 1
+    assert field_problem(ROOM_3D, "airframe") is None and field_problem(FIELD_ROOM, "field") is None
 
 
 @pytest.mark.field
 @pytest.mark.skipif(_LOAD > MAX_LOAD_PER_CORE, reason=f"load {_LOAD:.1f} per core: not real time")
 def test_the_airframe_demo_calibrates_first_and_then_estimates_with_it(tmp_path):
-    """`--airframe` and a hover: the in-loop fit must converge to the drawn airframe and the
-    calibrated companion estimate from it. (Publishing is not held yet: on the idle machine the
-    calibrated estimator with drift tracking takes 0.34 s a window, the period, so its estimates
-    go stale: 1 of 54 published, 1.5 cm; benchmarks/RESULTS.md, "The demo in the loop".)"""
+    """`--airframe` and a hover: the in-loop fit must converge to the drawn airframe, and the
+    calibrated companion, its drift tracked, publish at the model world's bound (15 cm)."""
     opts = DemoOptions(duration_s=20.0, flight_script="hover:600", audio="inprocess", view="none", world="airframe")
     opts.record = str(tmp_path / "demo.h5")
     s = asyncio.run(run_demo(opts))
@@ -51,4 +50,4 @@ def test_the_airframe_demo_calibrates_first_and_then_estimates_with_it(tmp_path)
     assert cal["converged"] and cal["chi2_per_dof"] < 1.5, cal
     assert cal["mic_gain_db_max"] < 0.5 and cal["encoder_deg_max"] < 2.0, cal  # at load 27–30: 0.05 dB, 1.6°
     assert "estimator error" not in s["windows_rejected"], s
-    assert s["estimates_published"] + s["estimates_stale"] >= 3, s
+    assert s["estimates_published"] >= 3 and s["rms_error_xy_m"] < 0.15, s
