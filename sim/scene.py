@@ -230,9 +230,12 @@ class SceneTensors:
 
         cache = self.__dict__.setdefault("_radiation_tables", {})
         if n_terms not in cache:
-            bigger = [j for j in cache if j > n_terms]
-            if not bigger:
-                built = n_terms if n_terms == 1 else max(n_terms, MODULATED_TABLE_TERMS)
+            # each order count is served by one build, whatever was asked before: a table's low
+            # orders are not a smaller build's to the last bit (1e-8), and the cache is shared by
+            # every scene of this body (`_shared_body_caches`), so an order-dependent choice would
+            # make one scene's numbers depend on what another computed first
+            built = 1 if n_terms == 1 else max(n_terms, MODULATED_TABLE_TERMS)
+            if built not in cache:
                 cache[built] = RadiationTable.build(
                     self.src_body,
                     self.centre_body,
@@ -243,9 +246,8 @@ class SceneTensors:
                     built,
                     dtype=self.dtype,
                 )
-                bigger = [built]
-            if n_terms not in cache:
-                src = cache[min(bigger)]
+            if n_terms != built:
+                src = cache[built]
                 cache[n_terms] = dataclasses.replace(
                     src, values=src.values[..., :n_terms].contiguous(), n_terms=n_terms
                 )
