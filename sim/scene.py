@@ -233,8 +233,10 @@ class SceneTensors:
             # each order count is served by one build, whatever was asked before: a table's low
             # orders are not a smaller build's to the last bit (1e-8), and the cache is shared by
             # every scene of this body (`_shared_body_caches`), so an order-dependent choice would
-            # make one scene's numbers depend on what another computed first
-            built = 1 if n_terms == 1 else max(n_terms, MODULATED_TABLE_TERMS)
+            # make one scene's numbers depend on what another computed first. Builds come in whole
+            # multiples of MODULATED_TABLE_TERMS: one per order count would rebuild (seconds) for
+            # every window whose band needs a new one
+            built = 1 if n_terms == 1 else MODULATED_TABLE_TERMS * math.ceil(n_terms / MODULATED_TABLE_TERMS)
             if built not in cache:
                 cache[built] = RadiationTable.build(
                     self.src_body,
