@@ -87,6 +87,12 @@ def test_busy_neighbours_still_get_fresh_estimates_through_tracking(caplog) -> N
     async def scenario() -> None:
         async with running_companion(prepare=_with_estimator) as r:
             comp, fc = r.comp, r.fc
+            # The premise: a synced link gets busy neighbours. Until PX4's TIMESYNC filter has
+            # converged it stamps every estimate on arrival (no age the FC can check: NaN latency),
+            # and round trips of ≥ 10 ms (busy neighbours') do not count towards it. Estimates
+            # published before that (four in one run) are not judged.
+            await wait_until(lambda: fc.timesync.converged, TIMEOUT_S, "PX4's TIMESYNC filter to converge")
+            synced_from = len(fc.sink.samples)
             default_priority = lambda: os.setpriority(os.PRIO_PROCESS, 0, 0)  # noqa: E731 (not the daemon's)
             busy.extend(subprocess.Popen(BUSY, preexec_fn=default_priority) for _ in range(NEIGHBOURS))
             t0 = time.monotonic()
@@ -97,10 +103,13 @@ def test_busy_neighbours_still_get_fresh_estimates_through_tracking(caplog) -> N
             except AssertionError as exc:
                 seen = f"{s.windows} windows, {s.estimates} estimates {dict(s.modes)}, refused {dict(s.rejected)}"
                 raise AssertionError(f"{exc}: {seen}") from None
-            assert fc.sink.samples, f"no estimate reached the FC in {time.monotonic() - t0:.0f} s: {dict(s.rejected)}"
+            assert fc.sink.samples[synced_from:], (
+                f"no estimate reached the FC in {time.monotonic() - t0:.0f} s: {dict(s.rejected)}"
+            )
             # The cap is at send time; 0.25 s more for the loopback into this busy process's loop.
-            late = [x.latency_s for x in fc.sink.samples if not x.latency_s <= cap + 0.25]
-            assert not late, f"estimates older than the {cap} s cap reached the FC: {late}"
+            late = [x.latency_s for x in fc.sink.samples[synced_from:] if not x.latency_s <= cap + 0.25]
+            synced = f"PX4's TIMESYNC converged: {fc.timesync.converged}, {fc.timesync.stats}"
+            assert not late, f"estimates older than the {cap} s cap (NaN: unstamped) reached the FC: {late}; {synced}"
             assert s.published == len(fc.sink.samples) and s.modes[TRACK] >= 1, dict(s.modes)
             assert not r.task.done(), "the daemon died"
 
