@@ -74,22 +74,31 @@ def _class_keywords(cls: type) -> frozenset[str]:
     return frozenset(inspect.signature(cls.estimate).parameters)
 
 
+def _warm_window(scene: Any) -> tuple[list[float], Any]:
+    """The warm-ups' window: the room's centre (x, y, and in a 3-D room the mid-height z), at
+    yaw 0, and slow_sine's phases (R, N) for it."""
+    import torch
+    from rotorloc.sim.presets import preset
+
+    c = list(np.asarray(scene.room.vertices_m).mean(0))
+    if scene.room.is_3d:
+        c.append(0.5 * (scene.room.floor_m + scene.room.ceiling_m))
+    return c, torch.as_tensor(preset("slow_sine").phase_samples(scene.period_samples), dtype=torch.float32)
+
+
 def warm_up(est: Any, scene: Any) -> None:
     """Estimates on synthesized windows, nominal and modulated, so the first real window is not
     seconds late: the modulated one builds the rotors' tabulated radiation to the Taylor orders
     a phase plan needs (≈ 1 s, `sim.scene.SceneTensors.radiation_table`). Not the alignment
-    measurement's float64 tables (3.4 s on the paper's room's first window): warming those too
-    delayed the first estimate on the JACK path, four real-time processes on two cores."""
+    measurement's float64 tables: the worker builds those as its next job (`_warm_alignment`),
+    since warming them here delayed the first estimate on the JACK path."""
     import torch
-    from rotorloc.sim.presets import preset
     from rotorloc.sim.synthesis import synthesize
 
-    c = list(np.asarray(scene.room.vertices_m).mean(0))
-    if scene.room.is_3d:  # (x, y, z, yaw) at mid-height
-        c.append(0.5 * (scene.room.floor_m + scene.room.ceiling_m))
+    c, ph = _warm_window(scene)
     st, pose = scene.tensors(torch.float32), torch.tensor([[*c, 0.0]])
     nominal = torch.zeros(1, scene.drone.n_rotors, scene.period_samples)
-    modulated = torch.as_tensor(preset("slow_sine").phase_samples(scene.period_samples), dtype=torch.float32)[None]
+    modulated = ph[None]
     prior = {}  # a 3-D room's search around the FC's height (run_window), as the companion calls it
     if scene.room.is_3d and "height_prior_m" in _estimate_keywords(est):
         prior = {"height_prior_m": torch.tensor([c[2]], dtype=torch.float64)}
@@ -198,15 +207,14 @@ def _warm_alignment() -> None:
     instead of after it (at load 4 the first estimate of a 30 s JACK demo flight never came)."""
     import torch
     from rotorloc.companion.alignment import measure_offset
-    from rotorloc.sim.presets import preset
     from rotorloc.sim.synthesis import synthesize
 
     sc = _TENSORS.scene
-    c = list(np.asarray(sc.room.vertices_m).mean(0))
-    z = 0.5 * (sc.room.floor_m + sc.room.ceiling_m) if sc.room.is_3d else None
-    pose = torch.tensor([[*c, *([] if z is None else [z]), 0.0]])
-    ph = torch.as_tensor(preset("slow_sine").phase_samples(sc.period_samples), dtype=torch.float32)
-    signals = synthesize(sc.tensors(torch.float32), pose, ph).numpy()[0]
+    c, ph = _warm_window(sc)
+    if ph.shape[0] != sc.drone.n_rotors:  # slow_sine is a four-rotor plan: the first window builds them
+        return
+    signals = synthesize(sc.tensors(torch.float32), torch.tensor([[*c, 0.0]]), ph)[0].numpy()
+    z = c[2] if len(c) == 3 else None
     measure_offset(_TENSORS, signals, ph.numpy(), c[0], c[1], 0.0, sc.model_rate_hz, z_m=z)
 
 
