@@ -93,6 +93,11 @@ class PublishConfig:
     # An estimate older than this at send time (FC now − its sample time) is never sent: EKF2
     # drops observations older than EKF2_DELAY_MAX (firmware_params/ekf2_vision.params; a test keeps them equal).
     max_estimate_age_s: float = 0.6
+    # Until PX4's TIMESYNC filter has converged it stamps an estimate on arrival, fused as if it
+    # had no age (EKF2_EV_DELAY 0): held until then (companion/mavlink/fc_timesync.py). Off only
+    # where PX4 can never sync (a router's round trips over its 10 ms gate) and EKF2_EV_DELAY
+    # is set to the estimates' latency instead.
+    hold_until_fc_synced: bool = True
 
 
 @dataclass

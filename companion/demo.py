@@ -143,6 +143,7 @@ def summarize(world: SimWorld, comp: Companion, wall_s: float, audio_name: str) 
             "audio_alignment_us": round(comp.localizer.alignment_s * 1e6, 1),
             "plan_stops": comp.commander.stops_sent,
             "estimates_stale": comp.publisher.stale,  # refused at send time for their age
+            "estimates_unsynced": comp.publisher.unsynced,  # held until PX4's TIMESYNC converged
         }
     )
     return summary

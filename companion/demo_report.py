@@ -110,6 +110,11 @@ def explain(summary: dict[str, Any]) -> list[str]:
                 "(it needs the drone hovering in the altitude band) or the audio never aligned; "
                 "try a longer --duration"
             )
+        elif summary.get("estimates_unsynced") and not summary.get("estimates_stale"):
+            why.append(
+                f"{summary['estimates_unsynced']} estimates were held: PX4's TIMESYNC filter never converged "
+                "(it needs 500 answers with round trips under 10 ms), so PX4 would have stamped them on arrival"
+            )
         elif summary.get("estimates_stale"):
             est_s = summary.get("estimator_s_median")
             took = f" (the estimator took {est_s:.2f} s a window)" if est_s else ""

@@ -47,6 +47,7 @@ class ReplayLink:
         self.mav, self.dialect, self.clock_map = mav, dialect, clock_map
         self.sent: list[Any] = []
         self.host_s = -math.inf  # the replay's clock: the arrival time of the last event replayed
+        self.fc_synced = True  # the replay judges the localizer, not PX4's clock: none is held
 
     def now(self) -> float:
         return self.host_s

@@ -29,16 +29,23 @@ EKF2_EVP_NOISE²).
 Latency cap: at send time the estimate's age, FC now (TIMESYNC) − its sample time, must
 be within `max_estimate_age_s`; an older one is refused and counted in `stale`, whatever
 its health — a starved estimator's seconds-old fix is not a position.
+
+PX4's clock: until its own TIMESYNC filter has converged (500 accepted answers to its requests)
+PX4 ignores `usec` and stamps the estimate on arrival. Such estimates are held and counted in
+`unsynced` (`PublishConfig.hold_until_fc_synced`, `link.fc_synced`: mavlink/fc_timesync.py).
 """
 
 from __future__ import annotations
 
+import logging
 import math
 from typing import Any
 
 import numpy as np
 from rotorloc.companion.aggregate import Fix
 from rotorloc.companion.config import PublishConfig
+
+log = logging.getLogger("rotorloc.publisher")
 
 UNKNOWN_VARIANCE = 1e4
 STATUSTEXT_LEN = 50
@@ -83,6 +90,8 @@ class Publisher:
         self.sent = 0
         self.refused = 0
         self.stale = 0  # refused for their age at send time
+        self.unsynced = 0  # held: PX4's TIMESYNC filter had not converged (it would stamp on arrival)
+        self._holding = False
         self.last_age_s = math.nan
 
     def to_ned(self, position_m: np.ndarray, cov_m2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -106,6 +115,16 @@ class Publisher:
             self.refused += 1
             self.stale += 1
             return False
+        if self.cfg.hold_until_fc_synced and not self.link.fc_synced:
+            if not self._holding:
+                log.info("holding estimates until PX4's TIMESYNC filter has converged (it stamps them on arrival)")
+            self._holding = True
+            self.refused += 1
+            self.unsynced += 1
+            return False
+        if self._holding:
+            log.info("PX4's TIMESYNC filter has converged: publishing (%d estimates held)", self.unsynced)
+            self._holding = False
         try:
             sample_local_s = self.link.clock_map.fc_to_local(fix.fc_s)[0]
         except RuntimeError:  # no TIMESYNC answer yet: the sample time is unknown here

@@ -16,8 +16,8 @@ treats the stream as faulty.
 A flight-controller *reboot* restarts its clock: a rotor-phase or attitude time more than
 `REBOOT_BACKSTEP_S` before the previous one is not a glitch but a new boot.
 The histories of the old boot are dropped (their times mean nothing on the new clock),
-`stats.fc_reboots` counts it, and `telemetry_task` resets the link's clock map and calls
-its `on_reboot` so the commander stops whatever it believed was running.
+`stats.fc_reboots` counts it, and `telemetry_task` restarts the link's clocks (`on_fc_reboot`) and
+calls its `on_reboot` so the commander stops whatever it believed was running.
 """
 
 from __future__ import annotations
@@ -301,14 +301,15 @@ async def telemetry_task(
     dialect_timeout_s: float,
     on_reboot: Callable[[], Awaitable[None]] | None = None,
 ) -> None:
-    """Feed `telem` from the link until cancelled. On a flight-controller reboot the link's
-    TIMESYNC map is reset (it fitted the old boot's clock) and `on_reboot` is awaited."""
+    """Feed `telem` from the link until cancelled. On a flight-controller reboot the link
+    starts over (`on_fc_reboot`: its TIMESYNC map fitted the old boot's clock, PX4's own
+    filter restarts) and `on_reboot` is awaited."""
     reboots = telem.stats.fc_reboots
     with link.subscribe(*TELEMETRY_TYPES, maxsize=1024) as sub:
         async for msg in sub:
             telem.ingest(msg, time.monotonic(), link.dialect, dialect_timeout_s)
             if telem.stats.fc_reboots != reboots:
                 reboots = telem.stats.fc_reboots
-                link.clock_map.reset("flight controller rebooted")
+                link.on_fc_reboot()
                 if on_reboot is not None:
                     await on_reboot()

@@ -205,6 +205,8 @@ def test_the_demo_summary_is_valid_json_and_explains_a_run_without_estimates():
     stale = explain({"estimates_published": 0, "windows": 5, "estimates_stale": 5, "estimator_s_median": 2.1})
     assert stale[0].startswith("5 estimates were older than publish.max_estimate_age_s when ready")
     assert "(the estimator took 2.10 s a window)" in stale[0]
+    held = explain({"estimates_published": 0, "windows": 6, "estimates_unsynced": 6})
+    assert held[0].startswith("6 estimates were held: PX4's TIMESYNC filter never converged")
 
 
 def test_a_missing_audio_device_is_logged_once_then_once_a_minute(monkeypatch):

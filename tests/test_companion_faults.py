@@ -85,10 +85,11 @@ def test_estimates_are_published_in_fc_time_and_a_localizer_error_stops_modulati
 
     async def body(fc, comp, device, stops):
         # usec is the companion's clock, which the mock PX4 maps to its own once its TIMESYNC filter
-        # has converged (500 answers: ≈ 2.5 s with the link's boost); before, it stamps on arrival
-        await wait_until(
-            lambda: len(fc.sink.samples) >= 2 and fc.sink.samples[-1].stamp_valid, TIMEOUT_S, "FC-time estimates"
-        )
+        # has converged (500 answers: ≈ 2.5 s with the link's boost); before, it stamps on arrival,
+        # so the companion holds its estimates until then: none arrives unstamped
+        await wait_until(lambda: len(fc.sink.samples) >= 2, TIMEOUT_S, "estimates at the FC")
+        assert all(x.stamp_valid for x in fc.sink.samples), [x.stamp_valid for x in fc.sink.samples]
+        assert comp.link.fc_synced and fc.timesync.converged
         s = fc.sink.samples[-1]
         assert s.ned_m[:2] == pytest.approx((2.5, 2.5), abs=1e-6)  # room centre in NED
         n = len(stops)

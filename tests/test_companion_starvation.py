@@ -89,8 +89,9 @@ def test_busy_neighbours_still_get_fresh_estimates_through_tracking(caplog) -> N
             comp, fc = r.comp, r.fc
             # The premise: a synced link gets busy neighbours. Until PX4's TIMESYNC filter has
             # converged it stamps every estimate on arrival (no age the FC can check: NaN latency),
-            # and round trips of ≥ 10 ms (busy neighbours') do not count towards it. Estimates
-            # published before that (four in one run) are not judged.
+            # and round trips of ≥ 10 ms (busy neighbours') do not count towards it. The companion
+            # holds its estimates until it has answered enough requests, but cannot see which ones
+            # PX4 refused: any it published before PX4 converged are not judged.
             await wait_until(lambda: fc.timesync.converged, TIMEOUT_S, "PX4's TIMESYNC filter to converge")
             synced_from = len(fc.sink.samples)
             default_priority = lambda: os.setpriority(os.PRIO_PROCESS, 0, 0)  # noqa: E731 (not the daemon's)

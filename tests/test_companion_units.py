@@ -248,6 +248,7 @@ class _FakeLink:
         self.clock_map = ClockMapper()
         self.clock_map.add_exchange(1.0, 6.0, 1.0)
         self.local_s = 0.0
+        self.fc_synced = True  # PX4's TIMESYNC filter has converged
 
     def now(self):
         return self.local_s

@@ -103,9 +103,11 @@ def test_vision_usec_in_companion_time_lands_at_fc_time_after_convergence() -> N
                 assert len(early) == 5 and not any(s.stamp_valid for s in early)
                 assert all(math.isnan(s.latency_s) for s in early)
                 deadline = time.monotonic() + 40.0  # 2 s at 250 Hz; a loaded host is far slower
-                while not fc.timesync.converged and time.monotonic() < deadline:
-                    await asyncio.sleep(0.1)
-                assert fc.timesync.converged, fc.timesync.stats
+                while not link.fc_synced and time.monotonic() < deadline:
+                    # the companion's view never runs ahead of PX4's filter (the publisher holds on it)
+                    assert fc.timesync.converged or not link.fc_synced
+                    await asyncio.sleep(0.05)
+                assert link.fc_synced and fc.timesync.converged, fc.timesync.stats
                 # The offset PX4 learned is the true one: FC boot clock − companion clock.
                 true_offset_s = fc.clock.fc_time_s() - link.now()
                 assert fc.timesync.offset_us * 1e-6 == pytest.approx(true_offset_s, abs=2e-3)
@@ -274,6 +276,26 @@ def test_boost_asks_for_a_fast_timesync_stream_then_restores_the_default() -> No
     off: list[float] = []
     FcTimesyncBoost(0.0, off.append).on_connected()
     assert off == []
+
+
+def test_px4_counts_as_synced_after_enough_answers_inside_its_round_trip_gate() -> None:
+    """PX4 stamps our `usec` only after 500 accepted answers (Timesync.hpp); answers over a path
+    slower than its 10 ms gate are ones it discards; a reboot starts its filter over."""
+    from rotorloc.companion.mavlink.fc_timesync import PX4_CONVERGENCE_WINDOW, SYNCED_AFTER_ANSWERS, FcTimesyncBoost
+
+    sent: list[float] = []
+    sync = FcTimesyncBoost(250.0, sent.append)
+    sync.on_connected()
+    assert SYNCED_AFTER_ANSWERS > PX4_CONVERGENCE_WINDOW  # a margin for answers PX4 refused
+    for _ in range(SYNCED_AFTER_ANSWERS - 1):
+        sync.on_answered(in_gate=True)
+    for _ in range(100):
+        sync.on_answered(in_gate=False)  # a router's round trips: PX4 discards these
+    assert not sync.px4_synced
+    sync.on_answered(in_gate=True)
+    assert sync.px4_synced
+    sync.on_connected()  # the FC rebooted: its filter and its TIMESYNC rate start over
+    assert not sync.px4_synced and sent[-1] == 4000.0
 
 
 def test_a_link_closed_early_puts_px4s_timesync_stream_back() -> None:

@@ -196,6 +196,17 @@ class FlightControllerLink:
     def connected(self) -> bool:
         return self._connected.is_set()
 
+    @property
+    def fc_synced(self) -> bool:
+        """PX4 converts our vision `usec` to its clock by now; before, it stamps them on arrival."""
+        return self.fc_timesync.px4_synced
+
+    def on_fc_reboot(self) -> None:
+        """A new boot of the FC: its clock (our map) and its TIMESYNC filter start over, and
+        its TIMESYNC stream is back at the default rate."""
+        self.clock_map.reset("flight controller rebooted")
+        self.fc_timesync.on_connected()
+
     async def wait_connected(self, timeout_s: float) -> None:
         try:
             await asyncio.wait_for(self._connected.wait(), timeout_s)
@@ -280,7 +291,7 @@ class FlightControllerLink:
         if msg.tc1 == 0:  # the FC syncs to us: answer with our clock (MAVLink timesync protocol)
             self._send(self.mav.timesync_encode(int(now * 1e9), msg.ts1), bypass=True)
             self.stats.fc_timesync_answered += 1
-            self.fc_timesync.on_answered()
+            self.fc_timesync.on_answered(in_gate=not slow_path(self.clock_map))
             return
         sent = self._timesync_pending.pop(int(msg.ts1), None)
         if sent is not None:
