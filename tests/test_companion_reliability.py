@@ -160,6 +160,9 @@ def test_companion_survives_an_fc_reboot_faster_than_the_link_timeout() -> None:
             assert fc_est == pytest.approx(fc.clock.fc_time_s(), abs=0.05)
             assert abs(comp.link.clock_map.estimate().drift) < MAX_DRIFT
             assert any("rebooted" in e for _, e in comp.events)
+            # The new boot's TIMESYNC filter starts over at its default 10 Hz (50 s to converge):
+            # the link boosts it again and holds its estimates until then.
+            await wait_until(lambda: fc.timesync.converged, TIMEOUT_S, "PX4's TIMESYNC on the new boot")
             assert not r.task.done(), "the daemon died"
         assert r.task.result() == 0
 
