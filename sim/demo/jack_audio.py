@@ -54,6 +54,7 @@ LEAD_S = 0.4
 # half a block: 16384-frame blocks (cheaper per frame) left nearly every window failing
 # the estimator, 4096 matched the in-process path (benchmarks/RESULTS.md).
 CHUNK = 4096
+OFFSETS_KEPT = 64  # clock readings in the median of frame 0's host time
 
 
 def jack_unavailable() -> str | None:
@@ -117,7 +118,7 @@ class JackWorldAudio:
         self._jackd: subprocess.Popen | None = None
         self._env_server: str | None = None
         self.client = None
-        self._offsets: deque[float] = deque(maxlen=64)
+        self._offsets: deque[float] = deque(maxlen=OFFSETS_KEPT)  # host time of frame 0, recent readings
         self._t0 = 0.0
 
     def start(self, timeout_s: float = 10.0) -> None:
@@ -182,9 +183,21 @@ class JackWorldAudio:
         in the process callback — so that whatever bias JACK's clock estimate has there is
         the companion's too (read from another thread the two disagreed by ≈ 0.4 ms); the
         median of recent readings rejects preempted ones."""
-        self._offsets.append(time.monotonic() - self.client.frame_time / self.rate_hz)
+        reading = time.monotonic() - self.client.frame_time / self.rate_hz
+        if in_cycle and self._cycle_frame is None:
+            # From now on, readings at cycle starts only. One assignment, never clear() then
+            # append(): the producer reading the median in between took that of nothing (NaN),
+            # rendered at a NaN time and died on it.
+            self._offsets = deque([reading], maxlen=OFFSETS_KEPT)
+        else:
+            self._offsets.append(reading)
         if not in_cycle:
-            self._t0 = float(np.median(self._offsets))
+            self._update_t0()
+
+    def _update_t0(self) -> None:
+        offsets = list(self._offsets)  # one copy: the process callback appends from JACK's thread
+        if offsets:
+            self._t0 = float(np.median(offsets))
 
     def _host_time(self, frame: int) -> float:
         """Host capture time of a frame as the companion will stamp it. As with a real
@@ -214,7 +227,7 @@ class JackWorldAudio:
         lead = int(LEAD_S * self.rate_hz)
         while not self._stop.is_set():
             if self._cycle_frame is not None:
-                self._t0 = float(np.median(self._offsets))
+                self._update_t0()
             now = self.client.frame_time
             cycle = self._cycle_frame
             if cycle is not None:
@@ -239,10 +252,8 @@ class JackWorldAudio:
 
     def _process(self, frames: int) -> None:
         f0 = self.client.last_frame_time
-        if self._cycle_frame is None:
-            self._offsets.clear()  # from now on, readings at cycle starts only
-        self._cycle_frame = f0
         self._sync_clock(in_cycle=True)
+        self._cycle_frame = f0
         with self._lock:
             ok = self._valid_from <= f0 and f0 + frames <= self._valid_to
             if ok:
