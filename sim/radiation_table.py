@@ -122,8 +122,27 @@ class RadiationTable:
         tol: float | None = None,
         dtype: torch.dtype = torch.float32,
     ) -> RadiationTable:
-        tol = DEFAULT_TABLE_TOL[dtype] if tol is None else tol
         device = src_body.device  # built on the CPU in float64, then moved
+        with torch.device("cpu"):  # whatever the caller's default device: the build makes its own tensors
+            return cls._build_on_cpu(
+                src_body, centre_body, amp, omega_h, speed_of_sound, delta_max_s, n_terms, tol, dtype, device
+            )
+
+    @classmethod
+    def _build_on_cpu(
+        cls,
+        src_body: torch.Tensor,
+        centre_body: torch.Tensor,
+        amp: torch.Tensor,
+        omega_h: torch.Tensor,
+        speed_of_sound: float,
+        delta_max_s: float,
+        n_terms: int,
+        tol: float | None,
+        dtype: torch.dtype,
+        device: torch.device,
+    ) -> RadiationTable:
+        tol = DEFAULT_TABLE_TOL[dtype] if tol is None else tol
         rel = (src_body - centre_body[:, None]).double().cpu()  # (R, S, 2)
         amp, omega_h = amp.cpu(), omega_h.cpu()
         layouts, layout_of_rotor = source_layouts(rel)
