@@ -1,7 +1,8 @@
-"""What the learned localizers, trained in the paper's 2-D room, cost on windows from a 3-D room.
+"""What the learned localizers, trained in the paper's 2-D room, cost on windows from a 3-D room;
+and what the demod-net trained in the 3-D room achieves there.
 
     .venv/bin/python benchmarks/nets_2d_on_3d.py [--windows 32] [--snrs 20,40] [--room room3d-5x5x3]
-        [--seed 0]
+        [--seed 0] [--demod-3d DIR] [--baro-bias 0.2]
 
 Both nets (the shipped neural localizer, `models/neural`, and the shipped demod-net,
 `models/physics/demod_net`) map one window to (x, y): trained on the 2-D forward model
@@ -9,8 +10,11 @@ Both nets (the shipped neural localizer, `models/neural`, and the shipped demod-
 positions (the 3-D ML box's plan, 0.93 m from the walls; heights 1.0–2.0 m) and azimuths, each with
 its own training modulation: windows from the 2-D room (the control: what the net was trained
 for) and from the 3-D room (floor, ceiling, order-2 images, microphones below the rotors); the
-horizontal bias ‖mean(x̂ − x)‖ and RMS error of each. Prints a Markdown table (recorded in
-benchmarks/RESULTS.md).
+horizontal bias ‖mean(x̂ − x)‖ and RMS error of each. Then the demod-net trained in the 3-D room
+(`rotorloc eval demod-train --scene room3d-5x5x3`; default the shipped one,
+`models/physics/demod_net3d`) on the same 3-D windows: horizontal and height RMS with the
+flight controller's height `--baro-bias` m off the truth, and without it. Prints Markdown tables
+(recorded in benchmarks/RESULTS.md).
 """
 
 from __future__ import annotations
@@ -45,6 +49,8 @@ def main() -> None:
     ap.add_argument("--snrs", default="20,40")
     ap.add_argument("--room", default="room3d-5x5x3")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--demod-3d", default=None, help="a demod-net trained in the 3-D room (default: the shipped one)")
+    ap.add_argument("--baro-bias", type=float, default=0.2, help="the flight controller's height − the truth, m")
     args = ap.parse_args()
     torch.set_num_threads(1)
     scene2, scene3 = Scene(), load_scene(args.room)
@@ -79,7 +85,29 @@ def main() -> None:
                 row += [100 * float(e.mean(0).norm()), 100 * float(e.pow(2).sum(-1).mean().sqrt())]
             mod = getattr(est, "modulation", None) or getattr(getattr(est, "plan", None), "name", "?")
             print(f"| {name} | {mod} | {snr:g} | " + " | ".join(f"{v:.1f}" for v in row) + " |", flush=True)
+    _demod_3d(args, scene3, xy, z, az, gen)
     print(f"\n{time.perf_counter() - t0:.0f} s wall")
+
+
+def _demod_3d(args: argparse.Namespace, scene3: Scene, xy, z, az, gen: torch.Generator) -> None:
+    from rotorloc.models.physics.demod_net import DemodNetEstimator
+
+    est = DemodNetEstimator.load(args.demod_3d, scene3)
+    ph = torch.as_tensor(modulation_phases(est.modulation, scene3), dtype=torch.float32)
+    pos = torch.cat([xy, z], -1)
+    with torch.no_grad():
+        clean, real = simulate_windows(scene3.tensors(torch.float32), pos, az, ph, math.inf, math.inf, gen)
+    print(f"\nThe demod-net trained in {args.room} ({args.demod_3d or 'shipped'}), the same 3-D windows:\n")
+    print("| SNR dB | barometer | RMS xy cm | RMS z cm | bias z cm | max z error cm |")
+    print("|---|---|---|---|---|---|")
+    for snr in (float(s) for s in args.snrs.split(",")):
+        sig = clean if math.isinf(snr) else add_sensor_noise(clean, snr, gen)
+        for label, prior in ((f"{args.baro_bias:+g} m", z[:, 0] + args.baro_bias), ("none", None)):
+            with torch.no_grad():
+                e = (est.estimate(sig, real, az, height_prior_m=prior).position_m - pos).double()
+            rms_xy, rms_z = e[:, :2].pow(2).sum(-1).mean().sqrt(), e[:, 2].pow(2).mean().sqrt()
+            cells = [100 * float(v) for v in (rms_xy, rms_z, e[:, 2].mean(), e[:, 2].abs().max())]
+            print(f"| {snr:g} | {label} | " + " | ".join(f"{v:.1f}" for v in cells) + " |", flush=True)
 
 
 if __name__ == "__main__":

@@ -80,9 +80,9 @@ register_estimator(
 
 
 def _demod_net(scene: Scene, options: dict[str, Any]) -> Estimator:
-    from rotorloc.models.physics.demod_net import SHIPPED_DIR, DemodNetEstimator
+    from rotorloc.models.physics.demod_net import DemodNetEstimator
 
-    return DemodNetEstimator.load(options.get("checkpoint", SHIPPED_DIR), scene)
+    return DemodNetEstimator.load(options.get("checkpoint"), scene)  # default: the shipped one for the room
 
 
 register_estimator(

@@ -146,6 +146,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     dn.add_argument("--modulation", default="offset_quadrature", help="a modulation that separates the rotors")
     dn.add_argument("--windows", type=int, default=65536, help="training windows")
     dn.add_argument("--epochs", type=int, default=60)
+    dn.add_argument(
+        "--scene", default="reference", help="a sim/data/setups name; a 3-D room trains (x, y, z) with a height input"
+    )
     dn.add_argument("--out", default="models/physics/demod_net")
     dn.set_defaults(handler=_demod_train)
 
@@ -269,7 +272,7 @@ def _demod_train(args: argparse.Namespace) -> int:
     from rotorloc.models.physics.demod_net import DemodNetConfig, save, train_demod_net
 
     torch.set_num_threads(1)
-    cfg = DemodNetConfig(modulation=args.modulation, train_windows=args.windows, epochs=args.epochs)
+    cfg = DemodNetConfig(modulation=args.modulation, train_windows=args.windows, epochs=args.epochs, scene=args.scene)
     net, summary = train_demod_net(cfg, log=lambda m: print(m, flush=True))
     print(save(net, cfg, summary, args.out))
     print(

@@ -49,7 +49,7 @@ class GridSpec:
 def pose_grid(scene: Scene, spec: GridSpec) -> np.ndarray:
     """(N, 3) poses: positions on an n_side² grid inside the room's bounding box at
     `margin_m` from its edges, position-major, azimuths 2πj/n_azimuth; positions whose
-    body would leave the room are dropped."""
+    body would leave the room are dropped (in a 3-D room: its floor plan, no height)."""
     v = np.array(scene.room.vertices_m)
     lo, hi = v.min(0) + spec.margin_m, v.max(0) - spec.margin_m
     if (hi <= lo).any():
@@ -57,7 +57,7 @@ def pose_grid(scene: Scene, spec: GridSpec) -> np.ndarray:
     xs, ys = np.linspace(lo[0], hi[0], spec.n_side), np.linspace(lo[1], hi[1], spec.n_side)
     gx, gy = np.meshgrid(xs, ys, indexing="ij")
     pos = np.stack([gx.ravel(), gy.ravel()], -1)
-    pos = pos[scene.room.contains(torch.tensor(pos), margin_m=spec.margin_m - 1e-9).numpy()]  # keep the border
+    pos = pos[scene.room.in_plan(torch.tensor(pos), margin_m=spec.margin_m - 1e-9).numpy()]  # keep the border
     az = 2 * np.pi * np.arange(spec.n_azimuth) / spec.n_azimuth
     poses = np.concatenate([np.repeat(pos, len(az), 0), np.tile(az, len(pos))[:, None]], -1)
     return poses

@@ -291,11 +291,12 @@ class Room:
         `margin_m` from every wall (and `vertical_margin_m`, default `margin_m`, from floor and ceiling)."""
         if self.is_3d:
             vm = margin_m if vertical_margin_m is None else vertical_margin_m
-            inside = self._in_plan(points[..., :2], margin_m)
+            inside = self.in_plan(points[..., :2], margin_m)
             return inside & (points[..., 2] - self.floor_m > vm) & (self.ceiling_m - points[..., 2] > vm)
-        return self._in_plan(points, margin_m)
+        return self.in_plan(points, margin_m)
 
-    def _in_plan(self, points: torch.Tensor, margin_m: float) -> torch.Tensor:
+    def in_plan(self, points: torch.Tensor, margin_m: float = 0.0) -> torch.Tensor:
+        """True where floor-plan points (..., 2) lie at least `margin_m` inside every wall."""
         n, an = self._wall_planes(points.dtype, points.device)  # (2, W), (W,)
         # distance inside each wall: a·n − p·n (all walls in one product: the localizer asks
         # this hundreds of times a window)
