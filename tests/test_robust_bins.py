@@ -59,6 +59,25 @@ def test_the_noise_level_is_barely_moved_by_an_off_band_tone():
     assert 1.0 < float(ratio[-20].min()) and float(ratio[-20].max()) < 1.4
 
 
+def test_the_localizer_reads_the_noise_level_again_once_a_tone_is_subtracted():
+    """A −20 dB tone at 250 Hz raises σ̂² 1.0–1.4× (above); the localizer subtracts it
+    (`room_noise.find_tones`) and reads σ̂² again without it: the same windows' level without
+    the tone, within the median's scatter (3 %), so the covariance is not inflated by the tone."""
+    ph = preset("slow_sine").phase_samples(N).double()
+    pose = torch.tensor([[2.5, 2.5, 0.4], [1.8, 3.2, 2.0], [3.1, 2.0, 4.4]], dtype=torch.float64)
+    gen = torch.Generator().manual_seed(1)
+    sig, reported = recorded_windows(Calibration.nominal(SCENE), SCENE, pose, ph, 30.0, gen)
+    loc = MaximumLikelihoodLocalizer(SCENE)
+    az = pose[:, 2].float()
+    plain = loc.fit(sig.float(), reported.float(), az)
+    toned = loc.fit(_with_tone(sig, 250.0, -20.0).float(), reported.float(), az)
+    raised = loc.prepare(_with_tone(sig, 250.0, -20.0).float(), reported.float(), az).noise_var / plain.noise_var
+    assert float(raised.min()) > 1.05  # what σ̂² was before the tone's subtraction
+    ratio = toned.noise_var / plain.noise_var
+    assert float((ratio - 1).abs().max()) < 0.05, ratio
+    assert (toned.status == int(FitStatus.CONVERGED)).all()
+
+
 def test_a_tone_at_the_blade_pass_no_longer_refuses_every_window():
     """The field table: one tone at −30 dB cost 8–11 cm with every window refused. At −20 dB on
     the blade pass (measured with `benchmarks/bench_interference.py`: 122 cm, 0 % published before)."""

@@ -433,7 +433,7 @@ def _room(base, cal, phases, poses, cfg, x_full, noise_var) -> tuple[torch.Tenso
     model = SpectralModel(base, cfg.crb.spectral)
     u = model.support(model.modulation(phases).n).bins
     s = None if poses is None else _model_spectrum(base, cal, phases, poses, False, cfg)[0]
-    clean, beta, _ = cleaned(x_full, s, u, noise_var, cfg.noise)
+    clean, beta, _, _ = cleaned(x_full, s, u, noise_var, cfg.noise)
     return clean, beta.double()
 
 

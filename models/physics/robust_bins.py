@@ -110,13 +110,19 @@ def _windows(w: PreparedWindows, idx: torch.Tensor, beta: torch.Tensor) -> Prepa
 
 
 def _prior(
-    loc: MaximumLikelihoodLocalizer, w: PreparedWindows, x_full: torch.Tensor, position_m: torch.Tensor
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    loc: MaximumLikelihoodLocalizer, w: PreparedWindows, x_full: torch.Tensor, position_m: torch.Tensor, floor
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """(the spectrum X − T on the support (B, M, U), β₀ = 1/κ_u with the tones' bins 0 (B, U),
-    whether a tone was found (B,)) from the residual at positions (B, P) (`room_noise`)."""
+    whether a tone was found (B,), σ̂² (B,): read again without the tones, at least `floor`) from
+    the residual at positions (B, P) (`room_noise`)."""
     s = loc._synth(position_m[:, None].to(loc.dtype), w.azimuth_rad, w.modulation, w.support)[:, 0]
-    clean, prior, toned = cleaned(x_full, s, w.support.bins, w.noise_var, loc.cfg.robust.noise)
-    return clean.to(w.spectrum.dtype), prior, toned
+    bins = w.support.bins
+
+    def reread(clean_full: torch.Tensor) -> torch.Tensor:
+        return torch.maximum(loc.model.noise_variance(clean_full, bins).to(floor.dtype), floor)
+
+    clean, prior, toned, noise_var = cleaned(x_full, s, bins, w.noise_var, loc.cfg.robust.noise, reread)
+    return clean.to(w.spectrum.dtype), prior, toned, noise_var.to(w.noise_var.dtype)
 
 
 def _weights(loc: MaximumLikelihoodLocalizer, w: PreparedWindows, prior: torch.Tensor, position_m: torch.Tensor):
@@ -134,8 +140,9 @@ def reject_interference(
     `signals` (B, M, T ≥ N): the recording, for the tones' leakage off the support (`room_noise`)."""
     n = loc.model.n_grid
     x_full = torch.fft.rfft(signals[..., :n].to(w.spectrum.device, torch.float64), dim=-1)
-    clean, prior, toned = _prior(loc, w, x_full, r.position_m)
-    w0 = w._replace(spectrum=clean, bin_weight=prior[:, None])
+    floor = signals[..., :n].to(x_full.real.dtype).pow(2).mean((-2, -1)) * loc.cfg.noise_floor_rel**2  # as `prepare`
+    clean, prior, toned, noise_var = _prior(loc, w, x_full, r.position_m, floor)
+    w0 = w._replace(spectrum=clean, bin_weight=prior[:, None], noise_var=noise_var)
     beta = _weights(loc, w0, prior, r.position_m)  # (B, 1, U)
     coloured = (prior != 1).any(-1)
     flagged = (r.status != int(FitStatus.CONVERGED)) | (beta[:, 0] == 0).any(-1) | toned | coloured
@@ -151,8 +158,8 @@ def reject_interference(
     starts = distinct_starts(grid[idx], sub_cost, min(loc.cfg.n_starts, grid.shape[1]), loc.cfg.start_separation_m)
     first = loc._refine(sub, starts, evaluations)
     # once more from there: the tones fitted to a better residual, the weights at the estimate
-    clean, prior, _ = _prior(loc, sub, x_full[idx], first.position_m)
-    sub = sub._replace(spectrum=clean, bin_weight=prior[:, None])
+    clean, prior, _, noise_var = _prior(loc, sub, x_full[idx], first.position_m, floor[idx])
+    sub = sub._replace(spectrum=clean, bin_weight=prior[:, None], noise_var=noise_var)
     sub = sub._replace(bin_weight=_weights(loc, sub, prior, first.position_m))
     again = loc._refine(sub, first.position_m[:, None].clone(), 0.0)
     for name in ("position_m", "covariance_m2", "status", "cost", "noise_var", "iterations", "residual_ratio"):

@@ -40,6 +40,7 @@ unchanged. The cost is weighted by β_u = 1/κ_u (generalised least squares), so
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import torch
@@ -209,12 +210,16 @@ def cleaned(
     support: torch.Tensor,
     noise_var: torch.Tensor,
     cfg: RoomNoiseConfig,
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    reread: Callable[[torch.Tensor], torch.Tensor] | None = None,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """What the likelihood sees of the room: (X − T on the support (B, M, U), β₀ = 1/κ_u with the
-    tones' nearest bins 0 (B, U), whether a tone was found (B,)), from the full rfft X (B, M, F),
-    the model's spectrum S (B, M, U) on the support bins u (U,) and σ̂² (B,). The tones T are fitted
-    to the residual X − S (S is 0 off the support); κ from X − T (`noise_profile`). S None: no
-    model good enough to tell a tone from its own error yet — κ only, no tones. The localizer's
+    tones' nearest bins 0 (B, U), whether a tone was found (B,), σ̂² (B,)), from the full rfft X
+    (B, M, F), the model's spectrum S (B, M, U) on the support bins u (U,) and σ̂² (B,). The tones
+    T are fitted to the residual X − S (S is 0 off the support); κ from X − T (`noise_profile`).
+    S None: no model good enough to tell a tone from its own error yet — κ only, no tones. With
+    `reread` (X − T full → σ̂² (B,)), a window with a tone has its σ̂² read again without it: the
+    tone's leakage into the bins σ̂² is read from raised it (a −20 dB tone between bins: χ²/dof
+    5 σ below 1, the covariance too large), and κ is taken against that. The localizer's
     (`robust_bins`) and the calibration's (`calibration`) one path."""
     b, _, f = x_full.shape
     if model is None:
@@ -225,9 +230,12 @@ def cleaned(
         resid[..., support] -= model.to(resid.dtype)
         tones, nearest = find_tones(resid, 2 * (f - 1), noise_var, cfg)
     clean = x_full - tones
+    toned = nearest.any(-1)
+    if reread is not None and bool(toned.any()):
+        noise_var = torch.where(toned, torch.minimum(reread(clean).to(noise_var.dtype), noise_var), noise_var)
     if cfg.coloured:
         kappa = noise_profile(clean, support, noise_var, cfg).double()
     else:
         kappa = torch.ones_like(clean[:, 0, support].real, dtype=torch.float64)
     prior = torch.where(nearest[:, support], 0.0, 1.0 / kappa)
-    return clean[..., support], prior.to(noise_var.dtype), nearest.any(-1)
+    return clean[..., support], prior.to(noise_var.dtype), toned, noise_var

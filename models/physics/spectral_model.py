@@ -252,6 +252,10 @@ class SpectralModel:
         median scatters 1.3× a mean's (3.3 % over 192 bins × 8 microphones).
         """
         x = torch.fft.rfft(signals[..., : self.n_grid].to(self.cfg.dtype), dim=-1)  # (B, M, N/2+1)
+        return x[..., u], self.noise_variance(x, u)
+
+    def noise_variance(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        """σ̂² (B,) from a full rfft X (B, M, N/2+1) whose support is u (`measure` says how)."""
         off = torch.ones(x.shape[-1], dtype=torch.bool, device=x.device)
         off[u] = False
         off[0] = off[-1] = False
@@ -261,5 +265,4 @@ class SpectralModel:
             if int(near.sum()) >= self.cfg.local_noise_bins:
                 off = near
         power = (x[..., off].abs() ** 2).mean(-2) / self.n_grid  # (B, off): averaged over the mics
-        noise_var = power.median(-1).values / gamma_median(x.shape[-2])
-        return x[..., u], noise_var
+        return power.median(-1).values / gamma_median(x.shape[-2])
