@@ -1,8 +1,10 @@
 """`rotorloc link-status`: connect to the flight controller and report what the link sees.
 
 For bring-up on a real vehicle: the autopilot's HEARTBEAT, the measured rate of each
-message, the TIMESYNC clock estimate (offset, drift, their σ, round trip) and the link's
-error counters, after listening for a few seconds.
+message, the TIMESYNC clock estimate (offset, drift, their σ, round trip), PX4's own TIMESYNC
+side (how many of its requests were answered inside its round-trip gate, and whether that is
+enough for it to stamp our estimates: `mavlink/fc_timesync.py`) and the link's error counters,
+after listening for a few seconds.
 """
 
 from __future__ import annotations
@@ -11,6 +13,7 @@ import asyncio
 import math
 from typing import Any
 
+from rotorloc.companion.mavlink.fc_timesync import SYNCED_AFTER_ANSWERS
 from rotorloc.companion.mavlink.link import FlightControllerLink, LinkConfig
 
 
@@ -43,5 +46,10 @@ async def link_status(cfg: LinkConfig, seconds: float, connect_timeout_s: float)
             "system_status": d.enums["MAV_STATE"][hb.system_status].name,
             "rates_hz": rates,
             "clock": clock,
+            "px4_timesync": {
+                "answered_in_gate": link.fc_timesync.answered_in_gate,
+                "needed": SYNCED_AFTER_ANSWERS,
+                "synced": link.fc_synced,  # PX4 converts our vision usec (else: stamps on arrival)
+            },
             "stats": {k: v for k, v in vars(link.stats).items() if k != "by_type"},
         }

@@ -277,5 +277,7 @@ def test_link_status_reports_rates_clock_and_identity() -> None:
         assert report["rates_hz"]["ATTITUDE"] == pytest.approx(100.0, rel=0.35)  # PX4 Onboard
         assert report["rates_hz"]["ESC_STATUS"] == pytest.approx(10.0, rel=0.4)
         assert report["clock"]["samples"] >= 10 and report["stats"]["bad_frames"] == 0
+        sync = report["px4_timesync"]  # the boosted stream, answered: not yet enough for PX4 in 1.5 s
+        assert sync["answered_in_gate"] >= 50 and sync["synced"] == (sync["answered_in_gate"] >= sync["needed"])
 
     run(scenario(), 15)
