@@ -53,6 +53,7 @@ class RadiationTable3D:
     n_terms: int
     term_errors: tuple[float, ...]  # ε_j (J,): max relative error of order j at off-grid listeners
     stencils: torch.Tensor | None = None  # `phi_stencils(values)` where a row is small (unmodulated), else None
+    padded: torch.Tensor | None = None  # `phi_padded(values)` (modulated: `table_for`), else None
 
     @property
     def max_error(self) -> float:
@@ -63,12 +64,10 @@ class RadiationTable3D:
         return sum(e * x**j / math.factorial(j) for j, e in enumerate(self.term_errors))
 
     def sliced(self, n_terms: int) -> RadiationTable3D:
+        """The first n_terms orders: a view of the values, read through its own `phi_padded` copy."""
+        values = self.values[..., :n_terms]
         return RadiationTable3D(
-            self.values[..., :n_terms].contiguous(),
-            self.layout_of_rotor,
-            self.rho0_m,
-            n_terms,
-            self.term_errors[:n_terms],
+            values, self.layout_of_rotor, self.rho0_m, n_terms, self.term_errors[:n_terms], padded=phi_padded(values)
         )
 
     @classmethod
@@ -165,6 +164,32 @@ def lookup3d(values: torch.Tensor, rho0_m: float, layout: torch.Tensor, v: torch
     return out.reshape(-1, *values.shape[4:])
 
 
+def phi_padded(values: torch.Tensor) -> torch.Tensor:
+    """The table with φ wrapped by one node before and two after, (n_layouts, n_u, n_θ, n_φ + 3, H, 2, J),
+    contiguous: node iφ of `values` is row iφ + 1, so every stencil's 4 φ taps are consecutive rows."""
+    return torch.cat([values[:, :, :, -1:], values, values[:, :, :, :2]], 3).contiguous()
+
+
+def lookup3d_padded(padded: torch.Tensor, rho0_m: float, layout: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    """`lookup3d` from `phi_padded`: the same 64 nodes and weights, the rows one fixed offset each from
+    the stencil's first (no wrap in φ). Where a row is many channels (modulated: H × 2 × J) the gather
+    is the cost, and `lookup3d`'s (L, 64) index arithmetic (int64, a remainder per tap) was most of
+    the rest: here one int32 sum, the weights built with the listeners on the fast axis."""
+    n_u, n_s, n_pp = padded.shape[1:4]
+    iu, wu, i_s, ws, ip, wp = _stencil3d(n_u, n_s, n_pp - 3, rho0_m, v.to(padded.dtype))
+    off = torch.arange(4, device=v.device)
+    taps = (((off[:, None, None] * n_s + off[None, :, None]) * n_pp) + off[None, None, :]).reshape(64)
+    base = ((layout * n_u + iu) * n_s + i_s) * n_pp + ip + 1  # (L,): the stencil's first node
+    if padded.shape[0] * n_u * n_s * n_pp < 2**31:  # (int32 sums are several times faster on the CPU)
+        base, taps = base.int(), taps.int()
+    rows = base[:, None] + taps  # (L, 64)
+    wu, ws, wp = wu.t(), ws.t(), wp.t()  # (4, L): the products below run along the listeners
+    w = (wu[:, None, None] * ws[None, :, None] * wp[None, None, :]).reshape(64, -1).t()
+    flat = padded.reshape(-1, padded[0, 0, 0, 0].numel())
+    out = torch.nn.functional.embedding_bag(rows, flat, per_sample_weights=w.contiguous(), mode="sum")
+    return out.reshape(-1, *padded.shape[4:])
+
+
 def phi_stencils(values: torch.Tensor) -> torch.Tensor:
     """The table with each node's 4 φ-neighbours side by side, (n_layouts, n_u, n_θ, n_φ, 4, H, 2, J):
     row (…, iφ) holds nodes iφ … iφ + 3 (periodic), the φ taps of a stencil starting there."""
@@ -249,20 +274,24 @@ def table_for(st, n_terms: int, x_max: float = 0.0) -> RadiationTable3D | None:
                 cache[built].stencils = phi_stencils(cache[built].values)
         cache[n_terms] = cache[built] if n_terms == built else cache[built].sliced(n_terms)
     table = cache[n_terms]
+    if table.stencils is None and table.padded is None:
+        table.padded = phi_padded(table.values)
     return table if table.error_at(x_max) <= TABLE_TOL_3D else None
 
 
 def table_moments_3d(st, poses: torch.Tensor, n_terms: int, x_max: float = 0.0) -> tuple[torch.Tensor, torch.Tensor]:
     """Image moments as real planes (B, R, P', M, H, 2, J) and rotor-centre distances (B, R, P', M)."""
     from rotorloc.sim.geometry import rotation3
-    from rotorloc.sim.synthesis import _check_body_inside
+    from rotorloc.sim.propagation import check_inside
 
     table = table_for(st, n_terms, x_max)
     if table is None:
         raise ValueError(f"the 3-D radiation table does not serve {n_terms} Taylor orders at x = {x_max:.3g}")
-    _check_body_inside(st, poses)
     rot, org = rotation3(poses), poses[:, :3]  # (B, 3, 3), (B, 3)
     mic = torch.einsum("bij,mj->bmi", rot, st.mics_body) + org[:, None]  # (B, M, 3)
+    with torch.no_grad():  # the body inside the room (`sim.propagation.check_inside`, as `paths` checks it)
+        centres = torch.einsum("bij,rj->bri", rot, st.centre_body) + org[:, None]  # (B, R, 3)
+        check_inside(st, poses, centres.detach(), mic.detach())
     mat, off = st.img_matrix[1:], st.img_offset[1:]  # (P, 3, 3), (P, 3)
     mirrored = torch.einsum("pji,bpmj->bpmi", mat, mic[:, None] - off[None, :, None])  # M_pᵀ (mic − o_p)
     body = torch.einsum("bji,bpmj->bpmi", rot, mirrored - org[:, None, None])  # (B, P, M, 3)
@@ -271,6 +300,8 @@ def table_moments_3d(st, poses: torch.Tensor, n_terms: int, x_max: float = 0.0) 
     layout = table.layout_of_rotor[None, :, None, None].expand_as(big_r).reshape(-1)
     if table.stencils is not None:
         f = lookup3d_phi_stencils(table.stencils, table.rho0_m, layout, v.reshape(-1, 3))
+    elif table.padded is not None:
+        f = lookup3d_padded(table.padded, table.rho0_m, layout, v.reshape(-1, 3))
     else:
         f = lookup3d(table.values, table.rho0_m, layout, v.reshape(-1, 3))
     f = f.reshape(*big_r.shape, *table.values.shape[4:])

@@ -192,9 +192,12 @@ class SceneTensors:
 
     @property
     def delta_scale_s(self) -> float:
-        """Bound on |τ_source − τ_rotor centre|: the largest source radius over c."""
-        radius = float(torch.linalg.vector_norm(self.src_body - self.centre_body[:, None], dim=-1).max())
-        return max(radius, 1e-9) / self.scene.speed_of_sound_m_s
+        """Bound on |τ_source − τ_rotor centre|: the largest source radius over c (computed once: the
+        body's tensors are not changed in place)."""
+        if "_delta_scale_s" not in self.__dict__:
+            radius = float(torch.linalg.vector_norm(self.src_body - self.centre_body[:, None], dim=-1).max())
+            self.__dict__["_delta_scale_s"] = max(radius, 1e-9) / self.scene.speed_of_sound_m_s
+        return self.__dict__["_delta_scale_s"]
 
     def direct_paths(self):
         """The on-board array's direct path (`sim.propagation.direct_paths`), computed once."""

@@ -134,3 +134,29 @@ def test_the_unmodulated_phi_stencil_lookup_is_the_64_node_interpolant():
     # and a wrong φ tap order (the stencil read from the node before) would not pass
     shifted = rt.lookup3d_phi_stencils(table.stencils.roll(1, dims=3), rho0, layout, v)
     assert float((shifted - nodes).abs().max()) > 1e-3 * scale
+
+
+def test_the_modulated_phi_padded_lookup_is_the_64_node_interpolant():
+    """A modulated table is read through its φ-padded copy (`lookup3d_padded`: no wrap, one int32 sum
+    for the 64 rows): the same nodes and weights as `lookup3d`, so the same values to float32
+    rounding — at the φ seam too, and for listeners below the rotor plane."""
+    st = _scene().tensors(torch.float32)
+    table = rt.table_for(st, 6, 0.5)
+    assert table is not None and table.stencils is None and table.padded is not None
+    assert table.padded.shape == (*table.values.shape[:3], table.values.shape[3] + 3, *table.values.shape[4:])
+    g = torch.Generator().manual_seed(4)
+    rho0 = table.rho0_m
+    r = rho0 * (1 + 20 * torch.rand(3000, generator=g))
+    theta = torch.pi * torch.rand(3000, generator=g)
+    phi = 2 * torch.pi * torch.rand(3000, generator=g)
+    phi[:8] = torch.tensor([0.0, 1e-6, -1e-6, 2 * torch.pi - 1e-6, 0.02, -0.02, torch.pi, 6.27])  # the seam
+    v = torch.stack([r * theta.sin() * phi.cos(), r * theta.sin() * phi.sin(), r * theta.cos()], -1)
+    layout = torch.randint(0, table.values.shape[0], (3000,), generator=g)
+    nodes = rt.lookup3d(table.values, rho0, layout, v)
+    padded = rt.lookup3d_padded(table.padded, rho0, layout, v)
+    scale = float(nodes.abs().max())
+    assert padded.shape == nodes.shape and scale > 0
+    assert float((padded - nodes).abs().max()) < 1e-5 * scale
+    # a padding off by one node would not pass
+    wrong = rt.lookup3d_padded(table.padded.roll(1, dims=3), rho0, layout, v)
+    assert float((wrong - nodes).abs().max()) > 1e-3 * scale

@@ -29,6 +29,7 @@ from typing import NamedTuple
 
 import torch
 from rotorloc.sim.geometry import check_poses
+from rotorloc.sim.image_bins import image_bin_amplitudes
 from rotorloc.sim.propagation import paths
 from rotorloc.sim.radiation_table3d import table_for, table_moments_3d
 from rotorloc.sim.scene import Scene, SceneTensors
@@ -138,9 +139,9 @@ class SpectralModel:
         if self.tabulated_for(mod) and not poses.requires_grad:
             if st.dim == 2:
                 planes, cdist = table_moments(view, poses, mod.n_terms)
-            else:
-                planes, cdist = table_moments_3d(view, check_poses(poses, 3), mod.n_terms, band_x(st, mod.n))
-            return bin_amplitudes(st, planes, cdist, mod.n, mod.n_terms)
+                return bin_amplitudes(st, planes, cdist, mod.n, mod.n_terms)
+            planes, cdist = table_moments_3d(view, check_poses(poses, 3), mod.n_terms, band_x(st, mod.n))
+            return image_bin_amplitudes(st, planes, cdist, mod.n, mod.n_terms)  # the images' phases first
         pa = paths(view, poses, include_direct=False)
         tau = pa.dist / self.scene.speed_of_sound_m_s
         delta = tau - pa.centre_dist[..., None] / self.scene.speed_of_sound_m_s
