@@ -149,6 +149,24 @@ def _stencil3d(n_u: int, n_s: int, n_phi: int, rho0_m: float, v: torch.Tensor):
     return iu, wu, i_s, ws, ip, _lagrange4(fp - ip)
 
 
+_STENCIL_BOUNDS: dict[tuple, tuple[torch.Tensor, torch.Tensor]] = {}
+
+
+def _stencil_bounds(n_u: int, n_s: int, n_phi: int, device) -> tuple[torch.Tensor, torch.Tensor]:
+    """(lo, hi) (3, 1) of a stencil's first node along u, θ, φ: inside the grid in u and θ; in φ from
+    −1 to n_φ − 2, the padded table's first and last full stencils (`phi_padded`)."""
+    lo = torch.tensor([[0.0], [0.0], [-1.0]], device=device)
+    hi = torch.tensor([[n_u - 4.0], [n_s - 4.0], [n_phi - 2.0]], device=device)
+    _STENCIL_BOUNDS[(n_u, n_s, n_phi, device)] = lo, hi
+    return lo, hi
+
+
+def _lagrange4_rows(t: torch.Tensor) -> torch.Tensor:
+    """`_lagrange4` with the 4 weights on axis 1: (A, 4, L) for t (A, L)."""
+    t1, t2, t3 = t - 1, t - 2, t - 3
+    return torch.stack([-t1 * t2 * t3 / 6, t * t2 * t3 / 2, -t * t1 * t3 / 2, t * t1 * t2 / 6], 1)
+
+
 def lookup3d(values: torch.Tensor, rho0_m: float, layout: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
     """F at listeners v (L, 3) (|v| ≥ ρ₀) as real planes (L, H, 2, J), 4 × 4 × 4-point Lagrange."""
     n_u, n_s, n_phi = values.shape[1:4]
@@ -176,14 +194,26 @@ def lookup3d_padded(padded: torch.Tensor, rho0_m: float, layout: torch.Tensor, v
     is the cost, and `lookup3d`'s (L, 64) index arithmetic (int64, a remainder per tap) was most of
     the rest: here one int32 sum, the weights built with the listeners on the fast axis."""
     n_u, n_s, n_pp = padded.shape[1:4]
-    iu, wu, i_s, ws, ip, wp = _stencil3d(n_u, n_s, n_pp - 3, rho0_m, v.to(padded.dtype))
-    off = torch.arange(4, device=v.device)
+    v = v.to(padded.dtype)
+    big_r = torch.sqrt((v * v).sum(-1))
+    rho_h = torch.sqrt(v[:, 0] * v[:, 0] + v[:, 1] * v[:, 1])
+    n_phi = n_pp - 3
+    f = torch.stack(  # (3, L): the fractional node of u, θ and φ (`_stencil3d`'s)
+        [
+            (rho0_m / big_r).clamp(0, 1) * (n_u - 1),
+            torch.atan2(rho_h, v[:, 2].abs()) * ((n_s - 1) / (math.pi / 2)),
+            torch.remainder(torch.atan2(v[:, 1], v[:, 0]), 2 * math.pi) * (n_phi / (2 * math.pi)),
+        ]
+    )
+    lo, hi = _STENCIL_BOUNDS.get((n_u, n_s, n_phi, f.device)) or _stencil_bounds(n_u, n_s, n_phi, f.device)
+    i0 = torch.minimum(torch.maximum(f.floor() - 1, lo), hi)  # (3, L): each stencil's first node
+    wu, ws, wp = _lagrange4_rows(f - i0).unbind(0)  # (4, L) each: the products below run along the listeners
+    idx = i0.int() if padded.shape[0] * n_u * n_s * n_pp < 2**31 else i0.long()  # (int32 sums are faster)
+    off = torch.arange(4, device=v.device, dtype=idx.dtype)
     taps = (((off[:, None, None] * n_s + off[None, :, None]) * n_pp) + off[None, None, :]).reshape(64)
-    base = ((layout * n_u + iu) * n_s + i_s) * n_pp + ip + 1  # (L,): the stencil's first node
-    if padded.shape[0] * n_u * n_s * n_pp < 2**31:  # (int32 sums are several times faster on the CPU)
-        base, taps = base.int(), taps.int()
+    iu, i_s, ip = idx.unbind(0)
+    base = ((layout.to(idx.dtype) * n_u + iu) * n_s + i_s) * n_pp + ip + 1  # (L,): the stencil's first node
     rows = base[:, None] + taps  # (L, 64)
-    wu, ws, wp = wu.t(), ws.t(), wp.t()  # (4, L): the products below run along the listeners
     w = (wu[:, None, None] * ws[None, :, None] * wp[None, None, :]).reshape(64, -1).t()
     flat = padded.reshape(-1, padded[0, 0, 0, 0].numel())
     out = torch.nn.functional.embedding_bag(rows, flat, per_sample_weights=w.contiguous(), mode="sum")
@@ -279,15 +309,26 @@ def table_for(st, n_terms: int, x_max: float = 0.0) -> RadiationTable3D | None:
     return table if table.error_at(x_max) <= TABLE_TOL_3D else None
 
 
+def _body_rotation(poses: torch.Tensor) -> torch.Tensor:
+    """`sim.geometry.rotation3` of poses (B, 6); a level batch (roll = pitch = 0: the ML fit's) as the
+    yaw's rotation alone, the same matrix in fewer operations (never differentiated: the table's path)."""
+    from rotorloc.sim.geometry import rotation3
+
+    if bool(poses[:, 4:].any()):
+        return rotation3(poses)
+    c, s = torch.cos(poses[:, 3]), torch.sin(poses[:, 3])
+    zero, one = torch.zeros_like(c), torch.ones_like(c)
+    return torch.stack([c, -s, zero, s, c, zero, zero, zero, one], -1).view(-1, 3, 3)
+
+
 def table_moments_3d(st, poses: torch.Tensor, n_terms: int, x_max: float = 0.0) -> tuple[torch.Tensor, torch.Tensor]:
     """Image moments as real planes (B, R, P', M, H, 2, J) and rotor-centre distances (B, R, P', M)."""
-    from rotorloc.sim.geometry import rotation3
     from rotorloc.sim.propagation import check_inside
 
     table = table_for(st, n_terms, x_max)
     if table is None:
         raise ValueError(f"the 3-D radiation table does not serve {n_terms} Taylor orders at x = {x_max:.3g}")
-    rot, org = rotation3(poses), poses[:, :3]  # (B, 3, 3), (B, 3)
+    rot, org = _body_rotation(poses), poses[:, :3]  # (B, 3, 3), (B, 3)
     mic = torch.einsum("bij,mj->bmi", rot, st.mics_body) + org[:, None]  # (B, M, 3)
     with torch.no_grad():  # the body inside the room (`sim.propagation.check_inside`, as `paths` checks it)
         centres = torch.einsum("bij,rj->bri", rot, st.centre_body) + org[:, None]  # (B, R, 3)
