@@ -144,12 +144,23 @@ class LMResult(NamedTuple):
 
 
 def _start(problem: LeastSquaresProblem, theta: torch.Tensor, lambda_init: float) -> LMState:
+    """Every start's state; a `SecantProblem` that offers `evaluate_with_jacobian` also gives the
+    first iteration's Jacobians in the same forward call (the same poses, one call fewer)."""
     b, k, p = theta.shape
     dt, dev = theta.dtype, theta.device
     rows = torch.arange(b, device=dev)[:, None].expand(b, k).reshape(-1)
-    s, parts = problem.evaluate(theta.reshape(b * k, 1, p), rows)
+    joint = getattr(problem, "secant", False) and hasattr(problem, "evaluate_with_jacobian")
+    jac = a = g = None
+    if joint:
+        s, parts, jac = problem.evaluate_with_jacobian(theta.reshape(b * k, 1, p), rows)
+        if jac is not None:
+            a, g = problem.normal_from_jacobian(jac, s, rows)
+            jac, a, g = jac.reshape(b, k, *jac.shape[2:]), a.reshape(b, k, p, p), g.reshape(b, k, p)
+    else:
+        s, parts = problem.evaluate(theta.reshape(b * k, 1, p), rows)
     s = s.reshape(b, k, *s.shape[2:])
     kept = None if parts is None else [q.reshape(b, k, *q.shape[2:]) for q in parts]
+    fresh = jac is not None
     return LMState(
         theta=theta,
         s=s,
@@ -159,11 +170,12 @@ def _start(problem: LeastSquaresProblem, theta: torch.Tensor, lambda_init: float
         status=torch.full((b, k), int(FitStatus.MAX_ITERATIONS), device=dev),
         iterations=torch.zeros(b, k, dtype=torch.long, device=dev),
         active=torch.ones(b, k, dtype=torch.bool, device=dev),
-        stale=torch.ones(b, k, dtype=torch.bool, device=dev),
+        stale=torch.full((b, k), not fresh, dtype=torch.bool, device=dev),
         last_decrease=torch.full((b, k), math.inf, dtype=torch.float64, device=dev),
-        a=torch.zeros(b, k, p, p, dtype=dt, device=dev),
-        g=torch.zeros(b, k, p, dtype=dt, device=dev),
+        a=a if fresh else torch.zeros(b, k, p, p, dtype=dt, device=dev),
+        g=g if fresh else torch.zeros(b, k, p, dtype=dt, device=dev),
         ahead=torch.zeros(b, k, dtype=torch.float64, device=dev),
+        jac=jac,
     )
 
 

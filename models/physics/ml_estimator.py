@@ -31,7 +31,8 @@ from typing import NamedTuple
 
 import torch
 from rotorloc.models.harness import Estimate
-from rotorloc.models.physics.lm_solver import FitStatus, Parts, levenberg_marquardt
+from rotorloc.models.physics.grid_model import grid_model
+from rotorloc.models.physics.lm_solver import FitStatus, levenberg_marquardt
 from rotorloc.models.physics.ml_starts import (
     Recording,
     apply_restart_policies,
@@ -47,9 +48,18 @@ from rotorloc.models.physics.ml_starts import (
 )
 from rotorloc.models.physics.robust_bins import RobustConfig, reject_interference, too_noisy
 from rotorloc.models.physics.spectral_model import Modulation, SpectralConfig, SpectralModel, Support
+from rotorloc.models.physics.spectral_problem import SpectralProblem
 from rotorloc.sim.scene import Scene
 
-__all__ = ["FitResult", "FitStatus", "MLConfig", "MaximumLikelihoodLocalizer", "PreparedWindows", "refusals"]
+__all__ = [
+    "FitResult",
+    "FitStatus",
+    "MLConfig",
+    "MaximumLikelihoodLocalizer",
+    "PreparedWindows",
+    "SpectralProblem",
+    "refusals",
+]
 
 BOX_INSET_M = 1e-6  # the LM's box is drawn this far inside the search margin
 SeparableImages = tuple[list[int], list[int]]  # (x-wall, y-wall) image indices: `SpectralModel.separable_images`
@@ -143,6 +153,23 @@ class PreparedWindows(NamedTuple):
     bin_weight: torch.Tensor | None = None  # (B, 1, U) β_u per window (`robust_bins`); None: all 1
     height_prior_m: torch.Tensor | None = None  # (B,) the coarse grid's heights around these (3-D rooms)
     height_prior_std_m: torch.Tensor | None = None  # (B,) … and the σ the basin choice gives them
+    fixed: torch.Tensor | None = None  # (B, 1, M, U) 3-D: S of the paths that ride with the body (`SpectralProblem`)
+
+    def select(self, idx: torch.Tensor) -> PreparedWindows:
+        """Windows idx (Ba,) of the batch, every per-window field with them."""
+        mod = self.modulation
+        coef = mod.coef[idx] if mod.coef.shape[0] > 1 else mod.coef
+        pick = lambda t: None if t is None else t[idx]  # noqa: E731
+        return self._replace(
+            azimuth_rad=self.azimuth_rad[idx],
+            modulation=Modulation(coef, mod.n, mod.n_terms),
+            spectrum=self.spectrum[idx],
+            noise_var=self.noise_var[idx],
+            bin_weight=pick(self.bin_weight),
+            height_prior_m=pick(self.height_prior_m),
+            height_prior_std_m=pick(self.height_prior_std_m),
+            fixed=pick(self.fixed),
+        )
 
     def weights(self, ib: torch.Tensor | None = None) -> torch.Tensor:
         """w_u β_u of windows ib (all: None): (U,) without bin weights, else (Ba, 1, 1, U) (as S (Ba, G, M, U))."""
@@ -302,15 +329,22 @@ class MaximumLikelihoodLocalizer:
         sep = self.model.separable_images() if self.cfg.separable_grid else None
         if sep is not None:
             return self._separable_grid(w, sep)
+        b = w.spectrum.shape[0]
         if w.height_prior_m is not None and self.dim == 3:  # the plan at heights around the prior
             lo, hi = self._box()
             off = torch.tensor(self.cfg.prior_height_offsets_m, dtype=self.dtype, device=self.device)
             z = (w.height_prior_m.to(self.dtype)[:, None] + off).clamp(float(lo[2]), float(hi[2]))  # (B, Z)
             grid = plan_at_heights(self.plan_grid, z)
         else:
-            grid = self.grid.expand(w.spectrum.shape[0], *self.grid.shape)
-        s = self._synth(grid, w.azimuth_rad, w.modulation, w.support)
-        return grid, self._cost(w.spectrum, s, w.weights()), float(grid.shape[1])
+            grid, z = self.grid.expand(b, *self.grid.shape), None
+            if self.dim == 3:  # floor to ceiling: the plan at every level (`coarse_grid`'s order)
+                z = self.grid[: len(self.grid) // len(self.plan_grid), 2].expand(b, -1)
+        grouped = None if z is None else grid_model(self, w, self.plan_grid.expand(b, -1, -1), z)
+        if grouped is None:
+            s, evaluations = self._synth(grid, w.azimuth_rad, w.modulation, w.support), float(grid.shape[1])
+        else:
+            s, evaluations = grouped[0].flatten(1, 2), grouped[1]
+        return grid, self._cost(w.spectrum, s, w.weights()), evaluations
 
     def prepare(self, signals: torch.Tensor, phases: torch.Tensor, azimuth_rad: torch.Tensor) -> PreparedWindows:
         """A batch of windows in the likelihood's domain: their spectra on the support and noise levels."""
@@ -336,6 +370,7 @@ class MaximumLikelihoodLocalizer:
         bin_weight: torch.Tensor | None = None,
         height_prior_m: torch.Tensor | None = None,
         height_prior_std_m: torch.Tensor | float | None = None,
+        prepared: PreparedWindows | None = None,
     ) -> FitResult:
         """signals (B, M, T ≥ N), phases (B, R, N) measured, azimuth_rad (B,).
 
@@ -346,6 +381,7 @@ class MaximumLikelihoodLocalizer:
         heights around it (`MLConfig.prior_height_offsets_m`) instead of floor to ceiling; the
         refinement fits z from the audio alone, so the prior picks the basin, not the height, by
         cost plus ((z − prior)/`height_prior_std_m`)² (B,) (default `MLConfig.prior_height_std_m`).
+        `prepared`: these windows' `prepare` from an earlier fit (a restart's: not computed again).
         """
         cfg, b = self.cfg, signals.shape[0]
         prior = std = None
@@ -353,7 +389,8 @@ class MaximumLikelihoodLocalizer:
             prior = torch.as_tensor(height_prior_m).reshape(b).to(self.device)
             s = cfg.prior_height_std_m if height_prior_std_m is None else height_prior_std_m
             std = torch.as_tensor(s, dtype=prior.dtype, device=self.device).expand(b).clone()
-        w = self.prepare(signals, phases, azimuth_rad)._replace(
+        w = self.prepare(signals, phases, azimuth_rad) if prepared is None else prepared
+        w = SpectralProblem.with_fixed(self, w)._replace(
             bin_weight=bin_weight, height_prior_m=prior, height_prior_std_m=std
         )
         if initial_m is not None:
@@ -361,7 +398,8 @@ class MaximumLikelihoodLocalizer:
         grid, grid_cost, evaluations = self._grid_costs(w)
         starts = distinct_starts(grid, grid_cost, min(cfg.n_starts, grid.shape[1]), cfg.start_separation_m)
         r = self._refine(w, starts, evaluations)
-        r = apply_restart_policies(self, r, Recording(signals, phases, azimuth_rad, prior, std), grid, grid_cost)
+        rec = Recording(signals, phases, azimuth_rad, prior, std, w)
+        r = apply_restart_policies(self, r, rec, grid, grid_cost)
         # after the restarts: a wrong basin is left for them to leave, not for the excision to excuse
         return reject_interference(self, w, r, grid, signals) if cfg.robust.enabled else r
 
@@ -418,110 +456,3 @@ def refusals(r: FitResult) -> tuple[str, ...]:
         "" if int(s) == int(FitStatus.CONVERGED) else f"{FitStatus(int(s)).name.lower()}, χ²/D {float(q):.2f}"
         for s, q in zip(r.status, r.residual_ratio, strict=True)
     )
-
-
-class SpectralProblem:
-    """The ML cost of a batch of windows as `lm_solver.LeastSquaresProblem` over θ = (x, y), or (x, y, z).
-
-    In a first-order rectangle S = D + A(x) + B(y) (`SpectralModel.separable_images`, given as
-    `sep`): ∂S/∂x needs only the x-wall images at x + h, ∂S/∂y the y-wall images at y + h —
-    one pose for the Jacobian instead of two; the parts (A, B) at the current point are kept.
-    In a 3-D room S = D + T + V(θ): the images that are translations (reflected across two
-    parallel surfaces: 6 of the shoebox's 24 at order 2) ride with the body like the direct
-    path D, so D + T depends on the yaw alone and is summed once per window
-    (`MLConfig.translation_images_once`); the fit evaluates the moving images V only.
-    """
-
-    def __init__(self, loc: MaximumLikelihoodLocalizer, w: PreparedWindows, sep: SeparableImages | None) -> None:
-        self.loc, self.w, self.sep = loc, w, sep
-        self.poses = 0.0  # forward-model poses evaluated, summed over windows
-        self.secant = loc.dim == 3 and loc.cfg.secant_max_step_m > 0  # `lm_solver.SecantProblem`
-        # its k: the support's top frequency's wavenumber (the paths' phases e^{−i2πfd/c})
-        top_hz = float(w.support.bins.max()) / loc.scene.period_s
-        self.curvature_per_m = 2 * math.pi * top_hz / loc.scene.speed_of_sound_m_s
-        if sep is not None:
-            n_img = len(loc.model.st.image_maps) - 1
-            self.frac = (len(sep[0]) / n_img, len(sep[1]) / n_img)
-            origin = torch.zeros(w.spectrum.shape[0], 1, 2, dtype=loc.dtype, device=w.spectrum.device)
-            pose = torch.cat([origin, w.azimuth_rad[:, None, None]], -1)
-            self.direct = loc.model.rfft_model(pose, w.modulation, w.support, images=[], direct=True)  # (B, 1, M, U)
-        self.moving: list[int] | None = None  # 3-D: the moving images, S = self.direct + their sum
-        st = loc.model.st
-        eye = torch.eye(st.dim, dtype=st.img_matrix.dtype, device=st.img_matrix.device)
-        fixed = [i for i in range(1, len(st.image_maps)) if torch.equal(st.img_matrix[i], eye)]
-        if sep is None and loc.dim == 3 and loc.cfg.translation_images_once and fixed:
-            self.moving = [i for i in range(1, len(st.image_maps)) if i not in fixed]
-            self.frac_moving = len(self.moving) / (len(st.image_maps) - 1)
-            lo, hi = loc._box()  # (any allowed pose: T is the same at every position)
-            centre = (0.5 * (lo + hi)).expand(w.spectrum.shape[0], 1, loc.dim)
-            self.direct = loc._synth(centre, w.azimuth_rad, w.modulation, w.support, images=fixed, direct=True)
-
-    def _mod(self, ib: torch.Tensor) -> Modulation:
-        m = self.w.modulation
-        return Modulation(m.coef[ib] if m.coef.shape[0] > 1 else m.coef, m.n, m.n_terms)
-
-    def _part(self, xy: torch.Tensor, ib: torch.Tensor, axis: int) -> torch.Tensor:
-        """The axis' wall images' S (Ba, G, M, U) at xy (Ba, G, 2) of windows ib."""
-        self.poses += self.frac[axis] * xy.shape[0] * xy.shape[1]
-        az, images = self.w.azimuth_rad[ib], self.sep[axis]
-        return self.loc._synth(xy, az, self._mod(ib), self.w.support, images=images, direct=False)
-
-    def _moving(self, xy: torch.Tensor, ib: torch.Tensor) -> torch.Tensor:
-        """The moving images' S (Ba, G, M, U) at xy (Ba, G, 3) of windows ib (3-D)."""
-        self.poses += self.frac_moving * xy.shape[0] * xy.shape[1]
-        az = self.w.azimuth_rad[ib]
-        return self.loc._synth(xy, az, self._mod(ib), self.w.support, images=self.moving, direct=False)
-
-    def evaluate(self, xy: torch.Tensor, ib: torch.Tensor) -> tuple[torch.Tensor, Parts]:
-        """(S (Ba, G, M, U), its parts — (A, B), the moving images' (V,) — or None) at xy (Ba, G, P) of windows ib."""
-        if self.moving is not None:
-            v = self._moving(xy, ib)
-            return self.direct[ib] + v, (v,)
-        if self.sep is None:
-            self.poses += xy.shape[0] * xy.shape[1]
-            return self.loc._synth(xy, self.w.azimuth_rad[ib], self._mod(ib), self.w.support), None
-        pa, pb = self._part(xy, ib, 0), self._part(xy, ib, 1)
-        return self.direct[ib] + pa + pb, (pa, pb)
-
-    def cost(self, s: torch.Tensor, ib: torch.Tensor) -> torch.Tensor:
-        return self.loc._cost(self.w.spectrum[ib], s, self.w.weights(ib))
-
-    def normal_equations(
-        self, xy: torch.Tensor, s0: torch.Tensor, parts: Parts, ib: torch.Tensor
-    ) -> tuple[torch.Tensor, torch.Tensor]:
-        """A, g (Ba, 1, P, P), (Ba, 1, P) at xy (Ba, 1, P) with S = s0 there."""
-        return self.normal_from_jacobian(self.jacobian(xy, s0, parts, ib), s0, ib)
-
-    def jacobian(self, xy: torch.Tensor, s0: torch.Tensor, parts: Parts, ib: torch.Tensor) -> torch.Tensor:
-        """J (Ba, 1, M, U, P) by forward differences at xy (Ba, 1, P) with S = s0 there."""
-        loc = self.loc
-        h = loc._fd_steps(xy)
-        steps = [torch.zeros_like(xy) for _ in range(xy.shape[-1])]  # h along one axis each
-        for i, e in enumerate(steps):
-            e[..., i] = h[..., i]
-        if self.moving is not None:
-            v = self._moving(torch.cat([xy + e for e in steps], 1), ib)
-            diffs = [v[:, i : i + 1] - parts[0] for i in range(len(steps))]
-        elif parts is None:
-            self.poses += len(steps) * xy.shape[0]
-            moved = torch.cat([xy + e for e in steps], 1)
-            s = loc._synth(moved, self.w.azimuth_rad[ib], self._mod(ib), self.w.support)
-            diffs = [s[:, i : i + 1] - s0 for i in range(len(steps))]
-        else:
-            diffs = [self._part(xy + e, ib, i) - parts[i] for i, e in enumerate(steps)]
-        return loc._jacobian(diffs, h)
-
-    def normal_from_jacobian(
-        self, jac: torch.Tensor, s0: torch.Tensor, ib: torch.Tensor
-    ) -> tuple[torch.Tensor, torch.Tensor]:
-        """A, g (Ba, 1, P, P), (Ba, 1, P) from J (Ba, 1, M, U, P) where S = s0 (Ba, 1, M, U)."""
-        return self.loc._normal_from_jacobian(self.w.spectrum[ib], s0, jac, self.w.weights(ib))
-
-    def box(self) -> tuple[torch.Tensor, torch.Tensor]:
-        return self.loc._box()
-
-    def project(self, xy: torch.Tensor) -> torch.Tensor:
-        return self.loc._project(xy)
-
-    def feasible(self, xy: torch.Tensor) -> torch.Tensor:
-        return self.loc._feasible(xy)

@@ -25,11 +25,12 @@ import math
 from typing import TYPE_CHECKING, NamedTuple
 
 import torch
+from rotorloc.models.physics.grid_model import grid_model
 from rotorloc.models.physics.lm_solver import FitStatus
 from rotorloc.sim.room import Room
 
 if TYPE_CHECKING:
-    from rotorloc.models.physics.ml_estimator import FitResult, MaximumLikelihoodLocalizer
+    from rotorloc.models.physics.ml_estimator import FitResult, MaximumLikelihoodLocalizer, PreparedWindows
 
 GRID_EDGE_TOL_M = 1e-6  # a grid point on the grid margin's line is inside it
 NEAR_WALL_EXTRA_M = 0.02  # policy 1 refits fits ending within the farthest wall restart + this
@@ -43,6 +44,7 @@ class Recording(NamedTuple):
     azimuth_rad: torch.Tensor  # (B,)
     height_prior_m: torch.Tensor | None = None  # (B,) the FC's height (`fit(height_prior_m=)`)
     height_prior_std_m: torch.Tensor | None = None  # (B,) its σ (`fit(height_prior_std_m=)`)
+    prepared: PreparedWindows | None = None  # the windows' `loc.prepare` (a refit does not redo it)
 
 
 def inside_walls(room: Room, points: torch.Tensor, margin_m: float) -> torch.Tensor:
@@ -167,7 +169,8 @@ def keep_better(
     beta = None if r.bin_weight is None else r.bin_weight[redo]  # the same β_u: comparable costs
     prior = None if rec.height_prior_m is None else rec.height_prior_m[redo]
     std = None if rec.height_prior_std_m is None else rec.height_prior_std_m[redo]
-    again = loc.fit(rec.signals[redo], ph, rec.azimuth_rad.reshape(-1)[redo], starts, beta, prior, std)
+    prepared = None if rec.prepared is None else rec.prepared.select(redo)
+    again = loc.fit(rec.signals[redo], ph, rec.azimuth_rad.reshape(-1)[redo], starts, beta, prior, std, prepared)
     better = _score(loc, again, rec, redo) < _score(loc, r, rec, redo, rows=redo)
     idx = redo[better]
     for name in ("position_m", "covariance_m2", "status", "cost", "noise_var", "iterations", "residual_ratio"):
@@ -184,16 +187,16 @@ def height_starts(loc: MaximumLikelihoodLocalizer, r: FitResult, rec: Recording)
     zs = torch.arange(float(lo[2]), float(hi[2]) + 1e-9, cfg.height_line_m, dtype=lo.dtype, device=lo.device)
     line = r.position_m[:, None, :].repeat(1, len(zs), 1)  # (B, Z, 3)
     line[..., 2] = zs
-    w = loc.prepare(rec.signals, rec.phases, rec.azimuth_rad)._replace(bin_weight=r.bin_weight)
-    split = loc.model.height_split()
-    if split is None:
+    w = loc.prepare(rec.signals, rec.phases, rec.azimuth_rad) if rec.prepared is None else rec.prepared
+    w = w._replace(bin_weight=r.bin_weight)
+    # the paths that keep their length along the line once, the floor's and ceiling's along it
+    grouped = grid_model(loc, w, r.position_m[:, None, :2], line[..., 2])
+    if grouped is None:
         s = loc._synth(line, w.azimuth_rad, w.modulation, w.support)
         r.evaluations += len(zs)
-    else:  # the paths that keep their length along the line once, the floor's and ceiling's along it
-        free, moving = split
-        s = loc._synth(line[:, :1], w.azimuth_rad, w.modulation, w.support, images=free)
-        s = s + loc._synth(line, w.azimuth_rad, w.modulation, w.support, images=moving, direct=False)
-        r.evaluations += (len(free) + len(zs) * len(moving)) / (len(free) + len(moving))
+    else:
+        s = grouped[0][:, 0]  # (B, Z, M, U)
+        r.evaluations += grouped[1]
     cost = loc._cost(w.spectrum, s, w.weights())
     cost = torch.where((line[..., 2] - r.position_m[:, None, 2]).abs() < cfg.height_basin_m, torch.inf, cost)
     return distinct_starts(line, cost, cfg.height_restarts, 2 * cfg.height_basin_m)

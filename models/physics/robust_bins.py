@@ -66,10 +66,18 @@ class RobustConfig:
     # leakage at −20 dB between bins: ≈ 12 of 58; a wrong basin's residual is broad)
 
 
-def residual_power(loc: MaximumLikelihoodLocalizer, w: PreparedWindows, position_m: torch.Tensor) -> torch.Tensor:
-    """e (B, M, U) = |X − S(θ̂)|² / (N σ̂²) at positions (B, P)."""
-    s = loc._synth(position_m[:, None].to(loc.dtype), w.azimuth_rad, w.modulation, w.support)[:, 0]
+def residual_power(
+    loc: MaximumLikelihoodLocalizer, w: PreparedWindows, position_m: torch.Tensor, s: torch.Tensor | None = None
+) -> torch.Tensor:
+    """e (B, M, U) = |X − S(θ̂)|² / (N σ̂²) at positions (B, P) (S (B, M, U) given, or synthesized)."""
+    if s is None:
+        s = _model_at(loc, w, position_m)
     return (w.spectrum - s).abs() ** 2 / (loc.model.n_grid * w.noise_var[:, None, None])
+
+
+def _model_at(loc: MaximumLikelihoodLocalizer, w: PreparedWindows, position_m: torch.Tensor) -> torch.Tensor:
+    """S (B, M, U) of windows w at positions (B, P)."""
+    return loc._synth(position_m[:, None].to(loc.dtype), w.azimuth_rad, w.modulation, w.support)[:, 0]
 
 
 def bin_weights(e: torch.Tensor, cfg: RobustConfig) -> torch.Tensor:
@@ -95,33 +103,21 @@ def too_noisy(w: PreparedWindows, cfg: RobustConfig) -> torch.Tensor:
     return (kept.float().mean(-1) < cfg.min_kept_fraction) | (inflation > cfg.max_noise_inflation)
 
 
-def _windows(w: PreparedWindows, idx: torch.Tensor, beta: torch.Tensor) -> PreparedWindows:
-    mod = w.modulation
-    coef = mod.coef[idx] if mod.coef.shape[0] > 1 else mod.coef
-    return w._replace(
-        azimuth_rad=w.azimuth_rad[idx],
-        modulation=type(mod)(coef, mod.n, mod.n_terms),
-        spectrum=w.spectrum[idx],
-        noise_var=w.noise_var[idx],
-        bin_weight=beta,
-        height_prior_m=None if w.height_prior_m is None else w.height_prior_m[idx],
-        height_prior_std_m=None if w.height_prior_std_m is None else w.height_prior_std_m[idx],
-    )
-
-
 def _prior(
-    loc: MaximumLikelihoodLocalizer, w: PreparedWindows, x_full: torch.Tensor, position_m: torch.Tensor
+    loc: MaximumLikelihoodLocalizer, w: PreparedWindows, x_full: torch.Tensor, s: torch.Tensor
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """(the spectrum X − T on the support (B, M, U), β₀ = 1/κ_u with the tones' bins 0 (B, U),
-    whether a tone was found (B,)) from the residual at positions (B, P) (`room_noise`)."""
-    s = loc._synth(position_m[:, None].to(loc.dtype), w.azimuth_rad, w.modulation, w.support)[:, 0]
+    whether a tone was found (B,)) from the residual of the model S (B, M, U) (`room_noise`)."""
     clean, prior, toned = cleaned(x_full, s, w.support.bins, w.noise_var, loc.cfg.robust.noise)
     return clean.to(w.spectrum.dtype), prior, toned
 
 
-def _weights(loc: MaximumLikelihoodLocalizer, w: PreparedWindows, prior: torch.Tensor, position_m: torch.Tensor):
-    """β (B, 1, U): the prior β₀ (B, U) times `bin_weights` of the residual whitened by it."""
-    e = residual_power(loc, w, position_m) * prior[:, None]
+def _weights(
+    loc: MaximumLikelihoodLocalizer, w: PreparedWindows, prior: torch.Tensor, position_m: torch.Tensor, s: torch.Tensor
+):
+    """β (B, 1, U): the prior β₀ (B, U) times `bin_weights` of the residual (of the model S (B, M, U)
+    at positions (B, P)) whitened by it."""
+    e = residual_power(loc, w, position_m, s) * prior[:, None]
     e = torch.where(prior[:, None] > 0, e, math.nan)  # the tones' bins: out of the local medians
     return prior[:, None] * bin_weights(e, loc.cfg.robust)
 
@@ -134,9 +130,10 @@ def reject_interference(
     `signals` (B, M, T ≥ N): the recording, for the tones' leakage off the support (`room_noise`)."""
     n = loc.model.n_grid
     x_full = torch.fft.rfft(signals[..., :n].to(w.spectrum.device, torch.float64), dim=-1)
-    clean, prior, toned = _prior(loc, w, x_full, r.position_m)
+    s = _model_at(loc, w, r.position_m)  # (one model for both: the same positions, yaws and modulation)
+    clean, prior, toned = _prior(loc, w, x_full, s)
     w0 = w._replace(spectrum=clean, bin_weight=prior[:, None])
-    beta = _weights(loc, w0, prior, r.position_m)  # (B, 1, U)
+    beta = _weights(loc, w0, prior, r.position_m, s)  # (B, 1, U)
     coloured = (prior != 1).any(-1)
     flagged = (r.status != int(FitStatus.CONVERGED)) | (beta[:, 0] == 0).any(-1) | toned | coloured
     ones = torch.ones_like(beta)
@@ -146,14 +143,15 @@ def reject_interference(
     idx = torch.nonzero(flagged)[:, 0]
     if not len(idx):
         return r
-    sub = _windows(w0, idx, beta[idx])
+    sub = w0.select(idx)._replace(bin_weight=beta[idx])
     _, sub_cost, evaluations = loc._grid_costs(sub)
     starts = distinct_starts(grid[idx], sub_cost, min(loc.cfg.n_starts, grid.shape[1]), loc.cfg.start_separation_m)
     first = loc._refine(sub, starts, evaluations)
     # once more from there: the tones fitted to a better residual, the weights at the estimate
-    clean, prior, _ = _prior(loc, sub, x_full[idx], first.position_m)
+    s = _model_at(loc, sub, first.position_m)
+    clean, prior, _ = _prior(loc, sub, x_full[idx], s)
     sub = sub._replace(spectrum=clean, bin_weight=prior[:, None])
-    sub = sub._replace(bin_weight=_weights(loc, sub, prior, first.position_m))
+    sub = sub._replace(bin_weight=_weights(loc, sub, prior, first.position_m, s))
     again = loc._refine(sub, first.position_m[:, None].clone(), 0.0)
     for name in ("position_m", "covariance_m2", "status", "cost", "noise_var", "iterations", "residual_ratio"):
         getattr(r, name)[idx] = getattr(again, name).to(getattr(r, name).dtype)

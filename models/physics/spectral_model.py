@@ -179,19 +179,25 @@ class SpectralModel:
                 return None
         return xs, ys
 
-    def height_split(self) -> tuple[list[int], list[int]] | None:
-        """(images that do not move with the height, images that do) in a 3-D room where every
-        path is visible, else None. A path reflected off vertical walls only keeps the source's
-        height above each microphone (the body's own offsets), so along a vertical line at fixed
-        (x, y, yaw) only the paths off the floor or the ceiling change (`ml_starts.height_starts`)."""
-        st, room = self.st, self.scene.room
-        if not (room.is_3d and st.all_visible):
+    def image_axes(self) -> dict[tuple[int, ...], list[int]] | None:
+        """The reflected images grouped by the position coordinates (0, 1, 2: x, y, z) they depend on,
+        where every path is visible (else None).
+
+        An image I(p) = M p + o sees the body's microphones from its rotors at
+        v = Mᵀ R m_b − R c_b − Mᵀ o + (Mᵀ − I) θ (R the yaw's rotation): at a fixed yaw the image's
+        paths depend on coordinate k of the position θ iff column k of Mᵀ − I is non-zero — in a
+        box, the axes it reflects; a translation (two parallel surfaces) on none. So a grid of
+        positions needs each image only at its distinct values of those coordinates
+        (`grid_model.grid_model`)."""
+        st = self.st
+        if not st.all_visible:
             return None
-        n_walls = len(room.walls())  # surfaces ≥ this are the floor and the ceiling (`ImageMap.walls`)
-        free, moving = [], []
-        for i, m in enumerate(st.image_maps[1:], start=1):
-            (moving if any(w >= n_walls for w in m.walls) else free).append(i)
-        return free, moving
+        eye = torch.eye(st.dim, dtype=st.img_matrix.dtype, device=st.img_matrix.device)
+        moves = (st.img_matrix.transpose(-1, -2) - eye).abs().amax(-2) > 0  # (P, D): column k non-zero
+        groups: dict[tuple[int, ...], list[int]] = {}
+        for i in range(1, len(st.image_maps)):
+            groups.setdefault(tuple(int(k) for k in torch.nonzero(moves[i])[:, 0]), []).append(i)
+        return groups
 
     def rotor_amplitudes(
         self, poses: torch.Tensor, mod: Modulation, images: list[int] | None = None, direct: bool = True
