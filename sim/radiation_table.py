@@ -38,7 +38,7 @@ _MAX_CELLS = 1024  # per axis: a finer grid than this means the pattern is not s
 
 
 def ring_sum(
-    rel_src: torch.Tensor,  # (S, 2) source positions relative to the rotor centre, body frame
+    rel_src: torch.Tensor,  # (S, D) or (L, S, D) source positions relative to the rotor centre, body frame
     amp: torch.Tensor,  # (S, H) complex α e^{iψ}
     omega_h: torch.Tensor,  # (H,) rad/s
     v: torch.Tensor,  # (L, 2) listener relative to the rotor centre
@@ -46,12 +46,15 @@ def ring_sum(
     delta_max_s: float,
     n_terms: int,
 ) -> torch.Tensor:
-    """F_rhj at listeners v, (L, H, J) complex: the exact sum over the sources (float64 inside)."""
+    """F_rhj at listeners v, (L, H, J) complex: the exact sum over the sources (float64 inside);
+    rel_src (L, S, D): each listener's own rotor's sources."""
     rel_src, v = rel_src.double(), v.double()
     amp, omega_h = amp.to(torch.complex128), omega_h.double()
     out = []
-    for v_chunk in v.split(4096):
-        d = torch.sqrt(((v_chunk[:, None, :] - rel_src[None]) ** 2).sum(-1))  # (L, S)
+    for i in range(0, len(v), 4096):
+        v_chunk = v[i : i + 4096]
+        src = rel_src[i : i + 4096] if rel_src.dim() == 3 else rel_src[None]
+        d = torch.sqrt(((v_chunk[:, None, :] - src) ** 2).sum(-1))  # (L, S)
         rho = torch.sqrt((v_chunk**2).sum(-1))[:, None]  # (L, 1)
         phase = torch.exp(-1j * omega_h[None, :, None] * ((d - rho) / speed_of_sound)[:, None, :])  # (L, H, S)
         w = (rho / (4 * math.pi * d))[:, None, :] * phase * amp.T[None]  # (L, H, S)
@@ -81,15 +84,9 @@ def exact_near(st, f: torch.Tensor, v: torch.Tensor, near: torch.Tensor, n_terms
         return f
     rel_src = (st.src_body - st.centre_body[:, None]).to(torch.float64)  # (R, S, D)
     b, r, p, m = near.unbind(-1)
-    vn = v[b, r, p, m]
-    exact = torch.zeros(len(near), *f.shape[-3:], dtype=f.dtype, device=f.device)
-    for k in range(rel_src.shape[0]):
-        sel = r == k
-        if sel.any():
-            c = st.scene.speed_of_sound_m_s
-            ring = ring_sum(rel_src[k], st.amp, st.omega_h, vn[sel], c, st.delta_scale_s, n_terms)
-            exact[sel] = torch.stack([ring.real, ring.imag], -2).to(f.dtype)
-    return f.index_put((b, r, p, m), exact)
+    c = st.scene.speed_of_sound_m_s
+    ring = ring_sum(rel_src[r], st.amp, st.omega_h, v[b, r, p, m], c, st.delta_scale_s, n_terms)  # all rotors at once
+    return f.index_put((b, r, p, m), torch.stack([ring.real, ring.imag], -2).to(f.dtype))
 
 
 def _lagrange4(t: torch.Tensor) -> torch.Tensor:
