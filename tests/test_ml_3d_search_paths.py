@@ -93,3 +93,40 @@ def test_a_selected_window_is_the_window_prepared_alone(ml_windows):
     torch.testing.assert_close(one.fixed, w.fixed[1:])
     torch.testing.assert_close(one.azimuth_rad, w.azimuth_rad[1:])
     assert one.modulation.coef.shape[0] == 1
+
+
+class _OneAtATime:
+    """The same problem without `evaluate_with_jacobian`: every Jacobian in a call of its own."""
+
+    def __init__(self, problem: SpectralProblem) -> None:
+        self._p = problem
+
+    def __getattr__(self, name: str):
+        if name == "evaluate_with_jacobian":
+            raise AttributeError(name)
+        return getattr(self._p, name)
+
+
+def test_the_jacobians_computed_ahead_leave_the_lm_path_unchanged_in_fewer_calls(ml_windows):
+    """The LM's first Jacobians come with its starts, and a long accepted step's with its trial point
+    (`lm_solver._trial_step`): the same iterations, points and normal matrices as one call each."""
+    from rotorloc.models.physics.lm_solver import levenberg_marquardt
+
+    ml, w = ml_windows
+    w = SpectralProblem.with_fixed(ml, w)
+    starts = TRUTH[:, None] + torch.tensor([[0.25, -0.2, 0.15], [-0.1, 0.3, -0.2]])[None].transpose(0, 1)
+    runs = {}
+    for name in ("ahead", "apart"):
+        problem = SpectralProblem(ml, w, None)
+        calls = []
+        moving = problem._moving
+        problem._moving = lambda xy, ib, f=moving, c=calls: c.append(xy.shape) or f(xy, ib)
+        solver_view = problem if name == "ahead" else _OneAtATime(problem)
+        with torch.no_grad():
+            runs[name] = (levenberg_marquardt(solver_view, starts.clone(), w.noise_var, ml.cfg), len(calls))
+    (ahead, n_ahead), (apart, n_apart) = runs["ahead"], runs["apart"]
+    assert torch.equal(ahead.iterations, apart.iterations) and torch.equal(ahead.status, apart.status)
+    torch.testing.assert_close(ahead.theta, apart.theta, rtol=0, atol=1e-6)
+    torch.testing.assert_close(ahead.normal_matrix, apart.normal_matrix, rtol=1e-5, atol=0)
+    assert int(ahead.iterations.max()) >= 2  # long steps were taken: there was something to save
+    assert n_ahead <= n_apart - 3, (n_ahead, n_apart)  # 5 forward calls against 9 here

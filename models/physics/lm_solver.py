@@ -26,6 +26,11 @@ error across δ is ≈ k|δ| of J (k = the problem's `curvature_per_m`: S varies
 moves the Gauss–Newton step by ≈ k|δ| √tr Σ; the secant test passes only with that much to
 spare, so where it passes the exact test would have too (the same estimate; its A, and with it
 the covariance, within ≈ 2k|δ|). Otherwise the forward differences are evaluated as before.
+
+A problem that offers `evaluate_with_jacobian` (the 3-D `SpectralProblem`) evaluates the starts'
+Jacobians with the starts, and a trial step too long for the secant test (after an accepted
+one) with its Jacobian, kept if the step is accepted: the same iterations in fewer forward calls
+(each call has a fixed cost of its own), at the price of 3 poses per such step rejected.
 """
 
 from __future__ import annotations
@@ -133,6 +138,7 @@ class LMState:
     g: torch.Tensor  # (B, K, P) gradient g at theta
     ahead: torch.Tensor  # (B, K) float64: decrease the Gauss–Newton model still predicts
     jac: torch.Tensor | None = None  # (B, K, …, P) the last Jacobian (a `SecantProblem`'s), else None
+    rejected: torch.Tensor | None = None  # (B, K) bool: the last trial step was rejected
 
 
 class LMResult(NamedTuple):
@@ -176,6 +182,7 @@ def _start(problem: LeastSquaresProblem, theta: torch.Tensor, lambda_init: float
         g=g if fresh else torch.zeros(b, k, p, dtype=dt, device=dev),
         ahead=torch.zeros(b, k, dtype=torch.float64, device=dev),
         jac=jac,
+        rejected=torch.zeros(b, k, dtype=torch.bool, device=dev),
     )
 
 
@@ -257,9 +264,18 @@ def _trial_step(problem, st: LMState, ib, ik, a, g, small, nv, cfg: LMSettings) 
     trial = problem.project(xa + step[:, None])
     inside = problem.feasible(trial)
     trial = torch.where(inside[..., None], trial, xa)
-    s_t, parts_t = problem.evaluate(trial, ib)
+    # a long step (no secant test) after an accepted one: its Jacobian in the same call, used if it is
+    # accepted (the one the next iteration would evaluate there), else dropped — fewer calls, same path
+    ahead_jac = None
+    if st.jac is not None and hasattr(problem, "evaluate_with_jacobian"):
+        ahead_jac = inside[:, 0] & ~st.rejected[ib, ik] & ((trial - xa)[:, 0].norm(dim=-1) > cfg.secant_max_step_m)
+    if ahead_jac is not None and bool(ahead_jac.any()):
+        s_t, parts_t, jac_t = problem.evaluate_with_jacobian(trial, ib, ahead_jac)
+    else:
+        (s_t, parts_t), jac_t = problem.evaluate(trial, ib), None
     ct = problem.cost(s_t, ib)[:, 0]
     better = inside[:, 0] & (ct < st.cost[ib, ik])
+    st.rejected[ib, ik] = ~better
     bb, bk = ib[better], ik[better]
     s_before = st.s[bb, bk] if st.jac is not None else None
     st.last_decrease[bb, bk] = ((st.cost[bb, bk] - ct[better]) / nv[bb]).double()
@@ -269,6 +285,14 @@ def _trial_step(problem, st: LMState, ib, ik, a, g, small, nv, cfg: LMSettings) 
         for kept, new in zip(st.parts, parts_t, strict=True):
             kept[bb, bk] = new[better, 0]
     st.stale[bb, bk] = True
+    if jac_t is not None:  # the accepted long steps' Jacobians, computed ahead: A, g as `_refresh_jacobians`
+        use = better[ahead_jac]  # (n_ahead,) of the rows that have one
+        jb, jk = ib[ahead_jac][use], ik[ahead_jac][use]
+        if len(jb):
+            jac = jac_t[use]
+            a_j, g_j = problem.normal_from_jacobian(jac, st.s[jb, jk][:, None], jb)
+            st.jac[jb, jk], st.a[jb, jk], st.g[jb, jk] = jac[:, 0], a_j[:, 0], g_j[:, 0]
+            st.stale[jb, jk] = False
     if s_before is not None and len(bb):
         _secant_test(problem, st, bb, bk, trial[better, 0] - xa[better, 0], s_before, nv, cfg)
     st.lam[ib, ik] = torch.where(better, st.lam[ib, ik] / cfg.lambda_factor, st.lam[ib, ik] * cfg.lambda_factor)

@@ -100,18 +100,27 @@ class SpectralProblem:
         return self.direct[ib] + pa + pb, (pa, pb)
 
     def evaluate_with_jacobian(
-        self, xy: torch.Tensor, ib: torch.Tensor
+        self, xy: torch.Tensor, ib: torch.Tensor, rows: torch.Tensor | None = None
     ) -> tuple[torch.Tensor, Parts, torch.Tensor | None]:
-        """(S, its parts, J or None) at xy (Ba, 1, P): `evaluate` and, in a 3-D room, `jacobian` from
-        one forward call over the points and their forward-difference steps."""
+        """(S, its parts, J or None) at xy (Ba, 1, P): `evaluate` and, in a 3-D room, `jacobian`
+        (Bj, 1, M, U, P) at the points `rows` (Ba,) bool (default all) from one forward call over
+        the points and those points' forward-difference steps."""
         if self.moving is None:
             s, parts = self.evaluate(xy, ib)
             return s, parts, None
-        h = self.loc._fd_steps(xy)
-        steps = torch.diag_embed(h[:, 0])  # (Ba, P, P): h along one axis each
-        v = self._moving(torch.cat([xy, xy + steps], 1), ib)  # (Ba, 1 + P, M, U)
-        v0 = v[:, :1]
-        diffs = [v[:, i + 1 : i + 2] - v0 for i in range(xy.shape[-1])]
+        if rows is None:
+            h = self.loc._fd_steps(xy)
+            steps = torch.diag_embed(h[:, 0])  # (Ba, P, P): h along one axis each
+            v = self._moving(torch.cat([xy, xy + steps], 1), ib)  # (Ba, 1 + P, M, U)
+            v0, moved = v[:, :1], v[:, 1:]
+        else:  # each point a row of its own: (Ba + Bj·P, 1, P)
+            p, at = xy.shape[-1], xy[rows]
+            h = self.loc._fd_steps(at)
+            pts = torch.cat([xy, (at + torch.diag_embed(h[:, 0])).reshape(-1, 1, p)])
+            v = self._moving(pts, torch.cat([ib, ib[rows].repeat_interleave(p)]))
+            v0, moved = v[: len(xy)], v[len(xy) :].reshape(-1, p, *v.shape[2:])
+        base = v0 if rows is None else v0[rows]
+        diffs = [moved[:, i : i + 1] - base for i in range(xy.shape[-1])]
         return self.direct[ib] + v0, (v0,), self.loc._jacobian(diffs, h)
 
     def cost(self, s: torch.Tensor, ib: torch.Tensor) -> torch.Tensor:
