@@ -150,6 +150,18 @@ def _stencil3d(n_u: int, n_s: int, n_phi: int, rho0_m: float, v: torch.Tensor):
 
 
 _STENCIL_BOUNDS: dict[tuple, tuple[torch.Tensor, torch.Tensor]] = {}
+_TAPS: dict[tuple, tuple[torch.Tensor, torch.Tensor]] = {}
+
+
+def _padded_taps(n_s: int, n_pp: int, dtype: torch.dtype, device) -> tuple[torch.Tensor, torch.Tensor]:
+    """(the 64 rows' offsets from a stencil's first node (64,), the (u, θ, φ) row strides (3, 1)) of a
+    `phi_padded` table with n_θ = n_s and n_pp φ nodes (cached)."""
+    key = (n_s, n_pp, dtype, device)
+    if key not in _TAPS:
+        off = torch.arange(4, device=device, dtype=dtype)
+        taps = (((off[:, None, None] * n_s + off[None, :, None]) * n_pp) + off[None, None, :]).reshape(64)
+        _TAPS[key] = taps, torch.tensor([[n_s * n_pp], [n_pp], [1]], dtype=dtype, device=device)
+    return _TAPS[key]
 
 
 def _stencil_bounds(n_u: int, n_s: int, n_phi: int, device) -> tuple[torch.Tensor, torch.Tensor]:
@@ -188,14 +200,16 @@ def phi_padded(values: torch.Tensor) -> torch.Tensor:
     return torch.cat([values[:, :, :, -1:], values, values[:, :, :, :2]], 3).contiguous()
 
 
-def lookup3d_padded(padded: torch.Tensor, rho0_m: float, layout: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+def lookup3d_padded(
+    padded: torch.Tensor, rho0_m: float, layout: torch.Tensor, v: torch.Tensor, big_r: torch.Tensor | None = None
+) -> torch.Tensor:
     """`lookup3d` from `phi_padded`: the same 64 nodes and weights, the rows one fixed offset each from
     the stencil's first (no wrap in φ). Where a row is many channels (modulated: H × 2 × J) the gather
     is the cost, and `lookup3d`'s (L, 64) index arithmetic (int64, a remainder per tap) was most of
     the rest: here one int32 sum, the weights built with the listeners on the fast axis."""
     n_u, n_s, n_pp = padded.shape[1:4]
     v = v.to(padded.dtype)
-    big_r = torch.sqrt((v * v).sum(-1))
+    big_r = torch.sqrt((v * v).sum(-1)) if big_r is None else big_r.reshape(-1)  # (L,) |v|
     rho_h = torch.sqrt(v[:, 0] * v[:, 0] + v[:, 1] * v[:, 1])
     n_phi = n_pp - 3
     f = torch.stack(  # (3, L): the fractional node of u, θ and φ (`_stencil3d`'s)
@@ -209,10 +223,8 @@ def lookup3d_padded(padded: torch.Tensor, rho0_m: float, layout: torch.Tensor, v
     i0 = torch.minimum(torch.maximum(f.floor() - 1, lo), hi)  # (3, L): each stencil's first node
     wu, ws, wp = _lagrange4_rows(f - i0).unbind(0)  # (4, L) each: the products below run along the listeners
     idx = i0.int() if padded.shape[0] * n_u * n_s * n_pp < 2**31 else i0.long()  # (int32 sums are faster)
-    off = torch.arange(4, device=v.device, dtype=idx.dtype)
-    taps = (((off[:, None, None] * n_s + off[None, :, None]) * n_pp) + off[None, None, :]).reshape(64)
-    iu, i_s, ip = idx.unbind(0)
-    base = ((layout.to(idx.dtype) * n_u + iu) * n_s + i_s) * n_pp + ip + 1  # (L,): the stencil's first node
+    taps, strides = _padded_taps(n_s, n_pp, idx.dtype, v.device)
+    base = (idx * strides).sum(0) + (layout.to(idx.dtype) * (n_u * n_s * n_pp) + 1)  # (L,): the first node
     rows = base[:, None] + taps  # (L, 64)
     w = (wu[:, None, None] * ws[None, :, None] * wp[None, None, :]).reshape(64, -1).t()
     flat = padded.reshape(-1, padded[0, 0, 0, 0].numel())
@@ -343,7 +355,7 @@ def table_moments_3d(st, poses: torch.Tensor, n_terms: int, x_max: float = 0.0) 
     if table.stencils is not None:
         f = lookup3d_phi_stencils(table.stencils, table.rho0_m, layout, v.reshape(-1, 3))
     elif table.padded is not None:
-        f = lookup3d_padded(table.padded, table.rho0_m, layout, v.reshape(-1, 3))
+        f = lookup3d_padded(table.padded, table.rho0_m, layout, v.reshape(-1, 3), big_r)
     else:
         f = lookup3d(table.values, table.rho0_m, layout, v.reshape(-1, 3))
     f = f.reshape(*big_r.shape, *table.values.shape[4:])

@@ -189,6 +189,11 @@ class SpectralModel:
         box, the axes it reflects; a translation (two parallel surfaces) on none. So a grid of
         positions needs each image only at its distinct values of those coordinates
         (`grid_model.grid_model`)."""
+        if "_image_axes" not in self.__dict__:
+            self._image_axes = self._group_image_axes()
+        return self._image_axes
+
+    def _group_image_axes(self) -> dict[tuple[int, ...], list[int]] | None:
         st = self.st
         if not st.all_visible:
             return None
