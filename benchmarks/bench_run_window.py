@@ -2,6 +2,7 @@
 
     .venv/bin/python benchmarks/bench_run_window.py [--room room3d-5x5x3] [--windows 12] [--snr 20]
         [--track-offset 0.03] [--prior-bias 0.2] [--seed 0] [--json out.json] [--no-baseline]
+        [--compare earlier.json]
 
 Seeded hover windows (x, y uniform over the allowed plan, z uniform in `HOVER_Z_M`, uniform
 azimuth, slow_sine, `--snr` dB), the estimator loaded and warmed up as the worker does
@@ -20,7 +21,9 @@ The forward-model poses of each fit (`FitResult.evaluations`; the full search's 
 untimed call) are the load-free measure of its work. CPU time is `time.process_time()` of the
 one thread (less sensitive to other processes' load than the wall time beside it). Prints a
 Markdown table (benchmarks/RESULTS.md); `--json` writes every window's estimates and times (to
-compare two versions' estimates window by window).
+compare two versions' estimates window by window); `--compare` reads such a file of another
+version's run (the same arguments) and prints the largest position difference from it and the
+ratio of the full searches' CPU medians.
 """
 
 from __future__ import annotations
@@ -69,6 +72,7 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", default=None)
     ap.add_argument("--baseline", action=argparse.BooleanOptionalAction, default=True, help="time BASELINE too")
+    ap.add_argument("--compare", default=None, help="a --json file of another version's run: the position differences")
     args = ap.parse_args()
     torch.set_num_threads(1)
     start_utc, load0 = datetime.now(UTC), os.getloadavg()
@@ -149,9 +153,26 @@ def main() -> None:
         if args.baseline:
             d = max(np.linalg.norm(np.subtract(row[mode], row[f"{mode} (baseline)"])) for row in rows)
             print(f"{mode}: largest difference from the baseline's position {1e6 * d:.0f} µm")
+    if args.compare:
+        _compare(rows, args.compare)
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"args": vars(args), "windows": rows}, f, indent=1)
+
+
+def _compare(rows: list[dict], path: str) -> None:
+    """The largest position difference of each mode from another version's run (`--json`) of the same
+    windows, and the full searches' CPU medians."""
+    with open(path) as f:
+        other = json.load(f)["windows"]
+    if len(other) != len(rows) or any(a["truth"] != b["truth"] for a, b in zip(rows, other, strict=False)):
+        raise SystemExit(f"--compare {path}: not the same windows (run it with the same arguments)")
+    for mode in ("tracked", "full"):
+        d = [np.linalg.norm(np.subtract(a[mode], b[mode])) for a, b in zip(rows, other, strict=True)]
+        same = sum(a[f"{mode}_ok"] == b[f"{mode}_ok"] for a, b in zip(rows, other, strict=True))
+        print(f"{mode}: largest difference from {path}'s position {1e6 * max(d):.0f} µm, same ok on {same}/{len(rows)}")
+    med = [float(np.median([r["cpu_s"]["full"] for r in run])) for run in (rows, other)]
+    print(f"full search CPU median {1e3 * med[0]:.1f} ms against {1e3 * med[1]:.1f} ms there ({med[0] / med[1]:.2f}×)")
 
 
 if __name__ == "__main__":
