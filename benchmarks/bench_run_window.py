@@ -2,7 +2,7 @@
 
     .venv/bin/python benchmarks/bench_run_window.py [--room room3d-5x5x3] [--windows 12] [--snr 20]
         [--track-offset 0.03] [--prior-bias 0.2] [--seed 0] [--json out.json] [--no-baseline]
-        [--compare earlier.json]
+        [--compare earlier.json] [--per-call]
 
 Seeded hover windows (x, y uniform over the allowed plan, z uniform in `HOVER_Z_M`, uniform
 azimuth, slow_sine, `--snr` dB), the estimator loaded and warmed up as the worker does
@@ -23,7 +23,9 @@ one thread (less sensitive to other processes' load than the wall time beside it
 Markdown table (benchmarks/RESULTS.md); `--json` writes every window's estimates and times (to
 compare two versions' estimates window by window); `--compare` reads such a file of another
 version's run (the same arguments) and prints the largest position difference from it and the
-ratio of the full searches' CPU medians.
+ratio of the full searches' CPU medians. `--per-call`: the CPU time of one forward call of the
+fit (`SpectralProblem.evaluate`, the 18 moving images) at 1, 4 and 12 poses on the first window:
+its fixed cost and its cost per pose (what `grid_model.CALL_COST_IMAGE_POSES` weighs).
 """
 
 from __future__ import annotations
@@ -73,6 +75,7 @@ def main() -> None:
     ap.add_argument("--json", default=None)
     ap.add_argument("--baseline", action=argparse.BooleanOptionalAction, default=True, help="time BASELINE too")
     ap.add_argument("--compare", default=None, help="a --json file of another version's run: the position differences")
+    ap.add_argument("--per-call", action="store_true", help="time one forward call of the fit at 1, 4, 12 poses")
     args = ap.parse_args()
     torch.set_num_threads(1)
     start_utc, load0 = datetime.now(UTC), os.getloadavg()
@@ -155,9 +158,27 @@ def main() -> None:
             print(f"{mode}: largest difference from the baseline's position {1e6 * d:.0f} µm")
     if args.compare:
         _compare(rows, args.compare)
+    if args.per_call:
+        _per_call(est, sig[:1], real[:1], az[:1], truth[:1])
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"args": vars(args), "windows": rows}, f, indent=1)
+
+
+def _per_call(est: MaximumLikelihoodLocalizer, sig, real, az, truth, repeats: int = 100) -> None:
+    """CPU ms of one `SpectralProblem.evaluate` (the fit's forward call) at 1, 4 and 12 poses."""
+    from rotorloc.models.physics.spectral_problem import SpectralProblem
+
+    with torch.no_grad():
+        w = SpectralProblem.with_fixed(est, est.prepare(sig, real, az))
+        problem, ib = SpectralProblem(est, w, None), torch.arange(1)
+        for g in (1, 4, 12):
+            xy = truth[:, None].expand(1, g, -1).clone()
+            problem.evaluate(xy, ib)
+            c0 = time.process_time()
+            for _ in range(repeats):
+                problem.evaluate(xy, ib)
+            print(f"forward call, {g} poses: {1e3 * (time.process_time() - c0) / repeats:.2f} ms CPU")
 
 
 def _compare(rows: list[dict], path: str) -> None:

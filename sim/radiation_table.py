@@ -64,6 +64,36 @@ def ring_sum(
     return torch.cat(out)
 
 
+def ring_sum_planes(
+    rel_src: torch.Tensor,  # (L, S, D) each listener's rotor's sources relative to its centre, body frame
+    amp: torch.Tensor,  # (S, H) complex α e^{iψ}
+    omega_h: torch.Tensor,  # (H,) rad/s
+    v: torch.Tensor,  # (L, D) listener relative to the rotor centre
+    speed_of_sound: float,
+    delta_max_s: float,
+    n_terms: int,
+) -> torch.Tensor:
+    """`ring_sum` as real planes (L, H, 2, J), in real arithmetic (float64): cos and sin instead of a
+    complex exponential, the powers of δ by products, one real matrix product over the sources —
+    ≈ 3× faster for the few near listeners of a forward call (the same sum to float64 rounding,
+    `tests/test_radiation_table3d.py`)."""
+    rel_src, v = rel_src.double(), v.double()
+    d = torch.sqrt(((v[:, None, :] - rel_src) ** 2).sum(-1))  # (L, S)
+    rho = torch.sqrt((v**2).sum(-1))[:, None]  # (L, 1)
+    ang = ((d - rho) / speed_of_sound)[:, None, :] * omega_h.double()[None, :, None]  # (L, H, S)
+    cos, sin, w = torch.cos(ang), torch.sin(ang), (rho / (4 * math.pi * d))[:, None, :]
+    ar, ai = amp.real.double().T[None], amp.imag.double().T[None]  # (1, H, S)
+    # w e^{−iωx} (a_r + i a_i): real (cos a_r + sin a_i), imaginary (cos a_i − sin a_r)
+    y = torch.cat([w * (cos * ar + sin * ai), w * (cos * ai - sin * ar)], 1)  # (L, 2H, S)
+    rel = (d - rho) / (speed_of_sound * delta_max_s)  # (L, S), |rel| ≤ 1
+    powers = [torch.ones_like(rel)]
+    for _ in range(1, n_terms):
+        powers.append(powers[-1] * rel)
+    out = torch.bmm(y, torch.stack(powers, -1))  # (L, 2H, J)
+    n_h = amp.shape[1]
+    return torch.stack([out[:, :n_h], out[:, n_h:]], -2)
+
+
 def source_layouts(rel: torch.Tensor) -> tuple[list[torch.Tensor], list[int]]:
     """The distinct source layouts among the rotors' (R, S, D) positions relative to their centres
     (rotors of one spin share theirs), and each rotor's layout index."""
@@ -77,16 +107,23 @@ def source_layouts(rel: torch.Tensor) -> tuple[list[torch.Tensor], list[int]]:
     return layouts, layout_of_rotor
 
 
-def exact_near(st, f: torch.Tensor, v: torch.Tensor, near: torch.Tensor, n_terms: int) -> torch.Tensor:
+def exact_near(
+    st, f: torch.Tensor, v: torch.Tensor, near: torch.Tensor, n_terms: int, real_arithmetic: bool = False
+) -> torch.Tensor:
     """f (B, R, P, M, H, 2, J) with the listeners `near` (K, 4) indices (b, r, p, m) — inside the
-    table's radius — replaced by the exact source sum (`ring_sum`); v (B, R, P, M, D) the listeners."""
+    table's radius — replaced by the exact source sum (`ring_sum`, or with `real_arithmetic`
+    `ring_sum_planes`: the 3-D path's); v (B, R, P, M, D) the listeners."""
     if not len(near):
         return f
     rel_src = (st.src_body - st.centre_body[:, None]).to(torch.float64)  # (R, S, D)
     b, r, p, m = near.unbind(-1)
-    c = st.scene.speed_of_sound_m_s
-    ring = ring_sum(rel_src[r], st.amp, st.omega_h, v[b, r, p, m], c, st.delta_scale_s, n_terms)  # all rotors at once
-    return f.index_put((b, r, p, m), torch.stack([ring.real, ring.imag], -2).to(f.dtype))
+    args = (rel_src[r], st.amp, st.omega_h, v[b, r, p, m], st.scene.speed_of_sound_m_s, st.delta_scale_s, n_terms)
+    if real_arithmetic:  # all rotors at once
+        planes = ring_sum_planes(*args)
+    else:
+        ring = ring_sum(*args)
+        planes = torch.stack([ring.real, ring.imag], -2)
+    return f.index_put((b, r, p, m), planes.to(f.dtype))
 
 
 def _lagrange4(t: torch.Tensor) -> torch.Tensor:

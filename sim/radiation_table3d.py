@@ -359,6 +359,6 @@ def table_moments_3d(st, poses: torch.Tensor, n_terms: int, x_max: float = 0.0) 
     else:
         f = lookup3d(table.values, table.rho0_m, layout, v.reshape(-1, 3))
     f = f.reshape(*big_r.shape, *table.values.shape[4:])
-    f = exact_near(st, f, v, torch.nonzero(big_r < table.rho0_m), n_terms)
+    f = exact_near(st, f, v, torch.nonzero(big_r < table.rho0_m), n_terms, real_arithmetic=True)
     gain = st.img_refl[1:][None, None, :, None, :]  # (1, 1, P, 1, H): Π√(1 − α(f_h))
     return carry(f, big_r, gain, st.omega_h, st.scene.speed_of_sound_m_s), big_r

@@ -160,3 +160,24 @@ def test_the_modulated_phi_padded_lookup_is_the_64_node_interpolant():
     # a padding off by one node would not pass
     wrong = rt.lookup3d_padded(table.padded.roll(1, dims=3), rho0, layout, v)
     assert float((wrong - nodes).abs().max()) > 1e-3 * scale
+
+
+def test_the_near_listeners_real_arithmetic_sum_is_the_complex_one():
+    """The 3-D path sums its near listeners (inside ρ₀) with `ring_sum_planes`: the same exact
+    source sum as `ring_sum`, to float64 rounding, each listener with its own rotor's sources."""
+    from rotorloc.sim.radiation_table import ring_sum, ring_sum_planes
+
+    st = _scene().tensors(torch.float32)
+    rel = (st.src_body - st.centre_body[:, None]).double()
+    g = torch.Generator().manual_seed(5)
+    v = 0.4 * torch.randn(40, 3, dtype=torch.float64, generator=g)
+    rotor = torch.randint(0, rel.shape[0], (40,), generator=g)
+    args = (st.amp, st.omega_h, v, st.scene.speed_of_sound_m_s, st.delta_scale_s, 5)
+    ring = ring_sum(rel[rotor], *args)
+    planes = ring_sum_planes(rel[rotor], *args)
+    ref = torch.stack([ring.real, ring.imag], -2)
+    assert planes.shape == ref.shape == (40, st.amp.shape[1], 2, 5)
+    assert float((planes - ref).abs().max()) < 1e-12 * float(ref.abs().max())
+    # each listener its own rotor's sources: one rotor's layout for all would not pass
+    wrong = ring_sum_planes(rel[torch.zeros_like(rotor)], *args)
+    assert float((wrong - ref).abs().max()) > 1e-6 * float(ref.abs().max())

@@ -4,9 +4,11 @@ At a fixed yaw an image path depends on the position's coordinates through (Mᵀ
 (`SpectralModel.image_axes`): in a box an image off the x walls only on x, one off the floor or
 the ceiling only on z, a translation (two parallel surfaces) and the direct path on nothing. So
 on the coarse grid (5 × 5 plan points at the height prior) the 24 images of a 3-D shoebox at
-order 2 cost 8 + 2·30 + 100 image evaluations instead of 600, and on the height line (one plan
-point, 24 heights) 14 + 10·24 instead of 24·24: the same S (float32 rounding apart:
-`tests/test_ml_3d_search_paths.py`), a few forward calls instead of one big one.
+order 2 cost 40 + 30 + 100 image evaluations in three forward calls instead of 600 in one
+(the x walls' with the floor's and ceiling's, the y walls', the vertical corners'; the direct
+path and the translations are the window's `PreparedWindows.fixed`), and on the height line
+(one plan point, 24 heights) 8 + 10·24 instead of 24·24: the same S (float32 rounding apart:
+`tests/test_ml_3d_search_paths.py`).
 """
 
 from __future__ import annotations
