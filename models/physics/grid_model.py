@@ -21,8 +21,8 @@ if TYPE_CHECKING:
     from rotorloc.models.physics.ml_estimator import MaximumLikelihoodLocalizer, PreparedWindows
 
 Z_AXIS = 2  # the position's height coordinate
-CALL_COST_IMAGE_POSES = 32  # one forward call's fixed cost ≈ this many (image, pose) evaluations (2-core VM:
-# ≈ 1.5 ms a call against ≈ 0.05 ms per image and pose, `benchmarks/RESULTS.md` "search13")
+CALL_COST_IMAGE_POSES = 45  # one forward call's fixed cost ≈ this many (image, pose) evaluations (2-core VM:
+# ≈ 1.5 ms a call against ≈ 0.033 ms per image and pose: `bench_run_window.py --per-call`, benchmarks/RESULTS.md)
 
 
 def _representatives(plan: torch.Tensor, axes: tuple[int, ...]) -> tuple[torch.Tensor, torch.Tensor]:
