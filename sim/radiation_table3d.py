@@ -53,6 +53,7 @@ class RadiationTable3D:
     n_terms: int
     term_errors: tuple[float, ...]  # ε_j (J,): max relative error of order j at off-grid listeners
     stencils: torch.Tensor | None = None  # `phi_stencils(values)` where a row is small (unmodulated), else None
+    padded: torch.Tensor | None = None  # `phi_padded(values)` (modulated: `table_for`), else None
 
     @property
     def max_error(self) -> float:
@@ -63,12 +64,10 @@ class RadiationTable3D:
         return sum(e * x**j / math.factorial(j) for j, e in enumerate(self.term_errors))
 
     def sliced(self, n_terms: int) -> RadiationTable3D:
+        """The first n_terms orders: a view of the values, read through its own `phi_padded` copy."""
+        values = self.values[..., :n_terms]
         return RadiationTable3D(
-            self.values[..., :n_terms].contiguous(),
-            self.layout_of_rotor,
-            self.rho0_m,
-            n_terms,
-            self.term_errors[:n_terms],
+            values, self.layout_of_rotor, self.rho0_m, n_terms, self.term_errors[:n_terms], padded=phi_padded(values)
         )
 
     @classmethod
@@ -150,6 +149,36 @@ def _stencil3d(n_u: int, n_s: int, n_phi: int, rho0_m: float, v: torch.Tensor):
     return iu, wu, i_s, ws, ip, _lagrange4(fp - ip)
 
 
+_STENCIL_BOUNDS: dict[tuple, tuple[torch.Tensor, torch.Tensor]] = {}
+_TAPS: dict[tuple, tuple[torch.Tensor, torch.Tensor]] = {}
+
+
+def _padded_taps(n_s: int, n_pp: int, dtype: torch.dtype, device) -> tuple[torch.Tensor, torch.Tensor]:
+    """(the 64 rows' offsets from a stencil's first node (64,), the (u, θ, φ) row strides (3, 1)) of a
+    `phi_padded` table with n_θ = n_s and n_pp φ nodes (cached)."""
+    key = (n_s, n_pp, dtype, device)
+    if key not in _TAPS:
+        off = torch.arange(4, device=device, dtype=dtype)
+        taps = (((off[:, None, None] * n_s + off[None, :, None]) * n_pp) + off[None, None, :]).reshape(64)
+        _TAPS[key] = taps, torch.tensor([[n_s * n_pp], [n_pp], [1]], dtype=dtype, device=device)
+    return _TAPS[key]
+
+
+def _stencil_bounds(n_u: int, n_s: int, n_phi: int, device) -> tuple[torch.Tensor, torch.Tensor]:
+    """(lo, hi) (3, 1) of a stencil's first node along u, θ, φ: inside the grid in u and θ; in φ from
+    −1 to n_φ − 2, the padded table's first and last full stencils (`phi_padded`)."""
+    lo = torch.tensor([[0.0], [0.0], [-1.0]], device=device)
+    hi = torch.tensor([[n_u - 4.0], [n_s - 4.0], [n_phi - 2.0]], device=device)
+    _STENCIL_BOUNDS[(n_u, n_s, n_phi, device)] = lo, hi
+    return lo, hi
+
+
+def _lagrange4_rows(t: torch.Tensor) -> torch.Tensor:
+    """`_lagrange4` with the 4 weights on axis 1: (A, 4, L) for t (A, L)."""
+    t1, t2, t3 = t - 1, t - 2, t - 3
+    return torch.stack([-t1 * t2 * t3 / 6, t * t2 * t3 / 2, -t * t1 * t3 / 2, t * t1 * t2 / 6], 1)
+
+
 def lookup3d(values: torch.Tensor, rho0_m: float, layout: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
     """F at listeners v (L, 3) (|v| ≥ ρ₀) as real planes (L, H, 2, J), 4 × 4 × 4-point Lagrange."""
     n_u, n_s, n_phi = values.shape[1:4]
@@ -163,6 +192,44 @@ def lookup3d(values: torch.Tensor, rho0_m: float, layout: torch.Tensor, v: torch
         rows.reshape(-1, 64), flat, per_sample_weights=w.reshape(-1, 64), mode="sum"
     )
     return out.reshape(-1, *values.shape[4:])
+
+
+def phi_padded(values: torch.Tensor) -> torch.Tensor:
+    """The table with φ wrapped by one node before and two after, (n_layouts, n_u, n_θ, n_φ + 3, H, 2, J),
+    contiguous: node iφ of `values` is row iφ + 1, so every stencil's 4 φ taps are consecutive rows."""
+    return torch.cat([values[:, :, :, -1:], values, values[:, :, :, :2]], 3).contiguous()
+
+
+def lookup3d_padded(
+    padded: torch.Tensor, rho0_m: float, layout: torch.Tensor, v: torch.Tensor, big_r: torch.Tensor | None = None
+) -> torch.Tensor:
+    """`lookup3d` from `phi_padded`: the same 64 nodes and weights, the rows one fixed offset each from
+    the stencil's first (no wrap in φ). Where a row is many channels (modulated: H × 2 × J) the gather
+    is the cost, and `lookup3d`'s (L, 64) index arithmetic (int64, a remainder per tap) was most of
+    the rest: here one int32 sum, the weights built with the listeners on the fast axis."""
+    n_u, n_s, n_pp = padded.shape[1:4]
+    v = v.to(padded.dtype)
+    big_r = torch.sqrt((v * v).sum(-1)) if big_r is None else big_r.reshape(-1)  # (L,) |v|
+    rho_h = torch.sqrt(v[:, 0] * v[:, 0] + v[:, 1] * v[:, 1])
+    n_phi = n_pp - 3
+    f = torch.stack(  # (3, L): the fractional node of u, θ and φ (`_stencil3d`'s)
+        [
+            (rho0_m / big_r).clamp(0, 1) * (n_u - 1),
+            torch.atan2(rho_h, v[:, 2].abs()) * ((n_s - 1) / (math.pi / 2)),
+            torch.remainder(torch.atan2(v[:, 1], v[:, 0]), 2 * math.pi) * (n_phi / (2 * math.pi)),
+        ]
+    )
+    lo, hi = _STENCIL_BOUNDS.get((n_u, n_s, n_phi, f.device)) or _stencil_bounds(n_u, n_s, n_phi, f.device)
+    i0 = torch.minimum(torch.maximum(f.floor() - 1, lo), hi)  # (3, L): each stencil's first node
+    wu, ws, wp = _lagrange4_rows(f - i0).unbind(0)  # (4, L) each: the products below run along the listeners
+    idx = i0.int() if padded.shape[0] * n_u * n_s * n_pp < 2**31 else i0.long()  # (int32 sums are faster)
+    taps, strides = _padded_taps(n_s, n_pp, idx.dtype, v.device)
+    base = (idx * strides).sum(0) + (layout.to(idx.dtype) * (n_u * n_s * n_pp) + 1)  # (L,): the first node
+    rows = base[:, None] + taps  # (L, 64)
+    w = (wu[:, None, None] * ws[None, :, None] * wp[None, None, :]).reshape(64, -1).t()
+    flat = padded.reshape(-1, padded[0, 0, 0, 0].numel())
+    out = torch.nn.functional.embedding_bag(rows, flat, per_sample_weights=w.contiguous(), mode="sum")
+    return out.reshape(-1, *padded.shape[4:])
 
 
 def phi_stencils(values: torch.Tensor) -> torch.Tensor:
@@ -249,31 +316,49 @@ def table_for(st, n_terms: int, x_max: float = 0.0) -> RadiationTable3D | None:
                 cache[built].stencils = phi_stencils(cache[built].values)
         cache[n_terms] = cache[built] if n_terms == built else cache[built].sliced(n_terms)
     table = cache[n_terms]
+    if table.stencils is None and table.padded is None:
+        table.padded = phi_padded(table.values)
     return table if table.error_at(x_max) <= TABLE_TOL_3D else None
+
+
+def _body_rotation(poses: torch.Tensor) -> torch.Tensor:
+    """`sim.geometry.rotation3` of poses (B, 6); a level batch (roll = pitch = 0: the ML fit's) as the
+    yaw's rotation alone, the same matrix in fewer operations (never differentiated: the table's path)."""
+    from rotorloc.sim.geometry import rotation3
+
+    if bool(poses[:, 4:].any()):
+        return rotation3(poses)
+    c, s = torch.cos(poses[:, 3]), torch.sin(poses[:, 3])
+    zero, one = torch.zeros_like(c), torch.ones_like(c)
+    return torch.stack([c, -s, zero, s, c, zero, zero, zero, one], -1).view(-1, 3, 3)
 
 
 def table_moments_3d(st, poses: torch.Tensor, n_terms: int, x_max: float = 0.0) -> tuple[torch.Tensor, torch.Tensor]:
     """Image moments as real planes (B, R, P', M, H, 2, J) and rotor-centre distances (B, R, P', M)."""
-    from rotorloc.sim.geometry import rotation3
-    from rotorloc.sim.synthesis import _check_body_inside
+    from rotorloc.sim.propagation import check_inside
 
     table = table_for(st, n_terms, x_max)
     if table is None:
         raise ValueError(f"the 3-D radiation table does not serve {n_terms} Taylor orders at x = {x_max:.3g}")
-    _check_body_inside(st, poses)
-    rot, org = rotation3(poses), poses[:, :3]  # (B, 3, 3), (B, 3)
-    mic = torch.einsum("bij,mj->bmi", rot, st.mics_body) + org[:, None]  # (B, M, 3)
+    rot, org = _body_rotation(poses), poses[:, :3]  # (B, 3, 3), (B, 3)
+    rot_t = rot.transpose(1, 2)  # (row vectors: p @ Rᵀ = R p; small matrix products, not einsums)
+    mic = st.mics_body @ rot_t + org[:, None]  # (B, M, 3)
+    with torch.no_grad():  # the body inside the room (`sim.propagation.check_inside`, as `paths` checks it)
+        centres = st.centre_body @ rot_t + org[:, None]  # (B, R, 3)
+        check_inside(st, poses, centres.detach(), mic.detach())
     mat, off = st.img_matrix[1:], st.img_offset[1:]  # (P, 3, 3), (P, 3)
-    mirrored = torch.einsum("pji,bpmj->bpmi", mat, mic[:, None] - off[None, :, None])  # M_pᵀ (mic − o_p)
-    body = torch.einsum("bji,bpmj->bpmi", rot, mirrored - org[:, None, None])  # (B, P, M, 3)
+    mirrored = (mic[:, None] - off[None, :, None]) @ mat  # M_pᵀ (mic − o_p), (B, P, M, 3)
+    body = (mirrored - org[:, None, None]) @ rot[:, None]  # Rᵀ (… − org), (B, P, M, 3)
     v = body[:, None] - st.centre_body[None, :, None, None]  # (B, R, P, M, 3)
     big_r = torch.sqrt((v * v).sum(-1))
     layout = table.layout_of_rotor[None, :, None, None].expand_as(big_r).reshape(-1)
     if table.stencils is not None:
         f = lookup3d_phi_stencils(table.stencils, table.rho0_m, layout, v.reshape(-1, 3))
+    elif table.padded is not None:
+        f = lookup3d_padded(table.padded, table.rho0_m, layout, v.reshape(-1, 3), big_r)
     else:
         f = lookup3d(table.values, table.rho0_m, layout, v.reshape(-1, 3))
     f = f.reshape(*big_r.shape, *table.values.shape[4:])
-    f = exact_near(st, f, v, torch.nonzero(big_r < table.rho0_m), n_terms)
+    f = exact_near(st, f, v, torch.nonzero(big_r < table.rho0_m), n_terms, real_arithmetic=True)
     gain = st.img_refl[1:][None, None, :, None, :]  # (1, 1, P, 1, H): Π√(1 − α(f_h))
     return carry(f, big_r, gain, st.omega_h, st.scene.speed_of_sound_m_s), big_r

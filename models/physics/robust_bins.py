@@ -66,10 +66,18 @@ class RobustConfig:
     # leakage at −20 dB between bins: ≈ 12 of 58; a wrong basin's residual is broad)
 
 
-def residual_power(loc: MaximumLikelihoodLocalizer, w: PreparedWindows, position_m: torch.Tensor) -> torch.Tensor:
-    """e (B, M, U) = |X − S(θ̂)|² / (N σ̂²) at positions (B, P)."""
-    s = loc._synth(position_m[:, None].to(loc.dtype), w.azimuth_rad, w.modulation, w.support)[:, 0]
+def residual_power(
+    loc: MaximumLikelihoodLocalizer, w: PreparedWindows, position_m: torch.Tensor, s: torch.Tensor | None = None
+) -> torch.Tensor:
+    """e (B, M, U) = |X − S(θ̂)|² / (N σ̂²) at positions (B, P) (S (B, M, U) given, or synthesized)."""
+    if s is None:
+        s = _model_at(loc, w, position_m)
     return (w.spectrum - s).abs() ** 2 / (loc.model.n_grid * w.noise_var[:, None, None])
+
+
+def _model_at(loc: MaximumLikelihoodLocalizer, w: PreparedWindows, position_m: torch.Tensor) -> torch.Tensor:
+    """S (B, M, U) of windows w at positions (B, P)."""
+    return loc._synth(position_m[:, None].to(loc.dtype), w.azimuth_rad, w.modulation, w.support)[:, 0]
 
 
 def bin_weights(e: torch.Tensor, cfg: RobustConfig) -> torch.Tensor:
@@ -95,27 +103,12 @@ def too_noisy(w: PreparedWindows, cfg: RobustConfig) -> torch.Tensor:
     return (kept.float().mean(-1) < cfg.min_kept_fraction) | (inflation > cfg.max_noise_inflation)
 
 
-def _windows(w: PreparedWindows, idx: torch.Tensor, beta: torch.Tensor) -> PreparedWindows:
-    mod = w.modulation
-    coef = mod.coef[idx] if mod.coef.shape[0] > 1 else mod.coef
-    return w._replace(
-        azimuth_rad=w.azimuth_rad[idx],
-        modulation=type(mod)(coef, mod.n, mod.n_terms),
-        spectrum=w.spectrum[idx],
-        noise_var=w.noise_var[idx],
-        bin_weight=beta,
-        height_prior_m=None if w.height_prior_m is None else w.height_prior_m[idx],
-        height_prior_std_m=None if w.height_prior_std_m is None else w.height_prior_std_m[idx],
-    )
-
-
 def _prior(
-    loc: MaximumLikelihoodLocalizer, w: PreparedWindows, x_full: torch.Tensor, position_m: torch.Tensor, floor
+    loc: MaximumLikelihoodLocalizer, w: PreparedWindows, x_full: torch.Tensor, s: torch.Tensor, floor: torch.Tensor
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     """(the spectrum X − T on the support (B, M, U), β₀ = 1/κ_u with the tones' bins 0 (B, U),
     whether a tone was found (B,), σ̂² (B,): read again without the tones, at least `floor`) from
-    the residual at positions (B, P) (`room_noise`)."""
-    s = loc._synth(position_m[:, None].to(loc.dtype), w.azimuth_rad, w.modulation, w.support)[:, 0]
+    the residual of the model S (B, M, U) (`room_noise`)."""
     bins = w.support.bins
 
     def reread(clean_full: torch.Tensor) -> torch.Tensor:
@@ -125,9 +118,12 @@ def _prior(
     return clean.to(w.spectrum.dtype), prior, toned, noise_var.to(w.noise_var.dtype)
 
 
-def _weights(loc: MaximumLikelihoodLocalizer, w: PreparedWindows, prior: torch.Tensor, position_m: torch.Tensor):
-    """β (B, 1, U): the prior β₀ (B, U) times `bin_weights` of the residual whitened by it."""
-    e = residual_power(loc, w, position_m) * prior[:, None]
+def _weights(
+    loc: MaximumLikelihoodLocalizer, w: PreparedWindows, prior: torch.Tensor, position_m: torch.Tensor, s: torch.Tensor
+):
+    """β (B, 1, U): the prior β₀ (B, U) times `bin_weights` of the residual (of the model S (B, M, U)
+    at positions (B, P)) whitened by it."""
+    e = residual_power(loc, w, position_m, s) * prior[:, None]
     e = torch.where(prior[:, None] > 0, e, math.nan)  # the tones' bins: out of the local medians
     return prior[:, None] * bin_weights(e, loc.cfg.robust)
 
@@ -141,9 +137,10 @@ def reject_interference(
     n = loc.model.n_grid
     x_full = torch.fft.rfft(signals[..., :n].to(w.spectrum.device, torch.float64), dim=-1)
     floor = signals[..., :n].to(x_full.real.dtype).pow(2).mean((-2, -1)) * loc.cfg.noise_floor_rel**2  # as `prepare`
-    clean, prior, toned, noise_var = _prior(loc, w, x_full, r.position_m, floor)
+    s = _model_at(loc, w, r.position_m)  # (one model for both: the same positions, yaws and modulation)
+    clean, prior, toned, noise_var = _prior(loc, w, x_full, s, floor)
     w0 = w._replace(spectrum=clean, bin_weight=prior[:, None], noise_var=noise_var)
-    beta = _weights(loc, w0, prior, r.position_m)  # (B, 1, U)
+    beta = _weights(loc, w0, prior, r.position_m, s)  # (B, 1, U)
     coloured = (prior != 1).any(-1)
     flagged = (r.status != int(FitStatus.CONVERGED)) | (beta[:, 0] == 0).any(-1) | toned | coloured
     ones = torch.ones_like(beta)
@@ -153,14 +150,15 @@ def reject_interference(
     idx = torch.nonzero(flagged)[:, 0]
     if not len(idx):
         return r
-    sub = _windows(w0, idx, beta[idx])
+    sub = w0.select(idx)._replace(bin_weight=beta[idx])
     _, sub_cost, evaluations = loc._grid_costs(sub)
     starts = distinct_starts(grid[idx], sub_cost, min(loc.cfg.n_starts, grid.shape[1]), loc.cfg.start_separation_m)
     first = loc._refine(sub, starts, evaluations)
     # once more from there: the tones fitted to a better residual, the weights at the estimate
-    clean, prior, _, noise_var = _prior(loc, sub, x_full[idx], first.position_m, floor[idx])
+    s = _model_at(loc, sub, first.position_m)
+    clean, prior, _, noise_var = _prior(loc, sub, x_full[idx], s, floor[idx])
     sub = sub._replace(spectrum=clean, bin_weight=prior[:, None], noise_var=noise_var)
-    sub = sub._replace(bin_weight=_weights(loc, sub, prior, first.position_m))
+    sub = sub._replace(bin_weight=_weights(loc, sub, prior, first.position_m, s))
     again = loc._refine(sub, first.position_m[:, None].clone(), 0.0)
     for name in ("position_m", "covariance_m2", "status", "cost", "noise_var", "iterations", "residual_ratio"):
         getattr(r, name)[idx] = getattr(again, name).to(getattr(r, name).dtype)
