@@ -58,6 +58,10 @@ class SimulatedFlight:
     truth_rate_hz: float = 50.0
     step_s: float = 1e-3  # the mock's control loop
     seed: int = 0
+    # the airframe as built (sim.demo.world.WorldConfig): microphone m's complex gain (M,) and
+    # rotor r's encoder offset (R,); None: as the model says (calibration_flight.field_airframe)
+    mic_gains: tuple[complex, ...] | None = None
+    encoder_offset_rad: tuple[float, ...] | None = None
 
 
 def _handle(fc: MockFlightController, companion_mav: object, parser: object, msg: object) -> None:
@@ -80,7 +84,9 @@ def simulate_recording(path: str | Path, flight: SimulatedFlight | None = None) 
     scene = load_scene(flight.scene)
     clock = WorldClock(real_time=False)
     fc = MockFlightController(MockFcConfig(flight_script=flight.flight_script, seed=flight.seed), clock)
-    mics = WorldMicrophones(scene, fc, flight.audio_rate_hz, flight.noise_std, flight.seed)
+    mics = WorldMicrophones(
+        scene, fc, flight.audio_rate_hz, flight.noise_std, flight.seed, flight.mic_gains, flight.encoder_offset_rad
+    )
     cfg = validate(
         CompanionConfig(
             link=LinkConfig(url="udpout://127.0.0.1:14580"),

@@ -77,7 +77,7 @@ def test_a_fit_that_cannot_follow_its_gradient_stalls_and_says_so():
     x, beta = calibration._room(BASE, start, ph, None, cfg, x_full, noise_var)
     poses = torch.cat([pos, az[:, None]], -1)
     args = (("sound_speed",), False, False, 5, cfg, x, noise_var, beta)
-    cal, _, fit, _ = calibration._solve(BASE, start, sig, ph, poses, *args)
+    cal, _, fit, _, _ = calibration._solve(BASE, start, sig, ph, poses, *args)
     print(fit, cal.sound_speed_scale)
     assert cal.sound_speed_scale[0] == pytest.approx(calibration.SOUND_SPEED_LIMIT)
     assert fit["stalled"] and not fit["converged"], fit

@@ -53,6 +53,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from rotorloc.models.physics import calibration_clock as clock
 from rotorloc.models.physics.calibration3d import height_stage
 from rotorloc.models.physics.calibration_covariance import nuisance_covariance, position_variance_m2
 from rotorloc.models.physics.crb import CRBConfig
@@ -366,6 +367,9 @@ class CalibrationConfig:
     # stage 3's rounds of fitting the tones to its residual and refitting (`_joint`)
     noise: RoomNoiseConfig = field(default_factory=RoomNoiseConfig)
     noise_rounds: int = 3
+    # each window's audio-to-telemetry clock offset fitted with it in stages 1 and 3
+    # (`calibration_clock`: left out, a loaded machine's 40–130 µs land on the encoders, ≈ 1°)
+    clock_offsets: bool = True
 
 
 def _whitened(
@@ -375,14 +379,19 @@ def _whitened(
     noise_var: torch.Tensor,
     cols: list[int],
     beta: torch.Tensor | None = None,
+    period_s: float | None = None,
 ):
     """(residual r (D,), Jacobian A (D, P)) real, whitened: cost = ‖r‖², for the model g_m S;
-    β (B, U) the room's per-bin weights (`_room`; None: white noise, every bin 1)."""
+    β (B, U) the room's per-bin weights (`_room`; None: white noise, every bin 1); with the
+    period T_p (s) A's column n_pos is each window's clock offset's (`calibration_clock`)."""
     s = gains[None, :, None] * jac.spectrum  # (B, M, U)
     w = jac.weights if beta is None else jac.weights * beta[:, None]
     scale = torch.sqrt(w / (noise_var[:, None, None] * jac.n_grid))  # (B, 1, U)
     r = (x - s) * scale
     a = gains[None, :, None, None] * jac.jac[..., cols] * scale[..., None]  # (B, M, U, P)
+    if period_s is not None:  # (B, M, U, P + 1): position, clock offset, nuisances
+        a_clock = clock.clock_column(s, jac.support, period_s) * scale
+        a = torch.cat([a[..., : jac.n_pos], a_clock[..., None], a[..., jac.n_pos :]], -1)
     return torch.cat([r.real.reshape(-1), r.imag.reshape(-1)]), a
 
 
@@ -393,14 +402,17 @@ def _measure(scene: Scene, signals: torch.Tensor, phases: torch.Tensor, cfg: Cal
     return model.measure(signals, u)
 
 
-def _cost_and_system(base, cal, signals, phases, poses, groups, direct_only, cfg, x, noise_var, beta):
+def _cost_and_system(base, cal, signals, phases, poses, groups, direct_only, cfg, x, noise_var, beta, delays=None):
+    """(cost, r, A, columns) at the windows' clock offsets `delays` (B,) s (None: not fitted, no column)."""
     ph = phases + torch.as_tensor(cal.rotor_phase_rad, dtype=phases.dtype)[:, None]  # gains: on the model side
     # central differences: with forward ones (half the evaluations) the 6-window fit of
     # tests/test_offline_localize.py no longer converged within its 15 iterations
     jac = nuisance_jacobian(cal.scene_for(base), poses, ph, groups, cfg.crb, direct_only)
     cols = jac.columns(groups)
     gains = torch.as_tensor(cal.mic_gains(), dtype=torch.complex128)
-    r, a = _whitened(jac, x, gains, noise_var, cols, beta)
+    x = clock.advanced(x, jac.support, delays, base.period_s)
+    period = None if delays is None else base.period_s
+    r, a = _whitened(jac, x, gains, noise_var, cols, beta, period)
     return float(r @ r), r, a, cols
 
 
@@ -415,33 +427,52 @@ def _model_spectrum(base, cal, phases, poses, direct_only, cfg) -> tuple[torch.T
     return gains[None, :, None] * s, model, support
 
 
-def _cost_only(base, cal, phases, poses, direct_only, cfg, x, noise_var, beta=None) -> float:
+def _cost_only(base, cal, phases, poses, direct_only, cfg, x, noise_var, beta=None, delays=None) -> float:
     """The whitened cost of `_cost_and_system` without the Jacobian (a trial step's); β as `_whitened`."""
     s, model, support = _model_spectrum(base, cal, phases, poses, direct_only, cfg)
+    x = clock.advanced(x, support.bins, delays, base.period_s)
     w = support.weights if beta is None else support.weights * beta[:, None]
     scale = w / (noise_var[:, None, None] * model.n_grid)
     return float(((x - s).abs() ** 2 * scale).sum())
 
 
-def _room(base, cal, phases, poses, cfg, x_full, noise_var) -> tuple[torch.Tensor, torch.Tensor]:
+def _room(base, cal, phases, poses, cfg, x_full, noise_var, delays=None) -> tuple[torch.Tensor, torch.Tensor]:
     """(X − T on the support (B, M, U), β (B, U)): the room's coloured noise weighted out and, at
     poses (B, P) (None: before a joint fit), its tones fitted to the full model's residual and
     subtracted — the localizer's path (`room_noise.cleaned`, `robust_bins`). Not before: a model
     with the walls or the body not yet fitted errs most at the strongest harmonic's bins and
     their sidebands, which a tone's fit takes for a tone's leakage (measured: a "tone" at bin 15.8,
-    next to the blade pass's 16, in a room with none, which biased the gains by 15 σ)."""
+    next to the blade pass's 16, in a room with none, which biased the gains by 15 σ). The model
+    is compared in the raw windows' frame: delayed by each window's clock offset (`delays`)."""
     model = SpectralModel(base, cfg.crb.spectral)
     u = model.support(model.modulation(phases).n).bins
     s = None if poses is None else _model_spectrum(base, cal, phases, poses, False, cfg)[0]
+    if s is not None:
+        s = clock.delayed_model(s, u, delays, base.period_s)
     clean, beta, _ = cleaned(x_full, s, u, noise_var, cfg.noise)
     return clean, beta.double()
 
 
-def _solve(base, cal, signals, phases, poses, groups, fit_positions, direct_only, iterations, cfg, x, noise_var, beta):
+def _solve(
+    base, cal, signals, phases, poses, groups, fit_positions, direct_only, iterations, cfg, x, noise_var, beta,
+    delays=None,
+):
+    """Levenberg–Marquardt on the nuisances `groups`, each window's position where `fit_positions`
+    and its clock offset where `delays` (B,) s is given (`calibration_clock`; None: not fitted).
+    Returns (calibration, poses, fit status, each window's information (B, d [+ 1] + K, …), delays)."""
     lam = cfg.lm_lambda
     data = (cfg, x, noise_var, beta)
-    cost, r, a, _ = _cost_and_system(base, cal, signals, phases, poses, groups, direct_only, *data)
+    cost, r, a, _ = _cost_and_system(base, cal, signals, phases, poses, groups, direct_only, *data, delays)
     n_win, d = poses.shape[0], base.room.dim  # a window's position: x, y (and z in 3-D)
+    timed = delays is not None
+    own = (list(range(d)) if fit_positions else []) + ([d] if timed else [])  # each window's own columns
+    first_nu = d + int(timed)
+    n_own = len(own) * n_win
+    # the columns of the system that move: the first window's clock offset is pinned where the
+    # source model's phases take the common one (`calibration_clock.delay_gauge`)
+    free = torch.ones(n_own + a.shape[-1] - first_nu, dtype=torch.bool)
+    if timed and clock.delay_gauge(groups):
+        free[len(own) - 1] = False
     it = 0
     # stale: r, a are those of an earlier point; stalled: no step lowers the cost even at the
     # largest damping — not a minimum it can vouch for (the gradient there is not small)
@@ -449,33 +480,34 @@ def _solve(base, cal, signals, phases, poses, groups, fit_positions, direct_only
     while it < iterations:
         it += 1
         if stale:
-            cost, r, a, _ = _cost_and_system(base, cal, signals, phases, poses, groups, direct_only, *data)
-        # (B, M, U, P) → a real (rows, n_pos + K) system; each window's position touches only its own rows
-        blocks = a.shape[-1] - d
+            cost, r, a, _ = _cost_and_system(base, cal, signals, phases, poses, groups, direct_only, *data, delays)
+        # (B, M, U, P) → a real (rows, n_own + K) system; each window's own columns touch only its own rows
         rows = torch.cat([a.real.reshape(n_win, -1, a.shape[-1]), a.imag.reshape(n_win, -1, a.shape[-1])], 1)
         d_per = rows.shape[1]
-        n_pos = d * n_win if fit_positions else 0
-        big = torch.zeros(n_win * d_per, n_pos + blocks, dtype=torch.float64)
+        big = torch.zeros(n_win * d_per, n_own + a.shape[-1] - first_nu, dtype=torch.float64)
         for j in range(n_win):
-            if fit_positions:
-                big[j * d_per : (j + 1) * d_per, d * j : d * j + d] = rows[j, :, :d]
-            big[j * d_per : (j + 1) * d_per, n_pos:] = rows[j, :, d:]
+            big[j * d_per : (j + 1) * d_per, len(own) * j : len(own) * (j + 1)] = rows[j][:, own]
+            big[j * d_per : (j + 1) * d_per, n_own:] = rows[j, :, first_nu:]
         # residual in the same (window, re/im, m, u) order as `big`'s rows
         rr = torch.cat([r[: r.numel() // 2].reshape(n_win, -1), r[r.numel() // 2 :].reshape(n_win, -1)], 1).reshape(-1)
+        big = big[:, free]
         jtj, jtr = big.T @ big, big.T @ rr
         while True:
-            step = torch.linalg.solve(jtj + lam * torch.diag(torch.diag(jtj).clamp_min(1e-30)), jtr).numpy()
-            trial = cal.moved(step[n_pos:], groups)
-            trial_poses = poses.clone()
+            step = torch.zeros(len(free), dtype=torch.float64)
+            step[free] = torch.linalg.solve(jtj + lam * torch.diag(torch.diag(jtj).clamp_min(1e-30)), jtr)
+            per = step[:n_own].reshape(n_win, len(own))
+            trial = cal.moved(step[n_own:].numpy(), groups)
+            trial_poses, trial_delays = poses.clone(), None if delays is None else delays + per[:, -1]
             if fit_positions:
-                trial_poses[:, :d] += torch.as_tensor(step[:n_pos].reshape(n_win, d))
+                trial_poses[:, :d] += per[:, :d]
             try:
-                t_cost = _cost_only(base, trial, phases, trial_poses, direct_only, cfg, x, noise_var, beta)
+                trial_args = (direct_only, cfg, x, noise_var, beta, trial_delays)
+                t_cost = _cost_only(base, trial, phases, trial_poses, *trial_args)
             except ValueError:  # the step put a body outside the room: as good as a worse cost
                 t_cost = math.inf
             if t_cost < cost:
                 decrease = (cost - t_cost) / cost if cost - t_cost >= cfg.chi2_tol else 0.0
-                cal, poses, cost, stale = trial, trial_poses, t_cost, True
+                cal, poses, delays, cost, stale = trial, trial_poses, trial_delays, t_cost, True
                 lam = max(lam / 3, 1e-9)
                 break
             lam *= 4
@@ -493,28 +525,31 @@ def _solve(base, cal, signals, phases, poses, groups, fit_positions, direct_only
             break
     # a bin of weight 0 (a tone's nearest) is no measurement: its 2M residuals are 0
     excised = 2 * x.shape[1] * int((beta == 0).sum())
-    dof = r.numel() - excised - a.shape[-1] + d - (d * n_win if fit_positions else 0)
-    info = rows.transpose(1, 2) @ rows  # (B, d + K, d + K): each window's whitened information, last linearization
+    dof = r.numel() - excised - int(free.sum())
+    info = rows.transpose(1, 2) @ rows  # (B, d [+ 1] + K, …): each window's whitened information, last linearization
+    if timed and clock.delay_gauge(groups):  # the pinned offset: known, coupled to nothing
+        info[0, d, :], info[0, :, d] = 0.0, 0.0
+        info[0, d, d] = 1.0
     fit = {"iterations": it, "converged": converged, "stalled": stalled, "chi2_per_dof": cost / max(dof, 1)}
-    return cal, poses, fit, info
+    return cal, poses, fit, info, delays
 
 
-def _joint(base, cal, signals, phases, poses, cfg, x_full, noise_var):
+def _joint(base, cal, signals, phases, poses, cfg, x_full, noise_var, delays=None):
     """Stage 3 in rounds: fit (the first without tones), fit the room's tones to that fit's residual
     (`_room`), refit from there while the tones' bins change (at most `CalibrationConfig.noise_rounds`
     fits; a room without tones: one); `_solve`'s results, iterations summed over the rounds."""
     x, beta = _room(base, cal, phases, None, cfg, x_full, noise_var)
     its = 0
     for k in range(cfg.noise_rounds):
-        args = (cfg.joint_groups, True, False, cfg.joint_iterations, cfg, x, noise_var, beta)
-        cal, poses, joint, info = _solve(base, cal, signals, phases, poses, *args)
+        args = (cfg.joint_groups, True, False, cfg.joint_iterations, cfg, x, noise_var, beta, delays)
+        cal, poses, joint, info, delays = _solve(base, cal, signals, phases, poses, *args)
         its += joint["iterations"]
-        x_next, beta_next = _room(base, cal, phases, poses, cfg, x_full, noise_var)
+        x_next, beta_next = _room(base, cal, phases, poses, cfg, x_full, noise_var, delays)
         # the same tones' bins: from the second round on, tones refitted to a residual that barely moved
         if torch.equal(beta_next == 0, beta == 0) and (k > 0 or torch.equal(x_next, x)):
             break
         x, beta = x_next, beta_next
-    return cal, poses, joint | {"iterations": its}, info
+    return cal, poses, joint | {"iterations": its}, info, delays
 
 
 def calibrate(
@@ -548,12 +583,17 @@ def calibrate(
     # stage 1's poses: the direct path does not depend on them (a level body), only their yaw
     poses = torch.cat([torch.zeros(len(az), d, dtype=torch.float64), az[:, None]], -1)
     x, beta = _room(base, cal, phases, None, cfg, x_full, noise_var)
+    # each window's clock offset (`calibration_clock`), fitted in stages 1 and 3, and the windows
+    # stage 2 places advanced by stage 1's
+    delays = torch.zeros(len(az), dtype=torch.float64) if cfg.clock_offsets else None
     if prior is not None and cfg.height_stage:
         cal, prior, body = height_stage(base, cal, phases, az, prior, x, noise_var, cfg)
     else:
-        body_args = (cfg.body_groups, False, True, cfg.body_iterations, cfg, x, noise_var, beta)
-        cal, _, body, _ = _solve(base, cal, signals, phases, poses, *body_args)
+        body_args = (cfg.body_groups, False, True, cfg.body_iterations, cfg, x, noise_var, beta, delays)
+        cal, _, body, _, delays = _solve(base, cal, signals, phases, poses, *body_args)
     sig, ph = cal.correct(signals, phases, base.period_samples)
+    if delays is not None:
+        sig = clock.advanced_signals(sig, delays, base.period_samples, base.period_s)
     kw = {} if prior is None else {"height_prior_m": prior.float()}
     est = localizer(cal.scene_for(base)).estimate(sig.float(), ph.float(), az.float(), **kw)
     poses = torch.cat([torch.as_tensor(est.position_m, dtype=torch.float64), az[:, None]], -1)
@@ -572,10 +612,13 @@ def calibrate(
             "direct-path fit; a joint fit needs at least 2 (fly the calibration at more spots and azimuths)"
         )
     flight = (signals[used], phases[used], poses[used], cfg, x_full[used], noise_var[used])
-    cal, fitted, joint, info = _joint(base, cal, *flight)
+    cal, fitted, joint, info, delays = _joint(base, cal, *flight, None if delays is None else delays[used])
     poses[used] = fitted
-    nu_cov = nuisance_covariance(info, joint["chi2_per_dof"], d)
-    cal.position_variance_m2 = position_variance_m2(info, nu_cov, d)
+    # the window's own parameters (its position and clock offset) eliminated; a later window's
+    # position sensitivity to the nuisances with its offset known (the localizer measures it)
+    nu_cov = nuisance_covariance(info, joint["chi2_per_dof"], d + int(delays is not None))
+    keep = [i for i in range(info.shape[-1]) if delays is None or i != d]
+    cal.position_variance_m2 = position_variance_m2(info[:, keep][:, :, keep], nu_cov, d)
     cal.fit = {
         "body": body,
         "joint": joint,
@@ -585,6 +628,8 @@ def calibrate(
         # in the order of `vector(cfg.joint_groups)`
         "nuisance_std": np.sqrt(np.clip(np.diag(nu_cov.numpy()), 0, None)).tolist(),
     }
+    if delays is not None:  # the joint fit's windows' audio-to-telemetry offsets (µs)
+        cal.fit["clock_offsets_us"] = [round(float(v) * 1e6, 2) for v in delays]
     return cal, poses[:, :d]
 
 

@@ -1,0 +1,83 @@
+"""Each calibration window's audio-to-telemetry clock offset, fitted with it (`calibration_clock`)."""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import numpy as np
+import pytest
+import torch
+from rotorloc.companion import calibration_flight as cf
+from rotorloc.models.estimators import build_estimator
+from rotorloc.models.physics import calibration_clock as clock
+from rotorloc.models.physics.calibration import CalibrationConfig, calibrate
+from rotorloc.models.physics.field_truth import recorded_windows
+from rotorloc.sim.config import load_scene
+from rotorloc.sim.mock_fc.baro import BaroConfig
+from rotorloc.sim.presets import preset
+
+ROOM3D = load_scene("room3d-5x5x3")
+N = ROOM3D.period_samples
+# what the demo's seed-1 calibration flight (JACK + PortAudio, 3-D room) needed to advance each
+# window's audio by for the truth airframe at the true poses to fit it (benchmarks/RESULTS.md, "clock offsets")
+LATE_US = (40.0, 50.0, 90.0, 90.0, 130.0, 80.0)
+
+
+def test_advancing_a_window_is_a_phase_ramp_over_the_bins_and_the_column_its_derivative():
+    """x(t + δ) of a periodic window is X_q e^{i2πqδ/T_p}; `clock_column` is the δ-derivative of
+    the model seen in the advanced frame (central differences agree to 1e-6)."""
+    t = torch.arange(N, dtype=torch.float64)
+    sig = torch.cos(2 * math.pi * 7 * t / N)[None, None]  # bin 7
+    delta = torch.tensor([100e-6], dtype=torch.float64)
+    out = clock.advanced_signals(sig, delta, N, ROOM3D.period_s)
+    shift = delta.item() / ROOM3D.period_s * N  # in samples
+    np.testing.assert_allclose(out[0, 0].numpy(), torch.cos(2 * math.pi * 7 * (t + shift) / N).numpy(), atol=1e-9)
+    bins = torch.arange(3, 40, dtype=torch.float64)
+    s = torch.randn(1, 2, len(bins), dtype=torch.complex128, generator=torch.Generator().manual_seed(0))
+    h = torch.tensor([1e-7], dtype=torch.float64)
+    t_p = ROOM3D.period_s
+    num = (clock.delayed_model(s, bins, h, t_p) - clock.delayed_model(s, bins, -h, t_p)) / (2 * h)
+    np.testing.assert_allclose(num.numpy(), clock.clock_column(s, bins, t_p).numpy(), rtol=1e-6)
+
+
+@pytest.fixture(scope="module")
+def late_flight():
+    """The demo's 3-D calibration flight (2 spots at 1.2 and 1.8 m, 3 azimuths) of the seed-1
+    airframe at 20 dB, each window's audio `LATE_US` late, the barometer's heights (+ its bias)."""
+    truth, _, _ = cf.field_airframe("room3d-5x5x3", 1, cf.AIRFRAME)
+    heights = cf.calibration_heights(ROOM3D.room)
+    poses = torch.tensor(
+        [[*xy, heights[k % 2], math.radians(a)] for k, xy in enumerate(cf.CALIBRATION_SPOTS) for a in (0, 120, 240)],
+        dtype=torch.float64,
+    )
+    ph = preset("slow_sine").phase_samples(N).double()
+    sig, reported = recorded_windows(truth, ROOM3D, poses, ph, 20.0, torch.Generator().manual_seed(1))
+    late = -torch.tensor(LATE_US, dtype=torch.float64) * 1e-6
+    sig = clock.advanced_signals(sig, late, N, ROOM3D.period_s)
+    baro = poses[:, 2] + BaroConfig().bias_m
+    return truth, sig, reported, poses, baro
+
+
+def _fit(flight, offsets: bool):
+    truth, sig, ph, poses, baro = flight
+    cfg = CalibrationConfig(body_groups=cf.AIRFRAME_GROUPS, joint_groups=cf.AIRFRAME_GROUPS, clock_offsets=offsets)
+    build = functools.partial(build_estimator, "ml")
+    cal, fitted = calibrate(ROOM3D, sig, ph, poses[:, 3], build, "room3d-5x5x3", cfg, heights_m=baro)
+    return cal, fitted, cf.calibration_error(truth, cal)
+
+
+@pytest.mark.slow
+def test_a_late_calibration_flight_leaves_its_lateness_on_the_encoders_unless_fitted(late_flight):
+    """Without the offsets (before; `CalibrationConfig.clock_offsets` off) the fit puts the windows'
+    common lateness on rotors 1–3 (rotor 0 is the phase gauge), −Ω δ: measured 0.79° off; with them
+    the encoders are within 0.3° (measured 0.08°; the fit's own σ 0.06–0.17°) and each window's
+    offset within 20 µs of its lateness (measured 12 µs). Two 3-D calibrations: ≈ 3 min at load 2."""
+    _, _, before = _fit(late_flight, offsets=False)
+    cal, fitted, after = _fit(late_flight, offsets=True)
+    print("before", before, "after", after, cal.fit["clock_offsets_us"])
+    assert before["encoder_deg_max"] > 0.5, before
+    assert after["encoder_deg_max"] < 0.3, after
+    assert cal.fit["joint"]["converged"], cal.fit["joint"]
+    np.testing.assert_allclose(cal.fit["clock_offsets_us"], LATE_US, atol=20.0)
+    assert float((fitted - late_flight[3][:, :3]).norm(dim=-1).max()) < 0.1
