@@ -9,7 +9,9 @@ information; all of them are identifiable from a flight with the gauges fixed). 
 1. the direct path alone — it rides on the body, so it does not depend on where the drone
    is, and it is ≈ 33 dB above the reflections: Levenberg–Marquardt on the nuisances of the
    body (microphone gains, phases and positions, shaft phases, the source model's complex
-   scale per ring and harmonic; the speed of sound where asked) with the reflections left in the residual;
+   scale per ring and harmonic; the speed of sound where asked) with the reflections left in the residual,
+   and each window's audio-to-telemetry clock offset (`calibration_clock`: stages 1 and 3 carry it
+   like a window's position; without it a loaded machine's 40–130 µs land on the encoders, ≈ 1°);
 2. each window's position by the maximum-likelihood localizer on the scene calibrated so far;
 3. everything jointly — every window's position and every nuisance, the walls' γ (in a
    3-D room: each surface's absorption at 125 and 250 Hz, floor and ceiling included), the
