@@ -10,8 +10,9 @@ information; all of them are identifiable from a flight with the gauges fixed). 
    is, and it is ≈ 33 dB above the reflections: Levenberg–Marquardt on the nuisances of the
    body (microphone gains, phases and positions, shaft phases, the source model's complex
    scale per ring and harmonic; the speed of sound where asked) with the reflections left in the residual,
-   and each window's audio-to-telemetry clock offset (`calibration_clock`: stages 1 and 3 carry it
-   like a window's position; without it a loaded machine's 40–130 µs land on the encoders, ≈ 1°);
+   and, with `CalibrationConfig.clock_offsets`, each window's audio-to-telemetry clock offset
+   (`calibration_clock`: stages 1 and 3 carry it like a window's position; without it a loaded
+   machine's 40–130 µs land on the encoders, ≈ 1°);
 2. each window's position by the maximum-likelihood localizer on the scene calibrated so far;
 3. everything jointly — every window's position and every nuisance, the walls' γ (in a
    3-D room: each surface's absorption at 125 and 250 Hz, floor and ceiling included), the
@@ -370,8 +371,11 @@ class CalibrationConfig:
     noise: RoomNoiseConfig = field(default_factory=RoomNoiseConfig)
     noise_rounds: int = 3
     # each window's audio-to-telemetry clock offset fitted with it in stages 1 and 3
-    # (`calibration_clock`: left out, a loaded machine's 40–130 µs land on the encoders, ≈ 1°)
-    clock_offsets: bool = True
+    # (`calibration_clock`: left out, a loaded machine's 40–130 µs land on the encoders, ≈ 1°).
+    # Off by default: the live localizer does not yet remove the flight's own lateness before its
+    # first good estimate, and with the encoders right the 3-D demo then published 0 windows where
+    # the old fit (the lateness in the encoders) published 69 (benchmarks/RESULTS.md, "clock offsets")
+    clock_offsets: bool = False
 
 
 def _whitened(
