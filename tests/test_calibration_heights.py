@@ -213,3 +213,38 @@ def test_the_3d_calibration_flight_hovers_at_two_heights_neither_the_room_s_midd
     low = dataclasses.replace(room, ceiling_m=1.6)
     with pytest.raises(ValueError, match=r"calibration heights \[1.8\] m are not between"):
         calibration_script(low)
+
+
+def test_the_calibrated_estimator_hands_the_barometers_height_to_its_search():
+    """The companion gives a 3-D search the flight controller's height only where the estimator's
+    `estimate` takes one (`estimator_worker._estimate_keywords`). The calibrated estimator took
+    none, so its search ran without it and fell into the floor/ceiling twin (the 3-D airframe demo:
+    every estimate 0.5 m off the barometer); it now passes it on where its inner estimator takes it."""
+    import inspect
+
+    import torch
+    from rotorloc.models.harness import Estimate
+    from rotorloc.models.physics.calibration import CalibratedEstimator, Calibration
+    from rotorloc.sim.config import load_scene
+
+    seen: list[dict] = []
+
+    class Inner:
+        def estimate(self, signals, phases, azimuth_rad, height_prior_m=None, height_prior_std_m=None):
+            seen.append({"height_prior_m": height_prior_m, "height_prior_std_m": height_prior_std_m})
+            return Estimate(torch.zeros(1, 3), None, torch.ones(1, dtype=torch.bool))
+
+    class Plain:  # an estimator without a height prior (a learned one)
+        def estimate(self, signals, phases, azimuth_rad):
+            return Estimate(torch.zeros(1, 3), None, torch.ones(1, dtype=torch.bool))
+
+    scene = load_scene(ROOM_3D)
+    cal = Calibration.nominal(scene, ROOM_3D)
+    n = scene.period_samples
+    sig, ph = torch.zeros(1, scene.mics.n_mics, n), torch.zeros(1, scene.drone.n_rotors, n)
+    est = CalibratedEstimator(lambda s: Inner(), scene, cal)
+    assert "height_prior_m" in inspect.signature(est.estimate).parameters
+    est.estimate(sig, ph, torch.zeros(1), height_prior_m=torch.tensor([1.4]), height_prior_std_m=0.3)
+    assert float(seen[-1]["height_prior_m"][0]) == pytest.approx(1.4) and seen[-1]["height_prior_std_m"] == 0.3
+    plain = CalibratedEstimator(lambda s: Plain(), scene, cal)
+    assert plain.estimate(sig, ph, torch.zeros(1), height_prior_m=torch.tensor([1.4])).ok.all()  # not passed on

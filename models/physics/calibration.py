@@ -49,6 +49,7 @@ covariance through the position's sensitivity to them, `Calibration.position_var
 from __future__ import annotations
 
 import dataclasses
+import inspect
 import json
 import math
 from dataclasses import dataclass, field
@@ -649,12 +650,25 @@ class CalibratedEstimator:
         self.scene = cal.scene_for(base)
         self.inner = factory(self.scene)
         self.name = f"{getattr(self.inner, 'name', 'estimator')}+calibration"
+        self._inner_keywords = frozenset(inspect.signature(self.inner.estimate).parameters)
         if hasattr(self.inner, "fit"):
             self.fit = self._fit
 
-    def estimate(self, signals: torch.Tensor, phases: torch.Tensor, azimuth_rad: torch.Tensor):
+    def estimate(
+        self,
+        signals: torch.Tensor,
+        phases: torch.Tensor,
+        azimuth_rad: torch.Tensor,
+        height_prior_m: torch.Tensor | None = None,
+        height_prior_std_m: torch.Tensor | float | None = None,
+    ):
+        """The inner estimate of the corrected window; the flight controller's height prior goes
+        to an inner estimator that takes one (in a 3-D room the search needs it: without it the
+        calibrated search fell into the floor/ceiling twin, 0.5 m off the barometer)."""
         s, p = self.cal.correct(signals, phases, self.n_grid)
-        est = self.inner.estimate(s, p, azimuth_rad)
+        given = {"height_prior_m": height_prior_m, "height_prior_std_m": height_prior_std_m}
+        kw = {k: v for k, v in given.items() if v is not None and k in self._inner_keywords}
+        est = self.inner.estimate(s, p, azimuth_rad, **kw)
         return est._replace(covariance_m2=self._widened(est.covariance_m2))
 
     def _fit(self, signals: torch.Tensor, phases: torch.Tensor, azimuth_rad: torch.Tensor, initial_m=None):
