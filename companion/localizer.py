@@ -94,7 +94,14 @@ class LocalizerTask:
         self._plan_start: float | None = None
         self._next_n = 1
         self._half = kernel_half_width_s(model_rate_hz)
-        self.alignment_s = 0.0  # correction of the audio sampling times (companion.alignment)
+        # correction of the audio sampling times (companion.alignment): from the calibration's
+        # measured capture latency where it has one, so that the first window is aligned too
+        self.alignment_s = 0.0
+        if cfg.localizer.calibration is not None:
+            from rotorloc.models.physics.calibration import capture_delay_s
+
+            delay = capture_delay_s(cfg.localizer.calibration)
+            self.alignment_s = float(np.clip(delay, -MAX_ALIGNMENT_S, MAX_ALIGNMENT_S))
         c = cfg.localizer
         self.height = HeightPrior(c.height_gate_m, c.height_follow_s, c.height_prior_sigma_m, c.height_learnt_sigma_m)
 

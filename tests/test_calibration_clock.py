@@ -80,4 +80,32 @@ def test_a_late_calibration_flight_leaves_its_lateness_on_the_encoders_unless_fi
     assert after["encoder_deg_max"] < 0.3, after
     assert cal.fit["joint"]["converged"], cal.fit["joint"]
     np.testing.assert_allclose(cal.fit["clock_offsets_us"], LATE_US, atol=20.0)
+    assert cal.fit["capture_delay_us"] == pytest.approx(float(np.median(LATE_US)), abs=20.0)  # the flight's latency
     assert float((fitted - late_flight[3][:, :3]).norm(dim=-1).max()) < 0.1
+
+
+def test_the_localizer_starts_aligned_at_the_calibrations_capture_latency(tmp_path):
+    """A calibration that measured its flight's capture latency (`fit["capture_delay_us"]`) starts
+    the live localizer's alignment there: its first window is sampled where the audio is, before
+    any estimate has measured the offset (without it the 3-D airframe demo published nothing)."""
+    from types import SimpleNamespace
+
+    from rotorloc.companion.config import CompanionConfig
+    from rotorloc.companion.localizer import LocalizerTask
+    from rotorloc.companion.mavlink.link import LinkConfig
+    from rotorloc.companion.telemetry import Telemetry
+    from rotorloc.models.physics.calibration import Calibration, CalibrationError, capture_delay_s
+
+    cal = Calibration.nominal(ROOM3D, "room3d-5x5x3")
+    cal.fit = {"capture_delay_us": 85.0}
+    path = cal.save(tmp_path / "cal.json")
+    cfg = CompanionConfig(link=LinkConfig(url="udpout://127.0.0.1:1"))
+    cfg.localizer.calibration = str(path)
+    plan = SimpleNamespace(plan=SimpleNamespace(period_s=0.34))
+    task = LocalizerTask(cfg, None, Telemetry(), plan, None, None, None, 16000.0)
+    assert task.alignment_s == pytest.approx(85e-6)
+    cfg.localizer.calibration = None  # no calibration: nothing known, start at 0
+    assert LocalizerTask(cfg, None, Telemetry(), plan, None, None, None, 16000.0).alignment_s == 0.0
+    cal.fit = {"capture_delay_us": "soon"}
+    with pytest.raises(CalibrationError, match="fit.capture_delay_us must be a number"):
+        capture_delay_s(cal.save(tmp_path / "bad.json"))

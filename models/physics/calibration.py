@@ -373,10 +373,12 @@ class CalibrationConfig:
     noise_rounds: int = 3
     # each window's audio-to-telemetry clock offset fitted with it in stages 1 and 3
     # (`calibration_clock`: left out, a loaded machine's 40–130 µs land on the encoders, ≈ 1°).
-    # Off by default: the live localizer does not yet remove the flight's own lateness before its
-    # first good estimate, and with the encoders right the 3-D demo then published 0 windows where
-    # the old fit (the lateness in the encoders) published 69 (benchmarks/RESULTS.md, "clock offsets")
-    clock_offsets: bool = False
+    # Where the source model is not fitted the offsets are absolute, and their median, the
+    # capture's own latency, is filed (`fit["capture_delay_us"]`): the live localizer starts its
+    # alignment there (`capture_delay_s`). Without that start, the 3-D demo with the encoders right
+    # published 0 windows where the old fit (the lateness in the encoders) published 69
+    # (benchmarks/RESULTS.md, "clock offsets").
+    clock_offsets: bool = True
 
 
 def _whitened(
@@ -461,7 +463,19 @@ def _room(base, cal, phases, poses, cfg, x_full, noise_var, delays=None) -> tupl
 
 
 def _solve(
-    base, cal, signals, phases, poses, groups, fit_positions, direct_only, iterations, cfg, x, noise_var, beta,
+    base,
+    cal,
+    signals,
+    phases,
+    poses,
+    groups,
+    fit_positions,
+    direct_only,
+    iterations,
+    cfg,
+    x,
+    noise_var,
+    beta,
     delays=None,
 ):
     """Levenberg–Marquardt on the nuisances `groups`, each window's position where `fit_positions`
@@ -637,7 +651,20 @@ def calibrate(
     }
     if delays is not None:  # the joint fit's windows' audio-to-telemetry offsets (µs)
         cal.fit["clock_offsets_us"] = [round(float(v) * 1e6, 2) for v in delays]
+        if not clock.delay_gauge(cfg.joint_groups):  # absolute offsets: the capture's own latency
+            cal.fit["capture_delay_us"] = round(float(delays.median()) * 1e6, 2)
     return cal, poses[:, :d]
+
+
+def capture_delay_s(path: str | Path | None) -> float:
+    """The audio capture's latency behind the telemetry (s) a calibration file measured on its
+    flight (`fit["capture_delay_us"]`, with `CalibrationConfig.clock_offsets`); 0 without one."""
+    if path is None:
+        return 0.0
+    v = Calibration.load(path).fit.get("capture_delay_us", 0.0)
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        raise CalibrationError(f"calibration {path}: fit.capture_delay_us must be a number, got {v!r}")
+    return float(v) * 1e-6
 
 
 class CalibratedEstimator:

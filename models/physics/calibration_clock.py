@@ -19,12 +19,13 @@ flight. The fit therefore carries each window's δ like its position: one more c
 own, ∂(g S e^{−i2πqδ/T_p})/∂δ = −i 2π q / T_p · g S (the model in the data's frame: analytic,
 no model evaluation).
 
-Opt-in (`CalibrationConfig.clock_offsets`): a calibration with the encoders right leaves the
-flight's lateness for the live localizer to remove, and today it does not before its first good
-estimate — the 3-D airframe demo (seed 0, JACK, load 1.5) published 0 windows with the offsets
+`CalibrationConfig.clock_offsets` (on by default): a calibration with the encoders right leaves
+the flight's lateness for the live localizer to remove, which it measures only at estimates it
+already has — the 3-D airframe demo (seed 0, JACK, load 1.5) published 0 windows with the offsets
 fitted (encoders 0.08° off) and 69 with the old fit (0.73° off: the lateness in the encoders).
-The calibration's median offset applied to every later window (a constant capture latency) is
-the next step; until then the old fit flies better.
+So the calibration files the offsets' median, the capture's constant latency
+(`fit["capture_delay_us"]`), and the live localizer starts its alignment there
+(`calibration.capture_delay_s`, `companion.localizer`).
 
 Gauge: with the source model's phases free (`"source"` in the groups: one phase per ring and
 harmonic, `Calibration.source_phase_rad`), a common δ of every window is nearly a phase per
