@@ -118,14 +118,7 @@ def test_the_unmodulated_phi_stencil_lookup_is_the_64_node_interpolant():
     table = rt.table_for(st, 1)
     assert table is not None and table.stencils is not None  # unmodulated: the stencil table is in use
     assert table.stencils.shape == (*table.values.shape[:4], 4, *table.values.shape[4:])
-    g = torch.Generator().manual_seed(3)
-    rho0 = table.rho0_m
-    r = rho0 * (1 + 20 * torch.rand(4000, generator=g))
-    theta = torch.pi * torch.rand(4000, generator=g)  # above and below the plane
-    phi = 2 * torch.pi * torch.rand(4000, generator=g)
-    phi[:8] = torch.tensor([0.0, 1e-6, -1e-6, 2 * torch.pi - 1e-6, 0.02, -0.02, torch.pi, 6.27])  # the seam
-    v = torch.stack([r * theta.sin() * phi.cos(), r * theta.sin() * phi.sin(), r * theta.cos()], -1)
-    layout = torch.randint(0, table.values.shape[0], (4000,), generator=g)
+    rho0, v, layout = _listeners(table, 4000, 3)
     nodes = rt.lookup3d(table.values, rho0, layout, v)
     taps = rt.lookup3d_phi_stencils(table.stencils, rho0, layout, v)
     scale = float(nodes.abs().max())
@@ -144,14 +137,7 @@ def test_the_modulated_phi_padded_lookup_is_the_64_node_interpolant():
     table = rt.table_for(st, 6, 0.5)
     assert table is not None and table.stencils is None and table.padded is not None
     assert table.padded.shape == (*table.values.shape[:3], table.values.shape[3] + 3, *table.values.shape[4:])
-    g = torch.Generator().manual_seed(4)
-    rho0 = table.rho0_m
-    r = rho0 * (1 + 20 * torch.rand(3000, generator=g))
-    theta = torch.pi * torch.rand(3000, generator=g)
-    phi = 2 * torch.pi * torch.rand(3000, generator=g)
-    phi[:8] = torch.tensor([0.0, 1e-6, -1e-6, 2 * torch.pi - 1e-6, 0.02, -0.02, torch.pi, 6.27])  # the seam
-    v = torch.stack([r * theta.sin() * phi.cos(), r * theta.sin() * phi.sin(), r * theta.cos()], -1)
-    layout = torch.randint(0, table.values.shape[0], (3000,), generator=g)
+    rho0, v, layout = _listeners(table, 3000, 4)
     nodes = rt.lookup3d(table.values, rho0, layout, v)
     padded = rt.lookup3d_padded(table.padded, rho0, layout, v)
     scale = float(nodes.abs().max())
@@ -181,3 +167,16 @@ def test_the_near_listeners_real_arithmetic_sum_is_the_complex_one():
     # each listener its own rotor's sources: one rotor's layout for all would not pass
     wrong = ring_sum_planes(rel[torch.zeros_like(rotor)], *args)
     assert float((wrong - ref).abs().max()) > 1e-6 * float(ref.abs().max())
+
+
+def _listeners(table, n: int, seed: int):
+    """(ρ₀, n listeners (n, 3) from ρ₀ to 21 ρ₀, above and below the plane, 8 of them at the φ seam,
+    a layout each) for a table's lookups."""
+    g = torch.Generator().manual_seed(seed)
+    rho0 = table.rho0_m
+    r = rho0 * (1 + 20 * torch.rand(n, generator=g))
+    theta = torch.pi * torch.rand(n, generator=g)
+    phi = 2 * torch.pi * torch.rand(n, generator=g)
+    phi[:8] = torch.tensor([0.0, 1e-6, -1e-6, 2 * torch.pi - 1e-6, 0.02, -0.02, torch.pi, 6.27])  # the seam
+    v = torch.stack([r * theta.sin() * phi.cos(), r * theta.sin() * phi.sin(), r * theta.cos()], -1)
+    return rho0, v, torch.randint(0, table.values.shape[0], (n,), generator=g)
