@@ -86,7 +86,7 @@ def run(args: argparse.Namespace) -> int:
         view = LiveView.from_config(ViewConfig(mode="save", path=args.view_file), scene)
     print(f"rotorloc localize: {rec.path} ({rec.duration_s:.1f} s, {len(rec.plans)} plans), estimator {name}")
     try:
-        rows, summary = asyncio.run(offline.replay(rec, est, view))
+        rows, summary = asyncio.run(offline.replay(rec, est, view, calibration=args.calibration))
     except RecordingError as exc:
         print(f"rotorloc localize: {exc}", file=sys.stderr)
         return 2

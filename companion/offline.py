@@ -115,15 +115,18 @@ def _segments(rec: Recording) -> list[tuple[float, float, PhasePlan]]:
 
 
 async def replay(
-    rec: Recording, estimator: Any, view: Any = None, windows: list | None = None
+    rec: Recording, estimator: Any, view: Any = None, windows: list | None = None, calibration: str | None = None
 ) -> tuple[list[dict], dict]:
     """Every window of the recording through the companion's localizer; (rows, summary).
     With `windows` (a list), every window that passes the checks is also appended to it
-    (companion.windows.Window: what `rotorloc calibrate` fits)."""
+    (companion.windows.Window: what `rotorloc calibrate` fits). `calibration`: the file the
+    estimator applies (the localizer starts its alignment at its capture latency), not the one
+    the recorded configuration names, which may not exist here; None: no calibration."""
     from rotorloc.sim.config import load_scene
     from rotorloc.sim.mavlink_dialect.build import load_dialect
 
     cfg = config_of(rec)
+    cfg.localizer.calibration = calibration
     if rec.channels != len(cfg.audio.channel_map):
         raise RecordingError(
             f"recording {rec.path}: {rec.channels} audio channels, its configuration maps "

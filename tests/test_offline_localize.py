@@ -55,6 +55,24 @@ def test_replay_localizes_the_recording_as_the_daemon_would(recording):
     assert all(r["truth_m"] is not None for r in rows)
 
 
+def test_replay_uses_the_calibration_it_is_given_not_the_one_the_flight_named(recording, tmp_path):
+    """The recorded configuration may name a calibration file of the vehicle's (here: one that does
+    not exist on this machine); the replay's localizer takes the one `rotorloc localize` is given
+    (its capture latency starts the alignment), or none."""
+    import shutil
+
+    copy = tmp_path / "named.h5"
+    shutil.copy(recording, copy)
+    with h5py.File(copy, "a") as f:
+        toml = f.attrs["config_toml"]
+        f.attrs["config_toml"] = toml.replace("[localizer]", '[localizer]\ncalibration = "/vehicle/only/cal.json"', 1)
+    assert offline.config_of(load(copy)).localizer.calibration == "/vehicle/only/cal.json"
+    scene = load_scene("reference")
+    est = ThreadEstimator(load_estimator("physics", scene), scene.tensors(torch.float64))
+    _, summary = asyncio.run(offline.replay(load(copy), est))
+    assert summary["published"] >= 6, summary
+
+
 def test_the_localize_command_writes_windows_and_a_summary(recording, tmp_path, capsys):
     assert main(["localize", str(recording), "--out", str(tmp_path / "loc")]) == 0
     out = capsys.readouterr().out
