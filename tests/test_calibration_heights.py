@@ -248,3 +248,25 @@ def test_the_calibrated_estimator_hands_the_barometers_height_to_its_search():
     assert float(seen[-1]["height_prior_m"][0]) == pytest.approx(1.4) and seen[-1]["height_prior_std_m"] == 0.3
     plain = CalibratedEstimator(lambda s: Plain(), scene, cal)
     assert plain.estimate(sig, ph, torch.zeros(1), height_prior_m=torch.tensor([1.4])).ok.all()  # not passed on
+
+
+def test_a_3d_calibrations_variance_widens_the_height_too():
+    """`position_variance_m2` is the calibration's variance per position coordinate, z included
+    in a 3-D room (`calibrate`); the calibrated estimator adds it to each of them, not to x and
+    y alone."""
+    import torch
+    from rotorloc.models.harness import Estimate
+    from rotorloc.models.physics.calibration import CalibratedEstimator, Calibration
+    from rotorloc.sim.config import load_scene
+
+    class Inner:
+        def estimate(self, signals, phases, azimuth_rad):
+            return Estimate(torch.zeros(1, 3), 1e-4 * torch.eye(3)[None], torch.ones(1, dtype=torch.bool))
+
+    scene = load_scene(ROOM_3D)
+    cal = Calibration.nominal(scene, ROOM_3D)
+    cal.position_variance_m2 = 4e-4
+    n = scene.period_samples
+    sig, ph = torch.zeros(1, scene.mics.n_mics, n), torch.zeros(1, scene.drone.n_rotors, n)
+    cov = CalibratedEstimator(lambda s: Inner(), scene, cal).estimate(sig, ph, torch.zeros(1)).covariance_m2
+    torch.testing.assert_close(cov[0], 5e-4 * torch.eye(3))

@@ -704,9 +704,11 @@ class CalibratedEstimator:
         return dataclasses.replace(r, covariance_m2=self._widened(r.covariance_m2))
 
     def _widened(self, cov: torch.Tensor | None) -> torch.Tensor | None:
-        """Σ + v I over the calibrated coordinates (x, y): the calibration's uncertainty (m²)."""
+        """Σ + v I over the position's coordinates (x, y, and z in a 3-D room, where v is their mean
+        per coordinate: `calibrate`): the calibration's uncertainty (m²)."""
         if cov is None or not self.cal.position_variance_m2:
             return cov
         eye = torch.zeros(cov.shape[-1], cov.shape[-1], dtype=cov.dtype, device=cov.device)
-        eye[0, 0] = eye[1, 1] = 1.0
+        d = min(self.scene.room.dim, cov.shape[-1])
+        eye[range(d), range(d)] = 1.0
         return cov + self.cal.position_variance_m2 * eye
