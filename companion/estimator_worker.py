@@ -10,8 +10,6 @@ from __future__ import annotations
 import asyncio
 import concurrent.futures
 import contextlib
-import functools
-import inspect
 import logging
 import math
 import multiprocessing
@@ -61,19 +59,6 @@ def _init(spec: WorkerSpec) -> None:
     warm_up(_ESTIMATOR, sc)
 
 
-def _estimate_keywords(est: Any) -> frozenset[str]:
-    """The parameters `est.estimate` takes (read once per estimator class, not per window)."""
-    cls = type(est)
-    if getattr(cls, "estimate", None) is None:  # an instance attribute: nothing to cache by
-        return frozenset(inspect.signature(est.estimate).parameters)
-    return _class_keywords(cls)
-
-
-@functools.cache
-def _class_keywords(cls: type) -> frozenset[str]:
-    return frozenset(inspect.signature(cls.estimate).parameters)
-
-
 def _warm_window(scene: Any) -> tuple[list[float], Any]:
     """The warm-ups' window: the room's centre (x, y, and in a 3-D room the mid-height z), at
     yaw 0, and slow_sine's phases (R, N) for it."""
@@ -93,6 +78,7 @@ def warm_up(est: Any, scene: Any) -> None:
     measurement's float64 tables: the worker builds those as its next job (`_warm_alignment`),
     since warming them here delayed the first estimate on the JACK path."""
     import torch
+    from rotorloc.models.harness import estimate_keywords
     from rotorloc.sim.synthesis import synthesize
 
     c, ph = _warm_window(scene)
@@ -100,7 +86,7 @@ def warm_up(est: Any, scene: Any) -> None:
     nominal = torch.zeros(1, scene.drone.n_rotors, scene.period_samples)
     modulated = ph[None]
     prior = {}  # a 3-D room's search around the FC's height (run_window), as the companion calls it
-    if scene.room.is_3d and "height_prior_m" in _estimate_keywords(est):
+    if scene.room.is_3d and "height_prior_m" in estimate_keywords(est):
         prior = {"height_prior_m": torch.tensor([c[2]], dtype=torch.float64)}
     frozen = getattr(est, "frozen", contextlib.nullcontext)  # a drift tracker learns nothing from these
     for ph in (nominal, modulated) if modulated.shape[1] == nominal.shape[1] else (nominal,):
@@ -162,7 +148,7 @@ def run_window(
     searched again (a worker behind the windows has no time for both)."""
     import torch
     from rotorloc.companion.alignment import measure_offset
-    from rotorloc.models.harness import Estimate
+    from rotorloc.models.harness import Estimate, estimate_keywords
     from rotorloc.models.physics.lm_solver import FitStatus
 
     sig = torch.as_tensor(signals, dtype=torch.float32)[None]
@@ -174,7 +160,7 @@ def run_window(
         status = FitStatus(int(r.status[0]))
         lost = "" if status == FitStatus.CONVERGED else f"tracking lost: {status.name.lower()}"
         out = Estimate(r.position_m, getattr(r, "covariance_m2", None), r.status == int(FitStatus.CONVERGED), (lost,))
-    elif height_prior_m is not None and "height_prior_m" in (params := _estimate_keywords(est)):
+    elif height_prior_m is not None and "height_prior_m" in (params := estimate_keywords(est)):
         prior = {"height_prior_m": torch.tensor([height_prior_m], dtype=torch.float64)}
         if height_prior_std_m is not None and "height_prior_std_m" in params:
             prior["height_prior_std_m"] = height_prior_std_m

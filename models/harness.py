@@ -13,6 +13,8 @@ the geometric median over all azimuths at a position (paper §VII).
 
 from __future__ import annotations
 
+import functools
+import inspect
 import json
 import math
 import time
@@ -58,6 +60,20 @@ class Estimator(Protocol):
         """signals (B, M, T) model rate; phases (B, R, N) measured rotor phases over the
         window's period; azimuth_rad (B,)."""
         ...
+
+
+def estimate_keywords(est: object) -> frozenset[str]:
+    """The parameters `est.estimate` takes (read once per estimator class, not per window): which
+    optional inputs (the flight controller's height prior) a caller may pass it."""
+    cls = type(est)
+    if getattr(cls, "estimate", None) is None:  # an instance attribute: nothing to cache by
+        return frozenset(inspect.signature(est.estimate).parameters)  # type: ignore[attr-defined]
+    return _class_keywords(cls)
+
+
+@functools.cache
+def _class_keywords(cls: type) -> frozenset[str]:
+    return frozenset(inspect.signature(cls.estimate).parameters)  # type: ignore[attr-defined]
 
 
 def grid_positions(scene: Scene, n_side: int = 63, margin_m: float = 0.93) -> np.ndarray:

@@ -217,7 +217,7 @@ def test_the_3d_calibration_flight_hovers_at_two_heights_neither_the_room_s_midd
 
 def test_the_calibrated_estimator_hands_the_barometers_height_to_its_search():
     """The companion gives a 3-D search the flight controller's height only where the estimator's
-    `estimate` takes one (`estimator_worker._estimate_keywords`). The calibrated estimator took
+    `estimate` takes one (`models.harness.estimate_keywords`). The calibrated estimator took
     none, so its search ran without it and fell into the floor/ceiling twin (the 3-D airframe demo:
     every estimate 0.5 m off the barometer); it now passes it on where its inner estimator takes it."""
     import inspect

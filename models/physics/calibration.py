@@ -49,7 +49,6 @@ covariance through the position's sensitivity to them, `Calibration.position_var
 from __future__ import annotations
 
 import dataclasses
-import inspect
 import json
 import math
 from dataclasses import dataclass, field
@@ -57,6 +56,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from rotorloc.models.harness import estimate_keywords
 from rotorloc.models.physics import calibration_clock as clock
 from rotorloc.models.physics.calibration3d import height_stage
 from rotorloc.models.physics.calibration_covariance import nuisance_covariance, position_variance_m2
@@ -677,7 +677,6 @@ class CalibratedEstimator:
         self.scene = cal.scene_for(base)
         self.inner = factory(self.scene)
         self.name = f"{getattr(self.inner, 'name', 'estimator')}+calibration"
-        self._inner_keywords = frozenset(inspect.signature(self.inner.estimate).parameters)
         if hasattr(self.inner, "fit"):
             self.fit = self._fit
 
@@ -694,7 +693,7 @@ class CalibratedEstimator:
         calibrated search fell into the floor/ceiling twin, 0.5 m off the barometer)."""
         s, p = self.cal.correct(signals, phases, self.n_grid)
         given = {"height_prior_m": height_prior_m, "height_prior_std_m": height_prior_std_m}
-        kw = {k: v for k, v in given.items() if v is not None and k in self._inner_keywords}
+        kw = {k: v for k, v in given.items() if v is not None and k in estimate_keywords(self.inner)}
         est = self.inner.estimate(s, p, azimuth_rad, **kw)
         return est._replace(covariance_m2=self._widened(est.covariance_m2))
 

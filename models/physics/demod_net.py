@@ -81,12 +81,6 @@ class DemodNetConfig:
     prior_missing: float = 0.2  # … and the fraction of windows trained without it
 
 
-def is_3d(cfg: DemodNetConfig) -> bool:
-    from rotorloc.sim.config import load_scene
-
-    return load_scene(cfg.scene).room.is_3d
-
-
 class DemodMLP(nn.Module):
     """features (B, F) → body-frame offset (B, 2) in units of half the span; with `height`
     (3-D) also the height's (B, 1), from two more inputs (`height_input`)."""
