@@ -240,7 +240,8 @@ class LocalizerTask:
         height_m = self.fc_height_m(fc_w + period / 2)
         return Window(fc_w, signals, phases, az, yaw[0], local_w, resid, self.alignment_s, yaw[1], speed_m_s, height_m)
 
-    async def localize(self, w: Window, local_end: float) -> Fix | None:
+    async def localize(self, w: Window, local_end: float | None) -> Fix | None:
+        """Estimate one window; `local_end`: host time its audio ended (None: replayed, never late)."""
         t0 = time.perf_counter()
         tracking = self.mode.mode == TRACK and self.estimator.can_track
         start = self._track_start(w.fc_start_s) if tracking else None
@@ -261,7 +262,8 @@ class LocalizerTask:
         ok = ok and bool(np.all(np.isfinite(pos)))
         off_height = ok and len(pos) == 3 and not self.height.accept(float(pos[2]), prior, w.fc_start_s)
         ok = ok and not off_height
-        self.mode.answered(mode, time.monotonic() - local_end, self.commander.plan.period_s, ok)
+        lag_s = 0.0 if local_end is None else time.monotonic() - local_end
+        self.mode.answered(mode, lag_s, self.commander.plan.period_s, ok)
         if off_height:  # the floor/ceiling twin basin: search again around the barometer
             self._reject(f"height off the barometer's ({pos[2]:.2f} m against {prior:.2f} m)", w.fc_start_s)
             self._last_estimate = None
@@ -281,7 +283,8 @@ class LocalizerTask:
         if sent:
             self.height.published |= len(pos) == 3
             self.stats.published += 1
-            self.stats.latency_s.append(time.monotonic() - local_end)
+            if local_end is not None:
+                self.stats.latency_s.append(time.monotonic() - local_end)
         xy = [round(float(v), 4) for v in pos]
         fields = {"fc_s": round(w.fc_start_s, 4), "position_m": xy, "mode": mode, "sent": sent}
         log.debug("estimate", extra={"fields": {**fields, "estimator_s": round(self.stats.estimate_s[-1], 4)}})

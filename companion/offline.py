@@ -166,6 +166,7 @@ async def replay(
                 for msg in msgs:
                     telem.ingest(msg, t, dialect, cfg.modulation.telemetry_timeout_s)  # as the daemon
 
+    modes: Counter = Counter()  # estimates by the estimator's mode (companion.estimator_mode)
     for start, end, plan in _segments(rec):
         cmd = ReplayPlan(plan, realized_phases(plan), start)
         task = LocalizerTask(
@@ -206,7 +207,7 @@ async def replay(
                 rows.append(row | {"status": "collected", "reason": "", "truth_m": _truth_at(rec, fc_w)})
                 continue
             sent = len(link.sent)
-            fix = await task.localize(window, 0.0)
+            fix = await task.localize(window, None)  # the replay's answers are never late
             new = task.stats.rejected - before
             mid = fc_w + 0.5 * (WINDOW_SAMPLES - 1) / task.rate
             row["truth_m"] = _truth_at(rec, mid)
@@ -222,7 +223,8 @@ async def replay(
                     "windows_aggregated": int(fix.n_windows),
                 }
             rows.append(row)
-    return rows, _summary(rec, rows, bad_frames)
+        modes += task.stats.modes
+    return rows, _summary(rec, rows, bad_frames) | {"estimates_by_mode": dict(modes)}
 
 
 def _host_of(clock: ClockMapper, fc_s: float, events: list, k_ev: int) -> float:

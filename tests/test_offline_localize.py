@@ -53,6 +53,9 @@ def test_replay_localizes_the_recording_as_the_daemon_would(recording):
     assert summary["aggregated_rms_xy_m"] < 0.15, summary
     assert summary["single_window_rms_xy_m"] < 0.15, summary
     assert all(r["truth_m"] is not None for r in rows)
+    # Replayed answers are never late, whatever this machine's speed: no window is tracked
+    # because the estimator fell behind (the live daemon's reason to track).
+    assert summary["estimates_by_mode"] == {"search": sum(r.get("window_m") is not None for r in rows)}, summary
 
 
 def test_replay_uses_the_calibration_it_is_given_not_the_one_the_flight_named(recording, tmp_path):
