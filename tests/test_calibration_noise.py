@@ -42,18 +42,18 @@ def _flight(truth: Calibration, tones: tuple[Tone, ...], fan: FanNoise | None, s
 def test_a_calibration_flight_in_a_room_with_a_tone_or_a_fan_fits_as_in_a_quiet_one(room):
     """The tone between bins (before: χ²/dof 84, the gains 15 σ off) or broadband fan noise (before:
     χ²/dof 1.9 in bench_reality) are the localizer's to remove (`room_noise.cleaned`), in the
-    calibration too: the fit explains the flight (χ²/dof within 0.85–1.15; measured 0.885 with the
-    tone, 0.991 with the fan) and every fitted nuisance lies within 3.5 σ of the truth (σ the fit's
-    own; measured |z| max 1.45 with the fan). The tone's χ²/dof is 5 of its σ (0.023) below 1: σ̂²
-    is read off the bins just above the support before the tone is subtracted, and the tone's
-    leakage there raises it (the localizer's too: bench_interference's NEES 1.4 with it)."""
+    calibration too: the fit explains the flight (χ²/dof within 0.92–1.08, its σ 0.023; measured
+    0.955 with the tone, 0.992 with the fan) and every fitted nuisance lies within 3.5 σ of the
+    truth (σ the fit's own; measured |z| max 1.82 with the tone, 1.47 with the fan). σ̂² is read
+    again once the tones are subtracted: read with the tone's leakage in its bins, it made the
+    tone's χ²/dof 0.885, 5 σ below 1."""
     truth = drawn_tolerances(BASE, np.random.default_rng(3), ("mic gain ±1 dB", "γ per wall"))
     tones, fan = ((TONE,), None) if room.startswith("tone") else ((), FAN)
     sig, ph, az, pos = _flight(truth, tones, fan)
     cal, fitted = calibrate(BASE, sig, ph, az, lambda sc: build_estimator("ml", sc), cfg=CFG)
     joint = cal.fit["joint"]
     assert joint["converged"] and not joint["stalled"], joint
-    assert 0.85 < joint["chi2_per_dof"] < 1.15, joint
+    assert 0.92 < joint["chi2_per_dof"] < 1.08, joint
     z = (cal.vector(GROUPS) - truth.vector(GROUPS)) / np.asarray(cal.fit["nuisance_std"])
     print(f"{room}: χ²/dof {joint['chi2_per_dof']:.3f}, |z| max {np.abs(z).max():.2f}")
     assert np.abs(z).max() < 3.5, z.round(2)
@@ -74,7 +74,7 @@ def test_a_fit_that_cannot_follow_its_gradient_stalls_and_says_so():
     start.sound_speed_scale = np.array([calibration.SOUND_SPEED_LIMIT])
     _, noise_var = calibration._measure(BASE, sig, ph, cfg)
     x_full = torch.fft.rfft(sig[..., :N].double(), dim=-1)
-    x, beta = calibration._room(BASE, start, ph, None, cfg, x_full, noise_var)
+    x, beta, _ = calibration._room(BASE, start, ph, None, cfg, x_full, noise_var)
     poses = torch.cat([pos, az[:, None]], -1)
     args = (("sound_speed",), False, False, 5, cfg, x, noise_var, beta)
     cal, _, fit, _, _ = calibration._solve(BASE, start, sig, ph, poses, *args)

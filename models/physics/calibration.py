@@ -445,10 +445,12 @@ def _cost_only(base, cal, phases, poses, direct_only, cfg, x, noise_var, beta=No
     return float(((x - s).abs() ** 2 * scale).sum())
 
 
-def _room(base, cal, phases, poses, cfg, x_full, noise_var, delays=None) -> tuple[torch.Tensor, torch.Tensor]:
-    """(X − T on the support (B, M, U), β (B, U)): the room's coloured noise weighted out and, at
-    poses (B, P) (None: before a joint fit), its tones fitted to the full model's residual and
-    subtracted — the localizer's path (`room_noise.cleaned`, `robust_bins`). Not before: a model
+def _room(base, cal, phases, poses, cfg, x_full, noise_var, delays=None) -> tuple[torch.Tensor, ...]:
+    """(X − T on the support (B, M, U), β (B, U), σ̂² (B,)): the room's coloured noise weighted out
+    and, at poses (B, P) (None: before a joint fit), its tones fitted to the full model's residual
+    and subtracted, and σ̂² read again without them (a tone's leakage into the bins it is read
+    from raised it: χ²/dof 0.885 with a −20 dB tone between bins) — the localizer's path
+    (`room_noise.cleaned`, `robust_bins`). Not before: a model
     with the walls or the body not yet fitted errs most at the strongest harmonic's bins and
     their sidebands, which a tone's fit takes for a tone's leakage (measured: a "tone" at bin 15.8,
     next to the blade pass's 16, in a room with none, which biased the gains by 15 σ). The model
@@ -458,8 +460,8 @@ def _room(base, cal, phases, poses, cfg, x_full, noise_var, delays=None) -> tupl
     s = None if poses is None else _model_spectrum(base, cal, phases, poses, False, cfg)[0]
     if s is not None:
         s = clock.delayed_model(s, u, delays, base.period_s)
-    clean, beta, _, _ = cleaned(x_full, s, u, noise_var, cfg.noise)
-    return clean, beta.double()
+    clean, beta, _, noise_var = cleaned(x_full, s, u, noise_var, cfg.noise, lambda c: model.noise_variance(c, u))
+    return clean, beta.double(), noise_var
 
 
 def _solve(
@@ -559,17 +561,17 @@ def _joint(base, cal, signals, phases, poses, cfg, x_full, noise_var, delays=Non
     """Stage 3 in rounds: fit (the first without tones), fit the room's tones to that fit's residual
     (`_room`), refit from there while the tones' bins change (at most `CalibrationConfig.noise_rounds`
     fits; a room without tones: one); `_solve`'s results, iterations summed over the rounds."""
-    x, beta = _room(base, cal, phases, None, cfg, x_full, noise_var)
+    x, beta, noise_var = _room(base, cal, phases, None, cfg, x_full, noise_var)
     its = 0
     for k in range(cfg.noise_rounds):
         args = (cfg.joint_groups, True, False, cfg.joint_iterations, cfg, x, noise_var, beta, delays)
         cal, poses, joint, info, delays = _solve(base, cal, signals, phases, poses, *args)
         its += joint["iterations"]
-        x_next, beta_next = _room(base, cal, phases, poses, cfg, x_full, noise_var, delays)
+        x_next, beta_next, var_next = _room(base, cal, phases, poses, cfg, x_full, noise_var, delays)
         # the same tones' bins: from the second round on, tones refitted to a residual that barely moved
         if torch.equal(beta_next == 0, beta == 0) and (k > 0 or torch.equal(x_next, x)):
             break
-        x, beta = x_next, beta_next
+        x, beta, noise_var = x_next, beta_next, var_next
     return cal, poses, joint | {"iterations": its}, info, delays
 
 
@@ -603,7 +605,7 @@ def calibrate(
     x_full = torch.fft.rfft(signals[..., : base.period_samples], dim=-1)
     # stage 1's poses: the direct path does not depend on them (a level body), only their yaw
     poses = torch.cat([torch.zeros(len(az), d, dtype=torch.float64), az[:, None]], -1)
-    x, beta = _room(base, cal, phases, None, cfg, x_full, noise_var)
+    x, beta, _ = _room(base, cal, phases, None, cfg, x_full, noise_var)
     # each window's clock offset (`calibration_clock`), fitted in stages 1 and 3, and the windows
     # stage 2 places advanced by stage 1's
     delays = torch.zeros(len(az), dtype=torch.float64) if cfg.clock_offsets else None
