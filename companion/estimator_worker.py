@@ -132,7 +132,8 @@ def run_window(
     height_prior_m: float | None = None,
     height_prior_std_m: float | None = None,
 ) -> Result:
-    """Estimate, then measure the alignment at the estimate (companion.alignment).
+    """Estimate, then measure the alignment at the estimate (companion.alignment), against the
+    estimator's own model of the window where it corrects it (a calibrated one's `model_window`).
 
     A full search in a 3-D room takes `height_prior_m` (the flight controller's own height,
     barometric: companion.localizer) where the estimator accepts one (the physics one:
@@ -179,6 +180,8 @@ def run_window(
         return pos, ok, delta, why, cov
     if not fix_inside(st.scene, pos):
         return pos, False, delta, "outside the room", cov  # (with the body's margin): not a fix
+    if hasattr(est, "model_window"):  # a calibrated estimator: its model, the window it corrects
+        st, signals, phases = est.model_window(signals, phases, st.dtype)
     with contextlib.suppress(ValueError):  # the model refuses the pose: no measurement
         z = float(pos[2]) if len(pos) == 3 else None
         x, y, rate = float(pos[0]), float(pos[1]), st.scene.model_rate_hz

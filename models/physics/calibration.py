@@ -679,6 +679,7 @@ class CalibratedEstimator:
         self.scene = cal.scene_for(base)
         self.inner = factory(self.scene)
         self.name = f"{getattr(self.inner, 'name', 'estimator')}+calibration"
+        self._tensors: dict[torch.dtype, object] = {}  # the calibrated scene's, by dtype (`model_window`)
         if hasattr(self.inner, "fit"):
             self.fit = self._fit
 
@@ -698,6 +699,16 @@ class CalibratedEstimator:
         kw = {k: v for k, v in given.items() if v is not None and k in estimate_keywords(self.inner)}
         est = self.inner.estimate(s, p, azimuth_rad, **kw)
         return est._replace(covariance_m2=self._widened(est.covariance_m2))
+
+    def model_window(self, signals: np.ndarray, phases: np.ndarray, dtype: torch.dtype):
+        """(the calibrated scene's tensors in `dtype`, the window (M, T) and phases (R, N) corrected):
+        one window as this estimator's model has it, for a measurement made against that model
+        (the companion's audio alignment: the raw window against the nominal model put the
+        encoders' offsets into its δ̂ — the 3-D airframe, calibrated to 0.14°, flew 34 cm off)."""
+        if dtype not in self._tensors:
+            self._tensors[dtype] = self.scene.tensors(dtype)
+        s, p = self.cal.correct(torch.as_tensor(signals)[None], torch.as_tensor(phases)[None], self.n_grid)
+        return self._tensors[dtype], s[0].numpy(), p[0].numpy()
 
     def _fit(self, signals: torch.Tensor, phases: torch.Tensor, azimuth_rad: torch.Tensor, initial_m=None):
         s, p = self.cal.correct(signals, phases, self.n_grid)

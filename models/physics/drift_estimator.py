@@ -97,6 +97,10 @@ class DriftTrackingEstimator:
             r = self.fit(signals, phases, azimuth_rad)
         return Estimate(r.position_m, r.covariance_m2, r.status == int(FitStatus.CONVERGED), refusals(r))
 
+    def model_window(self, signals, phases, dtype: torch.dtype):
+        """The window as the calibration with the drift tracked so far has it (`CalibratedEstimator`)."""
+        return self.inner.model_window(signals, phases, dtype)
+
     @contextlib.contextmanager
     def frozen(self) -> Iterator[None]:
         """Estimates that teach the tracker nothing (a warm-up on synthesized windows)."""
