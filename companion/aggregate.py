@@ -12,6 +12,15 @@ median: covariance the scatter of the windows about the median over the number o
 Healthy when there are enough windows, they span enough azimuths, and their RMS spread is
 below `max_spread_m`.
 
+A moving drone: each window is an estimate of where the drone was then, so the older windows are
+first moved by the drone's own displacement since (`moved`: the flight controller's local position,
+LOCAL_POSITION_NED, its difference between the two times, in the room frame). Without it a fix
+lags a move by up to the windows' age: measured in a simulated flight of the demo (a 4 s move of
+1.7 m), published fixes 35–83 cm behind while each window was within 5 cm. With EKF2 fusing these
+estimates its local position is not independent of them, but over the few seconds aggregated its
+displacement is the inertial prediction's; a reset of its origin moves every older window at once,
+and the spread test below then refuses the fix.
+
 Positions are (x, y) from a 2-D localizer or (x, y, z) from a 3-D one, the same for every
 window of a flight; the fix and its covariance are then 3-D, the spread (the health test)
 stays horizontal: the height is the least observable axis (its bound is ≈ 3–5 × x's,
@@ -23,6 +32,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -64,8 +74,16 @@ class Aggregator:
         return len(self._items)
 
     def add(
-        self, fc_s: float, position_m: np.ndarray, azimuth_rad: float, covariance_m2: np.ndarray | None = None
+        self,
+        fc_s: float,
+        position_m: np.ndarray,
+        azimuth_rad: float,
+        covariance_m2: np.ndarray | None = None,
+        moved: Callable[[float, float], np.ndarray | None] | None = None,
     ) -> Fix:
+        """The fix of the windows so far with this one (FC time `fc_s`); `moved(t, fc_s)`: the
+        drone's displacement (D,) m in the room frame from an older window's time t to now (None:
+        not known, that window as it is)."""
         pos = np.asarray(position_m, dtype=np.float64)
         cov_j = None if covariance_m2 is None else np.asarray(covariance_m2, dtype=np.float64)
         if cov_j is not None and (cov_j.shape != (len(pos), len(pos)) or not np.all(np.isfinite(cov_j))):
@@ -76,6 +94,11 @@ class Aggregator:
         if len({len(p) for _, p, _, _ in self._items}) > 1:
             raise ValueError(f"window estimates of {sorted({len(p) for _, p, _, _ in self._items})} coordinates mixed")
         pts = np.stack([p for _, p, _, _ in self._items])  # (J, D)
+        if moved is not None:
+            for j, (t, *_) in enumerate(list(self._items)[:-1]):
+                d = moved(t, fc_s)
+                if d is not None and np.all(np.isfinite(d)):
+                    pts[j] += np.asarray(d, dtype=np.float64)[: pts.shape[1]]
         az = np.array([a for _, _, a, _ in self._items])
         n = len(pts)
         if all(c is not None for *_, c in self._items):

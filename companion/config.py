@@ -68,6 +68,7 @@ class LocalizerConfig:
     aggregate_max_age_s: float = 4.0  # aggregate windows this recent
     aggregate_min_windows: int = 3
     aggregate_max_windows: int = 16
+    aggregate_odometry: bool = True  # older windows moved by the FC's local position since (aggregate.py)
     min_azimuth_spread_deg: float = 0.0  # health: require windows spanning this many degrees
     max_spread_m: float = 0.5  # health: robust spread of the aggregated windows
     single_window_sigma_m: float = 0.15  # per-window standard deviation where the estimator gives no covariance

@@ -240,6 +240,14 @@ class LocalizerTask:
         height_m = self.fc_height_m(fc_w + period / 2)
         return Window(fc_w, signals, phases, az, yaw[0], local_w, resid, self.alignment_s, yaw[1], speed_m_s, height_m)
 
+    def _moved(self, fc_from: float, fc_to: float) -> np.ndarray | None:
+        """The drone's displacement (x, y, z) m in the room frame from FC time `fc_from` to
+        `fc_to`, from the flight controller's local position (companion.aggregate); None without."""
+        d = self.telem.displacement_ned(fc_from, fc_to)
+        if d is None:
+            return None
+        return np.append(self.publisher.rot @ d[:2], -d[2])  # the room ↔ NED map is its own inverse
+
     async def localize(self, w: Window, local_end: float | None) -> Fix | None:
         """Estimate one window; `local_end`: host time its audio ended (None: replayed, never late)."""
         t0 = time.perf_counter()
@@ -276,7 +284,8 @@ class LocalizerTask:
         self.stats.modes[mode] += 1
         self._last_estimate = (w.fc_start_s, np.asarray(pos, dtype=np.float64))
         fc_mid = w.fc_start_s + 0.5 * (WINDOW_SAMPLES - 1) / self.rate
-        fix = self.aggregator.add(fc_mid, pos, w.azimuth_rad, cov)
+        moved = self._moved if self.cfg.localizer.aggregate_odometry else None
+        fix = self.aggregator.add(fc_mid, pos, w.azimuth_rad, cov, moved)
         self.last_fix = fix
         down = self.telem.position_ned[2] if self.telem.position_ned else 0.0
         sent = self.publisher.vision(fix, w.yaw_ned_rad, down)

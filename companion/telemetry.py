@@ -86,6 +86,8 @@ class Telemetry:
     # height (companion.height_prior) is read from them at its centre
     heights: deque[tuple[float, float]] = field(default_factory=lambda: deque(maxlen=2000))
     baro_altitudes: deque[tuple[float, float]] = field(default_factory=lambda: deque(maxlen=2000))
+    # (FC s, (n, e, d) m) of LOCAL_POSITION_NED: the drone's own displacement between two windows
+    positions: deque[tuple[float, np.ndarray]] = field(default_factory=lambda: deque(maxlen=2000))
     armed: bool = False
     custom_mode: int = 0
     position_ned: tuple[float, ...] | None = None  # n, e, d, vn, ve, vd
@@ -108,6 +110,7 @@ class Telemetry:
         self.speed.clear()
         self.heights.clear()
         self.baro_altitudes.clear()
+        self.positions.clear()
         self.position_ned = None
         self.baro_altitude_m = None
         self._after_garbled = False
@@ -210,6 +213,9 @@ class Telemetry:
             self.speed.append((msg.time_boot_ms * 1e-3, math.hypot(msg.vx, msg.vy)))
         if math.isfinite(msg.z):
             self.heights.append((msg.time_boot_ms * 1e-3, -float(msg.z)))
+        ned = np.array([msg.x, msg.y, msg.z], dtype=np.float64)
+        if np.all(np.isfinite(ned)):
+            self.positions.append((msg.time_boot_ms * 1e-3, ned))
 
     def on_altitude(self, msg: Any) -> None:
         v = float(msg.altitude_monotonic)
@@ -264,6 +270,12 @@ class Telemetry:
         """LOCAL_POSITION_NED's height (−down, m) at FC time `fc_s`; None without one."""
         return _value_at(self.heights, fc_s)
 
+    def displacement_ned(self, fc_from: float, fc_to: float) -> np.ndarray | None:
+        """LOCAL_POSITION_NED's (n, e, d) at `fc_to` less at `fc_from` (m), each interpolated as
+        `height_at`; None where either has no sample."""
+        p0, p1 = _value_at(self.positions, fc_from), _value_at(self.positions, fc_to)
+        return None if p0 is None or p1 is None else p1 - p0
+
     def baro_altitude_at(self, fc_s: float) -> float | None:
         """ALTITUDE's barometric altitude (altitude_monotonic, m) at FC time `fc_s`; None without one."""
         return _value_at(self.baro_altitudes, fc_s)
@@ -280,7 +292,7 @@ class Telemetry:
         return float(wrap_pi(np.interp(fc_s, t, yaw))), float(np.interp(fc_s, t, rate))
 
 
-def _value_at(history: deque[tuple[float, float]], fc_s: float) -> float | None:
+def _value_at(history: deque[tuple[float, Any]], fc_s: float) -> Any:
     """(FC s, value) samples linearly interpolated at `fc_s`; across a gap longer than
     `HEIGHT_HOLD_S`, and after the last sample, a sample is held that long; None before the first
     sample or beyond the hold."""

@@ -426,3 +426,38 @@ def test_aggregator_weighs_windows_by_their_covariance_and_down_weights_an_outli
     assert abs(fix.position_m[0] - 2.0) < 0.02  # Huber: counts as a point at 2.5σ, not 10σ
     with pytest.raises(ValueError, match="covariance"):
         agg.add(5.0, np.array([2.0, 2.0]), 0.0, np.full((2, 2), np.nan))
+
+
+def test_a_moving_drones_older_windows_are_moved_by_its_own_displacement_before_fusing():
+    """A 1.6 m move at 0.4 m/s, every window exact where the drone was: fused as they are, the fix
+    lags the drone by about half the windows' span; moved by the flight controller's displacement
+    since each window (`moved`), it is where the drone is now."""
+    cfg = LocalizerConfig(aggregate_min_windows=3, max_spread_m=2.0)
+    still, moving = Aggregator(cfg), Aggregator(cfg)
+    track = [np.array([1.0 + 0.4 * t, 2.0]) for t in np.arange(0.0, 4.0, 0.34)]
+    cov = np.eye(2) * 0.02**2
+    for k, p in enumerate(track):
+        t = 0.34 * k
+        lagging = still.add(t, p, 0.0, cov)
+        fix = moving.add(t, p, 0.0, cov, lambda t0, t1: np.array([0.4 * (t1 - t0), 0.0, 0.0]))
+    assert np.linalg.norm(lagging.position_m - track[-1]) > 0.5
+    assert np.linalg.norm(fix.position_m - track[-1]) < 1e-6 and fix.healthy and fix.n_windows == len(track)
+    unknown = Aggregator(cfg)
+    for k, p in enumerate(track):
+        fix = unknown.add(0.34 * k, p, 0.0, cov, lambda t0, t1: None)  # no local position: as they are
+    assert np.allclose(fix.position_m, lagging.position_m)
+
+
+def test_the_drones_displacement_comes_from_local_position_in_the_room_frame():
+    """LOCAL_POSITION_NED between two FC times, interpolated, in the room frame (room +x = east):
+    north is room +y, down is −z; None before the first sample."""
+    from rotorloc.companion.localizer import LocalizerTask
+
+    telem = Telemetry()
+    for t in np.arange(1.0, 3.01, 0.1):  # 10 Hz (PX4 streams it at 30–50 Hz)
+        n, e, d = 0.5 * (t - 1), 0.2 * (t - 1), -1.2 - 0.2 * (t - 1)
+        telem.on_local_position(SimpleNamespace(time_boot_ms=round(t * 1e3), x=n, y=e, z=d, vx=0.5, vy=0.2, vz=0.2))
+    assert np.allclose(telem.displacement_ned(1.55, 3.0), [0.725, 0.29, -0.29])
+    assert telem.displacement_ned(0.5, 3.0) is None
+    task = SimpleNamespace(telem=telem, publisher=SimpleNamespace(rot=room_to_ned_matrix(90.0)))
+    assert np.allclose(LocalizerTask._moved(task, 1.55, 3.0), [0.29, 0.725, 0.29])
