@@ -74,7 +74,11 @@ class RotorBank:
         n_steps = min(n_steps, int(round(1.0 / self.dt_s)))
         times = self._t + self.dt_s * np.arange(1, n_steps + 1)
         cmd, _ = self.command.at(times)  # (R, n)
-        cmd = np.ascontiguousarray(cmd.T)  # (n, R)
+        # ψ_cmd is an angle, wrapped to (−π, π] (firmware/src/rlc_plan.c), and the hover correction
+        # walks it steadily; the shaft follows it the short way round, continued from the last
+        # step's: read as a number, each wrap was a 2π step the loop chased at up to 5× the hover
+        # rate (measured: 710 rad/s for 10 ms, 43 s into a calibration flight).
+        cmd = np.unwrap(np.concatenate([self._cmd[None], cmd.T]), axis=0)[1:]  # (n, R)
         phase = self.loop.step_block(cmd)  # (n, R)
         base_rate = np.stack([self.base_rate(float(x)) for x in times])  # (n, R)
         base = np.cumsum(np.concatenate([self._base_angle[None], base_rate * self.dt_s]), 0)[1:]  # ∫ Ω_b dt
