@@ -60,6 +60,15 @@ class NetConfig:
     # Relative units (paper): position_m = origin_m + span_m · output; set from the scene grid.
     origin_m: tuple[float, float] = (0.93, 0.93)
     span_m: float = 3.14
+    # 3-D rooms (set by `train.resolve_config` from a scene with a floor and a ceiling): a third
+    # output, the height z = z_origin_m + z_span_m · output (its own origin and span: the
+    # allowed heights are not the plan's), and the flight controller's (barometric) height
+    # as two more inputs of the azimuth MLP (`network.height_input`: standardised like the
+    # output, and a flag, 1 where it is known). Along z the floor's and the ceiling's images
+    # trade places about mid-height, a twin the audio alone often cannot tell apart.
+    height_output: bool = False
+    z_origin_m: float = 0.0
+    z_span_m: float = 1.0
 
 
 NET_PRESETS: dict[str, NetConfig] = {
@@ -141,6 +150,14 @@ class TrainConfig:
     # relative to the working directory. Its network config must equal `net`.
     init_from: str | None = None
     seed: int = 0
+    # 3-D scenes only: training heights, uniform (None: the ML's allowed heights, its
+    # `vertical_margin_m` from the floor and the ceiling); the barometer input of each window
+    # is the truth + U[±prior_bias_m] + N(0, prior_noise_m²), left out (flag 0) in a fraction
+    # `prior_missing` of them — the demod-net's augmentation (models/physics/demod_net.py).
+    height_m: tuple[float, float] | None = None
+    prior_bias_m: float = 0.3
+    prior_noise_m: float = 0.05
+    prior_missing: float = 0.2
     val_windows: int = 128  # validation windows (fixed poses of the val positions)
     val_every_epochs: int = 1
     checkpoint_every_epochs: int = 1
@@ -200,10 +217,10 @@ def train_config_from_dict(data: dict[str, Any], where: str = "config") -> Train
     """TrainConfig from a mapping with an optional `[net]` table (see `configs/train/`)."""
     data = dict(data)
     net = net_config_from_dict(data.pop("net", {}), f"{where} [net]")
-    for key in ("sensor_snr_db", "phase_snr_db"):
+    for key in ("sensor_snr_db", "phase_snr_db", "height_m"):
         value = data.get(key)
         if value is not None and (not isinstance(value, (list, tuple)) or len(value) != 2):
-            raise ValueError(f"{where}: {key} must be [low_db, high_db] or absent, got {value!r}")
+            raise ValueError(f"{where}: {key} must be [low, high] or absent, got {value!r}")
     return _build(TrainConfig, data, TrainConfig(net=net), where)
 
 

@@ -1,4 +1,5 @@
-"""Training data: fresh poses simulated every step, or windows read from an HDF5 dataset."""
+"""Training data: fresh poses simulated every step (in a 3-D room at heights, with the
+barometer input), or windows read from an HDF5 dataset."""
 
 from __future__ import annotations
 
@@ -7,6 +8,8 @@ import math
 import numpy as np
 import torch
 from rotorloc.models.harness import grid_positions, split_positions
+from rotorloc.models.neural.config import TrainConfig
+from rotorloc.models.neural.network import height_input
 from rotorloc.sim.noise import add_sensor_noise
 from rotorloc.sim.phase_loop import realize_phase
 from rotorloc.sim.scene import Scene, SceneTensors
@@ -37,6 +40,27 @@ def sample_poses(
     offset = torch.rand(n_positions, 1, generator=generator) * (2 * math.pi)
     az = offset + 2 * math.pi * torch.arange(per_position) / per_position  # (n, J)
     return pos.repeat_interleave(per_position, 0), (az % (2 * math.pi)).reshape(-1)
+
+
+def allowed_heights(scene: Scene) -> tuple[float, float]:
+    """(low, high) m: the ML localizer's allowed heights in a 3-D room (its vertical margin)."""
+    from rotorloc.models.physics.ml_estimator import MLConfig
+
+    margin = MLConfig().vertical_margin_m
+    return (float(scene.room.floor_m + margin), float(scene.room.ceiling_m - margin))
+
+
+def sample_heights(cfg: TrainConfig, positions: torch.Tensor, per_position: int, gen: torch.Generator):
+    """3-D: positions (B, 2) → (B, 3) with a uniform height per position (its J windows
+    share it) and the barometer input (B, 2) of each window (TrainConfig.prior_*)."""
+    n = len(positions) // per_position
+    lo, hi = cfg.height_m
+    z = (lo + (hi - lo) * torch.rand(n, 1, generator=gen)).repeat_interleave(per_position, 0)
+    b = len(positions)
+    prior = z[:, 0] + cfg.prior_bias_m * (2 * torch.rand(b, generator=gen) - 1)
+    prior = prior + cfg.prior_noise_m * torch.randn(b, generator=gen)
+    prior = torch.where(torch.rand(b, generator=gen) < cfg.prior_missing, math.nan, prior)
+    return torch.cat([positions, z.to(positions.dtype)], -1), height_input(prior, cfg.net)
 
 
 def sample_snr(snr_range: tuple[float, float] | None, n: int, generator: torch.Generator) -> float | torch.Tensor:

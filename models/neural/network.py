@@ -160,7 +160,8 @@ def mlp(sizes: list[int]) -> nn.Sequential:
 
 
 class Localizer(nn.Module):
-    """(signals (B, M, T), phases (B, R, N), azimuth (B,)) → position (B, 2) in relative units."""
+    """(signals (B, M, T), phases (B, R, N), azimuth (B,)) → position (B, 2) in relative units;
+    with `cfg.height_output` (3-D rooms) also the barometer input and (B, 3) out."""
 
     def __init__(self, cfg: NetConfig) -> None:
         super().__init__()
@@ -182,11 +183,12 @@ class Localizer(nn.Module):
             if cfg.use_phase_branch
             else None
         )
-        self.azimuth_mlp = mlp([2, *cfg.azimuth_hidden, cfg.d_model])
+        # (cos α, sin α), in a 3-D room also the barometer's height and its flag (height_input)
+        self.azimuth_mlp = mlp([2 + 2 * cfg.height_output, *cfg.azimuth_hidden, cfg.d_model])
         self.fusion_mlp = mlp([cfg.d_model, cfg.ff_dim, cfg.d_model])
         self.fusion = encoder(cfg, cfg.fusion_layers)
         self.norm = nn.LayerNorm(cfg.d_model)
-        self.head = nn.Linear(cfg.d_model, 2)
+        self.head = nn.Linear(cfg.d_model, 3 if cfg.height_output else 2)
 
     def forward(
         self,
@@ -194,10 +196,14 @@ class Localizer(nn.Module):
         phases: torch.Tensor,
         azimuth_rad: torch.Tensor,
         reference_phases: torch.Tensor | None = None,
+        height_in: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """reference_phases (R, N): the plan's noise-free realized phases, needed (and only
-        used) with `align_common_offset`."""
+        used) with `align_common_offset`. height_in (B, 2): the barometer input of a 3-D
+        network (`height_input`; None: no barometer, as flag 0)."""
         cfg = self.cfg
+        if height_in is not None and not cfg.height_output:
+            raise ValueError("height_in: this network was built for a 2-D room (no height input)")
         if signals.dim() != 3 or signals.shape[1:] != (cfg.n_mics, cfg.signal_samples):
             raise ValueError(f"signals must be (B, {cfg.n_mics}, {cfg.signal_samples}), got {tuple(signals.shape)}")
         if cfg.align_common_offset:
@@ -213,26 +219,55 @@ class Localizer(nn.Module):
                 raise ValueError(f"phases must be (B, {cfg.n_rotors}, {cfg.phase_samples}), got {tuple(phases.shape)}")
             tokens.append(self.phase_branch(phase_channels(phases, cfg.phase_harmonics)))  # (B, Lp, d)
         az = torch.stack([torch.cos(azimuth_rad), torch.sin(azimuth_rad)], -1).to(signals.dtype)
+        if cfg.height_output:
+            h = torch.zeros(len(az), 2, dtype=az.dtype, device=az.device) if height_in is None else height_in
+            az = torch.cat([az, h.to(az.dtype).reshape(len(az), 2)], -1)  # (B, 4)
         tokens.insert(0, self.azimuth_mlp(az)[:, None, :])  # (B, 1, d)
         x = torch.cat(tokens, 1)  # (B, 1 + Ls + Lp, d)
         x = x + self.fusion_mlp(x)
         x = self.fusion(x)  # (B, L, d)
-        out = self.head(self.norm(x.mean(1)))  # (B, 2)
+        out = self.head(self.norm(x.mean(1)))  # (B, 2), 3-D (B, 3)
         if cfg.body_frame_output:
             # The head predicts the offset from the grid centre in the body frame, where the
             # sound field lives; rotating it by the known azimuth gives the room frame.
             c, s = torch.cos(azimuth_rad).to(out.dtype), torch.sin(azimuth_rad).to(out.dtype)
-            out = 0.5 + torch.stack([c * out[:, 0] - s * out[:, 1], s * out[:, 0] + c * out[:, 1]], -1)
-        return out  # (B, 2) room frame, relative units
+            xy = 0.5 + torch.stack([c * out[:, 0] - s * out[:, 1], s * out[:, 0] + c * out[:, 1]], -1)
+            out = xy if not cfg.height_output else torch.cat([xy, 0.5 + out[:, 2:]], -1)
+        return out  # (B, 2) room frame, relative units; 3-D (B, 3): z relative to its own span
+
+    def _frame(self, like: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(origin, span) per coordinate of `like` (B, 2) or, 3-D, (B, 3)."""
+        cfg = self.cfg
+        origin, span = list(cfg.origin_m), [cfg.span_m, cfg.span_m]
+        if like.shape[-1] == 3:
+            origin, span = origin + [cfg.z_origin_m], span + [cfg.z_span_m]
+        elif like.shape[-1] != 2:
+            raise ValueError(f"positions must have 2 (x, y) or 3 (x, y, z) columns, got {like.shape[-1]}")
+        kw = {"dtype": like.dtype, "device": like.device}
+        return torch.tensor(origin, **kw), torch.tensor(span, **kw)
 
     def to_metres(self, relative: torch.Tensor) -> torch.Tensor:
         """Relative units (paper) → room-frame metres."""
-        origin = torch.tensor(self.cfg.origin_m, dtype=relative.dtype, device=relative.device)
-        return origin + self.cfg.span_m * relative
+        if relative.shape[-1] == 2:  # the paper's frame, as trained (bitwise as before)
+            origin = torch.tensor(self.cfg.origin_m, dtype=relative.dtype, device=relative.device)
+            return origin + self.cfg.span_m * relative
+        origin, span = self._frame(relative)
+        return origin + span * relative
 
     def to_relative(self, position_m: torch.Tensor) -> torch.Tensor:
-        origin = torch.tensor(self.cfg.origin_m, dtype=position_m.dtype, device=position_m.device)
-        return (position_m - origin) / self.cfg.span_m
+        if position_m.shape[-1] == 2:
+            origin = torch.tensor(self.cfg.origin_m, dtype=position_m.dtype, device=position_m.device)
+            return (position_m - origin) / self.cfg.span_m
+        origin, span = self._frame(position_m)
+        return (position_m - origin) / span
+
+
+def height_input(prior_m: torch.Tensor, cfg: NetConfig) -> torch.Tensor:
+    """(B, 2): the barometer's height in the output's relative units about the middle of the
+    allowed heights, and 1 where it is known (NaN: not known, both inputs 0)."""
+    known = torch.isfinite(prior_m)
+    w = torch.where(known, (prior_m - cfg.z_origin_m) / cfg.z_span_m - 0.5, 0.0)
+    return torch.stack([w, known.to(w.dtype)], -1).float()
 
 
 def count_parameters(model: nn.Module) -> int:

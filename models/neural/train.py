@@ -23,11 +23,13 @@ import torch.distributed as dist
 from rotorloc.models.aggregation import geometric_median
 from rotorloc.models.harness import simulate_windows
 from rotorloc.models.neural import checkpoint as ckpt
-from rotorloc.models.neural.config import TrainConfig
+from rotorloc.models.neural.config import TrainConfig, train_config_from_dict
 from rotorloc.models.neural.data import (
     HDF5Windows,
+    allowed_heights,
     epoch_generator,
     rotor_offsets,
+    sample_heights,
     sample_poses,
     sample_snr,
     simulate_offset_windows,
@@ -68,8 +70,10 @@ class JointModel(nn.Module):
         train_phases: bool,
         signals: torch.Tensor | None = None,
         dataset_phases: torch.Tensor | None = None,
+        height_in: torch.Tensor | None = None,
     ) -> torch.Tensor:
-        """→ predicted positions (B, 2) in relative units."""
+        """→ predicted positions (B, 2) in relative units; 3-D: positions (B, 3) in metres
+        with heights, `height_in` (B, 2) the barometer input, (B, 3) out."""
         if signals is None:
             cmd = self.plan.samples(self.st.scene.period_samples)  # (R, N)
             cmd = cmd if train_phases else cmd.detach()
@@ -93,7 +97,7 @@ class JointModel(nn.Module):
         ref = None
         if self.localizer.cfg.align_common_offset:  # the plan as flown, without noise or constants
             ref = realize_phase_ref(self.plan.samples(self.st.scene.period_samples).detach(), self.st.scene.period_s)
-        return self.localizer(signals, realized.to(signals.dtype), azimuths, ref)
+        return self.localizer(signals, realized.to(signals.dtype), azimuths, ref, height_in)
 
 
 def realize_phase_ref(commanded: torch.Tensor, period_s: float) -> torch.Tensor:
@@ -104,7 +108,8 @@ def realize_phase_ref(commanded: torch.Tensor, period_s: float) -> torch.Tensor:
 
 
 def resolve_config(cfg: TrainConfig, scene: Scene) -> TrainConfig:
-    """Fix the relative-unit frame (origin, span) of the network from the scene's grid."""
+    """Fix the relative-unit frame (origin, span) of the network from the scene's grid; in a
+    3-D room also the height output's (from `height_m`, by default the allowed heights)."""
     grid = split_grid(scene, cfg.n_side, cfg.margin_m, cfg.split_fractions, cfg.split_seed)
     allpos = np.concatenate(list(grid.values()))
     lo, span = allpos.min(0), float((allpos.max(0) - allpos.min(0)).max())
@@ -115,7 +120,17 @@ def resolve_config(cfg: TrainConfig, scene: Scene) -> TrainConfig:
         n_rotors=scene.drone.n_rotors,
         phase_samples=scene.period_samples,
     )
-    return dataclasses.replace(cfg, net=net)
+    if not scene.room.is_3d:
+        if cfg.height_m is not None:
+            raise ValueError(f"height_m {cfg.height_m}: scene {cfg.scene!r} is a 2-D room (no heights)")
+        return dataclasses.replace(cfg, net=net)
+    heights = cfg.height_m or allowed_heights(scene)
+    floor, ceiling = scene.room.floor_m, scene.room.ceiling_m
+    if not floor < heights[0] < heights[1] < ceiling:
+        raise ValueError(f"height_m {heights}: must lie between the floor {floor} m and the ceiling {ceiling} m")
+    span = round(heights[1] - heights[0], 9)  # 2.7 − 0.3 is 2.4000000000000004 in binary
+    net = dataclasses.replace(net, height_output=True, z_origin_m=heights[0], z_span_m=span)
+    return dataclasses.replace(cfg, net=net, height_m=heights)
 
 
 def _dist() -> tuple[int, int]:
@@ -133,16 +148,24 @@ def validate(model: JointModel, positions: np.ndarray, cfg: TrainConfig) -> dict
     n = min(cfg.val_windows, 4 * len(positions))
     mid = [None if r is None else torch.full((n,), 0.5 * (r[0] + r[1])) for r in (cfg.sensor_snr_db, cfg.phase_snr_db)]
     pos, az = sample_poses(positions, n, 1, gen)
+    h = None
+    if cfg.net.height_output:  # drawn after the 2-D draws: 2-D validation is as before
+        pos, h = sample_heights(cfg, pos, 1, gen)
     was_training = model.training
     model.eval()  # frozen input statistics: validation windows must not move them
     err = []
     for i in range(0, n, 32):
         s = [math.inf if m is None else m[i : i + 32] for m in mid]
-        pred = model(pos[i : i + 32], az[i : i + 32], s[0], s[1], gen, False)
-        err.append((model.localizer.to_metres(pred) - pos[i : i + 32]).norm(dim=-1))
+        hi = None if h is None else h[i : i + 32]
+        pred = model(pos[i : i + 32], az[i : i + 32], s[0], s[1], gen, False, height_in=hi)
+        err.append(model.localizer.to_metres(pred) - pos[i : i + 32])
     model.train(was_training)
-    rms = float(torch.cat(err).square().mean().sqrt())
-    return {"val_rms_m": rms, "val_rms_rel": rms / cfg.net.span_m}
+    e = torch.cat(err)
+    rms = float(e[:, :2].square().sum(-1).mean().sqrt())  # horizontal
+    out = {"val_rms_m": rms, "val_rms_rel": rms / cfg.net.span_m}
+    if cfg.net.height_output:
+        out["val_rms_z_m"] = float(e[:, 2].square().mean().sqrt())
+    return out
 
 
 def _tensors(model: JointModel, opt: torch.optim.Optimizer) -> tuple[dict[str, torch.Tensor], dict]:
@@ -176,10 +199,15 @@ def build(cfg: TrainConfig, device: str = "cpu") -> tuple[TrainConfig, JointMode
     return cfg, model, opt, splits
 
 
+def stored_config(meta: dict, directory: Path) -> dict:
+    """A checkpoint's training config, fields added since it was written at their defaults."""
+    return train_config_from_dict(meta.get("config", {}), str(Path(directory) / ckpt.META)).to_dict()
+
+
 def restore(directory: Path, cfg: TrainConfig, model: JointModel, opt: torch.optim.Optimizer) -> dict:
     """Load a training checkpoint into model and optimizer; its config must equal cfg."""
     tensors, meta = ckpt.read_checkpoint(directory)
-    ckpt.check_config(meta.get("config", {}), cfg.to_dict(), "training config", str(directory))
+    ckpt.check_config(stored_config(meta, directory), cfg.to_dict(), "training config", str(directory))
     ckpt.load_module_state(model.localizer, tensors, "model/", str(directory))
     with torch.no_grad():
         model.plan.beta.copy_(tensors["plan/beta"])
@@ -192,7 +220,7 @@ def initialize_from(directory: Path, cfg: TrainConfig, model: JointModel) -> Non
     """Network weights (input statistics included) and plan of another run; its network
     config must equal cfg.net (the optimizer starts afresh)."""
     tensors, meta = ckpt.read_checkpoint(directory)
-    stored = meta.get("config", {}).get("net", {})
+    stored = stored_config(meta, directory)["net"]
     ckpt.check_config(stored, cfg.to_dict()["net"], "network config", str(directory))
     ckpt.load_module_state(model.localizer, tensors, "model/", str(directory))
     with torch.no_grad():
@@ -226,15 +254,19 @@ def _step(
     phase = sample_snr(cfg.phase_snr_db, n_pos * j, gen)
     if hdf5 is None:
         pos, az = sample_poses(train_pos, n_pos, j, gen)
-        pred = model(pos, az, sensor, phase, gen, bool(stage.trainable_rotors))
+        h = None
+        if cfg.net.height_output:  # 3-D: a height per position, the barometer per window
+            pos, h = sample_heights(cfg, pos, j, gen)
+        pred = model(pos, az, sensor, phase, gen, bool(stage.trainable_rotors), height_in=h)
     else:
         sig, pos, az = hdf5.batch(n_pos * j, gen)
         pred = model(pos, az, sensor, phase, gen, False, sig, hdf5.phases)
-    target = joint.localizer.to_relative(pos)  # (B, 2)
+    target = joint.localizer.to_relative(pos)  # (B, 2), 3-D (B, 3): the loss is over x, y, z
     if stage.aggregate:  # train through the geometric median (paper §VII)
+        d = target.shape[-1]
         pred, target = (
-            geometric_median(pred.reshape(n_pos, j, 2)),
-            target.reshape(n_pos, j, 2)[:, 0],
+            geometric_median(pred.reshape(n_pos, j, d)),
+            target.reshape(n_pos, j, d)[:, 0],
         )
     mse = (pred - target).square().sum(-1).mean()
     loss, terms = mse, {"mse_rel2": float(mse.detach())}
@@ -273,6 +305,8 @@ def train(
             "source = 'hdf5' has a fixed modulation: set rotor_cycle_epochs = "
             "joint_epochs = 0 (phases cannot learn from stored windows)"
         )
+    if cfg.source == "hdf5" and cfg.net.height_output:
+        raise ValueError(f"source = 'hdf5' holds no heights: scene {cfg.scene!r} is 3-D, use 'simulate'")
     if cfg.source == "hdf5" and cfg.random_rotor_offsets:
         raise ValueError("source = 'hdf5' holds fixed rotor constants: random_rotor_offsets needs 'simulate'")
     hdf5 = HDF5Windows(cfg.dataset_path, splits["train"]) if cfg.source == "hdf5" else None
