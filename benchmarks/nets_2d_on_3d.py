@@ -2,7 +2,7 @@
 and what the demod-net trained in the 3-D room achieves there.
 
     .venv/bin/python benchmarks/nets_2d_on_3d.py [--windows 32] [--snrs 20,40] [--room room3d-5x5x3]
-        [--seed 0] [--demod-3d DIR] [--baro-bias 0.2]
+        [--seed 0] [--demod-3d DIR] [--baro-bias 0.2] [--neural-3d DIR]
 
 Both nets (the shipped neural localizer, `models/neural`, and the shipped demod-net,
 `models/physics/demod_net`) map one window to (x, y): trained on the 2-D forward model
@@ -13,8 +13,11 @@ for) and from the 3-D room (floor, ceiling, order-2 images, microphones below th
 horizontal bias ‖mean(x̂ − x)‖ and RMS error of each. Then the demod-net trained in the 3-D room
 (`rotorloc eval demod-train --scene room3d-5x5x3`; default the shipped one,
 `models/physics/demod_net3d`) on the same 3-D windows: horizontal and height RMS with the
-flight controller's height `--baro-bias` m off the truth, and without it. Prints Markdown tables
-(recorded in benchmarks/RESULTS.md).
+flight controller's height `--baro-bias` m off the truth, and without it. With `--neural-3d DIR`,
+last, the neural localizer trained in the 3-D room (`rotorloc train --config
+configs/train/small-3d.toml`) against the shipped 2-D neural net on the same 3-D windows (each
+with its own plan, the same positions, heights, azimuths and noise draws), and the plan's centre
+as the answer that knows nothing. Prints Markdown tables (recorded in benchmarks/RESULTS.md).
 """
 
 from __future__ import annotations
@@ -51,6 +54,7 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--demod-3d", default=None, help="a demod-net trained in the 3-D room (default: the shipped one)")
     ap.add_argument("--baro-bias", type=float, default=0.2, help="the flight controller's height − the truth, m")
+    ap.add_argument("--neural-3d", default=None, help="a neural run directory trained in the 3-D room (compared last)")
     args = ap.parse_args()
     torch.set_num_threads(1)
     scene2, scene3 = Scene(), load_scene(args.room)
@@ -86,6 +90,8 @@ def main() -> None:
             mod = getattr(est, "modulation", None) or getattr(getattr(est, "plan", None), "name", "?")
             print(f"| {name} | {mod} | {snr:g} | " + " | ".join(f"{v:.1f}" for v in row) + " |", flush=True)
     _demod_3d(args, scene3, xy, z, az, gen)
+    if args.neural_3d:
+        _neural_3d(args, scene2, scene3, torch.cat([xy, z], -1), az, (lo + hi) / 2)
     print(f"\n{time.perf_counter() - t0:.0f} s wall")
 
 
@@ -109,6 +115,46 @@ def _demod_3d(args: argparse.Namespace, scene3: Scene, xy, z, az, gen: torch.Gen
             cells = [100 * float(v) for v in (rms_xy, rms_z, e[:, 2].mean(), e[:, 2].abs().max())]
             print(f"| {snr:g} | {label} | " + " | ".join(f"{v:.1f}" for v in cells) + " |", flush=True)
 
+
+def _neural_3d(args: argparse.Namespace, scene2: Scene, scene3: Scene, pos, az, centre: torch.Tensor) -> None:
+    from rotorloc.models.neural.estimator import NeuralEstimator
+
+    nets = {
+        "neural 2-D (shipped)": NeuralEstimator.load(scene=scene2),
+        f"neural 3-D ({args.neural_3d})": NeuralEstimator.load(args.neural_3d, scene=scene3),
+    }
+    st3 = scene3.tensors(torch.float32)
+    clean = {}
+    for label, est in nets.items():
+        ph = est.commanded_phases(scene3.period_samples)
+        with torch.no_grad():  # no phase noise: its realization is deterministic
+            clean[label] = simulate_windows(st3, pos, az, ph, math.inf, math.inf, torch.Generator())
+    print(f"\nThe neural localizer trained in {args.room} against the 2-D one, the same 3-D windows:\n")
+    print("| SNR dB | net | barometer | RMS xy cm | bias xy cm | RMS z cm | bias z cm |")
+    print("|---|---|---|---|---|---|---|")
+    e0 = (centre - pos[:, :2]).double()
+    centre_row = _cells(e0, None)
+    for snr in (float(s) for s in args.snrs.split(",")):
+        print(f"| {snr:g} | the plan's centre (no audio) | — | {centre_row} |")
+        for label, est in nets.items():
+            sig, real = clean[label]
+            noise = torch.Generator().manual_seed(args.seed + 1000 + int(snr))  # the same draws for every net
+            sig = sig if math.isinf(snr) else add_sensor_noise(sig, snr, noise)
+            priors: tuple = (("—", None),)
+            if est.localizer.cfg.height_output:
+                priors = ((f"{args.baro_bias:+g} m", pos[:, 2] + args.baro_bias), ("none", None))
+            for baro, prior in priors:
+                with torch.no_grad():
+                    p = est.estimate(sig, real, az, height_prior_m=prior).position_m
+                e = (p - pos[:, : p.shape[1]]).double()
+                print(f"| {snr:g} | {label} | {baro} | {_cells(e[:, :2], e[:, 2] if e.shape[1] == 3 else None)} |")
+
+
+def _cells(e_xy: torch.Tensor, e_z: torch.Tensor | None) -> str:
+    """RMS and bias (cm) of horizontal errors (B, 2) and, where there are any, height errors (B,)."""
+    cells = [f"{100 * float(v):.1f}" for v in (e_xy.pow(2).sum(-1).mean().sqrt(), e_xy.mean(0).norm())]
+    cells += ["—", "—"] if e_z is None else [f"{100 * float(v):.1f}" for v in (e_z.pow(2).mean().sqrt(), e_z.mean())]
+    return " | ".join(cells)
 
 if __name__ == "__main__":
     main()

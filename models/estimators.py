@@ -69,7 +69,7 @@ register_estimator(
 def _neural(scene: Scene, options: dict[str, Any]) -> Estimator:
     from rotorloc.models.neural.estimator import SHIPPED_DIR, NeuralEstimator
 
-    return NeuralEstimator.load(options.get("checkpoint", SHIPPED_DIR))
+    return NeuralEstimator.load(options.get("checkpoint", SHIPPED_DIR), scene=scene)
 
 
 register_estimator(

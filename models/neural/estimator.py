@@ -1,22 +1,24 @@
 """The trained localizer behind the shared harness's `Estimator` protocol (models/harness.py).
 
-In a 3-D room (a setup with a floor and a ceiling, e.g. `room3d-5x5x3`) it stays a 2-D localizer:
-- inputs: dimension-free — the window (M, T) at the model rate, the measured rotor phases
-  (R, N), the azimuth; nothing in them is 2-D, so 3-D audio goes in as it is;
-- output: (x, y) only — the head is `nn.Linear(d_model, 2)` and relative units are one span
-  (`NetConfig.origin_m`, `span_m`); the companion then publishes it with the FC's own height
-  (companion.publisher, 2-D mode);
-- training: the shipped checkpoints saw only the paper's 2-D forward model (`Scene()`, walls at
-  first order), so on 3-D windows the floor and ceiling paths are unmodelled interference, as
-  they are for the 2-D ML (≈ 75 cm): the shipped small net's RMS goes from 0.4–0.9 m in the
-  2-D room to ≈ 1.5 m on 3-D windows at 20–60 dB (`benchmarks/nets_2d_on_3d.py`, RESULTS.md
-  "the learned localizers (trained in 2-D) on windows from the 3-D room").
-To localize in 3-D it needs: training windows from the 3-D scene at (x, y, z) (the dataset's
-pose grid has no height today: `sim.dataset.pose_grid`), a head of 3 outputs with a per-axis
-origin and span (the allowed heights span 2.4 m, the plan 3.14 m), and a loss over (x, y, z);
-the 3-D forward model costs ≈ 0.44 × (unmodulated) and 0.17 × (modulated, with gradients) the
-2-D rate today (benchmarks/RESULTS.md, "Forward model in the 3-D room"), which sizes the
-dataset's generation time.
+A checkpoint localizes in the kind of room it was trained in: `load(..., scene=)` refuses a
+3-D checkpoint in a 2-D room and a 2-D one in a 3-D room (one-line ValueError), as the
+demod-net does; `build_estimator("neural", scene)` passes its scene.
+
+2-D (the paper's; every shipped checkpoint): (x, y) from the window (M, T), the measured rotor
+phases (R, N) and the azimuth; relative units are one span (`NetConfig.origin_m`, `span_m`).
+Trained on the 2-D forward model (`Scene()`, walls at first order), on 3-D windows the floor
+and ceiling paths are unmodelled interference: the shipped small net's RMS goes from
+0.4–0.9 m in the 2-D room to ≈ 1.5 m on 3-D windows at 20–60 dB (`benchmarks/nets_2d_on_3d.py`,
+RESULTS.md "the learned localizers (trained in 2-D) on windows from the 3-D room").
+
+3-D (`TrainConfig.scene` a room with a floor and a ceiling, e.g. `configs/train/small-3d.toml`
+in `room3d-5x5x3`): the same inputs plus the flight controller's (barometric) height
+(`height_prior_m`, as the companion passes it; None: the network is told it has none), and
+(x, y, z) out, z over the training heights with its own origin and span (`NetConfig.z_origin_m`,
+`z_span_m`). It trains jointly with the phases on windows of the 3-D forward model
+(`sim.synthesis`, the differentiable fast path) at uniform heights, loss over (x, y, z). What it
+reaches against the 2-D net on the same 3-D windows: RESULTS.md, "the neural localizer trained
+in the 3-D room". No covariance in either room (`Estimate.covariance_m2` is None).
 """
 
 from __future__ import annotations
@@ -28,9 +30,10 @@ import torch
 from rotorloc.models.harness import Estimate
 from rotorloc.models.neural import checkpoint as ckpt
 from rotorloc.models.neural.config import train_config_from_dict
-from rotorloc.models.neural.network import Localizer
+from rotorloc.models.neural.network import Localizer, height_input
 from rotorloc.models.neural.shipped import SHIPPED_DIR
 from rotorloc.sim.phase_plan import PhasePlan
+from rotorloc.sim.scene import Scene
 
 __all__ = ["SHIPPED_DIR", "NeuralEstimator"]
 
@@ -55,9 +58,24 @@ class NeuralEstimator:
         self._reference: torch.Tensor | None = None
 
     @torch.no_grad()
-    def estimate(self, signals: torch.Tensor, phases: torch.Tensor, azimuth_rad: torch.Tensor) -> Estimate:
-        ref = self.reference_phases() if self.localizer.cfg.align_common_offset else None
-        rel = self.localizer(signals.float(), phases.float(), azimuth_rad.float(), ref)  # (B, 2)
+    def estimate(
+        self,
+        signals: torch.Tensor,
+        phases: torch.Tensor,
+        azimuth_rad: torch.Tensor,
+        height_prior_m: torch.Tensor | None = None,
+    ) -> Estimate:
+        """(B, 2) positions; a 3-D network (B, 3), with the flight controller's height
+        `height_prior_m` (B,) or (1,) m as its barometer input (NaN or None: not known). A
+        2-D network has no height input and ignores it."""
+        cfg = self.localizer.cfg
+        ref = self.reference_phases() if cfg.align_common_offset else None
+        h = None
+        if cfg.height_output:
+            b = signals.shape[0]
+            prior = torch.full((b,), math.nan) if height_prior_m is None else torch.as_tensor(height_prior_m)
+            h = height_input(prior.float().reshape(-1).expand(b), cfg)
+        rel = self.localizer(signals.float(), phases.float(), azimuth_rad.float(), ref, h)  # (B, 2|3)
         pos = self.localizer.to_metres(rel)
         return Estimate(pos, None, torch.ones(len(pos), dtype=torch.bool))
 
@@ -75,11 +93,20 @@ class NeuralEstimator:
         return self.plan.phase_samples(n).float()
 
     @classmethod
-    def load(cls, directory: str | Path = SHIPPED_DIR, name: str | None = None) -> NeuralEstimator:
-        """From a training run directory (checkpoint + optional governed plan.json)."""
+    def load(
+        cls, directory: str | Path = SHIPPED_DIR, name: str | None = None, scene: Scene | None = None
+    ) -> NeuralEstimator:
+        """From a training run directory (checkpoint + optional governed plan.json); with
+        `scene`, refused unless the checkpoint was trained in its kind of room (2-D or 3-D)."""
         d = Path(directory)
         tensors, meta = ckpt.read_checkpoint(d)
         cfg = train_config_from_dict(meta["config"], str(d / ckpt.META))
+        if scene is not None and cfg.net.height_output != scene.room.is_3d:
+            trained, given = ("a 3-D", "a 2-D") if cfg.net.height_output else ("a 2-D", "a 3-D")
+            raise ValueError(
+                f"neural checkpoint {d}: trained in {trained} room ({cfg.scene}), "
+                f"asked to localize in {given} one ({scene.room.name})"
+            )
         localizer = Localizer(cfg.net)
         ckpt.load_module_state(localizer, tensors, "model/", str(d))
         if (d / "plan.json").exists():
