@@ -1,6 +1,7 @@
 """`rotorloc train`: train the neural localizer jointly with the phase plan (paper §VI-C).
 
 rotorloc train --config configs/train/small.toml --out runs/small [--resume]
+rotorloc train --config configs/train/small-3d.toml --out runs/small-3d   (the 3-D room: x, y, z)
 torchrun --nproc_per_node 2 -m rotorloc.models.train_cli --config … --out …   (DDP)
 """
 
@@ -25,7 +26,7 @@ def train_command(args: argparse.Namespace) -> int:
         raise ValueError(f"{args.config}: init_from {cfg.init_from!r} is not a run directory")
     print(
         f"rotorloc train: {cfg.name}: {cfg.total_epochs} epochs × {cfg.steps_per_epoch} steps of "
-        f"{cfg.batch_size} windows on {args.device}; run directory {args.out}",
+        f"{cfg.batch_size} windows on {args.device} in scene {cfg.scene}; run directory {args.out}",
         file=sys.stderr,
         flush=True,
     )
@@ -74,7 +75,10 @@ def format_metrics(name: str, out: str, metrics: dict) -> str:
     if "val_rms_m" in m:
         rel = m.pop("val_rms_rel", None)
         share = f" ({100 * rel:.1f} % of the position grid span)" if isinstance(rel, float) else ""
-        lines.append(f"  {'validation RMS error':28s} {100 * m.pop('val_rms_m'):.2f} cm{share}")
+        label = "validation RMS error" + (" (x, y)" if "val_rms_z_m" in m else "")
+        lines.append(f"  {label:28s} {100 * m.pop('val_rms_m'):.2f} cm{share}")
+    if "val_rms_z_m" in m:  # a 3-D run
+        lines.append(f"  {'validation RMS error (z)':28s} {100 * m.pop('val_rms_z_m'):.2f} cm")
     plan = Path(out) / "plan.json"
     if plan.is_file():
         lines.append(f"  {'phase plan':28s} {plan}")
@@ -86,7 +90,11 @@ def format_metrics(name: str, out: str, metrics: dict) -> str:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--config", required=True, help="training TOML (see configs/train/)")
+    p.add_argument(
+        "--config",
+        required=True,
+        help="training TOML (see configs/train/; scene = \"room3d-5x5x3\" trains x, y, z: small-3d.toml)",
+    )
     p.add_argument(
         "--out",
         required=True,

@@ -173,3 +173,12 @@ def test_checkpoints_written_before_the_3d_fields_still_initialize_a_run():
     cfg, joint, _, _ = build(train_config_from_dict(meta["config"]))
     initialize_from(SHIPPED_DIR, cfg, joint)
     assert torch.equal(joint.localizer.head.weight, NeuralEstimator.load().localizer.head.weight)
+
+
+def test_a_3d_training_summary_shows_the_height_error_on_its_own_line(tmp_path):
+    from rotorloc.models.train_cli import format_metrics
+
+    metrics = {"epoch": 3, "stage": "frozen", "val_rms_m": 0.5, "val_rms_rel": 0.159, "val_rms_z_m": 0.25}
+    lines = format_metrics("small-3d", str(tmp_path), metrics).splitlines()
+    assert lines[1].split()[:6] == ["validation", "RMS", "error", "(x,", "y)", "50.00"]
+    assert lines[2].split() == ["validation", "RMS", "error", "(z)", "25.00", "cm"]
