@@ -227,9 +227,12 @@ def resolve_plan(opts: DemoOptions) -> str:
     if opts.plan is not None:
         return opts.plan
     if opts.estimator == "neural":
-        from rotorloc.models.neural.estimator import SHIPPED_DIR
+        from rotorloc.companion.demo_field import demo_room
+        from rotorloc.models.neural.shipped import shipped_dir
+        from rotorloc.sim.config import load_scene
 
-        plan = Path(opts.checkpoint or SHIPPED_DIR) / "plan.json"
+        default = shipped_dir(load_scene(demo_room(opts.room, opts.world)).room.is_3d)  # as build_estimator's
+        plan = Path(opts.checkpoint or default) / "plan.json"
         if plan.exists():
             return str(plan.resolve())
     return "preset:slow_sine"

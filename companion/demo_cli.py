@@ -12,7 +12,7 @@ from rotorloc.sim.cli_types import positive_float
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    from rotorloc.models.neural.shipped import SHIPPED_DIR, shown  # pathlib only: keeps --help fast
+    from rotorloc.models.neural.shipped import SHIPPED_DIR, SHIPPED_DIR_3D, shown  # pathlib only: keeps --help fast
     from rotorloc.sim.demo import DEMO_ROOM, PAPER_ROOM
 
     p = sub.add_parser("demo", help="fly the simulated drone with the companion in the loop")
@@ -30,11 +30,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--estimator",
         default="physics",
-        help="localizer.estimator: physics (maximum likelihood) or neural (the shipped "
-        f"checkpoint {shown(SHIPPED_DIR)} unless --checkpoint); default %(default)s",
+        help="localizer.estimator: physics (maximum likelihood) or neural (unless --checkpoint, the shipped "
+        f"checkpoint of the room's kind: {shown(SHIPPED_DIR_3D)} in a 3-D room, {shown(SHIPPED_DIR)} in "
+        "the paper's 2-D one); default %(default)s",
     )
     p.add_argument(
-        "--checkpoint", default=None, help=f"checkpoint directory for --estimator neural (default {shown(SHIPPED_DIR)})"
+        "--checkpoint",
+        default=None,
+        help=f"checkpoint directory for --estimator neural (default {shown(SHIPPED_DIR_3D)} in a 3-D room, "
+        f"{shown(SHIPPED_DIR)} in a 2-D one)",
     )
     p.add_argument(
         "--plan",

@@ -67,15 +67,16 @@ register_estimator(
 
 
 def _neural(scene: Scene, options: dict[str, Any]) -> Estimator:
-    from rotorloc.models.neural.estimator import SHIPPED_DIR, NeuralEstimator
+    from rotorloc.models.neural.estimator import NeuralEstimator
+    from rotorloc.models.neural.shipped import shipped_dir
 
-    return NeuralEstimator.load(options.get("checkpoint", SHIPPED_DIR), scene=scene)
+    return NeuralEstimator.load(options.get("checkpoint", shipped_dir(scene.room.is_3d)), scene=scene)
 
 
 register_estimator(
     "neural",
     _neural,
-    "the paper's neural localizer (options: checkpoint = run dir; default: shipped small)",
+    "the paper's neural localizer (options: checkpoint = run dir; default: shipped small, its 3-D one in a 3-D room)",
 )
 
 

@@ -87,11 +87,12 @@ def test_alignment_measurement_recovers_a_known_clock_offset():
 
 def test_demo_flies_the_neural_checkpoints_own_plan_unless_told_otherwise():
     from rotorloc.companion.demo import DemoOptions, resolve_plan
-    from rotorloc.models.neural.estimator import SHIPPED_DIR
+    from rotorloc.models.neural.shipped import SHIPPED_DIR, SHIPPED_DIR_3D
 
     assert resolve_plan(DemoOptions()) == "preset:slow_sine"
-    neural = resolve_plan(DemoOptions(estimator="neural"))
-    assert neural == str((SHIPPED_DIR / "plan.json").resolve())
+    neural = resolve_plan(DemoOptions(estimator="neural"))  # the default room is 3-D
+    assert neural == str((SHIPPED_DIR_3D / "plan.json").resolve())
+    assert resolve_plan(DemoOptions(estimator="neural", room="reference")) == str((SHIPPED_DIR / "plan.json").resolve())
     assert resolve_plan(DemoOptions(estimator="neural", plan="preset:constant")) == "preset:constant"
 
 

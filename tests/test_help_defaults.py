@@ -19,14 +19,18 @@ def _help(command: str) -> tuple[str, argparse.ArgumentParser]:
 def test_demo_help_names_the_checkpoint_and_plan_the_demo_uses():
     from rotorloc.companion.demo import DemoOptions, resolve_plan
     from rotorloc.models.neural.estimator import SHIPPED_DIR, NeuralEstimator
-    from rotorloc.models.neural.shipped import shown
+    from rotorloc.models.neural.shipped import SHIPPED_DIR_3D, shown
 
     text, _ = _help("demo")
     assert inspect.signature(NeuralEstimator.load).parameters["directory"].default == SHIPPED_DIR
-    assert f"checkpoint {shown(SHIPPED_DIR)} unless --checkpoint" in text
+    assert f"{shown(SHIPPED_DIR_3D)} in a 3-D room, {shown(SHIPPED_DIR)} in the paper's 2-D one" in text
     assert shown(SHIPPED_DIR) == "models/data/neural_small_posthoc"  # what a user finds in the tree
-    assert (SHIPPED_DIR / "checkpoint.json").exists()
-    assert resolve_plan(DemoOptions(estimator="neural")) == str((SHIPPED_DIR / "plan.json").resolve())
+    assert shown(SHIPPED_DIR_3D) == "models/data/neural_small_3d"
+    assert (SHIPPED_DIR / "checkpoint.json").exists() and (SHIPPED_DIR_3D / "checkpoint.json").exists()
+    # the demo's default room is 3-D: it flies the 3-D checkpoint's plan
+    assert resolve_plan(DemoOptions(estimator="neural")) == str((SHIPPED_DIR_3D / "plan.json").resolve())
+    paper = resolve_plan(DemoOptions(estimator="neural", room="reference"))
+    assert paper == str((SHIPPED_DIR / "plan.json").resolve())
     assert f"default: {resolve_plan(DemoOptions()).removeprefix('preset:')};" in text
 
 

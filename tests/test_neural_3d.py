@@ -12,6 +12,7 @@ from rotorloc.models.neural.config import load_train_config
 from rotorloc.models.neural.estimator import NeuralEstimator
 from rotorloc.models.neural.network import Localizer, height_input
 from rotorloc.models.neural.schedule import paper_schedule
+from rotorloc.models.neural.shipped import SHIPPED_DIR, SHIPPED_DIR_3D
 from rotorloc.models.neural.train import _step, build, train
 from rotorloc.sim.config import load_scene
 from rotorloc.sim.scene import Scene
@@ -150,8 +151,29 @@ def test_a_checkpoint_is_refused_in_the_other_kind_of_room(run_3d):
     with pytest.raises(ValueError, match=r"trained in a 3-D room \(room3d-5x5x3\), asked to localize in a 2-D one"):
         NeuralEstimator.load(run_3d, scene=Scene())
     with pytest.raises(ValueError, match=r"trained in a 2-D room \(reference\), asked to localize in a 3-D one"):
-        build_estimator("neural", load_scene(ROOM))
+        build_estimator("neural", load_scene(ROOM), {"checkpoint": str(SHIPPED_DIR)})
     assert build_estimator("neural", load_scene(ROOM), {"checkpoint": str(run_3d)}).localizer.cfg.height_output
+    assert build_estimator("neural", load_scene(ROOM)).localizer.cfg.height_output  # the 3-D default
+    assert not build_estimator("neural", Scene()).localizer.cfg.height_output
+
+
+def test_the_shipped_3d_checkpoint_localizes_3d_windows_it_never_saw():
+    """benchmarks/RESULTS.md, "the neural localizer trained in the 3-D room": 41.7 cm xy and
+    15.1 cm z (barometer +0.2 m) at 60 dB on 64 windows; here 16 other noiseless ones."""
+    from rotorloc.models.harness import simulate_windows
+
+    scene = load_scene(ROOM)
+    est = NeuralEstimator.load(SHIPPED_DIR_3D, scene=scene)
+    gen = torch.Generator().manual_seed(11)
+    pos = torch.cat([0.93 + 3.14 * torch.rand(16, 2, generator=gen), 1.0 + torch.rand(16, 1, generator=gen)], -1)
+    az = 2 * math.pi * torch.rand(16, generator=gen)
+    with torch.no_grad():
+        sig, real = simulate_windows(scene.tensors(torch.float32), pos, az, est.commanded_phases(scene.period_samples))
+    e = est.estimate(sig, real, az, height_prior_m=pos[:, 2] + 0.2).position_m - pos
+    rms_xy, rms_z = float(e[:, :2].square().sum(-1).mean().sqrt()), float(e[:, 2].square().mean().sqrt())
+    # 0.35 m and 0.15 m when written; the plan's centre alone is ≈ 1.3 m, the 2-D net ≈ 1.5 m, and
+    # the barometer alone 0.2 m: the net pulls it a quarter of the way to the truth
+    assert rms_xy < 0.6 and rms_z < 0.19, (rms_xy, rms_z)
 
 
 def test_a_2d_network_has_no_height_input():
@@ -165,7 +187,6 @@ def test_checkpoints_written_before_the_3d_fields_still_initialize_a_run():
     """The shipped 2-D checkpoint's config has no height fields: they read as their defaults."""
     from rotorloc.models.neural.checkpoint import read_checkpoint
     from rotorloc.models.neural.config import train_config_from_dict
-    from rotorloc.models.neural.shipped import SHIPPED_DIR
     from rotorloc.models.neural.train import initialize_from
 
     _, meta = read_checkpoint(SHIPPED_DIR)

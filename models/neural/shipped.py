@@ -11,6 +11,14 @@ DATA_DIR = Path(__file__).resolve().parent.parent / "data"
 # The shipped default: `small` after its network-only stage (best single windows); the
 # model trained on through the aggregation is `data/neural_small` (best aggregated).
 SHIPPED_DIR = DATA_DIR / "neural_small_posthoc"
+# The default in a 3-D room: `configs/train/small-3d.toml` trained in room3d-5x5x3 (x, y, z, the
+# barometer as input; benchmarks/RESULTS.md, "the neural localizer trained in the 3-D room").
+SHIPPED_DIR_3D = DATA_DIR / "neural_small_3d"
+
+
+def shipped_dir(room_3d: bool) -> Path:
+    """The shipped checkpoint for a room of this kind (a checkpoint only localizes in its own)."""
+    return SHIPPED_DIR_3D if room_3d else SHIPPED_DIR
 
 
 def shown(path: Path) -> str:
