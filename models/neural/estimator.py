@@ -2,9 +2,10 @@
 
 A checkpoint localizes in the kind of room it was trained in: `load(..., scene=)` refuses a
 3-D checkpoint in a 2-D room and a 2-D one in a 3-D room (one-line ValueError), as the
-demod-net does; `build_estimator("neural", scene)` passes its scene.
+demod-net does; `build_estimator("neural", scene)` passes its scene and by default takes the
+shipped checkpoint of the room's kind (`shipped.shipped_dir`).
 
-2-D (the paper's; every shipped checkpoint): (x, y) from the window (M, T), the measured rotor
+2-D (the paper's; `SHIPPED_DIR`): (x, y) from the window (M, T), the measured rotor
 phases (R, N) and the azimuth; relative units are one span (`NetConfig.origin_m`, `span_m`).
 Trained on the 2-D forward model (`Scene()`, walls at first order), on 3-D windows the floor
 and ceiling paths are unmodelled interference: the shipped small net's RMS goes from
@@ -16,9 +17,13 @@ in `room3d-5x5x3`): the same inputs plus the flight controller's (barometric) he
 (`height_prior_m`, as the companion passes it; None: the network is told it has none), and
 (x, y, z) out, z over the training heights with its own origin and span (`NetConfig.z_origin_m`,
 `z_span_m`). It trains jointly with the phases on windows of the 3-D forward model
-(`sim.synthesis`, the differentiable fast path) at uniform heights, loss over (x, y, z). What it
-reaches against the 2-D net on the same 3-D windows: RESULTS.md, "the neural localizer trained
-in the 3-D room". No covariance in either room (`Estimate.covariance_m2` is None).
+(`sim.synthesis`, the differentiable fast path) at uniform heights, loss over (x, y, z). The
+shipped one (`shipped.SHIPPED_DIR_3D`, 36 min of `small`'s budget on this CPU) on 64 windows of
+`room3d-5x5x3`: 42 / 70 / 133 cm RMS xy at 60 / 40 / 20 dB against the 2-D net's 168 / 153 / 151 cm
+(the plan's centre alone: 129 cm), and z 15–17 cm with the barometer 0.2 m off, 29–30 cm without
+it — its height is the barometer's (`benchmarks/nets_2d_on_3d.py --neural-3d`, RESULTS.md "the
+neural localizer trained in the 3-D room"). No covariance in either room
+(`Estimate.covariance_m2` is None).
 """
 
 from __future__ import annotations
