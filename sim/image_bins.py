@@ -24,6 +24,7 @@ from __future__ import annotations
 import math
 
 import torch
+from rotorloc.sim.inference import builds_cache
 from rotorloc.sim.scene import SceneTensors
 
 
@@ -37,6 +38,7 @@ def taylor_weights(st: SceneTensors, n_b: int, n_terms: int, device=None) -> tup
     return cache[key]
 
 
+@builds_cache
 def _taylor_weights(st: SceneTensors, n_b: int, n_terms: int, device) -> tuple[torch.Tensor, torch.Tensor]:
     x = (2 * math.pi * st.delta_scale_s / st.scene.period_s) * torch.arange(n_b + 1, device=device).to(st.dtype)
     powers = [torch.ones_like(x)]

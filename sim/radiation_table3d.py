@@ -35,6 +35,7 @@ import tempfile
 from dataclasses import dataclass
 
 import torch
+from rotorloc.sim.inference import builds_cache
 from rotorloc.sim.radiation_table import _lagrange4, carry, exact_near, ring_sum, source_layouts
 
 RHO0_OVER_RING_3D = 2.0  # tabulate from 2 source-ring radii outward; closer listeners are summed exactly
@@ -158,12 +159,18 @@ def _padded_taps(n_s: int, n_pp: int, dtype: torch.dtype, device) -> tuple[torch
     `phi_padded` table with n_θ = n_s and n_pp φ nodes (cached)."""
     key = (n_s, n_pp, dtype, device)
     if key not in _TAPS:
-        off = torch.arange(4, device=device, dtype=dtype)
-        taps = (((off[:, None, None] * n_s + off[None, :, None]) * n_pp) + off[None, None, :]).reshape(64)
-        _TAPS[key] = taps, torch.tensor([[n_s * n_pp], [n_pp], [1]], dtype=dtype, device=device)
+        _TAPS[key] = _build_taps(n_s, n_pp, dtype, device)
     return _TAPS[key]
 
 
+@builds_cache
+def _build_taps(n_s: int, n_pp: int, dtype: torch.dtype, device) -> tuple[torch.Tensor, torch.Tensor]:
+    off = torch.arange(4, device=device, dtype=dtype)
+    taps = (((off[:, None, None] * n_s + off[None, :, None]) * n_pp) + off[None, None, :]).reshape(64)
+    return taps, torch.tensor([[n_s * n_pp], [n_pp], [1]], dtype=dtype, device=device)
+
+
+@builds_cache
 def _stencil_bounds(n_u: int, n_s: int, n_phi: int, device) -> tuple[torch.Tensor, torch.Tensor]:
     """(lo, hi) (3, 1) of a stencil's first node along u, θ, φ: inside the grid in u and θ; in φ from
     −1 to n_φ − 2, the padded table's first and last full stencils (`phi_padded`)."""
@@ -308,6 +315,15 @@ def table_for(st, n_terms: int, x_max: float = 0.0) -> RadiationTable3D | None:
     if n_terms > max(1, MODULATED_TERMS_3D):
         return None
     cache = st.__dict__.setdefault("_radiation_tables_3d", {})
+    table = cache.get(n_terms)
+    if table is None or (table.stencils is None and table.padded is None):
+        table = _fill_tables(st, n_terms, cache)
+    return table if table.error_at(x_max) <= TABLE_TOL_3D else None
+
+
+@builds_cache
+def _fill_tables(st, n_terms: int, cache: dict) -> RadiationTable3D:
+    """`table_for`'s cache entry for `n_terms`, built (or read from disk) and given its gather layout."""
     if n_terms not in cache:
         built = 1 if n_terms == 1 else MODULATED_TERMS_3D
         if built not in cache:
@@ -318,7 +334,7 @@ def table_for(st, n_terms: int, x_max: float = 0.0) -> RadiationTable3D | None:
     table = cache[n_terms]
     if table.stencils is None and table.padded is None:
         table.padded = phi_padded(table.values)
-    return table if table.error_at(x_max) <= TABLE_TOL_3D else None
+    return table
 
 
 def _body_rotation(poses: torch.Tensor) -> torch.Tensor:

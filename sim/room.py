@@ -27,6 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
+from rotorloc.sim.inference import builds_cache
 from rotorloc.sim.materials import Material
 
 
@@ -303,6 +304,7 @@ class Room:
         return ((an - points @ n) > margin_m).all(-1)
 
     @functools.lru_cache(maxsize=8)  # noqa: B019 (a frozen, hashable dataclass: its instances live as long as the scene)
+    @builds_cache
     def _wall_planes(self, dtype: torch.dtype, device) -> tuple[torch.Tensor, torch.Tensor]:
         """(outward normals (2, W), a·n (W,)) of the walls, as tensors."""
         walls = self.walls()

@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 import torch
 from rotorloc.sim.constants import PERIOD_REVS, SAMPLES_PER_REV, SPEED_OF_SOUND_M_S
 from rotorloc.sim.geometry import CLOCKWISE, Drone, MicArray
+from rotorloc.sim.inference import builds_cache
 from rotorloc.sim.room import ImageMap, Room
 from rotorloc.sim.sources import SourceModel, default_source_model
 
@@ -126,6 +127,7 @@ class SceneTensors:
     tabulated: bool = True  # image moments from the rotors' tabulated radiation (sim.radiation_table)
     include_direct: bool = True  # on-board array: add the (cached) direct path
 
+    @builds_cache
     def with_images(self, keep: list[int], include_direct: bool) -> SceneTensors:
         """A view with only image maps `keep` (indices ≥ 1 into `image_maps`), for sums that
         are split by image (`sim.grid_synthesis`); the direct path is added iff `include_direct`."""
@@ -199,6 +201,7 @@ class SceneTensors:
             self.__dict__["_delta_scale_s"] = max(radius, 1e-9) / self.scene.speed_of_sound_m_s
         return self.__dict__["_delta_scale_s"]
 
+    @builds_cache
     def direct_paths(self):
         """The on-board array's direct path (`sim.propagation.direct_paths`), computed once."""
         if "_direct_paths" not in self.__dict__:
@@ -211,6 +214,7 @@ class SceneTensors:
         """(1, R, 1, M) distance from each rotor centre to each microphone (body frame)."""
         return self.direct_paths().centre_dist
 
+    @builds_cache
     def direct_moments(self, n_terms: int) -> torch.Tensor:
         """Source moments of the direct path (1, R, 1, M, H, J), computed once and cached:
         the microphones ride on the body, so the direct path is the same for every pose."""
@@ -224,6 +228,7 @@ class SceneTensors:
             cache[n_terms] = source_moments(self, tau, dp.gain, None if n_terms == 1 else rel, n_terms)
         return cache[n_terms]
 
+    @builds_cache
     def radiation_table(self, n_terms: int):
         """Each rotor layout's radiation pattern up to Taylor order `n_terms` (`sim.radiation_table`),
         built on first use and cached. Modulated requests build MODULATED_TABLE_TERMS orders at
@@ -260,14 +265,17 @@ class SceneTensors:
 
     def direct_bin_amplitudes(self, n: torch.Tensor, n_terms: int) -> torch.Tensor:
         """The direct path's share of the modulated bin amplitudes (1, R, M, H, Nb), cached per band."""
-        from rotorloc.sim.synthesis import as_planes, bin_amplitudes
-
         cache = self.__dict__.setdefault("_direct_bins", {})
         key = ((n.shape[0] - 1) // 2, n_terms)  # n is the symmetric band −n_b … n_b: no device read
         if key not in cache:
-            mom = as_planes(self.direct_moments(n_terms))
-            cache[key] = bin_amplitudes(self, mom, self.direct_centre_dist(), n, n_terms)
+            cache[key] = self._build_direct_bins(n, n_terms)
         return cache[key]
+
+    @builds_cache
+    def _build_direct_bins(self, n: torch.Tensor, n_terms: int) -> torch.Tensor:
+        from rotorloc.sim.synthesis import as_planes, bin_amplitudes
+
+        return bin_amplitudes(self, as_planes(self.direct_moments(n_terms)), self.direct_centre_dist(), n, n_terms)
 
     @property
     def cdtype(self) -> torch.dtype:

@@ -26,7 +26,7 @@ coarse grid and the restart policies near walls are `ml_starts`.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import NamedTuple
 
 import torch
@@ -49,6 +49,7 @@ from rotorloc.models.physics.ml_starts import (
 from rotorloc.models.physics.robust_bins import RobustConfig, reject_interference, too_noisy
 from rotorloc.models.physics.spectral_model import Modulation, SpectralConfig, SpectralModel, Support
 from rotorloc.models.physics.spectral_problem import SpectralProblem
+from rotorloc.sim.inference import builds_cache
 from rotorloc.sim.scene import Scene
 
 __all__ = [
@@ -141,6 +142,11 @@ class FitResult:
     residual_ratio: torch.Tensor  # (B,) C / (σ̂² D): ≈ 1 when the model explains the window
     bin_weight: torch.Tensor | None = None  # (B, 1, U) β_u: 1/κ_u, 0 excised (`robust_bins`); None: all 1
 
+    def clone(self) -> FitResult:
+        """A copy whose tensors are normal ones (from an inference-mode fit: `MaximumLikelihoodLocalizer.fit`)."""
+        values = {f.name: getattr(self, f.name) for f in fields(self)}
+        return FitResult(**{k: v.clone() if isinstance(v, torch.Tensor) else v for k, v in values.items()})
+
 
 class PreparedWindows(NamedTuple):
     """A batch of windows in the likelihood's domain (`MaximumLikelihoodLocalizer.prepare`)."""
@@ -218,6 +224,7 @@ class MaximumLikelihoodLocalizer:
             self._box_cache = self._allowed_box()
         return self._box_cache
 
+    @builds_cache
     def _allowed_box(self) -> tuple[torch.Tensor, torch.Tensor]:
         room = self.scene.room
         lo, hi = margin_box(room, 0.0, self.dtype, self.device)
@@ -382,7 +389,29 @@ class MaximumLikelihoodLocalizer:
         refinement fits z from the audio alone, so the prior picks the basin, not the height, by
         cost plus ((z − prior)/`height_prior_std_m`)² (B,) (default `MLConfig.prior_height_std_m`).
         `prepared`: these windows' `prepare` from an earlier fit (a restart's: not computed again).
+
+        Not differentiable: it runs in `torch.inference_mode` (`sim.inference`), and what it returns
+        are normal tensors.
         """
+        args = (signals, phases, azimuth_rad, initial_m, bin_weight, height_prior_m, height_prior_std_m, prepared)
+        if torch.is_inference_mode_enabled():
+            return self._fit(*args)
+        with torch.inference_mode():
+            r = self._fit(*args)
+        return r.clone()
+
+    def _fit(
+        self,
+        signals: torch.Tensor,
+        phases: torch.Tensor,
+        azimuth_rad: torch.Tensor,
+        initial_m: torch.Tensor | None,
+        bin_weight: torch.Tensor | None,
+        height_prior_m: torch.Tensor | None,
+        height_prior_std_m: torch.Tensor | float | None,
+        prepared: PreparedWindows | None,
+    ) -> FitResult:
+        """`fit`, in inference mode."""
         cfg, b = self.cfg, signals.shape[0]
         prior = std = None
         if height_prior_m is not None:
