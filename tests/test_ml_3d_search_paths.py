@@ -130,3 +130,30 @@ def test_the_jacobians_computed_ahead_leave_the_lm_path_unchanged_in_fewer_calls
     torch.testing.assert_close(ahead.normal_matrix, apart.normal_matrix, rtol=1e-5, atol=0)
     assert int(ahead.iterations.max()) >= 2  # long steps were taken: there was something to save
     assert n_ahead <= n_apart - 3, (n_ahead, n_apart)  # 5 forward calls against 9 here
+
+
+def test_the_dampings_looked_ahead_leave_the_lm_path_unchanged_in_fewer_calls(ml_windows):
+    """A start whose trial steps are rejected in a run evaluates its next dampings' trials in the call
+    of its current one (`lm_solver._evaluate_trials`): the same points, iterations and normal matrices,
+    bit for bit, in fewer forward calls."""
+    import dataclasses
+
+    from rotorloc.models.physics.lm_solver import levenberg_marquardt
+
+    ml, w = ml_windows
+    w = SpectralProblem.with_fixed(ml, w)
+    starts = TRUTH[:, None] + torch.tensor([[[0.2, -0.22, 0.33]], [[0.19, 0.25, -0.31]]])
+    runs = {}
+    for lookahead in (0, 3):
+        problem = SpectralProblem(ml, w, None)
+        calls = []
+        moving = problem._moving
+        problem._moving = lambda xy, ib, f=moving, c=calls: c.append(xy.shape) or f(xy, ib)
+        cfg = dataclasses.replace(ml.cfg, lookahead_dampings=lookahead)
+        with torch.no_grad():
+            runs[lookahead] = (levenberg_marquardt(problem, starts.clone(), w.noise_var, cfg), len(calls))
+    (apart, n_apart), (ahead, n_ahead) = runs[0], runs[3]
+    assert torch.equal(ahead.iterations, apart.iterations) and torch.equal(ahead.status, apart.status)
+    assert torch.equal(ahead.theta, apart.theta) and torch.equal(ahead.normal_matrix, apart.normal_matrix)
+    assert int(apart.iterations.max()) >= 8  # a run of rejected steps: there was something to save
+    assert n_ahead <= n_apart - 2, (n_ahead, n_apart)

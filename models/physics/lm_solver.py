@@ -30,17 +30,19 @@ the covariance, within ≈ 2k|δ|). Otherwise the forward differences are evalua
 A problem that offers `evaluate_with_jacobian` (the 3-D `SpectralProblem`) evaluates the starts'
 Jacobians with the starts, and a trial step too long for the secant test (after an accepted
 one) with its Jacobian, kept if the step is accepted: the same iterations in fewer forward calls
-(each call has a fixed cost of its own), at the price of 3 poses per such step rejected.
+(each call has a fixed cost of its own), at the price of 3 poses per such step rejected; and a
+start in a run of rejected steps evaluates its next dampings' trials ahead (`lm_lookahead`).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from enum import IntEnum
 from typing import NamedTuple, Protocol
 
 import torch
+from rotorloc.models.physics.lm_lookahead import Trial, evaluate_trials
 
 BOX_TOL = 2e-6  # a point this close to a box face is on it (the box is drawn 1 µm inside the allowed one)
 
@@ -66,6 +68,7 @@ class LMSettings(Protocol):
     race_chi2: float
     race_predicted: bool
     secant_max_step_m: float
+    lookahead_dampings: int
 
 
 Parts = tuple[torch.Tensor, ...] | None  # a problem's pieces of S kept for its next Jacobian (or None)
@@ -139,6 +142,8 @@ class LMState:
     ahead: torch.Tensor  # (B, K) float64: decrease the Gauss–Newton model still predicts
     jac: torch.Tensor | None = None  # (B, K, …, P) the last Jacobian (a `SecantProblem`'s), else None
     rejected: torch.Tensor | None = None  # (B, K) bool: the last trial step was rejected
+    run: torch.Tensor | None = None  # (B, K) long: trial steps rejected in a row
+    queued: dict[tuple[int, int], list[Trial]] = field(default_factory=dict)  # trials of the next dampings
 
 
 class LMResult(NamedTuple):
@@ -183,6 +188,7 @@ def _start(problem: LeastSquaresProblem, theta: torch.Tensor, lambda_init: float
         ahead=torch.zeros(b, k, dtype=torch.float64, device=dev),
         jac=jac,
         rejected=torch.zeros(b, k, dtype=torch.bool, device=dev),
+        run=torch.zeros(b, k, dtype=torch.long, device=dev),
     )
 
 
@@ -259,24 +265,13 @@ def _trial_step(problem, st: LMState, ib, ik, a, g, small, nv, cfg: LMSettings) 
     """One damped step per start (ib, ik), accepted where it lowers C; then the damping, the
     stall test and the race."""
     xa = st.theta[ib, ik][:, None]
-    damp = a + st.lam[ib, ik][:, None, None] * torch.diag_embed(torch.diagonal(a, dim1=-2, dim2=-1))
-    step = torch.linalg.solve(damp, g[..., None])[..., 0]  # (Ba, P)
-    trial = problem.project(xa + step[:, None])
-    inside = problem.feasible(trial)
-    trial = torch.where(inside[..., None], trial, xa)
-    # a long step (no secant test) after an accepted one: its Jacobian in the same call, used if it is
-    # accepted (the one the next iteration would evaluate there), else dropped — fewer calls, same path
-    ahead_jac = None
-    if st.jac is not None and hasattr(problem, "evaluate_with_jacobian"):
-        ahead_jac = inside[:, 0] & ~st.rejected[ib, ik] & ((trial - xa)[:, 0].norm(dim=-1) > cfg.secant_max_step_m)
-    if ahead_jac is not None and bool(ahead_jac.any()):
-        s_t, parts_t, jac_t = problem.evaluate_with_jacobian(trial, ib, ahead_jac)
-    else:
-        (s_t, parts_t), jac_t = problem.evaluate(trial, ib), None
-    ct = problem.cost(s_t, ib)[:, 0]
+    trial, inside, s_t, parts_t, ct, ahead_jac, jac_t = evaluate_trials(problem, st, ib, ik, a, g, xa, cfg)
     better = inside[:, 0] & (ct < st.cost[ib, ik])
     st.rejected[ib, ik] = ~better
+    st.run[ib, ik] = torch.where(better, 0, st.run[ib, ik] + 1)
     bb, bk = ib[better], ik[better]
+    for key in zip(bb.tolist(), bk.tolist(), strict=True):  # moved: its queued trials are another point's
+        st.queued.pop(key, None)
     s_before = st.s[bb, bk] if st.jac is not None else None
     st.last_decrease[bb, bk] = ((st.cost[bb, bk] - ct[better]) / nv[bb]).double()
     st.ahead[bb, bk] = (st.ahead[bb, bk] - (st.cost[bb, bk] - ct[better]).double()).clamp(min=0)

@@ -118,6 +118,9 @@ class MLConfig:
     lambda_init: float = 1e-3
     lambda_factor: float = 4.0
     lambda_max: float = 1e3
+    lookahead_dampings: int = 3  # 3-D rooms: a start in a run of rejected steps has its next ≤ 3 dampings'
+    # trials evaluated in the call of its current one (`lm_solver._evaluate_trials`: the same path in fewer
+    # calls; 0: off). Like the secant test, off in the paper's 2-D fit (its pinned path: tests/test_ml_solver.py)
     race_chi2: float = 50.0  # a start whose cost exceeds the best start's by this × σ̂² stops
     race_predicted: bool = True  # … its cost less the decrease its Gauss–Newton model still predicts
     translation_images_once: bool = True  # 3-D rooms: the images that ride with the body summed once a
