@@ -152,6 +152,7 @@ class LMResult(NamedTuple):
     normal_matrix: torch.Tensor  # (B, K, P, P): A at theta (σ̂² A⁻¹ is the covariance)
     status: torch.Tensor  # (B, K) FitStatus values
     iterations: torch.Tensor  # (B, K)
+    model: torch.Tensor  # (B, K, …): the problem's S at theta
 
 
 def _start(problem: LeastSquaresProblem, theta: torch.Tensor, lambda_init: float) -> LMState:
@@ -258,7 +259,7 @@ def levenberg_marquardt(
         if not len(ib):
             break
         _trial_step(problem, st, ib, ik, a, g, small, nv, cfg)
-    return LMResult(st.theta, st.cost, st.a, st.status, st.iterations)
+    return LMResult(st.theta, st.cost, st.a, st.status, st.iterations, st.s)
 
 
 def _trial_step(problem, st: LMState, ib, ik, a, g, small, nv, cfg: LMSettings) -> None:

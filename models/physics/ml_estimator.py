@@ -144,6 +144,7 @@ class FitResult:
     evaluations: float  # forward-model poses per window, mean (grid, Jacobians, trial steps)
     residual_ratio: torch.Tensor  # (B,) C / (σ̂² D): ≈ 1 when the model explains the window
     bin_weight: torch.Tensor | None = None  # (B, 1, U) β_u: 1/κ_u, 0 excised (`robust_bins`); None: all 1
+    model: torch.Tensor | None = None  # (B, M, U) S(θ̂): the forward model at the estimate (the LM's last)
 
     def clone(self) -> FitResult:
         """A copy whose tensors are normal ones (from an inference-mode fit: `MaximumLikelihoodLocalizer.fit`)."""
@@ -464,7 +465,16 @@ class MaximumLikelihoodLocalizer:
         stat = torch.where(mismatch, int(FitStatus.RESIDUAL_MISMATCH), stat)
         cov = w.noise_var[:, None, None] * torch.linalg.inv(a_best)
         return FitResult(
-            pos, cov, stat, cost, w.noise_var, lm.iterations[rows, pick], evaluations, excess + 1, w.bin_weight
+            pos,
+            cov,
+            stat,
+            cost,
+            w.noise_var,
+            lm.iterations[rows, pick],
+            evaluations,
+            excess + 1,
+            w.bin_weight,
+            lm.model[rows, pick],
         )
 
     def estimate(

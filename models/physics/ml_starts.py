@@ -173,7 +173,7 @@ def keep_better(
     again = loc.fit(rec.signals[redo], ph, rec.azimuth_rad.reshape(-1)[redo], starts, beta, prior, std, prepared)
     better = _score(loc, again, rec, redo) < _score(loc, r, rec, redo, rows=redo)
     idx = redo[better]
-    for name in ("position_m", "covariance_m2", "status", "cost", "noise_var", "iterations", "residual_ratio"):
+    for name in ("position_m", "covariance_m2", "status", "cost", "noise_var", "iterations", "residual_ratio", "model"):
         getattr(r, name)[idx] = getattr(again, name)[better].to(getattr(r, name).dtype)
     r.evaluations += again.evaluations * len(redo) / b
     return r

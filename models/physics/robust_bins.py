@@ -137,7 +137,7 @@ def reject_interference(
     n = loc.model.n_grid
     x_full = torch.fft.rfft(signals[..., :n].to(w.spectrum.device, torch.float64), dim=-1)
     floor = signals[..., :n].to(x_full.real.dtype).pow(2).mean((-2, -1)) * loc.cfg.noise_floor_rel**2  # as `prepare`
-    s = _model_at(loc, w, r.position_m)  # (one model for both: the same positions, yaws and modulation)
+    s = r.model  # S at the estimates, the fit's (one model for both uses: the same positions, yaws, modulation)
     clean, prior, toned, noise_var = _prior(loc, w, x_full, s, floor)
     w0 = w._replace(spectrum=clean, bin_weight=prior[:, None], noise_var=noise_var)
     beta = _weights(loc, w0, prior, r.position_m, s)  # (B, 1, U)
@@ -155,12 +155,12 @@ def reject_interference(
     starts = distinct_starts(grid[idx], sub_cost, min(loc.cfg.n_starts, grid.shape[1]), loc.cfg.start_separation_m)
     first = loc._refine(sub, starts, evaluations)
     # once more from there: the tones fitted to a better residual, the weights at the estimate
-    s = _model_at(loc, sub, first.position_m)
+    s = first.model
     clean, prior, _, noise_var = _prior(loc, sub, x_full[idx], s, floor[idx])
     sub = sub._replace(spectrum=clean, bin_weight=prior[:, None], noise_var=noise_var)
     sub = sub._replace(bin_weight=_weights(loc, sub, prior, first.position_m, s))
     again = loc._refine(sub, first.position_m[:, None].clone(), 0.0)
-    for name in ("position_m", "covariance_m2", "status", "cost", "noise_var", "iterations", "residual_ratio"):
+    for name in ("position_m", "covariance_m2", "status", "cost", "noise_var", "iterations", "residual_ratio", "model"):
         getattr(r, name)[idx] = getattr(again, name).to(getattr(r, name).dtype)
     r.bin_weight[idx] = sub.bin_weight
     r.evaluations += (first.evaluations + again.evaluations) * len(idx) / w.spectrum.shape[0]
