@@ -42,6 +42,47 @@ def world_points(st: SceneTensors, poses: torch.Tensor) -> tuple[torch.Tensor, t
     return src, centres, mics
 
 
+INSIDE_SLACK_M = 1e-5  # `body_surely_inside` keeps this far inside: the float32 rounding of the body's points
+SURELY_INSIDE_MAX_POSES = 64  # … for batches up to this size (Python floats; larger ones: the tensor test)
+
+
+def body_surely_inside(st: SceneTensors, poses: torch.Tensor) -> bool:
+    """A sufficient condition for `check_inside` from the poses (B, 3) or (B, 6) alone: each level body's
+    plan position at least its plan radius (rotor discs and microphones) inside every wall, its height
+    clear of the floor and the ceiling by its vertical extent, `INSIDE_SLACK_M` to spare. In Python
+    floats: the ML fit's forward calls are a few poses each, where the exact test's tensor operations
+    were a sixth of a call's (it still decides every pose this one cannot)."""
+    if poses.shape[0] > SURELY_INSIDE_MAX_POSES:
+        return False
+    if "_body_extent" not in st.__dict__:
+        st.__dict__["_body_extent"] = _body_extent(st)
+    walls, radius, z_lo, z_hi = st.__dict__["_body_extent"]
+    for pose in poses.detach().tolist():
+        if len(pose) == 6 and (pose[4] != 0 or pose[5] != 0):
+            return False  # tilted: the exact test
+        x, y = pose[0], pose[1]
+        if any(an - x * nx - y * ny <= radius for nx, ny, an in walls):
+            return False
+        if z_lo is not None and not (z_lo < pose[2] < z_hi):
+            return False
+    return True
+
+
+def _body_extent(st: SceneTensors) -> tuple[list[tuple[float, float, float]], float, float | None, float | None]:
+    """(walls' (n_x, n_y, a·n), the plan radius + slack, the allowed range of the body centre's height or
+    None in 2-D) of `body_surely_inside`."""
+    room, rotor = st.scene.room, st.scene.drone.rotor_radius_m
+    walls = [(n[0], n[1], a[0] * n[0] + a[1] * n[1]) for a, _, n in room.walls()]
+    rotors = torch.linalg.vector_norm(st.centre_body[:, :2].double(), dim=-1) + rotor
+    mics = torch.linalg.vector_norm(st.mics_body[:, :2].double(), dim=-1)
+    radius = max(float(rotors.max()), float(mics.max())) + INSIDE_SLACK_M
+    if not room.is_3d:
+        return walls, radius, None, None
+    z = torch.cat([st.centre_body[:, 2], st.mics_body[:, 2]]).double()
+    z_lo, z_hi = room.floor_m - float(z.min()) + INSIDE_SLACK_M, room.ceiling_m - float(z.max()) - INSIDE_SLACK_M
+    return walls, radius, z_lo, z_hi
+
+
 def check_inside(st: SceneTensors, poses: torch.Tensor, centres: torch.Tensor, mics: torch.Tensor) -> None:
     """Raise if a microphone or a rotor disc (centre + blade tip radius) leaves the room.
 
@@ -49,6 +90,12 @@ def check_inside(st: SceneTensors, poses: torch.Tensor, centres: torch.Tensor, m
     a little past a wall at the paper's 0.93 m grid margin (rotor centre 0.485 m from the
     body centre): they are not checked.
     """
+    if not body_surely_inside(st, poses):
+        check_inside_exact(st, poses, centres, mics)
+
+
+def check_inside_exact(st: SceneTensors, poses: torch.Tensor, centres: torch.Tensor, mics: torch.Tensor) -> None:
+    """`check_inside` point by point: the rotor centres (B, R, D) and microphones (B, M, D) in the room."""
     room = st.scene.room
     kw = {"vertical_margin_m": 0.0} if room.is_3d else {}
     bad_rotor = ~room.contains(centres, margin_m=st.scene.drone.rotor_radius_m, **kw).all(-1)

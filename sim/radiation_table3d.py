@@ -351,7 +351,7 @@ def _body_rotation(poses: torch.Tensor) -> torch.Tensor:
 
 def table_moments_3d(st, poses: torch.Tensor, n_terms: int, x_max: float = 0.0) -> tuple[torch.Tensor, torch.Tensor]:
     """Image moments as real planes (B, R, P', M, H, 2, J) and rotor-centre distances (B, R, P', M)."""
-    from rotorloc.sim.propagation import check_inside
+    from rotorloc.sim.propagation import body_surely_inside, check_inside
 
     table = table_for(st, n_terms, x_max)
     if table is None:
@@ -359,9 +359,10 @@ def table_moments_3d(st, poses: torch.Tensor, n_terms: int, x_max: float = 0.0) 
     rot, org = _body_rotation(poses), poses[:, :3]  # (B, 3, 3), (B, 3)
     rot_t = rot.transpose(1, 2)  # (row vectors: p @ Rᵀ = R p; small matrix products, not einsums)
     mic = st.mics_body @ rot_t + org[:, None]  # (B, M, 3)
-    with torch.no_grad():  # the body inside the room (`sim.propagation.check_inside`, as `paths` checks it)
-        centres = st.centre_body @ rot_t + org[:, None]  # (B, R, 3)
-        check_inside(st, poses, centres.detach(), mic.detach())
+    if not body_surely_inside(st, poses):  # the body inside the room (`sim.propagation.check_inside`, as `paths`)
+        with torch.no_grad():
+            centres = st.centre_body @ rot_t + org[:, None]  # (B, R, 3)
+            check_inside(st, poses, centres.detach(), mic.detach())
     mat, off = st.img_matrix[1:], st.img_offset[1:]  # (P, 3, 3), (P, 3)
     mirrored = (mic[:, None] - off[None, :, None]) @ mat  # M_pᵀ (mic − o_p), (B, P, M, 3)
     body = (mirrored - org[:, None, None]) @ rot[:, None]  # Rᵀ (… − org), (B, P, M, 3)
