@@ -45,6 +45,8 @@ from dataclasses import dataclass
 
 import torch
 
+NEWTON_TOL = 1e-9  # `_gamma_fit` stops when Newton's step on (a, b) is below this (float64; it converges quadratically)
+
 
 @dataclass(frozen=True)
 class RoomNoiseConfig:
@@ -161,9 +163,12 @@ def _gamma_fit(
     for _ in range(steps):
         ratio = p * torch.exp(-(design @ theta[..., None])[..., 0]) * kf  # p/μ at the kept bins
         g = m * ((kf - ratio)[..., None] * design).sum(-2)
-        h = m * torch.einsum("bl,li,lj->bij", ratio, design, design)
-        theta = theta - torch.linalg.solve(h, g[..., None])[..., 0]
-    fisher = m * torch.einsum("bl,li,lj->bij", kf, design, design)
+        h = m * ((design.T * ratio[:, None, :]) @ design)  # Σ_l ratio_l d_l d_lᵀ
+        step = torch.linalg.solve(h, g[..., None])[..., 0]
+        theta = theta - step
+        if float(step.abs().max()) < NEWTON_TOL:  # (quadratic convergence: the next step ≈ its square)
+            break
+    fisher = m * ((design.T * kf[:, None, :]) @ design)
     return theta, torch.linalg.inv(fisher)[:, 1, 1].sqrt()
 
 
