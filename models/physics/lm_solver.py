@@ -220,12 +220,12 @@ def _converged(a, g, at, nv, last_decrease, lo, hi, cfg: LMSettings, slack_rel: 
     own standard error √tr Σ (the forward-difference Jacobian's O(h) error leaves a spurious
     step of that relative size); at a face of the allowed box only the inward part of the step
     counts (a constrained optimum: KKT)."""
-    gn = torch.linalg.solve(a, g[..., None])[..., 0]
-    gn = torch.where(((at <= lo + BOX_TOL) & (gn < 0)) | ((at >= hi - BOX_TOL) & (gn > 0)), 0.0, gn)
+    full = torch.linalg.solve(a, g[..., None])[..., 0]
+    gn = torch.where(((at <= lo + BOX_TOL) & (full < 0)) | ((at >= hi - BOX_TOL) & (full > 0)), 0.0, full)
     std = torch.sqrt(nv * torch.linalg.inv(a).diagonal(dim1=-2, dim2=-1).sum(-1))
     ahead = None
     if cfg.race_predicted:  # gᵀA⁻¹g: C(θ) − min of the Gauss–Newton model
-        ahead = (g * torch.linalg.solve(a, g[..., None])[..., 0]).sum(-1).clamp(min=0).double()
+        ahead = (g * full).sum(-1).clamp(min=0).double()
     length = gn.norm(dim=-1) + slack_rel * std
     small = length < torch.clamp(cfg.stall_accept_rel * std, min=10 * cfg.step_tol_m)
     # (floored at 10 × step_tol_m: noiseless, σ̂ sits at the noise floor and the float32

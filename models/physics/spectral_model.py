@@ -223,14 +223,14 @@ class SpectralModel:
         chunk = self.cfg.table_chunk if self.tabulated_for(mod) else self.cfg.pose_chunk
         if images:
             parts = [self._bamp(flat[i : i + chunk], mod, images) for i in range(0, b * g, chunk)]
-            bamp = torch.cat(parts)
+            bamp = parts[0] if len(parts) == 1 else torch.cat(parts)
         else:
             bamp = self._direct_bamp(mod).expand(b * g, *self._direct_bamp(mod).shape) * 0
         bamp = bamp.reshape(b, g, *bamp.shape[1:])  # (B, G, R, M, H, Nb)
         if direct:
             bamp = bamp + self._direct_bamp(mod)
         coef = mod.coef.expand(b, *mod.coef.shape[1:])
-        amp = torch.einsum("brhn,bgrmhn->bgrmhn", coef, bamp)
+        amp = coef[:, None, :, None] * bamp  # c_brhn B_bgrmhn (an element-wise product: no einsum's overhead)
         return amp.reshape(*amp.shape[:4], -1)
 
     def amplitudes(
