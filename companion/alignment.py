@@ -90,7 +90,7 @@ def measure_offset(
     A 3-D scene needs the height `z_m` (m above the floor) of the estimate."""
     xyz = [x_m, y_m] if z_m is None else [x_m, y_m, z_m]
     pose = torch.tensor([[*xyz, azimuth_rad]], dtype=st.dtype)
-    with torch.no_grad():
+    with torch.inference_mode():  # (what the scene caches is built outside it: `sim.inference`)
         amp, bins = spectrum(st, pose, torch.as_tensor(phases, dtype=st.dtype))
     deltas = torch.arange(-span_s, span_s + step_s / 2, step_s, dtype=torch.float64)
     cost = offset_costs(amp[0], bins, signals, model_rate_hz, st.scene.period_s, deltas)
