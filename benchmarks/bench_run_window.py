@@ -2,7 +2,7 @@
 
     .venv/bin/python benchmarks/bench_run_window.py [--room room3d-5x5x3] [--windows 12] [--snr 20]
         [--track-offset 0.03] [--prior-bias 0.2] [--seed 0] [--json out.json] [--no-baseline]
-        [--compare earlier.json] [--per-call]
+        [--compare earlier.json] [--per-call] [--repeats 1]
 
 Seeded hover windows (x, y uniform over the allowed plan, z uniform in `HOVER_Z_M`, uniform
 azimuth, slow_sine, `--snr` dB), the estimator loaded and warmed up as the worker does
@@ -25,7 +25,9 @@ compare two versions' estimates window by window); `--compare` reads such a file
 version's run (the same arguments) and prints the largest position difference from it and the
 ratio of the full searches' CPU medians. `--per-call`: the CPU time of one forward call of the
 fit (`SpectralProblem.evaluate`, the 18 moving images) at 1, 4 and 12 poses on the first window:
-its fixed cost and its cost per pose (what `grid_model.CALL_COST_IMAGE_POSES` weighs).
+its fixed cost and its cost per pose (what `grid_model.CALL_COST_IMAGE_POSES` weighs). `--repeats N`:
+each full search timed N times, its least CPU (and wall) time kept — on a machine others load, two
+versions compared in alternating runs (ABBA) by these minima (benchmarks/RESULTS.md).
 """
 
 from __future__ import annotations
@@ -76,6 +78,9 @@ def main() -> None:
     ap.add_argument("--baseline", action=argparse.BooleanOptionalAction, default=True, help="time BASELINE too")
     ap.add_argument("--compare", default=None, help="a --json file of another version's run: the position differences")
     ap.add_argument("--per-call", action="store_true", help="time one forward call of the fit at 1, 4, 12 poses")
+    ap.add_argument(
+        "--repeats", type=int, default=1, help="run each full search this many times, keep its least CPU time"
+    )
     args = ap.parse_args()
     torch.set_num_threads(1)
     start_utc, load0 = datetime.now(UTC), os.getloadavg()
@@ -118,6 +123,9 @@ def main() -> None:
             _, c, w = timed(measure_offset, st, s, r, p[0], p[1], a, sc.model_rate_hz, z_m=z)
             times[f"align{tag}"][0].append(c), times[f"align{tag}"][1].append(w)
             full, c, w = timed(run_window, loc, st, s, r, a, None, prior)
+            for _ in range(args.repeats - 1):  # (the least of a few: robust to other processes' load)
+                _, c_again, w_again = timed(run_window, loc, st, s, r, a, None, prior)
+                c, w = min(c, c_again), min(w, w_again)
             times[f"full{tag}"][0].append(c), times[f"full{tag}"][1].append(w)
             pr = None if prior is None else torch.tensor([prior], dtype=torch.float64)
             with torch.no_grad():
