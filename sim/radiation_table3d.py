@@ -35,6 +35,7 @@ import tempfile
 from dataclasses import dataclass
 
 import torch
+from rotorloc.sim.inference import builds_cache
 from rotorloc.sim.radiation_table import _lagrange4, carry, exact_near, ring_sum, source_layouts
 
 RHO0_OVER_RING_3D = 2.0  # tabulate from 2 source-ring radii outward; closer listeners are summed exactly
@@ -158,12 +159,18 @@ def _padded_taps(n_s: int, n_pp: int, dtype: torch.dtype, device) -> tuple[torch
     `phi_padded` table with n_θ = n_s and n_pp φ nodes (cached)."""
     key = (n_s, n_pp, dtype, device)
     if key not in _TAPS:
-        off = torch.arange(4, device=device, dtype=dtype)
-        taps = (((off[:, None, None] * n_s + off[None, :, None]) * n_pp) + off[None, None, :]).reshape(64)
-        _TAPS[key] = taps, torch.tensor([[n_s * n_pp], [n_pp], [1]], dtype=dtype, device=device)
+        _TAPS[key] = _build_taps(n_s, n_pp, dtype, device)
     return _TAPS[key]
 
 
+@builds_cache
+def _build_taps(n_s: int, n_pp: int, dtype: torch.dtype, device) -> tuple[torch.Tensor, torch.Tensor]:
+    off = torch.arange(4, device=device, dtype=dtype)
+    taps = (((off[:, None, None] * n_s + off[None, :, None]) * n_pp) + off[None, None, :]).reshape(64)
+    return taps, torch.tensor([[n_s * n_pp], [n_pp], [1]], dtype=dtype, device=device)
+
+
+@builds_cache
 def _stencil_bounds(n_u: int, n_s: int, n_phi: int, device) -> tuple[torch.Tensor, torch.Tensor]:
     """(lo, hi) (3, 1) of a stencil's first node along u, θ, φ: inside the grid in u and θ; in φ from
     −1 to n_φ − 2, the padded table's first and last full stencils (`phi_padded`)."""
@@ -308,6 +315,15 @@ def table_for(st, n_terms: int, x_max: float = 0.0) -> RadiationTable3D | None:
     if n_terms > max(1, MODULATED_TERMS_3D):
         return None
     cache = st.__dict__.setdefault("_radiation_tables_3d", {})
+    table = cache.get(n_terms)
+    if table is None or (table.stencils is None and table.padded is None):
+        table = _fill_tables(st, n_terms, cache)
+    return table if table.error_at(x_max) <= TABLE_TOL_3D else None
+
+
+@builds_cache
+def _fill_tables(st, n_terms: int, cache: dict) -> RadiationTable3D:
+    """`table_for`'s cache entry for `n_terms`, built (or read from disk) and given its gather layout."""
     if n_terms not in cache:
         built = 1 if n_terms == 1 else MODULATED_TERMS_3D
         if built not in cache:
@@ -318,7 +334,7 @@ def table_for(st, n_terms: int, x_max: float = 0.0) -> RadiationTable3D | None:
     table = cache[n_terms]
     if table.stencils is None and table.padded is None:
         table.padded = phi_padded(table.values)
-    return table if table.error_at(x_max) <= TABLE_TOL_3D else None
+    return table
 
 
 def _body_rotation(poses: torch.Tensor) -> torch.Tensor:
@@ -335,7 +351,7 @@ def _body_rotation(poses: torch.Tensor) -> torch.Tensor:
 
 def table_moments_3d(st, poses: torch.Tensor, n_terms: int, x_max: float = 0.0) -> tuple[torch.Tensor, torch.Tensor]:
     """Image moments as real planes (B, R, P', M, H, 2, J) and rotor-centre distances (B, R, P', M)."""
-    from rotorloc.sim.propagation import check_inside
+    from rotorloc.sim.propagation import body_surely_inside, check_inside
 
     table = table_for(st, n_terms, x_max)
     if table is None:
@@ -343,9 +359,10 @@ def table_moments_3d(st, poses: torch.Tensor, n_terms: int, x_max: float = 0.0) 
     rot, org = _body_rotation(poses), poses[:, :3]  # (B, 3, 3), (B, 3)
     rot_t = rot.transpose(1, 2)  # (row vectors: p @ Rᵀ = R p; small matrix products, not einsums)
     mic = st.mics_body @ rot_t + org[:, None]  # (B, M, 3)
-    with torch.no_grad():  # the body inside the room (`sim.propagation.check_inside`, as `paths` checks it)
-        centres = st.centre_body @ rot_t + org[:, None]  # (B, R, 3)
-        check_inside(st, poses, centres.detach(), mic.detach())
+    if not body_surely_inside(st, poses):  # the body inside the room (`sim.propagation.check_inside`, as `paths`)
+        with torch.no_grad():
+            centres = st.centre_body @ rot_t + org[:, None]  # (B, R, 3)
+            check_inside(st, poses, centres.detach(), mic.detach())
     mat, off = st.img_matrix[1:], st.img_offset[1:]  # (P, 3, 3), (P, 3)
     mirrored = (mic[:, None] - off[None, :, None]) @ mat  # M_pᵀ (mic − o_p), (B, P, M, 3)
     body = (mirrored - org[:, None, None]) @ rot[:, None]  # Rᵀ (… − org), (B, P, M, 3)
