@@ -14,15 +14,15 @@ rather than dropping, still localizes).
 controller's vision sink says what arrived: RMS horizontal error against the true pose at
 each estimate's timestamp, rate, latency.
 
-The world (`DemoOptions.world`): by default the companion's own model world (`--nominal`);
-`--airframe` draws the airframe's microphones and encoders within their build tolerances and flies
-a calibration flight first, `--field` draws the room's and the source's tolerances too
-(companion.demo_field, which says what, and why neither is the default yet). The room: `--room` (`DemoOptions.room`), a
-sim/data/setups name or TOML path, the world's and the companion's (`localizer.scene`) alike;
-default the 3-D room with `--nominal` (sim.demo.DEMO_ROOM, which says why: floor, ceiling, order-2
-images, microphones 0.1 m below the rotors, the drone at 1.2 m; the physics estimator fits (x, y, z)
-and the companion publishes its height, companion.publisher), else the room the calibration is
-fitted in (demo_field.FIELD_ROOM).
+The world (`DemoOptions.world`): by default the airframe as built (`--airframe`): its microphones
+and encoders drawn within their build tolerances, a calibration flight first, then the flight
+calibrated; `--field` draws the room's and the source's tolerances too, `--nominal` flies the
+companion's own model world (companion.demo_field says what each draws). The room: `--room`
+(`DemoOptions.room`), a sim/data/setups name or TOML path, the world's and the companion's
+(`localizer.scene`) alike; default the 3-D room (sim.demo.DEMO_ROOM, which says why: floor,
+ceiling, order-2 images, microphones 0.1 m below the rotors, the drone at 1.2 m; the physics
+estimator fits (x, y, z) and the companion publishes its height, companion.publisher), and for
+`--field` the room its calibration converges in (demo_field.FIELD_ROOM).
 
 torch runs on one thread in this process (and in the companion's): the world renders
 small batches, and two intra-op threads on two shared cores stall each other (a 4096-frame
@@ -98,13 +98,12 @@ class DemoOptions:
     log_level: str = "WARNING"
     record: str | None = "out/demo.h5"  # what the companion received (companion.recording), with the truth
     # the world's and the companion's scene (sim.config.load_scene); None: `demo_field.demo_room`
-    # (the model world's DEMO_ROOM, the field world's FIELD_ROOM)
+    # (DEMO_ROOM, the field world's FIELD_ROOM)
     room: str | None = None
-    # nominal (default): the world is the companion's own model, no calibration; airframe: the
-    # world's microphones and encoders drawn within their build tolerances (seed), calibrated first;
-    # field: every field tolerance, the room's and the source's too (companion.demo_field: WORLDS,
-    # and why the calibrated worlds are not the default yet)
-    world: str = "nominal"
+    # airframe (default): the world's microphones and encoders drawn within their build tolerances
+    # (seed), calibrated first; field: every field tolerance, the room's and the source's too;
+    # nominal: the world is the companion's own model, no calibration (companion.demo_field: WORLDS)
+    world: str = "airframe"
     seed: int = 0
     calibration: str | None = None  # the companion's localizer.calibration (the field world's demo writes it)
 

@@ -50,8 +50,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--room",
         default=None,
         help=f"the simulated room, a sim/data/setups name or a setup .toml (default {DEMO_ROOM}: 5 m × 5 m × 3 m, "
-        "floor and ceiling, the drone at 1.2 m, its height estimated and published; with --airframe or --field "
-        f"{PAPER_ROOM}, the paper's 2-D room, walls only; --airframe also flies {DEMO_ROOM})",
+        "floor and ceiling, the drone at 1.2 m, its height estimated and published; with --field "
+        f"{PAPER_ROOM}, the paper's 2-D room, walls only)",
     )
     p.add_argument(
         "--record",
@@ -65,7 +65,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         dest="world",
         action="store_const",
         const="nominal",
-        help="the world is the companion's own model (the paper's demo: no tolerances, no calibration; the default)",
+        help="the world is the companion's own model (the paper's demo: no tolerances, no calibration)",
     )
     world.add_argument(
         "--airframe",
@@ -73,8 +73,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         action="store_const",
         const="airframe",
         help="the airframe as built — microphone gains ±1 dB, phases ±5°, encoders ±5° — and a calibration flight "
-        "first (hover at 2 spots, 3 azimuths each; fitted from the companion's recording, then loaded and its "
-        "drift tracked in a 2-D room)",
+        "first (hover at 2 spots, 3 azimuths each; fitted from the companion's recording, then loaded and, in a "
+        "2-D room, its drift tracked; the default)",
     )
     world.add_argument(
         "--field",
@@ -84,7 +84,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="--airframe with every field tolerance: also the source model, the walls' γ, microphone positions "
         "±3 mm and the room ±2 %% (the calibration then fits them all: less accurate after the demo's short flight)",
     )
-    p.set_defaults(world="nominal")
+    p.set_defaults(world="airframe")
     p.add_argument("--seed", type=int, default=0, help="the drawn airframe and room (default %(default)s)")
     p.set_defaults(handler=run)
 

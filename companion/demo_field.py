@@ -6,20 +6,18 @@ model, the walls, the microphones' positions and the room's size — while the c
 the nominal model;
 the flight begins with the calibration segment (`calibration_flight.calibration_script`), the
 companion recording it, `rotorloc calibrate`'s fit of that recording (`fit_recording`), then a
-hover while the fit runs and the companion restarts with the calibration loaded (and its drift
-tracked); the demo's own flight and its summary follow. `--nominal` (the default) flies the
-paper's model world: the airframe and room exactly as the companion's model has them.
+hover while the fit runs and the companion restarts with the calibration loaded (and, in a 2-D
+room, its drift tracked); the demo's own flight and its summary follow. `--airframe` is the
+default; `--nominal` flies the paper's model world: the airframe and room exactly as the
+companion's model has them.
 
-Why neither is the default yet (benchmarks/RESULTS.md, "The demo in the loop", demofield): in the
-loop (the paper's room, 20 dB) the fit converges, but with every tolerance free its 6–7 windows
-leave a later window 9–35 cm off, and no calibrated flight has yet been seen publishing in the
-loop on this machine (at load 27–30 the model world's own flight publishes nothing either).
-
-The room: the calibrated worlds fly the paper's 2-D room by default (`FIELD_ROOM`). `--airframe`
-also flies a 3-D room (`--room room3d-5x5x3`): there the calibration flight hovers at two heights
-and the fit takes each window's height from the barometer (`calibration_flight`); with every
-tolerance free (`--field`) the 3-D calibration does not converge yet (benchmarks/RESULTS.md), so
-`field_problem` refuses that world there.
+The room: `--airframe` flies the demo's 3-D room (`DEMO_ROOM`): there the calibration flight
+hovers at two heights and the fit takes each window's height from the barometer
+(`calibration_flight`). Measured in the loop on the idle 2-core VM (benchmarks/RESULTS.md, "The
+demo in the loop"): seeds 0 and 1 published 127–128 of 136–138 windows at 1.4–1.9 cm
+horizontally. With every tolerance free (`--field`) the 3-D calibration does not converge yet
+(benchmarks/RESULTS.md), so that world flies the paper's 2-D room (`FIELD_ROOM`) and
+`field_problem` refuses it in a 3-D one.
 """
 
 from __future__ import annotations
@@ -35,7 +33,7 @@ from rotorloc.companion import calibration_flight as cf
 from rotorloc.companion.demo_report import say
 from rotorloc.sim.demo import DEMO_ROOM, PAPER_ROOM
 
-FIELD_ROOM = PAPER_ROOM  # where the calibration flight is fitted in the loop (see the docstring)
+FIELD_ROOM = PAPER_ROOM  # where the field world's calibration converges (see the docstring)
 # the world → the tolerances drawn (field_truth.TOLERANCES; None: all of them)
 WORLDS: dict[str, tuple[str, ...] | None] = {"nominal": (), "airframe": cf.AIRFRAME, "field": None}
 # The drone hovers at the last calibration spot this long after the segment: the fit (15 s on the
@@ -45,10 +43,10 @@ FIT_HOVER_S = 30.0
 
 
 def demo_room(room: str | None, world: str) -> str:
-    """The room flown: as given, else the model world's (`DEMO_ROOM`) or a calibrated world's."""
+    """The room flown: as given, else `DEMO_ROOM`, or `FIELD_ROOM` for the field world."""
     if room is not None:
         return room
-    return DEMO_ROOM if world == "nominal" else FIELD_ROOM
+    return FIELD_ROOM if world == "field" else DEMO_ROOM
 
 
 def describe(world: str) -> str:

@@ -20,9 +20,10 @@ MAX_LOAD_PER_CORE = 2.5  # beyond it the loop is not real time (test_demo_loop.M
 
 
 def test_a_calibrated_world_flies_the_room_its_calibration_is_fitted_in():
-    assert DemoOptions().world == "nominal" and WORLDS["airframe"] == AIRFRAME
+    assert DemoOptions().world == "airframe" and WORLDS["airframe"] == AIRFRAME
     assert fitted_groups("airframe") == AIRFRAME_GROUPS and fitted_groups("field") is None  # all of them
-    assert demo_room(None, "airframe") == FIELD_ROOM and demo_room(None, "nominal") == DEMO_ROOM
+    assert demo_room(None, "airframe") == DEMO_ROOM and demo_room(None, "nominal") == DEMO_ROOM
+    assert demo_room(None, "field") == FIELD_ROOM  # where that world's calibration converges
     assert demo_room(ROOM_3D, "airframe") == ROOM_3D  # as asked
     truth, _, world = field_airframe(FIELD_ROOM, seed=0, kinds=AIRFRAME)
     assert 0.2 < abs(truth.mic_gain_db).max() <= 1.0 and abs(truth.rotor_phase_rad).max() > 0.01
@@ -42,7 +43,9 @@ def test_the_field_world_in_a_3d_room_is_refused_in_one_line(capsys):
 def test_the_airframe_demo_calibrates_first_and_then_estimates_with_it(tmp_path):
     """`--airframe` and a hover: the in-loop fit must converge to the drawn airframe, and the
     calibrated companion, its drift tracked, publish at the model world's bound (15 cm)."""
-    opts = DemoOptions(duration_s=20.0, flight_script="hover:600", audio="inprocess", view="none", world="airframe")
+    opts = DemoOptions(
+        duration_s=20.0, flight_script="hover:600", room=FIELD_ROOM, audio="inprocess", view="none", world="airframe"
+    )
     opts.record = str(tmp_path / "demo.h5")
     s = asyncio.run(run_demo(opts))
     cal = s["calibration"]
