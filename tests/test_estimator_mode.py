@@ -59,7 +59,7 @@ def _localizer(est: TimedEstimator) -> LocalizerTask:
     link = LinkConfig(url="udpout://127.0.0.1:1")  # never opened: no link in this test
     cfg = CompanionConfig(link=link, localizer=LocalizerConfig(aggregate_min_windows=1))
     commander = SimpleNamespace(plan=SimpleNamespace(period_s=PERIOD_S))
-    telem = SimpleNamespace(position_ned=None, baro_altitude_m=None)
+    telem = SimpleNamespace(position_ned=None, baro_altitude_m=None, displacement_ned=lambda t0, t1: None)
     return LocalizerTask(cfg, None, telem, commander, None, ThreadEstimator(est), Sent(), 16000.0)
 
 

@@ -69,6 +69,7 @@ def test_the_package_ships_one_checkpoint_per_model():
         str(p.relative_to(ROOT)) for p in _tracked("sim", "models", "companion") if p.suffix == ".safetensors"
     )
     assert weights == [
+        "models/data/neural_small_3d/checkpoint.safetensors",  # the neural localizer's in a 3-D room
         "models/data/neural_small_posthoc/checkpoint.safetensors",  # the neural localizer's default
         "models/physics/demod_net/model.safetensors",  # demod-net's
         "models/physics/demod_net3d/model.safetensors",  # demod-net's in a 3-D room
