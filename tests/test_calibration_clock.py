@@ -109,3 +109,30 @@ def test_the_localizer_starts_aligned_at_the_calibrations_capture_latency(tmp_pa
     cal.fit = {"capture_delay_us": "soon"}
     with pytest.raises(CalibrationError, match="fit.capture_delay_us must be a number"):
         capture_delay_s(cal.save(tmp_path / "bad.json"))
+
+
+@pytest.mark.parametrize("jump_us", [3000.0, -4000.0])
+def test_a_window_milliseconds_off_the_others_is_fitted_as_its_own_offset(jump_us):
+    """A TIMESYNC mapping that jumped (the demo's seed-1 recording had a window −4088 µs off,
+    benchmarks/RESULTS.md "clock offsets") needs no bound: the offset is that window's own column,
+    so the fit recovers it and the airframe exactly as with the window in line (measured: the
+    encoders the same to 1e-6°). The paper's room, 2 spots × 3 azimuths, 20 dB: 1 s a fit."""
+    base = load_scene("reference")
+    n = base.period_samples
+    truth, _, _ = cf.field_airframe("reference", 1, cf.AIRFRAME)
+    spots = [(*xy, math.radians(a)) for xy in cf.CALIBRATION_SPOTS for a in (0, 120, 240)]
+    poses = torch.tensor(spots, dtype=torch.float64)
+    ph = preset("slow_sine").phase_samples(n).double()
+    sig, reported = recorded_windows(truth, base, poses, ph, 20.0, torch.Generator().manual_seed(1))
+    cfg = CalibrationConfig(body_groups=cf.AIRFRAME_GROUPS, joint_groups=cf.AIRFRAME_GROUPS)
+    build = functools.partial(build_estimator, "ml")
+    fits = []
+    for late in ([60.0, 80.0, 70.0, 90.0, 60.0, 75.0], [60.0, 80.0, jump_us, 90.0, 60.0, 75.0]):
+        late_sig = clock.advanced_signals(sig, -torch.tensor(late, dtype=torch.float64) * 1e-6, n, base.period_s)
+        cal, _ = calibrate(base, late_sig, reported, poses[:, 2], build, "reference", cfg)
+        fits.append((cf.calibration_error(truth, cal), cal.fit))
+    (in_line, fit0), (jumped, fit1) = fits
+    assert fit1["joint"]["converged"], fit1["joint"]
+    assert jumped["encoder_deg_max"] == pytest.approx(in_line["encoder_deg_max"], abs=1e-3), (in_line, jumped)
+    assert jumped["encoder_deg_max"] < 0.3 and jumped["mic_gain_db_max"] < 0.05, jumped
+    assert fit1["clock_offsets_us"][2] == pytest.approx(fit0["clock_offsets_us"][2] + jump_us - 70.0, abs=1.0)
